@@ -1,0 +1,1 @@
+//! Portions, targets, losses, the stage loop and the `Certificate` value.

@@ -1,0 +1,1 @@
+//! The `riskcert` command line: argument parsing, summaries, benchmarks.

@@ -1,0 +1,1 @@
+//! The Bayesian value network (burn): parameters, training loop, posterior sampling.

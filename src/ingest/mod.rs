@@ -1,0 +1,1 @@
+//! Upload bytes → validated `RolloutSet` (JSON, JSONL, gzip), hashing while reading.

@@ -1,0 +1,126 @@
+//! The `RolloutSet`: one policy's episodes in collection order, stored column-wise.
+
+use serde::Serialize;
+use serde_json::{Map, Value};
+
+/// Container format of an upload.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    /// One JSON document `{metadata, episodes: [...]}`.
+    Json,
+    /// One episode object per line, optional leading `{"metadata": {...}}` line.
+    Jsonl,
+    /// MCAP log (topic `/rollout/step`).
+    Mcap,
+}
+
+/// Compression of an upload, detected from its magic bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Compression {
+    /// Plain bytes.
+    None,
+    /// gzip (RFC 1952), possibly multi-member.
+    Gzip,
+    /// zstd chunks (MCAP).
+    Zstd,
+    /// lz4 chunks (MCAP).
+    Lz4,
+    /// More than one chunk compression in one MCAP file.
+    Mixed,
+}
+
+/// Where a `RolloutSet` came from: what the certificate's `input` records.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Source {
+    /// SHA-256 of the uploaded bytes (as uploaded, before decompression), lowercase hex.
+    pub sha256: String,
+    /// Container format.
+    pub format: Format,
+    /// Compression detected from the magic bytes.
+    pub compression: Compression,
+    /// Size of the uploaded bytes.
+    pub bytes: u64,
+}
+
+/// Episodes of one policy, in collection order, column-wise.
+///
+/// Step `i` of the whole set has observation `observations[i*obs_dim..(i+1)*obs_dim]`,
+/// action `actions[i*act_dim..(i+1)*act_dim]` and reward `rewards[i]`. Episode `e` owns
+/// steps `episode_offsets[e]..episode_offsets[e+1]`; `episode_offsets[0] == 0` and the last
+/// offset equals the number of steps. Every episode holds at least one step, every value is
+/// finite, and `terminated[e] && truncated[e]` never holds (ingest checks all of it).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RolloutSet {
+    /// Observation dimension (same for every step).
+    pub obs_dim: usize,
+    /// Action dimension (same for every step; may be 0).
+    pub act_dim: usize,
+    /// Row-major `steps × obs_dim` observations s_t.
+    pub observations: Vec<f32>,
+    /// Row-major `steps × act_dim` actions a_t.
+    pub actions: Vec<f32>,
+    /// Rewards r_t as f64 (parsed exactly, so return targets are reproducible bit for bit).
+    pub rewards: Vec<f64>,
+    /// `episodes + 1` offsets into the step columns.
+    pub episode_offsets: Vec<usize>,
+    /// Whether episode `e` ended in a terminal state.
+    pub terminated: Vec<bool>,
+    /// Whether episode `e` ended by a time limit.
+    pub truncated: Vec<bool>,
+    /// Optional per-episode environment seeds.
+    pub seeds: Vec<Option<i64>>,
+    /// Run metadata from the upload (env_id, policy_id, return_range, max_episode_steps, ...).
+    pub metadata: Map<String, Value>,
+    /// Provenance of the bytes.
+    pub source: Source,
+}
+
+impl RolloutSet {
+    /// Number of episodes.
+    pub fn episodes(&self) -> usize {
+        self.episode_offsets.len().saturating_sub(1)
+    }
+
+    /// Total number of steps over all episodes.
+    pub fn steps(&self) -> usize {
+        self.rewards.len()
+    }
+
+    /// Step range `[from, to)` of episode `e`.
+    pub fn episode_range(&self, e: usize) -> std::ops::Range<usize> {
+        self.episode_offsets[e]..self.episode_offsets[e + 1]
+    }
+
+    /// Length of episode `e` in steps.
+    pub fn episode_len(&self, e: usize) -> usize {
+        self.episode_offsets[e + 1] - self.episode_offsets[e]
+    }
+
+    /// Observation of global step `i`.
+    pub fn observation(&self, i: usize) -> &[f32] {
+        &self.observations[i * self.obs_dim..(i + 1) * self.obs_dim]
+    }
+
+    /// Undiscounted return Σ_t r_t of every episode.
+    pub fn episode_returns(&self) -> Vec<f64> {
+        (0..self.episodes())
+            .map(|e| self.rewards[self.episode_range(e)].iter().sum())
+            .collect()
+    }
+
+    /// Discounted return-to-go G_t = Σ_{k≥t} γ^{k−t} r_k of every step, computed backwards
+    /// inside each episode in f64 (no bootstrap at truncation).
+    pub fn returns_to_go(&self, discount: f64) -> Vec<f64> {
+        let mut out = vec![0.0; self.steps()];
+        for e in 0..self.episodes() {
+            let mut g = 0.0;
+            for i in self.episode_range(e).rev() {
+                g = self.rewards[i] + discount * g;
+                out[i] = g;
+            }
+        }
+        out
+    }
+}

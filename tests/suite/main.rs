@@ -1,0 +1,9 @@
+//! The one integration-test binary: every module below is a group of black-box tests.
+
+mod common;
+
+mod bounds_vectors;
+mod certify;
+mod cli;
+mod fit;
+mod ingest;
