@@ -1,1 +1,196 @@
 //! Portions, targets, losses, the stage loop and the `Certificate` value.
+//!
+//! [`certify`] turns validated rollouts and configuration sources into a [`Certificate`]:
+//! it resolves every setting ([`config`]), makes the policy-level statements ([`policy`]) and
+//! records what each number assumes.
+
+pub mod config;
+pub mod policy;
+pub mod problem;
+
+use std::time::Instant;
+
+use serde::Serialize;
+use serde_json::{Map, Value};
+use thiserror::Error;
+
+use crate::bounds::BoundError;
+use crate::rollout::{Compression, Format, RolloutSet};
+use config::{Config, ConfigError, ConfigSources, SampleUnit};
+use policy::PolicyCertificate;
+
+/// Schema identifier of the certificate JSON.
+pub const SCHEMA: &str = "riskcert.certificate/v1";
+
+/// What can go wrong while certifying; every variant tells the user what to change.
+#[derive(Debug, Error)]
+pub enum CertifyError {
+    /// A configuration key or value is wrong.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A setting does not fit the data (too few episodes for the portions, …).
+    #[error("setting `{key}`: {reason}")]
+    Setting {
+        /// The setting's dot path.
+        key: String,
+        /// What does not fit, with the numbers involved.
+        reason: String,
+    },
+    /// The data cannot be certified as given (e.g. test and validation dimensions differ).
+    #[error("{0}")]
+    Data(String),
+    /// A bound's arguments were out of range (an internal inconsistency or degenerate data).
+    #[error("bound arithmetic: {0}")]
+    Bound(#[from] BoundError),
+    /// The run was cancelled through the progress callback.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+/// The test rollouts' identity in `input.test`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TestInput {
+    /// SHA-256 of the test upload's bytes.
+    pub sha256: String,
+    /// Episodes.
+    pub episodes: usize,
+    /// Steps.
+    pub steps: usize,
+}
+
+/// The certificate's `input` section.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct InputInfo {
+    /// SHA-256 of the uploaded bytes.
+    pub sha256: String,
+    /// Container format.
+    pub format: Format,
+    /// Compression.
+    pub compression: Compression,
+    /// Bytes uploaded.
+    pub bytes: u64,
+    /// Episodes.
+    pub episodes: usize,
+    /// Steps.
+    pub steps: usize,
+    /// Observation dimension.
+    pub obs_dim: usize,
+    /// Action dimension.
+    pub act_dim: usize,
+    /// The upload's run metadata.
+    pub metadata: Map<String, Value>,
+    /// The test rollouts, when given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub test: Option<TestInput>,
+}
+
+/// Wall-clock time of each phase.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Timing {
+    /// Whole run, parsing included.
+    pub total_seconds: f64,
+    /// Reading and validating the uploads.
+    pub parse_seconds: f64,
+    /// Training posteriors.
+    pub fit_seconds: f64,
+    /// Bound passes and arithmetic.
+    pub bound_seconds: f64,
+}
+
+/// A risk certificate (schema `riskcert.certificate/v1`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Certificate {
+    /// Always [`SCHEMA`].
+    pub schema: &'static str,
+    /// Set when stored by the service.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub id: Option<String>,
+    /// Set when produced by a service job.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub job_id: Option<String>,
+    /// Version of riskcert that computed it.
+    pub riskcert_version: &'static str,
+    /// RFC 3339 time of creation.
+    pub created_at: String,
+    /// What was certified.
+    pub input: InputInfo,
+    /// Every resolved setting.
+    pub config: Config,
+    /// The i.i.d. assumptions the statements rest on.
+    pub assumes: Vec<&'static str>,
+    /// Policy-level statements.
+    pub policy: PolicyCertificate,
+    /// Time spent.
+    pub timing: Timing,
+    /// Plain-language remarks a reader needs (what is absent and why, what each number assumes).
+    pub notes: Vec<String>,
+}
+
+/// Validated inputs of one certification run.
+#[derive(Debug, Clone, Copy)]
+pub struct Inputs<'a> {
+    /// Rollouts that the bounds are computed on.
+    pub validation: &'a RolloutSet,
+    /// Optional held-out rollouts, only ever used to report test risks.
+    pub test: Option<&'a RolloutSet>,
+    /// Seconds spent reading and validating them (recorded in `timing`).
+    pub parse_seconds: f64,
+}
+
+/// Certify `inputs` under the settings resolved from `sources` and the upload's metadata.
+pub fn certify(inputs: Inputs<'_>, sources: &ConfigSources) -> Result<Certificate, CertifyError> {
+    let started = Instant::now();
+    let v = inputs.validation;
+    let config = config::resolve(sources, &v.metadata)?;
+    if let Some(t) = inputs.test
+        && (t.obs_dim != v.obs_dim || t.act_dim != v.act_dim)
+    {
+        return Err(CertifyError::Data(format!(
+            "the test rollouts have obs_dim {} / act_dim {}, the validation rollouts {} / {}: they must come from the same environment",
+            t.obs_dim, t.act_dim, v.obs_dim, v.act_dim
+        )));
+    }
+    let policy = policy::certify_policy(v, &config)?;
+    let mut assumes = vec!["iid_episodes"];
+    if config.sample_unit == SampleUnit::Transition {
+        assumes.push("iid_transitions");
+    }
+    let notes = vec![
+        "value_risk (the Bayesian value-network certificate) is not computed by this version; only policy-level statements are made".to_string(),
+    ];
+    let input = InputInfo {
+        sha256: v.source.sha256.clone(),
+        format: v.source.format,
+        compression: v.source.compression,
+        bytes: v.source.bytes,
+        episodes: v.episodes(),
+        steps: v.steps(),
+        obs_dim: v.obs_dim,
+        act_dim: v.act_dim,
+        metadata: v.metadata.clone(),
+        test: inputs.test.map(|t| TestInput {
+            sha256: t.source.sha256.clone(),
+            episodes: t.episodes(),
+            steps: t.steps(),
+        }),
+    };
+    let elapsed = started.elapsed().as_secs_f64();
+    Ok(Certificate {
+        schema: SCHEMA,
+        id: None,
+        job_id: None,
+        riskcert_version: env!("CARGO_PKG_VERSION"),
+        created_at: humantime::format_rfc3339_millis(std::time::SystemTime::now()).to_string(),
+        input,
+        config,
+        assumes,
+        policy,
+        timing: Timing {
+            total_seconds: inputs.parse_seconds + elapsed,
+            parse_seconds: inputs.parse_seconds,
+            fit_seconds: 0.0,
+            bound_seconds: elapsed,
+        },
+        notes,
+    })
+}

@@ -1,1 +1,156 @@
-//! The `riskcert` command line: argument parsing, summaries, benchmarks.
+//! The `riskcert` command line: argument parsing, summaries, exit codes, benchmarks.
+//!
+//! Exit codes: 0 success, 2 bad input (unreadable or invalid rollouts, bad configuration),
+//! 1 anything else (e.g. the output file cannot be written).
+
+mod bench;
+mod summary;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use clap::{Parser, Subcommand};
+
+use crate::certify::config::ConfigSources;
+use crate::certify::{self, Certificate, Inputs};
+use crate::ingest;
+
+/// Risk certificates for reinforcement-learning policies.
+#[derive(Debug, Parser)]
+#[command(name = "riskcert", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Certify rollouts: parse, validate, bound, write a certificate and print a summary.
+    Certify(CertifyArgs),
+    /// Measure throughput (ingest) on real rollouts.
+    Bench(bench::BenchArgs),
+}
+
+/// Arguments of `riskcert certify`.
+#[derive(Debug, clap::Args)]
+pub struct CertifyArgs {
+    /// Validation rollouts (JSON or JSONL, plain or gzip): the bounds are computed on these.
+    pub validation: PathBuf,
+    /// Held-out test rollouts: only used to report test risks.
+    #[arg(long)]
+    pub test: Option<PathBuf>,
+    /// JSON file with settings (the certificate's `config` keys, nested).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// One setting as a dot path, e.g. `--set loss.clip=500000 --set return_range=0,3000`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Where to write the certificate JSON (default: print the summary only).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print the certificate JSON on stdout instead of the summary.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// An error the CLI reports: the message and the exit code.
+#[derive(Debug)]
+pub struct CliError {
+    /// 2 for bad input, 1 otherwise.
+    pub code: u8,
+    /// What to tell the user.
+    pub message: String,
+}
+
+impl CliError {
+    fn input(message: impl Into<String>) -> Self {
+        Self {
+            code: 2,
+            message: message.into(),
+        }
+    }
+    fn other(message: impl Into<String>) -> Self {
+        Self {
+            code: 1,
+            message: message.into(),
+        }
+    }
+}
+
+fn read_rollouts(path: &Path, what: &str) -> Result<crate::rollout::RolloutSet, CliError> {
+    ingest::read_path(path).map_err(|e| CliError::input(format!("{what} {}: {e}", path.display())))
+}
+
+/// Run `riskcert certify`: returns the certificate, having written `--out` if given.
+pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
+    let started = Instant::now();
+    let mut sources = ConfigSources::default();
+    if let Some(p) = &args.config {
+        let bytes = std::fs::read(p)
+            .map_err(|e| CliError::input(format!("config file {}: {e}", p.display())))?;
+        let v = serde_json::from_slice(&bytes).map_err(|e| {
+            CliError::input(format!("config file {}: invalid JSON: {e}", p.display()))
+        })?;
+        sources.file = Some(v);
+    }
+    let sources = sources
+        .with_sets(&args.sets)
+        .map_err(|e| CliError::input(e.to_string()))?;
+    let validation = read_rollouts(&args.validation, "validation rollouts")?;
+    let test = match &args.test {
+        Some(p) => Some(read_rollouts(p, "test rollouts")?),
+        None => None,
+    };
+    let parse_seconds = started.elapsed().as_secs_f64();
+    let inputs = Inputs {
+        validation: &validation,
+        test: test.as_ref(),
+        parse_seconds,
+    };
+    let cert = certify::certify(inputs, &sources).map_err(|e| match e {
+        certify::CertifyError::Bound(_) => CliError::other(e.to_string()),
+        _ => CliError::input(e.to_string()),
+    })?;
+    if let Some(out) = &args.out {
+        write_atomically(out, &cert)?;
+    }
+    Ok(cert)
+}
+
+/// Write the certificate to `path` through a temporary file and a rename, so a reader never
+/// sees a partial certificate and a failed run leaves nothing behind.
+fn write_atomically(path: &Path, cert: &Certificate) -> Result<(), CliError> {
+    let json = serde_json::to_vec_pretty(cert).map_err(|e| CliError::other(e.to_string()))?;
+    let tmp = path.with_extension("json.partial");
+    let fail = |e: std::io::Error| CliError::other(format!("cannot write {}: {e}", path.display()));
+    std::fs::write(&tmp, json).map_err(fail)?;
+    std::fs::rename(&tmp, path).map_err(fail)
+}
+
+/// Entry point of the binary.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Certify(args) => run_certify(args).map(|cert| {
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&cert).unwrap_or_default()
+                );
+            } else {
+                print!("{}", summary::render(&cert, args));
+            }
+        }),
+        Command::Bench(args) => bench::run(args).map_err(CliError::other),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", e.message);
+            ExitCode::from(e.code)
+        }
+    }
+}

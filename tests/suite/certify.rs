@@ -1,1 +1,135 @@
-//! Tests for certify.
+//! Tests for `certify`: configuration resolution, policy statements, and the schema contract.
+
+use std::path::Path;
+
+use riskcert::certify::config::{self, ConfigError, ConfigSources, Method, Preset, SampleUnit};
+use serde_json::{Map, Value, json};
+
+/// Validate a certificate against `certificate.schema.json`, listing every violation.
+pub fn assert_valid(schema_path: &Path, cert: &Value) {
+    let schema: Value = serde_json::from_slice(&std::fs::read(schema_path).unwrap()).unwrap();
+    let validator = jsonschema::validator_for(&schema).expect("schema compiles");
+    let errors: Vec<String> = validator
+        .iter_errors(cert)
+        .map(|e| format!("{} at {}", e, e.instance_path))
+        .collect();
+    assert!(
+        errors.is_empty(),
+        "certificate violates the schema:\n{}",
+        errors.join("\n")
+    );
+}
+
+fn resolve(sets: &[&str]) -> Result<config::Config, ConfigError> {
+    let sources = ConfigSources::default().with_sets(sets.iter().copied())?;
+    config::resolve(&sources, &Map::new())
+}
+
+/// The defaults are the `tight` preset, every setting written out, and the schema's required
+/// config keys are all present in the serialized config.
+#[test]
+fn defaults_are_written_out() {
+    let c = resolve(&[]).unwrap();
+    assert_eq!(c.preset, Preset::Tight);
+    let v = serde_json::to_value(&c).unwrap();
+    for key in [
+        "preset",
+        "method",
+        "portions",
+        "sample_unit",
+        "stride",
+        "discount",
+        "excess_gamma",
+        "delta",
+        "delta_mc",
+        "loss",
+        "seed",
+    ] {
+        assert!(v.get(key).is_some(), "config lacks {key}");
+    }
+    assert_eq!(v["loss"]["kind"], "clipped_squared");
+    assert_eq!(c.portions, vec![0.03, 0.07, 0.13, 0.25, 0.5, 1.0]);
+}
+
+/// Dot-path `--set`s reach nested keys, parse lists and numbers, and `preset=paper` switches
+/// the defaults it owns while explicit settings still win.
+#[test]
+fn sets_and_presets() {
+    let c = resolve(&[
+        "preset=paper",
+        "loss.clip=500000",
+        "return_range=0,3000",
+        "train.lr=0.01",
+    ])
+    .unwrap();
+    assert_eq!(c.preset, Preset::Paper);
+    assert_eq!(c.loss.clip, Some(500000.0));
+    assert_eq!(c.return_range, Some([0.0, 3000.0]));
+    assert_eq!(c.train.lr, 0.01);
+    assert_eq!(c.train.batch_size, 32);
+    assert_eq!(c.mc_draws, 1);
+    let c = resolve(&[
+        "method=nr-i",
+        "sample_unit=transition",
+        "portions=0.25,0.5,1",
+    ])
+    .unwrap();
+    assert_eq!(c.method, Method::NrI);
+    assert_eq!(c.sample_unit, SampleUnit::Transition);
+    assert_eq!((c.stages, c.portions.clone()), (3, vec![0.25, 0.5, 1.0]));
+    let c = resolve(&["portions=geometric", "stages=4"]).unwrap();
+    assert_eq!(c.portions, vec![0.125, 0.25, 0.5, 1.0]);
+    let c = resolve(&["portions=uniform", "stages=4"]).unwrap();
+    assert_eq!(c.portions, vec![0.25, 0.5, 0.75, 1.0]);
+}
+
+/// Unknown keys and bad values are errors that name the key.
+#[test]
+fn bad_settings_name_the_key() {
+    for (set, key) in [
+        ("loss.clipp=1", "loss.clipp"),
+        ("nonsense=1", "nonsense"),
+        ("delta=0", "delta"),
+        ("delta=1.5", "delta"),
+        ("delta_mc=abc", "delta_mc"),
+        ("stages=0", "stages"),
+        ("loss.clip=-3", "loss.clip"),
+        ("return_range=5,1", "return_range"),
+        ("portions=0.5,0.4,1", "portions"),
+        ("method=magic", "method"),
+        ("preset=loose", "preset"),
+        ("policy.cvar_alpha=0", "policy.cvar_alpha"),
+    ] {
+        let e = resolve(&[set]).expect_err(set);
+        assert!(e.to_string().contains(&format!("`{key}`")), "{set}: {e}");
+    }
+    assert!(matches!(
+        resolve(&["noequals"]),
+        Err(ConfigError::Syntax(_))
+    ));
+}
+
+/// Declared metadata fills unset settings (time limit → time feature in `tight`, the
+/// paper's stride for Ant), and explicit settings win over metadata.
+#[test]
+fn metadata_fills_declared_settings() {
+    let meta: Map<String, Value> =
+        json!({"env_id": "Ant-v4", "max_episode_steps": 1000, "return_range": [0, 6000]})
+            .as_object()
+            .unwrap()
+            .clone();
+    let c = config::resolve(&ConfigSources::default(), &meta).unwrap();
+    assert_eq!(
+        (c.time_limit, c.time_feature, c.stride),
+        (Some(1000), true, 5)
+    );
+    assert_eq!(c.return_range, Some([0.0, 6000.0]));
+    let s = ConfigSources::default()
+        .with_sets(["time_feature=false", "stride=2"])
+        .unwrap();
+    let c = config::resolve(&s, &meta).unwrap();
+    assert_eq!((c.time_feature, c.stride), (false, 2));
+    // A time feature without a declared limit is refused, naming the key.
+    let e = resolve(&["time_feature=true"]).unwrap_err();
+    assert!(e.to_string().contains("time_limit"), "{e}");
+}

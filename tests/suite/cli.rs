@@ -1,1 +1,143 @@
-//! Tests for cli.
+//! Tests for the `riskcert` binary: exit codes, summaries, and nothing written on failure.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use crate::common::{example_test, example_validation, shared_file};
+
+fn riskcert(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(args)
+        .output()
+        .expect("runs the binary")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("riskcert-cli-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// The README's first command certifies the shipped example: exit 0, a summary on stdout,
+/// and a certificate file that validates against the schema.
+#[test]
+fn certify_example_writes_valid_certificate() {
+    let dir = tmp("example");
+    let out = dir.join("cert.json");
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--test",
+        example_test().to_str().unwrap(),
+        "--set",
+        "loss.clip=500000",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("failure rate"), "{stdout}");
+    assert!(stdout.contains("20 episodes"), "{stdout}");
+    let cert: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(cert["input"]["episodes"], 20);
+    assert_eq!(cert["input"]["test"]["episodes"], 10);
+    if let Some(schema) = shared_file("certificate.schema.json") {
+        crate::certify::assert_valid(&schema, &cert);
+    }
+}
+
+/// An unknown config key exits 2, names the key, and writes no certificate.
+#[test]
+fn unknown_key_exits_2_and_writes_nothing() {
+    let dir = tmp("unknown");
+    let out = dir.join("cert.json");
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "loss.clipp=5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("loss.clipp"), "{}", text(&o));
+    assert!(!out.exists());
+}
+
+/// A bad value exits 2 and names the key and the value.
+#[test]
+fn bad_value_exits_2_naming_key() {
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "delta=1.5",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("`delta`"), "{}", text(&o));
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "stride=abc",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("`stride`"), "{}", text(&o));
+}
+
+/// A corrupt upload (truncated gzip) exits 2 with a message about the file, and no
+/// certificate is written.
+#[test]
+fn truncated_input_exits_2_and_writes_nothing() {
+    let dir = tmp("truncated");
+    let bytes = std::fs::read(example_validation()).unwrap();
+    let cut = dir.join("cut.jsonl.gz");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out = dir.join("cert.json");
+    let o = riskcert(&[
+        "certify",
+        cut.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("cut.jsonl.gz"), "{}", text(&o));
+    assert!(!out.exists());
+}
+
+/// `--set return_range=MIN,MAX` turns on the expected-return and CVaR statements.
+#[test]
+fn return_range_enables_return_statements() {
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "return_range=-1000,6000",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let cert: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let lb = cert["policy"]["return_lower_bound"]["value"]
+        .as_f64()
+        .unwrap();
+    let mean = cert["policy"]["mean_return"].as_f64().unwrap();
+    assert!(lb < mean && lb > -1000.0, "lower bound {lb}, mean {mean}");
+    assert_eq!(
+        cert["config"]["return_range"],
+        serde_json::json!([-1000.0, 6000.0])
+    );
+    assert!(
+        cert["policy"]["cvar_upper_bound"]["value"]
+            .as_f64()
+            .unwrap()
+            <= 1.0
+    );
+}

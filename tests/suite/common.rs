@@ -17,7 +17,9 @@ pub fn shared_file(rel: &str) -> Option<PathBuf> {
     match shared_dir().map(|d| d.join(rel)) {
         Some(p) if p.exists() => Some(p),
         _ => {
-            eprintln!("SKIP: ../shared/{rel} is absent (a user's clone has no shared/); test skipped");
+            eprintln!(
+                "SKIP: ../shared/{rel} is absent (a user's clone has no shared/); test skipped"
+            );
             None
         }
     }

@@ -1,0 +1,90 @@
+//! The short human summary that `riskcert certify` prints.
+
+use std::fmt::Write;
+
+use super::CertifyArgs;
+use crate::certify::Certificate;
+
+/// Render the summary of a certificate.
+pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
+    let mut s = String::new();
+    let i = &cert.input;
+    let c = &cert.config;
+    let _ = writeln!(
+        s,
+        "riskcert {} certificate ({})",
+        cert.riskcert_version, cert.schema
+    );
+    let _ = writeln!(
+        s,
+        "input    {}: {:?}/{:?}, {} episodes, {} steps, obs_dim {}, act_dim {}, sha256 {}…",
+        args.validation.display(),
+        i.format,
+        i.compression,
+        i.episodes,
+        i.steps,
+        i.obs_dim,
+        i.act_dim,
+        &i.sha256[..12]
+    );
+    if let Some(t) = &i.test {
+        let _ = writeln!(
+            s,
+            "test     {} episodes, {} steps, sha256 {}…",
+            t.episodes,
+            t.steps,
+            &t.sha256[..12]
+        );
+    }
+    let _ = writeln!(
+        s,
+        "config   preset {:?}, method {:?}, unit {:?}, stride {}, δ {}, δ_mc {}, seed {}",
+        c.preset, c.method, c.sample_unit, c.stride, c.delta, c.delta_mc, c.seed
+    );
+    let p = &cert.policy;
+    let _ = writeln!(
+        s,
+        "policy   ({} episodes; each statement at its own δ = {})",
+        p.episodes, c.policy.delta
+    );
+    let _ = writeln!(s, "  mean return                 {:.2}", p.mean_return);
+    let f = &p.failure_rate_upper_bound;
+    let _ = writeln!(
+        s,
+        "  failure rate                ≤ {:.4}   ({} of {} episodes: {})",
+        f.value, p.failures, p.episodes, p.failure_definition
+    );
+    match &p.return_lower_bound {
+        Some(r) => {
+            let _ = writeln!(s, "  expected return             ≥ {:.2}", r.value);
+        }
+        None => {
+            let _ = writeln!(
+                s,
+                "  expected return             (absent: needs --set return_range=MIN,MAX)"
+            );
+        }
+    }
+    if let Some(cv) = &p.cvar_upper_bound {
+        let _ = writeln!(
+            s,
+            "  CVaR_{} of normalized loss  ≤ {:.4}   (empirical {:.4})",
+            cv.alpha.unwrap_or_default(),
+            cv.value,
+            cv.empirical
+        );
+    }
+    for n in &cert.notes {
+        let _ = writeln!(s, "note     {n}");
+    }
+    let t = &cert.timing;
+    let _ = writeln!(
+        s,
+        "timing   {:.2} s (parse {:.2}, fit {:.2}, bounds {:.2})",
+        t.total_seconds, t.parse_seconds, t.fit_seconds, t.bound_seconds
+    );
+    if let Some(out) = &args.out {
+        let _ = writeln!(s, "written  {}", out.display());
+    }
+    s
+}
