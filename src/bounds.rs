@@ -582,7 +582,7 @@ pub fn cvar_upper(losses: &[f64], alpha: f64, upper: f64, delta: f64) -> Result<
 mod tests {
     use super::*;
 
-    /// kl inverses are inverses: kl(q‖kl⁻¹±(q, ε)) = ε away from the boundaries.
+    /// kl inverses are inverses: kl⁻¹±(q, ε) is the outermost p with kl(q‖p) ≤ ε.
     #[test]
     fn kl_inverse_roundtrip() {
         for &q in &[0.01, 0.2, 0.5, 0.77] {
@@ -590,11 +590,13 @@ mod tests {
                 let up = kl_inv_upper(q, eps).unwrap();
                 let lo = kl_inv_lower(q, eps).unwrap();
                 assert!(up >= q && lo <= q);
+                // The returned p is feasible, and moving it outwards by 1e-12 relative is not.
+                assert!(kl(q, up).unwrap() <= eps && kl(q, lo).unwrap() <= eps);
                 if up < 1.0 {
-                    assert!((kl(q, up).unwrap() - eps).abs() < 1e-12 * (1.0 + eps));
+                    assert!(kl(q, (up * (1.0 + 1e-12)).min(1.0)).unwrap() > eps);
                 }
                 if lo > 0.0 {
-                    assert!((kl(q, lo).unwrap() - eps).abs() < 1e-12 * (1.0 + eps));
+                    assert!(kl(q, lo * (1.0 - 1e-12)).unwrap() > eps);
                 }
             }
         }

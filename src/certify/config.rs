@@ -203,6 +203,8 @@ pub struct Config {
     pub backend: String,
     /// Seed of every random draw.
     pub seed: u64,
+    /// Also fit the NR-NI and NR-I baselines (the constant baseline is always reported).
+    pub baselines: bool,
     /// The network.
     pub model: ModelConfig,
     /// Stage training.
@@ -241,6 +243,7 @@ impl Config {
             bound_start: if paper { 1 } else { 5 },
             backend: "flex".into(),
             seed: 0,
+            baselines: true,
             model: ModelConfig {
                 hidden: vec![256, 256],
                 mean_init: "kaiming_uniform".into(),

@@ -7,6 +7,7 @@
 pub mod config;
 pub mod policy;
 pub mod problem;
+pub mod value;
 
 use std::time::Instant;
 
@@ -18,6 +19,10 @@ use crate::bounds::BoundError;
 use crate::rollout::{Compression, Format, RolloutSet};
 use config::{Config, ConfigError, ConfigSources, SampleUnit};
 use policy::PolicyCertificate;
+use problem::Problem;
+pub use crate::fit::Control;
+pub use value::Progress;
+use value::{Baselines, ValueRisk};
 
 /// Schema identifier of the certificate JSON.
 pub const SCHEMA: &str = "riskcert.certificate/v1";
@@ -118,6 +123,10 @@ pub struct Certificate {
     pub config: Config,
     /// The i.i.d. assumptions the statements rest on.
     pub assumes: Vec<&'static str>,
+    /// The value-network risk certificate.
+    pub value_risk: ValueRisk,
+    /// What learning is compared against.
+    pub baselines: Baselines,
     /// Policy-level statements.
     pub policy: PolicyCertificate,
     /// Time spent.
@@ -139,6 +148,16 @@ pub struct Inputs<'a> {
 
 /// Certify `inputs` under the settings resolved from `sources` and the upload's metadata.
 pub fn certify(inputs: Inputs<'_>, sources: &ConfigSources) -> Result<Certificate, CertifyError> {
+    certify_with_progress(inputs, sources, &mut |_| Control::Continue)
+}
+
+/// [`certify`] with a progress callback, called between minibatches; returning
+/// [`Control::Cancel`] stops the run with [`CertifyError::Cancelled`].
+pub fn certify_with_progress(
+    inputs: Inputs<'_>,
+    sources: &ConfigSources,
+    progress: &mut dyn FnMut(&Progress) -> Control,
+) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
     let v = inputs.validation;
     let config = config::resolve(sources, &v.metadata)?;
@@ -155,9 +174,20 @@ pub fn certify(inputs: Inputs<'_>, sources: &ConfigSources) -> Result<Certificat
     if config.sample_unit == SampleUnit::Transition {
         assumes.push("iid_transitions");
     }
-    let notes = vec![
-        "value_risk (the Bayesian value-network certificate) is not computed by this version; only policy-level statements are made".to_string(),
-    ];
+    let time_limit = if config.time_feature { config.time_limit } else { None };
+    let problem = Problem::build(v, config.discount, config.stride, time_limit)?;
+    let test_problem = inputs
+        .test
+        .map(|t| Problem::build(t, config.discount, config.stride, time_limit))
+        .transpose()?;
+    let portions = problem::cut_portions(v.episodes(), &config.portions)?;
+    let outcome = value::value_risk(&config, &problem, test_problem.as_ref(), &portions, progress)?;
+    let mut notes = outcome.notes;
+    if config.sample_unit == SampleUnit::Transition {
+        notes.push(
+            "sample_unit=transition treats every kept step as an i.i.d. draw (as the paper does); steps of one episode are dependent, so value_risk.bound rests on that assumption — value_risk.by_unit.episode is the bound under i.i.d. episodes only".into(),
+        );
+    }
     let input = InputInfo {
         sha256: v.source.sha256.clone(),
         format: v.source.format,
@@ -184,12 +214,14 @@ pub fn certify(inputs: Inputs<'_>, sources: &ConfigSources) -> Result<Certificat
         input,
         config,
         assumes,
+        value_risk: outcome.value_risk,
+        baselines: outcome.baselines,
         policy,
         timing: Timing {
             total_seconds: inputs.parse_seconds + elapsed,
             parse_seconds: inputs.parse_seconds,
-            fit_seconds: 0.0,
-            bound_seconds: elapsed,
+            fit_seconds: outcome.fit_seconds,
+            bound_seconds: outcome.bound_seconds,
         },
         notes,
     })

@@ -68,6 +68,19 @@ impl Problem {
         })
     }
 
+    /// A copy holding only episodes `eps` (renumbered from 0): what a stage may see when it
+    /// must not see the others.
+    pub fn restrict(&self, eps: Range<usize>) -> Problem {
+        let r = self.pair_range(eps.clone());
+        let base = self.pair_offsets[eps.start];
+        Problem {
+            input_dim: self.input_dim,
+            x: self.x_of(eps.clone()).to_vec(),
+            y: self.y[r].to_vec(),
+            pair_offsets: self.pair_offsets[eps.start..=eps.end].iter().map(|o| o - base).collect(),
+        }
+    }
+
     /// Number of pairs.
     pub fn pairs(&self) -> usize {
         self.y.len()

@@ -1,1 +1,372 @@
 //! Upload bytes → validated `RolloutSet` (JSON, JSONL, gzip), hashing while reading.
+//!
+//! The container is detected from content, never from a file name: gzip by its magic
+//! `1f 8b` (multi-member streams allowed), MCAP by `\x89MCAP0\r\n` (not supported yet), and,
+//! after decompression, a first object with an `episodes` key is a JSON document
+//! `{"metadata": {…}, "episodes": […]}`; anything else is JSONL, one episode object per line
+//! with an optional first line `{"metadata": {…}}`. Blank lines are skipped.
+//!
+//! Numbers stream straight into the column buffers (see `visit`); every rule of the
+//! design's "Formats" section is checked as values arrive, and a violation is an
+//! [`IngestError`] naming the episode, step, field and line.
+//!
+//! JSONL is read line by line; a JSON document is one value, so it is held in memory
+//! (decompressed) while it is parsed.
+
+mod digest;
+mod error;
+mod visit;
+
+use std::fs::File;
+use std::io::{self, BufRead, BufReader, Read};
+use std::path::Path;
+
+use serde::de::DeserializeSeed;
+
+pub use digest::{CONTENT_DIGEST_TAG, content_sha256};
+pub use error::{IngestError, Location};
+
+use crate::rollout::{Compression, Format, RolloutSet, Source};
+use digest::HashingReader;
+use visit::{Builder, Cursor, EpisodeSeed, First, FirstSeed};
+
+/// Capacity of the read buffers (raw and decompressed).
+const BUF_CAPACITY: usize = 256 * 1024;
+/// MCAP file magic.
+const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+/// zstd frame magic.
+const ZSTD_MAGIC: &[u8; 4] = &[0x28, 0xb5, 0x2f, 0xfd];
+/// gzip member magic.
+const GZIP_MAGIC: &[u8; 2] = &[0x1f, 0x8b];
+
+/// Reads and validates an upload from `reader`, streaming.
+///
+/// Every raw byte (as uploaded, before decompression) goes through a SHA-256 that becomes
+/// [`Source::sha256`]; on success the whole input has been read, including anything after
+/// the gzip stream (which must be another gzip member) and after the JSON document (which
+/// must be whitespace).
+pub fn read_reader<R: Read>(reader: R) -> Result<RolloutSet, IngestError> {
+    let mut hashing = HashingReader::new(reader);
+    let mut head = [0u8; 8];
+    let n = read_head(&mut hashing, &mut head).map_err(|source| IngestError::Read { source })?;
+    let head = &head[..n];
+    if n == 0 {
+        return Err(IngestError::Empty { detail: "0 bytes" });
+    }
+    check_magic(head)?;
+    let compression = if head.starts_with(GZIP_MAGIC) {
+        Compression::Gzip
+    } else {
+        Compression::None
+    };
+    let raw = BufReader::with_capacity(BUF_CAPACITY, head.chain(&mut hashing));
+    let (builder, format) = match compression {
+        Compression::Gzip => {
+            let decoder = GzipMembers::new(raw);
+            parse_content(BufReader::with_capacity(BUF_CAPACITY, decoder), compression)?
+        }
+        _ => parse_content(raw, compression)?,
+    };
+    // Parsing reads to the end; this only makes sure the digest covers every byte.
+    io::copy(&mut hashing, &mut io::sink()).map_err(|source| IngestError::Read { source })?;
+    let (sha256, bytes) = hashing.finish();
+    Ok(finish(
+        builder,
+        Source {
+            sha256,
+            format,
+            compression,
+            bytes,
+        },
+    ))
+}
+
+/// Reads and validates an upload held in memory (see [`read_reader`]).
+pub fn read_bytes(bytes: &[u8]) -> Result<RolloutSet, IngestError> {
+    read_reader(bytes)
+}
+
+/// Reads and validates the upload stored at `path` (see [`read_reader`]); an I/O error is
+/// [`IngestError::Io`] naming the path.
+pub fn read_path(path: &Path) -> Result<RolloutSet, IngestError> {
+    let io_err = |source| IngestError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = File::open(path).map_err(io_err)?;
+    read_reader(file).map_err(|e| match e {
+        IngestError::Read { source } => io_err(source),
+        other => other,
+    })
+}
+
+/// Reads up to `head.len()` bytes, fewer only at end of input.
+fn read_head<R: Read>(r: &mut R, head: &mut [u8]) -> io::Result<usize> {
+    let mut n = 0;
+    while n < head.len() {
+        match r.read(&mut head[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
+/// Rejects containers this build cannot read.
+fn check_magic(head: &[u8]) -> Result<(), IngestError> {
+    if head.starts_with(MCAP_MAGIC) {
+        return Err(IngestError::UnsupportedFormat {
+            format: "MCAP",
+            hint: "upload JSON or JSONL (optionally gzip-compressed) for now",
+        });
+    }
+    if head.starts_with(ZSTD_MAGIC) {
+        return Err(IngestError::UnsupportedFormat {
+            format: "zstd-compressed",
+            hint: "compress with gzip or upload plain JSON/JSONL",
+        });
+    }
+    Ok(())
+}
+
+/// Maps a read error of the (possibly decompressed) stream.
+fn stream_error(source: io::Error, compression: Compression) -> IngestError {
+    match (compression, source.kind()) {
+        (Compression::Gzip, io::ErrorKind::UnexpectedEof) => IngestError::GzipTruncated { source },
+        (Compression::Gzip, io::ErrorKind::InvalidData)
+            if source
+                .get_ref()
+                .is_some_and(|e| e.is::<TrailingAfterGzip>()) =>
+        {
+            IngestError::GzipTrailingData
+        }
+        (Compression::Gzip, io::ErrorKind::InvalidInput | io::ErrorKind::InvalidData) => {
+            IngestError::GzipCorrupt { source }
+        }
+        _ => IngestError::Read { source },
+    }
+}
+
+/// Marker error: bytes after a gzip member that do not start another member.
+#[derive(Debug)]
+struct TrailingAfterGzip;
+
+impl std::fmt::Display for TrailingAfterGzip {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("data after the gzip stream is not another gzip member")
+    }
+}
+
+impl std::error::Error for TrailingAfterGzip {}
+
+/// A multi-member gzip decoder (like `flate2::bufread::MultiGzDecoder`) that, after each
+/// member, starts another only on the gzip magic and otherwise fails with
+/// [`TrailingAfterGzip`], so that trailing garbage is named as such (a short tail would
+/// otherwise read as a truncated header).
+struct GzipMembers<B: BufRead> {
+    decoder: Option<flate2::bufread::GzDecoder<B>>,
+}
+
+impl<B: BufRead> GzipMembers<B> {
+    fn new(inner: B) -> Self {
+        GzipMembers {
+            decoder: Some(flate2::bufread::GzDecoder::new(inner)),
+        }
+    }
+}
+
+impl<B: BufRead> Read for GzipMembers<B> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        loop {
+            let Some(decoder) = self.decoder.as_mut() else {
+                return Ok(0);
+            };
+            let n = decoder.read(buf)?;
+            if n > 0 || buf.is_empty() {
+                return Ok(n);
+            }
+            // The member ended with a valid checksum; what follows?
+            let Some(decoder) = self.decoder.take() else {
+                return Ok(0);
+            };
+            let mut inner = decoder.into_inner();
+            let rest = inner.fill_buf()?;
+            match rest {
+                [] => return Ok(0),
+                [0x1f] | [0x1f, 0x8b, ..] => {
+                    self.decoder = Some(flate2::bufread::GzDecoder::new(inner));
+                }
+                _ => {
+                    return Err(io::Error::new(
+                        io::ErrorKind::InvalidData,
+                        TrailingAfterGzip,
+                    ));
+                }
+            }
+        }
+    }
+}
+
+fn is_blank(line: &[u8]) -> bool {
+    line.iter().all(u8::is_ascii_whitespace)
+}
+
+/// The line without its `\n` terminator, and whether it had one.
+fn strip_newline(line: &[u8]) -> (&[u8], bool) {
+    match line.split_last() {
+        Some((b'\n', rest)) => (rest, true),
+        _ => (line, false),
+    }
+}
+
+/// Parses the decompressed stream to its end.
+fn parse_content<B: BufRead>(
+    mut r: B,
+    compression: Compression,
+) -> Result<(Builder, Format), IngestError> {
+    let read_err = |e| stream_error(e, compression);
+    let mut buf: Vec<u8> = Vec::with_capacity(BUF_CAPACITY);
+    let mut line = 0usize;
+    let mut any = false;
+    // The first non-blank line.
+    loop {
+        buf.clear();
+        if r.read_until(b'\n', &mut buf).map_err(read_err)? == 0 {
+            return Err(IngestError::Empty {
+                detail: if any || compression == Compression::None {
+                    "whitespace only"
+                } else {
+                    "the gzip stream decompresses to 0 bytes"
+                },
+            });
+        }
+        any = true;
+        line += 1;
+        if !is_blank(&buf) {
+            break;
+        }
+    }
+    check_magic(buf.trim_ascii_start())?;
+    let first_line = line;
+    let mut b = Builder::new();
+    b.cur = line_cursor(first_line, None);
+    let (text, had_newline) = strip_newline(&buf);
+    let mut de = serde_json::Deserializer::from_slice(text);
+    let first = FirstSeed {
+        b: &mut b,
+        whole_document: false,
+    }
+    .deserialize(&mut de)
+    .and_then(|first| de.end().map(|()| first));
+    let first = match first {
+        Ok(first) => first,
+        Err(e)
+            if had_newline
+                && b.pending.is_none()
+                && e.classify() == serde_json::error::Category::Eof =>
+        {
+            // The first object continues on the next line: a (pretty-printed) JSON document.
+            let mut doc = std::mem::take(&mut buf);
+            r.read_to_end(&mut doc).map_err(read_err)?;
+            return parse_document(&doc, first_line);
+        }
+        Err(e) => return Err(b.error_from_json(e, first_line)),
+    };
+    if first == First::Document {
+        // A one-line JSON document: only whitespace may follow.
+        loop {
+            buf.clear();
+            if r.read_until(b'\n', &mut buf).map_err(read_err)? == 0 {
+                break;
+            }
+            line += 1;
+            if let Some(col) = buf.iter().position(|c| !c.is_ascii_whitespace()) {
+                return Err(trailing(line, col + 1));
+            }
+        }
+        return finish_check(b, Format::Json);
+    }
+    // JSONL: one episode per line.
+    loop {
+        buf.clear();
+        if r.read_until(b'\n', &mut buf).map_err(read_err)? == 0 {
+            break;
+        }
+        line += 1;
+        if is_blank(&buf) {
+            continue;
+        }
+        b.cur = line_cursor(line, Some(b.episodes()));
+        let (text, _) = strip_newline(&buf);
+        let mut de = serde_json::Deserializer::from_slice(text);
+        EpisodeSeed {
+            b: &mut b,
+            jsonl: true,
+        }
+        .deserialize(&mut de)
+        .and_then(|()| de.end())
+        .map_err(|e| b.error_from_json(e, line))?;
+    }
+    finish_check(b, Format::Jsonl)
+}
+
+/// Parses a whole JSON document whose first line is upload line `first_line`.
+fn parse_document(doc: &[u8], first_line: usize) -> Result<(Builder, Format), IngestError> {
+    let mut b = Builder::new();
+    let mut de = serde_json::Deserializer::from_slice(doc);
+    FirstSeed {
+        b: &mut b,
+        whole_document: true,
+    }
+    .deserialize(&mut de)
+    .and_then(|_| de.end())
+    .map_err(|e| b.error_from_json(e, first_line))?;
+    finish_check(b, Format::Json)
+}
+
+fn line_cursor(line: usize, episode: Option<usize>) -> Cursor {
+    Cursor {
+        at: Location {
+            episode,
+            line: Some(line),
+            step: None,
+        },
+        ..Cursor::default()
+    }
+}
+
+fn trailing(line: usize, column: usize) -> IngestError {
+    IngestError::Syntax {
+        line,
+        column,
+        message: "unexpected data after the end of the JSON document; send one document"
+            .to_string(),
+        at: Location::default(),
+        field: None,
+    }
+}
+
+fn finish_check(b: Builder, format: Format) -> Result<(Builder, Format), IngestError> {
+    if b.episodes() == 0 {
+        return Err(IngestError::NoEpisodes);
+    }
+    Ok((b, format))
+}
+
+fn finish(b: Builder, source: Source) -> RolloutSet {
+    RolloutSet {
+        obs_dim: b.obs_dim.unwrap_or(0),
+        act_dim: b.act_dim.unwrap_or(0),
+        observations: b.observations,
+        actions: b.actions,
+        rewards: b.rewards,
+        episode_offsets: b.offsets,
+        terminated: b.terminated,
+        truncated: b.truncated,
+        seeds: b.seeds,
+        metadata: b.metadata.unwrap_or_default(),
+        source,
+    }
+}

@@ -1,0 +1,350 @@
+//! The burn side of the network: devices, uploading parameters and inputs as tensors, the
+//! local-reparameterization forward pass (training and sampling), the mean forward pass,
+//! and reading values and gradients back. Forward-only passes always run on a device
+//! without autodiff (an autodiff graph that never sees `backward()` is never freed — see
+//! tracel-ai/burn#4970), and tensors are created from CPU buffers in one `TensorData` each.
+
+use burn::tensor::{Device, Gradients, Tensor, TensorData, activation::relu};
+
+use super::rng::Rng;
+use super::{Backend, FitError, NetworkSpec};
+
+/// Rows per forward-only chunk.
+pub(crate) const CHUNK: usize = 4096;
+
+/// Per-layer `(fan_in, fan_out, offset into the flat parameter vector)`.
+#[derive(Debug, Clone)]
+pub(crate) struct NetShape {
+    pub layers: Vec<(usize, usize, usize)>,
+    pub input_dim: usize,
+}
+
+impl NetShape {
+    pub(crate) fn of(spec: &NetworkSpec) -> NetShape {
+        let mut off = 0;
+        let layers = spec
+            .layer_shapes()
+            .into_iter()
+            .map(|(i, o)| {
+                let l = (i, o, off);
+                off += i * o + o;
+                l
+            })
+            .collect();
+        NetShape {
+            layers,
+            input_dim: spec.input_dim,
+        }
+    }
+}
+
+/// The burn device of `backend`, with or without autodiff.
+pub(crate) fn device(backend: Backend, autodiff: bool) -> Result<Device, FitError> {
+    let d = match backend {
+        Backend::Flex => Device::flex(),
+        #[cfg(feature = "ndarray")]
+        #[allow(deprecated)]
+        Backend::NdArray => Device::ndarray(),
+        #[cfg(not(feature = "ndarray"))]
+        Backend::NdArray => return Err(FitError::BackendUnavailable("ndarray")),
+    };
+    Ok(if autodiff { d.autodiff() } else { d })
+}
+
+/// x' = (x − shift) / scale, row-major n × d.
+pub(crate) fn standardize(spec: &NetworkSpec, x: &[f32]) -> Vec<f32> {
+    let d = spec.input_dim;
+    let mut out = Vec::with_capacity(x.len());
+    for row in x.chunks_exact(d) {
+        for k in 0..d {
+            out.push((row[k] - spec.input_shift[k]) / spec.input_scale[k]);
+        }
+    }
+    out
+}
+
+/// σ² = e^{ln σ²} for every parameter, by [`variance`].
+pub(crate) fn variances(log_var: &[f32]) -> Vec<f32> {
+    log_var.iter().map(|&v| variance(v)).collect()
+}
+
+/// σ² = e^{ln σ²} in f32, the variance every forward pass samples with: Cephes' `expf`
+/// (range reduction e^x = 2ⁿ e^r, |r| ≤ ½ ln 2, degree-6 polynomial; relative error ≲ 2 ulp of
+/// f32, i.e. ≲ 2.4e-7), written without library calls so that the loops using it vectorize.
+/// The argument is clamped to [−87.3, 88.0], so the result is a normal f32 in
+/// [≈1.2e-38, ≈1.7e38] (never 0, so √ of a pre-activation variance is never taken at 0).
+#[inline(always)]
+pub(crate) fn variance(log_var: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const C1: f32 = 0.693_359_4;
+    const C2: f32 = -2.121_944_4e-4;
+    const ROUND: f32 = 12_582_912.0; // 1.5·2²³: x + ROUND − ROUND rounds to the nearest integer
+    let x = log_var.clamp(-87.3, 88.0);
+    let n = (x * LOG2E + ROUND) - ROUND;
+    let r = x - n * C1 - n * C2;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 5.000_000_1e-1;
+    let er = p * r * r + r + 1.0;
+    let two_n = f32::from_bits((((n as i32) + 127) as u32) << 23);
+    (er * two_n).max(f32::MIN_POSITIVE)
+}
+
+/// A 2-D tensor from a CPU buffer.
+pub(crate) fn upload(v: Vec<f32>, rows: usize, cols: usize, dev: &Device) -> Tensor<2> {
+    Tensor::from_data(TensorData::new(v, [rows, cols]), dev)
+}
+
+/// Reads a tensor back (without consuming it) as a flat f32 vector.
+pub(crate) fn download_ref<const D: usize>(t: &Tensor<D>) -> Result<Vec<f32>, FitError> {
+    t.try_to_data()
+        .map_err(|e| FitError::Backend(format!("reading a tensor: {e:?}")))?
+        .try_into_vec::<f32>()
+        .map_err(|e| FitError::Backend(format!("reading a tensor: {e:?}")))
+}
+
+/// Reads a tensor back as a flat f32 vector.
+pub(crate) fn download<const D: usize>(t: Tensor<D>) -> Result<Vec<f32>, FitError> {
+    t.try_into_data()
+        .map_err(|e| FitError::Backend(format!("reading a tensor: {e:?}")))?
+        .try_into_vec::<f32>()
+        .map_err(|e| FitError::Backend(format!("reading a tensor: {e:?}")))
+}
+
+struct LayerT {
+    w_mu: Tensor<2>,
+    b_mu: Tensor<2>,
+    w_var: Option<Tensor<2>>,
+    b_var: Option<Tensor<2>>,
+}
+
+/// A network's parameters as tensors on one device.
+pub(crate) struct NetT {
+    layers: Vec<LayerT>,
+}
+
+impl NetT {
+    /// Uploads means (and variances, if given). On an autodiff device, `grad_mu` /
+    /// `grad_var` mark the leaves whose gradients are wanted.
+    pub(crate) fn upload(
+        shape: &NetShape,
+        mu: &[f32],
+        var: Option<&[f32]>,
+        dev: &Device,
+        grad_mu: bool,
+        grad_var: bool,
+    ) -> NetT {
+        let leaf = |t: Tensor<2>, g: bool| if g { t.require_grad() } else { t };
+        let layers = shape
+            .layers
+            .iter()
+            .map(|&(i, o, off)| {
+                let w = off..off + i * o;
+                let b = off + i * o..off + i * o + o;
+                LayerT {
+                    w_mu: leaf(upload(mu[w.clone()].to_vec(), i, o, dev), grad_mu),
+                    b_mu: leaf(upload(mu[b.clone()].to_vec(), 1, o, dev), grad_mu),
+                    w_var: var.map(|v| leaf(upload(v[w].to_vec(), i, o, dev), grad_var)),
+                    b_var: var.map(|v| leaf(upload(v[b].to_vec(), 1, o, dev), grad_var)),
+                }
+            })
+            .collect();
+        NetT { layers }
+    }
+
+    /// The local-reparameterization forward pass g(x') for a batch: at every layer
+    /// a = (h μ_W + μ_b) + √(h² σ_W² + σ_b²) ⊙ ε, then ReLU except after the last layer.
+    /// `eps[l]` is batch × fan_out(l). Requires variances.
+    pub(crate) fn forward_sample(
+        &self,
+        x: Tensor<2>,
+        xsq: Tensor<2>,
+        eps: Vec<Tensor<2>>,
+    ) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        let mut h = x;
+        let mut hsq = xsq;
+        let mut out = None;
+        for (l, (layer, e)) in self.layers.iter().zip(eps).enumerate() {
+            let (Some(wv), Some(bv)) = (&layer.w_var, &layer.b_var) else {
+                unreachable!("forward_sample needs variances")
+            };
+            let m = h.matmul(layer.w_mu.clone()) + layer.b_mu.clone();
+            let v = hsq.matmul(wv.clone()) + bv.clone();
+            let a = m + v.sqrt() * e;
+            if l == last {
+                out = Some(a);
+                break;
+            }
+            h = relu(a);
+            hsq = h.clone().square();
+        }
+        out.expect("at least one layer")
+    }
+
+    /// The mean forward pass g_μ(x').
+    pub(crate) fn forward_mean(&self, x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        let mut h = x;
+        for (l, layer) in self.layers.iter().enumerate() {
+            let a = h.matmul(layer.w_mu.clone()) + layer.b_mu.clone();
+            if l == last {
+                return a;
+            }
+            h = relu(a);
+        }
+        unreachable!("at least one layer")
+    }
+
+    /// Writes the gradients of the means into `g_mu` and, if `g_var` is given, of the
+    /// variances σ² into `g_var` (flat layouts of [`NetShape`]).
+    pub(crate) fn gradients(
+        &self,
+        shape: &NetShape,
+        grads: &Gradients,
+        g_mu: &mut [f32],
+        mut g_var: Option<&mut [f32]>,
+    ) -> Result<(), FitError> {
+        let missing = || FitError::Backend("a parameter has no gradient".into());
+        for (layer, &(i, o, off)) in self.layers.iter().zip(&shape.layers) {
+            let w = off..off + i * o;
+            let b = off + i * o..off + i * o + o;
+            g_mu[w.clone()]
+                .copy_from_slice(&download(layer.w_mu.grad(grads).ok_or_else(missing)?)?);
+            g_mu[b.clone()]
+                .copy_from_slice(&download(layer.b_mu.grad(grads).ok_or_else(missing)?)?);
+            if let Some(gv) = g_var.as_deref_mut() {
+                let (Some(wv), Some(bv)) = (&layer.w_var, &layer.b_var) else {
+                    return Err(missing());
+                };
+                gv[w].copy_from_slice(&download(wv.grad(grads).ok_or_else(missing)?)?);
+                gv[b].copy_from_slice(&download(bv.grad(grads).ok_or_else(missing)?)?);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Draws ε for a batch of `b` points: one buffer per layer, b × fan_out, in layer order.
+pub(crate) fn draw_eps(shape: &NetShape, b: usize, rng: &mut Rng) -> Vec<Vec<f32>> {
+    shape
+        .layers
+        .iter()
+        .map(|&(_, o, _)| {
+            let mut e = vec![0.0f32; b * o];
+            rng.fill_normal_f32(&mut e);
+            e
+        })
+        .collect()
+}
+
+/// Elementwise square of a buffer.
+pub(crate) fn squared(x: &[f32]) -> Vec<f32> {
+    x.iter().map(|v| v * v).collect()
+}
+
+/// One local-reparameterization draw of g for `b` standardized rows `xb` on a non-autodiff
+/// device (`net` uploaded there with variances).
+pub(crate) fn sample_batch(
+    net: &NetT,
+    shape: &NetShape,
+    xb: Vec<f32>,
+    b: usize,
+    rng: &mut Rng,
+    dev: &Device,
+) -> Result<Vec<f32>, FitError> {
+    let d = shape.input_dim;
+    let xsq = squared(&xb);
+    let eps = draw_eps(shape, b, rng)
+        .into_iter()
+        .zip(&shape.layers)
+        .map(|(e, &(_, o, _))| upload(e, b, o, dev))
+        .collect();
+    let g = net.forward_sample(upload(xb, b, d, dev), upload(xsq, b, d, dev), eps);
+    download(g)
+}
+
+/// `draws` × n local-reparameterization draws of g over the standardized rows `xs`,
+/// processing the flat (draw, point) index space in chunks of [`CHUNK`] rows.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn sample_outputs(
+    backend: Backend,
+    shape: &NetShape,
+    mu: &[f32],
+    var: &[f32],
+    xs: &[f32],
+    n: usize,
+    draws: usize,
+    rng: &mut Rng,
+) -> Result<Vec<f32>, FitError> {
+    let total = n * draws;
+    let mut out = Vec::with_capacity(total);
+    if total == 0 {
+        return Ok(out);
+    }
+    let dev = device(backend, false)?;
+    let net = NetT::upload(shape, mu, Some(var), &dev, false, false);
+    let d = shape.input_dim;
+    let mut start = 0;
+    while start < total {
+        let b = CHUNK.min(total - start);
+        let mut xb = Vec::with_capacity(b * d);
+        for flat in start..start + b {
+            let i = flat % n;
+            xb.extend_from_slice(&xs[i * d..(i + 1) * d]);
+        }
+        out.extend(sample_batch(&net, shape, xb, b, rng, &dev)?);
+        start += b;
+    }
+    Ok(out)
+}
+
+/// g_μ over the standardized rows `xs`, chunks of [`CHUNK`] rows, non-autodiff.
+pub(crate) fn mean_outputs(
+    backend: Backend,
+    shape: &NetShape,
+    mu: &[f32],
+    xs: &[f32],
+    n: usize,
+) -> Result<Vec<f32>, FitError> {
+    let mut out = Vec::with_capacity(n);
+    if n == 0 {
+        return Ok(out);
+    }
+    let dev = device(backend, false)?;
+    let net = NetT::upload(shape, mu, None, &dev, false, false);
+    let d = shape.input_dim;
+    for chunk in xs.chunks(CHUNK * d) {
+        let b = chunk.len() / d;
+        out.extend(download(net.forward_mean(upload(
+            chunk.to_vec(),
+            b,
+            d,
+            &dev,
+        )))?);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    /// The vectorizable exp behind every σ² is within 3e-7 relative of the f64 exponential
+    /// over the whole clamped range, and clamps outside it.
+    #[test]
+    fn variance_exp_accuracy() {
+        let mut worst = 0.0f64;
+        let mut x = -87.0f32;
+        while x < 87.9 {
+            let got = super::variance(x) as f64;
+            let want = (x as f64).exp();
+            worst = worst.max(((got - want) / want).abs());
+            x += 0.000_37;
+        }
+        assert!(worst < 3e-7, "worst relative error {worst}");
+        assert_eq!(super::variance(-1000.0), super::variance(-87.3));
+        assert!(super::variance(1000.0).is_finite());
+    }
+}
