@@ -140,6 +140,8 @@ struct ChainFit {
     method: Method,
     statements: Vec<StatementData>,
     final_posterior: Posterior,
+    /// MC loss of ρ_T on its bound sample, [episode unit, transition unit].
+    final_empirical: [f64; 2],
     /// KL(ρ_T‖ρ_{T−1}) and the MC loss of ρ_T on S_T (for `last_portion_bound`).
     last_portion: Option<(f64, UnitMeasure, UnitMeasure)>,
     fit_seconds: f64,
@@ -423,6 +425,8 @@ fn fit_chain(
     let mut shared = Trainer::new(st.options(false, 0, chain)).map_err(fit_err)?;
     let mut out = Vec::new();
     let mut last_portion = None;
+    let mut previous: Option<(usize, Vec<f64>)> = None;
+    let mut final_empirical = [f64::NAN; 2];
     for (k, stage) in plan.stages.iter().enumerate() {
         if stage.role == Role::Prior {
             continue;
@@ -430,7 +434,9 @@ fn fit_chain(
         let t0 = Instant::now();
         let n_units = units(problem, stage.bound.clone(), config.sample_unit);
         let objective = match (config.preset, stage.role) {
-            (Preset::Paper, Role::First) => Objective::McAllester { n_bound: n_units, delta: d_stmt },
+            // The official code trains every stage, the first included, on the split-kl
+            // surrogate of the excess loss against its prior (π_0 for stage 1).
+            (Preset::Paper, Role::First) => Objective::SplitKlPinsker { gamma, n_bound: n_units, delta: d_stmt },
             (Preset::Paper, _) => Objective::SplitKlPinsker { gamma, n_bound: n_units, delta: d_stmt },
             (Preset::Tight, Role::First) => Objective::KlInverse { n_bound: n_units, delta: d_stmt },
             (Preset::Tight, _) => Objective::SplitKlInverse { gamma, n_bound: n_units, delta: d_stmt },
@@ -442,7 +448,7 @@ fn fit_chain(
             own = Trainer::new(st.options(false, k + 1, chain)).map_err(fit_err)?;
             &mut own
         };
-        let reference = (stage.role == Role::Excess).then_some(&prior);
+        let reference = objective.needs_reference().then_some(&prior);
         let (post, report) = st.train(
             trainer,
             &prior,
@@ -467,8 +473,21 @@ fn fit_chain(
                 measure_loss(&lt, problem, stage.bound.clone(), SampleUnit::Transition),
             ),
             _ => {
-                let rseed = derive_seed(config.seed, SEED_REF, chain * 1000 + stage.index as u64);
-                let lp = loss_draws(&prior, problem, stage.bound.clone(), m, rseed, clip)?;
+                // ρ_{t−1}'s draws on U_{t−1} ⊇ U_t from the previous statement are independent
+                // draws of the prior, independent of ρ_t's draws: reuse their U_t columns.
+                let lp = match previous.take() {
+                    Some((start, prev)) => {
+                        let r = problem.pair_range(stage.bound.clone());
+                        let n_prev = prev.len() / m;
+                        (0..m)
+                            .flat_map(|d| prev[d * n_prev + r.start - start..d * n_prev + r.end - start].iter().copied())
+                            .collect::<Vec<f64>>()
+                    }
+                    None => {
+                        let rseed = derive_seed(config.seed, SEED_REF, chain * 1000 + stage.index as u64);
+                        loss_draws(&prior, problem, stage.bound.clone(), m, rseed, clip)?
+                    }
+                };
                 let delta: Vec<f64> = lt.iter().zip(&lp).map(|(a, b)| a - gamma * b).collect();
                 (
                     measure_excess(&delta, problem, stage.bound.clone(), SampleUnit::Episode, &segments),
@@ -490,6 +509,11 @@ fn fit_chain(
                 measure_loss(&sub, problem, stage.train.clone(), SampleUnit::Transition),
             ));
         }
+        final_empirical = [
+            mean(&unit_values(&lt, problem, stage.bound.clone(), SampleUnit::Episode)),
+            mean(&unit_values(&lt, problem, stage.bound.clone(), SampleUnit::Transition)),
+        ];
+        previous = Some((problem.pair_range(stage.bound.clone()).start, lt));
         bound_seconds += t1.elapsed().as_secs_f64();
         out.push(StatementData {
             index: stage.index,
@@ -507,6 +531,7 @@ fn fit_chain(
         method: plan.method,
         statements: out,
         final_posterior: prior,
+        final_empirical,
         last_portion,
         fit_seconds,
         bound_seconds,
@@ -820,7 +845,6 @@ pub fn value_risk(
     let segments = excess_segments(config)?;
     let e = problem.episodes();
     let unit = config.sample_unit;
-    let m = config.mc_draws;
     let best = config.method == Method::Best;
     let (dh, dmh) = if best { (config.delta / 3.0, config.delta_mc / 3.0) } else { (config.delta, config.delta_mc) };
     let mut notes = Vec::new();
@@ -876,15 +900,12 @@ pub fn value_risk(
     let (constant, _, _) = constant_baseline(problem, test, unit, clip, config.delta)?;
     let eval_seed = derive_seed(config.seed, SEED_EVAL, 0);
     let test_of = |p: &Posterior| -> Result<Option<f64>, CertifyError> {
-        test.map(|t| eval_loss(p, t, m, eval_seed, clip)).transpose()
+        test.map(|t| eval_loss(p, t, 1, eval_seed, clip)).transpose()
     };
     let baseline_of = |f: &ChainFit, description: &str| -> Result<Baseline, CertifyError> {
         let st = bound_statements(f, unit, gamma, &segments, config.delta, config.delta_mc)?;
         let b = final_bound(&st);
-        let emp = match &st.last().map(|s| s.empirical.loss) {
-            Some(Some(l)) => *l,
-            _ => f64::NAN,
-        };
+        let emp = f.final_empirical[usize::from(unit == SampleUnit::Transition)];
         Ok(Baseline {
             bound: b,
             bound_raw: b * clip,
@@ -933,21 +954,9 @@ pub fn value_risk(
     } else {
         ByUnit { episode: other_b, transition: bound }
     };
-    let empirical_last = chosen.statements.last().map_or(f64::NAN, |s| {
-        let u = if unit == SampleUnit::Episode { &s.episode } else { &s.transition };
-        match &u.measure {
-            StageMeasure::Loss { loss } => *loss,
-            StageMeasure::Excess { .. } => f64::NAN,
-        }
-    });
     let final_post = &chosen.final_posterior;
-    let bound_pass = |eps: Range<usize>| -> Result<f64, CertifyError> {
-        let v = loss_draws(final_post, problem, eps.clone(), m, eval_seed, clip)?;
-        Ok(mean(&unit_values(&v, problem, eps, unit)))
-    };
-    let bound_eps = chosen.statements.last().map_or(0..e, |s| s.episodes.clone());
-    let empirical = if empirical_last.is_nan() { bound_pass(bound_eps)? } else { empirical_last };
-    let train = eval_loss(final_post, problem, m, eval_seed, clip)?;
+    let empirical = chosen.final_empirical[usize::from(unit == SampleUnit::Transition)];
+    let train = eval_loss(final_post, problem, 1, eval_seed, clip)?;
     let test_loss = test_of(final_post)?;
     let last_portion_bound = match &chosen.last_portion {
         Some((kl, ep, tr)) => {

@@ -4,6 +4,8 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use crate::certify::config::ConfigSources;
+use crate::certify::{self, Inputs};
 use crate::ingest;
 
 /// Arguments of `riskcert bench`.
@@ -16,9 +18,18 @@ pub struct BenchArgs {
     /// shipped example).
     #[arg(long)]
     pub file: Option<PathBuf>,
-    /// Repetitions (the best and the median are reported).
+    /// Test rollouts for `certify` (default: the fixture's test.jsonl.gz beside `--file`).
+    #[arg(long)]
+    pub test: Option<PathBuf>,
+    /// Repetitions of `ingest` (the best and the median are reported).
     #[arg(long, default_value_t = 5)]
     pub repeat: usize,
+    /// Extra settings for every `certify` configuration (e.g. `--set time_limit=1000`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    /// Seeds per `certify` configuration.
+    #[arg(long, default_value_t = 1)]
+    pub seeds: u64,
 }
 
 /// Benchmarks.
@@ -26,6 +37,9 @@ pub struct BenchArgs {
 pub enum BenchKind {
     /// Parse + validate + hash: MB/s of decompressed JSON and peak memory.
     Ingest,
+    /// Whole certificates (R-I T=6, R-I T=2, NR-NI, NR-I × paper, tight) on the Ant data:
+    /// transition unit, stride 5, clip 5e5; time split, peak memory, bound, train and test.
+    Certify,
 }
 
 /// The default benchmark input.
@@ -62,6 +76,7 @@ pub fn run(args: &BenchArgs) -> Result<(), String> {
     let path = args.file.clone().unwrap_or_else(default_file);
     match args.what {
         BenchKind::Ingest => bench_ingest(&path, args.repeat.max(1)),
+        BenchKind::Certify => bench_certify(&path, args),
     }
 }
 
@@ -93,5 +108,78 @@ fn bench_ingest(path: &Path, repeat: usize) -> Result<(), String> {
     if let (Some(b), Some(a)) = (rss_before, peak_rss_mib()) {
         println!("  peak RSS {a:.0} MiB (before parsing {b:.0} MiB, the file bytes included)");
     }
+    Ok(())
+}
+
+/// Reset the kernel's peak-RSS counter (VmHWM) so each configuration reports its own peak.
+fn reset_peak_rss() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
+    let test_path = args.test.clone().unwrap_or_else(|| path.with_file_name("test.jsonl.gz"));
+    let t = Instant::now();
+    let validation = ingest::read_path(path).map_err(|e| e.to_string())?;
+    let parse_v = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let test = if test_path.exists() {
+        Some(ingest::read_path(&test_path).map_err(|e| e.to_string())?)
+    } else {
+        None
+    };
+    let parse_t = t.elapsed().as_secs_f64();
+    println!(
+        "bench certify: {} ({} episodes) + {} — parse {parse_v:.2} s + {parse_t:.2} s",
+        path.display(),
+        validation.episodes(),
+        if test.is_some() { test_path.display().to_string() } else { "no test set".into() }
+    );
+    println!("{:<7} {:<9} {:>4} {:>7} {:>7} {:>7} {:>7} {:>8} {:>10} {:>9} {:>9}", "preset", "method", "seed", "total_s", "fit_s", "bound_s", "rss_MiB", "stmts", "bound_raw", "train_raw", "test_raw");
+    let configs: [(&str, &str, &[&str]); 4] = [
+        ("R-I T=6", "recursive", &["portions=paper", "stages=6"]),
+        ("R-I T=2", "recursive", &["portions=paper", "stages=2"]),
+        ("NR-NI", "nr-ni", &[]),
+        ("NR-I", "nr-i", &[]),
+    ];
+    for preset in ["paper", "tight"] {
+        for (label, method, extra) in configs {
+            for seed in 0..args.seeds.max(1) {
+                let mut sets: Vec<String> = vec![
+                    format!("preset={preset}"),
+                    format!("method={method}"),
+                    "sample_unit=transition".into(),
+                    "stride=5".into(),
+                    "loss.clip=500000".into(),
+                    "baselines=false".into(),
+                    format!("seed={seed}"),
+                ];
+                sets.extend(extra.iter().map(|s| s.to_string()));
+                sets.extend(args.sets.iter().cloned());
+                let sources = ConfigSources::default().with_sets(&sets).map_err(|e| e.to_string())?;
+                reset_peak_rss();
+                let t = Instant::now();
+                let inputs = Inputs { validation: &validation, test: test.as_ref(), parse_seconds: parse_v + parse_t };
+                let cert = certify::certify(inputs, &sources).map_err(|e| format!("{preset} {label}: {e}"))?;
+                let wall = t.elapsed().as_secs_f64() + parse_v + parse_t;
+                let clip = cert.config.loss.clip.unwrap_or(1.0);
+                let v = &cert.value_risk;
+                println!(
+                    "{:<7} {:<9} {:>4} {:>7.2} {:>7.2} {:>7.2} {:>7.0} {:>8} {:>10.0} {:>9.0} {:>9}",
+                    preset,
+                    label,
+                    seed,
+                    wall,
+                    cert.timing.fit_seconds,
+                    cert.timing.bound_seconds,
+                    peak_rss_mib().unwrap_or(f64::NAN),
+                    v.portions.len(),
+                    v.bound_raw,
+                    v.train * clip,
+                    v.test_raw.map_or("-".into(), |x| format!("{x:.0}")),
+                );
+            }
+        }
+    }
+    println!("(total_s includes parsing both files; one thread: run with RAYON_NUM_THREADS=1)");
     Ok(())
 }

@@ -41,6 +41,42 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
         "config   preset {:?}, method {:?}, unit {:?}, stride {}, δ {}, δ_mc {}, seed {}",
         c.preset, c.method, c.sample_unit, c.stride, c.delta, c.delta_mc, c.seed
     );
+    let v = &cert.value_risk;
+    let clip = c.loss.clip.unwrap_or(1.0);
+    let _ = writeln!(
+        s,
+        "value    L(ρ) ≤ {:.5} ({:.1} raw, clip C = {clip}) with probability ≥ {:.3}, method {}, unit {:?}{}",
+        v.bound,
+        v.bound_raw,
+        v.confidence,
+        v.method,
+        c.sample_unit,
+        if c.sample_unit == crate::certify::config::SampleUnit::Transition { " (assumes i.i.d. transitions)" } else { "" }
+    );
+    let _ = writeln!(
+        s,
+        "         by unit: episode {:.1} raw, transition {:.1} raw; train {:.1} raw{}",
+        v.by_unit.episode * clip,
+        v.by_unit.transition * clip,
+        v.train * clip,
+        v.test_raw.map(|t| format!(", test {t:.1} raw")).unwrap_or_default()
+    );
+    for p in &v.portions {
+        let _ = writeln!(
+            s,
+            "  stage {} U=[{},{}) n={} KL={:.3} ε={:.2e} B_t={:.1} raw",
+            p.index, p.episodes[0], p.episodes[1], p.n_bound, p.kl, p.epsilon, p.b_t * clip
+        );
+    }
+    let b = &cert.baselines;
+    let mut line = format!("baseline constant {:.1} raw", b.constant.bound_raw);
+    if let Some(x) = &b.nr_i {
+        line += &format!(", NR-I {:.1} raw", x.bound_raw);
+    }
+    if let Some(x) = &b.nr_ni {
+        line += &format!(", NR-NI {:.1} raw", x.bound_raw);
+    }
+    let _ = writeln!(s, "{line}   (each a separate statement at δ = {})", c.delta);
     let p = &cert.policy;
     let _ = writeln!(
         s,
