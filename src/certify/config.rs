@@ -111,8 +111,10 @@ pub struct ModelConfig {
     pub mean_init: String,
     /// Initial log σ² of every parameter of π_0 and of the first posterior.
     pub init_log_var: f64,
-    /// Input/target standardization: `none`, or `first_portion` (statistics of S_1 only,
-    /// which the bounds then exclude: needs `bound_start` ≥ 2).
+    /// Input/target standardization: `none`, or `first_portion`: the statistics of the prior
+    /// block (the portions before `bound_start`; the first half for NR-I), which no bound of
+    /// that chain uses (needs `bound_start` ≥ 2 for the recursive chain; NR-NI never
+    /// standardizes from data).
     pub standardize: String,
 }
 

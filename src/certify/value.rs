@@ -397,8 +397,11 @@ fn fit_chain(
     let segments = excess_segments(config)?;
     let name = method_name(plan.method);
     let total = plan.stages.len();
+    let last_index = plan.stages.last().map_or(1, |s| s.index);
     let statements = plan.statements().max(1);
-    let d_stmt = config.delta / statements as f64;
+    // Under `best` every candidate is stated at δ/3; train against the δ it will be bounded at.
+    let delta = if config.method == Method::Best { config.delta / 3.0 } else { config.delta };
+    let d_stmt = delta / statements as f64;
     let m = config.mc_draws;
     let t_fit = Instant::now();
     let mut fit_seconds = 0.0;
@@ -410,7 +413,7 @@ fn fit_chain(
         progress(&Progress {
             chain: name,
             stage,
-            stages: total,
+            stages: last_index,
             epoch: p.epoch,
             batch: p.batch,
             batches: p.batches,
@@ -418,7 +421,9 @@ fn fit_chain(
         })
     };
     let (mut prior, _spec, _report) =
-        build_prior(config, &prior_block, chain, &mut |p| stage_progress(1, p))?;
+        build_prior(config, &prior_block, chain, &mut |p| {
+            stage_progress(plan.stages.first().map_or(1, |s| s.index), p)
+        })?;
     fit_seconds += t_fit.elapsed().as_secs_f64();
 
     let st = StageTrainer { config, clip };
@@ -457,7 +462,7 @@ fn fit_chain(
             problem,
             stage.train.clone(),
             &objective,
-            &mut |p| stage_progress(k + 1, p),
+            &mut |p| stage_progress(stage.index, p),
         )?;
         let trained = t0.elapsed().as_secs_f64();
         fit_seconds += trained;
@@ -963,7 +968,7 @@ pub fn value_risk(
             let u = if unit == SampleUnit::Episode { ep } else { tr };
             match u.measure {
                 StageMeasure::Loss { loss } => Some(
-                    bounds::kl_statement(loss, *kl, u.n, u.draws, config.delta, Some(config.delta_mc))?.bound,
+                    bounds::kl_statement(loss, *kl, u.n, u.draws, dh, Some(dmh))?.bound,
                 ),
                 _ => None,
             }

@@ -7,3 +7,4 @@ mod certify;
 mod cli;
 mod fit;
 mod ingest;
+mod value;
