@@ -369,6 +369,14 @@ fn measure_loss(v: &[f64], problem: &Problem, eps: Range<usize>, unit: SampleUni
     }
 }
 
+/// Split-kl ingredients of the excess loss Δ on U_t under `unit`.
+///
+/// The segment values are taken per step, Z_j(Δ_s) = clip((Δ_s − b_{j−1})/α_j, 0, 1), and
+/// then averaged within the unit: V_j = mean_s Z_j(Δ_s) ∈ [0,1]. Since Δ_s = b_0 + Σ_j α_j
+/// Z_j(Δ_s) exactly, the unit's excess loss is b_0 + Σ_j α_j V_j, which is all split-kl
+/// needs; and V_j is linear in the per-step values, so per-step independent posterior draws
+/// (local reparameterization) estimate E_{ρ_t×ρ_{t−1}} V_j without bias also for episode
+/// units (clipping the episode mean of independently drawn steps would not).
 fn measure_excess(
     delta: &[f64],
     problem: &Problem,
@@ -376,12 +384,16 @@ fn measure_excess(
     unit: SampleUnit,
     segments: &Segments,
 ) -> UnitMeasure {
-    let u = unit_values(delta, problem, eps.clone(), unit);
-    UnitMeasure {
-        n: units(problem, eps, unit),
-        draws: u.len(),
-        measure: StageMeasure::Excess { components: segments.components(&u) },
+    let k = segments.k();
+    let mut components = Vec::with_capacity(k);
+    let mut draws = 0;
+    for j in 0..k {
+        let z: Vec<f64> = delta.iter().map(|&d| segments.decompose(d).nth(j).unwrap_or(0.0)).collect();
+        let u = unit_values(&z, problem, eps.clone(), unit);
+        draws = u.len();
+        components.push(mean(&u).clamp(0.0, 1.0));
     }
+    UnitMeasure { n: units(problem, eps, unit), draws, measure: StageMeasure::Excess { components } }
 }
 
 /// Fit a chain and measure every statement's ingredients under both sample units.

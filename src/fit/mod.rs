@@ -32,6 +32,8 @@ mod rng;
 mod train;
 
 pub use posterior::{LayerParams, Posterior, PosteriorParams};
+#[doc(hidden)]
+pub use train::PROF;
 pub use train::Trainer;
 
 use serde::{Deserialize, Serialize};
@@ -382,7 +384,7 @@ pub struct TrainReport {
     /// stopping.
     pub best_epoch: usize,
     /// Mean ℓ over the training data under one local-reparameterization draw of the returned
-    /// posterior (forward-only).
+    /// posterior (forward-only); see [`Trainer::with_final_loss_pass`] for the cheap variant.
     pub final_train_loss: f64,
     /// Wall-clock seconds of the whole call.
     pub seconds: f64,

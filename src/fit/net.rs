@@ -56,8 +56,8 @@ pub(crate) fn standardize(spec: &NetworkSpec, x: &[f32]) -> Vec<f32> {
     let d = spec.input_dim;
     let mut out = Vec::with_capacity(x.len());
     for row in x.chunks_exact(d) {
-        for k in 0..d {
-            out.push((row[k] - spec.input_shift[k]) / spec.input_scale[k]);
+        for ((v, s), c) in row.iter().zip(&spec.input_shift).zip(&spec.input_scale) {
+            out.push((v - s) / c);
         }
     }
     out
@@ -68,29 +68,19 @@ pub(crate) fn variances(log_var: &[f32]) -> Vec<f32> {
     log_var.iter().map(|&v| variance(v)).collect()
 }
 
-/// σ² = e^{ln σ²} in f32, the variance every forward pass samples with: Cephes' `expf`
-/// (range reduction e^x = 2ⁿ e^r, |r| ≤ ½ ln 2, degree-6 polynomial; relative error ≲ 2 ulp of
-/// f32, i.e. ≲ 2.4e-7), written without library calls so that the loops using it vectorize.
-/// The argument is clamped to [−87.3, 88.0], so the result is a normal f32 in
-/// [≈1.2e-38, ≈1.7e38] (never 0, so √ of a pre-activation variance is never taken at 0).
-#[inline(always)]
+/// [`variances`] into an existing buffer.
+pub(crate) fn variances_into(log_var: &[f32], var: &mut [f32]) {
+    for (s, &l) in var.iter_mut().zip(log_var) {
+        *s = variance(l);
+    }
+}
+
+/// σ² = e^{ln σ²} in f32 (`f32::exp`), the variance every forward pass samples with,
+/// floored at the smallest normal f32 so that √ of a pre-activation variance is never taken
+/// at 0.
+#[inline]
 pub(crate) fn variance(log_var: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const C1: f32 = 0.693_359_4;
-    const C2: f32 = -2.121_944_4e-4;
-    const ROUND: f32 = 12_582_912.0; // 1.5·2²³: x + ROUND − ROUND rounds to the nearest integer
-    let x = log_var.clamp(-87.3, 88.0);
-    let n = (x * LOG2E + ROUND) - ROUND;
-    let r = x - n * C1 - n * C2;
-    let mut p = 1.987_569_1e-4f32;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 1.666_666_5e-1;
-    p = p * r + 5.000_000_1e-1;
-    let er = p * r * r + r + 1.0;
-    let two_n = f32::from_bits((((n as i32) + 127) as u32) << 23);
-    (er * two_n).max(f32::MIN_POSITIVE)
+    log_var.exp().max(f32::MIN_POSITIVE)
 }
 
 /// A 2-D tensor from a CPU buffer.
@@ -157,12 +147,14 @@ impl NetT {
 
     /// The local-reparameterization forward pass g(x') for a batch: at every layer
     /// a = (h μ_W + μ_b) + √(h² σ_W² + σ_b²) ⊙ ε, then ReLU except after the last layer.
-    /// `eps[l]` is batch × fan_out(l). Requires variances.
+    /// `eps[l]` is batch × fan_out(l): ε itself, or ½ε when `train` (the autodiff form).
+    /// Requires variances.
     pub(crate) fn forward_sample(
         &self,
         x: Tensor<2>,
         xsq: Tensor<2>,
         eps: Vec<Tensor<2>>,
+        train: bool,
     ) -> Tensor<2> {
         let last = self.layers.len() - 1;
         let mut h = x;
@@ -174,7 +166,17 @@ impl NetT {
             };
             let m = h.matmul(layer.w_mu.clone()) + layer.b_mu.clone();
             let v = hsq.matmul(wv.clone()) + bv.clone();
-            let a = m + v.sqrt() * e;
+            let a = if train {
+                // e = ½ε here. With s₀ = √v held constant: v·(½ε/s₀) + ½ε·s₀ = ε√v in value,
+                // and its derivative in v is ½ε/√v, that of ε√v. This avoids burn's √
+                // backward, which evaluates v^(−½) with powf per element.
+                let s0 = v.clone().detach().sqrt();
+                let q1 = e.clone() / s0.clone();
+                let q2 = e * s0;
+                m + (v * q1 + q2)
+            } else {
+                m + v.sqrt() * e
+            };
             if l == last {
                 out = Some(a);
                 break;
@@ -204,7 +206,7 @@ impl NetT {
     pub(crate) fn gradients(
         &self,
         shape: &NetShape,
-        grads: &Gradients,
+        grads: &mut Gradients,
         g_mu: &mut [f32],
         mut g_var: Option<&mut [f32]>,
     ) -> Result<(), FitError> {
@@ -212,30 +214,37 @@ impl NetT {
         for (layer, &(i, o, off)) in self.layers.iter().zip(&shape.layers) {
             let w = off..off + i * o;
             let b = off + i * o..off + i * o + o;
-            g_mu[w.clone()]
-                .copy_from_slice(&download(layer.w_mu.grad(grads).ok_or_else(missing)?)?);
-            g_mu[b.clone()]
-                .copy_from_slice(&download(layer.b_mu.grad(grads).ok_or_else(missing)?)?);
+            let mut take = |t: &Tensor<2>, out: &mut [f32]| -> Result<(), FitError> {
+                // grad_remove leaves the gradient uniquely owned: reading it back is zero-copy.
+                out.copy_from_slice(&download(t.grad_remove(grads).ok_or_else(missing)?)?);
+                Ok(())
+            };
+            take(&layer.w_mu, &mut g_mu[w.clone()])?;
+            take(&layer.b_mu, &mut g_mu[b.clone()])?;
             if let Some(gv) = g_var.as_deref_mut() {
                 let (Some(wv), Some(bv)) = (&layer.w_var, &layer.b_var) else {
                     return Err(missing());
                 };
-                gv[w].copy_from_slice(&download(wv.grad(grads).ok_or_else(missing)?)?);
-                gv[b].copy_from_slice(&download(bv.grad(grads).ok_or_else(missing)?)?);
+                take(wv, &mut gv[w])?;
+                take(bv, &mut gv[b])?;
             }
         }
         Ok(())
     }
 }
 
-/// Draws ε for a batch of `b` points: one buffer per layer, b × fan_out, in layer order.
-pub(crate) fn draw_eps(shape: &NetShape, b: usize, rng: &mut Rng) -> Vec<Vec<f32>> {
+/// Draws ε for a batch of `b` points: one buffer per layer, b × fan_out, in layer order,
+/// each value multiplied by `scale` (1, or ½ for the training form of the forward pass).
+pub(crate) fn draw_eps(shape: &NetShape, b: usize, rng: &mut Rng, scale: f32) -> Vec<Vec<f32>> {
     shape
         .layers
         .iter()
         .map(|&(_, o, _)| {
             let mut e = vec![0.0f32; b * o];
             rng.fill_normal_f32(&mut e);
+            if scale != 1.0 {
+                e.iter_mut().for_each(|v| *v *= scale);
+            }
             e
         })
         .collect()
@@ -258,12 +267,12 @@ pub(crate) fn sample_batch(
 ) -> Result<Vec<f32>, FitError> {
     let d = shape.input_dim;
     let xsq = squared(&xb);
-    let eps = draw_eps(shape, b, rng)
+    let eps = draw_eps(shape, b, rng, 1.0)
         .into_iter()
         .zip(&shape.layers)
         .map(|(e, &(_, o, _))| upload(e, b, o, dev))
         .collect();
-    let g = net.forward_sample(upload(xb, b, d, dev), upload(xsq, b, d, dev), eps);
+    let g = net.forward_sample(upload(xb, b, d, dev), upload(xsq, b, d, dev), eps, false);
     download(g)
 }
 
@@ -327,24 +336,4 @@ pub(crate) fn mean_outputs(
         )))?);
     }
     Ok(out)
-}
-
-#[cfg(test)]
-mod tests {
-    /// The vectorizable exp behind every σ² is within 3e-7 relative of the f64 exponential
-    /// over the whole clamped range, and clamps outside it.
-    #[test]
-    fn variance_exp_accuracy() {
-        let mut worst = 0.0f64;
-        let mut x = -87.0f32;
-        while x < 87.9 {
-            let got = super::variance(x) as f64;
-            let want = (x as f64).exp();
-            worst = worst.max(((got - want) / want).abs());
-            x += 0.000_37;
-        }
-        assert!(worst < 3e-7, "worst relative error {worst}");
-        assert_eq!(super::variance(-1000.0), super::variance(-87.3));
-        assert!(super::variance(1000.0).is_finite());
-    }
 }

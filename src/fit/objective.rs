@@ -98,17 +98,17 @@ pub(crate) fn validate(obj: &Objective) -> Result<(), FitError> {
     if !(delta > 0.0 && delta < 1.0) {
         return bad("objective.delta", "must lie in (0, 1)");
     }
-    if let Some((g, strict)) = gamma {
-        if !g.is_finite() || g < 0.0 || (strict && g == 0.0) {
-            return bad(
-                "objective.gamma",
-                if strict {
-                    "must be finite and > 0"
-                } else {
-                    "must be finite and ≥ 0"
-                },
-            );
-        }
+    if let Some((g, strict)) = gamma
+        && (!g.is_finite() || g < 0.0 || (strict && g == 0.0))
+    {
+        return bad(
+            "objective.gamma",
+            if strict {
+                "must be finite and > 0"
+            } else {
+                "must be finite and ≥ 0"
+            },
+        );
     }
     Ok(())
 }

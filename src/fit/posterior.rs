@@ -81,7 +81,7 @@ pub(crate) fn check_backend(backend: Backend) -> Result<(), FitError> {
 
 /// Validates x (n × d, finite) and returns n.
 pub(crate) fn rows(x: &[f32], d: usize, name: &'static str) -> Result<usize, FitError> {
-    if x.len() % d != 0 {
+    if !x.len().is_multiple_of(d) {
         return Err(FitError::InvalidArgument {
             name,
             reason: format!("length {} is not a multiple of input_dim {d}", x.len()),

@@ -22,6 +22,8 @@
 
 use std::time::Instant;
 
+use burn::tensor::Device;
+
 use super::net::{self, NetShape, NetT};
 use super::objective;
 use super::posterior::{check_backend, kl_flat, rows};
@@ -51,6 +53,7 @@ struct Adam {
 #[derive(Debug, Clone)]
 pub struct Trainer {
     options: TrainOptions,
+    final_loss_pass: bool,
     rng: Rng,
     adam: Option<Adam>,
 }
@@ -109,10 +112,10 @@ impl Trainer {
         if options.batch_size == 0 {
             return bad("options.batch_size", "must be ≥ 1");
         }
-        if let Some(c) = options.grad_clip_norm {
-            if !(c.is_finite() && c > 0.0) {
-                return bad("options.grad_clip_norm", "must be finite and > 0");
-            }
+        if let Some(c) = options.grad_clip_norm
+            && !(c.is_finite() && c > 0.0)
+        {
+            return bad("options.grad_clip_norm", "must be finite and > 0");
         }
         if !(options.loss_clip.is_finite() && options.loss_clip > 0.0) {
             return bad("options.loss_clip", "must be finite and > 0");
@@ -129,8 +132,19 @@ impl Trainer {
         Ok(Trainer {
             rng: Rng::new(options.seed, STREAM_TRAIN),
             options,
+            final_loss_pass: true,
             adam: None,
         })
+    }
+
+    /// Chooses how [`TrainReport::final_train_loss`] is obtained: `true` (the default) = a
+    /// forward-only pass over the training data with the returned posterior, one LRT draw per
+    /// point (costs about a third of a training epoch); `false` = the mean minibatch loss of the
+    /// returned epoch (free, but each point's loss is under the parameters of its own step; a
+    /// pass is still made when the start, epoch 0, is returned).
+    pub fn with_final_loss_pass(mut self, pass: bool) -> Trainer {
+        self.final_loss_pass = pass;
+        self
     }
 
     /// The options.
@@ -341,12 +355,12 @@ impl Trainer {
         let mut xb = Vec::with_capacity(bs * d);
         let mut xsqb = Vec::with_capacity(bs * d);
         let mut yb = Vec::with_capacity(bs);
-        let mut losses = Vec::with_capacity(bs);
-        let mut dloss_dg = Vec::with_capacity(bs);
-        let mut dj = vec![0.0f64; bs];
 
+        // Mean minibatch loss of each epoch run (index 0: unused).
+        let mut epoch_means = vec![f64::NAN];
         for epoch in 1..=o.epochs {
             shuffle_rng.shuffle(&mut order);
+            let mut epoch_loss = 0.0f64;
             for (bi, idx) in order.chunks(bs).enumerate() {
                 let b = idx.len();
                 xb.clear();
@@ -357,27 +371,12 @@ impl Trainer {
                     xsqb.extend_from_slice(&xsq[i * d..(i + 1) * d]);
                     yb.push(data.y[i]);
                 }
-                // 1. forward with gradients.
-                let netw = NetT::upload(&ctx.shape, &mu, Some(&var), &ad, true, train_lv);
-                let eps = net::draw_eps(&ctx.shape, b, &mut eps_rng)
-                    .into_iter()
-                    .zip(&ctx.shape.layers)
-                    .map(|(e, &(_, out, _))| net::upload(e, b, out, &plain))
-                    .collect();
-                let gt = netw.forward_sample(
-                    net::upload(xb.clone(), b, d, &plain),
-                    net::upload(xsqb.clone(), b, d, &plain),
-                    eps,
+                let t_a = Instant::now();
+                let eps = net::draw_eps(&ctx.shape, b, &mut eps_rng, 0.5);
+                PROF[0].fetch_add(
+                    t_a.elapsed().as_nanos() as u64,
+                    std::sync::atomic::Ordering::Relaxed,
                 );
-                let g = net::download_ref(&gt)?;
-                // 2. losses and the objective on the CPU.
-                losses.clear();
-                dloss_dg.clear();
-                for (&gi, &yi) in g.iter().zip(&yb) {
-                    let (l, dl) = ctx.loss(gi, yi);
-                    losses.push(l);
-                    dloss_dg.push(dl);
-                }
                 let ref_losses = match &ref_net {
                     Some(rn) => {
                         let gr =
@@ -391,41 +390,30 @@ impl Trainer {
                     }
                     None => None,
                 };
-                let ev = objective::evaluate(
+                let t_b = Instant::now();
+                let step = minibatch_gradient(
+                    &ctx,
                     objective,
-                    &losses,
-                    ref_losses.as_deref(),
+                    (&ad, &plain),
+                    (&mu, &var),
                     kl,
-                    Some(&mut dj[..b]),
-                );
-                if !ev.value.is_finite() {
-                    return Err(FitError::NonFinite(format!(
-                        "objective {} at epoch {epoch}, minibatch {}",
-                        ev.value,
-                        bi + 1
-                    )));
-                }
-                // 3. backward of Σ c_i g_i.
-                let coef: Vec<f32> = dj[..b]
-                    .iter()
-                    .zip(&dloss_dg)
-                    .map(|(a, b)| (a * b) as f32)
-                    .collect();
-                let grads = (gt * net::upload(coef, b, 1, &plain)).backward();
-                netw.gradients(
-                    &ctx.shape,
-                    &grads,
-                    &mut g_mu,
-                    train_lv.then_some(&mut g_var[..]),
+                    (&xb, &xsqb, &yb),
+                    eps,
+                    ref_losses.as_deref(),
+                    (&mut g_mu, &mut g_var),
+                    uses_kl,
+                    train_lv,
                 )?;
-                drop(grads);
-                // 4. full gradient (with the KL term), global-norm clip, Adam.
-                let norm = full_gradient(
-                    &ctx, &mu, &var, &mut g_mu, &mut g_var, ev.d_kl, uses_kl, train_lv,
+                PROF[1].fetch_add(
+                    t_b.elapsed().as_nanos() as u64,
+                    std::sync::atomic::Ordering::Relaxed,
                 );
-                if !norm.is_finite() {
+                let t_c = Instant::now();
+                epoch_loss += step.loss_sum;
+                let (value, norm) = (step.value, step.norm);
+                if !value.is_finite() || !norm.is_finite() {
                     return Err(FitError::NonFinite(format!(
-                        "gradient norm at epoch {epoch}, minibatch {}",
+                        "objective {value}, gradient norm {norm} at epoch {epoch}, minibatch {}",
                         bi + 1
                     )));
                 }
@@ -440,11 +428,15 @@ impl Trainer {
                 if uses_kl {
                     kl = new_kl;
                 }
+                PROF[2].fetch_add(
+                    t_c.elapsed().as_nanos() as u64,
+                    std::sync::atomic::Ordering::Relaxed,
+                );
                 let progress = Progress {
                     epoch,
                     batch: bi + 1,
                     batches,
-                    loss: ev.value,
+                    loss: value,
                 };
                 if control(&progress) == Control::Cancel {
                     self.adam = Some(adam);
@@ -452,6 +444,7 @@ impl Trainer {
                 }
             }
             epochs_run = epoch;
+            epoch_means.push(epoch_loss / n as f64);
             if let (Some(es), Some(best)) = (o.early_stopping, best.as_mut()) {
                 let v = holdout_value(&mu, &lv, &var, &mut eval_rng)?;
                 if v < best.0 - es.min_delta {
@@ -475,8 +468,12 @@ impl Trainer {
             }
             best_epoch = be;
         }
-        let final_losses = ctx.losses(o.backend, &mu, &var, &xs, data.y, &mut final_rng)?;
-        let final_train_loss = final_losses.iter().sum::<f64>() / n as f64;
+        let final_train_loss = if self.final_loss_pass || best_epoch == 0 {
+            let l = ctx.losses(o.backend, &mu, &var, &xs, data.y, &mut final_rng)?;
+            l.iter().sum::<f64>() / n as f64
+        } else {
+            epoch_means[best_epoch]
+        };
         Ok((
             Posterior {
                 spec: spec.clone(),
@@ -494,9 +491,143 @@ impl Trainer {
     }
 }
 
-/// Lanes of the chunked loops below: independent accumulators (and SLP-vectorizable bodies),
-/// so that the reductions do not form one serial chain of dependent additions.
+pub static PROF: [std::sync::atomic::AtomicU64; 8] =
+    [const { std::sync::atomic::AtomicU64::new(0) }; 8];
+
+/// What [`minibatch_gradient`] returns besides the gradient.
+struct Step {
+    /// J on the minibatch.
+    value: f64,
+    /// ‖∇J‖₂ over the trained parameters.
+    norm: f64,
+    /// Σ ℓ_i over the minibatch.
+    loss_sum: f64,
+}
+
+/// J on one minibatch and its full gradient (data term through burn, KL term in closed
+/// form), written into `grads` = (∇_μ J, ∇_{ln σ²} J; the latter only if `train_lv`).
+///
+/// `eps_half` holds ½ε per layer (the training form of [`NetT::forward_sample`]);
+/// `ref_losses` the reference draw's losses for the split objectives; `kl` the surrogate KL of
+/// the current parameters.
+#[allow(clippy::too_many_arguments)]
+fn minibatch_gradient(
+    ctx: &Ctx,
+    objective: &Objective,
+    (ad, plain): (&Device, &Device),
+    (mu, var): (&[f32], &[f32]),
+    kl: f64,
+    (xb, xsqb, yb): (&[f32], &[f32], &[f32]),
+    eps_half: Vec<Vec<f32>>,
+    ref_losses: Option<&[f64]>,
+    (g_mu, g_var): (&mut [f32], &mut [f32]),
+    uses_kl: bool,
+    train_lv: bool,
+) -> Result<Step, FitError> {
+    let b = yb.len();
+    let d = ctx.shape.input_dim;
+    // 1. forward with gradients.
+    let t_u = Instant::now();
+    let netw = NetT::upload(&ctx.shape, mu, Some(var), ad, true, train_lv);
+    let eps = eps_half
+        .into_iter()
+        .zip(&ctx.shape.layers)
+        .map(|(e, &(_, out, _))| net::upload(e, b, out, plain))
+        .collect();
+    PROF[7].fetch_add(
+        t_u.elapsed().as_nanos() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+    let gt = netw.forward_sample(
+        net::upload(xb.to_vec(), b, d, plain),
+        net::upload(xsqb.to_vec(), b, d, plain),
+        eps,
+        true,
+    );
+    let g = net::download_ref(&gt)?;
+    let t_f = Instant::now();
+    // 2. losses and the objective on the CPU.
+    let mut losses = Vec::with_capacity(b);
+    let mut dloss_dg = Vec::with_capacity(b);
+    for (&gi, &yi) in g.iter().zip(yb) {
+        let (l, dl) = ctx.loss(gi, yi);
+        losses.push(l);
+        dloss_dg.push(dl);
+    }
+    let mut dj = vec![0.0f64; b];
+    let ev = objective::evaluate(objective, &losses, ref_losses, kl, Some(&mut dj));
+    // 3. backward of Σ c_i g_i, c_i = (∂J/∂ℓ_i)(∂ℓ_i/∂g_i).
+    let coef: Vec<f32> = dj
+        .iter()
+        .zip(&dloss_dg)
+        .map(|(a, b)| (a * b) as f32)
+        .collect();
+    PROF[3].fetch_add(
+        t_f.elapsed().as_nanos() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+    let t_g = Instant::now();
+    let mut grads = (gt * net::upload(coef, b, 1, plain)).backward();
+    PROF[4].fetch_add(
+        t_g.elapsed().as_nanos() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+    let t_h = Instant::now();
+    netw.gradients(
+        &ctx.shape,
+        &mut grads,
+        g_mu,
+        train_lv.then_some(&mut *g_var),
+    )?;
+    drop(grads);
+    // 4. the full gradient, with the KL term.
+    PROF[5].fetch_add(
+        t_h.elapsed().as_nanos() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+    let t_i = Instant::now();
+    let norm = full_gradient(ctx, mu, var, g_mu, g_var, ev.d_kl, uses_kl, train_lv);
+    PROF[6].fetch_add(
+        t_i.elapsed().as_nanos() as u64,
+        std::sync::atomic::Ordering::Relaxed,
+    );
+    Ok(Step {
+        value: ev.value,
+        norm,
+        loss_sum: losses.iter().sum(),
+    })
+}
+
+/// Lanes of the reductions below: they run over `[f32; LANES]` blocks (`as_chunks`) with LANES
+/// independent accumulators, so the sum is not one serial chain of dependent additions (and
+/// vectorizes); the elementwise loops are plain `zip`s, which the compiler vectorizes.
 const LANES: usize = 8;
+
+/// Σ_k f(a_k, b_k, c_k) in f32 lanes, summed in f64 at the end.
+#[inline]
+fn lane_sum3(a: &[f32], b: &[f32], c: &[f32], f: impl Fn(f32, f32, f32) -> f32) -> f64 {
+    let (ac, at) = a.as_chunks::<LANES>();
+    let (bc, bt) = b.as_chunks::<LANES>();
+    let (cc, ct) = c.as_chunks::<LANES>();
+    let mut acc = [0.0f32; LANES];
+    for ((a, b), c) in ac.iter().zip(bc).zip(cc) {
+        for l in 0..LANES {
+            acc[l] += f(a[l], b[l], c[l]);
+        }
+    }
+    let tail: f64 = at
+        .iter()
+        .zip(bt)
+        .zip(ct)
+        .map(|((&a, &b), &c)| f(a, b, c) as f64)
+        .sum();
+    acc.iter().map(|&v| v as f64).sum::<f64>() + tail
+}
+
+/// Σ_k g_k² (f32 lanes, f64 total).
+fn sum_squares(g: &[f32]) -> f64 {
+    lane_sum3(g, g, g, |a, _, _| a * a)
+}
 
 /// The full gradient of J in place: ∇_μ J = g_μ + (∂J/∂KL)(μ − μ_π)/σ_π² and (if the log-variances
 /// are trained) ∇_{ln σ²} J = σ² g_{σ²} + (∂J/∂KL)·½(σ²/σ_π² − 1); returns its global L2 norm.
@@ -511,38 +642,63 @@ fn full_gradient(
     uses_kl: bool,
     train_lv: bool,
 ) -> f64 {
-    let dk = if uses_kl { d_kl as f32 } else { 0.0 };
+    let dk = d_kl as f32;
     let half_dk = 0.5 * dk;
-    let pmu = ctx.prior_mu;
     let pinv = &ctx.prior_inv_var32[..];
-    let p = mu.len();
-    let mut n2 = 0.0f64;
-    let mut k = 0;
-    while k < p {
-        let e = (k + LANES).min(p);
-        let mut acc = [0.0f32; LANES];
-        for (a, j) in acc.iter_mut().zip(k..e) {
-            let g = g_mu[j] + dk * (mu[j] - pmu[j]) * pinv[j];
-            g_mu[j] = g;
-            *a += g * g;
+    if uses_kl {
+        for (((g, m), pm), pi) in g_mu.iter_mut().zip(mu).zip(ctx.prior_mu).zip(pinv) {
+            *g += dk * (m - pm) * pi;
         }
-        if train_lv {
-            for (a, j) in acc.iter_mut().zip(k..e) {
-                let g = g_var[j] * var[j] + half_dk * (var[j] * pinv[j] - 1.0);
-                g_var[j] = g;
-                *a += g * g;
+    }
+    let mut n2 = sum_squares(g_mu);
+    if train_lv {
+        if uses_kl {
+            for ((g, s), pi) in g_var.iter_mut().zip(var).zip(pinv) {
+                *g = *g * s + half_dk * (s * pi - 1.0);
+            }
+        } else {
+            for (g, s) in g_var.iter_mut().zip(var) {
+                *g *= s;
             }
         }
-        n2 += acc.iter().map(|&a| a as f64).sum::<f64>();
-        k = e;
+        n2 += sum_squares(g_var);
     }
     n2.sqrt()
+}
+
+/// Adam's per-step constants (lr/(1−β₁ᵗ), 1/√(1−β₂ᵗ)).
+fn adam_consts(lr: f64, t: i32) -> (f32, f32) {
+    let bc1 = 1.0 - (BETA1 as f64).powi(t);
+    let bc2 = 1.0 - (BETA2 as f64).powi(t);
+    ((lr / bc1) as f32, (1.0 / bc2.sqrt()) as f32)
+}
+
+/// One Adam update of a parameter group with gradient `scale·g`.
+fn adam_group(
+    theta: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+    scale: f32,
+    t: i32,
+    lr: f64,
+) {
+    let (step, ib) = adam_consts(lr, t);
+    for (((th, &g), m), v) in theta.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
+        let g = g * scale;
+        let mm = BETA1 * *m + (1.0 - BETA1) * g;
+        let vv = BETA2 * *v + (1.0 - BETA2) * g * g;
+        *m = mm;
+        *v = vv;
+        *th -= step * mm / (vv.sqrt() * ib + ADAM_EPS);
+    }
 }
 
 /// One Adam step (PyTorch semantics: m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g²,
 /// θ ← θ − (lr/(1−β₁ᵗ))·m/(√v/√(1−β₂ᵗ) + ε)) on the means and, if trained, the log-variances,
 /// with gradient `scale·g`; refreshes σ² = e^{ln σ²} and returns the new surrogate KL
-/// (computed in the same pass; 0 when `uses_kl` is false).
+/// ½Σ[(ln σ_π² − ln σ²) + σ²/σ_π² − 1 + (μ − μ_π)²/σ_π²] (f32 terms, f64 sum; 0 when
+/// `uses_kl` is false).
 #[allow(clippy::too_many_arguments)]
 fn adam_step(
     ctx: &Ctx,
@@ -558,58 +714,37 @@ fn adam_step(
     train_lv: bool,
 ) -> f64 {
     let p = mu.len();
-    let consts = |t: i32| {
-        let bc1 = 1.0 - (BETA1 as f64).powi(t);
-        let bc2 = 1.0 - (BETA2 as f64).powi(t);
-        ((lr / bc1) as f32, (1.0 / bc2.sqrt()) as f32)
-    };
-    adam.t_mu += 1;
-    let (step_mu, ib_mu) = consts(adam.t_mu);
-    let (step_lv, ib_lv) = if train_lv {
-        adam.t_lv += 1;
-        consts(adam.t_lv)
-    } else {
-        (0.0, 0.0)
-    };
     let (m_mu, m_lv) = adam.m.split_at_mut(p);
     let (v_mu, v_lv) = adam.v.split_at_mut(p);
-    let (pmu, plv, pinv) = (ctx.prior_mu, ctx.prior_lv, &ctx.prior_inv_var32[..]);
-    let mut kl = 0.0f64;
-    let mut k = 0;
-    while k < p {
-        let e = (k + LANES).min(p);
-        for j in k..e {
-            let g = g_mu[j] * scale;
-            let m = BETA1 * m_mu[j] + (1.0 - BETA1) * g;
-            let v = BETA2 * v_mu[j] + (1.0 - BETA2) * g * g;
-            m_mu[j] = m;
-            v_mu[j] = v;
-            mu[j] -= step_mu * m / (v.sqrt() * ib_mu + ADAM_EPS);
-        }
-        if train_lv {
-            for j in k..e {
-                let g = g_var[j] * scale;
-                let m = BETA1 * m_lv[j] + (1.0 - BETA1) * g;
-                let v = BETA2 * v_lv[j] + (1.0 - BETA2) * g * g;
-                m_lv[j] = m;
-                v_lv[j] = v;
-                let l = lv[j] - step_lv * m / (v.sqrt() * ib_lv + ADAM_EPS);
-                lv[j] = l;
-                var[j] = net::variance(l);
-            }
-        }
-        if uses_kl {
-            // ½[(ln σ_π² − ln σ²) + σ²/σ_π² − 1 + (μ − μ_π)²/σ_π²], f32 terms, f64 sum.
-            let mut acc = [0.0f32; LANES];
-            for (a, j) in acc.iter_mut().zip(k..e) {
-                let dm = mu[j] - pmu[j];
-                *a += (plv[j] - lv[j]) + (var[j] * pinv[j] - 1.0) + dm * dm * pinv[j];
-            }
-            kl += acc.iter().map(|&a| a as f64).sum::<f64>();
-        }
-        k = e;
+    adam.t_mu += 1;
+    adam_group(mu, g_mu, m_mu, v_mu, scale, adam.t_mu, lr);
+    if train_lv {
+        adam.t_lv += 1;
+        adam_group(lv, g_var, m_lv, v_lv, scale, adam.t_lv, lr);
+        net::variances_into(lv, var);
     }
-    0.5 * kl
+    if !uses_kl {
+        return 0.0;
+    }
+    let pinv = &ctx.prior_inv_var32[..];
+    let kl_mu = lane_sum3(mu, ctx.prior_mu, pinv, |m, pm, pi| (m - pm) * (m - pm) * pi);
+    // (ln σ_π² − ln σ²) + σ²/σ_π² − 1, with σ_π² = 1/pinv: written over (ln σ², σ², 1/σ_π²)
+    // and ln σ_π² read from the prior.
+    let (lc, lt) = lv.as_chunks::<LANES>();
+    let (sc, st) = var.as_chunks::<LANES>();
+    let (plc, plt) = ctx.prior_lv.as_chunks::<LANES>();
+    let (pic, pit) = pinv.as_chunks::<LANES>();
+    let mut acc = [0.0f32; LANES];
+    for (((l, s), pl), pi) in lc.iter().zip(sc).zip(plc).zip(pic) {
+        for k in 0..LANES {
+            acc[k] += (pl[k] - l[k]) + (s[k] * pi[k] - 1.0);
+        }
+    }
+    let mut kl_lv: f64 = acc.iter().map(|&v| v as f64).sum();
+    for (((l, s), pl), pi) in lt.iter().zip(st).zip(plt).zip(pit) {
+        kl_lv += ((pl - l) + (s * pi - 1.0)) as f64;
+    }
+    0.5 * (kl_mu + kl_lv)
 }
 
 fn check_targets(y: &[f32], n: usize, name: &'static str) -> Result<(), FitError> {
@@ -626,4 +761,363 @@ fn check_targets(y: &[f32], n: usize, name: &'static str) -> Result<(), FitError
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fit::{Backend, MeanInit, NetworkSpec};
+
+    /// g_w(x') in f64 on the CPU with the given ε per layer (the reference forward pass).
+    fn cpu_forward(
+        shape: &NetShape,
+        mu: &[f64],
+        lv: &[f64],
+        xs: &[f32],
+        eps: &[Vec<f32>],
+    ) -> Vec<f64> {
+        let b = xs.len() / shape.input_dim;
+        let mut h: Vec<f64> = xs.iter().map(|&v| v as f64).collect();
+        let last = shape.layers.len() - 1;
+        for (l, &(i, o, off)) in shape.layers.iter().enumerate() {
+            let mut a = vec![0.0; b * o];
+            for p in 0..b {
+                for j in 0..o {
+                    let (mut m, mut v) = (mu[off + i * o + j], lv[off + i * o + j].exp());
+                    for k in 0..i {
+                        let x = h[p * i + k];
+                        m += x * mu[off + k * o + j];
+                        v += x * x * lv[off + k * o + j].exp();
+                    }
+                    let z = m + v.sqrt() * eps[l][p * o + j] as f64;
+                    a[p * o + j] = if l == last { z } else { z.max(0.0) };
+                }
+            }
+            h = a;
+        }
+        h
+    }
+
+    /// The trainer's gradient (burn backward of the data term, the √ trick, the σ² chain
+    /// rule, the closed-form KL gradient, the implicit kl⁻¹⁺ gradients and the clamp) equals
+    /// central finite differences of J computed independently in f64, along random directions,
+    /// for every objective.
+    #[test]
+    fn gradient_matches_finite_differences() {
+        let mut spec = NetworkSpec::plain(3, vec![5]);
+        spec.input_shift = vec![0.1, -0.2, 0.3];
+        spec.input_scale = vec![2.0, 0.5, 1.5];
+        spec.output_shift = 0.3;
+        spec.output_scale = 2.0;
+        let prior =
+            Posterior::init(&spec, MeanInit::KaimingUniform, -1.0, 1, Backend::Flex).unwrap();
+        let rho = Posterior::init(&spec, MeanInit::KaimingUniform, -2.0, 2, Backend::Flex).unwrap();
+        let shape = NetShape::of(&spec);
+        let b = 16;
+        let mut rng = Rng::new(9, 9);
+        let x: Vec<f32> = (0..b * 3)
+            .map(|_| (2.0 * rng.open01() - 1.0) as f32)
+            .collect();
+        let y: Vec<f32> = (0..b)
+            .map(|_| (1.5 * (2.0 * rng.open01() - 1.0)) as f32)
+            .collect();
+        let refl: Vec<f64> = (0..b).map(|_| rng.open01()).collect();
+        let xs = net::standardize(&spec, &x);
+        let xsq = net::squared(&xs);
+        let eps = net::draw_eps(&shape, b, &mut rng, 1.0);
+        let eps_half: Vec<Vec<f32>> = eps
+            .iter()
+            .map(|e| e.iter().map(|v| 0.5 * v).collect())
+            .collect();
+        let ctx = Ctx {
+            shape: shape.clone(),
+            clip: 1.0,
+            out_shift: 0.3,
+            out_scale: 2.0,
+            prior_mu: &prior.mu,
+            prior_lv: &prior.log_var,
+            prior_inv_var32: prior.log_var.iter().map(|&v| (-v).exp()).collect(),
+        };
+        let ad = net::device(Backend::Flex, true).unwrap();
+        let plain = net::device(Backend::Flex, false).unwrap();
+        let objectives = [
+            Objective::Gibbs,
+            Objective::McAllester {
+                n_bound: 50,
+                delta: 0.05,
+            },
+            Objective::KlInverse {
+                n_bound: 50,
+                delta: 0.05,
+            },
+            Objective::SplitKlPinsker {
+                gamma: 0.5,
+                n_bound: 50,
+                delta: 0.05,
+            },
+            Objective::SplitKlInverse {
+                gamma: 0.5,
+                n_bound: 50,
+                delta: 0.05,
+            },
+        ];
+        let p = rho.num_params();
+        let j_of = |obj: &Objective, mu: &[f64], lv: &[f64]| -> f64 {
+            let g = cpu_forward(&shape, mu, lv, &xs, &eps);
+            let l: Vec<f64> = g
+                .iter()
+                .zip(&y)
+                .map(|(&g, &t)| {
+                    let e = 0.3 + 2.0 * g - t as f64;
+                    (e * e).min(1.0)
+                })
+                .collect();
+            let mut kl = 0.0;
+            for k in 0..p {
+                let s2 = lv[k].exp();
+                let sp = (prior.log_var[k] as f64).exp();
+                let dm = mu[k] - prior.mu[k] as f64;
+                kl += 0.5 * ((prior.log_var[k] as f64 - lv[k]) + (s2 + dm * dm) / sp - 1.0);
+            }
+            objective::evaluate(obj, &l, Some(&refl), kl, None).value
+        };
+        let mu0: Vec<f64> = rho.mu.iter().map(|&v| v as f64).collect();
+        let lv0: Vec<f64> = rho.log_var.iter().map(|&v| v as f64).collect();
+        for obj in &objectives {
+            let var = net::variances(&rho.log_var);
+            let kl = kl_flat(&rho.mu, &rho.log_var, &prior.mu, &prior.log_var);
+            let (mut gm, mut gv) = (vec![0.0f32; p], vec![0.0f32; p]);
+            let step = minibatch_gradient(
+                &ctx,
+                obj,
+                (&ad, &plain),
+                (&rho.mu, &var),
+                kl,
+                (&xs, &xsq, &y),
+                eps_half.clone(),
+                Some(&refl),
+                (&mut gm, &mut gv),
+                obj.uses_kl(),
+                true,
+            )
+            .unwrap();
+            let j0 = j_of(obj, &mu0, &lv0);
+            assert!(
+                (step.value - j0).abs() < 1e-4,
+                "{obj:?}: J {} vs {j0}",
+                step.value
+            );
+            for trial in 0..4 {
+                let mut r = Rng::new(100 + trial, 1);
+                let dmu: Vec<f64> = (0..p).map(|_| 2.0 * r.open01() - 1.0).collect();
+                let dlv: Vec<f64> = (0..p).map(|_| 2.0 * r.open01() - 1.0).collect();
+                let h = 1e-4;
+                let shift = |s: f64| -> (Vec<f64>, Vec<f64>) {
+                    (
+                        mu0.iter().zip(&dmu).map(|(a, d)| a + s * d).collect(),
+                        lv0.iter().zip(&dlv).map(|(a, d)| a + s * d).collect(),
+                    )
+                };
+                let (mp, lp) = shift(h);
+                let (mm, lm) = shift(-h);
+                let fd = (j_of(obj, &mp, &lp) - j_of(obj, &mm, &lm)) / (2.0 * h);
+                let an: f64 = gm.iter().zip(&dmu).map(|(g, d)| *g as f64 * d).sum::<f64>()
+                    + gv.iter().zip(&dlv).map(|(g, d)| *g as f64 * d).sum::<f64>();
+                assert!(
+                    (fd - an).abs() <= 2e-3 * (fd.abs() + 0.05),
+                    "{obj:?} trial {trial}: finite difference {fd} vs gradient {an}"
+                );
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod bench {
+    use super::*;
+    use crate::fit::{Backend, MeanInit, NetworkSpec};
+
+    /// Micro-benchmark of the per-parameter CPU work of one step (ignored).
+    #[test]
+    #[ignore]
+    fn bench_adam_step() {
+        let spec = NetworkSpec::plain(27, vec![256, 256]);
+        let prior =
+            Posterior::init(&spec, MeanInit::KaimingUniform, -4.6, 1, Backend::Flex).unwrap();
+        let p = prior.num_params();
+        let ctx = Ctx {
+            shape: NetShape::of(&spec),
+            clip: 1.0,
+            out_shift: 0.0,
+            out_scale: 1.0,
+            prior_mu: &prior.mu,
+            prior_lv: &prior.log_var,
+            prior_inv_var32: prior.log_var.iter().map(|&v| (-v).exp()).collect(),
+        };
+        let mut mu = prior.mu.clone();
+        let mut lv = prior.log_var.clone();
+        let mut var = net::variances(&lv);
+        let mut gm = vec![0.01f32; p];
+        let mut gv = vec![-0.01f32; p];
+        let mut adam = Adam {
+            m: vec![0.0; 2 * p],
+            v: vec![0.0; 2 * p],
+            t_mu: 0,
+            t_lv: 0,
+        };
+        let t = Instant::now();
+        let mut kl = 0.0;
+        for _ in 0..500 {
+            let n = full_gradient(&ctx, &mu, &var, &mut gm, &mut gv, 0.001, true, true);
+            kl += adam_step(
+                &ctx,
+                &mut adam,
+                0.02,
+                (1.0 / n.max(1.0)) as f32,
+                &mut mu,
+                &mut lv,
+                &mut var,
+                &gm,
+                &gv,
+                true,
+                true,
+            );
+        }
+        let s = t.elapsed().as_secs_f64() / 500.0;
+        eprintln!(
+            "full_gradient + adam_step: {:.3} ms per step ({:.2} ns/param) kl {kl}",
+            s * 1e3,
+            s * 1e9 / p as f64
+        );
+    }
+}
+
+#[cfg(test)]
+mod bench2 {
+    use std::time::Instant;
+
+    fn time(name: &str, mut f: impl FnMut()) {
+        let t = Instant::now();
+        for _ in 0..300 {
+            f();
+        }
+        eprintln!("{name}: {:.3} ms", t.elapsed().as_secs_f64() / 300.0 * 1e3);
+    }
+
+    #[test]
+    #[ignore]
+    fn bench_parts() {
+        let p = 72_961;
+        let mut a: Vec<f32> = (0..p).map(|i| (i as f32 * 1e-5).sin()).collect();
+        let b: Vec<f32> = (0..p).map(|i| (i as f32 * 2e-5).cos()).collect();
+        let mut m = vec![0.0f32; p];
+        let mut v = vec![0.0f32; p];
+        let mut out = vec![0.0f32; p];
+        time("copy", || out.copy_from_slice(&a));
+        time("axpy", || {
+            for (o, x) in out.iter_mut().zip(&b) {
+                *o += 0.5 * x;
+            }
+        });
+        time("exp", || {
+            for (o, x) in out.iter_mut().zip(&a) {
+                *o = x.exp();
+            }
+        });
+        time("sqrt", || {
+            for (o, x) in out.iter_mut().zip(&b) {
+                *o = x.abs().sqrt();
+            }
+        });
+        time("div", || {
+            for (o, x) in out.iter_mut().zip(&b) {
+                *o = 1.0 / (x.abs() + 1.0);
+            }
+        });
+        time("adam", || {
+            for (((t, g), m), v) in a.iter_mut().zip(&b).zip(m.iter_mut()).zip(v.iter_mut()) {
+                let mm = 0.9 * *m + 0.1 * g;
+                let vv = 0.999 * *v + 0.001 * g * g;
+                *m = mm;
+                *v = vv;
+                *t -= 0.01 * mm / (vv.sqrt() * 1.1 + 1e-8);
+            }
+        });
+        #[inline(always)]
+        fn pexp(x: f32) -> f32 {
+            let x = x.max(-87.3).min(88.0);
+            let n = (x * std::f32::consts::LOG2_E + 12_582_912.0) - 12_582_912.0;
+            let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+            let r2 = r * r;
+            // Estrin: p = c5 + c4 r + c3 r^2 ... (shorter dependency chains)
+            let a = 5.000_000_1e-1 + 1.666_666_5e-1 * r;
+            let b = 4.166_579_6e-2 + 8.333_452e-3 * r;
+            let c = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
+            let p = a + r2 * (b + r2 * c);
+            let er = p * r2 + r + 1.0;
+            let bits = ((n as i32).wrapping_add(127) as u32).wrapping_shl(23);
+            er * f32::from_bits(bits)
+        }
+        time("pexp", || {
+            for (o, x) in out.iter_mut().zip(&a) {
+                *o = pexp(*x * 3.0 - 4.0);
+            }
+        });
+        #[inline(always)]
+        fn pexp2(x: f32) -> f32 {
+            let x = if x < -87.3 {
+                -87.3
+            } else if x > 88.0 {
+                88.0
+            } else {
+                x
+            };
+            let t = x * std::f32::consts::LOG2_E + 12_582_912.0;
+            let n = t - 12_582_912.0;
+            let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
+            let r2 = r * r;
+            let a = 5.000_000_1e-1 + 1.666_666_5e-1 * r;
+            let b = 4.166_579_6e-2 + 8.333_452e-3 * r;
+            let c = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
+            let p = a + r2 * (b + r2 * c);
+            let er = p * r2 + r + 1.0;
+            // t's low mantissa bits hold n + 0x400000 (1.5·2²³ offset): 2ⁿ from them.
+            let bits = (t.to_bits().wrapping_sub(0x4B40_0000).wrapping_add(127)) << 23;
+            er * f32::from_bits(bits)
+        }
+        time("pexp2", || {
+            for (o, x) in out.iter_mut().zip(&a) {
+                *o = pexp2(*x * 3.0 - 4.0);
+            }
+        });
+        let mut worst2 = 0.0f64;
+        for i in 0..200_000 {
+            let x = -87.0 + i as f32 * (175.0 / 200_000.0);
+            let e = (pexp2(x) as f64 / (x as f64).exp() - 1.0).abs();
+            worst2 = worst2.max(e);
+        }
+        eprintln!("pexp2 worst rel err {worst2:e}");
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let x = -87.0 + i as f32 * (175.0 / 200_000.0);
+            let e = (pexp(x) as f64 / (x as f64).exp() - 1.0).abs();
+            worst = worst.max(e);
+        }
+        eprintln!("pexp worst rel err {worst:e}");
+        time("sum lanes", || {
+            let (c, t) = b.as_chunks::<8>();
+            let mut acc = [0.0f32; 8];
+            for c in c {
+                for l in 0..8 {
+                    acc[l] += c[l] * c[l];
+                }
+            }
+            let s: f32 = acc.iter().sum::<f32>() + t.iter().sum::<f32>();
+            std::hint::black_box(s);
+        });
+        time("sum f64", || {
+            let s: f64 = b.iter().map(|&x| x as f64).sum();
+            std::hint::black_box(s);
+        });
+    }
 }

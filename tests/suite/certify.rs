@@ -8,11 +8,7 @@ use serde_json::{Map, Value, json};
 /// Validate a certificate against `certificate.schema.json`, listing every violation.
 pub fn assert_valid(schema_path: &Path, cert: &Value) {
     let schema: Value = serde_json::from_slice(&std::fs::read(schema_path).unwrap()).unwrap();
-    let validator = jsonschema::validator_for(&schema).expect("schema compiles");
-    let errors: Vec<String> = validator
-        .iter_errors(cert)
-        .map(|e| format!("{} at {}", e, e.instance_path))
-        .collect();
+    let errors = crate::schema::violations(&schema, cert);
     assert!(
         errors.is_empty(),
         "certificate violates the schema:\n{}",

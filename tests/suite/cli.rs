@@ -45,9 +45,11 @@ fn certify_example_writes_valid_certificate() {
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("failure rate"), "{stdout}");
-    assert!(stdout.contains("20 episodes"), "{stdout}");
+    assert!(stdout.contains("24 episodes"), "{stdout}");
+    assert!(stdout.contains("value    L(ρ) ≤"), "{stdout}");
     let cert: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
-    assert_eq!(cert["input"]["episodes"], 20);
+    assert_eq!(cert["input"]["episodes"], 24);
+    assert!(cert["value_risk"]["bound"].as_f64().unwrap() <= 1.0);
     assert_eq!(cert["input"]["test"]["episodes"], 10);
     if let Some(schema) = shared_file("certificate.schema.json") {
         crate::certify::assert_valid(&schema, &cert);
@@ -121,6 +123,10 @@ fn return_range_enables_return_statements() {
         example_validation().to_str().unwrap(),
         "--set",
         "return_range=-1000,6000",
+        "--set",
+        "loss.clip=500000",
+        "--set",
+        "baselines=false",
         "--json",
     ]);
     assert!(o.status.success(), "{}", text(&o));

@@ -7,4 +7,5 @@ mod certify;
 mod cli;
 mod fit;
 mod ingest;
+mod schema;
 mod value;
