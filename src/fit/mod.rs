@@ -23,7 +23,9 @@
 //! burn call (burn-flex's matrix products run through `gemm` with `Parallelism::Rayon(0)` =
 //! rayon's global pool above 192³ multiply-adds, and its large reductions use rayon; both honour
 //! `RAYON_NUM_THREADS`, which sizes that global pool). Parallelism comes from running one fit
-//! per core.
+//! per core. The thread count does not change results: gemm splits the output, not the
+//! k-reduction (checked: a 27 → 256 → 256 → 1 fit at batch 512 and its 512-row sampling chunks,
+//! both above the parallel threshold, give the same bits with `RAYON_NUM_THREADS` = 1 and 2).
 
 mod net;
 mod objective;
@@ -32,8 +34,6 @@ mod rng;
 mod train;
 
 pub use posterior::{LayerParams, Posterior, PosteriorParams};
-#[doc(hidden)]
-pub use train::PROF;
 pub use train::Trainer;
 
 use serde::{Deserialize, Serialize};
@@ -217,10 +217,10 @@ pub enum MeanInit {
 
 /// The training objective J, a differentiable surrogate of a stage's bound, minimized by Adam.
 ///
-/// Notation: ℓ_i ∈ [0,1] is the clipped loss of point i under one local-reparameterization draw
+/// Notation: ℓ_i ∈ \[0,1\] is the clipped loss of point i under one local-reparameterization draw
 /// of ρ; L̂ = mean_i ℓ_i over the minibatch (an unbiased estimate of the empirical Gibbs loss);
 /// KL = KL(ρ‖prior) in closed form; n = `n_bound` is the number of units of the bound;
-/// kl⁻¹⁺(q, ε) = max{p ∈ [q,1] : kl(q‖p) ≤ ε}. For the excess-loss objectives
+/// kl⁻¹⁺(q, ε) = max{p ∈ \[q,1\] : kl(q‖p) ≤ ε}. For the excess-loss objectives
 /// Δ_i = ℓ_i(w) − γ ℓ_i(w'), w' an independent draw of `reference` (ρ_{t−1}) with no gradient.
 /// Gradients through kl⁻¹⁺ use the implicit function theorem: p* solves kl(q‖p) = ε, so
 /// ∂p*/∂q = −(∂kl/∂q)/(∂kl/∂p) and ∂p*/∂ε = 1/(∂kl/∂p), with

@@ -9,8 +9,10 @@ use burn::tensor::{Device, Gradients, Tensor, TensorData, activation::relu};
 use super::rng::Rng;
 use super::{Backend, FitError, NetworkSpec};
 
-/// Rows per forward-only chunk.
-pub(crate) const CHUNK: usize = 4096;
+/// Rows per forward-only chunk: 512 rows keep a layer's activations (512 × 256 f32 = 512 KiB)
+/// cache-resident; measured on the paper network (27 → 256 → 256 → 1, one core): 105k
+/// points/s at 256–512 rows vs 79k at 4096 and 73k at 8192.
+pub(crate) const CHUNK: usize = 512;
 
 /// Per-layer `(fan_in, fan_out, offset into the flat parameter vector)`.
 #[derive(Debug, Clone)]

@@ -266,7 +266,7 @@ impl Posterior {
 
     /// Deterministic predictions with the means only: f_μ(x) = output_shift +
     /// output_scale · g_μ(x') for each of the n rows of `x` (n × input_dim, row-major).
-    /// Forward-only on a non-autodiff device, 4096 rows at a time.
+    /// Forward-only on a non-autodiff device, 512 rows at a time.
     pub fn predict_mean(&self, x: &[f32]) -> Result<Vec<f32>, FitError> {
         let n = rows(x, self.spec.input_dim, "x")?;
         let xs = net::standardize(&self.spec, x);
@@ -280,7 +280,7 @@ impl Posterior {
     /// noise: at every layer the pre-activation is a ~ N(h μ_W + μ_b, h² σ_W² + σ_b²)
     /// (h the layer's input, squares elementwise), i.e. a = h μ_W + μ_b + √(h² σ_W² + σ_b²) ⊙ ε
     /// with ε ~ N(0, I) from the generator seeded by `seed`. The (draw, point) pairs are
-    /// processed in chunks of 4096 rows, forward-only on a non-autodiff device.
+    /// processed in chunks of 512 rows, forward-only on a non-autodiff device.
     pub fn sample_outputs(&self, x: &[f32], draws: usize, seed: u64) -> Result<Vec<f32>, FitError> {
         let n = rows(x, self.spec.input_dim, "x")?;
         let xs = net::standardize(&self.spec, x);

@@ -11,7 +11,10 @@
 //!    independent draw of the reference (forward-only, no gradient);
 //! 3. backward of Σ_i c_i g_i with c_i = (∂J/∂ℓ_i)(∂ℓ_i/∂g_i) gives ∂J/∂μ and ∂J/∂σ² of the data
 //!    term; ∂J/∂ln σ² = σ² ∂J/∂σ²; the KL term adds (∂J/∂KL)·∇KL in closed form:
-//!    ∂KL/∂μ = (μ − μ_π)/σ_π², ∂KL/∂ln σ² = ½(σ²/σ_π² − 1);
+//!    ∂KL/∂μ = (μ − μ_π)/σ_π², ∂KL/∂ln σ² = ½(σ²/σ_π² − 1). The KL value inside J is the
+//!    surrogate ½Σ[(ln σ_π² − ln σ²) + σ²/σ_π² − 1 + (μ − μ_π)²/σ_π²] from f32 terms summed in
+//!    f64 (absolute error ≈ 1e-5 at 70k parameters, irrelevant for the optimizer); the KL a
+//!    certificate reports is [`Posterior::kl`], exact in f64;
 //! 4. global-norm clipping over all trained parameters (PyTorch `clip_grad_norm_`; burn's own
 //!    `GradientClipping::Norm` clips each parameter tensor separately, which is not what the
 //!    paper's code does), then Adam (PyTorch defaults β = (0.9, 0.999), ε = 1e-8).
@@ -164,7 +167,8 @@ impl Trainer {
     /// `reference` (ρ_{t−1}) is required by the split-kl objectives. `start`, `prior` and
     /// `reference` must share one spec. `control` is called after every minibatch;
     /// [`Control::Cancel`] ends the call with [`FitError::Cancelled`]. The Adam state carries
-    /// over to the next call (it must then have the same number of parameters).
+    /// over to the next call (it must then have the same number of parameters); after an error
+    /// other than [`FitError::Cancelled`] it is reset.
     pub fn train(
         &mut self,
         start: &Posterior,
@@ -371,12 +375,7 @@ impl Trainer {
                     xsqb.extend_from_slice(&xsq[i * d..(i + 1) * d]);
                     yb.push(data.y[i]);
                 }
-                let t_a = Instant::now();
                 let eps = net::draw_eps(&ctx.shape, b, &mut eps_rng, 0.5);
-                PROF[0].fetch_add(
-                    t_a.elapsed().as_nanos() as u64,
-                    std::sync::atomic::Ordering::Relaxed,
-                );
                 let ref_losses = match &ref_net {
                     Some(rn) => {
                         let gr =
@@ -390,7 +389,6 @@ impl Trainer {
                     }
                     None => None,
                 };
-                let t_b = Instant::now();
                 let step = minibatch_gradient(
                     &ctx,
                     objective,
@@ -404,11 +402,6 @@ impl Trainer {
                     uses_kl,
                     train_lv,
                 )?;
-                PROF[1].fetch_add(
-                    t_b.elapsed().as_nanos() as u64,
-                    std::sync::atomic::Ordering::Relaxed,
-                );
-                let t_c = Instant::now();
                 epoch_loss += step.loss_sum;
                 let (value, norm) = (step.value, step.norm);
                 if !value.is_finite() || !norm.is_finite() {
@@ -428,10 +421,6 @@ impl Trainer {
                 if uses_kl {
                     kl = new_kl;
                 }
-                PROF[2].fetch_add(
-                    t_c.elapsed().as_nanos() as u64,
-                    std::sync::atomic::Ordering::Relaxed,
-                );
                 let progress = Progress {
                     epoch,
                     batch: bi + 1,
@@ -491,9 +480,6 @@ impl Trainer {
     }
 }
 
-pub static PROF: [std::sync::atomic::AtomicU64; 8] =
-    [const { std::sync::atomic::AtomicU64::new(0) }; 8];
-
 /// What [`minibatch_gradient`] returns besides the gradient.
 struct Step {
     /// J on the minibatch.
@@ -527,17 +513,12 @@ fn minibatch_gradient(
     let b = yb.len();
     let d = ctx.shape.input_dim;
     // 1. forward with gradients.
-    let t_u = Instant::now();
     let netw = NetT::upload(&ctx.shape, mu, Some(var), ad, true, train_lv);
     let eps = eps_half
         .into_iter()
         .zip(&ctx.shape.layers)
         .map(|(e, &(_, out, _))| net::upload(e, b, out, plain))
         .collect();
-    PROF[7].fetch_add(
-        t_u.elapsed().as_nanos() as u64,
-        std::sync::atomic::Ordering::Relaxed,
-    );
     let gt = netw.forward_sample(
         net::upload(xb.to_vec(), b, d, plain),
         net::upload(xsqb.to_vec(), b, d, plain),
@@ -545,7 +526,6 @@ fn minibatch_gradient(
         true,
     );
     let g = net::download_ref(&gt)?;
-    let t_f = Instant::now();
     // 2. losses and the objective on the CPU.
     let mut losses = Vec::with_capacity(b);
     let mut dloss_dg = Vec::with_capacity(b);
@@ -562,17 +542,7 @@ fn minibatch_gradient(
         .zip(&dloss_dg)
         .map(|(a, b)| (a * b) as f32)
         .collect();
-    PROF[3].fetch_add(
-        t_f.elapsed().as_nanos() as u64,
-        std::sync::atomic::Ordering::Relaxed,
-    );
-    let t_g = Instant::now();
     let mut grads = (gt * net::upload(coef, b, 1, plain)).backward();
-    PROF[4].fetch_add(
-        t_g.elapsed().as_nanos() as u64,
-        std::sync::atomic::Ordering::Relaxed,
-    );
-    let t_h = Instant::now();
     netw.gradients(
         &ctx.shape,
         &mut grads,
@@ -581,16 +551,7 @@ fn minibatch_gradient(
     )?;
     drop(grads);
     // 4. the full gradient, with the KL term.
-    PROF[5].fetch_add(
-        t_h.elapsed().as_nanos() as u64,
-        std::sync::atomic::Ordering::Relaxed,
-    );
-    let t_i = Instant::now();
     let norm = full_gradient(ctx, mu, var, g_mu, g_var, ev.d_kl, uses_kl, train_lv);
-    PROF[6].fetch_add(
-        t_i.elapsed().as_nanos() as u64,
-        std::sync::atomic::Ordering::Relaxed,
-    );
     Ok(Step {
         value: ev.value,
         norm,
@@ -929,195 +890,5 @@ mod tests {
                 );
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod bench {
-    use super::*;
-    use crate::fit::{Backend, MeanInit, NetworkSpec};
-
-    /// Micro-benchmark of the per-parameter CPU work of one step (ignored).
-    #[test]
-    #[ignore]
-    fn bench_adam_step() {
-        let spec = NetworkSpec::plain(27, vec![256, 256]);
-        let prior =
-            Posterior::init(&spec, MeanInit::KaimingUniform, -4.6, 1, Backend::Flex).unwrap();
-        let p = prior.num_params();
-        let ctx = Ctx {
-            shape: NetShape::of(&spec),
-            clip: 1.0,
-            out_shift: 0.0,
-            out_scale: 1.0,
-            prior_mu: &prior.mu,
-            prior_lv: &prior.log_var,
-            prior_inv_var32: prior.log_var.iter().map(|&v| (-v).exp()).collect(),
-        };
-        let mut mu = prior.mu.clone();
-        let mut lv = prior.log_var.clone();
-        let mut var = net::variances(&lv);
-        let mut gm = vec![0.01f32; p];
-        let mut gv = vec![-0.01f32; p];
-        let mut adam = Adam {
-            m: vec![0.0; 2 * p],
-            v: vec![0.0; 2 * p],
-            t_mu: 0,
-            t_lv: 0,
-        };
-        let t = Instant::now();
-        let mut kl = 0.0;
-        for _ in 0..500 {
-            let n = full_gradient(&ctx, &mu, &var, &mut gm, &mut gv, 0.001, true, true);
-            kl += adam_step(
-                &ctx,
-                &mut adam,
-                0.02,
-                (1.0 / n.max(1.0)) as f32,
-                &mut mu,
-                &mut lv,
-                &mut var,
-                &gm,
-                &gv,
-                true,
-                true,
-            );
-        }
-        let s = t.elapsed().as_secs_f64() / 500.0;
-        eprintln!(
-            "full_gradient + adam_step: {:.3} ms per step ({:.2} ns/param) kl {kl}",
-            s * 1e3,
-            s * 1e9 / p as f64
-        );
-    }
-}
-
-#[cfg(test)]
-mod bench2 {
-    use std::time::Instant;
-
-    fn time(name: &str, mut f: impl FnMut()) {
-        let t = Instant::now();
-        for _ in 0..300 {
-            f();
-        }
-        eprintln!("{name}: {:.3} ms", t.elapsed().as_secs_f64() / 300.0 * 1e3);
-    }
-
-    #[test]
-    #[ignore]
-    fn bench_parts() {
-        let p = 72_961;
-        let mut a: Vec<f32> = (0..p).map(|i| (i as f32 * 1e-5).sin()).collect();
-        let b: Vec<f32> = (0..p).map(|i| (i as f32 * 2e-5).cos()).collect();
-        let mut m = vec![0.0f32; p];
-        let mut v = vec![0.0f32; p];
-        let mut out = vec![0.0f32; p];
-        time("copy", || out.copy_from_slice(&a));
-        time("axpy", || {
-            for (o, x) in out.iter_mut().zip(&b) {
-                *o += 0.5 * x;
-            }
-        });
-        time("exp", || {
-            for (o, x) in out.iter_mut().zip(&a) {
-                *o = x.exp();
-            }
-        });
-        time("sqrt", || {
-            for (o, x) in out.iter_mut().zip(&b) {
-                *o = x.abs().sqrt();
-            }
-        });
-        time("div", || {
-            for (o, x) in out.iter_mut().zip(&b) {
-                *o = 1.0 / (x.abs() + 1.0);
-            }
-        });
-        time("adam", || {
-            for (((t, g), m), v) in a.iter_mut().zip(&b).zip(m.iter_mut()).zip(v.iter_mut()) {
-                let mm = 0.9 * *m + 0.1 * g;
-                let vv = 0.999 * *v + 0.001 * g * g;
-                *m = mm;
-                *v = vv;
-                *t -= 0.01 * mm / (vv.sqrt() * 1.1 + 1e-8);
-            }
-        });
-        #[inline(always)]
-        fn pexp(x: f32) -> f32 {
-            let x = x.max(-87.3).min(88.0);
-            let n = (x * std::f32::consts::LOG2_E + 12_582_912.0) - 12_582_912.0;
-            let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
-            let r2 = r * r;
-            // Estrin: p = c5 + c4 r + c3 r^2 ... (shorter dependency chains)
-            let a = 5.000_000_1e-1 + 1.666_666_5e-1 * r;
-            let b = 4.166_579_6e-2 + 8.333_452e-3 * r;
-            let c = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
-            let p = a + r2 * (b + r2 * c);
-            let er = p * r2 + r + 1.0;
-            let bits = ((n as i32).wrapping_add(127) as u32).wrapping_shl(23);
-            er * f32::from_bits(bits)
-        }
-        time("pexp", || {
-            for (o, x) in out.iter_mut().zip(&a) {
-                *o = pexp(*x * 3.0 - 4.0);
-            }
-        });
-        #[inline(always)]
-        fn pexp2(x: f32) -> f32 {
-            let x = if x < -87.3 {
-                -87.3
-            } else if x > 88.0 {
-                88.0
-            } else {
-                x
-            };
-            let t = x * std::f32::consts::LOG2_E + 12_582_912.0;
-            let n = t - 12_582_912.0;
-            let r = x - n * 0.693_359_4 - n * -2.121_944_4e-4;
-            let r2 = r * r;
-            let a = 5.000_000_1e-1 + 1.666_666_5e-1 * r;
-            let b = 4.166_579_6e-2 + 8.333_452e-3 * r;
-            let c = 1.398_199_9e-3 + 1.987_569_1e-4 * r;
-            let p = a + r2 * (b + r2 * c);
-            let er = p * r2 + r + 1.0;
-            // t's low mantissa bits hold n + 0x400000 (1.5·2²³ offset): 2ⁿ from them.
-            let bits = (t.to_bits().wrapping_sub(0x4B40_0000).wrapping_add(127)) << 23;
-            er * f32::from_bits(bits)
-        }
-        time("pexp2", || {
-            for (o, x) in out.iter_mut().zip(&a) {
-                *o = pexp2(*x * 3.0 - 4.0);
-            }
-        });
-        let mut worst2 = 0.0f64;
-        for i in 0..200_000 {
-            let x = -87.0 + i as f32 * (175.0 / 200_000.0);
-            let e = (pexp2(x) as f64 / (x as f64).exp() - 1.0).abs();
-            worst2 = worst2.max(e);
-        }
-        eprintln!("pexp2 worst rel err {worst2:e}");
-        let mut worst = 0.0f64;
-        for i in 0..200_000 {
-            let x = -87.0 + i as f32 * (175.0 / 200_000.0);
-            let e = (pexp(x) as f64 / (x as f64).exp() - 1.0).abs();
-            worst = worst.max(e);
-        }
-        eprintln!("pexp worst rel err {worst:e}");
-        time("sum lanes", || {
-            let (c, t) = b.as_chunks::<8>();
-            let mut acc = [0.0f32; 8];
-            for c in c {
-                for l in 0..8 {
-                    acc[l] += c[l] * c[l];
-                }
-            }
-            let s: f32 = acc.iter().sum::<f32>() + t.iter().sum::<f32>();
-            std::hint::black_box(s);
-        });
-        time("sum f64", || {
-            let s: f64 = b.iter().map(|&x| x as f64).sum();
-            std::hint::black_box(s);
-        });
     }
 }

@@ -115,7 +115,7 @@ pub enum IngestError {
          gzip member; send only the .gz file"
     )]
     GzipTrailingData,
-    /// A container this build cannot read (MCAP for now, zstd-compressed uploads).
+    /// A container this build cannot read (zstd-compressed uploads, gzip-compressed MCAP).
     #[error("unsupported format: {format} uploads are not supported yet; {hint}")]
     UnsupportedFormat {
         /// What was detected.
@@ -258,6 +258,273 @@ pub enum IngestError {
         /// Where.
         at: Location,
     },
+    /// The MCAP file ends before its Footer record and closing magic (an interrupted
+    /// recording or a cut-off upload).
+    #[error(
+        "the MCAP file is truncated: it ends at byte {size} {context}, before the Footer record \
+         and the closing magic; send the complete file (`mcap recover` can repair an \
+         interrupted recording)"
+    )]
+    McapTruncated {
+        /// Size of the upload in bytes (where it ends).
+        size: u64,
+        /// What was being read when it ended, e.g. `inside the Chunk record at byte 4096 (declared 1048576 bytes long)`.
+        context: String,
+    },
+    /// The MCAP container is malformed: bad magic, a record that does not parse, a
+    /// chunk that does not decompress, a message on an undefined channel, bytes after the
+    /// closing magic, …
+    #[error("invalid MCAP file{}: {detail}", in_record(at))]
+    McapInvalid {
+        /// The top-level record being read, when known.
+        at: Option<RecordAt>,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A CRC stored in the MCAP file does not match the bytes it covers.
+    #[error(
+        "the MCAP {what} CRC does not match{}: stored {saved:08x}, computed {calculated:08x}; \
+         the file is corrupt",
+        in_record(at)
+    )]
+    McapCrc {
+        /// `chunk`, `data section` or `summary section`.
+        what: &'static str,
+        /// The record whose CRC failed (the chunk), when known.
+        at: Option<RecordAt>,
+        /// CRC stored in the file.
+        saved: u32,
+        /// CRC of the bytes read.
+        calculated: u32,
+    },
+    /// An MCAP chunk uses a compression this build cannot read.
+    #[error(
+        "the MCAP {at} uses compression `{compression}`; riskcert reads uncompressed, `zstd` \
+         and `lz4` chunks"
+    )]
+    McapCompression {
+        /// The chunk.
+        at: RecordAt,
+        /// Its `compression` field.
+        compression: String,
+    },
+    /// An MCAP record, chunk or the decoded total is over a size limit (see
+    /// [`McapLimits`](super::mcap::McapLimits)); checked before anything of that size is
+    /// allocated.
+    #[error(
+        "the MCAP {what}{} is {size} bytes, over the limit of {limit} bytes; split the \
+         recording into smaller chunks or files",
+        in_record(at)
+    )]
+    McapTooLarge {
+        /// `record`, `chunk (compressed)`, `chunk (decompressed)` or `upload (decoded)`.
+        what: &'static str,
+        /// The record, when the limit applies to one.
+        at: Option<RecordAt>,
+        /// Declared or accumulated size.
+        size: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// The channel of a `/rollout/step` or `/rollout/episode` message cannot be decoded.
+    #[error("MCAP channel {channel} on `{topic}`: {problem}")]
+    McapSchema {
+        /// The channel's topic.
+        topic: String,
+        /// The channel id.
+        channel: u16,
+        /// What is wrong with its encoding or schema.
+        problem: SchemaProblem,
+    },
+    /// A message on `/rollout/step` or `/rollout/episode` does not decode with its schema.
+    #[error(
+        "MCAP message {index} on `{topic}` ({encoding}){} does not decode: {detail}",
+        in_record(at)
+    )]
+    McapMessage {
+        /// The topic.
+        topic: &'static str,
+        /// 0-based position of the message among the messages on that topic.
+        index: u64,
+        /// `protobuf` or `json`.
+        encoding: &'static str,
+        /// The top-level record holding it (a chunk, or the message itself).
+        at: Option<RecordAt>,
+        /// The decoder's message.
+        detail: String,
+    },
+    /// The steps of an MCAP upload are out of order: an episode must be contiguous with
+    /// `t` = 0, 1, 2, … and end at its first terminated or truncated step.
+    #[error("{at} (episode id {episode_id}): {problem}")]
+    McapStepOrder {
+        /// Episode (position in the upload) and the step's `t`.
+        at: Location,
+        /// The `episode` field of the step.
+        episode_id: u64,
+        /// What is out of order.
+        problem: StepOrder,
+    },
+    /// A `/rollout/episode` summary disagrees with the steps of its episode.
+    #[error("{at} (episode id {episode_id}): the `/rollout/episode` summary {detail}")]
+    McapEpisodeSummary {
+        /// The episode (position in the upload), when it has steps.
+        at: Location,
+        /// The summary's `episode` field.
+        episode_id: u64,
+        /// What disagrees.
+        detail: String,
+    },
+    /// The MCAP file has no message on `/rollout/step`.
+    #[error(
+        "the MCAP file has no messages on `/rollout/step` (its topics: {topics}); riskcert reads \
+         one message per environment step on `/rollout/step`"
+    )]
+    McapNoSteps {
+        /// The topics of the file's channels (up to 8), comma-separated, or `none`.
+        topics: String,
+    },
+    /// The `rollout` Metadata record cannot be used.
+    #[error("MCAP {at}: {detail}")]
+    McapMetadata {
+        /// The Metadata record.
+        at: RecordAt,
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+/// A top-level MCAP record: its kind and the byte offset where it starts.
+///
+/// Displays as `Chunk record at byte 4096`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RecordAt {
+    /// Record kind (`Chunk`, `Message`, `Schema`, …, or `record 0x42` for unknown opcodes).
+    pub kind: &'static str,
+    /// Byte offset of its opcode in the file.
+    pub offset: u64,
+}
+
+impl fmt::Display for RecordAt {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{} record at byte {}", self.kind, self.offset)
+    }
+}
+
+fn in_record(at: &Option<RecordAt>) -> String {
+    at.map(|r| format!(" (in the {r})")).unwrap_or_default()
+}
+
+/// Why an MCAP channel on a rollout topic cannot be decoded.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[non_exhaustive]
+pub enum SchemaProblem {
+    /// A `protobuf` channel without a schema (schema id 0).
+    #[error(
+        "its messages are `protobuf` but the channel has no schema (schema id 0); write the \
+         FileDescriptorSet of proto/rollout.proto as schema `{expected}`"
+    )]
+    NoSchema {
+        /// The schema name expected.
+        expected: &'static str,
+    },
+    /// The channel names a schema id that no earlier Schema record defines.
+    #[error("the channel names schema id {id}, but no Schema record with that id comes before it")]
+    UnknownSchema {
+        /// The schema id.
+        id: u16,
+    },
+    /// A message encoding other than `protobuf` or `json`.
+    #[error("message encoding `{encoding}` is not supported; write `protobuf` or `json` messages")]
+    MessageEncoding {
+        /// The channel's message encoding.
+        encoding: String,
+    },
+    /// The schema's encoding does not fit the message encoding.
+    #[error(
+        "`{message_encoding}` messages need schema encoding `{expected}`, but schema {schema_id} \
+         has encoding `{schema_encoding}`"
+    )]
+    SchemaEncoding {
+        /// The channel's message encoding.
+        message_encoding: String,
+        /// The schema's encoding.
+        schema_encoding: String,
+        /// What fits (`protobuf`, or `jsonschema` / no schema for json).
+        expected: &'static str,
+        /// The schema id.
+        schema_id: u16,
+    },
+    /// A protobuf schema for a different message.
+    #[error(
+        "the schema is `{found}`, expected `{expected}` (proto/rollout.proto); riskcert does not \
+         guess the meaning of other messages"
+    )]
+    SchemaName {
+        /// The schema name expected.
+        expected: &'static str,
+        /// The schema's name.
+        found: String,
+    },
+    /// The schema data does not decode (not a FileDescriptorSet, or not JSON for `jsonschema`),
+    /// or declares the message with different fields.
+    #[error("{detail}")]
+    Schema {
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+/// How the steps of an MCAP episode are out of order.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+#[non_exhaustive]
+pub enum StepOrder {
+    /// The first step of an episode has `t` > 0.
+    #[error(
+        "the episode starts at t = {t}; steps t = 0..{t} are missing (t counts 0, 1, 2, … in \
+         every episode)"
+    )]
+    FirstNotZero {
+        /// The first step's `t`.
+        t: u64,
+    },
+    /// A `t` that the episode already had.
+    #[error(
+        "t = {t} appears again (the next step should have t = {expected}); every step needs its own t"
+    )]
+    Duplicate {
+        /// The repeated `t`.
+        t: u64,
+        /// The `t` expected next.
+        expected: u64,
+    },
+    /// A jump in `t`.
+    #[error("t jumps to {got} after {}: steps t = {expected}..{got} are missing", expected.saturating_sub(1))]
+    Gap {
+        /// The `t` expected next.
+        expected: u64,
+        /// The `t` found.
+        got: u64,
+    },
+    /// Steps of an episode after steps of a later episode.
+    #[error(
+        "the episode continues after episode {interrupted_by} began; the steps of one episode \
+         must be contiguous in the file"
+    )]
+    NotContiguous {
+        /// Position of the episode that came in between.
+        interrupted_by: usize,
+    },
+    /// Steps after the step that ended the episode.
+    #[error(
+        "the episode already ended at t = {end} (`{flag}` was true) but has another step; an \
+         episode ends at its first terminated or truncated step"
+    )]
+    AfterEnd {
+        /// `t` of the ending step.
+        end: u64,
+        /// `terminated` or `truncated`.
+        flag: &'static str,
+    },
 }
 
 impl IngestError {
@@ -278,7 +545,9 @@ impl IngestError {
             | Dimension { at, .. }
             | NonFinite { at, .. }
             | LengthMismatch { at, .. }
-            | BothFlags { at } => Some(*at),
+            | BothFlags { at }
+            | McapStepOrder { at, .. }
+            | McapEpisodeSummary { at, .. } => Some(*at),
             MetadataNotFirst { line } => Some(Location {
                 line: Some(*line),
                 ..Location::default()
@@ -300,7 +569,9 @@ impl IngestError {
             | Dimension { at, .. }
             | NonFinite { at, .. }
             | LengthMismatch { at, .. }
-            | BothFlags { at } => Some(at),
+            | BothFlags { at }
+            | McapStepOrder { at, .. }
+            | McapEpisodeSummary { at, .. } => Some(at),
             _ => None,
         }
     }

@@ -1,7 +1,7 @@
-//! Upload bytes → validated `RolloutSet` (JSON, JSONL, gzip), hashing while reading.
+//! Upload bytes → validated `RolloutSet` (JSON, JSONL, gzip, MCAP), hashing while reading.
 //!
 //! The container is detected from content, never from a file name: gzip by its magic
-//! `1f 8b` (multi-member streams allowed), MCAP by `\x89MCAP0\r\n` (not supported yet), and,
+//! `1f 8b` (multi-member streams allowed), MCAP by `\x89MCAP0\r\n` (read by [`mcap`]), and,
 //! after decompression, a first object with an `episodes` key is a JSON document
 //! `{"metadata": {…}, "episodes": […]}`; anything else is JSONL, one episode object per line
 //! with an optional first line `{"metadata": {…}}`. Blank lines are skipped.
@@ -15,6 +15,7 @@
 
 mod digest;
 mod error;
+pub mod mcap;
 mod visit;
 
 use std::fs::File;
@@ -52,6 +53,9 @@ pub fn read_reader<R: Read>(reader: R) -> Result<RolloutSet, IngestError> {
     let head = &head[..n];
     if n == 0 {
         return Err(IngestError::Empty { detail: "0 bytes" });
+    }
+    if head.starts_with(MCAP_MAGIC) {
+        return mcap::read_hashed(head, hashing, &mcap::McapLimits::default());
     }
     check_magic(head)?;
     let compression = if head.starts_with(GZIP_MAGIC) {
@@ -117,9 +121,10 @@ fn read_head<R: Read>(r: &mut R, head: &mut [u8]) -> io::Result<usize> {
 /// Rejects containers this build cannot read.
 fn check_magic(head: &[u8]) -> Result<(), IngestError> {
     if head.starts_with(MCAP_MAGIC) {
+        // Only reached inside gzip: plain MCAP is read before this check.
         return Err(IngestError::UnsupportedFormat {
-            format: "MCAP",
-            hint: "upload JSON or JSONL (optionally gzip-compressed) for now",
+            format: "gzip-compressed MCAP",
+            hint: "upload the .mcap file itself (MCAP compresses its chunks with zstd or lz4)",
         });
     }
     if head.starts_with(ZSTD_MAGIC) {

@@ -838,28 +838,29 @@ fn rss_kb() -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
-/// Repeated forward-only passes do not leak: 20 calls of `sample_outputs` and
-/// `predict_mean` on 5000 points grow the resident set by far less than the autodiff-graph
-/// leak would (≈ 40 MB per call at this size), i.e. they run on a non-autodiff device.
+/// Repeated forward-only passes do not leak: over 20 calls of `sample_outputs` and
+/// `predict_mean` on 5000 points the resident set grows by far less than the autodiff-graph
+/// leak would (≈ 40 MB per call at this size, ≈ 400 MB between the two windows measured), i.e.
+/// they run on a non-autodiff device.
 #[test]
 fn repeated_sampling_does_not_grow_memory() {
     let spec = NetworkSpec::plain(27, vec![128, 128]);
     let p = Posterior::init(&spec, MeanInit::KaimingUniform, -4.6, 0, Backend::Flex).unwrap();
     let (x, _) = synthetic(5000, 27, 1);
-    let mut after_warmup = None;
+    let mut rss = Vec::new();
     for call in 0..20 {
         let out = p.sample_outputs(&x, 1, call).unwrap();
         assert_eq!(out.len(), 5000);
         let _ = p.predict_mean(&x).unwrap();
-        if call == 2 {
-            after_warmup = rss_kb();
-        }
+        rss.push(rss_kb());
     }
-    if let (Some(a), Some(b)) = (after_warmup, rss_kb()) {
-        let growth_mb = (b as f64 - a as f64) / 1024.0;
+    // Minima over windows filter out transient allocations of tests running in parallel.
+    let min = |w: &[Option<u64>]| w.iter().flatten().min().copied();
+    if let (Some(early), Some(late)) = (min(&rss[1..5]), min(&rss[15..20])) {
+        let growth_mb = (late as f64 - early as f64) / 1024.0;
         assert!(
             growth_mb < 150.0,
-            "RSS grew by {growth_mb:.0} MB over 17 calls"
+            "RSS grew by {growth_mb:.0} MB between calls 2–5 and 16–20"
         );
     }
 }
@@ -910,11 +911,6 @@ fn bench_throughput() {
             })
             .unwrap();
             best = best.min(t.elapsed().as_secs_f64());
-        }
-        let names = ["eps", "minibatch_gradient", "adam", "cpu loss/obj", "backward", "grads download", "full_gradient", "upload"];
-        for (k, nm) in names.iter().enumerate() {
-            let v = riskcert::fit::PROF[k].swap(0, std::sync::atomic::Ordering::Relaxed);
-            eprintln!("  {nm}: {:.3} s per epoch", v as f64 / 1e9 / reps as f64);
         }
         eprintln!(
             "batch {bs}: {steps} steps in {best:.3} s = {:.0} steps/s, {:.1} GFLOP/s",

@@ -650,19 +650,20 @@ fn empty_upload() {
     assert_mentions(&err(b""), &["empty"]);
 }
 
-/// MCAP magic (plain or inside gzip) is `UnsupportedFormat`.
+/// MCAP magic is read as MCAP (here: a file cut off after seven empty records); MCAP inside
+/// gzip is `UnsupportedFormat` (see tests/suite/mcap.rs for MCAP itself).
 #[test]
-fn mcap_is_unsupported() {
+fn mcap_magic_is_read_as_mcap_and_gzipped_mcap_is_unsupported() {
     let mut mcap = b"\x89MCAP0\r\n".to_vec();
     mcap.extend_from_slice(&[0u8; 64]);
-    for b in [mcap.clone(), gzip(&mcap)] {
-        let e = err(&b);
-        assert!(
-            matches!(e, IngestError::UnsupportedFormat { format: "MCAP", .. }),
-            "{e:?}"
-        );
-        assert_mentions(&e, &["MCAP"]);
-    }
+    let e = err(&mcap);
+    assert!(matches!(e, IngestError::McapTruncated { size: 72, .. }), "{e:?}");
+    let e = err(&gzip(&mcap));
+    assert!(
+        matches!(e, IngestError::UnsupportedFormat { format: "gzip-compressed MCAP", .. }),
+        "{e:?}"
+    );
+    assert_mentions(&e, &["MCAP"]);
 }
 
 /// A metadata line after the first line is `MetadataNotFirst` naming its line.

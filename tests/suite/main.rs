@@ -7,5 +7,6 @@ mod certify;
 mod cli;
 mod fit;
 mod ingest;
+mod mcap;
 mod schema;
 mod value;

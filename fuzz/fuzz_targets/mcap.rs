@@ -1,0 +1,18 @@
+//! Fuzzes MCAP ingest through the public entry point: any input must give a `RolloutSet`
+//! or an `IngestError`, never a panic, an abort or unbounded memory. Inputs that do not
+//! start with the MCAP magic get it prepended, so every run reaches the MCAP reader.
+#![no_main]
+
+use libfuzzer_sys::fuzz_target;
+
+const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+fuzz_target!(|data: &[u8]| {
+    if data.starts_with(MAGIC) {
+        let _ = riskcert::ingest::read_bytes(data);
+    } else {
+        let mut v = MAGIC.to_vec();
+        v.extend_from_slice(data);
+        let _ = riskcert::ingest::read_bytes(&v);
+    }
+});

@@ -1,0 +1,641 @@
+//! MCAP uploads → the same [`RolloutSet`] as JSON, streaming, with bounded memory.
+//!
+//! # Convention
+//!
+//! - One message per environment step on topic **`/rollout/step`** with the fields of
+//!   `riskcert.rollout.v1.Step` (`proto/rollout.proto`): `episode`, `t`, `observation`,
+//!   `action`, `reward`, `terminated`, `truncated`.
+//! - Message encoding **`json`** (schema encoding `jsonschema`, e.g. [`proto::STEP_JSON_SCHEMA`],
+//!   or no schema) or **`protobuf`** (schema encoding `protobuf`, schema name
+//!   `riskcert.rollout.v1.Step`, schema data the FileDescriptorSet of
+//!   [`proto::file_descriptor_set_bytes`]). A protobuf schema for any other message, or one
+//!   whose `Step` has other field numbers or types, is an error: the reader does not guess.
+//! - Chunks uncompressed, `zstd` or `lz4`; with or without summary section and indexes (the
+//!   file is read front to back, in file order; log times are not used).
+//! - Run metadata in a **Metadata record named `rollout`**. MCAP metadata values are
+//!   strings; each one that parses as JSON becomes that JSON value (`"[0, 3000]"` → array,
+//!   `"1000"` → number, `"true"` → bool), anything else stays a string (`"Ant-v4"`). To keep
+//!   a value that looks like JSON a string, JSON-quote it (`"\"1000\""`).
+//! - Optional per-episode summaries on **`/rollout/episode`** (`riskcert.rollout.v1.Episode`:
+//!   `episode`, `steps`, `terminated`, `truncated`, optional `seed`) are cross-checked against
+//!   the steps (length and end flags); their seeds become [`RolloutSet::seeds`].
+//! - Every other topic is ignored, and so are attachments and unknown records.
+//!
+//! Episodes are ordered by the first appearance of their id. The steps of an episode are
+//! contiguous with `t` = 0, 1, 2, …; an episode ends at its first step with `terminated` or
+//! `truncated` (its flags become the episode's), or at its last step with both false. The
+//! rules of the JSON formats apply too (same dimensions everywhere, finite values, not
+//! both flags).
+//!
+//! # Hostile files
+//!
+//! The bytes go through the `mcap` crate's sans-io [`LinearReader`], fed no more than it
+//! asks for, while a framer follows the same bytes through the top-level records, so that
+//! errors name the record (and its offset) the reader was in. Before anything of a
+//! declared size is allocated it is checked against [`McapLimits`]: each record's length
+//! (outside chunks here, inside chunks by the reader's record limit), each chunk's
+//! compressed and decompressed size, and the running total of decoded bytes. Chunk,
+//! data-section and summary CRCs are verified; the file must end with the Footer record
+//! and the closing magic, with nothing after it (a truncated file is an error naming where
+//! it ends). When a message breaks a rule, the rest of the file is still read (not decoded)
+//! so that a CRC error or a truncation, the likelier cause, is reported instead.
+//!
+//! Peak memory is the decoded columns (at most a small multiple of the decoded bytes:
+//! protobuf floats take 4 bytes on the wire and in the columns, JSON numbers at least 2 on
+//! the wire) plus one record, the reader's input buffer and the decompressor state. Bytes
+//! are handed to the reader in pieces of at most 256 KiB, so a record outside chunks costs
+//! memory only as its bytes arrive. One allocation does not wait for bytes: the `mcap`
+//! reader reserves the declared length of a record inside a compressed chunk before
+//! decompressing it, so a small hostile file can cost up to
+//! [`McapLimits::max_record_bytes`] (64 MiB by default) once.
+
+mod frame;
+pub mod proto;
+mod records;
+mod steps;
+
+use std::collections::HashMap;
+use std::io::{self, BufReader, Read};
+
+use mcap::records::op;
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use prost::Message as _;
+use serde::Deserialize;
+use serde_json::{Map, Value};
+
+pub use super::error::{RecordAt, SchemaProblem, StepOrder};
+
+use super::IngestError;
+use super::digest::HashingReader;
+use super::visit::Builder;
+use crate::rollout::{Compression, Format, RolloutSet, Source};
+use frame::Framer;
+use steps::{StepIn, Steps, SummaryIn};
+
+/// The topic of step messages.
+pub const STEP_TOPIC: &str = "/rollout/step";
+/// The topic of the optional per-episode summaries.
+pub const EPISODE_TOPIC: &str = "/rollout/episode";
+/// The name of the Metadata record holding the run metadata.
+pub const METADATA_NAME: &str = "rollout";
+
+/// Default [`McapLimits::max_record_bytes`]: 64 MiB.
+pub const MAX_RECORD_BYTES: u64 = 64 << 20;
+/// Default [`McapLimits::max_chunk_compressed_bytes`] and
+/// [`McapLimits::max_chunk_decompressed_bytes`]: 256 MiB.
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+/// Default [`McapLimits::max_decoded_bytes`]: 1 GiB.
+pub const MAX_DECODED_BYTES: u64 = 1 << 30;
+
+/// Capacity of the buffer between the upload and the MCAP reader.
+const BUF_CAPACITY: usize = 256 * 1024;
+/// Most bytes handed to the MCAP reader at once: a record declaring a large length gets
+/// its buffer grown as its bytes arrive, not allocated up front.
+const READ_PIECE: usize = 256 * 1024;
+
+/// Size limits of the MCAP reader. Each is checked against the size a file *declares*,
+/// before memory of that size is allocated; a file over a limit is
+/// [`IngestError::McapTooLarge`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct McapLimits {
+    /// Largest record: outside chunks (schemas, channels, metadata, attachments, unchunked
+    /// messages) and inside a chunk after decompression (one message).
+    pub max_record_bytes: u64,
+    /// Largest chunk on disk (compressed records plus padding).
+    pub max_chunk_compressed_bytes: u64,
+    /// Largest chunk after decompression (its declared uncompressed size).
+    pub max_chunk_decompressed_bytes: u64,
+    /// Largest total of decompressed chunk contents and records outside chunks.
+    pub max_decoded_bytes: u64,
+}
+
+impl Default for McapLimits {
+    fn default() -> Self {
+        McapLimits {
+            max_record_bytes: MAX_RECORD_BYTES,
+            max_chunk_compressed_bytes: MAX_CHUNK_BYTES,
+            max_chunk_decompressed_bytes: MAX_CHUNK_BYTES,
+            max_decoded_bytes: MAX_DECODED_BYTES,
+        }
+    }
+}
+
+/// Reads and validates an MCAP upload from `reader` with the given limits (the ingest
+/// entry points [`read_reader`](super::read_reader) etc. use [`McapLimits::default`] for
+/// MCAP uploads). [`Source::sha256`] covers every byte read.
+pub fn read_reader_with_limits<R: Read>(
+    reader: R,
+    limits: &McapLimits,
+) -> Result<RolloutSet, IngestError> {
+    read_hashed(&[], HashingReader::new(reader), limits)
+}
+
+/// [`read_reader_with_limits`] for an upload held in memory.
+pub fn read_bytes_with_limits(
+    bytes: &[u8],
+    limits: &McapLimits,
+) -> Result<RolloutSet, IngestError> {
+    read_reader_with_limits(bytes, limits)
+}
+
+/// Reads an MCAP upload whose first bytes `head` were already taken from `hashing`.
+pub(super) fn read_hashed<R: Read>(
+    head: &[u8],
+    mut hashing: HashingReader<R>,
+    limits: &McapLimits,
+) -> Result<RolloutSet, IngestError> {
+    let (builder, compression) = {
+        let src = BufReader::with_capacity(BUF_CAPACITY, head.chain(&mut hashing));
+        decode(src, limits)?
+    };
+    io::copy(&mut hashing, &mut io::sink()).map_err(|source| IngestError::Read { source })?;
+    let (sha256, bytes) = hashing.finish();
+    Ok(super::finish(
+        builder,
+        Source {
+            sha256,
+            format: Format::Mcap,
+            compression,
+            bytes,
+        },
+    ))
+}
+
+/// Reads up to `buf.len()` bytes (fewer only at the end), retrying interrupted reads.
+fn read_some<R: Read>(r: &mut R, buf: &mut [u8]) -> Result<usize, IngestError> {
+    loop {
+        match r.read(buf) {
+            Ok(n) => return Ok(n),
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
+            Err(source) => return Err(IngestError::Read { source }),
+        }
+    }
+}
+
+/// Decodes the whole stream: the columns and the chunk compression.
+fn decode<R: Read>(mut src: R, limits: &McapLimits) -> Result<(Builder, Compression), IngestError> {
+    let record_limit = usize::try_from(limits.max_record_bytes).unwrap_or(usize::MAX);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_check_finishes_after_end_magic(true)
+            .with_record_length_limit(record_limit),
+    );
+    let mut framer = Framer::new(*limits);
+    let mut dec = Decoder::new();
+    // The first content error; the rest of the file is still read for integrity errors.
+    let mut failed: Option<IngestError> = None;
+    while let Some(event) = reader.next_event() {
+        match event {
+            Err(e) => return Err(framer.map_error(e)),
+            Ok(LinearReadEvent::ReadRequest(n)) => {
+                let buf = reader.insert(n.min(READ_PIECE));
+                let k = read_some(&mut src, buf)?;
+                framer.observe(&buf[..k])?;
+                reader.notify_read(k);
+            }
+            Ok(LinearReadEvent::Record { opcode, data }) => {
+                if failed.is_none()
+                    && let Err(e) = dec.record(opcode, data, framer.record())
+                {
+                    failed = Some(e);
+                }
+            }
+        }
+    }
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    let compression = framer.compression();
+    Ok((dec.finish()?, compression))
+}
+
+/// Which rollout role a channel plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    Step,
+    Episode,
+    Other,
+}
+
+/// How the messages of a rollout channel decode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Codec {
+    Protobuf,
+    Json,
+}
+
+impl Codec {
+    fn name(self) -> &'static str {
+        match self {
+            Codec::Protobuf => "protobuf",
+            Codec::Json => "json",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct SchemaInfo {
+    name: String,
+    encoding: String,
+    data: Vec<u8>,
+}
+
+#[derive(Debug)]
+struct ChannelInfo {
+    schema_id: u16,
+    topic: String,
+    message_encoding: String,
+    role: Role,
+    /// Resolved on the channel's first message.
+    codec: Option<Codec>,
+}
+
+/// A JSON step message.
+#[derive(Deserialize)]
+struct JsonStep {
+    episode: u64,
+    t: u64,
+    observation: Vec<f64>,
+    action: Vec<f64>,
+    reward: f64,
+    terminated: bool,
+    truncated: bool,
+}
+
+/// A JSON episode summary.
+#[derive(Deserialize)]
+struct JsonEpisode {
+    episode: u64,
+    steps: u64,
+    terminated: bool,
+    truncated: bool,
+    #[serde(default)]
+    seed: Option<i64>,
+}
+
+/// Record-level state: schemas, channels, metadata, and the episodes being assembled.
+struct Decoder {
+    schemas: HashMap<u16, SchemaInfo>,
+    channels: HashMap<u16, ChannelInfo>,
+    steps: Steps,
+    metadata_at: Option<RecordAt>,
+    step_messages: u64,
+    episode_messages: u64,
+    after_data_end: bool,
+    /// Topics seen, for the "no steps" message.
+    topics: Vec<String>,
+    /// The channel of the last step message and its codec.
+    last_step_channel: Option<(u16, Codec)>,
+    proto_step: proto::Step,
+    obs: Vec<f32>,
+    act: Vec<f32>,
+}
+
+impl Decoder {
+    fn new() -> Self {
+        Decoder {
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            steps: Steps::new(),
+            metadata_at: None,
+            step_messages: 0,
+            episode_messages: 0,
+            after_data_end: false,
+            topics: Vec::new(),
+            last_step_channel: None,
+            proto_step: proto::Step::default(),
+            obs: Vec::new(),
+            act: Vec::new(),
+        }
+    }
+
+    fn record(&mut self, opcode: u8, data: &[u8], at: Option<RecordAt>) -> Result<(), IngestError> {
+        let invalid = |detail: String| IngestError::McapInvalid { at, detail };
+        match opcode {
+            op::SCHEMA => {
+                let s = records::schema(data).map_err(invalid)?;
+                if s.id == 0 {
+                    return Err(invalid(
+                        "a Schema record has id 0, which is reserved".into(),
+                    ));
+                }
+                let info = SchemaInfo {
+                    name: s.name.to_string(),
+                    encoding: s.encoding.to_string(),
+                    data: s.data.to_vec(),
+                };
+                match self.schemas.get(&s.id) {
+                    Some(old) if *old != info => {
+                        return Err(invalid(format!(
+                            "two different Schema records have id {}",
+                            s.id
+                        )));
+                    }
+                    Some(_) => {}
+                    None => {
+                        self.schemas.insert(s.id, info);
+                    }
+                }
+            }
+            op::CHANNEL => {
+                let c = records::channel(data).map_err(invalid)?;
+                if let Some(old) = self.channels.get(&c.id) {
+                    if old.topic != c.topic
+                        || old.schema_id != c.schema_id
+                        || old.message_encoding != c.message_encoding
+                    {
+                        return Err(invalid(format!(
+                            "two different Channel records have id {}",
+                            c.id
+                        )));
+                    }
+                    return Ok(());
+                }
+                let role = match c.topic {
+                    STEP_TOPIC => Role::Step,
+                    EPISODE_TOPIC => Role::Episode,
+                    _ => Role::Other,
+                };
+                if !self.topics.iter().any(|t| t == c.topic) && self.topics.len() < 8 {
+                    self.topics.push(c.topic.to_string());
+                }
+                self.channels.insert(
+                    c.id,
+                    ChannelInfo {
+                        schema_id: c.schema_id,
+                        topic: c.topic.to_string(),
+                        message_encoding: c.message_encoding.to_string(),
+                        role,
+                        codec: None,
+                    },
+                );
+            }
+            op::MESSAGE => {
+                let m = records::message(data).map_err(invalid)?;
+                if self.after_data_end {
+                    return Err(invalid(
+                        "a Message record follows the Data End record (inside the summary \
+                         section)"
+                            .into(),
+                    ));
+                }
+                self.message(m.channel_id, m.data, at)?;
+            }
+            op::METADATA => {
+                let m = records::metadata(data).map_err(invalid)?;
+                if m.name == METADATA_NAME {
+                    let here = at.unwrap_or(RecordAt {
+                        kind: "Metadata",
+                        offset: 0,
+                    });
+                    if let Some(first) = self.metadata_at {
+                        return Err(IngestError::McapMetadata {
+                            at: here,
+                            detail: format!(
+                                "a second Metadata record named `{METADATA_NAME}` (the first is \
+                                 the {first}); write the run metadata once"
+                            ),
+                        });
+                    }
+                    self.metadata_at = Some(here);
+                    self.steps.b.metadata = Some(metadata_values(&m.entries));
+                }
+            }
+            op::DATA_END => self.after_data_end = true,
+            // Header, Footer, Chunk (read through by the reader), indexes, statistics,
+            // attachments and unknown records carry nothing the certificate uses.
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn message(
+        &mut self,
+        channel_id: u16,
+        data: &[u8],
+        at: Option<RecordAt>,
+    ) -> Result<(), IngestError> {
+        if let Some((id, codec)) = self.last_step_channel
+            && id == channel_id
+        {
+            // The common case: another step on the channel of the previous one.
+            let index = self.step_messages;
+            self.step_messages += 1;
+            return self.step(codec, data, index, at);
+        }
+        let Some(channel) = self.channels.get_mut(&channel_id) else {
+            return Err(IngestError::McapInvalid {
+                at,
+                detail: format!(
+                    "a Message names channel {channel_id}, but no Channel record with that id \
+                     comes before it"
+                ),
+            });
+        };
+        let role = channel.role;
+        if role == Role::Other {
+            return Ok(());
+        }
+        let codec = match channel.codec {
+            Some(codec) => codec,
+            None => {
+                let expected = if role == Role::Step {
+                    (proto::STEP_NAME, proto::STEP_FIELDS)
+                } else {
+                    (proto::EPISODE_NAME, proto::EPISODE_FIELDS)
+                };
+                let codec = resolve(channel, &self.schemas, expected).map_err(|problem| {
+                    IngestError::McapSchema {
+                        topic: channel.topic.clone(),
+                        channel: channel_id,
+                        problem,
+                    }
+                })?;
+                channel.codec = Some(codec);
+                codec
+            }
+        };
+        match role {
+            Role::Step => {
+                self.last_step_channel = Some((channel_id, codec));
+                let index = self.step_messages;
+                self.step_messages += 1;
+                self.step(codec, data, index, at)
+            }
+            _ => {
+                let index = self.episode_messages;
+                self.episode_messages += 1;
+                let bad = |detail: String| IngestError::McapMessage {
+                    topic: EPISODE_TOPIC,
+                    index,
+                    encoding: codec.name(),
+                    at,
+                    detail,
+                };
+                let s = match codec {
+                    Codec::Protobuf => {
+                        let e = proto::Episode::decode(data).map_err(|e| bad(e.to_string()))?;
+                        SummaryIn {
+                            episode: e.episode,
+                            steps: e.steps,
+                            terminated: e.terminated,
+                            truncated: e.truncated,
+                            seed: e.seed,
+                        }
+                    }
+                    Codec::Json => {
+                        let e: JsonEpisode =
+                            serde_json::from_slice(data).map_err(|e| bad(e.to_string()))?;
+                        SummaryIn {
+                            episode: e.episode,
+                            steps: e.steps,
+                            terminated: e.terminated,
+                            truncated: e.truncated,
+                            seed: e.seed,
+                        }
+                    }
+                };
+                self.steps.summary(s);
+                Ok(())
+            }
+        }
+    }
+
+    fn step(
+        &mut self,
+        codec: Codec,
+        data: &[u8],
+        index: u64,
+        at: Option<RecordAt>,
+    ) -> Result<(), IngestError> {
+        let bad = |detail: String| IngestError::McapMessage {
+            topic: STEP_TOPIC,
+            index,
+            encoding: codec.name(),
+            at,
+            detail,
+        };
+        match codec {
+            Codec::Protobuf => {
+                let s = &mut self.proto_step;
+                s.clear();
+                s.merge(data).map_err(|e| bad(e.to_string()))?;
+                self.steps.push(&StepIn {
+                    episode: s.episode,
+                    t: s.t,
+                    observation: &s.observation,
+                    action: &s.action,
+                    reward: s.reward,
+                    terminated: s.terminated,
+                    truncated: s.truncated,
+                    wide: None,
+                })
+            }
+            Codec::Json => {
+                let s: JsonStep = serde_json::from_slice(data).map_err(|e| bad(e.to_string()))?;
+                self.obs.clear();
+                self.obs.extend(s.observation.iter().map(|&x| x as f32));
+                self.act.clear();
+                self.act.extend(s.action.iter().map(|&x| x as f32));
+                self.steps.push(&StepIn {
+                    episode: s.episode,
+                    t: s.t,
+                    observation: &self.obs,
+                    action: &self.act,
+                    reward: s.reward,
+                    terminated: s.terminated,
+                    truncated: s.truncated,
+                    wide: Some((&s.observation, &s.action)),
+                })
+            }
+        }
+    }
+
+    fn finish(self) -> Result<Builder, IngestError> {
+        if self.step_messages == 0 {
+            return Err(IngestError::McapNoSteps {
+                topics: if self.topics.is_empty() {
+                    "none".to_string()
+                } else {
+                    self.topics.join(", ")
+                },
+            });
+        }
+        self.steps.finish()
+    }
+}
+
+/// How a rollout channel's messages decode, after checking its encoding and schema.
+fn resolve(
+    channel: &ChannelInfo,
+    schemas: &HashMap<u16, SchemaInfo>,
+    (name, fields): (&'static str, &[proto::FieldSpec]),
+) -> Result<Codec, SchemaProblem> {
+    let schema = match channel.schema_id {
+        0 => None,
+        id => Some(
+            schemas
+                .get(&id)
+                .ok_or(SchemaProblem::UnknownSchema { id })?,
+        ),
+    };
+    match channel.message_encoding.as_str() {
+        "protobuf" => {
+            let schema = schema.ok_or(SchemaProblem::NoSchema { expected: name })?;
+            if schema.encoding != "protobuf" {
+                return Err(SchemaProblem::SchemaEncoding {
+                    message_encoding: channel.message_encoding.clone(),
+                    schema_encoding: schema.encoding.clone(),
+                    expected: "protobuf",
+                    schema_id: channel.schema_id,
+                });
+            }
+            if schema.name.trim_start_matches('.') != name {
+                return Err(SchemaProblem::SchemaName {
+                    expected: name,
+                    found: schema.name.clone(),
+                });
+            }
+            proto::check_schema(&schema.data, name, fields)
+                .map_err(|detail| SchemaProblem::Schema { detail })?;
+            Ok(Codec::Protobuf)
+        }
+        "json" => {
+            if let Some(schema) = schema {
+                if schema.encoding != "jsonschema" {
+                    return Err(SchemaProblem::SchemaEncoding {
+                        message_encoding: channel.message_encoding.clone(),
+                        schema_encoding: schema.encoding.clone(),
+                        expected: "jsonschema (or no schema)",
+                        schema_id: channel.schema_id,
+                    });
+                }
+                serde_json::from_slice::<Map<String, Value>>(&schema.data).map_err(|e| {
+                    SchemaProblem::Schema {
+                        detail: format!("the jsonschema schema is not a JSON object ({e})"),
+                    }
+                })?;
+            }
+            Ok(Codec::Json)
+        }
+        other => Err(SchemaProblem::MessageEncoding {
+            encoding: other.to_string(),
+        }),
+    }
+}
+
+/// The `rollout` Metadata record as JSON: each value parsed as JSON where it parses, else
+/// kept as a string.
+fn metadata_values(entries: &[(&str, &str)]) -> Map<String, Value> {
+    entries
+        .iter()
+        .map(|&(k, v)| {
+            let value =
+                serde_json::from_str::<Value>(v).unwrap_or_else(|_| Value::String(v.to_string()));
+            (k.to_string(), value)
+        })
+        .collect()
+}
