@@ -16,11 +16,11 @@ use serde_json::{Map, Value};
 use thiserror::Error;
 
 use crate::bounds::BoundError;
+pub use crate::fit::Control;
 use crate::rollout::{Compression, Format, RolloutSet};
 use config::{Config, ConfigError, ConfigSources, SampleUnit};
 use policy::PolicyCertificate;
 use problem::Problem;
-pub use crate::fit::Control;
 pub use value::Progress;
 use value::{Baselines, ValueRisk};
 
@@ -174,14 +174,24 @@ pub fn certify_with_progress(
     if config.sample_unit == SampleUnit::Transition {
         assumes.push("iid_transitions");
     }
-    let time_limit = if config.time_feature { config.time_limit } else { None };
+    let time_limit = if config.time_feature {
+        config.time_limit
+    } else {
+        None
+    };
     let problem = Problem::build(v, config.discount, config.stride, time_limit)?;
     let test_problem = inputs
         .test
         .map(|t| Problem::build(t, config.discount, config.stride, time_limit))
         .transpose()?;
     let portions = problem::cut_portions(v.episodes(), &config.portions)?;
-    let outcome = value::value_risk(&config, &problem, test_problem.as_ref(), &portions, progress)?;
+    let outcome = value::value_risk(
+        &config,
+        &problem,
+        test_problem.as_ref(),
+        &portions,
+        progress,
+    )?;
     let mut notes = outcome.notes;
     if config.sample_unit == SampleUnit::Transition {
         notes.push(

@@ -77,7 +77,10 @@ impl Problem {
             input_dim: self.input_dim,
             x: self.x_of(eps.clone()).to_vec(),
             y: self.y[r].to_vec(),
-            pair_offsets: self.pair_offsets[eps.start..=eps.end].iter().map(|o| o - base).collect(),
+            pair_offsets: self.pair_offsets[eps.start..=eps.end]
+                .iter()
+                .map(|o| o - base)
+                .collect(),
         }
     }
 

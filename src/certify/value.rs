@@ -82,20 +82,43 @@ fn plan_recursive(portions: &[Range<usize>], bound_start: usize) -> ChainPlan {
     let prior_end = if s > 1 { portions[s - 2].end } else { 0 };
     let mut stages = Vec::new();
     if s > 1 {
-        stages.push(StagePlan { index: s - 1, role: Role::Prior, train: 0..prior_end, bound: 0..0 });
+        stages.push(StagePlan {
+            index: s - 1,
+            role: Role::Prior,
+            train: 0..prior_end,
+            bound: 0..0,
+        });
     }
     for (i, p) in portions.iter().enumerate().skip(s - 1) {
-        let role = if i + 1 == s { Role::First } else { Role::Excess };
-        stages.push(StagePlan { index: i + 1, role, train: p.clone(), bound: p.start..e });
+        let role = if i + 1 == s {
+            Role::First
+        } else {
+            Role::Excess
+        };
+        stages.push(StagePlan {
+            index: i + 1,
+            role,
+            train: p.clone(),
+            bound: p.start..e,
+        });
     }
-    ChainPlan { method: Method::Recursive, prior_end, stages }
+    ChainPlan {
+        method: Method::Recursive,
+        prior_end,
+        stages,
+    }
 }
 
 fn plan_nr_ni(episodes: usize) -> ChainPlan {
     ChainPlan {
         method: Method::NrNi,
         prior_end: 0,
-        stages: vec![StagePlan { index: 1, role: Role::First, train: 0..episodes, bound: 0..episodes }],
+        stages: vec![StagePlan {
+            index: 1,
+            role: Role::First,
+            train: 0..episodes,
+            bound: 0..episodes,
+        }],
     }
 }
 
@@ -105,8 +128,18 @@ fn plan_nr_i(episodes: usize) -> ChainPlan {
         method: Method::NrI,
         prior_end: half,
         stages: vec![
-            StagePlan { index: 1, role: Role::Prior, train: 0..half, bound: 0..0 },
-            StagePlan { index: 2, role: Role::First, train: half..episodes, bound: half..episodes },
+            StagePlan {
+                index: 1,
+                role: Role::Prior,
+                train: 0..half,
+                bound: 0..0,
+            },
+            StagePlan {
+                index: 2,
+                role: Role::First,
+                train: half..episodes,
+                bound: half..episodes,
+            },
         ],
     }
 }
@@ -150,7 +183,9 @@ struct ChainFit {
 
 /// Seeds of independent uses, derived from the configured seed (SplitMix64 finalizer).
 fn derive_seed(seed: u64, label: u64, index: u64) -> u64 {
-    let mut z = seed ^ label.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    let mut z = seed
+        ^ label.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
@@ -163,17 +198,23 @@ const SEED_REF: u64 = 4;
 const SEED_EVAL: u64 = 5;
 
 fn backend(config: &Config) -> Backend {
-    if config.backend == "ndarray" { Backend::NdArray } else { Backend::Flex }
+    if config.backend == "ndarray" {
+        Backend::NdArray
+    } else {
+        Backend::Flex
+    }
 }
 
 fn loss_clip(config: &Config) -> Result<f64, CertifyError> {
-    config.loss.clip.ok_or_else(|| CertifyError::Config(super::config::ConfigError::Missing {
+    config.loss.clip.ok_or_else(|| {
+        CertifyError::Config(super::config::ConfigError::Missing {
         key: "loss.clip".into(),
         why: "the value-risk bound needs a declared loss clip C (ℓ = min((f(x) − G)², C)/C), e.g. \
               --set loss.clip=500000 for Ant (paper: Walker2d 3e5, HalfCheetah 9e5, else 3e5); \
               it is never derived from the data being bounded"
             .into(),
-    }))
+    })
+    })
 }
 
 fn fit_err(e: fit::FitError) -> CertifyError {
@@ -233,14 +274,19 @@ impl StageTrainer<'_> {
         TrainOptions {
             lr: if prior_stage { t.prior_lr } else { t.lr },
             batch_size: t.batch_size,
-            epochs: if prior_stage { t.prior_epochs } else { t.epochs },
+            epochs: if prior_stage {
+                t.prior_epochs
+            } else {
+                t.epochs
+            },
             grad_clip_norm: t.grad_clip,
             loss_clip: self.clip,
             seed: derive_seed(self.config.seed, SEED_TRAIN, chain * 1000 + stage as u64),
             train_log_var: !(prior_stage && tight),
-            early_stopping: t
-                .early_stopping
-                .then_some(EarlyStopping { patience: t.patience, min_delta: 0.0 }),
+            early_stopping: t.early_stopping.then_some(EarlyStopping {
+                patience: t.patience,
+                min_delta: 0.0,
+            }),
             backend: backend(self.config),
         }
     }
@@ -273,7 +319,9 @@ impl StageTrainer<'_> {
                 _ => None,
             },
         };
-        trainer.train(start, prior, reference, &data, objective, progress).map_err(fit_err)
+        trainer
+            .train(start, prior, reference, &data, objective, progress)
+            .map_err(fit_err)
     }
 }
 
@@ -289,7 +337,11 @@ fn build_prior(
 ) -> Result<(Posterior, NetworkSpec, Option<fit::TrainReport>), CertifyError> {
     let clip = loss_clip(config)?;
     let spec = network_spec(config, prior_block);
-    let mean_init = if config.model.mean_init == "zero" { MeanInit::Zero } else { MeanInit::KaimingUniform };
+    let mean_init = if config.model.mean_init == "zero" {
+        MeanInit::Zero
+    } else {
+        MeanInit::KaimingUniform
+    };
     let pi0 = Posterior::init(
         &spec,
         mean_init,
@@ -307,13 +359,29 @@ fn build_prior(
     let (objective, start) = match config.preset {
         // Paper: the prior is itself a posterior trained against π_0 with the McAllester bound.
         Preset::Paper => (
-            Objective::McAllester { n_bound: units(prior_block, all.clone(), config.sample_unit), delta: config.delta },
+            Objective::McAllester {
+                n_bound: units(prior_block, all.clone(), config.sample_unit),
+                delta: config.delta,
+            },
             pi0.clone(),
         ),
         // Tight: fit the means by plain loss training at a small declared variance.
-        Preset::Tight => (Objective::Gibbs, pi0.with_log_var(config.train.prior_log_var).map_err(fit_err)?),
+        Preset::Tight => (
+            Objective::Gibbs,
+            pi0.with_log_var(config.train.prior_log_var)
+                .map_err(fit_err)?,
+        ),
     };
-    let (prior, report) = st.train(&mut trainer, &start, &pi0, None, prior_block, all, &objective, progress)?;
+    let (prior, report) = st.train(
+        &mut trainer,
+        &start,
+        &pi0,
+        None,
+        prior_block,
+        all,
+        &objective,
+        progress,
+    )?;
     Ok((prior, spec, Some(report)))
 }
 
@@ -326,10 +394,16 @@ fn loss_draws(
     seed: u64,
     clip: f64,
 ) -> Result<Vec<f64>, CertifyError> {
-    let out = post.sample_outputs(problem.x_of(eps.clone()), m, seed).map_err(fit_err)?;
+    let out = post
+        .sample_outputs(problem.x_of(eps.clone()), m, seed)
+        .map_err(fit_err)?;
     let y = problem.y_of(eps);
     let n = y.len();
-    Ok(out.iter().enumerate().map(|(k, &p)| loss01(p, y[k % n], clip)).collect())
+    Ok(out
+        .iter()
+        .enumerate()
+        .map(|(k, &p)| loss01(p, y[k % n], clip))
+        .collect())
 }
 
 /// Unit values of per-point draws `v` (m × n_pairs, row = draw) under `unit`: every (draw,
@@ -365,7 +439,9 @@ fn measure_loss(v: &[f64], problem: &Problem, eps: Range<usize>, unit: SampleUni
     UnitMeasure {
         n: units(problem, eps, unit),
         draws: u.len(),
-        measure: StageMeasure::Loss { loss: mean(&u).clamp(0.0, 1.0) },
+        measure: StageMeasure::Loss {
+            loss: mean(&u).clamp(0.0, 1.0),
+        },
     }
 }
 
@@ -388,12 +464,19 @@ fn measure_excess(
     let mut components = Vec::with_capacity(k);
     let mut draws = 0;
     for j in 0..k {
-        let z: Vec<f64> = delta.iter().map(|&d| segments.decompose(d).nth(j).unwrap_or(0.0)).collect();
+        let z: Vec<f64> = delta
+            .iter()
+            .map(|&d| segments.decompose(d).nth(j).unwrap_or(0.0))
+            .collect();
         let u = unit_values(&z, problem, eps.clone(), unit);
         draws = u.len();
         components.push(mean(&u).clamp(0.0, 1.0));
     }
-    UnitMeasure { n: units(problem, eps, unit), draws, measure: StageMeasure::Excess { components } }
+    UnitMeasure {
+        n: units(problem, eps, unit),
+        draws,
+        measure: StageMeasure::Excess { components },
+    }
 }
 
 /// Fit a chain and measure every statement's ingredients under both sample units.
@@ -412,7 +495,11 @@ fn fit_chain(
     let last_index = plan.stages.last().map_or(1, |s| s.index);
     let statements = plan.statements().max(1);
     // Under `best` every candidate is stated at δ/3; train against the δ it will be bounded at.
-    let delta = if config.method == Method::Best { config.delta / 3.0 } else { config.delta };
+    let delta = if config.method == Method::Best {
+        config.delta / 3.0
+    } else {
+        config.delta
+    };
     let d_stmt = delta / statements as f64;
     let m = config.mc_draws;
     let t_fit = Instant::now();
@@ -432,10 +519,9 @@ fn fit_chain(
             loss: p.loss,
         })
     };
-    let (mut prior, _spec, _report) =
-        build_prior(config, &prior_block, chain, &mut |p| {
-            stage_progress(plan.stages.first().map_or(1, |s| s.index), p)
-        })?;
+    let (mut prior, _spec, _report) = build_prior(config, &prior_block, chain, &mut |p| {
+        stage_progress(plan.stages.first().map_or(1, |s| s.index), p)
+    })?;
     fit_seconds += t_fit.elapsed().as_secs_f64();
 
     let st = StageTrainer { config, clip };
@@ -453,10 +539,25 @@ fn fit_chain(
         let objective = match (config.preset, stage.role) {
             // The official code trains every stage, the first included, on the split-kl
             // surrogate of the excess loss against its prior (π_0 for stage 1).
-            (Preset::Paper, Role::First) => Objective::SplitKlPinsker { gamma, n_bound: n_units, delta: d_stmt },
-            (Preset::Paper, _) => Objective::SplitKlPinsker { gamma, n_bound: n_units, delta: d_stmt },
-            (Preset::Tight, Role::First) => Objective::KlInverse { n_bound: n_units, delta: d_stmt },
-            (Preset::Tight, _) => Objective::SplitKlInverse { gamma, n_bound: n_units, delta: d_stmt },
+            (Preset::Paper, Role::First) => Objective::SplitKlPinsker {
+                gamma,
+                n_bound: n_units,
+                delta: d_stmt,
+            },
+            (Preset::Paper, _) => Objective::SplitKlPinsker {
+                gamma,
+                n_bound: n_units,
+                delta: d_stmt,
+            },
+            (Preset::Tight, Role::First) => Objective::KlInverse {
+                n_bound: n_units,
+                delta: d_stmt,
+            },
+            (Preset::Tight, _) => Objective::SplitKlInverse {
+                gamma,
+                n_bound: n_units,
+                delta: d_stmt,
+            },
         };
         let mut own;
         let trainer = if config.train.shared_optimizer {
@@ -497,18 +598,35 @@ fn fit_chain(
                         let r = problem.pair_range(stage.bound.clone());
                         let n_prev = prev.len() / m;
                         (0..m)
-                            .flat_map(|d| prev[d * n_prev + r.start - start..d * n_prev + r.end - start].iter().copied())
+                            .flat_map(|d| {
+                                prev[d * n_prev + r.start - start..d * n_prev + r.end - start]
+                                    .iter()
+                                    .copied()
+                            })
                             .collect::<Vec<f64>>()
                     }
                     None => {
-                        let rseed = derive_seed(config.seed, SEED_REF, chain * 1000 + stage.index as u64);
+                        let rseed =
+                            derive_seed(config.seed, SEED_REF, chain * 1000 + stage.index as u64);
                         loss_draws(&prior, problem, stage.bound.clone(), m, rseed, clip)?
                     }
                 };
                 let delta: Vec<f64> = lt.iter().zip(&lp).map(|(a, b)| a - gamma * b).collect();
                 (
-                    measure_excess(&delta, problem, stage.bound.clone(), SampleUnit::Episode, &segments),
-                    measure_excess(&delta, problem, stage.bound.clone(), SampleUnit::Transition, &segments),
+                    measure_excess(
+                        &delta,
+                        problem,
+                        stage.bound.clone(),
+                        SampleUnit::Episode,
+                        &segments,
+                    ),
+                    measure_excess(
+                        &delta,
+                        problem,
+                        stage.bound.clone(),
+                        SampleUnit::Transition,
+                        &segments,
+                    ),
                 )
             }
         };
@@ -518,7 +636,11 @@ fn fit_chain(
             let base = problem.pair_range(stage.bound.clone()).start;
             let n_all = problem.pair_range(stage.bound.clone()).len();
             let sub: Vec<f64> = (0..m)
-                .flat_map(|d| lt[d * n_all + r.start - base..d * n_all + r.end - base].iter().copied())
+                .flat_map(|d| {
+                    lt[d * n_all + r.start - base..d * n_all + r.end - base]
+                        .iter()
+                        .copied()
+                })
                 .collect();
             last_portion = Some((
                 kl,
@@ -527,8 +649,18 @@ fn fit_chain(
             ));
         }
         final_empirical = [
-            mean(&unit_values(&lt, problem, stage.bound.clone(), SampleUnit::Episode)),
-            mean(&unit_values(&lt, problem, stage.bound.clone(), SampleUnit::Transition)),
+            mean(&unit_values(
+                &lt,
+                problem,
+                stage.bound.clone(),
+                SampleUnit::Episode,
+            )),
+            mean(&unit_values(
+                &lt,
+                problem,
+                stage.bound.clone(),
+                SampleUnit::Transition,
+            )),
         ];
         previous = Some((problem.pair_range(stage.bound.clone()).start, lt));
         bound_seconds += t1.elapsed().as_secs_f64();
@@ -620,8 +752,17 @@ fn bound_statements(
         .statements
         .iter()
         .map(|s| {
-            let u = if unit == SampleUnit::Episode { &s.episode } else { &s.transition };
-            StageInput { measure: u.measure.clone(), kl: s.kl, n: u.n, draws: u.draws }
+            let u = if unit == SampleUnit::Episode {
+                &s.episode
+            } else {
+                &s.transition
+            };
+            StageInput {
+                measure: u.measure.clone(),
+                kl: s.kl,
+                n: u.n,
+                draws: u.draws,
+            }
         })
         .collect();
     let bs = bounds::recursive(&inputs, gamma, segments, delta, Some(delta_mc))?;
@@ -779,15 +920,32 @@ fn final_bound(statements: &[PortionReport]) -> f64 {
 }
 
 /// Mean loss of `post` on all pairs of `problem` (m draws).
-fn eval_loss(post: &Posterior, problem: &Problem, m: usize, seed: u64, clip: f64) -> Result<f64, CertifyError> {
-    Ok(mean(&loss_draws(post, problem, 0..problem.episodes(), m, seed, clip)?))
+fn eval_loss(
+    post: &Posterior,
+    problem: &Problem,
+    m: usize,
+    seed: u64,
+    clip: f64,
+) -> Result<f64, CertifyError> {
+    Ok(mean(&loss_draws(
+        post,
+        problem,
+        0..problem.episodes(),
+        m,
+        seed,
+        clip,
+    )?))
 }
 
 /// The best constant predictor on `fit` targets: argmin_c mean min((c − G)², C)/C, found
 /// on a grid over the target range and refined around the best grid point.
 fn best_constant(y: &[f64], clip: f64) -> f64 {
     let risk = |c: f64| y.iter().map(|&g| ((c - g).powi(2)).min(clip)).sum::<f64>();
-    let (lo, hi) = y.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let (lo, hi) = y
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+            (a.min(v), b.max(v))
+        });
     if !(lo.is_finite() && hi.is_finite()) {
         return 0.0;
     }
@@ -825,14 +983,31 @@ fn constant_baseline(
     let half = e / 2;
     let c = best_constant(problem.y_of(0..half), clip);
     let second = half..e;
-    let losses: Vec<f64> = problem.y_of(second.clone()).iter().map(|&g| loss01(c as f32, g, clip)).collect();
+    let losses: Vec<f64> = problem
+        .y_of(second.clone())
+        .iter()
+        .map(|&g| loss01(c as f32, g, clip))
+        .collect();
     let bound_for = |unit| -> Result<f64, CertifyError> {
         let u = unit_values(&losses, problem, second.clone(), unit);
-        Ok(bounds::mean_upper_kl(mean(&u).clamp(0.0, 1.0), u.len(), delta)?)
+        Ok(bounds::mean_upper_kl(
+            mean(&u).clamp(0.0, 1.0),
+            u.len(),
+            delta,
+        )?)
     };
     let bound = bound_for(unit)?;
-    let (be, bt) = (bound_for(SampleUnit::Episode)?, bound_for(SampleUnit::Transition)?);
-    let test_loss = test.map(|t| mean(&t.y.iter().map(|&g| loss01(c as f32, g, clip)).collect::<Vec<_>>()));
+    let (be, bt) = (
+        bound_for(SampleUnit::Episode)?,
+        bound_for(SampleUnit::Transition)?,
+    );
+    let test_loss = test.map(|t| {
+        mean(
+            &t.y.iter()
+                .map(|&g| loss01(c as f32, g, clip))
+                .collect::<Vec<_>>(),
+        )
+    });
     Ok((
         Baseline {
             bound,
@@ -863,9 +1038,16 @@ pub fn value_risk(
     let e = problem.episodes();
     let unit = config.sample_unit;
     let best = config.method == Method::Best;
-    let (dh, dmh) = if best { (config.delta / 3.0, config.delta_mc / 3.0) } else { (config.delta, config.delta_mc) };
+    let (dh, dmh) = if best {
+        (config.delta / 3.0, config.delta_mc / 3.0)
+    } else {
+        (config.delta, config.delta_mc)
+    };
     let mut notes = Vec::new();
-    if config.model.standardize == "first_portion" && config.bound_start < 2 && matches!(config.method, Method::Recursive | Method::Best) {
+    if config.model.standardize == "first_portion"
+        && config.bound_start < 2
+        && matches!(config.method, Method::Recursive | Method::Best)
+    {
         return Err(CertifyError::Setting {
             key: "bound_start".into(),
             reason: "model.standardize=first_portion computes the standardization from S_1, so the \
@@ -876,7 +1058,9 @@ pub fn value_risk(
     if e < 2 {
         return Err(CertifyError::Setting {
             key: "method".into(),
-            reason: format!("{e} validation episode(s): the baselines need at least 2 (a prior half and a bound half)"),
+            reason: format!(
+                "{e} validation episode(s): the baselines need at least 2 (a prior half and a bound half)"
+            ),
         });
     }
 
@@ -917,7 +1101,8 @@ pub fn value_risk(
     let (constant, _, _) = constant_baseline(problem, test, unit, clip, config.delta)?;
     let eval_seed = derive_seed(config.seed, SEED_EVAL, 0);
     let test_of = |p: &Posterior| -> Result<Option<f64>, CertifyError> {
-        test.map(|t| eval_loss(p, t, 1, eval_seed, clip)).transpose()
+        test.map(|t| eval_loss(p, t, 1, eval_seed, clip))
+            .transpose()
     };
     let baseline_of = |f: &ChainFit, description: &str| -> Result<Baseline, CertifyError> {
         let st = bound_statements(f, unit, gamma, &segments, config.delta, config.delta_mc)?;
@@ -947,7 +1132,11 @@ pub fn value_risk(
     let chosen = if best {
         let mut best_val = f64::INFINITY;
         let mut chosen = &fits[0];
-        for f in fits.iter().filter(|f| matches!(f.method, Method::Recursive | Method::NrI)).take(2) {
+        for f in fits
+            .iter()
+            .filter(|f| matches!(f.method, Method::Recursive | Method::NrI))
+            .take(2)
+        {
             let b = final_bound(&bound_statements(f, unit, gamma, &segments, dh, dmh)?);
             candidates.push((method_name(f.method).to_string(), b));
             if b < best_val {
@@ -963,13 +1152,23 @@ pub fn value_risk(
         fit_of(config.method).expect("the headline chain was fitted")
     };
     let statements = bound_statements(chosen, unit, gamma, &segments, dh, dmh)?;
-    let other = if unit == SampleUnit::Episode { SampleUnit::Transition } else { SampleUnit::Episode };
+    let other = if unit == SampleUnit::Episode {
+        SampleUnit::Transition
+    } else {
+        SampleUnit::Episode
+    };
     let other_b = final_bound(&bound_statements(chosen, other, gamma, &segments, dh, dmh)?);
     let bound = final_bound(&statements);
     let by_unit = if unit == SampleUnit::Episode {
-        ByUnit { episode: bound, transition: other_b }
+        ByUnit {
+            episode: bound,
+            transition: other_b,
+        }
     } else {
-        ByUnit { episode: other_b, transition: bound }
+        ByUnit {
+            episode: other_b,
+            transition: bound,
+        }
     };
     let final_post = &chosen.final_posterior;
     let empirical = chosen.final_empirical[usize::from(unit == SampleUnit::Transition)];
@@ -979,9 +1178,9 @@ pub fn value_risk(
         Some((kl, ep, tr)) => {
             let u = if unit == SampleUnit::Episode { ep } else { tr };
             match u.measure {
-                StageMeasure::Loss { loss } => Some(
-                    bounds::kl_statement(loss, *kl, u.n, u.draws, dh, Some(dmh))?.bound,
-                ),
+                StageMeasure::Loss { loss } => {
+                    Some(bounds::kl_statement(loss, *kl, u.n, u.draws, dh, Some(dmh))?.bound)
+                }
                 _ => None,
             }
         }
@@ -1013,11 +1212,20 @@ pub fn value_risk(
         vr.test_raw = cb.test.map(|t| t * clip);
         vr.portions.clear();
         let (_, ce, ct) = constant_baseline(problem, test, unit, clip, dh)?;
-        vr.by_unit = ByUnit { episode: ce, transition: ct };
+        vr.by_unit = ByUnit {
+            episode: ce,
+            transition: ct,
+        };
         notes.push("method=best chose the constant predictor: no network posterior beat it".into());
     }
     // A reader must see when learning bought nothing.
-    let zero_loss = mean(&problem.y.iter().map(|&g| loss01(0.0, g, clip)).collect::<Vec<_>>());
+    let zero_loss = mean(
+        &problem
+            .y
+            .iter()
+            .map(|&g| loss01(0.0, g, clip))
+            .collect::<Vec<_>>(),
+    );
     if vr.method != "constant" && vr.bound >= constant.bound {
         notes.push(format!(
             "the value-risk bound {:.4} is no better than the constant-predictor baseline {:.4}: the network learned nothing the bound can certify",
@@ -1032,7 +1240,11 @@ pub fn value_risk(
     }
     Ok(ValueOutcome {
         value_risk: vr,
-        baselines: Baselines { nr_ni, nr_i, constant },
+        baselines: Baselines {
+            nr_ni,
+            nr_i,
+            constant,
+        },
         fit_seconds,
         bound_seconds,
         notes,

@@ -117,7 +117,10 @@ fn reset_peak_rss() {
 }
 
 fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
-    let test_path = args.test.clone().unwrap_or_else(|| path.with_file_name("test.jsonl.gz"));
+    let test_path = args
+        .test
+        .clone()
+        .unwrap_or_else(|| path.with_file_name("test.jsonl.gz"));
     let t = Instant::now();
     let validation = ingest::read_path(path).map_err(|e| e.to_string())?;
     let parse_v = t.elapsed().as_secs_f64();
@@ -132,9 +135,26 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
         "bench certify: {} ({} episodes) + {} — parse {parse_v:.2} s + {parse_t:.2} s",
         path.display(),
         validation.episodes(),
-        if test.is_some() { test_path.display().to_string() } else { "no test set".into() }
+        if test.is_some() {
+            test_path.display().to_string()
+        } else {
+            "no test set".into()
+        }
     );
-    println!("{:<7} {:<9} {:>4} {:>7} {:>7} {:>7} {:>7} {:>8} {:>10} {:>9} {:>9}", "preset", "method", "seed", "total_s", "fit_s", "bound_s", "rss_MiB", "stmts", "bound_raw", "train_raw", "test_raw");
+    println!(
+        "{:<7} {:<9} {:>4} {:>7} {:>7} {:>7} {:>7} {:>8} {:>10} {:>9} {:>9}",
+        "preset",
+        "method",
+        "seed",
+        "total_s",
+        "fit_s",
+        "bound_s",
+        "rss_MiB",
+        "stmts",
+        "bound_raw",
+        "train_raw",
+        "test_raw"
+    );
     let configs: [(&str, &str, &[&str]); 4] = [
         ("R-I T=6", "recursive", &["portions=paper", "stages=6"]),
         ("R-I T=2", "recursive", &["portions=paper", "stages=2"]),
@@ -155,11 +175,18 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
                 ];
                 sets.extend(extra.iter().map(|s| s.to_string()));
                 sets.extend(args.sets.iter().cloned());
-                let sources = ConfigSources::default().with_sets(&sets).map_err(|e| e.to_string())?;
+                let sources = ConfigSources::default()
+                    .with_sets(&sets)
+                    .map_err(|e| e.to_string())?;
                 reset_peak_rss();
                 let t = Instant::now();
-                let inputs = Inputs { validation: &validation, test: test.as_ref(), parse_seconds: parse_v + parse_t };
-                let cert = certify::certify(inputs, &sources).map_err(|e| format!("{preset} {label}: {e}"))?;
+                let inputs = Inputs {
+                    validation: &validation,
+                    test: test.as_ref(),
+                    parse_seconds: parse_v + parse_t,
+                };
+                let cert = certify::certify(inputs, &sources)
+                    .map_err(|e| format!("{preset} {label}: {e}"))?;
                 let wall = t.elapsed().as_secs_f64() + parse_v + parse_t;
                 let clip = cert.config.loss.clip.unwrap_or(1.0);
                 let v = &cert.value_risk;

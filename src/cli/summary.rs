@@ -51,7 +51,11 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
         v.confidence,
         v.method,
         c.sample_unit,
-        if c.sample_unit == crate::certify::config::SampleUnit::Transition { " (assumes i.i.d. transitions)" } else { "" }
+        if c.sample_unit == crate::certify::config::SampleUnit::Transition {
+            " (assumes i.i.d. transitions)"
+        } else {
+            ""
+        }
     );
     let _ = writeln!(
         s,
@@ -59,13 +63,21 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
         v.by_unit.episode * clip,
         v.by_unit.transition * clip,
         v.train * clip,
-        v.test_raw.map(|t| format!(", test {t:.1} raw")).unwrap_or_default()
+        v.test_raw
+            .map(|t| format!(", test {t:.1} raw"))
+            .unwrap_or_default()
     );
     for p in &v.portions {
         let _ = writeln!(
             s,
             "  stage {} U=[{},{}) n={} KL={:.3} ε={:.2e} B_t={:.1} raw",
-            p.index, p.episodes[0], p.episodes[1], p.n_bound, p.kl, p.epsilon, p.b_t * clip
+            p.index,
+            p.episodes[0],
+            p.episodes[1],
+            p.n_bound,
+            p.kl,
+            p.epsilon,
+            p.b_t * clip
         );
     }
     let b = &cert.baselines;

@@ -159,7 +159,12 @@ fn policy_bounds_cover_at_nominal_rate() {
         "Clopper–Pearson missed {miss_cp}/{reps}"
     );
     assert!(miss_cvar <= allowed, "CVaR bound missed {miss_cvar}/{reps}");
-    eprintln!("misses out of {reps}: mean {miss_mean}, Clopper–Pearson {miss_cp}, CVaR {miss_cvar} (allowed {allowed})");
+    eprintln!(
+        "misses out of {reps}: mean {miss_mean}, Clopper–Pearson {miss_cp}, CVaR {miss_cvar} (allowed {allowed})"
+    );
     // Clopper–Pearson is exact, so it must miss sometimes (it is not valid by being trivial).
-    assert!(miss_cp > 0, "Clopper–Pearson never misses: suspiciously loose");
+    assert!(
+        miss_cp > 0,
+        "Clopper–Pearson never misses: suspiciously loose"
+    );
 }

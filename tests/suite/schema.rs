@@ -35,7 +35,9 @@ fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Ve
             k if ANNOTATIONS.contains(&k) => {}
             "$ref" => {
                 let r = s.as_str().unwrap();
-                let name = r.strip_prefix("#/$defs/").unwrap_or_else(|| panic!("unsupported $ref {r}"));
+                let name = r
+                    .strip_prefix("#/$defs/")
+                    .unwrap_or_else(|| panic!("unsupported $ref {r}"));
                 validate(root, &root["$defs"][name], v, path, errors);
             }
             "type" => {
@@ -95,7 +97,11 @@ fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Ve
             "minItems" | "maxItems" => {
                 if let Some(a) = v.as_array() {
                     let lim = s.as_u64().unwrap() as usize;
-                    let bad = if key == "minItems" { a.len() < lim } else { a.len() > lim };
+                    let bad = if key == "minItems" {
+                        a.len() < lim
+                    } else {
+                        a.len() > lim
+                    };
                     if bad {
                         errors.push(format!("{path}: {} items violate {key} {lim}", a.len()));
                     }
@@ -103,9 +109,14 @@ fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Ve
             }
             "pattern" => {
                 let p = s.as_str().unwrap();
-                assert_eq!(p, "^[0-9a-f]{64}$", "schema validator: unsupported pattern {p}");
+                assert_eq!(
+                    p, "^[0-9a-f]{64}$",
+                    "schema validator: unsupported pattern {p}"
+                );
                 if let Some(x) = v.as_str()
-                    && !(x.len() == 64 && x.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)))
+                    && !(x.len() == 64
+                        && x.bytes()
+                            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)))
                 {
                     errors.push(format!("{path}: {x} does not match {p}"));
                 }
@@ -138,7 +149,12 @@ fn validator_rejects_violations() {
     let good = serde_json::json!({"a": 2, "h": "0".repeat(64), "l": [0.5]});
     assert!(violations(&schema, &good).is_empty());
     let bad = serde_json::json!({"a": 0, "e": "z", "h": "xyz", "l": [2.0, 0.1, 0.2]});
-    assert_eq!(violations(&schema, &bad).len(), 5, "{:?}", violations(&schema, &bad));
+    assert_eq!(
+        violations(&schema, &bad).len(),
+        5,
+        "{:?}",
+        violations(&schema, &bad)
+    );
     let missing = serde_json::json!({"a": 1.5});
     assert_eq!(violations(&schema, &missing).len(), 2);
 }
