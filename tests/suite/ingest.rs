@@ -657,10 +657,19 @@ fn mcap_magic_is_read_as_mcap_and_gzipped_mcap_is_unsupported() {
     let mut mcap = b"\x89MCAP0\r\n".to_vec();
     mcap.extend_from_slice(&[0u8; 64]);
     let e = err(&mcap);
-    assert!(matches!(e, IngestError::McapTruncated { size: 72, .. }), "{e:?}");
+    assert!(
+        matches!(e, IngestError::McapTruncated { size: 72, .. }),
+        "{e:?}"
+    );
     let e = err(&gzip(&mcap));
     assert!(
-        matches!(e, IngestError::UnsupportedFormat { format: "gzip-compressed MCAP", .. }),
+        matches!(
+            e,
+            IngestError::UnsupportedFormat {
+                format: "gzip-compressed MCAP",
+                ..
+            }
+        ),
         "{e:?}"
     );
     assert_mentions(&e, &["MCAP"]);
