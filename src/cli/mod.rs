@@ -99,11 +99,21 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
     let sources = sources
         .with_sets(&args.sets)
         .map_err(|e| CliError::input(e.to_string()))?;
-    let validation = read_rollouts(&args.validation, "validation rollouts")?;
-    let test = match &args.test {
-        Some(p) => Some(read_rollouts(p, "test rollouts")?),
-        None => None,
-    };
+    // The two uploads are independent: parse them on two threads.
+    let (validation, test) = std::thread::scope(|s| {
+        let test = args
+            .test
+            .as_ref()
+            .map(|p| s.spawn(move || read_rollouts(p, "test rollouts")));
+        let validation = read_rollouts(&args.validation, "validation rollouts");
+        let test = test.map(|h| {
+            h.join()
+                .unwrap_or_else(|_| Err(CliError::other("test parser panicked")))
+        });
+        (validation, test)
+    });
+    let validation = validation?;
+    let test = test.transpose()?;
     let parse_seconds = started.elapsed().as_secs_f64();
     let inputs = Inputs {
         validation: &validation,
