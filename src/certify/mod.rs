@@ -68,6 +68,9 @@ pub struct TestInput {
 pub struct InputInfo {
     /// SHA-256 of the uploaded bytes.
     pub sha256: String,
+    /// SHA-256 of the decoded columns (`ingest::content_sha256`): equal for the same
+    /// episodes in any container (JSON, JSONL, MCAP; any compression).
+    pub content_sha256: String,
     /// Container format.
     pub format: Format,
     /// Compression.
@@ -200,6 +203,7 @@ pub fn certify_with_progress(
     }
     let input = InputInfo {
         sha256: v.source.sha256.clone(),
+        content_sha256: crate::ingest::content_sha256(v),
         format: v.source.format,
         compression: v.source.compression,
         bytes: v.source.bytes,
