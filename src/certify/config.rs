@@ -137,8 +137,11 @@ pub struct TrainConfig {
     pub shared_optimizer: bool,
     /// Early stopping on the last `holdout_fraction` of each stage's own episodes.
     pub early_stopping: bool,
-    /// Epochs without improvement before stopping.
+    /// Epochs without improvement before stopping (prior-building fits).
     pub patience: usize,
+    /// Epochs without improvement before stopping a stating stage (its own bound on its
+    /// holdout; these stages rarely move from their prior, so they stop early).
+    pub statement_patience: usize,
     /// Fraction of a stage's episodes held out for early stopping.
     pub holdout_fraction: f64,
     /// Prior-building stages (before `bound_start`): epochs of plain loss training.
@@ -261,6 +264,7 @@ impl Config {
                 shared_optimizer: paper,
                 early_stopping: !paper,
                 patience: 5,
+                statement_patience: 2,
                 holdout_fraction: 0.2,
                 prior_epochs: if paper { 1 } else { 60 },
                 prior_lr: if paper { 0.02 } else { 1e-3 },
@@ -719,6 +723,12 @@ fn validate(c: &Config) -> Result<()> {
     }
     if c.train.batch_size == 0 {
         return Err(bad("train.batch_size", "must be ≥ 1"));
+    }
+    if c.train.patience == 0 || c.train.statement_patience == 0 {
+        return Err(bad(
+            "train.patience",
+            "patience and statement_patience must be ≥ 1",
+        ));
     }
     if c.train.epochs == 0 {
         return Err(bad("train.epochs", "must be ≥ 1"));

@@ -163,6 +163,8 @@ struct StatementData {
     n_train: usize,
     kl: f64,
     train_loss: f64,
+    epochs_run: usize,
+    best_epoch: usize,
     seconds: f64,
     episode: UnitMeasure,
     transition: UnitMeasure,
@@ -284,7 +286,11 @@ impl StageTrainer<'_> {
             seed: derive_seed(self.config.seed, SEED_TRAIN, chain * 1000 + stage as u64),
             train_log_var: !(prior_stage && tight),
             early_stopping: t.early_stopping.then_some(EarlyStopping {
-                patience: t.patience,
+                patience: if prior_stage {
+                    t.patience
+                } else {
+                    t.statement_patience
+                },
                 min_delta: 0.0,
             }),
             backend: backend(self.config),
@@ -354,7 +360,9 @@ fn build_prior(
         return Ok((pi0, spec, None));
     }
     let st = StageTrainer { config, clip };
-    let mut trainer = Trainer::new(st.options(true, 0, chain)).map_err(fit_err)?;
+    let mut trainer = Trainer::new(st.options(true, 0, chain))
+        .map_err(fit_err)?
+        .with_final_loss_pass(false);
     let all = 0..prior_block.episodes();
     let (objective, start) = match config.preset {
         // Paper: the prior is itself a posterior trained against π_0 with the McAllester bound.
@@ -525,7 +533,10 @@ fn fit_chain(
     fit_seconds += t_fit.elapsed().as_secs_f64();
 
     let st = StageTrainer { config, clip };
-    let mut shared = Trainer::new(st.options(false, 0, chain)).map_err(fit_err)?;
+    // The training loss of ρ_t on S_t ⊂ U_t comes from the bound pass: no extra pass.
+    let mut shared = Trainer::new(st.options(false, 0, chain))
+        .map_err(fit_err)?
+        .with_final_loss_pass(false);
     let mut out = Vec::new();
     let mut last_portion = None;
     let mut previous: Option<(usize, Vec<f64>)> = None;
@@ -563,7 +574,9 @@ fn fit_chain(
         let trainer = if config.train.shared_optimizer {
             &mut shared
         } else {
-            own = Trainer::new(st.options(false, k + 1, chain)).map_err(fit_err)?;
+            own = Trainer::new(st.options(false, k + 1, chain))
+                .map_err(fit_err)?
+                .with_final_loss_pass(false);
             &mut own
         };
         let reference = objective.needs_reference().then_some(&prior);
@@ -648,6 +661,19 @@ fn fit_chain(
                 measure_loss(&sub, problem, stage.train.clone(), SampleUnit::Transition),
             ));
         }
+        let train_loss = {
+            let base = problem.pair_range(stage.bound.clone()).start;
+            let n_all = problem.pair_range(stage.bound.clone()).len();
+            let r = problem.pair_range(stage.train.clone());
+            let sum: f64 = (0..m)
+                .map(|d| {
+                    lt[d * n_all + r.start - base..d * n_all + r.end - base]
+                        .iter()
+                        .sum::<f64>()
+                })
+                .sum();
+            sum / (m * r.len()).max(1) as f64
+        };
         final_empirical = [
             mean(&unit_values(
                 &lt,
@@ -669,7 +695,9 @@ fn fit_chain(
             episodes: stage.bound.clone(),
             n_train: problem.pair_range(stage.train.clone()).len(),
             kl,
-            train_loss: report.final_train_loss,
+            train_loss,
+            epochs_run: report.epochs_run,
+            best_epoch: report.best_epoch,
             seconds: trained,
             episode,
             transition,
@@ -734,8 +762,12 @@ pub struct PortionReport {
     pub e_t: Option<f64>,
     /// B_t.
     pub b_t: f64,
-    /// Mean training loss of ρ_t on S_t.
+    /// Mean training loss of ρ_t on S_t (from the bound pass).
     pub train_loss: f64,
+    /// Epochs trained.
+    pub epochs_run: usize,
+    /// Epoch whose parameters were kept (0 = the starting point, under early stopping).
+    pub best_epoch: usize,
     /// Seconds spent training the stage.
     pub seconds: f64,
 }
@@ -809,6 +841,8 @@ fn bound_statements(
                 e_t: b.e_t,
                 b_t: b.b_t,
                 train_loss: s.train_loss,
+                epochs_run: s.epochs_run,
+                best_epoch: s.best_epoch,
                 seconds: s.seconds,
             }
         })
