@@ -1262,7 +1262,7 @@ pub fn value_risk(
     );
     if vr.method != "constant" && vr.bound >= constant.bound {
         notes.push(format!(
-            "the value-risk bound {:.4} is no better than the constant-predictor baseline {:.4}: the network learned nothing the bound can certify",
+            "the value-risk bound {:.4} is no better than the constant-predictor baseline {:.4}: on this data the network adds nothing the bound can certify",
             vr.bound, constant.bound
         ));
     }

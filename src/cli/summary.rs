@@ -5,6 +5,14 @@ use std::fmt::Write;
 use super::CertifyArgs;
 use crate::certify::Certificate;
 
+/// The serialized (lower-case) name of a config enum value.
+fn name<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_value(v)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
 /// Render the summary of a certificate.
 pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     let mut s = String::new();
@@ -38,19 +46,25 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     }
     let _ = writeln!(
         s,
-        "config   preset {:?}, method {:?}, unit {:?}, stride {}, δ {}, δ_mc {}, seed {}",
-        c.preset, c.method, c.sample_unit, c.stride, c.delta, c.delta_mc, c.seed
+        "config   preset {}, method {}, unit {}, stride {}, δ {}, δ_mc {}, seed {}",
+        name(&c.preset),
+        name(&c.method),
+        name(&c.sample_unit),
+        c.stride,
+        c.delta,
+        c.delta_mc,
+        c.seed
     );
     let v = &cert.value_risk;
     let clip = c.loss.clip.unwrap_or(1.0);
     let _ = writeln!(
         s,
-        "value    L(ρ) ≤ {:.5} ({:.1} raw, clip C = {clip}) with probability ≥ {:.3}, method {}, unit {:?}{}",
+        "value    L(ρ) ≤ {:.5} ({:.1} raw, clip C = {clip}) with probability ≥ {:.3}, method {}, unit {}{}",
         v.bound,
         v.bound_raw,
         v.confidence,
         v.method,
-        c.sample_unit,
+        name(&c.sample_unit),
         if c.sample_unit == crate::certify::config::SampleUnit::Transition {
             " (assumes i.i.d. transitions)"
         } else {
