@@ -1162,7 +1162,7 @@ pub fn value_risk(
 
     // The headline.
     let mut candidates = Vec::new();
-    let mut chosen_constant = false;
+    let mut chosen_constant = None;
     let chosen = if best {
         let mut best_val = f64::INFINITY;
         let mut chosen = &fits[0];
@@ -1178,9 +1178,11 @@ pub fn value_risk(
                 chosen = f;
             }
         }
-        let (cb, _, _) = constant_baseline(problem, test, unit, clip, dh)?;
-        candidates.push(("constant".to_string(), cb.bound));
-        chosen_constant = cb.bound < best_val;
+        let c = constant_baseline(problem, test, unit, clip, dh)?;
+        candidates.push(("constant".to_string(), c.0.bound));
+        if c.0.bound < best_val {
+            chosen_constant = Some(c);
+        }
         chosen
     } else {
         fit_of(config.method).expect("the headline chain was fitted")
@@ -1236,8 +1238,7 @@ pub fn value_risk(
         by_unit,
         candidates,
     };
-    if chosen_constant {
-        let (cb, _, _) = constant_baseline(problem, test, unit, clip, dh)?;
+    if let Some((cb, ce, ct)) = chosen_constant {
         vr.method = "constant";
         vr.bound = cb.bound;
         vr.bound_raw = cb.bound * clip;
@@ -1245,7 +1246,6 @@ pub fn value_risk(
         vr.test = cb.test;
         vr.test_raw = cb.test.map(|t| t * clip);
         vr.portions.clear();
-        let (_, ce, ct) = constant_baseline(problem, test, unit, clip, dh)?;
         vr.by_unit = ByUnit {
             episode: ce,
             transition: ct,
