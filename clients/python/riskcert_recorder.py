@@ -394,12 +394,31 @@ class RecordRollouts(_WrapperBase):  # type: ignore[misc, valid-type]
         self._open = True
         return obs, info
 
+    def _flat_observation(self, obs: Any) -> Any:
+        space = self.env.observation_space
+        if isinstance(space, _gym.spaces.Box):
+            return obs
+        # Discrete → one-hot, Dict/Tuple → concatenated, as gymnasium flattens them.
+        return _gym.spaces.flatten(space, obs)
+
+    def _flat_action(self, action: Any) -> Any:
+        space = self.env.action_space
+        if isinstance(space, (_gym.spaces.Box, _gym.spaces.Discrete, _gym.spaces.MultiDiscrete)):
+            return action  # Discrete: the index as one value
+        return _gym.spaces.flatten(space, action)
+
     def step(self, action: Any):
         if not self._open:
             raise RuntimeError("call reset() before step(), and again after an episode ends")
         obs, reward, terminated, truncated, info = self.env.step(action)
         self.recorder.write_step(
-            self._episode, self._t, self._obs, action, reward, terminated, truncated
+            self._episode,
+            self._t,
+            self._flat_observation(self._obs),
+            self._flat_action(action),
+            reward,
+            terminated,
+            truncated,
         )
         self._t += 1
         self._obs = obs

@@ -269,24 +269,25 @@ fn write_steps(cfg: &Cfg, steps: &[proto::Step], eps: &[Ep], metadata: &[(&str, 
             put(&mut w, noise, &[0xde, 0xad, 0xbe, 0xef]);
         }
         let last = steps.get(i + 1).is_none_or(|n| n.episode != s.episode);
-        if cfg.episodes && last {
-            if let Some(e) = eps.iter().find(|e| e.id == s.episode) {
-                let summary = proto::Episode {
-                    episode: e.id,
-                    steps: e.obs.len() as u64,
-                    terminated: e.terminated,
-                    truncated: e.truncated,
-                    seed: e.seed,
-                };
-                let data = if json {
-                    serde_json::to_vec(&json!({"episode": e.id, "steps": e.obs.len(),
+        if cfg.episodes
+            && last
+            && let Some(e) = eps.iter().find(|e| e.id == s.episode)
+        {
+            let summary = proto::Episode {
+                episode: e.id,
+                steps: e.obs.len() as u64,
+                terminated: e.terminated,
+                truncated: e.truncated,
+                seed: e.seed,
+            };
+            let data = if json {
+                serde_json::to_vec(&json!({"episode": e.id, "steps": e.obs.len(),
                         "terminated": e.terminated, "truncated": e.truncated, "seed": e.seed}))
-                    .unwrap()
-                } else {
-                    summary.encode_to_vec()
-                };
-                put(&mut w, ep_ch, &data);
-            }
+                .unwrap()
+            } else {
+                summary.encode_to_vec()
+            };
+            put(&mut w, ep_ch, &data);
         }
     }
     w.finish().unwrap();
@@ -2311,4 +2312,62 @@ fn single_byte_corruptions_never_panic() {
         }
     }
     assert!(errors > 0);
+}
+
+/// Inputs the fuzzer found (fuzz/regressions/): each is an error, not a panic.
+#[test]
+fn fuzz_regressions() {
+    // An uncompressed chunk whose records end inside a record header (or, below, a record
+    // that runs past them): the `mcap` reader subtracts the record's length from the
+    // chunk's remaining bytes without a check (a panic with overflow checks, a wrap-around
+    // without, reading on past the chunk); the framer rejects it first.
+    let bytes = include_bytes!("../../fuzz/regressions/mcap-record-past-uncompressed-chunk.mcap");
+    let e = err(bytes);
+    assert!(matches!(e, IngestError::McapInvalid { .. }), "{e:?}");
+    assert_mentions(
+        &e,
+        &[
+            "Chunk record at byte 1637",
+            "the chunk's records end 3 bytes after byte 1953",
+        ],
+    );
+    // The same shape, built by hand: a chunk whose one message claims more than the chunk.
+    let mut recs = Vec::new();
+    record(&mut recs, op::MESSAGE, &message_body(1, &[0u8; 40]));
+    let claimed = recs.len() - 9 + 100;
+    recs[1..9].copy_from_slice(&(claimed as u64).to_le_bytes());
+    let mut chunk = Vec::new();
+    chunk.extend_from_slice(&[0u8; 16]);
+    chunk.extend_from_slice(&(recs.len() as u64).to_le_bytes());
+    chunk.extend_from_slice(&0u32.to_le_bytes());
+    mstr(&mut chunk, "");
+    chunk.extend_from_slice(&(recs.len() as u64).to_le_bytes());
+    chunk.extend_from_slice(&recs);
+    let mut f = mcap::MAGIC.to_vec();
+    record(&mut f, op::HEADER, &[0u8; 8]);
+    record(&mut f, op::CHUNK, &chunk);
+    f.extend_from_slice(&[0u8; 200]);
+    let e = err(&f);
+    assert_mentions(
+        &e,
+        &[
+            "Message record at byte",
+            "past the end of the chunk's records",
+        ],
+    );
+    // A chunk whose records end inside a record header.
+    let mut chunk2 = chunk.clone();
+    let n = chunk2.len();
+    chunk2.truncate(n - recs.len() + 4);
+    let len = 4u64.to_le_bytes();
+    chunk2[16..24].copy_from_slice(&len);
+    chunk2[32..40].copy_from_slice(&len);
+    let mut f = mcap::MAGIC.to_vec();
+    record(&mut f, op::HEADER, &[0u8; 8]);
+    record(&mut f, op::CHUNK, &chunk2);
+    f.extend_from_slice(&[0u8; 64]);
+    assert_mentions(
+        &err(&f),
+        &["records end 4 bytes after", "inside the 9-byte opcode"],
+    );
 }

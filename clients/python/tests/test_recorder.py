@@ -93,6 +93,21 @@ class RecorderTest(unittest.TestCase):
         self.assertEqual(json.loads(step), rr.STEP_JSON_SCHEMA)
         self.assertEqual(json.loads(episode), rr.EPISODE_JSON_SCHEMA)
 
+    def test_discrete_spaces_are_flattened(self):
+        path = os.path.join(tempfile.mkdtemp(), "f.mcap")
+        env = rr.RecordRollouts(gym.make("FrozenLake-v1", max_episode_steps=5), path)
+        env.reset(seed=0)
+        done = False
+        while not done:
+            _, _, term, trunc, _ = env.step(1)
+            done = term or trunc
+        env.close()
+        msgs, _ = messages(path)
+        first = json.loads(next(d for t, _, _, d in msgs if t == rr.STEP_TOPIC))
+        self.assertEqual(len(first["observation"]), 16)  # one-hot of 16 states
+        self.assertEqual(first["observation"][0], 1.0)
+        self.assertEqual(first["action"], [1.0])
+
     def test_non_finite_values_are_refused(self):
         w = rr.RolloutWriter(os.path.join(tempfile.mkdtemp(), "x.mcap"))
         with self.assertRaises(ValueError):

@@ -58,6 +58,20 @@ enum State {
     },
     /// The header of a chunk, up to and including its compressed size.
     ChunkHeader { buf: Vec<u8>, need: usize },
+    /// The records of an uncompressed chunk, followed here too: the `mcap` reader does not
+    /// check that each record ends inside the chunk (a record that runs past it underflows
+    /// the reader's remaining count), so the framer does, before the reader sees it.
+    ChunkRecords {
+        /// Bytes of the chunk's records not yet seen.
+        left: u64,
+        /// The opcode and length of the record being read.
+        buf: [u8; RECORD_HEADER_LEN],
+        have: usize,
+        /// Body bytes of the current record still to skip.
+        skip: u64,
+        /// Bytes after the records, up to the end of the chunk record.
+        padding: u64,
+    },
     /// The rest of a record's body.
     Body { remaining: u64 },
     /// The closing magic after the Footer.
@@ -156,6 +170,60 @@ impl Framer {
                     }
                     n
                 }
+                State::ChunkRecords {
+                    left,
+                    buf,
+                    have,
+                    skip,
+                    padding: _,
+                } => {
+                    if *skip > 0 {
+                        let n = (*skip).min(bytes.len() as u64);
+                        *skip -= n;
+                        *left -= n;
+                        n as usize
+                    } else {
+                        if *have == 0 && *left < RECORD_HEADER_LEN as u64 {
+                            let left = *left;
+                            return Err(self.chunk_record_error(format!(
+                                "the chunk's records end {left} bytes after byte {}, inside \
+                                 the 9-byte opcode and length of a record",
+                                self.pos
+                            )));
+                        }
+                        let n = (RECORD_HEADER_LEN - *have).min(bytes.len());
+                        buf[*have..*have + n].copy_from_slice(&bytes[..n]);
+                        *have += n;
+                        *left -= n as u64;
+                        if *have == RECORD_HEADER_LEN {
+                            *have = 0;
+                            let opcode = buf[0];
+                            let mut len = [0u8; 8];
+                            len.copy_from_slice(&buf[1..]);
+                            let len = u64::from_le_bytes(len);
+                            let start = self.pos + n as u64 - RECORD_HEADER_LEN as u64;
+                            if len > *left {
+                                let end = self.pos + n as u64 + *left;
+                                return Err(self.chunk_record_error(format!(
+                                    "the {} record at byte {start} inside the chunk declares \
+                                     {len} bytes, past the end of the chunk's records at byte \
+                                     {end}",
+                                    kind(opcode)
+                                )));
+                            }
+                            if len > self.limits.max_record_bytes {
+                                return Err(IngestError::McapTooLarge {
+                                    what: record_in_chunk(opcode),
+                                    at: self.record(),
+                                    size: len,
+                                    limit: self.limits.max_record_bytes,
+                                });
+                            }
+                            *skip = len;
+                        }
+                        n
+                    }
+                }
                 State::Body { remaining } => {
                     let n = (*remaining).min(bytes.len() as u64);
                     *remaining -= n;
@@ -174,6 +242,20 @@ impl Framer {
                 }
                 State::After => bytes.len(),
             };
+            if let State::ChunkRecords {
+                left: 0,
+                skip: 0,
+                have: 0,
+                padding,
+                ..
+            } = self.state
+            {
+                // The chunk's records are complete; what is left of the record is padding.
+                self.state = State::Body { remaining: padding };
+                if padding == 0 {
+                    self.end_record();
+                }
+            }
             self.pos += taken as u64;
             bytes = &bytes[taken..];
         }
@@ -310,11 +392,28 @@ impl Framer {
         self.add_decoded(uncompressed, Some(at))?;
         self.chunks[slot] += 1;
         self.last_chunk = Some((at, compression));
+        if compression.is_empty() {
+            self.state = State::ChunkRecords {
+                left: compressed,
+                buf: [0; RECORD_HEADER_LEN],
+                have: 0,
+                skip: 0,
+                padding: body - compressed,
+            };
+            return Ok(());
+        }
         self.state = State::Body { remaining: body };
         if body == 0 {
             self.end_record();
         }
         Ok(())
+    }
+
+    fn chunk_record_error(&self, detail: String) -> IngestError {
+        IngestError::McapInvalid {
+            at: self.record(),
+            detail,
+        }
     }
 
     fn add_decoded(&mut self, n: u64, at: Option<RecordAt>) -> Result<(), IngestError> {
@@ -354,7 +453,10 @@ impl Framer {
                 "inside the opcode and length of a record starting at byte {} ({have} of 9 bytes)",
                 self.pos - *have as u64
             ),
-            (State::ChunkHeader { .. } | State::Body { .. }, Some(c)) => {
+            (
+                State::ChunkHeader { .. } | State::ChunkRecords { .. } | State::Body { .. },
+                Some(c),
+            ) => {
                 let end =
                     c.at.offset
                         .saturating_add(RECORD_HEADER_LEN as u64)
@@ -364,7 +466,9 @@ impl Framer {
                     c.at, c.len
                 )
             }
-            (State::ChunkHeader { .. } | State::Body { .. }, None) => "inside a record".to_string(),
+            (State::ChunkHeader { .. } | State::ChunkRecords { .. } | State::Body { .. }, None) => {
+                "inside a record".to_string()
+            }
             (State::EndMagic { .. }, _) => {
                 "inside the closing MCAP magic after the Footer record".to_string()
             }
