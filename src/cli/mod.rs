@@ -30,7 +30,7 @@ pub struct Cli {
 pub enum Command {
     /// Certify rollouts: parse, validate, bound, write a certificate and print a summary.
     Certify(CertifyArgs),
-    /// Measure throughput (ingest) on real rollouts.
+    /// Benchmarks on real rollouts: ingest throughput, or whole certificates (time split, memory, bounds).
     Bench(bench::BenchArgs),
 }
 
