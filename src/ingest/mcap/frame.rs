@@ -18,6 +18,13 @@ use crate::rollout::Compression;
 const MAGIC_LEN: usize = 8;
 /// Opcode (1) + record length (8).
 const RECORD_HEADER_LEN: usize = 9;
+
+/// Opcode and little-endian u64 length of a record header (`RECORD_HEADER_LEN` bytes).
+fn record_header(buf: &[u8]) -> (u8, u64) {
+    let mut len = [0u8; 8];
+    len.copy_from_slice(&buf[1..RECORD_HEADER_LEN]);
+    (buf[0], u64::from_le_bytes(len))
+}
 /// The fixed part of a chunk header: start and end time, uncompressed size and CRC, the
 /// compression string's length (its bytes follow), then the compressed size.
 const CHUNK_FIXED_LEN: usize = 8 + 8 + 8 + 4 + 4 + 8;
@@ -152,10 +159,7 @@ impl Framer {
                     buf[*have..*have + n].copy_from_slice(&bytes[..n]);
                     *have += n;
                     if *have == RECORD_HEADER_LEN {
-                        let opcode = buf[0];
-                        let mut len = [0u8; 8];
-                        len.copy_from_slice(&buf[1..]);
-                        let len = u64::from_le_bytes(len);
+                        let (opcode, len) = record_header(&buf[..]);
                         let start = self.pos + n as u64 - RECORD_HEADER_LEN as u64;
                         self.start_record(opcode, len, start)?;
                     }
@@ -197,10 +201,7 @@ impl Framer {
                         *left -= n as u64;
                         if *have == RECORD_HEADER_LEN {
                             *have = 0;
-                            let opcode = buf[0];
-                            let mut len = [0u8; 8];
-                            len.copy_from_slice(&buf[1..]);
-                            let len = u64::from_le_bytes(len);
+                            let (opcode, len) = record_header(&buf[..]);
                             let start = self.pos + n as u64 - RECORD_HEADER_LEN as u64;
                             if len > *left {
                                 let end = self.pos + n as u64 + *left;
