@@ -3,11 +3,17 @@
 //! Layers, bottom to top (each uses only those below it):
 //! [`bounds`] (pure f64 arithmetic), [`rollout`] and [`ingest`] (the data and its parsers),
 //! [`fit`] (the Bayesian value network, the only module that names burn), [`certify`]
-//! (portions, targets, stages, the certificate) and [`cli`] (the command line).
+//! (portions, targets, stages, the certificate); the service on top: [`store`] (SQLite via
+//! sqlx, upload files), [`jobs`] (the worker pool), [`api`] (axum), [`metrics`]; [`cli`]
+//! (the command line, `riskcert serve` included).
 
+pub mod api;
 pub mod bounds;
 pub mod certify;
 pub mod cli;
 pub mod fit;
 pub mod ingest;
+pub mod jobs;
+pub mod metrics;
 pub mod rollout;
+pub mod store;

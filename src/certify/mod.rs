@@ -5,6 +5,7 @@
 //! records what each number assumes.
 
 pub mod config;
+pub mod gate;
 pub mod policy;
 pub mod problem;
 pub mod value;
@@ -163,15 +164,7 @@ pub fn certify_with_progress(
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
     let v = inputs.validation;
-    let config = config::resolve(sources, &v.metadata)?;
-    if let Some(t) = inputs.test
-        && (t.obs_dim != v.obs_dim || t.act_dim != v.act_dim)
-    {
-        return Err(CertifyError::Data(format!(
-            "the test rollouts have obs_dim {} / act_dim {}, the validation rollouts {} / {}: they must come from the same environment",
-            t.obs_dim, t.act_dim, v.obs_dim, v.act_dim
-        )));
-    }
+    let config = check_submission(v, inputs.test, sources)?;
     let policy = policy::certify_policy(v, &config)?;
     let mut assumes = vec!["iid_episodes"];
     if config.sample_unit == SampleUnit::Transition {
@@ -239,4 +232,27 @@ pub fn certify_with_progress(
         },
         notes,
     })
+}
+
+/// Check, before any fit, that a submission can be certified: the settings resolve against
+/// the upload's metadata, the test rollouts match the validation rollouts' dimensions, and
+/// there are enough episodes for the portions. The service runs this before it answers
+/// `202`, so a job it accepts fails only for reasons no check can foresee.
+pub fn check_submission(
+    validation: &RolloutSet,
+    test: Option<&RolloutSet>,
+    sources: &ConfigSources,
+) -> Result<Config, CertifyError> {
+    let config = config::resolve(sources, &validation.metadata)?;
+    if let Some(t) = test
+        && (t.obs_dim != validation.obs_dim || t.act_dim != validation.act_dim)
+    {
+        return Err(CertifyError::Data(format!(
+            "the test rollouts have obs_dim {} / act_dim {}, the validation rollouts {} / {}: they must come from the same environment",
+            t.obs_dim, t.act_dim, validation.obs_dim, validation.act_dim
+        )));
+    }
+    problem::cut_portions(validation.episodes(), &config.portions)?;
+    value::loss_clip(&config)?;
+    Ok(config)
 }

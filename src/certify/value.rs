@@ -207,7 +207,7 @@ fn backend(config: &Config) -> Backend {
     }
 }
 
-fn loss_clip(config: &Config) -> Result<f64, CertifyError> {
+pub(crate) fn loss_clip(config: &Config) -> Result<f64, CertifyError> {
     config.loss.clip.ok_or_else(|| {
         CertifyError::Config(super::config::ConfigError::Missing {
         key: "loss.clip".into(),

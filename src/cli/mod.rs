@@ -1,9 +1,12 @@
 //! The `riskcert` command line: argument parsing, summaries, exit codes, benchmarks.
 //!
 //! Exit codes: 0 success, 2 bad input (unreadable or invalid rollouts, bad configuration),
-//! 1 anything else (e.g. the output file cannot be written).
+//! 1 anything else (e.g. the output file cannot be written). Gates (`riskcert gate`,
+//! `riskcert certify --gate`) exit 0 pass, 1 fail, 2 inconclusive.
 
 mod bench;
+pub mod gate;
+pub mod serve;
 mod summary;
 
 use std::path::{Path, PathBuf};
@@ -32,6 +35,11 @@ pub enum Command {
     Certify(CertifyArgs),
     /// Benchmarks on real rollouts: ingest throughput, or whole certificates (time split, memory, bounds).
     Bench(bench::BenchArgs),
+    /// Ask a riskcert server whether a certificate meets a target: exit 0 pass, 1 fail,
+    /// 2 inconclusive or error.
+    Gate(gate::GateArgs),
+    /// Run the certification service: HTTP API, SQLite job store, worker pool.
+    Serve(serve::ServeArgs),
 }
 
 /// Arguments of `riskcert certify`.
@@ -54,6 +62,11 @@ pub struct CertifyArgs {
     /// Print the certificate JSON on stdout instead of the summary.
     #[arg(long)]
     pub json: bool,
+    /// After certifying, gate the certificate: `METRIC<=X` or `METRIC>=X`, e.g.
+    /// `value_risk.bound<=0.05`; prints `gate: VERDICT: reason` and exits 0 pass, 1 fail,
+    /// 2 inconclusive.
+    #[arg(long, value_name = "CONDITION")]
+    pub gate: Option<String>,
 }
 
 /// An error the CLI reports: the message and the exit code.
@@ -140,24 +153,63 @@ fn write_atomically(path: &Path, cert: &Certificate) -> Result<(), CliError> {
     std::fs::rename(&tmp, path).map_err(fail)
 }
 
+/// `riskcert certify`: certify, print, then apply `--gate` if given. Returns the exit code:
+/// 0, or the gate's verdict code. A bad condition fails before anything is certified.
+fn certify_command(args: &CertifyArgs) -> Result<u8, CliError> {
+    let condition = args
+        .gate
+        .as_deref()
+        .map(certify::gate::parse_condition)
+        .transpose()
+        .map_err(CliError::input)?;
+    let cert = run_certify(args)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&cert).unwrap_or_default()
+        );
+    } else {
+        print!("{}", summary::render(&cert, args));
+    }
+    let Some((metric, target)) = condition else {
+        return Ok(0);
+    };
+    let value = serde_json::to_value(&cert).map_err(|e| CliError::other(e.to_string()))?;
+    let verdict = certify::gate::evaluate(&value, &metric, target);
+    // Keep stdout pure JSON under --json.
+    if args.json {
+        eprintln!("gate: {}", verdict.line());
+    } else {
+        println!("gate: {}", verdict.line());
+    }
+    Ok(verdict.verdict.exit_code())
+}
+
+/// `riskcert gate`: print the verdict and return its exit code; every error exits 2.
+fn gate_command(args: &gate::GateArgs) -> Result<u8, CliError> {
+    let verdict = gate::run(args).map_err(|e| CliError { code: 2, ..e })?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&verdict).unwrap_or_default()
+        );
+    } else {
+        println!("{}", verdict.line());
+    }
+    Ok(verdict.verdict.exit_code())
+}
+
 /// Entry point of the binary.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Certify(args) => run_certify(args).map(|cert| {
-            if args.json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&cert).unwrap_or_default()
-                );
-            } else {
-                print!("{}", summary::render(&cert, args));
-            }
-        }),
-        Command::Bench(args) => bench::run(args).map_err(CliError::other),
+        Command::Certify(args) => certify_command(args),
+        Command::Bench(args) => bench::run(args).map(|()| 0).map_err(CliError::other),
+        Command::Gate(args) => gate_command(args),
+        Command::Serve(args) => serve::run(args).map(|()| 0).map_err(CliError::input),
     };
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => ExitCode::from(code),
         Err(e) => {
             eprintln!("error: {}", e.message);
             ExitCode::from(e.code)

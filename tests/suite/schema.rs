@@ -8,10 +8,249 @@
 //! `minItems`, `maxItems`, `pattern` (the one pattern the schema uses), `$ref` into `$defs`,
 //! and treats annotations (`title`, `description`, `$id`, `$schema`) as such. Any other
 //! keyword fails the test, so a schema change can never be silently ignored.
+//!
+//! For the OpenAPI document (`tests/suite/openapi.rs`) it also implements `anyOf`, `oneOf`,
+//! `allOf`, `additionalProperties`, `minLength`, `maxLength`, `format` (`uuid`, `date-time`),
+//! `pattern` of the form `^literal` (a prefix), the annotations `default`, `examples`,
+//! `contentMediaType`, `contentEncoding`, and `$ref`s between documents
+//! ([`violations_in`] with a set of [`Documents`]).
+
+use std::collections::BTreeMap;
 
 use serde_json::Value;
 
-const ANNOTATIONS: &[&str] = &["$schema", "$id", "title", "description", "$defs"];
+const ANNOTATIONS: &[&str] = &[
+    "$schema",
+    "$id",
+    "title",
+    "description",
+    "$defs",
+    "default",
+    "examples",
+    "contentMediaType",
+    "contentEncoding",
+];
+
+/// Schema documents that `$ref`s may point into, by path relative to the repository root
+/// (`openapi.yaml`, `schemas/certificate.schema.json`), each already parsed to JSON.
+pub type Documents = BTreeMap<String, Value>;
+
+/// The document that `$ref` `r`, found in document `base`, points into: `base` itself for a
+/// fragment-only ref, else its file part resolved against `base`'s directory.
+pub fn ref_document(base: &str, r: &str) -> String {
+    match r.split_once('#').map_or(r, |(file, _)| file) {
+        "" => base.to_string(),
+        file => join(base, file),
+    }
+}
+
+/// `rel` (a `$ref`'s file part) resolved against the directory of document `base`.
+fn join(base: &str, rel: &str) -> String {
+    let mut parts: Vec<&str> = base.split('/').collect();
+    parts.pop();
+    for seg in rel.split('/') {
+        match seg {
+            "" | "." => {}
+            ".." => {
+                parts.pop();
+            }
+            s => parts.push(s),
+        }
+    }
+    parts.retain(|p| !p.is_empty());
+    parts.join("/")
+}
+
+/// Follow the reference `r` found in document `base`: the name of the document it lands in
+/// and the value it points at. A file part is relative to `base`'s directory; the fragment is
+/// a JSON pointer (`#/components/schemas/Job`, `#/$defs/statement`) or empty.
+pub fn resolve_ref<'a>(
+    docs: &'a Documents,
+    base: &str,
+    r: &str,
+) -> Result<(String, &'a Value), String> {
+    let fragment = r.split_once('#').map_or("", |(_, f)| f);
+    let name = ref_document(base, r);
+    let doc = docs
+        .get(&name)
+        .ok_or_else(|| format!("$ref `{r}` in {base}: document `{name}` is not loaded"))?;
+    if fragment.contains('%') {
+        return Err(format!(
+            "$ref `{r}` in {base}: percent-escapes are not supported"
+        ));
+    }
+    if !(fragment.is_empty() || fragment.starts_with('/')) {
+        return Err(format!(
+            "$ref `{r}` in {base}: the fragment is not a JSON pointer"
+        ));
+    }
+    let target = doc
+        .pointer(fragment)
+        .ok_or_else(|| format!("$ref `{r}` in {base}: `{fragment}` is not in `{name}`"))?;
+    Ok((name, target))
+}
+
+/// Whether `x` satisfies `format` or `pattern` `arg`; `None` when the validator does not
+/// implement that one. Patterns: `^[0-9a-f]{64}$` and `^literal` (a prefix, the literal free
+/// of regex syntax).
+fn string_check(keyword: &str, arg: &str, x: &str) -> Option<bool> {
+    match (keyword, arg) {
+        ("format", "uuid") => Some(is_uuid(x)),
+        ("format", "date-time") => Some(is_date_time(x)),
+        ("pattern", "^[0-9a-f]{64}$") => Some(
+            x.len() == 64
+                && x.bytes()
+                    .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)),
+        ),
+        ("pattern", p) => {
+            let literal = p.strip_prefix('^')?;
+            if literal.contains(|c: char| "\\.^$|?*+()[]{}".contains(c)) {
+                return None;
+            }
+            Some(x.starts_with(literal))
+        }
+        _ => None,
+    }
+}
+
+/// The keywords `validate` implements (besides [`ANNOTATIONS`]); keep in step with its arms.
+const KEYWORDS: &[&str] = &[
+    "$ref",
+    "allOf",
+    "anyOf",
+    "oneOf",
+    "additionalProperties",
+    "minLength",
+    "maxLength",
+    "format",
+    "type",
+    "required",
+    "properties",
+    "const",
+    "enum",
+    "minimum",
+    "maximum",
+    "items",
+    "minItems",
+    "maxItems",
+    "pattern",
+];
+
+/// What in `schema` and its subschemas (not following `$ref`s) the validator would panic on,
+/// as "at: what" lines: unknown keywords, formats, patterns and types. For linting a schema
+/// before any instance reaches every corner of it.
+pub fn unsupported(schema: &Value, at: &str) -> Vec<String> {
+    let mut out = Vec::new();
+    let Some(obj) = schema.as_object() else {
+        return vec![format!("{at}: a schema must be an object")];
+    };
+    for (key, s) in obj {
+        let here = format!("{at}/{key}");
+        match key.as_str() {
+            "properties" | "$defs" => match s.as_object() {
+                Some(m) => {
+                    for (name, sub) in m {
+                        out.extend(unsupported(sub, &format!("{here}/{name}")));
+                    }
+                }
+                None => out.push(format!("{here}: not a mapping")),
+            },
+            "items" => out.extend(unsupported(s, &here)),
+            "additionalProperties" if !s.is_boolean() => out.extend(unsupported(s, &here)),
+            "allOf" | "anyOf" | "oneOf" => match s.as_array() {
+                Some(subs) => {
+                    for (i, sub) in subs.iter().enumerate() {
+                        out.extend(unsupported(sub, &format!("{here}/{i}")));
+                    }
+                }
+                None => out.push(format!("{here}: not a list")),
+            },
+            "format" | "pattern" => {
+                let arg = s.as_str().unwrap_or("");
+                if string_check(key, arg, "").is_none() {
+                    out.push(format!("{here}: `{arg}` is not implemented"));
+                }
+            }
+            "type" => {
+                const TYPES: &[&str] = &[
+                    "object", "array", "string", "boolean", "null", "number", "integer",
+                ];
+                let ts: Vec<_> = match s {
+                    Value::Array(a) => a.iter().collect(),
+                    t => vec![t],
+                };
+                for t in ts {
+                    if !t.as_str().is_some_and(|t| TYPES.contains(&t)) {
+                        out.push(format!("{here}: unknown type {t}"));
+                    }
+                }
+            }
+            k if KEYWORDS.contains(&k) || ANNOTATIONS.contains(&k) => {}
+            other => out.push(format!("{at}: keyword `{other}` is not implemented")),
+        }
+    }
+    out
+}
+
+/// A string of the RFC 4122 textual form `8-4-4-4-12` hex digits.
+fn is_uuid(s: &str) -> bool {
+    let b = s.as_bytes();
+    b.len() == 36
+        && b.iter().enumerate().all(|(i, c)| {
+            if [8, 13, 18, 23].contains(&i) {
+                *c == b'-'
+            } else {
+                c.is_ascii_hexdigit()
+            }
+        })
+}
+
+/// An RFC 3339 `date-time`: `YYYY-MM-DDTHH:MM:SS[.frac](Z|±HH:MM)`, fields in range.
+fn is_date_time(s: &str) -> bool {
+    let b = s.as_bytes();
+    let digits = |r: std::ops::Range<usize>| {
+        b.get(r.clone())
+            .is_some_and(|d| d.iter().all(u8::is_ascii_digit))
+    };
+    let num = |r: std::ops::Range<usize>| s[r].parse::<u32>().unwrap();
+    if b.len() < 20
+        || !(digits(0..4) && b[4] == b'-' && digits(5..7) && b[7] == b'-' && digits(8..10))
+        || !matches!(b[10], b'T' | b't')
+        || !(digits(11..13) && b[13] == b':' && digits(14..16) && b[16] == b':' && digits(17..19))
+    {
+        return false;
+    }
+    let (month, day, hour, min, sec) =
+        (num(5..7), num(8..10), num(11..13), num(14..16), num(17..19));
+    if !((1..=12).contains(&month) && (1..=31).contains(&day) && hour < 24 && min < 60 && sec <= 60)
+    {
+        return false;
+    }
+    let mut i = 19;
+    if b[i] == b'.' {
+        i += 1;
+        let start = i;
+        while i < b.len() && b[i].is_ascii_digit() {
+            i += 1;
+        }
+        if i == start {
+            return false;
+        }
+    }
+    match &b[i..] {
+        [b'Z' | b'z'] => true,
+        [b'+' | b'-', ..] => {
+            let o = i + 1;
+            b.len() == o + 5
+                && digits(o..o + 2)
+                && b[o + 2] == b':'
+                && digits(o + 3..o + 5)
+                && num(o..o + 2) < 24
+                && num(o + 3..o + 5) < 60
+        }
+        _ => false,
+    }
+}
 
 fn type_matches(t: &str, v: &Value) -> bool {
     match t {
@@ -26,7 +265,25 @@ fn type_matches(t: &str, v: &Value) -> bool {
     }
 }
 
-fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Vec<String>) {
+/// Where a schema lives: the documents, and the one (`base`) its own `$ref`s are relative to.
+#[derive(Clone, Copy)]
+struct Ctx<'a> {
+    docs: &'a Documents,
+    base: &'a str,
+}
+
+/// `Ok` when `v` satisfies `schema`, else the violations.
+fn satisfies(cx: Ctx, schema: &Value, v: &Value, path: &str) -> Result<(), Vec<String>> {
+    let mut errors = Vec::new();
+    validate(cx, schema, v, path, &mut errors);
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(errors)
+    }
+}
+
+fn validate(cx: Ctx, schema: &Value, v: &Value, path: &str, errors: &mut Vec<String>) {
     let Some(obj) = schema.as_object() else {
         panic!("schema validator: schema at {path} is not an object");
     };
@@ -35,10 +292,70 @@ fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Ve
             k if ANNOTATIONS.contains(&k) => {}
             "$ref" => {
                 let r = s.as_str().unwrap();
-                let name = r
-                    .strip_prefix("#/$defs/")
-                    .unwrap_or_else(|| panic!("unsupported $ref {r}"));
-                validate(root, &root["$defs"][name], v, path, errors);
+                let (name, target) = resolve_ref(cx.docs, cx.base, r)
+                    .unwrap_or_else(|e| panic!("schema validator at {path}: {e}"));
+                let cx = Ctx {
+                    docs: cx.docs,
+                    base: &name,
+                };
+                validate(cx, target, v, path, errors);
+            }
+            "allOf" | "anyOf" | "oneOf" => {
+                let subs = s
+                    .as_array()
+                    .unwrap_or_else(|| panic!("{key} at {path}: not an array"));
+                let results: Vec<_> = subs.iter().map(|sub| satisfies(cx, sub, v, path)).collect();
+                let ok = results.iter().filter(|r| r.is_ok()).count();
+                let why = || {
+                    results
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(i, r)| {
+                            r.as_ref().err().map(|e| format!("[{i}] {}", e.join("; ")))
+                        })
+                        .collect::<Vec<_>>()
+                        .join(" | ")
+                };
+                match key.as_str() {
+                    "allOf" if ok < subs.len() => {
+                        errors.push(format!("{path}: fails allOf: {}", why()))
+                    }
+                    "anyOf" if ok == 0 => {
+                        errors.push(format!("{path}: matches none of anyOf: {}", why()))
+                    }
+                    "oneOf" if ok != 1 => errors.push(format!(
+                        "{path}: matches {ok} of oneOf (must be exactly 1): {}",
+                        why()
+                    )),
+                    _ => {}
+                }
+            }
+            "additionalProperties" => {
+                let known = obj.get("properties").and_then(Value::as_object);
+                if let Some(o) = v.as_object() {
+                    for (name, x) in o {
+                        if known.is_some_and(|k| k.contains_key(name)) {
+                            continue;
+                        }
+                        match s {
+                            Value::Bool(true) => {}
+                            Value::Bool(false) => {
+                                errors.push(format!("{path}: property `{name}` is not allowed"))
+                            }
+                            sub => validate(cx, sub, x, &format!("{path}/{name}"), errors),
+                        }
+                    }
+                }
+            }
+            "minLength" | "maxLength" => {
+                if let Some(x) = v.as_str() {
+                    let lim = s.as_u64().unwrap() as usize;
+                    let n = x.chars().count();
+                    let bad = if key == "minLength" { n < lim } else { n > lim };
+                    if bad {
+                        errors.push(format!("{path}: {x:?} ({n} chars) violates {key} {lim}"));
+                    }
+                }
             }
             "type" => {
                 let ok = match s {
@@ -64,7 +381,7 @@ fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Ve
                 if let Some(o) = v.as_object() {
                     for (name, sub) in s.as_object().unwrap() {
                         if let Some(x) = o.get(name) {
-                            validate(root, sub, x, &format!("{path}/{name}"), errors);
+                            validate(cx, sub, x, &format!("{path}/{name}"), errors);
                         }
                     }
                 }
@@ -90,7 +407,7 @@ fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Ve
             "items" => {
                 if let Some(a) = v.as_array() {
                     for (i, x) in a.iter().enumerate() {
-                        validate(root, s, x, &format!("{path}/{i}"), errors);
+                        validate(cx, s, x, &format!("{path}/{i}"), errors);
                     }
                 }
             }
@@ -107,18 +424,21 @@ fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Ve
                     }
                 }
             }
-            "pattern" => {
-                let p = s.as_str().unwrap();
-                assert_eq!(
-                    p, "^[0-9a-f]{64}$",
-                    "schema validator: unsupported pattern {p}"
+            "format" | "pattern" => {
+                let arg = s.as_str().unwrap();
+                assert!(
+                    string_check(key, arg, "").is_some(),
+                    "schema validator: {key} `{arg}` at {path} is not implemented"
                 );
                 if let Some(x) = v.as_str()
-                    && !(x.len() == 64
-                        && x.bytes()
-                            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b)))
+                    && string_check(key, arg, x) == Some(false)
                 {
-                    errors.push(format!("{path}: {x} does not match {p}"));
+                    let what = if key == "format" {
+                        "is not a"
+                    } else {
+                        "does not match"
+                    };
+                    errors.push(format!("{path}: {x:?} {what} {arg}"));
                 }
             }
             other => panic!("schema validator: keyword `{other}` at {path} is not implemented"),
@@ -126,10 +446,25 @@ fn validate(root: &Value, schema: &Value, v: &Value, path: &str, errors: &mut Ve
     }
 }
 
-/// Every violation of `schema` by `instance`, as "path: what" lines.
+/// Every violation of `schema` by `instance`, as "path: what" lines. `$ref`s resolve within
+/// `schema` itself.
 pub fn violations(schema: &Value, instance: &Value) -> Vec<String> {
+    let docs = Documents::from([(String::new(), schema.clone())]);
+    violations_in(&docs, "", schema, instance)
+}
+
+/// Every violation of `schema`, a schema found in document `base` of `docs`, by `instance`.
+/// `$ref`s resolve against `base` (a fragment-only ref) or another document of `docs` (a
+/// relative file ref such as `./schemas/certificate.schema.json`), and continue from there.
+/// An unresolvable ref or a keyword the validator does not implement panics.
+pub fn violations_in(
+    docs: &Documents,
+    base: &str,
+    schema: &Value,
+    instance: &Value,
+) -> Vec<String> {
     let mut errors = Vec::new();
-    validate(schema, schema, instance, "", &mut errors);
+    validate(Ctx { docs, base }, schema, instance, "", &mut errors);
     errors
 }
 
@@ -157,4 +492,68 @@ fn validator_rejects_violations() {
     );
     let missing = serde_json::json!({"a": 1.5});
     assert_eq!(violations(&schema, &missing).len(), 2);
+}
+
+/// The keywords added for the OpenAPI document work, and refs cross documents.
+#[test]
+fn validator_openapi_keywords() {
+    let api = serde_json::json!({"components": {"schemas": {
+        "Id": {"type": "string", "format": "uuid"},
+        "Cert": {"$ref": "./schemas/c.json"},
+        "T": {
+            "type": "object",
+            "required": ["id"],
+            "properties": {
+                "id": {"$ref": "#/components/schemas/Id"},
+                "at": {"type": ["string", "null"], "format": "date-time"},
+                "p": {"anyOf": [{"type": "null"}, {"type": "integer", "minimum": 1}]},
+                "o": {"oneOf": [{"required": ["a"]}, {"required": ["b"]}]},
+                "u": {"type": "string", "pattern": "^urn:x:", "minLength": 7, "maxLength": 9},
+                "m": {"type": "object", "additionalProperties": {"type": "string"}}
+            },
+            "additionalProperties": false,
+            "allOf": [{"required": ["at"]}]
+        }
+    }}});
+    let cert = serde_json::json!({
+        "type": "object",
+        "properties": {"s": {"$ref": "#/$defs/s"}},
+        "$defs": {"s": {"const": 1}}
+    });
+    let docs = Documents::from([
+        ("api/openapi.yaml".to_string(), api.clone()),
+        ("api/schemas/c.json".to_string(), cert),
+    ]);
+    let base = "api/openapi.yaml";
+    let t = &api["components"]["schemas"]["T"];
+    let good = serde_json::json!({
+        "id": "0193a2b4-7c1d-7e2f-8a3b-4c5d6e7f8091", "at": "2025-01-02T03:04:05.678+01:00",
+        "p": null, "o": {"a": 1}, "u": "urn:x:ab", "m": {"k": "v"}
+    });
+    assert_eq!(violations_in(&docs, base, t, &good), Vec::<String>::new());
+    let bad = serde_json::json!({
+        "id": "0193a2b4-7c1d-7e2f-8a3b", "at": "2025-13-02 03:04:05",
+        "p": 0, "o": {"a": 1, "b": 2}, "u": "urn:y:abcdefgh", "m": {"k": 1}, "extra": true
+    });
+    // id, at, p, o, u (pattern, maxLength), m/k, extra.
+    let errors = violations_in(&docs, base, t, &bad);
+    assert_eq!(errors.len(), 8, "{errors:#?}");
+    let missing_at = serde_json::json!({"id": "0193a2b4-7c1d-7e2f-8a3b-4c5d6e7f8091"});
+    assert_eq!(violations_in(&docs, base, t, &missing_at).len(), 1);
+    let c = &api["components"]["schemas"]["Cert"];
+    assert!(violations_in(&docs, base, c, &serde_json::json!({"s": 1})).is_empty());
+    assert_eq!(
+        violations_in(&docs, base, c, &serde_json::json!({"s": 2})).len(),
+        1
+    );
+    for ok in ["2025-01-02T03:04:05Z", "2025-01-02t03:04:05.1-23:59"] {
+        assert!(is_date_time(ok), "{ok}");
+    }
+    for bad in [
+        "2025-01-02T03:04:05",
+        "2025-01-02T03:04:05.Z",
+        "2025-01-02T24:04:05Z",
+    ] {
+        assert!(!is_date_time(bad), "{bad}");
+    }
 }

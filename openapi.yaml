@@ -1,0 +1,932 @@
+# The riskcert service's HTTP API. `tests/suite/openapi.rs` checks that its paths are exactly
+# the router's (`riskcert::api::ROUTES`), that every `$ref` resolves, and validates the
+# service's responses against the schemas below.
+openapi: "3.1.0"
+info:
+  title: "riskcert service"
+  version: "0.1.0"
+  summary: "PAC-Bayes risk certificates for reinforcement-learning policies, over HTTP"
+  description: |
+    Upload rollouts to `POST /jobs`; a worker fits the posteriors and writes a certificate
+    (`GET /certificates/{id}`, schema `schemas/certificate.schema.json`). The gate routes turn
+    a certificate metric into a pass/fail verdict for CI and for Flagger.
+
+    Every error is `application/problem+json` (RFC 9457) with `type`
+    (`urn:riskcert:problem:<slug>`), `title`, `status` and a precise `detail`. A 503 also
+    carries `Retry-After`.
+
+    Authentication is optional: when the server has tokens configured, every route except
+    `/livez`, `/readyz` and `/metrics` needs `Authorization: Bearer <token>`. A missing or
+    unknown token is 401 (with `WWW-Authenticate: Bearer`); a read-only token on a write route
+    (`POST /jobs`, `POST /jobs/{id}/cancel`) is 403.
+  license:
+    name: "MIT OR Apache-2.0"
+    identifier: "MIT OR Apache-2.0"
+security:
+  - bearer: []
+tags:
+  - name: "ops"
+    description: "Probes, metrics and the dashboard"
+  - name: "jobs"
+    description: "Certification jobs"
+  - name: "certificates"
+    description: "Stored certificates"
+  - name: "gate"
+    description: "Pass/fail verdicts on a certificate metric"
+paths:
+  "/":
+    get:
+      operationId: "dashboard"
+      tags: ["ops"]
+      summary: "The HTML dashboard"
+      responses:
+        "200":
+          description: "The dashboard page"
+          content:
+            "text/html":
+              schema:
+                type: "string"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+  "/livez":
+    get:
+      operationId: "livez"
+      tags: ["ops"]
+      summary: "Liveness probe"
+      security: []
+      responses:
+        "200":
+          description: "The process is up"
+          content:
+            "text/plain":
+              schema:
+                type: "string"
+                description: "`ok`"
+  "/readyz":
+    get:
+      operationId: "readyz"
+      tags: ["ops"]
+      summary: "Readiness probe"
+      security: []
+      responses:
+        "200":
+          description: "Ready to take jobs"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Ready"
+        "503":
+          $ref: "#/components/responses/ServiceUnavailable"
+  "/metrics":
+    get:
+      operationId: "metrics"
+      tags: ["ops"]
+      summary: "Prometheus metrics"
+      security: []
+      responses:
+        "200":
+          description: "Prometheus text exposition format 0.0.4"
+          content:
+            "text/plain; version=0.0.4":
+              schema:
+                type: "string"
+  "/jobs":
+    post:
+      operationId: "createJob"
+      tags: ["jobs"]
+      summary: "Submit rollouts for certification"
+      description: |
+        The body is either raw rollouts (`application/x-mcap`, `application/json` or
+        `application/x-ndjson`, each optionally gzip-compressed: `Content-Encoding: gzip`, or
+        just gzip bytes, detected by their magic bytes) or `multipart/form-data` with the parts
+        `validation` (required), `test` (optional) and `config` (optional JSON object).
+
+        Every query pair is a config setting in dot-path form, as `--set` on the command line
+        (`?preset=paper&loss.clip=500000&seed=3`); there are no other query parameters.
+
+        The rollouts and the config are validated before anything is stored: invalid ones are
+        422 with a detail naming the episode, step or field, or the config key.
+      parameters:
+        - name: "settings"
+          in: "query"
+          description: |
+            Any query pair `key=value` is a config setting: `key` is a dot path into the
+            certificate's `config` (`preset`, `loss.clip`, `seed`, `train.epochs`, ...), `value`
+            is parsed as `--set key=value` would be. An unknown key or a bad value is 422.
+          style: "form"
+          explode: true
+          schema:
+            type: "object"
+            additionalProperties:
+              type: "string"
+        - name: "Idempotency-Key"
+          in: "header"
+          required: false
+          description: |
+            1 to 255 visible ASCII characters. The same key with the same request (the bytes of
+            every part and the config) answers 202 with the same job and
+            `Idempotent-Replayed: true`; the same key with a different request is 422.
+          schema:
+            type: "string"
+            minLength: 1
+            maxLength: 255
+            pattern: "^[!-~]+$"
+        - name: "Content-Encoding"
+          in: "header"
+          required: false
+          description: "`gzip` for a compressed raw body (gzip magic bytes are detected without it)"
+          schema:
+            enum: ["gzip"]
+      requestBody:
+        required: true
+        content:
+          "application/x-mcap":
+            schema:
+              type: "string"
+              contentMediaType: "application/x-mcap"
+              description: "An MCAP file: one message per step on `/rollout/step`"
+          "application/json":
+            schema:
+              type: "string"
+              contentMediaType: "application/json"
+              description: "Rollouts as one JSON document (optionally gzip bytes)"
+          "application/x-ndjson":
+            schema:
+              type: "string"
+              contentMediaType: "application/x-ndjson"
+              description: "Rollouts as JSON lines (optionally gzip bytes)"
+          "multipart/form-data":
+            schema:
+              type: "object"
+              required: ["validation"]
+              properties:
+                validation:
+                  type: "string"
+                  contentMediaType: "application/octet-stream"
+                  description: "The validation rollouts (MCAP, JSON or JSON lines; optionally gzip), a file"
+                test:
+                  type: "string"
+                  contentMediaType: "application/octet-stream"
+                  description: "Held-out test rollouts, a file"
+                config:
+                  type: "object"
+                  description: "The certificate's `config` keys, nested (query settings apply on top)"
+            encoding:
+              validation:
+                contentType: "application/octet-stream, application/x-mcap, application/json, application/x-ndjson, application/gzip"
+              test:
+                contentType: "application/octet-stream, application/x-mcap, application/json, application/x-ndjson, application/gzip"
+              config:
+                contentType: "application/json"
+      responses:
+        "202":
+          description: "Accepted: the job is queued (or, on an idempotent replay, the existing job)"
+          headers:
+            Location:
+              $ref: "#/components/headers/Location"
+            Idempotent-Replayed:
+              description: "`true` when the answer is a replay of an earlier request with the same Idempotency-Key"
+              required: false
+              schema:
+                const: "true"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Job"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "422":
+          $ref: "#/components/responses/UnprocessableContent"
+        "503":
+          $ref: "#/components/responses/ServiceUnavailable"
+    get:
+      operationId: "listJobs"
+      tags: ["jobs"]
+      summary: "List jobs, newest first"
+      parameters:
+        - name: "status"
+          in: "query"
+          required: false
+          schema:
+            $ref: "#/components/schemas/JobStatus"
+        - $ref: "#/components/parameters/Limit"
+        - $ref: "#/components/parameters/Offset"
+      responses:
+        "200":
+          description: "One page of jobs"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/JobList"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+  "/jobs/{id}":
+    get:
+      operationId: "getJob"
+      tags: ["jobs"]
+      summary: "One job"
+      parameters:
+        - $ref: "#/components/parameters/JobId"
+      responses:
+        "200":
+          description: "The job"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Job"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+  "/jobs/{id}/cancel":
+    post:
+      operationId: "cancelJob"
+      tags: ["jobs"]
+      summary: "Request cancellation of a queued or running job"
+      parameters:
+        - $ref: "#/components/parameters/JobId"
+      responses:
+        "202":
+          description: "Cancellation requested (`cancel_requested: true`); a queued job is cancelled at once"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Job"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "409":
+          $ref: "#/components/responses/Conflict"
+  "/jobs/{id}/gate":
+    get:
+      operationId: "gateJob"
+      tags: ["gate"]
+      summary: "Verdict on a metric of the job's certificate"
+      description: |
+        A job that has not succeeded is `inconclusive` (never `pass`), and so is a missing or
+        non-numeric metric.
+      parameters:
+        - $ref: "#/components/parameters/JobId"
+        - $ref: "#/components/parameters/GateMetric"
+        - $ref: "#/components/parameters/GateMax"
+        - $ref: "#/components/parameters/GateMin"
+        - $ref: "#/components/parameters/GateStrict"
+      responses:
+        "200":
+          description: "The verdict (any verdict unless strict=true, then only pass)"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Verdict"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "412":
+          $ref: "#/components/responses/GateFailed"
+  "/certificates":
+    get:
+      operationId: "listCertificates"
+      tags: ["certificates"]
+      summary: "List certificates, newest first"
+      parameters:
+        - name: "policy_id"
+          in: "query"
+          required: false
+          description: "Only certificates whose `input.metadata.policy_id` equals this"
+          schema:
+            type: "string"
+        - name: "env_id"
+          in: "query"
+          required: false
+          description: "Only certificates whose `input.metadata.env_id` equals this"
+          schema:
+            type: "string"
+        - $ref: "#/components/parameters/Limit"
+        - $ref: "#/components/parameters/Offset"
+      responses:
+        "200":
+          description: "One page of certificate summaries"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/CertificateList"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+  "/certificates/{id}":
+    get:
+      operationId: "getCertificate"
+      tags: ["certificates"]
+      summary: "One certificate, as `riskcert certify` writes it"
+      parameters:
+        - $ref: "#/components/parameters/CertificateId"
+      responses:
+        "200":
+          description: "The certificate"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Certificate"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+  "/certificates/{id}/portions":
+    get:
+      operationId: "listCertificatePortions"
+      tags: ["certificates"]
+      summary: "The certificate's per-stage rows, for every chain that was fitted"
+      parameters:
+        - $ref: "#/components/parameters/CertificateId"
+      responses:
+        "200":
+          description: "The portions"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/PortionList"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+  "/certificates/{id}/gate":
+    get:
+      operationId: "gateCertificate"
+      tags: ["gate"]
+      summary: "Verdict on a metric of the certificate"
+      parameters:
+        - $ref: "#/components/parameters/CertificateId"
+        - $ref: "#/components/parameters/GateMetric"
+        - $ref: "#/components/parameters/GateMax"
+        - $ref: "#/components/parameters/GateMin"
+        - $ref: "#/components/parameters/GateStrict"
+      responses:
+        "200":
+          description: "The verdict (any verdict unless strict=true, then only pass)"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Verdict"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "412":
+          $ref: "#/components/responses/GateFailed"
+  "/gate/flagger":
+    post:
+      operationId: "gateFlagger"
+      tags: ["gate"]
+      summary: "Flagger webhook: 200 lets the rollout advance, 412 holds it"
+      requestBody:
+        required: true
+        content:
+          "application/json":
+            schema:
+              $ref: "#/components/schemas/FlaggerWebhook"
+      responses:
+        "200":
+          description: "The verdict is pass"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Verdict"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "412":
+          $ref: "#/components/responses/GateFailed"
+components:
+  securitySchemes:
+    bearer:
+      type: "http"
+      scheme: "bearer"
+      description: "A token from the server's configured token list (read-only or read-write)"
+  headers:
+    Location:
+      description: "`/jobs/{id}` of the job"
+      required: true
+      schema:
+        type: "string"
+    RetryAfter:
+      description: "Seconds to wait before trying again"
+      required: true
+      schema:
+        type: "integer"
+        minimum: 0
+    WWWAuthenticate:
+      description: "`Bearer`"
+      required: true
+      schema:
+        type: "string"
+  parameters:
+    JobId:
+      name: "id"
+      in: "path"
+      required: true
+      description: "The job's UUID (anything else is 404)"
+      schema:
+        type: "string"
+    CertificateId:
+      name: "id"
+      in: "path"
+      required: true
+      description: "The certificate's UUID (anything else is 404)"
+      schema:
+        type: "string"
+    Limit:
+      name: "limit"
+      in: "query"
+      required: false
+      description: "Page size"
+      schema:
+        type: "integer"
+        minimum: 1
+        maximum: 500
+        default: 50
+    Offset:
+      name: "offset"
+      in: "query"
+      required: false
+      description: "Items to skip"
+      schema:
+        type: "integer"
+        minimum: 0
+        default: 0
+    GateMetric:
+      name: "metric"
+      in: "query"
+      required: true
+      description: |
+        Dot path into the certificate, e.g. `value_risk.bound` or
+        `policy.failure_rate_upper_bound`; an object with a numeric `value` is read through
+        `.value`.
+      schema:
+        type: "string"
+        minLength: 1
+    GateMax:
+      name: "max"
+      in: "query"
+      required: false
+      description: "Pass when value <= max. Exactly one of `max` and `min` is given."
+      schema:
+        type: "number"
+    GateMin:
+      name: "min"
+      in: "query"
+      required: false
+      description: "Pass when value >= min. Exactly one of `max` and `min` is given."
+      schema:
+        type: "number"
+    GateStrict:
+      name: "strict"
+      in: "query"
+      required: false
+      description: "Answer 412 (with the verdict) when the verdict is not pass"
+      schema:
+        type: "boolean"
+        default: false
+  responses:
+    BadRequest:
+      description: "Malformed request: a bad query parameter, header or multipart body"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    Unauthorized:
+      description: "Tokens are configured and the bearer token is missing or unknown"
+      headers:
+        WWW-Authenticate:
+          $ref: "#/components/headers/WWWAuthenticate"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    Forbidden:
+      description: "A read-only token on a write route"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    NotFound:
+      description: "No such job or certificate"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    Conflict:
+      description: "The job has already finished"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    PayloadTooLarge:
+      description: "The body is over the server's maximum upload size"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    UnsupportedMediaType:
+      description: "A content type other than the four accepted ones"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    UnprocessableContent:
+      description: |
+        Invalid rollouts or config (the detail names the episode, step or field, or the config
+        key), or an Idempotency-Key reused with a different request. Nothing is stored.
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    ServiceUnavailable:
+      description: "Draining, the queue is full, or the database is unreachable"
+      headers:
+        Retry-After:
+          $ref: "#/components/headers/RetryAfter"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    GateFailed:
+      description: "The verdict is not pass (fail or inconclusive)"
+      content:
+        "application/json":
+          schema:
+            $ref: "#/components/schemas/Verdict"
+  schemas:
+    Problem:
+      type: "object"
+      description: "RFC 9457 problem details"
+      required: ["type", "title", "status", "detail"]
+      properties:
+        type:
+          type: "string"
+          pattern: "^urn:riskcert:problem:"
+          description: "`urn:riskcert:problem:<slug>`"
+        title:
+          type: "string"
+          description: "Short, the same for every problem of this type"
+        status:
+          type: "integer"
+          minimum: 400
+          maximum: 599
+        detail:
+          type: "string"
+          description: "The precise message"
+    Ready:
+      type: "object"
+      required: ["status"]
+      properties:
+        status:
+          const: "ready"
+    JobStatus:
+      enum: ["queued", "running", "succeeded", "failed", "cancelled"]
+    Chain:
+      enum: ["recursive", "nr-ni", "nr-i"]
+    Job:
+      type: "object"
+      required:
+        - "id"
+        - "status"
+        - "created_at"
+        - "updated_at"
+        - "started_at"
+        - "finished_at"
+        - "attempts"
+        - "cancel_requested"
+        - "progress"
+        - "error"
+        - "certificate_id"
+        - "input"
+        - "request"
+        - "policy_id"
+        - "env_id"
+      properties:
+        id:
+          type: "string"
+          format: "uuid"
+        status:
+          $ref: "#/components/schemas/JobStatus"
+        created_at:
+          type: "string"
+          format: "date-time"
+        updated_at:
+          type: "string"
+          format: "date-time"
+        started_at:
+          type: ["string", "null"]
+          format: "date-time"
+        finished_at:
+          type: ["string", "null"]
+          format: "date-time"
+        attempts:
+          type: "integer"
+          minimum: 0
+        cancel_requested:
+          type: "boolean"
+        progress:
+          description: "Where a running job is; null before it starts"
+          anyOf:
+            - $ref: "#/components/schemas/Progress"
+            - type: "null"
+        error:
+          type: ["string", "null"]
+          description: "Why a failed job failed"
+        certificate_id:
+          type: ["string", "null"]
+          format: "uuid"
+          description: "Set when the job has succeeded"
+        input:
+          type: "object"
+          required: ["sha256", "format", "bytes", "episodes", "steps", "test_sha256"]
+          properties:
+            sha256:
+              type: "string"
+              pattern: "^[0-9a-f]{64}$"
+              description: "Of the uploaded validation bytes"
+            format:
+              enum: ["json", "jsonl", "mcap"]
+            bytes:
+              type: "integer"
+              minimum: 0
+            episodes:
+              type: "integer"
+              minimum: 1
+            steps:
+              type: "integer"
+              minimum: 1
+            test_sha256:
+              type: ["string", "null"]
+              pattern: "^[0-9a-f]{64}$"
+        request:
+          type: "object"
+          required: ["config", "sets"]
+          properties:
+            config:
+              type: ["object", "null"]
+              description: "The multipart `config` part, if any"
+            sets:
+              type: "array"
+              description: "The query settings, in order, as [key, value] pairs"
+              items:
+                type: "array"
+                minItems: 2
+                maxItems: 2
+                items:
+                  type: "string"
+        policy_id:
+          type: ["string", "null"]
+          description: "`policy_id` of the rollouts' metadata"
+        env_id:
+          type: ["string", "null"]
+          description: "`env_id` of the rollouts' metadata"
+    Progress:
+      type: "object"
+      required: ["chain", "stage", "stages"]
+      properties:
+        chain:
+          $ref: "#/components/schemas/Chain"
+        stage:
+          type: "integer"
+          minimum: 1
+        stages:
+          type: "integer"
+          minimum: 1
+        epoch:
+          type: ["integer", "null"]
+          minimum: 0
+        batch:
+          type: ["integer", "null"]
+          minimum: 0
+        batches:
+          type: ["integer", "null"]
+          minimum: 0
+        loss:
+          type: ["number", "null"]
+          description: "The current training loss"
+    JobList:
+      type: "object"
+      required: ["items", "limit", "offset", "next_offset"]
+      properties:
+        items:
+          type: "array"
+          items:
+            $ref: "#/components/schemas/Job"
+        limit:
+          type: "integer"
+          minimum: 1
+          maximum: 500
+        offset:
+          type: "integer"
+          minimum: 0
+        next_offset:
+          type: ["integer", "null"]
+          minimum: 0
+          description: "The offset of the next page; null on the last page"
+    CertificateSummary:
+      type: "object"
+      required: ["id", "job_id", "created_at", "policy_id", "env_id", "method", "bound", "bound_raw"]
+      properties:
+        id:
+          type: "string"
+          format: "uuid"
+        job_id:
+          type: "string"
+          format: "uuid"
+        created_at:
+          type: "string"
+          format: "date-time"
+        policy_id:
+          type: ["string", "null"]
+        env_id:
+          type: ["string", "null"]
+        method:
+          enum: ["recursive", "nr-ni", "nr-i", "constant", null]
+          description: "`value_risk.method` (null when the certificate has no value_risk)"
+        bound:
+          type: ["number", "null"]
+          minimum: 0
+          maximum: 1
+          description: "`value_risk.bound`"
+        bound_raw:
+          type: ["number", "null"]
+          description: "`value_risk.bound_raw`"
+    CertificateList:
+      type: "object"
+      required: ["items", "limit", "offset", "next_offset"]
+      properties:
+        items:
+          type: "array"
+          items:
+            $ref: "#/components/schemas/CertificateSummary"
+        limit:
+          type: "integer"
+          minimum: 1
+          maximum: 500
+        offset:
+          type: "integer"
+          minimum: 0
+        next_offset:
+          type: ["integer", "null"]
+          minimum: 0
+    Portion:
+      type: "object"
+      required:
+        - "chain"
+        - "index"
+        - "episodes"
+        - "n_train"
+        - "n_bound"
+        - "kl"
+        - "epsilon"
+        - "e_t"
+        - "b_t"
+        - "train_loss"
+        - "seconds"
+      properties:
+        chain:
+          $ref: "#/components/schemas/Chain"
+        index:
+          type: "integer"
+          minimum: 1
+        episodes:
+          type: "array"
+          description: "[from, to) in upload order"
+          minItems: 2
+          maxItems: 2
+          items:
+            type: "integer"
+            minimum: 0
+        n_train:
+          type: "integer"
+          minimum: 0
+        n_bound:
+          type: "integer"
+          minimum: 0
+        kl:
+          type: "number"
+          minimum: 0
+        epsilon:
+          type: "number"
+        e_t:
+          type: ["number", "null"]
+          description: "Excess-loss bound; null for stage 1"
+        b_t:
+          type: "number"
+        train_loss:
+          type: ["number", "null"]
+        seconds:
+          type: ["number", "null"]
+    PortionList:
+      type: "object"
+      required: ["certificate_id", "items"]
+      properties:
+        certificate_id:
+          type: "string"
+          format: "uuid"
+        items:
+          type: "array"
+          items:
+            $ref: "#/components/schemas/Portion"
+    Verdict:
+      type: "object"
+      required:
+        - "verdict"
+        - "metric"
+        - "value"
+        - "target"
+        - "comparison"
+        - "margin"
+        - "reason"
+        - "certificate_id"
+        - "job_id"
+        - "job_status"
+      properties:
+        verdict:
+          enum: ["pass", "fail", "inconclusive"]
+        metric:
+          type: "string"
+          description: "The dot path that was read, e.g. `value_risk.bound`"
+        value:
+          type: ["number", "null"]
+          description: "The metric's value; null when missing or not numeric"
+        target:
+          type: "number"
+          description: "The `max` or `min` asked for"
+        comparison:
+          enum: ["max", "min"]
+        margin:
+          type: ["number", "null"]
+          description: "target - value for max, value - target for min (positive = passing with room)"
+        reason:
+          type: "string"
+          description: "A human sentence"
+        certificate_id:
+          type: ["string", "null"]
+          format: "uuid"
+        job_id:
+          type: ["string", "null"]
+          format: "uuid"
+        job_status:
+          enum: ["queued", "running", "succeeded", "failed", "cancelled", null]
+    FlaggerWebhook:
+      type: "object"
+      description: "What Flagger posts to a webhook; its metadata values are strings"
+      required: ["metadata"]
+      properties:
+        name:
+          type: "string"
+        namespace:
+          type: "string"
+        phase:
+          type: "string"
+        metadata:
+          type: "object"
+          description: "Exactly one of `certificate_id` and `job_id`, `metric`, exactly one of `max` and `min`"
+          required: ["metric"]
+          properties:
+            certificate_id:
+              type: "string"
+            job_id:
+              type: "string"
+            metric:
+              type: "string"
+            max:
+              type: "string"
+              description: "A number, as a string (e.g. \"0.05\")"
+            min:
+              type: "string"
+              description: "A number, as a string"
+          additionalProperties:
+            type: "string"
+          allOf:
+            - oneOf:
+                - required: ["certificate_id"]
+                - required: ["job_id"]
+            - oneOf:
+                - required: ["max"]
+                - required: ["min"]
+    Certificate:
+      $ref: "./schemas/certificate.schema.json"

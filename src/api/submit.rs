@@ -1,0 +1,342 @@
+//! `POST /jobs`: stream the upload(s) to `tmp/` under the size limit, validate them and the
+//! settings (422 with the precise message, nothing stored), then make the files durable and
+//! commit the job row, in that order, before answering `202`.
+
+use axum::Json;
+use axum::extract::{FromRequest, Multipart, Request, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use futures_util::StreamExt;
+use serde_json::Value;
+use sha2::{Digest, Sha256};
+
+use super::query::Params;
+use super::{ApiError, AppState, job_json};
+use crate::certify::{self, config::ConfigSources};
+use crate::ingest;
+use crate::rollout::{Format, RolloutSet};
+use crate::store::{JobRequest, NewJob, PendingUpload, Submitted, UploadInfo, UploadSink};
+
+/// Media types of raw uploads.
+const RAW_TYPES: &[&str] = &[
+    "application/x-mcap",
+    "application/json",
+    "application/x-ndjson",
+];
+
+/// Largest `config` part of a multipart upload.
+const MAX_CONFIG_PART: usize = 1 << 20;
+
+/// Counts bytes against the request's limit.
+struct Budget {
+    used: u64,
+    max: u64,
+}
+
+impl Budget {
+    fn take(&mut self, n: usize) -> Result<(), ApiError> {
+        self.used += n as u64;
+        if self.used > self.max {
+            Err(ApiError::PayloadTooLarge(self.max))
+        } else {
+            Ok(())
+        }
+    }
+}
+
+fn body_error(e: impl std::fmt::Display) -> ApiError {
+    ApiError::BadRequest(format!(
+        "the request body could not be read to its end (connection cut or malformed chunking): {e}"
+    ))
+}
+
+/// The uploaded parts, fsync'd in `tmp/`.
+struct Parts {
+    validation: PendingUpload,
+    test: Option<PendingUpload>,
+    config: Option<Value>,
+}
+
+pub(super) async fn submit(State(st): State<AppState>, params: Params, req: Request) -> Response {
+    match accept(&st, params, req).await {
+        Ok(resp) => resp,
+        Err(e) => {
+            if matches!(
+                e,
+                ApiError::PayloadTooLarge(_) | ApiError::Unprocessable(_) | ApiError::BadRequest(_)
+            ) {
+                st.inner.metrics.upload_rejected();
+            }
+            e.into_response()
+        }
+    }
+}
+
+fn media_type(headers: &HeaderMap) -> Option<String> {
+    let ct = headers.get(header::CONTENT_TYPE)?.to_str().ok()?;
+    Some(
+        ct.split(';')
+            .next()
+            .unwrap_or_default()
+            .trim()
+            .to_ascii_lowercase(),
+    )
+}
+
+fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+    let Some(v) = headers.get("idempotency-key") else {
+        return Ok(None);
+    };
+    let bad = || {
+        ApiError::BadRequest(
+            "Idempotency-Key must be 1 to 255 visible ASCII characters".into(),
+        )
+    };
+    let s = v.to_str().map_err(|_| bad())?.trim();
+    if s.is_empty() || s.len() > 255 || !s.bytes().all(|b| b.is_ascii_graphic()) {
+        return Err(bad());
+    }
+    Ok(Some(s.to_string()))
+}
+
+async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response, ApiError> {
+    if st.draining() {
+        return Err(ApiError::Unavailable {
+            detail: "this server is shutting down and accepts no new jobs; retry on another instance or after the restart".into(),
+            retry_after: 10,
+        });
+    }
+    let depth = st.inner.store.queue_depth().await?;
+    if depth >= st.inner.config.max_queued {
+        return Err(ApiError::Unavailable {
+            detail: format!(
+                "the queue is full ({depth} jobs waiting, --max-queued {}); retry later",
+                st.inner.config.max_queued
+            ),
+            retry_after: 30,
+        });
+    }
+    let headers = req.headers().clone();
+    let key = idempotency_key(&headers)?;
+    let max = st.inner.config.max_upload_bytes;
+    if let Some(len) = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok())
+        && len > max
+    {
+        return Err(ApiError::PayloadTooLarge(max));
+    }
+    if let Some(enc) = headers.get(header::CONTENT_ENCODING) {
+        let enc = enc.to_str().unwrap_or_default().trim().to_ascii_lowercase();
+        if enc != "gzip" && enc != "identity" {
+            return Err(ApiError::UnsupportedMediaType(format!(
+                "Content-Encoding `{enc}` is not supported; send gzip or uncompressed bytes"
+            )));
+        }
+    }
+    let mut budget = Budget { used: 0, max };
+    let media = media_type(&headers).unwrap_or_default();
+    let parts = if media == "multipart/form-data" {
+        let mp = Multipart::from_request(req, st)
+            .await
+            .map_err(|e| ApiError::BadRequest(e.body_text()))?;
+        multipart_parts(st, mp, &mut budget).await?
+    } else if RAW_TYPES.contains(&media.as_str()) {
+        let mut sink = st.inner.store.begin_upload().await?;
+        let mut body = req.into_body().into_data_stream();
+        while let Some(chunk) = body.next().await {
+            let chunk = chunk.map_err(body_error)?;
+            budget.take(chunk.len())?;
+            sink.write(&chunk).await?;
+        }
+        Parts {
+            validation: sink.finish().await?,
+            test: None,
+            config: None,
+        }
+    } else {
+        return Err(ApiError::UnsupportedMediaType(format!(
+            "Content-Type `{}` is not accepted; send application/x-mcap, application/json or application/x-ndjson (optionally gzip), or multipart/form-data with parts validation, test, config",
+            if media.is_empty() { "(none)" } else { &media }
+        )));
+    };
+    let request = JobRequest {
+        config: parts.config.clone(),
+        sets: params.0,
+    };
+    // Validate on a blocking thread: parsing is CPU work.
+    let (v_path, t_path) = (
+        parts.validation.path().to_path_buf(),
+        parts.test.as_ref().map(|t| t.path().to_path_buf()),
+    );
+    let sources = ConfigSources {
+        file: request.config.clone(),
+        sets: request.sets.clone(),
+    };
+    let checked = tokio::task::spawn_blocking(move || validate(&v_path, t_path.as_deref(), &sources))
+        .await
+        .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??;
+    let request_sha256 = request_hash(&parts, &request);
+    if let Some(k) = &key
+        && let Some(job) = st.inner.store.find_idempotent(k, &request_sha256).await?
+    {
+        return Ok(accepted(&job, true));
+    }
+    let bytes = parts.validation.bytes + parts.test.as_ref().map_or(0, |t| t.bytes);
+    let v_info = upload_info(&parts.validation, &checked.0);
+    let t_info = parts
+        .test
+        .as_ref()
+        .zip(checked.1.as_ref())
+        .map(|(p, set)| upload_info(p, set));
+    let meta = |k: &str| {
+        checked
+            .0
+            .metadata
+            .get(k)
+            .and_then(Value::as_str)
+            .map(str::to_string)
+    };
+    let new = NewJob {
+        validation: v_info.clone(),
+        test: t_info.clone(),
+        request,
+        request_sha256,
+        idempotency_key: key,
+        policy_id: meta("policy_id"),
+        env_id: meta("env_id"),
+    };
+    st.inner.store.commit_upload(parts.validation, &v_info).await?;
+    if let (Some(p), Some(info)) = (parts.test, &t_info) {
+        st.inner.store.commit_upload(p, info).await?;
+    }
+    let (job, replayed) = match st.inner.store.insert_job(new).await? {
+        Submitted::Created(job) => (job, false),
+        Submitted::Replayed(job) => (job, true),
+    };
+    if !replayed {
+        st.inner.metrics.upload(bytes);
+        st.inner.pool.notify();
+        tracing::info!(job = %job.id, bytes, episodes = job.validation.episodes, "job queued");
+    }
+    Ok(accepted(&job, replayed))
+}
+
+fn accepted(job: &crate::store::Job, replayed: bool) -> Response {
+    let mut resp = (StatusCode::ACCEPTED, Json(job_json(job))).into_response();
+    if let Ok(loc) = HeaderValue::from_str(&format!("/jobs/{}", job.id)) {
+        resp.headers_mut().insert(header::LOCATION, loc);
+    }
+    if replayed {
+        resp.headers_mut()
+            .insert("idempotent-replayed", HeaderValue::from_static("true"));
+    }
+    resp
+}
+
+/// The parsed rollouts of a submission.
+type Checked = (RolloutSet, Option<RolloutSet>);
+
+fn validate(
+    validation: &std::path::Path,
+    test: Option<&std::path::Path>,
+    sources: &ConfigSources,
+) -> Result<Checked, ApiError> {
+    let v = ingest::read_path(validation)
+        .map_err(|e| ApiError::Unprocessable(format!("validation rollouts: {e}")))?;
+    let t = test
+        .map(ingest::read_path)
+        .transpose()
+        .map_err(|e| ApiError::Unprocessable(format!("test rollouts: {e}")))?;
+    certify::check_submission(&v, t.as_ref(), sources)
+        .map_err(|e| ApiError::Unprocessable(e.to_string()))?;
+    Ok((v, t))
+}
+
+fn upload_info(p: &PendingUpload, set: &RolloutSet) -> UploadInfo {
+    UploadInfo {
+        sha256: p.sha256.clone(),
+        bytes: p.bytes,
+        format: match set.source.format {
+            Format::Json => "json",
+            Format::Jsonl => "jsonl",
+            Format::Mcap => "mcap",
+        }
+        .to_string(),
+        episodes: set.episodes() as u64,
+        steps: set.steps() as u64,
+    }
+}
+
+/// SHA-256 over the uploads' hashes and the settings: equal for equal requests.
+fn request_hash(parts: &Parts, request: &JobRequest) -> String {
+    let mut h = Sha256::new();
+    h.update(parts.validation.sha256.as_bytes());
+    h.update(b"\0");
+    if let Some(t) = &parts.test {
+        h.update(t.sha256.as_bytes());
+    }
+    h.update(b"\0");
+    h.update(serde_json::to_vec(request).unwrap_or_default());
+    crate::ingest::hex(&h.finalize())
+}
+
+async fn multipart_parts(st: &AppState, mut mp: Multipart, budget: &mut Budget) -> Result<Parts, ApiError> {
+    let mut validation: Option<PendingUpload> = None;
+    let mut test: Option<PendingUpload> = None;
+    let mut config: Option<Value> = None;
+    while let Some(mut field) = mp.next_field().await.map_err(|e| ApiError::BadRequest(e.body_text()))? {
+        let name = field.name().unwrap_or_default().to_string();
+        match name.as_str() {
+            "validation" | "test" => {
+                let slot = if name == "validation" { &mut validation } else { &mut test };
+                if slot.is_some() {
+                    return Err(ApiError::BadRequest(format!("multipart part `{name}` given twice")));
+                }
+                let mut sink: UploadSink = st.inner.store.begin_upload().await?;
+                while let Some(chunk) = field.chunk().await.map_err(|e| ApiError::BadRequest(e.body_text()))? {
+                    budget.take(chunk.len())?;
+                    sink.write(&chunk).await?;
+                }
+                *slot = Some(sink.finish().await?);
+            }
+            "config" => {
+                if config.is_some() {
+                    return Err(ApiError::BadRequest("multipart part `config` given twice".into()));
+                }
+                let mut buf = Vec::new();
+                while let Some(chunk) = field.chunk().await.map_err(|e| ApiError::BadRequest(e.body_text()))? {
+                    budget.take(chunk.len())?;
+                    buf.extend_from_slice(&chunk);
+                    if buf.len() > MAX_CONFIG_PART {
+                        return Err(ApiError::Unprocessable(format!(
+                            "the config part is over {MAX_CONFIG_PART} bytes"
+                        )));
+                    }
+                }
+                let v: Value = serde_json::from_slice(&buf)
+                    .map_err(|e| ApiError::Unprocessable(format!("config part: invalid JSON: {e}")))?;
+                if !v.is_object() {
+                    return Err(ApiError::Unprocessable(
+                        "config part: expected a JSON object with the certificate's config keys".into(),
+                    ));
+                }
+                config = Some(v);
+            }
+            other => {
+                return Err(ApiError::BadRequest(format!(
+                    "unknown multipart part `{other}` (expected validation, test, config)"
+                )));
+            }
+        }
+    }
+    let validation = validation.ok_or_else(|| {
+        ApiError::BadRequest("multipart upload without a `validation` part".into())
+    })?;
+    Ok(Parts {
+        validation,
+        test,
+        config,
+    })
+}

@@ -1,0 +1,435 @@
+//! The worker pool: claims queued jobs under leases, runs each certification on a blocking
+//! thread (never on the async executor) under a semaphore that caps concurrent fits,
+//! heartbeats the lease with the latest progress, and writes exactly one terminal state.
+//!
+//! Life of a claimed job:
+//! 1. `claim` (atomic: queued, or running with an expired lease) → `running`, lease `lease`;
+//! 2. the fit runs in `spawn_blocking`; its progress callback (between minibatches) checks a
+//!    stop flag: a user's cancel, a server shutdown, or a lost lease;
+//! 3. a heartbeat task extends the lease every `heartbeat` and stores the progress; it reads
+//!    the database's `cancel_requested`, so a cancel reaching another process also stops it;
+//! 4. the outcome is written with a compare-and-set on (job, lease owner): `succeeded` with
+//!    its certificate in one transaction, `failed`, `cancelled`, or — on shutdown —
+//!    released back to `queued` for the next process.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+use tokio::sync::{Notify, Semaphore, watch};
+use tokio::task::JoinHandle;
+
+use crate::certify::config::ConfigSources;
+use crate::certify::{self, Certificate, CertifyError, Control, Inputs, Progress};
+use crate::ingest;
+use crate::metrics::Metrics;
+use crate::store::{self, CertificateRecord, Job, JobStatus, PortionRow, Store};
+
+/// Settings of the pool.
+#[derive(Debug, Clone)]
+pub struct PoolConfig {
+    /// Async workers claiming jobs.
+    pub workers: usize,
+    /// Fits running at once (blocking threads), ≤ `workers` useful.
+    pub concurrent_fits: usize,
+    /// How long a claim lasts without a heartbeat.
+    pub lease: Duration,
+    /// How often the lease is extended and progress stored (well under `lease`).
+    pub heartbeat: Duration,
+    /// How often an idle worker looks for work when nobody notifies it.
+    pub poll: Duration,
+    /// Prefix of the lease owners (`<prefix>/w<n>`): unique per process.
+    pub owner_prefix: String,
+}
+
+impl PoolConfig {
+    /// Defaults for `workers` workers and fits: lease 30 s, heartbeat 1 s, poll 1 s.
+    pub fn new(workers: usize, concurrent_fits: usize, lease: Duration) -> PoolConfig {
+        PoolConfig {
+            workers,
+            concurrent_fits,
+            lease,
+            heartbeat: (lease / 3).min(Duration::from_secs(1)),
+            poll: Duration::from_secs(1),
+            owner_prefix: format!("{}-{}", std::process::id(), store::new_id()),
+        }
+    }
+}
+
+/// Why a running fit should stop.
+const GO: u8 = 0;
+const STOP_CANCEL: u8 = 1;
+const STOP_SHUTDOWN: u8 = 2;
+const STOP_LEASE_LOST: u8 = 3;
+
+/// The running worker pool.
+#[derive(Debug)]
+pub struct Pool {
+    shared: Arc<Shared>,
+    shutdown: watch::Sender<bool>,
+    workers: Vec<JoinHandle<()>>,
+}
+
+#[derive(Debug)]
+struct Shared {
+    store: Store,
+    config: PoolConfig,
+    metrics: Arc<Metrics>,
+    fits: Arc<Semaphore>,
+    wake: Notify,
+    /// Stop flags of the fits running in this process, by job id.
+    running: Mutex<HashMap<String, Arc<AtomicU8>>>,
+}
+
+/// A cheap handle for the API: wake workers, cancel a local fit at once.
+#[derive(Debug, Clone)]
+pub struct PoolHandle {
+    shared: Arc<Shared>,
+}
+
+impl PoolHandle {
+    /// A job was queued: wake an idle worker now instead of at its next poll.
+    pub fn notify(&self) {
+        self.shared.wake.notify_one();
+    }
+
+    /// Stop the fit of `job_id` at its next check if it runs in this process (the
+    /// database flag, set by the caller, reaches other processes through heartbeats).
+    pub fn cancel_local(&self, job_id: &str) {
+        if let Ok(running) = self.shared.running.lock()
+            && let Some(flag) = running.get(job_id)
+        {
+            let _ = flag.compare_exchange(GO, STOP_CANCEL, Ordering::SeqCst, Ordering::SeqCst);
+        }
+    }
+
+    /// Fits running in this process now.
+    pub fn running(&self) -> usize {
+        self.shared.running.lock().map_or(0, |r| r.len())
+    }
+}
+
+impl Pool {
+    /// Start `config.workers` workers on the current tokio runtime.
+    pub fn start(store: Store, config: PoolConfig, metrics: Arc<Metrics>) -> Pool {
+        let (shutdown, rx) = watch::channel(false);
+        let shared = Arc::new(Shared {
+            store,
+            fits: Arc::new(Semaphore::new(config.concurrent_fits.max(1))),
+            config,
+            metrics,
+            wake: Notify::new(),
+            running: Mutex::new(HashMap::new()),
+        });
+        let workers = (0..shared.config.workers.max(1))
+            .map(|n| {
+                let shared = shared.clone();
+                let owner = format!("{}/w{n}", shared.config.owner_prefix);
+                tokio::spawn(worker(shared, owner, rx.clone()))
+            })
+            .collect();
+        Pool {
+            shared,
+            shutdown,
+            workers,
+        }
+    }
+
+    /// A handle for the API.
+    pub fn handle(&self) -> PoolHandle {
+        PoolHandle {
+            shared: self.shared.clone(),
+        }
+    }
+
+    /// Stop: no new claims; running fits stop at their next check and their jobs go back to
+    /// `queued` (leases released); returns when every worker has written its outcome.
+    pub async fn shutdown(self) {
+        let _ = self.shutdown.send(true);
+        if let Ok(running) = self.shared.running.lock() {
+            for flag in running.values() {
+                let _ = flag.compare_exchange(
+                    GO,
+                    STOP_SHUTDOWN,
+                    Ordering::SeqCst,
+                    Ordering::SeqCst,
+                );
+            }
+        }
+        for w in self.workers {
+            if let Err(e) = w.await {
+                tracing::error!(error = %e, "worker task ended abnormally");
+            }
+        }
+    }
+}
+
+async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receiver<bool>) {
+    loop {
+        if *shutdown.borrow() {
+            return;
+        }
+        let permit = tokio::select! {
+            p = shared.fits.clone().acquire_owned() => match p { Ok(p) => p, Err(_) => return },
+            _ = shutdown.changed() => return,
+        };
+        match shared.store.claim(&owner, shared.config.lease).await {
+            Ok(Some(job)) => {
+                run(&shared, &owner, job, &shutdown).await;
+                drop(permit);
+            }
+            Ok(None) => {
+                drop(permit);
+                tokio::select! {
+                    _ = shared.wake.notified() => {}
+                    _ = tokio::time::sleep(shared.config.poll) => {}
+                    _ = shutdown.changed() => return,
+                }
+            }
+            Err(e) => {
+                drop(permit);
+                tracing::error!(error = %e, "cannot claim a job; retrying");
+                tokio::time::sleep(shared.config.poll).await;
+            }
+        }
+    }
+}
+
+/// Run one claimed job to its outcome.
+async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Receiver<bool>) {
+    let started = Instant::now();
+    let id = job.id.clone();
+    tracing::info!(job = %id, attempt = job.attempts, owner, "job started");
+    let stop = Arc::new(AtomicU8::new(if *shutdown.borrow() {
+        STOP_SHUTDOWN
+    } else {
+        GO
+    }));
+    if let Ok(mut r) = shared.running.lock() {
+        r.insert(id.clone(), stop.clone());
+    }
+    let progress: Arc<Mutex<Option<Value>>> = Arc::new(Mutex::new(None));
+
+    let fit = {
+        let store = shared.store.clone();
+        let job = job.clone();
+        let stop = stop.clone();
+        let progress = progress.clone();
+        tokio::task::spawn_blocking(move || certify_job(&store, &job, &stop, &progress))
+    };
+    tokio::pin!(fit);
+    let mut beat = tokio::time::interval(shared.config.heartbeat);
+    beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut shutdown = shutdown.clone();
+    let outcome = loop {
+        tokio::select! {
+            out = &mut fit => break out,
+            _ = beat.tick() => {
+                let p = progress.lock().ok().and_then(|mut p| p.take());
+                match shared.store.heartbeat(&id, owner, shared.config.lease, p.as_ref()).await {
+                    Ok(Some(true)) => { let _ = stop.compare_exchange(GO, STOP_CANCEL, Ordering::SeqCst, Ordering::SeqCst); }
+                    Ok(Some(false)) => {}
+                    Ok(None) => {
+                        tracing::warn!(job = %id, owner, "lease lost (expired and re-claimed); stopping this run");
+                        stop.store(STOP_LEASE_LOST, Ordering::SeqCst);
+                    }
+                    Err(e) => tracing::error!(job = %id, error = %e, "heartbeat failed"),
+                }
+            }
+            _ = shutdown.changed() => {
+                let _ = stop.compare_exchange(GO, STOP_SHUTDOWN, Ordering::SeqCst, Ordering::SeqCst);
+            }
+        }
+    };
+    if let Ok(mut r) = shared.running.lock() {
+        r.remove(&id);
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    let reason = stop.load(Ordering::SeqCst);
+    let written = match outcome {
+        Err(join) => {
+            tracing::error!(job = %id, error = %join, "the fit panicked");
+            finish(
+                shared,
+                &id,
+                owner,
+                JobStatus::Failed,
+                "internal error while certifying (see the server log)",
+                seconds,
+            )
+            .await
+        }
+        Ok(_) if reason == STOP_LEASE_LOST => {
+            tracing::warn!(job = %id, "result discarded: the lease belongs to another worker");
+            Ok(false)
+        }
+        Ok(Err(CertifyError::Cancelled)) if reason == STOP_SHUTDOWN => {
+            let r = shared.store.release(&id, owner).await;
+            if matches!(r, Ok(true)) {
+                tracing::info!(job = %id, "lease released at shutdown; the job is queued again");
+            }
+            r
+        }
+        Ok(Err(CertifyError::Cancelled)) => {
+            finish(
+                shared,
+                &id,
+                owner,
+                JobStatus::Cancelled,
+                "cancelled by request",
+                seconds,
+            )
+            .await
+        }
+        Ok(Err(e)) => {
+            finish(shared, &id, owner, JobStatus::Failed, &e.to_string(), seconds).await
+        }
+        Ok(Ok(cert)) => match record(&id, *cert) {
+            Ok(rec) => {
+                let r = shared.store.succeed(owner, &rec).await;
+                if matches!(r, Ok(true)) {
+                    shared.metrics.job_finished("succeeded", seconds);
+                    tracing::info!(job = %id, certificate = %rec.id, bound = rec.bound, seconds, "job succeeded");
+                }
+                r
+            }
+            Err(e) => {
+                tracing::error!(job = %id, error = %e, "cannot serialize the certificate");
+                finish(
+                    shared,
+                    &id,
+                    owner,
+                    JobStatus::Failed,
+                    "internal error while storing the certificate (see the server log)",
+                    seconds,
+                )
+                .await
+            }
+        },
+    };
+    match written {
+        Ok(true) => {}
+        Ok(false) => tracing::warn!(job = %id, owner, "outcome not written: lease no longer held"),
+        Err(e) => tracing::error!(job = %id, error = %e, "cannot write the job's outcome; its lease will expire and another worker will run it"),
+    }
+}
+
+async fn finish(
+    shared: &Shared,
+    id: &str,
+    owner: &str,
+    status: JobStatus,
+    error: &str,
+    seconds: f64,
+) -> store::Result<bool> {
+    let r = shared.store.finish(id, owner, status, Some(error)).await;
+    if matches!(r, Ok(true)) {
+        shared.metrics.job_finished(status.as_str(), seconds);
+        tracing::info!(job = %id, status = %status, error, seconds, "job finished");
+    }
+    r
+}
+
+/// Read the job's uploads and certify them (on a blocking thread).
+fn certify_job(
+    store: &Store,
+    job: &Job,
+    stop: &AtomicU8,
+    progress: &Mutex<Option<Value>>,
+) -> Result<Box<Certificate>, CertifyError> {
+    let parse_started = Instant::now();
+    let read = |sha: &str, what: &str| {
+        ingest::read_path(&store.upload_path(sha))
+            .map_err(|e| CertifyError::Data(format!("stored {what} upload {sha}: {e}")))
+    };
+    let validation = read(&job.validation.sha256, "validation")?;
+    let test = job
+        .test_sha256
+        .as_deref()
+        .map(|sha| read(sha, "test"))
+        .transpose()?;
+    let sources = ConfigSources {
+        file: job.request.config.clone(),
+        sets: job.request.sets.clone(),
+    };
+    let inputs = Inputs {
+        validation: &validation,
+        test: test.as_ref(),
+        parse_seconds: parse_started.elapsed().as_secs_f64(),
+    };
+    let mut last_report = Instant::now() - Duration::from_secs(1);
+    let mut on_progress = |p: &Progress| {
+        if last_report.elapsed() >= Duration::from_millis(200) {
+            last_report = Instant::now();
+            if let Ok(mut slot) = progress.lock() {
+                *slot = Some(progress_json(p));
+            }
+        }
+        if stop.load(Ordering::Relaxed) == GO {
+            Control::Continue
+        } else {
+            Control::Cancel
+        }
+    };
+    certify::certify_with_progress(inputs, &sources, &mut on_progress).map(Box::new)
+}
+
+/// The progress JSON shown in `GET /jobs/{id}`.
+pub fn progress_json(p: &Progress) -> Value {
+    json!({
+        "chain": p.chain,
+        "stage": p.stage,
+        "stages": p.stages,
+        "epoch": p.epoch,
+        "batch": p.batch,
+        "batches": p.batches,
+        "loss": if p.loss.is_finite() { json!(p.loss) } else { Value::Null },
+    })
+}
+
+/// The stored form of a finished certificate: ids set, per-portion rows extracted.
+fn record(job_id: &str, mut cert: Certificate) -> Result<CertificateRecord, serde_json::Error> {
+    let id = store::new_id();
+    cert.id = Some(id.clone());
+    cert.job_id = Some(job_id.to_string());
+    let meta = |k: &str| {
+        cert.input
+            .metadata
+            .get(k)
+            .and_then(Value::as_str)
+            .map(str::to_string)
+    };
+    let chain = cert.value_risk.method.to_string();
+    let portions = cert
+        .value_risk
+        .portions
+        .iter()
+        .map(|p| PortionRow {
+            chain: chain.clone(),
+            index: p.index as i64,
+            episodes: [p.episodes[0] as i64, p.episodes[1] as i64],
+            n_train: p.n_train as i64,
+            n_bound: p.n_bound as i64,
+            kl: p.kl,
+            epsilon: p.epsilon,
+            e_t: p.e_t,
+            b_t: p.b_t,
+            train_loss: Some(p.train_loss).filter(|v| v.is_finite()),
+            seconds: Some(p.seconds),
+        })
+        .collect();
+    Ok(CertificateRecord {
+        id,
+        job_id: job_id.to_string(),
+        created_at: store::now_ms(),
+        policy_id: meta("policy_id"),
+        env_id: meta("env_id"),
+        method: chain,
+        bound: cert.value_risk.bound,
+        bound_raw: cert.value_risk.bound_raw,
+        body: serde_json::to_string(&cert)?,
+        portions,
+    })
+}

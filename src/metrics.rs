@@ -1,0 +1,141 @@
+//! The service's Prometheus metrics: counters and a histogram kept in memory and rendered in
+//! the Prometheus text exposition format (version 0.0.4). Labels are bounded sets (route
+//! templates, status codes, job states), never ids.
+//!
+//! Hand-written rather than a metrics crate: six series, no global registry, no extra
+//! dependency tree to compile on 2-core builders.
+
+use std::collections::BTreeMap;
+use std::fmt::Write;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Upper bounds (seconds) of the job-duration histogram buckets.
+pub const JOB_DURATION_BUCKETS: [f64; 12] = [
+    0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0, 600.0, 1800.0, 3600.0,
+];
+
+#[derive(Debug, Default)]
+struct Histogram {
+    /// Cumulative counts per bucket of [`JOB_DURATION_BUCKETS`].
+    buckets: [u64; JOB_DURATION_BUCKETS.len()],
+    count: u64,
+    sum: f64,
+}
+
+/// In-process metrics shared by the API and the worker pool.
+#[derive(Debug, Default)]
+pub struct Metrics {
+    /// `(route template, method, status) → requests`.
+    http: Mutex<BTreeMap<(String, String, u16), u64>>,
+    /// `terminal state → histogram of run seconds`.
+    job_durations: Mutex<BTreeMap<&'static str, Histogram>>,
+    upload_bytes: AtomicU64,
+    uploads_rejected: AtomicU64,
+}
+
+/// Values read from the store at scrape time.
+#[derive(Debug, Clone, Default)]
+pub struct StoreGauges {
+    /// Jobs per state.
+    pub jobs: Vec<(&'static str, i64)>,
+    /// Queued jobs.
+    pub queue_depth: i64,
+}
+
+impl Metrics {
+    /// Count one HTTP request (route is the matched template, e.g. `/jobs/{id}`).
+    pub fn http_request(&self, route: &str, method: &str, status: u16) {
+        if let Ok(mut m) = self.http.lock() {
+            *m.entry((route.to_string(), method.to_string(), status))
+                .or_default() += 1;
+        }
+    }
+
+    /// Count the bytes of an accepted upload.
+    pub fn upload(&self, bytes: u64) {
+        self.upload_bytes.fetch_add(bytes, Ordering::Relaxed);
+    }
+
+    /// Count a rejected upload (invalid, too large, cut off).
+    pub fn upload_rejected(&self) {
+        self.uploads_rejected.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Record a job run that ended in `state` after `seconds` on a worker.
+    pub fn job_finished(&self, state: &'static str, seconds: f64) {
+        if let Ok(mut m) = self.job_durations.lock() {
+            let h = m.entry(state).or_default();
+            for (i, le) in JOB_DURATION_BUCKETS.iter().enumerate() {
+                if seconds <= *le {
+                    h.buckets[i] += 1;
+                }
+            }
+            h.count += 1;
+            h.sum += seconds;
+        }
+    }
+
+    /// The exposition text.
+    pub fn render(&self, gauges: &StoreGauges) -> String {
+        let mut out = String::new();
+        out.push_str("# HELP riskcert_jobs Jobs in the store by state.\n# TYPE riskcert_jobs gauge\n");
+        for (state, n) in &gauges.jobs {
+            let _ = writeln!(out, "riskcert_jobs{{state=\"{state}\"}} {n}");
+        }
+        out.push_str(
+            "# HELP riskcert_queue_depth Jobs waiting for a worker.\n# TYPE riskcert_queue_depth gauge\n",
+        );
+        let _ = writeln!(out, "riskcert_queue_depth {}", gauges.queue_depth);
+        out.push_str("# HELP riskcert_job_duration_seconds Wall-clock seconds of job runs on a worker, by final state.\n# TYPE riskcert_job_duration_seconds histogram\n");
+        if let Ok(m) = self.job_durations.lock() {
+            for (state, h) in m.iter() {
+                for (i, le) in JOB_DURATION_BUCKETS.iter().enumerate() {
+                    let _ = writeln!(
+                        out,
+                        "riskcert_job_duration_seconds_bucket{{state=\"{state}\",le=\"{le}\"}} {}",
+                        h.buckets[i]
+                    );
+                }
+                let _ = writeln!(
+                    out,
+                    "riskcert_job_duration_seconds_bucket{{state=\"{state}\",le=\"+Inf\"}} {}",
+                    h.count
+                );
+                let _ = writeln!(
+                    out,
+                    "riskcert_job_duration_seconds_sum{{state=\"{state}\"}} {}",
+                    h.sum
+                );
+                let _ = writeln!(
+                    out,
+                    "riskcert_job_duration_seconds_count{{state=\"{state}\"}} {}",
+                    h.count
+                );
+            }
+        }
+        out.push_str("# HELP riskcert_upload_bytes_total Bytes of accepted uploads.\n# TYPE riskcert_upload_bytes_total counter\n");
+        let _ = writeln!(
+            out,
+            "riskcert_upload_bytes_total {}",
+            self.upload_bytes.load(Ordering::Relaxed)
+        );
+        out.push_str("# HELP riskcert_uploads_rejected_total Uploads refused (invalid, too large, cut off).\n# TYPE riskcert_uploads_rejected_total counter\n");
+        let _ = writeln!(
+            out,
+            "riskcert_uploads_rejected_total {}",
+            self.uploads_rejected.load(Ordering::Relaxed)
+        );
+        out.push_str("# HELP riskcert_http_requests_total HTTP requests by route template, method and status.\n# TYPE riskcert_http_requests_total counter\n");
+        if let Ok(m) = self.http.lock() {
+            for ((route, method, status), n) in m.iter() {
+                let _ = writeln!(
+                    out,
+                    "riskcert_http_requests_total{{route=\"{}\",method=\"{method}\",status=\"{status}\"}} {n}",
+                    route.replace('\\', "\\\\").replace('"', "\\\"")
+                );
+            }
+        }
+        out
+    }
+}

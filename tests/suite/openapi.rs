@@ -1,0 +1,816 @@
+//! The OpenAPI document (`openapi.yaml`): it describes exactly the router's routes
+//! ([`riskcert::api::ROUTES`]), it is well formed, and [`validate_response`] checks a
+//! response of the service against it, for the other test modules.
+//!
+//! YAML is loaded with `yaml-rust2` (a dev-dependency that changes no feature of any crate in
+//! the normal build), then converted to JSON strictly: anything without a JSON equivalent
+//! (a non-scalar key, a bad value) panics. Schemas are validated by `crate::schema`'s strict
+//! validator, which panics on a keyword it does not implement.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+use serde_json::{Map, Value, json};
+use yaml_rust2::{Yaml, YamlLoader};
+
+use crate::schema::{self, Documents};
+
+/// The document, relative to the repository root.
+const SPEC: &str = "openapi.yaml";
+/// The certificate schema, as `openapi.yaml` references it.
+const CERT_SCHEMA: &str = "schemas/certificate.schema.json";
+/// The keys of a path item that are operations.
+const METHODS: &[&str] = &[
+    "get", "put", "post", "delete", "options", "head", "patch", "trace",
+];
+/// The routes reachable without a token.
+const PUBLIC: &[&str] = &["/livez", "/readyz", "/metrics"];
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A YAML node as JSON. `at` names the node for the panic message.
+fn yaml_to_json(y: &Yaml, at: &str) -> Value {
+    match y {
+        Yaml::Null => Value::Null,
+        Yaml::Boolean(b) => Value::Bool(*b),
+        Yaml::Integer(i) => json!(i),
+        Yaml::String(s) => Value::String(s.clone()),
+        Yaml::Real(s) => {
+            let x: f64 = s
+                .parse()
+                .unwrap_or_else(|_| panic!("{at}: `{s}` is not a finite number"));
+            Value::Number(
+                serde_json::Number::from_f64(x)
+                    .unwrap_or_else(|| panic!("{at}: `{s}` is not a finite number")),
+            )
+        }
+        Yaml::Array(items) => Value::Array(
+            items
+                .iter()
+                .enumerate()
+                .map(|(i, x)| yaml_to_json(x, &format!("{at}/{i}")))
+                .collect(),
+        ),
+        Yaml::Hash(h) => {
+            let mut m = Map::new();
+            for (k, v) in h {
+                let key = match k {
+                    Yaml::String(s) => s.clone(),
+                    Yaml::Integer(i) => i.to_string(),
+                    other => panic!("{at}: mapping key {other:?} is not a string"),
+                };
+                let value = yaml_to_json(v, &format!("{at}/{key}"));
+                m.insert(key, value);
+            }
+            Value::Object(m)
+        }
+        Yaml::Alias(_) | Yaml::BadValue => panic!("{at}: {y:?} has no JSON equivalent"),
+    }
+}
+
+/// Parse one YAML document (`name` for messages) to JSON; a syntax error, a duplicate key or
+/// a second document panics with its line and column.
+fn load_yaml(name: &str, text: &str) -> Value {
+    let docs = YamlLoader::load_from_str(text).unwrap_or_else(|e| panic!("{name}: {e}"));
+    assert_eq!(docs.len(), 1, "{name}: expected exactly one YAML document");
+    yaml_to_json(&docs[0], name)
+}
+
+/// Every `$ref` under `v` (in document order), with the JSON pointer of the object holding it.
+fn refs(v: &Value, at: &str, out: &mut Vec<(String, String)>) {
+    match v {
+        Value::Object(m) => {
+            for (k, x) in m {
+                if k == "$ref"
+                    && let Some(r) = x.as_str()
+                {
+                    out.push((at.to_string(), r.to_string()));
+                }
+                let k = k.replace('~', "~0").replace('/', "~1");
+                refs(x, &format!("{at}/{k}"), out);
+            }
+        }
+        Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                refs(x, &format!("{at}/{i}"), out);
+            }
+        }
+        _ => {}
+    }
+}
+
+/// `openapi.yaml` and every document its `$ref`s reach (the certificate schema), parsed.
+pub fn documents() -> &'static Documents {
+    static DOCS: OnceLock<Documents> = OnceLock::new();
+    DOCS.get_or_init(|| {
+        let mut docs = Documents::new();
+        let mut todo = vec![SPEC.to_string()];
+        while let Some(name) = todo.pop() {
+            if docs.contains_key(&name) {
+                continue;
+            }
+            let path = repo().join(&name);
+            let text = std::fs::read_to_string(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            let doc = if name.ends_with(".json") {
+                serde_json::from_str(&text).unwrap_or_else(|e| panic!("{name}: {e}"))
+            } else {
+                load_yaml(&name, &text)
+            };
+            let mut found = Vec::new();
+            refs(&doc, "", &mut found);
+            docs.insert(name.clone(), doc);
+            for (_, r) in found {
+                let target = schema::ref_document(&name, &r);
+                if target != name {
+                    todo.push(target);
+                }
+            }
+        }
+        docs
+    })
+}
+
+/// The OpenAPI document as JSON.
+pub fn spec() -> &'static Value {
+    &documents()[SPEC]
+}
+
+/// Follow `$ref`s (within `base`, or into another document) until a non-ref object.
+fn deref<'a>(base: &str, v: &'a Value) -> Result<(String, &'a Value), String> {
+    let mut base = base.to_string();
+    let mut v = v;
+    for _ in 0..16 {
+        match v.get("$ref").and_then(Value::as_str) {
+            Some(r) => (base, v) = schema::resolve_ref(documents(), &base, r)?,
+            None => return Ok((base, v)),
+        }
+    }
+    Err(format!("$ref chain too long at {base}"))
+}
+
+/// `type/subtype` (lower case) and the parameters of a media type.
+fn parse_media(s: &str) -> (String, BTreeMap<String, String>) {
+    let mut parts = s.split(';');
+    let essence = parts.next().unwrap_or("").trim().to_ascii_lowercase();
+    let params = parts
+        .filter_map(|p| p.split_once('='))
+        .map(|(k, v)| {
+            let v = v.trim().trim_matches('"').to_string();
+            (k.trim().to_ascii_lowercase(), v)
+        })
+        .collect();
+    (essence, params)
+}
+
+/// The declared media type that `actual` (a `Content-Type` value) is: the same `type/subtype`
+/// and every declared parameter present with the same value; the most specific one wins.
+fn pick_media<'a>(declared: &'a Map<String, Value>, actual: &str) -> Option<&'a str> {
+    let (essence, params) = parse_media(actual);
+    declared
+        .keys()
+        .filter(|k| {
+            let (e, p) = parse_media(k);
+            e == essence && p.iter().all(|(k, v)| params.get(k) == Some(v))
+        })
+        .max_by_key(|k| parse_media(k).1.len())
+        .map(String::as_str)
+}
+
+/// Check a response of the service against `openapi.yaml`: the operation `method`
+/// `path_template` (as in [`riskcert::api::ROUTES`], e.g. `"/jobs/{id}"`) must declare a
+/// response for `status` (or its `NXX` range, or `default`), that response must declare the
+/// media type `content_type` (the `Content-Type` header; parameters such as `charset` that
+/// the document does not name are ignored), and `body` must satisfy its schema, `$ref`s and
+/// the certificate schema included. A text body is passed as a JSON string.
+///
+/// `Err` says what does not match; a schema keyword the validator does not implement panics.
+pub fn validate_response(
+    method: &str,
+    path_template: &str,
+    status: u16,
+    content_type: &str,
+    body: &Value,
+) -> Result<(), String> {
+    let what = format!("{method} {path_template} → {status} ({content_type})");
+    let op = spec()["paths"]
+        .get(path_template)
+        .ok_or_else(|| format!("{what}: the path is not in {SPEC}"))?
+        .get(method.to_ascii_lowercase())
+        .ok_or_else(|| format!("{what}: the method is not in {SPEC}"))?;
+    let responses = op["responses"]
+        .as_object()
+        .ok_or_else(|| format!("{what}: the operation has no responses"))?;
+    let response = [
+        status.to_string(),
+        format!("{}XX", status / 100),
+        "default".into(),
+    ]
+    .iter()
+    .find_map(|k| responses.get(k))
+    .ok_or_else(|| {
+        let keys: Vec<_> = responses.keys().collect();
+        format!("{what}: status {status} is not declared (declared: {keys:?})")
+    })?;
+    let (base, response) = deref(SPEC, response).map_err(|e| format!("{what}: {e}"))?;
+    let Some(content) = response.get("content").and_then(Value::as_object) else {
+        return if body.is_null() {
+            Ok(())
+        } else {
+            Err(format!(
+                "{what}: the response declares no content, but has a body"
+            ))
+        };
+    };
+    let media = pick_media(content, content_type).ok_or_else(|| {
+        let keys: Vec<_> = content.keys().collect();
+        format!("{what}: content type not declared (declared: {keys:?})")
+    })?;
+    let Some(schema) = content[media].get("schema") else {
+        return Ok(());
+    };
+    let errors = schema::violations_in(documents(), &base, schema, body);
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(format!(
+            "{what}: the body violates the `{media}` schema:\n{}",
+            errors.join("\n")
+        ))
+    }
+}
+
+/// `(METHOD, path)` of every operation in the document.
+fn documented_routes() -> BTreeSet<(String, String)> {
+    let mut out = BTreeSet::new();
+    for (path, item) in spec()["paths"].as_object().expect("paths is a mapping") {
+        for key in item.as_object().expect("a path item is a mapping").keys() {
+            if METHODS.contains(&key.as_str()) {
+                out.insert((key.to_ascii_uppercase(), path.clone()));
+            } else {
+                assert!(
+                    ["summary", "description", "parameters", "servers"].contains(&key.as_str()),
+                    "{SPEC}: unexpected key `{key}` in path item `{path}`"
+                );
+            }
+        }
+    }
+    out
+}
+
+/// Every operation: `(METHOD, path, path item, operation)`.
+fn operations() -> Vec<(String, String, &'static Value, &'static Value)> {
+    let mut out = Vec::new();
+    for (path, item) in spec()["paths"].as_object().unwrap() {
+        for (key, op) in item.as_object().unwrap() {
+            if METHODS.contains(&key.as_str()) {
+                out.push((key.to_ascii_uppercase(), path.clone(), item, op));
+            }
+        }
+    }
+    out
+}
+
+/// The paths of `openapi.yaml` are exactly the routes the router serves.
+#[test]
+fn routes_match_router() {
+    let served: BTreeSet<(String, String)> = riskcert::api::ROUTES
+        .iter()
+        .map(|(m, p)| (m.to_string(), p.to_string()))
+        .collect();
+    assert_eq!(
+        served.len(),
+        riskcert::api::ROUTES.len(),
+        "ROUTES lists a route twice"
+    );
+    let documented = documented_routes();
+    let undocumented: Vec<_> = served.difference(&documented).collect();
+    let unserved: Vec<_> = documented.difference(&served).collect();
+    assert!(
+        undocumented.is_empty() && unserved.is_empty(),
+        "served but not in {SPEC}: {undocumented:?}\nin {SPEC} but not served: {unserved:?}"
+    );
+}
+
+/// The document is OpenAPI 3.1, every operation has a unique operationId and responses,
+/// every `$ref` resolves, every path parameter is declared, and auth, problem and header
+/// conventions of the contract hold on every operation.
+#[test]
+fn document_is_well_formed() {
+    let docs = documents();
+    let spec = spec();
+    let mut problems: Vec<String> = Vec::new();
+
+    let version = spec["openapi"].as_str().unwrap_or("");
+    if !version.starts_with("3.1.") {
+        problems.push(format!("openapi is `{version}`, not 3.1.x"));
+    }
+    for field in ["title", "version"] {
+        if !spec["info"][field].is_string() {
+            problems.push(format!("info.{field} is missing"));
+        }
+    }
+
+    // Every $ref of every document resolves, and the certificate schema is one of them.
+    assert!(
+        docs.contains_key(CERT_SCHEMA),
+        "{SPEC} does not reference {CERT_SCHEMA}"
+    );
+    let cert_ref = &spec["components"]["schemas"]["Certificate"]["$ref"];
+    if cert_ref != "./schemas/certificate.schema.json" {
+        problems.push(format!("components.schemas.Certificate.$ref is {cert_ref}"));
+    }
+    for (name, doc) in docs {
+        let mut found = Vec::new();
+        refs(doc, "", &mut found);
+        for (at, r) in found {
+            match schema::resolve_ref(docs, name, &r) {
+                Ok((_, target)) if target.is_object() => {}
+                Ok(_) => problems.push(format!("{name}#{at}: $ref `{r}` is not an object")),
+                Err(e) => problems.push(format!("{name}#{at}: {e}")),
+            }
+        }
+    }
+
+    for name in [
+        "Job",
+        "JobList",
+        "Progress",
+        "CertificateList",
+        "CertificateSummary",
+        "PortionList",
+        "Portion",
+        "Verdict",
+        "FlaggerWebhook",
+        "Problem",
+        "Ready",
+        "Certificate",
+    ] {
+        if !spec["components"]["schemas"][name].is_object() {
+            problems.push(format!("components.schemas.{name} is missing"));
+        }
+    }
+
+    // Every schema a response can be validated against uses only what the validator
+    // implements (it would panic on the rest, but only once a body reaches that corner).
+    let mut lint = |s: &Value, at: String| problems.extend(schema::unsupported(s, &at));
+    for (name, s) in spec["components"]["schemas"].as_object().unwrap() {
+        lint(s, format!("#/components/schemas/{name}"));
+    }
+    lint(&docs[CERT_SCHEMA], format!("{CERT_SCHEMA}#"));
+    let mut responses: Vec<(String, &Value)> = Vec::new();
+    for (name, r) in spec["components"]["responses"].as_object().unwrap() {
+        responses.push((format!("#/components/responses/{name}"), r));
+    }
+    for (method, path, _, op) in operations() {
+        for (status, r) in op["responses"].as_object().into_iter().flatten() {
+            responses.push((format!("{method} {path} {status}"), r));
+        }
+    }
+    for (at, r) in responses {
+        for (m, media) in r["content"].as_object().into_iter().flatten() {
+            lint(&media["schema"], format!("{at} {m}"));
+        }
+    }
+
+    // Security: bearer, global, lifted on exactly the public routes.
+    let bearer = &spec["components"]["securitySchemes"]["bearer"];
+    if bearer["type"] != "http" || bearer["scheme"] != "bearer" {
+        problems.push(format!("securitySchemes.bearer is {bearer}"));
+    }
+    if spec["security"] != json!([{"bearer": []}]) {
+        problems.push(format!("global security is {}", spec["security"]));
+    }
+
+    let mut ids = BTreeSet::new();
+    for (method, path, item, op) in operations() {
+        let what = format!("{method} {path}");
+        match op["operationId"].as_str() {
+            Some(id) if !id.is_empty() => {
+                if !ids.insert(id) {
+                    problems.push(format!("{what}: operationId `{id}` is used twice"));
+                }
+            }
+            _ => problems.push(format!("{what}: no operationId")),
+        }
+
+        // Path parameters: declared (path item or operation level), required, and only those.
+        let in_template: BTreeSet<&str> = path
+            .split('/')
+            .filter_map(|s| s.strip_prefix('{')?.strip_suffix('}'))
+            .collect();
+        let mut declared = BTreeSet::new();
+        for p in item["parameters"]
+            .as_array()
+            .into_iter()
+            .chain(op["parameters"].as_array())
+            .flatten()
+        {
+            let p = match deref(SPEC, p) {
+                Ok((_, p)) => p,
+                Err(e) => {
+                    problems.push(format!("{what}: {e}"));
+                    continue;
+                }
+            };
+            if p["in"] == "path" {
+                let name = p["name"].as_str().unwrap_or("");
+                if p["required"] != true {
+                    problems.push(format!("{what}: path parameter `{name}` is not required"));
+                }
+                declared.insert(name);
+            }
+        }
+        if declared != in_template {
+            problems.push(format!(
+                "{what}: path parameters declared {declared:?}, in the template {in_template:?}"
+            ));
+        }
+
+        // Security.
+        let public = PUBLIC.contains(&path.as_str());
+        match (&op["security"], public) {
+            (Value::Null, false) => {}
+            (Value::Array(a), true) if a.is_empty() => {}
+            (s, _) => problems.push(format!(
+                "{what}: security is {s} (want `[]` exactly on {PUBLIC:?}, else the global bearer)"
+            )),
+        }
+
+        // Responses: present; 401 on every secured route, 403 on the write routes; errors are
+        // problem+json (412 is a Verdict); 401 has WWW-Authenticate, 503 Retry-After.
+        let Some(responses) = op["responses"].as_object().filter(|r| !r.is_empty()) else {
+            problems.push(format!("{what}: no responses"));
+            continue;
+        };
+        if !public && !responses.contains_key("401") {
+            problems.push(format!("{what}: no 401 although the route needs a token"));
+        }
+        let write = method == "POST" && path != "/gate/flagger";
+        let has_403 = responses.contains_key("403");
+        if write != has_403 {
+            problems.push(format!(
+                "{what}: 403 declared: {has_403}, write route: {write}"
+            ));
+        }
+        for (status, r) in responses {
+            let what = format!("{what} {status}");
+            let code: u16 = match status.parse() {
+                Ok(c) if (100..600).contains(&c) => c,
+                _ => {
+                    problems.push(format!("{what}: not a status code"));
+                    continue;
+                }
+            };
+            let r = match deref(SPEC, r) {
+                Ok((_, r)) => r,
+                Err(e) => {
+                    problems.push(format!("{what}: {e}"));
+                    continue;
+                }
+            };
+            if !r["description"].is_string() {
+                problems.push(format!("{what}: no description"));
+            }
+            let content = r["content"].as_object();
+            let media: Vec<&String> = content.map(|c| c.keys().collect()).unwrap_or_default();
+            if code >= 400 && code != 412 {
+                let schema = content.and_then(|c| c.get("application/problem+json"));
+                if media != ["application/problem+json"]
+                    || schema.map(|m| &m["schema"]["$ref"])
+                        != Some(&json!("#/components/schemas/Problem"))
+                {
+                    problems.push(format!("{what}: not exactly a problem+json Problem"));
+                }
+            }
+            if code == 412
+                && content.map(|c| &c["application/json"]["schema"]["$ref"])
+                    != Some(&json!("#/components/schemas/Verdict"))
+            {
+                problems.push(format!("{what}: 412 is not a Verdict"));
+            }
+            for (c, header) in [
+                (401, "WWW-Authenticate"),
+                (503, "Retry-After"),
+                (202, "Location"),
+            ] {
+                if code == c && (c != 202 || path == "/jobs") {
+                    let h = deref(SPEC, &r["headers"][header]).map(|(_, h)| h);
+                    if !h.is_ok_and(|h| h["required"] == true && h["schema"].is_object()) {
+                        problems.push(format!("{what}: header {header} is not declared required"));
+                    }
+                }
+            }
+            for m in &media {
+                let s = &content.unwrap()[m.as_str()]["schema"];
+                if !s.is_object() {
+                    problems.push(format!("{what}: `{m}` has no schema"));
+                }
+            }
+        }
+    }
+
+    assert!(
+        problems.is_empty(),
+        "{SPEC} is not well formed:\n{}",
+        problems.join("\n")
+    );
+}
+
+/// `schemas/certificate.schema.json` is a byte copy of `../shared/certificate.schema.json`.
+#[test]
+fn certificate_schema_copy_matches_shared() {
+    let Some(shared) = crate::common::shared_file("certificate.schema.json") else {
+        return;
+    };
+    let copy = std::fs::read(repo().join(CERT_SCHEMA)).unwrap();
+    let original = std::fs::read(&shared).unwrap();
+    assert!(
+        copy == original,
+        "{CERT_SCHEMA} differs from {}: copy it again (cp {} {CERT_SCHEMA})",
+        shared.display(),
+        shared.display()
+    );
+}
+
+/// A hand-built job as the contract describes it.
+fn sample_job() -> Value {
+    json!({
+        "id": "0193a2b4-7c1d-7e2f-8a3b-4c5d6e7f8091",
+        "status": "running",
+        "created_at": "2025-06-01T12:00:00Z",
+        "updated_at": "2025-06-01T12:00:05.123Z",
+        "started_at": "2025-06-01T12:00:01+00:00",
+        "finished_at": null,
+        "attempts": 1,
+        "cancel_requested": false,
+        "progress": {
+            "chain": "recursive", "stage": 1, "stages": 6, "epoch": 3, "batch": 10,
+            "batches": 40, "loss": 0.12
+        },
+        "error": null,
+        "certificate_id": null,
+        "input": {
+            "sha256": "ab".repeat(32), "format": "jsonl", "bytes": 123, "episodes": 24,
+            "steps": 20000, "test_sha256": null
+        },
+        "request": {"config": null, "sets": [["loss.clip", "500000"], ["seed", "3"]]},
+        "policy_id": "redq",
+        "env_id": null
+    })
+}
+
+/// A minimal certificate that satisfies the certificate schema.
+fn sample_certificate() -> Value {
+    json!({
+        "schema": "riskcert.certificate/v1",
+        "id": "0193a2b4-7c1d-7e2f-8a3b-4c5d6e7f8092",
+        "riskcert_version": "0.1.0",
+        "created_at": "2025-06-01T12:10:00Z",
+        "input": {
+            "sha256": "cd".repeat(32), "format": "json", "episodes": 24, "steps": 20000,
+            "obs_dim": 27, "act_dim": 8
+        },
+        "config": {
+            "preset": "tight", "method": "recursive", "portions": [0.5, 1.0],
+            "sample_unit": "episode", "stride": 1, "discount": 0.99, "excess_gamma": 0.5,
+            "delta": 0.025, "delta_mc": 0.025, "loss": {"kind": "value", "clip": 500000.0},
+            "seed": 3
+        },
+        "assumes": ["iid_episodes"],
+        "policy": {
+            "episodes": 24,
+            "failure_rate_upper_bound": {"value": 0.2, "delta": 0.05, "n": 24}
+        }
+    })
+}
+
+/// `validate_response` accepts bodies that follow the contract and rejects ones that do not,
+/// through component refs and into the certificate schema's own `$defs`.
+#[test]
+fn validate_response_is_not_vacuous() {
+    let job = sample_job();
+    let ok = |m, p, s, c, b: &Value| {
+        if let Err(e) = validate_response(m, p, s, c, b) {
+            panic!("rejected a valid body: {e}");
+        }
+    };
+    let rejects = |m, p, s, c, b: &Value, why: &str| match validate_response(m, p, s, c, b) {
+        Ok(()) => panic!("accepted {m} {p} {s} {c} {b}"),
+        Err(e) => assert!(e.contains(why), "error does not mention `{why}`: {e}"),
+    };
+
+    ok("GET", "/jobs/{id}", 200, "application/json", &job);
+    ok(
+        "POST",
+        "/jobs",
+        202,
+        "application/json; charset=utf-8",
+        &job,
+    );
+    let mut queued = job.clone();
+    queued["status"] = json!("queued");
+    queued["progress"] = Value::Null;
+    queued["started_at"] = Value::Null;
+    ok(
+        "POST",
+        "/jobs/{id}/cancel",
+        202,
+        "application/json",
+        &queued,
+    );
+    let list =
+        json!({"items": [job.clone(), queued], "limit": 50, "offset": 0, "next_offset": null});
+    ok("GET", "/jobs", 200, "application/json", &list);
+
+    let mut no_status = job.clone();
+    no_status.as_object_mut().unwrap().remove("status");
+    rejects(
+        "GET",
+        "/jobs/{id}",
+        200,
+        "application/json",
+        &no_status,
+        "`status`",
+    );
+    let mut bad_status = job.clone();
+    bad_status["status"] = json!("done");
+    rejects(
+        "GET",
+        "/jobs/{id}",
+        200,
+        "application/json",
+        &bad_status,
+        "/status",
+    );
+    let mut bad_progress = job.clone();
+    bad_progress["progress"]["chain"] = json!("sideways");
+    rejects(
+        "GET",
+        "/jobs/{id}",
+        200,
+        "application/json",
+        &bad_progress,
+        "/progress",
+    );
+    let mut bad_time = job.clone();
+    bad_time["created_at"] = json!("yesterday");
+    rejects(
+        "GET",
+        "/jobs/{id}",
+        200,
+        "application/json",
+        &bad_time,
+        "date-time",
+    );
+    let bad_list = json!({"items": [no_status], "limit": 50, "offset": 0, "next_offset": 50});
+    rejects(
+        "GET",
+        "/jobs",
+        200,
+        "application/json",
+        &bad_list,
+        "/items/0",
+    );
+
+    let problem = json!({
+        "type": "urn:riskcert:problem:not-found", "title": "Not found", "status": 404,
+        "detail": "no job 0193a2b4-7c1d-7e2f-8a3b-4c5d6e7f8091"
+    });
+    ok(
+        "GET",
+        "/jobs/{id}",
+        404,
+        "application/problem+json",
+        &problem,
+    );
+    rejects(
+        "GET",
+        "/jobs/{id}",
+        404,
+        "application/json",
+        &problem,
+        "content type",
+    );
+    rejects(
+        "GET",
+        "/jobs/{id}",
+        418,
+        "application/problem+json",
+        &problem,
+        "418",
+    );
+    rejects("GET", "/nope", 200, "application/json", &job, "path");
+    rejects(
+        "DELETE",
+        "/jobs/{id}",
+        200,
+        "application/json",
+        &job,
+        "method",
+    );
+    let mut bad_problem = problem.clone();
+    bad_problem["type"] = json!("about:blank");
+    rejects(
+        "GET",
+        "/jobs/{id}",
+        404,
+        "application/problem+json",
+        &bad_problem,
+        "/type",
+    );
+
+    let verdict = json!({
+        "verdict": "fail", "metric": "value_risk.bound", "value": 0.07, "target": 0.05,
+        "comparison": "max", "margin": -0.02, "reason": "0.07 > 0.05",
+        "certificate_id": "0193a2b4-7c1d-7e2f-8a3b-4c5d6e7f8092", "job_id": null,
+        "job_status": null
+    });
+    ok(
+        "GET",
+        "/certificates/{id}/gate",
+        412,
+        "application/json",
+        &verdict,
+    );
+    ok("POST", "/gate/flagger", 412, "application/json", &verdict);
+    let mut bad_verdict = verdict.clone();
+    bad_verdict["comparison"] = json!("lt");
+    rejects(
+        "GET",
+        "/jobs/{id}/gate",
+        200,
+        "application/json",
+        &bad_verdict,
+        "/comparison",
+    );
+
+    // Into the certificate schema file, and through its own `#/$defs/statement`.
+    let cert = sample_certificate();
+    ok("GET", "/certificates/{id}", 200, "application/json", &cert);
+    let mut wrong_schema = cert.clone();
+    wrong_schema["schema"] = json!("riskcert.certificate/v2");
+    rejects(
+        "GET",
+        "/certificates/{id}",
+        200,
+        "application/json",
+        &wrong_schema,
+        "/schema",
+    );
+    let mut no_n = cert.clone();
+    no_n["policy"]["failure_rate_upper_bound"]
+        .as_object_mut()
+        .unwrap()
+        .remove("n");
+    rejects(
+        "GET",
+        "/certificates/{id}",
+        200,
+        "application/json",
+        &no_n,
+        "`n`",
+    );
+
+    // Text bodies and media type parameters.
+    ok(
+        "GET",
+        "/livez",
+        200,
+        "text/plain; charset=utf-8",
+        &json!("ok"),
+    );
+    ok(
+        "GET",
+        "/metrics",
+        200,
+        "text/plain; version=0.0.4; charset=utf-8",
+        &json!("# x\n"),
+    );
+    rejects(
+        "GET",
+        "/metrics",
+        200,
+        "text/plain",
+        &json!("# x\n"),
+        "content type",
+    );
+    ok(
+        "GET",
+        "/readyz",
+        200,
+        "application/json",
+        &json!({"status": "ready"}),
+    );
+    rejects(
+        "GET",
+        "/readyz",
+        200,
+        "application/json",
+        &json!({"status": "up"}),
+        "/status",
+    );
+}

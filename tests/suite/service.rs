@@ -1,0 +1,667 @@
+//! Black-box tests of `riskcert serve`: the real binary on loopback with a temporary data
+//! directory, driven over HTTP. These are the behaviours a user's trust rests on: durable
+//! `202`s, exactly one terminal state and one certificate per job across `kill -9`, graceful
+//! drains that release leases, nothing stored for cut-off or invalid uploads, auth.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use crate::common::{ant_fixture, example_test, example_validation};
+
+/// Settings that make a job on the example rollouts take about a second.
+pub const QUICK: &str = "loss.clip=500000&preset=paper&stages=2&train.epochs=2";
+/// Settings that make a job on the example rollouts run for tens of seconds, with progress.
+const SLOW: &str = "loss.clip=500000&preset=paper&train.epochs=400&train.early_stopping=false";
+
+/// A running `riskcert serve`.
+pub struct Server {
+    child: Child,
+    /// `http://127.0.0.1:PORT`.
+    pub url: String,
+}
+
+/// A fresh, empty directory for one test.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "riskcert-service-{name}-{}-{}",
+        std::process::id(),
+        riskcert::store::new_id()
+    ));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+impl Server {
+    /// Start the binary on a free port with `extra` flags and wait for its address.
+    pub fn start(data_dir: &Path, extra: &[&str]) -> Server {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .arg("serve")
+            .args(["--bind", "127.0.0.1:0", "--data-dir"])
+            .arg(data_dir)
+            .args(["--log", "riskcert=info,warn"])
+            .args(extra)
+            .env_remove("RISKCERT_TOKENS")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn riskcert serve");
+        let stdout = child.stdout.take().unwrap();
+        let mut lines = BufReader::new(stdout).lines();
+        let url = loop {
+            match lines.next() {
+                Some(Ok(l)) => {
+                    if let Some(u) = l.strip_prefix("riskcert listening on ") {
+                        break u.trim().to_string();
+                    }
+                }
+                _ => panic!("riskcert serve exited before listening"),
+            }
+        };
+        // Keep draining stdout so the child never blocks on a full pipe.
+        std::thread::spawn(move || for _ in lines {});
+        Server { child, url }
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// SIGKILL, and reap.
+    pub fn kill9(mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+
+    /// SIGTERM (the process keeps running while it drains).
+    pub fn sigterm(&self) {
+        let s = Command::new("kill")
+            .args(["-TERM", &self.pid().to_string()])
+            .status()
+            .unwrap();
+        assert!(s.success());
+    }
+
+    /// Wait for the process to exit; its exit status.
+    pub fn wait_exit(mut self, timeout: Duration) -> std::process::ExitStatus {
+        let until = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            assert!(Instant::now() < until, "riskcert serve did not exit in {timeout:?}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// An HTTP answer.
+#[derive(Debug)]
+pub struct Answer {
+    /// Status code.
+    pub status: u16,
+    /// Headers (lower-case names).
+    pub headers: Vec<(String, String)>,
+    /// Body.
+    pub body: Vec<u8>,
+}
+
+impl Answer {
+    /// The body as JSON.
+    pub fn json(&self) -> Value {
+        serde_json::from_slice(&self.body).unwrap_or_else(|e| {
+            panic!(
+                "status {}: body is not JSON ({e}): {}",
+                self.status,
+                String::from_utf8_lossy(&self.body)
+            )
+        })
+    }
+
+    /// A header's value.
+    pub fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.as_str())
+    }
+}
+
+/// A plain HTTP/1.1 request over a fresh connection (the client the tests trust least is
+/// the one they wrote the least of: this is 40 lines over `TcpStream`).
+pub fn http(url: &str, method: &str, path: &str, headers: &[(&str, &str)], body: &[u8]) -> Answer {
+    let addr = url.trim_start_matches("http://");
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(120))).unwrap();
+    let mut req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    for (k, v) in headers {
+        req.push_str(&format!("{k}: {v}\r\n"));
+    }
+    req.push_str("\r\n");
+    s.write_all(req.as_bytes()).unwrap();
+    // A server may answer (401/403/413/415) and close before reading the whole body.
+    let _ = s.write_all(body);
+    read_answer(&mut s)
+}
+
+/// Read one HTTP/1.1 response (Content-Length or chunked; the server closes after it).
+pub fn read_answer(s: &mut TcpStream) -> Answer {
+    let mut raw = Vec::new();
+    // A reset after the answer (the server closed with our body unread) ends the read too.
+    let mut buf = [0u8; 1 << 16];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) => break,
+            Ok(n) => raw.extend_from_slice(&buf[..n]),
+            Err(e) if !raw.is_empty() => {
+                let _ = e;
+                break;
+            }
+            Err(e) => panic!("reading the answer: {e}"),
+        }
+    }
+    let split = raw
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .expect("no header end");
+    let head = String::from_utf8_lossy(&raw[..split]).to_string();
+    let mut lines = head.split("\r\n");
+    let status: u16 = lines
+        .next()
+        .unwrap()
+        .split(' ')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    let mut body = raw[split + 4..].to_vec();
+    if headers
+        .iter()
+        .any(|(k, v)| k == "transfer-encoding" && v.contains("chunked"))
+    {
+        body = dechunk(&body);
+    }
+    Answer {
+        status,
+        headers,
+        body,
+    }
+}
+
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    loop {
+        let Some(eol) = b.windows(2).position(|w| w == b"\r\n") else {
+            return out;
+        };
+        let size = usize::from_str_radix(String::from_utf8_lossy(&b[..eol]).trim(), 16).unwrap();
+        if size == 0 {
+            return out;
+        }
+        out.extend_from_slice(&b[eol + 2..eol + 2 + size]);
+        b = &b[eol + 2 + size + 2..];
+    }
+}
+
+/// GET a JSON document, expecting `status`.
+pub fn get_json(url: &str, path: &str, status: u16) -> Value {
+    let a = http(url, "GET", path, &[], b"");
+    assert_eq!(a.status, status, "GET {path}: {}", String::from_utf8_lossy(&a.body));
+    a.json()
+}
+
+/// POST the example validation rollouts with `query` settings.
+pub fn submit_example(url: &str, query: &str, extra: &[(&str, &str)]) -> Answer {
+    let body = std::fs::read(example_validation()).unwrap();
+    let mut headers = vec![("Content-Type", "application/x-ndjson")];
+    headers.extend_from_slice(extra);
+    http(url, "POST", &format!("/jobs?{query}"), &headers, &body)
+}
+
+/// Poll a job until `done(job)` or the timeout; the last job JSON.
+pub fn wait_job(url: &str, id: &str, timeout: Duration, done: impl Fn(&Value) -> bool) -> Value {
+    let until = Instant::now() + timeout;
+    loop {
+        let job = get_json(url, &format!("/jobs/{id}"), 200);
+        if done(&job) {
+            return job;
+        }
+        assert!(Instant::now() < until, "job {id} not done in {timeout:?}: {job}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Poll until the job is in a terminal state.
+pub fn wait_terminal(url: &str, id: &str, timeout: Duration) -> Value {
+    wait_job(url, id, timeout, |j| {
+        matches!(
+            j["status"].as_str(),
+            Some("succeeded" | "failed" | "cancelled")
+        )
+    })
+}
+
+fn files_in(dir: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(dir)
+        .map(|d| d.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default()
+}
+
+fn check(method: &str, template: &str, a: &Answer) {
+    let ct = a.header("content-type").unwrap_or_default().to_string();
+    let body = if ct.contains("json") {
+        a.json()
+    } else {
+        Value::String(String::from_utf8_lossy(&a.body).to_string())
+    };
+    if let Err(e) = crate::openapi::validate_response(method, template, a.status, &ct, &body) {
+        panic!("{method} {template} → {}: not as openapi.yaml says: {e}", a.status);
+    }
+}
+
+/// The whole life of a job on the shipped example: 202 + Location, progress, success, the
+/// certificate (schema-valid), its portion rows, gates (pass, fail, strict 412, job gate),
+/// the `riskcert gate` CLI, idempotent replays, metrics; every answer as openapi.yaml says.
+#[test]
+fn example_job_round_trip() {
+    let dir = temp_dir("roundtrip");
+    let srv = Server::start(&dir, &[]);
+    let a = submit_example(&srv.url, QUICK, &[("Idempotency-Key", "example-1")]);
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    check("POST", "/jobs", &a);
+    let job = a.json();
+    let id = job["id"].as_str().unwrap().to_string();
+    assert_eq!(a.header("location"), Some(format!("/jobs/{id}").as_str()));
+    assert_eq!(job["status"], "queued");
+    assert_eq!(job["input"]["episodes"], 24);
+
+    // Same key, same bytes and settings: the same job. Same key, other settings: 422.
+    let again = submit_example(&srv.url, QUICK, &[("Idempotency-Key", "example-1")]);
+    assert_eq!(again.status, 202);
+    assert_eq!(again.json()["id"], id.as_str());
+    assert_eq!(again.header("idempotent-replayed"), Some("true"));
+    let other = submit_example(&srv.url, &format!("{QUICK}&seed=7"), &[("Idempotency-Key", "example-1")]);
+    assert_eq!(other.status, 422, "{}", String::from_utf8_lossy(&other.body));
+    check("POST", "/jobs", &other);
+
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["attempts"], 1);
+    let a = http(&srv.url, "GET", &format!("/jobs/{id}"), &[], b"");
+    check("GET", "/jobs/{id}", &a);
+    let cid = done["certificate_id"].as_str().unwrap().to_string();
+
+    let a = http(&srv.url, "GET", &format!("/certificates/{cid}"), &[], b"");
+    assert_eq!(a.status, 200);
+    check("GET", "/certificates/{id}", &a);
+    let cert = a.json();
+    assert_eq!(cert["id"], cid.as_str());
+    assert_eq!(cert["job_id"], id.as_str());
+    let bound = cert["value_risk"]["bound"].as_f64().unwrap();
+
+    let a = http(&srv.url, "GET", &format!("/certificates/{cid}/portions"), &[], b"");
+    check("GET", "/certificates/{id}/portions", &a);
+    let portions = a.json();
+    let stated = cert["value_risk"]["portions"].as_array().unwrap();
+    let rows = portions["items"].as_array().unwrap();
+    assert_eq!(rows.len(), stated.len());
+    for (r, s) in rows.iter().zip(stated) {
+        assert_eq!(r["b_t"], s["b_t"]);
+        assert_eq!(r["kl"], s["kl"]);
+    }
+
+    let gate = |q: &str| http(&srv.url, "GET", &format!("/certificates/{cid}/gate?{q}"), &[], b"");
+    let pass = gate("metric=value_risk.bound&max=1");
+    assert_eq!(pass.status, 200);
+    check("GET", "/certificates/{id}/gate", &pass);
+    let v = pass.json();
+    assert_eq!(v["verdict"], "pass");
+    assert!((v["margin"].as_f64().unwrap() - (1.0 - bound)).abs() < 1e-12);
+    let fail = gate("metric=value_risk.bound&max=0.0000001");
+    assert_eq!(fail.json()["verdict"], "fail");
+    let strict = gate("metric=value_risk.bound&max=0.0000001&strict=true");
+    assert_eq!(strict.status, 412);
+    check("GET", "/certificates/{id}/gate", &strict);
+    let missing = gate("metric=value_risk.nothing&max=1");
+    assert_eq!(missing.json()["verdict"], "inconclusive");
+    assert_eq!(gate("metric=value_risk.bound").status, 400);
+    let jg = http(&srv.url, "GET", &format!("/jobs/{id}/gate?metric=value_risk.bound&max=1"), &[], b"");
+    check("GET", "/jobs/{id}/gate", &jg);
+    assert_eq!(jg.json()["verdict"], "pass");
+
+    // The CLI a CI step runs: exit 0 pass, 1 fail.
+    let cli = |max: &str| {
+        Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["gate", "--url", &srv.url, "--job", &id, "--metric", "value_risk.bound", "--max", max])
+            .output()
+            .unwrap()
+    };
+    let o = cli("1");
+    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stdout));
+    assert_eq!(cli("0.0000001").status.code(), Some(1));
+
+    // Flagger webhook: 200 lets the canary proceed, 412 halts it.
+    let hook = |max: &str| {
+        let body = serde_json::json!({"name": "podinfo", "namespace": "test", "phase": "Progressing",
+            "metadata": {"certificate_id": cid, "metric": "value_risk.bound", "max": max}});
+        http(&srv.url, "POST", "/gate/flagger", &[("Content-Type", "application/json")], body.to_string().as_bytes())
+    };
+    assert_eq!(hook("1").status, 200);
+    let halted = hook("0.0000001");
+    assert_eq!(halted.status, 412);
+    check("POST", "/gate/flagger", &halted);
+
+    let list = http(&srv.url, "GET", "/jobs?status=succeeded", &[], b"");
+    check("GET", "/jobs", &list);
+    assert_eq!(list.json()["items"].as_array().unwrap().len(), 1);
+    let certs = http(&srv.url, "GET", "/certificates", &[], b"");
+    check("GET", "/certificates", &certs);
+    assert_eq!(certs.json()["items"].as_array().unwrap().len(), 1);
+    assert_eq!(http(&srv.url, "GET", "/jobs?status=bogus", &[], b"").status, 400);
+    assert_eq!(http(&srv.url, "GET", "/jobs/does-not-exist", &[], b"").status, 404);
+
+    let m = http(&srv.url, "GET", "/metrics", &[], b"");
+    assert_eq!(m.status, 200);
+    let text = String::from_utf8_lossy(&m.body).to_string();
+    assert!(text.contains("riskcert_jobs{state=\"succeeded\"} 1"), "{text}");
+    assert!(text.contains("riskcert_job_duration_seconds_count{state=\"succeeded\"} 1"), "{text}");
+    assert!(text.contains("route=\"/jobs/{id}\""), "{text}");
+    assert!(!text.contains(&id), "job ids must not be metric labels");
+    for (p, t) in [("/livez", "/livez"), ("/readyz", "/readyz"), ("/metrics", "/metrics"), ("/", "/")] {
+        let a = http(&srv.url, "GET", p, &[], b"");
+        assert_eq!(a.status, 200, "{p}");
+        check("GET", t, &a);
+    }
+}
+
+/// The Ant fixture as multipart (validation + test + a JSON config part): the certificate
+/// records both inputs and the config part's settings.
+#[test]
+fn ant_fixture_multipart() {
+    let Some((validation, test)) = ant_fixture() else {
+        eprintln!("skipped: ../shared/fixtures/ant-redq-100k is absent (set RISKCERT_SHARED)");
+        return;
+    };
+    let dir = temp_dir("ant");
+    let srv = Server::start(&dir, &[]);
+    let boundary = "riskcert-boundary-7d3f";
+    let mut body = Vec::new();
+    let part = |body: &mut Vec<u8>, name: &str, filename: Option<&str>, ct: &str, bytes: &[u8]| {
+        body.extend_from_slice(format!("--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"").as_bytes());
+        if let Some(f) = filename {
+            body.extend_from_slice(format!("; filename=\"{f}\"").as_bytes());
+        }
+        body.extend_from_slice(format!("\r\nContent-Type: {ct}\r\n\r\n").as_bytes());
+        body.extend_from_slice(bytes);
+        body.extend_from_slice(b"\r\n");
+    };
+    part(&mut body, "validation", Some("validation.jsonl.gz"), "application/x-ndjson", &std::fs::read(&validation).unwrap());
+    part(&mut body, "test", Some("test.jsonl.gz"), "application/x-ndjson", &std::fs::read(&test).unwrap());
+    part(&mut body, "config", None, "application/json", br#"{"preset": "paper", "stages": 2, "loss": {"clip": 500000}, "train": {"epochs": 2}}"#);
+    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
+    let ct = format!("multipart/form-data; boundary={boundary}");
+    let a = http(&srv.url, "POST", "/jobs?seed=3", &[("Content-Type", &ct)], &body);
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(300));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let cert = get_json(&srv.url, &format!("/certificates/{}", done["certificate_id"].as_str().unwrap()), 200);
+    assert_eq!(cert["input"]["episodes"], 100);
+    assert_eq!(cert["input"]["test"]["episodes"], 100);
+    assert_eq!(cert["config"]["seed"], 3);
+    assert_eq!(cert["config"]["loss"]["clip"].as_f64(), Some(500000.0));
+    assert!(cert["value_risk"]["test"].as_f64().is_some());
+}
+
+/// `kill -9` in the middle of a fit, restart on the same data directory: the job is
+/// re-queued, runs again and ends exactly once, with exactly one certificate.
+#[test]
+fn kill_9_mid_fit_then_restart_finishes_once() {
+    let dir = temp_dir("kill9");
+    let srv = Server::start(&dir, &["--lease", "3s"]);
+    let a = submit_example(&srv.url, "loss.clip=500000&preset=paper&train.epochs=30&train.early_stopping=false", &[]);
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
+        j["status"] == "running" && !j["progress"].is_null()
+    });
+    srv.kill9();
+
+    let srv = Server::start(&dir, &["--lease", "3s"]);
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(300));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["attempts"], 2, "one interrupted run and one complete run: {done}");
+    let certs = get_json(&srv.url, "/certificates?limit=500", 200);
+    let mine: Vec<&Value> = certs["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["job_id"] == id.as_str())
+        .collect();
+    assert_eq!(mine.len(), 1, "{certs}");
+    assert_eq!(mine[0]["id"], done["certificate_id"]);
+}
+
+/// SIGTERM: `/readyz` answers 503 while draining, an upload already in flight completes
+/// with 202, the running job's lease is released (it is queued again, not lost or failed),
+/// and the process exits cleanly.
+#[test]
+fn sigterm_drains_and_releases_the_lease() {
+    let dir = temp_dir("sigterm");
+    let srv = Server::start(&dir, &["--drain", "3s"]);
+    let a = submit_example(&srv.url, SLOW, &[]);
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let running = a.json()["id"].as_str().unwrap().to_string();
+    wait_job(&srv.url, &running, Duration::from_secs(60), |j| j["status"] == "running");
+
+    // An upload in flight: headers and half the body now, the rest after SIGTERM.
+    let body = std::fs::read(example_validation()).unwrap();
+    let addr = srv.url.trim_start_matches("http://").to_string();
+    let mut s = TcpStream::connect(&addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    write!(
+        s,
+        "POST /jobs?{QUICK} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/x-ndjson\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    )
+    .unwrap();
+    let half = body.len() / 2;
+    s.write_all(&body[..half]).unwrap();
+    s.flush().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+
+    srv.sigterm();
+    std::thread::sleep(Duration::from_millis(300));
+    let ready = http(&srv.url, "GET", "/readyz", &[], b"");
+    assert_eq!(ready.status, 503, "{}", String::from_utf8_lossy(&ready.body));
+    assert!(ready.header("retry-after").is_some());
+    check("GET", "/readyz", &ready);
+    assert_eq!(http(&srv.url, "GET", "/livez", &[], b"").status, 200);
+    let refused = submit_example(&srv.url, QUICK, &[]);
+    assert_eq!(refused.status, 503);
+
+    s.write_all(&body[half..]).unwrap();
+    let a = read_answer(&mut s);
+    assert_eq!(a.status, 202, "the in-flight upload completes: {}", String::from_utf8_lossy(&a.body));
+    let late = a.json()["id"].as_str().unwrap().to_string();
+
+    let status = srv.wait_exit(Duration::from_secs(60));
+    assert!(status.success(), "exit status {status:?}");
+
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let store = riskcert::store::Store::open(&dir, None).await.unwrap();
+        let job = store.job(&running).await.unwrap();
+        assert_eq!(job.status, riskcert::store::JobStatus::Queued, "{job:?}");
+        assert_eq!(job.lease_owner, None);
+        assert_eq!(job.attempts, 1);
+        let late = store.job(&late).await.unwrap();
+        assert_eq!(late.status, riskcert::store::JobStatus::Queued);
+        store.close().await;
+    });
+}
+
+/// An upload cut off mid-body leaves no job and no file (neither in `uploads/` nor `tmp/`).
+#[test]
+fn cut_upload_leaves_nothing() {
+    let dir = temp_dir("cut");
+    let srv = Server::start(&dir, &[]);
+    let body = std::fs::read(example_validation()).unwrap();
+    let addr = srv.url.trim_start_matches("http://").to_string();
+    {
+        let mut s = TcpStream::connect(&addr).unwrap();
+        write!(
+            s,
+            "POST /jobs?{QUICK} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/x-ndjson\r\nContent-Length: {}\r\n\r\n",
+            body.len()
+        )
+        .unwrap();
+        s.write_all(&body[..body.len() / 3]).unwrap();
+        s.flush().unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+    } // dropped: the connection closes mid-body
+    std::thread::sleep(Duration::from_millis(500));
+    let jobs = get_json(&srv.url, "/jobs", 200);
+    assert_eq!(jobs["items"].as_array().unwrap().len(), 0, "{jobs}");
+    assert!(files_in(&dir.join("uploads")).is_empty());
+    assert!(files_in(&dir.join("tmp")).is_empty(), "{:?}", files_in(&dir.join("tmp")));
+    let m = String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
+    assert!(m.contains("riskcert_uploads_rejected_total 1"), "{m}");
+}
+
+/// Malformed uploads: 422 naming the episode/step/field (or the setting), 415 for other
+/// media types, 413 over the size limit; none stores a job or a file.
+#[test]
+fn bad_uploads_are_refused_and_store_nothing() {
+    let dir = temp_dir("bad");
+    let srv = Server::start(&dir, &["--max-upload-bytes", "2MiB"]);
+    let post = |ct: &str, query: &str, body: &[u8]| {
+        http(&srv.url, "POST", &format!("/jobs?{query}"), &[("Content-Type", ct)], body)
+    };
+    let nan = br#"{"observations": [[0.0], [1.0]], "actions": [[0.0], [0.0]], "rewards": [1.0, NaN], "terminated": true, "truncated": false}"#;
+    let a = post("application/x-ndjson", "loss.clip=10", nan);
+    assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
+    assert_eq!(a.header("content-type"), Some("application/problem+json"));
+    check("POST", "/jobs", &a);
+    let detail = a.json()["detail"].as_str().unwrap().to_string();
+    assert!(detail.contains("episode") && detail.contains("line 1"), "{detail}");
+
+    let ragged = b"{\"observations\": [[0.0], [1.0, 2.0]], \"actions\": [[0.0], [0.0]], \"rewards\": [1.0, 1.0], \"terminated\": true, \"truncated\": false}\n";
+    let a = post("application/x-ndjson", "loss.clip=10", ragged);
+    assert_eq!(a.status, 422);
+    assert!(a.json()["detail"].as_str().unwrap().contains("step 1"), "{}", a.json());
+
+    // A valid file with a setting the data cannot satisfy (no loss.clip): 422 naming it.
+    let small: Vec<u8> = {
+        let mut s = String::new();
+        for e in 0..24 {
+            s.push_str(&format!(
+                "{{\"observations\": [[{e}.0], [1.0]], \"actions\": [[0.0], [0.0]], \"rewards\": [1.0, 0.5], \"terminated\": true, \"truncated\": false}}\n"
+            ));
+        }
+        s.into_bytes()
+    };
+    let a = post("application/x-ndjson", "preset=paper", &small);
+    assert_eq!(a.status, 422);
+    assert!(a.json()["detail"].as_str().unwrap().contains("loss.clip"), "{}", a.json());
+    let a = post("application/x-ndjson", "loss.clip=10&no.such.key=1", &small);
+    assert_eq!(a.status, 422);
+    assert!(a.json()["detail"].as_str().unwrap().contains("no.such.key"), "{}", a.json());
+
+    let a = post("text/plain", "loss.clip=10", &small);
+    assert_eq!(a.status, 415);
+    check("POST", "/jobs", &a);
+    let big = std::fs::read(example_validation()).unwrap();
+    assert!(big.len() > 2 << 20);
+    let a = post("application/x-ndjson", "loss.clip=10", &big);
+    assert_eq!(a.status, 413);
+    check("POST", "/jobs", &a);
+    let gz_cut = &std::fs::read(example_test()).unwrap()[..4000];
+    let a = post("application/x-ndjson", "loss.clip=10", gz_cut);
+    assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
+
+    assert_eq!(get_json(&srv.url, "/jobs", 200)["items"].as_array().unwrap().len(), 0);
+    assert!(files_in(&dir.join("uploads")).is_empty());
+    assert!(files_in(&dir.join("tmp")).is_empty());
+}
+
+/// With tokens configured: 401 without or with an unknown token (with WWW-Authenticate),
+/// 403 for a read-only token on a write route, probes stay open.
+#[test]
+fn bearer_tokens_401_403() {
+    let dir = temp_dir("auth");
+    let read = "read-token-0123456789";
+    let write = "write-token-0123456789";
+    let srv = Server::start(&dir, &["--token", &format!("{read}:read,{write}")]);
+    let none = http(&srv.url, "GET", "/jobs", &[], b"");
+    assert_eq!(none.status, 401);
+    assert!(none.header("www-authenticate").is_some());
+    check("GET", "/jobs", &none);
+    let wrong = http(&srv.url, "GET", "/jobs", &[("Authorization", "Bearer not-a-known-token-00")], b"");
+    assert_eq!(wrong.status, 401);
+    let r = format!("Bearer {read}");
+    let w = format!("Bearer {write}");
+    assert_eq!(http(&srv.url, "GET", "/jobs", &[("Authorization", &r)], b"").status, 200);
+    let body = std::fs::read(example_validation()).unwrap();
+    let forbidden = http(&srv.url, "POST", &format!("/jobs?{QUICK}"), &[("Authorization", &r), ("Content-Type", "application/x-ndjson")], &body);
+    assert_eq!(forbidden.status, 403);
+    check("POST", "/jobs", &forbidden);
+    let ok = http(&srv.url, "POST", &format!("/jobs?{QUICK}"), &[("Authorization", &w), ("Content-Type", "application/x-ndjson")], &body);
+    assert_eq!(ok.status, 202, "{}", String::from_utf8_lossy(&ok.body));
+    for p in ["/livez", "/readyz", "/metrics"] {
+        assert_eq!(http(&srv.url, "GET", p, &[], b"").status, 200, "{p}");
+    }
+}
+
+/// Cancelling a running job stops its fit at the next check: it ends `cancelled` without a
+/// certificate; a second cancel is 409, and a bad start-up value stops the binary with 2.
+#[test]
+fn cancel_running_job_and_bad_settings() {
+    let dir = temp_dir("cancel");
+    let srv = Server::start(&dir, &[]);
+    let a = submit_example(&srv.url, SLOW, &[]);
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    wait_job(&srv.url, &id, Duration::from_secs(60), |j| j["status"] == "running");
+    let c = http(&srv.url, "POST", &format!("/jobs/{id}/cancel"), &[], b"");
+    assert_eq!(c.status, 202);
+    check("POST", "/jobs/{id}/cancel", &c);
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(30));
+    assert_eq!(done["status"], "cancelled", "{done}");
+    assert!(done["certificate_id"].is_null());
+    let again = http(&srv.url, "POST", &format!("/jobs/{id}/cancel"), &[], b"");
+    assert_eq!(again.status, 409);
+    check("POST", "/jobs/{id}/cancel", &again);
+    let g = http(&srv.url, "GET", &format!("/jobs/{id}/gate?metric=value_risk.bound&max=1&strict=true"), &[], b"");
+    assert_eq!(g.status, 412);
+    assert_eq!(g.json()["verdict"], "inconclusive");
+
+    for bad in [["--workers", "0"], ["--lease", "1s"], ["--max-upload-bytes", "lots"], ["--token", "short"]] {
+        let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--data-dir"])
+            .arg(&dir)
+            .args(bad)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{bad:?}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stderr).contains(bad[0].trim_start_matches('-').split('-').next().unwrap()) || !o.stderr.is_empty());
+    }
+}
