@@ -38,7 +38,8 @@ paths:
     get:
       operationId: "dashboard"
       tags: ["ops"]
-      summary: "The HTML dashboard"
+      summary: "The HTML dashboard (a static page; its data requests carry the token the user enters)"
+      security: []
       responses:
         "200":
           description: "The dashboard page"
@@ -46,8 +47,6 @@ paths:
             "text/html":
               schema:
                 type: "string"
-        "401":
-          $ref: "#/components/responses/Unauthorized"
   "/livez":
     get:
       operationId: "livez"

@@ -79,7 +79,9 @@ impl Metrics {
     /// The exposition text.
     pub fn render(&self, gauges: &StoreGauges) -> String {
         let mut out = String::new();
-        out.push_str("# HELP riskcert_jobs Jobs in the store by state.\n# TYPE riskcert_jobs gauge\n");
+        out.push_str(
+            "# HELP riskcert_jobs Jobs in the store by state.\n# TYPE riskcert_jobs gauge\n",
+        );
         for (state, n) in &gauges.jobs {
             let _ = writeln!(out, "riskcert_jobs{{state=\"{state}\"}} {n}");
         }

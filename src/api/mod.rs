@@ -46,7 +46,7 @@ pub const ROUTES: &[(&str, &str)] = &[
 ];
 
 /// Routes that answer without a token (probes, scrapes, the static dashboard shell).
-const PUBLIC: &[&str] = &["/", "/livez", "/readyz", "/metrics"];
+pub const PUBLIC: &[&str] = &["/", "/livez", "/readyz", "/metrics"];
 
 /// What a bearer token may do.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -164,10 +164,16 @@ pub fn router(state: AppState) -> Router {
     router
         .fallback(not_found)
         .layer(middleware::from_fn_with_state(state.clone(), auth))
-        .layer(middleware::from_fn_with_state(state.clone(), count_requests))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            count_requests,
+        ))
         // Uploads are streamed and limited by the submit handler itself.
         .layer(DefaultBodyLimit::disable())
-        .layer(tower_http::trace::TraceLayer::new_for_http())
+        .layer(tower_http::trace::TraceLayer::new_for_http().on_failure(
+            // 5xx answers (503 while draining, above all) are expected states, not crashes.
+            tower_http::trace::DefaultOnFailure::new().level(tracing::Level::WARN),
+        ))
         .layer(tower_http::catch_panic::CatchPanicLayer::custom(
             |_: Box<dyn std::any::Any + Send>| {
                 ApiError::Internal("a handler panicked".into()).into_response()
@@ -216,7 +222,10 @@ async fn auth(State(st): State<AppState>, req: Request, next: Next) -> Result<Re
         .headers()
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer ").or_else(|| v.strip_prefix("bearer ")))
+        .and_then(|v| {
+            v.strip_prefix("Bearer ")
+                .or_else(|| v.strip_prefix("bearer "))
+        })
         .map(str::trim);
     let token = presented
         .and_then(|p| tokens.iter().find(|t| same_secret(&t.secret, p)))
@@ -332,7 +341,10 @@ async fn list_jobs(State(st): State<AppState>, mut p: Params) -> Result<Json<Val
     Ok(Json(listing(jobs.iter().map(job_json).collect(), page)))
 }
 
-async fn get_job(State(st): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
+async fn get_job(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
     Ok(Json(job_json(&st.inner.store.job(&id).await?)))
 }
 
@@ -345,7 +357,10 @@ async fn cancel_job(
     Ok((StatusCode::ACCEPTED, Json(job_json(&job))))
 }
 
-async fn list_certificates(State(st): State<AppState>, mut p: Params) -> Result<Json<Value>, ApiError> {
+async fn list_certificates(
+    State(st): State<AppState>,
+    mut p: Params,
+) -> Result<Json<Value>, ApiError> {
     let policy = p.take("policy_id");
     let env = p.take("env_id");
     let page = page(&mut p)?;
@@ -362,15 +377,23 @@ async fn list_certificates(State(st): State<AppState>, mut p: Params) -> Result<
     Ok(Json(listing(items, page)))
 }
 
-async fn get_certificate(State(st): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
+async fn get_certificate(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
     let body = st.inner.store.certificate(&id).await?;
     let mut resp = body.into_response();
-    resp.headers_mut()
-        .insert(header::CONTENT_TYPE, HeaderValue::from_static("application/json"));
+    resp.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
     Ok(resp)
 }
 
-async fn get_portions(State(st): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
+async fn get_portions(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
     let rows = st.inner.store.portions(&id).await?;
     Ok(Json(json!({"certificate_id": id, "items": rows})))
 }
@@ -383,16 +406,22 @@ struct GateQuery {
 }
 
 fn gate_query(mut p: Params) -> Result<GateQuery, ApiError> {
-    let metric = p
-        .take("metric")
-        .filter(|m| !m.is_empty())
-        .ok_or_else(|| ApiError::BadRequest("query parameter `metric` is required (e.g. metric=value_risk.bound)".into()))?;
+    let metric = p.take("metric").filter(|m| !m.is_empty()).ok_or_else(|| {
+        ApiError::BadRequest(
+            "query parameter `metric` is required (e.g. metric=value_risk.bound)".into(),
+        )
+    })?;
     let max = p.take("max");
     let min = p.take("min");
-    let target = Target::parse_query(max.as_deref(), min.as_deref()).map_err(ApiError::BadRequest)?;
+    let target =
+        Target::parse_query(max.as_deref(), min.as_deref()).map_err(ApiError::BadRequest)?;
     let strict = p.bool("strict")?.unwrap_or(false);
     p.finish()?;
-    Ok(GateQuery { metric, target, strict })
+    Ok(GateQuery {
+        metric,
+        target,
+        strict,
+    })
 }
 
 fn verdict_response(v: GateVerdict, strict: bool) -> (StatusCode, Json<GateVerdict>) {
@@ -404,14 +433,24 @@ fn verdict_response(v: GateVerdict, strict: bool) -> (StatusCode, Json<GateVerdi
     (status, Json(v))
 }
 
-async fn certificate_verdict(st: &AppState, id: &str, metric: &str, target: Target) -> Result<GateVerdict, ApiError> {
+async fn certificate_verdict(
+    st: &AppState,
+    id: &str,
+    metric: &str,
+    target: Target,
+) -> Result<GateVerdict, ApiError> {
     let body = st.inner.store.certificate(id).await?;
     let cert: Value = serde_json::from_str(&body)
         .map_err(|e| ApiError::Internal(format!("stored certificate {id} is not JSON: {e}")))?;
     Ok(gate::evaluate(&cert, metric, target))
 }
 
-async fn job_verdict(st: &AppState, job_id: &str, metric: &str, target: Target) -> Result<GateVerdict, ApiError> {
+async fn job_verdict(
+    st: &AppState,
+    job_id: &str,
+    metric: &str,
+    target: Target,
+) -> Result<GateVerdict, ApiError> {
     let job = st.inner.store.job(job_id).await?;
     let mut v = match (&job.status, &job.certificate_id) {
         (JobStatus::Succeeded, Some(cid)) => certificate_verdict(st, cid, metric, target).await?,
@@ -450,7 +489,10 @@ async fn job_gate(
 
 /// Flagger's webhook: `{"name", "namespace", "phase", "metadata": {"certificate_id" |
 /// "job_id", "metric", "max" | "min"}}`; 200 lets the rollout proceed, 412 halts it.
-async fn flagger(State(st): State<AppState>, body: axum::body::Bytes) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
+async fn flagger(
+    State(st): State<AppState>,
+    body: axum::body::Bytes,
+) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
     let hook: Value = serde_json::from_slice(&body)
         .map_err(|e| ApiError::BadRequest(format!("the webhook body is not JSON: {e}")))?;
     let meta = hook
@@ -464,7 +506,8 @@ async fn flagger(State(st): State<AppState>, body: axum::body::Bytes) -> Result<
             _ => None,
         })
     };
-    let metric = field("metric").ok_or_else(|| ApiError::BadRequest("metadata.metric is required".into()))?;
+    let metric = field("metric")
+        .ok_or_else(|| ApiError::BadRequest("metadata.metric is required".into()))?;
     let target = Target::parse_query(field("max").as_deref(), field("min").as_deref())
         .map_err(|e| ApiError::BadRequest(format!("metadata: {e}")))?;
     let v = match (field("certificate_id"), field("job_id")) {

@@ -87,11 +87,8 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     let Some(v) = headers.get("idempotency-key") else {
         return Ok(None);
     };
-    let bad = || {
-        ApiError::BadRequest(
-            "Idempotency-Key must be 1 to 255 visible ASCII characters".into(),
-        )
-    };
+    let bad =
+        || ApiError::BadRequest("Idempotency-Key must be 1 to 255 visible ASCII characters".into());
     let s = v.to_str().map_err(|_| bad())?.trim();
     if s.is_empty() || s.len() > 255 || !s.bytes().all(|b| b.is_ascii_graphic()) {
         return Err(bad());
@@ -174,9 +171,10 @@ async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response,
         file: request.config.clone(),
         sets: request.sets.clone(),
     };
-    let checked = tokio::task::spawn_blocking(move || validate(&v_path, t_path.as_deref(), &sources))
-        .await
-        .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??;
+    let checked =
+        tokio::task::spawn_blocking(move || validate(&v_path, t_path.as_deref(), &sources))
+            .await
+            .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??;
     let request_sha256 = request_hash(&parts, &request);
     if let Some(k) = &key
         && let Some(job) = st.inner.store.find_idempotent(k, &request_sha256).await?
@@ -207,7 +205,10 @@ async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response,
         policy_id: meta("policy_id"),
         env_id: meta("env_id"),
     };
-    st.inner.store.commit_upload(parts.validation, &v_info).await?;
+    st.inner
+        .store
+        .commit_upload(parts.validation, &v_info)
+        .await?;
     if let (Some(p), Some(info)) = (parts.test, &t_info) {
         st.inner.store.commit_upload(p, info).await?;
     }
@@ -282,20 +283,38 @@ fn request_hash(parts: &Parts, request: &JobRequest) -> String {
     crate::ingest::hex(&h.finalize())
 }
 
-async fn multipart_parts(st: &AppState, mut mp: Multipart, budget: &mut Budget) -> Result<Parts, ApiError> {
+async fn multipart_parts(
+    st: &AppState,
+    mut mp: Multipart,
+    budget: &mut Budget,
+) -> Result<Parts, ApiError> {
     let mut validation: Option<PendingUpload> = None;
     let mut test: Option<PendingUpload> = None;
     let mut config: Option<Value> = None;
-    while let Some(mut field) = mp.next_field().await.map_err(|e| ApiError::BadRequest(e.body_text()))? {
+    while let Some(mut field) = mp
+        .next_field()
+        .await
+        .map_err(|e| ApiError::BadRequest(e.body_text()))?
+    {
         let name = field.name().unwrap_or_default().to_string();
         match name.as_str() {
             "validation" | "test" => {
-                let slot = if name == "validation" { &mut validation } else { &mut test };
+                let slot = if name == "validation" {
+                    &mut validation
+                } else {
+                    &mut test
+                };
                 if slot.is_some() {
-                    return Err(ApiError::BadRequest(format!("multipart part `{name}` given twice")));
+                    return Err(ApiError::BadRequest(format!(
+                        "multipart part `{name}` given twice"
+                    )));
                 }
                 let mut sink: UploadSink = st.inner.store.begin_upload().await?;
-                while let Some(chunk) = field.chunk().await.map_err(|e| ApiError::BadRequest(e.body_text()))? {
+                while let Some(chunk) = field
+                    .chunk()
+                    .await
+                    .map_err(|e| ApiError::BadRequest(e.body_text()))?
+                {
                     budget.take(chunk.len())?;
                     sink.write(&chunk).await?;
                 }
@@ -303,10 +322,16 @@ async fn multipart_parts(st: &AppState, mut mp: Multipart, budget: &mut Budget) 
             }
             "config" => {
                 if config.is_some() {
-                    return Err(ApiError::BadRequest("multipart part `config` given twice".into()));
+                    return Err(ApiError::BadRequest(
+                        "multipart part `config` given twice".into(),
+                    ));
                 }
                 let mut buf = Vec::new();
-                while let Some(chunk) = field.chunk().await.map_err(|e| ApiError::BadRequest(e.body_text()))? {
+                while let Some(chunk) = field
+                    .chunk()
+                    .await
+                    .map_err(|e| ApiError::BadRequest(e.body_text()))?
+                {
                     budget.take(chunk.len())?;
                     buf.extend_from_slice(&chunk);
                     if buf.len() > MAX_CONFIG_PART {
@@ -315,11 +340,13 @@ async fn multipart_parts(st: &AppState, mut mp: Multipart, budget: &mut Budget) 
                         )));
                     }
                 }
-                let v: Value = serde_json::from_slice(&buf)
-                    .map_err(|e| ApiError::Unprocessable(format!("config part: invalid JSON: {e}")))?;
+                let v: Value = serde_json::from_slice(&buf).map_err(|e| {
+                    ApiError::Unprocessable(format!("config part: invalid JSON: {e}"))
+                })?;
                 if !v.is_object() {
                     return Err(ApiError::Unprocessable(
-                        "config part: expected a JSON object with the certificate's config keys".into(),
+                        "config part: expected a JSON object with the certificate's config keys"
+                            .into(),
                     ));
                 }
                 config = Some(v);

@@ -254,5 +254,14 @@ pub fn check_submission(
     }
     problem::cut_portions(validation.episodes(), &config.portions)?;
     value::loss_clip(&config)?;
+    if config.time_feature
+        && let Some(limit) = config.time_limit
+    {
+        for set in std::iter::once(validation).chain(test) {
+            for e in 0..set.episodes() {
+                problem::check_episode_length(set, e, limit)?;
+            }
+        }
+    }
     Ok(config)
 }

@@ -40,16 +40,8 @@ impl Problem {
         pair_offsets.push(0);
         for e in 0..set.episodes() {
             let range = set.episode_range(e);
-            if let Some(limit) = time_limit
-                && range.len() > limit
-            {
-                return Err(CertifyError::Setting {
-                    key: "time_limit".into(),
-                    reason: format!(
-                        "episode {e} has {} steps, more than the declared time limit {limit}",
-                        range.len()
-                    ),
-                });
+            if let Some(limit) = time_limit {
+                check_episode_length(set, e, limit)?;
             }
             for (t, i) in range.enumerate().step_by(stride.max(1)) {
                 x.extend_from_slice(set.observation(i));
@@ -151,6 +143,21 @@ impl Problem {
             if ysd > 1e-8 { ysd as f32 } else { 1.0 },
         )
     }
+}
+
+/// Episode `e` of `set` must be no longer than the declared time limit (the time feature
+/// (L − t)/L would leave [0, 1] otherwise).
+pub fn check_episode_length(set: &RolloutSet, e: usize, limit: usize) -> Result<(), CertifyError> {
+    let len = set.episode_range(e).len();
+    if len > limit {
+        return Err(CertifyError::Setting {
+            key: "time_limit".into(),
+            reason: format!(
+                "episode {e} has {len} steps, more than the declared time limit {limit}"
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Cut `episodes` episodes into contiguous portions at cumulative `fractions` (last = 1):

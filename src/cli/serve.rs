@@ -89,10 +89,15 @@ fn parse_duration(s: &str) -> Result<Duration, String> {
 /// Bytes with an optional binary suffix: `1048576`, `64KiB`, `512MiB`, `1GiB`.
 pub fn parse_size(s: &str) -> Result<u64, String> {
     let t = s.trim();
-    let (num, mult) = [("GiB", 1u64 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10), ("B", 1)]
-        .iter()
-        .find_map(|(suf, m)| t.strip_suffix(suf).map(|n| (n.trim(), *m)))
-        .unwrap_or((t, 1));
+    let (num, mult) = [
+        ("GiB", 1u64 << 30),
+        ("MiB", 1 << 20),
+        ("KiB", 1 << 10),
+        ("B", 1),
+    ]
+    .iter()
+    .find_map(|(suf, m)| t.strip_suffix(suf).map(|n| (n.trim(), *m)))
+    .unwrap_or((t, 1));
     num.parse::<u64>()
         .ok()
         .and_then(|n| n.checked_mul(mult))
@@ -139,7 +144,10 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
         .await
         .map_err(|e| format!("cannot re-queue interrupted jobs: {e}"))?;
     if requeued > 0 {
-        tracing::warn!(jobs = requeued, "re-queued jobs left running by a previous process");
+        tracing::warn!(
+            jobs = requeued,
+            "re-queued jobs left running by a previous process"
+        );
     }
     let listener = tokio::net::TcpListener::bind(args.bind)
         .await

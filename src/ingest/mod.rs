@@ -24,8 +24,8 @@ use std::path::Path;
 
 use serde::de::DeserializeSeed;
 
-pub use digest::{CONTENT_DIGEST_TAG, content_sha256};
 pub(crate) use digest::hex;
+pub use digest::{CONTENT_DIGEST_TAG, content_sha256};
 pub use error::{IngestError, Location};
 
 use crate::rollout::{Compression, Format, RolloutSet, Source};

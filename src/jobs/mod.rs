@@ -150,12 +150,8 @@ impl Pool {
         let _ = self.shutdown.send(true);
         if let Ok(running) = self.shared.running.lock() {
             for flag in running.values() {
-                let _ = flag.compare_exchange(
-                    GO,
-                    STOP_SHUTDOWN,
-                    Ordering::SeqCst,
-                    Ordering::SeqCst,
-                );
+                let _ =
+                    flag.compare_exchange(GO, STOP_SHUTDOWN, Ordering::SeqCst, Ordering::SeqCst);
             }
         }
         for w in self.workers {
@@ -284,7 +280,15 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
             .await
         }
         Ok(Err(e)) => {
-            finish(shared, &id, owner, JobStatus::Failed, &e.to_string(), seconds).await
+            finish(
+                shared,
+                &id,
+                owner,
+                JobStatus::Failed,
+                &e.to_string(),
+                seconds,
+            )
+            .await
         }
         Ok(Ok(cert)) => match record(&id, *cert) {
             Ok(rec) => {
@@ -312,7 +316,9 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
     match written {
         Ok(true) => {}
         Ok(false) => tracing::warn!(job = %id, owner, "outcome not written: lease no longer held"),
-        Err(e) => tracing::error!(job = %id, error = %e, "cannot write the job's outcome; its lease will expire and another worker will run it"),
+        Err(e) => {
+            tracing::error!(job = %id, error = %e, "cannot write the job's outcome; its lease will expire and another worker will run it")
+        }
     }
 }
 

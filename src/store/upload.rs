@@ -41,7 +41,9 @@ impl Drop for TempGuard {
             match std::fs::remove_file(&self.path) {
                 Ok(()) => {}
                 Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(e) => tracing::warn!(path = %self.path.display(), error = %e, "cannot remove a partial upload"),
+                Err(e) => {
+                    tracing::warn!(path = %self.path.display(), error = %e, "cannot remove a partial upload")
+                }
             }
         }
     }

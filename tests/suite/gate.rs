@@ -426,6 +426,20 @@ fn gate_command_errors_exit_2() {
     ]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("abc"), "{}", text(&o));
+    // No TLS in this client: https is refused up front, saying what to do instead.
+    let o = riskcert(&[
+        "gate",
+        "--url",
+        "https://127.0.0.1:9",
+        "--certificate",
+        "c",
+        "--metric",
+        "m",
+        "--max",
+        "1",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("https is not supported"), "{}", text(&o));
     // Nothing listens on port 9 of localhost (discard): connection refused.
     let o = riskcert(&[
         "gate",

@@ -12,4 +12,5 @@ mod mcap;
 mod openapi;
 mod schema;
 mod service;
+mod store;
 mod value;

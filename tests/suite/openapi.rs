@@ -7,6 +7,7 @@
 //! (a non-scalar key, a bad value) panics. Schemas are validated by `crate::schema`'s strict
 //! validator, which panics on a keyword it does not implement.
 
+use riskcert::api::PUBLIC; // the routes reachable without a token
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 use std::sync::OnceLock;
@@ -24,8 +25,6 @@ const CERT_SCHEMA: &str = "schemas/certificate.schema.json";
 const METHODS: &[&str] = &[
     "get", "put", "post", "delete", "options", "head", "patch", "trace",
 ];
-/// The routes reachable without a token.
-const PUBLIC: &[&str] = &["/livez", "/readyz", "/metrics"];
 
 fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))

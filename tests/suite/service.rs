@@ -94,7 +94,10 @@ impl Server {
             if let Some(s) = self.child.try_wait().unwrap() {
                 return s;
             }
-            assert!(Instant::now() < until, "riskcert serve did not exit in {timeout:?}");
+            assert!(
+                Instant::now() < until,
+                "riskcert serve did not exit in {timeout:?}"
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
     }
@@ -225,7 +228,12 @@ fn dechunk(mut b: &[u8]) -> Vec<u8> {
 /// GET a JSON document, expecting `status`.
 pub fn get_json(url: &str, path: &str, status: u16) -> Value {
     let a = http(url, "GET", path, &[], b"");
-    assert_eq!(a.status, status, "GET {path}: {}", String::from_utf8_lossy(&a.body));
+    assert_eq!(
+        a.status,
+        status,
+        "GET {path}: {}",
+        String::from_utf8_lossy(&a.body)
+    );
     a.json()
 }
 
@@ -245,7 +253,10 @@ pub fn wait_job(url: &str, id: &str, timeout: Duration, done: impl Fn(&Value) ->
         if done(&job) {
             return job;
         }
-        assert!(Instant::now() < until, "job {id} not done in {timeout:?}: {job}");
+        assert!(
+            Instant::now() < until,
+            "job {id} not done in {timeout:?}: {job}"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
 }
@@ -274,7 +285,10 @@ fn check(method: &str, template: &str, a: &Answer) {
         Value::String(String::from_utf8_lossy(&a.body).to_string())
     };
     if let Err(e) = crate::openapi::validate_response(method, template, a.status, &ct, &body) {
-        panic!("{method} {template} → {}: not as openapi.yaml says: {e}", a.status);
+        panic!(
+            "{method} {template} → {}: not as openapi.yaml says: {e}",
+            a.status
+        );
     }
 }
 
@@ -299,8 +313,17 @@ fn example_job_round_trip() {
     assert_eq!(again.status, 202);
     assert_eq!(again.json()["id"], id.as_str());
     assert_eq!(again.header("idempotent-replayed"), Some("true"));
-    let other = submit_example(&srv.url, &format!("{QUICK}&seed=7"), &[("Idempotency-Key", "example-1")]);
-    assert_eq!(other.status, 422, "{}", String::from_utf8_lossy(&other.body));
+    let other = submit_example(
+        &srv.url,
+        &format!("{QUICK}&seed=7"),
+        &[("Idempotency-Key", "example-1")],
+    );
+    assert_eq!(
+        other.status,
+        422,
+        "{}",
+        String::from_utf8_lossy(&other.body)
+    );
     check("POST", "/jobs", &other);
 
     let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
@@ -318,7 +341,13 @@ fn example_job_round_trip() {
     assert_eq!(cert["job_id"], id.as_str());
     let bound = cert["value_risk"]["bound"].as_f64().unwrap();
 
-    let a = http(&srv.url, "GET", &format!("/certificates/{cid}/portions"), &[], b"");
+    let a = http(
+        &srv.url,
+        "GET",
+        &format!("/certificates/{cid}/portions"),
+        &[],
+        b"",
+    );
     check("GET", "/certificates/{id}/portions", &a);
     let portions = a.json();
     let stated = cert["value_risk"]["portions"].as_array().unwrap();
@@ -329,7 +358,15 @@ fn example_job_round_trip() {
         assert_eq!(r["kl"], s["kl"]);
     }
 
-    let gate = |q: &str| http(&srv.url, "GET", &format!("/certificates/{cid}/gate?{q}"), &[], b"");
+    let gate = |q: &str| {
+        http(
+            &srv.url,
+            "GET",
+            &format!("/certificates/{cid}/gate?{q}"),
+            &[],
+            b"",
+        )
+    };
     let pass = gate("metric=value_risk.bound&max=1");
     assert_eq!(pass.status, 200);
     check("GET", "/certificates/{id}/gate", &pass);
@@ -344,26 +381,53 @@ fn example_job_round_trip() {
     let missing = gate("metric=value_risk.nothing&max=1");
     assert_eq!(missing.json()["verdict"], "inconclusive");
     assert_eq!(gate("metric=value_risk.bound").status, 400);
-    let jg = http(&srv.url, "GET", &format!("/jobs/{id}/gate?metric=value_risk.bound&max=1"), &[], b"");
+    let jg = http(
+        &srv.url,
+        "GET",
+        &format!("/jobs/{id}/gate?metric=value_risk.bound&max=1"),
+        &[],
+        b"",
+    );
     check("GET", "/jobs/{id}/gate", &jg);
     assert_eq!(jg.json()["verdict"], "pass");
 
     // The CLI a CI step runs: exit 0 pass, 1 fail.
     let cli = |max: &str| {
         Command::new(env!("CARGO_BIN_EXE_riskcert"))
-            .args(["gate", "--url", &srv.url, "--job", &id, "--metric", "value_risk.bound", "--max", max])
+            .args([
+                "gate",
+                "--url",
+                &srv.url,
+                "--job",
+                &id,
+                "--metric",
+                "value_risk.bound",
+                "--max",
+                max,
+            ])
             .output()
             .unwrap()
     };
     let o = cli("1");
-    assert_eq!(o.status.code(), Some(0), "{}", String::from_utf8_lossy(&o.stdout));
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
     assert_eq!(cli("0.0000001").status.code(), Some(1));
 
     // Flagger webhook: 200 lets the canary proceed, 412 halts it.
     let hook = |max: &str| {
         let body = serde_json::json!({"name": "podinfo", "namespace": "test", "phase": "Progressing",
             "metadata": {"certificate_id": cid, "metric": "value_risk.bound", "max": max}});
-        http(&srv.url, "POST", "/gate/flagger", &[("Content-Type", "application/json")], body.to_string().as_bytes())
+        http(
+            &srv.url,
+            "POST",
+            "/gate/flagger",
+            &[("Content-Type", "application/json")],
+            body.to_string().as_bytes(),
+        )
     };
     assert_eq!(hook("1").status, 200);
     let halted = hook("0.0000001");
@@ -376,17 +440,34 @@ fn example_job_round_trip() {
     let certs = http(&srv.url, "GET", "/certificates", &[], b"");
     check("GET", "/certificates", &certs);
     assert_eq!(certs.json()["items"].as_array().unwrap().len(), 1);
-    assert_eq!(http(&srv.url, "GET", "/jobs?status=bogus", &[], b"").status, 400);
-    assert_eq!(http(&srv.url, "GET", "/jobs/does-not-exist", &[], b"").status, 404);
+    assert_eq!(
+        http(&srv.url, "GET", "/jobs?status=bogus", &[], b"").status,
+        400
+    );
+    assert_eq!(
+        http(&srv.url, "GET", "/jobs/does-not-exist", &[], b"").status,
+        404
+    );
 
     let m = http(&srv.url, "GET", "/metrics", &[], b"");
     assert_eq!(m.status, 200);
     let text = String::from_utf8_lossy(&m.body).to_string();
-    assert!(text.contains("riskcert_jobs{state=\"succeeded\"} 1"), "{text}");
-    assert!(text.contains("riskcert_job_duration_seconds_count{state=\"succeeded\"} 1"), "{text}");
+    assert!(
+        text.contains("riskcert_jobs{state=\"succeeded\"} 1"),
+        "{text}"
+    );
+    assert!(
+        text.contains("riskcert_job_duration_seconds_count{state=\"succeeded\"} 1"),
+        "{text}"
+    );
     assert!(text.contains("route=\"/jobs/{id}\""), "{text}");
     assert!(!text.contains(&id), "job ids must not be metric labels");
-    for (p, t) in [("/livez", "/livez"), ("/readyz", "/readyz"), ("/metrics", "/metrics"), ("/", "/")] {
+    for (p, t) in [
+        ("/livez", "/livez"),
+        ("/readyz", "/readyz"),
+        ("/metrics", "/metrics"),
+        ("/", "/"),
+    ] {
         let a = http(&srv.url, "GET", p, &[], b"");
         assert_eq!(a.status, 200, "{p}");
         check("GET", t, &a);
@@ -406,7 +487,9 @@ fn ant_fixture_multipart() {
     let boundary = "riskcert-boundary-7d3f";
     let mut body = Vec::new();
     let part = |body: &mut Vec<u8>, name: &str, filename: Option<&str>, ct: &str, bytes: &[u8]| {
-        body.extend_from_slice(format!("--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"").as_bytes());
+        body.extend_from_slice(
+            format!("--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"").as_bytes(),
+        );
         if let Some(f) = filename {
             body.extend_from_slice(format!("; filename=\"{f}\"").as_bytes());
         }
@@ -414,17 +497,45 @@ fn ant_fixture_multipart() {
         body.extend_from_slice(bytes);
         body.extend_from_slice(b"\r\n");
     };
-    part(&mut body, "validation", Some("validation.jsonl.gz"), "application/x-ndjson", &std::fs::read(&validation).unwrap());
-    part(&mut body, "test", Some("test.jsonl.gz"), "application/x-ndjson", &std::fs::read(&test).unwrap());
-    part(&mut body, "config", None, "application/json", br#"{"preset": "paper", "stages": 2, "loss": {"clip": 500000}, "train": {"epochs": 2}}"#);
+    part(
+        &mut body,
+        "validation",
+        Some("validation.jsonl.gz"),
+        "application/x-ndjson",
+        &std::fs::read(&validation).unwrap(),
+    );
+    part(
+        &mut body,
+        "test",
+        Some("test.jsonl.gz"),
+        "application/x-ndjson",
+        &std::fs::read(&test).unwrap(),
+    );
+    part(
+        &mut body,
+        "config",
+        None,
+        "application/json",
+        br#"{"preset": "paper", "stages": 2, "loss": {"clip": 500000}, "train": {"epochs": 2}}"#,
+    );
     body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
     let ct = format!("multipart/form-data; boundary={boundary}");
-    let a = http(&srv.url, "POST", "/jobs?seed=3", &[("Content-Type", &ct)], &body);
+    let a = http(
+        &srv.url,
+        "POST",
+        "/jobs?seed=3",
+        &[("Content-Type", &ct)],
+        &body,
+    );
     assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
     let id = a.json()["id"].as_str().unwrap().to_string();
     let done = wait_terminal(&srv.url, &id, Duration::from_secs(300));
     assert_eq!(done["status"], "succeeded", "{done}");
-    let cert = get_json(&srv.url, &format!("/certificates/{}", done["certificate_id"].as_str().unwrap()), 200);
+    let cert = get_json(
+        &srv.url,
+        &format!("/certificates/{}", done["certificate_id"].as_str().unwrap()),
+        200,
+    );
     assert_eq!(cert["input"]["episodes"], 100);
     assert_eq!(cert["input"]["test"]["episodes"], 100);
     assert_eq!(cert["config"]["seed"], 3);
@@ -438,7 +549,11 @@ fn ant_fixture_multipart() {
 fn kill_9_mid_fit_then_restart_finishes_once() {
     let dir = temp_dir("kill9");
     let srv = Server::start(&dir, &["--lease", "3s"]);
-    let a = submit_example(&srv.url, "loss.clip=500000&preset=paper&train.epochs=30&train.early_stopping=false", &[]);
+    let a = submit_example(
+        &srv.url,
+        "loss.clip=500000&preset=paper&train.epochs=30&train.early_stopping=false",
+        &[],
+    );
     assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
     let id = a.json()["id"].as_str().unwrap().to_string();
     wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
@@ -449,7 +564,10 @@ fn kill_9_mid_fit_then_restart_finishes_once() {
     let srv = Server::start(&dir, &["--lease", "3s"]);
     let done = wait_terminal(&srv.url, &id, Duration::from_secs(300));
     assert_eq!(done["status"], "succeeded", "{done}");
-    assert_eq!(done["attempts"], 2, "one interrupted run and one complete run: {done}");
+    assert_eq!(
+        done["attempts"], 2,
+        "one interrupted run and one complete run: {done}"
+    );
     let certs = get_json(&srv.url, "/certificates?limit=500", 200);
     let mine: Vec<&Value> = certs["items"]
         .as_array()
@@ -471,7 +589,9 @@ fn sigterm_drains_and_releases_the_lease() {
     let a = submit_example(&srv.url, SLOW, &[]);
     assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
     let running = a.json()["id"].as_str().unwrap().to_string();
-    wait_job(&srv.url, &running, Duration::from_secs(60), |j| j["status"] == "running");
+    wait_job(&srv.url, &running, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    });
 
     // An upload in flight: headers and half the body now, the rest after SIGTERM.
     let body = std::fs::read(example_validation()).unwrap();
@@ -492,7 +612,12 @@ fn sigterm_drains_and_releases_the_lease() {
     srv.sigterm();
     std::thread::sleep(Duration::from_millis(300));
     let ready = http(&srv.url, "GET", "/readyz", &[], b"");
-    assert_eq!(ready.status, 503, "{}", String::from_utf8_lossy(&ready.body));
+    assert_eq!(
+        ready.status,
+        503,
+        "{}",
+        String::from_utf8_lossy(&ready.body)
+    );
     assert!(ready.header("retry-after").is_some());
     check("GET", "/readyz", &ready);
     assert_eq!(http(&srv.url, "GET", "/livez", &[], b"").status, 200);
@@ -501,13 +626,21 @@ fn sigterm_drains_and_releases_the_lease() {
 
     s.write_all(&body[half..]).unwrap();
     let a = read_answer(&mut s);
-    assert_eq!(a.status, 202, "the in-flight upload completes: {}", String::from_utf8_lossy(&a.body));
+    assert_eq!(
+        a.status,
+        202,
+        "the in-flight upload completes: {}",
+        String::from_utf8_lossy(&a.body)
+    );
     let late = a.json()["id"].as_str().unwrap().to_string();
 
     let status = srv.wait_exit(Duration::from_secs(60));
     assert!(status.success(), "exit status {status:?}");
 
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
     rt.block_on(async {
         let store = riskcert::store::Store::open(&dir, None).await.unwrap();
         let job = store.job(&running).await.unwrap();
@@ -543,7 +676,11 @@ fn cut_upload_leaves_nothing() {
     let jobs = get_json(&srv.url, "/jobs", 200);
     assert_eq!(jobs["items"].as_array().unwrap().len(), 0, "{jobs}");
     assert!(files_in(&dir.join("uploads")).is_empty());
-    assert!(files_in(&dir.join("tmp")).is_empty(), "{:?}", files_in(&dir.join("tmp")));
+    assert!(
+        files_in(&dir.join("tmp")).is_empty(),
+        "{:?}",
+        files_in(&dir.join("tmp"))
+    );
     let m = String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
     assert!(m.contains("riskcert_uploads_rejected_total 1"), "{m}");
 }
@@ -555,7 +692,13 @@ fn bad_uploads_are_refused_and_store_nothing() {
     let dir = temp_dir("bad");
     let srv = Server::start(&dir, &["--max-upload-bytes", "2MiB"]);
     let post = |ct: &str, query: &str, body: &[u8]| {
-        http(&srv.url, "POST", &format!("/jobs?{query}"), &[("Content-Type", ct)], body)
+        http(
+            &srv.url,
+            "POST",
+            &format!("/jobs?{query}"),
+            &[("Content-Type", ct)],
+            body,
+        )
     };
     let nan = br#"{"observations": [[0.0], [1.0]], "actions": [[0.0], [0.0]], "rewards": [1.0, NaN], "terminated": true, "truncated": false}"#;
     let a = post("application/x-ndjson", "loss.clip=10", nan);
@@ -563,12 +706,19 @@ fn bad_uploads_are_refused_and_store_nothing() {
     assert_eq!(a.header("content-type"), Some("application/problem+json"));
     check("POST", "/jobs", &a);
     let detail = a.json()["detail"].as_str().unwrap().to_string();
-    assert!(detail.contains("episode") && detail.contains("line 1"), "{detail}");
+    assert!(
+        detail.contains("episode") && detail.contains("line 1"),
+        "{detail}"
+    );
 
     let ragged = b"{\"observations\": [[0.0], [1.0, 2.0]], \"actions\": [[0.0], [0.0]], \"rewards\": [1.0, 1.0], \"terminated\": true, \"truncated\": false}\n";
     let a = post("application/x-ndjson", "loss.clip=10", ragged);
     assert_eq!(a.status, 422);
-    assert!(a.json()["detail"].as_str().unwrap().contains("step 1"), "{}", a.json());
+    assert!(
+        a.json()["detail"].as_str().unwrap().contains("step 1"),
+        "{}",
+        a.json()
+    );
 
     // A valid file with a setting the data cannot satisfy (no loss.clip): 422 naming it.
     let small: Vec<u8> = {
@@ -582,10 +732,18 @@ fn bad_uploads_are_refused_and_store_nothing() {
     };
     let a = post("application/x-ndjson", "preset=paper", &small);
     assert_eq!(a.status, 422);
-    assert!(a.json()["detail"].as_str().unwrap().contains("loss.clip"), "{}", a.json());
+    assert!(
+        a.json()["detail"].as_str().unwrap().contains("loss.clip"),
+        "{}",
+        a.json()
+    );
     let a = post("application/x-ndjson", "loss.clip=10&no.such.key=1", &small);
     assert_eq!(a.status, 422);
-    assert!(a.json()["detail"].as_str().unwrap().contains("no.such.key"), "{}", a.json());
+    assert!(
+        a.json()["detail"].as_str().unwrap().contains("no.such.key"),
+        "{}",
+        a.json()
+    );
 
     let a = post("text/plain", "loss.clip=10", &small);
     assert_eq!(a.status, 415);
@@ -599,7 +757,13 @@ fn bad_uploads_are_refused_and_store_nothing() {
     let a = post("application/x-ndjson", "loss.clip=10", gz_cut);
     assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
 
-    assert_eq!(get_json(&srv.url, "/jobs", 200)["items"].as_array().unwrap().len(), 0);
+    assert_eq!(
+        get_json(&srv.url, "/jobs", 200)["items"]
+            .as_array()
+            .unwrap()
+            .len(),
+        0
+    );
     assert!(files_in(&dir.join("uploads")).is_empty());
     assert!(files_in(&dir.join("tmp")).is_empty());
 }
@@ -616,16 +780,43 @@ fn bearer_tokens_401_403() {
     assert_eq!(none.status, 401);
     assert!(none.header("www-authenticate").is_some());
     check("GET", "/jobs", &none);
-    let wrong = http(&srv.url, "GET", "/jobs", &[("Authorization", "Bearer not-a-known-token-00")], b"");
+    let wrong = http(
+        &srv.url,
+        "GET",
+        "/jobs",
+        &[("Authorization", "Bearer not-a-known-token-00")],
+        b"",
+    );
     assert_eq!(wrong.status, 401);
     let r = format!("Bearer {read}");
     let w = format!("Bearer {write}");
-    assert_eq!(http(&srv.url, "GET", "/jobs", &[("Authorization", &r)], b"").status, 200);
+    assert_eq!(
+        http(&srv.url, "GET", "/jobs", &[("Authorization", &r)], b"").status,
+        200
+    );
     let body = std::fs::read(example_validation()).unwrap();
-    let forbidden = http(&srv.url, "POST", &format!("/jobs?{QUICK}"), &[("Authorization", &r), ("Content-Type", "application/x-ndjson")], &body);
+    let forbidden = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{QUICK}"),
+        &[
+            ("Authorization", &r),
+            ("Content-Type", "application/x-ndjson"),
+        ],
+        &body,
+    );
     assert_eq!(forbidden.status, 403);
     check("POST", "/jobs", &forbidden);
-    let ok = http(&srv.url, "POST", &format!("/jobs?{QUICK}"), &[("Authorization", &w), ("Content-Type", "application/x-ndjson")], &body);
+    let ok = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{QUICK}"),
+        &[
+            ("Authorization", &w),
+            ("Content-Type", "application/x-ndjson"),
+        ],
+        &body,
+    );
     assert_eq!(ok.status, 202, "{}", String::from_utf8_lossy(&ok.body));
     for p in ["/livez", "/readyz", "/metrics"] {
         assert_eq!(http(&srv.url, "GET", p, &[], b"").status, 200, "{p}");
@@ -640,7 +831,9 @@ fn cancel_running_job_and_bad_settings() {
     let srv = Server::start(&dir, &[]);
     let a = submit_example(&srv.url, SLOW, &[]);
     let id = a.json()["id"].as_str().unwrap().to_string();
-    wait_job(&srv.url, &id, Duration::from_secs(60), |j| j["status"] == "running");
+    wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    });
     let c = http(&srv.url, "POST", &format!("/jobs/{id}/cancel"), &[], b"");
     assert_eq!(c.status, 202);
     check("POST", "/jobs/{id}/cancel", &c);
@@ -650,18 +843,217 @@ fn cancel_running_job_and_bad_settings() {
     let again = http(&srv.url, "POST", &format!("/jobs/{id}/cancel"), &[], b"");
     assert_eq!(again.status, 409);
     check("POST", "/jobs/{id}/cancel", &again);
-    let g = http(&srv.url, "GET", &format!("/jobs/{id}/gate?metric=value_risk.bound&max=1&strict=true"), &[], b"");
+    let g = http(
+        &srv.url,
+        "GET",
+        &format!("/jobs/{id}/gate?metric=value_risk.bound&max=1&strict=true"),
+        &[],
+        b"",
+    );
     assert_eq!(g.status, 412);
     assert_eq!(g.json()["verdict"], "inconclusive");
 
-    for bad in [["--workers", "0"], ["--lease", "1s"], ["--max-upload-bytes", "lots"], ["--token", "short"]] {
+    for bad in [
+        ["--workers", "0"],
+        ["--lease", "1s"],
+        ["--max-upload-bytes", "lots"],
+        ["--token", "short"],
+    ] {
         let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
             .args(["serve", "--bind", "127.0.0.1:0", "--data-dir"])
             .arg(&dir)
             .args(bad)
             .output()
             .unwrap();
-        assert_eq!(o.status.code(), Some(2), "{bad:?}: {}", String::from_utf8_lossy(&o.stderr));
-        assert!(String::from_utf8_lossy(&o.stderr).contains(bad[0].trim_start_matches('-').split('-').next().unwrap()) || !o.stderr.is_empty());
+        assert_eq!(
+            o.status.code(),
+            Some(2),
+            "{bad:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        assert!(
+            String::from_utf8_lossy(&o.stderr)
+                .contains(bad[0].trim_start_matches('-').split('-').next().unwrap())
+                || !o.stderr.is_empty()
+        );
     }
+}
+
+/// Small generated rollouts (24 episodes × 30 steps, obs 4, act 2): a job on them with
+/// [`TINY`] takes a fraction of a second.
+fn tiny_rollouts(salt: u64) -> Vec<u8> {
+    let mut s = String::new();
+    let mut x = salt.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x % 1000) as f64 / 1000.0
+    };
+    for _ in 0..24 {
+        let obs: Vec<String> = (0..30)
+            .map(|_| {
+                format!(
+                    "[{:.3}, {:.3}, {:.3}, {:.3}]",
+                    next(),
+                    next(),
+                    next(),
+                    next()
+                )
+            })
+            .collect();
+        let act: Vec<String> = (0..30)
+            .map(|_| format!("[{:.3}, {:.3}]", next(), next()))
+            .collect();
+        let rew: Vec<String> = (0..30).map(|_| format!("{:.3}", next())).collect();
+        s.push_str(&format!(
+            "{{\"observations\": [{}], \"actions\": [{}], \"rewards\": [{}], \"terminated\": false, \"truncated\": true}}\n",
+            obs.join(", "),
+            act.join(", "),
+            rew.join(", ")
+        ));
+    }
+    s.into_bytes()
+}
+
+const TINY: &str =
+    "loss.clip=100&preset=paper&stages=2&train.epochs=1&model.hidden=16,16&baselines=false";
+
+/// What a load run measured.
+#[derive(Debug)]
+struct LoadReport {
+    jobs: usize,
+    seconds: f64,
+    gate_requests: usize,
+    gate_p50_ms: f64,
+    gate_p99_ms: f64,
+    server_peak_rss_kib: Option<u64>,
+}
+
+fn peak_rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+/// Submit `jobs` tiny jobs as fast as the server takes them while `pollers` threads poll
+/// `/jobs/{id}/gate`; every job must end `succeeded` exactly once with one certificate.
+fn load(name: &str, jobs: usize, pollers: usize) -> LoadReport {
+    let dir = temp_dir(name);
+    let srv = Server::start(&dir, &["--max-queued", "100000"]);
+    let started = Instant::now();
+    let ids: Vec<String> = (0..jobs)
+        .map(|i| {
+            let a = http(
+                &srv.url,
+                "POST",
+                &format!("/jobs?{TINY}&seed={i}"),
+                &[("Content-Type", "application/x-ndjson")],
+                &tiny_rollouts(i as u64 % 8),
+            );
+            assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+            a.json()["id"].as_str().unwrap().to_string()
+        })
+        .collect();
+    let finished = std::sync::atomic::AtomicBool::new(false);
+    let latencies: Vec<f64> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..pollers)
+            .map(|p| {
+                let (ids, url, finished) = (&ids, &srv.url, &finished);
+                s.spawn(move || {
+                    let mut lat = Vec::new();
+                    let mut k = p;
+                    while !finished.load(std::sync::atomic::Ordering::Relaxed) {
+                        let id = &ids[k % ids.len()];
+                        k += 7;
+                        let t = Instant::now();
+                        let a = http(
+                            url,
+                            "GET",
+                            &format!("/jobs/{id}/gate?metric=value_risk.bound&max=1"),
+                            &[],
+                            b"",
+                        );
+                        lat.push(t.elapsed().as_secs_f64() * 1e3);
+                        assert_eq!(a.status, 200);
+                        let v = a.json();
+                        assert_ne!(v["verdict"], "fail", "{v}");
+                    }
+                    lat
+                })
+            })
+            .collect();
+        for id in &ids {
+            let done = wait_terminal(&srv.url, id, Duration::from_secs(600));
+            assert_eq!(done["status"], "succeeded", "{done}");
+            assert_eq!(done["attempts"], 1);
+        }
+        finished.store(true, std::sync::atomic::Ordering::Relaxed);
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    });
+    let seconds = started.elapsed().as_secs_f64();
+    let certs = get_json(&srv.url, "/certificates?limit=500", 200);
+    let mut job_ids: Vec<&str> = certs["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["job_id"].as_str().unwrap())
+        .collect();
+    job_ids.sort_unstable();
+    job_ids.dedup();
+    assert_eq!(job_ids.len(), jobs.min(500), "one certificate per job");
+    let mut sorted = latencies.clone();
+    sorted.sort_by(f64::total_cmp);
+    let pct = |q: f64| {
+        sorted
+            .get(((sorted.len() as f64 - 1.0) * q).round() as usize)
+            .copied()
+            .unwrap_or(f64::NAN)
+    };
+    LoadReport {
+        jobs,
+        seconds,
+        gate_requests: sorted.len(),
+        gate_p50_ms: pct(0.5),
+        gate_p99_ms: pct(0.99),
+        server_peak_rss_kib: peak_rss_kib(srv.pid()),
+    }
+}
+
+/// A short load run in every test pass: 16 tiny jobs with 2 gate pollers, none lost, none
+/// run twice, none passing before it exists.
+#[test]
+fn load_small_jobs_none_lost() {
+    let r = load("load-ci", 16, 2);
+    eprintln!("load (ci): {r:?}");
+    assert!(r.gate_requests > 0);
+}
+
+/// The load test of the issue note (not in CI): `RISKCERT_LOAD_JOBS` (default 300) tiny
+/// jobs with 4 gate pollers; prints jobs/s, gate p50/p99 and the server's peak RSS.
+/// `cargo test --test suite service::load_many_jobs -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn load_many_jobs() {
+    let jobs = std::env::var("RISKCERT_LOAD_JOBS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(300);
+    let r = load("load", jobs, 4);
+    println!(
+        "load: {} jobs in {:.1} s = {:.2} jobs/s; {} gate requests, p50 {:.2} ms, p99 {:.2} ms; server peak RSS {} MiB",
+        r.jobs,
+        r.seconds,
+        r.jobs as f64 / r.seconds,
+        r.gate_requests,
+        r.gate_p50_ms,
+        r.gate_p99_ms,
+        r.server_peak_rss_kib
+            .map_or("?".into(), |k| format!("{:.1}", k as f64 / 1024.0))
+    );
 }
