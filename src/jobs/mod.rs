@@ -42,6 +42,9 @@ pub struct PoolConfig {
     pub poll: Duration,
     /// Prefix of the lease owners (`<prefix>/w<n>`): unique per process.
     pub owner_prefix: String,
+    /// Claims after which a job that never finished (its process died each time, e.g.
+    /// killed for memory) is failed instead of run again.
+    pub max_attempts: i64,
 }
 
 impl PoolConfig {
@@ -54,6 +57,7 @@ impl PoolConfig {
             heartbeat: (lease / 3).min(Duration::from_secs(1)),
             poll: Duration::from_secs(1),
             owner_prefix: format!("{}-{}", std::process::id(), store::new_id()),
+            max_attempts: 5,
         }
     }
 }
@@ -197,6 +201,16 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
 async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Receiver<bool>) {
     let started = Instant::now();
     let id = job.id.clone();
+    if job.attempts > shared.config.max_attempts {
+        let why = format!(
+            "gave up after {} attempts: every earlier run ended without an outcome (its server process died, e.g. killed for memory); see the server log",
+            job.attempts - 1
+        );
+        if let Err(e) = finish(shared, &id, owner, JobStatus::Failed, &why, 0.0).await {
+            tracing::error!(job = %id, error = %e, "cannot fail a job past its attempts");
+        }
+        return;
+    }
     tracing::info!(job = %id, attempt = job.attempts, owner, "job started");
     let stop = Arc::new(AtomicU8::new(if *shutdown.borrow() {
         STOP_SHUTDOWN

@@ -2,6 +2,7 @@
 
 mod common;
 
+mod api;
 mod bounds_vectors;
 mod certify;
 mod cli;

@@ -43,7 +43,7 @@ impl Server {
             .arg("serve")
             .args(["--bind", "127.0.0.1:0", "--data-dir"])
             .arg(data_dir)
-            .args(["--log", "riskcert=info,warn"])
+            .args(["--log", "warn"])
             .args(extra)
             .env_remove("RISKCERT_TOKENS")
             .stdout(Stdio::piped())
@@ -1055,5 +1055,74 @@ fn load_many_jobs() {
         r.gate_p99_ms,
         r.server_peak_rss_kib
             .map_or("?".into(), |k| format!("{:.1}", k as f64 / 1024.0))
+    );
+}
+
+/// With `--max-queued 1` and one fit slot: a running job, one queued job, and the next
+/// submission is 503 with Retry-After (and stores nothing).
+#[test]
+fn full_queue_is_503_with_retry_after() {
+    let dir = temp_dir("full");
+    let srv = Server::start(
+        &dir,
+        &[
+            "--max-queued",
+            "1",
+            "--concurrent-fits",
+            "1",
+            "--workers",
+            "1",
+        ],
+    );
+    let a = submit_example(&srv.url, SLOW, &[]);
+    let running = a.json()["id"].as_str().unwrap().to_string();
+    wait_job(&srv.url, &running, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    });
+    assert_eq!(submit_example(&srv.url, QUICK, &[]).status, 202);
+    let full = submit_example(&srv.url, &format!("{QUICK}&seed=9"), &[]);
+    assert_eq!(full.status, 503, "{}", String::from_utf8_lossy(&full.body));
+    assert!(full.header("retry-after").is_some());
+    check("POST", "/jobs", &full);
+    assert!(
+        full.json()["detail"]
+            .as_str()
+            .unwrap()
+            .contains("max-queued")
+    );
+    assert_eq!(
+        get_json(&srv.url, "/jobs", 200)["items"]
+            .as_array()
+            .unwrap()
+            .len(),
+        2
+    );
+}
+
+/// Every `RISKCERT_*` variable that `riskcert serve --help` names is documented in
+/// `deploy/riskcert.env.example`, and the example names no variable the binary ignores.
+#[test]
+fn env_example_documents_every_setting() {
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(["serve", "--help"])
+        .output()
+        .unwrap();
+    let help = String::from_utf8_lossy(&o.stdout).to_string();
+    let vars = |text: &str| -> std::collections::BTreeSet<String> {
+        text.split(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+            .filter(|w| w.starts_with("RISKCERT_") && w.len() > 9)
+            .map(str::to_string)
+            .collect()
+    };
+    let in_help = vars(&help);
+    assert!(in_help.len() >= 10, "{help}");
+    let example = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/riskcert.env.example"),
+    )
+    .unwrap();
+    let in_example = vars(&example);
+    assert_eq!(
+        in_help, in_example,
+        "--help and deploy/riskcert.env.example disagree"
     );
 }

@@ -312,3 +312,37 @@ fn cancellation_and_requeue() {
         );
     });
 }
+
+/// A job whose runs never end (its process died every time) is failed after
+/// `max_attempts` claims instead of crashing servers forever.
+#[test]
+fn jobs_past_max_attempts_fail() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("attempts", b"w").await;
+        let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        let mut config = riskcert::jobs::PoolConfig::new(1, 1, Duration::from_secs(30));
+        config.max_attempts = 2;
+        for _ in 0..config.max_attempts {
+            store
+                .claim("dying", Duration::from_secs(30))
+                .await
+                .unwrap()
+                .unwrap();
+            store.requeue_running().await.unwrap();
+        }
+        let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
+        let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
+        let until = std::time::Instant::now() + Duration::from_secs(20);
+        let done = loop {
+            let j = store.job(&job.id).await.unwrap();
+            if j.status.is_terminal() {
+                break j;
+            }
+            assert!(std::time::Instant::now() < until, "{j:?}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        pool.shutdown().await;
+        assert_eq!(done.status, JobStatus::Failed);
+        assert!(done.error.unwrap().contains("gave up after 2 attempts"));
+    });
+}

@@ -1,0 +1,125 @@
+//! The router in-process (`tower::ServiceExt::oneshot`, as in axum's examples): answers that
+//! are awkward to provoke through a real server — a database that went away, unknown routes
+//! and parameters — are problem+json with the right status.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use http_body_util::BodyExt;
+use riskcert::api::{self, ApiConfig, AppState};
+use riskcert::jobs::{Pool, PoolConfig};
+use riskcert::metrics::Metrics;
+use riskcert::store::Store;
+use tower::ServiceExt;
+
+async fn app(name: &str) -> (axum::Router, Store, Pool) {
+    let store = Store::open(&crate::service::temp_dir(name), None)
+        .await
+        .unwrap();
+    let metrics = Arc::new(Metrics::default());
+    let pool = Pool::start(
+        store.clone(),
+        PoolConfig::new(1, 1, Duration::from_secs(30)),
+        metrics.clone(),
+    );
+    let state = AppState::new(
+        store.clone(),
+        pool.handle(),
+        metrics,
+        ApiConfig {
+            max_upload_bytes: 1 << 20,
+            max_queued: 10,
+            tokens: vec![],
+        },
+    );
+    (api::router(state), store, pool)
+}
+
+async fn call(
+    app: &axum::Router,
+    uri: &str,
+) -> (StatusCode, String, Option<String>, serde_json::Value) {
+    let resp = app
+        .clone()
+        .oneshot(Request::get(uri).body(Body::empty()).unwrap())
+        .await
+        .unwrap();
+    let status = resp.status();
+    let ct = resp
+        .headers()
+        .get("content-type")
+        .map(|v| v.to_str().unwrap().to_string())
+        .unwrap_or_default();
+    let retry = resp
+        .headers()
+        .get("retry-after")
+        .map(|v| v.to_str().unwrap().to_string());
+    let body = resp.into_body().collect().await.unwrap().to_bytes();
+    (
+        status,
+        ct,
+        retry,
+        serde_json::from_slice(&body).unwrap_or(serde_json::Value::Null),
+    )
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+/// `/readyz` is 503 with Retry-After once the database cannot be reached; `/livez` stays 200.
+#[test]
+fn readyz_is_503_when_the_database_is_gone() {
+    rt().block_on(async {
+        let (app, store, pool) = app("readyz").await;
+        assert_eq!(call(&app, "/readyz").await.0, StatusCode::OK);
+        pool.shutdown().await;
+        store.close().await;
+        let (status, ct, retry, body) = call(&app, "/readyz").await;
+        assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+        assert_eq!(ct, "application/problem+json");
+        assert!(retry.is_some());
+        assert_eq!(body["status"], 503);
+        assert!(
+            body["detail"].as_str().unwrap().contains("database"),
+            "{body}"
+        );
+        assert_eq!(call(&app, "/livez").await.0, StatusCode::OK);
+    });
+}
+
+/// Unknown routes, unknown or malformed query parameters and unknown ids answer 404/400
+/// problem documents that say what was wrong.
+#[test]
+fn unknown_routes_and_parameters() {
+    rt().block_on(async {
+        let (app, _store, pool) = app("unknown").await;
+        let (status, ct, _, body) = call(&app, "/nothing/here").await;
+        assert_eq!(
+            (status, ct.as_str()),
+            (StatusCode::NOT_FOUND, "application/problem+json")
+        );
+        assert!(body["detail"].as_str().unwrap().contains("/nothing/here"));
+        let (status, _, _, body) = call(&app, "/jobs?limt=5").await;
+        assert_eq!(status, StatusCode::BAD_REQUEST);
+        assert!(body["detail"].as_str().unwrap().contains("limt"), "{body}");
+        let (status, _, _, body) = call(&app, "/jobs?limit=0").await;
+        assert_eq!(status, StatusCode::BAD_REQUEST);
+        assert!(body["detail"].as_str().unwrap().contains("limit"), "{body}");
+        let (status, _, _, _) = call(&app, "/certificates/01a2-none").await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        let (status, _, _, body) = call(
+            &app,
+            "/certificates/x/gate?metric=value_risk.bound&max=1&min=0",
+        )
+        .await;
+        assert_eq!(status, StatusCode::BAD_REQUEST, "{body}");
+        pool.shutdown().await;
+    });
+}
