@@ -235,8 +235,10 @@ pub fn certify_with_progress(
 }
 
 /// Check, before any fit, that a submission can be certified: the settings resolve against
-/// the upload's metadata, the test rollouts match the validation rollouts' dimensions, and
-/// there are enough episodes for the portions. The service runs this before it answers
+/// the upload's metadata, the test rollouts match the validation rollouts' dimensions,
+/// there are enough episodes for the portions, `loss.clip` is declared, every episode fits
+/// the declared time limit, and the policy statements' inputs are valid (returns inside a
+/// declared `return_range`). The service runs this before it answers
 /// `202`, so a job it accepts fails only for reasons no check can foresee.
 pub fn check_submission(
     validation: &RolloutSet,
@@ -254,6 +256,7 @@ pub fn check_submission(
     }
     problem::cut_portions(validation.episodes(), &config.portions)?;
     value::loss_clip(&config)?;
+    policy::certify_policy(validation, &config)?;
     if config.time_feature
         && let Some(limit) = config.time_limit
     {

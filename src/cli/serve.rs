@@ -135,6 +135,15 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     runtime.block_on(serve(args, workers, fits))
 }
 
+/// Wire a store, a worker pool (started on the current tokio runtime) and the API state that
+/// [`api::router`] serves; they share one [`Metrics`].
+pub fn wire(store: &Store, pool: PoolConfig, api: ApiConfig) -> (Pool, AppState) {
+    let metrics = Arc::new(Metrics::default());
+    let pool = Pool::start(store.clone(), pool, metrics.clone());
+    let state = AppState::new(store.clone(), pool.handle(), metrics, api);
+    (pool, state)
+}
+
 async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), String> {
     let store = Store::open(&args.data_dir, args.database_url.as_deref())
         .await
@@ -155,16 +164,9 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
     let addr = listener
         .local_addr()
         .map_err(|e| format!("cannot read the bound address: {e}"))?;
-    let metrics = Arc::new(Metrics::default());
-    let pool = Pool::start(
-        store.clone(),
+    let (pool, state) = wire(
+        &store,
         PoolConfig::new(workers, fits, args.lease),
-        metrics.clone(),
-    );
-    let state = AppState::new(
-        store.clone(),
-        pool.handle(),
-        metrics,
         ApiConfig {
             max_upload_bytes: args.max_upload_bytes,
             max_queued: args.max_queued,

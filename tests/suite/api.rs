@@ -2,15 +2,13 @@
 //! are awkward to provoke through a real server — a database that went away, unknown routes
 //! and parameters — are problem+json with the right status.
 
-use std::sync::Arc;
 use std::time::Duration;
 
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;
-use riskcert::api::{self, ApiConfig, AppState};
+use riskcert::api::{self, ApiConfig};
 use riskcert::jobs::{Pool, PoolConfig};
-use riskcert::metrics::Metrics;
 use riskcert::store::Store;
 use tower::ServiceExt;
 
@@ -18,16 +16,9 @@ async fn app(name: &str) -> (axum::Router, Store, Pool) {
     let store = Store::open(&crate::service::temp_dir(name), None)
         .await
         .unwrap();
-    let metrics = Arc::new(Metrics::default());
-    let pool = Pool::start(
-        store.clone(),
+    let (pool, state) = riskcert::cli::serve::wire(
+        &store,
         PoolConfig::new(1, 1, Duration::from_secs(30)),
-        metrics.clone(),
-    );
-    let state = AppState::new(
-        store.clone(),
-        pool.handle(),
-        metrics,
         ApiConfig {
             max_upload_bytes: 1 << 20,
             max_queued: 10,

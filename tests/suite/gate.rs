@@ -368,90 +368,48 @@ fn certify_bad_gate_exits_2_first() {
     assert!(!out.exists());
 }
 
-/// `riskcert gate`: argument errors and an unreachable server exit 2.
+/// `riskcert gate`: argument errors and an unreachable server exit 2, and the message says
+/// what was wrong (`""` = any message).
 #[test]
 fn gate_command_errors_exit_2() {
-    // Both --max and --min.
-    let o = riskcert(&[
-        "gate",
-        "--url",
-        "http://127.0.0.1:9",
-        "--job",
-        "j",
-        "--metric",
-        "m",
-        "--max",
-        "1",
-        "--min",
-        "0",
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    // Neither --certificate nor --job.
-    let o = riskcert(&[
-        "gate",
-        "--url",
-        "http://127.0.0.1:9",
-        "--metric",
-        "m",
-        "--max",
-        "1",
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    // --wait only makes sense for a job.
-    let o = riskcert(&[
-        "gate",
-        "--url",
-        "http://127.0.0.1:9",
-        "--certificate",
-        "c",
-        "--metric",
-        "m",
-        "--max",
-        "1",
-        "--wait",
-        "1s",
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    // Not a number.
-    let o = riskcert(&[
-        "gate",
-        "--url",
-        "http://127.0.0.1:9",
-        "--certificate",
-        "c",
-        "--metric",
-        "m",
-        "--max",
-        "abc",
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("abc"), "{}", text(&o));
-    // No TLS in this client: https is refused up front, saying what to do instead.
-    let o = riskcert(&[
-        "gate",
-        "--url",
-        "https://127.0.0.1:9",
-        "--certificate",
-        "c",
-        "--metric",
-        "m",
-        "--max",
-        "1",
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("https is not supported"), "{}", text(&o));
-    // Nothing listens on port 9 of localhost (discard): connection refused.
-    let o = riskcert(&[
-        "gate",
-        "--url",
-        "http://127.0.0.1:9",
-        "--certificate",
-        "c",
-        "--metric",
-        "m",
-        "--max",
-        "-1",
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("127.0.0.1:9"), "{}", text(&o));
+    const LOCAL: &str = "http://127.0.0.1:9"; // nothing listens on discard: connection refused
+    let cases: &[(&str, &[&str], &str)] = &[
+        (
+            "both --max and --min",
+            &[LOCAL, "--job", "j", "--max", "1", "--min", "0"],
+            "",
+        ),
+        (
+            "neither --certificate nor --job",
+            &[LOCAL, "--max", "1"],
+            "",
+        ),
+        (
+            "--wait only makes sense for a job",
+            &[LOCAL, "--certificate", "c", "--max", "1", "--wait", "1s"],
+            "",
+        ),
+        (
+            "not a number",
+            &[LOCAL, "--certificate", "c", "--max", "abc"],
+            "abc",
+        ),
+        (
+            "no TLS in this client",
+            &["https://127.0.0.1:9", "--certificate", "c", "--max", "1"],
+            "https is not supported",
+        ),
+        (
+            "unreachable server",
+            &[LOCAL, "--certificate", "c", "--max", "-1"],
+            "127.0.0.1:9",
+        ),
+    ];
+    for (what, args, says) in cases {
+        let mut argv = vec!["gate", "--metric", "m", "--url"];
+        argv.extend_from_slice(args);
+        let o = riskcert(&argv);
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));
+        assert!(text(&o).contains(says), "{what}: {}", text(&o));
+    }
 }

@@ -2371,3 +2371,29 @@ fn fuzz_regressions() {
         &["records end 4 bytes after", "inside the 9-byte opcode"],
     );
 }
+
+/// A protobuf, zstd-chunked MCAP file of `episodes` generated episodes of `steps` steps
+/// (obs_dim 3, act_dim 2) with the `rollout` metadata record: an upload for service tests.
+pub fn generated_upload(episodes: usize, steps: usize) -> Vec<u8> {
+    let eps: Vec<Ep> = (0..episodes)
+        .map(|e| {
+            let v = |t: usize, k: usize| ((e * 31 + t * 7 + k) % 97) as f32 / 97.0;
+            Ep {
+                id: e as u64,
+                obs: (0..steps)
+                    .map(|t| vec![v(t, 0), v(t, 1), v(t, 2)])
+                    .collect(),
+                act: (0..steps).map(|t| vec![v(t, 3), v(t, 4)]).collect(),
+                // |return| ≤ 0.3·steps: inside the metadata's return_range [−10, 10] for ≤ 33 steps.
+                rew: (0..steps).map(|t| f64::from(v(t, 5)) * 0.3).collect(),
+                terminated: e % 3 == 0,
+                truncated: e % 3 != 0,
+                seed: Some(e as i64),
+            }
+        })
+        .collect();
+    write(
+        &Cfg::new(Enc::Protobuf, Some(mcap::Compression::Zstd)),
+        &eps,
+    )
+}

@@ -745,6 +745,15 @@ fn bad_uploads_are_refused_and_store_nothing() {
         a.json()
     );
 
+    // Returns outside the declared return_range: refused before a job exists.
+    let a = post("application/x-ndjson", "loss.clip=10&return_range=0,1", &small);
+    assert_eq!(a.status, 422);
+    assert!(
+        a.json()["detail"].as_str().unwrap().contains("return_range"),
+        "{}",
+        a.json()
+    );
+
     let a = post("text/plain", "loss.clip=10", &small);
     assert_eq!(a.status, 415);
     check("POST", "/jobs", &a);
@@ -1125,4 +1134,39 @@ fn env_example_documents_every_setting() {
         in_help, in_example,
         "--help and deploy/riskcert.env.example disagree"
     );
+}
+
+/// An MCAP upload (protobuf messages, zstd chunks) is certified like JSON: the job
+/// succeeds and the certificate says `format: mcap` with the metadata record's env_id.
+#[test]
+fn mcap_upload_is_certified() {
+    let dir = temp_dir("mcap");
+    let srv = Server::start(&dir, &[]);
+    let bytes = crate::mcap::generated_upload(24, 30);
+    let a = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}"),
+        &[("Content-Type", "application/x-mcap")],
+        &bytes,
+    );
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    check("POST", "/jobs", &a);
+    let job = a.json();
+    assert_eq!(job["input"]["format"], "mcap");
+    let done = wait_terminal(
+        &srv.url,
+        job["id"].as_str().unwrap(),
+        Duration::from_secs(120),
+    );
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let cert = get_json(
+        &srv.url,
+        &format!("/certificates/{}", done["certificate_id"].as_str().unwrap()),
+        200,
+    );
+    assert_eq!(cert["input"]["format"], "mcap");
+    assert_eq!(cert["input"]["episodes"], 24);
+    assert_eq!(done["env_id"], "Toy-v0");
+    assert_eq!(cert["input"]["metadata"]["env_id"], "Toy-v0");
 }

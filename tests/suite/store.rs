@@ -346,3 +346,37 @@ fn jobs_past_max_attempts_fail() {
         assert!(done.error.unwrap().contains("gave up after 2 attempts"));
     });
 }
+
+/// A job whose run fails (here: its stored upload is not rollouts, which only a store
+/// written by hand can hold) ends `failed` with a message a user can act on, and the pool
+/// goes on to the next job.
+#[test]
+fn a_failing_run_ends_failed_with_its_reason() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("fails", b"this is not a rollout file").await;
+        let bad = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        let config = riskcert::jobs::PoolConfig::new(1, 1, Duration::from_secs(30));
+        let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
+        let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics.clone());
+        let until = std::time::Instant::now() + Duration::from_secs(20);
+        let done = loop {
+            let j = store.job(&bad.id).await.unwrap();
+            if j.status.is_terminal() {
+                break j;
+            }
+            assert!(std::time::Instant::now() < until, "{j:?}");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        };
+        pool.shutdown().await;
+        assert_eq!(done.status, JobStatus::Failed);
+        assert_eq!(done.lease_owner, None);
+        let error = done.error.unwrap();
+        assert!(error.contains("stored validation upload"), "{error}");
+        assert_eq!(store.certificates_of_job(&bad.id).await.unwrap(), 0);
+        let text = metrics.render(&Default::default());
+        assert!(
+            text.contains("riskcert_job_duration_seconds_count{state=\"failed\"} 1"),
+            "{text}"
+        );
+    });
+}
