@@ -746,10 +746,17 @@ fn bad_uploads_are_refused_and_store_nothing() {
     );
 
     // Returns outside the declared return_range: refused before a job exists.
-    let a = post("application/x-ndjson", "loss.clip=10&return_range=0,1", &small);
+    let a = post(
+        "application/x-ndjson",
+        "loss.clip=10&return_range=0,1",
+        &small,
+    );
     assert_eq!(a.status, 422);
     assert!(
-        a.json()["detail"].as_str().unwrap().contains("return_range"),
+        a.json()["detail"]
+            .as_str()
+            .unwrap()
+            .contains("return_range"),
         "{}",
         a.json()
     );
