@@ -170,6 +170,7 @@ paths:
                 config:
                   type: "object"
                   description: "The certificate's `config` keys, nested (query settings apply on top)"
+              additionalProperties: false
             encoding:
               validation:
                 contentType: "application/octet-stream, application/x-mcap, application/json, application/x-ndjson, application/gzip"
@@ -908,10 +909,13 @@ components:
           properties:
             certificate_id:
               type: "string"
+              minLength: 1
             job_id:
               type: "string"
+              minLength: 1
             metric:
               type: "string"
+              minLength: 1
             max:
               type: "string"
               description: "A number, as a string (e.g. \"0.05\")"

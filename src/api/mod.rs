@@ -487,25 +487,29 @@ async fn job_gate(
     Ok(verdict_response(v, q.strict))
 }
 
+/// The body Flagger posts to a webhook (its metadata values are always strings; other
+/// top-level fields, such as `checksum`, are ignored).
+#[derive(Debug, serde::Deserialize)]
+struct FlaggerHook {
+    name: Option<String>,
+    namespace: Option<String>,
+    phase: Option<String>,
+    metadata: std::collections::BTreeMap<String, String>,
+}
+
 /// Flagger's webhook: `{"name", "namespace", "phase", "metadata": {"certificate_id" |
 /// "job_id", "metric", "max" | "min"}}`; 200 lets the rollout proceed, 412 halts it.
 async fn flagger(
     State(st): State<AppState>,
     body: axum::body::Bytes,
 ) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
-    let hook: Value = serde_json::from_slice(&body)
-        .map_err(|e| ApiError::BadRequest(format!("the webhook body is not JSON: {e}")))?;
-    let meta = hook
-        .get("metadata")
-        .and_then(Value::as_object)
-        .ok_or_else(|| ApiError::BadRequest("the webhook body needs a `metadata` object (certificate_id or job_id, metric, max or min)".into()))?;
-    let field = |k: &str| -> Option<String> {
-        meta.get(k).and_then(|v| match v {
-            Value::String(s) => Some(s.clone()),
-            Value::Number(n) => Some(n.to_string()),
-            _ => None,
-        })
-    };
+    let hook: FlaggerHook = serde_json::from_slice(&body).map_err(|e| {
+        ApiError::BadRequest(format!(
+            "the webhook body is not a Flagger webhook ({{\"name\", \"namespace\", \"phase\", \"metadata\": {{string: string}}}}): {e}"
+        ))
+    })?;
+    tracing::info!(canary = ?hook.name, namespace = ?hook.namespace, phase = ?hook.phase, "flagger webhook");
+    let field = |k: &str| hook.metadata.get(k).cloned();
     let metric = field("metric")
         .ok_or_else(|| ApiError::BadRequest("metadata.metric is required".into()))?;
     let target = Target::parse_query(field("max").as_deref(), field("min").as_deref())
