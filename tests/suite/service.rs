@@ -416,6 +416,29 @@ fn example_job_round_trip() {
         String::from_utf8_lossy(&o.stdout)
     );
     assert_eq!(cli("0.0000001").status.code(), Some(1));
+    // `--wait` follows a job that was just submitted until it has a certificate.
+    let next = submit_example(&srv.url, &format!("{QUICK}&seed=5"), &[]);
+    let next = next.json()["id"].as_str().unwrap().to_string();
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "gate",
+            "--url",
+            &srv.url,
+            "--job",
+            &next,
+            "--metric",
+            "value_risk.bound",
+        ])
+        .args(["--max", "1", "--wait", "3m"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).starts_with("PASS"));
 
     // Flagger webhook: 200 lets the canary proceed, 412 halts it.
     let hook = |max: &str| {
@@ -436,10 +459,10 @@ fn example_job_round_trip() {
 
     let list = http(&srv.url, "GET", "/jobs?status=succeeded", &[], b"");
     check("GET", "/jobs", &list);
-    assert_eq!(list.json()["items"].as_array().unwrap().len(), 1);
+    assert_eq!(list.json()["items"].as_array().unwrap().len(), 2);
     let certs = http(&srv.url, "GET", "/certificates", &[], b"");
     check("GET", "/certificates", &certs);
-    assert_eq!(certs.json()["items"].as_array().unwrap().len(), 1);
+    assert_eq!(certs.json()["items"].as_array().unwrap().len(), 2);
     assert_eq!(
         http(&srv.url, "GET", "/jobs?status=bogus", &[], b"").status,
         400
@@ -453,11 +476,11 @@ fn example_job_round_trip() {
     assert_eq!(m.status, 200);
     let text = String::from_utf8_lossy(&m.body).to_string();
     assert!(
-        text.contains("riskcert_jobs{state=\"succeeded\"} 1"),
+        text.contains("riskcert_jobs{state=\"succeeded\"} 2"),
         "{text}"
     );
     assert!(
-        text.contains("riskcert_job_duration_seconds_count{state=\"succeeded\"} 1"),
+        text.contains("riskcert_job_duration_seconds_count{state=\"succeeded\"} 2"),
         "{text}"
     );
     assert!(text.contains("route=\"/jobs/{id}\""), "{text}");
@@ -850,6 +873,27 @@ fn cancel_running_job_and_bad_settings() {
     wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
         j["status"] == "running"
     });
+    // A gate that waits less than the job needs: inconclusive, exit 2, never a pass.
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "gate",
+            "--url",
+            &srv.url,
+            "--job",
+            &id,
+            "--metric",
+            "value_risk.bound",
+        ])
+        .args(["--max", "1", "--wait", "1s"])
+        .output()
+        .unwrap();
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).starts_with("INCONCLUSIVE"));
     let c = http(&srv.url, "POST", &format!("/jobs/{id}/cancel"), &[], b"");
     assert_eq!(c.status, 202);
     check("POST", "/jobs/{id}/cancel", &c);
