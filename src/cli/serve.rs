@@ -185,7 +185,14 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
         let pool_slot = pool_slot.clone();
         async move {
             shutdown_signal().await;
-            tracing::info!(drain = %humantime::format_duration(drain), "shutdown: draining");
+            tracing::info!(drain = %humantime::format_duration(drain), "shutdown: draining (a second signal exits at once)");
+            tokio::spawn(async {
+                shutdown_signal().await;
+                tracing::warn!(
+                    "second signal: exiting now; jobs still running are re-queued at the next start"
+                );
+                std::process::exit(130);
+            });
             state.set_draining();
             // Stop fits now (their jobs go back to the queue) while /readyz says 503.
             if let Some(pool) = pool_slot.lock().await.take() {

@@ -1221,3 +1221,72 @@ fn mcap_upload_is_certified() {
     assert_eq!(done["env_id"], "Toy-v0");
     assert_eq!(cert["input"]["metadata"]["env_id"], "Toy-v0");
 }
+
+/// The same bytes, settings and seed give the same certificate through the service (two
+/// jobs, no idempotency key): every section but ids, times and timings is equal.
+#[test]
+fn same_input_same_certificate() {
+    let dir = temp_dir("determinism");
+    let srv = Server::start(&dir, &[]);
+    let certs: Vec<Value> = (0..2)
+        .map(|_| {
+            submit_example(&srv.url, QUICK, &[]).json()["id"]
+                .as_str()
+                .unwrap()
+                .to_string()
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .map(|id| {
+            let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
+            assert_eq!(done["status"], "succeeded", "{done}");
+            let cid = done["certificate_id"].as_str().unwrap();
+            get_json(&srv.url, &format!("/certificates/{cid}"), 200)
+        })
+        .collect();
+    assert_ne!(certs[0]["id"], certs[1]["id"]);
+    let strip_seconds = |v: &Value| {
+        let mut v = v.clone();
+        if let Some(ps) = v["portions"].as_array_mut() {
+            for p in ps {
+                p.as_object_mut().unwrap().remove("seconds");
+            }
+        }
+        v
+    };
+    for key in ["input", "config", "assumes", "baselines", "policy", "notes"] {
+        assert_eq!(certs[0][key], certs[1][key], "{key} differs");
+    }
+    assert_eq!(
+        strip_seconds(&certs[0]["value_risk"]),
+        strip_seconds(&certs[1]["value_risk"]),
+        "value_risk differs"
+    );
+}
+
+/// A second SIGTERM during the drain exits at once (status 130) instead of waiting out
+/// `--drain`; the interrupted job is queued again at the next start.
+#[test]
+fn second_sigterm_exits_at_once() {
+    let dir = temp_dir("sigterm2");
+    let srv = Server::start(&dir, &["--drain", "60s"]);
+    let a = submit_example(&srv.url, SLOW, &[]);
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    });
+    srv.sigterm();
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(http(&srv.url, "GET", "/readyz", &[], b"").status, 503);
+    srv.sigterm();
+    let started = Instant::now();
+    let status = srv.wait_exit(Duration::from_secs(20));
+    assert!(started.elapsed() < Duration::from_secs(20));
+    assert_eq!(status.code(), Some(130), "{status:?}");
+    let srv = Server::start(&dir, &["--drain", "1s"]);
+    let job = get_json(&srv.url, &format!("/jobs/{id}"), 200);
+    assert!(
+        matches!(job["status"].as_str(), Some("queued" | "running")),
+        "{job}"
+    );
+}
