@@ -174,6 +174,19 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
         },
     );
     let app = api::router(state.clone());
+    // Partial uploads of crashed requests (a process killed mid-upload) are swept while
+    // running too, not only at start-up.
+    let sweeper = {
+        let store = store.clone();
+        tokio::spawn(async move {
+            let mut every = tokio::time::interval(crate::store::STALE_PARTIAL / 3);
+            loop {
+                every.tick().await;
+                let store = store.clone();
+                let _ = tokio::task::spawn_blocking(move || store.clean_partial_uploads()).await;
+            }
+        })
+    };
     tracing::info!(%addr, workers, fits, data_dir = %args.data_dir.display(), auth = !args.tokens.is_empty(), "riskcert serving");
     println!("riskcert listening on http://{addr}");
 
@@ -216,6 +229,7 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
         pool.shutdown().await;
     }
     let _ = stopper.await;
+    sweeper.abort();
     store.close().await;
     tracing::info!("shutdown complete");
     served.map_err(|e| format!("server error: {e}"))

@@ -368,6 +368,9 @@ fn migrator() -> Migrator {
     )])
 }
 
+/// Age after which a partial upload in `tmp/` is taken for a crash's leftover.
+pub const STALE_PARTIAL: Duration = Duration::from_secs(15 * 60);
+
 /// The durable state: a SQLite pool and the data directory.
 #[derive(Debug, Clone)]
 pub struct Store {
@@ -420,7 +423,7 @@ impl Store {
             pool,
             data_dir: data_dir.to_path_buf(),
         };
-        store.clean_tmp();
+        store.clean_partial_uploads();
         Ok(store)
     }
 
@@ -434,15 +437,23 @@ impl Store {
         self.data_dir.join("uploads").join(sha256)
     }
 
-    /// Remove partial uploads left by a crash (nothing refers to them: a job row is only
-    /// written after its upload's rename).
-    fn clean_tmp(&self) {
+    /// Remove partial uploads left by a crash: nothing refers to them (a job row is only
+    /// written after its upload's rename). Only files untouched for [`STALE_PARTIAL`] go, so
+    /// a second process on the same data directory keeps the uploads it is receiving.
+    pub fn clean_partial_uploads(&self) {
         let dir = self.data_dir.join("tmp");
-        if let Ok(entries) = std::fs::read_dir(&dir) {
-            for e in entries.flatten() {
-                if let Err(err) = std::fs::remove_file(e.path()) {
-                    tracing::warn!(path = %e.path().display(), %err, "cannot remove a partial upload");
-                }
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let stale = e
+                .metadata()
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_some_and(|age| age >= STALE_PARTIAL);
+            if stale && let Err(err) = std::fs::remove_file(e.path()) {
+                tracing::warn!(path = %e.path().display(), %err, "cannot remove a partial upload");
             }
         }
     }
