@@ -1,4 +1,4 @@
-//! PAC-Bayes and concentration-bound arithmetic on the [0,1] scale (pure f64, no I/O).
+//! PAC-Bayes and concentration-bound arithmetic on the \[0,1\] scale (pure f64, no I/O).
 //!
 //! Everything a certificate states is computed here from plain numbers (empirical means,
 //! KL divergences, sample counts, confidence levels), so a reader can recompute each bound
@@ -161,7 +161,7 @@ pub fn pac_bayes_kl(emp: f64, kl_div: f64, n: usize, delta: f64) -> Result<f64> 
     kl_inv_upper(emp, pac_bayes_epsilon(kl_div, n, delta)?)
 }
 
-/// Monte-Carlo correction: an estimate L̂_MC of a [0,1] mean from m independent draws is
+/// Monte-Carlo correction: an estimate L̂_MC of a \[0,1\] mean from m independent draws is
 /// replaced by kl⁻¹⁺(L̂_MC, ln(1/δ_mc)/m), an upper bound on the exact mean with
 /// probability ≥ 1−δ_mc (one-sided kl-Chernoff bound).
 pub fn mc_upper(emp: f64, m: usize, delta_mc: f64) -> Result<f64> {
@@ -171,7 +171,7 @@ pub fn mc_upper(emp: f64, m: usize, delta_mc: f64) -> Result<f64> {
     kl_inv_upper(emp, (1.0 / delta_mc).ln() / mf)
 }
 
-/// One-sided kl-Chernoff lower bound on the mean of n i.i.d. [0,1] variables:
+/// One-sided kl-Chernoff lower bound on the mean of n i.i.d. \[0,1\] variables:
 /// with probability ≥ 1−δ, E X ≥ kl⁻¹⁻(X̄, ln(1/δ)/n).
 pub fn mean_lower_kl(mean: f64, n: usize, delta: f64) -> Result<f64> {
     let mean = check_unit("mean", mean)?;
@@ -180,13 +180,13 @@ pub fn mean_lower_kl(mean: f64, n: usize, delta: f64) -> Result<f64> {
     kl_inv_lower(mean, (1.0 / delta).ln() / nf)
 }
 
-/// One-sided kl-Chernoff upper bound on the mean of n i.i.d. [0,1] variables (the test-set
+/// One-sided kl-Chernoff upper bound on the mean of n i.i.d. \[0,1\] variables (the test-set
 /// bound): with probability ≥ 1−δ, E X ≤ kl⁻¹⁺(X̄, ln(1/δ)/n).
 pub fn mean_upper_kl(mean: f64, n: usize, delta: f64) -> Result<f64> {
     mc_upper(mean, n, delta)
 }
 
-/// Hoeffding's lower bound on a [0,1] mean: X̄ − √(ln(1/δ)/(2n)) (never tighter than
+/// Hoeffding's lower bound on a \[0,1\] mean: X̄ − √(ln(1/δ)/(2n)) (never tighter than
 /// [`mean_lower_kl`]; kept as a reference point).
 pub fn mean_lower_hoeffding(mean: f64, n: usize, delta: f64) -> Result<f64> {
     let mean = check_unit("mean", mean)?;
@@ -293,7 +293,7 @@ pub fn split_kl_epsilon(kl_div: f64, n: usize, k: usize, delta: f64) -> Result<f
 }
 
 /// PAC-Bayes-split-kl (Wu & Seldin 2022): with probability ≥ 1−δ, for every ρ,
-/// E_ρ Z ≤ b_0 + Σ_j α_j kl⁻¹⁺(Ẑ_j, (KL + ln(2K√n/δ))/n), given segment means Ẑ_j ∈ [0,1].
+/// E_ρ Z ≤ b_0 + Σ_j α_j kl⁻¹⁺(Ẑ_j, (KL + ln(2K√n/δ))/n), given segment means Ẑ_j ∈ \[0,1\].
 pub fn split_kl(
     components: &[f64],
     segments: &Segments,
@@ -330,7 +330,7 @@ pub struct KlStatement {
 }
 
 /// PAC-Bayes-kl with the Monte-Carlo correction applied first: `draws` = n·m independent
-/// [0,1] loss evaluations behind `loss`; `delta_mc = None` skips the correction (exact L̂).
+/// \[0,1\] loss evaluations behind `loss`; `delta_mc = None` skips the correction (exact L̂).
 pub fn kl_statement(
     loss: f64,
     kl_div: f64,

@@ -24,7 +24,7 @@ pub struct Statement {
     pub alpha: Option<f64>,
     /// Unit of `value`: `return`, `probability` or `normalized_loss`.
     pub unit: &'static str,
-    /// The same bound on the normalized [0,1] scale, where it differs from `value`.
+    /// The same bound on the normalized \[0,1\] scale, where it differs from `value`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub normalized: Option<f64>,
     /// What the statement says, in words.
@@ -56,7 +56,7 @@ pub struct PolicyCertificate {
 
 /// Policy-level statements about the episodes of `set`, each at `config.policy.delta`.
 ///
-/// With returns normalized by the declared range, u_e = (R_e − R_min)/(R_max − R_min) ∈ [0,1]:
+/// With returns normalized by the declared range, u_e = (R_e − R_min)/(R_max − R_min) ∈ \[0,1\]:
 /// E R ≥ R_min + (R_max − R_min)·kl⁻¹⁻(ū, ln(1/δ)/n); the failure rate is bounded by the exact
 /// Clopper–Pearson bound; CVaR_α(1 − u) by Thomas & Learned-Miller's DKW construction.
 pub fn certify_policy(

@@ -4,7 +4,7 @@
 //! Validity invariant, kept by construction: a chain is a *prior block* (episodes
 //! `0..prior_end`) followed by stating stages whose bound samples U_t lie in
 //! `prior_end..E`. Everything the first prior contains — the input/target standardization
-//! and the prior-building fits — is computed by [`build_prior`] from
+//! and the prior-building fits — is computed by `build_prior` from
 //! `problem.restrict(0..prior_end)` alone, a copy that holds no other episode; the prior of
 //! a later stage t is ρ_{t−1}, trained only on S_{t−1} (disjoint from U_t).
 
@@ -226,7 +226,7 @@ fn fit_err(e: fit::FitError) -> CertifyError {
     }
 }
 
-/// Clipped squared loss on the [0,1] scale, in f64.
+/// Clipped squared loss on the \[0,1\] scale, in f64.
 fn loss01(pred: f32, target: f64, clip: f64) -> f64 {
     let e = pred as f64 - target;
     (e * e).min(clip) / clip
@@ -456,7 +456,7 @@ fn measure_loss(v: &[f64], problem: &Problem, eps: Range<usize>, unit: SampleUni
 /// Split-kl ingredients of the excess loss Δ on U_t under `unit`.
 ///
 /// The segment values are taken per step, Z_j(Δ_s) = clip((Δ_s − b_{j−1})/α_j, 0, 1), and
-/// then averaged within the unit: V_j = mean_s Z_j(Δ_s) ∈ [0,1]. Since Δ_s = b_0 + Σ_j α_j
+/// then averaged within the unit: V_j = mean_s Z_j(Δ_s) ∈ \[0,1\]. Since Δ_s = b_0 + Σ_j α_j
 /// Z_j(Δ_s) exactly, the unit's excess loss is b_0 + Σ_j α_j V_j, which is all split-kl
 /// needs; and V_j is linear in the per-step values, so per-step independent posterior draws
 /// (local reparameterization) estimate E_{ρ_t×ρ_{t−1}} V_j without bias also for episode
@@ -715,7 +715,7 @@ fn fit_chain(
     })
 }
 
-/// The measured ingredients of a portion's statement, on the [0,1] scale.
+/// The measured ingredients of a portion's statement, on the \[0,1\] scale.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Empirical {
     /// Stage 1: MC estimate of the posterior's loss on U_t.
@@ -852,7 +852,7 @@ fn bound_statements(
 /// A baseline's statement.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Baseline {
-    /// Upper bound on the [0,1] risk.
+    /// Upper bound on the \[0,1\] risk.
     pub bound: f64,
     /// The same times C.
     pub bound_raw: f64,
@@ -893,7 +893,7 @@ pub struct ByUnit {
 pub struct ValueRisk {
     /// The method of the headline bound.
     pub method: &'static str,
-    /// B_T on the [0,1] scale: with probability ≥ `confidence`, L(ρ_T) ≤ bound.
+    /// B_T on the \[0,1\] scale: with probability ≥ `confidence`, L(ρ_T) ≤ bound.
     pub bound: f64,
     /// bound × C.
     pub bound_raw: f64,

@@ -25,7 +25,7 @@ pub struct ServeArgs {
     /// Directory for the SQLite database and the uploads (created if missing).
     #[arg(long, env = "RISKCERT_DATA_DIR", default_value = "riskcert-data")]
     pub data_dir: PathBuf,
-    /// Database URL (default: sqlite://<data-dir>/riskcert.db).
+    /// Database URL (default: `sqlite://<data-dir>/riskcert.db`).
     #[arg(long, env = "RISKCERT_DATABASE_URL")]
     pub database_url: Option<String>,
     /// Async workers claiming jobs (default: the number of cores).
