@@ -55,6 +55,19 @@ pub struct ServeArgs {
     /// Log filter (tracing env-filter syntax), e.g. `info` or `riskcert=debug`.
     #[arg(long, env = "RISKCERT_LOG", default_value = "info")]
     pub log: String,
+    /// Log lines on stderr: `text` (human-readable, key=value fields) or `json` (one
+    /// object per line, for log shippers).
+    #[arg(long, env = "RISKCERT_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// How `riskcert serve` writes its logs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines with key=value fields.
+    Text,
+    /// One JSON object per line.
+    Json,
 }
 
 /// A parsed `--token`.
@@ -123,11 +136,15 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     }
     let filter = tracing_subscriber::EnvFilter::try_new(&args.log)
         .map_err(|e| format!("--log `{}`: {e}", args.log))?;
-    let _ = tracing_subscriber::fmt()
+    let logs = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .try_init();
+        .with_writer(std::io::stderr);
+    let _ = match args.log_format {
+        LogFormat::Text => logs
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .try_init(),
+        LogFormat::Json => logs.json().try_init(),
+    };
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

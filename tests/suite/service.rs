@@ -1345,3 +1345,36 @@ fn a_dead_processs_lease_expires_and_a_live_one_finishes_the_job() {
         .count();
     assert_eq!(mine, 1, "{certs}");
 }
+
+/// `--log-format json`: every log line on stderr is one JSON object with level and fields.
+#[test]
+fn json_logs_are_one_object_per_line() {
+    let dir = temp_dir("jsonlogs");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "serve",
+            "--bind",
+            "127.0.0.1:0",
+            "--log-format",
+            "json",
+            "--data-dir",
+        ])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let first = lines.next().unwrap().unwrap();
+    let _ = child.kill();
+    let _ = child.wait();
+    let v: Value = serde_json::from_str(&first).unwrap_or_else(|e| panic!("{e}: {first}"));
+    assert_eq!(v["level"], "INFO", "{v}");
+    assert_eq!(v["fields"]["message"], "riskcert serving", "{v}");
+    assert!(
+        v["fields"]["addr"]
+            .as_str()
+            .unwrap()
+            .starts_with("127.0.0.1:")
+    );
+}
