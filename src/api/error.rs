@@ -87,20 +87,13 @@ impl From<StoreError> for ApiError {
             StoreError::NotFound { .. } => ApiError::NotFound(e.to_string()),
             StoreError::IdempotencyConflict { .. } => ApiError::Unprocessable(e.to_string()),
             StoreError::Finished { .. } => ApiError::Conflict(e.to_string()),
-            StoreError::Database(sqlx_err) if is_busy(&sqlx_err) => ApiError::Unavailable {
+            e if e.is_transient() => ApiError::Unavailable {
                 detail: "the database is busy; retry shortly".into(),
                 retry_after: 2,
             },
             other => ApiError::Internal(other.to_string()),
         }
     }
-}
-
-fn is_busy(e: &sqlx::Error) -> bool {
-    matches!(e, sqlx::Error::PoolTimedOut)
-        || e.as_database_error()
-            .and_then(|d| d.code())
-            .is_some_and(|c| c == "5" || c == "6")
 }
 
 impl IntoResponse for ApiError {

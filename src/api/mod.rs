@@ -182,6 +182,18 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
 }
 
+/// Serve [`router`]`(state)` on `listener` until `shutdown` resolves; requests in flight
+/// then finish before this returns.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    state: AppState,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, router(state))
+        .with_graceful_shutdown(shutdown)
+        .await
+}
+
 async fn not_found(req: Request) -> ApiError {
     ApiError::NotFound(format!("no route {} {}", req.method(), req.uri().path()))
 }

@@ -190,7 +190,6 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             tokens: args.tokens.iter().map(|t| t.0.clone()).collect(),
         },
     );
-    let app = api::router(state.clone());
     // Partial uploads of crashed requests (a process killed mid-upload) are swept while
     // running too, not only at start-up.
     let sweeper = {
@@ -238,9 +237,7 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             tracing::info!("shutdown: workers stopped, leases released");
         }
     });
-    let served = axum::serve(listener, app)
-        .with_graceful_shutdown(shutdown)
-        .await;
+    let served = api::serve(listener, state, shutdown).await;
     // The listener closed because of a signal: wait for the workers; otherwise stop them.
     if let Some(pool) = pool_slot.lock().await.take() {
         pool.shutdown().await;

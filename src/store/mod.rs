@@ -86,6 +86,22 @@ pub enum StoreError {
     },
 }
 
+impl StoreError {
+    /// Whether the same call may succeed if retried shortly: the database was locked
+    /// (SQLITE_BUSY / SQLITE_LOCKED) or no pooled connection came free in time.
+    pub fn is_transient(&self) -> bool {
+        match self {
+            StoreError::Database(e) => {
+                matches!(e, sqlx::Error::PoolTimedOut)
+                    || e.as_database_error()
+                        .and_then(|d| d.code())
+                        .is_some_and(|c| c == "5" || c == "6")
+            }
+            _ => false,
+        }
+    }
+}
+
 /// Result type of the store.
 pub type Result<T, E = StoreError> = std::result::Result<T, E>;
 

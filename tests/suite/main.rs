@@ -9,6 +9,7 @@ mod cli;
 mod fit;
 mod gate;
 mod ingest;
+mod layers;
 mod mcap;
 mod openapi;
 mod schema;
