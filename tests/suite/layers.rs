@@ -65,7 +65,10 @@ fn only_in(crate_name: &str, allowed: &[&str]) -> Vec<String> {
 fn each_framework_is_named_by_one_layer() {
     // Not vacuous: with no allowed place, each framework is found where it is used.
     for name in ["sqlx", "axum", "tower_http", "burn"] {
-        assert!(!only_in(name, &[]).is_empty(), "the scan does not see {name} at all");
+        assert!(
+            !only_in(name, &[]).is_empty(),
+            "the scan does not see {name} at all"
+        );
     }
     let mut bad = Vec::new();
     bad.extend(only_in("sqlx", &["store/"]));
