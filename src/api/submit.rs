@@ -188,14 +188,7 @@ async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response,
         .as_ref()
         .zip(checked.1.as_ref())
         .map(|(p, set)| upload_info(p, set));
-    let meta = |k: &str| {
-        checked
-            .0
-            .metadata
-            .get(k)
-            .and_then(Value::as_str)
-            .map(str::to_string)
-    };
+    let meta = |k: &str| crate::store::metadata_label(&checked.0.metadata, k);
     let new = NewJob {
         validation: v_info.clone(),
         test: t_info.clone(),

@@ -414,13 +414,7 @@ fn record(job_id: &str, mut cert: Certificate) -> Result<CertificateRecord, serd
     let id = store::new_id();
     cert.id = Some(id.clone());
     cert.job_id = Some(job_id.to_string());
-    let meta = |k: &str| {
-        cert.input
-            .metadata
-            .get(k)
-            .and_then(Value::as_str)
-            .map(str::to_string)
-    };
+    let meta = |k: &str| store::metadata_label(&cert.input.metadata, k);
     let chain = cert.value_risk.method.to_string();
     let portions = cert
         .value_risk

@@ -118,6 +118,16 @@ pub fn rfc3339(ms: i64) -> String {
     humantime::format_rfc3339_millis(t).to_string()
 }
 
+/// The filterable label of run metadata `key` (`policy_id`, `env_id`): a string as it is, a
+/// number or boolean as its JSON text (`1234`), anything else none.
+pub fn metadata_label(metadata: &serde_json::Map<String, Value>, key: &str) -> Option<String> {
+    match metadata.get(key)? {
+        Value::String(s) => Some(s.clone()),
+        v @ (Value::Number(_) | Value::Bool(_)) => Some(v.to_string()),
+        _ => None,
+    }
+}
+
 /// A new time-ordered id (UUIDv7).
 pub fn new_id() -> String {
     uuid::Uuid::now_v7().to_string()
@@ -984,4 +994,23 @@ fn job_from_row(r: &SqliteRow) -> Result<Job> {
         certificate_id: r.try_get("certificate_id")?,
         id,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::metadata_label;
+    use serde_json::json;
+
+    /// Labels: strings as they are, numbers and booleans as JSON text, the rest none.
+    #[test]
+    fn metadata_labels() {
+        let m = json!({"policy_id": "sac-7", "env_id": 3, "flag": true, "nested": {"a": 1}, "nothing": null});
+        let m = m.as_object().unwrap();
+        assert_eq!(metadata_label(m, "policy_id").as_deref(), Some("sac-7"));
+        assert_eq!(metadata_label(m, "env_id").as_deref(), Some("3"));
+        assert_eq!(metadata_label(m, "flag").as_deref(), Some("true"));
+        assert_eq!(metadata_label(m, "nested"), None);
+        assert_eq!(metadata_label(m, "nothing"), None);
+        assert_eq!(metadata_label(m, "absent"), None);
+    }
 }
