@@ -199,6 +199,8 @@ paths:
           $ref: "#/components/responses/Unauthorized"
         "403":
           $ref: "#/components/responses/Forbidden"
+        "408":
+          $ref: "#/components/responses/RequestTimeout"
         "413":
           $ref: "#/components/responses/PayloadTooLarge"
         "415":
@@ -536,6 +538,12 @@ components:
             $ref: "#/components/schemas/Problem"
     Conflict:
       description: "The job has already finished"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    RequestTimeout:
+      description: "No part of the body arrived for the server's upload idle timeout; nothing was stored"
       content:
         "application/problem+json":
           schema:

@@ -79,6 +79,8 @@ pub struct ApiConfig {
     pub max_upload_bytes: u64,
     /// Queued jobs beyond which `POST /jobs` answers 503.
     pub max_queued: i64,
+    /// Longest wait for the next piece of an upload's body before it is abandoned (408).
+    pub upload_idle_timeout: std::time::Duration,
     /// Bearer tokens; empty = no auth.
     pub tokens: Vec<Token>,
 }

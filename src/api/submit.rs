@@ -50,6 +50,14 @@ fn body_error(e: impl std::fmt::Display) -> ApiError {
     ))
 }
 
+/// Await the next piece of a body, at most the configured idle time.
+async fn idle<T>(st: &AppState, next: impl std::future::Future<Output = T>) -> Result<T, ApiError> {
+    let limit = st.inner.config.upload_idle_timeout;
+    tokio::time::timeout(limit, next)
+        .await
+        .map_err(|_| ApiError::RequestTimeout(limit))
+}
+
 /// The uploaded parts, fsync'd in `tmp/`.
 struct Parts {
     validation: PendingUpload,
@@ -63,7 +71,10 @@ pub(super) async fn submit(State(st): State<AppState>, params: Params, req: Requ
         Err(e) => {
             if matches!(
                 e,
-                ApiError::PayloadTooLarge(_) | ApiError::Unprocessable(_) | ApiError::BadRequest(_)
+                ApiError::PayloadTooLarge(_)
+                    | ApiError::Unprocessable(_)
+                    | ApiError::BadRequest(_)
+                    | ApiError::RequestTimeout(_)
             ) {
                 st.inner.metrics.upload_rejected();
             }
@@ -142,7 +153,7 @@ async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response,
     } else if RAW_TYPES.contains(&media.as_str()) {
         let mut sink = st.inner.store.begin_upload().await?;
         let mut body = req.into_body().into_data_stream();
-        while let Some(chunk) = body.next().await {
+        while let Some(chunk) = idle(st, body.next()).await? {
             let chunk = chunk.map_err(body_error)?;
             budget.take(chunk.len())?;
             sink.write(&chunk).await?;
@@ -284,9 +295,8 @@ async fn multipart_parts(
     let mut validation: Option<PendingUpload> = None;
     let mut test: Option<PendingUpload> = None;
     let mut config: Option<Value> = None;
-    while let Some(mut field) = mp
-        .next_field()
-        .await
+    while let Some(mut field) = idle(st, mp.next_field())
+        .await?
         .map_err(|e| ApiError::BadRequest(e.body_text()))?
     {
         let name = field.name().unwrap_or_default().to_string();
@@ -303,9 +313,8 @@ async fn multipart_parts(
                     )));
                 }
                 let mut sink: UploadSink = st.inner.store.begin_upload().await?;
-                while let Some(chunk) = field
-                    .chunk()
-                    .await
+                while let Some(chunk) = idle(st, field.chunk())
+                    .await?
                     .map_err(|e| ApiError::BadRequest(e.body_text()))?
                 {
                     budget.take(chunk.len())?;
@@ -320,9 +329,8 @@ async fn multipart_parts(
                     ));
                 }
                 let mut buf = Vec::new();
-                while let Some(chunk) = field
-                    .chunk()
-                    .await
+                while let Some(chunk) = idle(st, field.chunk())
+                    .await?
                     .map_err(|e| ApiError::BadRequest(e.body_text()))?
                 {
                     budget.take(chunk.len())?;

@@ -37,6 +37,10 @@ pub struct ServeArgs {
     /// Largest request body, all parts together: bytes, or with a suffix KiB, MiB, GiB.
     #[arg(long, env = "RISKCERT_MAX_UPLOAD_BYTES", default_value = "1GiB", value_parser = parse_size)]
     pub max_upload_bytes: u64,
+    /// Longest pause in an upload's body before the upload is abandoned with 408 (its partial
+    /// file deleted), e.g. 60s.
+    #[arg(long, env = "RISKCERT_UPLOAD_IDLE_TIMEOUT", default_value = "60s", value_parser = parse_duration)]
+    pub upload_idle_timeout: Duration,
     /// Queued jobs beyond which `POST /jobs` answers 503 with Retry-After.
     #[arg(long, env = "RISKCERT_MAX_QUEUED", default_value_t = 1000)]
     pub max_queued: i64,
@@ -131,6 +135,9 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
             humantime::format_duration(args.lease)
         ));
     }
+    if args.upload_idle_timeout.is_zero() {
+        return Err("--upload-idle-timeout must be more than 0s".into());
+    }
     if args.max_queued < 1 {
         return Err("--max-queued must be at least 1".into());
     }
@@ -187,6 +194,7 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
         ApiConfig {
             max_upload_bytes: args.max_upload_bytes,
             max_queued: args.max_queued,
+            upload_idle_timeout: args.upload_idle_timeout,
             tokens: args.tokens.iter().map(|t| t.0.clone()).collect(),
         },
     );

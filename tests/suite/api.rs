@@ -22,6 +22,7 @@ async fn app(name: &str) -> (axum::Router, Store, Pool) {
         ApiConfig {
             max_upload_bytes: 1 << 20,
             max_queued: 10,
+            upload_idle_timeout: Duration::from_secs(60),
             tokens: vec![],
         },
     );

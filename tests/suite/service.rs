@@ -1378,3 +1378,35 @@ fn json_logs_are_one_object_per_line() {
             .starts_with("127.0.0.1:")
     );
 }
+
+/// A client that stops sending mid-body gets 408 after `--upload-idle-timeout`, and the
+/// partial upload is deleted: no job, no file.
+#[test]
+fn stalled_upload_times_out_with_408() {
+    let dir = temp_dir("stalled");
+    let srv = Server::start(&dir, &["--upload-idle-timeout", "1s"]);
+    let body = std::fs::read(example_validation()).unwrap();
+    let addr = srv.url.trim_start_matches("http://").to_string();
+    let mut s = TcpStream::connect(&addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    write!(
+        s,
+        "POST /jobs?{QUICK} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/x-ndjson\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    )
+    .unwrap();
+    s.write_all(&body[..body.len() / 4]).unwrap();
+    s.flush().unwrap();
+    let a = read_answer(&mut s); // the client sends nothing more
+    assert_eq!(a.status, 408, "{}", String::from_utf8_lossy(&a.body));
+    check("POST", "/jobs", &a);
+    assert_eq!(
+        get_json(&srv.url, "/jobs", 200)["items"]
+            .as_array()
+            .unwrap()
+            .len(),
+        0
+    );
+    assert!(files_in(&dir.join("uploads")).is_empty());
+    assert!(files_in(&dir.join("tmp")).is_empty());
+}
