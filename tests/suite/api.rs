@@ -115,3 +115,44 @@ fn unknown_routes_and_parameters() {
         pool.shutdown().await;
     });
 }
+
+/// The dashboard page is served without a token and its script parses (`node --check`,
+/// skipped where Node.js is absent).
+#[test]
+fn dashboard_page_and_script() {
+    rt().block_on(async {
+        let (app, _store, pool) = app("dashboard").await;
+        let resp = app
+            .clone()
+            .oneshot(Request::get("/").body(Body::empty()).unwrap())
+            .await
+            .unwrap();
+        assert_eq!(resp.status(), StatusCode::OK);
+        let html = String::from_utf8(
+            resp.into_body()
+                .collect()
+                .await
+                .unwrap()
+                .to_bytes()
+                .to_vec(),
+        )
+        .unwrap();
+        assert!(html.contains("/jobs?limit=50") && html.contains("/portions"));
+        pool.shutdown().await;
+        let script = html
+            .split("<script>")
+            .nth(1)
+            .and_then(|s| s.split("</script>").next())
+            .expect("the page has a script");
+        let path = crate::service::temp_dir("dashboard-js").join("dashboard.js");
+        std::fs::write(&path, script).unwrap();
+        match std::process::Command::new("node")
+            .arg("--check")
+            .arg(&path)
+            .output()
+        {
+            Ok(o) => assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr)),
+            Err(e) => eprintln!("skipped the script check: node is not available ({e})"),
+        }
+    });
+}
