@@ -655,7 +655,7 @@ components:
         cancel_requested:
           type: "boolean"
         progress:
-          description: "Where a running job is; null before it starts"
+          description: "Where a running job is (its latest heartbeat); null while queued and once finished"
           anyOf:
             - $ref: "#/components/schemas/Progress"
             - type: "null"

@@ -697,7 +697,7 @@ impl Store {
         let now = now_ms();
         let updated = sqlx::query(
             "UPDATE jobs SET status = 'succeeded', finished_at = ?3, updated_at = ?3, lease_owner = NULL, \
-             lease_expires_at = NULL, certificate_id = ?4, error = NULL \
+             lease_expires_at = NULL, certificate_id = ?4, error = NULL, progress = NULL \
              WHERE id = ?1 AND lease_owner = ?2 AND status = 'running'",
         )
         .bind(&cert.job_id)
@@ -763,7 +763,7 @@ impl Store {
         let now = now_ms();
         let r = sqlx::query(
             "UPDATE jobs SET status = ?3, finished_at = ?4, updated_at = ?4, lease_owner = NULL, lease_expires_at = NULL, \
-             error = ?5 WHERE id = ?1 AND lease_owner = ?2 AND status = 'running'",
+             error = ?5, progress = NULL WHERE id = ?1 AND lease_owner = ?2 AND status = 'running'",
         )
         .bind(id)
         .bind(owner)
