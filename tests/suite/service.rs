@@ -329,7 +329,10 @@ fn example_job_round_trip() {
     let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 1);
-    assert!(done["progress"].is_null(), "a finished job has no progress: {done}");
+    assert!(
+        done["progress"].is_null(),
+        "a finished job has no progress: {done}"
+    );
     let a = http(&srv.url, "GET", &format!("/jobs/{id}"), &[], b"");
     check("GET", "/jobs/{id}", &a);
     let cid = done["certificate_id"].as_str().unwrap().to_string();
