@@ -225,6 +225,27 @@ fn dechunk(mut b: &[u8]) -> Vec<u8> {
     }
 }
 
+/// `riskcert gate --job ID --metric value_risk.bound --max 1 --wait WAIT`: its exit code and
+/// the start of its one-line answer.
+fn gate_cli(url: &str, job: &str, wait: &str, code: i32, says: &str) {
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "gate",
+            "--url",
+            url,
+            "--job",
+            job,
+            "--metric",
+            "value_risk.bound",
+        ])
+        .args(["--max", "1", "--wait", wait])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(code), "{out}");
+    assert!(out.starts_with(says), "{out}");
+}
+
 /// GET a JSON document, expecting `status`.
 pub fn get_json(url: &str, path: &str, status: u16) -> Value {
     let a = http(url, "GET", path, &[], b"");
@@ -423,26 +444,7 @@ fn example_job_round_trip() {
     // `--wait` follows a job that was just submitted until it has a certificate.
     let next = submit_example(&srv.url, &format!("{QUICK}&seed=5"), &[]);
     let next = next.json()["id"].as_str().unwrap().to_string();
-    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args([
-            "gate",
-            "--url",
-            &srv.url,
-            "--job",
-            &next,
-            "--metric",
-            "value_risk.bound",
-        ])
-        .args(["--max", "1", "--wait", "3m"])
-        .output()
-        .unwrap();
-    assert_eq!(
-        o.status.code(),
-        Some(0),
-        "{}",
-        String::from_utf8_lossy(&o.stdout)
-    );
-    assert!(String::from_utf8_lossy(&o.stdout).starts_with("PASS"));
+    gate_cli(&srv.url, &next, "3m", 0, "PASS");
 
     // Flagger webhook: 200 lets the canary proceed, 412 halts it.
     let hook = |max: &str| {
@@ -878,26 +880,7 @@ fn cancel_running_job_and_bad_settings() {
         j["status"] == "running"
     });
     // A gate that waits less than the job needs: inconclusive, exit 2, never a pass.
-    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args([
-            "gate",
-            "--url",
-            &srv.url,
-            "--job",
-            &id,
-            "--metric",
-            "value_risk.bound",
-        ])
-        .args(["--max", "1", "--wait", "1s"])
-        .output()
-        .unwrap();
-    assert_eq!(
-        o.status.code(),
-        Some(2),
-        "{}",
-        String::from_utf8_lossy(&o.stdout)
-    );
-    assert!(String::from_utf8_lossy(&o.stdout).starts_with("INCONCLUSIVE"));
+    gate_cli(&srv.url, &id, "1s", 2, "INCONCLUSIVE");
     let c = http(&srv.url, "POST", &format!("/jobs/{id}/cancel"), &[], b"");
     assert_eq!(c.status, 202);
     check("POST", "/jobs/{id}/cancel", &c);

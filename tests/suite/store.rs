@@ -54,6 +54,19 @@ fn created(s: Submitted) -> riskcert::store::Job {
     }
 }
 
+/// Poll the store until the job is terminal (20 s at most).
+async fn until_terminal(store: &Store, id: &str) -> riskcert::store::Job {
+    let until = std::time::Instant::now() + Duration::from_secs(20);
+    loop {
+        let j = store.job(id).await.unwrap();
+        if j.status.is_terminal() {
+            return j;
+        }
+        assert!(std::time::Instant::now() < until, "{j:?}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 fn certificate(job_id: &str) -> CertificateRecord {
     CertificateRecord {
         id: riskcert::store::new_id(),
@@ -332,15 +345,7 @@ fn jobs_past_max_attempts_fail() {
         }
         let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
         let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
-        let until = std::time::Instant::now() + Duration::from_secs(20);
-        let done = loop {
-            let j = store.job(&job.id).await.unwrap();
-            if j.status.is_terminal() {
-                break j;
-            }
-            assert!(std::time::Instant::now() < until, "{j:?}");
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        };
+        let done = until_terminal(&store, &job.id).await;
         pool.shutdown().await;
         assert_eq!(done.status, JobStatus::Failed);
         assert!(done.error.unwrap().contains("gave up after 2 attempts"));
@@ -358,15 +363,7 @@ fn a_failing_run_ends_failed_with_its_reason() {
         let config = riskcert::jobs::PoolConfig::new(1, 1, Duration::from_secs(30));
         let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
         let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics.clone());
-        let until = std::time::Instant::now() + Duration::from_secs(20);
-        let done = loop {
-            let j = store.job(&bad.id).await.unwrap();
-            if j.status.is_terminal() {
-                break j;
-            }
-            assert!(std::time::Instant::now() < until, "{j:?}");
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        };
+        let done = until_terminal(&store, &bad.id).await;
         pool.shutdown().await;
         assert_eq!(done.status, JobStatus::Failed);
         assert_eq!(done.lease_owner, None);
