@@ -246,6 +246,23 @@ fn gate_cli(url: &str, job: &str, wait: &str, code: i32, says: &str) {
     assert!(out.starts_with(says), "{out}");
 }
 
+/// Start `POST /jobs?{QUICK}` with the whole `body`'s Content-Length but send only its first
+/// `sent` bytes; the open connection, for the caller to finish, stall or drop.
+fn partial_upload(url: &str, body: &[u8], sent: usize) -> TcpStream {
+    let addr = url.trim_start_matches("http://");
+    let mut s = TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    write!(
+        s,
+        "POST /jobs?{QUICK} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/x-ndjson\r\nContent-Length: {}\r\n\r\n",
+        body.len()
+    )
+    .unwrap();
+    s.write_all(&body[..sent]).unwrap();
+    s.flush().unwrap();
+    s
+}
+
 /// GET a JSON document, expecting `status`.
 pub fn get_json(url: &str, path: &str, status: u16) -> Value {
     let a = http(url, "GET", path, &[], b"");
@@ -624,18 +641,8 @@ fn sigterm_drains_and_releases_the_lease() {
 
     // An upload in flight: headers and half the body now, the rest after SIGTERM.
     let body = std::fs::read(example_validation()).unwrap();
-    let addr = srv.url.trim_start_matches("http://").to_string();
-    let mut s = TcpStream::connect(&addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
-    write!(
-        s,
-        "POST /jobs?{QUICK} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/x-ndjson\r\nContent-Length: {}\r\n\r\n",
-        body.len()
-    )
-    .unwrap();
     let half = body.len() / 2;
-    s.write_all(&body[..half]).unwrap();
-    s.flush().unwrap();
+    let mut s = partial_upload(&srv.url, &body, half);
     std::thread::sleep(Duration::from_millis(300));
 
     srv.sigterm();
@@ -688,17 +695,8 @@ fn cut_upload_leaves_nothing() {
     let dir = temp_dir("cut");
     let srv = Server::start(&dir, &[]);
     let body = std::fs::read(example_validation()).unwrap();
-    let addr = srv.url.trim_start_matches("http://").to_string();
     {
-        let mut s = TcpStream::connect(&addr).unwrap();
-        write!(
-            s,
-            "POST /jobs?{QUICK} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/x-ndjson\r\nContent-Length: {}\r\n\r\n",
-            body.len()
-        )
-        .unwrap();
-        s.write_all(&body[..body.len() / 3]).unwrap();
-        s.flush().unwrap();
+        let _s = partial_upload(&srv.url, &body, body.len() / 3);
         std::thread::sleep(Duration::from_millis(200));
     } // dropped: the connection closes mid-body
     std::thread::sleep(Duration::from_millis(500));
@@ -1373,17 +1371,7 @@ fn stalled_upload_times_out_with_408() {
     let dir = temp_dir("stalled");
     let srv = Server::start(&dir, &["--upload-idle-timeout", "1s"]);
     let body = std::fs::read(example_validation()).unwrap();
-    let addr = srv.url.trim_start_matches("http://").to_string();
-    let mut s = TcpStream::connect(&addr).unwrap();
-    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
-    write!(
-        s,
-        "POST /jobs?{QUICK} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/x-ndjson\r\nContent-Length: {}\r\n\r\n",
-        body.len()
-    )
-    .unwrap();
-    s.write_all(&body[..body.len() / 4]).unwrap();
-    s.flush().unwrap();
+    let mut s = partial_upload(&srv.url, &body, body.len() / 4);
     let a = read_answer(&mut s); // the client sends nothing more
     assert_eq!(a.status, 408, "{}", String::from_utf8_lossy(&a.body));
     check("POST", "/jobs", &a);
