@@ -122,6 +122,9 @@ pub fn parse_size(s: &str) -> Result<u64, String> {
         .ok_or_else(|| format!("`{s}` is not a positive size like 1048576, 64MiB or 1GiB"))
 }
 
+/// A signal this soon after the first is taken as the same request, not a second one.
+const DUPLICATE_SIGNAL: Duration = Duration::from_secs(1);
+
 /// Run the service until SIGTERM or Ctrl-C.
 pub fn run(args: &ServeArgs) -> Result<(), String> {
     let workers = args.workers.unwrap_or_else(cores);
@@ -223,12 +226,20 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
         async move {
             shutdown_signal().await;
             tracing::info!(drain = %humantime::format_duration(drain), "shutdown: draining (a second signal exits at once)");
-            tokio::spawn(async {
-                shutdown_signal().await;
-                tracing::warn!(
-                    "second signal: exiting now; jobs still running are re-queued at the next start"
-                );
-                std::process::exit(130);
+            let first = std::time::Instant::now();
+            tokio::spawn(async move {
+                loop {
+                    shutdown_signal().await;
+                    // One signal delivered twice (a wrapper such as `timeout` forwarding it to
+                    // its child, a group kill) is not a second request.
+                    if first.elapsed() >= DUPLICATE_SIGNAL {
+                        tracing::warn!(
+                            "second signal: exiting now; jobs still running are re-queued at the next start"
+                        );
+                        std::process::exit(130);
+                    }
+                    tracing::info!("signal within 1s of the first: taken as the same request");
+                }
             });
             state.set_draining();
             // Stop fits now (their jobs go back to the queue) while /readyz says 503.

@@ -1249,8 +1249,9 @@ fn same_input_same_certificate() {
     );
 }
 
-/// A second SIGTERM during the drain exits at once (status 130) instead of waiting out
-/// `--drain`; the interrupted job is queued again at the next start.
+/// A second SIGTERM during the drain (a second or more after the first) exits at once
+/// (status 130) instead of waiting out `--drain`; a duplicate at the same moment does not;
+/// the interrupted job is queued again at the next start.
 #[test]
 fn second_sigterm_exits_at_once() {
     let dir = temp_dir("sigterm2");
@@ -1261,7 +1262,8 @@ fn second_sigterm_exits_at_once() {
         j["status"] == "running"
     });
     srv.sigterm();
-    std::thread::sleep(Duration::from_millis(500));
+    srv.sigterm(); // the same signal delivered twice at once is one request: still draining
+    std::thread::sleep(Duration::from_millis(1200));
     assert_eq!(http(&srv.url, "GET", "/readyz", &[], b"").status, 503);
     srv.sigterm();
     let started = Instant::now();
