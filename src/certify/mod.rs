@@ -164,8 +164,7 @@ pub fn certify_with_progress(
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
     let v = inputs.validation;
-    let config = check_submission(v, inputs.test, sources)?;
-    let policy = policy::certify_policy(v, &config)?;
+    let (config, policy) = checked_submission(v, inputs.test, sources)?;
     let mut assumes = vec!["iid_episodes"];
     if config.sample_unit == SampleUnit::Transition {
         assumes.push("iid_transitions");
@@ -245,6 +244,15 @@ pub fn check_submission(
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
 ) -> Result<Config, CertifyError> {
+    checked_submission(validation, test, sources).map(|(config, _)| config)
+}
+
+/// [`check_submission`], keeping the policy statements it computes on the way.
+fn checked_submission(
+    validation: &RolloutSet,
+    test: Option<&RolloutSet>,
+    sources: &ConfigSources,
+) -> Result<(Config, PolicyCertificate), CertifyError> {
     let config = config::resolve(sources, &validation.metadata)?;
     if let Some(t) = test
         && (t.obs_dim != validation.obs_dim || t.act_dim != validation.act_dim)
@@ -256,7 +264,7 @@ pub fn check_submission(
     }
     problem::cut_portions(validation.episodes(), &config.portions)?;
     value::loss_clip(&config)?;
-    policy::certify_policy(validation, &config)?;
+    let policy = policy::certify_policy(validation, &config)?;
     if config.time_feature
         && let Some(limit) = config.time_limit
     {
@@ -266,5 +274,5 @@ pub fn check_submission(
             }
         }
     }
-    Ok(config)
+    Ok((config, policy))
 }

@@ -1645,6 +1645,14 @@ fn limit_err(bytes: &[u8], limits: &McapLimits) -> IngestError {
     }
 }
 
+/// Which size limit `bytes` exceed (`McapTooLarge::what`); any other outcome panics.
+fn too_large(bytes: &[u8], limits: &McapLimits) -> &'static str {
+    match limit_err(bytes, limits) {
+        IngestError::McapTooLarge { what, .. } => what,
+        e => panic!("expected McapTooLarge, got {e:?}"),
+    }
+}
+
 #[test]
 fn size_limits_are_enforced_before_allocating() {
     let limits = tiny_limits();
@@ -1693,48 +1701,24 @@ fn size_limits_are_enforced_before_allocating() {
         chunk_size: Some(1 << 20),
         ..Cfg::new(Enc::Protobuf, Some(mcap::Compression::Zstd))
     };
-    let e = limit_err(&write(&cfg, &long), &limits);
-    assert!(
-        matches!(
-            e,
-            IngestError::McapTooLarge {
-                what: "chunk (decompressed)",
-                ..
-            }
-        ),
-        "{e:?}"
+    assert_eq!(
+        too_large(&write(&cfg, &long), &limits),
+        "chunk (decompressed)"
     );
     let cfg = Cfg {
         chunk_size: Some(1 << 20),
         ..Cfg::new(Enc::Protobuf, None)
     };
-    let e = limit_err(&write(&cfg, &long), &limits);
-    assert!(
-        matches!(
-            e,
-            IngestError::McapTooLarge {
-                what: "chunk (compressed)",
-                ..
-            }
-        ),
-        "{e:?}"
+    assert_eq!(
+        too_large(&write(&cfg, &long), &limits),
+        "chunk (compressed)"
     );
     // The decoded total over the limit, with every chunk under its own.
     let cfg = Cfg {
         chunk_size: Some(2048),
         ..Cfg::new(Enc::Protobuf, Some(mcap::Compression::Lz4))
     };
-    let e = limit_err(&write(&cfg, &long), &limits);
-    assert!(
-        matches!(
-            e,
-            IngestError::McapTooLarge {
-                what: "upload (decoded)",
-                ..
-            }
-        ),
-        "{e:?}"
-    );
+    assert_eq!(too_large(&write(&cfg, &long), &limits), "upload (decoded)");
     // A message inside a chunk over the record limit.
     let huge = vec![Ep {
         obs: vec![vec![0.25; 1500]],
@@ -1746,16 +1730,9 @@ fn size_limits_are_enforced_before_allocating() {
         chunk_size: Some(1 << 20),
         ..Cfg::new(Enc::Protobuf, Some(mcap::Compression::Lz4))
     };
-    let e = limit_err(&write(&cfg, &huge), &limits);
-    assert!(
-        matches!(
-            e,
-            IngestError::McapTooLarge {
-                what: "Message record inside the chunk",
-                ..
-            }
-        ),
-        "{e:?}"
+    assert_eq!(
+        too_large(&write(&cfg, &huge), &limits),
+        "Message record inside the chunk"
     );
 }
 

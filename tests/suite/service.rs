@@ -315,6 +315,16 @@ fn files_in(dir: &Path) -> Vec<PathBuf> {
         .unwrap_or_default()
 }
 
+/// No job in the store and no file in `uploads/` or `tmp/`.
+fn assert_nothing_stored(url: &str, dir: &Path) {
+    let jobs = get_json(url, "/jobs", 200);
+    assert_eq!(jobs["items"].as_array().unwrap().len(), 0, "{jobs}");
+    for sub in ["uploads", "tmp"] {
+        let files = files_in(&dir.join(sub));
+        assert!(files.is_empty(), "{sub}/: {files:?}");
+    }
+}
+
 fn check(method: &str, template: &str, a: &Answer) {
     let ct = a.header("content-type").unwrap_or_default().to_string();
     let body = if ct.contains("json") {
@@ -700,14 +710,7 @@ fn cut_upload_leaves_nothing() {
         std::thread::sleep(Duration::from_millis(200));
     } // dropped: the connection closes mid-body
     std::thread::sleep(Duration::from_millis(500));
-    let jobs = get_json(&srv.url, "/jobs", 200);
-    assert_eq!(jobs["items"].as_array().unwrap().len(), 0, "{jobs}");
-    assert!(files_in(&dir.join("uploads")).is_empty());
-    assert!(
-        files_in(&dir.join("tmp")).is_empty(),
-        "{:?}",
-        files_in(&dir.join("tmp"))
-    );
+    assert_nothing_stored(&srv.url, &dir);
     let m = String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
     assert!(m.contains("riskcert_uploads_rejected_total 1"), "{m}");
 }
@@ -800,15 +803,7 @@ fn bad_uploads_are_refused_and_store_nothing() {
     let a = post("application/x-ndjson", "loss.clip=10", gz_cut);
     assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
 
-    assert_eq!(
-        get_json(&srv.url, "/jobs", 200)["items"]
-            .as_array()
-            .unwrap()
-            .len(),
-        0
-    );
-    assert!(files_in(&dir.join("uploads")).is_empty());
-    assert!(files_in(&dir.join("tmp")).is_empty());
+    assert_nothing_stored(&srv.url, &dir);
 }
 
 /// With tokens configured: 401 without or with an unknown token (with WWW-Authenticate),
@@ -1377,13 +1372,5 @@ fn stalled_upload_times_out_with_408() {
     let a = read_answer(&mut s); // the client sends nothing more
     assert_eq!(a.status, 408, "{}", String::from_utf8_lossy(&a.body));
     check("POST", "/jobs", &a);
-    assert_eq!(
-        get_json(&srv.url, "/jobs", 200)["items"]
-            .as_array()
-            .unwrap()
-            .len(),
-        0
-    );
-    assert!(files_in(&dir.join("uploads")).is_empty());
-    assert!(files_in(&dir.join("tmp")).is_empty());
+    assert_nothing_stored(&srv.url, &dir);
 }
