@@ -6,6 +6,7 @@ mod api;
 mod bounds_vectors;
 mod certify;
 mod cli;
+mod docs;
 mod fit;
 mod gate;
 mod ingest;
