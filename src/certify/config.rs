@@ -65,6 +65,12 @@ pub enum Method {
     /// NR-I, R-I and the constant baseline each at δ/3, δ_mc/3; the smallest is reported.
     #[serde(rename = "best")]
     Best,
+    /// The default of `preset=tight`: every candidate of `selection` (the fixed network of the
+    /// prior block, NR-I, the constant, R-I) stated at its declared share of δ (and of δ_mc);
+    /// the smallest is the headline. Valid by the union bound: the shares are fixed before any
+    /// bound data is seen and sum to at most δ and δ_mc.
+    #[serde(rename = "select")]
+    Select,
 }
 
 /// The i.i.d. unit the bound rests on.
@@ -152,6 +158,32 @@ pub struct TrainConfig {
     pub prior_log_var: f64,
 }
 
+/// The candidates of `method = select` and their shares w_k of δ, with Σ_k w_k ≤ 1. Candidate
+/// k is stated at δ_k = w_k·δ; the stochastic candidates (NR-I, R-I) share δ_mc in proportion
+/// to their weights. A weight of 0 drops the candidate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SelectionConfig {
+    /// The deterministic network (the means of the prior fitted on episodes 0..⌈split·E⌉),
+    /// bounded by the kl-Chernoff test-set bound kl⁻¹⁺(L̂, ln(1/δ_k)/n) on the rest.
+    pub holdout: f64,
+    /// NR-I: posterior trained on the rest against that prior, PAC-Bayes-kl on the rest.
+    pub nr_i: f64,
+    /// The best constant on the same prior block, test-set bound on the rest.
+    pub constant: f64,
+    /// R-I: the recursive chain of `portions` from `bound_start`.
+    pub recursive: f64,
+}
+
+/// What-if planning for the headline (`value_risk.planning`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanningConfig {
+    /// Raw target for the headline bound (units of the clipped squared error); null: half of
+    /// the headline's raw bound.
+    pub target: Option<f64>,
+}
+
 /// Policy-level statements (no learning).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -210,6 +242,15 @@ pub struct Config {
     pub seed: u64,
     /// Also fit the NR-NI and NR-I baselines (the constant baseline is always reported).
     pub baselines: bool,
+    /// Fraction of the validation episodes, from the start, that build the prior of NR-I,
+    /// the fixed (holdout) network and the constant; the rest is their bound sample. null
+    /// resolves from the episode count and the unit (see `value_risk::auto_split`); the
+    /// certificate records the value used.
+    pub split: Option<f64>,
+    /// Candidates of `method = select` and their shares of δ.
+    pub selection: SelectionConfig,
+    /// What-if planning for the headline.
+    pub planning: PlanningConfig,
     /// The network.
     pub model: ModelConfig,
     /// Stage training.
@@ -226,7 +267,11 @@ impl Config {
         let paper = preset == Preset::Paper;
         Config {
             preset,
-            method: Method::Recursive,
+            method: if paper {
+                Method::Recursive
+            } else {
+                Method::Select
+            },
             stages: 6,
             portion_schedule: Schedule::Paper,
             portions: PAPER_T6.to_vec(),
@@ -249,6 +294,16 @@ impl Config {
             backend: "flex".into(),
             seed: 0,
             baselines: true,
+            split: None,
+            // The holdout network is the expected winner wherever the floor ln(1/δ)/n matters
+            // (episode units, few episodes); the others insure against it failing to learn.
+            selection: SelectionConfig {
+                holdout: 0.85,
+                nr_i: 0.05,
+                constant: 0.05,
+                recursive: 0.05,
+            },
+            planning: PlanningConfig { target: None },
             model: ModelConfig {
                 hidden: vec![256, 256],
                 mean_init: "kaiming_uniform".into(),
@@ -280,7 +335,9 @@ impl Config {
 }
 
 /// Where settings come from, lowest precedence first: preset defaults, upload metadata
-/// (`return_range`, `max_episode_steps`, `discount`), a JSON config file, `--set` pairs.
+/// (`return_range`, `max_episode_steps` → `time_limit`, `env_id` → `stride`; a `discount` in
+/// the metadata is recorded with it but not applied: set it explicitly), a JSON config file,
+/// `--set` pairs.
 #[derive(Debug, Clone, Default)]
 pub struct ConfigSources {
     /// Contents of a JSON config file (an object with the keys of [`Config`], nested).
@@ -587,6 +644,7 @@ fn in_open_unit(key: &str, v: f64) -> Result<()> {
 }
 
 fn validate(c: &Config) -> Result<()> {
+    validate_selection(c)?;
     in_open_unit("delta", c.delta)?;
     in_open_unit("delta_mc", c.delta_mc)?;
     if c.delta + c.delta_mc >= 1.0 {
@@ -745,6 +803,44 @@ fn validate(c: &Config) -> Result<()> {
         return Err(bad(
             "train.grad_clip",
             format!("{g} must be > 0 (or null for none)"),
+        ));
+    }
+    Ok(())
+}
+
+/// `split` in (0, 1), selection weights in [0, 1] summing to at most 1 with at least one
+/// positive, a positive finite planning target.
+fn validate_selection(c: &Config) -> Result<()> {
+    if let Some(f) = c.split {
+        in_open_unit("split", f)?;
+    }
+    let w = &c.selection;
+    let weights = [
+        ("selection.holdout", w.holdout),
+        ("selection.nr_i", w.nr_i),
+        ("selection.constant", w.constant),
+        ("selection.recursive", w.recursive),
+    ];
+    for (key, v) in weights {
+        if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+            return Err(bad(key, format!("{v} is not in [0, 1]")));
+        }
+    }
+    let sum: f64 = weights.iter().map(|(_, v)| v).sum();
+    if sum > 1.0 + 1e-9 || sum <= 0.0 {
+        return Err(bad(
+            "selection",
+            format!(
+                "the shares of δ sum to {sum}: they must be positive and sum to at most 1 (the union bound over the candidates)"
+            ),
+        ));
+    }
+    if let Some(t) = c.planning.target
+        && !(t.is_finite() && t > 0.0)
+    {
+        return Err(bad(
+            "planning.target",
+            format!("{t} is not a positive number"),
         ));
     }
     Ok(())

@@ -5,6 +5,7 @@
 //! records what each number assumes.
 
 pub mod config;
+mod distinct;
 pub mod gate;
 pub mod policy;
 pub mod problem;
@@ -165,10 +166,12 @@ pub fn certify_with_progress(
     let started = Instant::now();
     let v = inputs.validation;
     let (config, policy) = checked_submission(v, inputs.test, sources)?;
-    let mut assumes = vec!["iid_episodes"];
-    if config.sample_unit == SampleUnit::Transition {
-        assumes.push("iid_transitions");
-    }
+    // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at the
+    // transition unit (a stronger premise that replaces it).
+    let assumes = match config.sample_unit {
+        SampleUnit::Episode => vec!["iid_episodes"],
+        SampleUnit::Transition => vec!["iid_transitions"],
+    };
     let time_limit = if config.time_feature {
         config.time_limit
     } else {
@@ -253,7 +256,9 @@ fn checked_submission(
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
 ) -> Result<(Config, PolicyCertificate), CertifyError> {
-    let config = config::resolve(sources, &validation.metadata)?;
+    let mut config = config::resolve(sources, &validation.metadata)?;
+    value::resolve_for_episodes(&mut config, validation.episodes());
+    distinct::check_distinct_episodes(validation, test)?;
     if let Some(t) = test
         && (t.obs_dim != validation.obs_dim || t.act_dim != validation.act_dim)
     {

@@ -201,7 +201,7 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
                     peak_rss_mib().unwrap_or(f64::NAN),
                     v.portions.len(),
                     v.bound_raw,
-                    v.train * clip,
+                    v.train.map_or(f64::NAN, |t| t * clip),
                     v.test_raw.map_or("-".into(), |x| format!("{x:.0}")),
                 );
             }

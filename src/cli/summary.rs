@@ -73,14 +73,29 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     );
     let _ = writeln!(
         s,
-        "         by unit: episode {:.1} raw, transition {:.1} raw; train {:.1} raw{}",
+        "         by unit: episode {:.1} raw, transition {:.1} raw{}{}",
         v.by_unit.episode * clip,
         v.by_unit.transition * clip,
-        v.train * clip,
+        v.train
+            .map(|t| format!("; train {:.1} raw", t * clip))
+            .unwrap_or_default(),
         v.test_raw
             .map(|t| format!(", test {t:.1} raw"))
             .unwrap_or_default()
     );
+    for k in &v.candidates {
+        let _ = writeln!(
+            s,
+            "  {} {:<9} {:>10.1} raw  (δ {:.2e}, δ_mc {:.2e}, n {}, empirical {:.1} raw)",
+            if k.chosen { "*" } else { " " },
+            k.method,
+            k.bound_raw,
+            k.delta,
+            k.delta_mc,
+            k.n,
+            k.empirical * clip
+        );
+    }
     for p in &v.portions {
         let _ = writeln!(
             s,
@@ -94,6 +109,21 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
             p.b_t * clip
         );
     }
+    let pl = &v.planning;
+    let _ = writeln!(
+        s,
+        "planning floor {:.1} raw at n = {} (a perfect predictor); target {:.1} raw {}",
+        pl.floor_raw,
+        pl.n,
+        pl.target_raw,
+        match pl.episodes_needed {
+            Some(e) => format!("needs ≈ {e} episodes at the measured loss"),
+            None => "is below the measured loss: more episodes cannot reach it".into(),
+        }
+    );
+    for a in &pl.advice {
+        let _ = writeln!(s, "  lever  {a}");
+    }
     let b = &cert.baselines;
     let mut line = format!("baseline constant {:.1} raw", b.constant.bound_raw);
     if let Some(x) = &b.nr_i {
@@ -102,7 +132,11 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     if let Some(x) = &b.nr_ni {
         line += &format!(", NR-NI {:.1} raw", x.bound_raw);
     }
-    let _ = writeln!(s, "{line}   (each a separate statement at δ = {})", c.delta);
+    let _ = writeln!(
+        s,
+        "{line}   (each a separate statement at δ = {}, network ones also at δ_mc = {})",
+        c.delta, c.delta_mc
+    );
     let p = &cert.policy;
     let _ = writeln!(
         s,

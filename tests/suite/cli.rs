@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use crate::common::{example_test, example_validation, shared_file};
+use crate::common::{example_test, example_validation};
 
 fn riskcert(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_riskcert"))
@@ -51,9 +51,9 @@ fn certify_example_writes_valid_certificate() {
     assert_eq!(cert["input"]["episodes"], 24);
     assert!(cert["value_risk"]["bound"].as_f64().unwrap() <= 1.0);
     assert_eq!(cert["input"]["test"]["episodes"], 10);
-    if let Some(schema) = shared_file("certificate.schema.json") {
-        crate::certify::assert_valid(&schema, &cert);
-    }
+    let schema =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/certificate.schema.json");
+    crate::certify::assert_valid(&schema, &cert);
 }
 
 /// An unknown config key exits 2, names the key, and writes no certificate.

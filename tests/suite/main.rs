@@ -13,6 +13,7 @@ mod layers;
 mod mcap;
 mod openapi;
 mod schema;
+mod selection;
 mod service;
 mod store;
 mod value;

@@ -519,19 +519,51 @@ fn document_is_well_formed() {
     );
 }
 
-/// `schemas/certificate.schema.json` is a byte copy of `../shared/certificate.schema.json`.
+/// The project's `schemas/certificate.schema.json` is the contract now; it may add to the
+/// v0.1 contract in `../shared/certificate.schema.json` but never drop or rename: every
+/// property the shared copy defines (at any depth) is defined at the same path, and every
+/// field it requires is still required.
 #[test]
-fn certificate_schema_copy_matches_shared() {
+fn certificate_schema_extends_the_v01_contract() {
     let Some(shared) = crate::common::shared_file("certificate.schema.json") else {
         return;
     };
-    let copy = std::fs::read(repo().join(CERT_SCHEMA)).unwrap();
-    let original = std::fs::read(&shared).unwrap();
+    let ours: Value =
+        serde_json::from_slice(&std::fs::read(repo().join(CERT_SCHEMA)).unwrap()).unwrap();
+    let v01: Value = serde_json::from_slice(&std::fs::read(&shared).unwrap()).unwrap();
+    let mut missing = Vec::new();
+    fn walk(v01: &Value, ours: &Value, path: &str, missing: &mut Vec<String>) {
+        if let Some(req) = v01.get("required").and_then(Value::as_array) {
+            let have: Vec<&Value> = ours
+                .get("required")
+                .and_then(Value::as_array)
+                .map(|a| a.iter().collect())
+                .unwrap_or_default();
+            for r in req {
+                if !have.contains(&r) {
+                    missing.push(format!("{path}: required {r}"));
+                }
+            }
+        }
+        for key in ["properties", "$defs"] {
+            if let Some(props) = v01.get(key).and_then(Value::as_object) {
+                for (name, sub) in props {
+                    match ours.get(key).and_then(|p| p.get(name)) {
+                        Some(o) => walk(sub, o, &format!("{path}/{name}"), missing),
+                        None => missing.push(format!("{path}/{name}")),
+                    }
+                }
+            }
+        }
+        if let (Some(a), Some(b)) = (v01.get("items"), ours.get("items")) {
+            walk(a, b, &format!("{path}[]"), missing);
+        }
+    }
+    walk(&v01, &ours, "", &mut missing);
     assert!(
-        copy == original,
-        "{CERT_SCHEMA} differs from {}: copy it again (cp {} {CERT_SCHEMA})",
-        shared.display(),
-        shared.display()
+        missing.is_empty(),
+        "{CERT_SCHEMA} drops parts of the v0.1 contract:\n{}",
+        missing.join("\n")
     );
 }
 

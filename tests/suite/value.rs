@@ -14,13 +14,13 @@ use serde_json::{Map, Value};
 // Generators (own PRNG: SplitMix64 + Box–Muller, so the tests need no extra dependency).
 // ---------------------------------------------------------------------------------------------
 
-struct Rng(u64);
+pub(super) struct Rng(u64);
 
 impl Rng {
-    fn new(seed: u64) -> Self {
+    pub(super) fn new(seed: u64) -> Self {
         Rng(seed ^ 0x5DEE_CE66_D1CE_4E5B)
     }
-    fn next_u64(&mut self) -> u64 {
+    pub(super) fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
@@ -31,7 +31,7 @@ impl Rng {
     fn open01(&mut self) -> f64 {
         ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
     }
-    fn normal(&mut self) -> f64 {
+    pub(super) fn normal(&mut self) -> f64 {
         let (u, v) = (self.open01(), self.open01());
         (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
     }
@@ -39,14 +39,14 @@ impl Rng {
 
 /// Seed of episode `e` of a set with base seed `base` (episodes are generated independently,
 /// so two sets can share a prefix exactly).
-fn episode_seed(base: u64, e: usize) -> u64 {
+pub(super) fn episode_seed(base: u64, e: usize) -> u64 {
     Rng::new(base.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ e as u64).next_u64()
 }
 
 /// Episodes `0..n` of length `len`: observations s_t ~ N(0, I_obs_dim) i.i.d. over steps and
 /// episodes, one action (zero), reward r_t = reward(e, s_t, rng). Episode `e` is drawn from
 /// `episode_seed(seed_of(e), e)`.
-fn make_set(
+pub(super) fn make_set(
     n: usize,
     len: usize,
     obs_dim: usize,
@@ -75,7 +75,9 @@ fn make_set(
         episode_offsets,
         terminated: vec![false; n],
         truncated: vec![true; n],
-        seeds: (0..n).map(|e| Some(e as i64)).collect(),
+        seeds: (0..n)
+            .map(|e| Some((episode_seed(seed_of(e), e) >> 1) as i64))
+            .collect(),
         metadata: Map::new(),
         source: Source {
             sha256: "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef".into(),
@@ -87,16 +89,16 @@ fn make_set(
 }
 
 /// The reward of the tests' "decent" generator: linear in the observation plus noise.
-fn linear_reward(_e: usize, s: &[f32], rng: &mut Rng) -> f64 {
+pub(super) fn linear_reward(_e: usize, s: &[f32], rng: &mut Rng) -> f64 {
     s[0] as f64 + 0.5 * s[1] as f64 + 0.3 * rng.normal()
 }
 
 /// r_t = s_t[0] + N(0, 0.5²): the validity generator.
-fn validity_reward(_e: usize, s: &[f32], rng: &mut Rng) -> f64 {
+pub(super) fn validity_reward(_e: usize, s: &[f32], rng: &mut Rng) -> f64 {
     s[0] as f64 + 0.5 * rng.normal()
 }
 
-fn simple_set(n: usize, len: usize, seed: u64) -> RolloutSet {
+pub(super) fn simple_set(n: usize, len: usize, seed: u64) -> RolloutSet {
     make_set(n, len, 2, |_| seed, linear_reward)
 }
 
@@ -105,7 +107,7 @@ fn simple_set(n: usize, len: usize, seed: u64) -> RolloutSet {
 // ---------------------------------------------------------------------------------------------
 
 /// Small, fast settings shared by most tests; `extra` settings win.
-const SMALL: &[&str] = &[
+pub(super) const SMALL: &[&str] = &[
     "preset=tight",
     "method=recursive",
     "portions=uniform",
@@ -126,13 +128,13 @@ const SMALL: &[&str] = &[
     "seed=1",
 ];
 
-fn sources(base: &[&str], extra: &[&str]) -> ConfigSources {
+pub(super) fn sources(base: &[&str], extra: &[&str]) -> ConfigSources {
     ConfigSources::default()
         .with_sets(base.iter().chain(extra).copied())
         .unwrap()
 }
 
-fn run(
+pub(super) fn run(
     v: &RolloutSet,
     t: Option<&RolloutSet>,
     base: &[&str],
@@ -148,12 +150,12 @@ fn run(
     )
 }
 
-fn f(v: &Value) -> f64 {
+pub(super) fn f(v: &Value) -> f64 {
     v.as_f64()
         .unwrap_or_else(|| panic!("expected a number, got {v}"))
 }
 
-fn u(v: &Value) -> usize {
+pub(super) fn u(v: &Value) -> usize {
     v.as_u64()
         .unwrap_or_else(|| panic!("expected a count, got {v}")) as usize
 }
@@ -171,7 +173,7 @@ fn fs(v: &Value) -> Vec<f64> {
 // ---------------------------------------------------------------------------------------------
 
 /// kl(q‖p) with 0 ln 0 = 0 (direct formula, deliberately not the library's).
-fn my_kl(q: f64, p: f64) -> f64 {
+pub(super) fn my_kl(q: f64, p: f64) -> f64 {
     let term = |a: f64, b: f64| {
         if a == 0.0 {
             0.0
@@ -185,7 +187,7 @@ fn my_kl(q: f64, p: f64) -> f64 {
 }
 
 /// kl⁻¹⁺(q, ε) = max{p ∈ [q, 1] : kl(q‖p) ≤ ε} by plain bisection to the last bit.
-fn my_kl_inv_upper(q: f64, eps: f64) -> f64 {
+pub(super) fn my_kl_inv_upper(q: f64, eps: f64) -> f64 {
     assert!((0.0..=1.0).contains(&q) && eps >= 0.0, "q {q}, eps {eps}");
     if eps == 0.0 || q == 1.0 {
         return q;
@@ -729,7 +731,7 @@ fn progress_and_cancellation() {
 // 7. Baselines and units.
 // ---------------------------------------------------------------------------------------------
 
-/// `method=best`: `value_risk.candidates` lists recursive, nr-i and constant (each a bound in
+/// `method=best`: `value_risk.candidates` lists nr-i, constant and recursive (each a bound in
 /// [0,1]) and the headline bound is the smallest candidate, with the headline method its
 /// name; `by_unit` holds both units' bounds in [0,1]. For a single PAC-Bayes-kl statement on
 /// episodes of equal length (method=nr-i), the transition-unit bound is ≤ the episode-unit
@@ -751,22 +753,24 @@ fn best_method_and_units() {
     )
     .unwrap();
     let vr = &cert.value_risk;
-    let names: Vec<&str> = vr.candidates.iter().map(|(n, _)| n.as_str()).collect();
-    assert_eq!(names, vec!["recursive", "nr-i", "constant"], "{vr:?}");
-    let (best_name, best) = vr
+    let names: Vec<&str> = vr.candidates.iter().map(|c| c.method).collect();
+    assert_eq!(names, vec!["nr-i", "constant", "recursive"], "{vr:?}");
+    let best = vr
         .candidates
         .iter()
-        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .min_by(|a, b| a.bound.total_cmp(&b.bound))
         .unwrap();
-    for (_, b) in &vr.candidates {
-        assert!((0.0..=1.0).contains(b));
+    for c in &vr.candidates {
+        assert!((0.0..=1.0).contains(&c.bound));
+        assert_eq!(c.delta, cert.config.delta / 3.0, "best states each at δ/3");
+        assert_eq!(c.chosen, std::ptr::eq(c, best));
     }
     eprintln!(
         "best: candidates {:?}, headline {} {}",
         vr.candidates, vr.method, vr.bound
     );
-    assert_eq!(vr.bound, *best, "headline is the smallest candidate");
-    assert_eq!(vr.method, best_name.as_str());
+    assert_eq!(vr.bound, best.bound, "headline is the smallest candidate");
+    assert_eq!(vr.method, best.method);
     // Under method=best every statement pays δ/3.
     if !vr.portions.is_empty() {
         let s: f64 = vr.portions.iter().map(|p| p.delta).sum();

@@ -1,0 +1,427 @@
+//! The value-risk certificate: which chains to fit, the baselines, the candidates of the
+//! headline at their shares of δ, and the planning block. Submodules: `plan` (stage plans),
+//! `chain` (fitting a chain), `measure` (bound-pass measurements), `report` (what the
+//! certificate holds), `headline` (a predictor's statements), `select` (budgets and the
+//! choice), `planning` (what would move the bound), `baselines` (the constant).
+//!
+//! Validity invariant, kept by construction: a chain is a *prior block* (episodes
+//! `0..prior_end`) followed by stating stages whose bound samples U_t lie in
+//! `prior_end..E`. Everything the first prior contains — the input/target standardization
+//! and the prior-building fits — is computed by `build_prior` from
+//! `problem.restrict(0..prior_end)` alone, a copy that holds no other episode; the prior of
+//! a later stage t is ρ_{t−1}, trained only on S_{t−1} (disjoint from U_t).
+
+use std::ops::Range;
+use std::time::Instant;
+
+use serde::Serialize;
+
+use super::CertifyError;
+use super::config::{Config, Method, SampleUnit};
+use super::problem::Problem;
+use crate::fit::{self, Backend, Control};
+
+use chain::{ChainFit, fit_chain};
+use headline::{Ctx, Fixed, Headline, chain_headline, fixed_headline};
+use plan::{plan_nr_i, plan_nr_ni, plan_recursive};
+use planning::PlanInputs;
+pub use planning::Planning;
+pub use report::{
+    Baseline, Baselines, ByUnit, LastPortion, PortionReport, ValueOutcome, ValueRisk,
+};
+use report::{excess_segments, method_name};
+use select::Budget;
+pub use select::{Candidate, CandidateKind};
+
+/// Progress of a certification run, reported between minibatches.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Progress {
+    /// Which fit: `recursive`, `nr-ni`, `nr-i`.
+    pub chain: &'static str,
+    /// Stage t (1-based) of the chain.
+    pub stage: usize,
+    /// Stages T of the chain.
+    pub stages: usize,
+    /// Epoch (1-based).
+    pub epoch: usize,
+    /// Minibatch within the epoch.
+    pub batch: usize,
+    /// Minibatches per epoch.
+    pub batches: usize,
+    /// Current training objective.
+    pub loss: f64,
+}
+
+mod baselines;
+mod chain;
+mod headline;
+mod measure;
+mod plan;
+mod planning;
+mod report;
+mod select;
+
+/// Seeds of independent uses, derived from the configured seed (SplitMix64 finalizer).
+fn derive_seed(seed: u64, label: u64, index: u64) -> u64 {
+    let mut z = seed
+        ^ label.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+const SEED_INIT: u64 = 1;
+const SEED_TRAIN: u64 = 2;
+const SEED_BOUND: u64 = 3;
+const SEED_REF: u64 = 4;
+const SEED_EVAL: u64 = 5;
+
+fn backend(config: &Config) -> Backend {
+    if config.backend == "ndarray" {
+        Backend::NdArray
+    } else {
+        Backend::Flex
+    }
+}
+
+pub(crate) fn loss_clip(config: &Config) -> Result<f64, CertifyError> {
+    config.loss.clip.ok_or_else(|| {
+        CertifyError::Config(super::config::ConfigError::Missing {
+        key: "loss.clip".into(),
+        why: "the value-risk bound needs a declared loss clip C (ℓ = min((f(x) − G)², C)/C), e.g. \
+              --set loss.clip=500000 for Ant (paper: Walker2d 3e5, HalfCheetah 9e5, else 3e5); \
+              it is never derived from the data being bounded"
+            .into(),
+    })
+    })
+}
+
+fn fit_err(e: fit::FitError) -> CertifyError {
+    match e {
+        fit::FitError::Cancelled => CertifyError::Cancelled,
+        other => CertifyError::Data(format!("fit: {other}")),
+    }
+}
+
+/// The share of the validation episodes that builds the prior of NR-I, the holdout network
+/// and the constant when `split` is null. At the episode unit under `select`, the bound's
+/// floor ≈ ln(1/δ)/n is what limits the certificate, so the bound sample gets as many
+/// episodes as a prior can spare: f = clamp(10/E, 1/4, 1/2) (25 of 100 episodes build the
+/// prior, 75 make the bound; 10 of 24). Elsewhere (the transition unit, where n counts
+/// steps, and every other method) the first half, as method.md's baselines.
+pub fn auto_split(episodes: usize, unit: SampleUnit, method: Method) -> f64 {
+    if method == Method::Select && unit == SampleUnit::Episode {
+        (10.0 / episodes.max(1) as f64).clamp(0.25, 0.5)
+    } else {
+        0.5
+    }
+}
+
+/// Write the episode-count-dependent defaults into `config` (so the certificate records
+/// the values used): `split` when null.
+pub fn resolve_for_episodes(config: &mut Config, episodes: usize) {
+    if config.split.is_none() {
+        config.split = Some(auto_split(episodes, config.sample_unit, config.method));
+    }
+}
+
+/// The end h of the prior block: ⌊split·E⌋ clamped to 1..E−1.
+fn split_end(config: &Config, episodes: usize) -> usize {
+    let f = config
+        .split
+        .unwrap_or_else(|| auto_split(episodes, config.sample_unit, config.method));
+    ((f * episodes as f64).floor() as usize).clamp(1, episodes.saturating_sub(1).max(1))
+}
+
+/// Which chains the run fits: those the headline's candidates need, and the network
+/// baselines unless turned off. The holdout network is the NR-I chain's prior.
+fn chains_to_fit(config: &Config, budget: &Budget) -> Vec<Method> {
+    let mut wanted = Vec::new();
+    if budget.recursive.is_some() {
+        wanted.push(Method::Recursive);
+    }
+    if budget.nr_i.is_some() || budget.holdout.is_some() || config.baselines {
+        wanted.push(Method::NrI);
+    }
+    if config.method == Method::NrNi || config.baselines {
+        wanted.push(Method::NrNi);
+    }
+    wanted
+}
+
+/// Settings the run cannot honour, found before any fit.
+fn check_settings(config: &Config, budget: &Budget, episodes: usize) -> Result<(), CertifyError> {
+    if config.model.standardize == "first_portion"
+        && config.bound_start < 2
+        && budget.recursive.is_some()
+    {
+        return Err(CertifyError::Setting {
+            key: "bound_start".into(),
+            reason: "model.standardize=first_portion computes the standardization from S_1, so the \
+                     recursive bounds must exclude S_1: set bound_start ≥ 2 or model.standardize=none"
+                .into(),
+        });
+    }
+    if episodes < 2 {
+        return Err(CertifyError::Setting {
+            key: "method".into(),
+            reason: format!(
+                "{episodes} validation episode(s): the baselines need at least 2 (a prior block and a bound sample)"
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The value-risk certificate and its baselines for `problem` (validation) under `config`.
+pub fn value_risk(
+    config: &Config,
+    problem: &Problem,
+    test: Option<&Problem>,
+    portions: &[Range<usize>],
+    progress: &mut dyn FnMut(&Progress) -> Control,
+) -> Result<ValueOutcome, CertifyError> {
+    let clip = loss_clip(config)?;
+    let e = problem.episodes();
+    let budget = Budget::of(config);
+    check_settings(config, &budget, e)?;
+    let h = split_end(config, e);
+
+    let mut fits: Vec<ChainFit> = Vec::new();
+    for (i, method) in chains_to_fit(config, &budget).into_iter().enumerate() {
+        let (cfg, plan) = match method {
+            Method::Recursive => (config.clone(), plan_recursive(portions, config.bound_start)),
+            Method::NrI => (config.clone(), plan_nr_i(e, h)),
+            // NR-NI never standardizes from data: its bound sample is all of it.
+            _ => {
+                let mut c = config.clone();
+                c.model.standardize = "none".into();
+                (c, plan_nr_ni(e))
+            }
+        };
+        let train_delta = budget.train_delta(method, config);
+        fits.push(fit_chain(
+            &cfg,
+            problem,
+            &plan,
+            i as u64 + 1,
+            train_delta,
+            progress,
+        )?);
+    }
+    let fit_of = |m: Method| {
+        fits.iter()
+            .find(|f| f.method == m)
+            .ok_or_else(|| CertifyError::Data(format!("internal: chain {m:?} was not fitted")))
+    };
+    let mut fit_seconds: f64 = fits.iter().map(|f| f.fit_seconds).sum();
+    let mut bound_seconds: f64 = fits.iter().map(|f| f.bound_seconds).sum();
+
+    let t_b = Instant::now();
+    let ctx = Ctx {
+        config,
+        problem,
+        test,
+        clip,
+        segments: excess_segments(config)?,
+        eval_seed: derive_seed(config.seed, SEED_EVAL, 0),
+    };
+    let (d, dm) = (config.delta, config.delta_mc);
+    let c = baselines::best_constant(problem.y_of(0..h), clip);
+    let baselines = Baselines {
+        constant: fixed_headline(&ctx, "constant", Fixed::Constant(c), h, d)?.baseline(
+            clip,
+            format!(
+                "constant prediction {c:.3} fitted on episodes 0..{h}; test-set kl bound kl⁻¹⁺(L̂, ln(1/δ)/n) on episodes {h}..{e}"
+            ),
+        ),
+        nr_ni: if config.baselines {
+            Some(chain_headline(&ctx, "nr-ni", fit_of(Method::NrNi)?, d, dm)?.baseline(
+                clip,
+                "one posterior trained on all validation episodes against the data-free prior π_0; PAC-Bayes-kl on all of them".into(),
+            ))
+        } else {
+            None
+        },
+        nr_i: if config.baselines {
+            Some(chain_headline(&ctx, "nr-i", fit_of(Method::NrI)?, d, dm)?.baseline(
+                clip,
+                format!("prior trained on episodes 0..{h}, posterior trained on episodes {h}..{e}; PAC-Bayes-kl on those"),
+            ))
+        } else {
+            None
+        },
+    };
+
+    // The headline's candidates, in a fixed order, each at its share of the budget.
+    let mut heads: Vec<Headline> = Vec::new();
+    if let Some((dk, _)) = budget.holdout {
+        let prior = fit_of(Method::NrI)?
+            .block_prior
+            .as_ref()
+            .ok_or_else(|| CertifyError::Data("internal: NR-I has no prior block".into()))?;
+        heads.push(fixed_headline(
+            &ctx,
+            "holdout",
+            Fixed::Network(prior),
+            h,
+            dk,
+        )?);
+    }
+    if let Some((dk, dmk)) = budget.nr_i {
+        heads.push(chain_headline(&ctx, "nr-i", fit_of(Method::NrI)?, dk, dmk)?);
+    }
+    if let Some((dk, _)) = budget.constant {
+        heads.push(fixed_headline(&ctx, "constant", Fixed::Constant(c), h, dk)?);
+    }
+    if let Some((dk, dmk)) = budget.recursive {
+        heads.push(chain_headline(
+            &ctx,
+            "recursive",
+            fit_of(Method::Recursive)?,
+            dk,
+            dmk,
+        )?);
+    }
+    if config.method == Method::NrNi {
+        heads.push(chain_headline(&ctx, "nr-ni", fit_of(Method::NrNi)?, d, dm)?);
+    }
+    let multi = matches!(config.method, Method::Select | Method::Best);
+    let mut candidates: Vec<Candidate> = if multi {
+        heads.iter().map(|x| x.candidate(clip)).collect()
+    } else {
+        Vec::new()
+    };
+    let chosen = select::choose_index(&heads.iter().map(|x| x.bound).collect::<Vec<_>>())
+        .ok_or_else(|| CertifyError::Data("internal: no headline candidate".into()))?;
+    if let Some(cand) = candidates.get_mut(chosen) {
+        cand.chosen = true;
+    }
+    let head = heads.swap_remove(chosen);
+    let planning = planning::plan(PlanInputs {
+        recipe: &head.recipe,
+        bound: head.bound,
+        empirical: head.empirical,
+        n: head.n,
+        episodes: e,
+        clip,
+        target_raw: config.planning.target,
+        train_sq_errors: head.train_sq_errors.clone(),
+    })?;
+    bound_seconds += t_b.elapsed().as_secs_f64();
+    fit_seconds = fit_seconds.max(0.0);
+
+    let notes = notes_for(config, &head, &baselines, &planning, &candidates, problem);
+    let union = union_text(config, &candidates, &head);
+    let test_unit = head.test.map(|t| t.at(config.sample_unit));
+    let value_risk = ValueRisk {
+        method: head.method,
+        bound: head.bound,
+        bound_raw: head.bound * clip,
+        confidence: 1.0 - d - dm,
+        delta: d,
+        delta_mc: dm,
+        union,
+        empirical: head.empirical,
+        train: head.train,
+        test: test_unit,
+        test_raw: test_unit.map(|t| t * clip),
+        test_by_unit: head.test,
+        last_portion_bound: head.last_portion.as_ref().map(|l| l.bound),
+        last_portion: head.last_portion,
+        portions: head.portions,
+        by_unit: head.by_unit,
+        candidates,
+        planning,
+    };
+    Ok(ValueOutcome {
+        value_risk,
+        baselines,
+        fit_seconds,
+        bound_seconds,
+        notes,
+    })
+}
+
+/// Which statements share the headline's budget, in words (validity review F7/F8).
+fn union_text(config: &Config, candidates: &[Candidate], head: &Headline) -> String {
+    let (d, dm) = (config.delta, config.delta_mc);
+    if candidates.is_empty() {
+        return format!(
+            "one chain ({}): its {} statement(s) share δ = {d} and δ_mc = {dm} evenly; every other number of the certificate (by_unit, last_portion, baselines, policy) is a separate statement at its own δ",
+            head.method,
+            head.portions.len().max(1)
+        );
+    }
+    let parts: Vec<String> = candidates
+        .iter()
+        .map(|c| format!("{} (δ {:.3e}, δ_mc {:.3e})", c.method, c.delta, c.delta_mc))
+        .collect();
+    format!(
+        "the headline is the smallest of {} candidates stated at shares of the budget fixed before any bound data was seen: {}; together they use at most δ = {d} and δ_mc = {dm}, so all hold at once with probability ≥ {:.4}. by_unit, last_portion and the baselines are separate statements at their own δ",
+        candidates.len(),
+        parts.join(", "),
+        1.0 - d - dm
+    )
+}
+
+/// Remarks a reader needs about the headline.
+fn notes_for(
+    config: &Config,
+    head: &Headline,
+    baselines: &Baselines,
+    planning: &Planning,
+    candidates: &[Candidate],
+    problem: &Problem,
+) -> Vec<String> {
+    let clip = config.loss.clip.unwrap_or(1.0);
+    let mut notes = Vec::new();
+    if !candidates.is_empty() {
+        notes.push(format!(
+            "method={} chose {} ({:.4}) among {}",
+            method_label(config.method),
+            head.method,
+            head.bound,
+            candidates
+                .iter()
+                .map(|c| format!("{} {:.4}", c.method, c.bound))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
+    let constant = &baselines.constant;
+    if head.method != "constant" && head.bound >= constant.bound {
+        notes.push(format!(
+            "the value-risk bound {:.4} is no better than the constant-predictor baseline {:.4}{}",
+            head.bound,
+            constant.bound,
+            match planning.advice.first() {
+                Some(a) => format!("; what would move it: {a}"),
+                None => String::new(),
+            }
+        ));
+    }
+    let zero_loss = measure::mean(
+        &problem
+            .y
+            .iter()
+            .map(|&g| measure::loss01(0.0, g, clip))
+            .collect::<Vec<_>>(),
+    );
+    if head.method != "constant" && head.train.is_some_and(|t| t >= 0.9 * zero_loss) {
+        notes.push(format!(
+            "the headline predictor's training loss {:.4} is within 10 % of predicting zero ({zero_loss:.4}): this recipe does no better than predicting zero",
+            head.train.unwrap_or(f64::NAN)
+        ));
+    }
+    notes
+}
+
+fn method_label(m: Method) -> &'static str {
+    match m {
+        Method::Select => "select",
+        Method::Best => "best",
+        other => method_name(other),
+    }
+}

@@ -1,0 +1,196 @@
+//! What-if planning for the headline: the floor no predictor can beat at this n, the
+//! number of episodes that would reach a target at the measured loss, and which lever —
+//! more episodes, a smaller declared clip, a better network — would move the bound.
+
+use serde::Serialize;
+
+use super::super::CertifyError;
+use super::select::Recipe;
+
+/// The certificate's `value_risk.planning` block (raw = \[0,1\] scale × C).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Planning {
+    /// Validation episodes E behind the headline.
+    pub episodes: usize,
+    /// Units n of the headline's (last) bound sample.
+    pub n: usize,
+    /// The headline's bound for a perfect predictor (every loss 0, KL 0) at this n and δ:
+    /// no predictor can be certified below it. For a test-set statement it is
+    /// kl⁻¹⁺(0, ln(1/δ_k)/n) = 1 − δ_k^{1/n} ≈ ln(1/δ_k)/n.
+    pub floor: f64,
+    /// floor × C.
+    pub floor_raw: f64,
+    /// The measured loss behind the headline × C.
+    pub empirical_raw: f64,
+    /// The target the next fields plan for (`planning.target`, default half the headline).
+    pub target_raw: f64,
+    /// Validation episodes E′ at which the same recipe, at the same measured loss (and KL),
+    /// would reach the target: every sample size scaled by E′/E. Null when the measured loss
+    /// itself is above the target (no number of episodes helps: the predictor must improve).
+    pub episodes_needed: Option<usize>,
+    /// A smaller clip to declare for the next collection, from the squared errors of the
+    /// headline predictor on its training episodes (never on the bound sample): their 99th
+    /// percentile, when it is under C/4. Null otherwise.
+    pub suggested_clip: Option<f64>,
+    /// The levers that would move the bound by ≥ 10 % (the best one always), the largest
+    /// gain first: `more_episodes`, `smaller_clip`, `better_network`.
+    pub levers: Vec<&'static str>,
+    /// The same in words.
+    pub advice: Vec<String>,
+}
+
+/// What [`plan`] needs besides the recipe.
+pub(super) struct PlanInputs<'a> {
+    pub(super) recipe: &'a Recipe,
+    pub(super) bound: f64,
+    pub(super) empirical: f64,
+    pub(super) n: usize,
+    pub(super) episodes: usize,
+    pub(super) clip: f64,
+    pub(super) target_raw: Option<f64>,
+    /// Squared errors (raw, unclipped) of the headline predictor on its training data.
+    pub(super) train_sq_errors: Option<Vec<f64>>,
+}
+
+/// A clip is worth lowering when 99 % of the training squared errors lie below C/4.
+const CLIP_HEADROOM: f64 = 4.0;
+/// A lever is listed when it would lower the bound by at least this fraction.
+const LEVER_MIN_GAIN: f64 = 0.1;
+
+/// Plan the headline: floor, episodes needed for the target, and each lever's predicted
+/// raw bound — twice the episodes (same measured loss), half the measured loss (same
+/// episodes: a better network), the suggested clip C′ (same raw loss: its \[0,1\] loss
+/// × C/C′, then × C′) — listed when it gains ≥ 10 %, the largest gain first.
+pub(super) fn plan(p: PlanInputs<'_>) -> Result<Planning, CertifyError> {
+    let floor = p.recipe.bound(1.0, true)?;
+    let target_raw = p.target_raw.unwrap_or(0.5 * p.bound * p.clip);
+    let target = (target_raw / p.clip).clamp(0.0, 1.0);
+    let episodes_needed = p
+        .recipe
+        .scale_for(target)?
+        .map(|s| (s * p.episodes as f64).ceil() as usize);
+    let suggested_clip = p
+        .train_sq_errors
+        .as_deref()
+        .and_then(|e| percentile(e, 0.99))
+        .filter(|&q| q > 0.0 && q * CLIP_HEADROOM < p.clip)
+        .map(round_up_2_significant);
+    let now_raw = p.bound * p.clip;
+    let mut options: Vec<(&'static str, f64, String)> = Vec::new();
+    let more = p.recipe.bound_with(2.0, 1.0)? * p.clip;
+    options.push((
+        "more_episodes",
+        more,
+        format!(
+            "more episodes: {} instead of {} would give ≈ {more:.0} raw (the floor of a perfect predictor at n = {} is {:.0} raw){}",
+            2 * p.episodes,
+            p.episodes,
+            p.n,
+            floor * p.clip,
+            match episodes_needed {
+                Some(e) => format!("; ≈ {e} episodes would reach {target_raw:.0} raw"),
+                None => String::new(),
+            }
+        ),
+    ));
+    let better = p.recipe.bound_with(1.0, 0.5)? * p.clip;
+    options.push((
+        "better_network",
+        better,
+        format!(
+            "a better network: half the measured loss ({:.0} instead of {:.0} raw) would give ≈ {better:.0} raw{}",
+            0.5 * p.empirical * p.clip,
+            p.empirical * p.clip,
+            if episodes_needed.is_none() {
+                format!("; the measured loss is above the target {target_raw:.0} raw, which no number of episodes can fix")
+            } else {
+                String::new()
+            }
+        ),
+    ));
+    if let Some(c) = suggested_clip {
+        let at = p.recipe.bound_with(1.0, p.clip / c)? * c;
+        options.push((
+            "smaller_clip",
+            at,
+            format!(
+                "a smaller declared clip: 99 % of the predictor's squared errors on its training episodes are below {c:.2e} (C = {:.2e}); declared before collecting new rollouts, loss.clip = {c:.2e} would give ≈ {at:.0} raw at the same raw loss",
+                p.clip
+            ),
+        ));
+    }
+    options.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let mut levers = Vec::new();
+    let mut advice = Vec::new();
+    for (i, (lever, raw, text)) in options.into_iter().enumerate() {
+        let gain = (now_raw - raw) / now_raw.max(f64::MIN_POSITIVE);
+        if i == 0
+            || gain >= LEVER_MIN_GAIN
+            || (lever == "better_network" && episodes_needed.is_none())
+        {
+            levers.push(lever);
+            advice.push(text);
+        }
+    }
+    Ok(Planning {
+        episodes: p.episodes,
+        n: p.n,
+        floor,
+        floor_raw: floor * p.clip,
+        empirical_raw: p.empirical * p.clip,
+        target_raw,
+        episodes_needed,
+        suggested_clip,
+        levers,
+        advice,
+    })
+}
+
+/// The q-quantile of `v` (nearest rank), `None` when empty.
+fn percentile(v: &[f64], q: f64) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let mut s: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    s.sort_by(f64::total_cmp);
+    let k = ((q * s.len() as f64).ceil() as usize).clamp(1, s.len()) - 1;
+    s.get(k).copied()
+}
+
+/// x rounded up to two significant digits (a clip a person would write down).
+fn round_up_2_significant(x: f64) -> f64 {
+    let p = 10f64.powi(x.log10().floor() as i32 - 1);
+    (x / p).ceil() * p
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A perfect predictor's test-set floor is 1 − δ^{1/n}, and the episodes needed for a
+    /// target shrink the floor to it (floor(s·n) at the returned scale ≤ target).
+    #[test]
+    fn floor_and_episodes_needed_are_consistent() {
+        let r = Recipe::TestSet {
+            loss: 0.004,
+            n: 50,
+            delta: 0.025,
+        };
+        let floor = r.bound(1.0, true).unwrap();
+        assert!((floor - (1.0 - 0.025f64.powf(1.0 / 50.0))).abs() < 1e-9);
+        let b = r.bound(1.0, false).unwrap();
+        let s = r.scale_for(b / 2.0).unwrap().unwrap();
+        assert!(s > 1.0);
+        assert!(r.bound(s, false).unwrap() <= b / 2.0 + 1e-12);
+        assert!(r.bound(s / 1.01, false).unwrap() > b / 2.0);
+        // Below the measured loss no scale helps.
+        assert_eq!(r.scale_for(0.003).unwrap(), None);
+    }
+
+    #[test]
+    fn clips_round_up_and_quantiles_rank() {
+        assert_eq!(round_up_2_significant(12_345.0), 13_000.0);
+        assert_eq!(percentile(&[3.0, 1.0, 2.0, 4.0], 0.5), Some(2.0));
+        assert_eq!(percentile(&[], 0.5), None);
+    }
+}

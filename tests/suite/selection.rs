@@ -1,0 +1,386 @@
+//! The default headline (`method=select`): its candidates at declared shares of δ, the
+//! holdout network's test-set statement recomputed from the JSON alone, coverage of the
+//! holdout candidate and of the selection over seeded repeats, the planning block, the
+//! data-free n of the stage objectives (validity review F1) and duplicate episodes (F11).
+
+use riskcert::certify::config::ConfigSources;
+use riskcert::certify::{Certificate, Inputs, certify};
+use riskcert::rollout::RolloutSet;
+use serde_json::Value;
+
+use super::value::{
+    SMALL, f, linear_reward, make_set, my_kl_inv_upper, run, simple_set, u, validity_reward,
+};
+
+/// Settings of a small select run at the episode unit (the default method and unit).
+const SELECT: &[&str] = &[
+    "preset=tight",
+    "stride=1",
+    "discount=0.5",
+    "loss.clip=20",
+    "mc_draws=2",
+    "model.hidden=[8]",
+    "train.epochs=5",
+    "train.lr=0.003",
+    "train.prior_epochs=20",
+    "train.prior_lr=0.01",
+    "train.batch_size=64",
+    "portions=uniform",
+    "stages=4",
+    "bound_start=2",
+    "baselines=false",
+    "time_feature=false",
+    "seed=3",
+];
+
+fn json(c: &Certificate) -> Value {
+    serde_json::to_value(c).unwrap()
+}
+
+/// The default method of `preset=tight` is `select`; its candidates carry shares of δ and
+/// δ_mc that sum to at most δ and δ_mc, exactly one is chosen and it is the smallest; the
+/// headline equals it; a test-set candidate's bound is kl⁻¹⁺(L̂, ln(1/δ_k)/n) recomputed
+/// with an independent kl inverse from its JSON fields alone; `split` is written out; every
+/// candidate's confidence is 1 − δ_k − δ_mc,k; the headline's `union` names the candidates.
+#[test]
+fn select_headline_is_the_smallest_candidate_and_recomputes() {
+    let v = simple_set(40, 12, 21);
+    let cert = run(&v, None, SELECT, &[]).unwrap();
+    let j = json(&cert);
+    assert_eq!(j["config"]["method"], "select");
+    assert_eq!(f(&j["config"]["split"]), 0.25, "auto split for 40 episodes");
+    let vr = &j["value_risk"];
+    let cands = vr["candidates"].as_array().expect("candidates");
+    let names: Vec<&str> = cands
+        .iter()
+        .map(|c| c["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["holdout", "nr-i", "constant", "recursive"]);
+    let (d, dm) = (f(&j["config"]["delta"]), f(&j["config"]["delta_mc"]));
+    let sum_d: f64 = cands.iter().map(|c| f(&c["delta"])).sum();
+    let sum_dm: f64 = cands.iter().map(|c| f(&c["delta_mc"])).sum();
+    assert!(sum_d <= d * (1.0 + 1e-12) && sum_dm <= dm * (1.0 + 1e-12));
+    assert!((f(&vr["confidence"]) - (1.0 - d - dm)).abs() < 1e-12);
+    let chosen: Vec<&Value> = cands.iter().filter(|c| c["chosen"] == true).collect();
+    assert_eq!(chosen.len(), 1);
+    let min = cands
+        .iter()
+        .map(|c| f(&c["bound"]))
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(f(&chosen[0]["bound"]), min);
+    assert_eq!(f(&vr["bound"]), min);
+    assert_eq!(vr["method"], chosen[0]["method"]);
+    for c in cands {
+        assert!((f(&c["confidence"]) - (1.0 - f(&c["delta"]) - f(&c["delta_mc"]))).abs() < 1e-12);
+        assert!(
+            vr["union"]
+                .as_str()
+                .unwrap()
+                .contains(c["method"].as_str().unwrap())
+        );
+        if c["kind"] == "test_set" {
+            assert_eq!(
+                f(&c["delta_mc"]),
+                0.0,
+                "a fixed predictor needs no MC correction"
+            );
+            let n = u(&c["n"]);
+            assert_eq!(n, 30, "episodes 10..40 at the episode unit");
+            let eps = (1.0 / f(&c["delta"])).ln() / n as f64;
+            let mine = my_kl_inv_upper(f(&c["empirical"]), eps);
+            assert!(
+                (mine - f(&c["bound"])).abs() <= 1e-9 * mine.max(1e-12),
+                "{}: recomputed {mine}, printed {}",
+                c["method"],
+                c["bound"]
+            );
+        }
+    }
+    assert!((f(&vr["bound_raw"]) - f(&vr["bound"]) * 20.0).abs() < 1e-9);
+}
+
+/// The planning block: the floor (a perfect predictor at the same n and δ) is at most the
+/// bound, for a test-set headline it equals 1 − δ_k^{1/n}; the default target is half the
+/// headline; the episodes needed to reach it are more than today's, and at that count the
+/// same recipe would reach the target; every advice line names its lever.
+#[test]
+fn planning_block_is_consistent() {
+    let v = simple_set(40, 12, 22);
+    let cert = run(
+        &v,
+        None,
+        SELECT,
+        &[
+            "selection.holdout=1",
+            "selection.nr_i=0",
+            "selection.constant=0",
+            "selection.recursive=0",
+        ],
+    )
+    .unwrap();
+    let j = json(&cert);
+    let vr = &j["value_risk"];
+    assert_eq!(vr["method"], "holdout");
+    let pl = &vr["planning"];
+    let (bound, floor) = (f(&vr["bound"]), f(&pl["floor"]));
+    let n = u(&pl["n"]);
+    let dk = f(&vr["candidates"][0]["delta"]);
+    assert!(
+        (floor - (1.0 - dk.powf(1.0 / n as f64))).abs() < 1e-9,
+        "floor {floor}"
+    );
+    assert!(floor <= bound);
+    assert!((f(&pl["target_raw"]) - 0.5 * f(&vr["bound_raw"])).abs() < 1e-9);
+    let needed = pl["episodes_needed"]
+        .as_u64()
+        .expect("reachable: the loss is small") as usize;
+    assert!(needed > 40, "{needed}");
+    // At the planned size, the test-set bound at the measured loss reaches the target.
+    let n_needed = (n as f64 * needed as f64 / 40.0).round();
+    let at = my_kl_inv_upper(f(&vr["empirical"]), (1.0 / dk).ln() / n_needed);
+    assert!(at * 20.0 <= f(&pl["target_raw"]) * 1.01, "{at}");
+    let levers = pl["levers"].as_array().unwrap();
+    assert_eq!(levers.len(), pl["advice"].as_array().unwrap().len());
+    assert!(!levers.is_empty());
+}
+
+/// Coverage over seeded repeats at the episode unit (δ + δ_mc = 0.3, so an invalid bound
+/// would show): the fraction of repeats whose headline lies below its predictor's true risk
+/// — estimated by `value_risk.test` on 250 fresh episodes, at the episode unit — stays within
+/// δ (+ 3σ) for the holdout candidate alone (deterministic: no δ_mc), and within δ + δ_mc
+/// (+ 3σ) for the default selection. Prints the counts.
+#[test]
+fn holdout_and_selection_cover() {
+    let experiments: [(&str, &[&str], f64); 2] = [
+        (
+            "holdout",
+            &[
+                "selection.holdout=1",
+                "selection.nr_i=0",
+                "selection.constant=0",
+                "selection.recursive=0",
+                "delta=0.3",
+                "delta_mc=0.1",
+            ],
+            0.3,
+        ),
+        ("select", &["delta=0.2", "delta_mc=0.1"], 0.3),
+    ];
+    let reps = 24;
+    for (name, extra, p) in experiments {
+        let mut violations = 0;
+        let mut bounds = Vec::new();
+        for r in 0..reps {
+            let gen_seed = 5000 + r as u64;
+            let v = make_set(30, 15, 2, |_| gen_seed, validity_reward);
+            let t = make_set(250, 15, 2, |_| gen_seed + 9_000_000, validity_reward);
+            let seed = format!("seed={}", 7 * r + 1);
+            let mut sets: Vec<&str> = SELECT.to_vec();
+            sets.extend_from_slice(extra);
+            sets.extend_from_slice(&["discount=0.0001", "loss.clip=10", &seed]);
+            let cert = certify(
+                Inputs {
+                    validation: &v,
+                    test: Some(&t),
+                    parse_seconds: 0.0,
+                },
+                &ConfigSources::default().with_sets(&sets).unwrap(),
+            )
+            .unwrap();
+            let vr = &cert.value_risk;
+            let test = vr.test.expect("test risk at the unit");
+            if vr.bound < test {
+                violations += 1;
+            }
+            bounds.push(vr.bound);
+        }
+        bounds.sort_by(f64::total_cmp);
+        let slack = 3.0 * (p * (1.0 - p) / reps as f64).sqrt();
+        eprintln!(
+            "coverage [{name}]: {violations}/{reps} repeats with bound < test risk (allowed rate ≤ {:.3}); median bound {:.4}",
+            p + slack,
+            bounds[reps / 2]
+        );
+        assert!(
+            violations as f64 / reps as f64 <= p + slack,
+            "[{name}] {violations}/{reps}"
+        );
+        assert!(
+            bounds[reps / 2] < 0.9,
+            "[{name}] vacuous: the test would prove nothing"
+        );
+    }
+}
+
+/// A set whose episode e keeps only its first `lens[e]` steps.
+fn with_lengths(set: &RolloutSet, lens: &[usize]) -> RolloutSet {
+    let mut out = set.clone();
+    out.observations.clear();
+    out.actions.clear();
+    out.rewards.clear();
+    out.episode_offsets = vec![0];
+    for (e, &len) in lens.iter().enumerate() {
+        let r = set.episode_range(e);
+        let r = r.start..r.start + len.min(r.len());
+        out.observations
+            .extend_from_slice(&set.observations[r.start * set.obs_dim..r.end * set.obs_dim]);
+        out.actions
+            .extend_from_slice(&set.actions[r.start * set.act_dim..r.end * set.act_dim]);
+        out.rewards.extend_from_slice(&set.rewards[r]);
+        out.episode_offsets.push(out.rewards.len());
+    }
+    out
+}
+
+/// Validity review F1: the first statement's posterior ρ_2 (trained on S_2 with a real
+/// learning rate) is the prior of stage 3, so its training objective must not read U_3. At
+/// the transition unit the objective's n used to be the step count of U_2 = S_2 ∪ S_3,
+/// which depends on S_3's episode lengths. Two sets equal on S_1 ∪ S_2 whose S_3 episodes
+/// have other lengths now give a bit-identical ρ_2, seen through the stage-2 KL against the
+/// (shared) prior; a set that differs inside S_2 changes it (the check is sensitive).
+#[test]
+fn stage_objective_n_reads_no_later_episode() {
+    let base = make_set(30, 20, 2, |_| 77, linear_reward);
+    let mut short = vec![20; 30];
+    for l in short.iter_mut().skip(20) {
+        *l = 6;
+    }
+    let a = base.clone();
+    let b = with_lengths(&base, &short);
+    let mut in_s2 = vec![20; 30];
+    in_s2[15] = 6;
+    let c = with_lengths(&base, &in_s2);
+    let sets = [
+        "method=recursive",
+        "portions=uniform",
+        "stages=3",
+        "bound_start=2",
+        "sample_unit=transition",
+        "train.statement_patience=50",
+        "train.early_stopping=false",
+    ];
+    let kl = |s: &RolloutSet| -> f64 {
+        let cert = run(s, None, SMALL, &sets).unwrap();
+        cert.value_risk.portions[0].kl
+    };
+    let (ka, kb, kc) = (kl(&a), kl(&b), kl(&c));
+    assert!(
+        ka > 0.0,
+        "the stage must move for the test to mean anything"
+    );
+    assert_eq!(
+        ka.to_bits(),
+        kb.to_bits(),
+        "ρ_2 depends on S_3's lengths: {ka} vs {kb}"
+    );
+    assert_ne!(ka.to_bits(), kc.to_bits(), "a change inside S_2 must show");
+}
+
+/// Validity review F11: an episode repeated step for step (within the validation set, or
+/// between validation and test) and a repeated declared seed are errors naming both
+/// episodes.
+#[test]
+fn duplicate_episodes_are_refused() {
+    let v = simple_set(12, 8, 31);
+    let mut dup = v.clone();
+    let r = v.episode_range(2);
+    dup.observations
+        .extend_from_slice(&v.observations[r.start * v.obs_dim..r.end * v.obs_dim]);
+    dup.actions
+        .extend_from_slice(&v.actions[r.start * v.act_dim..r.end * v.act_dim]);
+    dup.rewards.extend_from_slice(&v.rewards[r.clone()]);
+    dup.episode_offsets.push(dup.rewards.len());
+    dup.terminated.push(v.terminated[2]);
+    dup.truncated.push(v.truncated[2]);
+    dup.seeds.push(None);
+    let e = run(&dup, None, SELECT, &[]).unwrap_err().to_string();
+    assert!(
+        e.contains("validation episode 12 repeats validation episode 2"),
+        "{e}"
+    );
+
+    let t = v.clone();
+    let e = run(&v, Some(&t), SELECT, &[]).unwrap_err().to_string();
+    assert!(
+        e.contains("test episode 0 repeats validation episode 0"),
+        "{e}"
+    );
+
+    let mut seeded = v.clone();
+    seeded.seeds[7] = seeded.seeds[3];
+    let e = run(&seeded, None, SELECT, &[]).unwrap_err().to_string();
+    assert!(
+        e.contains("validation episode 7 declares seed") && e.contains("validation episode 3"),
+        "{e}"
+    );
+}
+
+fn certify_files(v: &std::path::Path, t: Option<&std::path::Path>, sets: &[&str]) -> Certificate {
+    let vs = riskcert::ingest::read_path(v).unwrap();
+    let ts = t.map(|t| riskcert::ingest::read_path(t).unwrap());
+    certify(
+        Inputs {
+            validation: &vs,
+            test: ts.as_ref(),
+            parse_seconds: 0.0,
+        },
+        &ConfigSources::default().with_sets(sets).unwrap(),
+    )
+    .unwrap()
+}
+
+/// The shipped example with README command 1's settings: it declares `return_range`, so the
+/// certificate has a return lower bound; the headline is the smallest candidate, and on 24
+/// episodes the planning block names the floor (more episodes) among the levers, since a
+/// perfect predictor's bound at n = 14 is most of it.
+#[test]
+fn example_certificate_reads_well() {
+    let ex = crate::common::example_validation();
+    let cert = certify_files(
+        &ex,
+        Some(&crate::common::example_test()),
+        &["loss.clip=500000"],
+    );
+    assert!(
+        cert.policy.return_lower_bound.is_some(),
+        "the example declares return_range"
+    );
+    let vr = &cert.value_risk;
+    let min = vr
+        .candidates
+        .iter()
+        .map(|c| c.bound)
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(vr.bound, min);
+    assert!(vr.planning.floor >= 0.5 * vr.bound, "{:?}", vr.planning);
+    assert!(
+        vr.planning.levers.contains(&"more_episodes"),
+        "{:?}",
+        vr.planning
+    );
+    assert!(vr.test.is_some() && vr.test_by_unit.is_some());
+}
+
+/// Issue 11's goal on the Ant fixture (100 validation episodes, `loss.clip=500000`, every
+/// other setting default: the episode unit): the headline is below the constant baseline
+/// the same certificate reports and at most 65,000 raw (v0.1: 165,029). Skips without
+/// `../shared`.
+#[test]
+fn ant_fixture_headline_beats_the_constant() {
+    let Some((v, _)) = crate::common::ant_fixture() else {
+        return;
+    };
+    let cert = certify_files(&v, None, &["loss.clip=500000", "baselines=false"]);
+    let vr = &cert.value_risk;
+    let constant = cert.baselines.constant.bound_raw;
+    eprintln!(
+        "ant fixture: headline {} {:.0} raw, constant {constant:.0} raw",
+        vr.method, vr.bound_raw
+    );
+    assert!(
+        vr.bound_raw < constant,
+        "{} ≥ constant {constant}",
+        vr.bound_raw
+    );
+    assert!(vr.bound_raw <= 65_000.0, "{}", vr.bound_raw);
+}
