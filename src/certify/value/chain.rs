@@ -224,6 +224,48 @@ fn objective_n(problem: &Problem, stage: &StagePlan, unit: SampleUnit) -> usize 
     }
 }
 
+/// The training objective of a stating stage: the paper's Pinsker-relaxed split-kl for
+/// every stage under `preset=paper` (the first against π_0, as the official code does); under
+/// `tight` the stage's own bound: kl⁻¹⁺ for the first statement, split-kl of the excess loss
+/// after it.
+fn stage_objective(config: &Config, role: Role, n_bound: usize, delta: f64) -> Objective {
+    let gamma = config.excess_gamma;
+    match (config.preset, role) {
+        (Preset::Paper, _) => Objective::SplitKlPinsker {
+            gamma,
+            n_bound,
+            delta,
+        },
+        (Preset::Tight, Role::First) => Objective::KlInverse { n_bound, delta },
+        (Preset::Tight, _) => Objective::SplitKlInverse {
+            gamma,
+            n_bound,
+            delta,
+        },
+    }
+}
+
+/// The columns of per-point draws `v` (m rows over the kept steps of `eps`) that belong to
+/// the kept steps of `sub` ⊆ `eps`, row by row.
+fn columns(
+    v: &[f64],
+    m: usize,
+    problem: &Problem,
+    eps: Range<usize>,
+    sub: Range<usize>,
+) -> Vec<f64> {
+    let base = problem.pair_range(eps.clone()).start;
+    let n_all = problem.pair_range(eps).len();
+    let r = problem.pair_range(sub);
+    (0..m)
+        .flat_map(|d| {
+            v[d * n_all + r.start - base..d * n_all + r.end - base]
+                .iter()
+                .copied()
+        })
+        .collect()
+}
+
 /// Fit a chain and measure every statement's ingredients under both sample units.
 pub(super) fn fit_chain(
     config: &Config,
@@ -274,7 +316,7 @@ pub(super) fn fit_chain(
         .with_final_loss_pass(false);
     let mut out = Vec::new();
     let mut last_portion = None;
-    let mut previous: Option<(usize, Vec<f64>)> = None;
+    let mut previous: Option<(Range<usize>, Vec<f64>)> = None;
     let mut final_empirical = [f64::NAN; 2];
     for (k, stage) in plan.stages.iter().enumerate() {
         if stage.role == Role::Prior {
@@ -282,29 +324,7 @@ pub(super) fn fit_chain(
         }
         let t0 = Instant::now();
         let n_units = objective_n(problem, stage, config.sample_unit);
-        let objective = match (config.preset, stage.role) {
-            // The official code trains every stage, the first included, on the split-kl
-            // surrogate of the excess loss against its prior (π_0 for stage 1).
-            (Preset::Paper, Role::First) => Objective::SplitKlPinsker {
-                gamma,
-                n_bound: n_units,
-                delta: d_stmt,
-            },
-            (Preset::Paper, _) => Objective::SplitKlPinsker {
-                gamma,
-                n_bound: n_units,
-                delta: d_stmt,
-            },
-            (Preset::Tight, Role::First) => Objective::KlInverse {
-                n_bound: n_units,
-                delta: d_stmt,
-            },
-            (Preset::Tight, _) => Objective::SplitKlInverse {
-                gamma,
-                n_bound: n_units,
-                delta: d_stmt,
-            },
-        };
+        let objective = stage_objective(config, stage.role, n_units, d_stmt);
         let mut own;
         let trainer = if config.train.shared_optimizer {
             &mut shared
@@ -342,16 +362,8 @@ pub(super) fn fit_chain(
                 // ρ_{t−1}'s draws on U_{t−1} ⊇ U_t from the previous statement are independent
                 // draws of the prior, independent of ρ_t's draws: reuse their U_t columns.
                 let lp = match previous.take() {
-                    Some((start, prev)) => {
-                        let r = problem.pair_range(stage.bound.clone());
-                        let n_prev = prev.len() / m;
-                        (0..m)
-                            .flat_map(|d| {
-                                prev[d * n_prev + r.start - start..d * n_prev + r.end - start]
-                                    .iter()
-                                    .copied()
-                            })
-                            .collect::<Vec<f64>>()
+                    Some((prev_eps, prev)) => {
+                        columns(&prev, m, problem, prev_eps, stage.bound.clone())
                     }
                     None => {
                         let rseed =
@@ -380,35 +392,20 @@ pub(super) fn fit_chain(
         };
         if k + 1 == total && stage.role == Role::Excess {
             // ρ_T against ρ_{T−1} on S_T alone: the last-portion bound (a separate statement).
-            let r = problem.pair_range(stage.train.clone());
-            let base = problem.pair_range(stage.bound.clone()).start;
-            let n_all = problem.pair_range(stage.bound.clone()).len();
-            let sub: Vec<f64> = (0..m)
-                .flat_map(|d| {
-                    lt[d * n_all + r.start - base..d * n_all + r.end - base]
-                        .iter()
-                        .copied()
-                })
-                .collect();
+            let sub = columns(&lt, m, problem, stage.bound.clone(), stage.train.clone());
             last_portion = Some((
                 kl,
                 measure_loss(&sub, problem, stage.train.clone(), SampleUnit::Episode),
                 measure_loss(&sub, problem, stage.train.clone(), SampleUnit::Transition),
             ));
         }
-        let train_loss = {
-            let base = problem.pair_range(stage.bound.clone()).start;
-            let n_all = problem.pair_range(stage.bound.clone()).len();
-            let r = problem.pair_range(stage.train.clone());
-            let sum: f64 = (0..m)
-                .map(|d| {
-                    lt[d * n_all + r.start - base..d * n_all + r.end - base]
-                        .iter()
-                        .sum::<f64>()
-                })
-                .sum();
-            sum / (m * r.len()).max(1) as f64
-        };
+        let train_loss = mean(&columns(
+            &lt,
+            m,
+            problem,
+            stage.bound.clone(),
+            stage.train.clone(),
+        ));
         final_empirical = [
             mean(&unit_values(
                 &lt,
@@ -423,7 +420,7 @@ pub(super) fn fit_chain(
                 SampleUnit::Transition,
             )),
         ];
-        previous = Some((problem.pair_range(stage.bound.clone()).start, lt));
+        previous = Some((stage.bound.clone(), lt));
         bound_seconds += t1.elapsed().as_secs_f64();
         out.push(StatementData {
             index: stage.index,
