@@ -14,6 +14,7 @@ mod layers;
 mod mcap;
 mod openapi;
 mod schema;
+mod selection;
 mod service;
 mod store;
 mod value;
