@@ -9,7 +9,20 @@ info:
   description: |
     Upload rollouts to `POST /jobs`; a worker fits the posteriors and writes a certificate
     (`GET /certificates/{id}`, schema `schemas/certificate.schema.json`). The gate routes turn
-    a certificate metric into a pass/fail verdict for CI and for Flagger.
+    a statement of a certificate into a pass/fail verdict for CI and for Flagger.
+
+    A gate compares a **statement** — an upper bound (`value_risk.bound`,
+    `value_risk.bound_raw`, `policy.failure_rate_upper_bound`, `policy.cvar_upper_bound`,
+    `policy.return_upper_bound`, `comparison.failure_rate_difference_upper_bound`) with `max`,
+    or a lower bound (`policy.return_lower_bound`,
+    `comparison.return_difference_lower_bound`) with `min`; anything else (an estimate such as
+    `value_risk.test`, a setting, an unknown path, a bound on the wrong side) is a 400. The
+    gate's requirements travel with it: `min_confidence` (default 0.95), `allow` (assumptions
+    accepted besides `iid_episodes`; a certificate that assumes `iid_transitions` is refused
+    unless allowed) and `require` (settings of the certificate's resolved `config`). A
+    certificate that does not meet a requirement is `inconclusive` with the reason, never
+    `pass`. `policy=NAME` uses a named gate policy of the server's `--gate-policies` file
+    instead (metric, target and requirements, per `env_id` if the file says so).
 
     Every error is `application/problem+json` (RFC 9457) with `type`
     (`urn:riskcert:problem:<slug>`), `title`, `status` and a precise `detail`. A 503 also
@@ -32,7 +45,7 @@ tags:
   - name: "certificates"
     description: "Stored certificates"
   - name: "gate"
-    description: "Pass/fail verdicts on a certificate metric"
+    description: "Pass/fail verdicts on a statement of a certificate, under the gate's requirements"
 paths:
   "/":
     get:
@@ -276,15 +289,20 @@ paths:
     get:
       operationId: "gateJob"
       tags: ["gate"]
-      summary: "Verdict on a metric of the job's certificate"
+      summary: "Verdict on a statement of the job's certificate"
       description: |
-        A job that has not succeeded is `inconclusive` (never `pass`), and so is a missing or
-        non-numeric metric.
+        A job that has not succeeded is `inconclusive` (never `pass`), and so is a statement
+        this certificate does not make and a requirement it does not meet. A metric that is
+        not a gateable statement, a malformed requirement or an unknown policy is a 400.
       parameters:
         - $ref: "#/components/parameters/JobId"
+        - $ref: "#/components/parameters/GatePolicy"
         - $ref: "#/components/parameters/GateMetric"
         - $ref: "#/components/parameters/GateMax"
         - $ref: "#/components/parameters/GateMin"
+        - $ref: "#/components/parameters/GateMinConfidence"
+        - $ref: "#/components/parameters/GateAllow"
+        - $ref: "#/components/parameters/GateRequire"
         - $ref: "#/components/parameters/GateStrict"
       responses:
         "200":
@@ -372,12 +390,20 @@ paths:
     get:
       operationId: "gateCertificate"
       tags: ["gate"]
-      summary: "Verdict on a metric of the certificate"
+      summary: "Verdict on a statement of the certificate"
+      description: |
+        `inconclusive` (never `pass`) when the certificate does not make the statement or does
+        not meet a requirement. A metric that is not a gateable statement, a malformed
+        requirement or an unknown policy is a 400 naming it.
       parameters:
         - $ref: "#/components/parameters/CertificateId"
+        - $ref: "#/components/parameters/GatePolicy"
         - $ref: "#/components/parameters/GateMetric"
         - $ref: "#/components/parameters/GateMax"
         - $ref: "#/components/parameters/GateMin"
+        - $ref: "#/components/parameters/GateMinConfidence"
+        - $ref: "#/components/parameters/GateAllow"
+        - $ref: "#/components/parameters/GateRequire"
         - $ref: "#/components/parameters/GateStrict"
       responses:
         "200":
@@ -475,14 +501,29 @@ components:
         type: "integer"
         minimum: 0
         default: 0
+    GatePolicy:
+      name: "policy"
+      in: "query"
+      required: false
+      description: |
+        A named gate policy of the server's `--gate-policies` file: it supplies the metric,
+        the target and the requirements (its `env_id` override for the certificate's
+        environment, if it has one). With `policy`, only `strict` may be given besides; an
+        unknown name is a 400 naming it.
+      schema:
+        type: "string"
+        minLength: 1
     GateMetric:
       name: "metric"
       in: "query"
-      required: true
+      required: false
       description: |
-        Dot path into the certificate, e.g. `value_risk.bound` or
-        `policy.failure_rate_upper_bound`; an object with a numeric `value` is read through
-        `.value`.
+        The statement's dot path (required unless `policy` is given): an upper bound
+        (`value_risk.bound`, `value_risk.bound_raw`, `policy.failure_rate_upper_bound`,
+        `policy.cvar_upper_bound`, `policy.return_upper_bound`,
+        `comparison.failure_rate_difference_upper_bound`) or a lower bound
+        (`policy.return_lower_bound`, `comparison.return_difference_lower_bound`); a policy
+        or comparison statement may be named with `.value`. Anything else is a 400.
       schema:
         type: "string"
         minLength: 1
@@ -490,16 +531,61 @@ components:
       name: "max"
       in: "query"
       required: false
-      description: "Pass when value <= max. Exactly one of `max` and `min` is given."
+      description: "Pass when value <= max; for upper bounds. Exactly one of `max` and `min` is given."
       schema:
         type: "number"
     GateMin:
       name: "min"
       in: "query"
       required: false
-      description: "Pass when value >= min. Exactly one of `max` and `min` is given."
+      description: "Pass when value >= min; for lower bounds. Exactly one of `max` and `min` is given."
       schema:
         type: "number"
+    GateMinConfidence:
+      name: "min_confidence"
+      in: "query"
+      required: false
+      description: |
+        The statement's confidence (`value_risk.confidence` = 1 − δ − δ_mc, a policy
+        statement's `confidence` or 1 − its `delta`) must be at least this; below it the
+        verdict is `inconclusive`.
+      schema:
+        type: "number"
+        minimum: 0
+        maximum: 1
+        default: 0.95
+    GateAllow:
+      name: "allow"
+      in: "query"
+      required: false
+      description: |
+        Assumptions accepted besides `iid_episodes` (repeatable, or comma-separated), e.g.
+        `allow=iid_transitions`. A certificate whose `assumes` lists anything else is
+        `inconclusive`.
+      style: "form"
+      explode: true
+      schema:
+        type: "array"
+        items:
+          type: "string"
+          minLength: 1
+    GateRequire:
+      name: "require"
+      in: "query"
+      required: false
+      description: |
+        Settings the certificate's resolved `config` must have, as `KEY:VALUE` (repeatable,
+        or comma-separated; `KEY=VALUE` too), e.g. `require=loss.clip:500000`. A value that
+        reads as JSON is compared as JSON with numbers compared numerically (`5e5` =
+        `500000`), anything else as a string (`sample_unit:episode`). A missing or different
+        setting makes the verdict `inconclusive`.
+      style: "form"
+      explode: true
+      schema:
+        type: "array"
+        items:
+          type: "string"
+          minLength: 3
     GateStrict:
       name: "strict"
       in: "query"
@@ -578,7 +664,7 @@ components:
           schema:
             $ref: "#/components/schemas/Problem"
     GateFailed:
-      description: "The verdict is not pass (fail or inconclusive)"
+      description: "The verdict is not pass (fail, or inconclusive: no certificate, an absent statement, a requirement not met)"
       content:
         "application/json":
           schema:
@@ -860,6 +946,10 @@ components:
             $ref: "#/components/schemas/Portion"
     Verdict:
       type: "object"
+      description: |
+        The outcome, the numbers compared and the trust behind them. `confidence`,
+        `assumptions`, `requirements` and `policy` are in every verdict of this server (older
+        servers omit them).
       required:
         - "verdict"
         - "metric"
@@ -899,6 +989,40 @@ components:
           format: "uuid"
         job_status:
           enum: ["queued", "running", "succeeded", "failed", "cancelled", null]
+        confidence:
+          type: ["number", "null"]
+          minimum: 0
+          maximum: 1
+          description: "The probability with which the statement holds, as the certificate states it; null without a certificate"
+        assumptions:
+          type: "array"
+          items:
+            type: "string"
+          description: "The certificate's `assumes` (empty without a certificate)"
+        requirements:
+          type: "array"
+          description: "Each requirement checked against the certificate, in order: min_confidence, assumptions, then each required setting (empty without a certificate)"
+          items:
+            $ref: "#/components/schemas/RequirementResult"
+        policy:
+          type: ["string", "null"]
+          description: "The named gate policy that supplied the gate, if any"
+    RequirementResult:
+      type: "object"
+      required: ["requirement", "required", "actual", "met", "detail"]
+      properties:
+        requirement:
+          type: "string"
+          description: "`min_confidence`, `assumptions`, or `config.<key>` for a required setting"
+        required:
+          description: "The minimum confidence, the allowed assumptions, or the required value"
+        actual:
+          description: "What the certificate states (null when it states nothing)"
+        met:
+          type: "boolean"
+        detail:
+          type: "string"
+          description: "A phrase, e.g. `confidence 0.05 < min_confidence 0.95`"
     FlaggerWebhook:
       type: "object"
       description: "What Flagger posts to a webhook; its metadata values are strings"
@@ -912,9 +1036,25 @@ components:
           type: "string"
         metadata:
           type: "object"
-          description: "Exactly one of `certificate_id` and `job_id`, `metric`, exactly one of `max` and `min`"
-          required: ["metric"]
+          description: |
+            Exactly one of `certificate_id` and `job_id`; then either `policy` (a named gate
+            policy, nothing else) or `metric` with exactly one of `max` and `min` and optional
+            `min_confidence`, `allow` (comma-separated) and `require` (comma-separated
+            `KEY:VALUE`), as the query parameters of the gate routes. A bad gate is a 400 whose
+            detail starts with `metadata: `.
           properties:
+            policy:
+              type: "string"
+              minLength: 1
+            min_confidence:
+              type: "string"
+              description: "A number in [0, 1], as a string (default \"0.95\")"
+            allow:
+              type: "string"
+              description: "Assumptions accepted besides iid_episodes, comma-separated"
+            require:
+              type: "string"
+              description: "Required settings, comma-separated KEY:VALUE (e.g. \"loss.clip:500000\")"
             certificate_id:
               type: "string"
               minLength: 1
@@ -937,7 +1077,11 @@ components:
                 - required: ["certificate_id"]
                 - required: ["job_id"]
             - oneOf:
-                - required: ["max"]
-                - required: ["min"]
+                - required: ["policy"]
+                - allOf:
+                    - required: ["metric"]
+                    - oneOf:
+                        - required: ["max"]
+                        - required: ["min"]
     Certificate:
       $ref: "./schemas/certificate.schema.json"

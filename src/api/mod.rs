@@ -3,6 +3,7 @@
 //! pool runs the fits, `certify::gate` decides verdicts.
 
 mod error;
+mod gates;
 mod query;
 mod submit;
 
@@ -21,7 +22,7 @@ use serde_json::{Value, json};
 pub use error::ApiError;
 use query::Params;
 
-use crate::certify::gate::{self, GateVerdict, Target, Verdict};
+use crate::certify::gate::GatePolicies;
 use crate::jobs::PoolHandle;
 use crate::metrics::{Metrics, StoreGauges};
 use crate::store::{Job, JobStatus, Page, Store, rfc3339};
@@ -98,6 +99,7 @@ struct Inner {
     metrics: Arc<Metrics>,
     config: ApiConfig,
     draining: AtomicBool,
+    gate_policies: GatePolicies,
 }
 
 impl AppState {
@@ -110,8 +112,23 @@ impl AppState {
                 metrics,
                 config,
                 draining: AtomicBool::new(false),
+                gate_policies: GatePolicies::default(),
             }),
         }
+    }
+
+    /// The same state with the operator's named gate policies (`--gate-policies`); call it
+    /// before the state is shared (cloned), as `riskcert serve` does right after wiring.
+    pub fn with_gate_policies(mut self, policies: GatePolicies) -> Self {
+        Arc::get_mut(&mut self.inner)
+            .expect("with_gate_policies is called before the state is shared")
+            .gate_policies = policies;
+        self
+    }
+
+    /// The named gate policies (none without `--gate-policies`).
+    fn gate_policies(&self) -> &GatePolicies {
+        &self.inner.gate_policies
     }
 
     /// Start draining: `/readyz` answers 503 and new submissions are refused with 503;
@@ -135,12 +152,12 @@ fn handler_for(method: &str, path: &str) -> MethodRouter<AppState> {
         ("GET", "/jobs") => get(list_jobs),
         ("GET", "/jobs/{id}") => get(get_job),
         ("POST", "/jobs/{id}/cancel") => post(cancel_job),
-        ("GET", "/jobs/{id}/gate") => get(job_gate),
+        ("GET", "/jobs/{id}/gate") => get(gates::job_gate),
         ("GET", "/certificates") => get(list_certificates),
         ("GET", "/certificates/{id}") => get(get_certificate),
         ("GET", "/certificates/{id}/portions") => get(get_portions),
-        ("GET", "/certificates/{id}/gate") => get(certificate_gate),
-        ("POST", "/gate/flagger") => post(flagger),
+        ("GET", "/certificates/{id}/gate") => get(gates::certificate_gate),
+        ("POST", "/gate/flagger") => post(gates::flagger),
         (m, p) => unreachable!("ROUTES lists {m} {p} without a handler"),
     }
 }
@@ -410,135 +427,4 @@ async fn get_portions(
 ) -> Result<Json<Value>, ApiError> {
     let rows = st.inner.store.portions(&id).await?;
     Ok(Json(json!({"certificate_id": id, "items": rows})))
-}
-
-/// Gate parameters: metric, target, strict.
-struct GateQuery {
-    metric: String,
-    target: Target,
-    strict: bool,
-}
-
-fn gate_query(mut p: Params) -> Result<GateQuery, ApiError> {
-    let metric = p.take("metric").filter(|m| !m.is_empty()).ok_or_else(|| {
-        ApiError::BadRequest(
-            "query parameter `metric` is required (e.g. metric=value_risk.bound)".into(),
-        )
-    })?;
-    let max = p.take("max");
-    let min = p.take("min");
-    let target =
-        Target::parse_query(max.as_deref(), min.as_deref()).map_err(ApiError::BadRequest)?;
-    let strict = p.bool("strict")?.unwrap_or(false);
-    p.finish()?;
-    Ok(GateQuery {
-        metric,
-        target,
-        strict,
-    })
-}
-
-fn verdict_response(v: GateVerdict, strict: bool) -> (StatusCode, Json<GateVerdict>) {
-    let status = if strict && v.verdict != Verdict::Pass {
-        StatusCode::PRECONDITION_FAILED
-    } else {
-        StatusCode::OK
-    };
-    (status, Json(v))
-}
-
-async fn certificate_verdict(
-    st: &AppState,
-    id: &str,
-    metric: &str,
-    target: Target,
-) -> Result<GateVerdict, ApiError> {
-    let body = st.inner.store.certificate(id).await?;
-    let cert: Value = serde_json::from_str(&body)
-        .map_err(|e| ApiError::Internal(format!("stored certificate {id} is not JSON: {e}")))?;
-    Ok(gate::evaluate(&cert, metric, target))
-}
-
-async fn job_verdict(
-    st: &AppState,
-    job_id: &str,
-    metric: &str,
-    target: Target,
-) -> Result<GateVerdict, ApiError> {
-    let job = st.inner.store.job(job_id).await?;
-    let mut v = match (&job.status, &job.certificate_id) {
-        (JobStatus::Succeeded, Some(cid)) => certificate_verdict(st, cid, metric, target).await?,
-        _ => gate::not_finished(
-            metric,
-            target,
-            &job.id,
-            job.status.as_str(),
-            job.error.as_deref(),
-        ),
-    };
-    v.job_id = Some(job.id.clone());
-    v.job_status = Some(job.status.as_str().to_string());
-    Ok(v)
-}
-
-async fn certificate_gate(
-    State(st): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
-    let q = gate_query(p)?;
-    let v = certificate_verdict(&st, &id, &q.metric, q.target).await?;
-    Ok(verdict_response(v, q.strict))
-}
-
-async fn job_gate(
-    State(st): State<AppState>,
-    Path(id): Path<String>,
-    p: Params,
-) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
-    let q = gate_query(p)?;
-    let v = job_verdict(&st, &id, &q.metric, q.target).await?;
-    Ok(verdict_response(v, q.strict))
-}
-
-/// The body Flagger posts to a webhook (its metadata values are always strings; other
-/// top-level fields, such as `checksum`, are ignored).
-#[derive(Debug, serde::Deserialize)]
-struct FlaggerHook {
-    name: Option<String>,
-    namespace: Option<String>,
-    phase: Option<String>,
-    metadata: std::collections::BTreeMap<String, String>,
-}
-
-/// Flagger's webhook: `{"name", "namespace", "phase", "metadata": {"certificate_id" |
-/// "job_id", "metric", "max" | "min"}}`; 200 lets the rollout proceed, 412 halts it.
-async fn flagger(
-    State(st): State<AppState>,
-    body: axum::body::Bytes,
-) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
-    let hook: FlaggerHook = serde_json::from_slice(&body).map_err(|e| {
-        ApiError::BadRequest(format!(
-            "the webhook body is not a Flagger webhook ({{\"name\", \"namespace\", \"phase\", \"metadata\": {{string: string}}}}): {e}"
-        ))
-    })?;
-    tracing::info!(canary = ?hook.name, namespace = ?hook.namespace, phase = ?hook.phase, "flagger webhook");
-    let field = |k: &str| hook.metadata.get(k).cloned();
-    let metric = field("metric")
-        .ok_or_else(|| ApiError::BadRequest("metadata.metric is required".into()))?;
-    let target = Target::parse_query(field("max").as_deref(), field("min").as_deref())
-        .map_err(|e| ApiError::BadRequest(format!("metadata: {e}")))?;
-    let v = match (field("certificate_id"), field("job_id")) {
-        (Some(c), None) => certificate_verdict(&st, &c, &metric, target).await,
-        (None, Some(j)) => job_verdict(&st, &j, &metric, target).await,
-        _ => Err(ApiError::BadRequest(
-            "metadata needs exactly one of certificate_id and job_id".into(),
-        )),
-    };
-    // An unknown certificate must halt the rollout, not error it out ambiguously.
-    let v = match v {
-        Err(ApiError::NotFound(detail)) => GateVerdict::inconclusive(&metric, target, detail),
-        other => other?,
-    };
-    Ok(verdict_response(v, true))
 }

@@ -1,23 +1,43 @@
-//! Deployment gates: does a certificate's metric meet its target?
+//! Deployment gates: does a statement of a certificate meet its target, with the trust the
+//! operator asks for?
 //!
-//! A gate names a metric of the certificate JSON by its dot path (`value_risk.bound`,
-//! `policy.failure_rate_upper_bound`, `baselines.constant.bound`) and a target: a maximum
-//! (`value <= max` passes) or a minimum (`value >= min` passes). A metric that resolves to an
-//! object with a numeric `value` field (the policy statements) is read through `.value`; a
-//! numeric array index is a path segment too (`value_risk.portions.0.b_t`).
+//! A gate names a **statement** of the certificate by its dot path and a target: an upper
+//! bound (`value_risk.bound`, `policy.failure_rate_upper_bound`, …) against a maximum
+//! (`value <= max` passes), a lower bound (`policy.return_lower_bound`, …) against a minimum
+//! (`value >= min` passes). [`STATEMENTS`] lists what can be gated; anything else — an
+//! estimate (`value_risk.test`, `…train`, `…empirical`), a setting, an unknown path, a lower
+//! bound under a maximum — is refused when the gate is made ([`Gate::new`]), before any
+//! certificate is read: a gate on a number that is not a bound certifies nothing.
+//!
+//! A gate carries [`Requirements`]: the statement's confidence must be at least
+//! `min_confidence` (default 0.95), the certificate may assume only `iid_episodes` and what
+//! the gate allows (`allow=iid_transitions`), and required settings of its resolved `config`
+//! must have the given values (`require=loss.clip:500000`). A certificate that does not meet
+//! a requirement is `inconclusive` with the reason, never `pass`: the submitter chooses δ,
+//! the clip and the sample unit, the gate's operator decides which choices it trusts.
+//! Operators can name gates in a file ([`GatePolicies`], `riskcert serve --gate-policies`).
 //!
 //! The answer is a [`GateVerdict`], the `Verdict` JSON of the service's `/gate` routes and of
-//! `riskcert gate --json`: `pass`, `fail`, or `inconclusive`. Anything that prevents a
-//! comparison — a missing, null or non-numeric metric, a job that has not produced a
-//! certificate — is inconclusive, and inconclusive never passes.
+//! `riskcert gate --json`: `pass`, `fail`, or `inconclusive`, with the statement's confidence,
+//! the certificate's assumptions and each requirement's result. Anything that prevents a
+//! comparison — a statement absent from this certificate, a job without a certificate — is
+//! inconclusive, and inconclusive never passes.
 //!
 //! Everything here is synchronous and does no I/O: the service, the `certify --gate` option
 //! and the `gate` subcommand's client share it.
+
+pub mod policies;
+pub mod request;
+pub mod requirements;
 
 use std::fmt;
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+
+pub use policies::{GatePolicies, GatePolicy};
+pub use request::{GateRequest, GateSpec, parse_condition, parse_gate};
+pub use requirements::{RequirementResult, Requirements};
 
 /// What a metric is compared against.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -134,7 +154,8 @@ impl fmt::Display for Verdict {
     }
 }
 
-/// The Verdict JSON: the outcome, the numbers compared, and a sentence saying why.
+/// The Verdict JSON: the outcome, the numbers compared, the trust behind them, and a
+/// sentence saying why.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GateVerdict {
     /// Pass, fail or inconclusive.
@@ -148,7 +169,7 @@ pub struct GateVerdict {
     /// `"max"` or `"min"`.
     pub comparison: String,
     /// `target − value` for max, `value − target` for min (positive = passing with room);
-    /// `null` without a value.
+    /// `null` when there was no comparison (no value, or a requirement not met).
     pub margin: Option<f64>,
     /// A plain sentence saying why.
     pub reason: String,
@@ -159,6 +180,20 @@ pub struct GateVerdict {
     /// The job's status (`queued`, `running`, `succeeded`, `failed`, `cancelled`), when the
     /// gate was asked about a job.
     pub job_status: Option<String>,
+    /// The probability with which the statement holds, as the certificate states it
+    /// (`value_risk.confidence`, a statement's `confidence`, else 1 − its `delta`); `null`
+    /// without a certificate or when it states none.
+    #[serde(default)]
+    pub confidence: Option<f64>,
+    /// The certificate's `assumes` (empty without a certificate).
+    #[serde(default)]
+    pub assumptions: Vec<String>,
+    /// Each requirement of the gate checked against the certificate (empty without one).
+    #[serde(default)]
+    pub requirements: Vec<RequirementResult>,
+    /// The named gate policy that supplied metric, target and requirements, if any.
+    #[serde(default)]
+    pub policy: Option<String>,
 }
 
 impl GateVerdict {
@@ -180,93 +215,346 @@ impl GateVerdict {
             certificate_id: None,
             job_id: None,
             job_status: None,
+            confidence: None,
+            assumptions: Vec::new(),
+            requirements: Vec::new(),
+            policy: None,
         }
     }
 }
 
-/// Compare the certificate's `metric` (a dot path) with `target`.
-///
-/// Pass iff the value is `<= max` (resp. `>= min`), equality included. A missing, null,
-/// non-numeric or non-finite metric is inconclusive, with a reason naming the metric (and the
-/// certificate's note about it, when `notes` or `policy.notes` has one). `certificate_id` and
-/// `job_id` are the certificate's `id` and `job_id`, when present.
+/// Which side of its quantity a statement bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// An upper bound: gated with `max`.
+    Upper,
+    /// A lower bound: gated with `min`.
+    Lower,
+}
+
+impl Side {
+    /// `"upper"` or `"lower"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Side::Upper => "upper",
+            Side::Lower => "lower",
+        }
+    }
+
+    /// The target parameter that goes with this side: `max` for an upper bound.
+    pub fn comparison(self) -> &'static str {
+        match self {
+            Side::Upper => "max",
+            Side::Lower => "min",
+        }
+    }
+}
+
+/// Where the confidence of a statement is stated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConfidenceFrom {
+    /// A number at this dot path of the certificate (`value_risk.confidence` = 1 − δ − δ_mc).
+    Path(&'static str),
+    /// The statement object's own `confidence`, else 1 − its `delta`.
+    Own,
+}
+
+/// A statement of the certificate that a gate may compare with a target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Statement {
+    /// Its dot path (a number, or an object with a numeric `value`).
+    pub metric: &'static str,
+    /// Upper or lower bound.
+    pub side: Side,
+    /// Where its confidence is read.
+    pub confidence: ConfidenceFrom,
+}
+
+const VALUE_RISK_CONFIDENCE: ConfidenceFrom = ConfidenceFrom::Path("value_risk.confidence");
+
+/// Every gateable statement. `value_risk.bound` is B_T on the clip-normalized \[0,1\] scale
+/// and `bound_raw` = B_T·C; both hold with probability ≥ `value_risk.confidence`. The policy
+/// and comparison statements are objects `{value, delta, confidence?, …}`, each holding with
+/// probability ≥ `confidence` (1 − `delta` where the certificate predates `confidence`).
+pub const STATEMENTS: &[Statement] = &[
+    Statement {
+        metric: "value_risk.bound",
+        side: Side::Upper,
+        confidence: VALUE_RISK_CONFIDENCE,
+    },
+    Statement {
+        metric: "value_risk.bound_raw",
+        side: Side::Upper,
+        confidence: VALUE_RISK_CONFIDENCE,
+    },
+    Statement {
+        metric: "policy.failure_rate_upper_bound",
+        side: Side::Upper,
+        confidence: ConfidenceFrom::Own,
+    },
+    Statement {
+        metric: "policy.cvar_upper_bound",
+        side: Side::Upper,
+        confidence: ConfidenceFrom::Own,
+    },
+    Statement {
+        metric: "policy.return_lower_bound",
+        side: Side::Lower,
+        confidence: ConfidenceFrom::Own,
+    },
+    Statement {
+        metric: "policy.return_upper_bound",
+        side: Side::Upper,
+        confidence: ConfidenceFrom::Own,
+    },
+    Statement {
+        metric: "comparison.return_difference_lower_bound",
+        side: Side::Lower,
+        confidence: ConfidenceFrom::Own,
+    },
+    Statement {
+        metric: "comparison.failure_rate_difference_upper_bound",
+        side: Side::Upper,
+        confidence: ConfidenceFrom::Own,
+    },
+];
+
+/// The statement a metric names: its path as in [`STATEMENTS`], or an object statement's
+/// path followed by `.value`.
+pub fn statement(metric: &str) -> Option<&'static Statement> {
+    let find = |m: &str| STATEMENTS.iter().find(|s| s.metric == m);
+    find(metric).or_else(|| {
+        metric
+            .strip_suffix(".value")
+            .and_then(find)
+            .filter(|s| s.confidence == ConfidenceFrom::Own)
+    })
+}
+
+/// Check that `metric` is a statement that `target` can be compared with: an upper bound
+/// with `max`, a lower bound with `min`. The error names the metric and says what to use.
+pub fn check_metric(metric: &str, target: Target) -> Result<&'static Statement, String> {
+    let Some(s) = statement(metric) else {
+        let list: Vec<String> = STATEMENTS
+            .iter()
+            .map(|s| format!("{} ({})", s.metric, s.side.comparison()))
+            .collect();
+        return Err(format!(
+            "metric `{metric}` is not a statement of the certificate (a gate compares a bound \
+             that holds with a stated confidence, not an estimate or a setting); gateable \
+             statements: {}",
+            list.join(", ")
+        ));
+    };
+    match (s.side, target) {
+        (Side::Upper, Target::Max(_)) | (Side::Lower, Target::Min(_)) => Ok(s),
+        (side, _) => Err(format!(
+            "metric `{metric}` is {} bound: gate it with `{}`, not `{}` (a {} bound {} says \
+             nothing about the quantity)",
+            if side == Side::Upper { "an upper" } else { "a lower" },
+            side.comparison(),
+            target.comparison(),
+            side.as_str(),
+            if side == Side::Upper { "above a minimum" } else { "under a maximum" },
+        )),
+    }
+}
+
+/// A checked gate: a statement, a target and the requirements on the certificate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gate {
+    /// The metric as asked (a [`STATEMENTS`] path, possibly with `.value`).
+    pub metric: String,
+    /// The statement it names.
+    pub statement: &'static Statement,
+    /// The target.
+    pub target: Target,
+    /// What the certificate must meet besides the target.
+    pub requirements: Requirements,
+    /// The named policy it comes from, if any.
+    pub policy: Option<String>,
+    /// The `env_id` whose override of that policy it is, if any.
+    pub policy_env: Option<String>,
+}
+
+impl Gate {
+    /// A gate on `metric` (checked by [`check_metric`]) with a finite `target`.
+    pub fn new(metric: &str, target: Target, requirements: Requirements) -> Result<Gate, String> {
+        if !target.value().is_finite() {
+            return Err(format!(
+                "`{}` must be a finite number, got {}",
+                target.comparison(),
+                target.value()
+            ));
+        }
+        let statement = check_metric(metric, target)?;
+        Ok(Gate {
+            metric: metric.to_string(),
+            statement,
+            target,
+            requirements,
+            policy: None,
+            policy_env: None,
+        })
+    }
+
+    /// Compare the certificate's statement with the target, under the requirements.
+    ///
+    /// Pass iff every requirement is met and the value is `<= max` (resp. `>= min`),
+    /// equality included. A requirement not met is inconclusive (the value is reported, the
+    /// margin is not); so is a statement that is absent, null or not a finite number, with
+    /// a reason naming it (and the certificate's note about it, when `notes` or
+    /// `policy.notes` has one). `certificate_id` and `job_id` are the certificate's `id`
+    /// and `job_id`, when present.
+    pub fn evaluate(&self, certificate: &Value) -> GateVerdict {
+        let mut verdict = self.blank(String::new());
+        verdict.certificate_id = string_field(certificate, "id");
+        verdict.job_id = string_field(certificate, "job_id");
+        verdict.assumptions = requirements::assumptions_of(certificate).unwrap_or_default();
+        verdict.confidence = confidence_of(certificate, self.statement);
+        verdict.requirements =
+            self.requirements
+                .check(certificate, &self.metric, verdict.confidence);
+        let unmet: Vec<&str> = verdict
+            .requirements
+            .iter()
+            .filter(|r| !r.met)
+            .map(|r| r.detail.as_str())
+            .collect();
+        let metric = &self.metric;
+        let value = match read_metric(certificate, metric) {
+            Ok(v) => v,
+            Err(why) => {
+                let mut reason =
+                    format!("{metric} {why}; a statement that cannot be read never passes");
+                if let Some(note) = note_about(certificate, metric) {
+                    reason.push_str(&format!(" (the certificate notes: {note})"));
+                }
+                verdict.reason = self.with_policy(reason);
+                return verdict;
+            }
+        };
+        verdict.value = Some(value);
+        let v_text = fmt_pair(value, self.target.value()).0;
+        if !unmet.is_empty() {
+            verdict.reason = self.with_policy(format!(
+                "{metric} = {v_text}, but the certificate does not meet the gate's \
+                 requirements: {}; a certificate that does not meet them never passes",
+                unmet.join("; ")
+            ));
+            return verdict;
+        }
+        let margin = self.target.margin(value);
+        let pass = self.target.passes(value);
+        verdict.verdict = if pass { Verdict::Pass } else { Verdict::Fail };
+        verdict.margin = Some(margin);
+        let (v_text, t_text) = fmt_pair(value, self.target.value());
+        let compared = match (self.target, pass) {
+            (Target::Max(_), true) => format!("{v_text} ≤ {t_text} (margin {})", fmt_num(margin)),
+            (Target::Min(_), true) => format!("{v_text} ≥ {t_text} (margin {})", fmt_num(margin)),
+            (Target::Max(_), false) => format!(
+                "{v_text} > {t_text}: over the maximum by {}",
+                fmt_num(-margin)
+            ),
+            (Target::Min(_), false) => format!(
+                "{v_text} < {t_text}: under the minimum by {}",
+                fmt_num(-margin)
+            ),
+        };
+        let trust = format!(
+            "with confidence {}, assuming {}",
+            verdict.confidence.map_or_else(|| "?".into(), fmt_num),
+            verdict.assumptions.join(" and ")
+        );
+        verdict.reason = self.with_policy(format!("{metric} = {compared}, {trust}"));
+        verdict
+    }
+
+    /// The verdict for a job that has no certificate to read: inconclusive, never pass.
+    ///
+    /// `job_status` is the job's status (`queued`, `running`, `failed`, `cancelled`, …) and
+    /// `error` the job's error message, if any.
+    pub fn not_finished(&self, job_id: &str, job_status: &str, error: Option<&str>) -> GateVerdict {
+        let tail = "a certificate that does not exist yet never passes";
+        let reason = match (job_status, error) {
+            ("queued", _) => format!("job {job_id} is queued; {tail}"),
+            ("running", _) => format!("job {job_id} is running; {tail}"),
+            ("failed", Some(e)) => {
+                format!("job {job_id} failed ({e}); it has no certificate to pass")
+            }
+            ("failed", None) => format!("job {job_id} failed; it has no certificate to pass"),
+            ("cancelled", _) => {
+                format!("job {job_id} was cancelled; it has no certificate to pass")
+            }
+            ("succeeded", _) => format!("job {job_id} succeeded but has no certificate; {tail}"),
+            (other, Some(e)) => format!("job {job_id} is {other} ({e}); {tail}"),
+            (other, None) => format!("job {job_id} is {other}; {tail}"),
+        };
+        let mut verdict = self.blank(self.with_policy(reason));
+        verdict.job_id = Some(job_id.to_string());
+        verdict.job_status = Some(job_status.to_string());
+        verdict
+    }
+
+    /// An inconclusive verdict of this gate with `reason` (e.g. an unknown certificate).
+    pub fn blank(&self, reason: String) -> GateVerdict {
+        let mut verdict = GateVerdict::inconclusive(&self.metric, self.target, reason);
+        verdict.policy = self.policy.clone();
+        verdict
+    }
+
+    fn with_policy(&self, reason: String) -> String {
+        match (&self.policy, &self.policy_env) {
+            (Some(p), Some(env)) => format!("{reason} (gate policy {p}, env_id {env})"),
+            (Some(p), None) => format!("{reason} (gate policy {p})"),
+            _ => reason,
+        }
+    }
+}
+
+/// [`Gate::evaluate`] with the default requirements (confidence ≥ 0.95, i.i.d. episodes
+/// only, no required settings). A metric that [`check_metric`] refuses, or a non-finite
+/// target, gives an inconclusive verdict with the refusal as its reason (never a pass).
 pub fn evaluate(certificate: &Value, metric: &str, target: Target) -> GateVerdict {
-    let mut verdict = evaluate_value(certificate, metric, target);
-    verdict.certificate_id = string_field(certificate, "id");
-    verdict.job_id = string_field(certificate, "job_id");
-    verdict
+    match Gate::new(metric, target, Requirements::default()) {
+        Ok(gate) => gate.evaluate(certificate),
+        Err(why) => {
+            let mut v = GateVerdict::inconclusive(metric, target, why);
+            v.certificate_id = string_field(certificate, "id");
+            v.job_id = string_field(certificate, "job_id");
+            v
+        }
+    }
 }
 
 fn string_field(v: &Value, key: &str) -> Option<String> {
     v.get(key).and_then(Value::as_str).map(str::to_string)
 }
 
-fn evaluate_value(certificate: &Value, metric: &str, target: Target) -> GateVerdict {
-    if !target.value().is_finite() {
-        return GateVerdict::inconclusive(
-            metric,
-            target,
-            format!(
-                "the target {} {} is not a finite number",
-                target.comparison(),
-                target.value()
-            ),
-        );
-    }
-    let value = match read_metric(certificate, metric) {
-        Ok(v) => v,
-        Err(why) => {
-            let mut reason = format!("{metric} {why}; a metric that cannot be read never passes");
-            if let Some(note) = note_about(certificate, metric) {
-                reason.push_str(&format!(" (the certificate notes: {note})"));
+/// The statement's confidence as the certificate states it, when it is a number in \[0, 1\].
+fn confidence_of(certificate: &Value, statement: &Statement) -> Option<f64> {
+    let c = match statement.confidence {
+        ConfidenceFrom::Path(p) => walk(certificate, p).ok()?.as_f64()?,
+        ConfidenceFrom::Own => {
+            let object = walk(certificate, statement.metric).ok()?;
+            match object.get("confidence").and_then(Value::as_f64) {
+                Some(c) => c,
+                None => 1.0 - object.get("delta")?.as_f64()?,
             }
-            return GateVerdict::inconclusive(metric, target, reason);
         }
     };
-    let margin = target.margin(value);
-    let pass = target.passes(value);
-    let (v_text, t_text) = fmt_pair(value, target.value());
-    let reason = match (target, pass) {
-        (Target::Max(_), true) => format!(
-            "{metric} = {v_text} ≤ {t_text} (margin {})",
-            fmt_num(margin)
-        ),
-        (Target::Min(_), true) => format!(
-            "{metric} = {v_text} ≥ {t_text} (margin {})",
-            fmt_num(margin)
-        ),
-        (Target::Max(_), false) => format!(
-            "{metric} = {v_text} > {t_text}: over the maximum by {}",
-            fmt_num(-margin)
-        ),
-        (Target::Min(_), false) => format!(
-            "{metric} = {v_text} < {t_text}: under the minimum by {}",
-            fmt_num(-margin)
-        ),
-    };
-    GateVerdict {
-        verdict: if pass { Verdict::Pass } else { Verdict::Fail },
-        metric: metric.to_string(),
-        value: Some(value),
-        target: target.value(),
-        comparison: target.comparison().to_string(),
-        margin: Some(margin),
-        reason,
-        certificate_id: None,
-        job_id: None,
-        job_status: None,
-    }
+    (0.0..=1.0).contains(&c).then_some(c)
 }
 
-/// The metric's number, or a phrase saying why there is none ("is absent from the
-/// certificate", "is null", …), to follow the metric's name.
-fn read_metric(certificate: &Value, metric: &str) -> Result<f64, String> {
-    if metric.is_empty() || metric.split('.').any(str::is_empty) {
+/// The value at a dot path (object keys, array indices), or a phrase saying where the path
+/// stops, to follow the path's name.
+pub(crate) fn walk<'a>(root: &'a Value, path: &str) -> Result<&'a Value, String> {
+    if path.is_empty() || path.split('.').any(str::is_empty) {
         return Err("is not a valid dot path (e.g. value_risk.bound)".to_string());
     }
-    let mut current = certificate;
+    let mut current = root;
     let mut walked = Vec::new();
-    for segment in metric.split('.') {
+    for segment in path.split('.') {
         let next = match current {
             Value::Object(map) => map.get(segment),
             Value::Array(items) => segment.parse::<usize>().ok().and_then(|i| items.get(i)),
@@ -286,6 +574,14 @@ fn read_metric(certificate: &Value, metric: &str) -> Result<f64, String> {
         }
         walked.push(segment);
     }
+    Ok(current)
+}
+
+/// The metric's number, or a phrase saying why there is none ("is absent from the
+/// certificate", "is null", …), to follow the metric's name. An object is read through its
+/// `value`.
+fn read_metric(certificate: &Value, metric: &str) -> Result<f64, String> {
+    let mut current = walk(certificate, metric)?;
     if let Value::Object(map) = current {
         match map.get("value") {
             Some(v) => current = v,
@@ -344,81 +640,6 @@ fn contains_word(text: &str, word: &str) -> bool {
     })
 }
 
-/// The verdict for a job that has no certificate to read: inconclusive, never pass.
-///
-/// `job_status` is the job's status (`queued`, `running`, `failed`, `cancelled`, …) and
-/// `error` the job's error message, if any.
-pub fn not_finished(
-    metric: &str,
-    target: Target,
-    job_id: &str,
-    job_status: &str,
-    error: Option<&str>,
-) -> GateVerdict {
-    let tail = "a certificate that does not exist yet never passes";
-    let reason = match (job_status, error) {
-        ("queued", _) => format!("job {job_id} is queued; {tail}"),
-        ("running", _) => format!("job {job_id} is running; {tail}"),
-        ("failed", Some(e)) => format!("job {job_id} failed ({e}); it has no certificate to pass"),
-        ("failed", None) => format!("job {job_id} failed; it has no certificate to pass"),
-        ("cancelled", _) => format!("job {job_id} was cancelled; it has no certificate to pass"),
-        ("succeeded", _) => format!("job {job_id} succeeded but has no certificate; {tail}"),
-        (other, Some(e)) => format!("job {job_id} is {other} ({e}); {tail}"),
-        (other, None) => format!("job {job_id} is {other}; {tail}"),
-    };
-    let mut verdict = GateVerdict::inconclusive(metric, target, reason);
-    verdict.job_id = Some(job_id.to_string());
-    verdict.job_status = Some(job_status.to_string());
-    verdict
-}
-
-/// Parse a condition `METRIC<=X` or `METRIC>=X` (spaces around the operator allowed), as
-/// given to `riskcert certify --gate`.
-pub fn parse_condition(s: &str) -> Result<(String, Target), String> {
-    let help = "expected METRIC<=NUMBER or METRIC>=NUMBER, e.g. value_risk.bound<=0.05";
-    let (metric, op, number) = if let Some((m, x)) = s.split_once("<=") {
-        (m, "<=", x)
-    } else if let Some((m, x)) = s.split_once(">=") {
-        (m, ">=", x)
-    } else if s.contains(['<', '>', '=']) {
-        return Err(format!(
-            "gate condition {s:?}: the only comparisons are <= and >=; {help}"
-        ));
-    } else {
-        return Err(format!("gate condition {s:?}: no comparison; {help}"));
-    };
-    let metric = metric.trim();
-    let number = number.trim();
-    if metric.is_empty() {
-        return Err(format!(
-            "gate condition {s:?}: the metric is missing; {help}"
-        ));
-    }
-    if metric.split('.').any(str::is_empty)
-        || metric
-            .chars()
-            .any(|c| c.is_whitespace() || matches!(c, '<' | '>' | '='))
-    {
-        return Err(format!(
-            "gate condition {s:?}: {metric:?} is not a dot path; {help}"
-        ));
-    }
-    let target = match number.parse::<f64>() {
-        Ok(x) if x.is_finite() => x,
-        _ => {
-            return Err(format!(
-                "gate condition {s:?}: {number:?} is not a finite number; {help}"
-            ));
-        }
-    };
-    let target = if op == "<=" {
-        Target::Max(target)
-    } else {
-        Target::Min(target)
-    };
-    Ok((metric.to_string(), target))
-}
-
 impl fmt::Display for Target {
     /// `≤ X` or `≥ X`.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
@@ -428,7 +649,7 @@ impl fmt::Display for Target {
 
 /// A number for a sentence: six significant digits, trailing zeros dropped, exponent notation
 /// outside [1e-4, 1e9).
-fn fmt_num(x: f64) -> String {
+pub(crate) fn fmt_num(x: f64) -> String {
     if x == 0.0 {
         return "0".to_string();
     }

@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::certify::gate::{GateVerdict, Target, Verdict};
+use crate::certify::gate::{GatePolicies, GateRequest, GateVerdict, Verdict};
 
 use super::CliError;
 
@@ -16,9 +16,12 @@ const POLL_EVERY: Duration = Duration::from_secs(2);
 #[derive(Debug, clap::Args)]
 #[command(
     group(clap::ArgGroup::new("subject").required(true).args(["certificate", "job"])),
-    group(clap::ArgGroup::new("bound").required(true).args(["max", "min"])),
-    after_help = "Exit codes: 0 pass, 1 fail, 2 inconclusive (missing metric, unfinished or failed job, \
-                  --wait ran out) or any error (server unreachable, 4xx/5xx: the problem's detail is printed).\n\
+    group(clap::ArgGroup::new("bound").args(["max", "min"])),
+    after_help = "Either --policy NAME (a gate policy of the server's --gate-policies file) or --metric with \
+                  --max/--min and optional requirements (--min-confidence, --allow, --require).\n\
+                  Exit codes: 0 pass, 1 fail, 2 inconclusive (a statement absent, a requirement not met, \
+                  unfinished or failed job, --wait ran out) or any error (server unreachable, 4xx/5xx: the \
+                  problem's detail is printed).\n\
                   Plain HTTP only: for https, put a TLS-terminating proxy in front or use curl on the \
                   /gate routes."
 )]
@@ -32,16 +35,32 @@ pub struct GateArgs {
     /// Gate the certificate a job produces (inconclusive while the job has not succeeded).
     #[arg(long)]
     pub job: Option<String>,
-    /// The metric's dot path in the certificate, e.g. value_risk.bound or
-    /// policy.failure_rate_upper_bound.
-    #[arg(long)]
-    pub metric: String,
-    /// Pass when the metric is at most this.
+    /// A named gate policy of the server (its metric, target and requirements; the server
+    /// resolves the name).
+    #[arg(long, conflicts_with_all = ["metric", "max", "min", "min_confidence", "allow", "require"])]
+    pub policy: Option<String>,
+    /// The statement's dot path in the certificate: an upper bound (value_risk.bound,
+    /// policy.failure_rate_upper_bound, …) with --max, a lower bound
+    /// (policy.return_lower_bound, …) with --min.
+    #[arg(long, required_unless_present = "policy")]
+    pub metric: Option<String>,
+    /// Pass when the statement is at most this.
     #[arg(long, allow_hyphen_values = true)]
     pub max: Option<String>,
-    /// Pass when the metric is at least this.
+    /// Pass when the statement is at least this.
     #[arg(long, allow_hyphen_values = true)]
     pub min: Option<String>,
+    /// The statement's confidence must be at least this [server default: 0.95].
+    #[arg(long)]
+    pub min_confidence: Option<String>,
+    /// Accept a certificate that makes this assumption besides iid_episodes, e.g.
+    /// iid_transitions (repeatable, or comma-separated).
+    #[arg(long, value_name = "ASSUMPTION")]
+    pub allow: Vec<String>,
+    /// The certificate's resolved config must have this setting, e.g. loss.clip:500000
+    /// (repeatable, or comma-separated; numbers compared as numbers).
+    #[arg(long, value_name = "KEY:VALUE")]
+    pub require: Vec<String>,
     /// With --job: poll every 2 s while the job is queued or running, up to this long
     /// (e.g. 90s, 10m); when it runs out the verdict is inconclusive.
     #[arg(long, requires = "job", value_parser = humantime::parse_duration)]
@@ -68,16 +87,16 @@ pub enum Subject {
 pub struct GateQuery {
     /// A certificate or a job.
     pub subject: Subject,
-    /// The metric's dot path.
-    pub metric: String,
-    /// The target.
-    pub target: Target,
+    /// The gate: a policy name, or metric, target and requirements.
+    pub gate: GateRequest,
     /// Bearer token, if any.
     pub token: Option<String>,
 }
 
 impl GateQuery {
-    /// The query from the command line (the token from `--token` or `$RISKCERT_TOKEN`).
+    /// The query from the command line (the token from `--token` or `$RISKCERT_TOKEN`). A
+    /// gate given in full is checked here (a metric that is not a statement, a bad number or
+    /// requirement is an error before any request); a policy name is the server's to resolve.
     pub fn from_args(args: &GateArgs) -> Result<Self, CliError> {
         let subject = match (&args.certificate, &args.job) {
             (Some(c), None) => Subject::Certificate(c.clone()),
@@ -88,10 +107,24 @@ impl GateQuery {
                 ));
             }
         };
-        let target = Target::parse_query(args.max.as_deref(), args.min.as_deref())
-            .map_err(CliError::input)?;
-        if args.metric.trim().is_empty() {
-            return Err(CliError::input("--metric is empty"));
+        let gate = GateRequest {
+            policy: args.policy.clone(),
+            metric: args.metric.clone(),
+            max: args.max.clone(),
+            min: args.min.clone(),
+            min_confidence: args.min_confidence.clone(),
+            allow: args.allow.clone(),
+            require: args.require.clone(),
+        };
+        match &gate.policy {
+            Some(p) if p.trim().is_empty() => {
+                return Err(CliError::input("--policy is empty"));
+            }
+            Some(_) => {}
+            None => {
+                gate.resolve(&GatePolicies::default())
+                    .map_err(|e| CliError::input(cli_words(&e)))?;
+            }
         }
         let token = args
             .token
@@ -100,8 +133,7 @@ impl GateQuery {
             .filter(|t| !t.is_empty());
         Ok(GateQuery {
             subject,
-            metric: args.metric.clone(),
-            target,
+            gate,
             token,
         })
     }
@@ -112,15 +144,37 @@ impl GateQuery {
             Subject::Certificate(id) => ("certificates", id),
             Subject::Job(id) => ("jobs", id),
         };
+        let query: Vec<String> = self
+            .gate
+            .query_pairs()
+            .iter()
+            .map(|(k, v)| format!("{k}={}", percent_encode(v)))
+            .collect();
         format!(
-            "{}/{collection}/{}/gate?metric={}&{}={}",
+            "{}/{collection}/{}/gate?{}",
             base_url.trim_end_matches('/'),
             percent_encode(id),
-            percent_encode(&self.metric),
-            self.target.comparison(),
-            percent_encode(&self.target.value().to_string()),
+            query.join("&")
         )
     }
+}
+
+/// A resolver message in flag words: `` `max` `` → `--max`, `` `min_confidence` `` →
+/// `--min-confidence`.
+fn cli_words(message: &str) -> String {
+    let mut out = message.to_string();
+    for (param, flag) in [
+        ("`min_confidence`", "--min-confidence"),
+        ("`metric`", "--metric"),
+        ("`max`", "--max"),
+        ("`min`", "--min"),
+        ("`allow`", "--allow"),
+        ("`require`", "--require"),
+        ("`policy`", "--policy"),
+    ] {
+        out = out.replace(param, flag);
+    }
+    out
 }
 
 /// Percent-encode everything but RFC 3986's unreserved characters.
@@ -292,8 +346,11 @@ mod tests {
     fn url_is_encoded() {
         let q = GateQuery {
             subject: Subject::Job("a b/c".into()),
-            metric: "value_risk.bound".into(),
-            target: Target::Max(0.05),
+            gate: GateRequest {
+                metric: Some("value_risk.bound".into()),
+                max: Some("0.05".into()),
+                ..GateRequest::default()
+            },
             token: None,
         };
         assert_eq!(
@@ -302,14 +359,30 @@ mod tests {
         );
         let q = GateQuery {
             subject: Subject::Certificate("x".into()),
-            metric: "a&b=c".into(),
-            target: Target::Min(-1e-6),
+            gate: GateRequest {
+                metric: Some("a&b=c".into()),
+                min: Some("-1e-6".into()),
+                min_confidence: Some("0.99".into()),
+                allow: vec!["iid_transitions".into()],
+                require: vec!["loss.clip:500000".into(), "return_range:[0,1]".into()],
+                ..GateRequest::default()
+            },
             token: None,
         };
         assert_eq!(
             q.url("http://h"),
-            "http://h/certificates/x/gate?metric=a%26b%3Dc&min=-0.000001"
+            "http://h/certificates/x/gate?metric=a%26b%3Dc&min=-1e-6&min_confidence=0.99\
+             &allow=iid_transitions&require=loss.clip%3A500000&require=return_range%3A%5B0%2C1%5D"
         );
+        let q = GateQuery {
+            subject: Subject::Job("j".into()),
+            gate: GateRequest {
+                policy: Some("prod".into()),
+                ..GateRequest::default()
+            },
+            token: None,
+        };
+        assert_eq!(q.url("http://h"), "http://h/jobs/j/gate?policy=prod");
     }
 
     #[test]

@@ -62,10 +62,14 @@ pub struct CertifyArgs {
     /// Print the certificate JSON on stdout instead of the summary.
     #[arg(long)]
     pub json: bool,
-    /// After certifying, gate the certificate: `METRIC<=X` or `METRIC>=X`, e.g.
-    /// `value_risk.bound<=0.05`; prints `gate: VERDICT: reason` and exits 0 pass, 1 fail,
-    /// 2 inconclusive.
-    #[arg(long, value_name = "CONDITION")]
+    /// After certifying, gate the certificate: `STATEMENT<=X` (an upper bound) or
+    /// `STATEMENT>=X` (a lower bound), then optional requirements separated by spaces:
+    /// `min_confidence=C` (default 0.95), `allow=ASSUMPTION,…` (default: only iid_episodes),
+    /// `require=KEY:VALUE,…` (settings of the resolved config), e.g.
+    /// "value_risk.bound<=0.05 require=loss.clip:500000". Prints `gate: VERDICT: reason` and
+    /// exits 0 pass, 1 fail, 2 inconclusive; a gate that is not well formed (a metric that
+    /// is not a statement) exits 2 before certifying.
+    #[arg(long, value_name = "GATE")]
     pub gate: Option<String>,
 }
 
@@ -156,10 +160,10 @@ fn write_atomically(path: &Path, cert: &Certificate) -> Result<(), CliError> {
 /// `riskcert certify`: certify, print, then apply `--gate` if given. Returns the exit code:
 /// 0, or the gate's verdict code. A bad condition fails before anything is certified.
 fn certify_command(args: &CertifyArgs) -> Result<u8, CliError> {
-    let condition = args
+    let gate = args
         .gate
         .as_deref()
-        .map(certify::gate::parse_condition)
+        .map(certify::gate::parse_gate)
         .transpose()
         .map_err(CliError::input)?;
     let cert = run_certify(args)?;
@@ -171,11 +175,11 @@ fn certify_command(args: &CertifyArgs) -> Result<u8, CliError> {
     } else {
         print!("{}", summary::render(&cert, args));
     }
-    let Some((metric, target)) = condition else {
+    let Some(gate) = gate else {
         return Ok(0);
     };
     let value = serde_json::to_value(&cert).map_err(|e| CliError::other(e.to_string()))?;
-    let verdict = certify::gate::evaluate(&value, &metric, target);
+    let verdict = gate.evaluate(&value);
     // Keep stdout pure JSON under --json.
     if args.json {
         eprintln!("gate: {}", verdict.line());

@@ -8,6 +8,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::api::{self, ApiConfig, AppState, Scope, Token};
+use crate::certify::gate::GatePolicies;
 use crate::jobs::{Pool, PoolConfig};
 use crate::metrics::Metrics;
 use crate::store::Store;
@@ -56,6 +57,10 @@ pub struct ServeArgs {
     /// `SECRET:read` (GET routes and gates only). None: no authentication.
     #[arg(long = "token", env = "RISKCERT_TOKENS", value_delimiter = ',', value_parser = parse_token)]
     pub tokens: Vec<TokenArg>,
+    /// Named gate policies (a JSON file, see deploy/gate-policies.example.json) that gates
+    /// reference as `policy=NAME`; a malformed file stops start-up.
+    #[arg(long, env = "RISKCERT_GATE_POLICIES")]
+    pub gate_policies: Option<PathBuf>,
     /// Log filter (tracing env-filter syntax), e.g. `info` or `riskcert=debug`.
     #[arg(long, env = "RISKCERT_LOG", default_value = "info")]
     pub log: String,
@@ -144,6 +149,7 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     if args.max_queued < 1 {
         return Err("--max-queued must be at least 1".into());
     }
+    let gate_policies = load_gate_policies(args.gate_policies.as_deref())?;
     let filter = tracing_subscriber::EnvFilter::try_new(&args.log)
         .map_err(|e| format!("--log `{}`: {e}", args.log))?;
     let logs = tracing_subscriber::fmt()
@@ -159,7 +165,17 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
-    runtime.block_on(serve(args, workers, fits))
+    runtime.block_on(serve(args, workers, fits, gate_policies))
+}
+
+/// Read and check `--gate-policies`; the error names the file and the problem.
+pub fn load_gate_policies(path: Option<&std::path::Path>) -> Result<GatePolicies, String> {
+    let Some(path) = path else {
+        return Ok(GatePolicies::default());
+    };
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("--gate-policies {}: {e}", path.display()))?;
+    GatePolicies::parse(&text).map_err(|e| format!("--gate-policies {}: {e}", path.display()))
 }
 
 /// Wire a store, a worker pool (started on the current tokio runtime) and the API state that
@@ -171,7 +187,12 @@ pub fn wire(store: &Store, pool: PoolConfig, api: ApiConfig) -> (Pool, AppState)
     (pool, state)
 }
 
-async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), String> {
+async fn serve(
+    args: &ServeArgs,
+    workers: usize,
+    fits: usize,
+    gate_policies: GatePolicies,
+) -> Result<(), String> {
     let store = Store::open(&args.data_dir, args.database_url.as_deref())
         .await
         .map_err(|e| format!("cannot open the store in {}: {e}", args.data_dir.display()))?;
@@ -201,6 +222,8 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             tokens: args.tokens.iter().map(|t| t.0.clone()).collect(),
         },
     );
+    let policy_names = gate_policies.names().join(",");
+    let state = state.with_gate_policies(gate_policies);
     // Partial uploads of crashed requests (a process killed mid-upload) are swept while
     // running too, not only at start-up.
     let sweeper = {
@@ -214,7 +237,7 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             }
         })
     };
-    tracing::info!(%addr, workers, fits, data_dir = %args.data_dir.display(), auth = !args.tokens.is_empty(), "riskcert serving");
+    tracing::info!(%addr, workers, fits, data_dir = %args.data_dir.display(), auth = !args.tokens.is_empty(), gate_policies = %policy_names, "riskcert serving");
     println!("riskcert listening on http://{addr}");
 
     let drain = args.drain;

@@ -1,9 +1,13 @@
-//! Gates: `certify::gate::evaluate` on hand-made certificates, condition parsing, and the
-//! exit codes of `riskcert certify --gate` and `riskcert gate`'s argument errors.
+//! Gates: `certify::gate` on hand-made certificates (statements only, requirements, named
+//! policies), condition parsing, and the exit codes of `riskcert certify --gate` and
+//! `riskcert gate`'s argument errors. The black-box gate tests through a running service are
+//! in `gate_service`.
 
 use std::process::{Command, Output};
 
-use riskcert::certify::gate::{self, GateVerdict, Target, Verdict};
+use riskcert::certify::gate::{
+    self, Gate, GatePolicies, GateRequest, GateSpec, GateVerdict, Requirements, Target, Verdict,
+};
 use serde_json::{Value, json};
 
 use crate::common::example_validation;
@@ -13,23 +17,43 @@ fn cert() -> Value {
         "schema": "riskcert.certificate/v1",
         "id": "cert-1",
         "job_id": "job-1",
-        "value_risk": {"bound": 0.0312, "bound_raw": 15600.0, "test": null, "method": "recursive",
+        "input": {"metadata": {"env_id": "Ant-v4"}},
+        "config": {"loss": {"kind": "clipped_squared", "clip": 500000.0}, "sample_unit": "episode",
+                   "delta": 0.025, "delta_mc": 0.01, "return_range": [0.0, 4000.0], "seed": 0},
+        "assumes": ["iid_episodes"],
+        "value_risk": {"bound": 0.0312, "bound_raw": 15600.0, "confidence": 0.965, "test": null,
+                       "train": 0.01, "empirical": 0.02, "method": "recursive",
                        "portions": [{"b_t": 0.2}, {"b_t": 0.04}]},
         "policy": {
             "failure_rate_upper_bound": {"value": 0.25, "delta": 0.025},
+            "return_lower_bound": {"value": 2500.0, "delta": 0.025, "confidence": 0.975},
             "mean_return": 2979.8,
-            "weird": {"value": "high"},
             "notes": [
                 "policy statements assume the episodes are i.i.d.",
-                "return_lower_bound and cvar_upper_bound are absent: they need a declared return range"
+                "cvar_upper_bound is absent: it needs a declared return range"
             ]
         },
         "notes": ["the value-risk bound 0.8160 is no better than the constant-predictor baseline"]
     })
 }
 
+/// The certificate of the F10 game: sample_unit=transition, δ = 0.9, δ_mc = 0.05, clip 1e15.
+fn gamed() -> Value {
+    let mut c = cert();
+    c["assumes"] = json!(["iid_episodes", "iid_transitions"]);
+    c["config"]["sample_unit"] = json!("transition");
+    c["config"]["loss"]["clip"] = json!(1e15);
+    c["value_risk"]["bound"] = json!(0.00497);
+    c["value_risk"]["confidence"] = json!(1.0 - 0.9 - 0.05);
+    c
+}
+
 fn close(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-12
+}
+
+fn gate_of(metric: &str, target: Target) -> Gate {
+    Gate::new(metric, target, Requirements::default()).unwrap()
 }
 
 #[test]
@@ -40,147 +64,255 @@ fn max_pass_with_positive_margin() {
     assert_eq!(v.target, 0.05);
     assert_eq!(v.comparison, "max");
     assert!(close(v.margin.unwrap(), 0.05 - 0.0312));
-    assert_eq!(v.reason, "value_risk.bound = 0.0312 ≤ 0.05 (margin 0.0188)");
+    assert_eq!(
+        v.reason,
+        "value_risk.bound = 0.0312 ≤ 0.05 (margin 0.0188), with confidence 0.965, assuming iid_episodes"
+    );
     assert_eq!(v.certificate_id.as_deref(), Some("cert-1"));
     assert_eq!(v.job_id.as_deref(), Some("job-1"));
     assert_eq!(v.job_status, None);
-    assert_eq!(
-        v.line(),
-        "PASS: value_risk.bound = 0.0312 ≤ 0.05 (margin 0.0188)"
-    );
+    assert_eq!(v.confidence, Some(0.965));
+    assert_eq!(v.assumptions, ["iid_episodes"]);
+    assert!(v.line().starts_with("PASS: value_risk.bound = 0.0312 ≤ 0.05"));
+    // Both default requirements were checked, and met.
+    let names: Vec<&str> = v.requirements.iter().map(|r| r.requirement.as_str()).collect();
+    assert_eq!(names, ["min_confidence", "assumptions"]);
+    assert!(v.requirements.iter().all(|r| r.met), "{:?}", v.requirements);
 }
 
 #[test]
 fn max_fail_with_negative_margin() {
     let v = gate::evaluate(&cert(), "value_risk.bound", Target::Max(0.01));
     assert_eq!(v.verdict, Verdict::Fail);
-    assert!(v.margin.unwrap() < 0.0);
     assert!(close(v.margin.unwrap(), 0.01 - 0.0312));
     assert!(v.reason.contains("0.0312 > 0.01"), "{}", v.reason);
     assert!(v.line().starts_with("FAIL: "));
 }
 
 #[test]
-fn boundary_equal_passes_both_ways() {
+fn boundary_equal_passes() {
     let v = gate::evaluate(&cert(), "value_risk.bound", Target::Max(0.0312));
     assert_eq!(v.verdict, Verdict::Pass, "{}", v.reason);
     assert_eq!(v.margin, Some(0.0));
-    let v = gate::evaluate(&cert(), "value_risk.bound", Target::Min(0.0312));
+    let v = gate::evaluate(&cert(), "policy.return_lower_bound", Target::Min(2500.0));
     assert_eq!(v.verdict, Verdict::Pass, "{}", v.reason);
     assert_eq!(v.margin, Some(0.0));
 }
 
+/// A lower bound is gated with `min`; its confidence is the statement's own `confidence`.
 #[test]
-fn min_comparisons() {
-    let v = gate::evaluate(&cert(), "policy.mean_return", Target::Min(2000.0));
+fn min_on_a_lower_bound() {
+    let v = gate::evaluate(&cert(), "policy.return_lower_bound", Target::Min(2000.0));
     assert_eq!(v.verdict, Verdict::Pass);
     assert_eq!(v.comparison, "min");
-    assert!(close(v.margin.unwrap(), 979.8));
+    assert!(close(v.margin.unwrap(), 500.0));
+    assert_eq!(v.confidence, Some(0.975));
     assert!(v.reason.contains("≥ 2000"), "{}", v.reason);
-    let v = gate::evaluate(&cert(), "policy.mean_return", Target::Min(3000.0));
+    let v = gate::evaluate(&cert(), "policy.return_lower_bound", Target::Min(3000.0));
     assert_eq!(v.verdict, Verdict::Fail);
-    assert!(v.margin.unwrap() < 0.0);
     assert!(v.reason.contains("< 3000"), "{}", v.reason);
-    let v = gate::evaluate(&cert(), "value_risk.bound", Target::Min(-1.0));
-    assert_eq!(v.verdict, Verdict::Pass);
 }
 
+/// A policy statement without `confidence` has confidence 1 − δ; `.value` reads the same.
 #[test]
-fn object_with_value_is_read_through_value() {
+fn statement_objects_read_through_value() {
     let v = gate::evaluate(&cert(), "policy.failure_rate_upper_bound", Target::Max(0.3));
-    assert_eq!(v.verdict, Verdict::Pass);
+    assert_eq!(v.verdict, Verdict::Pass, "{}", v.reason);
     assert_eq!(v.value, Some(0.25));
-    // Naming `.value` explicitly reads the same number.
+    assert!(close(v.confidence.unwrap(), 0.975));
     let w = gate::evaluate(
         &cert(),
         "policy.failure_rate_upper_bound.value",
         Target::Max(0.3),
     );
     assert_eq!(w.value, Some(0.25));
+    assert_eq!(w.verdict, Verdict::Pass);
     let v = gate::evaluate(&cert(), "policy.failure_rate_upper_bound", Target::Max(0.2));
     assert_eq!(v.verdict, Verdict::Fail);
-    // An object whose `value` is not a number, or that has none, is inconclusive.
-    let v = gate::evaluate(&cert(), "policy.weird", Target::Max(1.0));
-    assert_eq!(v.verdict, Verdict::Inconclusive);
-    let v = gate::evaluate(&cert(), "policy", Target::Max(1.0));
-    assert_eq!(v.verdict, Verdict::Inconclusive);
-    assert_eq!(v.value, None);
 }
 
+/// Estimates, settings, unknown paths and bounds on the wrong side are refused when the gate
+/// is made, naming the metric; through `evaluate` they are inconclusive, never a pass.
 #[test]
-fn array_index_segments() {
-    let v = gate::evaluate(&cert(), "value_risk.portions.1.b_t", Target::Max(0.05));
-    assert_eq!(v.verdict, Verdict::Pass);
-    assert_eq!(v.value, Some(0.04));
-    let v = gate::evaluate(&cert(), "value_risk.portions.7.b_t", Target::Max(0.05));
-    assert_eq!(v.verdict, Verdict::Inconclusive);
-}
-
-#[test]
-fn missing_metric_is_inconclusive_never_pass() {
+fn only_statements_can_be_gated() {
     for metric in [
+        "value_risk.test",
+        "value_risk.train",
+        "value_risk.empirical",
+        "value_risk.confidence",
+        "value_risk.portions.1.b_t",
+        "policy.mean_return",
+        "policy",
+        "config.loss.clip",
         "nonexistent.metric",
-        "value_risk.nope",
+        "value_risk.bound.value",
         "",
         "value_risk..bound",
     ] {
-        // A target every number would meet: still never a pass.
+        let e = Gate::new(metric, Target::Max(f64::MAX), Requirements::default()).unwrap_err();
+        assert!(
+            e.contains(&format!("`{metric}`")) && e.contains("not a statement"),
+            "{metric}: {e}"
+        );
         let v = gate::evaluate(&cert(), metric, Target::Max(f64::MAX));
         assert_eq!(v.verdict, Verdict::Inconclusive, "{metric}");
         assert_eq!(v.value, None);
-        assert_eq!(v.margin, None);
-        assert!(v.reason.contains(metric), "{}", v.reason);
-        assert_eq!(v.certificate_id.as_deref(), Some("cert-1"));
+        assert!(v.reason.contains("not a statement"), "{}", v.reason);
     }
-    let v = gate::evaluate(&cert(), "value_risk.nope", Target::Max(1.0));
-    assert!(
-        v.reason.contains("value_risk has no `nope`"),
-        "{}",
-        v.reason
-    );
+    for (metric, target, wants) in [
+        ("policy.return_lower_bound", Target::Max(1.0), "`min`"),
+        ("comparison.return_difference_lower_bound", Target::Max(1.0), "`min`"),
+        ("value_risk.bound", Target::Min(-1.0), "`max`"),
+        ("policy.failure_rate_upper_bound", Target::Min(0.0), "`max`"),
+        ("policy.return_upper_bound", Target::Min(0.0), "`max`"),
+    ] {
+        let e = Gate::new(metric, target, Requirements::default()).unwrap_err();
+        assert!(e.contains(metric) && e.contains(wants), "{metric}: {e}");
+    }
+    // Every statement of the table can be gated on its side.
+    for s in gate::STATEMENTS {
+        let target = match s.side {
+            gate::Side::Upper => Target::Max(1.0),
+            gate::Side::Lower => Target::Min(1.0),
+        };
+        Gate::new(s.metric, target, Requirements::default()).unwrap();
+    }
+    let e = Gate::new("value_risk.bound", Target::Max(f64::INFINITY), Requirements::default())
+        .unwrap_err();
+    assert!(e.contains("finite"), "{e}");
 }
 
+/// A statement of the table that this certificate lacks is inconclusive, quoting the
+/// certificate's note about it when there is one.
 #[test]
-fn missing_metric_quotes_the_certificates_note() {
-    let v = gate::evaluate(&cert(), "policy.return_lower_bound", Target::Min(0.0));
+fn absent_statement_is_inconclusive_and_quotes_the_note() {
+    let v = gate::evaluate(&cert(), "policy.cvar_upper_bound", Target::Max(0.5));
     assert_eq!(v.verdict, Verdict::Inconclusive);
-    assert!(
-        v.reason.contains("policy.return_lower_bound"),
-        "{}",
-        v.reason
+    assert!(v.reason.contains("policy.cvar_upper_bound"), "{}", v.reason);
+    assert!(v.reason.contains("declared return range"), "{}", v.reason);
+    let v = gate::evaluate(
+        &cert(),
+        "comparison.failure_rate_difference_upper_bound",
+        Target::Max(0.5),
     );
-    assert!(v.reason.contains("declared return range"), "{}", v.reason);
-    let v = gate::evaluate(&cert(), "policy.cvar_upper_bound.value", Target::Max(0.5));
-    assert!(v.reason.contains("declared return range"), "{}", v.reason);
-    // No note mentions this one.
-    let v = gate::evaluate(&cert(), "nonexistent.metric", Target::Max(1.0));
+    assert_eq!(v.verdict, Verdict::Inconclusive);
+    assert!(v.reason.contains("absent"), "{}", v.reason);
     assert!(!v.reason.contains("notes"), "{}", v.reason);
-}
-
-#[test]
-fn null_and_non_numeric_are_inconclusive() {
-    let v = gate::evaluate(&cert(), "value_risk.test", Target::Max(1.0));
-    assert_eq!(v.verdict, Verdict::Inconclusive);
-    assert!(v.reason.contains("value_risk.test"), "{}", v.reason);
-    assert!(v.reason.contains("null"), "{}", v.reason);
-    let v = gate::evaluate(&cert(), "value_risk.method", Target::Max(1.0));
-    assert_eq!(v.verdict, Verdict::Inconclusive);
-    let v = gate::evaluate(&cert(), "value_risk.portions", Target::Max(1.0));
-    assert_eq!(v.verdict, Verdict::Inconclusive);
-    // NaN in a certificate serializes as null.
-    let nan = json!({"value_risk": {"bound": f64::NAN}});
+    // NaN in a certificate serializes as null: never a pass.
+    let mut nan = cert();
+    nan["value_risk"]["bound"] = json!(f64::NAN);
     let v = gate::evaluate(&nan, "value_risk.bound", Target::Max(1.0));
     assert_eq!(v.verdict, Verdict::Inconclusive);
-    assert_eq!(v.certificate_id, None);
-    // A non-finite target (library callers) never passes either.
-    let v = gate::evaluate(&cert(), "value_risk.bound", Target::Max(f64::INFINITY));
+    assert!(v.reason.contains("null"), "{}", v.reason);
+}
+
+/// The F10 game (δ = 0.9, δ_mc = 0.05, i.i.d. transitions, clip 1e15) is inconclusive under
+/// the default requirements, naming the confidence and the assumption; it passes only for a
+/// gate that explicitly accepts both, and a required clip refuses it again.
+#[test]
+fn gamed_certificate_is_inconclusive_with_the_reasons() {
+    let v = gate::evaluate(&gamed(), "value_risk.bound", Target::Max(0.05));
+    assert_eq!(v.verdict, Verdict::Inconclusive, "{}", v.reason);
+    assert_eq!(v.value, Some(0.00497));
+    assert_eq!(v.margin, None);
+    assert!(close(v.confidence.unwrap(), 0.05));
+    assert_eq!(v.assumptions, ["iid_episodes", "iid_transitions"]);
+    assert!(
+        v.reason.contains("confidence 0.05 < min_confidence 0.95"),
+        "{}",
+        v.reason
+    );
+    assert!(
+        v.reason.contains("assumes iid_transitions, which the gate does not allow"),
+        "{}",
+        v.reason
+    );
+    assert!(v.reason.contains("never passes"), "{}", v.reason);
+    let unmet: Vec<&str> = v
+        .requirements
+        .iter()
+        .filter(|r| !r.met)
+        .map(|r| r.requirement.as_str())
+        .collect();
+    assert_eq!(unmet, ["min_confidence", "assumptions"]);
+
+    let mut lax = Requirements::default();
+    lax.set_min_confidence("0.04").unwrap();
+    lax.add_allowed("iid_transitions").unwrap();
+    let g = Gate::new("value_risk.bound", Target::Max(0.05), lax.clone()).unwrap();
+    assert_eq!(g.evaluate(&gamed()).verdict, Verdict::Pass);
+    lax.add_required("loss.clip:500000").unwrap();
+    let g = Gate::new("value_risk.bound", Target::Max(0.05), lax).unwrap();
+    let v = g.evaluate(&gamed());
     assert_eq!(v.verdict, Verdict::Inconclusive);
+    assert!(
+        v.reason.contains("config.loss.clip = 1e15, required 500000"),
+        "{}",
+        v.reason
+    );
+}
+
+/// Required settings are compared with the resolved `config`, numbers as numbers; a missing
+/// setting is not met; `min_confidence` is a floor with rounding slack only.
+#[test]
+fn required_settings_and_confidence_floor() {
+    let with = |f: &dyn Fn(&mut Requirements)| {
+        let mut r = Requirements::default();
+        f(&mut r);
+        Gate::new("value_risk.bound", Target::Max(1.0), r)
+            .unwrap()
+            .evaluate(&cert())
+    };
+    let v = with(&|r| r.add_required("loss.clip:5e5,sample_unit:episode").unwrap());
+    assert_eq!(v.verdict, Verdict::Pass, "{}", v.reason);
+    assert_eq!(v.requirements.len(), 4);
+    let v = with(&|r| r.add_required("return_range:[0,4000]").unwrap());
+    assert_eq!(v.verdict, Verdict::Pass, "{}", v.reason);
+    let v = with(&|r| r.add_required("sample_unit:transition").unwrap());
+    assert_eq!(v.verdict, Verdict::Inconclusive);
+    assert!(
+        v.reason.contains("config.sample_unit = episode, required transition"),
+        "{}",
+        v.reason
+    );
+    let v = with(&|r| r.add_required("train.epochs:2").unwrap());
+    assert_eq!(v.verdict, Verdict::Inconclusive);
+    assert!(
+        v.reason.contains("has no setting config.train.epochs"),
+        "{}",
+        v.reason
+    );
+    // 1 − 0.025 − 0.01 meets 0.965 exactly; 0.966 is not met.
+    let mut c = cert();
+    c["value_risk"]["confidence"] = json!(1.0 - 0.025 - 0.01);
+    let g = |min: &str| {
+        let mut r = Requirements::default();
+        r.set_min_confidence(min).unwrap();
+        Gate::new("value_risk.bound", Target::Max(1.0), r).unwrap()
+    };
+    assert_eq!(g("0.965").evaluate(&c).verdict, Verdict::Pass);
+    assert_eq!(g("0.966").evaluate(&c).verdict, Verdict::Inconclusive);
+    // A certificate that states no confidence or no assumptions never passes.
+    let mut bare = cert();
+    bare["value_risk"].as_object_mut().unwrap().remove("confidence");
+    bare.as_object_mut().unwrap().remove("assumes");
+    let v = gate::evaluate(&bare, "value_risk.bound", Target::Max(1.0));
+    assert_eq!(v.verdict, Verdict::Inconclusive);
+    assert!(v.reason.contains("states no confidence"), "{}", v.reason);
+    assert!(v.reason.contains("states no assumptions"), "{}", v.reason);
+    for bad in ["1.5", "-0.1", "abc", "nan"] {
+        let e = Requirements::default().set_min_confidence(bad).unwrap_err();
+        assert!(e.contains("min_confidence"), "{bad}: {e}");
+    }
+    let e = Requirements::default().add_allowed("iid transitions").unwrap_err();
+    assert!(e.contains("allow"), "{e}");
 }
 
 #[test]
 fn not_finished_is_inconclusive() {
+    let g = gate_of("value_risk.bound", Target::Max(0.05));
     for status in ["queued", "running"] {
-        let v = gate::not_finished("value_risk.bound", Target::Max(0.05), "j9", status, None);
+        let v = g.not_finished("j9", status, None);
         assert_eq!(v.verdict, Verdict::Inconclusive);
         assert_eq!(v.job_id.as_deref(), Some("j9"));
         assert_eq!(v.job_status.as_deref(), Some(status));
@@ -194,10 +326,11 @@ fn not_finished_is_inconclusive() {
         );
         assert!(v.reason.contains("never passes"), "{}", v.reason);
     }
-    let v = gate::not_finished("m", Target::Min(1.0), "j9", "failed", Some("bad rollouts"));
+    let g = gate_of("policy.return_lower_bound", Target::Min(1.0));
+    let v = g.not_finished("j9", "failed", Some("bad rollouts"));
     assert_eq!(v.verdict, Verdict::Inconclusive);
     assert!(v.reason.contains("bad rollouts"), "{}", v.reason);
-    let v = gate::not_finished("m", Target::Min(1.0), "j9", "cancelled", None);
+    let v = g.not_finished("j9", "cancelled", None);
     assert!(v.reason.contains("cancelled"), "{}", v.reason);
 }
 
@@ -209,19 +342,29 @@ fn verdict_json_matches_the_contract() {
     assert_eq!(j["comparison"], "max");
     assert_eq!(j["metric"], "value_risk.bound");
     assert_eq!(j["certificate_id"], "cert-1");
-    assert!(j["job_status"].is_null());
+    assert_eq!(j["confidence"], 0.965);
+    assert_eq!(j["assumptions"], json!(["iid_episodes"]));
+    assert_eq!(j["requirements"][0]["requirement"], "min_confidence");
+    assert_eq!(j["requirements"][0]["required"], 0.95);
+    assert_eq!(j["requirements"][0]["actual"], 0.965);
+    assert_eq!(j["requirements"][0]["met"], true);
+    assert!(j["job_status"].is_null() && j["policy"].is_null());
     let mut keys: Vec<&str> = j.as_object().unwrap().keys().map(String::as_str).collect();
     keys.sort_unstable();
     assert_eq!(
         keys,
         [
+            "assumptions",
             "certificate_id",
             "comparison",
+            "confidence",
             "job_id",
             "job_status",
             "margin",
             "metric",
+            "policy",
             "reason",
+            "requirements",
             "target",
             "value",
             "verdict"
@@ -229,13 +372,164 @@ fn verdict_json_matches_the_contract() {
     );
     let back: GateVerdict = serde_json::from_value(j).unwrap();
     assert_eq!(back, v);
-    let pending = gate::not_finished("m", Target::Max(1.0), "j", "running", None);
-    let j = serde_json::to_value(&pending).unwrap();
-    assert_eq!(j["verdict"], "inconclusive");
-    assert!(j["value"].is_null() && j["margin"].is_null());
+    // A verdict of an older server (without the new fields) still reads.
+    let old = json!({"verdict": "fail", "metric": "m", "value": 1.0, "target": 0.5,
+        "comparison": "max", "margin": -0.5, "reason": "r", "certificate_id": null,
+        "job_id": null, "job_status": null});
+    let old: GateVerdict = serde_json::from_value(old).unwrap();
+    assert!(old.requirements.is_empty() && old.confidence.is_none());
     assert_eq!(Verdict::Pass.exit_code(), 0);
     assert_eq!(Verdict::Fail.exit_code(), 1);
     assert_eq!(Verdict::Inconclusive.exit_code(), 2);
+}
+
+/// A request with `policy` takes nothing else; without it, a metric and a target; every
+/// error names the parameter.
+#[test]
+fn gate_requests_resolve_or_name_the_problem() {
+    let policies = GatePolicies::parse(&example_policies()).unwrap();
+    let req = |f: &dyn Fn(&mut GateRequest)| {
+        let mut r = GateRequest::default();
+        f(&mut r);
+        r.resolve(&policies)
+    };
+    let spec = req(&|r| r.policy = Some("prod".into())).unwrap();
+    assert!(matches!(spec, GateSpec::Named(_)));
+    let e = req(&|r| {
+        r.policy = Some("prod".into());
+        r.max = Some("1".into());
+    })
+    .unwrap_err();
+    assert!(e.contains("drop `max`"), "{e}");
+    let e = req(&|r| r.policy = Some("staging".into())).unwrap_err();
+    assert!(e.contains("`staging`") && e.contains("prod"), "{e}");
+    let e = GateRequest {
+        policy: Some("prod".into()),
+        ..GateRequest::default()
+    }
+    .resolve(&GatePolicies::default())
+    .unwrap_err();
+    assert!(e.contains("`prod`") && e.contains("--gate-policies"), "{e}");
+    let e = req(&|r| r.max = Some("1".into())).unwrap_err();
+    assert!(e.contains("`metric` is required"), "{e}");
+    let e = req(&|r| {
+        r.metric = Some("value_risk.bound".into());
+        r.max = Some("1".into());
+        r.require = vec!["loss.clip".into()];
+    })
+    .unwrap_err();
+    assert!(e.contains("`require`") && e.contains("loss.clip"), "{e}");
+    let spec = req(&|r| {
+        r.metric = Some("value_risk.bound".into());
+        r.max = Some("1".into());
+        r.min_confidence = Some("0.99".into());
+        r.allow = vec!["iid_transitions".into()];
+        r.require = vec!["loss.clip:500000,sample_unit:episode".into()];
+    })
+    .unwrap();
+    let GateSpec::Explicit(g) = spec else {
+        panic!("explicit")
+    };
+    assert_eq!(g.requirements.min_confidence, 0.99);
+    assert_eq!(g.requirements.settings.len(), 2);
+    assert_eq!(g.requirements.allowed(), ["iid_episodes", "iid_transitions"]);
+}
+
+fn example_policies() -> String {
+    std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/gate-policies.example.json"),
+    )
+    .unwrap()
+}
+
+/// The shipped example policy file loads; `prod` has an `Ant-v4` override (target 0.9, the
+/// same requirements) and applies its own gate to any other environment.
+#[test]
+fn example_policy_file_loads_with_env_overrides() {
+    let policies = GatePolicies::parse(&example_policies()).unwrap();
+    assert_eq!(policies.names(), ["failures", "no-regression", "prod"]);
+    let prod = policies.get("prod").unwrap();
+    let spec = GateSpec::Named(prod.clone());
+    let ant = spec.for_certificate(&cert());
+    assert_eq!(ant.target, Target::Max(0.9));
+    assert_eq!(ant.policy_env.as_deref(), Some("Ant-v4"));
+    assert_eq!(ant.requirements.settings.len(), 2);
+    let mut other = cert();
+    other["input"]["metadata"]["env_id"] = json!("Hopper-v4");
+    let hopper = spec.for_certificate(&other);
+    assert_eq!(hopper.target, Target::Max(0.05));
+    assert_eq!(hopper.policy_env, None);
+    // The named policy's verdict says which policy decided.
+    let v = ant.evaluate(&cert());
+    assert_eq!(v.verdict, Verdict::Pass, "{}", v.reason);
+    assert_eq!(v.policy.as_deref(), Some("prod"));
+    assert!(v.reason.contains("(gate policy prod, env_id Ant-v4)"), "{}", v.reason);
+    let v = ant.evaluate(&gamed());
+    assert_eq!(v.verdict, Verdict::Inconclusive);
+    for says in ["config.loss.clip", "config.sample_unit", "min_confidence", "iid_transitions"] {
+        assert!(v.reason.contains(says), "{says}: {}", v.reason);
+    }
+    assert_eq!(
+        policies.get("no-regression").unwrap().gate.target,
+        Target::Min(-25.0)
+    );
+}
+
+/// Malformed policy files are refused with the policy and the problem named.
+#[test]
+fn bad_policy_files_name_the_problem() {
+    let cases: &[(&str, &str)] = &[
+        ("{", "line 1"),
+        ("[]", "not a gate policy file"),
+        (r#"{"policies": {}}"#, "defines no gate policy"),
+        (r#"{"policy": {}}"#, "unknown field `policy`"),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.test", "max": 1}}}"#,
+            "gate policy `p`: metric `value_risk.test` is not a statement",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "policy.return_lower_bound", "max": 1}}}"#,
+            "gate it with `min`",
+        ),
+        (r#"{"policies": {"p": {"metric": "value_risk.bound"}}}"#, "`max` and `min`"),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "min": 0}}}"#,
+            "not both",
+        ),
+        (r#"{"policies": {"p": {"max": 1}}}"#, "`metric` is missing"),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "maxx": 1}}}"#,
+            "unknown field `maxx`",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "min_confidence": 2}}}"#,
+            "min_confidence",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "allow": ["a b"]}}}"#,
+            "allow",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "require": {"loss..clip": 1}}}}"#,
+            "require",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "require": {"loss.clip": null}}}}"#,
+            "null",
+        ),
+        (
+            r#"{"policies": {"p q": {"metric": "value_risk.bound", "max": 1}}}"#,
+            "policy name",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "env_id": {"Ant-v4": {"min": 0}}}}}"#,
+            "gate policy `p`, env_id `Ant-v4`: metric `value_risk.bound` is an upper bound",
+        ),
+    ];
+    for (text, says) in cases {
+        let e = GatePolicies::parse(text).unwrap_err();
+        assert!(e.contains(says), "{text}: {e}");
+    }
 }
 
 #[test]
@@ -278,6 +572,33 @@ fn parse_condition_rejects_the_rest() {
     assert!(e.contains("only comparisons"), "{e}");
 }
 
+/// `certify --gate`'s syntax: the condition, then requirement words.
+#[test]
+fn parse_gate_reads_requirements() {
+    let g = gate::parse_gate(
+        "value_risk.bound <= 0.05 min_confidence=0.99 allow=iid_transitions require=loss.clip:500000,sample_unit=episode",
+    )
+    .unwrap();
+    assert_eq!(g.metric, "value_risk.bound");
+    assert_eq!(g.target, Target::Max(0.05));
+    assert_eq!(g.requirements.min_confidence, 0.99);
+    assert_eq!(g.requirements.allowed(), ["iid_episodes", "iid_transitions"]);
+    assert_eq!(g.requirements.settings.len(), 2);
+    let g = gate::parse_gate("policy.return_lower_bound>=100").unwrap();
+    assert_eq!(g.requirements, Requirements::default());
+    for (bad, says) in [
+        ("value_risk.test<=1", "not a statement"),
+        ("value_risk.bound>=0", "`max`"),
+        ("value_risk.bound<=1 strict=true", "strict=true"),
+        ("value_risk.bound<=1 min_confidence=2", "min_confidence"),
+        ("value_risk.bound<=1 require=loss.clip", "KEY:VALUE"),
+        ("min_confidence=0.9", "<="),
+    ] {
+        let e = gate::parse_gate(bad).unwrap_err();
+        assert!(e.contains(says), "{bad}: {e}");
+    }
+}
+
 #[test]
 fn parse_query_needs_exactly_one_finite_number() {
     assert_eq!(
@@ -300,14 +621,14 @@ fn parse_query_needs_exactly_one_finite_number() {
     assert!(e.contains("`max`"), "{e}");
 }
 
-fn riskcert(args: &[&str]) -> Output {
+pub fn riskcert(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_riskcert"))
         .args(args)
         .output()
         .expect("runs the binary")
 }
 
-fn text(o: &Output) -> String {
+pub fn text(o: &Output) -> String {
     format!(
         "{}{}",
         String::from_utf8_lossy(&o.stdout),
@@ -315,98 +636,162 @@ fn text(o: &Output) -> String {
     )
 }
 
-fn certify_gate(condition: &str) -> Output {
-    riskcert(&[
-        "certify",
-        example_validation().to_str().unwrap(),
-        "--set",
-        "loss.clip=500000",
-        "--set",
-        "baselines=false",
-        "--gate",
-        condition,
-    ])
+/// Settings that make `riskcert certify` on the example take a second or two.
+const QUICK_SETS: &[&str] = &[
+    "loss.clip=500000",
+    "preset=paper",
+    "stages=2",
+    "train.epochs=2",
+    "baselines=false",
+];
+
+fn certify_gate(extra_sets: &[&str], gate: &str) -> Output {
+    let validation = example_validation();
+    let mut args = vec!["certify", validation.to_str().unwrap()];
+    for s in QUICK_SETS.iter().chain(extra_sets) {
+        args.extend(["--set", *s]);
+    }
+    args.extend(["--gate", gate]);
+    riskcert(&args)
 }
 
-/// `certify --gate` exits by verdict: 0 pass, 1 fail, 2 inconclusive.
+/// `certify --gate` exits by verdict: 0 pass, 1 fail, 2 inconclusive; the requirement words
+/// are applied to the local certificate (defaults: confidence ≥ 0.95, i.i.d. episodes only).
 #[test]
 fn certify_gate_exit_codes() {
-    let o = certify_gate("value_risk.bound<=1");
+    let o = certify_gate(&[], "value_risk.bound<=1");
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     assert!(
         text(&o).contains("gate: PASS: value_risk.bound = "),
         "{}",
         text(&o)
     );
-    let o = certify_gate("value_risk.bound<=0.000001");
+    assert!(text(&o).contains("with confidence 0.965, assuming iid_episodes"), "{}", text(&o));
+    let o = certify_gate(&[], "value_risk.bound<=0.000001");
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("gate: FAIL: "), "{}", text(&o));
-    let o = certify_gate("nonexistent.metric<=1");
+    let o = certify_gate(&[], "value_risk.bound<=1 min_confidence=0.99 require=loss.clip:500000");
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(
-        text(&o).contains("gate: INCONCLUSIVE: nonexistent.metric"),
+        text(&o).contains("gate: INCONCLUSIVE: ")
+            && text(&o).contains("confidence 0.965 < min_confidence 0.99"),
         "{}",
         text(&o)
     );
+    // The F10 game: inconclusive by default, for the two reasons.
+    let gamed = ["loss.clip=1e15", "sample_unit=transition", "delta=0.9", "delta_mc=0.05"];
+    let o = certify_gate(&gamed, "value_risk.bound<=0.05");
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    for says in ["min_confidence 0.95", "iid_transitions, which the gate does not allow"] {
+        assert!(text(&o).contains(says), "{says}: {}", text(&o));
+    }
+    let o = certify_gate(
+        &["sample_unit=transition"],
+        "value_risk.bound<=1 allow=iid_transitions require=loss.clip:5e5",
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
 }
 
-/// A bad condition exits 2 before certifying (no summary, no certificate written).
+/// A gate that is not well formed — a bad condition, a metric that is not a statement, a
+/// bound on the wrong side — exits 2 before certifying (no summary, no certificate written),
+/// naming the metric.
 #[test]
 fn certify_bad_gate_exits_2_first() {
     let out = std::env::temp_dir().join(format!("riskcert-gate-{}.json", std::process::id()));
-    let o = riskcert(&[
-        "certify",
-        example_validation().to_str().unwrap(),
-        "--gate",
-        "value_risk.bound<0.05",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("<="), "{}", text(&o));
-    assert!(!text(&o).contains("failure rate"), "{}", text(&o));
-    assert!(!out.exists());
+    for (gate, says) in [
+        ("value_risk.bound<0.05", "<="),
+        ("value_risk.test<=0.05", "`value_risk.test` is not a statement"),
+        ("nonexistent.metric<=1", "`nonexistent.metric` is not a statement"),
+        ("policy.return_lower_bound<=1", "gate it with `min`"),
+        ("value_risk.bound<=1 min_confidence=high", "min_confidence"),
+    ] {
+        let o = riskcert(&[
+            "certify",
+            example_validation().to_str().unwrap(),
+            "--gate",
+            gate,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{gate}: {}", text(&o));
+        assert!(text(&o).contains(says), "{gate}: {}", text(&o));
+        assert!(!text(&o).contains("failure rate"), "{}", text(&o));
+        assert!(!out.exists());
+    }
 }
 
-/// `riskcert gate`: argument errors and an unreachable server exit 2, and the message says
-/// what was wrong (`""` = any message).
+/// `riskcert gate`: argument errors, metrics that are not statements and an unreachable
+/// server exit 2, and the message says what was wrong (`""` = any message).
 #[test]
 fn gate_command_errors_exit_2() {
     const LOCAL: &str = "http://127.0.0.1:9"; // nothing listens on discard: connection refused
     let cases: &[(&str, &[&str], &str)] = &[
         (
             "both --max and --min",
-            &[LOCAL, "--job", "j", "--max", "1", "--min", "0"],
+            &["--metric", "value_risk.bound", "--job", "j", "--max", "1", "--min", "0"],
             "",
         ),
         (
             "neither --certificate nor --job",
-            &[LOCAL, "--max", "1"],
+            &["--metric", "value_risk.bound", "--max", "1"],
             "",
         ),
         (
             "--wait only makes sense for a job",
-            &[LOCAL, "--certificate", "c", "--max", "1", "--wait", "1s"],
+            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "1", "--wait", "1s"],
             "",
         ),
         (
             "not a number",
-            &[LOCAL, "--certificate", "c", "--max", "abc"],
+            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "abc"],
             "abc",
         ),
         (
+            "no target",
+            &["--metric", "value_risk.bound", "--certificate", "c"],
+            "--max",
+        ),
+        (
+            "no metric and no policy",
+            &["--certificate", "c", "--max", "1"],
+            "--metric",
+        ),
+        (
+            "an estimate is not a statement",
+            &["--metric", "value_risk.test", "--certificate", "c", "--max", "1"],
+            "`value_risk.test` is not a statement",
+        ),
+        (
+            "a lower bound under a maximum",
+            &["--metric", "policy.return_lower_bound", "--certificate", "c", "--max", "1"],
+            "--min",
+        ),
+        (
+            "a bad requirement",
+            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "1", "--require", "loss.clip"],
+            "KEY:VALUE",
+        ),
+        (
+            "--policy with a metric",
+            &["--policy", "prod", "--metric", "value_risk.bound", "--certificate", "c"],
+            "--metric",
+        ),
+        (
             "no TLS in this client",
-            &["https://127.0.0.1:9", "--certificate", "c", "--max", "1"],
+            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "1", "--url", "https://127.0.0.1:9"],
             "https is not supported",
         ),
         (
             "unreachable server",
-            &[LOCAL, "--certificate", "c", "--max", "-1"],
+            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "-1"],
             "127.0.0.1:9",
         ),
     ];
     for (what, args, says) in cases {
-        let mut argv = vec!["gate", "--metric", "m", "--url"];
+        let mut argv = vec!["gate"];
+        if !args.contains(&"--url") {
+            argv.extend(["--url", LOCAL]);
+        }
         argv.extend_from_slice(args);
         let o = riskcert(&argv);
         assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));

@@ -8,6 +8,7 @@ mod certify;
 mod cli;
 mod fit;
 mod gate;
+mod gate_service;
 mod ingest;
 mod layers;
 mod mcap;

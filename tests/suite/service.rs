@@ -430,8 +430,11 @@ fn example_job_round_trip() {
     let strict = gate("metric=value_risk.bound&max=0.0000001&strict=true");
     assert_eq!(strict.status, 412);
     check("GET", "/certificates/{id}/gate", &strict);
+    // A path that is not a statement of the certificate is refused (it was inconclusive
+    // before gates took statements only).
     let missing = gate("metric=value_risk.nothing&max=1");
-    assert_eq!(missing.json()["verdict"], "inconclusive");
+    assert_eq!(missing.status, 400);
+    check("GET", "/certificates/{id}/gate", &missing);
     assert_eq!(gate("metric=value_risk.bound").status, 400);
     let jg = http(
         &srv.url,

@@ -1,0 +1,161 @@
+//! The gate routes: `GET /certificates/{id}/gate`, `GET /jobs/{id}/gate` and Flagger's
+//! webhook `POST /gate/flagger`. They read the gate from the query (or the webhook's
+//! metadata) into a [`GateRequest`], resolve it against the server's named gate policies, and
+//! let `certify::gate` decide the verdict. A metric that is not a gateable statement, a bad
+//! requirement or an unknown policy is a 400 naming it.
+
+use std::collections::BTreeMap;
+
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use serde_json::Value;
+
+use super::query::Params;
+use super::{ApiError, AppState};
+use crate::certify::gate::{GateRequest, GateSpec, GateVerdict, Verdict};
+use crate::store::JobStatus;
+
+/// Remove and return every value of the repeatable parameter `key`, in order.
+fn take_all(p: &mut Params, key: &str) -> Vec<String> {
+    let mut values = Vec::new();
+    p.0.retain(|(k, v)| {
+        if k == key {
+            values.push(v.clone());
+            false
+        } else {
+            true
+        }
+    });
+    values
+}
+
+/// The gate of a `/gate` route's query (`policy`, or `metric`, `max` | `min`,
+/// `min_confidence`, `allow`…, `require`…) and `strict`.
+fn gate_query(st: &AppState, mut p: Params) -> Result<(GateSpec, bool), ApiError> {
+    let request = GateRequest {
+        policy: p.take("policy"),
+        metric: p.take("metric"),
+        max: p.take("max"),
+        min: p.take("min"),
+        min_confidence: p.take("min_confidence"),
+        allow: take_all(&mut p, "allow"),
+        require: take_all(&mut p, "require"),
+    };
+    let strict = p.bool("strict")?.unwrap_or(false);
+    p.finish()?;
+    let spec = request
+        .resolve(st.gate_policies())
+        .map_err(ApiError::BadRequest)?;
+    Ok((spec, strict))
+}
+
+fn verdict_response(v: GateVerdict, strict: bool) -> (StatusCode, Json<GateVerdict>) {
+    let status = if strict && v.verdict != Verdict::Pass {
+        StatusCode::PRECONDITION_FAILED
+    } else {
+        StatusCode::OK
+    };
+    (status, Json(v))
+}
+
+async fn certificate_verdict(
+    st: &AppState,
+    id: &str,
+    spec: &GateSpec,
+) -> Result<GateVerdict, ApiError> {
+    let body = st.inner.store.certificate(id).await?;
+    let cert: Value = serde_json::from_str(&body)
+        .map_err(|e| ApiError::Internal(format!("stored certificate {id} is not JSON: {e}")))?;
+    Ok(spec.for_certificate(&cert).evaluate(&cert))
+}
+
+async fn job_verdict(
+    st: &AppState,
+    job_id: &str,
+    spec: &GateSpec,
+) -> Result<GateVerdict, ApiError> {
+    let job = st.inner.store.job(job_id).await?;
+    let mut v = match (&job.status, &job.certificate_id) {
+        (JobStatus::Succeeded, Some(cid)) => certificate_verdict(st, cid, spec).await?,
+        _ => spec.for_env(job.env_id.as_deref()).not_finished(
+            &job.id,
+            job.status.as_str(),
+            job.error.as_deref(),
+        ),
+    };
+    v.job_id = Some(job.id.clone());
+    v.job_status = Some(job.status.as_str().to_string());
+    Ok(v)
+}
+
+pub(super) async fn certificate_gate(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    p: Params,
+) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
+    let (spec, strict) = gate_query(&st, p)?;
+    let v = certificate_verdict(&st, &id, &spec).await?;
+    Ok(verdict_response(v, strict))
+}
+
+pub(super) async fn job_gate(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+    p: Params,
+) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
+    let (spec, strict) = gate_query(&st, p)?;
+    let v = job_verdict(&st, &id, &spec).await?;
+    Ok(verdict_response(v, strict))
+}
+
+/// The body Flagger posts to a webhook (its metadata values are always strings; other
+/// top-level fields, such as `checksum`, are ignored).
+#[derive(Debug, serde::Deserialize)]
+struct FlaggerHook {
+    name: Option<String>,
+    namespace: Option<String>,
+    phase: Option<String>,
+    metadata: BTreeMap<String, String>,
+}
+
+/// Flagger's webhook: `{"name", "namespace", "phase", "metadata": {"certificate_id" |
+/// "job_id", and "policy" or "metric", "max" | "min", "min_confidence"?, "allow"?,
+/// "require"?}}`; 200 lets the rollout proceed, 412 halts it.
+pub(super) async fn flagger(
+    State(st): State<AppState>,
+    body: axum::body::Bytes,
+) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
+    let hook: FlaggerHook = serde_json::from_slice(&body).map_err(|e| {
+        ApiError::BadRequest(format!(
+            "the webhook body is not a Flagger webhook ({{\"name\", \"namespace\", \"phase\", \"metadata\": {{string: string}}}}): {e}"
+        ))
+    })?;
+    tracing::info!(canary = ?hook.name, namespace = ?hook.namespace, phase = ?hook.phase, "flagger webhook");
+    let field = |k: &str| hook.metadata.get(k).cloned();
+    let request = GateRequest {
+        policy: field("policy"),
+        metric: field("metric"),
+        max: field("max"),
+        min: field("min"),
+        min_confidence: field("min_confidence"),
+        allow: field("allow").into_iter().collect(),
+        require: field("require").into_iter().collect(),
+    };
+    let spec = request
+        .resolve(st.gate_policies())
+        .map_err(|e| ApiError::BadRequest(format!("metadata: {e}")))?;
+    let v = match (field("certificate_id"), field("job_id")) {
+        (Some(c), None) => certificate_verdict(&st, &c, &spec).await,
+        (None, Some(j)) => job_verdict(&st, &j, &spec).await,
+        _ => Err(ApiError::BadRequest(
+            "metadata needs exactly one of certificate_id and job_id".into(),
+        )),
+    };
+    // An unknown certificate must halt the rollout, not error it out ambiguously.
+    let v = match v {
+        Err(ApiError::NotFound(detail)) => spec.for_env(None).blank(detail),
+        other => other?,
+    };
+    Ok(verdict_response(v, true))
+}

@@ -1,0 +1,370 @@
+//! What a gate requires of a certificate besides its number: a minimum confidence of the
+//! statement, the assumptions it may rest on, and settings it must have been made with.
+//!
+//! The submitter chooses every setting of a certificate (δ, the clip, the sample unit); the
+//! requirements are how the operator of a gate says which choices it trusts. A certificate
+//! that does not meet one is `inconclusive` with the reason, never `pass`.
+
+use std::collections::BTreeSet;
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::fmt_num;
+
+/// The confidence a gate asks for unless told otherwise.
+pub const DEFAULT_MIN_CONFIDENCE: f64 = 0.95;
+
+/// The assumption every statement of a certificate rests on; every gate allows it.
+pub const BASE_ASSUMPTION: &str = "iid_episodes";
+
+/// Slack for rounding when a confidence is compared with `min_confidence`: 1 − 0.025 − 0.01
+/// is 0.965 up to one unit in the last place, and a gate asking for 0.965 means it.
+const CONFIDENCE_SLACK: f64 = 1e-12;
+
+/// A gate's requirements on a certificate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Requirements {
+    /// The statement's confidence must be at least this (default 0.95).
+    pub min_confidence: f64,
+    /// Assumptions allowed besides [`BASE_ASSUMPTION`] (default none, so a certificate that
+    /// assumes `iid_transitions` is refused unless the gate allows it).
+    pub allow: BTreeSet<String>,
+    /// Settings of the certificate's resolved `config` that must have these values.
+    pub settings: Vec<RequiredSetting>,
+}
+
+impl Default for Requirements {
+    fn default() -> Self {
+        Requirements {
+            min_confidence: DEFAULT_MIN_CONFIDENCE,
+            allow: BTreeSet::new(),
+            settings: Vec::new(),
+        }
+    }
+}
+
+/// One required setting: `config.<key>` must equal `value` (numbers compared as numbers).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RequiredSetting {
+    /// Dot path inside `config`, without the `config.` prefix (e.g. `loss.clip`).
+    pub key: String,
+    /// The value it must have.
+    pub value: Value,
+}
+
+/// One requirement checked against one certificate, as the Verdict JSON reports it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RequirementResult {
+    /// `min_confidence`, `assumptions`, or `config.<key>` for a required setting.
+    pub requirement: String,
+    /// What the gate asks for: the minimum confidence, the allowed assumptions, the value.
+    pub required: Value,
+    /// What the certificate has (`null` when it states nothing).
+    pub actual: Value,
+    /// Whether the certificate meets it.
+    pub met: bool,
+    /// A phrase saying so, e.g. `confidence 0.05 < min_confidence 0.95`.
+    pub detail: String,
+}
+
+impl Requirements {
+    /// Every assumption the gate allows, [`BASE_ASSUMPTION`] included, sorted.
+    pub fn allowed(&self) -> Vec<String> {
+        let mut all = self.allow.clone();
+        all.insert(BASE_ASSUMPTION.to_string());
+        all.into_iter().collect()
+    }
+
+    /// Set `min_confidence` from text: a number in \[0, 1\].
+    pub fn set_min_confidence(&mut self, text: &str) -> Result<(), String> {
+        match text.trim().parse::<f64>() {
+            Ok(c) => self.set_min_confidence_value(c),
+            Err(_) => Err(format!(
+                "`min_confidence` must be a number in [0, 1], got {text:?}"
+            )),
+        }
+    }
+
+    /// Set `min_confidence`: a number in \[0, 1\].
+    pub fn set_min_confidence_value(&mut self, c: f64) -> Result<(), String> {
+        if !(0.0..=1.0).contains(&c) {
+            return Err(format!("`min_confidence` must be a number in [0, 1], got {c}"));
+        }
+        self.min_confidence = c;
+        Ok(())
+    }
+
+    /// Allow the assumptions of a comma-separated list (`iid_transitions`).
+    pub fn add_allowed(&mut self, list: &str) -> Result<(), String> {
+        for name in split_list(list) {
+            self.allow_one(name)?;
+        }
+        Ok(())
+    }
+
+    /// Allow one assumption, a word of letters, digits and `_`.
+    pub fn allow_one(&mut self, name: &str) -> Result<(), String> {
+        let name = name.trim();
+        if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+            return Err(format!(
+                "`allow`: {name:?} is not an assumption name (e.g. iid_transitions)"
+            ));
+        }
+        self.allow.insert(name.to_string());
+        Ok(())
+    }
+
+    /// Require the settings of a comma-separated list of `KEY:VALUE` (or `KEY=VALUE`), e.g.
+    /// `loss.clip:500000,sample_unit:episode`. A value that reads as JSON is that JSON value
+    /// (`500000`, `true`, `[0,4000]`), anything else a string (`episode`).
+    pub fn add_required(&mut self, list: &str) -> Result<(), String> {
+        for item in split_list(list) {
+            let item = item.trim();
+            let Some(at) = item.find([':', '=']) else {
+                return Err(format!(
+                    "`require`: {item:?} is not KEY:VALUE (e.g. loss.clip:500000)"
+                ));
+            };
+            let (key, text) = (&item[..at], item[at + 1..].trim());
+            if text.is_empty() {
+                return Err(format!("`require`: {item:?} has no value after the key"));
+            }
+            let value = serde_json::from_str::<Value>(text)
+                .unwrap_or_else(|_| Value::String(text.to_string()));
+            self.require_one(key, value)?;
+        }
+        Ok(())
+    }
+
+    /// Require `config.<key> = value`; `key` may start with `config.`.
+    pub fn require_one(&mut self, key: &str, value: Value) -> Result<(), String> {
+        let key = key.trim();
+        let key = key.strip_prefix("config.").unwrap_or(key);
+        let word = |s: &str| !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+        if !key.split('.').all(word) {
+            return Err(format!(
+                "`require`: {key:?} is not a setting's dot path (e.g. loss.clip)"
+            ));
+        }
+        self.settings.retain(|s| s.key != key);
+        self.settings.push(RequiredSetting {
+            key: key.to_string(),
+            value,
+        });
+        Ok(())
+    }
+
+    /// Check the certificate against every requirement, in order: confidence, assumptions,
+    /// settings. `confidence` is the gated statement's confidence, if the certificate states
+    /// one; `metric` names it in the detail.
+    pub fn check(
+        &self,
+        certificate: &Value,
+        metric: &str,
+        confidence: Option<f64>,
+    ) -> Vec<RequirementResult> {
+        let mut out = vec![self.check_confidence(metric, confidence)];
+        out.push(self.check_assumptions(certificate));
+        for s in &self.settings {
+            out.push(check_setting(certificate, s));
+        }
+        out
+    }
+
+    fn check_confidence(&self, metric: &str, confidence: Option<f64>) -> RequirementResult {
+        let min = self.min_confidence;
+        let (met, detail) = match confidence {
+            Some(c) if c >= min - CONFIDENCE_SLACK => (
+                true,
+                format!("confidence {} ≥ min_confidence {}", fmt_num(c), fmt_num(min)),
+            ),
+            Some(c) => (
+                false,
+                format!("confidence {} < min_confidence {}", fmt_num(c), fmt_num(min)),
+            ),
+            None => (
+                false,
+                format!("the certificate states no confidence for {metric} (min_confidence {})", fmt_num(min)),
+            ),
+        };
+        RequirementResult {
+            requirement: "min_confidence".into(),
+            required: number(min),
+            actual: confidence.map_or(Value::Null, number),
+            met,
+            detail,
+        }
+    }
+
+    fn check_assumptions(&self, certificate: &Value) -> RequirementResult {
+        let allowed = self.allowed();
+        let stated = assumptions_of(certificate);
+        let (met, detail) = match &stated {
+            None => (false, "the certificate states no assumptions (`assumes`)".to_string()),
+            Some(list) => {
+                let extra: Vec<&String> = list.iter().filter(|a| !allowed.contains(a)).collect();
+                if extra.is_empty() {
+                    (true, format!("assumes {}: allowed", words(list)))
+                } else {
+                    let names: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+                    (
+                        false,
+                        format!(
+                            "the certificate assumes {}, which the gate does not allow (allow={} accepts it)",
+                            words(&names),
+                            names.join(",")
+                        ),
+                    )
+                }
+            }
+        };
+        RequirementResult {
+            requirement: "assumptions".into(),
+            required: Value::from(allowed),
+            actual: stated.map_or(Value::Null, Value::from),
+            met,
+            detail,
+        }
+    }
+}
+
+fn check_setting(certificate: &Value, s: &RequiredSetting) -> RequirementResult {
+    let actual = certificate
+        .get("config")
+        .and_then(|c| super::walk(c, &s.key).ok())
+        .cloned();
+    let required = show(&s.value);
+    let (met, detail) = match &actual {
+        None => (
+            false,
+            format!("the certificate has no setting config.{} (required {required})", s.key),
+        ),
+        Some(a) if same_setting(a, &s.value) => (true, format!("config.{} = {required}", s.key)),
+        Some(a) => (
+            false,
+            format!("config.{} = {}, required {required}", s.key, show(a)),
+        ),
+    };
+    RequirementResult {
+        requirement: format!("config.{}", s.key),
+        required: s.value.clone(),
+        actual: actual.unwrap_or(Value::Null),
+        met,
+        detail,
+    }
+}
+
+/// The certificate's `assumes`, when it is a list of strings.
+pub fn assumptions_of(certificate: &Value) -> Option<Vec<String>> {
+    certificate
+        .get("assumes")?
+        .as_array()?
+        .iter()
+        .map(|a| a.as_str().map(str::to_string))
+        .collect()
+}
+
+/// Whether a setting's value equals the required one: numbers as numbers (`5e5` = `500000`,
+/// integers exactly), lists and objects element by element, anything else as JSON.
+pub fn same_setting(actual: &Value, required: &Value) -> bool {
+    match (actual, required) {
+        (Value::Number(a), Value::Number(b)) => match (a.as_i64(), b.as_i64()) {
+            (Some(x), Some(y)) => x == y,
+            _ => match (a.as_u64(), b.as_u64()) {
+                (Some(x), Some(y)) => x == y,
+                _ => a.as_f64().zip(b.as_f64()).is_some_and(|(x, y)| x == y),
+            },
+        },
+        (Value::Array(a), Value::Array(b)) => {
+            a.len() == b.len() && a.iter().zip(b).all(|(x, y)| same_setting(x, y))
+        }
+        (Value::Object(a), Value::Object(b)) => {
+            a.len() == b.len()
+                && a.iter()
+                    .all(|(k, x)| b.get(k).is_some_and(|y| same_setting(x, y)))
+        }
+        (a, b) => a == b,
+    }
+}
+
+/// Split a comma-separated list, keeping commas inside `[…]` or `{…}` (a required list value
+/// such as `return_range:[0,4000]`); empty items are dropped.
+pub fn split_list(list: &str) -> Vec<&str> {
+    let mut items = Vec::new();
+    let (mut depth, mut start) = (0i32, 0usize);
+    for (i, c) in list.char_indices() {
+        match c {
+            '[' | '{' => depth += 1,
+            ']' | '}' => depth -= 1,
+            ',' if depth <= 0 => {
+                items.push(&list[start..i]);
+                start = i + 1;
+            }
+            _ => {}
+        }
+    }
+    items.push(&list[start..]);
+    items.into_iter().filter(|s| !s.trim().is_empty()).collect()
+}
+
+fn number(x: f64) -> Value {
+    serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number)
+}
+
+/// A value for a sentence: numbers as [`fmt_num`] writes them, strings bare, the rest as JSON.
+fn show(v: &Value) -> String {
+    match v {
+        Value::Number(n) if n.is_f64() => n.as_f64().map_or_else(|| n.to_string(), fmt_num),
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+fn words(list: &[String]) -> String {
+    if list.is_empty() {
+        "nothing".to_string()
+    } else {
+        list.join(" and ")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn lists_keep_bracketed_commas() {
+        assert_eq!(
+            split_list("loss.clip:500000, return_range:[0,4000],,x:{\"a\":1,\"b\":2}"),
+            vec!["loss.clip:500000", " return_range:[0,4000]", "x:{\"a\":1,\"b\":2}"]
+        );
+        assert!(split_list("").is_empty());
+    }
+
+    #[test]
+    fn settings_compare_as_numbers() {
+        assert!(same_setting(&json!(500000.0), &json!(500000)));
+        assert!(same_setting(&json!(500000), &json!(5e5)));
+        assert!(!same_setting(&json!(1e15), &json!(500000)));
+        assert!(same_setting(&json!([0.0, 4000.0]), &json!([0, 4000])));
+        assert!(!same_setting(&json!("500000"), &json!(500000)));
+        assert!(same_setting(&json!(u64::MAX), &json!(u64::MAX)));
+        assert!(!same_setting(&json!(u64::MAX), &json!(u64::MAX - 1)));
+    }
+
+    #[test]
+    fn required_values_read_as_json_or_text() {
+        let mut r = Requirements::default();
+        r.add_required("config.loss.clip:500000,sample_unit=episode,return_range:[0,4000]")
+            .unwrap();
+        assert_eq!(r.settings[0].key, "loss.clip");
+        assert_eq!(r.settings[0].value, json!(500000));
+        assert_eq!(r.settings[1].value, json!("episode"));
+        assert_eq!(r.settings[2].value, json!([0, 4000]));
+        assert!(r.add_required("loss.clip").unwrap_err().contains("KEY:VALUE"));
+        assert!(r.add_required("loss..clip:1").unwrap_err().contains("dot path"));
+        assert!(r.add_required("loss.clip:").unwrap_err().contains("no value"));
+    }
+}
