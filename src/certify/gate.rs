@@ -348,15 +348,18 @@ pub fn check_metric(metric: &str, target: Target) -> Result<&'static Statement, 
     };
     match (s.side, target) {
         (Side::Upper, Target::Max(_)) | (Side::Lower, Target::Min(_)) => Ok(s),
-        (side, _) => Err(format!(
-            "metric `{metric}` is {} bound: gate it with `{}`, not `{}` (a {} bound {} says \
-             nothing about the quantity)",
-            if side == Side::Upper { "an upper" } else { "a lower" },
-            side.comparison(),
-            target.comparison(),
-            side.as_str(),
-            if side == Side::Upper { "above a minimum" } else { "under a maximum" },
-        )),
+        (side, _) => {
+            let (article, beyond) = match side {
+                Side::Upper => ("an upper", "above a minimum"),
+                Side::Lower => ("a lower", "under a maximum"),
+            };
+            Err(format!(
+                "metric `{metric}` is {article} bound: gate it with `{}`, not `{}` ({article} \
+                 bound {beyond} says nothing about the quantity)",
+                side.comparison(),
+                target.comparison(),
+            ))
+        }
     }
 }
 

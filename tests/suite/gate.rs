@@ -56,6 +56,8 @@ fn gate_of(metric: &str, target: Target) -> Gate {
     Gate::new(metric, target, Requirements::default()).unwrap()
 }
 
+/// An upper bound under its maximum passes, with the margin, the confidence, the assumptions
+/// and both default requirements (met) in the verdict.
 #[test]
 fn max_pass_with_positive_margin() {
     let v = gate::evaluate(&cert(), "value_risk.bound", Target::Max(0.05));
@@ -73,13 +75,21 @@ fn max_pass_with_positive_margin() {
     assert_eq!(v.job_status, None);
     assert_eq!(v.confidence, Some(0.965));
     assert_eq!(v.assumptions, ["iid_episodes"]);
-    assert!(v.line().starts_with("PASS: value_risk.bound = 0.0312 ≤ 0.05"));
+    assert!(
+        v.line()
+            .starts_with("PASS: value_risk.bound = 0.0312 ≤ 0.05")
+    );
     // Both default requirements were checked, and met.
-    let names: Vec<&str> = v.requirements.iter().map(|r| r.requirement.as_str()).collect();
+    let names: Vec<&str> = v
+        .requirements
+        .iter()
+        .map(|r| r.requirement.as_str())
+        .collect();
     assert_eq!(names, ["min_confidence", "assumptions"]);
     assert!(v.requirements.iter().all(|r| r.met), "{:?}", v.requirements);
 }
 
+/// An upper bound over its maximum fails, with a negative margin.
 #[test]
 fn max_fail_with_negative_margin() {
     let v = gate::evaluate(&cert(), "value_risk.bound", Target::Max(0.01));
@@ -89,6 +99,7 @@ fn max_fail_with_negative_margin() {
     assert!(v.line().starts_with("FAIL: "));
 }
 
+/// Equality meets the target, on both sides.
 #[test]
 fn boundary_equal_passes() {
     let v = gate::evaluate(&cert(), "value_risk.bound", Target::Max(0.0312));
@@ -161,7 +172,11 @@ fn only_statements_can_be_gated() {
     }
     for (metric, target, wants) in [
         ("policy.return_lower_bound", Target::Max(1.0), "`min`"),
-        ("comparison.return_difference_lower_bound", Target::Max(1.0), "`min`"),
+        (
+            "comparison.return_difference_lower_bound",
+            Target::Max(1.0),
+            "`min`",
+        ),
         ("value_risk.bound", Target::Min(-1.0), "`max`"),
         ("policy.failure_rate_upper_bound", Target::Min(0.0), "`max`"),
         ("policy.return_upper_bound", Target::Min(0.0), "`max`"),
@@ -177,8 +192,12 @@ fn only_statements_can_be_gated() {
         };
         Gate::new(s.metric, target, Requirements::default()).unwrap();
     }
-    let e = Gate::new("value_risk.bound", Target::Max(f64::INFINITY), Requirements::default())
-        .unwrap_err();
+    let e = Gate::new(
+        "value_risk.bound",
+        Target::Max(f64::INFINITY),
+        Requirements::default(),
+    )
+    .unwrap_err();
     assert!(e.contains("finite"), "{e}");
 }
 
@@ -223,7 +242,8 @@ fn gamed_certificate_is_inconclusive_with_the_reasons() {
         v.reason
     );
     assert!(
-        v.reason.contains("assumes iid_transitions, which the gate does not allow"),
+        v.reason
+            .contains("assumes iid_transitions, which the gate does not allow"),
         "{}",
         v.reason
     );
@@ -246,7 +266,8 @@ fn gamed_certificate_is_inconclusive_with_the_reasons() {
     let v = g.evaluate(&gamed());
     assert_eq!(v.verdict, Verdict::Inconclusive);
     assert!(
-        v.reason.contains("config.loss.clip = 1e15, required 500000"),
+        v.reason
+            .contains("config.loss.clip = 1e15, required 500000"),
         "{}",
         v.reason
     );
@@ -271,7 +292,8 @@ fn required_settings_and_confidence_floor() {
     let v = with(&|r| r.add_required("sample_unit:transition").unwrap());
     assert_eq!(v.verdict, Verdict::Inconclusive);
     assert!(
-        v.reason.contains("config.sample_unit = episode, required transition"),
+        v.reason
+            .contains("config.sample_unit = episode, required transition"),
         "{}",
         v.reason
     );
@@ -294,7 +316,10 @@ fn required_settings_and_confidence_floor() {
     assert_eq!(g("0.966").evaluate(&c).verdict, Verdict::Inconclusive);
     // A certificate that states no confidence or no assumptions never passes.
     let mut bare = cert();
-    bare["value_risk"].as_object_mut().unwrap().remove("confidence");
+    bare["value_risk"]
+        .as_object_mut()
+        .unwrap()
+        .remove("confidence");
     bare.as_object_mut().unwrap().remove("assumes");
     let v = gate::evaluate(&bare, "value_risk.bound", Target::Max(1.0));
     assert_eq!(v.verdict, Verdict::Inconclusive);
@@ -304,10 +329,13 @@ fn required_settings_and_confidence_floor() {
         let e = Requirements::default().set_min_confidence(bad).unwrap_err();
         assert!(e.contains("min_confidence"), "{bad}: {e}");
     }
-    let e = Requirements::default().add_allowed("iid transitions").unwrap_err();
+    let e = Requirements::default()
+        .add_allowed("iid transitions")
+        .unwrap_err();
     assert!(e.contains("allow"), "{e}");
 }
 
+/// A job without a certificate is inconclusive, naming its status (and error).
 #[test]
 fn not_finished_is_inconclusive() {
     let g = gate_of("value_risk.bound", Target::Max(0.05));
@@ -334,6 +362,8 @@ fn not_finished_is_inconclusive() {
     assert!(v.reason.contains("cancelled"), "{}", v.reason);
 }
 
+/// The Verdict JSON has exactly the fields of openapi.yaml's `Verdict`, reads back, and a
+/// verdict of an older server (without the new fields) still reads.
 #[test]
 fn verdict_json_matches_the_contract() {
     let v = gate::evaluate(&cert(), "value_risk.bound", Target::Max(0.05));
@@ -432,7 +462,10 @@ fn gate_requests_resolve_or_name_the_problem() {
     };
     assert_eq!(g.requirements.min_confidence, 0.99);
     assert_eq!(g.requirements.settings.len(), 2);
-    assert_eq!(g.requirements.allowed(), ["iid_episodes", "iid_transitions"]);
+    assert_eq!(
+        g.requirements.allowed(),
+        ["iid_episodes", "iid_transitions"]
+    );
 }
 
 fn example_policies() -> String {
@@ -463,10 +496,19 @@ fn example_policy_file_loads_with_env_overrides() {
     let v = ant.evaluate(&cert());
     assert_eq!(v.verdict, Verdict::Pass, "{}", v.reason);
     assert_eq!(v.policy.as_deref(), Some("prod"));
-    assert!(v.reason.contains("(gate policy prod, env_id Ant-v4)"), "{}", v.reason);
+    assert!(
+        v.reason.contains("(gate policy prod, env_id Ant-v4)"),
+        "{}",
+        v.reason
+    );
     let v = ant.evaluate(&gamed());
     assert_eq!(v.verdict, Verdict::Inconclusive);
-    for says in ["config.loss.clip", "config.sample_unit", "min_confidence", "iid_transitions"] {
+    for says in [
+        "config.loss.clip",
+        "config.sample_unit",
+        "min_confidence",
+        "iid_transitions",
+    ] {
         assert!(v.reason.contains(says), "{says}: {}", v.reason);
     }
     assert_eq!(
@@ -491,7 +533,10 @@ fn bad_policy_files_name_the_problem() {
             r#"{"policies": {"p": {"metric": "policy.return_lower_bound", "max": 1}}}"#,
             "gate it with `min`",
         ),
-        (r#"{"policies": {"p": {"metric": "value_risk.bound"}}}"#, "`max` and `min`"),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound"}}}"#,
+            "`max` and `min`",
+        ),
         (
             r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "min": 0}}}"#,
             "not both",
@@ -532,6 +577,7 @@ fn bad_policy_files_name_the_problem() {
     }
 }
 
+/// `METRIC<=X` and `METRIC>=X`, spaces allowed.
 #[test]
 fn parse_condition_accepts_le_and_ge() {
     assert_eq!(
@@ -548,6 +594,7 @@ fn parse_condition_accepts_le_and_ge() {
     );
 }
 
+/// Every other comparison or form is an error that shows the accepted syntax.
 #[test]
 fn parse_condition_rejects_the_rest() {
     for bad in [
@@ -582,7 +629,10 @@ fn parse_gate_reads_requirements() {
     assert_eq!(g.metric, "value_risk.bound");
     assert_eq!(g.target, Target::Max(0.05));
     assert_eq!(g.requirements.min_confidence, 0.99);
-    assert_eq!(g.requirements.allowed(), ["iid_episodes", "iid_transitions"]);
+    assert_eq!(
+        g.requirements.allowed(),
+        ["iid_episodes", "iid_transitions"]
+    );
     assert_eq!(g.requirements.settings.len(), 2);
     let g = gate::parse_gate("policy.return_lower_bound>=100").unwrap();
     assert_eq!(g.requirements, Requirements::default());
@@ -599,6 +649,7 @@ fn parse_gate_reads_requirements() {
     }
 }
 
+/// `max` / `min`: exactly one, a finite number; errors name the parameter.
 #[test]
 fn parse_query_needs_exactly_one_finite_number() {
     assert_eq!(
@@ -666,11 +717,18 @@ fn certify_gate_exit_codes() {
         "{}",
         text(&o)
     );
-    assert!(text(&o).contains("with confidence 0.965, assuming iid_episodes"), "{}", text(&o));
+    assert!(
+        text(&o).contains("with confidence 0.965, assuming iid_episodes"),
+        "{}",
+        text(&o)
+    );
     let o = certify_gate(&[], "value_risk.bound<=0.000001");
     assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     assert!(text(&o).contains("gate: FAIL: "), "{}", text(&o));
-    let o = certify_gate(&[], "value_risk.bound<=1 min_confidence=0.99 require=loss.clip:500000");
+    let o = certify_gate(
+        &[],
+        "value_risk.bound<=1 min_confidence=0.99 require=loss.clip:500000",
+    );
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(
         text(&o).contains("gate: INCONCLUSIVE: ")
@@ -679,10 +737,18 @@ fn certify_gate_exit_codes() {
         text(&o)
     );
     // The F10 game: inconclusive by default, for the two reasons.
-    let gamed = ["loss.clip=1e15", "sample_unit=transition", "delta=0.9", "delta_mc=0.05"];
+    let gamed = [
+        "loss.clip=1e15",
+        "sample_unit=transition",
+        "delta=0.9",
+        "delta_mc=0.05",
+    ];
     let o = certify_gate(&gamed, "value_risk.bound<=0.05");
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    for says in ["min_confidence 0.95", "iid_transitions, which the gate does not allow"] {
+    for says in [
+        "min_confidence 0.95",
+        "iid_transitions, which the gate does not allow",
+    ] {
         assert!(text(&o).contains(says), "{says}: {}", text(&o));
     }
     let o = certify_gate(
@@ -700,8 +766,14 @@ fn certify_bad_gate_exits_2_first() {
     let out = std::env::temp_dir().join(format!("riskcert-gate-{}.json", std::process::id()));
     for (gate, says) in [
         ("value_risk.bound<0.05", "<="),
-        ("value_risk.test<=0.05", "`value_risk.test` is not a statement"),
-        ("nonexistent.metric<=1", "`nonexistent.metric` is not a statement"),
+        (
+            "value_risk.test<=0.05",
+            "`value_risk.test` is not a statement",
+        ),
+        (
+            "nonexistent.metric<=1",
+            "`nonexistent.metric` is not a statement",
+        ),
         ("policy.return_lower_bound<=1", "gate it with `min`"),
         ("value_risk.bound<=1 min_confidence=high", "min_confidence"),
     ] {
@@ -728,7 +800,16 @@ fn gate_command_errors_exit_2() {
     let cases: &[(&str, &[&str], &str)] = &[
         (
             "both --max and --min",
-            &["--metric", "value_risk.bound", "--job", "j", "--max", "1", "--min", "0"],
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--job",
+                "j",
+                "--max",
+                "1",
+                "--min",
+                "0",
+            ],
             "",
         ),
         (
@@ -738,12 +819,28 @@ fn gate_command_errors_exit_2() {
         ),
         (
             "--wait only makes sense for a job",
-            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "1", "--wait", "1s"],
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+                "--wait",
+                "1s",
+            ],
             "",
         ),
         (
             "not a number",
-            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "abc"],
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "abc",
+            ],
             "abc",
         ),
         (
@@ -758,32 +855,78 @@ fn gate_command_errors_exit_2() {
         ),
         (
             "an estimate is not a statement",
-            &["--metric", "value_risk.test", "--certificate", "c", "--max", "1"],
+            &[
+                "--metric",
+                "value_risk.test",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+            ],
             "`value_risk.test` is not a statement",
         ),
         (
             "a lower bound under a maximum",
-            &["--metric", "policy.return_lower_bound", "--certificate", "c", "--max", "1"],
+            &[
+                "--metric",
+                "policy.return_lower_bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+            ],
             "--min",
         ),
         (
             "a bad requirement",
-            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "1", "--require", "loss.clip"],
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+                "--require",
+                "loss.clip",
+            ],
             "KEY:VALUE",
         ),
         (
             "--policy with a metric",
-            &["--policy", "prod", "--metric", "value_risk.bound", "--certificate", "c"],
+            &[
+                "--policy",
+                "prod",
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+            ],
             "--metric",
         ),
         (
             "no TLS in this client",
-            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "1", "--url", "https://127.0.0.1:9"],
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+                "--url",
+                "https://127.0.0.1:9",
+            ],
             "https is not supported",
         ),
         (
             "unreachable server",
-            &["--metric", "value_risk.bound", "--certificate", "c", "--max", "-1"],
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "-1",
+            ],
             "127.0.0.1:9",
         ),
     ];

@@ -11,7 +11,9 @@ use std::time::Duration;
 use serde_json::{Value, json};
 
 use crate::gate::{riskcert, text};
-use crate::service::{Answer, QUICK, Server, get_json, http, submit_example, temp_dir, wait_terminal};
+use crate::service::{
+    Answer, QUICK, Server, get_json, http, submit_example, temp_dir, wait_terminal,
+};
 
 /// The F10 game on top of the quick settings: a clip of 1e15, i.i.d. transitions, δ = 0.9 and
 /// δ_mc = 0.05 (confidence 0.05).
@@ -25,7 +27,10 @@ fn example_policies() -> std::path::PathBuf {
 fn check(method: &str, template: &str, a: &Answer) {
     let ct = a.header("content-type").unwrap_or_default().to_string();
     if let Err(e) = crate::openapi::validate_response(method, template, a.status, &ct, &a.json()) {
-        panic!("{method} {template} → {}: not as openapi.yaml says: {e}", a.status);
+        panic!(
+            "{method} {template} → {}: not as openapi.yaml says: {e}",
+            a.status
+        );
     }
 }
 
@@ -64,7 +69,13 @@ fn gates_check_statements_and_requirements() {
     let gid = gamed["id"].as_str().unwrap().to_string();
     assert!((gamed["value_risk"]["confidence"].as_f64().unwrap() - 0.05).abs() < 1e-9);
     let gate = |cid: &str, q: &str| {
-        let a = http(&srv.url, "GET", &format!("/certificates/{cid}/gate?{q}"), &[], b"");
+        let a = http(
+            &srv.url,
+            "GET",
+            &format!("/certificates/{cid}/gate?{q}"),
+            &[],
+            b"",
+        );
         check("GET", "/certificates/{id}/gate", &a);
         a
     };
@@ -81,11 +92,20 @@ fn gates_check_statements_and_requirements() {
     assert_eq!(v["confidence"], honest["value_risk"]["confidence"]);
     assert_eq!(v["assumptions"], json!(["iid_episodes"]));
     assert!(unmet(&v).is_empty(), "{v}");
-    assert!(v["reason"].as_str().unwrap().contains("assuming iid_episodes"), "{v}");
+    assert!(
+        v["reason"]
+            .as_str()
+            .unwrap()
+            .contains("assuming iid_episodes"),
+        "{v}"
+    );
 
     // The gamed certificate has a bound under 0.05, and is inconclusive for both reasons.
     let gamed_bound = gamed["value_risk"]["bound"].as_f64().unwrap();
-    assert!(gamed_bound <= 0.05, "the game no longer games: {gamed_bound}");
+    assert!(
+        gamed_bound <= 0.05,
+        "the game no longer games: {gamed_bound}"
+    );
     let v = verdict(&gid, f10);
     assert_eq!(v["verdict"], "inconclusive", "{v}");
     assert_eq!(v["value"], gamed_bound);
@@ -93,20 +113,37 @@ fn gates_check_statements_and_requirements() {
     assert_eq!(v["assumptions"], json!(["iid_episodes", "iid_transitions"]));
     assert_eq!(unmet(&v), ["min_confidence", "assumptions"]);
     let reason = v["reason"].as_str().unwrap();
-    assert!(reason.contains("confidence 0.05 < min_confidence 0.95"), "{reason}");
-    assert!(reason.contains("allow=iid_transitions accepts it"), "{reason}");
+    assert!(
+        reason.contains("confidence 0.05 < min_confidence 0.95"),
+        "{reason}"
+    );
+    assert!(
+        reason.contains("allow=iid_transitions accepts it"),
+        "{reason}"
+    );
     // Only a gate that accepts both lets it pass; a required clip refuses it again.
     let lax = format!("{f10}&min_confidence=0.01&allow=iid_transitions");
     assert_eq!(verdict(&gid, &lax)["verdict"], "pass");
     let v = verdict(&gid, &format!("{lax}&require=loss.clip:500000"));
     assert_eq!(v["verdict"], "inconclusive");
     assert_eq!(unmet(&v), ["config.loss.clip"]);
-    assert!(v["reason"].as_str().unwrap().contains("config.loss.clip = 1e15, required 500000"));
+    assert!(
+        v["reason"]
+            .as_str()
+            .unwrap()
+            .contains("config.loss.clip = 1e15, required 500000")
+    );
     // Strict mode: an inconclusive verdict is a 412 with the verdict.
     let a = gate(&gid, &format!("{f10}&strict=true"));
     assert_eq!(a.status, 412);
     // The job route gives the same verdict.
-    let a = http(&srv.url, "GET", &format!("/jobs/{gamed_job}/gate?{f10}"), &[], b"");
+    let a = http(
+        &srv.url,
+        "GET",
+        &format!("/jobs/{gamed_job}/gate?{f10}"),
+        &[],
+        b"",
+    );
     check("GET", "/jobs/{id}/gate", &a);
     assert_eq!(a.json()["verdict"], "inconclusive");
     assert_eq!(a.json()["job_status"], "succeeded");
@@ -118,29 +155,56 @@ fn gates_check_statements_and_requirements() {
     );
     assert_eq!(v["verdict"], "pass", "{v}");
     assert_eq!(v["requirements"].as_array().unwrap().len(), 5);
-    let v = verdict(&hid, "metric=value_risk.bound&max=1&require=sample_unit:transition");
+    let v = verdict(
+        &hid,
+        "metric=value_risk.bound&max=1&require=sample_unit:transition",
+    );
     assert_eq!(v["verdict"], "inconclusive");
     assert_eq!(unmet(&v), ["config.sample_unit"]);
     let v = verdict(&hid, "metric=value_risk.bound&max=1&min_confidence=0.99");
     assert_eq!(v["verdict"], "inconclusive");
     assert_eq!(unmet(&v), ["min_confidence"]);
     // A policy statement's confidence is 1 − its δ.
-    let v = verdict(&hid, "metric=policy.failure_rate_upper_bound&max=1&min_confidence=0.975");
+    let v = verdict(
+        &hid,
+        "metric=policy.failure_rate_upper_bound&max=1&min_confidence=0.975",
+    );
     assert_eq!(v["verdict"], "pass", "{v}");
 
     // Refusals: 400 naming the metric or parameter, whatever the certificate.
     for (q, says) in [
-        ("metric=value_risk.test&max=1", "`value_risk.test` is not a statement"),
-        ("metric=value_risk.train&max=1", "`value_risk.train` is not a statement"),
-        ("metric=value_risk.empirical&max=1", "`value_risk.empirical`"),
+        (
+            "metric=value_risk.test&max=1",
+            "`value_risk.test` is not a statement",
+        ),
+        (
+            "metric=value_risk.train&max=1",
+            "`value_risk.train` is not a statement",
+        ),
+        (
+            "metric=value_risk.empirical&max=1",
+            "`value_risk.empirical`",
+        ),
         ("metric=value_risk.nothing&max=1", "`value_risk.nothing`"),
         ("metric=policy.mean_return&min=0", "`policy.mean_return`"),
-        ("metric=policy.return_lower_bound&max=1", "gate it with `min`"),
+        (
+            "metric=policy.return_lower_bound&max=1",
+            "gate it with `min`",
+        ),
         ("metric=value_risk.bound&min=0", "gate it with `max`"),
         ("metric=value_risk.bound", "`max`"),
-        ("metric=value_risk.bound&max=1&min_confidence=1.5", "min_confidence"),
-        ("metric=value_risk.bound&max=1&require=loss.clip", "KEY:VALUE"),
-        ("metric=value_risk.bound&max=1&allow=iid%20transitions", "`allow`"),
+        (
+            "metric=value_risk.bound&max=1&min_confidence=1.5",
+            "min_confidence",
+        ),
+        (
+            "metric=value_risk.bound&max=1&require=loss.clip",
+            "KEY:VALUE",
+        ),
+        (
+            "metric=value_risk.bound&max=1&allow=iid%20transitions",
+            "`allow`",
+        ),
         ("policy=staging", "no gate policy `staging`"),
         ("policy=prod&max=1", "drop `max`"),
         ("policy=prod&min_confidence=0.01", "drop `min_confidence`"),
@@ -159,12 +223,21 @@ fn gates_check_statements_and_requirements() {
     assert_eq!(v["policy"], "prod");
     assert_eq!(v["target"], 0.9);
     assert!(unmet(&v).is_empty(), "{v}");
-    assert_eq!(v["verdict"], if bound <= 0.9 { "pass" } else { "fail" }, "{v}");
+    assert_eq!(
+        v["verdict"],
+        if bound <= 0.9 { "pass" } else { "fail" },
+        "{v}"
+    );
     let v = verdict(&gid, "policy=prod");
     assert_eq!(v["verdict"], "inconclusive");
     assert_eq!(
         unmet(&v),
-        ["min_confidence", "assumptions", "config.loss.clip", "config.sample_unit"]
+        [
+            "min_confidence",
+            "assumptions",
+            "config.loss.clip",
+            "config.sample_unit"
+        ]
     );
     let v = verdict(&hid, "policy=failures");
     assert!(unmet(&v).is_empty(), "{v}");
@@ -191,11 +264,15 @@ fn gates_check_statements_and_requirements() {
     let a = hook(json!({"certificate_id": gid, "metric": "value_risk.bound", "max": "0.05"}));
     assert_eq!(a.status, 412);
     assert_eq!(a.json()["verdict"], "inconclusive");
-    let a = hook(json!({"certificate_id": gid, "metric": "value_risk.bound", "max": "0.05",
-        "min_confidence": "0.01", "allow": "iid_transitions"}));
+    let a = hook(
+        json!({"certificate_id": gid, "metric": "value_risk.bound", "max": "0.05",
+        "min_confidence": "0.01", "allow": "iid_transitions"}),
+    );
     assert_eq!(a.status, 200, "{}", String::from_utf8_lossy(&a.body));
-    let a = hook(json!({"certificate_id": gid, "metric": "value_risk.bound", "max": "0.05",
-        "min_confidence": "0.01", "allow": "iid_transitions", "require": "loss.clip:500000,sample_unit:episode"}));
+    let a = hook(
+        json!({"certificate_id": gid, "metric": "value_risk.bound", "max": "0.05",
+        "min_confidence": "0.01", "allow": "iid_transitions", "require": "loss.clip:500000,sample_unit:episode"}),
+    );
     assert_eq!(a.status, 412);
     assert_eq!(unmet(&a.json()), ["config.loss.clip", "config.sample_unit"]);
     let a = hook(json!({"certificate_id": gid, "policy": "prod"}));
@@ -207,14 +284,26 @@ fn gates_check_statements_and_requirements() {
     assert_eq!(a.status, 412);
     assert_eq!(a.json()["verdict"], "inconclusive");
     for (meta, says) in [
-        (json!({"certificate_id": hid, "policy": "staging"}), "no gate policy `staging`"),
-        (json!({"certificate_id": hid, "metric": "value_risk.test", "max": "1"}), "`value_risk.test`"),
-        (json!({"certificate_id": hid, "policy": "prod", "max": "1"}), "drop `max`"),
+        (
+            json!({"certificate_id": hid, "policy": "staging"}),
+            "no gate policy `staging`",
+        ),
+        (
+            json!({"certificate_id": hid, "metric": "value_risk.test", "max": "1"}),
+            "`value_risk.test`",
+        ),
+        (
+            json!({"certificate_id": hid, "policy": "prod", "max": "1"}),
+            "drop `max`",
+        ),
     ] {
         let a = hook(meta.clone());
         assert_eq!(a.status, 400, "{meta}");
         let detail = a.json()["detail"].as_str().unwrap().to_string();
-        assert!(detail.starts_with("metadata: ") && detail.contains(says), "{detail}");
+        assert!(
+            detail.starts_with("metadata: ") && detail.contains(says),
+            "{detail}"
+        );
     }
 
     // The CLI a CI step runs: the same requirements as flags, or --policy.
@@ -228,13 +317,29 @@ fn gates_check_statements_and_requirements() {
     assert!(text(&o).starts_with("INCONCLUSIVE: "), "{}", text(&o));
     assert!(text(&o).contains("min_confidence 0.95"), "{}", text(&o));
     let o = cli(&[
-        &gid, "--metric", "value_risk.bound", "--max", "0.05", "--min-confidence", "0.01",
-        "--allow", "iid_transitions",
+        &gid,
+        "--metric",
+        "value_risk.bound",
+        "--max",
+        "0.05",
+        "--min-confidence",
+        "0.01",
+        "--allow",
+        "iid_transitions",
     ]);
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     let o = cli(&[
-        &gid, "--metric", "value_risk.bound", "--max", "0.05", "--min-confidence", "0.01",
-        "--allow", "iid_transitions", "--require", "loss.clip:500000",
+        &gid,
+        "--metric",
+        "value_risk.bound",
+        "--max",
+        "0.05",
+        "--min-confidence",
+        "0.01",
+        "--allow",
+        "iid_transitions",
+        "--require",
+        "loss.clip:500000",
     ]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     let o = cli(&[&hid, "--metric", "value_risk.bound", "--max", "0.05"]);
@@ -245,7 +350,11 @@ fn gates_check_statements_and_requirements() {
     assert_eq!(v["policy"], "prod");
     let o = cli(&[&hid, "--policy", "staging"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("no gate policy `staging`"), "{}", text(&o));
+    assert!(
+        text(&o).contains("no gate policy `staging`"),
+        "{}",
+        text(&o)
+    );
 }
 
 /// Without `--gate-policies`, a policy name is a 400 saying the server has none.
@@ -253,10 +362,19 @@ fn gates_check_statements_and_requirements() {
 fn policy_without_a_file_is_400() {
     let dir = temp_dir("gates-nofile");
     let srv = Server::start(&dir, &[]);
-    let a = http(&srv.url, "GET", "/certificates/x/gate?policy=prod", &[], b"");
+    let a = http(
+        &srv.url,
+        "GET",
+        "/certificates/x/gate?policy=prod",
+        &[],
+        b"",
+    );
     assert_eq!(a.status, 400);
     let detail = a.json()["detail"].as_str().unwrap().to_string();
-    assert!(detail.contains("`prod`") && detail.contains("--gate-policies"), "{detail}");
+    assert!(
+        detail.contains("`prod`") && detail.contains("--gate-policies"),
+        "{detail}"
+    );
 }
 
 /// A malformed `--gate-policies` file (or `RISKCERT_GATE_POLICIES`) stops start-up with exit
@@ -300,5 +418,9 @@ fn malformed_policy_file_stops_start_up() {
     }
     let o = riskcert(&["serve", "--gate-policies", "/nonexistent/policies.json"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(text(&o).contains("/nonexistent/policies.json"), "{}", text(&o));
+    assert!(
+        text(&o).contains("/nonexistent/policies.json"),
+        "{}",
+        text(&o)
+    );
 }

@@ -75,7 +75,10 @@ impl PolicyDoc {
     fn overridden_by(&self, over: &PolicyDoc) -> PolicyDoc {
         let target_given = over.max.is_some() || over.min.is_some();
         PolicyDoc {
-            description: over.description.clone().or_else(|| self.description.clone()),
+            description: over
+                .description
+                .clone()
+                .or_else(|| self.description.clone()),
             metric: over.metric.clone().or_else(|| self.metric.clone()),
             max: if target_given { over.max } else { self.max },
             min: if target_given { over.min } else { self.min },
@@ -94,7 +97,9 @@ impl PolicyDoc {
         let target = match (self.max, self.min) {
             (Some(x), None) => Target::Max(x),
             (None, Some(x)) => Target::Min(x),
-            (Some(_), Some(_)) => return Err("give exactly one of `max` and `min`, not both".into()),
+            (Some(_), Some(_)) => {
+                return Err("give exactly one of `max` and `min`, not both".into());
+            }
             (None, None) => return Err("give exactly one of `max` and `min` (a number)".into()),
         };
         let mut requirements = Requirements::default();
@@ -106,7 +111,9 @@ impl PolicyDoc {
         }
         for (key, value) in self.require.iter().flatten() {
             if value.is_null() {
-                return Err(format!("`require`: `{key}` is null; give the value it must have"));
+                return Err(format!(
+                    "`require`: `{key}` is null; give the value it must have"
+                ));
             }
             requirements.require_one(key, value.clone())?;
         }
@@ -150,7 +157,9 @@ impl GatePolicies {
                     return Err(fail("the env_id is empty".into()));
                 }
                 if !over.env_id.is_empty() {
-                    return Err(fail("an env_id override cannot have env_id overrides".into()));
+                    return Err(fail(
+                        "an env_id override cannot have env_id overrides".into(),
+                    ));
                 }
                 let mut g = p.overridden_by(over).gate().map_err(fail)?;
                 g.policy = Some(name.clone());

@@ -216,4 +216,3 @@ pub fn parse_condition(s: &str) -> Result<(String, Target), String> {
     };
     Ok((metric.to_string(), target))
 }
-

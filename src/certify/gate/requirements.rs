@@ -89,7 +89,9 @@ impl Requirements {
     /// Set `min_confidence`: a number in \[0, 1\].
     pub fn set_min_confidence_value(&mut self, c: f64) -> Result<(), String> {
         if !(0.0..=1.0).contains(&c) {
-            return Err(format!("`min_confidence` must be a number in [0, 1], got {c}"));
+            return Err(format!(
+                "`min_confidence` must be a number in [0, 1], got {c}"
+            ));
         }
         self.min_confidence = c;
         Ok(())
@@ -141,7 +143,8 @@ impl Requirements {
     pub fn require_one(&mut self, key: &str, value: Value) -> Result<(), String> {
         let key = key.trim();
         let key = key.strip_prefix("config.").unwrap_or(key);
-        let word = |s: &str| !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+        let word =
+            |s: &str| !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
         if !key.split('.').all(word) {
             return Err(format!(
                 "`require`: {key:?} is not a setting's dot path (e.g. loss.clip)"
@@ -177,15 +180,26 @@ impl Requirements {
         let (met, detail) = match confidence {
             Some(c) if c >= min - CONFIDENCE_SLACK => (
                 true,
-                format!("confidence {} ≥ min_confidence {}", fmt_num(c), fmt_num(min)),
+                format!(
+                    "confidence {} ≥ min_confidence {}",
+                    fmt_num(c),
+                    fmt_num(min)
+                ),
             ),
             Some(c) => (
                 false,
-                format!("confidence {} < min_confidence {}", fmt_num(c), fmt_num(min)),
+                format!(
+                    "confidence {} < min_confidence {}",
+                    fmt_num(c),
+                    fmt_num(min)
+                ),
             ),
             None => (
                 false,
-                format!("the certificate states no confidence for {metric} (min_confidence {})", fmt_num(min)),
+                format!(
+                    "the certificate states no confidence for {metric} (min_confidence {})",
+                    fmt_num(min)
+                ),
             ),
         };
         RequirementResult {
@@ -201,7 +215,10 @@ impl Requirements {
         let allowed = self.allowed();
         let stated = assumptions_of(certificate);
         let (met, detail) = match &stated {
-            None => (false, "the certificate states no assumptions (`assumes`)".to_string()),
+            None => (
+                false,
+                "the certificate states no assumptions (`assumes`)".to_string(),
+            ),
             Some(list) => {
                 let extra: Vec<&String> = list.iter().filter(|a| !allowed.contains(a)).collect();
                 if extra.is_empty() {
@@ -238,7 +255,10 @@ fn check_setting(certificate: &Value, s: &RequiredSetting) -> RequirementResult 
     let (met, detail) = match &actual {
         None => (
             false,
-            format!("the certificate has no setting config.{} (required {required})", s.key),
+            format!(
+                "the certificate has no setting config.{} (required {required})",
+                s.key
+            ),
         ),
         Some(a) if same_setting(a, &s.value) => (true, format!("config.{} = {required}", s.key)),
         Some(a) => (
@@ -338,7 +358,11 @@ mod tests {
     fn lists_keep_bracketed_commas() {
         assert_eq!(
             split_list("loss.clip:500000, return_range:[0,4000],,x:{\"a\":1,\"b\":2}"),
-            vec!["loss.clip:500000", " return_range:[0,4000]", "x:{\"a\":1,\"b\":2}"]
+            vec![
+                "loss.clip:500000",
+                " return_range:[0,4000]",
+                "x:{\"a\":1,\"b\":2}"
+            ]
         );
         assert!(split_list("").is_empty());
     }
@@ -363,8 +387,20 @@ mod tests {
         assert_eq!(r.settings[0].value, json!(500000));
         assert_eq!(r.settings[1].value, json!("episode"));
         assert_eq!(r.settings[2].value, json!([0, 4000]));
-        assert!(r.add_required("loss.clip").unwrap_err().contains("KEY:VALUE"));
-        assert!(r.add_required("loss..clip:1").unwrap_err().contains("dot path"));
-        assert!(r.add_required("loss.clip:").unwrap_err().contains("no value"));
+        assert!(
+            r.add_required("loss.clip")
+                .unwrap_err()
+                .contains("KEY:VALUE")
+        );
+        assert!(
+            r.add_required("loss..clip:1")
+                .unwrap_err()
+                .contains("dot path")
+        );
+        assert!(
+            r.add_required("loss.clip:")
+                .unwrap_err()
+                .contains("no value")
+        );
     }
 }
