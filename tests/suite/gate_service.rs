@@ -1,16 +1,17 @@
-//! Gates through a running `riskcert serve` (black-box, over HTTP and through the
-//! `riskcert gate` CLI): only statements can be gated, every verdict states the statement's
-//! confidence and the certificate's assumptions, requirements travel with the gate (query,
-//! Flagger metadata, CLI flags, named policies of `--gate-policies`), and the shipped
-//! example's gate gamed as in review F10 is `inconclusive`, never `pass`.
+//! Gates through the binary (black-box): a running `riskcert serve` over HTTP, the
+//! `riskcert gate` CLI and `riskcert certify --gate`. Only statements can be gated, every
+//! verdict states the statement's confidence and the certificate's assumptions, requirements
+//! travel with the gate (query, Flagger metadata, CLI flags, `certify --gate` words, named
+//! policies of `--gate-policies`), and the shipped example's gate gamed as in review F10 is
+//! `inconclusive`, never `pass`.
 
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Output};
 use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use crate::gate::{riskcert, text};
+use crate::common::example_validation;
 use crate::service::{
     Answer, QUICK, Server, get_json, http, submit_example, temp_dir, wait_terminal,
 };
@@ -423,4 +424,274 @@ fn malformed_policy_file_stops_start_up() {
         "{}",
         text(&o)
     );
+}
+
+fn riskcert(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(args)
+        .output()
+        .expect("runs the binary")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+/// Settings that make `riskcert certify` on the example take a second or two.
+const QUICK_SETS: &[&str] = &[
+    "loss.clip=500000",
+    "preset=paper",
+    "stages=2",
+    "train.epochs=2",
+    "baselines=false",
+];
+
+fn certify_gate(extra_sets: &[&str], gate: &str) -> Output {
+    let validation = example_validation();
+    let mut args = vec!["certify", validation.to_str().unwrap()];
+    for s in QUICK_SETS.iter().chain(extra_sets) {
+        args.extend(["--set", *s]);
+    }
+    args.extend(["--gate", gate]);
+    riskcert(&args)
+}
+
+/// `certify --gate` exits by verdict: 0 pass, 1 fail, 2 inconclusive; the requirement words
+/// are applied to the local certificate (defaults: confidence ≥ 0.95, i.i.d. episodes only).
+#[test]
+fn certify_gate_exit_codes() {
+    let o = certify_gate(&[], "value_risk.bound<=1");
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(
+        text(&o).contains("gate: PASS: value_risk.bound = "),
+        "{}",
+        text(&o)
+    );
+    assert!(
+        text(&o).contains("with confidence 0.965, assuming iid_episodes"),
+        "{}",
+        text(&o)
+    );
+    let o = certify_gate(&[], "value_risk.bound<=0.000001");
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("gate: FAIL: "), "{}", text(&o));
+    let o = certify_gate(
+        &[],
+        "value_risk.bound<=1 min_confidence=0.99 require=loss.clip:500000",
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("gate: INCONCLUSIVE: ")
+            && text(&o).contains("confidence 0.965 < min_confidence 0.99"),
+        "{}",
+        text(&o)
+    );
+    // The F10 game: inconclusive by default, for the two reasons.
+    let gamed = [
+        "loss.clip=1e15",
+        "sample_unit=transition",
+        "delta=0.9",
+        "delta_mc=0.05",
+    ];
+    let o = certify_gate(&gamed, "value_risk.bound<=0.05");
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    for says in [
+        "min_confidence 0.95",
+        "iid_transitions, which the gate does not allow",
+    ] {
+        assert!(text(&o).contains(says), "{says}: {}", text(&o));
+    }
+    let o = certify_gate(
+        &["sample_unit=transition"],
+        "value_risk.bound<=1 allow=iid_transitions require=loss.clip:5e5",
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+}
+
+/// A gate that is not well formed — a bad condition, a metric that is not a statement, a
+/// bound on the wrong side — exits 2 before certifying (no summary, no certificate written),
+/// naming the metric.
+#[test]
+fn certify_bad_gate_exits_2_first() {
+    let out = std::env::temp_dir().join(format!("riskcert-gate-{}.json", std::process::id()));
+    for (gate, says) in [
+        ("value_risk.bound<0.05", "<="),
+        (
+            "value_risk.test<=0.05",
+            "`value_risk.test` is not a statement",
+        ),
+        (
+            "nonexistent.metric<=1",
+            "`nonexistent.metric` is not a statement",
+        ),
+        ("policy.return_lower_bound<=1", "gate it with `min`"),
+        ("value_risk.bound<=1 min_confidence=high", "min_confidence"),
+    ] {
+        let o = riskcert(&[
+            "certify",
+            example_validation().to_str().unwrap(),
+            "--gate",
+            gate,
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{gate}: {}", text(&o));
+        assert!(text(&o).contains(says), "{gate}: {}", text(&o));
+        assert!(!text(&o).contains("failure rate"), "{}", text(&o));
+        assert!(!out.exists());
+    }
+}
+
+/// `riskcert gate`: argument errors, metrics that are not statements and an unreachable
+/// server exit 2, and the message says what was wrong (`""` = any message).
+#[test]
+fn gate_command_errors_exit_2() {
+    const LOCAL: &str = "http://127.0.0.1:9"; // nothing listens on discard: connection refused
+    let cases: &[(&str, &[&str], &str)] = &[
+        (
+            "both --max and --min",
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--job",
+                "j",
+                "--max",
+                "1",
+                "--min",
+                "0",
+            ],
+            "",
+        ),
+        (
+            "neither --certificate nor --job",
+            &["--metric", "value_risk.bound", "--max", "1"],
+            "",
+        ),
+        (
+            "--wait only makes sense for a job",
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+                "--wait",
+                "1s",
+            ],
+            "",
+        ),
+        (
+            "not a number",
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "abc",
+            ],
+            "abc",
+        ),
+        (
+            "no target",
+            &["--metric", "value_risk.bound", "--certificate", "c"],
+            "--max",
+        ),
+        (
+            "no metric and no policy",
+            &["--certificate", "c", "--max", "1"],
+            "--metric",
+        ),
+        (
+            "an estimate is not a statement",
+            &[
+                "--metric",
+                "value_risk.test",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+            ],
+            "`value_risk.test` is not a statement",
+        ),
+        (
+            "a lower bound under a maximum",
+            &[
+                "--metric",
+                "policy.return_lower_bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+            ],
+            "--min",
+        ),
+        (
+            "a bad requirement",
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+                "--require",
+                "loss.clip",
+            ],
+            "KEY:VALUE",
+        ),
+        (
+            "--policy with a metric",
+            &[
+                "--policy",
+                "prod",
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+            ],
+            "--metric",
+        ),
+        (
+            "no TLS in this client",
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+                "--url",
+                "https://127.0.0.1:9",
+            ],
+            "https is not supported",
+        ),
+        (
+            "unreachable server",
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "-1",
+            ],
+            "127.0.0.1:9",
+        ),
+    ];
+    for (what, args, says) in cases {
+        let mut argv = vec!["gate"];
+        if !args.contains(&"--url") {
+            argv.extend(["--url", LOCAL]);
+        }
+        argv.extend_from_slice(args);
+        let o = riskcert(&argv);
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));
+        assert!(text(&o).contains(says), "{what}: {}", text(&o));
+    }
 }
