@@ -136,6 +136,16 @@ fn statement_objects_read_through_value() {
     assert_eq!(w.verdict, Verdict::Pass);
     let v = gate::evaluate(&cert(), "policy.failure_rate_upper_bound", Target::Max(0.2));
     assert_eq!(v.verdict, Verdict::Fail);
+    // F10's second game: `policy.delta=0.99` (confidence 0.01) is inconclusive by default.
+    let mut c = cert();
+    c["policy"]["failure_rate_upper_bound"] = json!({"value": 0.01, "delta": 0.99});
+    let v = gate::evaluate(&c, "policy.failure_rate_upper_bound", Target::Max(0.3));
+    assert_eq!(v.verdict, Verdict::Inconclusive);
+    assert!(
+        v.reason.contains("confidence 0.01 < min_confidence 0.95"),
+        "{}",
+        v.reason
+    );
 }
 
 /// Estimates, settings, unknown paths and bounds on the wrong side are refused when the gate
