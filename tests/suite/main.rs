@@ -9,6 +9,7 @@ mod cli;
 mod docs;
 mod fit;
 mod gate;
+mod gate_service;
 mod ingest;
 mod layers;
 mod mcap;
