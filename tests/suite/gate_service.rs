@@ -111,7 +111,7 @@ fn gates_check_statements_and_requirements() {
     assert_eq!(v["verdict"], "inconclusive", "{v}");
     assert_eq!(v["value"], gamed_bound);
     assert!(v["margin"].is_null(), "{v}");
-    assert_eq!(v["assumptions"], json!(["iid_episodes", "iid_transitions"]));
+    assert_eq!(v["assumptions"], json!(["iid_transitions"]));
     assert_eq!(unmet(&v), ["min_confidence", "assumptions"]);
     let reason = v["reason"].as_str().unwrap();
     assert!(
