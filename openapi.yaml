@@ -202,13 +202,41 @@ paths:
         "408":
           $ref: "#/components/responses/RequestTimeout"
         "413":
-          $ref: "#/components/responses/PayloadTooLarge"
+          description: |
+            The body is over `--max-upload-bytes` (`urn:riskcert:problem:payload-too-large`),
+            or what it decodes to is over a limit checked while it is read
+            (`urn:riskcert:problem:content-too-large`): decoded bytes after gzip
+            (`--max-decoded-bytes`), the longest JSONL line or JSON document
+            (`--max-line-bytes`), episodes (`--max-episodes`) or steps (`--max-steps`); the
+            detail names the limit and its value. Nothing is stored.
+          content:
+            "application/problem+json":
+              schema:
+                $ref: "#/components/schemas/Problem"
         "415":
           $ref: "#/components/responses/UnsupportedMediaType"
         "422":
-          $ref: "#/components/responses/UnprocessableContent"
+          description: |
+            Invalid rollouts or config (the detail names the episode, step or field, or the
+            config key, including every setting guard the fit would enforce), a setting over
+            its absolute maximum, a job whose estimated cost is over `--max-job-cost` (FLOPs)
+            or `--max-job-memory` (the detail gives the estimate and the limit), or an
+            Idempotency-Key reused with a different request. Nothing is stored.
+          content:
+            "application/problem+json":
+              schema:
+                $ref: "#/components/schemas/Problem"
         "503":
-          $ref: "#/components/responses/ServiceUnavailable"
+          description: |
+            Draining, the queue is full, the database is unreachable, or every validation
+            slot (`--max-validations`) stayed busy for 30 s. `Retry-After` says when to retry.
+          headers:
+            Retry-After:
+              $ref: "#/components/headers/RetryAfter"
+          content:
+            "application/problem+json":
+              schema:
+                $ref: "#/components/schemas/Problem"
     get:
       operationId: "listJobs"
       tags: ["jobs"]

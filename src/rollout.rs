@@ -73,6 +73,9 @@ pub struct RolloutSet {
     pub seeds: Vec<Option<i64>>,
     /// Run metadata from the upload (env_id, policy_id, return_range, max_episode_steps, ...).
     pub metadata: Map<String, Value>,
+    /// Remarks of the reader on what the upload held but the set does not use (e.g. MCAP
+    /// episode summaries in another shape); the certificate's `input.notes`.
+    pub notes: Vec<String>,
     /// Provenance of the bytes.
     pub source: Source,
 }

@@ -20,6 +20,7 @@ use serde_json::{Value, json};
 
 pub use error::ApiError;
 use query::Params;
+pub use submit::Admission;
 
 use crate::certify::gate::{self, GateVerdict, Target, Verdict};
 use crate::jobs::PoolHandle;
@@ -83,6 +84,8 @@ pub struct ApiConfig {
     pub upload_idle_timeout: std::time::Duration,
     /// Bearer tokens; empty = no auth.
     pub tokens: Vec<Token>,
+    /// Limits of `POST /jobs` validation and job cost.
+    pub admission: Admission,
 }
 
 /// Shared state of every handler.

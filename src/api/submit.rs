@@ -1,6 +1,13 @@
 //! `POST /jobs`: stream the upload(s) to `tmp/` under the size limit, validate them and the
 //! settings (422 with the precise message, nothing stored), then make the files durable and
 //! commit the job row, in that order, before answering `202`.
+//!
+//! Admission ([`Admission`]) bounds the work of a request before anything large is
+//! allocated: validation reads under [`IngestLimits`] (decoded bytes, line length,
+//! episodes, steps: 413 naming the limit) without keeping the step columns, at most
+//! `max_validations` at once (a request waits up to `validation_wait` for a slot, then
+//! 503 with Retry-After), and the job's estimated cost must fit the [`JobBudget`] (422 saying
+//! what it would cost and the limit).
 
 use axum::Json;
 use axum::extract::{FromRequest, Multipart, Request, State};
@@ -10,10 +17,16 @@ use futures_util::StreamExt;
 use serde_json::Value;
 use sha2::{Digest, Sha256};
 
+use std::sync::Arc;
+use std::time::Duration;
+
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+
 use super::query::Params;
 use super::{ApiError, AppState, job_json};
-use crate::certify::{self, config::ConfigSources};
-use crate::ingest;
+use crate::certify::cost::Budget as JobBudget;
+use crate::certify::{self, CertifyError, config::ConfigSources};
+use crate::ingest::{self, IngestError, IngestLimits, Limit};
 use crate::rollout::{Format, RolloutSet};
 use crate::store::{JobRequest, NewJob, PendingUpload, Submitted, UploadInfo, UploadSink};
 
@@ -26,6 +39,71 @@ const RAW_TYPES: &[&str] = &[
 
 /// Largest `config` part of a multipart upload.
 const MAX_CONFIG_PART: usize = 1 << 20;
+
+/// How long a request waits for a validation slot before 503.
+pub const VALIDATION_WAIT: Duration = Duration::from_secs(30);
+/// `Retry-After` of a 503 for a full validation queue.
+const VALIDATION_RETRY_AFTER: u64 = 5;
+
+/// What `POST /jobs` admits (see the module docs).
+#[derive(Debug, Clone)]
+pub struct Admission {
+    /// Limits of reading an upload.
+    pub limits: IngestLimits,
+    /// What one job may cost.
+    pub budget: JobBudget,
+    /// Validations running at once.
+    pub max_validations: usize,
+    /// Longest wait for a validation slot.
+    pub validation_wait: Duration,
+    slots: Arc<Semaphore>,
+}
+
+impl Admission {
+    /// Admission under `limits` and `budget`, at most `max_validations` (≥ 1) at once.
+    pub fn new(limits: IngestLimits, budget: JobBudget, max_validations: usize) -> Self {
+        let n = max_validations.max(1);
+        Admission {
+            limits,
+            budget,
+            max_validations: n,
+            validation_wait: VALIDATION_WAIT,
+            slots: Arc::new(Semaphore::new(n)),
+        }
+    }
+
+    /// A validation slot, waiting at most `validation_wait`; 503 with Retry-After when
+    /// none frees up. The slot is held until the permit is dropped (by the validation
+    /// itself, so a client that disconnects does not free it early).
+    pub async fn slot(&self) -> Result<OwnedSemaphorePermit, ApiError> {
+        match tokio::time::timeout(self.validation_wait, self.slots.clone().acquire_owned()).await {
+            Ok(Ok(permit)) => Ok(permit),
+            _ => Err(ApiError::Unavailable {
+                detail: format!(
+                    "{} uploads are being validated (--max-validations {}); retry later",
+                    self.max_validations, self.max_validations
+                ),
+                retry_after: VALIDATION_RETRY_AFTER,
+            }),
+        }
+    }
+}
+
+impl Default for Admission {
+    /// `riskcert serve`'s defaults for a 1 GiB upload limit on one core.
+    fn default() -> Self {
+        Admission::new(
+            IngestLimits {
+                max_decoded_bytes: 8 << 30,
+                max_line_bytes: 64 << 20,
+                max_episodes: 1_000_000,
+                max_steps: 20_000_000,
+            },
+            JobBudget::default(),
+            1,
+        )
+    }
+}
 
 /// Counts bytes against the request's limit.
 struct Budget {
@@ -72,6 +150,7 @@ pub(super) async fn submit(State(st): State<AppState>, params: Params, req: Requ
             if matches!(
                 e,
                 ApiError::PayloadTooLarge(_)
+                    | ApiError::ContentTooLarge(_)
                     | ApiError::Unprocessable(_)
                     | ApiError::BadRequest(_)
                     | ApiError::RequestTimeout(_)
@@ -182,10 +261,15 @@ async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response,
         file: request.config.clone(),
         sets: request.sets.clone(),
     };
-    let checked =
-        tokio::task::spawn_blocking(move || validate(&v_path, t_path.as_deref(), &sources))
-            .await
-            .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??;
+    let admission = st.inner.config.admission.clone();
+    let permit = admission.slot().await?;
+    let checked = tokio::task::spawn_blocking(move || {
+        let checked = validate(&v_path, t_path.as_deref(), &sources, &admission);
+        drop(permit);
+        checked
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??;
     let request_sha256 = request_hash(&parts, &request);
     if let Some(k) = &key
         && let Some(job) = st.inner.store.find_idempotent(k, &request_sha256).await?
@@ -240,22 +324,54 @@ fn accepted(job: &crate::store::Job, replayed: bool) -> Response {
     resp
 }
 
-/// The parsed rollouts of a submission.
+/// The checked rollouts of a submission (without step columns, see
+/// [`ingest::check_path`]).
 type Checked = (RolloutSet, Option<RolloutSet>);
+
+/// The serve flag that sets an ingest limit.
+fn limit_flag(limit: Limit) -> &'static str {
+    match limit {
+        Limit::DecodedBytes => "--max-decoded-bytes",
+        Limit::LineBytes | Limit::DocumentBytes => "--max-line-bytes",
+        Limit::Episodes => "--max-episodes",
+        Limit::Steps => "--max-steps",
+    }
+}
+
+/// 413 for an upload over a size limit (naming the flag), 422 for bad content.
+fn ingest_error(which: &str, e: IngestError) -> ApiError {
+    match &e {
+        IngestError::LimitExceeded { limit, .. } => ApiError::ContentTooLarge(format!(
+            "{which}: {e} (server setting {})",
+            limit_flag(*limit)
+        )),
+        _ if e.is_size_limit() => ApiError::ContentTooLarge(format!("{which}: {e}")),
+        _ => ApiError::Unprocessable(format!("{which}: {e}")),
+    }
+}
 
 fn validate(
     validation: &std::path::Path,
     test: Option<&std::path::Path>,
     sources: &ConfigSources,
+    admission: &Admission,
 ) -> Result<Checked, ApiError> {
-    let v = ingest::read_path(validation)
-        .map_err(|e| ApiError::Unprocessable(format!("validation rollouts: {e}")))?;
+    let limits = &admission.limits;
+    let v = ingest::check_path(validation, limits)
+        .map_err(|e| ingest_error("validation rollouts", e))?;
     let t = test
-        .map(ingest::read_path)
+        .map(|p| ingest::check_path(p, limits))
         .transpose()
-        .map_err(|e| ApiError::Unprocessable(format!("test rollouts: {e}")))?;
-    certify::check_submission(&v, t.as_ref(), sources)
-        .map_err(|e| ApiError::Unprocessable(e.to_string()))?;
+        .map_err(|e| ingest_error("test rollouts", e))?;
+    certify::check_submission_within(&v, t.as_ref(), sources, &admission.budget).map_err(|e| {
+        match e {
+            CertifyError::OverBudget(o) => ApiError::Unprocessable(format!(
+                "{o} (server settings --max-job-cost {:e} FLOPs, --max-job-memory {} bytes)",
+                admission.budget.max_flops, admission.budget.max_bytes
+            )),
+            other => ApiError::Unprocessable(other.to_string()),
+        }
+    })?;
     Ok((v, t))
 }
 
@@ -367,4 +483,36 @@ async fn multipart_parts(
         test,
         config,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// With every slot taken, a request waits `validation_wait` and gets 503 with
+    /// Retry-After; once a slot frees, the next one gets it (requests queue, bounded).
+    #[tokio::test]
+    async fn validation_slots_queue_then_refuse() {
+        let mut a = Admission::new(IngestLimits::default(), JobBudget::default(), 1);
+        a.validation_wait = Duration::from_millis(50);
+        let held = a.slot().await.unwrap();
+        let t = std::time::Instant::now();
+        match a.slot().await {
+            Err(ApiError::Unavailable {
+                retry_after,
+                detail,
+            }) => {
+                assert_eq!(retry_after, VALIDATION_RETRY_AFTER);
+                assert!(detail.contains("--max-validations 1"), "{detail}");
+            }
+            other => panic!("expected 503, got {other:?}"),
+        }
+        assert!(t.elapsed() >= Duration::from_millis(50));
+        let waiter = {
+            let a = a.clone();
+            tokio::spawn(async move { a.slot().await.map(drop) })
+        };
+        drop(held);
+        waiter.await.unwrap().unwrap();
+    }
 }

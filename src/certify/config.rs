@@ -122,9 +122,6 @@ pub struct ModelConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
-    /// Training objective of the stating stages: `pinsker` (paper's relaxed bound) or
-    /// `kl_inverse` (the stage's own kl bound with implicit gradients).
-    pub objective: String,
     /// Adam learning rate.
     pub lr: f64,
     /// Minibatch size.
@@ -256,7 +253,6 @@ impl Config {
                 standardize: if paper { "none" } else { "first_portion" }.into(),
             },
             train: TrainConfig {
-                objective: if paper { "pinsker" } else { "kl_inverse" }.into(),
                 lr: if paper { 0.02 } else { 1e-3 },
                 batch_size: if paper { 32 } else { 256 },
                 epochs: if paper { 1 } else { 50 },
@@ -531,6 +527,12 @@ pub fn schedule_fractions(s: Schedule, t: usize) -> std::result::Result<Vec<f64>
     if t == 0 {
         return Err("T = 0 portions: `stages` must be ≥ 1".into());
     }
+    if t > super::cost::caps::MAX_STAGES {
+        return Err(format!(
+            "stages = {t} is over the maximum {}",
+            super::cost::caps::MAX_STAGES
+        ));
+    }
     Ok(match s {
         Schedule::Paper => match t {
             6 => PAPER_T6.to_vec(),
@@ -571,7 +573,7 @@ pub fn schedule_fractions(s: Schedule, t: usize) -> std::result::Result<Vec<f64>
     })
 }
 
-fn bad(key: &str, reason: impl Into<String>) -> ConfigError {
+pub(super) fn bad(key: &str, reason: impl Into<String>) -> ConfigError {
     ConfigError::BadValue {
         key: key.into(),
         reason: reason.into(),
@@ -618,6 +620,7 @@ fn validate(c: &Config) -> Result<()> {
     if c.stages == 0 {
         return Err(bad("stages", "T = 0: at least one portion is needed"));
     }
+    super::cost::check_caps(c)?;
     if c.stride == 0 {
         return Err(bad("stride", "must be ≥ 1"));
     }
@@ -704,12 +707,6 @@ fn validate(c: &Config) -> Result<()> {
         return Err(bad(
             "model.standardize",
             format!("`{}`: expected none or first_portion", c.model.standardize),
-        ));
-    }
-    if !["pinsker", "kl_inverse"].contains(&c.train.objective.as_str()) {
-        return Err(bad(
-            "train.objective",
-            format!("`{}`: expected pinsker or kl_inverse", c.train.objective),
         ));
     }
     if !(c.train.lr.is_finite() && c.train.lr > 0.0) {

@@ -5,6 +5,7 @@
 //! records what each number assumes.
 
 pub mod config;
+pub mod cost;
 pub mod gate;
 pub mod policy;
 pub mod problem;
@@ -19,7 +20,7 @@ use thiserror::Error;
 use crate::bounds::BoundError;
 pub use crate::fit::Control;
 use crate::rollout::{Compression, Format, RolloutSet};
-use config::{Config, ConfigError, ConfigSources, SampleUnit};
+use config::{Config, ConfigError, ConfigSources, Method, SampleUnit};
 use policy::PolicyCertificate;
 use problem::Problem;
 pub use value::Progress;
@@ -48,6 +49,9 @@ pub enum CertifyError {
     /// A bound's arguments were out of range (an internal inconsistency or degenerate data).
     #[error("bound arithmetic: {0}")]
     Bound(#[from] BoundError),
+    /// The job's estimated cost is over the budget it is checked against.
+    #[error("{0}")]
+    OverBudget(cost::OverBudget),
     /// The run was cancelled through the progress callback.
     #[error("cancelled")]
     Cancelled,
@@ -91,6 +95,10 @@ pub struct InputInfo {
     /// The test rollouts, when given.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub test: Option<TestInput>,
+    /// What the reader found in the upload but did not use, and why (e.g. MCAP episode
+    /// summaries in another shape).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
 }
 
 /// Wall-clock time of each phase.
@@ -179,7 +187,7 @@ pub fn certify_with_progress(
         .test
         .map(|t| Problem::build(t, config.discount, config.stride, time_limit))
         .transpose()?;
-    let portions = problem::cut_portions(v.episodes(), &config.portions)?;
+    let portions = cut_used_portions(v.episodes(), &config)?;
     let outcome = value::value_risk(
         &config,
         &problem,
@@ -209,6 +217,7 @@ pub fn certify_with_progress(
             episodes: t.episodes(),
             steps: t.steps(),
         }),
+        notes: v.notes.clone(),
     };
     let elapsed = started.elapsed().as_secs_f64();
     Ok(Certificate {
@@ -233,12 +242,86 @@ pub fn certify_with_progress(
     })
 }
 
+/// The portions the headline needs: only the recursive chain (`recursive`, `best`) cuts the
+/// episodes into portions; NR-NI and NR-I use halves or the whole set, so for them the
+/// portion schedule is not applied (and cannot refuse an upload).
+fn cut_used_portions(
+    episodes: usize,
+    config: &Config,
+) -> Result<Vec<std::ops::Range<usize>>, CertifyError> {
+    match config.method {
+        Method::Recursive | Method::Best => problem::cut_portions(episodes, &config.portions),
+        Method::NrNi | Method::NrI => Ok(Vec::new()),
+    }
+}
+
+/// The setting guards that [`value::value_risk`] and the fits enforce at run time, checked
+/// up front so that a job the service accepts does not fail on them: the standardization's
+/// prior block, the baselines' two halves, the split-kl segments, and return-to-go targets
+/// that stay finite in f32 (what the network trains on).
+fn check_run_guards(v: &RolloutSet, config: &Config) -> Result<(), CertifyError> {
+    if config.model.standardize == "first_portion"
+        && config.bound_start < 2
+        && matches!(config.method, Method::Recursive | Method::Best)
+    {
+        return Err(CertifyError::Setting {
+            key: "bound_start".into(),
+            reason: "model.standardize=first_portion computes the standardization from S_1, so the \
+                     recursive bounds must exclude S_1: set bound_start ≥ 2 or model.standardize=none"
+                .into(),
+        });
+    }
+    if v.episodes() < 2 {
+        return Err(CertifyError::Setting {
+            key: "method".into(),
+            reason: format!(
+                "{} validation episode(s): the baselines need at least 2 (a prior half and a bound half)",
+                v.episodes()
+            ),
+        });
+    }
+    if config.excess_segments != 2 {
+        crate::bounds::Segments::excess_uniform(config.excess_gamma, config.excess_segments)?;
+    } else {
+        crate::bounds::Segments::excess(config.excess_gamma)?;
+    }
+    let g = v.returns_to_go(config.discount);
+    if let Some(i) = g.iter().position(|x| !(*x as f32).is_finite()) {
+        let e = v.episode_offsets.partition_point(|&o| o <= i) - 1;
+        return Err(CertifyError::Data(format!(
+            "episode {e}, step {}: the return-to-go at discount {} is {:e}, too large for the network's f32 targets; rescale the rewards",
+            i - v.episode_offsets[e],
+            config.discount,
+            g[i]
+        )));
+    }
+    Ok(())
+}
+
+/// [`check_submission`] and the job's [`cost::estimate`], refused when it is over `budget`:
+/// what the service checks before it answers `202`. Works on sets read with
+/// [`crate::ingest::check_path`] (no step columns).
+pub fn check_submission_within(
+    validation: &RolloutSet,
+    test: Option<&RolloutSet>,
+    sources: &ConfigSources,
+    budget: &cost::Budget,
+) -> Result<(Config, cost::Cost), CertifyError> {
+    let (config, _) = checked_submission(validation, test, sources)?;
+    let counts = cost::Counts::of(validation, test, config.stride);
+    let estimate = cost::estimate(&config, &counts);
+    cost::check(&config, &counts, estimate, budget)?;
+    Ok((config, estimate))
+}
+
 /// Check, before any fit, that a submission can be certified: the settings resolve against
 /// the upload's metadata, the test rollouts match the validation rollouts' dimensions,
 /// there are enough episodes for the portions, `loss.clip` is declared, every episode fits
 /// the declared time limit, and the policy statements' inputs are valid (returns inside a
-/// declared `return_range`). The service runs this before it answers
-/// `202`, so a job it accepts fails only for reasons no check can foresee.
+/// declared `return_range`), and the guards the fits enforce at run time hold (see
+/// `check_run_guards`). The service runs this before it answers `202`, so a job it accepts
+/// fails only for reasons no check can foresee. It needs no step columns: a set from
+/// [`crate::ingest::check_path`] will do.
 pub fn check_submission(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
@@ -262,8 +345,9 @@ fn checked_submission(
             t.obs_dim, t.act_dim, validation.obs_dim, validation.act_dim
         )));
     }
-    problem::cut_portions(validation.episodes(), &config.portions)?;
+    cut_used_portions(validation.episodes(), &config)?;
     value::loss_clip(&config)?;
+    check_run_guards(validation, &config)?;
     let policy = policy::certify_policy(validation, &config)?;
     if config.time_feature
         && let Some(limit) = config.time_limit

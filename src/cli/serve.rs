@@ -56,6 +56,34 @@ pub struct ServeArgs {
     /// `SECRET:read` (GET routes and gates only). None: no authentication.
     #[arg(long = "token", env = "RISKCERT_TOKENS", value_delimiter = ',', value_parser = parse_token)]
     pub tokens: Vec<TokenArg>,
+    /// Most bytes an upload may decode to (after gzip; plain uploads: their size), e.g.
+    /// 8GiB. Over it: 413. Default: 8 × --max-upload-bytes, at most 16GiB (and never more
+    /// than 64GiB, what the workers re-read uploads with).
+    #[arg(long, env = "RISKCERT_MAX_DECODED_BYTES", value_parser = parse_size)]
+    pub max_decoded_bytes: Option<u64>,
+    /// Longest JSONL line (one episode), or JSON document, held in memory while it is
+    /// parsed (at most 1GiB). Over it: 413.
+    #[arg(long, env = "RISKCERT_MAX_LINE_BYTES", default_value = "64MiB", value_parser = parse_size)]
+    pub max_line_bytes: u64,
+    /// Most episodes in one upload. Over it: 413.
+    #[arg(long, env = "RISKCERT_MAX_EPISODES", default_value_t = 1_000_000)]
+    pub max_episodes: u64,
+    /// Most steps in one upload, all episodes together. Over it: 413.
+    #[arg(long, env = "RISKCERT_MAX_STEPS", default_value_t = 20_000_000)]
+    pub max_steps: u64,
+    /// Most floating-point operations one job may take, as estimated from its settings and
+    /// upload before the 202 (e.g. 1e15, about a day of one core). Over it: 422.
+    #[arg(long, env = "RISKCERT_MAX_JOB_COST", default_value = "1e15", value_parser = parse_flops)]
+    pub max_job_cost: f64,
+    /// Most memory one job may need, as estimated before the 202 (bytes, or KiB/MiB/GiB).
+    /// Over it: 422.
+    #[arg(long, env = "RISKCERT_MAX_JOB_MEMORY", default_value = "4GiB", value_parser = parse_size)]
+    pub max_job_memory: u64,
+    /// Uploads validated at once (each holds at most one line plus ~8 bytes a step); a
+    /// request waits up to 30s for a slot, then gets 503 with Retry-After. Default: the
+    /// number of cores.
+    #[arg(long, env = "RISKCERT_MAX_VALIDATIONS")]
+    pub max_validations: Option<usize>,
     /// Log filter (tracing env-filter syntax), e.g. `info` or `riskcert=debug`.
     #[arg(long, env = "RISKCERT_LOG", default_value = "info")]
     pub log: String,
@@ -97,6 +125,59 @@ fn parse_token(s: &str) -> Result<TokenArg, String> {
         secret: secret.to_string(),
         scope,
     }))
+}
+
+fn parse_flops(s: &str) -> Result<f64, String> {
+    s.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .ok_or_else(|| format!("`{s}` is not a positive number of FLOPs like 1e15"))
+}
+
+/// Default `--max-decoded-bytes`: 8 × the upload limit (gzip of JSON numbers reaches 5–10:1
+/// on real rollouts), at most 16 GiB.
+pub fn default_max_decoded_bytes(max_upload_bytes: u64) -> u64 {
+    max_upload_bytes.saturating_mul(8).min(16 << 30)
+}
+
+/// The admission limits of `POST /jobs` from the flags.
+fn admission(args: &ServeArgs) -> Result<api::Admission, String> {
+    let decoded = args
+        .max_decoded_bytes
+        .unwrap_or_else(|| default_max_decoded_bytes(args.max_upload_bytes));
+    if decoded > crate::ingest::DEFAULT_MAX_DECODED_BYTES {
+        return Err(format!(
+            "--max-decoded-bytes {decoded} is over {} (the limit the workers re-read uploads with)",
+            crate::ingest::DEFAULT_MAX_DECODED_BYTES
+        ));
+    }
+    if args.max_line_bytes > crate::ingest::DEFAULT_MAX_LINE_BYTES {
+        return Err(format!(
+            "--max-line-bytes {} is over {}",
+            args.max_line_bytes,
+            crate::ingest::DEFAULT_MAX_LINE_BYTES
+        ));
+    }
+    if args.max_episodes < 2 || args.max_steps < 2 {
+        return Err("--max-episodes and --max-steps must be at least 2".into());
+    }
+    if args.max_validations == Some(0) {
+        return Err("--max-validations must be at least 1".into());
+    }
+    Ok(api::Admission::new(
+        crate::ingest::IngestLimits {
+            max_decoded_bytes: decoded,
+            max_line_bytes: args.max_line_bytes,
+            max_episodes: args.max_episodes.min(crate::ingest::DEFAULT_MAX_EPISODES),
+            max_steps: args.max_steps.min(crate::ingest::DEFAULT_MAX_STEPS),
+        },
+        crate::certify::cost::Budget {
+            max_flops: args.max_job_cost,
+            max_bytes: args.max_job_memory as f64,
+        },
+        args.max_validations.unwrap_or_else(cores),
+    ))
 }
 
 fn parse_duration(s: &str) -> Result<Duration, String> {
@@ -144,6 +225,7 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     if args.max_queued < 1 {
         return Err("--max-queued must be at least 1".into());
     }
+    admission(args)?;
     let filter = tracing_subscriber::EnvFilter::try_new(&args.log)
         .map_err(|e| format!("--log `{}`: {e}", args.log))?;
     let logs = tracing_subscriber::fmt()
@@ -199,6 +281,7 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             max_queued: args.max_queued,
             upload_idle_timeout: args.upload_idle_timeout,
             tokens: args.tokens.iter().map(|t| t.0.clone()).collect(),
+            admission: admission(args)?,
         },
     );
     // Partial uploads of crashed requests (a process killed mid-upload) are swept while

@@ -391,6 +391,17 @@ pub enum IngestError {
         /// What is wrong.
         detail: String,
     },
+    /// The upload is over one of the [`IngestLimits`](super::IngestLimits): reading
+    /// stopped when the limit was reached, before more memory was taken.
+    #[error("{}", super::limits::describe(*limit, *value, *line))]
+    LimitExceeded {
+        /// Which limit.
+        limit: super::Limit,
+        /// Its value.
+        value: u64,
+        /// The upload line where it was hit (JSON/JSONL), when known.
+        line: Option<usize>,
+    },
 }
 
 /// A top-level MCAP record: its kind and the byte offset where it starts.
@@ -557,6 +568,15 @@ impl IngestError {
     }
 
     /// The location of a content error, to fill in what the visitor could not know.
+    /// Whether the upload was refused for its size (an [`IngestLimits`](super::IngestLimits)
+    /// or [`McapLimits`](super::mcap::McapLimits) limit), not for its content.
+    pub fn is_size_limit(&self) -> bool {
+        matches!(
+            self,
+            IngestError::LimitExceeded { .. } | IngestError::McapTooLarge { .. }
+        )
+    }
+
     pub(crate) fn location_mut(&mut self) -> Option<&mut Location> {
         use IngestError::*;
         match self {

@@ -121,13 +121,14 @@ impl Default for McapLimits {
 }
 
 /// Reads and validates an MCAP upload from `reader` with the given limits (the ingest
-/// entry points [`read_reader`](super::read_reader) etc. use [`McapLimits::default`] for
-/// MCAP uploads). [`Source::sha256`] covers every byte read.
+/// entry points [`read_reader_with`](super::read_reader_with) etc. use
+/// [`IngestLimits::mcap`](super::IngestLimits::mcap) for MCAP uploads).
+/// [`Source::sha256`] covers every byte read.
 pub fn read_reader_with_limits<R: Read>(
     reader: R,
     limits: &McapLimits,
 ) -> Result<RolloutSet, IngestError> {
-    read_hashed(&[], HashingReader::new(reader), limits)
+    read_hashed(&[], HashingReader::new(reader), limits, Builder::new())
 }
 
 /// [`read_reader_with_limits`] for an upload held in memory.
@@ -138,15 +139,17 @@ pub fn read_bytes_with_limits(
     read_reader_with_limits(bytes, limits)
 }
 
-/// Reads an MCAP upload whose first bytes `head` were already taken from `hashing`.
+/// Reads an MCAP upload whose first bytes `head` were already taken from `hashing`, into
+/// the empty builder `b` (which carries the episode/step limits and the column mode).
 pub(super) fn read_hashed<R: Read>(
     head: &[u8],
     mut hashing: HashingReader<R>,
     limits: &McapLimits,
+    b: Builder,
 ) -> Result<RolloutSet, IngestError> {
     let (builder, compression) = {
         let src = BufReader::with_capacity(BUF_CAPACITY, head.chain(&mut hashing));
-        decode(src, limits)?
+        decode(src, limits, b)?
     };
     io::copy(&mut hashing, &mut io::sink()).map_err(|source| IngestError::Read { source })?;
     let (sha256, bytes) = hashing.finish();
@@ -173,7 +176,11 @@ fn read_some<R: Read>(r: &mut R, buf: &mut [u8]) -> Result<usize, IngestError> {
 }
 
 /// Decodes the whole stream: the columns and the chunk compression.
-fn decode<R: Read>(mut src: R, limits: &McapLimits) -> Result<(Builder, Compression), IngestError> {
+fn decode<R: Read>(
+    mut src: R,
+    limits: &McapLimits,
+    b: Builder,
+) -> Result<(Builder, Compression), IngestError> {
     let record_limit = usize::try_from(limits.max_record_bytes).unwrap_or(usize::MAX);
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default()
@@ -184,7 +191,7 @@ fn decode<R: Read>(mut src: R, limits: &McapLimits) -> Result<(Builder, Compress
             .with_record_length_limit(record_limit),
     );
     let mut framer = Framer::new(*limits);
-    let mut dec = Decoder::new();
+    let mut dec = Decoder::new(b);
     // The first content error; the rest of the file is still read for integrity errors.
     let mut failed: Option<IngestError> = None;
     while let Some(event) = reader.next_event() {
@@ -265,15 +272,86 @@ struct JsonStep {
     truncated: bool,
 }
 
-/// A JSON episode summary.
-#[derive(Deserialize)]
-struct JsonEpisode {
-    episode: u64,
-    steps: u64,
-    terminated: bool,
-    truncated: bool,
-    #[serde(default)]
-    seed: Option<i64>,
+/// The fields of a `/rollout/episode` summary that are cross-checked.
+const SUMMARY_FIELDS: [&str; 5] = ["episode", "steps", "terminated", "truncated", "seed"];
+
+/// What was left out of the `/rollout/episode` cross-check, reported in the notes.
+#[derive(Debug, Default)]
+struct SummaryNotes {
+    /// Episode channels whose schema is not `riskcert.rollout.v1.Episode`.
+    ignored_channels: Vec<String>,
+    /// Field names outside [`SUMMARY_FIELDS`].
+    unrecognised: std::collections::BTreeSet<String>,
+    /// Recognised fields absent (or of another type) in some summaries, with counts.
+    missing: std::collections::BTreeMap<&'static str, u64>,
+    /// Summaries without a usable `episode` field.
+    unusable: u64,
+}
+
+impl SummaryNotes {
+    fn notes(&self) -> Vec<String> {
+        let mut out: Vec<String> = self.ignored_channels.clone();
+        if self.unusable > 0 {
+            out.push(format!(
+                "MCAP `{EPISODE_TOPIC}`: {} summaries have no unsigned-integer `episode` field and were ignored",
+                self.unusable
+            ));
+        }
+        if !self.unrecognised.is_empty() {
+            let names: Vec<&str> = self.unrecognised.iter().map(String::as_str).collect();
+            out.push(format!(
+                "MCAP `{EPISODE_TOPIC}`: fields not recognised and ignored: {} (recognised: {})",
+                names.join(", "),
+                SUMMARY_FIELDS.join(", ")
+            ));
+        }
+        for (field, n) in &self.missing {
+            out.push(format!(
+                "MCAP `{EPISODE_TOPIC}`: {n} summaries lack a usable `{field}`; it was not cross-checked for them"
+            ));
+        }
+        out
+    }
+
+    /// A JSON summary: the recognised fields of the right type; `None` (and a count) when
+    /// it has no usable `episode`.
+    fn json(&mut self, data: &[u8]) -> Option<SummaryIn> {
+        let Ok(m) = serde_json::from_slice::<Map<String, Value>>(data) else {
+            self.unusable += 1;
+            return None;
+        };
+        for k in m.keys() {
+            if !SUMMARY_FIELDS.contains(&k.as_str()) && self.unrecognised.len() < 16 {
+                self.unrecognised.insert(k.chars().take(64).collect());
+            }
+        }
+        let Some(episode) = m.get("episode").and_then(Value::as_u64) else {
+            self.unusable += 1;
+            return None;
+        };
+        let mut field = |name: &'static str, ok: bool| {
+            if !ok {
+                *self.missing.entry(name).or_default() += 1;
+            }
+        };
+        let steps = m.get("steps").and_then(Value::as_u64);
+        field("steps", steps.is_some());
+        let terminated = m.get("terminated").and_then(Value::as_bool);
+        field("terminated", terminated.is_some());
+        let truncated = m.get("truncated").and_then(Value::as_bool);
+        field("truncated", truncated.is_some());
+        let seed = m.get("seed").and_then(Value::as_i64);
+        if m.get("seed").is_some_and(|v| !v.is_null() && !v.is_i64()) {
+            field("seed", false);
+        }
+        Some(SummaryIn {
+            episode,
+            steps,
+            terminated,
+            truncated,
+            seed,
+        })
+    }
 }
 
 /// Record-level state: schemas, channels, metadata, and the episodes being assembled.
@@ -292,14 +370,16 @@ struct Decoder {
     proto_step: proto::Step,
     obs: Vec<f32>,
     act: Vec<f32>,
+    /// What the `/rollout/episode` cross-check left out.
+    summary_notes: SummaryNotes,
 }
 
 impl Decoder {
-    fn new() -> Self {
+    fn new(b: Builder) -> Self {
         Decoder {
             schemas: HashMap::new(),
             channels: HashMap::new(),
-            steps: Steps::new(),
+            steps: Steps::new(b),
             metadata_at: None,
             step_messages: 0,
             episode_messages: 0,
@@ -309,6 +389,7 @@ impl Decoder {
             proto_step: proto::Step::default(),
             obs: Vec::new(),
             act: Vec::new(),
+            summary_notes: SummaryNotes::default(),
         }
     }
 
@@ -447,13 +528,24 @@ impl Decoder {
                 } else {
                     (proto::EPISODE_NAME, proto::EPISODE_FIELDS)
                 };
-                let codec = resolve(channel, &self.schemas, expected).map_err(|problem| {
-                    IngestError::McapSchema {
-                        topic: channel.topic.clone(),
-                        channel: channel_id,
-                        problem,
+                let codec = match resolve(channel, &self.schemas, expected) {
+                    Ok(codec) => codec,
+                    Err(problem) if role == Role::Episode => {
+                        // Summaries are optional: one in another shape is not an error.
+                        self.summary_notes.ignored_channels.push(format!(
+                            "MCAP channel {channel_id} on `{EPISODE_TOPIC}`: {problem}; its summaries were ignored"
+                        ));
+                        channel.role = Role::Other;
+                        return Ok(());
                     }
-                })?;
+                    Err(problem) => {
+                        return Err(IngestError::McapSchema {
+                            topic: channel.topic.clone(),
+                            channel: channel_id,
+                            problem,
+                        });
+                    }
+                };
                 channel.codec = Some(codec);
                 codec
             }
@@ -480,23 +572,16 @@ impl Decoder {
                         let e = proto::Episode::decode(data).map_err(|e| bad(e.to_string()))?;
                         SummaryIn {
                             episode: e.episode,
-                            steps: e.steps,
-                            terminated: e.terminated,
-                            truncated: e.truncated,
+                            steps: Some(e.steps),
+                            terminated: Some(e.terminated),
+                            truncated: Some(e.truncated),
                             seed: e.seed,
                         }
                     }
-                    Codec::Json => {
-                        let e: JsonEpisode =
-                            serde_json::from_slice(data).map_err(|e| bad(e.to_string()))?;
-                        SummaryIn {
-                            episode: e.episode,
-                            steps: e.steps,
-                            terminated: e.terminated,
-                            truncated: e.truncated,
-                            seed: e.seed,
-                        }
-                    }
+                    Codec::Json => match self.summary_notes.json(data) {
+                        Some(s) => s,
+                        None => return Ok(()),
+                    },
                 };
                 self.steps.summary(s);
                 Ok(())
@@ -554,7 +639,8 @@ impl Decoder {
         }
     }
 
-    fn finish(self) -> Result<Builder, IngestError> {
+    fn finish(mut self) -> Result<Builder, IngestError> {
+        self.steps.b.notes.extend(self.summary_notes.notes());
         if self.step_messages == 0 {
             return Err(IngestError::McapNoSteps {
                 topics: if self.topics.is_empty() {

@@ -11,10 +11,14 @@
 //! [`IngestError`] naming the episode, step, field and line.
 //!
 //! JSONL is read line by line; a JSON document is one value, so it is held in memory
-//! (decompressed) while it is parsed.
+//! (decompressed) while it is parsed. What reading may produce is bounded by
+//! [`IngestLimits`]: decoded bytes (a counting reader under the parser), the longest line
+//! or document, episodes and steps; [`check_path`] validates without keeping the step
+//! columns, for admission checks that must not hold a whole upload in memory.
 
 mod digest;
 mod error;
+mod limits;
 pub mod mcap;
 mod visit;
 
@@ -27,9 +31,14 @@ use serde::de::DeserializeSeed;
 pub(crate) use digest::hex;
 pub use digest::{CONTENT_DIGEST_TAG, content_sha256};
 pub use error::{IngestError, Location};
+pub use limits::{
+    DEFAULT_MAX_DECODED_BYTES, DEFAULT_MAX_EPISODES, DEFAULT_MAX_LINE_BYTES, DEFAULT_MAX_STEPS,
+    IngestLimits, Limit,
+};
 
 use crate::rollout::{Compression, Format, RolloutSet, Source};
 use digest::HashingReader;
+use limits::Counted;
 use visit::{Builder, Cursor, EpisodeSeed, First, FirstSeed};
 
 /// Capacity of the read buffers (raw and decompressed).
@@ -41,13 +50,28 @@ const ZSTD_MAGIC: &[u8; 4] = &[0x28, 0xb5, 0x2f, 0xfd];
 /// gzip member magic.
 const GZIP_MAGIC: &[u8; 2] = &[0x1f, 0x8b];
 
-/// Reads and validates an upload from `reader`, streaming.
+/// Reads and validates an upload from `reader`, streaming, under the default
+/// [`IngestLimits`].
 ///
 /// Every raw byte (as uploaded, before decompression) goes through a SHA-256 that becomes
 /// [`Source::sha256`]; on success the whole input has been read, including anything after
 /// the gzip stream (which must be another gzip member) and after the JSON document (which
 /// must be whitespace).
 pub fn read_reader<R: Read>(reader: R) -> Result<RolloutSet, IngestError> {
+    read_reader_with(reader, &IngestLimits::default())
+}
+
+/// [`read_reader`] under `limits`.
+pub fn read_reader_with<R: Read>(
+    reader: R,
+    limits: &IngestLimits,
+) -> Result<RolloutSet, IngestError> {
+    read_any(reader, Builder::with(*limits, true))
+}
+
+/// Reads `reader` into the empty builder `b` (limits and column mode).
+fn read_any<R: Read>(reader: R, b: Builder) -> Result<RolloutSet, IngestError> {
+    let limits = b.limits;
     let mut hashing = HashingReader::new(reader);
     let mut head = [0u8; 8];
     let n = read_head(&mut hashing, &mut head).map_err(|source| IngestError::Read { source })?;
@@ -56,7 +80,7 @@ pub fn read_reader<R: Read>(reader: R) -> Result<RolloutSet, IngestError> {
         return Err(IngestError::Empty { detail: "0 bytes" });
     }
     if head.starts_with(MCAP_MAGIC) {
-        return mcap::read_hashed(head, hashing, &mcap::McapLimits::default());
+        return mcap::read_hashed(head, hashing, &limits.mcap(), b);
     }
     check_magic(head)?;
     let compression = if head.starts_with(GZIP_MAGIC) {
@@ -64,13 +88,25 @@ pub fn read_reader<R: Read>(reader: R) -> Result<RolloutSet, IngestError> {
     } else {
         Compression::None
     };
-    let raw = BufReader::with_capacity(BUF_CAPACITY, head.chain(&mut hashing));
+    let max = limits.max_decoded_bytes;
     let (builder, format) = match compression {
         Compression::Gzip => {
-            let decoder = GzipMembers::new(raw);
-            parse_content(BufReader::with_capacity(BUF_CAPACITY, decoder), compression)?
+            let raw = BufReader::with_capacity(BUF_CAPACITY, head.chain(&mut hashing));
+            let decoded = Counted::new(GzipMembers::new(raw), max);
+            parse_content(
+                BufReader::with_capacity(BUF_CAPACITY, decoded),
+                compression,
+                b,
+            )?
         }
-        _ => parse_content(raw, compression)?,
+        _ => {
+            let plain = Counted::new(head.chain(&mut hashing), max);
+            parse_content(
+                BufReader::with_capacity(BUF_CAPACITY, plain),
+                compression,
+                b,
+            )?
+        }
     };
     // Parsing reads to the end; this only makes sure the digest covers every byte.
     io::copy(&mut hashing, &mut io::sink()).map_err(|source| IngestError::Read { source })?;
@@ -91,15 +127,38 @@ pub fn read_bytes(bytes: &[u8]) -> Result<RolloutSet, IngestError> {
     read_reader(bytes)
 }
 
+/// [`read_bytes`] under `limits`.
+pub fn read_bytes_with(bytes: &[u8], limits: &IngestLimits) -> Result<RolloutSet, IngestError> {
+    read_reader_with(bytes, limits)
+}
+
 /// Reads and validates the upload stored at `path` (see [`read_reader`]); an I/O error is
 /// [`IngestError::Io`] naming the path.
 pub fn read_path(path: &Path) -> Result<RolloutSet, IngestError> {
+    read_path_with(path, &IngestLimits::default())
+}
+
+/// [`read_path`] under `limits`.
+pub fn read_path_with(path: &Path, limits: &IngestLimits) -> Result<RolloutSet, IngestError> {
+    path_into(path, Builder::with(*limits, true))
+}
+
+/// Validates the upload at `path` exactly as [`read_path_with`] does (same checks, same
+/// errors, same digest) but keeps no observation or action values: the result has
+/// `obs_dim`, `act_dim`, rewards, episode offsets, flags, seeds and metadata, and empty
+/// `observations`/`actions`. Its memory is one line (or document) plus 8 bytes per step
+/// and about 26 per episode, whatever the observation dimension.
+pub fn check_path(path: &Path, limits: &IngestLimits) -> Result<RolloutSet, IngestError> {
+    path_into(path, Builder::with(*limits, false))
+}
+
+fn path_into(path: &Path, b: Builder) -> Result<RolloutSet, IngestError> {
     let io_err = |source| IngestError::Io {
         path: path.to_path_buf(),
         source,
     };
     let file = File::open(path).map_err(io_err)?;
-    read_reader(file).map_err(|e| match e {
+    read_any(file, b).map_err(|e| match e {
         IngestError::Read { source } => io_err(source),
         other => other,
     })
@@ -139,6 +198,9 @@ fn check_magic(head: &[u8]) -> Result<(), IngestError> {
 
 /// Maps a read error of the (possibly decompressed) stream.
 fn stream_error(source: io::Error, compression: Compression) -> IngestError {
+    if let Some(e) = limits::limit_error(&source) {
+        return e;
+    }
     match (compression, source.kind()) {
         (Compression::Gzip, io::ErrorKind::UnexpectedEof) => IngestError::GzipTruncated { source },
         (Compression::Gzip, io::ErrorKind::InvalidData)
@@ -227,19 +289,46 @@ fn strip_newline(line: &[u8]) -> (&[u8], bool) {
     }
 }
 
-/// Parses the decompressed stream to its end.
+/// Reads one line, its `\n` included, into `buf` (cleared first); 0 at the end of the
+/// stream. A line longer than `max` bytes (without its `\n`) is
+/// [`IngestError::LimitExceeded`]: at most `max + 1` bytes are ever held.
+fn read_line<B: BufRead>(
+    r: &mut B,
+    buf: &mut Vec<u8>,
+    max: u64,
+    line: usize,
+    compression: Compression,
+) -> Result<usize, IngestError> {
+    buf.clear();
+    let n = r
+        .by_ref()
+        .take(max.saturating_add(1))
+        .read_until(b'\n', buf)
+        .map_err(|e| stream_error(e, compression))?;
+    if n as u64 > max && buf.last() != Some(&b'\n') {
+        return Err(IngestError::LimitExceeded {
+            limit: Limit::LineBytes,
+            value: max,
+            line: Some(line),
+        });
+    }
+    Ok(n)
+}
+
+/// Parses the decompressed stream to its end into the empty builder `b`.
 fn parse_content<B: BufRead>(
     mut r: B,
     compression: Compression,
+    mut b: Builder,
 ) -> Result<(Builder, Format), IngestError> {
     let read_err = |e| stream_error(e, compression);
+    let max_line = b.limits.max_line_bytes;
     let mut buf: Vec<u8> = Vec::with_capacity(BUF_CAPACITY);
     let mut line = 0usize;
     let mut any = false;
     // The first non-blank line.
     loop {
-        buf.clear();
-        if r.read_until(b'\n', &mut buf).map_err(read_err)? == 0 {
+        if read_line(&mut r, &mut buf, max_line, line + 1, compression)? == 0 {
             return Err(IngestError::Empty {
                 detail: if any || compression == Compression::None {
                     "whitespace only"
@@ -256,7 +345,6 @@ fn parse_content<B: BufRead>(
     }
     check_magic(buf.trim_ascii_start())?;
     let first_line = line;
-    let mut b = Builder::new();
     b.cur = line_cursor(first_line, None);
     let (text, had_newline) = strip_newline(&buf);
     let mut de = serde_json::Deserializer::from_slice(text);
@@ -273,18 +361,31 @@ fn parse_content<B: BufRead>(
                 && b.pending.is_none()
                 && e.classify() == serde_json::error::Category::Eof =>
         {
-            // The first object continues on the next line: a (pretty-printed) JSON document.
+            // The first object continues on the next line: a (pretty-printed) JSON
+            // document, held whole (at most `max_line_bytes`) while it is parsed.
             let mut doc = std::mem::take(&mut buf);
-            r.read_to_end(&mut doc).map_err(read_err)?;
-            return parse_document(&doc, first_line);
+            let room = max_line.saturating_add(1).saturating_sub(doc.len() as u64);
+            r.by_ref()
+                .take(room)
+                .read_to_end(&mut doc)
+                .map_err(read_err)?;
+            if doc.len() as u64 > max_line {
+                return Err(IngestError::LimitExceeded {
+                    limit: Limit::DocumentBytes,
+                    value: max_line,
+                    line: Some(first_line),
+                });
+            }
+            let limits = b.limits;
+            let keep = b.keep_steps;
+            return parse_document(&doc, first_line, Builder::with(limits, keep));
         }
         Err(e) => return Err(b.error_from_json(e, first_line)),
     };
     if first == First::Document {
         // A one-line JSON document: only whitespace may follow.
         loop {
-            buf.clear();
-            if r.read_until(b'\n', &mut buf).map_err(read_err)? == 0 {
+            if read_line(&mut r, &mut buf, max_line, line + 1, compression)? == 0 {
                 break;
             }
             line += 1;
@@ -296,8 +397,7 @@ fn parse_content<B: BufRead>(
     }
     // JSONL: one episode per line.
     loop {
-        buf.clear();
-        if r.read_until(b'\n', &mut buf).map_err(read_err)? == 0 {
+        if read_line(&mut r, &mut buf, max_line, line + 1, compression)? == 0 {
             break;
         }
         line += 1;
@@ -319,8 +419,11 @@ fn parse_content<B: BufRead>(
 }
 
 /// Parses a whole JSON document whose first line is upload line `first_line`.
-fn parse_document(doc: &[u8], first_line: usize) -> Result<(Builder, Format), IngestError> {
-    let mut b = Builder::new();
+fn parse_document(
+    doc: &[u8],
+    first_line: usize,
+    mut b: Builder,
+) -> Result<(Builder, Format), IngestError> {
     let mut de = serde_json::Deserializer::from_slice(doc);
     FirstSeed {
         b: &mut b,
@@ -373,6 +476,7 @@ fn finish(b: Builder, source: Source) -> RolloutSet {
         truncated: b.truncated,
         seeds: b.seeds,
         metadata: b.metadata.unwrap_or_default(),
+        notes: b.notes,
         source,
     }
 }

@@ -13,6 +13,7 @@ use serde::de::{self, DeserializeSeed, IgnoredAny, MapAccess, SeqAccess, Visitor
 use serde_json::{Map, Value};
 
 use super::error::{IngestError, Location};
+use super::limits::{IngestLimits, Limit};
 
 /// Where the parser is: what the next error should name.
 #[derive(Debug, Clone, Copy, Default)]
@@ -42,14 +43,49 @@ pub(crate) struct Builder {
     pub cur: Cursor,
     /// A validation error raised inside a visitor.
     pub pending: Option<IngestError>,
+    /// Episode and step limits (the byte limits are the reader's).
+    pub limits: IngestLimits,
+    /// Keep the observation and action columns (false: check every row, keep none; the
+    /// set then has `obs_dim`/`act_dim` but empty `observations`/`actions`).
+    pub keep_steps: bool,
+    /// Remarks on what was read but not used (become `input.notes`).
+    pub notes: Vec<String>,
 }
 
 impl Builder {
     pub fn new() -> Self {
+        Builder::with(IngestLimits::default(), true)
+    }
+
+    /// An empty builder under `limits`, keeping the step columns or not.
+    pub fn with(limits: IngestLimits, keep_steps: bool) -> Self {
         Builder {
             offsets: vec![0],
+            limits,
+            keep_steps,
             ..Builder::default()
         }
+    }
+
+    /// Checks that one more episode, ending at step `end` (exclusive, counted over the
+    /// whole upload), stays within the limits.
+    pub fn check_counts(&self, end: usize) -> Result<(), IngestError> {
+        let line = self.cur.at.line;
+        if self.episodes() as u64 >= self.limits.max_episodes {
+            return Err(IngestError::LimitExceeded {
+                limit: Limit::Episodes,
+                value: self.limits.max_episodes,
+                line,
+            });
+        }
+        if end as u64 > self.limits.max_steps {
+            return Err(IngestError::LimitExceeded {
+                limit: Limit::Steps,
+                value: self.limits.max_steps,
+                line,
+            });
+        }
+        Ok(())
     }
 
     /// Number of completed episodes.
@@ -289,6 +325,7 @@ pub(crate) fn finish_episode(b: &mut Builder, ep: Episode) -> Result<(), IngestE
         return Err(IngestError::BothFlags { at });
     }
     let end = b.offsets.last().copied().unwrap_or(0) + t;
+    b.check_counts(end)?;
     b.offsets.push(end);
     b.terminated.push(terminated);
     b.truncated.push(truncated);
@@ -384,6 +421,10 @@ impl<'de> Visitor<'de> for RowSeed<'_> {
             out.push(y);
         }
         let got = out.len() - start;
+        if !b.keep_steps {
+            // Checked as it arrived; only its length matters from here on.
+            out.truncate(start);
+        }
         let at = b.cur.at;
         match (dim, self.which) {
             (Some(expected), _) if expected != got => {

@@ -24,6 +24,7 @@ async fn app(name: &str) -> (axum::Router, Store, Pool) {
             max_queued: 10,
             upload_idle_timeout: Duration::from_secs(60),
             tokens: vec![],
+            admission: Default::default(),
         },
     );
     (api::router(state), store, pool)

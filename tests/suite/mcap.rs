@@ -2374,3 +2374,89 @@ pub fn generated_upload(episodes: usize, steps: usize) -> Vec<u8> {
         &eps,
     )
 }
+
+/// Item 7: `/rollout/episode` summaries in another shape (other field names such as
+/// `length`, extra fields, a foreign protobuf schema) do not make a file unreadable: the
+/// recognised fields are cross-checked, the rest is ignored and said in the set's notes
+/// (the certificate's `input.notes`); a recognised field that disagrees is still an error.
+#[test]
+fn episode_summaries_of_another_shape_are_ignored_with_a_note() {
+    let file = |summary: &[u8]| {
+        raw_file(&[
+            (op::CHANNEL, channel_body(1, 0, rmcap::STEP_TOPIC, "json")),
+            (
+                op::CHANNEL,
+                channel_body(2, 0, rmcap::EPISODE_TOPIC, "json"),
+            ),
+            (
+                op::MESSAGE,
+                message_body(1, &json_step(&step(0, 0, &[1.0]))),
+            ),
+            (op::MESSAGE, message_body(2, summary)),
+        ])
+    };
+    let set = ok(&file(
+        br#"{"episode": 0, "length": 1, "return": 2.5, "seed": 7}"#,
+    ));
+    assert_eq!(set.seeds, vec![Some(7)]);
+    let notes = set.notes.join("\n");
+    assert!(
+        notes.contains("`length`") || notes.contains("length"),
+        "{notes}"
+    );
+    assert!(notes.contains("lack a usable `steps`"), "{notes}");
+    let set = ok(&file(br#"{"id": "ep-0", "length": 1}"#));
+    assert!(
+        set.notes
+            .join("\n")
+            .contains("no unsigned-integer `episode`"),
+        "{:?}",
+        set.notes
+    );
+    let set = ok(&file(b"not json"));
+    assert_eq!(set.episodes(), 1);
+    assert!(!set.notes.is_empty());
+    // Recognised and wrong: still refused.
+    let e = err(&file(br#"{"episode": 0, "steps": 5, "extra": true}"#));
+    assert_mentions(&e, &["says 5 steps"]);
+    // A protobuf summary channel with a foreign schema: ignored with a note.
+    let set = ok(&raw_file(&[
+        (
+            op::SCHEMA,
+            schema_body(
+                1,
+                proto::STEP_NAME,
+                "protobuf",
+                &proto::file_descriptor_set_bytes(),
+            ),
+        ),
+        (
+            op::SCHEMA,
+            schema_body(
+                2,
+                "other.EpisodeInfo",
+                "protobuf",
+                &proto::file_descriptor_set_bytes(),
+            ),
+        ),
+        (
+            op::CHANNEL,
+            channel_body(1, 1, rmcap::STEP_TOPIC, "protobuf"),
+        ),
+        (
+            op::CHANNEL,
+            channel_body(2, 2, rmcap::EPISODE_TOPIC, "protobuf"),
+        ),
+        (
+            op::MESSAGE,
+            message_body(1, &step(0, 0, &[1.0]).encode_to_vec()),
+        ),
+        (op::MESSAGE, message_body(2, b"\x08\x00\x10\x05")),
+    ]));
+    assert_eq!(set.episodes(), 1);
+    let notes = set.notes.join("\n");
+    assert!(
+        notes.contains("channel 2") && notes.contains("ignored"),
+        "{notes}"
+    );
+}

@@ -316,7 +316,7 @@ fn files_in(dir: &Path) -> Vec<PathBuf> {
 }
 
 /// No job in the store and no file in `uploads/` or `tmp/`.
-fn assert_nothing_stored(url: &str, dir: &Path) {
+pub(crate) fn assert_nothing_stored(url: &str, dir: &Path) {
     let jobs = get_json(url, "/jobs", 200);
     assert_eq!(jobs["items"].as_array().unwrap().len(), 0, "{jobs}");
     for sub in ["uploads", "tmp"] {
@@ -921,7 +921,7 @@ fn cancel_running_job_and_bad_settings() {
 
 /// Small generated rollouts (24 episodes × 30 steps, obs 4, act 2): a job on them with
 /// [`TINY`] takes a fraction of a second.
-fn tiny_rollouts(salt: u64) -> Vec<u8> {
+pub(crate) fn tiny_rollouts(salt: u64) -> Vec<u8> {
     let mut s = String::new();
     let mut x = salt.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
     let mut next = || {
@@ -956,7 +956,7 @@ fn tiny_rollouts(salt: u64) -> Vec<u8> {
     s.into_bytes()
 }
 
-const TINY: &str =
+pub(crate) const TINY: &str =
     "loss.clip=100&preset=paper&stages=2&train.epochs=1&model.hidden=16,16&baselines=false";
 
 /// What a load run measured.
@@ -970,7 +970,7 @@ struct LoadReport {
     server_peak_rss_kib: Option<u64>,
 }
 
-fn peak_rss_kib(pid: u32) -> Option<u64> {
+pub(crate) fn peak_rss_kib(pid: u32) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     status
         .lines()

@@ -77,6 +77,7 @@ fn make_set(
         truncated: vec![true; n],
         seeds: (0..n).map(|e| Some(e as i64)).collect(),
         metadata: Map::new(),
+        notes: Vec::new(),
         source: Source {
             sha256: "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef".into(),
             format: Format::Jsonl,

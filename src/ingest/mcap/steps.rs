@@ -24,11 +24,12 @@ pub(crate) struct StepIn<'a> {
 
 /// One decoded `/rollout/episode` summary.
 #[derive(Debug, Clone, Copy)]
+/// Fields the summary does not carry (in a recognised form) are `None` and not checked.
 pub(crate) struct SummaryIn {
     pub episode: u64,
-    pub steps: u64,
-    pub terminated: bool,
-    pub truncated: bool,
+    pub steps: Option<u64>,
+    pub terminated: Option<bool>,
+    pub truncated: Option<bool>,
     pub seed: Option<i64>,
 }
 
@@ -62,9 +63,10 @@ fn loc(position: usize, t: u64) -> Location {
 }
 
 impl Steps {
-    pub fn new() -> Self {
+    /// Assembles into `b` (an empty builder carrying the limits and the column mode).
+    pub fn new(b: Builder) -> Self {
         Steps {
-            b: Builder::new(),
+            b,
             open: None,
             positions: HashMap::new(),
             summaries: Vec::new(),
@@ -113,6 +115,13 @@ impl Steps {
                     }
                     Entry::Vacant(_) => next,
                 };
+                if next as u64 >= self.b.limits.max_episodes {
+                    return Err(IngestError::LimitExceeded {
+                        limit: crate::ingest::Limit::Episodes,
+                        value: self.b.limits.max_episodes,
+                        line: None,
+                    });
+                }
                 if s.t != 0 {
                     return Err(IngestError::McapStepOrder {
                         at: loc(position, s.t),
@@ -142,8 +151,17 @@ impl Steps {
         if open.next_t == 0 {
             self.positions.insert(s.episode, open.position);
         }
-        self.b.observations.extend_from_slice(s.observation);
-        self.b.actions.extend_from_slice(s.action);
+        if self.b.rewards.len() as u64 >= self.b.limits.max_steps {
+            return Err(IngestError::LimitExceeded {
+                limit: crate::ingest::Limit::Steps,
+                value: self.b.limits.max_steps,
+                line: None,
+            });
+        }
+        if self.b.keep_steps {
+            self.b.observations.extend_from_slice(s.observation);
+            self.b.actions.extend_from_slice(s.action);
+        }
         self.b.rewards.push(s.reward);
         let ended = if s.terminated {
             Some((s.t, "terminated"))
@@ -263,20 +281,24 @@ impl Steps {
             };
             let at = loc(position, 0).without_step();
             let len = (self.b.offsets[position + 1] - self.b.offsets[position]) as u64;
-            if s.steps != len {
+            if let Some(steps) = s.steps
+                && steps != len
+            {
                 return Err(mismatch(
                     at,
-                    format!("says {} steps, but the episode has {len}", s.steps),
+                    format!("says {steps} steps, but the episode has {len}"),
                 ));
             }
             let (term, trunc) = (self.b.terminated[position], self.b.truncated[position]);
-            if (s.terminated, s.truncated) != (term, trunc) {
+            if s.terminated.is_some_and(|t| t != term) || s.truncated.is_some_and(|t| t != trunc) {
+                let show = |v: Option<bool>| v.map_or("(absent)".to_string(), |b| b.to_string());
                 return Err(mismatch(
                     at,
                     format!(
                         "says terminated = {}, truncated = {}, but the last step has \
                          terminated = {term}, truncated = {trunc}",
-                        s.terminated, s.truncated
+                        show(s.terminated),
+                        show(s.truncated)
                     ),
                 ));
             }

@@ -1,0 +1,404 @@
+//! What a job costs, decided before it is accepted: absolute [`caps`] on every setting that
+//! scales work or memory (checked when the settings resolve), and one [`estimate`] per job
+//! of its floating-point operations and peak memory from the resolved settings and the
+//! upload's counts, checked against a [`Budget`] by [`check`].
+//!
+//! # The estimate
+//!
+//! With E episodes, S steps, stride s and episode lengths L_e, the kept pairs are
+//! n = Σ_e ⌈L_e / s⌉; the input dimension is d = obs_dim (+ 1 with the time feature); the
+//! network has layer dims d, h_1, …, h_k, 1, so W = Σ_i dim_i·dim_{i+1} weights and
+//! P = W + Σ_i dim_{i+1} Gaussian parameters (a mean and a log-variance each).
+//!
+//! A minibatch row costs about 13·W FLOPs in training (local reparameterization: two matrix
+//! products forward, μ·x and σ²·x², 2 FLOPs a multiply-add, the backward pass twice the
+//! forward, plus the early-stopping holdout), and 4·W in a sampling pass; every optimizer
+//! step touches each parameter about 20 times. Per chain c with training rows R_c (pairs ×
+//! epochs, prior-building fits included), minibatches B_c and bound rows U_c (Σ over its
+//! stating stages of the pairs it bounds on):
+//!
+//! FLOPs = Σ_c [13·W·R_c + 20·P·B_c + 4·W·mc_draws·U_c] + 4·W·(n + n_test)·chains.
+//!
+//! The chains are the headline's (R-I; NR-NI; NR-I; R-I and NR-I for `best`) and, with
+//! `baselines`, NR-NI and NR-I. Peak bytes are the parsed rollouts (4 bytes a value, 8 a
+//! reward, ~26 an episode) and the learning problem (4·d + 8 bytes a pair, twice for the
+//! copies a stage restricts to, and 8 bytes a step of returns), 64 bytes a parameter (means,
+//! variances, gradients, Adam moments, the prior and the reference), the activations of a
+//! minibatch or sampling chunk (8 f32 per unit) and the bound pass's draws, 28 bytes per
+//! (draw, pair): the f32 outputs, the f64 losses of this stage and the previous one, and
+//! the unit values.
+//!
+//! It is an estimate, meant to be within a small factor, not a measurement: its use is to
+//! refuse before the `202` the jobs that would take a day or more memory than the machine
+//! has, and to say what they would cost.
+
+use std::fmt;
+
+use serde::Serialize;
+
+use super::CertifyError;
+use super::config::{Config, ConfigError, Method, bad};
+use crate::rollout::RolloutSet;
+
+/// Absolute upper bounds of the settings that scale work or memory, whatever the data: no
+/// value a user can type makes a single allocation overflow or exceed a few GiB by itself.
+/// (What a setting costs *on the data* is [`estimate`]d below and checked by the service
+/// against its [`Budget`].)
+pub mod caps {
+    /// Most hidden layers.
+    pub const MAX_DEPTH: usize = 16;
+    /// Widest hidden layer.
+    pub const MAX_WIDTH: usize = 65_536;
+    /// Most weights between hidden layers, Σ h_i·h_{i+1} (2³⁰: 4 GiB per f32 copy).
+    pub const MAX_HIDDEN_WEIGHTS: usize = 1 << 30;
+    /// Most posterior draws per unit in the bound pass.
+    pub const MAX_MC_DRAWS: usize = 100_000;
+    /// Most epochs of a stage (`train.epochs`, `train.prior_epochs`).
+    pub const MAX_EPOCHS: usize = 1_000_000;
+    /// Most portions T.
+    pub const MAX_STAGES: usize = 64;
+    /// Most split-kl segments K.
+    pub const MAX_EXCESS_SEGMENTS: usize = 64;
+    /// Largest minibatch.
+    pub const MAX_BATCH_SIZE: usize = 1 << 20;
+    /// Largest |log σ²| of `init_log_var` and `prior_log_var` (σ² and 1/σ² stay finite
+    /// and positive in f32: e^±80 ≈ 10^±35).
+    pub const MAX_ABS_LOG_VAR: f64 = 80.0;
+}
+
+fn at_most(key: &str, v: usize, max: usize) -> Result<(), ConfigError> {
+    if v > max {
+        return Err(bad(key, format!("{v} is over the maximum {max}")));
+    }
+    Ok(())
+}
+
+/// The absolute caps of [`caps`].
+pub(super) fn check_caps(c: &Config) -> Result<(), ConfigError> {
+    at_most("stages", c.stages, caps::MAX_STAGES)?;
+    at_most("mc_draws", c.mc_draws, caps::MAX_MC_DRAWS)?;
+    at_most(
+        "excess_segments",
+        c.excess_segments,
+        caps::MAX_EXCESS_SEGMENTS,
+    )?;
+    at_most("train.epochs", c.train.epochs, caps::MAX_EPOCHS)?;
+    at_most("train.prior_epochs", c.train.prior_epochs, caps::MAX_EPOCHS)?;
+    at_most("train.batch_size", c.train.batch_size, caps::MAX_BATCH_SIZE)?;
+    let h = &c.model.hidden;
+    if h.len() > caps::MAX_DEPTH {
+        return Err(bad(
+            "model.hidden",
+            format!("{} layers is over the maximum {}", h.len(), caps::MAX_DEPTH),
+        ));
+    }
+    if let Some(&w) = h.iter().find(|&&w| w > caps::MAX_WIDTH) {
+        return Err(bad(
+            "model.hidden",
+            format!("width {w} is over the maximum {}", caps::MAX_WIDTH),
+        ));
+    }
+    let weights: usize = h.windows(2).map(|p| p[0] * p[1]).sum();
+    if weights > caps::MAX_HIDDEN_WEIGHTS {
+        return Err(bad(
+            "model.hidden",
+            format!(
+                "{h:?} has {weights} weights between hidden layers, over the maximum {}",
+                caps::MAX_HIDDEN_WEIGHTS
+            ),
+        ));
+    }
+    for (key, lv) in [
+        ("model.init_log_var", c.model.init_log_var),
+        ("train.prior_log_var", c.train.prior_log_var),
+    ] {
+        if !(lv.is_finite() && lv.abs() <= caps::MAX_ABS_LOG_VAR) {
+            return Err(bad(
+                key,
+                format!(
+                    "{lv}: a log-variance must be finite and within ±{}",
+                    caps::MAX_ABS_LOG_VAR
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Rows per sampling chunk of the network code (`fit::net::CHUNK`).
+const SAMPLE_CHUNK: f64 = 512.0;
+
+/// The counts of an upload that the cost depends on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counts {
+    /// Validation episodes E.
+    pub episodes: usize,
+    /// Validation steps S.
+    pub steps: usize,
+    /// Kept validation pairs n = Σ_e ⌈L_e / stride⌉.
+    pub pairs: usize,
+    /// Observation dimension.
+    pub obs_dim: usize,
+    /// Action dimension.
+    pub act_dim: usize,
+    /// Test steps (0 without test rollouts).
+    pub test_steps: usize,
+    /// Kept test pairs.
+    pub test_pairs: usize,
+    /// Test episodes.
+    pub test_episodes: usize,
+}
+
+fn kept_pairs(set: &RolloutSet, stride: usize) -> usize {
+    let s = stride.max(1);
+    (0..set.episodes())
+        .map(|e| set.episode_len(e).div_ceil(s))
+        .sum()
+}
+
+impl Counts {
+    /// The counts of validation rollouts `v` (and test rollouts `t`) at `stride`.
+    pub fn of(v: &RolloutSet, t: Option<&RolloutSet>, stride: usize) -> Counts {
+        Counts {
+            episodes: v.episodes(),
+            steps: v.steps(),
+            pairs: kept_pairs(v, stride),
+            obs_dim: v.obs_dim,
+            act_dim: v.act_dim,
+            test_steps: t.map_or(0, RolloutSet::steps),
+            test_pairs: t.map_or(0, |t| kept_pairs(t, stride)),
+            test_episodes: t.map_or(0, RolloutSet::episodes),
+        }
+    }
+}
+
+/// What a job would cost.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Cost {
+    /// Floating-point operations.
+    pub flops: f64,
+    /// Peak bytes of memory.
+    pub bytes: f64,
+}
+
+/// What one job may cost (the service's `--max-job-cost` and `--max-job-memory`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Budget {
+    /// Most floating-point operations.
+    pub max_flops: f64,
+    /// Most peak bytes.
+    pub max_bytes: f64,
+}
+
+/// Default [`Budget::max_flops`]: 10¹⁵, about a day of one core at 10 GFLOP/s.
+pub const DEFAULT_MAX_FLOPS: f64 = 1e15;
+/// Default [`Budget::max_bytes`]: 4 GiB.
+pub const DEFAULT_MAX_BYTES: f64 = (4u64 << 30) as f64;
+
+impl Default for Budget {
+    fn default() -> Self {
+        Budget {
+            max_flops: DEFAULT_MAX_FLOPS,
+            max_bytes: DEFAULT_MAX_BYTES,
+        }
+    }
+}
+
+/// Which part of the budget a job is over.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Resource {
+    /// [`Budget::max_flops`].
+    Compute,
+    /// [`Budget::max_bytes`].
+    Memory,
+}
+
+impl Resource {
+    /// The budget's name, for messages and the service's flag mapping.
+    pub fn name(self) -> &'static str {
+        match self {
+            Resource::Compute => "job cost",
+            Resource::Memory => "job memory",
+        }
+    }
+}
+
+/// A chain to fit: its training rows, minibatches and bound rows per draw.
+#[derive(Debug, Clone, Copy)]
+struct Chain {
+    train_rows: f64,
+    batches: f64,
+    bound_rows: f64,
+}
+
+/// Training rows and minibatches of `pairs` trained for `epochs` in batches of `batch`.
+fn fit_rows(pairs: f64, epochs: f64, batch: f64) -> (f64, f64) {
+    (pairs * epochs, (pairs / batch).ceil() * epochs)
+}
+
+fn chain(config: &Config, method: Method, n: f64) -> Chain {
+    let t = &config.train;
+    let (b, ep, pep) = (t.batch_size as f64, t.epochs as f64, t.prior_epochs as f64);
+    let (prior_pairs, stage_pairs, bound_rows) = match method {
+        Method::NrNi => (0.0, n, n),
+        Method::NrI => (n / 2.0, n / 2.0, n / 2.0),
+        Method::Recursive | Method::Best => {
+            let f = &config.portions;
+            let s = config.bound_start.clamp(1, f.len().max(1));
+            let start = |i: usize| if i == 0 { 0.0 } else { f[i - 1] };
+            let prior = start(s - 1);
+            let bound: f64 = (s - 1..f.len()).map(|i| 1.0 - start(i)).sum();
+            (prior * n, (1.0 - prior) * n, bound * n)
+        }
+    };
+    let (pr, pb) = fit_rows(prior_pairs, pep, b);
+    let (sr, sb) = fit_rows(stage_pairs, ep, b);
+    Chain {
+        train_rows: pr + sr,
+        batches: pb + sb,
+        bound_rows,
+    }
+}
+
+/// The chains [`value_risk`](super::value::value_risk) fits under `config`.
+fn chains(config: &Config) -> Vec<Method> {
+    let mut wanted = match config.method {
+        Method::Best => vec![Method::Recursive, Method::NrI],
+        m => vec![m],
+    };
+    if config.baselines {
+        for m in [Method::NrNi, Method::NrI] {
+            if !wanted.contains(&m) {
+                wanted.push(m);
+            }
+        }
+    }
+    wanted
+}
+
+/// The estimated FLOPs and peak bytes of certifying an upload with `counts` under `config`
+/// (see the module docs for the formula).
+pub fn estimate(config: &Config, counts: &Counts) -> Cost {
+    let n = counts.pairs as f64;
+    let d = (counts.obs_dim + usize::from(config.time_feature)) as f64;
+    let mut dims = vec![d];
+    dims.extend(config.model.hidden.iter().map(|&h| h as f64));
+    dims.push(1.0);
+    let w: f64 = dims.windows(2).map(|p| p[0] * p[1]).sum();
+    let units: f64 = dims[1..].iter().sum();
+    let p = w + units;
+    let m = config.mc_draws as f64;
+    let methods = chains(config);
+    let mut flops = 0.0;
+    for &method in &methods {
+        let c = chain(config, method, n);
+        flops += 13.0 * w * c.train_rows + 20.0 * p * c.batches + 4.0 * w * m * c.bound_rows;
+    }
+    let n_test = counts.test_pairs as f64;
+    flops += 4.0 * w * (n + n_test) * methods.len() as f64;
+
+    let values = (counts.obs_dim + counts.act_dim) as f64;
+    let set_bytes = |steps: usize, episodes: usize| {
+        steps as f64 * (4.0 * values + 8.0) + 26.0 * episodes as f64
+    };
+    let rollouts = set_bytes(counts.steps, counts.episodes)
+        + set_bytes(counts.test_steps, counts.test_episodes);
+    let problem =
+        2.0 * (n + n_test) * (4.0 * d + 8.0) + 8.0 * (counts.steps + counts.test_steps) as f64;
+    let params = 64.0 * p;
+    let rows = (config.train.batch_size as f64).max(SAMPLE_CHUNK);
+    let activations = 8.0 * 4.0 * rows * (units + d);
+    let draws = 28.0 * m * n.max(n_test);
+    Cost {
+        flops,
+        bytes: rollouts + problem + params + activations + draws,
+    }
+}
+
+/// `value` FLOPs as `2.3e15 FLOPs`.
+fn show_flops(v: f64) -> String {
+    format!("{v:.2e} FLOPs")
+}
+
+/// `value` bytes in binary units: `16.1 GiB`.
+pub fn show_bytes(v: f64) -> String {
+    let units = ["bytes", "KiB", "MiB", "GiB", "TiB", "PiB"];
+    let mut x = v;
+    let mut i = 0;
+    while x >= 1024.0 && i + 1 < units.len() {
+        x /= 1024.0;
+        i += 1;
+    }
+    if i == 0 {
+        format!("{x:.0} bytes")
+    } else {
+        format!("{x:.1} {}", units[i])
+    }
+}
+
+/// Why a job is over its budget: what it would cost and the limit.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OverBudget {
+    /// Which limit.
+    pub resource: Resource,
+    /// The estimate.
+    pub cost: Cost,
+    /// The limit's value.
+    pub limit: f64,
+    /// The settings and counts that drive the estimate.
+    pub drivers: String,
+}
+
+impl fmt::Display for OverBudget {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (needed, limit) = match self.resource {
+            Resource::Compute => (show_flops(self.cost.flops), show_flops(self.limit)),
+            Resource::Memory => (show_bytes(self.cost.bytes), show_bytes(self.limit)),
+        };
+        write!(
+            f,
+            "this job would cost about {needed} ({} of memory, {}), over this server's {} limit of {limit}; estimated from {}: lower model.hidden, mc_draws, train.epochs, train.prior_epochs or stages, turn baselines off, or send fewer episodes",
+            show_bytes(self.cost.bytes),
+            show_flops(self.cost.flops),
+            self.resource.name(),
+            self.drivers
+        )
+    }
+}
+
+/// Checks `cost` against `budget`; memory first (the limit a job cannot outwait).
+pub fn check(
+    config: &Config,
+    counts: &Counts,
+    cost: Cost,
+    budget: &Budget,
+) -> Result<(), CertifyError> {
+    let over = if cost.bytes > budget.max_bytes {
+        Some((Resource::Memory, budget.max_bytes))
+    } else if cost.flops > budget.max_flops {
+        Some((Resource::Compute, budget.max_flops))
+    } else {
+        None
+    };
+    match over {
+        None => Ok(()),
+        Some((resource, limit)) => Err(CertifyError::OverBudget(OverBudget {
+            resource,
+            cost,
+            limit,
+            drivers: format!(
+                "{} kept pairs of {} episodes (obs_dim {}), model.hidden {:?}, mc_draws {}, train.epochs {}, train.prior_epochs {}, stages {}, train.batch_size {}, baselines {}",
+                counts.pairs,
+                counts.episodes,
+                counts.obs_dim,
+                config.model.hidden,
+                config.mc_draws,
+                config.train.epochs,
+                config.train.prior_epochs,
+                config.stages,
+                config.train.batch_size,
+                config.baselines
+            ),
+        })),
+    }
+}

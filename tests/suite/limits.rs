@@ -1,0 +1,489 @@
+//! Bounded work per request (issue 9, items 1 and 7): ingest limits on what an upload
+//! decodes to, the job cost estimate checked before the `202`, bounded validations, and
+//! the setting guards of the fits checked up front. Black-box against `riskcert serve`
+//! where the property is the service's, in-process where it is the library's.
+
+use std::io::Write;
+use std::time::{Duration, Instant};
+
+use riskcert::certify::config::{self, ConfigSources};
+use riskcert::certify::cost::{self, Budget, Counts};
+use riskcert::ingest::{self, IngestError, IngestLimits, Limit};
+
+use crate::common::{ant_fixture, example_validation};
+use crate::service::{
+    Server, TINY, assert_nothing_stored, http, peak_rss_kib, temp_dir, tiny_rollouts, wait_terminal,
+};
+
+/// gzip members of `member_bytes` spaces (one member, repeated `members` times).
+fn space_bomb(member_bytes: usize, members: usize) -> Vec<u8> {
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    e.write_all(&vec![b' '; member_bytes]).unwrap();
+    let m = e.finish().unwrap();
+    m.repeat(members)
+}
+
+/// gzip of `data`.
+fn gzip(data: &[u8]) -> Vec<u8> {
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::fast());
+    e.write_all(data).unwrap();
+    e.finish().unwrap()
+}
+
+fn post(url: &str, query: &str, body: &[u8]) -> crate::service::Answer {
+    http(
+        url,
+        "POST",
+        &format!("/jobs?{query}"),
+        &[("Content-Type", "application/x-ndjson")],
+        body,
+    )
+}
+
+fn detail(a: &crate::service::Answer) -> String {
+    a.json()["detail"].as_str().unwrap_or_default().to_string()
+}
+
+fn limits() -> IngestLimits {
+    IngestLimits::default()
+}
+
+fn limit_of(e: &IngestError) -> Option<(Limit, u64)> {
+    match e {
+        IngestError::LimitExceeded { limit, value, .. } => Some((*limit, *value)),
+        _ => None,
+    }
+}
+
+/// `n` one-step JSONL episodes.
+fn one_step_episodes(n: usize) -> Vec<u8> {
+    let line = "{\"observations\": [[0.5, 1.0]], \"actions\": [[0.0]], \"rewards\": [1.0], \"terminated\": true, \"truncated\": false}\n";
+    line.repeat(n).into_bytes()
+}
+
+/// Each ingest limit stops reading with `LimitExceeded` naming it and its value: decoded
+/// bytes of a gzip bomb (64 MiB of spaces), one long line, a pretty JSON document,
+/// episodes, steps; below the limits the same bytes read.
+#[test]
+fn each_ingest_limit_names_itself() {
+    let bomb = space_bomb(64 << 20, 1);
+    let small = IngestLimits {
+        max_decoded_bytes: 1 << 20,
+        ..limits()
+    };
+    let e = ingest::read_bytes_with(&bomb, &small).unwrap_err();
+    assert_eq!(limit_of(&e), Some((Limit::DecodedBytes, 1 << 20)), "{e}");
+    assert!(e.to_string().contains("max_decoded_bytes = 1048576"), "{e}");
+    assert!(e.is_size_limit());
+
+    // One line of 2 MiB (no newline) against a 1 MiB line limit.
+    let line = IngestLimits {
+        max_line_bytes: 1 << 20,
+        ..limits()
+    };
+    let e = ingest::read_bytes_with(&bomb, &line).unwrap_err();
+    assert_eq!(limit_of(&e), Some((Limit::LineBytes, 1 << 20)), "{e}");
+    assert!(e.to_string().contains("line 1"), "{e}");
+
+    // A pretty-printed document over the line limit.
+    let ep = r#"{"observations": [[0.5], [1.0]], "actions": [[0.0], [0.0]], "rewards": [1.0, 2.0], "terminated": true, "truncated": false}"#;
+    let doc = format!(
+        "{{\n\"episodes\": [\n{}\n]\n}}\n",
+        vec![ep; 200].join(",\n")
+    );
+    let tight = IngestLimits {
+        max_line_bytes: 4096,
+        ..limits()
+    };
+    let e = ingest::read_bytes_with(doc.as_bytes(), &tight).unwrap_err();
+    assert_eq!(limit_of(&e), Some((Limit::DocumentBytes, 4096)), "{e}");
+    assert!(e.to_string().contains("JSONL"), "{e}");
+    assert_eq!(
+        ingest::read_bytes_with(doc.as_bytes(), &limits())
+            .unwrap()
+            .episodes(),
+        200
+    );
+
+    let jsonl = one_step_episodes(50);
+    let few = IngestLimits {
+        max_episodes: 49,
+        ..limits()
+    };
+    let e = ingest::read_bytes_with(&jsonl, &few).unwrap_err();
+    assert_eq!(limit_of(&e), Some((Limit::Episodes, 49)), "{e}");
+    assert!(e.to_string().contains("line 50"), "{e}");
+    let short = IngestLimits {
+        max_steps: 10,
+        ..limits()
+    };
+    let e = ingest::read_bytes_with(&gzip(&jsonl), &short).unwrap_err();
+    assert_eq!(limit_of(&e), Some((Limit::Steps, 10)), "{e}");
+    let exact = IngestLimits {
+        max_episodes: 50,
+        max_steps: 50,
+        max_line_bytes: 200,
+        max_decoded_bytes: jsonl.len() as u64,
+    };
+    assert_eq!(
+        ingest::read_bytes_with(&gzip(&jsonl), &exact)
+            .unwrap()
+            .episodes(),
+        50
+    );
+}
+
+/// `check_path` validates like `read_path` (same counts, digest, metadata and errors) but
+/// keeps no observation or action values.
+#[test]
+fn check_path_keeps_no_step_columns() {
+    let p = example_validation();
+    let full = ingest::read_path(&p).unwrap();
+    let lean = ingest::check_path(&p, &limits()).unwrap();
+    assert_eq!(lean.episodes(), full.episodes());
+    assert_eq!(lean.steps(), full.steps());
+    assert_eq!(lean.obs_dim, full.obs_dim);
+    assert_eq!(lean.rewards, full.rewards);
+    assert_eq!(lean.source, full.source);
+    assert_eq!(lean.metadata, full.metadata);
+    assert!(lean.observations.is_empty() && lean.actions.is_empty());
+    assert!(!full.observations.is_empty());
+    let dir = temp_dir("lean");
+    let bad = dir.join("bad.jsonl");
+    std::fs::write(
+        &bad,
+        b"{\"observations\": [[0.0], [1.0, 2.0]], \"actions\": [[0.0], [0.0]], \"rewards\": [1.0, 1.0], \"terminated\": true, \"truncated\": false}\n",
+    )
+    .unwrap();
+    let a = ingest::read_path(&bad).unwrap_err().to_string();
+    let b = ingest::check_path(&bad, &limits()).unwrap_err().to_string();
+    assert_eq!(a, b);
+}
+
+/// F1: a gzip bomb (64 MiB of spaces per member, 8 members, 0.5 MB on the wire) is a 413
+/// naming `--max-decoded-bytes` and its value, and nothing is stored; a long line is a 413
+/// naming `--max-line-bytes`, too many episodes one naming `--max-episodes`.
+#[test]
+fn gzip_bomb_is_413_naming_the_limit_and_nothing_is_stored() {
+    let dir = temp_dir("bomb");
+    let srv = Server::start(
+        &dir,
+        &[
+            "--max-decoded-bytes",
+            "8MiB",
+            "--max-line-bytes",
+            "1MiB",
+            "--max-episodes",
+            "20",
+        ],
+    );
+    let bomb = space_bomb(64 << 20, 8);
+    assert!(bomb.len() < 1 << 20);
+    let newlines: Vec<u8> = gzip(&vec![b'\n'; 32 << 20]);
+    let a = post(&srv.url, "loss.clip=10", &newlines);
+    assert_eq!(a.status, 413, "{}", detail(&a));
+    let d = detail(&a);
+    assert!(
+        d.contains("max_decoded_bytes = 8388608") && d.contains("--max-decoded-bytes"),
+        "{d}"
+    );
+    assert_eq!(
+        a.json()["type"],
+        "urn:riskcert:problem:content-too-large",
+        "{d}"
+    );
+    let a = post(&srv.url, "loss.clip=10", &bomb);
+    assert_eq!(a.status, 413, "{}", detail(&a));
+    assert!(detail(&a).contains("--max-line-bytes"), "{}", detail(&a));
+    let a = post(&srv.url, "loss.clip=10", &tiny_rollouts(1));
+    assert_eq!(a.status, 413, "{}", detail(&a));
+    assert!(detail(&a).contains("--max-episodes"), "{}", detail(&a));
+    assert_nothing_stored(&srv.url, &dir);
+}
+
+fn resolve(sets: &[&str], meta: &serde_json::Map<String, serde_json::Value>) -> config::Config {
+    let src = ConfigSources::default().with_sets(sets).unwrap();
+    config::resolve(&src, meta).unwrap()
+}
+
+/// The estimate grows as the work does: training FLOPs linearly in epochs, about 4× for a
+/// network twice as wide (square layers), the bound pass's memory linearly in mc_draws and
+/// in the pairs; turning the baselines off removes their two chains.
+#[test]
+fn cost_estimate_grows_with_the_work() {
+    let meta = serde_json::Map::new();
+    let counts = Counts {
+        episodes: 100,
+        steps: 100_000,
+        pairs: 20_000,
+        obs_dim: 27,
+        act_dim: 8,
+        ..Counts::default()
+    };
+    let at = |sets: &[&str]| cost::estimate(&resolve(sets, &meta), &counts);
+    let base = ["loss.clip=1", "train.early_stopping=false"];
+    let with = |extra: &[&'static str]| -> Vec<&str> {
+        base.iter().copied().chain(extra.iter().copied()).collect()
+    };
+    let e10 = at(&with(&["train.epochs=10", "train.prior_epochs=10"]));
+    let e20 = at(&with(&["train.epochs=20", "train.prior_epochs=20"]));
+    let ratio = e20.flops / e10.flops;
+    assert!(ratio > 1.6 && ratio < 2.0, "epochs ×2 → flops ×{ratio}");
+    let w = at(&with(&["model.hidden=256,256"]));
+    let w2 = at(&with(&["model.hidden=512,512"]));
+    let r = w2.flops / w.flops;
+    assert!(r > 3.0 && r < 4.1, "width ×2 → flops ×{r}");
+    let m1 = at(&with(&["mc_draws=100"]));
+    let m2 = at(&with(&["mc_draws=1000"]));
+    let extra = m2.bytes - m1.bytes;
+    let per_draw_pair = extra / (900.0 * 20_000.0);
+    assert!((per_draw_pair - 28.0).abs() < 1e-6, "{per_draw_pair}");
+    let twice = Counts {
+        pairs: 40_000,
+        steps: 200_000,
+        ..counts
+    };
+    let c = resolve(&with(&[]), &meta);
+    let r = cost::estimate(&c, &twice).flops / cost::estimate(&c, &counts).flops;
+    assert!(r > 1.9 && r < 2.1, "pairs ×2 → flops ×{r}");
+    let nb = at(&with(&["baselines=false"]));
+    assert!(nb.flops < 0.6 * at(&with(&[])).flops);
+}
+
+/// The shipped example and the 100-episode Ant fixture fit the default budget under the
+/// defaults and under `preset=paper` with at least 10× headroom; the F2 poison settings
+/// (`model.hidden=20000,20000`, `mc_draws=40000`) are over it.
+#[test]
+fn defaults_fit_the_budget_and_poison_settings_do_not() {
+    let mut files = vec![example_validation()];
+    if let Some((v, _)) = ant_fixture() {
+        files.push(v);
+    }
+    let budget = Budget::default();
+    for f in files {
+        let set = ingest::read_path(&f).unwrap();
+        for sets in [
+            &["loss.clip=500000"][..],
+            &["loss.clip=500000", "preset=paper"],
+        ] {
+            let c = resolve(sets, &set.metadata);
+            let est = cost::estimate(&c, &Counts::of(&set, None, c.stride));
+            eprintln!(
+                "{}: {sets:?}: {:.2e} FLOPs, {}",
+                f.display(),
+                est.flops,
+                cost::show_bytes(est.bytes)
+            );
+            assert!(est.flops * 10.0 < budget.max_flops, "{est:?}");
+            assert!(est.bytes * 10.0 < budget.max_bytes, "{est:?}");
+        }
+        for poison in ["model.hidden=20000,20000", "mc_draws=40000"] {
+            let c = resolve(&["loss.clip=500000", poison], &set.metadata);
+            let counts = Counts::of(&set, None, c.stride);
+            let est = cost::estimate(&c, &counts);
+            let e = cost::check(&c, &counts, est, &budget)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("over this server's job"), "{poison}: {e}");
+        }
+    }
+}
+
+/// Absolute caps: no setting value is accepted that would make one allocation absurd, in
+/// `riskcert certify` as in the service (each error names the setting and the maximum).
+#[test]
+fn settings_have_absolute_maxima() {
+    let meta = serde_json::Map::new();
+    for (set, key) in [
+        ("train.epochs=1000000000", "train.epochs"),
+        ("train.epochs=1e9", "train.epochs"),
+        ("train.prior_epochs=100000000", "train.prior_epochs"),
+        ("mc_draws=1000000000", "mc_draws"),
+        ("stages=1000000000000", "stages"),
+        ("portions=uniform", "portions"),
+        ("excess_segments=100000", "excess_segments"),
+        ("train.batch_size=100000000", "train.batch_size"),
+        ("model.hidden=100000", "model.hidden"),
+        ("model.hidden=40000,40000", "model.hidden"),
+        ("model.init_log_var=1000", "model.init_log_var"),
+        ("train.prior_log_var=-1e300", "train.prior_log_var"),
+    ] {
+        let mut sets = vec!["loss.clip=1", set];
+        if set == "portions=uniform" {
+            sets.push("stages=100");
+        }
+        let src = ConfigSources::default().with_sets(&sets).unwrap();
+        let e = config::resolve(&src, &meta).unwrap_err().to_string();
+        assert!(e.contains(key), "{set}: {e}");
+    }
+    // `train.objective` did nothing (the objective follows the preset): it is gone.
+    let src = ConfigSources::default()
+        .with_sets(["train.objective=pinsker"])
+        .unwrap();
+    assert!(matches!(
+        config::resolve(&src, &meta),
+        Err(config::ConfigError::UnknownKey { .. })
+    ));
+}
+
+/// F2: `model.hidden=20000,20000` on a 40 KB upload (202 and a crashed server before) is a
+/// 422 that says what the job would cost and the limit; `mc_draws=40000` on the example
+/// is too; nothing is stored. The same upload with sane settings is accepted.
+#[test]
+fn over_budget_jobs_are_422_with_the_cost_and_the_limit() {
+    let dir = temp_dir("budget");
+    let srv = Server::start(&dir, &[]);
+    let tiny = tiny_rollouts(3);
+    let q = "loss.clip=100&preset=paper&stages=2&train.epochs=1&model.hidden=20000,20000&baselines=false";
+    let a = post(&srv.url, q, &tiny);
+    assert_eq!(a.status, 422, "{}", detail(&a));
+    let d = detail(&a);
+    assert!(
+        d.contains("would cost about") && d.contains("GiB") && d.contains("--max-job-memory"),
+        "{d}"
+    );
+    let example = std::fs::read(example_validation()).unwrap();
+    let a = post(&srv.url, "loss.clip=500000&mc_draws=40000", &example);
+    assert_eq!(a.status, 422, "{}", detail(&a));
+    assert!(detail(&a).contains("limit of"), "{}", detail(&a));
+    let a = post(
+        &srv.url,
+        "loss.clip=500000&train.epochs=1000000000",
+        &example,
+    );
+    assert_eq!(a.status, 422, "{}", detail(&a));
+    assert!(detail(&a).contains("train.epochs"), "{}", detail(&a));
+    assert_nothing_stored(&srv.url, &dir);
+    let a = post(&srv.url, TINY, &tiny);
+    assert_eq!(a.status, 202, "{}", detail(&a));
+}
+
+/// Item 7: every guard the fit enforces at run time is a 422 before the `202` (none is a
+/// failed job): first_portion standardization with bound_start 1, a single episode,
+/// returns-to-go beyond f32; and `method=nr-ni`/`nr-i` are not refused because the
+/// default portion schedule needs more episodes than the upload has — they succeed.
+#[test]
+fn run_time_guards_are_422_and_nr_methods_ignore_portions() {
+    let dir = temp_dir("guards");
+    let srv = Server::start(&dir, &[]);
+    let tiny = tiny_rollouts(5);
+    let a = post(
+        &srv.url,
+        "loss.clip=100&model.standardize=first_portion&bound_start=1&stages=2",
+        &tiny,
+    );
+    assert_eq!(a.status, 422, "{}", detail(&a));
+    assert!(detail(&a).contains("bound_start"), "{}", detail(&a));
+    let one = one_step_episodes(1);
+    let a = post(&srv.url, "loss.clip=100&method=nr-ni", &one);
+    assert_eq!(a.status, 422, "{}", detail(&a));
+    assert!(detail(&a).contains("method"), "{}", detail(&a));
+    let huge = "{\"observations\": [[0.5], [1.0], [2.0]], \"actions\": [[0.0], [0.0], [0.0]], \"rewards\": [3e38, 3e38, 3e38], \"terminated\": true, \"truncated\": false}\n".repeat(24);
+    let a = post(
+        &srv.url,
+        "loss.clip=100&preset=paper&stages=2",
+        huge.as_bytes(),
+    );
+    assert_eq!(a.status, 422, "{}", detail(&a));
+    assert!(detail(&a).contains("return-to-go"), "{}", detail(&a));
+    let a = post(&srv.url, "loss.clip=100&model.init_log_var=500", &tiny);
+    assert_eq!(a.status, 422, "{}", detail(&a));
+    assert_nothing_stored(&srv.url, &dir);
+
+    // 6 episodes: the paper schedule (T = 6) needs more; NR-NI and NR-I do not use it.
+    let six: Vec<u8> = String::from_utf8(tiny_rollouts(7))
+        .unwrap()
+        .lines()
+        .take(6)
+        .map(|l| format!("{l}\n"))
+        .collect::<String>()
+        .into_bytes();
+    let quick = "loss.clip=100&preset=paper&train.epochs=1&model.hidden=8,8&baselines=false";
+    let a = post(&srv.url, quick, &six);
+    assert_eq!(
+        a.status,
+        422,
+        "recursive needs the portions: {}",
+        detail(&a)
+    );
+    for method in ["nr-ni", "nr-i"] {
+        let a = post(&srv.url, &format!("{quick}&method={method}"), &six);
+        assert_eq!(a.status, 202, "{method}: {}", detail(&a));
+        let id = a.json()["id"].as_str().unwrap().to_string();
+        let job = wait_terminal(&srv.url, &id, Duration::from_secs(60));
+        assert_eq!(job["status"], "succeeded", "{method}: {job}");
+    }
+}
+
+/// F1 at scale (ignored; run with `--ignored`): a gzip bomb of 1 GiB of spaces (16 members,
+/// ~1 MB on the wire) and one of 2 GiB of newlines, against the server with its default
+/// limits (the newline bomb with `--max-decoded-bytes 1GiB`): both 413, and the server's
+/// peak RSS stays under 400 MiB. Prints the numbers.
+#[test]
+#[ignore = "large: 3 GiB decoded, reports peak RSS"]
+fn gzip_bomb_1gib_peak_rss() {
+    let dir = temp_dir("bomb-big");
+    let srv = Server::start(&dir, &["--max-decoded-bytes", "1GiB"]);
+    let base = peak_rss_kib(srv.pid()).unwrap_or(0);
+    let spaces = space_bomb(64 << 20, 16);
+    let t = Instant::now();
+    let a = post(&srv.url, "loss.clip=10", &spaces);
+    assert_eq!(a.status, 413, "{}", detail(&a));
+    let after_spaces = peak_rss_kib(srv.pid()).unwrap();
+    let mut e = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+    e.write_all(&vec![b'\n'; 64 << 20]).unwrap();
+    let newlines = e.finish().unwrap().repeat(32);
+    let a = post(&srv.url, "loss.clip=10", &newlines);
+    assert_eq!(a.status, 413, "{}", detail(&a));
+    assert!(detail(&a).contains("--max-decoded-bytes"), "{}", detail(&a));
+    let after = peak_rss_kib(srv.pid()).unwrap();
+    eprintln!(
+        "bomb: {} + {} bytes on the wire, 1 GiB + 2 GiB decoded, {:.1} s; server VmHWM {base} kB at start, {after_spaces} kB after the space bomb, {after} kB after both",
+        spaces.len(),
+        newlines.len(),
+        t.elapsed().as_secs_f64()
+    );
+    assert!(after < 400 * 1024, "peak RSS {after} kB");
+    assert_nothing_stored(&srv.url, &dir);
+}
+
+/// F4 at scale (ignored): 16 concurrent uploads of 200 000 one-step episodes each (gzip,
+/// 21 MB decoded) against a server with 2 validation slots. Each is validated in full and
+/// then refused for its settings (no `loss.clip`), so only validation costs memory: every
+/// one is answered 422, and the server's peak RSS stays under 300 MiB — O(slots × limit),
+/// not O(16 × upload). Prints the numbers.
+#[test]
+#[ignore = "large: 16 concurrent uploads, reports peak RSS"]
+fn sixteen_concurrent_uploads_peak_rss() {
+    let dir = temp_dir("concurrent");
+    let srv = Server::start(&dir, &["--max-validations", "2"]);
+    let body = gzip(&one_step_episodes(200_000));
+    let base = peak_rss_kib(srv.pid()).unwrap_or(0);
+    let t = Instant::now();
+    let handles: Vec<_> = (0..16)
+        .map(|i| {
+            let url = srv.url.clone();
+            let body = body.clone();
+            std::thread::spawn(move || {
+                let a = post(&url, &format!("preset=paper&seed={i}"), &body);
+                (a.status, detail(&a))
+            })
+        })
+        .collect();
+    let answers: Vec<(u16, String)> = handles.into_iter().map(|h| h.join().unwrap()).collect();
+    let after = peak_rss_kib(srv.pid()).unwrap();
+    let statuses: Vec<u16> = answers.iter().map(|a| a.0).collect();
+    eprintln!(
+        "16 concurrent uploads of {} bytes (200000 episodes each): statuses {statuses:?} in {:.1} s; server VmHWM {base} kB → {after} kB",
+        body.len(),
+        t.elapsed().as_secs_f64()
+    );
+    assert!(
+        answers
+            .iter()
+            .all(|(s, d)| *s == 422 && d.contains("loss.clip")),
+        "{answers:?}"
+    );
+    assert!(after < 300 * 1024, "peak RSS {after} kB");
+    assert_nothing_stored(&srv.url, &dir);
+}
