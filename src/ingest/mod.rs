@@ -315,6 +315,25 @@ fn read_line<B: BufRead>(
     Ok(n)
 }
 
+/// Skips whole blank lines in bulk (a stream of newlines costs no per-line work): while
+/// the buffered bytes start with whitespace, consumes them up to and including the last
+/// `\n` of that run, so what follows still starts a line. Returns the lines skipped.
+fn skip_blank_lines<B: BufRead>(r: &mut B, compression: Compression) -> Result<usize, IngestError> {
+    let mut lines = 0;
+    loop {
+        let buf = r.fill_buf().map_err(|e| stream_error(e, compression))?;
+        let run = buf
+            .iter()
+            .position(|c| !c.is_ascii_whitespace())
+            .unwrap_or(buf.len());
+        let Some(last) = buf[..run].iter().rposition(|&c| c == b'\n') else {
+            return Ok(lines);
+        };
+        lines += buf[..=last].iter().filter(|&&c| c == b'\n').count();
+        r.consume(last + 1);
+    }
+}
+
 /// Parses the decompressed stream to its end into the empty builder `b`.
 fn parse_content<B: BufRead>(
     mut r: B,
@@ -328,6 +347,9 @@ fn parse_content<B: BufRead>(
     let mut any = false;
     // The first non-blank line.
     loop {
+        let skipped = skip_blank_lines(&mut r, compression)?;
+        line += skipped;
+        any |= skipped > 0;
         if read_line(&mut r, &mut buf, max_line, line + 1, compression)? == 0 {
             return Err(IngestError::Empty {
                 detail: if any || compression == Compression::None {
@@ -397,6 +419,7 @@ fn parse_content<B: BufRead>(
     }
     // JSONL: one episode per line.
     loop {
+        line += skip_blank_lines(&mut r, compression)?;
         if read_line(&mut r, &mut buf, max_line, line + 1, compression)? == 0 {
             break;
         }

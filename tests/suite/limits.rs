@@ -133,6 +133,25 @@ fn each_ingest_limit_names_itself() {
     );
 }
 
+/// Blank lines, skipped in bulk, still count: an error after blank lines (with spaces and
+/// CRs) names the right line and column, and 1 MiB of newlines before an episode reads.
+#[test]
+fn blank_lines_are_skipped_and_counted() {
+    let ep = "{\"observations\": [[0.5]], \"actions\": [[0.0]], \"rewards\": [1.0], \"terminated\": true, \"truncated\": false}\n";
+    let bad = format!("{ep}\n \r\n\n  {{\"observations\": [[0.5]], oops}}\n");
+    let e = ingest::read_bytes(bad.as_bytes()).unwrap_err();
+    match &e {
+        IngestError::Syntax { line, column, .. } => assert_eq!((*line, *column), (5, 29), "{e}"),
+        other => panic!("expected a syntax error, got {other}"),
+    }
+    let mut many = vec![b'\n'; 1 << 20];
+    many.extend_from_slice(ep.as_bytes());
+    many.extend_from_slice(b"\n\n");
+    many.extend_from_slice(ep.as_bytes());
+    let set = ingest::read_bytes(&gzip(&many)).unwrap();
+    assert_eq!(set.episodes(), 2);
+}
+
 /// `check_path` validates like `read_path` (same counts, digest, metadata and errors) but
 /// keeps no observation or action values.
 #[test]
@@ -418,7 +437,7 @@ fn run_time_guards_are_422_and_nr_methods_ignore_portions() {
 /// F1 at scale (ignored; run with `--ignored`): a gzip bomb of 1 GiB of spaces (16 members,
 /// ~1 MB on the wire) and one of 2 GiB of newlines, against the server with its default
 /// limits (the newline bomb with `--max-decoded-bytes 1GiB`): both 413, and the server's
-/// peak RSS stays under 400 MiB. Prints the numbers.
+/// peak RSS stays under 200 MiB. Prints the numbers.
 #[test]
 #[ignore = "large: 3 GiB decoded, reports peak RSS"]
 fn gzip_bomb_1gib_peak_rss() {
@@ -443,7 +462,7 @@ fn gzip_bomb_1gib_peak_rss() {
         newlines.len(),
         t.elapsed().as_secs_f64()
     );
-    assert!(after < 400 * 1024, "peak RSS {after} kB");
+    assert!(after < 200 * 1024, "peak RSS {after} kB");
     assert_nothing_stored(&srv.url, &dir);
 }
 
