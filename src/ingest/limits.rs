@@ -213,7 +213,7 @@ mod tests {
     /// The counting reader passes exactly `max` bytes and fails on the next one.
     #[test]
     fn counted_stops_one_byte_over() {
-        let data = vec![7u8; 100];
+        let data = [7u8; 100];
         let mut ok = Vec::new();
         Counted::new(&data[..], 100).read_to_end(&mut ok).unwrap();
         assert_eq!(ok.len(), 100);
