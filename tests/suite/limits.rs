@@ -506,3 +506,28 @@ fn sixteen_concurrent_uploads_peak_rss() {
     assert!(after < 300 * 1024, "peak RSS {after} kB");
     assert_nothing_stored(&srv.url, &dir);
 }
+
+/// A bad admission setting stops `riskcert serve` at start-up with exit code 2 and a
+/// message naming it (a decoded-bytes limit above what the workers re-read with, zero
+/// validations, a non-positive job cost).
+#[test]
+fn bad_admission_flags_stop_start_up() {
+    let dir = temp_dir("flags");
+    for (bad, names) in [
+        (["--max-decoded-bytes", "100GiB"], "--max-decoded-bytes"),
+        (["--max-line-bytes", "2GiB"], "--max-line-bytes"),
+        (["--max-validations", "0"], "--max-validations"),
+        (["--max-job-cost", "0"], "max-job-cost"),
+        (["--max-job-memory", "lots"], "max-job-memory"),
+    ] {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--data-dir"])
+            .arg(dir.join("data"))
+            .args(bad)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{bad:?}: {err}");
+        assert!(err.contains(names), "{bad:?}: {err}");
+    }
+}
