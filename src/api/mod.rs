@@ -21,6 +21,7 @@ use serde_json::{Value, json};
 
 pub use error::ApiError;
 use query::Params;
+pub use submit::Admission;
 
 use crate::certify::gate::GatePolicies;
 use crate::jobs::PoolHandle;
@@ -84,6 +85,8 @@ pub struct ApiConfig {
     pub upload_idle_timeout: std::time::Duration,
     /// Bearer tokens; empty = no auth.
     pub tokens: Vec<Token>,
+    /// Limits of `POST /jobs` validation and job cost.
+    pub admission: Admission,
 }
 
 /// Shared state of every handler.

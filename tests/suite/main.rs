@@ -12,6 +12,7 @@ mod gate;
 mod gate_service;
 mod ingest;
 mod layers;
+mod limits;
 mod mcap;
 mod openapi;
 mod schema;

@@ -79,6 +79,7 @@ pub(super) fn make_set(
             .map(|e| Some((episode_seed(seed_of(e), e) >> 1) as i64))
             .collect(),
         metadata: Map::new(),
+        notes: Vec::new(),
         source: Source {
             sha256: "0123456789abcdef0123456789abcdef0123456789abcdef0123456789abcdef".into(),
             format: Format::Jsonl,
