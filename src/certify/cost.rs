@@ -245,8 +245,11 @@ fn chain(config: &Config, method: Method, n: f64) -> Chain {
     let (b, ep, pep) = (t.batch_size as f64, t.epochs as f64, t.prior_epochs as f64);
     let (prior_pairs, stage_pairs, bound_rows) = match method {
         Method::NrNi => (0.0, n, n),
-        Method::NrI => (n / 2.0, n / 2.0, n / 2.0),
-        Method::Recursive | Method::Best => {
+        Method::NrI => {
+            let f = config.split.unwrap_or(0.5);
+            (n * f, n * (1.0 - f), n * (1.0 - f))
+        }
+        Method::Recursive | Method::Best | Method::Select => {
             let f = &config.portions;
             let s = config.bound_start.clamp(1, f.len().max(1));
             let start = |i: usize| if i == 0 { 0.0 } else { f[i - 1] };
@@ -266,18 +269,7 @@ fn chain(config: &Config, method: Method, n: f64) -> Chain {
 
 /// The chains [`value_risk`](super::value::value_risk) fits under `config`.
 fn chains(config: &Config) -> Vec<Method> {
-    let mut wanted = match config.method {
-        Method::Best => vec![Method::Recursive, Method::NrI],
-        m => vec![m],
-    };
-    if config.baselines {
-        for m in [Method::NrNi, Method::NrI] {
-            if !wanted.contains(&m) {
-                wanted.push(m);
-            }
-        }
-    }
-    wanted
+    super::value::chains(config)
 }
 
 /// The estimated FLOPs and peak bytes of certifying an upload with `counts` under `config`

@@ -21,7 +21,7 @@ use thiserror::Error;
 use crate::bounds::BoundError;
 pub use crate::fit::Control;
 use crate::rollout::{Compression, Format, RolloutSet};
-use config::{Config, ConfigError, ConfigSources, Method, SampleUnit};
+use config::{Config, ConfigError, ConfigSources, SampleUnit};
 use policy::PolicyCertificate;
 use problem::Problem;
 pub use value::Progress;
@@ -245,16 +245,18 @@ pub fn certify_with_progress(
     })
 }
 
-/// The portions the headline needs: only the recursive chain (`recursive`, `best`) cuts the
-/// episodes into portions; NR-NI and NR-I use halves or the whole set, so for them the
+/// The portions the headline needs: only the recursive chain (`recursive`, `best`, `select`
+/// with a positive `selection.recursive`) cuts the episodes into portions; NR-NI, NR-I, the
+/// holdout network and the constant use a prior block or the whole set, so for them the
 /// portion schedule is not applied (and cannot refuse an upload).
 fn cut_used_portions(
     episodes: usize,
     config: &Config,
 ) -> Result<Vec<std::ops::Range<usize>>, CertifyError> {
-    match config.method {
-        Method::Recursive | Method::Best => problem::cut_portions(episodes, &config.portions),
-        Method::NrNi | Method::NrI => Ok(Vec::new()),
+    if value::uses_portions(config) {
+        problem::cut_portions(episodes, &config.portions)
+    } else {
+        Ok(Vec::new())
     }
 }
 
@@ -263,26 +265,7 @@ fn cut_used_portions(
 /// prior block, the baselines' two halves, the split-kl segments, and return-to-go targets
 /// that stay finite in f32 (what the network trains on).
 fn check_run_guards(v: &RolloutSet, config: &Config) -> Result<(), CertifyError> {
-    if config.model.standardize == "first_portion"
-        && config.bound_start < 2
-        && matches!(config.method, Method::Recursive | Method::Best)
-    {
-        return Err(CertifyError::Setting {
-            key: "bound_start".into(),
-            reason: "model.standardize=first_portion computes the standardization from S_1, so the \
-                     recursive bounds must exclude S_1: set bound_start ≥ 2 or model.standardize=none"
-                .into(),
-        });
-    }
-    if v.episodes() < 2 {
-        return Err(CertifyError::Setting {
-            key: "method".into(),
-            reason: format!(
-                "{} validation episode(s): the baselines need at least 2 (a prior half and a bound half)",
-                v.episodes()
-            ),
-        });
-    }
+    value::check_run_settings(config, v.episodes())?;
     if config.excess_segments != 2 {
         crate::bounds::Segments::excess_uniform(config.excess_gamma, config.excess_segments)?;
     } else {

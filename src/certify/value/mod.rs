@@ -134,6 +134,21 @@ fn split_end(config: &Config, episodes: usize) -> usize {
     ((f * episodes as f64).floor() as usize).clamp(1, episodes.saturating_sub(1).max(1))
 }
 
+/// The chains a run under `config` fits (R-I, NR-I, NR-NI), for cost estimates.
+pub(crate) fn chains(config: &Config) -> Vec<Method> {
+    chains_to_fit(config, &Budget::of(config))
+}
+
+/// Whether the run cuts the episodes into `portions` (only the recursive chain does).
+pub(crate) fn uses_portions(config: &Config) -> bool {
+    Budget::of(config).recursive.is_some()
+}
+
+/// The run-time setting guards of [`value_risk`], for checks before any fit.
+pub(crate) fn check_run_settings(config: &Config, episodes: usize) -> Result<(), CertifyError> {
+    check_settings(config, &Budget::of(config), episodes)
+}
+
 /// Which chains the run fits: those the headline's candidates need, and the network
 /// baselines unless turned off. The holdout network is the NR-I chain's prior.
 fn chains_to_fit(config: &Config, budget: &Budget) -> Vec<Method> {
