@@ -1,4 +1,5 @@
-//! Tests for `bounds`: every case of `../shared/vectors/bounds.json`, plus coverage checks.
+//! Tests for `bounds`: every case of `../shared/vectors/bounds.json` and `bounds-v2.json`,
+//! the repository's own `tests/vectors/policy-bounds.json`, plus coverage checks.
 
 use riskcert::bounds::{self, Segments, StageInput, StageMeasure};
 use serde_json::Value;
@@ -31,6 +32,11 @@ fn floats(v: &Value) -> Vec<f64> {
 
 /// Every reference case of bounds.json is reproduced to 1e-9 relative (1e-12 absolute),
 /// and every function kind in the file is covered (an unknown kind fails the test).
+///
+/// The PAC-Bayes kinds (`pac_bayes_kl`, `split_kl_excess`, `recursive`) of that v0.1 file
+/// were computed with ln(2√n/δ); since v0.2 uses Maurer's ln(ξ(n)/δ), for them this test
+/// checks that the new value is never larger, and [`xi_recomputed_vectors`] checks the exact
+/// new values (recomputed in Python from the same inputs).
 #[test]
 fn reference_vectors() {
     let Some(path) = shared_file("vectors/bounds.json") else {
@@ -42,16 +48,12 @@ fn reference_vectors() {
     let mut checked = 0;
     for c in cases {
         let name = c["fn"].as_str().unwrap();
+        let superseded = matches!(name, "pac_bayes_kl" | "split_kl_excess" | "recursive");
         let got: Vec<f64> = match name {
             "kl" => vec![bounds::kl(f(c, "q"), f(c, "p")).unwrap()],
             "kl_inv_upper" => vec![bounds::kl_inv_upper(f(c, "q"), f(c, "eps")).unwrap()],
             "kl_inv_lower" => vec![bounds::kl_inv_lower(f(c, "q"), f(c, "eps")).unwrap()],
-            "pac_bayes_kl" => {
-                vec![
-                    bounds::pac_bayes_kl(f(c, "emp"), f(c, "kl"), u(c, "n"), f(c, "delta"))
-                        .unwrap(),
-                ]
-            }
+            "pac_bayes_kl" => pac_bayes_case(c),
             "mc_upper" => vec![bounds::mc_upper(f(c, "emp"), u(c, "m"), f(c, "delta")).unwrap()],
             "split_kl_excess" => {
                 let seg = Segments::excess(f(c, "gamma")).unwrap();
@@ -59,35 +61,9 @@ fn reference_vectors() {
                 for (a, b) in comps.iter().zip(floats(&c["components"])) {
                     assert!(close(*a, b), "components {a} vs {b}");
                 }
-                vec![bounds::split_kl(&comps, &seg, f(c, "kl"), u(c, "n"), f(c, "delta")).unwrap()]
+                split_kl_case(c)
             }
-            "recursive" => {
-                let gamma = f(c, "gamma");
-                let stages: Vec<StageInput> = c["stages"]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .map(|s| StageInput {
-                        measure: match s.get("emp") {
-                            Some(e) => StageMeasure::Loss {
-                                loss: e.as_f64().unwrap(),
-                            },
-                            None => StageMeasure::Excess {
-                                components: floats(&s["components"]),
-                            },
-                        },
-                        kl: f(s, "kl"),
-                        n: u(s, "n"),
-                        draws: u(s, "n"),
-                    })
-                    .collect();
-                let seg = Segments::excess(gamma).unwrap();
-                bounds::recursive(&stages, gamma, &seg, f(c, "delta"), None)
-                    .unwrap()
-                    .iter()
-                    .map(|s| s.b_t)
-                    .collect()
-            }
+            "recursive" => recursive_case(c),
             "mean_lower_kl" => {
                 vec![bounds::mean_lower_kl(f(c, "mean"), u(c, "n"), f(c, "delta")).unwrap()]
             }
@@ -96,17 +72,136 @@ fn reference_vectors() {
             }
             other => panic!("bounds.json has a case kind this test does not know: {other}"),
         };
-        let want: Vec<f64> = match &c["expected"] {
-            Value::Array(_) => floats(&c["expected"]),
-            v => vec![v.as_f64().unwrap()],
-        };
+        let want = expected(c);
         assert_eq!(got.len(), want.len(), "{c}");
         for (g, w) in got.iter().zip(&want) {
-            assert!(close(*g, *w), "{name}: got {g:e}, expected {w:e} in {c}");
+            if superseded {
+                assert!(
+                    *g <= *w + 1e-12,
+                    "{name}: ξ(n) bound {g:e} above the 2√n one {w:e}"
+                );
+            } else {
+                assert!(close(*g, *w), "{name}: got {g:e}, expected {w:e} in {c}");
+            }
         }
         checked += 1;
     }
     assert_eq!(checked, cases.len());
+}
+
+fn pac_bayes_case(c: &Value) -> Vec<f64> {
+    vec![bounds::pac_bayes_kl(f(c, "emp"), f(c, "kl"), u(c, "n"), f(c, "delta")).unwrap()]
+}
+
+fn split_kl_case(c: &Value) -> Vec<f64> {
+    let seg = Segments::excess(f(c, "gamma")).unwrap();
+    let comps = floats(&c["components"]);
+    vec![bounds::split_kl(&comps, &seg, f(c, "kl"), u(c, "n"), f(c, "delta")).unwrap()]
+}
+
+fn recursive_case(c: &Value) -> Vec<f64> {
+    let gamma = f(c, "gamma");
+    let stages: Vec<StageInput> = c["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| StageInput {
+            measure: match s.get("emp") {
+                Some(e) => StageMeasure::Loss {
+                    loss: e.as_f64().unwrap(),
+                },
+                None => StageMeasure::Excess {
+                    components: floats(&s["components"]),
+                },
+            },
+            kl: f(s, "kl"),
+            n: u(s, "n"),
+            draws: u(s, "n"),
+        })
+        .collect();
+    let seg = Segments::excess(gamma).unwrap();
+    bounds::recursive(&stages, gamma, &seg, f(c, "delta"), None)
+        .unwrap()
+        .iter()
+        .map(|s| s.b_t)
+        .collect()
+}
+
+fn expected(c: &Value) -> Vec<f64> {
+    match &c["expected"] {
+        Value::Array(_) => floats(&c["expected"]),
+        v => vec![v.as_f64().unwrap()],
+    }
+}
+
+fn assert_all_close(name: &str, got: &[f64], c: &Value) {
+    let want = expected(c);
+    assert_eq!(got.len(), want.len(), "{c}");
+    for (g, w) in got.iter().zip(&want) {
+        assert!(close(*g, *w), "{name}: got {g:e}, expected {w:e} in {c}");
+    }
+}
+
+/// Every case of bounds-v2.json (Maurer's ξ(n), PAC-Bayes-kl with ln(ξ(n)/δ), the kl-Chernoff
+/// test-set bound, Anderson's lower bound) is reproduced to 1e-9 relative (1e-12 absolute);
+/// every kind is covered (an unknown kind fails the test).
+#[test]
+fn reference_vectors_v2() {
+    let Some(path) = shared_file("vectors/bounds-v2.json") else {
+        return;
+    };
+    let doc: Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+    let cases = doc["cases"].as_array().unwrap();
+    assert!(cases.len() >= 20, "expected the full vector file");
+    for c in cases {
+        let name = c["fn"].as_str().unwrap();
+        let got = match name {
+            "xi" => vec![bounds::xi(u(c, "n")).unwrap()],
+            "pac_bayes_kl_xi" => pac_bayes_case(c),
+            "mean_upper_chernoff" => {
+                vec![bounds::mean_upper_chernoff(f(c, "emp"), u(c, "n"), f(c, "delta")).unwrap()]
+            }
+            "mean_lower_anderson" => {
+                vec![bounds::mean_lower_anderson(&floats(&c["x"]), f(c, "delta")).unwrap()]
+            }
+            other => panic!("bounds-v2.json has a case kind this test does not know: {other}"),
+        };
+        assert_all_close(name, &got, c);
+    }
+}
+
+/// The repository's own vectors (tests/vectors/policy-bounds.json, written by
+/// tests/vectors/policy_bounds.py): the v0.1 PAC-Bayes cases recomputed with ln(ξ(n)/δ) are
+/// reproduced to 1e-9 relative, and each is below its old 2√n value.
+#[test]
+fn xi_recomputed_vectors() {
+    let doc = repo_vectors();
+    let cases = doc["xi_cases"].as_array().unwrap();
+    assert!(cases.len() >= 9, "expected the v0.1 PAC-Bayes cases");
+    for c in cases {
+        let name = c["fn"].as_str().unwrap();
+        let got = match name {
+            "pac_bayes_kl" => pac_bayes_case(c),
+            "split_kl_excess" => split_kl_case(c),
+            "recursive" => recursive_case(c),
+            other => panic!("xi_cases has a case kind this test does not know: {other}"),
+        };
+        assert_all_close(name, &got, c);
+        let old = match &c["v1_expected"] {
+            Value::Array(_) => floats(&c["v1_expected"]),
+            v => vec![v.as_f64().unwrap()],
+        };
+        for (g, o) in got.iter().zip(old) {
+            assert!(*g < o, "{name}: {g} not below the 2√n value {o}");
+        }
+    }
+}
+
+/// tests/vectors/policy-bounds.json (always present: it is part of the repository).
+fn repo_vectors() -> Value {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/vectors/policy-bounds.json");
+    serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap()
 }
 
 /// A tiny deterministic generator (SplitMix64) so the coverage tests need no extra crate.
@@ -166,5 +261,141 @@ fn policy_bounds_cover_at_nominal_rate() {
     assert!(
         miss_cp > 0,
         "Clopper–Pearson never misses: suspiciously loose"
+    );
+}
+
+/// Every mean-bound case of tests/vectors/policy-bounds.json (Anderson's lower/upper bound,
+/// the one-sided hedged-capital betting lower/upper bound, on seeded synthetic samples and on
+/// the Ant fixture's returns normalized by [0, 8000]) and every exact Clopper–Pearson lower
+/// bound is reproduced to 1e-9 relative (1e-12 absolute); the combined bounds are the
+/// tighter of the two parts at δ/2.
+#[test]
+fn mean_bound_vectors() {
+    let doc = repo_vectors();
+    let cases = doc["mean_cases"].as_array().unwrap();
+    assert!(cases.len() >= 10, "expected the mean cases");
+    for c in cases {
+        let (xs, delta) = (floats(&c["x"]), f(c, "delta"));
+        let name = c["name"].as_str().unwrap();
+        let got = [
+            (
+                "mean_lower_anderson",
+                bounds::mean_lower_anderson(&xs, delta).unwrap(),
+            ),
+            (
+                "mean_upper_anderson",
+                bounds::mean_upper_anderson(&xs, delta).unwrap(),
+            ),
+            (
+                "mean_lower_betting",
+                bounds::mean_lower_betting(&xs, delta).unwrap(),
+            ),
+            (
+                "mean_upper_betting",
+                bounds::mean_upper_betting(&xs, delta).unwrap(),
+            ),
+        ];
+        for (kind, g) in got {
+            let w = f(c, kind);
+            assert!(
+                close(g, w),
+                "{kind} on {name} at δ={delta}: got {g:e}, expected {w:e}"
+            );
+        }
+        let lo = bounds::mean_lower_bound(&xs, delta).unwrap();
+        let a = bounds::mean_lower_anderson(&xs, delta / 2.0).unwrap();
+        let b = bounds::mean_lower_betting(&xs, delta / 2.0).unwrap();
+        assert_eq!((lo.value, lo.anderson, lo.betting), (a.max(b), a, b));
+        let hi = bounds::mean_upper_bound(&xs, delta).unwrap();
+        assert!(hi.value == hi.anderson.min(hi.betting) && hi.value >= lo.value);
+    }
+    for c in doc["clopper_pearson_lower_cases"].as_array().unwrap() {
+        let g = bounds::clopper_pearson_lower(u(c, "k"), u(c, "n"), f(c, "delta")).unwrap();
+        assert!(
+            close(g, f(c, "expected")),
+            "Clopper–Pearson lower {g:e} in {c}"
+        );
+    }
+}
+
+/// Counts of misses of a lower and an upper bound over seeded repeats.
+#[derive(Default, Debug)]
+struct Misses {
+    lower: usize,
+    upper: usize,
+}
+
+/// A test distribution: name, true mean, and the map from a uniform draw to a sample.
+type Dist = (&'static str, f64, fn(f64) -> f64);
+
+/// Binomial allowance for `reps` repeats at miss probability ≤ δ: δ·reps + 3σ.
+fn allowed(reps: usize, delta: f64) -> usize {
+    (reps as f64 * delta + 3.0 * (reps as f64 * delta * (1.0 - delta)).sqrt()) as usize
+}
+
+/// Anderson's, the betting and the combined mean bounds (lower and upper) and the exact
+/// Clopper–Pearson lower bound each miss the true mean (rate) in at most δ·reps + 3σ of 1,500
+/// seeded repeats at δ = 0.1, on three distributions with known mean: X = U^{2/3} (mean 0.6),
+/// X = U³ (mean 1/4, skewed) and Bernoulli(0.3). The betting bounds must miss at least once
+/// on some distribution (a bound that never misses at δ = 0.1 would be suspiciously loose).
+#[test]
+fn mean_bounds_cover_at_nominal_rate() {
+    let (reps, n, delta) = (1500usize, 40usize, 0.1);
+    let dists: [Dist; 3] = [
+        ("U^(2/3)", 0.6, |u| u.powf(2.0 / 3.0)),
+        ("U^3", 0.25, |u| u.powi(3)),
+        ("Bernoulli(0.3)", 0.3, |u| if u < 0.3 { 1.0 } else { 0.0 }),
+    ];
+    let limit = allowed(reps, delta);
+    let mut betting_misses = 0;
+    for (seed, (name, mean, draw)) in dists.iter().enumerate() {
+        let mut rng = SplitMix(1000 + seed as u64);
+        let (mut and, mut bet, mut comb) =
+            (Misses::default(), Misses::default(), Misses::default());
+        let mut cp_lower = 0;
+        for _ in 0..reps {
+            let xs: Vec<f64> = (0..n).map(|_| draw(rng.next_f64())).collect();
+            let count = |m: &mut Misses, lo: f64, hi: f64| {
+                m.lower += usize::from(lo > *mean);
+                m.upper += usize::from(hi < *mean);
+            };
+            count(
+                &mut and,
+                bounds::mean_lower_anderson(&xs, delta).unwrap(),
+                bounds::mean_upper_anderson(&xs, delta).unwrap(),
+            );
+            count(
+                &mut bet,
+                bounds::mean_lower_betting(&xs, delta).unwrap(),
+                bounds::mean_upper_betting(&xs, delta).unwrap(),
+            );
+            count(
+                &mut comb,
+                bounds::mean_lower_bound(&xs, delta).unwrap().value,
+                bounds::mean_upper_bound(&xs, delta).unwrap().value,
+            );
+            if *name == "Bernoulli(0.3)" {
+                let k = xs.iter().filter(|&&x| x == 1.0).count();
+                cp_lower += usize::from(bounds::clopper_pearson_lower(k, n, delta).unwrap() > 0.3);
+            }
+        }
+        eprintln!(
+            "{name}: misses of {reps} (allowed {limit}): anderson {and:?}, betting {bet:?}, combined {comb:?}, CP lower {cp_lower}"
+        );
+        for (what, m) in [("anderson", &and), ("betting", &bet), ("combined", &comb)] {
+            assert!(
+                m.lower <= limit && m.upper <= limit,
+                "{what} on {name}: {m:?} > {limit}"
+            );
+        }
+        assert!(
+            cp_lower <= limit,
+            "Clopper–Pearson lower on {name}: {cp_lower}"
+        );
+        betting_misses += bet.lower + bet.upper;
+    }
+    assert!(
+        betting_misses > 0,
+        "the betting bounds never miss: suspiciously loose"
     );
 }

@@ -205,6 +205,25 @@ fn my_kl_inv_upper(q: f64, eps: f64) -> f64 {
     lo
 }
 
+/// Maurer's ξ(n) = Σ_k C(n,k) (k/n)^k (1−k/n)^(n−k), by the term ratio
+/// t_{k+1}/t_k = (1 + 1/k)^k (1 − 1/(n−k))^(n−k−1) from t_0 = 1 (deliberately not the
+/// library's Stirling-remainder evaluation; relative error ~1e-14 for the n used here).
+fn my_xi(n: usize) -> f64 {
+    let (mut log_t, mut sum) = (0.0f64, 1.0f64);
+    for k in 0..n {
+        let (kf, m) = (k as f64, (n - k) as f64);
+        let up = if k == 0 { 0.0 } else { kf * (1.0 / kf).ln_1p() };
+        let down = if n - k == 1 {
+            0.0
+        } else {
+            (m - 1.0) * (-1.0 / m).ln_1p()
+        };
+        log_t += up + down;
+        sum += log_t.exp();
+    }
+    sum
+}
+
 #[track_caller]
 fn assert_close(what: &str, mine: f64, printed: f64) {
     let tol = 1e-9 * mine.abs().max(printed.abs()) + 1e-15;
@@ -254,7 +273,7 @@ fn recompute_from_json(cert: &Value) -> usize {
                     mc,
                     f(&emp["loss_mc_upper"]),
                 );
-                let eps = (kl + (2.0 * nf.sqrt() / delta).ln()) / nf;
+                let eps = (kl + (my_xi(n) / delta).ln()) / nf;
                 assert_close(&format!("portion {i} epsilon"), eps, f(&p["epsilon"]));
                 let b = my_kl_inv_upper(mc, eps);
                 assert_close(&format!("portion {i} b_t"), b, b_t);
@@ -281,7 +300,7 @@ fn recompute_from_json(cert: &Value) -> usize {
                         printed_mc[j],
                     );
                 }
-                let eps = (kl + (2.0 * k as f64 * nf.sqrt() / delta).ln()) / nf;
+                let eps = (kl + (k as f64 * my_xi(n) / delta).ln()) / nf;
                 assert_close(&format!("portion {i} epsilon"), eps, f(&p["epsilon"]));
                 let e_t = edges[0]
                     + (0..k)
@@ -319,7 +338,7 @@ fn recompute_from_json(cert: &Value) -> usize {
 /// Every number of the bound chain can be recomputed from the certificate's JSON alone, with
 /// an independent implementation of kl and kl⁻¹⁺: for each statement the MC-corrected
 /// empirical terms (kl⁻¹⁺(x, ln(1/δ_mc,t)/(n·m)), and ln(K/δ_mc,t) per split-kl segment), ε
-/// ((KL + ln(2√n/δ_t))/n, resp. ln(2K√n/δ_t)), E_t = b_0 + Σ α_j kl⁻¹⁺(ĉ_j, ε) and
+/// ((KL + ln(ξ(n)/δ_t))/n with Maurer's ξ, resp. ln(K ξ(n)/δ_t)), E_t = b_0 + Σ α_j kl⁻¹⁺(ĉ_j, ε) and
 /// B_t = E_t + γ B_{t−1} match the printed values to 1e-9 relative; the statements' δ_t and
 /// δ_mc,t sum to `delta` and `delta_mc`; `bound` is the last B_t clamped to [0,1] and
 /// `bound_raw` = bound · C. Checked under both sample units.

@@ -3,7 +3,17 @@
 //! Everything a certificate states is computed here from plain numbers (empirical means,
 //! KL divergences, sample counts, confidence levels), so a reader can recompute each bound
 //! from the ingredients the certificate prints. Invalid arguments are [`BoundError`]s,
-//! never panics.
+//! never panics. This file owns kl, its inverses, Maurer's ξ(n) and the PAC-Bayes-kl /
+//! split-kl / recursive statements; [`mean`] owns the bounds on one fixed sample (means,
+//! rates, CVaR).
+
+pub mod mean;
+
+pub use mean::{
+    MeanBound, clopper_pearson_lower, clopper_pearson_upper, cvar_upper, mean_lower_anderson,
+    mean_lower_betting, mean_lower_bound, mean_lower_hoeffding, mean_lower_kl, mean_upper_anderson,
+    mean_upper_betting, mean_upper_bound, mean_upper_kl, mean_upper_kl as mean_upper_chernoff,
+};
 
 use thiserror::Error;
 
@@ -146,16 +156,75 @@ pub fn kl_inv_lower(q: f64, eps: f64) -> Result<f64> {
     Ok(bisect_kl(q, eps, q, 0.0))
 }
 
-/// Complexity term of PAC-Bayes-kl: ε = (KL + ln(2√n/δ)) / n.
+/// Stirling remainder r(m) = ln m! − (m ln m − m + ½ ln(2πm)) for m ≥ 1.
+///
+/// Below 20 from m! itself (exact in f64 up to 22!); from 20 on by the asymptotic series
+/// 1/(12m) − 1/(360m³) + 1/(1260m⁵) − 1/(1680m⁷), whose first omitted term 1/(1188m⁹) is
+/// under 2·10⁻¹⁵ there.
+fn stirling_remainder(m: usize) -> f64 {
+    let mf = m as f64;
+    if m < 20 {
+        let factorial: f64 = (2..=m).map(|i| i as f64).product();
+        factorial.ln() - (mf * mf.ln() - mf + 0.5 * (std::f64::consts::TAU * mf).ln())
+    } else {
+        let m2 = mf * mf;
+        (1.0 / 12.0 - (1.0 / 360.0 - (1.0 / 1260.0 - 1.0 / (1680.0 * m2)) / m2) / m2) / mf
+    }
+}
+
+/// Maurer's ξ(n) = Σ_{k=0..n} C(n,k) (k/n)^k (1 − k/n)^(n−k) (with 0⁰ = 1), the constant
+/// of PAC-Bayes-kl for \[0,1\] losses (Maurer 2004); √n ≤ ξ(n) ≤ 2√n,
+/// ξ(n) = √(πn/2) + 2/3 + O(1/√n).
+///
+/// Each term is computed in log space with the large parts cancelled analytically: for
+/// 0 < k < n, by Stirling's formula with remainder r(·),
+/// ln t_k = ½ ln(n / (2π k (n−k))) + r(n) − r(k) − r(n−k),
+/// so no ln n! of size n ln n is ever formed; t_0 = t_n = 1 and t_k = t_{n−k}. The terms
+/// are summed with Neumaier's compensated sum. O(n) time (about 10 ms at n = 10⁶),
+/// relative error ≲ 10⁻¹³.
+pub fn xi(n: usize) -> Result<f64> {
+    check_count("n", n)?;
+    let nf = n as f64;
+    let rn = stirling_remainder(n);
+    let term = |k: usize| -> f64 {
+        let kf = k as f64;
+        let log_t = 0.5 * (nf / (std::f64::consts::TAU * kf * (nf - kf))).ln() + rn
+            - stirling_remainder(k)
+            - stirling_remainder(n - k);
+        log_t.exp()
+    };
+    // Neumaier summation of t_0 + t_n = 2, the pairs 2·t_k (k < n − k) and the middle term.
+    let (mut sum, mut comp) = (2.0f64, 0.0f64);
+    let mut add = |x: f64| {
+        let t = sum + x;
+        comp += if sum.abs() >= x.abs() {
+            (sum - t) + x
+        } else {
+            (x - t) + sum
+        };
+        sum = t;
+    };
+    for k in 1..n.div_ceil(2) {
+        add(2.0 * term(k));
+    }
+    if n >= 2 && n.is_multiple_of(2) {
+        add(term(n / 2));
+    }
+    Ok(sum + comp)
+}
+
+/// Complexity term of PAC-Bayes-kl: ε = (KL + ln(ξ(n)/δ)) / n, with Maurer's [`xi`]
+/// (ξ(n) ≤ 2√n, so this is never looser than the classical ln(2√n/δ)).
 pub fn pac_bayes_epsilon(kl_div: f64, n: usize, delta: f64) -> Result<f64> {
     let kl_div = check_nonneg("kl", kl_div)?;
     let nf = check_count("n", n)?;
     let delta = check_delta("delta", delta)?;
-    Ok((kl_div + (2.0 * nf.sqrt() / delta).ln()) / nf)
+    Ok((kl_div + (xi(n)? / delta).ln()) / nf)
 }
 
-/// PAC-Bayes-kl (Seeger/Maurer): with probability ≥ 1−δ over an i.i.d. sample of size n,
-/// for every posterior ρ, L(ρ) ≤ kl⁻¹⁺(L̂(ρ), (KL(ρ‖π) + ln(2√n/δ))/n).
+/// PAC-Bayes-kl (Seeger 2002, Maurer 2004): with probability ≥ 1−δ over an i.i.d. sample
+/// of n \[0,1\] losses, for every posterior ρ,
+/// L(ρ) ≤ kl⁻¹⁺(L̂(ρ), (KL(ρ‖π) + ln(ξ(n)/δ))/n).
 pub fn pac_bayes_kl(emp: f64, kl_div: f64, n: usize, delta: f64) -> Result<f64> {
     let emp = check_unit("emp", emp)?;
     kl_inv_upper(emp, pac_bayes_epsilon(kl_div, n, delta)?)
@@ -169,30 +238,6 @@ pub fn mc_upper(emp: f64, m: usize, delta_mc: f64) -> Result<f64> {
     let mf = check_count("m", m)?;
     let delta_mc = check_delta("delta_mc", delta_mc)?;
     kl_inv_upper(emp, (1.0 / delta_mc).ln() / mf)
-}
-
-/// One-sided kl-Chernoff lower bound on the mean of n i.i.d. \[0,1\] variables:
-/// with probability ≥ 1−δ, E X ≥ kl⁻¹⁻(X̄, ln(1/δ)/n).
-pub fn mean_lower_kl(mean: f64, n: usize, delta: f64) -> Result<f64> {
-    let mean = check_unit("mean", mean)?;
-    let nf = check_count("n", n)?;
-    let delta = check_delta("delta", delta)?;
-    kl_inv_lower(mean, (1.0 / delta).ln() / nf)
-}
-
-/// One-sided kl-Chernoff upper bound on the mean of n i.i.d. \[0,1\] variables (the test-set
-/// bound): with probability ≥ 1−δ, E X ≤ kl⁻¹⁺(X̄, ln(1/δ)/n).
-pub fn mean_upper_kl(mean: f64, n: usize, delta: f64) -> Result<f64> {
-    mc_upper(mean, n, delta)
-}
-
-/// Hoeffding's lower bound on a \[0,1\] mean: X̄ − √(ln(1/δ)/(2n)) (never tighter than
-/// [`mean_lower_kl`]; kept as a reference point).
-pub fn mean_lower_hoeffding(mean: f64, n: usize, delta: f64) -> Result<f64> {
-    let mean = check_unit("mean", mean)?;
-    let nf = check_count("n", n)?;
-    let delta = check_delta("delta", delta)?;
-    Ok(mean - ((1.0 / delta).ln() / (2.0 * nf)).sqrt())
 }
 
 /// Segment edges b_0 < b_1 < … < b_K of a split-kl decomposition, with widths
@@ -286,14 +331,15 @@ impl Segments {
     }
 }
 
-/// Complexity term of PAC-Bayes-split-kl with K segments: ε = (KL + ln(2K√n/δ)) / n.
+/// Complexity term of PAC-Bayes-split-kl with K segments: ε = (KL + ln(K ξ(n)/δ)) / n, i.e.
+/// PAC-Bayes-kl for each of the K \[0,1\] segment variables at δ/K (union bound).
 pub fn split_kl_epsilon(kl_div: f64, n: usize, k: usize, delta: f64) -> Result<f64> {
     check_count("k", k)?;
     pac_bayes_epsilon(kl_div, n, delta / k as f64)
 }
 
 /// PAC-Bayes-split-kl (Wu & Seldin 2022): with probability ≥ 1−δ, for every ρ,
-/// E_ρ Z ≤ b_0 + Σ_j α_j kl⁻¹⁺(Ẑ_j, (KL + ln(2K√n/δ))/n), given segment means Ẑ_j ∈ \[0,1\].
+/// E_ρ Z ≤ b_0 + Σ_j α_j kl⁻¹⁺(Ẑ_j, (KL + ln(K ξ(n)/δ))/n), given segment means Ẑ_j ∈ \[0,1\].
 pub fn split_kl(
     components: &[f64],
     segments: &Segments,
@@ -323,7 +369,7 @@ pub struct KlStatement {
     pub loss: f64,
     /// L̂_MC after the MC correction (= `loss` when no correction is applied).
     pub loss_mc_upper: f64,
-    /// (KL + ln(2√n/δ))/n.
+    /// (KL + ln(ξ(n)/δ))/n.
     pub epsilon: f64,
     /// kl⁻¹⁺(loss_mc_upper, epsilon).
     pub bound: f64,
@@ -362,7 +408,7 @@ pub struct SplitKlStatement {
     pub components_mc_upper: Vec<f64>,
     /// Segment edges b_0..b_K.
     pub edges: Vec<f64>,
-    /// (KL + ln(2K√n/δ))/n.
+    /// (KL + ln(K ξ(n)/δ))/n.
     pub epsilon: f64,
     /// b_0 + Σ_j α_j kl⁻¹⁺(Ẑ_j^mc, ε).
     pub bound: f64,
@@ -493,91 +539,6 @@ pub fn recursive(
     Ok(out)
 }
 
-/// Regularized incomplete beta I_x(a, b) (statrs).
-fn beta_reg(a: f64, b: f64, x: f64) -> f64 {
-    statrs::function::beta::beta_reg(a, b, x)
-}
-
-/// Exact Clopper–Pearson upper bound on a probability: the p with
-/// P(Bin(n, p) ≤ k) = δ, i.e. the (1−δ) quantile of Beta(k+1, n−k); 1 when k = n.
-/// With probability ≥ 1−δ, the true rate is ≤ this value.
-pub fn clopper_pearson_upper(k: usize, n: usize, delta: f64) -> Result<f64> {
-    check_count("n", n)?;
-    let delta = check_delta("delta", delta)?;
-    if k > n {
-        return Err(BoundError::Inconsistent(format!(
-            "{k} successes out of n = {n}"
-        )));
-    }
-    if k == n {
-        return Ok(1.0);
-    }
-    // P(Bin(n,p) ≤ k) = I_{1−p}(n−k, k+1), decreasing in p.
-    let cdf = |p: f64| beta_reg((n - k) as f64, k as f64 + 1.0, 1.0 - p);
-    let (mut lo, mut hi) = (k as f64 / n as f64, 1.0);
-    for _ in 0..200 {
-        let mid = 0.5 * (lo + hi);
-        if mid == lo || mid == hi {
-            break;
-        }
-        if cdf(mid) > delta {
-            lo = mid;
-        } else {
-            hi = mid;
-        }
-    }
-    Ok(hi)
-}
-
-/// CVaR_α upper bound of Thomas & Learned-Miller (2019) for losses in [0, b]: with
-/// ε = √(ln(1/δ)/(2n)) (one-sided DKW, Massart's constant), move mass ε of the empirical
-/// distribution from its lowest values to b and take the CVaR_α (the mean of the worst α
-/// fraction) of the result. With probability ≥ 1−δ, CVaR_α(X) ≤ this value.
-pub fn cvar_upper(losses: &[f64], alpha: f64, upper: f64, delta: f64) -> Result<f64> {
-    let nf = check_count("n", losses.len())?;
-    let delta = check_delta("delta", delta)?;
-    if !(alpha.is_finite() && alpha > 0.0 && alpha <= 1.0) {
-        return Err(BoundError::InvalidArgument {
-            name: "alpha",
-            value: alpha,
-            expected: "a number in (0, 1]",
-        });
-    }
-    check_nonneg("upper", upper)?;
-    let mut xs = Vec::with_capacity(losses.len());
-    for &x in losses {
-        if !(x.is_finite() && (0.0..=upper).contains(&x)) {
-            return Err(BoundError::InvalidArgument {
-                name: "losses",
-                value: x,
-                expected: "values in [0, upper]",
-            });
-        }
-        xs.push(x);
-    }
-    xs.sort_by(f64::total_cmp);
-    let eps = ((1.0 / delta).ln() / (2.0 * nf)).sqrt();
-    // Atoms (value, mass) of the shifted distribution, worst first: mass min(ε, 1) at b, then
-    // the empirical atoms from the top down, with ε removed from the bottom.
-    let mut remaining = alpha;
-    let mut acc = 0.0;
-    let top = eps.min(1.0);
-    let take = top.min(remaining);
-    acc += take * upper;
-    remaining -= take;
-    let mut budget = 1.0 - top; // empirical mass that survives the shift
-    for &x in xs.iter().rev() {
-        if remaining <= 0.0 || budget <= 0.0 {
-            break;
-        }
-        let m = (1.0 / nf).min(budget).min(remaining);
-        acc += m * x;
-        remaining -= m;
-        budget -= 1.0 / nf;
-    }
-    Ok(acc / alpha)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -614,11 +575,41 @@ mod tests {
         assert!(pac_bayes_kl(0.1, 1.0, 10, 1.0).is_err());
         assert!(pac_bayes_kl(0.1, -1.0, 10, 0.5).is_err());
         assert!(mc_upper(0.1, 0, 0.01).is_err());
-        assert!(clopper_pearson_upper(3, 2, 0.05).is_err());
-        assert!(cvar_upper(&[], 0.1, 1.0, 0.05).is_err());
-        assert!(cvar_upper(&[0.5], 0.0, 1.0, 0.05).is_err());
         assert!(Segments::new(vec![0.0, 0.0]).is_err());
         assert!(recursive(&[], 0.5, &Segments::excess(0.5).unwrap(), 0.05, None).is_err());
+    }
+
+    /// ξ(n) agrees with the defining sum evaluated directly in f64 for small n, lies in
+    /// [√n, 2√n], and follows its expansion √(πn/2) + 2/3 + O(1/√n) (within 1/√n from
+    /// n = 100 on).
+    #[test]
+    fn maurer_xi_matches_definition_and_brackets() {
+        for n in 1usize..=40 {
+            let nf = n as f64;
+            let mut direct = 0.0;
+            let mut c = 1.0f64; // C(n, k)
+            for k in 0..=n {
+                if k > 0 {
+                    c = c * (n - k + 1) as f64 / k as f64;
+                }
+                let p = k as f64 / nf;
+                direct += c * p.powi(k as i32) * (1.0 - p).powi((n - k) as i32);
+            }
+            let x = xi(n).unwrap();
+            assert!(
+                (x - direct).abs() <= 1e-12 * direct,
+                "n={n}: {x} vs {direct}"
+            );
+        }
+        for &n in &[1usize, 2, 3, 7, 100, 1000, 12345, 1_000_000] {
+            let (x, r) = (xi(n).unwrap(), (n as f64).sqrt());
+            assert!(x >= r && x <= 2.0 * r, "n={n}: ξ = {x}");
+            if n >= 100 {
+                let asym = (std::f64::consts::PI * n as f64 / 2.0).sqrt() + 2.0 / 3.0;
+                assert!((x - asym).abs() < 1.0 / r, "n={n}: {x} vs {asym}");
+            }
+        }
+        assert!(xi(0).is_err());
     }
 
     /// The split-kl decomposition is exact: b_0 + Σ α_j Z_j = z on [b_0, b_K].
@@ -630,45 +621,5 @@ mod tests {
             let zs: Vec<f64> = s.decompose(z).collect();
             assert!((s.recombine(&zs) - z).abs() < 1e-12);
         }
-    }
-
-    /// Clopper–Pearson matches closed forms: k = 0 gives 1 − δ^{1/n}.
-    #[test]
-    fn clopper_pearson_zero_failures() {
-        for &n in &[1usize, 10, 100] {
-            let u = clopper_pearson_upper(0, n, 0.05).unwrap();
-            let exact = 1.0 - 0.05f64.powf(1.0 / n as f64);
-            assert!((u - exact).abs() < 1e-10, "{u} vs {exact}");
-        }
-        assert_eq!(clopper_pearson_upper(5, 5, 0.05).unwrap(), 1.0);
-    }
-
-    /// Clopper–Pearson is the exact binomial tail: P(Bin(n,u) ≤ k) = δ at the bound.
-    #[test]
-    fn clopper_pearson_is_binomial_tail() {
-        let (k, n, d) = (7usize, 40usize, 0.025);
-        let u = clopper_pearson_upper(k, n, d).unwrap();
-        let mut cdf = 0.0;
-        let mut c = 1.0f64; // C(n, i)
-        for i in 0..=k {
-            if i > 0 {
-                c = c * (n - i + 1) as f64 / i as f64;
-            }
-            cdf += c * u.powi(i as i32) * (1.0 - u).powi((n - i) as i32);
-        }
-        assert!((cdf - d).abs() < 1e-9, "tail {cdf}");
-    }
-
-    /// The CVaR bound dominates the empirical CVaR and equals b when ε ≥ α.
-    #[test]
-    fn cvar_bound_shape() {
-        let xs: Vec<f64> = (0..100).map(|i| i as f64 / 100.0).collect();
-        let b = cvar_upper(&xs, 0.1, 1.0, 0.05).unwrap();
-        let emp = xs[90..].iter().sum::<f64>() / 10.0;
-        assert!(b > emp);
-        // ε = √(ln 20 / 200) ≈ 0.122 > α = 0.1: all of the worst α mass sits at b.
-        assert!((b - 1.0).abs() < 1e-12);
-        let b2 = cvar_upper(&xs, 0.5, 1.0, 0.05).unwrap();
-        assert!(b2 < 1.0 && b2 > xs[50..].iter().sum::<f64>() / 50.0);
     }
 }
