@@ -597,6 +597,16 @@ fn validate(c: &Config) -> Result<()> {
     }
     in_open_unit("excess_gamma", c.excess_gamma)?;
     in_open_unit("policy.delta", c.policy.delta)?;
+    if c.policy.delta >= 0.5 {
+        return Err(bad(
+            "policy.delta",
+            format!(
+                "{} must be < 0.5: the Anderson and CVaR bounds use the DKW inequality with \
+                 Massart's constant, proved only for δ ≤ 1/2",
+                c.policy.delta
+            ),
+        ));
+    }
     if !(c.policy.cvar_alpha > 0.0 && c.policy.cvar_alpha <= 1.0) {
         return Err(bad(
             "policy.cvar_alpha",
