@@ -100,8 +100,9 @@ pub fn mean_lower_hoeffding(mean: f64, n: usize, delta: f64) -> Result<f64> {
 }
 
 /// Truncation c of the bets: λ_t(m) ≤ c/m, so every capital factor is ≥ 1 − c > 0
-/// (Waudby-Smith & Ramdas use c = 1/2).
-pub const BETTING_TRUNCATION: f64 = 0.5;
+/// (Waudby-Smith & Ramdas suggest c = 1/2 or 3/4; 3/4 lets the capital grow faster when the
+/// data sit far from the ends of \[0,1\], e.g. differences of two policies' returns).
+pub const BETTING_TRUNCATION: f64 = 0.75;
 
 /// Predictable plug-in bets λ̇_1..λ̇_n for a fixed sample size n (Waudby-Smith & Ramdas 2024,
 /// eq. (26)–(27) with the fixed-n rate): μ̂_t = (1/2 + Σ_{i≤t} x_i)/(t + 1),
@@ -141,7 +142,7 @@ fn log_max_capital(xs: &[f64], bets: &[f64], m: f64) -> f64 {
 /// Hedged-capital betting lower bound on the mean of n i.i.d. \[0,1\] variables
 /// (Waudby-Smith & Ramdas, JRSS-B 2024), one-sided, in the order the sample is given:
 /// for a candidate mean m the capital K_t(m) = Π_{i≤t} (1 + λ_i(m)(x_i − m)) with the
-/// predictable plug-in bets λ_i(m) = min(λ̇_i, c/m) ([`plug_in_bets`], c = 1/2) is a
+/// predictable plug-in bets λ_i(m) = min(λ̇_i, c/m) ([`plug_in_bets`], c = 3/4) is a
 /// non-negative martingale when E X = m, so by Ville's inequality
 /// P(sup_{t≤n} K_t(E X) ≥ 1/δ) ≤ δ. Every factor is non-increasing in m, so the rejected
 /// means {m : sup_t K_t(m) ≥ 1/δ} form an interval [0, m*); m* is found by bisection and the

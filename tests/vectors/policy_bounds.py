@@ -156,7 +156,7 @@ def anderson_upper(xs, delta):
     return total
 
 
-C_TRUNC = 0.5
+C_TRUNC = 0.75
 
 
 def betting_lower(xs, delta):
