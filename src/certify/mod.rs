@@ -4,6 +4,7 @@
 //! it resolves every setting ([`config`]), makes the policy-level statements ([`policy`]) and
 //! records what each number assumes.
 
+pub mod comparison;
 pub mod config;
 pub mod gate;
 pub mod policy;
@@ -133,6 +134,13 @@ pub struct Certificate {
     pub baselines: Baselines,
     /// Policy-level statements.
     pub policy: PolicyCertificate,
+    /// The certificate of the incumbent this candidate was compared with (set by the
+    /// service; null from the CLI and when there is no comparison), so a chain of promotions
+    /// can be followed.
+    pub incumbent_id: Option<String>,
+    /// Candidate-vs-incumbent statements, when an incumbent was given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub comparison: Option<comparison::ComparisonCertificate>,
     /// Time spent.
     pub timing: Timing,
     /// Plain-language remarks a reader needs (what is absent and why, what each number assumes).
@@ -223,6 +231,8 @@ pub fn certify_with_progress(
         value_risk: outcome.value_risk,
         baselines: outcome.baselines,
         policy,
+        incumbent_id: None,
+        comparison: None,
         timing: Timing {
             total_seconds: inputs.parse_seconds + elapsed,
             parse_seconds: inputs.parse_seconds,

@@ -1,12 +1,15 @@
-//! Policy-level statements from per-episode values (no learning): expected-return lower
-//! bound, failure-rate upper bound, CVaR upper bound of the normalized loss.
+//! Policy-level statements from per-episode values (no learning): expected-return lower and
+//! upper bounds, failure-rate upper bound, CVaR upper bound of the normalized loss.
 
 use serde::Serialize;
 
 use super::CertifyError;
 use super::config::Config;
-use crate::bounds;
+use crate::bounds::{self, MeanBound};
 use crate::rollout::RolloutSet;
+
+/// Method name of the return bounds, as printed in each statement.
+pub const RETURN_METHOD: &str = "anderson_or_betting";
 
 /// One high-probability statement: `value` holds with probability ≥ 1 − `delta`.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -17,6 +20,8 @@ pub struct Statement {
     pub empirical: f64,
     /// Its own δ.
     pub delta: f64,
+    /// 1 − δ, the probability with which `value` holds.
+    pub confidence: f64,
     /// Sample size (episodes).
     pub n: usize,
     /// α of a CVaR statement.
@@ -27,8 +32,26 @@ pub struct Statement {
     /// The same bound on the normalized \[0,1\] scale, where it differs from `value`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub normalized: Option<f64>,
+    /// The construction, by name (`anderson_or_betting`, `clopper_pearson`,
+    /// `dkw_cvar`, or a comparison's combination of these).
+    pub method: String,
+    /// The bounds a statement combines under a union bound, each at its own δ (the δs sum
+    /// to `delta`); empty for a single construction.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub parts: Vec<PartBound>,
     /// What the statement says, in words.
     pub meaning: String,
+}
+
+/// One ingredient of a [`Statement`] that combines several bounds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PartBound {
+    /// `anderson`, `betting`, `clopper_pearson`, or the side of a comparison.
+    pub method: String,
+    /// Its δ.
+    pub delta: f64,
+    /// Its value, in the statement's unit.
+    pub value: f64,
 }
 
 /// The certificate's `policy` section.
@@ -45,6 +68,9 @@ pub struct PolicyCertificate {
     /// Lower bound on the expected return (needs `return_range`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub return_lower_bound: Option<Statement>,
+    /// Upper bound on the expected return (needs `return_range`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub return_upper_bound: Option<Statement>,
     /// Exact Clopper–Pearson upper bound on the failure probability.
     pub failure_rate_upper_bound: Statement,
     /// CVaR_α upper bound of the normalized loss 1 − (R − R_min)/(R_max − R_min).
@@ -54,11 +80,184 @@ pub struct PolicyCertificate {
     pub notes: Vec<String>,
 }
 
+/// Which side of the mean a return bound is on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// E R ≥ value.
+    Lower,
+    /// E R ≤ value.
+    Upper,
+}
+
+/// Episodes of `set` that count as failures under `config.policy.failure`.
+pub fn failures(set: &RolloutSet, config: &Config) -> usize {
+    let with_truncated = config.policy.failure == "terminated_or_truncated";
+    (0..set.episodes())
+        .filter(|&e| set.terminated[e] || (with_truncated && set.truncated[e]))
+        .count()
+}
+
+/// Returns u_e = (R_e − R_min)/(R_max − R_min) ∈ \[0,1\] of `returns` under the declared range;
+/// a return outside it is an error naming `which` rollouts and the episode.
+pub fn normalized_returns(
+    returns: &[f64],
+    [lo, hi]: [f64; 2],
+    which: &str,
+) -> Result<Vec<f64>, CertifyError> {
+    let width = hi - lo;
+    returns
+        .iter()
+        .enumerate()
+        .map(|(e, &r)| {
+            if (lo..=hi).contains(&r) {
+                Ok(((r - lo) / width).clamp(0.0, 1.0))
+            } else {
+                Err(CertifyError::Setting {
+                    key: "return_range".into(),
+                    reason: format!(
+                        "{which} episode {e} has return {r}, outside the declared range [{lo}, {hi}]"
+                    ),
+                })
+            }
+        })
+        .collect()
+}
+
+/// The Anderson-or-betting bound on E R at `delta` from normalized returns `u`, on the
+/// return scale R_min + (R_max − R_min)·b, with both parts.
+pub fn return_bound(
+    u: &[f64],
+    [lo, hi]: [f64; 2],
+    side: Side,
+    delta: f64,
+) -> Result<(MeanBound, [f64; 3]), CertifyError> {
+    let b = match side {
+        Side::Lower => bounds::mean_lower_bound(u, delta)?,
+        Side::Upper => bounds::mean_upper_bound(u, delta)?,
+    };
+    let scale = |x: f64| lo + (hi - lo) * x;
+    Ok((b, [scale(b.value), scale(b.anderson), scale(b.betting)]))
+}
+
+/// The parts of an Anderson-or-betting statement.
+pub fn return_parts(b: &MeanBound, raw: [f64; 3]) -> Vec<PartBound> {
+    vec![
+        PartBound {
+            method: "anderson".into(),
+            delta: b.part_delta,
+            value: raw[1],
+        },
+        PartBound {
+            method: "betting".into(),
+            delta: b.part_delta,
+            value: raw[2],
+        },
+    ]
+}
+
+fn return_statement(
+    u: &[f64],
+    range: [f64; 2],
+    side: Side,
+    mean_return: f64,
+    delta: f64,
+) -> Result<Statement, CertifyError> {
+    let (b, raw) = return_bound(u, range, side, delta)?;
+    let (rel, pick) = match side {
+        Side::Lower => ("≥", "larger"),
+        Side::Upper => ("≤", "smaller"),
+    };
+    Ok(Statement {
+        value: raw[0],
+        empirical: mean_return,
+        delta,
+        confidence: 1.0 - delta,
+        n: u.len(),
+        alpha: None,
+        unit: "return",
+        normalized: Some(b.value),
+        method: RETURN_METHOD.into(),
+        parts: return_parts(&b, raw),
+        meaning: format!(
+            "E[return] {rel} {:.2} with probability ≥ {:.4}: the {pick} of Anderson's DKW bound ({:.2}) \
+             and the hedged-capital betting bound ({:.2}), each at δ/2 = {}, on returns normalized by [{}, {}]",
+            raw[0],
+            1.0 - delta,
+            raw[1],
+            raw[2],
+            b.part_delta,
+            range[0],
+            range[1]
+        ),
+    })
+}
+
+/// Exact Clopper–Pearson upper bound on the failure rate at `delta`.
+fn failure_statement(failures: usize, n: usize, delta: f64) -> Result<Statement, CertifyError> {
+    let cp = bounds::clopper_pearson_upper(failures, n, delta)?;
+    Ok(Statement {
+        value: cp,
+        empirical: failures as f64 / n as f64,
+        delta,
+        confidence: 1.0 - delta,
+        n,
+        alpha: None,
+        unit: "probability",
+        normalized: None,
+        method: "clopper_pearson".into(),
+        parts: Vec::new(),
+        meaning: format!(
+            "P(failure) ≤ {cp:.4} with probability ≥ {:.4} (exact Clopper–Pearson)",
+            1.0 - delta
+        ),
+    })
+}
+
+/// CVaR_α upper bound of the normalized losses 1 − u (Thomas & Learned-Miller's DKW
+/// construction) at `delta`.
+fn cvar_statement(
+    u: &[f64],
+    [_, hi]: [f64; 2],
+    width: f64,
+    alpha: f64,
+    delta: f64,
+) -> Result<Statement, CertifyError> {
+    let n = u.len();
+    let losses: Vec<f64> = u.iter().map(|u| (1.0 - u).clamp(0.0, 1.0)).collect();
+    let cvar = bounds::cvar_upper(&losses, alpha, 1.0, delta)?;
+    let mut sorted = losses.clone();
+    sorted.sort_by(|a, b| b.total_cmp(a));
+    let k = ((alpha * n as f64).ceil() as usize).max(1);
+    let emp_cvar = sorted[..k].iter().sum::<f64>() / k as f64;
+    Ok(Statement {
+        value: cvar,
+        empirical: emp_cvar,
+        delta,
+        confidence: 1.0 - delta,
+        n,
+        alpha: Some(alpha),
+        unit: "normalized_loss",
+        normalized: None,
+        method: "dkw_cvar".into(),
+        parts: Vec::new(),
+        meaning: format!(
+            "the mean of the worst {:.0} % of normalized losses is ≤ {cvar:.4} (mean return in that tail ≥ {:.2}) with probability ≥ {:.4}",
+            alpha * 100.0,
+            hi - width * cvar,
+            1.0 - delta
+        ),
+    })
+}
+
 /// Policy-level statements about the episodes of `set`, each at `config.policy.delta`.
 ///
 /// With returns normalized by the declared range, u_e = (R_e − R_min)/(R_max − R_min) ∈ \[0,1\]:
-/// E R ≥ R_min + (R_max − R_min)·kl⁻¹⁻(ū, ln(1/δ)/n); the failure rate is bounded by the exact
-/// Clopper–Pearson bound; CVaR_α(1 − u) by Thomas & Learned-Miller's DKW construction.
+/// - E R ≥ R_min + (R_max − R_min)·max(A⁻, W⁻) with A⁻ Anderson's bound and W⁻ the one-sided
+///   hedged-capital betting bound (Waudby-Smith & Ramdas 2024) of ū, each at δ/2 (union bound;
+///   [`bounds::mean_lower_bound`]), and E R ≤ … min(A⁺, W⁺) likewise;
+/// - the failure rate is bounded by the exact Clopper–Pearson bound;
+/// - CVaR_α(1 − u) by Thomas & Learned-Miller's DKW construction (needs δ ≤ 1/2, which the
+///   configuration enforces).
 pub fn certify_policy(
     set: &RolloutSet,
     config: &Config,
@@ -67,96 +266,31 @@ pub fn certify_policy(
     let delta = config.policy.delta;
     let returns = set.episode_returns();
     let mean_return = returns.iter().sum::<f64>() / n as f64;
-    let with_truncated = config.policy.failure == "terminated_or_truncated";
-    let failures = (0..n)
-        .filter(|&e| set.terminated[e] || (with_truncated && set.truncated[e]))
-        .count();
-    let failure_definition = if with_truncated {
+    let failures = failures(set, config);
+    let failure_definition = if config.policy.failure == "terminated_or_truncated" {
         "episode ended by termination or truncation"
     } else {
         "episode ended in a terminal state (terminated = true)"
     }
     .to_string();
-    let cp = bounds::clopper_pearson_upper(failures, n, delta)?;
-    let failure_rate_upper_bound = Statement {
-        value: cp,
-        empirical: failures as f64 / n as f64,
-        delta,
-        n,
-        alpha: None,
-        unit: "probability",
-        normalized: None,
-        meaning: format!(
-            "P(failure) ≤ {cp:.4} with probability ≥ {:.3} (exact Clopper–Pearson)",
-            1.0 - delta
-        ),
-    };
-    let mut notes = vec!["policy statements assume the episodes are i.i.d. draws (independent seeds) of the policy in its environment; each holds at its own δ".to_string()];
-    let (return_lower_bound, cvar_upper_bound) = match config.return_range {
+    let failure_rate_upper_bound = failure_statement(failures, n, delta)?;
+    let mut notes = vec!["policy statements assume the episodes are i.i.d. draws (independent seeds) of the policy in its environment; each holds at its own δ. The betting part of the return bounds uses the episodes in the order given".to_string()];
+    let (return_lower_bound, return_upper_bound, cvar_upper_bound) = match config.return_range {
         None => {
             notes.push(
-                "return_lower_bound and cvar_upper_bound are absent: they need a declared return range \
-                 (--set return_range=MIN,MAX or metadata return_range); it is never inferred from the data"
+                "return_lower_bound, return_upper_bound and cvar_upper_bound are absent: they need a declared \
+                 return range (--set return_range=MIN,MAX or metadata return_range); it is never inferred from the data"
                     .to_string(),
             );
-            (None, None)
+            (None, None, None)
         }
-        Some([lo, hi]) => {
-            let width = hi - lo;
-            let mut normalized = Vec::with_capacity(n);
-            for (e, &r) in returns.iter().enumerate() {
-                if !(lo..=hi).contains(&r) {
-                    return Err(CertifyError::Setting {
-                        key: "return_range".into(),
-                        reason: format!(
-                            "episode {e} has return {r}, outside the declared range [{lo}, {hi}]"
-                        ),
-                    });
-                }
-                normalized.push((r - lo) / width);
-            }
-            let mean_u = normalized.iter().sum::<f64>() / n as f64;
-            let lower_u = bounds::mean_lower_kl(mean_u.clamp(0.0, 1.0), n, delta)?;
-            let lower = lo + width * lower_u;
-            let ret = Statement {
-                value: lower,
-                empirical: mean_return,
-                delta,
-                n,
-                alpha: None,
-                unit: "return",
-                normalized: Some(lower_u),
-                meaning: format!(
-                    "E[return] ≥ {lower:.2} with probability ≥ {:.3} (kl-Chernoff on returns normalized by [{lo}, {hi}])",
-                    1.0 - delta
-                ),
-            };
-            let alpha = config.policy.cvar_alpha;
-            let losses: Vec<f64> = normalized
-                .iter()
-                .map(|u| (1.0 - u).clamp(0.0, 1.0))
-                .collect();
-            let cvar = bounds::cvar_upper(&losses, alpha, 1.0, delta)?;
-            let mut sorted = losses.clone();
-            sorted.sort_by(|a, b| b.total_cmp(a));
-            let k = ((alpha * n as f64).ceil() as usize).max(1);
-            let emp_cvar = sorted[..k].iter().sum::<f64>() / k as f64;
-            let cvar_st = Statement {
-                value: cvar,
-                empirical: emp_cvar,
-                delta,
-                n,
-                alpha: Some(alpha),
-                unit: "normalized_loss",
-                normalized: None,
-                meaning: format!(
-                    "the mean of the worst {:.0} % of normalized losses is ≤ {cvar:.4} (mean return in that tail ≥ {:.2}) with probability ≥ {:.3}",
-                    alpha * 100.0,
-                    hi - width * cvar,
-                    1.0 - delta
-                ),
-            };
-            (Some(ret), Some(cvar_st))
+        Some(range) => {
+            let u = normalized_returns(&returns, range, "validation")?;
+            let lower = return_statement(&u, range, Side::Lower, mean_return, delta)?;
+            let upper = return_statement(&u, range, Side::Upper, mean_return, delta)?;
+            let width = range[1] - range[0];
+            let cvar = cvar_statement(&u, range, width, config.policy.cvar_alpha, delta)?;
+            (Some(lower), Some(upper), Some(cvar))
         }
     };
     Ok(PolicyCertificate {
@@ -165,6 +299,7 @@ pub fn certify_policy(
         failures,
         failure_definition,
         return_lower_bound,
+        return_upper_bound,
         failure_rate_upper_bound,
         cvar_upper_bound,
         notes,

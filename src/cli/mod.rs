@@ -67,6 +67,10 @@ pub struct CertifyArgs {
     /// 2 inconclusive.
     #[arg(long, value_name = "CONDITION")]
     pub gate: Option<String>,
+    /// The incumbent policy's rollouts: adds a `comparison` block (bounds on the candidate's
+    /// expected return minus the incumbent's, and on the difference of failure rates).
+    #[arg(long, value_name = "ROLLOUTS")]
+    pub incumbent: Option<PathBuf>,
 }
 
 /// An error the CLI reports: the message and the exit code.
@@ -112,31 +116,52 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
     let sources = sources
         .with_sets(&args.sets)
         .map_err(|e| CliError::input(e.to_string()))?;
-    // The two uploads are independent: parse them on two threads.
-    let (validation, test) = std::thread::scope(|s| {
+    // The uploads are independent: parse them on separate threads.
+    let (validation, test, incumbent) = std::thread::scope(|s| {
         let test = args
             .test
             .as_ref()
             .map(|p| s.spawn(move || read_rollouts(p, "test rollouts")));
+        let incumbent = args
+            .incumbent
+            .as_ref()
+            .map(|p| s.spawn(move || read_rollouts(p, "incumbent rollouts")));
         let validation = read_rollouts(&args.validation, "validation rollouts");
-        let test = test.map(|h| {
-            h.join()
-                .unwrap_or_else(|_| Err(CliError::other("test parser panicked")))
-        });
-        (validation, test)
+        let join = |h: Option<std::thread::ScopedJoinHandle<'_, _>>| {
+            h.map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err(CliError::other("a rollout parser panicked")))
+            })
+        };
+        (validation, join(test), join(incumbent))
     });
     let validation = validation?;
     let test = test.transpose()?;
+    let incumbent = incumbent.transpose()?;
     let parse_seconds = started.elapsed().as_secs_f64();
+    let as_cli = |e: certify::CertifyError| match e {
+        certify::CertifyError::Bound(_) => CliError::other(e.to_string()),
+        _ => CliError::input(e.to_string()),
+    };
+    // The comparison is checked before anything is fitted.
+    let comparison = match &incumbent {
+        Some(inc) => {
+            let config =
+                certify::check_submission(&validation, test.as_ref(), &sources).map_err(as_cli)?;
+            Some(
+                certify::comparison::certify_comparison(&validation, inc, &config)
+                    .map_err(as_cli)?,
+            )
+        }
+        None => None,
+    };
     let inputs = Inputs {
         validation: &validation,
         test: test.as_ref(),
         parse_seconds,
     };
-    let cert = certify::certify(inputs, &sources).map_err(|e| match e {
-        certify::CertifyError::Bound(_) => CliError::other(e.to_string()),
-        _ => CliError::input(e.to_string()),
-    })?;
+    let mut cert = certify::certify(inputs, &sources).map_err(as_cli)?;
+    cert.comparison = comparison;
     if let Some(out) = &args.out {
         write_atomically(out, &cert)?;
     }

@@ -4,6 +4,8 @@ use std::fmt::Write;
 
 use super::CertifyArgs;
 use crate::certify::Certificate;
+use crate::certify::comparison::ComparisonCertificate;
+use crate::certify::policy::Statement;
 
 /// The serialized (lower-case) name of a config enum value.
 fn name<T: serde::Serialize>(v: &T) -> String {
@@ -11,6 +13,52 @@ fn name<T: serde::Serialize>(v: &T) -> String {
         .ok()
         .and_then(|v| v.as_str().map(str::to_string))
         .unwrap_or_default()
+}
+
+/// `; anderson 12.3 at δ 0.0125, betting …` for a statement that combines parts.
+fn parts(st: &Statement) -> String {
+    st.parts
+        .iter()
+        .map(|p| format!("; {} {:.2} at δ {}", p.method, p.value, p.delta))
+        .collect()
+}
+
+/// The `comparison` lines: the incumbent, and each difference statement with its confidence.
+fn comparison_lines(s: &mut String, cmp: &ComparisonCertificate) {
+    let inc = &cmp.incumbent;
+    let _ = writeln!(
+        s,
+        "compare  incumbent {} episodes (sha256 {}…), mean return {:.2}, {} failures; candidate − incumbent mean {:.2}",
+        inc.episodes,
+        &inc.sha256[..12.min(inc.sha256.len())],
+        inc.mean_return,
+        inc.failures,
+        cmp.mean_return_difference
+    );
+    match (
+        &cmp.return_difference_lower_bound,
+        &cmp.return_difference_upper_bound,
+    ) {
+        (Some(lo), Some(hi)) => {
+            let _ = writeln!(
+                s,
+                "  return difference           ≥ {:.2}, ≤ {:.2}   (two statements, each at confidence {:.4}; {})",
+                lo.value, hi.value, lo.confidence, lo.method
+            );
+        }
+        _ => {
+            let _ = writeln!(
+                s,
+                "  return difference           (absent: needs --set return_range=MIN,MAX)"
+            );
+        }
+    }
+    let f = &cmp.failure_rate_difference_upper_bound;
+    let _ = writeln!(
+        s,
+        "  failure-rate difference     ≤ {:.4}   (empirical {:.4}; {}, confidence {:.4})",
+        f.value, f.empirical, f.method, f.confidence
+    );
 }
 
 /// Render the summary of a certificate.
@@ -113,14 +161,23 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     let f = &p.failure_rate_upper_bound;
     let _ = writeln!(
         s,
-        "  failure rate                ≤ {:.4}   ({} of {} episodes: {})",
-        f.value, p.failures, p.episodes, p.failure_definition
+        "  failure rate                ≤ {:.4}   ({} of {} episodes: {}; {}, confidence {:.4})",
+        f.value, p.failures, p.episodes, p.failure_definition, f.method, f.confidence
     );
-    match &p.return_lower_bound {
-        Some(r) => {
-            let _ = writeln!(s, "  expected return             ≥ {:.2}", r.value);
+    match (&p.return_lower_bound, &p.return_upper_bound) {
+        (Some(lo), Some(hi)) => {
+            for (what, rel, r) in [("≥", "lower", lo), ("≤", "upper", hi)] {
+                let _ = writeln!(
+                    s,
+                    "  expected return             {what} {:.2}   ({rel}: {}, confidence {:.4}{})",
+                    r.value,
+                    r.method,
+                    r.confidence,
+                    parts(r)
+                );
+            }
         }
-        None => {
+        _ => {
             let _ = writeln!(
                 s,
                 "  expected return             (absent: needs --set return_range=MIN,MAX)"
@@ -130,11 +187,16 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     if let Some(cv) = &p.cvar_upper_bound {
         let _ = writeln!(
             s,
-            "  CVaR_{} of normalized loss  ≤ {:.4}   (empirical {:.4})",
+            "  CVaR_{} of normalized loss  ≤ {:.4}   (empirical {:.4}; {}, confidence {:.4})",
             cv.alpha.unwrap_or_default(),
             cv.value,
-            cv.empirical
+            cv.empirical,
+            cv.method,
+            cv.confidence
         );
+    }
+    if let Some(cmp) = &cert.comparison {
+        comparison_lines(&mut s, cmp);
     }
     for n in &cert.notes {
         let _ = writeln!(s, "note     {n}");

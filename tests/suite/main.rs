@@ -6,6 +6,7 @@ mod api;
 mod bounds_vectors;
 mod certify;
 mod cli;
+mod comparison;
 mod fit;
 mod gate;
 mod ingest;

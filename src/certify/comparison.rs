@@ -1,0 +1,264 @@
+//! Candidate vs incumbent: bounds on the difference of expected returns and of failure rates
+//! of two policies, from two independent samples of episodes (no learning).
+
+use serde::Serialize;
+
+use super::CertifyError;
+use super::config::Config;
+use super::policy::{self, PartBound, Side, Statement};
+use crate::bounds;
+use crate::rollout::RolloutSet;
+
+/// The incumbent's episodes, as the comparison saw them.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IncumbentSummary {
+    /// SHA-256 of the incumbent upload's bytes.
+    pub sha256: String,
+    /// Episodes.
+    pub episodes: usize,
+    /// Mean undiscounted return.
+    pub mean_return: f64,
+    /// Episodes counted as failures (same definition as the candidate's).
+    pub failures: usize,
+}
+
+/// The certificate's `comparison` section.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ComparisonCertificate {
+    /// The incumbent's episodes.
+    pub incumbent: IncumbentSummary,
+    /// Mean return of the candidate minus that of the incumbent.
+    pub mean_return_difference: f64,
+    /// Lower bound on E\[return(candidate)\] − E\[return(incumbent)\] (needs `return_range`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub return_difference_lower_bound: Option<Statement>,
+    /// Upper bound on E\[return(candidate)\] − E\[return(incumbent)\] (needs `return_range`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub return_difference_upper_bound: Option<Statement>,
+    /// Upper bound on P(failure | candidate) − P(failure | incumbent).
+    pub failure_rate_difference_upper_bound: Statement,
+    /// What the statements assume.
+    pub notes: Vec<String>,
+}
+
+/// Method name of the return-difference statements.
+pub const DIFFERENCE_METHOD: &str = "split_or_index_paired";
+
+/// Bound on `side` of E\[u_c\] − E\[u_i\] (normalized scale, in \[−1, 1\]) by the
+/// index-paired betting bound: z_j = (u_c,j − u_i,j + 1)/2 for j < k = min(n_c, n_i) are i.i.d.
+/// in \[0,1\] with mean (E u_c − E u_i + 1)/2, because the two samples are independent i.i.d.
+/// samples and the pairing (first with first, in the order given) does not look at the
+/// values; the difference is then 2·W(z, δ) − 1 with W the one-sided betting bound.
+fn index_paired(uc: &[f64], ui: &[f64], side: Side, delta: f64) -> Result<f64, CertifyError> {
+    let z: Vec<f64> = uc
+        .iter()
+        .zip(ui)
+        .map(|(c, i)| ((c - i + 1.0) / 2.0).clamp(0.0, 1.0))
+        .collect();
+    let w = match side {
+        Side::Lower => bounds::mean_lower_betting(&z, delta)?,
+        Side::Upper => bounds::mean_upper_betting(&z, delta)?,
+    };
+    Ok(2.0 * w - 1.0)
+}
+
+/// One side of the return difference at δ, the tighter of two constructions at δ/2 each:
+/// (a) split: the candidate's Anderson-or-betting bound on `side` minus the incumbent's on the
+/// other side, each at δ/4; (b) [`index_paired`] betting at δ/2. On the return scale.
+fn return_difference(
+    cand: &[f64],
+    inc: &[f64],
+    range: [f64; 2],
+    side: Side,
+    mean_difference: f64,
+    delta: f64,
+) -> Result<Statement, CertifyError> {
+    let (half, quarter) = (delta / 2.0, delta / 4.0);
+    let width = range[1] - range[0];
+    let other = match side {
+        Side::Lower => Side::Upper,
+        Side::Upper => Side::Lower,
+    };
+    let (cb, c_raw) = policy::return_bound(cand, range, side, quarter)?;
+    let (ib, i_raw) = policy::return_bound(inc, range, other, quarter)?;
+    let split = c_raw[0] - i_raw[0];
+    let paired = width * index_paired(cand, inc, side, half)?;
+    let (value, rel, c_side, i_side) = match side {
+        Side::Lower => (split.max(paired), "≥", "lower", "upper"),
+        Side::Upper => (split.min(paired), "≤", "upper", "lower"),
+    };
+    let mut parts = vec![
+        PartBound {
+            method: format!("candidate_{c_side}"),
+            delta: quarter,
+            value: c_raw[0],
+        },
+        PartBound {
+            method: format!("incumbent_{i_side}"),
+            delta: quarter,
+            value: i_raw[0],
+        },
+        PartBound {
+            method: "index_paired_betting".into(),
+            delta: half,
+            value: paired,
+        },
+    ];
+    for (who, b, raw) in [("candidate", &cb, c_raw), ("incumbent", &ib, i_raw)] {
+        for p in policy::return_parts(b, raw) {
+            parts.push(PartBound {
+                method: format!("{who}_{}", p.method),
+                ..p
+            });
+        }
+    }
+    Ok(Statement {
+        value,
+        empirical: mean_difference,
+        delta,
+        confidence: 1.0 - delta,
+        n: cand.len() + inc.len(),
+        alpha: None,
+        unit: "return",
+        normalized: Some(value / width),
+        method: DIFFERENCE_METHOD.into(),
+        parts,
+        meaning: format!(
+            "E[return(candidate)] − E[return(incumbent)] {rel} {value:.2} with probability ≥ {:.4}: the tighter of \
+             (a) the candidate's {c_side} bound ({:.2}) minus the incumbent's {i_side} bound ({:.2}), each at δ/4 = {quarter} \
+             (Anderson or betting), and (b) the betting bound on the differences of the first {} episodes of each, \
+             paired in the order given ({paired:.2}, at δ/2 = {half}); returns normalized by [{}, {}]; \
+             the two samples are independent (not paired by seed)",
+            1.0 - delta,
+            c_raw[0],
+            i_raw[0],
+            cand.len().min(inc.len()),
+            range[0],
+            range[1]
+        ),
+    })
+}
+
+/// P(failure | candidate) − P(failure | incumbent) ≤ CP⁺(k_c, n_c, δ/2) − CP⁻(k_i, n_i, δ/2),
+/// with the exact Clopper–Pearson upper and lower bounds.
+fn failure_difference(
+    (kc, nc): (usize, usize),
+    (ki, ni): (usize, usize),
+    delta: f64,
+) -> Result<Statement, CertifyError> {
+    let half = delta / 2.0;
+    let upper = bounds::clopper_pearson_upper(kc, nc, half)?;
+    let lower = bounds::clopper_pearson_lower(ki, ni, half)?;
+    let value = upper - lower;
+    Ok(Statement {
+        value,
+        empirical: kc as f64 / nc as f64 - ki as f64 / ni as f64,
+        delta,
+        confidence: 1.0 - delta,
+        n: nc + ni,
+        alpha: None,
+        unit: "probability",
+        normalized: None,
+        method: "clopper_pearson_upper_minus_lower".into(),
+        parts: vec![
+            PartBound {
+                method: "candidate_clopper_pearson_upper".into(),
+                delta: half,
+                value: upper,
+            },
+            PartBound {
+                method: "incumbent_clopper_pearson_lower".into(),
+                delta: half,
+                value: lower,
+            },
+        ],
+        meaning: format!(
+            "P(failure | candidate) − P(failure | incumbent) ≤ {value:.4} with probability ≥ {:.4} \
+             (exact Clopper–Pearson: candidate upper {upper:.4} minus incumbent lower {lower:.4}, each at δ/2 = {half})",
+            1.0 - delta
+        ),
+    })
+}
+
+/// Compare the candidate's episodes (`candidate`, the validation rollouts) with an
+/// incumbent's (`incumbent`), each statement at `config.policy.delta`, under the candidate's
+/// settings (return range, failure definition).
+///
+/// The two samples are independent i.i.d. samples of each policy. Then, for any δ_c + δ_i = δ',
+/// P(E R_c < L_c or E R_i > U_i) ≤ δ_c + δ_i, so E R_c − E R_i ≥ L_c − U_i with probability
+/// ≥ 1 − δ'. The return-difference lower bound is the larger of (a) L_c − U_i with
+/// δ_c = δ_i = δ/4 (the Anderson-or-betting bounds of [`policy::return_bound`]) and (b) the
+/// index-paired betting bound at δ/2 ([`index_paired`]); by the union bound it holds with
+/// probability ≥ 1 − δ. The upper bound is built the same way. The failure-rate difference
+/// is CP⁺(candidate, δ/2) − CP⁻(incumbent, δ/2). No pairing by seed is assumed or used.
+pub fn certify_comparison(
+    candidate: &RolloutSet,
+    incumbent: &RolloutSet,
+    config: &Config,
+) -> Result<ComparisonCertificate, CertifyError> {
+    let delta = config.policy.delta;
+    let (nc, ni) = (candidate.episodes(), incumbent.episodes());
+    let (rc, ri) = (candidate.episode_returns(), incumbent.episode_returns());
+    let mean = |r: &[f64]| r.iter().sum::<f64>() / r.len() as f64;
+    let (mc, mi) = (mean(&rc), mean(&ri));
+    let (kc, ki) = (
+        policy::failures(candidate, config),
+        policy::failures(incumbent, config),
+    );
+    let mut notes = vec![format!(
+        "comparison statements treat the candidate's and the incumbent's episodes as two independent i.i.d. samples \
+         (no pairing by seed is used; the index-paired part matches episodes by position, which is valid for independent samples \
+         and drops the larger sample's extra episodes); each statement holds at its own δ = {delta}"
+    )];
+    if candidate.obs_dim != incumbent.obs_dim || candidate.act_dim != incumbent.act_dim {
+        return Err(CertifyError::Data(format!(
+            "the incumbent rollouts have obs_dim {} / act_dim {}, the candidate's {} / {}: they must come from the same environment",
+            incumbent.obs_dim, incumbent.act_dim, candidate.obs_dim, candidate.act_dim
+        )));
+    }
+    let (lower, upper) = match config.return_range {
+        None => {
+            notes.push(
+                "return_difference_lower_bound and return_difference_upper_bound are absent: they need a declared \
+                 return range (--set return_range=MIN,MAX), applied to both policies"
+                    .into(),
+            );
+            (None, None)
+        }
+        Some(range) => {
+            let uc = policy::normalized_returns(&rc, range, "candidate")?;
+            let ui = policy::normalized_returns(&ri, range, "incumbent")?;
+            (
+                Some(return_difference(
+                    &uc,
+                    &ui,
+                    range,
+                    Side::Lower,
+                    mc - mi,
+                    delta,
+                )?),
+                Some(return_difference(
+                    &uc,
+                    &ui,
+                    range,
+                    Side::Upper,
+                    mc - mi,
+                    delta,
+                )?),
+            )
+        }
+    };
+    Ok(ComparisonCertificate {
+        incumbent: IncumbentSummary {
+            sha256: incumbent.source.sha256.clone(),
+            episodes: ni,
+            mean_return: mi,
+            failures: ki,
+        },
+        mean_return_difference: mc - mi,
+        return_difference_lower_bound: lower,
+        return_difference_upper_bound: upper,
+        failure_rate_difference_upper_bound: failure_difference((kc, nc), (ki, ni), delta)?,
+        notes,
+    })
+}

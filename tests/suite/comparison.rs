@@ -1,0 +1,324 @@
+//! Tests for the policy return bounds and the candidate-vs-incumbent comparison: coverage on
+//! synthetic data with a known difference, the Ant fixture (validation vs test of one policy),
+//! tightness against Anderson and betting, δ ≥ 1/2 refused, and `certify --incumbent`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use riskcert::bounds;
+use riskcert::certify::comparison::{self, ComparisonCertificate};
+use riskcert::certify::config::{self, Config, ConfigError, ConfigSources};
+use riskcert::certify::policy;
+use riskcert::ingest;
+use riskcert::rollout::{Compression, Format, RolloutSet, Source};
+use serde_json::{Map, Value};
+
+use crate::common::{ant_fixture, example_test, example_validation};
+
+/// SplitMix64 uniforms and Box–Muller normals, seeded.
+struct Rng(u64);
+
+impl Rng {
+    fn uniform(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        (((z ^ (z >> 31)) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+    }
+}
+
+/// One-step episodes with the given returns; episode e failed (terminated) iff `failed[e]`.
+fn episodes(returns: &[f64], failed: &[bool]) -> RolloutSet {
+    let n = returns.len();
+    RolloutSet {
+        obs_dim: 1,
+        act_dim: 1,
+        observations: vec![0.0; n],
+        actions: vec![0.0; n],
+        rewards: returns.to_vec(),
+        episode_offsets: (0..=n).collect(),
+        terminated: failed.to_vec(),
+        truncated: failed.iter().map(|f| !f).collect(),
+        seeds: vec![None; n],
+        metadata: Map::new(),
+        source: Source {
+            sha256: "ab".repeat(32),
+            format: Format::Jsonl,
+            compression: Compression::None,
+            bytes: 0,
+        },
+    }
+}
+
+fn resolve(sets: &[&str]) -> Result<Config, ConfigError> {
+    let sources = ConfigSources::default().with_sets(sets.iter().copied())?;
+    config::resolve(&sources, &Map::new())
+}
+
+fn lower(c: &ComparisonCertificate) -> f64 {
+    c.return_difference_lower_bound.as_ref().unwrap().value
+}
+
+fn upper(c: &ComparisonCertificate) -> f64 {
+    c.return_difference_upper_bound.as_ref().unwrap().value
+}
+
+/// The comparison's three statements hold at their nominal rate on synthetic data with a
+/// known truth: candidate R = 1000·U^{2/3} (mean 600), incumbent R = 1000·U (mean 500), so
+/// E R_c − E R_i = 100; failures Bernoulli(0.2) vs Bernoulli(0.3), difference −0.1. Over
+/// 400 seeded repeats at δ = 0.1 (n = 40 each), the lower bound exceeds 100, the upper bound
+/// falls below 100, and the failure-difference bound falls below −0.1 each in at most
+/// δ·reps + 3σ repeats.
+#[test]
+fn comparison_covers_known_difference() {
+    let (reps, n, delta) = (400usize, 40usize, 0.1);
+    let cfg = resolve(&["return_range=0,1000", "policy.delta=0.1"]).unwrap();
+    let mut rng = Rng(7);
+    let (mut miss_lo, mut miss_hi, mut miss_fail) = (0, 0, 0);
+    for _ in 0..reps {
+        let rc: Vec<f64> = (0..n)
+            .map(|_| 1000.0 * rng.uniform().powf(2.0 / 3.0))
+            .collect();
+        let ri: Vec<f64> = (0..n).map(|_| 1000.0 * rng.uniform()).collect();
+        let fc: Vec<bool> = (0..n).map(|_| rng.uniform() < 0.2).collect();
+        let fi: Vec<bool> = (0..n).map(|_| rng.uniform() < 0.3).collect();
+        let c =
+            comparison::certify_comparison(&episodes(&rc, &fc), &episodes(&ri, &fi), &cfg).unwrap();
+        miss_lo += usize::from(lower(&c) > 100.0);
+        miss_hi += usize::from(upper(&c) < 100.0);
+        miss_fail += usize::from(c.failure_rate_difference_upper_bound.value < -0.1);
+    }
+    let allowed =
+        (reps as f64 * delta + 3.0 * (reps as f64 * delta * (1.0 - delta)).sqrt()) as usize;
+    eprintln!(
+        "comparison misses of {reps} (allowed {allowed}): lower {miss_lo}, upper {miss_hi}, failure difference {miss_fail}"
+    );
+    assert!(miss_lo <= allowed && miss_hi <= allowed && miss_fail <= allowed);
+}
+
+/// A candidate +100 better on 100 episodes each (returns N(1100, 100²) vs N(1000, 100²),
+/// declared range [600, 1500], which holds every draw) gets a positive lower bound on the
+/// difference at the default δ = 0.025, and the statement names its method, δ and
+/// confidence.
+#[test]
+fn clearly_better_candidate_has_positive_lower_bound() {
+    let cfg = resolve(&["return_range=600,1500"]).unwrap();
+    let mut rng = Rng(11);
+    let mut draw =
+        |mean: f64| -> Vec<f64> { (0..100).map(|_| mean + 100.0 * rng.normal()).collect() };
+    let (rc, ri) = (draw(1100.0), draw(1000.0));
+    assert!(rc.iter().chain(&ri).all(|r| (600.0..=1500.0).contains(r)));
+    let none = vec![false; 100];
+    let c =
+        comparison::certify_comparison(&episodes(&rc, &none), &episodes(&ri, &none), &cfg).unwrap();
+    let lo = c.return_difference_lower_bound.as_ref().unwrap();
+    eprintln!(
+        "+100 candidate: mean difference {:.1}, lower bound {:.1}, upper bound {:.1}",
+        c.mean_return_difference,
+        lo.value,
+        upper(&c)
+    );
+    assert!(lo.value > 0.0, "lower bound {}", lo.value);
+    assert_eq!(lo.method, "split_or_index_paired");
+    assert_eq!((lo.delta, lo.confidence), (0.025, 0.975));
+    assert!(lo.parts.iter().all(|p| p.delta < lo.delta));
+}
+
+/// The Ant fixture's validation and test files are two samples of the same policy: with the
+/// declared range [0, 8000] (every return of both files lies in [80, 3990]) the bounds on the
+/// difference enclose 0; and, as the policy's own statements, the return bounds are within
+/// 1.2 × the smaller of Anderson's and the betting bound's distance from the mean (each of
+/// those at the full δ), and never vacuous.
+#[test]
+fn ant_validation_vs_test_contains_zero() {
+    let Some((val, test)) = ant_fixture() else {
+        return;
+    };
+    let (v, t) = (
+        ingest::read_path(&val).unwrap(),
+        ingest::read_path(&test).unwrap(),
+    );
+    let cfg = resolve(&["return_range=0,8000"]).unwrap();
+    let c = comparison::certify_comparison(&v, &t, &cfg).unwrap();
+    eprintln!(
+        "Ant validation − test: mean {:.1}, bounds [{:.1}, {:.1}], failure-rate difference ≤ {:.4}",
+        c.mean_return_difference,
+        lower(&c),
+        upper(&c),
+        c.failure_rate_difference_upper_bound.value
+    );
+    assert!(lower(&c) <= 0.0 && 0.0 <= upper(&c));
+    let p = policy::certify_policy(&v, &cfg).unwrap();
+    let u: Vec<f64> = v.episode_returns().iter().map(|r| r / 8000.0).collect();
+    let mean = p.mean_return;
+    let d = cfg.policy.delta;
+    let lo = p.return_lower_bound.as_ref().unwrap();
+    let hi = p.return_upper_bound.as_ref().unwrap();
+    let and_lo = 8000.0 * bounds::mean_lower_anderson(&u, d).unwrap();
+    let bet_lo = 8000.0 * bounds::mean_lower_betting(&u, d).unwrap();
+    let and_hi = 8000.0 * bounds::mean_upper_anderson(&u, d).unwrap();
+    let bet_hi = 8000.0 * bounds::mean_upper_betting(&u, d).unwrap();
+    let kl_lo = 8000.0 * bounds::mean_lower_kl(mean / 8000.0, u.len(), d).unwrap();
+    eprintln!(
+        "Ant validation, range [0, 8000], δ = {d}: mean {mean:.1}; lower: kl-Chernoff {kl_lo:.1}, Anderson {and_lo:.1}, betting {bet_lo:.1}, riskcert {:.1}; upper: Anderson {and_hi:.1}, betting {bet_hi:.1}, riskcert {:.1}",
+        lo.value, hi.value
+    );
+    assert!(mean - lo.value <= 1.2 * (mean - and_lo).min(mean - bet_lo));
+    assert!(hi.value - mean <= 1.2 * (and_hi - mean).min(bet_hi - mean));
+    assert!(lo.value > 0.0 && hi.value < 8000.0);
+}
+
+/// A named sampler of values in [0, 1].
+type Shape = (&'static str, fn(&mut Rng) -> f64);
+
+/// On synthetic data sets of several shapes and sizes (range [0, 1]), the return lower bound
+/// is within 1.2 × the smaller of the Anderson and betting gaps at the full δ, and never
+/// vacuous (≤ 0) where either reference is not.
+#[test]
+fn return_bound_within_goal_of_references() {
+    let mut rng = Rng(3);
+    let d = 0.025;
+    let shapes: [Shape; 3] = [
+        ("narrow", |r| (0.3 + 0.05 * r.normal()).clamp(0.0, 1.0)),
+        ("uniform", |r| r.uniform()),
+        ("skewed", |r| r.uniform().powi(4)),
+    ];
+    for (name, draw) in shapes {
+        for n in [30usize, 100, 1000] {
+            let xs: Vec<f64> = (0..n).map(|_| draw(&mut rng)).collect();
+            let mean = xs.iter().sum::<f64>() / n as f64;
+            let b = bounds::mean_lower_bound(&xs, d).unwrap().value;
+            let a = bounds::mean_lower_anderson(&xs, d).unwrap();
+            let w = bounds::mean_lower_betting(&xs, d).unwrap();
+            let ratio = (mean - b) / (mean - a).min(mean - w);
+            eprintln!(
+                "{name} n={n}: gap riskcert {:.4}, Anderson {:.4}, betting {:.4} (ratio {ratio:.3})",
+                mean - b,
+                mean - a,
+                mean - w
+            );
+            assert!(ratio <= 1.2, "{name} n={n}: ratio {ratio}");
+            assert!(b > 0.0 || (a <= 0.0 && w <= 0.0), "{name} n={n}: vacuous");
+        }
+    }
+}
+
+/// `policy.delta` ≥ 1/2 is refused with an error naming the setting (the DKW inequality
+/// with Massart's constant behind the CVaR bound needs δ ≤ 1/2); just below is accepted.
+#[test]
+fn policy_delta_at_least_half_is_refused() {
+    for bad in ["0.5", "0.7", "0.99"] {
+        let e = resolve(&[&format!("policy.delta={bad}")]).expect_err(bad);
+        let msg = e.to_string();
+        assert!(
+            msg.contains("`policy.delta`") && msg.contains("0.5"),
+            "{msg}"
+        );
+    }
+    assert!(resolve(&["policy.delta=0.49"]).is_ok());
+}
+
+/// An incumbent return outside the declared range is an error naming the incumbent episode.
+#[test]
+fn incumbent_outside_range_names_the_episode() {
+    let cfg = resolve(&["return_range=0,10"]).unwrap();
+    let ok = episodes(&[1.0, 2.0], &[false, false]);
+    let bad = episodes(&[1.0, 2.0, 11.0], &[false; 3]);
+    let e = comparison::certify_comparison(&ok, &bad, &cfg).unwrap_err();
+    assert!(e.to_string().contains("incumbent episode 2"), "{e}");
+}
+
+fn riskcert(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(args)
+        .output()
+        .expect("runs the binary")
+}
+
+fn repo_schema() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas/certificate.schema.json")
+}
+
+/// `riskcert certify VAL --incumbent ROLLOUTS` adds a `comparison` block (statements with
+/// method, δ and confidence), `incumbent_id` is null, the certificate validates against the
+/// repository's schema, and the summary prints the comparison lines.
+#[test]
+fn certify_with_incumbent_adds_comparison() {
+    let (val, inc) = (example_validation(), example_test());
+    let base = [
+        "certify",
+        val.to_str().unwrap(),
+        "--incumbent",
+        inc.to_str().unwrap(),
+        "--set",
+        "return_range=-1000,6000",
+        "--set",
+        "loss.clip=500000",
+        "--set",
+        "baselines=false",
+    ];
+    let o = riskcert(&[&base[..], &["--json"]].concat());
+    let all = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(o.status.success(), "{all}");
+    let cert: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(cert["incumbent_id"].is_null());
+    let cmp = &cert["comparison"];
+    assert_eq!(cmp["incumbent"]["episodes"], 10);
+    for key in [
+        "return_difference_lower_bound",
+        "return_difference_upper_bound",
+        "failure_rate_difference_upper_bound",
+    ] {
+        let st = &cmp[key];
+        assert_eq!(st["delta"], cert["config"]["policy"]["delta"], "{key}");
+        assert!(st["confidence"].as_f64().unwrap() > 0.9, "{key}");
+        assert!(st["method"].is_string(), "{key}");
+    }
+    let (lo, hi) = (
+        cmp["return_difference_lower_bound"]["value"]
+            .as_f64()
+            .unwrap(),
+        cmp["return_difference_upper_bound"]["value"]
+            .as_f64()
+            .unwrap(),
+    );
+    assert!(lo <= cmp["mean_return_difference"].as_f64().unwrap() && lo < hi);
+    assert_eq!(
+        cert["policy"]["return_upper_bound"]["method"],
+        "anderson_or_betting"
+    );
+    crate::certify::assert_valid(&repo_schema(), &cert);
+    let o = riskcert(&base);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success());
+    assert!(
+        stdout.contains("compare  incumbent 10 episodes"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("return difference"), "{stdout}");
+    assert!(stdout.contains("expected return             ≤"), "{stdout}");
+}
+
+/// An incumbent file that cannot be read exits 2 naming it, before anything is fitted.
+#[test]
+fn unreadable_incumbent_is_an_input_error() {
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--incumbent",
+        "/nonexistent/incumbent.jsonl",
+        "--set",
+        "loss.clip=500000",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("incumbent rollouts"));
+}
