@@ -610,6 +610,9 @@ mod tests {
             }
         }
         assert!(xi(0).is_err());
+        let t = std::time::Instant::now();
+        let x = xi(1_000_000).unwrap();
+        eprintln!("ξ(10⁶) = {x} in {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
     }
 
     /// The split-kl decomposition is exact: b_0 + Σ α_j Z_j = z on [b_0, b_K].
