@@ -322,3 +322,25 @@ fn unreadable_incumbent_is_an_input_error() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("incumbent rollouts"));
 }
+
+/// Without a declared return range the comparison has no return-difference statements (a
+/// note says why) but still bounds the failure-rate difference, which needs no range.
+#[test]
+fn comparison_without_range_keeps_failure_difference() {
+    let cfg = resolve(&[]).unwrap();
+    let c = comparison::certify_comparison(
+        &episodes(&[1.0, 2.0, 3.0], &[true, false, false]),
+        &episodes(&[1.0, 2.0], &[true, true]),
+        &cfg,
+    )
+    .unwrap();
+    assert!(c.return_difference_lower_bound.is_none() && c.return_difference_upper_bound.is_none());
+    assert!(
+        c.notes
+            .iter()
+            .any(|n| n.contains("need a declared return range"))
+    );
+    let f = &c.failure_rate_difference_upper_bound;
+    assert!(f.value > f.empirical && f.value <= 1.0, "{f:?}");
+    assert_eq!(f.parts.len(), 2);
+}
