@@ -16,9 +16,24 @@ info:
     carries `Retry-After`.
 
     Authentication is optional: when the server has tokens configured, every route except
-    `/livez`, `/readyz` and `/metrics` needs `Authorization: Bearer <token>`. A missing or
-    unknown token is 401 (with `WWW-Authenticate: Bearer`); a read-only token on a write route
-    (`POST /jobs`, `POST /jobs/{id}/cancel`) is 403.
+    `/livez`, `/readyz` and `/metrics` needs `Authorization: Bearer <token>` (the scheme in
+    any case). A missing or unknown token is 401 (with `WWW-Authenticate: Bearer`); a
+    read-only token on a write route (`POST /jobs`, `POST /jobs/{id}/cancel`) is 403. With a
+    `metrics`-scoped token configured, `/metrics` needs a token too; that token opens nothing
+    else (403).
+
+    Every route may also answer:
+    * **421** when the server is bound to a loopback address and `Host` is not `localhost`,
+      `127.0.0.1` or `[::1]` with its port (or an `--allowed-hosts` name): DNS rebinding;
+    * **403** for a POST whose `Origin` is neither the server's own nor in
+      `--allowed-origins`: cross-site request forgery;
+    * **413** for a body over 64 KiB on any route but `POST /jobs`, and **408** when a body
+      does not arrive within `--idle-timeout` (`--upload-timeout` for `POST /jobs`).
+
+    Every answer carries `X-Content-Type-Options: nosniff`; the HTML page also a
+    `Content-Security-Policy` and `X-Frame-Options: DENY`. A connection must send complete
+    request headers within `--header-timeout` (also the keep-alive idle limit) or it is
+    closed.
   license:
     name: "MIT OR Apache-2.0"
     identifier: "MIT OR Apache-2.0"
@@ -43,10 +58,25 @@ paths:
       responses:
         "200":
           description: "The dashboard page"
+          headers:
+            Content-Security-Policy:
+              description: "`default-src 'none'`, the page's inline script and style by SHA-256, `connect-src 'self'`, `frame-ancestors 'none'`"
+              required: true
+              schema:
+                type: "string"
+            X-Frame-Options:
+              description: "`DENY`"
+              required: true
+              schema:
+                const: "DENY"
+            X-Content-Type-Options:
+              $ref: "#/components/headers/NoSniff"
           content:
             "text/html":
               schema:
                 type: "string"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/livez":
     get:
       operationId: "livez"
@@ -61,6 +91,8 @@ paths:
               schema:
                 type: "string"
                 description: "`ok`"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/readyz":
     get:
       operationId: "readyz"
@@ -74,6 +106,8 @@ paths:
             "application/json":
               schema:
                 $ref: "#/components/schemas/Ready"
+        "421":
+          $ref: "#/components/responses/Misdirected"
         "503":
           $ref: "#/components/responses/ServiceUnavailable"
   "/metrics":
@@ -89,6 +123,10 @@ paths:
             "text/plain; version=0.0.4":
               schema:
                 type: "string"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/jobs":
     post:
       operationId: "createJob"
@@ -205,6 +243,8 @@ paths:
           $ref: "#/components/responses/PayloadTooLarge"
         "415":
           $ref: "#/components/responses/UnsupportedMediaType"
+        "421":
+          $ref: "#/components/responses/Misdirected"
         "422":
           $ref: "#/components/responses/UnprocessableContent"
         "503":
@@ -232,6 +272,8 @@ paths:
           $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/jobs/{id}":
     get:
       operationId: "getJob"
@@ -250,6 +292,8 @@ paths:
           $ref: "#/components/responses/Unauthorized"
         "404":
           $ref: "#/components/responses/NotFound"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/jobs/{id}/cancel":
     post:
       operationId: "cancelJob"
@@ -270,8 +314,14 @@ paths:
           $ref: "#/components/responses/Forbidden"
         "404":
           $ref: "#/components/responses/NotFound"
+        "408":
+          $ref: "#/components/responses/RequestTimeout"
         "409":
           $ref: "#/components/responses/Conflict"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/jobs/{id}/gate":
     get:
       operationId: "gateJob"
@@ -301,6 +351,8 @@ paths:
           $ref: "#/components/responses/NotFound"
         "412":
           $ref: "#/components/responses/GateFailed"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/certificates":
     get:
       operationId: "listCertificates"
@@ -332,6 +384,8 @@ paths:
           $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/certificates/{id}":
     get:
       operationId: "getCertificate"
@@ -350,6 +404,8 @@ paths:
           $ref: "#/components/responses/Unauthorized"
         "404":
           $ref: "#/components/responses/NotFound"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/certificates/{id}/portions":
     get:
       operationId: "listCertificatePortions"
@@ -368,6 +424,8 @@ paths:
           $ref: "#/components/responses/Unauthorized"
         "404":
           $ref: "#/components/responses/NotFound"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/certificates/{id}/gate":
     get:
       operationId: "gateCertificate"
@@ -394,6 +452,8 @@ paths:
           $ref: "#/components/responses/NotFound"
         "412":
           $ref: "#/components/responses/GateFailed"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/gate/flagger":
     post:
       operationId: "gateFlagger"
@@ -416,8 +476,16 @@ paths:
           $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
+        "408":
+          $ref: "#/components/responses/RequestTimeout"
         "412":
           $ref: "#/components/responses/GateFailed"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "421":
+          $ref: "#/components/responses/Misdirected"
 components:
   securitySchemes:
     bearer:
@@ -441,6 +509,11 @@ components:
       required: true
       schema:
         type: "string"
+    NoSniff:
+      description: "`nosniff`, on every answer"
+      required: true
+      schema:
+        const: "nosniff"
   parameters:
     JobId:
       name: "id"
@@ -525,7 +598,7 @@ components:
           schema:
             $ref: "#/components/schemas/Problem"
     Forbidden:
-      description: "A read-only token on a write route"
+      description: "A read-only (or metrics) token on a route it may not use, or a POST whose Origin is another site's"
       content:
         "application/problem+json":
           schema:
@@ -543,13 +616,13 @@ components:
           schema:
             $ref: "#/components/schemas/Problem"
     RequestTimeout:
-      description: "No part of the body arrived for the server's upload idle timeout; nothing was stored"
+      description: "No part of the body arrived for the server's upload idle timeout, or the whole body did not arrive within --upload-timeout (--idle-timeout on small routes); nothing was stored"
       content:
         "application/problem+json":
           schema:
             $ref: "#/components/schemas/Problem"
     PayloadTooLarge:
-      description: "The body is over the server's maximum upload size"
+      description: "The body is over the server's maximum upload size (64 KiB on every route but POST /jobs)"
       content:
         "application/problem+json":
           schema:
@@ -573,6 +646,12 @@ components:
       headers:
         Retry-After:
           $ref: "#/components/headers/RetryAfter"
+      content:
+        "application/problem+json":
+          schema:
+            $ref: "#/components/schemas/Problem"
+    Misdirected:
+      description: "The Host header is not a name of this server (a loopback server accepts localhost, 127.0.0.1 and [::1] with its port, and --allowed-hosts)"
       content:
         "application/problem+json":
           schema:

@@ -1,14 +1,14 @@
 //! The service's Prometheus metrics: counters and a histogram kept in memory and rendered in
 //! the Prometheus text exposition format (version 0.0.4). Labels are bounded sets (route
-//! templates, status codes, job states), never ids.
+//! templates, a fixed set of methods, status codes, job states), never ids.
 //!
 //! Hand-written rather than a metrics crate: six series, no global registry, no extra
 //! dependency tree to compile on 2-core builders.
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 
 /// Upper bounds (seconds) of the job-duration histogram buckets.
 pub const JOB_DURATION_BUCKETS: [f64; 12] = [
@@ -26,12 +26,37 @@ struct Histogram {
 /// In-process metrics shared by the API and the worker pool.
 #[derive(Debug, Default)]
 pub struct Metrics {
-    /// `(route template, method, status) → requests`.
-    http: Mutex<BTreeMap<(String, String, u16), u64>>,
+    /// `(route template, method label, status) → requests`.
+    http: Mutex<BTreeMap<(String, &'static str, u16), u64>>,
     /// `terminal state → histogram of run seconds`.
     job_durations: Mutex<BTreeMap<&'static str, Histogram>>,
     upload_bytes: AtomicU64,
     uploads_rejected: AtomicU64,
+    /// HTTP connections open now.
+    connections: Arc<AtomicU64>,
+}
+
+/// The `method` label of a request: one of [`METHODS`], anything else is `OTHER` (hyper
+/// accepts any token as a method, and a label per token would let any client add series).
+pub fn method_label(method: &str) -> &'static str {
+    METHODS
+        .iter()
+        .find(|m| **m == method)
+        .copied()
+        .unwrap_or("OTHER")
+}
+
+/// The methods counted under their own name.
+pub const METHODS: [&str; 7] = ["GET", "HEAD", "POST", "PUT", "DELETE", "PATCH", "OPTIONS"];
+
+/// Counts one open connection in `riskcert_http_connections` while alive.
+#[derive(Debug)]
+pub struct OpenConnection(Arc<AtomicU64>);
+
+impl Drop for OpenConnection {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
 }
 
 /// Values read from the store at scrape time.
@@ -44,12 +69,19 @@ pub struct StoreGauges {
 }
 
 impl Metrics {
-    /// Count one HTTP request (route is the matched template, e.g. `/jobs/{id}`).
+    /// Count one HTTP request (route is the matched template, e.g. `/jobs/{id}`; the method
+    /// is counted under [`method_label`]).
     pub fn http_request(&self, route: &str, method: &str, status: u16) {
         if let Ok(mut m) = self.http.lock() {
-            *m.entry((route.to_string(), method.to_string(), status))
+            *m.entry((route.to_string(), method_label(method), status))
                 .or_default() += 1;
         }
+    }
+
+    /// Count a connection as open until the returned guard is dropped.
+    pub fn connection_opened(&self) -> OpenConnection {
+        self.connections.fetch_add(1, Ordering::Relaxed);
+        OpenConnection(self.connections.clone())
     }
 
     /// Count the bytes of an accepted upload.
@@ -127,6 +159,12 @@ impl Metrics {
             out,
             "riskcert_uploads_rejected_total {}",
             self.uploads_rejected.load(Ordering::Relaxed)
+        );
+        out.push_str("# HELP riskcert_http_connections HTTP connections open now.\n# TYPE riskcert_http_connections gauge\n");
+        let _ = writeln!(
+            out,
+            "riskcert_http_connections {}",
+            self.connections.load(Ordering::Relaxed)
         );
         out.push_str("# HELP riskcert_http_requests_total HTTP requests by route template, method and status.\n# TYPE riskcert_http_requests_total counter\n");
         if let Ok(m) = self.http.lock() {

@@ -1,6 +1,10 @@
 //! Errors of the API and their RFC 9457 `application/problem+json` responses. Only this
 //! layer knows status codes; internal details are logged, never returned.
 
+use std::borrow::Cow;
+use std::path::Path;
+use std::sync::RwLock;
+
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use serde_json::json;
@@ -34,9 +38,23 @@ pub enum ApiError {
     /// 413: the body is over the limit (bytes).
     #[error("the upload is larger than this server's limit of {0} bytes (--max-upload-bytes)")]
     PayloadTooLarge(u64),
+    /// 413: the body of a route other than `POST /jobs` is over its small limit (bytes).
+    #[error(
+        "this route accepts request bodies of at most {0} bytes; only POST /jobs takes uploads"
+    )]
+    BodyTooLarge(u64),
+    /// 408: the whole upload did not arrive within `--upload-timeout` (or a small body within
+    /// `--idle-timeout`).
+    #[error(
+        "the request body did not arrive completely within {0:?}; nothing was stored (a slow or stalled client)"
+    )]
+    BodyTooSlow(std::time::Duration),
     /// 415.
     #[error("{0}")]
     UnsupportedMediaType(String),
+    /// 421: the `Host` header names a server this one is not (DNS rebinding).
+    #[error("{0}")]
+    Misdirected(String),
     /// 422: well-formed but invalid content (rollouts, settings, idempotency reuse).
     #[error("{0}")]
     Unprocessable(String),
@@ -63,8 +81,12 @@ impl ApiError {
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
             ApiError::RequestTimeout(_) => StatusCode::REQUEST_TIMEOUT,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
-            ApiError::PayloadTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::PayloadTooLarge(_) | ApiError::BodyTooLarge(_) => {
+                StatusCode::PAYLOAD_TOO_LARGE
+            }
+            ApiError::BodyTooSlow(_) => StatusCode::REQUEST_TIMEOUT,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::Misdirected(_) => StatusCode::MISDIRECTED_REQUEST,
             ApiError::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
             ApiError::Unavailable { .. } => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -79,8 +101,10 @@ impl ApiError {
             ApiError::NotFound(_) => "not-found",
             ApiError::RequestTimeout(_) => "request-timeout",
             ApiError::Conflict(_) => "conflict",
-            ApiError::PayloadTooLarge(_) => "payload-too-large",
+            ApiError::PayloadTooLarge(_) | ApiError::BodyTooLarge(_) => "payload-too-large",
+            ApiError::BodyTooSlow(_) => "request-timeout",
             ApiError::UnsupportedMediaType(_) => "unsupported-media-type",
+            ApiError::Misdirected(_) => "misdirected-request",
             ApiError::Unprocessable(_) => "unprocessable",
             ApiError::Unavailable { .. } => "unavailable",
             ApiError::Internal(_) => "internal",
@@ -103,19 +127,69 @@ impl From<StoreError> for ApiError {
     }
 }
 
+/// The `detail` of a problem answer, kept in the response's extensions so the request log
+/// can say why a request was refused without parsing the body.
+#[derive(Debug, Clone)]
+pub struct Problem(pub String);
+
+/// Directories whose absolute paths never reach a client (the data directories of every
+/// API state in this process); see [`redact`].
+static PRIVATE_PATHS: RwLock<Vec<String>> = RwLock::new(Vec::new());
+
+/// Register `dir` (as given and canonicalized) as private: [`redact`] replaces it by
+/// `<data-dir>` in every text sent to a client.
+pub fn register_private_path(dir: &Path) {
+    let mut forms = vec![dir.to_path_buf()];
+    forms.extend(std::fs::canonicalize(dir));
+    forms.extend(std::path::absolute(dir));
+    if let Ok(mut list) = PRIVATE_PATHS.write() {
+        for f in forms {
+            // With the separator: `data/` matches the directory, not the word `data`.
+            let f = format!("{}{}", f.display(), std::path::MAIN_SEPARATOR);
+            if f.len() > 1 && !list.contains(&f) {
+                list.push(f);
+            }
+        }
+        // Longest first: `/a/b/data/` before its relative form `data/`.
+        list.sort_by_key(|f| std::cmp::Reverse(f.len()));
+    }
+}
+
+/// `text` with every registered private directory replaced by `<data-dir>/`: messages from
+/// lower layers name files (`cannot read /var/lib/riskcert/tmp/….partial`), which a client
+/// must not learn. The full message is logged where it is redacted.
+pub fn redact(text: &str) -> Cow<'_, str> {
+    let Ok(list) = PRIVATE_PATHS.read() else {
+        return Cow::Borrowed(text);
+    };
+    let mut out = Cow::Borrowed(text);
+    for p in list.iter() {
+        if out.contains(p.as_str()) {
+            out = Cow::Owned(out.replace(p.as_str(), "<data-dir>/"));
+        }
+    }
+    out
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = self.status();
         if let ApiError::Internal(detail) = &self {
             tracing::error!(%detail, "internal error");
         }
+        let full = self.to_string();
+        let detail = redact(&full);
+        if matches!(detail, Cow::Owned(_)) {
+            tracing::info!(detail = %full, "a server path was removed from an error answer");
+        }
         let body = json!({
             "type": format!("urn:riskcert:problem:{}", self.slug()),
             "title": status.canonical_reason().unwrap_or("error"),
             "status": status.as_u16(),
-            "detail": self.to_string(),
+            "detail": detail,
         });
         let mut resp = (status, body.to_string()).into_response();
+        resp.extensions_mut().insert(Problem(detail.into_owned()));
         let h = resp.headers_mut();
         h.insert(
             header::CONTENT_TYPE,

@@ -1,9 +1,15 @@
 //! The HTTP API (axum): routes, errors → problem+json, bearer-token auth, request metrics,
 //! gates and the dashboard page. Handlers are thin: the store holds the state, the worker
-//! pool runs the fits, `certify::gate` decides verdicts.
+//! pool runs the fits, `certify::gate` decides verdicts. The connection loop (timeouts,
+//! connection cap, bounded shutdown) is `serve`; body limits `limits`; Host/Origin checks,
+//! auth and page headers `security`; the audit log `audit`.
 
+mod audit;
 mod error;
+mod limits;
 mod query;
+mod security;
+mod serve;
 mod submit;
 
 use std::sync::Arc;
@@ -12,14 +18,17 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use axum::Json;
 use axum::Router;
 use axum::extract::{DefaultBodyLimit, MatchedPath, Path, Request, State};
-use axum::http::{HeaderValue, Method, StatusCode, header};
+use axum::http::{HeaderValue, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{Html, IntoResponse, Response};
 use axum::routing::{MethodRouter, get, post};
 use serde_json::{Value, json};
 
-pub use error::ApiError;
+pub use error::{ApiError, redact};
+pub use limits::{HttpPolicy, SMALL_BODY_LIMIT};
 use query::Params;
+pub use security::{HostPolicy, token_id};
+pub use serve::{ConnLimits, serve};
 
 use crate::certify::gate::{self, GateVerdict, Target, Verdict};
 use crate::jobs::PoolHandle;
@@ -55,6 +64,9 @@ pub enum Scope {
     Read,
     /// Everything, submissions and cancels included.
     Write,
+    /// Only `GET /metrics`. Configuring one makes `/metrics` require a token (this one or
+    /// any other); without one `/metrics` is public.
+    Metrics,
 }
 
 /// A configured bearer token.
@@ -83,6 +95,21 @@ pub struct ApiConfig {
     pub upload_idle_timeout: std::time::Duration,
     /// Bearer tokens; empty = no auth.
     pub tokens: Vec<Token>,
+    /// Body limits and deadlines, Host/Origin checks.
+    pub http: HttpPolicy,
+}
+
+impl Default for ApiConfig {
+    /// The defaults of `riskcert serve`, without tokens.
+    fn default() -> Self {
+        ApiConfig {
+            max_upload_bytes: 1 << 30,
+            max_queued: 1000,
+            upload_idle_timeout: std::time::Duration::from_secs(60),
+            tokens: Vec::new(),
+            http: HttpPolicy::default(),
+        }
+    }
 }
 
 /// Shared state of every handler.
@@ -103,6 +130,8 @@ struct Inner {
 impl AppState {
     /// Wire the API to its store, worker pool and metrics.
     pub fn new(store: Store, pool: PoolHandle, metrics: Arc<Metrics>, config: ApiConfig) -> Self {
+        // Server paths never reach a client (messages of lower layers name files in it).
+        error::register_private_path(store.data_dir());
         AppState {
             inner: Arc::new(Inner {
                 store,
@@ -131,7 +160,8 @@ fn handler_for(method: &str, path: &str) -> MethodRouter<AppState> {
         ("GET", "/livez") => get(livez),
         ("GET", "/readyz") => get(readyz),
         ("GET", "/metrics") => get(metrics),
-        ("POST", "/jobs") => post(submit::submit),
+        // The one route that streams large bodies (its budget is --max-upload-bytes).
+        ("POST", "/jobs") => post(submit::submit).layer(DefaultBodyLimit::disable()),
         ("GET", "/jobs") => get(list_jobs),
         ("GET", "/jobs/{id}") => get(get_job),
         ("POST", "/jobs/{id}/cancel") => post(cancel_job),
@@ -145,7 +175,8 @@ fn handler_for(method: &str, path: &str) -> MethodRouter<AppState> {
     }
 }
 
-/// The router: every entry of [`ROUTES`], auth, request metrics, tracing, panic catching.
+/// The router: every entry of [`ROUTES`], body limits, auth, Host/Origin checks, request
+/// metrics, the audit log, security headers, tracing, panic catching.
 pub fn router(state: AppState) -> Router {
     let mut router: Router<AppState> = Router::new();
     let mut paths: Vec<&str> = ROUTES.iter().map(|r| r.1).collect();
@@ -165,13 +196,26 @@ pub fn router(state: AppState) -> Router {
     }
     router
         .fallback(not_found)
-        .layer(middleware::from_fn_with_state(state.clone(), auth))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            security::auth,
+        ))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            limits::bodies,
+        ))
+        // Extractors buffer at most this (POST /jobs lifts it: it streams to disk).
+        .layer(DefaultBodyLimit::max(SMALL_BODY_LIMIT as usize))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            security::guard,
+        ))
         .layer(middleware::from_fn_with_state(
             state.clone(),
             count_requests,
         ))
-        // Uploads are streamed and limited by the submit handler itself.
-        .layer(DefaultBodyLimit::disable())
+        .layer(middleware::from_fn(audit::log))
+        .layer(middleware::from_fn(security::headers))
         .layer(tower_http::trace::TraceLayer::new_for_http().on_failure(
             // 5xx answers (503 while draining, above all) are expected states, not crashes.
             tower_http::trace::DefaultOnFailure::new().level(tracing::Level::WARN),
@@ -184,18 +228,6 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
 }
 
-/// Serve [`router`]`(state)` on `listener` until `shutdown` resolves; requests in flight
-/// then finish before this returns.
-pub async fn serve(
-    listener: tokio::net::TcpListener,
-    state: AppState,
-    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
-) -> std::io::Result<()> {
-    axum::serve(listener, router(state))
-        .with_graceful_shutdown(shutdown)
-        .await
-}
-
 async fn not_found(req: Request) -> ApiError {
     ApiError::NotFound(format!("no route {} {}", req.method(), req.uri().path()))
 }
@@ -205,56 +237,16 @@ async fn count_requests(State(st): State<AppState>, req: Request, next: Next) ->
         .extensions()
         .get::<MatchedPath>()
         .map_or_else(|| "unmatched".to_string(), |m| m.as_str().to_string());
-    let method = req.method().to_string();
+    let method = req.method().clone();
     let resp = next.run(req).await;
     st.inner
         .metrics
-        .http_request(&route, &method, resp.status().as_u16());
+        .http_request(&route, method.as_str(), resp.status().as_u16());
     resp
 }
 
-/// Compare secrets in time independent of where they differ.
-fn same_secret(a: &str, b: &str) -> bool {
-    a.len() == b.len()
-        && a.bytes()
-            .zip(b.bytes())
-            .fold(0u8, |acc, (x, y)| acc | (x ^ y))
-            == 0
-}
-
-async fn auth(State(st): State<AppState>, req: Request, next: Next) -> Result<Response, ApiError> {
-    let tokens = &st.inner.config.tokens;
-    let route = req
-        .extensions()
-        .get::<MatchedPath>()
-        .map(|m| m.as_str().to_string());
-    let public = route.as_deref().is_some_and(|r| PUBLIC.contains(&r));
-    if tokens.is_empty() || public {
-        return Ok(next.run(req).await);
-    }
-    let presented = req
-        .headers()
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| {
-            v.strip_prefix("Bearer ")
-                .or_else(|| v.strip_prefix("bearer "))
-        })
-        .map(str::trim);
-    let token = presented
-        .and_then(|p| tokens.iter().find(|t| same_secret(&t.secret, p)))
-        .ok_or(ApiError::Unauthorized)?;
-    let writes = req.method() == Method::POST && route.as_deref() != Some("/gate/flagger");
-    if writes && token.scope != Scope::Write {
-        return Err(ApiError::Forbidden(
-            "this token is read-only; submitting and cancelling jobs needs a write token".into(),
-        ));
-    }
-    Ok(next.run(req).await)
-}
-
 async fn dashboard() -> Html<&'static str> {
-    Html(include_str!("dashboard.html"))
+    Html(security::DASHBOARD)
 }
 
 async fn livez() -> &'static str {
@@ -317,7 +309,7 @@ pub fn job_json(job: &Job) -> Value {
         "attempts": job.attempts,
         "cancel_requested": job.cancel_requested,
         "progress": job.progress.clone().unwrap_or(Value::Null),
-        "error": job.error,
+        "error": job.error.as_deref().map(|e| redact(e).into_owned()),
         "certificate_id": job.certificate_id,
         "input": {
             "sha256": job.validation.sha256,
@@ -515,8 +507,13 @@ struct FlaggerHook {
 /// "job_id", "metric", "max" | "min"}}`; 200 lets the rollout proceed, 412 halts it.
 async fn flagger(
     State(st): State<AppState>,
-    body: axum::body::Bytes,
+    body: axum::body::Body,
 ) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
+    // Bounded by `limits::bodies` (SMALL_BODY_LIMIT, --idle-timeout); an error here is a
+    // cut connection or one of those limits, whose 413/408 replaces this answer.
+    let body = axum::body::to_bytes(body, usize::MAX)
+        .await
+        .map_err(|e| ApiError::BadRequest(format!("the webhook body could not be read: {e}")))?;
     let hook: FlaggerHook = serde_json::from_slice(&body).map_err(|e| {
         ApiError::BadRequest(format!(
             "the webhook body is not a Flagger webhook ({{\"name\", \"namespace\", \"phase\", \"metadata\": {{string: string}}}}): {e}"

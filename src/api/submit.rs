@@ -11,6 +11,7 @@ use serde_json::Value;
 use sha2::{Digest, Sha256};
 
 use super::query::Params;
+use super::security::Caller;
 use super::{ApiError, AppState, job_json};
 use crate::certify::{self, config::ConfigSources};
 use crate::ingest;
@@ -94,7 +95,13 @@ fn media_type(headers: &HeaderMap) -> Option<String> {
     )
 }
 
-fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+/// The `Idempotency-Key` header, scoped to the caller: the store sees
+/// `<token id>:<key>` (`anonymous:<key>` without tokens), so two tenants using the same key
+/// never meet each other's job or conflict.
+fn idempotency_key(
+    headers: &HeaderMap,
+    caller: Option<&Caller>,
+) -> Result<Option<String>, ApiError> {
     let Some(v) = headers.get("idempotency-key") else {
         return Ok(None);
     };
@@ -104,7 +111,8 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     if s.is_empty() || s.len() > 255 || !s.bytes().all(|b| b.is_ascii_graphic()) {
         return Err(bad());
     }
-    Ok(Some(s.to_string()))
+    let scope = caller.and_then(|c| c.0.as_deref()).unwrap_or("anonymous");
+    Ok(Some(format!("{scope}:{s}")))
 }
 
 async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response, ApiError> {
@@ -125,7 +133,7 @@ async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response,
         });
     }
     let headers = req.headers().clone();
-    let key = idempotency_key(&headers)?;
+    let key = idempotency_key(&headers, req.extensions().get::<Caller>())?;
     let max = st.inner.config.max_upload_bytes;
     if let Some(len) = headers
         .get(header::CONTENT_LENGTH)
@@ -274,7 +282,8 @@ fn upload_info(p: &PendingUpload, set: &RolloutSet) -> UploadInfo {
     }
 }
 
-/// SHA-256 over the uploads' hashes and the settings: equal for equal requests.
+/// SHA-256 over the uploads' hashes and the settings: equal for equal requests, whatever
+/// the order of their query parameters (see [`canonical_sets`]).
 fn request_hash(parts: &Parts, request: &JobRequest) -> String {
     let mut h = Sha256::new();
     h.update(parts.validation.sha256.as_bytes());
@@ -283,8 +292,29 @@ fn request_hash(parts: &Parts, request: &JobRequest) -> String {
         h.update(t.sha256.as_bytes());
     }
     h.update(b"\0");
-    h.update(serde_json::to_vec(request).unwrap_or_default());
+    let canonical = JobRequest {
+        config: request.config.clone(),
+        sets: canonical_sets(&request.sets),
+    };
+    h.update(serde_json::to_vec(&canonical).unwrap_or_default());
     crate::ingest::hex(&h.finalize())
+}
+
+/// The settings in an order that does not change their meaning: sorted by key, keeping the
+/// order of repeats of one key (the last wins). Where one key is a dotted prefix of another
+/// (`model` and `model.hidden`), their relative order can matter, so the pairs keep the
+/// order they came in (a reordered retry is then a 422, never a wrong replay).
+pub(super) fn canonical_sets(sets: &[(String, String)]) -> Vec<(String, String)> {
+    let nested = sets.iter().any(|(a, _)| {
+        sets.iter().any(|(b, _)| {
+            b.len() > a.len() && b.starts_with(a.as_str()) && b[a.len()..].starts_with('.')
+        })
+    });
+    let mut out = sets.to_vec();
+    if !nested {
+        out.sort_by(|x, y| x.0.cmp(&y.0));
+    }
+    out
 }
 
 async fn multipart_parts(

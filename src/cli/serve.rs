@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
 
-use crate::api::{self, ApiConfig, AppState, Scope, Token};
+use crate::api::{self, ApiConfig, AppState, ConnLimits, HostPolicy, HttpPolicy, Scope, Token};
 use crate::jobs::{Pool, PoolConfig};
 use crate::metrics::Metrics;
 use crate::store::Store;
@@ -53,9 +53,50 @@ pub struct ServeArgs {
     #[arg(long, env = "RISKCERT_DRAIN", default_value = "2s", value_parser = parse_duration)]
     pub drain: Duration,
     /// Bearer tokens, comma-separated: `SECRET` or `SECRET:write` (everything) or
-    /// `SECRET:read` (GET routes and gates only). None: no authentication.
+    /// `SECRET:read` (GET routes and gates only) or `SECRET:metrics` (only /metrics, which
+    /// then needs a token). None: no authentication. Prefer --token-file: arguments are
+    /// visible to every local user (`ps`).
     #[arg(long = "token", env = "RISKCERT_TOKENS", value_delimiter = ',', value_parser = parse_token)]
     pub tokens: Vec<TokenArg>,
+    /// A file of bearer tokens, one per line in the syntax of --token (blank lines and lines
+    /// starting with # are skipped); added to --token. Keep it mode 0600.
+    #[arg(long, env = "RISKCERT_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
+    /// Listen on a non-loopback address without any token (anyone who can reach the port
+    /// may submit and cancel jobs). Without it such a --bind is refused.
+    #[arg(long, env = "RISKCERT_ALLOW_ANONYMOUS")]
+    pub allow_anonymous: bool,
+    /// Further `Host` names accepted (comma-separated `name:port`, e.g. a reverse proxy's
+    /// name). Bound to a loopback address, the server accepts only localhost, 127.0.0.1 and
+    /// [::1] with its port, and these (421 otherwise: DNS rebinding); bound elsewhere, any
+    /// Host unless this is given.
+    #[arg(long, env = "RISKCERT_ALLOWED_HOSTS", value_delimiter = ',')]
+    pub allowed_hosts: Vec<String>,
+    /// Origins (`scheme://host[:port]`, comma-separated) that may send POST requests from a
+    /// browser besides the server's own; any other `Origin` on a POST is 403 (cross-site
+    /// request forgery).
+    #[arg(long, env = "RISKCERT_ALLOWED_ORIGINS", value_delimiter = ',')]
+    pub allowed_origins: Vec<String>,
+    /// Longest wait for a connection's complete request headers, from its opening or its
+    /// previous answer (so also the keep-alive idle limit), e.g. 30s.
+    #[arg(long, env = "RISKCERT_HEADER_TIMEOUT", default_value = "30s", value_parser = parse_duration)]
+    pub header_timeout: Duration,
+    /// Longest time for the body of a request other than POST /jobs, and longest stall of an
+    /// answer the client does not read, e.g. 60s.
+    #[arg(long, env = "RISKCERT_IDLE_TIMEOUT", default_value = "60s", value_parser = parse_duration)]
+    pub idle_timeout: Duration,
+    /// Longest time for the whole body of one POST /jobs (408 after it, nothing stored),
+    /// whatever its pace; at the default --max-upload-bytes 1GiB, 1h means 300 KB/s.
+    #[arg(long, env = "RISKCERT_UPLOAD_TIMEOUT", default_value = "1h", value_parser = parse_duration)]
+    pub upload_timeout: Duration,
+    /// Connections served at once; more wait in the accept queue until one closes. Keep it
+    /// well below the process's open-file limit (`ulimit -n`).
+    #[arg(long, env = "RISKCERT_MAX_CONNECTIONS", default_value_t = 1000)]
+    pub max_connections: usize,
+    /// After the drain, how long requests in progress may still take; connections open after
+    /// it are dropped, so shutdown takes at most --drain plus this (plus stopping the fits).
+    #[arg(long, env = "RISKCERT_SHUTDOWN_GRACE", default_value = "10s", value_parser = parse_duration)]
+    pub shutdown_grace: Duration,
     /// Log filter (tracing env-filter syntax), e.g. `info` or `riskcert=debug`.
     #[arg(long, env = "RISKCERT_LOG", default_value = "info")]
     pub log: String,
@@ -88,10 +129,11 @@ fn parse_token(s: &str) -> Result<TokenArg, String> {
     let (secret, scope) = match s.rsplit_once(':') {
         Some((secret, "read")) => (secret, Scope::Read),
         Some((secret, "write")) => (secret, Scope::Write),
+        Some((secret, "metrics")) => (secret, Scope::Metrics),
         _ => (s, Scope::Write),
     };
     if secret.len() < 16 || !secret.bytes().all(|b| b.is_ascii_graphic()) {
-        return Err("a token must be at least 16 visible ASCII characters (then optionally :read or :write)".into());
+        return Err("a token must be at least 16 visible ASCII characters (then optionally :read, :write or :metrics)".into());
     }
     Ok(TokenArg(Token {
         secret: secret.to_string(),
@@ -144,6 +186,27 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     if args.max_queued < 1 {
         return Err("--max-queued must be at least 1".into());
     }
+    for (flag, d) in [
+        ("--header-timeout", args.header_timeout),
+        ("--idle-timeout", args.idle_timeout),
+        ("--upload-timeout", args.upload_timeout),
+    ] {
+        if d.is_zero() {
+            return Err(format!("{flag} must be more than 0s"));
+        }
+    }
+    if args.max_connections == 0 {
+        return Err("--max-connections must be at least 1".into());
+    }
+    let tokens = tokens(args)?;
+    let authenticated = tokens.iter().any(|t| t.scope != Scope::Metrics);
+    if !args.bind.ip().is_loopback() && !authenticated && !args.allow_anonymous {
+        return Err(format!(
+            "refusing to listen on {} without a token: anyone who can reach it could submit and cancel jobs and read every certificate. \
+             Give --token-file (or --token), bind 127.0.0.1, or pass --allow-anonymous to accept this",
+            args.bind
+        ));
+    }
     let filter = tracing_subscriber::EnvFilter::try_new(&args.log)
         .map_err(|e| format!("--log `{}`: {e}", args.log))?;
     let logs = tracing_subscriber::fmt()
@@ -159,7 +222,79 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
-    runtime.block_on(serve(args, workers, fits))
+    runtime.block_on(serve(args, tokens, workers, fits))
+}
+
+/// `--token` and the lines of `--token-file` together.
+fn tokens(args: &ServeArgs) -> Result<Vec<Token>, String> {
+    let mut out: Vec<Token> = args.tokens.iter().map(|t| t.0.clone()).collect();
+    let Some(path) = &args.token_file else {
+        return Ok(out);
+    };
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("--token-file {}: {e}", path.display()))?;
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        // The message never repeats the line: it is a secret.
+        let t = parse_token(line)
+            .map_err(|e| format!("--token-file {} line {}: {e}", path.display(), n + 1))?;
+        out.push(t.0);
+    }
+    if out.is_empty() {
+        return Err(format!("--token-file {}: no token in it", path.display()));
+    }
+    Ok(out)
+}
+
+/// Create the data directory and its `uploads/` and `tmp/` readable by this user only
+/// (0700); an existing data directory that others may enter is kept as it is, with a warning.
+fn private_dirs(dir: &std::path::Path) -> Result<(), String> {
+    #[cfg(unix)]
+    if let Ok(meta) = std::fs::metadata(dir) {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = meta.permissions().mode() & 0o777;
+        if mode & 0o077 != 0 {
+            tracing::warn!(data_dir = %dir.display(), mode = format!("{mode:o}"), "the data directory is open to other local users (uploads, certificates, the database); chmod 700 it");
+        }
+    }
+    for d in [dir.to_path_buf(), dir.join("uploads"), dir.join("tmp")] {
+        if d.exists() {
+            continue;
+        }
+        let mut b = std::fs::DirBuilder::new();
+        b.recursive(true);
+        #[cfg(unix)]
+        std::os::unix::fs::DirBuilderExt::mode(&mut b, 0o700);
+        b.create(&d)
+            .map_err(|e| format!("cannot create the data directory {}: {e}", d.display()))?;
+    }
+    Ok(())
+}
+
+/// Create the database file readable by this user only (0600) before SQLite opens it (it
+/// gives its `-wal` and `-shm` files the same mode); an existing file is left alone.
+fn private_db_file(path: &std::path::Path) {
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).create_new(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut o, 0o600);
+    let _ = o.open(path);
+}
+
+/// Warn when a token file can be read by other local users.
+fn check_token_file_mode(path: &std::path::Path) {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if let Ok(meta) = std::fs::metadata(path)
+            && meta.permissions().mode() & 0o077 != 0
+        {
+            tracing::warn!(token_file = %path.display(), "the token file is readable by other local users; chmod 600 it");
+        }
+    }
 }
 
 /// Wire a store, a worker pool (started on the current tokio runtime) and the API state that
@@ -171,7 +306,19 @@ pub fn wire(store: &Store, pool: PoolConfig, api: ApiConfig) -> (Pool, AppState)
     (pool, state)
 }
 
-async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), String> {
+async fn serve(
+    args: &ServeArgs,
+    tokens: Vec<Token>,
+    workers: usize,
+    fits: usize,
+) -> Result<(), String> {
+    private_dirs(&args.data_dir)?;
+    if args.database_url.is_none() {
+        private_db_file(&args.data_dir.join("riskcert.db"));
+    }
+    if let Some(p) = &args.token_file {
+        check_token_file_mode(p);
+    }
     let store = Store::open(&args.data_dir, args.database_url.as_deref())
         .await
         .map_err(|e| format!("cannot open the store in {}: {e}", args.data_dir.display()))?;
@@ -191,6 +338,7 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
     let addr = listener
         .local_addr()
         .map_err(|e| format!("cannot read the bound address: {e}"))?;
+    let auth = tokens.iter().any(|t| t.scope != Scope::Metrics);
     let (pool, state) = wire(
         &store,
         PoolConfig::new(workers, fits, args.lease),
@@ -198,7 +346,8 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             max_upload_bytes: args.max_upload_bytes,
             max_queued: args.max_queued,
             upload_idle_timeout: args.upload_idle_timeout,
-            tokens: args.tokens.iter().map(|t| t.0.clone()).collect(),
+            http: http_policy(args, addr),
+            tokens,
         },
     );
     // Partial uploads of crashed requests (a process killed mid-upload) are swept while
@@ -214,7 +363,10 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             }
         })
     };
-    tracing::info!(%addr, workers, fits, data_dir = %args.data_dir.display(), auth = !args.tokens.is_empty(), "riskcert serving");
+    tracing::info!(%addr, workers, fits, data_dir = %args.data_dir.display(), auth, "riskcert serving");
+    if !auth && !addr.ip().is_loopback() {
+        tracing::warn!(%addr, "--allow-anonymous: listening on a non-loopback address without tokens; anyone who can reach it may submit and cancel jobs");
+    }
     println!("riskcert listening on http://{addr}");
 
     let drain = args.drain;
@@ -256,7 +408,13 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             tracing::info!("shutdown: workers stopped, leases released");
         }
     });
-    let served = api::serve(listener, state, shutdown).await;
+    let limits = ConnLimits {
+        header_timeout: args.header_timeout,
+        idle_timeout: args.idle_timeout,
+        max_connections: args.max_connections,
+        shutdown_grace: args.shutdown_grace,
+    };
+    let served = api::serve(listener, state, limits, shutdown).await;
     // The listener closed because of a signal: wait for the workers; otherwise stop them.
     if let Some(pool) = pool_slot.lock().await.take() {
         pool.shutdown().await;
@@ -289,5 +447,33 @@ async fn shutdown_signal() {
     tokio::select! {
         _ = ctrl_c => {}
         _ = term => {}
+    }
+}
+
+/// The Host/Origin policy and body deadlines for a server listening on `addr`.
+fn http_policy(args: &ServeArgs, addr: SocketAddr) -> HttpPolicy {
+    let mut hosts = if addr.ip().is_loopback() {
+        HostPolicy::loopback(addr.port())
+    } else {
+        Vec::new()
+    };
+    hosts.extend(
+        args.allowed_hosts
+            .iter()
+            .map(|h| h.trim().to_ascii_lowercase())
+            .filter(|h| !h.is_empty()),
+    );
+    HttpPolicy {
+        hosts: HostPolicy {
+            hosts,
+            origins: args
+                .allowed_origins
+                .iter()
+                .map(|o| o.trim().trim_end_matches('/').to_ascii_lowercase())
+                .filter(|o| !o.is_empty())
+                .collect(),
+        },
+        upload_timeout: args.upload_timeout,
+        body_timeout: args.idle_timeout,
     }
 }

@@ -62,7 +62,13 @@ impl UploadSink {
         let path = data_dir
             .join("tmp")
             .join(format!("{}.partial", super::new_id()));
-        let file = tokio::fs::File::create(&path)
+        // Readable by this user only (0600); the rename into uploads/ keeps the mode.
+        let mut options = tokio::fs::OpenOptions::new();
+        options.write(true).create(true).truncate(true);
+        #[cfg(unix)]
+        options.mode(0o600);
+        let file = options
+            .open(&path)
             .await
             .map_err(io("cannot create", &path))?;
         Ok(UploadSink {

@@ -1,0 +1,369 @@
+//! Who may ask what, before any handler runs: bearer tokens (scheme matched
+//! case-insensitively, secrets compared in constant time, a short non-secret id for logs and
+//! idempotency scopes), the `Host` check against DNS rebinding, the `Origin` check against
+//! cross-site requests, the optional `/metrics` token (scope `metrics`), and the headers every HTML answer
+//! carries (Content-Security-Policy, X-Frame-Options, nosniff).
+
+use std::sync::LazyLock;
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::{HeaderMap, HeaderValue, Method, header};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use sha2::{Digest, Sha256};
+
+use super::{ApiError, AppState, PUBLIC, Scope, Token};
+
+/// Who sent a request, as far as the logs may say: the id of the token it presented (never
+/// the secret), or `None` when the server has no tokens or the route is public. Set on the
+/// response by [`auth`].
+#[derive(Debug, Clone)]
+pub struct Caller(pub Option<String>);
+
+impl Token {
+    /// A short, stable, non-secret name for this token: the first 12 hex digits of the
+    /// SHA-256 of its secret (48 bits: enough to tell an operator's tokens apart, far too
+    /// few to help guess a 16-character secret). Used in logs and to scope idempotency keys.
+    pub fn id(&self) -> String {
+        token_id(&self.secret)
+    }
+}
+
+/// See [`Token::id`].
+pub fn token_id(secret: &str) -> String {
+    let digest = Sha256::digest(secret.as_bytes());
+    crate::ingest::hex(&digest[..6])
+}
+
+/// Compare secrets in time independent of where they differ (the length may leak).
+fn same_secret(a: &str, b: &str) -> bool {
+    a.len() == b.len()
+        && a.bytes()
+            .zip(b.bytes())
+            .fold(0u8, |acc, (x, y)| acc | (x ^ y))
+            == 0
+}
+
+/// The credentials of `Authorization: Bearer <token>`; the scheme is case-insensitive
+/// (RFC 9110 §11.1), surrounding blanks are ignored.
+pub fn bearer(headers: &HeaderMap) -> Option<&str> {
+    let v = headers.get(header::AUTHORIZATION)?.to_str().ok()?.trim();
+    let (scheme, rest) = v.split_once(' ')?;
+    scheme
+        .eq_ignore_ascii_case("bearer")
+        .then(|| rest.trim())
+        .filter(|t| !t.is_empty())
+}
+
+fn matched_route(req: &Request) -> Option<String> {
+    req.extensions()
+        .get::<MatchedPath>()
+        .map(|m| m.as_str().to_string())
+}
+
+/// Bearer-token auth. Public routes answer without a token, except `/metrics` when a
+/// `metrics`-scoped token is configured (then it, or any other token, is required). Write
+/// routes need a write token; a metrics token opens nothing else. The request (for the handlers) and the response (for the log) carry a [`Caller`]
+/// naming the token.
+pub async fn auth(State(st): State<AppState>, mut req: Request, next: Next) -> Response {
+    match check_token(&st, &req) {
+        Ok(caller) => {
+            req.extensions_mut().insert(caller.clone());
+            let mut resp = next.run(req).await;
+            resp.extensions_mut().insert(caller);
+            resp
+        }
+        Err(e) => e.into_response(),
+    }
+}
+
+fn check_token(st: &AppState, req: &Request) -> Result<Caller, ApiError> {
+    let tokens = &st.inner.config.tokens;
+    let route = matched_route(req);
+    let found = || {
+        bearer(req.headers())
+            .and_then(|p| tokens.iter().find(|t| same_secret(&t.secret, p)))
+            .ok_or(ApiError::Unauthorized)
+    };
+    if route.as_deref() == Some("/metrics") && tokens.iter().any(|t| t.scope == Scope::Metrics) {
+        return found().map(|t| Caller(Some(t.id())));
+    }
+    let public = route.as_deref().is_some_and(|r| PUBLIC.contains(&r));
+    if tokens.is_empty() || public {
+        return Ok(Caller(None));
+    }
+    let token = found()?;
+    if token.scope == Scope::Metrics {
+        return Err(ApiError::Forbidden(
+            "this token may only read /metrics".into(),
+        ));
+    }
+    let writes = req.method() == Method::POST && route.as_deref() != Some("/gate/flagger");
+    if writes && token.scope != Scope::Write {
+        return Err(ApiError::Forbidden(
+            "this token is read-only; submitting and cancelling jobs needs a write token".into(),
+        ));
+    }
+    Ok(Caller(Some(token.id())))
+}
+
+/// What [`guard`] accepts in `Host` and `Origin`.
+#[derive(Debug, Clone, Default)]
+pub struct HostPolicy {
+    /// Accepted `Host` values (`name:port`, lower case); empty: any. A server bound to a
+    /// loopback address accepts `localhost`, `127.0.0.1` and `[::1]` with its port, plus
+    /// `--allowed-hosts`.
+    pub hosts: Vec<String>,
+    /// Origins (`scheme://host[:port]`) that may send state-changing requests besides the
+    /// server's own (`--allowed-origins`).
+    pub origins: Vec<String>,
+}
+
+impl HostPolicy {
+    /// The `Host` values of a server bound to a loopback address on `port` (with the bare
+    /// names too where the port is HTTP's default, 80).
+    pub fn loopback(port: u16) -> Vec<String> {
+        let mut v = Vec::new();
+        for name in ["localhost", "127.0.0.1", "[::1]"] {
+            v.push(format!("{name}:{port}"));
+            if port == 80 {
+                v.push(name.to_string());
+            }
+        }
+        v
+    }
+}
+
+/// DNS rebinding and cross-site request checks, before auth:
+/// * with a `Host` list, a request whose `Host` is not on it is 421 (a page on
+///   `evil.example` that rebinds its name to 127.0.0.1 sends `Host: evil.example:PORT`);
+/// * a request other than GET/HEAD/OPTIONS with an `Origin` that is neither the server's
+///   own (`http(s)://` + its `Host`) nor on the allow-list is 403 (a cross-site form POST
+///   needs no CORS preflight, and the browser would send it).
+pub async fn guard(State(st): State<AppState>, req: Request, next: Next) -> Response {
+    match check_origin(&st.inner.config.http.hosts, req.method(), req.headers()) {
+        Ok(()) => next.run(req).await,
+        Err(e) => e.into_response(),
+    }
+}
+
+fn check_origin(policy: &HostPolicy, method: &Method, headers: &HeaderMap) -> Result<(), ApiError> {
+    let host = headers
+        .get(header::HOST)
+        .and_then(|h| h.to_str().ok())
+        .map(|h| h.trim().to_ascii_lowercase());
+    if !policy.hosts.is_empty()
+        && let Some(h) = &host
+        && !policy.hosts.iter().any(|a| a.eq_ignore_ascii_case(h))
+    {
+        return Err(ApiError::Misdirected(format!(
+            "Host `{}` is not a name of this server (accepted: {}; add others with --allowed-hosts)",
+            printable(h),
+            policy.hosts.join(", ")
+        )));
+    }
+    let safe = matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS);
+    let Some(origin) = headers.get(header::ORIGIN) else {
+        return Ok(());
+    };
+    if safe {
+        return Ok(());
+    }
+    let origin = origin.to_str().unwrap_or("").trim().to_ascii_lowercase();
+    let own = host
+        .as_deref()
+        .is_some_and(|h| origin == format!("http://{h}") || origin == format!("https://{h}"));
+    let listed = policy
+        .origins
+        .iter()
+        .any(|o| o.eq_ignore_ascii_case(&origin));
+    if own || listed {
+        return Ok(());
+    }
+    Err(ApiError::Forbidden(format!(
+        "cross-site request refused: Origin `{}` is not this server's origin (allow it with --allowed-origins)",
+        printable(&origin)
+    )))
+}
+
+/// At most 100 characters of a header value, for an error message.
+fn printable(s: &str) -> String {
+    s.chars().filter(|c| !c.is_control()).take(100).collect()
+}
+
+/// `X-Content-Type-Options: nosniff` on every answer; on HTML answers also a
+/// Content-Security-Policy that allows only the page's own inline script and style (by
+/// hash), fetches to this origin, no framing, no plugins, no base or form targets, and
+/// `X-Frame-Options: DENY` for browsers without `frame-ancestors`.
+pub async fn headers(req: Request, next: Next) -> Response {
+    let mut resp = next.run(req).await;
+    let h = resp.headers_mut();
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    let html = h
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("text/html"));
+    if html {
+        if let Ok(csp) = HeaderValue::from_str(&DASHBOARD_CSP) {
+            h.insert(header::CONTENT_SECURITY_POLICY, csp);
+        }
+        h.insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
+        h.insert(
+            header::REFERRER_POLICY,
+            HeaderValue::from_static("no-referrer"),
+        );
+    }
+    resp
+}
+
+/// The dashboard page.
+pub const DASHBOARD: &str = include_str!("dashboard.html");
+
+/// The Content-Security-Policy of [`DASHBOARD`]: its inline `<script>` and `<style>` blocks
+/// allowed by their SHA-256 (computed from the page itself, so editing the page cannot
+/// silently break or widen the policy).
+pub static DASHBOARD_CSP: LazyLock<String> = LazyLock::new(|| {
+    let hashes = |tag: &str| -> String {
+        inline_blocks(DASHBOARD, tag)
+            .into_iter()
+            .map(|b| format!(" 'sha256-{}'", base64(&Sha256::digest(b.as_bytes()))))
+            .collect()
+    };
+    format!(
+        "default-src 'none'; script-src{}; style-src{}; connect-src 'self'; img-src 'self'; \
+         base-uri 'none'; form-action 'none'; frame-ancestors 'none'",
+        hashes("script"),
+        hashes("style")
+    )
+});
+
+/// The contents of every `<tag>…</tag>` block (without attributes) in `html`.
+fn inline_blocks<'a>(html: &'a str, tag: &str) -> Vec<&'a str> {
+    let open = format!("<{tag}>");
+    let close = format!("</{tag}>");
+    html.split(open.as_str())
+        .skip(1)
+        .filter_map(|rest| rest.split(close.as_str()).next())
+        .collect()
+}
+
+/// Standard base64 with padding (RFC 4648 §4).
+fn base64(bytes: &[u8]) -> String {
+    const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [
+            chunk[0],
+            chunk.get(1).copied().unwrap_or(0),
+            chunk.get(2).copied().unwrap_or(0),
+        ];
+        let n = (u32::from(b[0]) << 16) | (u32::from(b[1]) << 8) | u32::from(b[2]);
+        for i in 0..4 {
+            if i <= chunk.len() {
+                out.push(char::from(ALPHABET[(n >> (18 - 6 * i)) as usize & 63]));
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// RFC 4648 §10 test vectors.
+    #[test]
+    fn base64_vectors() {
+        for (i, o) in [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("fooba", "Zm9vYmE="),
+            ("foobar", "Zm9vYmFy"),
+        ] {
+            assert_eq!(base64(i.as_bytes()), o);
+        }
+    }
+
+    /// The scheme is case-insensitive; other schemes and empty credentials are none.
+    #[test]
+    fn bearer_scheme_any_case() {
+        for (v, want) in [
+            ("Bearer abc", Some("abc")),
+            ("BEARER abc", Some("abc")),
+            ("bEaReR   abc ", Some("abc")),
+            ("Basic abc", None),
+            ("Bearer ", None),
+            ("Bearerabc", None),
+        ] {
+            let mut h = HeaderMap::new();
+            h.insert(header::AUTHORIZATION, HeaderValue::from_str(v).unwrap());
+            assert_eq!(bearer(&h), want, "{v:?}");
+        }
+    }
+
+    /// Host and Origin decisions, one case per rule.
+    #[test]
+    fn host_and_origin_rules() {
+        let p = HostPolicy {
+            hosts: HostPolicy::loopback(8080),
+            origins: vec!["https://ci.example".into()],
+        };
+        let req = |host: &str, origin: Option<&str>| {
+            let mut h = HeaderMap::new();
+            h.insert(header::HOST, HeaderValue::from_str(host).unwrap());
+            if let Some(o) = origin {
+                h.insert(header::ORIGIN, HeaderValue::from_str(o).unwrap());
+            }
+            h
+        };
+        let status = |m: Method, h: HeaderMap| check_origin(&p, &m, &h).map_err(|e| e.status());
+        assert!(status(Method::GET, req("localhost:8080", None)).is_ok());
+        assert!(status(Method::GET, req("[::1]:8080", None)).is_ok());
+        assert_eq!(
+            status(Method::GET, req("evil.example:8080", None)),
+            Err(axum::http::StatusCode::MISDIRECTED_REQUEST)
+        );
+        assert_eq!(
+            status(Method::GET, req("127.0.0.1:9999", None)),
+            Err(axum::http::StatusCode::MISDIRECTED_REQUEST)
+        );
+        let post = |o: &str| status(Method::POST, req("127.0.0.1:8080", Some(o)));
+        assert!(post("http://127.0.0.1:8080").is_ok());
+        assert!(post("https://ci.example").is_ok());
+        assert_eq!(
+            post("http://evil.example"),
+            Err(axum::http::StatusCode::FORBIDDEN)
+        );
+        assert_eq!(post("null"), Err(axum::http::StatusCode::FORBIDDEN));
+        // A cross-site GET is harmless (the browser withholds the answer without CORS).
+        assert!(
+            status(
+                Method::GET,
+                req("127.0.0.1:8080", Some("http://evil.example"))
+            )
+            .is_ok()
+        );
+    }
+
+    /// The CSP names one hash per inline block of the page, and the page has no inline
+    /// event handlers (which hashes would not allow).
+    #[test]
+    fn csp_covers_the_page() {
+        assert_eq!(
+            DASHBOARD_CSP.matches("'sha256-").count(),
+            inline_blocks(DASHBOARD, "script").len() + inline_blocks(DASHBOARD, "style").len()
+        );
+        assert!(!inline_blocks(DASHBOARD, "script").is_empty());
+        for attr in [" onclick=", " onload=", " onchange=", " style="] {
+            assert!(!DASHBOARD.contains(attr), "inline {attr} in the dashboard");
+        }
+    }
+}

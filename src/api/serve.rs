@@ -1,0 +1,312 @@
+//! The connection loop: HTTP/1.1 over hyper with timers, so no client can hold the server.
+//!
+//! * **Header timeout**: a connection that has not sent complete request headers within
+//!   `header_timeout` of opening (or of its previous answer, on a kept-alive connection) is
+//!   closed; this is also the keep-alive idle limit.
+//! * **Write stalls**: an answer the client does not read for `idle_timeout` is abandoned.
+//! * **Connection cap**: at most `max_connections` at once; beyond that new connections wait
+//!   in the kernel's accept queue until one closes (no file descriptor is spent on them).
+//! * **Shutdown**: when `shutdown` resolves, the listener closes, connections with no request
+//!   in progress are closed at once, the others finish their request; whatever is still open
+//!   `shutdown_grace` later is dropped. So `serve` returns at most `shutdown_grace` after
+//!   `shutdown`, whatever the clients do.
+
+use std::convert::Infallible;
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::task::{Context, Poll};
+use std::time::Duration;
+
+use axum::body::{Body, Bytes};
+use axum::extract::ConnectInfo;
+use axum::http::{Request, Response};
+use http_body::{Frame, SizeHint};
+use hyper::body::Incoming;
+use hyper_util::rt::{TokioIo, TokioTimer};
+use hyper_util::service::TowerToHyperService;
+use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{Semaphore, watch};
+use tokio::task::JoinSet;
+use tower::ServiceExt;
+
+use super::{AppState, router};
+use crate::metrics::Metrics;
+
+/// Timeouts and caps of the connection loop (see the module docs).
+#[derive(Debug, Clone, Copy)]
+pub struct ConnLimits {
+    /// Longest wait for complete request headers (`--header-timeout`).
+    pub header_timeout: Duration,
+    /// Longest stall of an answer the client does not read (`--idle-timeout`).
+    pub idle_timeout: Duration,
+    /// Connections served at once (`--max-connections`).
+    pub max_connections: usize,
+    /// After shutdown starts, how long requests in progress may take (`--shutdown-grace`).
+    pub shutdown_grace: Duration,
+}
+
+impl Default for ConnLimits {
+    fn default() -> Self {
+        ConnLimits {
+            header_timeout: Duration::from_secs(30),
+            idle_timeout: Duration::from_secs(60),
+            max_connections: 1000,
+            shutdown_grace: Duration::from_secs(10),
+        }
+    }
+}
+
+/// Serve [`router`]`(state)` on `listener` until `shutdown` resolves, then close the
+/// listener and return within `limits.shutdown_grace`.
+pub async fn serve(
+    listener: TcpListener,
+    state: AppState,
+    limits: ConnLimits,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let metrics = state.inner.metrics.clone();
+    let app = router(state);
+    let slots = Arc::new(Semaphore::new(limits.max_connections.max(1)));
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let mut conns = JoinSet::new();
+    tokio::pin!(shutdown);
+    loop {
+        while conns.try_join_next().is_some() {}
+        let slot = tokio::select! {
+            () = &mut shutdown => break,
+            s = slots.clone().acquire_owned() => match s {
+                Ok(s) => s,
+                Err(_) => break,
+            },
+        };
+        let accepted = tokio::select! {
+            () = &mut shutdown => break,
+            a = listener.accept() => a,
+        };
+        let (stream, peer) = match accepted {
+            Ok(a) => a,
+            Err(e) => {
+                // Out of file descriptors (EMFILE) and the like: wait instead of spinning.
+                tracing::warn!(error = %e, "accept failed; retrying in 100 ms");
+                tokio::time::sleep(Duration::from_millis(100)).await;
+                continue;
+            }
+        };
+        let conn = Conn {
+            app: app.clone(),
+            peer,
+            limits,
+            metrics: metrics.clone(),
+        };
+        let stop = stop_rx.clone();
+        conns.spawn(async move {
+            let _slot = slot;
+            conn.run(stream, stop).await;
+        });
+    }
+    drop(listener);
+    let _ = stop_tx.send(true);
+    let open = conns.len();
+    let finished = tokio::time::timeout(limits.shutdown_grace, async {
+        while conns.join_next().await.is_some() {}
+    })
+    .await;
+    if finished.is_err() {
+        tracing::warn!(
+            connections = conns.len(),
+            of = open,
+            grace = %humantime::format_duration(limits.shutdown_grace),
+            "shutdown: dropping connections still open after the grace period"
+        );
+        conns.shutdown().await;
+    }
+    Ok(())
+}
+
+/// One accepted connection.
+struct Conn {
+    app: axum::Router,
+    peer: SocketAddr,
+    limits: ConnLimits,
+    metrics: Arc<Metrics>,
+}
+
+impl Conn {
+    async fn run(self, stream: TcpStream, mut stop: watch::Receiver<bool>) {
+        let _open = self.metrics.connection_opened();
+        let _ = stream.set_nodelay(true);
+        let busy = Arc::new(AtomicUsize::new(0));
+        let io = TokioIo::new(WriteStall::new(stream, self.limits.idle_timeout));
+        let (peer, count, app) = (self.peer, busy.clone(), self.app.clone());
+        let svc = tower::service_fn(move |mut req: Request<Incoming>| {
+            // In progress from its headers until its answer is written (hyper drops the
+            // answer's body then) or the connection is dropped.
+            let guard = Busy::new(count.clone());
+            req.extensions_mut().insert(ConnectInfo(peer));
+            let app = app.clone();
+            async move {
+                let resp: Response<Body> = app.oneshot(req).await?;
+                Ok::<_, Infallible>(resp.map(|inner| {
+                    Body::new(Tracked {
+                        inner,
+                        _guard: guard,
+                    })
+                }))
+            }
+        });
+        let mut http = hyper::server::conn::http1::Builder::new();
+        http.timer(TokioTimer::new())
+            .header_read_timeout(self.limits.header_timeout)
+            .keep_alive(true);
+        let conn = http.serve_connection(io, TowerToHyperService::new(svc));
+        tokio::pin!(conn);
+        tokio::select! {
+            r = conn.as_mut() => {
+                if let Err(e) = r {
+                    tracing::debug!(peer = %self.peer, error = %e, "connection ended with an error");
+                }
+            }
+            () = async {
+                let _ = stop.wait_for(|s| *s).await;
+            } => {
+                // Nothing in progress (idle, or headers still arriving): close now.
+                if busy.load(Ordering::SeqCst) == 0 {
+                    return;
+                }
+                conn.as_mut().graceful_shutdown();
+                let _ = conn.as_mut().await;
+            }
+        }
+    }
+}
+
+/// Counts a request in progress on its connection while alive.
+struct Busy(Arc<AtomicUsize>);
+
+impl Busy {
+    fn new(count: Arc<AtomicUsize>) -> Self {
+        count.fetch_add(1, Ordering::SeqCst);
+        Busy(count)
+    }
+}
+
+impl Drop for Busy {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// An answer's body that keeps its request counted as in progress until hyper drops it.
+struct Tracked {
+    inner: Body,
+    _guard: Busy,
+}
+
+impl http_body::Body for Tracked {
+    type Data = Bytes;
+    type Error = axum::Error;
+
+    fn poll_frame(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+    ) -> Poll<Option<Result<Frame<Bytes>, axum::Error>>> {
+        Pin::new(&mut self.inner).poll_frame(cx)
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+
+    fn size_hint(&self) -> SizeHint {
+        self.inner.size_hint()
+    }
+}
+
+/// A stream whose writes fail with `TimedOut` when they make no progress for `limit` (the
+/// client stopped reading); reads are untouched.
+struct WriteStall {
+    inner: TcpStream,
+    limit: Duration,
+    stalled: Option<Pin<Box<tokio::time::Sleep>>>,
+}
+
+impl WriteStall {
+    fn new(inner: TcpStream, limit: Duration) -> Self {
+        WriteStall {
+            inner,
+            limit,
+            stalled: None,
+        }
+    }
+
+    /// Map a write-side poll: progress clears the stall timer, `Pending` arms it, and a
+    /// timer that has run out turns `Pending` into an error.
+    fn watch<T>(
+        &mut self,
+        cx: &mut Context<'_>,
+        p: Poll<std::io::Result<T>>,
+    ) -> Poll<std::io::Result<T>> {
+        if p.is_ready() {
+            self.stalled = None;
+            return p;
+        }
+        let limit = self.limit;
+        let timer = self
+            .stalled
+            .get_or_insert_with(|| Box::pin(tokio::time::sleep(limit)));
+        if timer.as_mut().poll(cx).is_ready() {
+            return Poll::Ready(Err(std::io::Error::new(
+                std::io::ErrorKind::TimedOut,
+                format!("the client read nothing of the answer for {limit:?}"),
+            )));
+        }
+        Poll::Pending
+    }
+}
+
+impl AsyncRead for WriteStall {
+    fn poll_read(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &mut ReadBuf<'_>,
+    ) -> Poll<std::io::Result<()>> {
+        Pin::new(&mut self.inner).poll_read(cx, buf)
+    }
+}
+
+impl AsyncWrite for WriteStall {
+    fn poll_write(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        buf: &[u8],
+    ) -> Poll<std::io::Result<usize>> {
+        let p = Pin::new(&mut self.inner).poll_write(cx, buf);
+        self.watch(cx, p)
+    }
+
+    fn poll_write_vectored(
+        mut self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[std::io::IoSlice<'_>],
+    ) -> Poll<std::io::Result<usize>> {
+        let p = Pin::new(&mut self.inner).poll_write_vectored(cx, bufs);
+        self.watch(cx, p)
+    }
+
+    fn is_write_vectored(&self) -> bool {
+        self.inner.is_write_vectored()
+    }
+
+    fn poll_flush(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        let p = Pin::new(&mut self.inner).poll_flush(cx);
+        self.watch(cx, p)
+    }
+
+    fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+        let p = Pin::new(&mut self.inner).poll_shutdown(cx);
+        self.watch(cx, p)
+    }
+}
