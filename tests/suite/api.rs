@@ -24,6 +24,7 @@ async fn app(name: &str) -> (axum::Router, Store, Pool) {
             max_queued: 10,
             upload_idle_timeout: Duration::from_secs(60),
             tokens: vec![],
+            ..ApiConfig::default()
         },
     );
     (api::router(state), store, pool)
@@ -154,5 +155,26 @@ fn dashboard_page_and_script() {
             Ok(o) => assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr)),
             Err(e) => eprintln!("skipped the script check: node is not available ({e})"),
         }
+    });
+}
+
+/// F18: an error answer never names the server's data directory: a lower layer's message
+/// with a path in it (`cannot read /…/tmp/x.partial`) reaches the client with `<data-dir>/`.
+#[test]
+fn error_details_have_no_server_paths() {
+    use axum::response::IntoResponse;
+    rt().block_on(async {
+        let (_app, store, pool) = app("redact").await;
+        let dir = std::fs::canonicalize(store.data_dir()).unwrap();
+        let leak = format!(
+            "validation rollouts: cannot read `{}/tmp/x.partial`: gone",
+            dir.display()
+        );
+        let resp = api::ApiError::Unprocessable(leak).into_response();
+        let body = resp.into_body().collect().await.unwrap().to_bytes();
+        let text = String::from_utf8_lossy(&body);
+        assert!(!text.contains(&dir.display().to_string()), "{text}");
+        assert!(text.contains("`<data-dir>/tmp/x.partial`"), "{text}");
+        pool.shutdown().await;
     });
 }

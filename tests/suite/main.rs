@@ -8,6 +8,7 @@ mod certify;
 mod cli;
 mod fit;
 mod gate;
+mod http_hardening;
 mod ingest;
 mod layers;
 mod mcap;

@@ -16,7 +16,7 @@ use crate::common::{ant_fixture, example_test, example_validation};
 /// Settings that make a job on the example rollouts take about a second.
 pub const QUICK: &str = "loss.clip=500000&preset=paper&stages=2&train.epochs=2";
 /// Settings that make a job on the example rollouts run for tens of seconds, with progress.
-const SLOW: &str = "loss.clip=500000&preset=paper&train.epochs=400&train.early_stopping=false";
+pub const SLOW: &str = "loss.clip=500000&preset=paper&train.epochs=400&train.early_stopping=false";
 
 /// A running `riskcert serve`.
 pub struct Server {
@@ -33,21 +33,29 @@ pub fn temp_dir(name: &str) -> PathBuf {
         riskcert::store::new_id()
     ));
     std::fs::create_dir_all(&d).unwrap();
+    // Private, as a data directory should be (the server warns about one others may enter).
+    #[cfg(unix)]
+    std::fs::set_permissions(&d, std::os::unix::fs::PermissionsExt::from_mode(0o700)).unwrap();
     d
 }
 
 impl Server {
     /// Start the binary on a free port with `extra` flags and wait for its address.
     pub fn start(data_dir: &Path, extra: &[&str]) -> Server {
+        Server::spawn(data_dir, extra, "warn", Stdio::inherit())
+    }
+
+    /// [`Server::start`] with the log filter `log` and the logs (stderr) sent to `stderr`.
+    pub fn spawn(data_dir: &Path, extra: &[&str], log: &str, stderr: Stdio) -> Server {
         let mut child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
             .arg("serve")
             .args(["--bind", "127.0.0.1:0", "--data-dir"])
             .arg(data_dir)
-            .args(["--log", "warn"])
+            .args(["--log", log])
             .args(extra)
             .env_remove("RISKCERT_TOKENS")
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
+            .stderr(stderr)
             .spawn()
             .expect("spawn riskcert serve");
         let stdout = child.stdout.take().unwrap();
@@ -248,7 +256,7 @@ fn gate_cli(url: &str, job: &str, wait: &str, code: i32, says: &str) {
 
 /// Start `POST /jobs?{QUICK}` with the whole `body`'s Content-Length but send only its first
 /// `sent` bytes; the open connection, for the caller to finish, stall or drop.
-fn partial_upload(url: &str, body: &[u8], sent: usize) -> TcpStream {
+pub fn partial_upload(url: &str, body: &[u8], sent: usize) -> TcpStream {
     let addr = url.trim_start_matches("http://");
     let mut s = TcpStream::connect(addr).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
@@ -309,14 +317,14 @@ pub fn wait_terminal(url: &str, id: &str, timeout: Duration) -> Value {
     })
 }
 
-fn files_in(dir: &Path) -> Vec<PathBuf> {
+pub fn files_in(dir: &Path) -> Vec<PathBuf> {
     std::fs::read_dir(dir)
         .map(|d| d.flatten().map(|e| e.path()).collect())
         .unwrap_or_default()
 }
 
 /// No job in the store and no file in `uploads/` or `tmp/`.
-fn assert_nothing_stored(url: &str, dir: &Path) {
+pub fn assert_nothing_stored(url: &str, dir: &Path) {
     let jobs = get_json(url, "/jobs", 200);
     assert_eq!(jobs["items"].as_array().unwrap().len(), 0, "{jobs}");
     for sub in ["uploads", "tmp"] {
@@ -325,7 +333,8 @@ fn assert_nothing_stored(url: &str, dir: &Path) {
     }
 }
 
-fn check(method: &str, template: &str, a: &Answer) {
+/// Validate an answer against openapi.yaml (status, content type, schema).
+pub fn check(method: &str, template: &str, a: &Answer) {
     let ct = a.header("content-type").unwrap_or_default().to_string();
     let body = if ct.contains("json") {
         a.json()
@@ -921,7 +930,7 @@ fn cancel_running_job_and_bad_settings() {
 
 /// Small generated rollouts (24 episodes × 30 steps, obs 4, act 2): a job on them with
 /// [`TINY`] takes a fraction of a second.
-fn tiny_rollouts(salt: u64) -> Vec<u8> {
+pub fn tiny_rollouts(salt: u64) -> Vec<u8> {
     let mut s = String::new();
     let mut x = salt.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
     let mut next = || {
@@ -956,7 +965,8 @@ fn tiny_rollouts(salt: u64) -> Vec<u8> {
     s.into_bytes()
 }
 
-const TINY: &str =
+/// Settings that make a job on [`tiny_rollouts`] take a fraction of a second.
+pub const TINY: &str =
     "loss.clip=100&preset=paper&stages=2&train.epochs=1&model.hidden=16,16&baselines=false";
 
 /// What a load run measured.
@@ -970,7 +980,7 @@ struct LoadReport {
     server_peak_rss_kib: Option<u64>,
 }
 
-fn peak_rss_kib(pid: u32) -> Option<u64> {
+pub fn peak_rss_kib(pid: u32) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     status
         .lines()

@@ -1,0 +1,835 @@
+//! Black-box tests of the HTTP layer against hostile or careless clients (issue 9, review
+//! F3, F5, F6, F16–F18, O5, O8): per-route body limits, header and body timeouts, the
+//! connection cap, a shutdown bounded whatever the clients do, a bounded `method` label,
+//! Host/Origin checks, token files and scopes, private data files, page headers, no server
+//! paths in answers, the audit log and per-token idempotency. Each runs the real binary on
+//! 127.0.0.1 with sizes and times of a few seconds.
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use sha2::{Digest, Sha256};
+
+use crate::service::{
+    Answer, QUICK, SLOW, Server, TINY, assert_nothing_stored, files_in, get_json, http,
+    partial_upload, peak_rss_kib, read_answer, temp_dir, tiny_rollouts, wait_job, wait_terminal,
+};
+
+fn addr(url: &str) -> &str {
+    url.trim_start_matches("http://")
+}
+
+/// Send `head` (a request line and headers, ending in the blank line), then `body` from a
+/// second thread while this one reads the answer: a server that answers early and closes
+/// (413) is read before the reset its unread bytes cause.
+fn stream_request(url: &str, head: &str, body: Vec<u8>) -> Answer {
+    let mut s = TcpStream::connect(addr(url)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    s.set_write_timeout(Some(Duration::from_secs(30))).unwrap();
+    s.write_all(head.as_bytes()).unwrap();
+    let mut w = s.try_clone().unwrap();
+    let writer = std::thread::spawn(move || {
+        for piece in body.chunks(1 << 16) {
+            if w.write_all(piece).is_err() {
+                return;
+            }
+        }
+    });
+    let a = read_answer(&mut s);
+    drop(s);
+    writer.join().unwrap();
+    a
+}
+
+/// `n` bytes as one HTTP/1.1 chunked body.
+fn chunked(n: usize) -> Vec<u8> {
+    let mut out = Vec::with_capacity(n + n / 1000 + 16);
+    let piece = vec![b' '; 1 << 16];
+    let mut left = n;
+    while left > 0 {
+        let k = left.min(piece.len());
+        out.extend_from_slice(format!("{k:x}\r\n").as_bytes());
+        out.extend_from_slice(&piece[..k]);
+        out.extend_from_slice(b"\r\n");
+        left -= k;
+    }
+    out.extend_from_slice(b"0\r\n\r\n");
+    out
+}
+
+/// A connection that sent the start of a request's headers and then nothing.
+fn stalled(url: &str) -> TcpStream {
+    let mut s = TcpStream::connect(addr(url)).unwrap();
+    write!(s, "GET /livez HTTP/1.1\r\nHost: {}\r\n", addr(url)).unwrap();
+    s.flush().unwrap();
+    s
+}
+
+/// Read until the server closes `s`; how long that took (panics after `max`).
+fn closed_within(s: &mut TcpStream, max: Duration) -> Duration {
+    let t = Instant::now();
+    s.set_read_timeout(Some(max)).unwrap();
+    let mut buf = [0u8; 4096];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) => return t.elapsed(),
+            Ok(_) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                panic!("the server kept the connection open for {max:?}")
+            }
+            Err(_) => return t.elapsed(),
+        }
+    }
+}
+
+/// A raw request text over a fresh connection (for headers `http` sets itself, like Host).
+fn raw(url: &str, request: &str) -> Answer {
+    let mut s = TcpStream::connect(addr(url)).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    s.write_all(request.as_bytes()).unwrap();
+    read_answer(&mut s)
+}
+
+fn detail(a: &Answer) -> String {
+    a.json()["detail"].as_str().unwrap_or_default().to_string()
+}
+
+/// F3: a 10 MB body to `POST /gate/flagger` is a 413 problem, declared (Content-Length) or
+/// streamed (chunked), and the server's peak RSS grows by far less than the body: nothing
+/// past the 64 KiB limit is buffered. A cancel declaring a large body is 413 too.
+#[test]
+fn small_routes_refuse_large_bodies_without_buffering() {
+    let dir = temp_dir("flagger-413");
+    let srv = Server::start(&dir, &[]);
+    assert_eq!(http(&srv.url, "GET", "/livez", &[], b"").status, 200);
+    let before = peak_rss_kib(srv.pid()).unwrap();
+    let big = 10 << 20;
+    let host = addr(&srv.url);
+    let declared = stream_request(
+        &srv.url,
+        &format!(
+            "POST /gate/flagger HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\nContent-Length: {big}\r\n\r\n"
+        ),
+        vec![b' '; big],
+    );
+    assert_eq!(
+        declared.status,
+        413,
+        "{}",
+        String::from_utf8_lossy(&declared.body)
+    );
+    assert_eq!(
+        declared.header("content-type"),
+        Some("application/problem+json")
+    );
+    assert!(detail(&declared).contains("65536"), "{}", detail(&declared));
+    crate::service::check("POST", "/gate/flagger", &declared);
+    let streamed = stream_request(
+        &srv.url,
+        &format!(
+            "POST /gate/flagger HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\n"
+        ),
+        chunked(big),
+    );
+    assert_eq!(
+        streamed.status,
+        413,
+        "{}",
+        String::from_utf8_lossy(&streamed.body)
+    );
+    crate::service::check("POST", "/gate/flagger", &streamed);
+    // A cancel declaring a large body is refused before routing to the handler (one that
+    // streams it chunked is never read: the handler ignores bodies).
+    let cancel = stream_request(
+        &srv.url,
+        &format!(
+            "POST /jobs/x/cancel HTTP/1.1\r\nHost: {host}\r\nContent-Length: {}\r\n\r\n",
+            1 << 20
+        ),
+        vec![b' '; 1 << 20],
+    );
+    assert_eq!(cancel.status, 413);
+    crate::service::check("POST", "/jobs/{id}/cancel", &cancel);
+    let after = peak_rss_kib(srv.pid()).unwrap();
+    assert!(
+        after.saturating_sub(before) < 6 * 1024,
+        "peak RSS grew from {before} KiB to {after} KiB for a refused 10 MiB body"
+    );
+    // The webhook itself still works with a small body (unknown job: inconclusive, 412).
+    let hook = br#"{"name":"c","namespace":"n","phase":"Progressing","metadata":{"job_id":"none","metric":"value_risk.bound","max":"1"}}"#;
+    let a = http(
+        &srv.url,
+        "POST",
+        "/gate/flagger",
+        &[("Content-Type", "application/json")],
+        hook,
+    );
+    assert_eq!(a.status, 412, "{}", String::from_utf8_lossy(&a.body));
+}
+
+/// F5 (slow bodies): an upload that keeps trickling bytes, each within
+/// `--upload-idle-timeout`, is still cut at `--upload-timeout` with 408, and nothing is
+/// stored; a small body (the webhook) that never arrives is 408 after `--idle-timeout`.
+#[test]
+fn slow_bodies_end_at_their_deadline() {
+    let dir = temp_dir("slow-body");
+    let srv = Server::start(
+        &dir,
+        &[
+            "--upload-timeout",
+            "2s",
+            "--upload-idle-timeout",
+            "60s",
+            "--idle-timeout",
+            "1s",
+        ],
+    );
+    let body = std::fs::read(crate::common::example_validation()).unwrap();
+    let s = partial_upload(&srv.url, &body, 1000);
+    let mut w = s.try_clone().unwrap();
+    let trickle = std::thread::spawn(move || {
+        for b in body[1000..1100].iter() {
+            std::thread::sleep(Duration::from_millis(200));
+            if w.write_all(&[*b]).is_err() {
+                return;
+            }
+        }
+    });
+    let t = Instant::now();
+    let mut s = s;
+    let a = read_answer(&mut s);
+    assert_eq!(a.status, 408, "{}", String::from_utf8_lossy(&a.body));
+    assert!(t.elapsed() < Duration::from_secs(8), "{:?}", t.elapsed());
+    assert!(
+        detail(&a).contains("did not arrive completely"),
+        "{}",
+        detail(&a)
+    );
+    crate::service::check("POST", "/jobs", &a);
+    drop(s);
+    trickle.join().unwrap();
+    assert_nothing_stored(&srv.url, &dir);
+
+    let t = Instant::now();
+    let a = raw(
+        &srv.url,
+        &format!(
+            "POST /gate/flagger HTTP/1.1\r\nHost: {}\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{{",
+            addr(&srv.url)
+        ),
+    );
+    assert_eq!(a.status, 408, "{}", String::from_utf8_lossy(&a.body));
+    assert!(t.elapsed() < Duration::from_secs(6), "{:?}", t.elapsed());
+    crate::service::check("POST", "/gate/flagger", &a);
+}
+
+/// F5 (headers): a connection that sends part of its headers and stalls is closed after
+/// `--header-timeout`, and so is a kept-alive connection that sends no next request.
+#[test]
+fn stalled_headers_and_idle_keepalive_are_closed() {
+    let dir = temp_dir("header-timeout");
+    let srv = Server::start(&dir, &["--header-timeout", "1s"]);
+    let mut s = stalled(&srv.url);
+    let took = closed_within(&mut s, Duration::from_secs(10));
+    assert!(took < Duration::from_secs(5), "closed after {took:?}");
+
+    let mut k = TcpStream::connect(addr(&srv.url)).unwrap();
+    write!(k, "GET /livez HTTP/1.1\r\nHost: {}\r\n\r\n", addr(&srv.url)).unwrap();
+    let mut buf = [0u8; 256];
+    let n = k.read(&mut buf).unwrap();
+    assert!(String::from_utf8_lossy(&buf[..n]).starts_with("HTTP/1.1 200"));
+    let took = closed_within(&mut k, Duration::from_secs(10));
+    assert!(
+        took < Duration::from_secs(5),
+        "idle keep-alive closed after {took:?}"
+    );
+}
+
+/// F5 (cap): with `--max-connections` stalled connections open, a new connection is not
+/// served until they time out, and then `/livez` answers: the server never holds more
+/// connections than the cap (and never runs out of file descriptors for them).
+#[test]
+fn connection_cap_then_livez_answers_after_the_stalled_ones_time_out() {
+    let dir = temp_dir("max-connections");
+    let srv = Server::start(&dir, &["--max-connections", "3", "--header-timeout", "2s"]);
+    let held: Vec<TcpStream> = (0..3).map(|_| stalled(&srv.url)).collect();
+    let t = Instant::now();
+    let a = http(&srv.url, "GET", "/livez", &[], b"");
+    let waited = t.elapsed();
+    assert_eq!(a.status, 200);
+    assert!(
+        waited >= Duration::from_secs(1) && waited < Duration::from_secs(10),
+        "/livez answered after {waited:?}: the cap did not hold it, or the slots never freed"
+    );
+    drop(held);
+    let m = String::from_utf8(http(&srv.url, "GET", "/metrics", &[], b"").body).unwrap();
+    let open: u64 = m
+        .lines()
+        .find_map(|l| l.strip_prefix("riskcert_http_connections "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((1..=3).contains(&open), "{open} connections open");
+}
+
+/// Open `stalled_n` connections that stall in their headers, one upload stalled mid-body and
+/// one idle kept-alive connection; SIGTERM; the process must exit (status 0) within
+/// `--drain` + `--shutdown-grace` + 3 s. Returns the time from SIGTERM to exit.
+fn shutdown_with_stalled(name: &str, stalled_n: usize) -> Duration {
+    let dir = temp_dir(name);
+    let srv = Server::start(
+        &dir,
+        &[
+            "--drain",
+            "1s",
+            "--shutdown-grace",
+            "2s",
+            "--header-timeout",
+            "120s",
+            "--upload-idle-timeout",
+            "120s",
+            "--max-connections",
+            "10000",
+        ],
+    );
+    let mut held: Vec<TcpStream> = (0..stalled_n).map(|_| stalled(&srv.url)).collect();
+    let body = std::fs::read(crate::common::example_validation()).unwrap();
+    held.push(partial_upload(&srv.url, &body, body.len() / 3));
+    let mut k = TcpStream::connect(addr(&srv.url)).unwrap();
+    write!(k, "GET /livez HTTP/1.1\r\nHost: {}\r\n\r\n", addr(&srv.url)).unwrap();
+    let mut buf = [0u8; 256];
+    assert!(k.read(&mut buf).unwrap() > 0);
+    held.push(k);
+    // Every connection is in: the server counts them (plus this scrape).
+    let want = stalled_n as u64 + 3;
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let m = String::from_utf8(http(&srv.url, "GET", "/metrics", &[], b"").body).unwrap();
+        let open: u64 = m
+            .lines()
+            .find_map(|l| l.strip_prefix("riskcert_http_connections "))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
+        if open >= want {
+            break;
+        }
+        assert!(
+            Instant::now() < until,
+            "only {open} of {want} connections open"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let t = Instant::now();
+    srv.sigterm();
+    let status = srv.wait_exit(Duration::from_secs(1 + 2 + 3));
+    let took = t.elapsed();
+    assert!(status.success(), "{status:?}");
+    drop(held);
+    took
+}
+
+/// F5 (shutdown): 50 connections stalled in their headers, an upload stalled mid-body and
+/// an idle keep-alive connection do not keep the process alive past drain + grace.
+#[test]
+fn sigterm_with_stalled_connections_exits_within_drain_plus_grace() {
+    let took = shutdown_with_stalled("stalled-sigterm", 50);
+    eprintln!("shutdown with 50 stalled connections: {took:?}");
+}
+
+/// The issue note's number: 200 stalled connections, then SIGTERM (`--drain 1s
+/// --shutdown-grace 2s`). `cargo test --test suite http_hardening::shutdown_200 -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn shutdown_200_stalled_connections() {
+    let took = shutdown_with_stalled("stalled-200", 200);
+    println!("shutdown with 200 stalled connections: {took:?} (drain 1s + grace 2s)");
+}
+
+/// F6: 300 requests with random methods add no series: every `method` label of
+/// `riskcert_http_requests_total` is from the fixed set.
+#[test]
+fn random_methods_do_not_grow_the_metrics() {
+    let dir = temp_dir("methods");
+    let srv = Server::start(&dir, &[]);
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    for _ in 0..300 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let method = format!("X{:012X}", x & 0xffff_ffff_ffff);
+        let a = http(&srv.url, &method, "/livez", &[], b"");
+        assert_eq!(a.status, 405, "{method}");
+    }
+    let m = String::from_utf8(http(&srv.url, "GET", "/metrics", &[], b"").body).unwrap();
+    let series: Vec<&str> = m
+        .lines()
+        .filter(|l| l.starts_with("riskcert_http_requests_total{"))
+        .collect();
+    assert!(series.len() <= 4, "{series:#?}");
+    for l in &series {
+        let method = l
+            .split("method=\"")
+            .nth(1)
+            .unwrap()
+            .split('"')
+            .next()
+            .unwrap();
+        assert!(
+            riskcert::metrics::METHODS.contains(&method) || method == "OTHER",
+            "{l}"
+        );
+    }
+    assert!(
+        series
+            .iter()
+            .any(|l| l.contains("method=\"OTHER\",status=\"405\"} 300")),
+        "{series:#?}"
+    );
+}
+
+/// F16 (rebinding and CSRF): bound to 127.0.0.1, a `Host` that is not a loopback name with
+/// the port is 421; a POST whose `Origin` is another site is 403 and stores nothing, while
+/// the server's own origin and `--allowed-origins` pass.
+#[test]
+fn host_and_origin_checks() {
+    let dir = temp_dir("host-origin");
+    let srv = Server::start(&dir, &["--allowed-origins", "https://ci.example"]);
+    let host = addr(&srv.url).to_string();
+    let port = host.rsplit(':').next().unwrap();
+    let get = |h: &str| {
+        raw(
+            &srv.url,
+            &format!("GET /jobs HTTP/1.1\r\nHost: {h}\r\nConnection: close\r\n\r\n"),
+        )
+    };
+    let rebound = get(&format!("rebind.evil.example:{port}"));
+    assert_eq!(
+        rebound.status,
+        421,
+        "{}",
+        String::from_utf8_lossy(&rebound.body)
+    );
+    assert!(detail(&rebound).contains("rebind.evil.example"));
+    crate::service::check("GET", "/jobs", &rebound);
+    assert_eq!(get(&format!("localhost:{port}")).status, 200);
+    assert_eq!(get(&format!("LOCALHOST:{port}")).status, 200);
+    assert_eq!(get("localhost:1").status, 421);
+
+    let tiny = tiny_rollouts(7);
+    let post = |origin: &str| {
+        http(
+            &srv.url,
+            "POST",
+            &format!("/jobs?{TINY}"),
+            &[("Content-Type", "application/x-ndjson"), ("Origin", origin)],
+            &tiny,
+        )
+    };
+    let forged = post("http://evil.example");
+    assert_eq!(
+        forged.status,
+        403,
+        "{}",
+        String::from_utf8_lossy(&forged.body)
+    );
+    assert!(detail(&forged).contains("Origin"), "{}", detail(&forged));
+    crate::service::check("POST", "/jobs", &forged);
+    assert_eq!(post("null").status, 403);
+    assert_nothing_stored(&srv.url, &dir);
+    let cancel = |origin: &str| {
+        http(
+            &srv.url,
+            "POST",
+            "/jobs/none/cancel",
+            &[("Origin", origin)],
+            b"",
+        )
+        .status
+    };
+    assert_eq!(cancel("http://evil.example"), 403);
+    assert_eq!(cancel(&format!("http://{host}")), 404);
+    assert_eq!(cancel("https://ci.example"), 404);
+    let own = post(&format!("http://{host}"));
+    assert_eq!(own.status, 202, "{}", String::from_utf8_lossy(&own.body));
+}
+
+/// F16: without a token, a non-loopback `--bind` is refused (exit 2, saying how to proceed)
+/// before anything is created; `--allow-anonymous` starts it with a warning.
+#[test]
+fn non_loopback_without_tokens_needs_allow_anonymous() {
+    let dir = temp_dir("anonymous").join("data");
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(["serve", "--bind", "0.0.0.0:0", "--data-dir"])
+        .arg(&dir)
+        .env_remove("RISKCERT_TOKENS")
+        .env_remove("RISKCERT_TOKEN_FILE")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--allow-anonymous") && err.contains("--token-file"),
+        "{err}"
+    );
+    assert!(!dir.exists(), "the refused start created {}", dir.display());
+
+    let log = dir.with_file_name("serve.log");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "serve",
+            "--bind",
+            "0.0.0.0:0",
+            "--allow-anonymous",
+            "--data-dir",
+        ])
+        .arg(&dir)
+        .env_remove("RISKCERT_TOKENS")
+        .env_remove("RISKCERT_TOKEN_FILE")
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(
+        line.starts_with("riskcert listening on http://0.0.0.0:"),
+        "{line}"
+    );
+    let logged = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        logged.contains("allow-anonymous") && logged.contains("WARN"),
+        "{logged}"
+    );
+}
+
+/// F18 / O8 (tokens): tokens from `--token-file` (comments and blank lines skipped) work and
+/// are not on the command line; the Bearer scheme is case-insensitive; a `metrics` token
+/// makes `/metrics` need a token and opens nothing else; a bad line stops start-up with
+/// exit 2 naming the line, never echoing it.
+#[test]
+fn token_file_scopes_and_bearer_case() {
+    let dir = temp_dir("token-file");
+    let (write, read, metrics) = (
+        "file-write-token-0123456789",
+        "file-read-token-0123456789",
+        "file-metrics-token-0123456789",
+    );
+    let file = dir.join("tokens");
+    std::fs::write(
+        &file,
+        format!("# riskcert tokens\n\n{write}\n  {read}:read\n{metrics}:metrics\n"),
+    )
+    .unwrap();
+    let srv = Server::start(&dir.join("data"), &["--token-file", file.to_str().unwrap()]);
+    let cmdline = std::fs::read(format!("/proc/{}/cmdline", srv.pid())).unwrap_or_default();
+    let cmdline = String::from_utf8_lossy(&cmdline);
+    for secret in [write, read, metrics] {
+        assert!(!cmdline.contains(secret));
+    }
+    let status = |path: &str, auth: Option<String>| {
+        let h: Vec<(&str, &str)> = auth.iter().map(|a| ("Authorization", a.as_str())).collect();
+        http(&srv.url, "GET", path, &h, b"").status
+    };
+    assert_eq!(status("/jobs", Some(format!("BEARER {read}"))), 200);
+    assert_eq!(status("/jobs", Some(format!("bearer {write}"))), 200);
+    assert_eq!(status("/jobs", None), 401);
+    assert_eq!(status("/metrics", None), 401);
+    assert_eq!(status("/metrics", Some(format!("Bearer {metrics}"))), 200);
+    assert_eq!(status("/metrics", Some(format!("Bearer {read}"))), 200);
+    assert_eq!(status("/jobs", Some(format!("Bearer {metrics}"))), 403);
+    assert_eq!(status("/livez", None), 200);
+    drop(srv);
+
+    let secret_like = "tooShortSecretX";
+    std::fs::write(&file, format!("{write}\n{secret_like}\n")).unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(["serve", "--data-dir"])
+        .arg(dir.join("data"))
+        .args(["--bind", "127.0.0.1:0", "--token-file"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("line 2"), "{err}");
+    assert!(!err.contains(secret_like), "{err}");
+}
+
+/// F18 (files): a data directory the server creates is 0700 with `uploads/` and `tmp/`
+/// 0700, and the database, its WAL and every stored upload are 0600.
+#[test]
+#[cfg(unix)]
+fn data_files_are_private() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = temp_dir("private").join("data");
+    let srv = Server::start(&dir, &[]);
+    let a = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}"),
+        &[("Content-Type", "application/x-ndjson")],
+        &tiny_rollouts(3),
+    );
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+    for d in [dir.clone(), dir.join("uploads"), dir.join("tmp")] {
+        assert_eq!(mode(&d), 0o700, "{}", d.display());
+    }
+    let mut files = files_in(&dir.join("uploads"));
+    files.push(dir.join("riskcert.db"));
+    if dir.join("riskcert.db-wal").exists() {
+        files.push(dir.join("riskcert.db-wal"));
+    }
+    assert!(files.len() >= 2);
+    for f in files {
+        assert_eq!(mode(&f), 0o600, "{}", f.display());
+    }
+}
+
+/// Standard base64 (RFC 4648), written again here so the test does not trust the server's.
+fn b64(bytes: &[u8]) -> String {
+    let t = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut bits = String::new();
+    for b in bytes {
+        bits.push_str(&format!("{b:08b}"));
+    }
+    let mut out: String = bits
+        .as_bytes()
+        .chunks(6)
+        .map(|c| {
+            let mut s = String::from_utf8(c.to_vec()).unwrap();
+            while s.len() < 6 {
+                s.push('0');
+            }
+            t[usize::from_str_radix(&s, 2).unwrap()] as char
+        })
+        .collect();
+    while !out.len().is_multiple_of(4) {
+        out.push('=');
+    }
+    out
+}
+
+/// F17: the dashboard carries a CSP whose script hash is the page's script's (so the page
+/// still works, and nothing else runs), `X-Frame-Options: DENY` and `nosniff`; JSON answers
+/// carry `nosniff`.
+#[test]
+fn html_answers_carry_csp_and_frame_headers() {
+    let dir = temp_dir("csp");
+    let srv = Server::start(&dir, &[]);
+    let page = http(&srv.url, "GET", "/", &[], b"");
+    assert_eq!(page.status, 200);
+    let html = String::from_utf8(page.body.clone()).unwrap();
+    let script = html
+        .split("<script>")
+        .nth(1)
+        .and_then(|s| s.split("</script>").next())
+        .unwrap();
+    let csp = page.header("content-security-policy").expect("a CSP");
+    let want = format!("'sha256-{}'", b64(&Sha256::digest(script.as_bytes())));
+    assert!(
+        csp.contains(&format!("script-src {want}")),
+        "{csp}\nwant {want}"
+    );
+    for d in [
+        "default-src 'none'",
+        "frame-ancestors 'none'",
+        "connect-src 'self'",
+    ] {
+        assert!(csp.contains(d), "{csp}");
+    }
+    assert!(!csp.contains("unsafe-inline"), "{csp}");
+    assert_eq!(page.header("x-frame-options"), Some("DENY"));
+    assert_eq!(page.header("x-content-type-options"), Some("nosniff"));
+    assert!(!html.contains("onclick="));
+    let jobs = http(&srv.url, "GET", "/jobs", &[], b"");
+    assert_eq!(jobs.header("x-content-type-options"), Some("nosniff"));
+}
+
+/// F18 (paths): a job whose stored upload cannot be read fails, and neither its `error`
+/// nor any answer names the server's data directory.
+#[test]
+fn job_errors_do_not_name_server_paths() {
+    let dir = temp_dir("paths");
+    let srv = Server::start(&dir, &["--workers", "1", "--concurrent-fits", "1"]);
+    let busy = crate::service::submit_example(&srv.url, SLOW, &[]);
+    assert_eq!(busy.status, 202);
+    let busy = busy.json()["id"].as_str().unwrap().to_string();
+    wait_job(&srv.url, &busy, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    });
+    let a = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}"),
+        &[("Content-Type", "application/x-ndjson")],
+        &tiny_rollouts(11),
+    );
+    assert_eq!(a.status, 202);
+    let job = a.json();
+    let sha = job["input"]["sha256"].as_str().unwrap();
+    std::fs::remove_file(dir.join("uploads").join(sha)).unwrap();
+    assert_eq!(
+        http(&srv.url, "POST", &format!("/jobs/{busy}/cancel"), &[], b"").status,
+        202
+    );
+    let id = job["id"].as_str().unwrap();
+    let done = wait_terminal(&srv.url, id, Duration::from_secs(60));
+    assert_eq!(done["status"], "failed", "{done}");
+    let text = done.to_string();
+    let abs = std::fs::canonicalize(&dir).unwrap();
+    for p in [dir.display().to_string(), abs.display().to_string()] {
+        assert!(!text.contains(&p), "the job names {p}: {text}");
+    }
+    let listing = get_json(&srv.url, "/jobs", 200).to_string();
+    assert!(!listing.contains(&abs.display().to_string()));
+}
+
+/// O5: refused uploads, auth failures and cancels are logged at info with the client's
+/// address, the token's id (never its secret), the job id and the reason.
+#[test]
+fn refusals_and_cancels_are_logged_with_client_and_token_id() {
+    let dir = temp_dir("audit");
+    let log = dir.join("serve.log");
+    let secret = "audit-write-token-0123456789";
+    let srv = Server::spawn(
+        &dir.join("data"),
+        &["--token", secret, "--max-upload-bytes", "64KiB"],
+        "info",
+        Stdio::from(std::fs::File::create(&log).unwrap()),
+    );
+    let auth = format!("Bearer {secret}");
+    let auth = [
+        ("Authorization", auth.as_str()),
+        ("Content-Type", "application/x-ndjson"),
+    ];
+    assert_eq!(http(&srv.url, "GET", "/jobs", &[], b"").status, 401);
+    let big = vec![b'x'; 100 << 10];
+    assert_eq!(
+        http(&srv.url, "POST", &format!("/jobs?{QUICK}"), &auth, &big).status,
+        413
+    );
+    assert_eq!(
+        http(&srv.url, "POST", &format!("/jobs?{QUICK}"), &auth, b"{").status,
+        422
+    );
+    let a = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}"),
+        &auth,
+        &tiny_rollouts(5),
+    );
+    assert_eq!(a.status, 202);
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let c = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs/{id}/cancel"),
+        &auth[..1],
+        b"",
+    );
+    assert!(c.status == 202 || c.status == 409, "{}", c.status);
+    let token_id = riskcert::api::token_id(secret);
+    let until = Instant::now() + Duration::from_secs(10);
+    let text = loop {
+        let text = std::fs::read_to_string(&log).unwrap();
+        if text.contains("cancel") || Instant::now() > until {
+            break text;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    drop(srv);
+    let lines: Vec<&str> = text.lines().collect();
+    let find = |what: &str, status: &str| {
+        lines
+            .iter()
+            .find(|l| l.contains(what) && l.contains(status))
+            .unwrap_or_else(|| panic!("no `{what}` line with {status}:\n{text}"))
+            .to_string()
+    };
+    let refused = find("request refused", "status=401");
+    assert!(
+        refused.contains("INFO") && refused.contains("client=127.0.0.1:"),
+        "{refused}"
+    );
+    let too_big = find("upload refused", "status=413");
+    assert!(too_big.contains(&format!("token={token_id}")), "{too_big}");
+    assert!(too_big.contains("--max-upload-bytes") && too_big.contains("client=127.0.0.1:"));
+    let invalid = find("upload refused", "status=422");
+    assert!(invalid.contains("reason="), "{invalid}");
+    let cancel = lines.iter().find(|l| l.contains("cancel")).unwrap();
+    assert!(
+        cancel.contains(&id) && cancel.contains(&token_id),
+        "{cancel}"
+    );
+    assert!(!text.contains(secret), "the log contains the secret");
+}
+
+/// O8: Idempotency-Keys are scoped per token (two tenants using one key get two jobs, not a
+/// 422), and a retry with its query parameters in another order is a replay, not a 422.
+#[test]
+fn idempotency_keys_per_token_and_query_order_free() {
+    let dir = temp_dir("idem");
+    let (a, b) = ("tenant-a-token-0123456789", "tenant-b-token-0123456789");
+    let srv = Server::start(&dir, &["--token", &format!("{a},{b}")]);
+    let submit = |token: &str, query: &str, salt: u64| {
+        let auth = format!("Bearer {token}");
+        http(
+            &srv.url,
+            "POST",
+            &format!("/jobs?{query}"),
+            &[
+                ("Authorization", auth.as_str()),
+                ("Content-Type", "application/x-ndjson"),
+                ("Idempotency-Key", "deploy-42"),
+            ],
+            &tiny_rollouts(salt),
+        )
+    };
+    let first = submit(a, TINY, 1);
+    assert_eq!(
+        first.status,
+        202,
+        "{}",
+        String::from_utf8_lossy(&first.body)
+    );
+    let other = submit(b, TINY, 2);
+    assert_eq!(
+        other.status,
+        202,
+        "{}",
+        String::from_utf8_lossy(&other.body)
+    );
+    assert_ne!(first.json()["id"], other.json()["id"]);
+    assert_eq!(other.header("idempotent-replayed"), None);
+    let reordered: Vec<&str> = TINY.split('&').rev().collect();
+    let again = submit(a, &reordered.join("&"), 1);
+    assert_eq!(
+        again.status,
+        202,
+        "{}",
+        String::from_utf8_lossy(&again.body)
+    );
+    assert_eq!(again.json()["id"], first.json()["id"]);
+    assert_eq!(again.header("idempotent-replayed"), Some("true"));
+    // A different request under the same key and token is still refused.
+    let changed = submit(a, &format!("{TINY}&seed=9"), 1);
+    assert_eq!(
+        changed.status,
+        422,
+        "{}",
+        String::from_utf8_lossy(&changed.body)
+    );
+}
