@@ -20,7 +20,7 @@ info:
     any case). A missing or unknown token is 401 (with `WWW-Authenticate: Bearer`); a
     read-only token on a write route (`POST /jobs`, `POST /jobs/{id}/cancel`) is 403. With a
     `metrics`-scoped token configured, `/metrics` needs a token too; that token opens nothing
-    else (403).
+    else (it is unknown there: 401).
 
     Every route may also answer:
     * **421** when the server is bound to a loopback address and `Host` is not `localhost`,
@@ -598,7 +598,7 @@ components:
           schema:
             $ref: "#/components/schemas/Problem"
     Forbidden:
-      description: "A read-only (or metrics) token on a route it may not use, or a POST whose Origin is another site's"
+      description: "A read-only token on a write route, or a POST whose Origin is another site's"
       content:
         "application/problem+json":
           schema:

@@ -63,7 +63,7 @@ fn matched_route(req: &Request) -> Option<String> {
 
 /// Bearer-token auth. Public routes answer without a token, except `/metrics` when a
 /// `metrics`-scoped token is configured (then it, or any other token, is required). Write
-/// routes need a write token; a metrics token opens nothing else. The request (for the handlers) and the response (for the log) carry a [`Caller`]
+/// routes need a write token; a metrics token opens nothing else (401 there). The request (for the handlers) and the response (for the log) carry a [`Caller`]
 /// naming the token.
 pub async fn auth(State(st): State<AppState>, mut req: Request, next: Next) -> Response {
     match check_token(&st, &req) {
@@ -92,13 +92,15 @@ fn check_token(st: &AppState, req: &Request) -> Result<Caller, ApiError> {
     if tokens.is_empty() || public {
         return Ok(Caller(None));
     }
-    let token = found()?;
-    if token.scope == Scope::Metrics {
-        return Err(ApiError::Forbidden(
-            "this token may only read /metrics".into(),
-        ));
-    }
-    let writes = req.method() == Method::POST && route.as_deref() != Some("/gate/flagger");
+    // A metrics token is no API token: elsewhere it is as unknown as any other string.
+    let token = found().and_then(|t| match t.scope {
+        Scope::Metrics => Err(ApiError::Unauthorized),
+        _ => Ok(t),
+    })?;
+    // Every method but GET/HEAD changes state (POST, and DELETE or PUT on routes added
+    // later: fail closed), except the webhook, which only reads a verdict.
+    let writes = !matches!(*req.method(), Method::GET | Method::HEAD)
+        && route.as_deref() != Some("/gate/flagger");
     if writes && token.scope != Scope::Write {
         return Err(ApiError::Forbidden(
             "this token is read-only; submitting and cancelling jobs needs a write token".into(),

@@ -304,11 +304,14 @@ fn request_hash(parts: &Parts, request: &JobRequest) -> String {
 /// order of repeats of one key (the last wins). Where one key is a dotted prefix of another
 /// (`model` and `model.hidden`), their relative order can matter, so the pairs keep the
 /// order they came in (a reordered retry is then a 422, never a wrong replay).
-pub(super) fn canonical_sets(sets: &[(String, String)]) -> Vec<(String, String)> {
-    let nested = sets.iter().any(|(a, _)| {
-        sets.iter().any(|(b, _)| {
-            b.len() > a.len() && b.starts_with(a.as_str()) && b[a.len()..].starts_with('.')
-        })
+fn canonical_sets(sets: &[(String, String)]) -> Vec<(String, String)> {
+    let keys: std::collections::BTreeSet<&str> = sets.iter().map(|(k, _)| k.as_str()).collect();
+    // O(n log n): the keys under `a.` follow `a.` in sorted order.
+    let nested = keys.iter().any(|a| {
+        let under = format!("{a}.");
+        keys.range(under.as_str()..)
+            .next()
+            .is_some_and(|b| b.starts_with(&under))
     });
     let mut out = sets.to_vec();
     if !nested {
@@ -397,4 +400,34 @@ async fn multipart_parts(
         test,
         config,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::canonical_sets;
+
+    fn pairs(q: &str) -> Vec<(String, String)> {
+        q.split('&')
+            .map(|p| {
+                let (k, v) = p.split_once('=').unwrap();
+                (k.to_string(), v.to_string())
+            })
+            .collect()
+    }
+
+    /// Reordered distinct keys give one canonical order; repeats of a key keep their order
+    /// (the last wins); a key nested under another keeps the request's order.
+    #[test]
+    fn canonical_order() {
+        assert_eq!(
+            canonical_sets(&pairs("b=1&a=2&c=3")),
+            canonical_sets(&pairs("c=3&a=2&b=1"))
+        );
+        assert_ne!(
+            canonical_sets(&pairs("a=1&b=2&a=3")),
+            canonical_sets(&pairs("a=3&b=2&a=1"))
+        );
+        let nested = pairs("model.hidden=8&model-x=1&model={}");
+        assert_eq!(canonical_sets(&nested), nested);
+    }
 }

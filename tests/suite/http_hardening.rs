@@ -515,7 +515,7 @@ fn non_loopback_without_tokens_needs_allow_anonymous() {
 
 /// F18 / O8 (tokens): tokens from `--token-file` (comments and blank lines skipped) work and
 /// are not on the command line; the Bearer scheme is case-insensitive; a `metrics` token
-/// makes `/metrics` need a token and opens nothing else; a bad line stops start-up with
+/// makes `/metrics` need a token and opens nothing else (401); a bad line stops start-up with
 /// exit 2 naming the line, never echoing it.
 #[test]
 fn token_file_scopes_and_bearer_case() {
@@ -547,7 +547,7 @@ fn token_file_scopes_and_bearer_case() {
     assert_eq!(status("/metrics", None), 401);
     assert_eq!(status("/metrics", Some(format!("Bearer {metrics}"))), 200);
     assert_eq!(status("/metrics", Some(format!("Bearer {read}"))), 200);
-    assert_eq!(status("/jobs", Some(format!("Bearer {metrics}"))), 403);
+    assert_eq!(status("/jobs", Some(format!("Bearer {metrics}"))), 401);
     assert_eq!(status("/livez", None), 200);
     drop(srv);
 

@@ -450,7 +450,9 @@ fn document_is_well_formed() {
         }
         let write = method == "POST" && path != "/gate/flagger";
         let has_403 = responses.contains_key("403");
-        if write != has_403 {
+        // Any POST may also be 403 for a cross-site Origin; the write routes must say 403.
+        let may_403 = write || method == "POST";
+        if (write && !has_403) || (has_403 && !may_403) {
             problems.push(format!(
                 "{what}: 403 declared: {has_403}, write route: {write}"
             ));
