@@ -253,6 +253,47 @@ fn stalled_headers_and_idle_keepalive_are_closed() {
     );
 }
 
+/// F5 (slow readers): a client that pipelines many requests for the dashboard page and
+/// then reads nothing stalls the server's writes; after `--idle-timeout` the server gives
+/// the connection up instead of holding it (and a task) for as long as the client likes.
+#[test]
+fn a_client_that_stops_reading_is_dropped_after_the_idle_timeout() {
+    let dir = temp_dir("write-stall");
+    let srv = Server::start(&dir, &["--idle-timeout", "1s", "--header-timeout", "60s"]);
+    let n = 3000; // about 10 MB of answers: more than the socket buffers hold
+    let mut s = TcpStream::connect(addr(&srv.url)).unwrap();
+    let req = format!("GET / HTTP/1.1\r\nHost: {}\r\n\r\n", addr(&srv.url));
+    let mut w = s.try_clone().unwrap();
+    w.set_write_timeout(Some(Duration::from_secs(20))).unwrap();
+    let writer = std::thread::spawn(move || {
+        for _ in 0..n {
+            if w.write_all(req.as_bytes()).is_err() {
+                return;
+            }
+        }
+    });
+    // The stimulus: read nothing for three idle timeouts.
+    std::thread::sleep(Duration::from_secs(3));
+    let t = Instant::now();
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let mut got = Vec::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) | Err(_) => break,
+            Ok(k) => got.extend_from_slice(&buf[..k]),
+        }
+    }
+    let answers = got.windows(15).filter(|w| w == b"HTTP/1.1 200 OK").count();
+    assert!(
+        answers < n,
+        "all {n} answers were kept waiting for the client ({answers} read)"
+    );
+    assert!(t.elapsed() < Duration::from_secs(15), "{:?}", t.elapsed());
+    drop(s);
+    writer.join().unwrap();
+}
+
 /// F5 (cap): with `--max-connections` stalled connections open, a new connection is not
 /// served until they time out, and then `/livez` answers: the server never holds more
 /// connections than the cap (and never runs out of file descriptors for them).
