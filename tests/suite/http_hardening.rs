@@ -1,24 +1,21 @@
 //! Black-box tests of the HTTP layer against hostile or careless clients (issue 9, review
-//! F3, F5, F6, F16–F18, O5, O8): per-route body limits, header and body timeouts, the
-//! connection cap, a shutdown bounded whatever the clients do, a bounded `method` label,
-//! Host/Origin checks, token files and scopes, private data files, page headers, no server
-//! paths in answers, the audit log and per-token idempotency. Each runs the real binary on
-//! 127.0.0.1 with sizes and times of a few seconds.
+//! F3, F5, F6, O5, O8): per-route body limits, header and body timeouts, write stalls, the
+//! connection cap, a shutdown bounded whatever the clients do, a bounded `method` label, the
+//! audit log and per-token idempotency (the security checks are `http_security`). Each runs
+//! the real binary on 127.0.0.1 with sizes and times of a few seconds.
 
 use std::io::{Read, Write};
 use std::net::TcpStream;
-use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use sha2::{Digest, Sha256};
-
 use crate::service::{
-    Answer, QUICK, SLOW, Server, TINY, assert_nothing_stored, files_in, get_json, http,
-    partial_upload, peak_rss_kib, read_answer, temp_dir, tiny_rollouts, wait_job, wait_terminal,
+    Answer, QUICK, Server, TINY, assert_nothing_stored, http, partial_upload, peak_rss_kib,
+    read_answer, temp_dir, tiny_rollouts,
 };
 
-fn addr(url: &str) -> &str {
+/// `127.0.0.1:PORT` of a server URL.
+pub fn addr(url: &str) -> &str {
     url.trim_start_matches("http://")
 }
 
@@ -91,14 +88,15 @@ fn closed_within(s: &mut TcpStream, max: Duration) -> Duration {
 }
 
 /// A raw request text over a fresh connection (for headers `http` sets itself, like Host).
-fn raw(url: &str, request: &str) -> Answer {
+pub fn raw(url: &str, request: &str) -> Answer {
     let mut s = TcpStream::connect(addr(url)).unwrap();
     s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
     s.write_all(request.as_bytes()).unwrap();
     read_answer(&mut s)
 }
 
-fn detail(a: &Answer) -> String {
+/// The `detail` of a problem answer.
+pub fn detail(a: &Answer) -> String {
     a.json()["detail"].as_str().unwrap_or_default().to_string()
 }
 
@@ -434,307 +432,6 @@ fn random_methods_do_not_grow_the_metrics() {
             .any(|l| l.contains("method=\"OTHER\",status=\"405\"} 300")),
         "{series:#?}"
     );
-}
-
-/// F16 (rebinding and CSRF): bound to 127.0.0.1, a `Host` that is not a loopback name with
-/// the port is 421; a POST whose `Origin` is another site is 403 and stores nothing, while
-/// the server's own origin and `--allowed-origins` pass.
-#[test]
-fn host_and_origin_checks() {
-    let dir = temp_dir("host-origin");
-    let srv = Server::start(&dir, &["--allowed-origins", "https://ci.example"]);
-    let host = addr(&srv.url).to_string();
-    let port = host.rsplit(':').next().unwrap();
-    let get = |h: &str| {
-        raw(
-            &srv.url,
-            &format!("GET /jobs HTTP/1.1\r\nHost: {h}\r\nConnection: close\r\n\r\n"),
-        )
-    };
-    let rebound = get(&format!("rebind.evil.example:{port}"));
-    assert_eq!(
-        rebound.status,
-        421,
-        "{}",
-        String::from_utf8_lossy(&rebound.body)
-    );
-    assert!(detail(&rebound).contains("rebind.evil.example"));
-    crate::service::check("GET", "/jobs", &rebound);
-    assert_eq!(get(&format!("localhost:{port}")).status, 200);
-    assert_eq!(get(&format!("LOCALHOST:{port}")).status, 200);
-    assert_eq!(get("localhost:1").status, 421);
-
-    let tiny = tiny_rollouts(7);
-    let post = |origin: &str| {
-        http(
-            &srv.url,
-            "POST",
-            &format!("/jobs?{TINY}"),
-            &[("Content-Type", "application/x-ndjson"), ("Origin", origin)],
-            &tiny,
-        )
-    };
-    let forged = post("http://evil.example");
-    assert_eq!(
-        forged.status,
-        403,
-        "{}",
-        String::from_utf8_lossy(&forged.body)
-    );
-    assert!(detail(&forged).contains("Origin"), "{}", detail(&forged));
-    crate::service::check("POST", "/jobs", &forged);
-    assert_eq!(post("null").status, 403);
-    assert_nothing_stored(&srv.url, &dir);
-    let cancel = |origin: &str| {
-        http(
-            &srv.url,
-            "POST",
-            "/jobs/none/cancel",
-            &[("Origin", origin)],
-            b"",
-        )
-        .status
-    };
-    assert_eq!(cancel("http://evil.example"), 403);
-    assert_eq!(cancel(&format!("http://{host}")), 404);
-    assert_eq!(cancel("https://ci.example"), 404);
-    let own = post(&format!("http://{host}"));
-    assert_eq!(own.status, 202, "{}", String::from_utf8_lossy(&own.body));
-}
-
-/// F16: without a token, a non-loopback `--bind` is refused (exit 2, saying how to proceed)
-/// before anything is created; `--allow-anonymous` starts it with a warning.
-#[test]
-fn non_loopback_without_tokens_needs_allow_anonymous() {
-    let dir = temp_dir("anonymous").join("data");
-    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args(["serve", "--bind", "0.0.0.0:0", "--data-dir"])
-        .arg(&dir)
-        .env_remove("RISKCERT_TOKENS")
-        .env_remove("RISKCERT_TOKEN_FILE")
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("--allow-anonymous") && err.contains("--token-file"),
-        "{err}"
-    );
-    assert!(!dir.exists(), "the refused start created {}", dir.display());
-
-    let log = dir.with_file_name("serve.log");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args([
-            "serve",
-            "--bind",
-            "0.0.0.0:0",
-            "--allow-anonymous",
-            "--data-dir",
-        ])
-        .arg(&dir)
-        .env_remove("RISKCERT_TOKENS")
-        .env_remove("RISKCERT_TOKEN_FILE")
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(&log).unwrap())
-        .spawn()
-        .unwrap();
-    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
-    let _ = child.kill();
-    let _ = child.wait();
-    assert!(
-        line.starts_with("riskcert listening on http://0.0.0.0:"),
-        "{line}"
-    );
-    let logged = std::fs::read_to_string(&log).unwrap();
-    assert!(
-        logged.contains("allow-anonymous") && logged.contains("WARN"),
-        "{logged}"
-    );
-}
-
-/// F18 / O8 (tokens): tokens from `--token-file` (comments and blank lines skipped) work and
-/// are not on the command line; the Bearer scheme is case-insensitive; a `metrics` token
-/// makes `/metrics` need a token and opens nothing else (401); a bad line stops start-up with
-/// exit 2 naming the line, never echoing it.
-#[test]
-fn token_file_scopes_and_bearer_case() {
-    let dir = temp_dir("token-file");
-    let (write, read, metrics) = (
-        "file-write-token-0123456789",
-        "file-read-token-0123456789",
-        "file-metrics-token-0123456789",
-    );
-    let file = dir.join("tokens");
-    std::fs::write(
-        &file,
-        format!("# riskcert tokens\n\n{write}\n  {read}:read\n{metrics}:metrics\n"),
-    )
-    .unwrap();
-    let srv = Server::start(&dir.join("data"), &["--token-file", file.to_str().unwrap()]);
-    let cmdline = std::fs::read(format!("/proc/{}/cmdline", srv.pid())).unwrap_or_default();
-    let cmdline = String::from_utf8_lossy(&cmdline);
-    for secret in [write, read, metrics] {
-        assert!(!cmdline.contains(secret));
-    }
-    let status = |path: &str, auth: Option<String>| {
-        let h: Vec<(&str, &str)> = auth.iter().map(|a| ("Authorization", a.as_str())).collect();
-        http(&srv.url, "GET", path, &h, b"").status
-    };
-    assert_eq!(status("/jobs", Some(format!("BEARER {read}"))), 200);
-    assert_eq!(status("/jobs", Some(format!("bearer {write}"))), 200);
-    assert_eq!(status("/jobs", None), 401);
-    assert_eq!(status("/metrics", None), 401);
-    assert_eq!(status("/metrics", Some(format!("Bearer {metrics}"))), 200);
-    assert_eq!(status("/metrics", Some(format!("Bearer {read}"))), 200);
-    assert_eq!(status("/jobs", Some(format!("Bearer {metrics}"))), 401);
-    assert_eq!(status("/livez", None), 200);
-    drop(srv);
-
-    let secret_like = "tooShortSecretX";
-    std::fs::write(&file, format!("{write}\n{secret_like}\n")).unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args(["serve", "--data-dir"])
-        .arg(dir.join("data"))
-        .args(["--bind", "127.0.0.1:0", "--token-file"])
-        .arg(&file)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("line 2"), "{err}");
-    assert!(!err.contains(secret_like), "{err}");
-}
-
-/// F18 (files): a data directory the server creates is 0700 with `uploads/` and `tmp/`
-/// 0700, and the database, its WAL and every stored upload are 0600.
-#[test]
-#[cfg(unix)]
-fn data_files_are_private() {
-    use std::os::unix::fs::PermissionsExt;
-    let dir = temp_dir("private").join("data");
-    let srv = Server::start(&dir, &[]);
-    let a = http(
-        &srv.url,
-        "POST",
-        &format!("/jobs?{TINY}"),
-        &[("Content-Type", "application/x-ndjson")],
-        &tiny_rollouts(3),
-    );
-    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
-    let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
-    for d in [dir.clone(), dir.join("uploads"), dir.join("tmp")] {
-        assert_eq!(mode(&d), 0o700, "{}", d.display());
-    }
-    let mut files = files_in(&dir.join("uploads"));
-    files.push(dir.join("riskcert.db"));
-    if dir.join("riskcert.db-wal").exists() {
-        files.push(dir.join("riskcert.db-wal"));
-    }
-    assert!(files.len() >= 2);
-    for f in files {
-        assert_eq!(mode(&f), 0o600, "{}", f.display());
-    }
-}
-
-/// Standard base64 (RFC 4648), written again here so the test does not trust the server's.
-fn b64(bytes: &[u8]) -> String {
-    let t = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
-    let mut bits = String::new();
-    for b in bytes {
-        bits.push_str(&format!("{b:08b}"));
-    }
-    let mut out: String = bits
-        .as_bytes()
-        .chunks(6)
-        .map(|c| {
-            let mut s = String::from_utf8(c.to_vec()).unwrap();
-            while s.len() < 6 {
-                s.push('0');
-            }
-            t[usize::from_str_radix(&s, 2).unwrap()] as char
-        })
-        .collect();
-    while !out.len().is_multiple_of(4) {
-        out.push('=');
-    }
-    out
-}
-
-/// F17: the dashboard carries a CSP whose script hash is the page's script's (so the page
-/// still works, and nothing else runs), `X-Frame-Options: DENY` and `nosniff`; JSON answers
-/// carry `nosniff`.
-#[test]
-fn html_answers_carry_csp_and_frame_headers() {
-    let dir = temp_dir("csp");
-    let srv = Server::start(&dir, &[]);
-    let page = http(&srv.url, "GET", "/", &[], b"");
-    assert_eq!(page.status, 200);
-    let html = String::from_utf8(page.body.clone()).unwrap();
-    let script = html
-        .split("<script>")
-        .nth(1)
-        .and_then(|s| s.split("</script>").next())
-        .unwrap();
-    let csp = page.header("content-security-policy").expect("a CSP");
-    let want = format!("'sha256-{}'", b64(&Sha256::digest(script.as_bytes())));
-    assert!(
-        csp.contains(&format!("script-src {want}")),
-        "{csp}\nwant {want}"
-    );
-    for d in [
-        "default-src 'none'",
-        "frame-ancestors 'none'",
-        "connect-src 'self'",
-    ] {
-        assert!(csp.contains(d), "{csp}");
-    }
-    assert!(!csp.contains("unsafe-inline"), "{csp}");
-    assert_eq!(page.header("x-frame-options"), Some("DENY"));
-    assert_eq!(page.header("x-content-type-options"), Some("nosniff"));
-    assert!(!html.contains("onclick="));
-    let jobs = http(&srv.url, "GET", "/jobs", &[], b"");
-    assert_eq!(jobs.header("x-content-type-options"), Some("nosniff"));
-}
-
-/// F18 (paths): a job whose stored upload cannot be read fails, and neither its `error`
-/// nor any answer names the server's data directory.
-#[test]
-fn job_errors_do_not_name_server_paths() {
-    let dir = temp_dir("paths");
-    let srv = Server::start(&dir, &["--workers", "1", "--concurrent-fits", "1"]);
-    let busy = crate::service::submit_example(&srv.url, SLOW, &[]);
-    assert_eq!(busy.status, 202);
-    let busy = busy.json()["id"].as_str().unwrap().to_string();
-    wait_job(&srv.url, &busy, Duration::from_secs(60), |j| {
-        j["status"] == "running"
-    });
-    let a = http(
-        &srv.url,
-        "POST",
-        &format!("/jobs?{TINY}"),
-        &[("Content-Type", "application/x-ndjson")],
-        &tiny_rollouts(11),
-    );
-    assert_eq!(a.status, 202);
-    let job = a.json();
-    let sha = job["input"]["sha256"].as_str().unwrap();
-    std::fs::remove_file(dir.join("uploads").join(sha)).unwrap();
-    assert_eq!(
-        http(&srv.url, "POST", &format!("/jobs/{busy}/cancel"), &[], b"").status,
-        202
-    );
-    let id = job["id"].as_str().unwrap();
-    let done = wait_terminal(&srv.url, id, Duration::from_secs(60));
-    assert_eq!(done["status"], "failed", "{done}");
-    let text = done.to_string();
-    let abs = std::fs::canonicalize(&dir).unwrap();
-    for p in [dir.display().to_string(), abs.display().to_string()] {
-        assert!(!text.contains(&p), "the job names {p}: {text}");
-    }
-    let listing = get_json(&srv.url, "/jobs", 200).to_string();
-    assert!(!listing.contains(&abs.display().to_string()));
 }
 
 /// O5: refused uploads, auth failures and cancels are logged at info with the client's

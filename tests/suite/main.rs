@@ -9,6 +9,7 @@ mod cli;
 mod fit;
 mod gate;
 mod http_hardening;
+mod http_security;
 mod ingest;
 mod layers;
 mod mcap;
