@@ -146,7 +146,8 @@ pub fn register_private_path(dir: &Path) {
         for f in forms {
             // With the separator: `data/` matches the directory, not the word `data`.
             let f = format!("{}{}", f.display(), std::path::MAIN_SEPARATOR);
-            if f.len() > 1 && !list.contains(&f) {
+            // Not `/` or `./` alone, which ordinary text contains.
+            if f.len() > 2 && !list.contains(&f) {
                 list.push(f);
             }
         }

@@ -453,7 +453,10 @@ async fn shutdown_signal() {
 /// The Host/Origin policy and body deadlines for a server listening on `addr`.
 fn http_policy(args: &ServeArgs, addr: SocketAddr) -> HttpPolicy {
     let mut hosts = if addr.ip().is_loopback() {
-        HostPolicy::loopback(addr.port())
+        let mut h = HostPolicy::loopback(addr.port());
+        // The bound address itself, e.g. 127.0.0.2:8080.
+        h.push(addr.to_string());
+        h
     } else {
         Vec::new()
     };
