@@ -124,8 +124,13 @@ struct FlaggerHook {
 /// "require"?}}`; 200 lets the rollout proceed, 412 halts it.
 pub(super) async fn flagger(
     State(st): State<AppState>,
-    body: axum::body::Bytes,
+    body: axum::body::Body,
 ) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
+    // Bounded by `limits::bodies` (SMALL_BODY_LIMIT, --idle-timeout); an error here is a
+    // cut connection or one of those limits, whose 413/408 replaces this answer.
+    let body = axum::body::to_bytes(body, usize::MAX)
+        .await
+        .map_err(|e| ApiError::BadRequest(format!("the webhook body could not be read: {e}")))?;
     let hook: FlaggerHook = serde_json::from_slice(&body).map_err(|e| {
         ApiError::BadRequest(format!(
             "the webhook body is not a Flagger webhook ({{\"name\", \"namespace\", \"phase\", \"metadata\": {{string: string}}}}): {e}"

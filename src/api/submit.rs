@@ -23,6 +23,7 @@ use std::time::Duration;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
 use super::query::Params;
+use super::security::Caller;
 use super::{ApiError, AppState, job_json};
 use crate::certify::cost::Budget as JobBudget;
 use crate::certify::{self, CertifyError, config::ConfigSources};
@@ -173,7 +174,13 @@ fn media_type(headers: &HeaderMap) -> Option<String> {
     )
 }
 
-fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+/// The `Idempotency-Key` header, scoped to the caller: the store sees
+/// `<token id>:<key>` (`anonymous:<key>` without tokens), so two tenants using the same key
+/// never meet each other's job or conflict.
+fn idempotency_key(
+    headers: &HeaderMap,
+    caller: Option<&Caller>,
+) -> Result<Option<String>, ApiError> {
     let Some(v) = headers.get("idempotency-key") else {
         return Ok(None);
     };
@@ -183,7 +190,8 @@ fn idempotency_key(headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     if s.is_empty() || s.len() > 255 || !s.bytes().all(|b| b.is_ascii_graphic()) {
         return Err(bad());
     }
-    Ok(Some(s.to_string()))
+    let scope = caller.and_then(|c| c.0.as_deref()).unwrap_or("anonymous");
+    Ok(Some(format!("{scope}:{s}")))
 }
 
 async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response, ApiError> {
@@ -204,7 +212,7 @@ async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response,
         });
     }
     let headers = req.headers().clone();
-    let key = idempotency_key(&headers)?;
+    let key = idempotency_key(&headers, req.extensions().get::<Caller>())?;
     let max = st.inner.config.max_upload_bytes;
     if let Some(len) = headers
         .get(header::CONTENT_LENGTH)
@@ -390,7 +398,8 @@ fn upload_info(p: &PendingUpload, set: &RolloutSet) -> UploadInfo {
     }
 }
 
-/// SHA-256 over the uploads' hashes and the settings: equal for equal requests.
+/// SHA-256 over the uploads' hashes and the settings: equal for equal requests, whatever
+/// the order of their query parameters (see [`canonical_sets`]).
 fn request_hash(parts: &Parts, request: &JobRequest) -> String {
     let mut h = Sha256::new();
     h.update(parts.validation.sha256.as_bytes());
@@ -399,8 +408,32 @@ fn request_hash(parts: &Parts, request: &JobRequest) -> String {
         h.update(t.sha256.as_bytes());
     }
     h.update(b"\0");
-    h.update(serde_json::to_vec(request).unwrap_or_default());
+    let canonical = JobRequest {
+        config: request.config.clone(),
+        sets: canonical_sets(&request.sets),
+    };
+    h.update(serde_json::to_vec(&canonical).unwrap_or_default());
     crate::ingest::hex(&h.finalize())
+}
+
+/// The settings in an order that does not change their meaning: sorted by key, keeping the
+/// order of repeats of one key (the last wins). Where one key is a dotted prefix of another
+/// (`model` and `model.hidden`), their relative order can matter, so the pairs keep the
+/// order they came in (a reordered retry is then a 422, never a wrong replay).
+fn canonical_sets(sets: &[(String, String)]) -> Vec<(String, String)> {
+    let keys: std::collections::BTreeSet<&str> = sets.iter().map(|(k, _)| k.as_str()).collect();
+    // O(n log n): the keys under `a.` follow `a.` in sorted order.
+    let nested = keys.iter().any(|a| {
+        let under = format!("{a}.");
+        keys.range(under.as_str()..)
+            .next()
+            .is_some_and(|b| b.starts_with(&under))
+    });
+    let mut out = sets.to_vec();
+    if !nested {
+        out.sort_by(|x, y| x.0.cmp(&y.0));
+    }
+    out
 }
 
 async fn multipart_parts(
@@ -514,5 +547,30 @@ mod tests {
         };
         drop(held);
         waiter.await.unwrap().unwrap();
+    }
+
+    fn pairs(q: &str) -> Vec<(String, String)> {
+        q.split('&')
+            .map(|p| {
+                let (k, v) = p.split_once('=').unwrap();
+                (k.to_string(), v.to_string())
+            })
+            .collect()
+    }
+
+    /// Reordered distinct keys give one canonical order; repeats of a key keep their order
+    /// (the last wins); a key nested under another keeps the request's order.
+    #[test]
+    fn canonical_order() {
+        assert_eq!(
+            canonical_sets(&pairs("b=1&a=2&c=3")),
+            canonical_sets(&pairs("c=3&a=2&b=1"))
+        );
+        assert_ne!(
+            canonical_sets(&pairs("a=1&b=2&a=3")),
+            canonical_sets(&pairs("a=3&b=2&a=1"))
+        );
+        let nested = pairs("model.hidden=8&model-x=1&model={}");
+        assert_eq!(canonical_sets(&nested), nested);
     }
 }

@@ -46,6 +46,7 @@ fn episodes(returns: &[f64], failed: &[bool]) -> RolloutSet {
         truncated: failed.iter().map(|f| !f).collect(),
         seeds: vec![None; n],
         metadata: Map::new(),
+        notes: Vec::new(),
         source: Source {
             sha256: "ab".repeat(32),
             format: Format::Jsonl,

@@ -11,6 +11,8 @@ mod docs;
 mod fit;
 mod gate;
 mod gate_service;
+mod http_hardening;
+mod http_security;
 mod ingest;
 mod layers;
 mod limits;
