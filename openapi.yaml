@@ -18,7 +18,7 @@ info:
     Authentication is optional: when the server has tokens configured, every route except
     `/livez`, `/readyz` and `/metrics` needs `Authorization: Bearer <token>`. A missing or
     unknown token is 401 (with `WWW-Authenticate: Bearer`); a read-only token on a write route
-    (`POST /jobs`, `POST /jobs/{id}/cancel`) is 403.
+    (`POST /jobs`, `POST /jobs/{id}/cancel`, `POST /jobs/{id}/retry`, `DELETE /jobs/{id}`) is 403.
   license:
     name: "MIT OR Apache-2.0"
     identifier: "MIT OR Apache-2.0"
@@ -220,6 +220,7 @@ paths:
           schema:
             $ref: "#/components/schemas/JobStatus"
         - $ref: "#/components/parameters/Limit"
+        - $ref: "#/components/parameters/Cursor"
         - $ref: "#/components/parameters/Offset"
       responses:
         "200":
@@ -250,6 +251,32 @@ paths:
           $ref: "#/components/responses/Unauthorized"
         "404":
           $ref: "#/components/responses/NotFound"
+    delete:
+      operationId: "deleteJobUpload"
+      tags: ["jobs"]
+      summary: "Delete a queued or finished job's upload"
+      description: |
+        The job and its certificate and portion rows stay; the job (and its certificate) get
+        `upload_deleted_at`, and the job can no longer be retried. A queued job is cancelled.
+        The file itself goes once no other job with the same bytes needs it. Deleting twice
+        is the same as once. Needs a write token.
+      parameters:
+        - $ref: "#/components/parameters/JobId"
+      responses:
+        "200":
+          description: "The job, with `upload_deleted_at` set"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Job"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "409":
+          $ref: "#/components/responses/Conflict"
   "/jobs/{id}/cancel":
     post:
       operationId: "cancelJob"
@@ -272,6 +299,37 @@ paths:
           $ref: "#/components/responses/NotFound"
         "409":
           $ref: "#/components/responses/Conflict"
+  "/jobs/{id}/retry":
+    post:
+      operationId: "retryJob"
+      tags: ["jobs"]
+      summary: "Queue a new job from a finished job's stored upload and settings"
+      description: |
+        The new job has the same uploads, settings and labels, no Idempotency-Key, and
+        `retry_of` naming the old job. 409 while the job is queued or running, or once its
+        upload was deleted. Needs a write token.
+      parameters:
+        - $ref: "#/components/parameters/JobId"
+      responses:
+        "202":
+          description: "The new job, queued"
+          headers:
+            Location:
+              $ref: "#/components/headers/Location"
+          content:
+            "application/json":
+              schema:
+                $ref: "#/components/schemas/Job"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "409":
+          $ref: "#/components/responses/Conflict"
+        "503":
+          $ref: "#/components/responses/ServiceUnavailable"
   "/jobs/{id}/gate":
     get:
       operationId: "gateJob"
@@ -320,6 +378,7 @@ paths:
           schema:
             type: "string"
         - $ref: "#/components/parameters/Limit"
+        - $ref: "#/components/parameters/Cursor"
         - $ref: "#/components/parameters/Offset"
       responses:
         "200":
@@ -466,11 +525,22 @@ components:
         minimum: 1
         maximum: 500
         default: 50
+    Cursor:
+      name: "cursor"
+      in: "query"
+      required: false
+      description: |
+        Start after the row this opaque cursor names: the `next_cursor` of the previous page
+        (keyset pagination: each page costs the same however deep). Not with `offset`.
+      schema:
+        type: "string"
+        pattern: "^-?[0-9]+\\.[0-9a-fA-F-]{1,64}$"
     Offset:
       name: "offset"
       in: "query"
       required: false
-      description: "Items to skip"
+      deprecated: true
+      description: "Items to skip (deprecated: costs O(offset); follow `next_cursor` instead). Not with `cursor`."
       schema:
         type: "integer"
         minimum: 0
@@ -537,7 +607,7 @@ components:
           schema:
             $ref: "#/components/schemas/Problem"
     Conflict:
-      description: "The job has already finished"
+      description: "The job's state forbids it: already finished (cancel), still queued or running (retry, or delete while running), or its upload was deleted (retry)"
       content:
         "application/problem+json":
           schema:
@@ -652,6 +722,23 @@ components:
         attempts:
           type: "integer"
           minimum: 0
+          description: "Runs started (claims), whatever their end"
+        lease_losses:
+          type: "integer"
+          minimum: 0
+          description: "Runs that ended without an outcome (the lease expired: the process died); the job is failed after 5"
+        releases:
+          type: "integer"
+          minimum: 0
+          description: "Runs handed back to the queue at a graceful shutdown (never counted as a crash)"
+        retry_of:
+          type: ["string", "null"]
+          format: "uuid"
+          description: "The job this one re-runs (POST /jobs/{id}/retry)"
+        upload_deleted_at:
+          type: ["string", "null"]
+          format: "date-time"
+          description: "When the job's upload was deleted (retention or DELETE /jobs/{id})"
         cancel_requested:
           type: "boolean"
         progress:
@@ -736,7 +823,7 @@ components:
           description: "The current training loss"
     JobList:
       type: "object"
-      required: ["items", "limit", "offset", "next_offset"]
+      required: ["items", "limit", "offset", "next_offset", "next_cursor"]
       properties:
         items:
           type: "array"
@@ -752,7 +839,10 @@ components:
         next_offset:
           type: ["integer", "null"]
           minimum: 0
-          description: "The offset of the next page; null on the last page"
+          description: "The offset of the next page; null on the last page and with `cursor` (deprecated)"
+        next_cursor:
+          type: ["string", "null"]
+          description: "Pass as `cursor` for the next page; null on the last page"
     CertificateSummary:
       type: "object"
       required: ["id", "job_id", "created_at", "policy_id", "env_id", "method", "bound", "bound_raw"]
@@ -783,7 +873,7 @@ components:
           description: "`value_risk.bound_raw`"
     CertificateList:
       type: "object"
-      required: ["items", "limit", "offset", "next_offset"]
+      required: ["items", "limit", "offset", "next_offset", "next_cursor"]
       properties:
         items:
           type: "array"
@@ -799,6 +889,9 @@ components:
         next_offset:
           type: ["integer", "null"]
           minimum: 0
+        next_cursor:
+          type: ["string", "null"]
+          description: "Pass as `cursor` for the next page; null on the last page"
     Portion:
       type: "object"
       required:

@@ -32,6 +32,8 @@ pub struct Metrics {
     job_durations: Mutex<BTreeMap<&'static str, Histogram>>,
     upload_bytes: AtomicU64,
     uploads_rejected: AtomicU64,
+    /// Job life-cycle counters (lease losses, releases, write retries, …).
+    pub lifecycle: crate::jobs::LifecycleCounters,
 }
 
 /// Values read from the store at scrape time.
@@ -128,6 +130,7 @@ impl Metrics {
             "riskcert_uploads_rejected_total {}",
             self.uploads_rejected.load(Ordering::Relaxed)
         );
+        self.lifecycle.render(&mut out);
         out.push_str("# HELP riskcert_http_requests_total HTTP requests by route template, method and status.\n# TYPE riskcert_http_requests_total counter\n");
         if let Ok(m) = self.http.lock() {
             for ((route, method, status), n) in m.iter() {

@@ -94,6 +94,14 @@ impl From<StoreError> for ApiError {
             StoreError::NotFound { .. } => ApiError::NotFound(e.to_string()),
             StoreError::IdempotencyConflict { .. } => ApiError::Unprocessable(e.to_string()),
             StoreError::Finished { .. } => ApiError::Conflict(e.to_string()),
+            StoreError::Active { .. } | StoreError::UploadDeleted { .. } => {
+                ApiError::Conflict(e.to_string())
+            }
+            StoreError::TooLarge { .. } => ApiError::Unprocessable(e.to_string()),
+            StoreError::QueueFull { .. } => ApiError::Unavailable {
+                detail: e.to_string(),
+                retry_after: 30,
+            },
             e if e.is_transient() => ApiError::Unavailable {
                 detail: "the database is busy; retry shortly".into(),
                 retry_after: 2,

@@ -3,6 +3,7 @@
 //! pool runs the fits, `certify::gate` decides verdicts.
 
 mod error;
+mod lifecycle;
 mod query;
 mod submit;
 
@@ -24,7 +25,7 @@ use query::Params;
 use crate::certify::gate::{self, GateVerdict, Target, Verdict};
 use crate::jobs::PoolHandle;
 use crate::metrics::{Metrics, StoreGauges};
-use crate::store::{Job, JobStatus, Page, Store, rfc3339};
+use crate::store::{Job, JobStatus, Store, rfc3339};
 
 /// Every route the router serves, as `(METHOD, path)` in axum's path syntax. The router is
 /// built from the same table, and the OpenAPI test compares it with `openapi.yaml`.
@@ -37,6 +38,8 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("GET", "/jobs"),
     ("GET", "/jobs/{id}"),
     ("POST", "/jobs/{id}/cancel"),
+    ("POST", "/jobs/{id}/retry"),
+    ("DELETE", "/jobs/{id}"),
     ("GET", "/jobs/{id}/gate"),
     ("GET", "/certificates"),
     ("GET", "/certificates/{id}"),
@@ -132,11 +135,13 @@ fn handler_for(method: &str, path: &str) -> MethodRouter<AppState> {
         ("GET", "/readyz") => get(readyz),
         ("GET", "/metrics") => get(metrics),
         ("POST", "/jobs") => post(submit::submit),
-        ("GET", "/jobs") => get(list_jobs),
+        ("GET", "/jobs") => get(lifecycle::list_jobs),
         ("GET", "/jobs/{id}") => get(get_job),
         ("POST", "/jobs/{id}/cancel") => post(cancel_job),
+        ("POST", "/jobs/{id}/retry") => post(lifecycle::retry_job),
+        ("DELETE", "/jobs/{id}") => axum::routing::delete(lifecycle::delete_job),
         ("GET", "/jobs/{id}/gate") => get(job_gate),
-        ("GET", "/certificates") => get(list_certificates),
+        ("GET", "/certificates") => get(lifecycle::list_certificates),
         ("GET", "/certificates/{id}") => get(get_certificate),
         ("GET", "/certificates/{id}/portions") => get(get_portions),
         ("GET", "/certificates/{id}/gate") => get(certificate_gate),
@@ -244,7 +249,8 @@ async fn auth(State(st): State<AppState>, req: Request, next: Next) -> Result<Re
     let token = presented
         .and_then(|p| tokens.iter().find(|t| same_secret(&t.secret, p)))
         .ok_or(ApiError::Unauthorized)?;
-    let writes = req.method() == Method::POST && route.as_deref() != Some("/gate/flagger");
+    let writes = (req.method() == Method::POST || req.method() == Method::DELETE)
+        && route.as_deref() != Some("/gate/flagger");
     if writes && token.scope != Scope::Write {
         return Err(ApiError::Forbidden(
             "this token is read-only; submitting and cancelling jobs needs a write token".into(),
@@ -315,6 +321,10 @@ pub fn job_json(job: &Job) -> Value {
         "started_at": time_or_null(job.started_at),
         "finished_at": time_or_null(job.finished_at),
         "attempts": job.attempts,
+        "lease_losses": job.lease_losses,
+        "releases": job.releases,
+        "retry_of": job.retry_of,
+        "upload_deleted_at": time_or_null(job.upload_deleted_at),
         "cancel_requested": job.cancel_requested,
         "progress": job.progress.clone().unwrap_or(Value::Null),
         "error": job.error,
@@ -333,28 +343,6 @@ pub fn job_json(job: &Job) -> Value {
     })
 }
 
-fn page(p: &mut Params) -> Result<Page, ApiError> {
-    let limit = p.int("limit", 1, 500)?.unwrap_or(50);
-    let offset = p.int("offset", 0, i64::MAX)?.unwrap_or(0);
-    Ok(Page { limit, offset })
-}
-
-fn listing(items: Vec<Value>, page: Page) -> Value {
-    let next = (items.len() as i64 == page.limit).then_some(page.offset + page.limit);
-    json!({"items": items, "limit": page.limit, "offset": page.offset, "next_offset": next})
-}
-
-async fn list_jobs(State(st): State<AppState>, mut p: Params) -> Result<Json<Value>, ApiError> {
-    let status = p
-        .take("status")
-        .map(|s| s.parse::<JobStatus>().map_err(ApiError::BadRequest))
-        .transpose()?;
-    let page = page(&mut p)?;
-    p.finish()?;
-    let jobs = st.inner.store.jobs(status, page).await?;
-    Ok(Json(listing(jobs.iter().map(job_json).collect(), page)))
-}
-
 async fn get_job(
     State(st): State<AppState>,
     Path(id): Path<String>,
@@ -369,26 +357,6 @@ async fn cancel_job(
     let job = st.inner.store.request_cancel(&id).await?;
     st.inner.pool.cancel_local(&id);
     Ok((StatusCode::ACCEPTED, Json(job_json(&job))))
-}
-
-async fn list_certificates(
-    State(st): State<AppState>,
-    mut p: Params,
-) -> Result<Json<Value>, ApiError> {
-    let policy = p.take("policy_id");
-    let env = p.take("env_id");
-    let page = page(&mut p)?;
-    p.finish()?;
-    let items = st
-        .inner
-        .store
-        .certificates(policy.as_deref(), env.as_deref(), page)
-        .await?;
-    let items = items
-        .into_iter()
-        .map(|c| serde_json::to_value(c).unwrap_or(Value::Null))
-        .collect();
-    Ok(Json(listing(items, page)))
 }
 
 async fn get_certificate(

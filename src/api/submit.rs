@@ -186,6 +186,7 @@ async fn accept(st: &AppState, params: Params, req: Request) -> Result<Response,
         tokio::task::spawn_blocking(move || validate(&v_path, t_path.as_deref(), &sources))
             .await
             .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??;
+    crate::store::check_submission(&checked.0.metadata, &request)?;
     let request_sha256 = request_hash(&parts, &request);
     if let Some(k) = &key
         && let Some(job) = st.inner.store.find_idempotent(k, &request_sha256).await?

@@ -56,6 +56,21 @@ pub struct ServeArgs {
     /// `SECRET:read` (GET routes and gates only). None: no authentication.
     #[arg(long = "token", env = "RISKCERT_TOKENS", value_delimiter = ',', value_parser = parse_token)]
     pub tokens: Vec<TokenArg>,
+    /// Longest wall-clock time of one run of a job (e.g. 6h); a run still going is stopped
+    /// and the job failed, saying so. None: no limit.
+    #[arg(long, env = "RISKCERT_JOB_TIMEOUT", value_parser = parse_duration)]
+    pub job_timeout: Option<Duration>,
+    /// Delete a job's upload this many days after the job finished (certificates and their
+    /// portion rows stay; the job and certificate then show `upload_deleted_at`). None: keep.
+    #[arg(long, env = "RISKCERT_RETAIN_UPLOADS")]
+    pub retain_uploads: Option<u32>,
+    /// Delete the uploads of failed and cancelled jobs as soon as they finish.
+    #[arg(long, env = "RISKCERT_DELETE_FAILED_UPLOADS")]
+    pub delete_failed_uploads: bool,
+    /// How often the housekeeping sweep runs: stale partial uploads, retention, WAL
+    /// checkpoint (e.g. 5m).
+    #[arg(long, env = "RISKCERT_SWEEP_INTERVAL", default_value = "5m", value_parser = parse_duration)]
+    pub sweep_interval: Duration,
     /// Log filter (tracing env-filter syntax), e.g. `info` or `riskcert=debug`.
     #[arg(long, env = "RISKCERT_LOG", default_value = "info")]
     pub log: String,
@@ -144,6 +159,12 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     if args.max_queued < 1 {
         return Err("--max-queued must be at least 1".into());
     }
+    if args.job_timeout.is_some_and(|t| t < Duration::from_secs(1)) {
+        return Err("--job-timeout must be at least 1s".into());
+    }
+    if args.sweep_interval < Duration::from_secs(1) {
+        return Err("--sweep-interval must be at least 1s".into());
+    }
     let filter = tracing_subscriber::EnvFilter::try_new(&args.log)
         .map_err(|e| format!("--log `{}`: {e}", args.log))?;
     let logs = tracing_subscriber::fmt()
@@ -175,25 +196,20 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
     let store = Store::open(&args.data_dir, args.database_url.as_deref())
         .await
         .map_err(|e| format!("cannot open the store in {}: {e}", args.data_dir.display()))?;
-    let requeued = store
-        .requeue_running()
-        .await
-        .map_err(|e| format!("cannot re-queue interrupted jobs: {e}"))?;
-    if requeued > 0 {
-        tracing::warn!(
-            jobs = requeued,
-            "re-queued jobs left running by a previous process"
-        );
-    }
+    // Jobs left `running` by a dead process are not re-queued here: another live process
+    // may hold them. Workers take a job over once its lease has expired (see store::claim).
+    store.set_max_queued(args.max_queued);
     let listener = tokio::net::TcpListener::bind(args.bind)
         .await
         .map_err(|e| format!("cannot listen on {}: {e}", args.bind))?;
     let addr = listener
         .local_addr()
         .map_err(|e| format!("cannot read the bound address: {e}"))?;
+    let mut pool_config = PoolConfig::new(workers, fits, args.lease);
+    pool_config.job_timeout = args.job_timeout;
     let (pool, state) = wire(
         &store,
-        PoolConfig::new(workers, fits, args.lease),
+        pool_config,
         ApiConfig {
             max_upload_bytes: args.max_upload_bytes,
             max_queued: args.max_queued,
@@ -201,19 +217,15 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             tokens: args.tokens.iter().map(|t| t.0.clone()).collect(),
         },
     );
-    // Partial uploads of crashed requests (a process killed mid-upload) are swept while
-    // running too, not only at start-up.
-    let sweeper = {
-        let store = store.clone();
-        tokio::spawn(async move {
-            let mut every = tokio::time::interval(crate::store::STALE_PARTIAL / 3);
-            loop {
-                every.tick().await;
-                let store = store.clone();
-                let _ = tokio::task::spawn_blocking(move || store.clean_partial_uploads()).await;
-            }
-        })
+    // Housekeeping, at start-up and every --sweep-interval: partial uploads of crashed
+    // requests, retention, and a WAL checkpoint that keeps the WAL file bounded.
+    let retention = crate::store::Retention {
+        keep_uploads: args
+            .retain_uploads
+            .map(|d| Duration::from_secs(u64::from(d) * 86_400)),
+        delete_failed: args.delete_failed_uploads,
     };
+    let sweeper = tokio::spawn(sweep(store.clone(), retention, args.sweep_interval, state.clone()));
     tracing::info!(%addr, workers, fits, data_dir = %args.data_dir.display(), auth = !args.tokens.is_empty(), "riskcert serving");
     println!("riskcert listening on http://{addr}");
 
@@ -266,6 +278,26 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
     store.close().await;
     tracing::info!("shutdown complete");
     served.map_err(|e| format!("server error: {e}"))
+}
+
+/// The housekeeping loop (see [`serve`]).
+async fn sweep(store: Store, retention: crate::store::Retention, every: Duration, state: AppState) {
+    let mut tick = tokio::time::interval(every);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        let s = store.clone();
+        let _ = tokio::task::spawn_blocking(move || s.clean_partial_uploads()).await;
+        if retention != crate::store::Retention::default() {
+            match store.apply_retention(&retention).await {
+                Ok(n) => state.uploads_deleted(n),
+                Err(e) => tracing::error!(error = %e, "retention sweep failed"),
+            }
+        }
+        if let Err(e) = store.checkpoint().await {
+            tracing::warn!(error = %e, "WAL checkpoint failed");
+        }
+    }
 }
 
 async fn shutdown_signal() {

@@ -10,7 +10,17 @@
 //!    the database's `cancel_requested`, so a cancel reaching another process also stops it;
 //! 4. the outcome is written with a compare-and-set on (job, lease owner): `succeeded` with
 //!    its certificate in one transaction, `failed`, `cancelled`, or — on shutdown —
-//!    released back to `queued` for the next process.
+//!    released back to `queued` for the next process (a release never counts as a crash);
+//!    transient write errors are retried with backoff while the lease is still held, and a
+//!    non-transient one fails the job with its cause;
+//! 5. a run longer than `job_timeout` is stopped and failed.
+//!
+//! A job is given up after `max_attempts` runs that ended without an outcome (lease
+//! expiries: the process died, e.g. killed for memory), never because of graceful releases.
+
+mod counters;
+
+pub use counters::{Event, LifecycleCounters};
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU8, Ordering};
@@ -25,7 +35,7 @@ use crate::certify::config::ConfigSources;
 use crate::certify::{self, Certificate, CertifyError, Control, Inputs, Progress};
 use crate::ingest;
 use crate::metrics::Metrics;
-use crate::store::{self, CertificateRecord, Job, JobStatus, PortionRow, Store};
+use crate::store::{self, CertificateRecord, Job, JobStatus, Outcome, PortionRow, Store};
 
 /// Settings of the pool.
 #[derive(Debug, Clone)]
@@ -42,9 +52,12 @@ pub struct PoolConfig {
     pub poll: Duration,
     /// Prefix of the lease owners (`<prefix>/w<n>`): unique per process.
     pub owner_prefix: String,
-    /// Claims after which a job that never finished (its process died each time, e.g.
-    /// killed for memory) is failed instead of run again.
+    /// Runs ending without an outcome (its process died each time, e.g. killed for memory,
+    /// so its lease expired) after which a job is failed instead of run again. Graceful
+    /// releases do not count.
     pub max_attempts: i64,
+    /// Longest wall-clock time of one run; a run still going is stopped and failed.
+    pub job_timeout: Option<Duration>,
 }
 
 impl PoolConfig {
@@ -58,6 +71,7 @@ impl PoolConfig {
             poll: Duration::from_secs(1),
             owner_prefix: format!("{}-{}", std::process::id(), store::new_id()),
             max_attempts: 5,
+            job_timeout: None,
         }
     }
 }
@@ -67,6 +81,7 @@ const GO: u8 = 0;
 const STOP_CANCEL: u8 = 1;
 const STOP_SHUTDOWN: u8 = 2;
 const STOP_LEASE_LOST: u8 = 3;
+const STOP_TIMEOUT: u8 = 4;
 
 /// The running worker pool.
 #[derive(Debug)]
@@ -201,17 +216,17 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
 async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Receiver<bool>) {
     let started = Instant::now();
     let id = job.id.clone();
-    if job.attempts > shared.config.max_attempts {
+    if job.lease_losses >= shared.config.max_attempts {
         let why = format!(
-            "gave up after {} attempts: every earlier run ended without an outcome (its server process died, e.g. killed for memory); see the server log",
-            job.attempts - 1
+            "gave up after {} runs that ended without an outcome: each time its lease expired (the server process running it died, e.g. killed for memory, or lost the database); {} graceful release(s) at shutdown were not counted; see the server log",
+            job.lease_losses, job.releases
         );
-        if let Err(e) = finish(shared, &id, owner, JobStatus::Failed, &why, 0.0).await {
+        if let Err(e) = finish(shared, &id, owner, JobStatus::Failed, &why, 0.0, started + shared.config.lease).await {
             tracing::error!(job = %id, error = %e, "cannot fail a job past its attempts");
         }
         return;
     }
-    tracing::info!(job = %id, attempt = job.attempts, owner, "job started");
+    tracing::info!(job = %id, attempt = job.attempts, lease_losses = job.lease_losses, releases = job.releases, owner, "job started");
     let stop = Arc::new(AtomicU8::new(if *shutdown.borrow() {
         STOP_SHUTDOWN
     } else {
@@ -233,20 +248,32 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
     let mut beat = tokio::time::interval(shared.config.heartbeat);
     beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut shutdown = shutdown.clone();
+    // The lease is ours until this instant (extended by each successful heartbeat).
+    let mut held_until = started + shared.config.lease;
+    let deadline = shared.config.job_timeout.map(|t| tokio::time::Instant::from_std(started + t));
     let outcome = loop {
         tokio::select! {
             out = &mut fit => break out,
             _ = beat.tick() => {
                 let p = progress.lock().ok().and_then(|mut p| p.take());
+                let sent = Instant::now();
                 match shared.store.heartbeat(&id, owner, shared.config.lease, p.as_ref()).await {
-                    Ok(Some(true)) => { let _ = stop.compare_exchange(GO, STOP_CANCEL, Ordering::SeqCst, Ordering::SeqCst); }
-                    Ok(Some(false)) => {}
+                    Ok(Some(cancel)) => {
+                        held_until = sent + shared.config.lease;
+                        if cancel {
+                            let _ = stop.compare_exchange(GO, STOP_CANCEL, Ordering::SeqCst, Ordering::SeqCst);
+                        }
+                    }
                     Ok(None) => {
                         tracing::warn!(job = %id, owner, "lease lost (expired and re-claimed); stopping this run");
+                        shared.metrics.lifecycle.add(Event::LeaseLost, 1);
                         stop.store(STOP_LEASE_LOST, Ordering::SeqCst);
                     }
                     Err(e) => tracing::error!(job = %id, error = %e, "heartbeat failed"),
                 }
+            }
+            _ = sleep_until(deadline), if stop.load(Ordering::SeqCst) == GO => {
+                let _ = stop.compare_exchange(GO, STOP_TIMEOUT, Ordering::SeqCst, Ordering::SeqCst);
             }
             _ = shutdown.changed() => {
                 let _ = stop.compare_exchange(GO, STOP_SHUTDOWN, Ordering::SeqCst, Ordering::SeqCst);
@@ -268,6 +295,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
                 JobStatus::Failed,
                 "internal error while certifying (see the server log)",
                 seconds,
+                held_until,
             )
             .await
         }
@@ -276,11 +304,25 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
             Ok(false)
         }
         Ok(Err(CertifyError::Cancelled)) if reason == STOP_SHUTDOWN => {
-            let r = shared.store.release(&id, owner).await;
+            let r = with_retry(shared, &id, held_until, || shared.store.release(&id, owner)).await;
             if matches!(r, Ok(true)) {
-                tracing::info!(job = %id, "lease released at shutdown; the job is queued again");
+                shared.metrics.lifecycle.add(Event::Released, 1);
+                tracing::info!(job = %id, "lease released at shutdown; the job is queued again (not counted as a crash)");
             }
             r
+        }
+        Ok(Err(CertifyError::Cancelled)) if reason == STOP_TIMEOUT => {
+            shared.metrics.lifecycle.add(Event::TimedOut, 1);
+            let limit = shared.config.job_timeout.unwrap_or_default();
+            let why = format!(
+                "the run exceeded --job-timeout {} and was stopped after {seconds:.0} s; raise --job-timeout or ask for less work (train.epochs, mc_draws, model.hidden)",
+                humantime::format_duration(limit)
+            );
+            finish(shared, &id, owner, JobStatus::Failed, &why, seconds, held_until).await
+        }
+        Ok(Ok(_)) if reason == STOP_CANCEL => {
+            // The cancel was accepted while the last steps ran: the result is discarded.
+            finish(shared, &id, owner, JobStatus::Cancelled, "cancelled by request", seconds, held_until).await
         }
         Ok(Err(CertifyError::Cancelled)) => {
             finish(
@@ -290,6 +332,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
                 JobStatus::Cancelled,
                 "cancelled by request",
                 seconds,
+                held_until,
             )
             .await
         }
@@ -301,17 +344,35 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
                 JobStatus::Failed,
                 &e.to_string(),
                 seconds,
+                held_until,
             )
             .await
         }
         Ok(Ok(cert)) => match record(&id, *cert) {
             Ok(rec) => {
-                let r = shared.store.succeed(owner, &rec).await;
-                if matches!(r, Ok(true)) {
-                    shared.metrics.job_finished("succeeded", seconds);
-                    tracing::info!(job = %id, certificate = %rec.id, bound = rec.bound, seconds, "job succeeded");
+                let r = with_retry(shared, &id, held_until, || shared.store.succeed(owner, &rec)).await;
+                match r {
+                    Ok(Outcome::Succeeded) => {
+                        shared.metrics.job_finished("succeeded", seconds);
+                        tracing::info!(job = %id, certificate = %rec.id, bound = rec.bound, seconds, "job succeeded");
+                        Ok(true)
+                    }
+                    Ok(Outcome::Cancelled) => {
+                        shared.metrics.job_finished("cancelled", seconds);
+                        tracing::info!(job = %id, seconds, "job finished as cancelled: its cancel was accepted before the result was stored");
+                        Ok(true)
+                    }
+                    Ok(Outcome::LeaseLost) => Ok(false),
+                    Err(e) if !e.is_transient() => {
+                        // Deterministic (a constraint, a non-finite number): running it again
+                        // would fail again, so fail it with the cause.
+                        shared.metrics.lifecycle.add(Event::WriteFailed, 1);
+                        tracing::error!(job = %id, error = %e, "cannot store the certificate; failing the job");
+                        let why = format!("the certificate could not be stored: {e}");
+                        finish(shared, &id, owner, JobStatus::Failed, &why, seconds, held_until).await
+                    }
+                    Err(e) => Err(e),
                 }
-                r
             }
             Err(e) => {
                 tracing::error!(job = %id, error = %e, "cannot serialize the certificate");
@@ -322,6 +383,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
                     JobStatus::Failed,
                     "internal error while storing the certificate (see the server log)",
                     seconds,
+                    held_until,
                 )
                 .await
             }
@@ -331,7 +393,76 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
         Ok(true) => {}
         Ok(false) => tracing::warn!(job = %id, owner, "outcome not written: lease no longer held"),
         Err(e) => {
+            shared.metrics.lifecycle.add(Event::WriteFailed, 1);
             tracing::error!(job = %id, error = %e, "cannot write the job's outcome; its lease will expire and another worker will run it")
+        }
+    }
+}
+
+/// Resolve at `deadline`, or never without one.
+async fn sleep_until(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}
+
+/// First wait after a transient write error, and the longest.
+const RETRY_FIRST: Duration = Duration::from_millis(50);
+const RETRY_MAX: Duration = Duration::from_secs(2);
+
+/// Run `op` again after each transient error, waiting 50 ms, 100 ms, … (at most 2 s) while
+/// the next try still starts before `held_until` (past it the lease may belong to another
+/// worker, whose compare-and-set makes any late write a no-op anyway).
+async fn with_retry<T, E: std::fmt::Display, F, Fut>(
+    shared: &Shared,
+    id: &str,
+    held_until: Instant,
+    op: F,
+) -> Result<T, E>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T, E>>,
+    E: Transient,
+{
+    retry_transient(held_until, op, |e: &E| {
+        shared.metrics.lifecycle.add(Event::WriteRetried, 1);
+        tracing::warn!(job = %id, error = %e, "transient error writing the outcome; retrying");
+    })
+    .await
+}
+
+/// Errors that may go away when the call is repeated.
+pub trait Transient {
+    /// Whether to retry.
+    fn is_transient(&self) -> bool;
+}
+
+impl Transient for store::StoreError {
+    fn is_transient(&self) -> bool {
+        store::StoreError::is_transient(self)
+    }
+}
+
+/// The retry loop of [`with_retry`], with `on_retry` called before each wait.
+pub async fn retry_transient<T, E: Transient, F, Fut>(
+    held_until: Instant,
+    mut op: F,
+    mut on_retry: impl FnMut(&E),
+) -> Result<T, E>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T, E>>,
+{
+    let mut wait = RETRY_FIRST;
+    loop {
+        match op().await {
+            Err(e) if e.is_transient() && Instant::now() + wait < held_until => {
+                on_retry(&e);
+                tokio::time::sleep(wait).await;
+                wait = (wait * 2).min(RETRY_MAX);
+            }
+            r => return r,
         }
     }
 }
@@ -343,8 +474,12 @@ async fn finish(
     status: JobStatus,
     error: &str,
     seconds: f64,
+    held_until: Instant,
 ) -> store::Result<bool> {
-    let r = shared.store.finish(id, owner, status, Some(error)).await;
+    let r = with_retry(shared, id, held_until, || {
+        shared.store.finish(id, owner, status, Some(error))
+    })
+    .await;
     if matches!(r, Ok(true)) {
         shared.metrics.job_finished(status.as_str(), seconds);
         tracing::info!(job = %id, status = %status, error, seconds, "job finished");

@@ -1,8 +1,13 @@
 //! Upload files: streamed into `tmp/` with their SHA-256, fsync'd, then renamed into the
 //! content-addressed `uploads/<sha256>` with the directory fsync'd. A partial or rejected
 //! upload is deleted when its handle drops, so a cut-off body leaves no file behind.
+//!
+//! A file in `tmp/` is held under an exclusive `flock` from its creation until it is
+//! committed or dropped, so the sweeper of stale partial files (in this or any other
+//! process on the data directory) can tell a live upload from a crash's leftover.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use sha2::{Digest, Sha256};
 use tokio::io::AsyncWriteExt;
@@ -28,11 +33,13 @@ pub struct PendingUpload {
     pub bytes: u64,
 }
 
-/// Deletes its file on drop unless disarmed.
+/// Deletes its file on drop unless disarmed; holds the file's `flock` while it lives.
 #[derive(Debug)]
 struct TempGuard {
     path: PathBuf,
     armed: bool,
+    /// An open handle holding the exclusive lock (released when dropped).
+    _lock: Option<std::fs::File>,
 }
 
 impl Drop for TempGuard {
@@ -62,12 +69,28 @@ impl UploadSink {
         let path = data_dir
             .join("tmp")
             .join(format!("{}.partial", super::new_id()));
-        let file = tokio::fs::File::create(&path)
-            .await
-            .map_err(io("cannot create", &path))?;
+        let created = path.clone();
+        let (file, lock) = tokio::task::spawn_blocking(move || -> std::io::Result<_> {
+            let file = std::fs::File::create(&created)?;
+            file.try_lock()
+                .map_err(|e| std::io::Error::other(format!("cannot lock: {e}")))?;
+            let lock = file.try_clone()?;
+            Ok((file, lock))
+        })
+        .await
+        .map_err(|e| StoreError::Io {
+            action: "cannot create",
+            path: path.clone(),
+            source: std::io::Error::other(e),
+        })?
+        .map_err(io("cannot create", &path))?;
         Ok(UploadSink {
-            file: tokio::io::BufWriter::with_capacity(1 << 16, file),
-            guard: TempGuard { path, armed: true },
+            file: tokio::io::BufWriter::with_capacity(1 << 16, tokio::fs::File::from_std(file)),
+            guard: TempGuard {
+                path,
+                armed: true,
+                _lock: Some(lock),
+            },
             hasher: Sha256::new(),
             bytes: 0,
         })
@@ -107,6 +130,7 @@ impl UploadSink {
             guard: TempGuard {
                 path,
                 armed: std::mem::replace(&mut self.guard.armed, false),
+                _lock: self.guard._lock.take(),
             },
             sha256,
             bytes: self.bytes,
@@ -121,26 +145,55 @@ impl PendingUpload {
     }
 
     /// Rename into `target` (an existing file there has the same hash, hence the same
-    /// bytes, and is kept) and fsync the directory so the rename itself is durable.
-    pub(super) async fn commit(mut self, target: &Path) -> Result<()> {
-        if tokio::fs::try_exists(target).await.unwrap_or(false) {
-            return Ok(()); // the guard deletes the duplicate temp file
+    /// bytes, and is kept) and fsync the directory so the rename itself is durable. The
+    /// directory (and an existing file) is fsync'd in the de-duplicated case too: the
+    /// earlier writer of that file may not have reached its own fsync yet, or may have died
+    /// before it. `syncs` counts directory fsyncs.
+    pub(super) async fn commit(mut self, target: &Path, syncs: &AtomicU64) -> Result<()> {
+        let existing = tokio::fs::try_exists(target).await.unwrap_or(false);
+        if existing {
+            // The guard deletes the duplicate temp file; make the kept one durable.
+            let t = target.to_path_buf();
+            blocking(target, move || std::fs::File::open(&t)?.sync_all()).await?;
+        } else {
+            tokio::fs::rename(&self.guard.path, target)
+                .await
+                .map_err(io("cannot rename into", target))?;
+            self.guard.armed = false;
         }
-        tokio::fs::rename(&self.guard.path, target)
-            .await
-            .map_err(io("cannot rename into", target))?;
-        self.guard.armed = false;
         if let Some(dir) = target.parent() {
             let dir = dir.to_path_buf();
-            tokio::task::spawn_blocking(move || std::fs::File::open(&dir)?.sync_all())
-                .await
-                .map_err(|e| StoreError::Io {
-                    action: "cannot fsync",
-                    path: target.to_path_buf(),
-                    source: std::io::Error::other(e),
-                })?
-                .map_err(io("cannot fsync directory of", target))?;
+            blocking(target, move || std::fs::File::open(&dir)?.sync_all()).await?;
+            syncs.fetch_add(1, Ordering::Relaxed);
         }
         Ok(())
+    }
+}
+
+/// Run a file operation on a blocking thread; errors name `path`.
+async fn blocking(
+    path: &Path,
+    f: impl FnOnce() -> std::io::Result<()> + Send + 'static,
+) -> Result<()> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| StoreError::Io {
+            action: "cannot fsync",
+            path: path.to_path_buf(),
+            source: std::io::Error::other(e),
+        })?
+        .map_err(io("cannot fsync", path))
+}
+
+/// Whether `path` is an upload still being received (its writer holds the lock), in this
+/// process or another one.
+pub(super) fn is_live(path: &Path) -> bool {
+    match std::fs::File::open(path) {
+        Ok(f) => match f.try_lock() {
+            Ok(()) => false,
+            Err(std::fs::TryLockError::WouldBlock) => true,
+            Err(std::fs::TryLockError::Error(_)) => false,
+        },
+        Err(_) => false,
     }
 }

@@ -10,6 +10,7 @@ mod fit;
 mod gate;
 mod ingest;
 mod layers;
+mod lifecycle;
 mod mcap;
 mod openapi;
 mod schema;

@@ -16,7 +16,7 @@ use crate::common::{ant_fixture, example_test, example_validation};
 /// Settings that make a job on the example rollouts take about a second.
 pub const QUICK: &str = "loss.clip=500000&preset=paper&stages=2&train.epochs=2";
 /// Settings that make a job on the example rollouts run for tens of seconds, with progress.
-const SLOW: &str = "loss.clip=500000&preset=paper&train.epochs=400&train.early_stopping=false";
+pub const SLOW: &str = "loss.clip=500000&preset=paper&train.epochs=400&train.early_stopping=false";
 
 /// A running `riskcert serve`.
 pub struct Server {
@@ -325,7 +325,7 @@ fn assert_nothing_stored(url: &str, dir: &Path) {
     }
 }
 
-fn check(method: &str, template: &str, a: &Answer) {
+pub fn check(method: &str, template: &str, a: &Answer) {
     let ct = a.header("content-type").unwrap_or_default().to_string();
     let body = if ct.contains("json") {
         a.json()
@@ -921,7 +921,7 @@ fn cancel_running_job_and_bad_settings() {
 
 /// Small generated rollouts (24 episodes × 30 steps, obs 4, act 2): a job on them with
 /// [`TINY`] takes a fraction of a second.
-fn tiny_rollouts(salt: u64) -> Vec<u8> {
+pub fn tiny_rollouts(salt: u64) -> Vec<u8> {
     let mut s = String::new();
     let mut x = salt.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
     let mut next = || {
@@ -956,7 +956,7 @@ fn tiny_rollouts(salt: u64) -> Vec<u8> {
     s.into_bytes()
 }
 
-const TINY: &str =
+pub const TINY: &str =
     "loss.clip=100&preset=paper&stages=2&train.epochs=1&model.hidden=16,16&baselines=false";
 
 /// What a load run measured.

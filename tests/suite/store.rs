@@ -1,13 +1,16 @@
 //! The job store's guarantees, through its library API on a temporary SQLite file: leases
-//! (an expired lease is re-claimed, the old holder can then write nothing), exactly one
-//! terminal state and at most one certificate per job, idempotency keys, cancellation,
-//! and start-up re-queueing.
+//! (an expired lease is re-claimed, the old holder can then write nothing; a wall-clock step
+//! expires nothing), exactly one terminal state and at most one certificate per job,
+//! idempotency keys, cancellation (an accepted cancel never ends `succeeded`), graceful
+//! releases that never count as crashes, corrupt rows, size caps, the atomic queue cap,
+//! keyset pages, retry, upload deletion and retention, partial-upload sweeps, durability of
+//! de-duplicated uploads and WAL checkpoints.
 
 use std::time::Duration;
 
 use riskcert::store::{
-    CertificateRecord, JobRequest, JobStatus, NewJob, Page, PortionRow, Store, StoreError,
-    Submitted, UploadInfo,
+    CertificateRecord, JobRequest, JobStatus, NewJob, Outcome, Page, PortionRow, Store,
+    StoreError, Submitted, UploadInfo,
 };
 
 fn rt() -> tokio::runtime::Runtime {
@@ -154,7 +157,10 @@ fn expired_lease_is_reclaimed_and_the_old_holder_writes_nothing() {
                 .unwrap(),
             None
         );
-        assert!(!store.succeed("A", &certificate(&job.id)).await.unwrap());
+        assert_eq!(
+            store.succeed("A", &certificate(&job.id)).await.unwrap(),
+            Outcome::LeaseLost
+        );
         assert!(
             !store
                 .finish(&job.id, "A", JobStatus::Failed, Some("x"))
@@ -168,9 +174,15 @@ fn expired_lease_is_reclaimed_and_the_old_holder_writes_nothing() {
                 .unwrap(),
             Some(false)
         );
-        assert!(store.succeed("B", &certificate(&job.id)).await.unwrap());
+        assert_eq!(
+            store.succeed("B", &certificate(&job.id)).await.unwrap(),
+            Outcome::Succeeded
+        );
         // Terminal: no second outcome, no second certificate.
-        assert!(!store.succeed("B", &certificate(&job.id)).await.unwrap());
+        assert_eq!(
+            store.succeed("B", &certificate(&job.id)).await.unwrap(),
+            Outcome::LeaseLost
+        );
         assert!(
             !store
                 .finish(&job.id, "B", JobStatus::Failed, Some("late"))
@@ -186,27 +198,13 @@ fn expired_lease_is_reclaimed_and_the_old_holder_writes_nothing() {
         assert_eq!(rows.len(), 1);
         assert_eq!(rows[0].kl, 1.5);
         let listed = store
-            .certificates(
-                Some("policy-a"),
-                None,
-                Page {
-                    limit: 10,
-                    offset: 0,
-                },
-            )
+            .certificates(Some("policy-a"), None, Page::first(10))
             .await
             .unwrap();
         assert_eq!(listed.len(), 1);
         assert!(
             store
-                .certificates(
-                    Some("policy-b"),
-                    None,
-                    Page {
-                        limit: 10,
-                        offset: 0
-                    }
-                )
+                .certificates(Some("policy-b"), None, Page::first(10))
                 .await
                 .unwrap()
                 .is_empty()
@@ -298,25 +296,24 @@ fn cancellation_and_requeue() {
             Err(StoreError::NotFound { .. })
         ));
 
-        // A crash leaves a job running: start-up puts it back in the queue.
+        // A crash leaves a job running: once its lease expires another worker takes it
+        // over, and that run counts as a lease loss.
         let s = created(store.insert_job(new_job(&up, None, "r3")).await.unwrap());
         store
-            .claim("dead", Duration::from_secs(3600))
+            .claim("dead", Duration::from_millis(100))
             .await
             .unwrap()
             .unwrap();
-        assert_eq!(store.requeue_running().await.unwrap(), 1);
+        let back = claim_after_expiry(&store, "B", Duration::from_secs(30)).await;
+        assert_eq!(back.id, s.id);
+        assert_eq!((back.attempts, back.lease_losses), (2, 1));
+        // Released (graceful shutdown): queued again, only by the holder.
+        assert!(!store.release(&s.id, "C").await.unwrap());
+        assert!(store.release(&s.id, "B").await.unwrap());
         let back = store.job(&s.id).await.unwrap();
         assert_eq!(back.status, JobStatus::Queued);
         assert_eq!(back.lease_owner, None);
-        // Released (graceful shutdown) is the same state, only for the holder.
-        store
-            .claim("B", Duration::from_secs(30))
-            .await
-            .unwrap()
-            .unwrap();
-        assert!(!store.release(&s.id, "C").await.unwrap());
-        assert!(store.release(&s.id, "B").await.unwrap());
+        assert_eq!(back.releases, 1);
         let counts = store.job_counts().await.unwrap();
         let count = |st: JobStatus| counts.iter().find(|c| c.0 == st).unwrap().1;
         assert_eq!(
@@ -326,8 +323,22 @@ fn cancellation_and_requeue() {
     });
 }
 
-/// A job whose runs never end (its process died every time) is failed after
-/// `max_attempts` claims instead of crashing servers forever.
+/// Claim with `owner` once some running job's lease has expired (polls for 10 s at most):
+/// the first sightings start the store's observation of the leases.
+async fn claim_after_expiry(store: &Store, owner: &str, lease: Duration) -> riskcert::store::Job {
+    let until = std::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(j) = store.claim(owner, lease).await.unwrap() {
+            return j;
+        }
+        assert!(std::time::Instant::now() < until, "no lease expired");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+/// A job whose runs never end (its process died every time, so its lease expired) is failed
+/// after `max_attempts` such runs instead of crashing servers forever, and the message says
+/// that the leases expired.
 #[test]
 fn jobs_past_max_attempts_fail() {
     rt().block_on(async {
@@ -335,20 +346,20 @@ fn jobs_past_max_attempts_fail() {
         let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
         let mut config = riskcert::jobs::PoolConfig::new(1, 1, Duration::from_secs(30));
         config.max_attempts = 2;
-        for _ in 0..config.max_attempts {
-            store
-                .claim("dying", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .unwrap();
-            store.requeue_running().await.unwrap();
-        }
+        config.poll = Duration::from_millis(50);
+        let short = Duration::from_millis(100);
+        store.claim("dying", short).await.unwrap().unwrap();
+        claim_after_expiry(&store, "dying", short).await;
         let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
         let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
         let done = until_terminal(&store, &job.id).await;
         pool.shutdown().await;
         assert_eq!(done.status, JobStatus::Failed);
-        assert!(done.error.unwrap().contains("gave up after 2 attempts"));
+        let error = done.error.unwrap();
+        assert!(
+            error.contains("gave up after 2 runs") && error.contains("lease expired"),
+            "{error}"
+        );
     });
 }
 
@@ -375,5 +386,435 @@ fn a_failing_run_ends_failed_with_its_reason() {
             text.contains("riskcert_job_duration_seconds_count{state=\"failed\"} 1"),
             "{text}"
         );
+    });
+}
+
+/// F8: graceful releases (a shutdown handing the job back) never count as crashes. After
+/// more releases than `max_attempts`, the next run is a real run (here it fails on the
+/// upload's bytes, with that reason), not "gave up".
+#[test]
+fn graceful_releases_never_count_as_crashes() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("releases", b"not rollouts").await;
+        let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        for n in 1..=6 {
+            let j = store
+                .claim(&format!("deploy-{n}"), Duration::from_secs(30))
+                .await
+                .unwrap()
+                .unwrap();
+            assert_eq!(j.id, job.id);
+            assert!(store.release(&job.id, &format!("deploy-{n}")).await.unwrap());
+        }
+        let j = store.job(&job.id).await.unwrap();
+        assert_eq!((j.attempts, j.releases, j.lease_losses), (6, 6, 0));
+        let mut config = riskcert::jobs::PoolConfig::new(1, 1, Duration::from_secs(30));
+        config.max_attempts = 2;
+        let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
+        let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
+        let done = until_terminal(&store, &job.id).await;
+        pool.shutdown().await;
+        let error = done.error.unwrap();
+        assert!(error.contains("stored validation upload"), "{error}");
+        assert!(!error.contains("gave up"), "{error}");
+    });
+}
+
+/// F9: once a cancel has been accepted on a running job, `succeed` stores no certificate
+/// and finishes the job `cancelled`.
+#[test]
+fn an_accepted_cancel_never_ends_succeeded() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("cancel-race", b"c").await;
+        let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        store
+            .claim("A", Duration::from_secs(30))
+            .await
+            .unwrap()
+            .unwrap();
+        assert!(store.request_cancel(&job.id).await.unwrap().cancel_requested);
+        assert_eq!(
+            store.succeed("A", &certificate(&job.id)).await.unwrap(),
+            Outcome::Cancelled
+        );
+        let done = store.job(&job.id).await.unwrap();
+        assert_eq!(done.status, JobStatus::Cancelled);
+        assert_eq!(done.certificate_id, None);
+        assert_eq!(store.certificates_of_job(&job.id).await.unwrap(), 0);
+    });
+}
+
+/// Open the store's SQLite file directly (to damage rows or bulk-load them as no API can).
+pub async fn raw_pool(store: &Store) -> sqlx::SqlitePool {
+    let path = store.data_dir().join("riskcert.db");
+    sqlx::sqlite::SqlitePoolOptions::new()
+        .max_connections(1)
+        .connect_with(
+            sqlx::sqlite::SqliteConnectOptions::new()
+                .filename(path)
+                .busy_timeout(Duration::from_secs(10)),
+        )
+        .await
+        .unwrap()
+}
+
+/// F14: a job whose row cannot be decoded once claimed is failed ("corrupt row") instead of
+/// being claimed again forever; the next claim finds nothing.
+#[test]
+fn a_corrupt_row_fails_instead_of_looping() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("corrupt", b"k").await;
+        let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        let raw = raw_pool(&store).await;
+        sqlx::query("UPDATE jobs SET request = '{not json' WHERE id = ?1")
+            .bind(&job.id)
+            .execute(&raw)
+            .await
+            .unwrap();
+        assert!(
+            store
+                .claim("A", Duration::from_secs(30))
+                .await
+                .unwrap()
+                .is_none()
+        );
+        let (status, error): (String, String) =
+            sqlx::query_as("SELECT status, error FROM jobs WHERE id = ?1")
+                .bind(&job.id)
+                .fetch_one(&raw)
+                .await
+                .unwrap();
+        assert_eq!(status, "failed");
+        assert!(error.starts_with("corrupt row"), "{error}");
+        assert!(
+            store
+                .claim("A", Duration::from_secs(30))
+                .await
+                .unwrap()
+                .is_none()
+        );
+    });
+}
+
+/// F13: a NaN or infinite number is refused before anything is written, naming the value;
+/// the job is still the worker's, so it can be failed with that cause.
+#[test]
+fn non_finite_numbers_are_refused_before_writing() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("nan", b"n").await;
+        let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        store
+            .claim("A", Duration::from_secs(30))
+            .await
+            .unwrap()
+            .unwrap();
+        let mut cert = certificate(&job.id);
+        cert.portions[0].kl = f64::NAN;
+        let e = store.succeed("A", &cert).await.unwrap_err();
+        assert!(!e.is_transient());
+        assert!(e.to_string().contains("portions[recursive 1].kl is NaN"), "{e}");
+        assert_eq!(store.certificates_of_job(&job.id).await.unwrap(), 0);
+        assert!(
+            store
+                .finish(&job.id, "A", JobStatus::Failed, Some(&e.to_string()))
+                .await
+                .unwrap()
+        );
+    });
+}
+
+/// F15: a forward wall-clock step (NTP, a resumed VM) expires no lease: another worker still
+/// cannot claim the job, the holder's heartbeat still holds it; only a lease left without
+/// heartbeats for its length (on the monotonic clock) is taken over.
+#[test]
+fn a_wall_clock_step_expires_no_lease() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("clock", b"t").await;
+        let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        let lease = Duration::from_millis(400);
+        store.claim("A", lease).await.unwrap().unwrap();
+        store.step_wall_clock(3_600_000);
+        for _ in 0..4 {
+            assert!(store.claim("B", lease).await.unwrap().is_none());
+            assert_eq!(
+                store.heartbeat(&job.id, "A", lease, None).await.unwrap(),
+                Some(false)
+            );
+            tokio::time::sleep(Duration::from_millis(150)).await;
+        }
+        store.step_wall_clock(-7_200_000);
+        let taken = claim_after_expiry(&store, "B", lease).await;
+        assert_eq!((taken.id, taken.lease_losses), (job.id, 1));
+    });
+}
+
+/// Start-up of a second process on the same data directory takes over no job whose holder
+/// is alive (heartbeating), however long it has run.
+#[test]
+fn a_second_store_takes_no_live_lease() {
+    rt().block_on(async {
+        let (a, up) = store_with_upload("peer", b"p").await;
+        let job = created(a.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        let lease = Duration::from_millis(300);
+        a.claim("A", lease).await.unwrap().unwrap();
+        let b = Store::open(a.data_dir(), None).await.unwrap();
+        for _ in 0..8 {
+            assert!(b.claim("B", lease).await.unwrap().is_none());
+            a.heartbeat(&job.id, "A", lease, None).await.unwrap().unwrap();
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        assert_eq!(b.job(&job.id).await.unwrap().lease_owner.as_deref(), Some("A"));
+    });
+}
+
+/// F11: a partial upload still being written is never swept, however old its mtime (here
+/// set 20 minutes back), by a second store opening the same directory; it then commits.
+#[test]
+fn the_sweeper_keeps_live_partial_uploads() {
+    rt().block_on(async {
+        let dir = crate::service::temp_dir("sweep");
+        let store = Store::open(&dir, None).await.unwrap();
+        let mut sink = store.begin_upload().await.unwrap();
+        sink.write(b"validation part").await.unwrap();
+        let pending = sink.finish().await.unwrap();
+        let old = std::time::SystemTime::now() - Duration::from_secs(20 * 60);
+        std::fs::File::options()
+            .write(true)
+            .open(pending.path())
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        let second = Store::open(&dir, None).await.unwrap();
+        second.clean_partial_uploads();
+        assert!(pending.path().exists(), "a live upload was swept");
+        let info = UploadInfo {
+            sha256: pending.sha256.clone(),
+            bytes: pending.bytes,
+            format: "jsonl".into(),
+            episodes: 1,
+            steps: 1,
+        };
+        store.commit_upload(pending, &info).await.unwrap();
+        assert!(store.upload_path(&info.sha256).exists());
+        // A crash's leftover (nobody holds it) of the same age goes.
+        let leftover = dir.join("tmp").join("crashed.partial");
+        std::fs::write(&leftover, b"x").unwrap();
+        std::fs::File::options()
+            .write(true)
+            .open(&leftover)
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        second.clean_partial_uploads();
+        assert!(!leftover.exists());
+    });
+}
+
+/// F12: committing bytes that are already stored (de-duplication) still fsyncs the
+/// directory before returning, like a first commit.
+#[test]
+fn a_deduplicated_upload_is_made_durable() {
+    rt().block_on(async {
+        let (store, info) = store_with_upload("dedup", b"same bytes").await;
+        let before = store.directory_syncs();
+        let mut sink = store.begin_upload().await.unwrap();
+        sink.write(b"same bytes").await.unwrap();
+        let pending = sink.finish().await.unwrap();
+        let tmp = pending.path().to_path_buf();
+        store.commit_upload(pending, &info).await.unwrap();
+        assert_eq!(store.directory_syncs(), before + 1);
+        assert!(!tmp.exists(), "the duplicate temp file is removed");
+    });
+}
+
+/// Item 4: labels and settings over their caps are refused, naming the field.
+#[test]
+fn oversized_labels_and_settings_are_refused() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("caps", b"l").await;
+        let mut big = new_job(&up, None, "r1");
+        big.policy_id = Some("p".repeat(riskcert::store::MAX_LABEL_BYTES + 1));
+        match store.insert_job(big).await {
+            Err(e @ StoreError::TooLarge { .. }) => {
+                assert!(e.to_string().starts_with("metadata.policy_id is 257 bytes"), "{e}")
+            }
+            other => panic!("{other:?}"),
+        }
+        let mut big = new_job(&up, None, "r1");
+        big.request.config = Some(serde_json::json!({"x": "y".repeat(70_000)}));
+        assert!(matches!(
+            store.insert_job(big).await,
+            Err(StoreError::TooLarge { .. })
+        ));
+        assert_eq!(store.queue_depth().await.unwrap(), 0);
+    });
+}
+
+/// O7: the queue cap is decided in the insert's transaction: 12 concurrent submissions
+/// against `--max-queued 3` queue exactly 3.
+#[test]
+fn the_queue_cap_holds_under_concurrency() {
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(4)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let (store, up) = store_with_upload("maxq", b"q").await;
+        store.set_max_queued(3);
+        let tasks: Vec<_> = (0..12)
+            .map(|i| {
+                let (store, up) = (store.clone(), up.clone());
+                tokio::spawn(async move { store.insert_job(new_job(&up, None, &format!("r{i}"))).await })
+            })
+            .collect();
+        let mut ok = 0;
+        for t in tasks {
+            match t.await.unwrap() {
+                Ok(_) => ok += 1,
+                Err(StoreError::QueueFull { max: 3, .. }) => {}
+                Err(e) => panic!("{e}"),
+            }
+        }
+        assert_eq!(ok, 3);
+        assert_eq!(store.queue_depth().await.unwrap(), 3);
+    });
+}
+
+/// Keyset pages: following `next` cursors visits every job exactly once, newest first, with
+/// and without a status filter.
+#[test]
+fn cursor_pages_visit_every_job_once() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("pages", b"g").await;
+        let mut ids = Vec::new();
+        for i in 0..23 {
+            ids.push(created(store.insert_job(new_job(&up, None, &format!("r{i}"))).await.unwrap()).id);
+        }
+        ids.reverse();
+        for status in [None, Some(JobStatus::Queued)] {
+            let mut seen = Vec::new();
+            let mut page = Page::first(10);
+            loop {
+                let rows = store.jobs(status, page.clone()).await.unwrap();
+                seen.extend(rows.iter().map(|j| j.id.clone()));
+                let Some(last) = rows.last().filter(|_| rows.len() == 10) else { break };
+                page.cursor = Some(riskcert::store::Cursor {
+                    created_at: last.created_at,
+                    id: last.id.clone(),
+                });
+                assert!(seen.len() <= 23);
+            }
+            assert_eq!(seen, ids);
+        }
+        // The old offset pages still work.
+        let third = store
+            .jobs(None, Page { limit: 10, offset: 20, cursor: None })
+            .await
+            .unwrap();
+        assert_eq!(third.len(), 3);
+    });
+}
+
+/// Retry: refused while the job is active; afterwards a new queued job with the same upload
+/// and settings, `retry_of` the old one; refused once the upload is deleted.
+#[test]
+fn retry_and_upload_deletion() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("retry", b"r").await;
+        let job = created(store.insert_job(new_job(&up, Some("key"), "r1")).await.unwrap());
+        assert!(matches!(store.retry_job(&job.id).await, Err(StoreError::Active { .. })));
+        store.claim("A", Duration::from_secs(30)).await.unwrap().unwrap();
+        assert!(matches!(store.retry_job(&job.id).await, Err(StoreError::Active { .. })));
+        assert!(matches!(
+            store.delete_job_upload(&job.id).await,
+            Err(StoreError::Active { .. })
+        ));
+        assert_eq!(store.succeed("A", &certificate(&job.id)).await.unwrap(), Outcome::Succeeded);
+        let again = store.retry_job(&job.id).await.unwrap();
+        assert_eq!(again.status, JobStatus::Queued);
+        assert_eq!(again.retry_of.as_deref(), Some(job.id.as_str()));
+        assert_eq!(again.validation, job.validation);
+        assert_eq!(again.request, job.request);
+        assert_ne!(again.id, job.id);
+
+        // Delete the first job's upload: the file stays while the retry (same bytes) needs it.
+        let deleted = store.delete_job_upload(&job.id).await.unwrap();
+        assert!(deleted.upload_deleted_at.is_some());
+        assert!(store.upload_path(&up.sha256).exists());
+        assert!(matches!(
+            store.retry_job(&job.id).await,
+            Err(StoreError::UploadDeleted { .. })
+        ));
+        // The certificate and its rows stay, and the certificate says the upload is gone.
+        let cid = deleted.certificate_id.unwrap();
+        let body: serde_json::Value =
+            serde_json::from_str(&store.certificate(&cid).await.unwrap()).unwrap();
+        assert!(body["upload_deleted_at"].is_string(), "{body}");
+        assert_eq!(store.portions(&cid).await.unwrap().len(), 1);
+        // Deleting the queued retry cancels it, and now no job needs the file.
+        let cancelled = store.delete_job_upload(&again.id).await.unwrap();
+        assert_eq!(cancelled.status, JobStatus::Cancelled);
+        assert!(!store.upload_path(&up.sha256).exists());
+        // Deleting twice is the same as once.
+        assert_eq!(
+            store.delete_job_upload(&job.id).await.unwrap().upload_deleted_at,
+            deleted.upload_deleted_at
+        );
+    });
+}
+
+/// Retention: uploads of jobs finished longer ago than the period are deleted (the job says
+/// so); younger ones stay; `delete_failed` deletes failed/cancelled jobs' uploads at once.
+#[test]
+fn retention_deletes_old_and_failed_uploads() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("retention", b"old").await;
+        let old = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        store.claim("A", Duration::from_secs(30)).await.unwrap().unwrap();
+        assert_eq!(store.succeed("A", &certificate(&old.id)).await.unwrap(), Outcome::Succeeded);
+        let policy = riskcert::store::Retention {
+            keep_uploads: Some(Duration::from_secs(86_400)),
+            delete_failed: false,
+        };
+        assert_eq!(store.apply_retention(&policy).await.unwrap(), 0);
+        assert!(store.upload_path(&up.sha256).exists());
+        store.step_wall_clock(86_400_000 + 1000);
+        assert_eq!(store.apply_retention(&policy).await.unwrap(), 1);
+        assert!(store.job(&old.id).await.unwrap().upload_deleted_at.is_some());
+        assert!(!store.upload_path(&up.sha256).exists());
+        assert_eq!(store.certificates_of_job(&old.id).await.unwrap(), 1);
+
+        let mut sink = store.begin_upload().await.unwrap();
+        sink.write(b"failed one").await.unwrap();
+        let pending = sink.finish().await.unwrap();
+        let info = UploadInfo { sha256: pending.sha256.clone(), bytes: pending.bytes, format: "jsonl".into(), episodes: 1, steps: 1 };
+        store.commit_upload(pending, &info).await.unwrap();
+        let bad = created(store.insert_job(new_job(&info, None, "r2")).await.unwrap());
+        store.request_cancel(&bad.id).await.unwrap();
+        let failed = riskcert::store::Retention { keep_uploads: None, delete_failed: true };
+        assert_eq!(store.apply_retention(&failed).await.unwrap(), 1);
+        assert!(!store.upload_path(&info.sha256).exists());
+    });
+}
+
+/// WAL: after a burst of large writes a checkpoint truncates the WAL file to (nearly) zero,
+/// and `journal_size_limit` keeps it under [`riskcert::store::WAL_SIZE_LIMIT`].
+#[test]
+fn checkpoints_keep_the_wal_bounded() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("wal", b"w").await;
+        let wal = store.data_dir().join("riskcert.db-wal");
+        let big = serde_json::json!({"notes": "x".repeat(60_000)});
+        for i in 0..150 {
+            let mut j = new_job(&up, None, &format!("r{i}"));
+            j.request.config = Some(big.clone());
+            store.insert_job(j).await.unwrap();
+        }
+        let burst = std::fs::metadata(&wal).map_or(0, |m| m.len());
+        assert!(burst <= riskcert::store::WAL_SIZE_LIMIT, "{burst}");
+        assert!(store.checkpoint().await.unwrap());
+        let after = std::fs::metadata(&wal).map_or(0, |m| m.len());
+        assert!(after < 64 << 10, "WAL {after} bytes after a checkpoint (burst {burst})");
     });
 }

@@ -1,0 +1,141 @@
+//! Job life-cycle routes beyond submit and cancel — `POST /jobs/{id}/retry` (a new job from
+//! the same stored upload and settings) and `DELETE /jobs/{id}` (give up a job's upload) —
+//! and the keyset-paginated listings `GET /jobs` and `GET /certificates`.
+
+use axum::Json;
+use axum::extract::{Path, State};
+use axum::http::{HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use serde_json::{Value, json};
+
+use super::query::Params;
+use super::{ApiError, AppState, job_json};
+use crate::jobs::Event;
+use crate::store::{Cursor, JobStatus, Page};
+
+impl AppState {
+    /// Count `n` job uploads deleted by the retention sweep.
+    pub fn uploads_deleted(&self, n: u64) {
+        self.inner.metrics.lifecycle.add(Event::UploadDeleted, n);
+    }
+}
+
+/// `limit` (1..=500, default 50) and either `cursor` (a previous page's `next_cursor`) or
+/// the deprecated `offset`.
+fn page(p: &mut Params) -> Result<Page, ApiError> {
+    let limit = p.int("limit", 1, 500)?.unwrap_or(50);
+    let offset = p.int("offset", 0, i64::MAX)?;
+    let cursor = p
+        .take("cursor")
+        .map(|c| c.parse::<Cursor>().map_err(ApiError::BadRequest))
+        .transpose()?;
+    if offset.is_some() && cursor.is_some() {
+        return Err(ApiError::BadRequest(
+            "give `cursor` or `offset`, not both (`offset` is deprecated: follow `next_cursor`)"
+                .into(),
+        ));
+    }
+    Ok(Page {
+        limit,
+        offset: offset.unwrap_or(0),
+        cursor,
+    })
+}
+
+/// A page of `items` with the cursor of its last row (`None` on a short, final page).
+fn listing(items: Vec<Value>, last: Option<Cursor>, page: &Page) -> Value {
+    let full = items.len() as i64 == page.limit;
+    let next_cursor = last.filter(|_| full).map(|c| c.to_string());
+    let next_offset = (full && page.cursor.is_none()).then_some(page.offset + page.limit);
+    json!({
+        "items": items,
+        "limit": page.limit,
+        "offset": page.offset,
+        "next_offset": next_offset,
+        "next_cursor": next_cursor,
+    })
+}
+
+pub(super) async fn list_jobs(
+    State(st): State<AppState>,
+    mut p: Params,
+) -> Result<Json<Value>, ApiError> {
+    let status = p
+        .take("status")
+        .map(|s| s.parse::<JobStatus>().map_err(ApiError::BadRequest))
+        .transpose()?;
+    let page = page(&mut p)?;
+    p.finish()?;
+    let jobs = st.inner.store.jobs(status, page.clone()).await?;
+    let last = jobs.last().map(|j| Cursor {
+        created_at: j.created_at,
+        id: j.id.clone(),
+    });
+    Ok(Json(listing(jobs.iter().map(job_json).collect(), last, &page)))
+}
+
+pub(super) async fn list_certificates(
+    State(st): State<AppState>,
+    mut p: Params,
+) -> Result<Json<Value>, ApiError> {
+    let policy = p.take("policy_id");
+    let env = p.take("env_id");
+    let page = page(&mut p)?;
+    p.finish()?;
+    let items = st
+        .inner
+        .store
+        .certificates(policy.as_deref(), env.as_deref(), page.clone())
+        .await?;
+    let last = items.last().and_then(|c| {
+        let t = humantime::parse_rfc3339(&c.created_at).ok()?;
+        let ms = t.duration_since(std::time::UNIX_EPOCH).ok()?.as_millis();
+        Some(Cursor {
+            created_at: i64::try_from(ms).ok()?,
+            id: c.id.clone(),
+        })
+    });
+    let items = items
+        .into_iter()
+        .map(|c| serde_json::to_value(c).unwrap_or(Value::Null))
+        .collect();
+    Ok(Json(listing(items, last, &page)))
+}
+
+/// `POST /jobs/{id}/retry`: 202 with the new job (`retry_of` names the old one) and its
+/// `Location`; 409 while the job is queued or running or once its upload is deleted; 503
+/// when the queue is full.
+pub(super) async fn retry_job(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    if st.draining() {
+        return Err(ApiError::Unavailable {
+            detail: "this server is shutting down and accepts no new jobs; retry on another instance or after the restart".into(),
+            retry_after: 10,
+        });
+    }
+    let job = st.inner.store.retry_job(&id).await.inspect_err(|e| {
+        tracing::info!(job = %id, reason = %e, "retry refused");
+    })?;
+    st.inner.metrics.lifecycle.add(Event::Retried, 1);
+    st.inner.pool.notify();
+    let mut resp = (StatusCode::ACCEPTED, Json(job_json(&job))).into_response();
+    if let Ok(loc) = HeaderValue::from_str(&format!("/jobs/{}", job.id)) {
+        resp.headers_mut().insert(header::LOCATION, loc);
+    }
+    Ok(resp)
+}
+
+/// `DELETE /jobs/{id}`: delete a queued or finished job's upload (a queued job is cancelled);
+/// 200 with the job (`upload_deleted_at` set); 409 for a running job.
+pub(super) async fn delete_job(
+    State(st): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<Value>, ApiError> {
+    let job = st.inner.store.delete_job_upload(&id).await.inspect_err(|e| {
+        tracing::info!(job = %id, reason = %e, "upload deletion refused");
+    })?;
+    st.inner.metrics.lifecycle.add(Event::UploadDeleted, 1);
+    Ok(Json(job_json(&job)))
+}

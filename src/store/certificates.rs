@@ -1,0 +1,256 @@
+//! Certificates and their per-portion rows: written with the job's `succeeded` state,
+//! read back whole, listed newest first (keyset pages, one indexed query per filter).
+
+use sqlx::Row;
+use sqlx::sqlite::SqliteRow;
+
+use super::{
+    CertificateRecord, CertificateSummary, Page, PortionRow, Result, Store, StoreError, rfc3339,
+};
+
+impl CertificateRecord {
+    /// [`StoreError::NonFinite`] for the first NaN or infinite number (SQLite would store a
+    /// bound NaN as NULL, and the `NOT NULL` columns would turn it into a constraint error
+    /// that repeats on every run).
+    pub fn check_finite(&self) -> Result<()> {
+        let mut values = vec![
+            ("value_risk.bound".to_string(), Some(self.bound)),
+            ("value_risk.bound_raw".to_string(), Some(self.bound_raw)),
+        ];
+        for p in &self.portions {
+            let at = |f: &str| format!("portions[{} {}].{f}", p.chain, p.index);
+            values.extend([
+                (at("kl"), Some(p.kl)),
+                (at("epsilon"), Some(p.epsilon)),
+                (at("b_t"), Some(p.b_t)),
+                (at("e_t"), p.e_t),
+                (at("train_loss"), p.train_loss),
+                (at("seconds"), p.seconds),
+            ]);
+        }
+        match values
+            .into_iter()
+            .find_map(|(f, v)| v.filter(|v| !v.is_finite()).map(|v| (f, v)))
+        {
+            Some((field, value)) => Err(StoreError::NonFinite { field, value }),
+            None => Ok(()),
+        }
+    }
+}
+
+/// Insert a certificate and its portion rows inside the caller's transaction.
+pub(super) async fn insert(tx: &mut sqlx::SqliteConnection, cert: &CertificateRecord) -> Result<()> {
+    sqlx::query(
+        "INSERT INTO certificates (id, job_id, created_at, policy_id, env_id, method, bound, bound_raw, body) \
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+    )
+    .bind(&cert.id)
+    .bind(&cert.job_id)
+    .bind(cert.created_at)
+    .bind(&cert.policy_id)
+    .bind(&cert.env_id)
+    .bind(&cert.method)
+    .bind(cert.bound)
+    .bind(cert.bound_raw)
+    .bind(&cert.body)
+    .execute(&mut *tx)
+    .await?;
+    for p in &cert.portions {
+        sqlx::query(
+            "INSERT INTO portion_metrics (certificate_id, chain, idx, episode_from, episode_to, n_train, n_bound, \
+             kl, epsilon, e_t, b_t, train_loss, seconds) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+        )
+        .bind(&cert.id)
+        .bind(&p.chain)
+        .bind(p.index)
+        .bind(p.episodes[0])
+        .bind(p.episodes[1])
+        .bind(p.n_train)
+        .bind(p.n_bound)
+        .bind(p.kl)
+        .bind(p.epsilon)
+        .bind(p.e_t)
+        .bind(p.b_t)
+        .bind(p.train_loss)
+        .bind(p.seconds)
+        .execute(&mut *tx)
+        .await?;
+    }
+    Ok(())
+}
+
+fn summary(r: &SqliteRow) -> Result<CertificateSummary> {
+    Ok(CertificateSummary {
+        id: r.try_get("id")?,
+        job_id: r.try_get("job_id")?,
+        created_at: rfc3339(r.try_get("created_at")?),
+        policy_id: r.try_get("policy_id")?,
+        env_id: r.try_get("env_id")?,
+        method: r.try_get("method")?,
+        bound: r.try_get("bound")?,
+        bound_raw: r.try_get("bound_raw")?,
+    })
+}
+
+macro_rules! cert_select {
+    ($tail:literal) => {
+        concat!(
+            "SELECT id, job_id, created_at, policy_id, env_id, method, bound, bound_raw FROM certificates ",
+            $tail
+        )
+    };
+}
+
+impl Store {
+    /// A certificate's JSON, as issued; when its job's upload has since been deleted, one
+    /// top-level field is appended: `"upload_deleted_at": "<RFC 3339>"` (the stored text is
+    /// not re-serialized, so every number reads back bit for bit).
+    pub async fn certificate(&self, id: &str) -> Result<String> {
+        let row = sqlx::query(
+            "SELECT c.body, j.upload_deleted_at FROM certificates c JOIN jobs j ON j.id = c.job_id WHERE c.id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&self.pool)
+        .await?
+        .ok_or_else(|| StoreError::NotFound {
+            what: "certificate",
+            id: id.to_string(),
+        })?;
+        let body: String = row.try_get("body")?;
+        let deleted: Option<i64> = row.try_get("upload_deleted_at")?;
+        Ok(match deleted {
+            Some(at) => with_upload_deleted(&body, &rfc3339(at)),
+            None => body,
+        })
+    }
+
+    /// Certificates, newest first, optionally of one policy and/or environment: one query
+    /// per filter, each walking its `(…, created_at, id)` index.
+    pub async fn certificates(
+        &self,
+        policy_id: Option<&str>,
+        env_id: Option<&str>,
+        page: Page,
+    ) -> Result<Vec<CertificateSummary>> {
+        let (t, id) = page
+            .cursor
+            .as_ref()
+            .map_or((i64::MAX, String::new()), |c| (c.created_at, c.id.clone()));
+        let offset = if page.cursor.is_some() { 0 } else { page.offset };
+        let after = page.cursor.is_some();
+        let q = match (policy_id.is_some(), env_id.is_some(), after) {
+            (false, false, false) => {
+                sqlx::query(cert_select!("ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"))
+            }
+            (false, false, true) => sqlx::query(cert_select!(
+                "WHERE (created_at, id) < (?1, ?2) ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (true, false, false) => sqlx::query(cert_select!(
+                "WHERE policy_id = ?5 ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (true, false, true) => sqlx::query(cert_select!(
+                "WHERE policy_id = ?5 AND (created_at, id) < (?1, ?2) ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (false, true, false) => sqlx::query(cert_select!(
+                "WHERE env_id = ?6 ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (false, true, true) => sqlx::query(cert_select!(
+                "WHERE env_id = ?6 AND (created_at, id) < (?1, ?2) ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (true, true, false) => sqlx::query(cert_select!(
+                "INDEXED BY certificates_policy_created_id WHERE policy_id = ?5 AND env_id = ?6 \
+                 ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (true, true, true) => sqlx::query(cert_select!(
+                "INDEXED BY certificates_policy_created_id WHERE policy_id = ?5 AND env_id = ?6 \
+                 AND (created_at, id) < (?1, ?2) ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+            )),
+        };
+        let rows = q
+            .bind(t)
+            .bind(id)
+            .bind(page.limit)
+            .bind(offset)
+            .bind(policy_id)
+            .bind(env_id)
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(summary).collect()
+    }
+
+    /// How many certificates a job has (0 or 1 by the schema's `UNIQUE (job_id)`).
+    pub async fn certificates_of_job(&self, job_id: &str) -> Result<i64> {
+        Ok(
+            sqlx::query("SELECT COUNT(*) AS n FROM certificates WHERE job_id = ?1")
+                .bind(job_id)
+                .fetch_one(&self.pool)
+                .await?
+                .try_get("n")?,
+        )
+    }
+
+    /// A certificate's per-portion rows (chain, then index order); `NotFound` for an unknown
+    /// certificate.
+    pub async fn portions(&self, certificate_id: &str) -> Result<Vec<PortionRow>> {
+        let exists = sqlx::query("SELECT 1 FROM certificates WHERE id = ?1")
+            .bind(certificate_id)
+            .fetch_optional(&self.pool)
+            .await?;
+        if exists.is_none() {
+            return Err(StoreError::NotFound {
+                what: "certificate",
+                id: certificate_id.to_string(),
+            });
+        }
+        let rows = sqlx::query(
+            "SELECT chain, idx, episode_from, episode_to, n_train, n_bound, kl, epsilon, e_t, b_t, train_loss, seconds \
+             FROM portion_metrics WHERE certificate_id = ?1 ORDER BY chain, idx",
+        )
+        .bind(certificate_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(PortionRow {
+                    chain: r.try_get("chain")?,
+                    index: r.try_get("idx")?,
+                    episodes: [r.try_get("episode_from")?, r.try_get("episode_to")?],
+                    n_train: r.try_get("n_train")?,
+                    n_bound: r.try_get("n_bound")?,
+                    kl: r.try_get("kl")?,
+                    epsilon: r.try_get("epsilon")?,
+                    e_t: r.try_get("e_t")?,
+                    b_t: r.try_get("b_t")?,
+                    train_loss: r.try_get("train_loss")?,
+                    seconds: r.try_get("seconds")?,
+                })
+            })
+            .collect()
+    }
+}
+
+/// `body` (a JSON object) with `"upload_deleted_at": at` appended as its last member.
+fn with_upload_deleted(body: &str, at: &str) -> String {
+    let trimmed = body.trim_end();
+    match trimmed.strip_suffix('}') {
+        Some(head) => {
+            let sep = if head.trim_end().ends_with('{') { "" } else { "," };
+            format!("{head}{sep}\"upload_deleted_at\":\"{at}\"}}")
+        }
+        None => body.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The appended field keeps the object valid JSON and the other members as they were.
+    #[test]
+    fn upload_deleted_is_appended() {
+        let at = "2026-01-01T00:00:00.000Z";
+        let v: serde_json::Value =
+            serde_json::from_str(&super::with_upload_deleted(r#"{"a":0.1,"b":[1]}"#, at)).unwrap();
+        assert_eq!(v, serde_json::json!({"a": 0.1, "b": [1], "upload_deleted_at": at}));
+        let e: serde_json::Value = serde_json::from_str(&super::with_upload_deleted("{}", at)).unwrap();
+        assert_eq!(e["upload_deleted_at"], at);
+    }
+}

@@ -1,0 +1,129 @@
+//! The store's one error enum, and which of its cases are worth retrying.
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+use super::records::JobStatus;
+
+/// What can go wrong in the store.
+#[derive(Debug, Error)]
+pub enum StoreError {
+    /// The database refused or failed an operation.
+    #[error("database: {0}")]
+    Database(#[from] sqlx::Error),
+    /// Migrations could not be applied.
+    #[error("database migration: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    /// A file operation on the data directory failed.
+    #[error("{action} {}: {source}", path.display())]
+    Io {
+        /// What was being done.
+        action: &'static str,
+        /// The file or directory.
+        path: PathBuf,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// An `Idempotency-Key` was reused for a different request.
+    #[error(
+        "Idempotency-Key `{key}` was already used for a different request (job {job_id}); use a new key for new bytes or settings"
+    )]
+    IdempotencyConflict {
+        /// The key.
+        key: String,
+        /// The job the key belongs to.
+        job_id: String,
+    },
+    /// No such row.
+    #[error("{what} {id} not found")]
+    NotFound {
+        /// `job` or `certificate`.
+        what: &'static str,
+        /// The id asked for.
+        id: String,
+    },
+    /// The job is in a state that does not allow the operation.
+    #[error("job {id} is already {status}")]
+    Finished {
+        /// The job.
+        id: String,
+        /// Its terminal state.
+        status: JobStatus,
+    },
+    /// The job is queued or running, and the operation needs it finished (or not running).
+    #[error("job {id} is {status}: {what}")]
+    Active {
+        /// The job.
+        id: String,
+        /// Its state.
+        status: JobStatus,
+        /// What cannot be done, and what to do instead.
+        what: &'static str,
+    },
+    /// The job's stored upload was deleted (retention or `DELETE /jobs/{id}`).
+    #[error(
+        "the upload of job {id} was deleted at {deleted_at}; submit the rollouts again to run them"
+    )]
+    UploadDeleted {
+        /// The job.
+        id: String,
+        /// RFC 3339.
+        deleted_at: String,
+    },
+    /// A label, the metadata object or the settings are over their size cap.
+    #[error("{field} is {bytes} bytes, over the limit of {limit} bytes")]
+    TooLarge {
+        /// The field (`metadata.policy_id`, `metadata`, `config`, …).
+        field: String,
+        /// Its size.
+        bytes: usize,
+        /// The cap.
+        limit: usize,
+    },
+    /// The queue already holds `--max-queued` jobs (checked in the insert's transaction).
+    #[error("the queue is full ({depth} jobs waiting, --max-queued {max}); retry later")]
+    QueueFull {
+        /// Queued jobs now.
+        depth: i64,
+        /// The cap.
+        max: i64,
+    },
+    /// A number to be stored is NaN or infinite (SQLite would store NULL).
+    #[error("{field} is {value}, not a finite number; nothing was stored")]
+    NonFinite {
+        /// Which value.
+        field: String,
+        /// The value.
+        value: f64,
+    },
+    /// A stored row could not be decoded (corrupt or hand-edited database).
+    #[error("stored {what} is corrupt: {reason}")]
+    Corrupt {
+        /// Which row.
+        what: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+impl StoreError {
+    /// Whether the same call may succeed if retried shortly: the database was locked
+    /// (SQLITE_BUSY / SQLITE_LOCKED, extended codes included) or no pooled connection came
+    /// free in time.
+    pub fn is_transient(&self) -> bool {
+        match self {
+            StoreError::Database(e) => {
+                matches!(e, sqlx::Error::PoolTimedOut)
+                    || e.as_database_error()
+                        .and_then(|d| d.code())
+                        .and_then(|c| c.parse::<i64>().ok())
+                        .is_some_and(|c| matches!(c & 0xff, 5 | 6))
+            }
+            _ => false,
+        }
+    }
+}
+
+/// Result type of the store.
+pub type Result<T, E = StoreError> = std::result::Result<T, E>;

@@ -1,0 +1,519 @@
+//! The job life cycle in the database: insert (idempotency keys, the queue cap), claim
+//! under a lease, heartbeat, the one terminal outcome, graceful release, cancel, retry,
+//! and the listings.
+//!
+//! Attempts: `attempts` counts every claim; `lease_losses` counts the runs that ended
+//! without an outcome (another worker found the lease expired), `releases` the runs handed
+//! back at a graceful shutdown. Only lease losses count towards giving up on a job.
+
+use std::time::{Duration, Instant};
+
+use sqlx::Row;
+use sqlx::sqlite::SqliteRow;
+
+use super::lease::Sighting;
+use super::records::job_from_row;
+use super::{
+    CertificateRecord, Job, JobStatus, NewJob, Page, Result, Store, StoreError, Submitted, rfc3339,
+};
+
+macro_rules! job_select {
+    ($tail:literal) => {
+        concat!(
+            "SELECT j.id, j.status, j.created_at, j.updated_at, j.started_at, j.finished_at, j.attempts, ",
+            "j.lease_losses, j.releases, j.retry_of, j.upload_deleted_at, ",
+            "j.validation_sha256, u.bytes AS v_bytes, u.format AS v_format, u.episodes AS v_episodes, u.steps AS v_steps, ",
+            "j.test_sha256, j.request, j.request_sha256, j.policy_id, j.env_id, j.lease_owner, j.lease_expires_at, ",
+            "j.cancel_requested, j.progress, j.error, j.certificate_id ",
+            "FROM jobs j JOIN uploads u ON u.sha256 = j.validation_sha256 ",
+            $tail
+        )
+    };
+}
+
+/// How [`Store::succeed`] ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// The certificate and `succeeded` were committed.
+    Succeeded,
+    /// A cancel had been accepted (`cancel_requested`): the job was finished `cancelled`
+    /// instead, and no certificate was stored.
+    Cancelled,
+    /// The lease is no longer the caller's: nothing was written.
+    LeaseLost,
+}
+
+fn millis(d: Duration) -> i64 {
+    i64::try_from(d.as_millis()).unwrap_or(i64::MAX / 4)
+}
+
+fn status_of(id: &str, s: &str) -> Result<JobStatus> {
+    s.parse().map_err(|reason| StoreError::Corrupt {
+        what: format!("job {id}"),
+        reason,
+    })
+}
+
+impl Store {
+    /// Find the job an `Idempotency-Key` names: `Ok(Some)` when the request matches,
+    /// [`StoreError::IdempotencyConflict`] when it does not.
+    pub async fn find_idempotent(&self, key: &str, request_sha256: &str) -> Result<Option<Job>> {
+        let row = sqlx::query(job_select!("WHERE j.idempotency_key = ?1"))
+            .bind(key)
+            .fetch_optional(&self.pool)
+            .await?;
+        match row.map(|r| job_from_row(&r)).transpose()? {
+            Some(job) if job.request_sha256 == request_sha256 => Ok(Some(job)),
+            Some(job) => Err(StoreError::IdempotencyConflict {
+                key: key.to_string(),
+                job_id: job.id,
+            }),
+            None => Ok(None),
+        }
+    }
+
+    /// Queue a job (its uploads already committed). With an `Idempotency-Key` already used,
+    /// the same request gives back the existing job and a different one an error. Labels and
+    /// settings over their caps are [`StoreError::TooLarge`]; a full queue (see
+    /// [`Store::set_max_queued`]) is [`StoreError::QueueFull`], decided in the insert's own
+    /// transaction.
+    pub async fn insert_job(&self, new: NewJob) -> Result<Submitted> {
+        super::check_labels(new.policy_id.as_deref(), new.env_id.as_deref())?;
+        super::check_settings(&new.request)?;
+        let request = serde_json::to_string(&new.request).map_err(|e| StoreError::Corrupt {
+            what: "job request".into(),
+            reason: e.to_string(),
+        })?;
+        let id = super::new_id();
+        let now = self.now();
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        if let Some(key) = &new.idempotency_key {
+            let row = sqlx::query("SELECT id, request_sha256 FROM jobs WHERE idempotency_key = ?1")
+                .bind(key)
+                .fetch_optional(&mut *tx)
+                .await?;
+            if let Some(r) = row {
+                let (job_id, sha): (String, String) = (r.try_get("id")?, r.try_get("request_sha256")?);
+                tx.rollback().await?;
+                if sha != new.request_sha256 {
+                    return Err(StoreError::IdempotencyConflict {
+                        key: key.clone(),
+                        job_id,
+                    });
+                }
+                return Ok(Submitted::Replayed(self.job(&job_id).await?));
+            }
+        }
+        self.check_queue(&mut tx).await?;
+        sqlx::query(
+            "INSERT INTO jobs (id, status, created_at, updated_at, validation_sha256, test_sha256, request, \
+             request_sha256, idempotency_key, policy_id, env_id) \
+             VALUES (?1, 'queued', ?2, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+        )
+        .bind(&id)
+        .bind(now)
+        .bind(&new.validation.sha256)
+        .bind(new.test.as_ref().map(|t| t.sha256.clone()))
+        .bind(request)
+        .bind(&new.request_sha256)
+        .bind(&new.idempotency_key)
+        .bind(&new.policy_id)
+        .bind(&new.env_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(Submitted::Created(self.job(&id).await?))
+    }
+
+    /// [`StoreError::QueueFull`] when the cap is reached (inside a write transaction).
+    async fn check_queue(&self, tx: &mut sqlx::SqliteConnection) -> Result<()> {
+        let max = self.max_queued.load(std::sync::atomic::Ordering::SeqCst);
+        if max == i64::MAX {
+            return Ok(());
+        }
+        let depth: i64 = sqlx::query("SELECT COUNT(*) AS n FROM jobs WHERE status = 'queued'")
+            .fetch_one(&mut *tx)
+            .await?
+            .try_get("n")?;
+        if depth >= max {
+            return Err(StoreError::QueueFull { depth, max });
+        }
+        Ok(())
+    }
+
+    /// One job.
+    pub async fn job(&self, id: &str) -> Result<Job> {
+        let row = sqlx::query(job_select!("WHERE j.id = ?1"))
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .ok_or_else(|| StoreError::NotFound {
+                what: "job",
+                id: id.to_string(),
+            })?;
+        job_from_row(&row)
+    }
+
+    /// Jobs, newest first, optionally of one state: one query per filter, each served by an
+    /// index in order (`jobs_created_id`, `jobs_status_created_id`), so a page costs
+    /// O(limit) with a cursor whatever the table's size.
+    pub async fn jobs(&self, status: Option<JobStatus>, page: Page) -> Result<Vec<Job>> {
+        let (t, id) = page
+            .cursor
+            .as_ref()
+            .map_or((i64::MAX, String::new()), |c| (c.created_at, c.id.clone()));
+        let offset = if page.cursor.is_some() { 0 } else { page.offset };
+        let q = match (status, page.cursor.is_some()) {
+            (None, false) => sqlx::query(job_select!(
+                "ORDER BY j.created_at DESC, j.id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (None, true) => sqlx::query(job_select!(
+                "WHERE (j.created_at, j.id) < (?1, ?2) ORDER BY j.created_at DESC, j.id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (Some(_), false) => sqlx::query(job_select!(
+                "WHERE j.status = ?5 ORDER BY j.created_at DESC, j.id DESC LIMIT ?3 OFFSET ?4"
+            )),
+            (Some(_), true) => sqlx::query(job_select!(
+                "WHERE j.status = ?5 AND (j.created_at, j.id) < (?1, ?2) ORDER BY j.created_at DESC, j.id DESC LIMIT ?3 OFFSET ?4"
+            )),
+        };
+        let rows = q
+            .bind(t)
+            .bind(id)
+            .bind(page.limit)
+            .bind(offset)
+            .bind(status.map(JobStatus::as_str))
+            .fetch_all(&self.pool)
+            .await?;
+        rows.iter().map(job_from_row).collect()
+    }
+
+    /// Jobs per state (every state present, zero included).
+    pub async fn job_counts(&self) -> Result<Vec<(JobStatus, i64)>> {
+        let rows = sqlx::query("SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")
+            .fetch_all(&self.pool)
+            .await?;
+        let mut counts: Vec<(JobStatus, i64)> = JobStatus::ALL.iter().map(|s| (*s, 0)).collect();
+        for r in rows {
+            let s: String = r.try_get("status")?;
+            let n: i64 = r.try_get("n")?;
+            if let Ok(s) = s.parse::<JobStatus>()
+                && let Some(c) = counts.iter_mut().find(|c| c.0 == s)
+            {
+                c.1 = n;
+            }
+        }
+        Ok(counts)
+    }
+
+    /// Jobs waiting for a worker.
+    pub async fn queue_depth(&self) -> Result<i64> {
+        Ok(
+            sqlx::query("SELECT COUNT(*) AS n FROM jobs WHERE status = 'queued'")
+                .fetch_one(&self.pool)
+                .await?
+                .try_get("n")?,
+        )
+    }
+
+    /// Claim a runnable job for `owner` under a lease of `lease`: first a running job whose
+    /// lease has expired (see `lease`: judged on this process's monotonic clock, never by
+    /// comparing wall-clock times; its run counts as a lease loss), else the oldest queued
+    /// one. Each claim is one compare-and-set statement, so two workers never hold one job.
+    /// A claimed row that cannot be decoded is failed ("corrupt row") instead of being
+    /// claimed again and again.
+    pub async fn claim(&self, owner: &str, lease: Duration) -> Result<Option<Job>> {
+        let now = self.now();
+        let lease_ms = millis(lease);
+        let running: Vec<Sighting> = sqlx::query(
+            "SELECT id, lease_seq, COALESCE(lease_ms, 30000) AS lease_ms FROM jobs WHERE status = 'running' \
+             ORDER BY created_at, id",
+        )
+        .fetch_all(&self.pool)
+        .await?
+        .iter()
+        .map(|r: &SqliteRow| {
+            Ok(Sighting {
+                id: r.try_get("id")?,
+                seq: r.try_get("lease_seq")?,
+                lease: Duration::from_millis(u64::try_from(r.try_get::<i64, _>("lease_ms")?).unwrap_or(0)),
+            })
+        })
+        .collect::<Result<_>>()?;
+        let expired = self
+            .leases
+            .lock()
+            .map(|mut w| w.expired(&running, Instant::now()))
+            .unwrap_or_default();
+        for s in expired {
+            let taken = sqlx::query(
+                "UPDATE jobs SET lease_owner = ?1, lease_expires_at = ?2, lease_ms = ?3, lease_seq = lease_seq + 1, \
+                 attempts = attempts + 1, lease_losses = lease_losses + 1, updated_at = ?4, progress = NULL \
+                 WHERE id = ?5 AND status = 'running' AND lease_seq = ?6 RETURNING id",
+            )
+            .bind(owner)
+            .bind(now.saturating_add(lease_ms))
+            .bind(lease_ms)
+            .bind(now)
+            .bind(&s.id)
+            .bind(s.seq)
+            .fetch_optional(&self.pool)
+            .await?;
+            if taken.is_some() {
+                tracing::warn!(job = %s.id, owner, "lease expired without an outcome; job taken over");
+                return self.claimed(&s.id, owner).await;
+            }
+        }
+        let claimed = sqlx::query(
+            "UPDATE jobs SET status = 'running', lease_owner = ?1, lease_expires_at = ?2, lease_ms = ?4, \
+             lease_seq = lease_seq + 1, attempts = attempts + 1, \
+             started_at = COALESCE(started_at, ?3), updated_at = ?3, progress = NULL \
+             WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY created_at, id LIMIT 1) \
+             RETURNING id",
+        )
+        .bind(owner)
+        .bind(now.saturating_add(lease_ms))
+        .bind(now)
+        .bind(lease_ms)
+        .fetch_optional(&self.pool)
+        .await?;
+        match claimed {
+            Some(r) => self.claimed(&r.try_get::<String, _>("id")?, owner).await,
+            None => Ok(None),
+        }
+    }
+
+    /// Read a job just claimed; a row that cannot be decoded is failed at once.
+    async fn claimed(&self, id: &str, owner: &str) -> Result<Option<Job>> {
+        match self.job(id).await {
+            Ok(job) => Ok(Some(job)),
+            Err(e @ StoreError::Corrupt { .. }) => {
+                tracing::error!(job = %id, error = %e, "claimed job cannot be decoded; failing it");
+                let why = format!("corrupt row: {e}; the job cannot be run (submit it again)");
+                self.finish(id, owner, JobStatus::Failed, Some(&why)).await?;
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Extend `owner`'s lease on a running job and record its progress. Returns whether a
+    /// cancel was requested, or `None` when the lease is no longer `owner`'s (it expired and
+    /// another worker claimed the job): the caller must then stop and discard its result.
+    pub async fn heartbeat(
+        &self,
+        id: &str,
+        owner: &str,
+        lease: Duration,
+        progress: Option<&serde_json::Value>,
+    ) -> Result<Option<bool>> {
+        let now = self.now();
+        let row = sqlx::query(
+            "UPDATE jobs SET lease_expires_at = ?3, updated_at = ?4, lease_ms = ?6, lease_seq = lease_seq + 1, \
+             progress = COALESCE(?5, progress) \
+             WHERE id = ?1 AND lease_owner = ?2 AND status = 'running' RETURNING cancel_requested",
+        )
+        .bind(id)
+        .bind(owner)
+        .bind(now.saturating_add(millis(lease)))
+        .bind(now)
+        .bind(progress.map(serde_json::Value::to_string))
+        .bind(millis(lease))
+        .fetch_optional(&self.pool)
+        .await?;
+        row.map(|r| r.try_get::<i64, _>("cancel_requested").map(|c| c != 0))
+            .transpose()
+            .map_err(Into::into)
+    }
+
+    /// Finish `owner`'s running job with its certificate: the certificate rows and the
+    /// `succeeded` state commit together, or neither does. A job whose cancel was accepted
+    /// is finished `cancelled` instead ([`Outcome::Cancelled`]); a job no longer `owner`'s is
+    /// left alone ([`Outcome::LeaseLost`]). A non-finite number is
+    /// [`StoreError::NonFinite`] before anything is written.
+    pub async fn succeed(&self, owner: &str, cert: &CertificateRecord) -> Result<Outcome> {
+        cert.check_finite()?;
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let now = self.now();
+        let row = sqlx::query(
+            "SELECT cancel_requested FROM jobs WHERE id = ?1 AND lease_owner = ?2 AND status = 'running'",
+        )
+        .bind(&cert.job_id)
+        .bind(owner)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(row) = row else {
+            tx.rollback().await?;
+            return Ok(Outcome::LeaseLost);
+        };
+        if row.try_get::<i64, _>("cancel_requested")? != 0 {
+            sqlx::query(
+                "UPDATE jobs SET status = 'cancelled', finished_at = ?2, updated_at = ?2, lease_owner = NULL, \
+                 lease_expires_at = NULL, progress = NULL, \
+                 error = 'cancelled by request (the run had finished; its result was discarded)' WHERE id = ?1",
+            )
+            .bind(&cert.job_id)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+            tx.commit().await?;
+            return Ok(Outcome::Cancelled);
+        }
+        sqlx::query(
+            "UPDATE jobs SET status = 'succeeded', finished_at = ?2, updated_at = ?2, lease_owner = NULL, \
+             lease_expires_at = NULL, certificate_id = ?3, error = NULL, progress = NULL WHERE id = ?1",
+        )
+        .bind(&cert.job_id)
+        .bind(now)
+        .bind(&cert.id)
+        .execute(&mut *tx)
+        .await?;
+        super::certificates::insert(&mut tx, cert).await?;
+        tx.commit().await?;
+        Ok(Outcome::Succeeded)
+    }
+
+    /// Finish `owner`'s running job as `failed` (with the user-facing `error`) or
+    /// `cancelled`. Returns `false` when the lease is no longer `owner`'s.
+    pub async fn finish(
+        &self,
+        id: &str,
+        owner: &str,
+        status: JobStatus,
+        error: Option<&str>,
+    ) -> Result<bool> {
+        debug_assert!(matches!(status, JobStatus::Failed | JobStatus::Cancelled));
+        let now = self.now();
+        let r = sqlx::query(
+            "UPDATE jobs SET status = ?3, finished_at = ?4, updated_at = ?4, lease_owner = NULL, lease_expires_at = NULL, \
+             error = ?5, progress = NULL WHERE id = ?1 AND lease_owner = ?2 AND status = 'running'",
+        )
+        .bind(id)
+        .bind(owner)
+        .bind(status.as_str())
+        .bind(now)
+        .bind(error)
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected() == 1)
+    }
+
+    /// Give a running job back to the queue (graceful shutdown): it loses its progress, and
+    /// the run counts as a release, never as a crash. Returns `false` when the lease is no
+    /// longer `owner`'s.
+    pub async fn release(&self, id: &str, owner: &str) -> Result<bool> {
+        let r = sqlx::query(
+            "UPDATE jobs SET status = 'queued', lease_owner = NULL, lease_expires_at = NULL, progress = NULL, \
+             releases = releases + 1, updated_at = ?3 WHERE id = ?1 AND lease_owner = ?2 AND status = 'running'",
+        )
+        .bind(id)
+        .bind(owner)
+        .bind(self.now())
+        .execute(&self.pool)
+        .await?;
+        Ok(r.rows_affected() == 1)
+    }
+
+    /// Ask for a job's cancellation: a queued job is cancelled at once, a running one gets
+    /// `cancel_requested` (its worker stops at the next check, and it can no longer end
+    /// `succeeded`); a finished one is [`StoreError::Finished`].
+    pub async fn request_cancel(&self, id: &str) -> Result<Job> {
+        let now = self.now();
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let status: Option<String> = sqlx::query("SELECT status FROM jobs WHERE id = ?1")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .map(|r| r.try_get("status"))
+            .transpose()?;
+        let status = status_of(
+            id,
+            &status.ok_or_else(|| StoreError::NotFound {
+                what: "job",
+                id: id.to_string(),
+            })?,
+        )?;
+        match status {
+            JobStatus::Queued => {
+                sqlx::query(
+                    "UPDATE jobs SET status = 'cancelled', cancel_requested = 1, finished_at = ?2, updated_at = ?2, \
+                     error = 'cancelled before it started' WHERE id = ?1",
+                )
+                .bind(id)
+                .bind(now)
+                .execute(&mut *tx)
+                .await?;
+            }
+            JobStatus::Running => {
+                sqlx::query("UPDATE jobs SET cancel_requested = 1, updated_at = ?2 WHERE id = ?1")
+                    .bind(id)
+                    .bind(now)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+            s => {
+                tx.rollback().await?;
+                return Err(StoreError::Finished {
+                    id: id.to_string(),
+                    status: s,
+                });
+            }
+        }
+        tx.commit().await?;
+        tracing::info!(job = %id, was = %status, "cancel requested");
+        self.job(id).await
+    }
+
+    /// Queue a new job from a finished job's stored upload(s) and settings, linked to it by
+    /// `retry_of`: [`StoreError::Active`] while the job is queued or running,
+    /// [`StoreError::UploadDeleted`] once its upload is gone, [`StoreError::QueueFull`] at
+    /// the queue cap (checked in the same transaction).
+    pub async fn retry_job(&self, id: &str) -> Result<Job> {
+        let now = self.now();
+        let new_id = super::new_id();
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let row = sqlx::query(
+            "SELECT j.status, COALESCE(j.upload_deleted_at, v.deleted_at, t.deleted_at) AS deleted \
+             FROM jobs j JOIN uploads v ON v.sha256 = j.validation_sha256 \
+             LEFT JOIN uploads t ON t.sha256 = j.test_sha256 WHERE j.id = ?1",
+        )
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await?
+        .ok_or_else(|| StoreError::NotFound {
+            what: "job",
+            id: id.to_string(),
+        })?;
+        let status = status_of(id, &row.try_get::<String, _>("status")?)?;
+        if !status.is_terminal() {
+            tx.rollback().await?;
+            return Err(StoreError::Active {
+                id: id.to_string(),
+                status,
+                what: "only a finished job can be retried (cancel it first, or wait)",
+            });
+        }
+        if let Some(at) = row.try_get::<Option<i64>, _>("deleted")? {
+            tx.rollback().await?;
+            return Err(StoreError::UploadDeleted {
+                id: id.to_string(),
+                deleted_at: rfc3339(at),
+            });
+        }
+        self.check_queue(&mut tx).await?;
+        sqlx::query(
+            "INSERT INTO jobs (id, status, created_at, updated_at, validation_sha256, test_sha256, request, \
+             request_sha256, policy_id, env_id, retry_of) \
+             SELECT ?1, 'queued', ?2, ?2, validation_sha256, test_sha256, request, request_sha256, policy_id, env_id, id \
+             FROM jobs WHERE id = ?3",
+        )
+        .bind(&new_id)
+        .bind(now)
+        .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        tracing::info!(job = %new_id, retry_of = %id, was = %status, "job queued as a retry");
+        self.job(&new_id).await
+    }
+}

@@ -1,0 +1,91 @@
+//! Size caps on what a job stores besides its upload: the filterable labels, the run
+//! metadata and the settings. Every listing row and every heartbeat carries them, so an
+//! unbounded label multiplies into pages of megabytes (review F7). Over a cap is a
+//! [`StoreError::TooLarge`] naming the field; the API answers 422.
+
+use serde_json::{Map, Value};
+
+use super::records::JobRequest;
+use super::{Result, StoreError};
+
+/// Largest `metadata.policy_id` / `metadata.env_id` (bytes of the stored label).
+pub const MAX_LABEL_BYTES: usize = 256;
+/// Largest run-metadata object (bytes of its JSON).
+pub const MAX_METADATA_BYTES: usize = 64 << 10;
+/// Largest settings of one job: the `config` object plus every `key=value` (bytes of JSON).
+pub const MAX_SETTINGS_BYTES: usize = 64 << 10;
+
+fn cap(field: &str, bytes: usize, limit: usize) -> Result<()> {
+    if bytes > limit {
+        return Err(StoreError::TooLarge {
+            field: field.to_string(),
+            bytes,
+            limit,
+        });
+    }
+    Ok(())
+}
+
+/// Check the labels a job row stores (`policy_id`, `env_id`).
+pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()> {
+    cap(
+        "metadata.policy_id",
+        policy_id.map_or(0, str::len),
+        MAX_LABEL_BYTES,
+    )?;
+    cap("metadata.env_id", env_id.map_or(0, str::len), MAX_LABEL_BYTES)
+}
+
+/// Check the settings a job row stores.
+pub fn check_settings(request: &JobRequest) -> Result<()> {
+    let config = request.config.as_ref().map_or(0, |c| c.to_string().len());
+    cap("config", config, MAX_SETTINGS_BYTES)?;
+    let sets: usize = request.sets.iter().map(|(k, v)| k.len() + v.len() + 6).sum();
+    cap("settings (query parameters)", sets + config, MAX_SETTINGS_BYTES)
+}
+
+/// Everything a submission stores besides its bytes: the run metadata object of the
+/// upload (whole, and its labels as [`super::metadata_label`] extracts them) and the
+/// settings. Call before the 202.
+pub fn check_submission(metadata: &Map<String, Value>, request: &JobRequest) -> Result<()> {
+    let meta = |k: &str| super::metadata_label(metadata, k);
+    check_labels(meta("policy_id").as_deref(), meta("env_id").as_deref())?;
+    let bytes = serde_json::to_string(metadata).map_or(usize::MAX, |s| s.len());
+    cap("metadata", bytes, MAX_METADATA_BYTES)?;
+    check_settings(request)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    /// Each cap names its field and both sizes; at the cap is allowed, one byte over is not.
+    #[test]
+    fn caps_name_the_field() {
+        let at = "p".repeat(MAX_LABEL_BYTES);
+        let m = json!({"policy_id": at, "env_id": "Ant-v4"});
+        let req = JobRequest::default();
+        assert!(check_submission(m.as_object().unwrap(), &req).is_ok());
+        let m = json!({"policy_id": "p", "env_id": "e".repeat(MAX_LABEL_BYTES + 1)});
+        let e = check_submission(m.as_object().unwrap(), &req).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!("metadata.env_id is 257 bytes, over the limit of {MAX_LABEL_BYTES} bytes")
+        );
+        let m = json!({"notes": "n".repeat(MAX_METADATA_BYTES)});
+        let e = check_submission(m.as_object().unwrap(), &req).unwrap_err();
+        assert!(e.to_string().starts_with("metadata is "), "{e}");
+        let big = JobRequest {
+            config: Some(json!({"x": "c".repeat(MAX_SETTINGS_BYTES)})),
+            sets: vec![],
+        };
+        let e = check_submission(&Map::new(), &big).unwrap_err();
+        assert!(e.to_string().starts_with("config is "), "{e}");
+        let many = JobRequest {
+            config: None,
+            sets: vec![("seed".into(), "1".repeat(MAX_SETTINGS_BYTES))],
+        };
+        assert!(check_settings(&many).is_err());
+    }
+}

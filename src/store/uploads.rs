@@ -1,0 +1,244 @@
+//! Upload files in the data directory: starting and committing uploads, the sweep of
+//! partial uploads left by crashes, and retention (deleting the uploads of finished jobs
+//! while their certificates and portion rows stay).
+//!
+//! An upload file is shared by every job with the same bytes, so deleting "a job's upload"
+//! marks the job (`upload_deleted_at`) and removes the file only once no job that still
+//! needs it refers to it. File removal and [`Store::commit_upload`] both run inside a write
+//! transaction, so a submission of the same bytes at the same moment either keeps the file
+//! or brings it back.
+
+use std::time::Duration;
+
+use sqlx::Row;
+
+use super::upload::{UploadSink, is_live};
+use super::{Job, JobStatus, PendingUpload, Result, Store, StoreError, UploadInfo};
+
+/// Age after which an unlocked partial upload in `tmp/` is taken for a crash's leftover
+/// (a live upload holds its file's lock and is never swept, whatever its age).
+pub const STALE_PARTIAL: Duration = Duration::from_secs(15 * 60);
+
+/// What the retention sweep deletes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Retention {
+    /// Delete the uploads of jobs that finished at least this long ago.
+    pub keep_uploads: Option<Duration>,
+    /// Delete the uploads of failed and cancelled jobs as soon as they finish.
+    pub delete_failed: bool,
+}
+
+impl Store {
+    /// Where the upload with this hash lives.
+    pub fn upload_path(&self, sha256: &str) -> std::path::PathBuf {
+        self.data_dir.join("uploads").join(sha256)
+    }
+
+    /// Directory fsyncs made by [`Store::commit_upload`] (durability tests).
+    #[doc(hidden)]
+    pub fn directory_syncs(&self) -> u64 {
+        self.dir_syncs.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Remove partial uploads left by a crash: nothing refers to them (a job row is only
+    /// written after its upload's rename). A file goes only when no writer holds its lock
+    /// (see `upload`) and it has been untouched for [`STALE_PARTIAL`], so an upload still
+    /// arriving, in this process or another one on the same data directory, is kept.
+    pub fn clean_partial_uploads(&self) {
+        let dir = self.data_dir.join("tmp");
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let stale = e
+                .metadata()
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_some_and(|age| age >= STALE_PARTIAL);
+            if !stale || is_live(&e.path()) {
+                continue;
+            }
+            if let Err(err) = std::fs::remove_file(e.path()) {
+                tracing::warn!(path = %e.path().display(), %err, "cannot remove a partial upload");
+            }
+        }
+    }
+
+    /// Start streaming an upload into `tmp/`.
+    pub async fn begin_upload(&self) -> Result<UploadSink> {
+        UploadSink::create(&self.data_dir).await
+    }
+
+    /// Make a validated upload durable: rename it to `uploads/<sha256>` (keeping an existing
+    /// identical file), fsync the file and the directory (in both cases), and record its row.
+    pub async fn commit_upload(&self, pending: PendingUpload, info: &UploadInfo) -> Result<()> {
+        let now = self.now();
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        pending
+            .commit(&self.upload_path(&info.sha256), &self.dir_syncs)
+            .await?;
+        sqlx::query(
+            "INSERT INTO uploads (sha256, bytes, format, episodes, steps, created_at, committed_at) \
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?6) \
+             ON CONFLICT (sha256) DO UPDATE SET committed_at = ?6, deleted_at = NULL",
+        )
+        .bind(&info.sha256)
+        .bind(i64::try_from(info.bytes).unwrap_or(i64::MAX))
+        .bind(&info.format)
+        .bind(i64::try_from(info.episodes).unwrap_or(i64::MAX))
+        .bind(i64::try_from(info.steps).unwrap_or(i64::MAX))
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// `DELETE /jobs/{id}`: give up a queued or finished job's upload. A queued job is
+    /// cancelled (it cannot run without its bytes); a running one is [`StoreError::Active`];
+    /// deleting twice is the same as once. The file goes once no other job needs it.
+    pub async fn delete_job_upload(&self, id: &str) -> Result<Job> {
+        let now = self.now();
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let status: String = sqlx::query("SELECT status FROM jobs WHERE id = ?1")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?
+            .ok_or_else(|| StoreError::NotFound {
+                what: "job",
+                id: id.to_string(),
+            })?
+            .try_get("status")?;
+        let status: JobStatus = status.parse().map_err(|reason| StoreError::Corrupt {
+            what: format!("job {id}"),
+            reason,
+        })?;
+        match status {
+            JobStatus::Running => {
+                tx.rollback().await?;
+                return Err(StoreError::Active {
+                    id: id.to_string(),
+                    status,
+                    what: "its upload is in use; cancel the job first, then delete it",
+                });
+            }
+            JobStatus::Queued => {
+                sqlx::query(
+                    "UPDATE jobs SET status = 'cancelled', finished_at = ?2, updated_at = ?2, upload_deleted_at = ?2, \
+                     error = 'cancelled before it started: its upload was deleted (DELETE /jobs/{id})' WHERE id = ?1",
+                )
+                .bind(id)
+                .bind(now)
+                .execute(&mut *tx)
+                .await?;
+            }
+            _ => {
+                sqlx::query(
+                    "UPDATE jobs SET upload_deleted_at = COALESCE(upload_deleted_at, ?2), updated_at = ?2 WHERE id = ?1",
+                )
+                .bind(id)
+                .bind(now)
+                .execute(&mut *tx)
+                .await?;
+            }
+        }
+        tx.commit().await?;
+        tracing::info!(job = %id, was = %status, reason = "DELETE /jobs/{id}", "job upload deleted");
+        let job = self.job(id).await?;
+        self.purge_uploads_of(&job).await?;
+        Ok(job)
+    }
+
+    /// One retention sweep: mark the uploads of the jobs `policy` names as deleted and
+    /// remove the files no job needs any more. Returns how many jobs were marked.
+    pub async fn apply_retention(&self, policy: &Retention) -> Result<u64> {
+        let now = self.now();
+        let mut marked: Vec<(String, &'static str)> = Vec::new();
+        if let Some(keep) = policy.keep_uploads {
+            let cutoff = now.saturating_sub(i64::try_from(keep.as_millis()).unwrap_or(i64::MAX));
+            let rows = sqlx::query(
+                "UPDATE jobs SET upload_deleted_at = ?1 WHERE upload_deleted_at IS NULL AND finished_at IS NOT NULL \
+                 AND finished_at <= ?2 AND status IN ('succeeded', 'failed', 'cancelled') RETURNING id",
+            )
+            .bind(now)
+            .bind(cutoff)
+            .fetch_all(&self.pool)
+            .await?;
+            for r in rows {
+                marked.push((r.try_get("id")?, "--retain-uploads"));
+            }
+        }
+        if policy.delete_failed {
+            let rows = sqlx::query(
+                "UPDATE jobs SET upload_deleted_at = ?1 WHERE upload_deleted_at IS NULL AND finished_at IS NOT NULL \
+                 AND status IN ('failed', 'cancelled') RETURNING id",
+            )
+            .bind(now)
+            .fetch_all(&self.pool)
+            .await?;
+            for r in rows {
+                marked.push((r.try_get("id")?, "--delete-failed-uploads"));
+            }
+        }
+        for (id, reason) in &marked {
+            tracing::info!(job = %id, reason, "job upload deleted");
+            let job = self.job(id).await?;
+            self.purge_uploads_of(&job).await?;
+        }
+        Ok(marked.len() as u64)
+    }
+
+    /// Remove the files of `job`'s uploads that no job still needs.
+    async fn purge_uploads_of(&self, job: &Job) -> Result<()> {
+        let shas = std::iter::once(job.validation.sha256.clone()).chain(job.test_sha256.clone());
+        for sha in shas {
+            self.purge_upload(&sha).await?;
+        }
+        Ok(())
+    }
+
+    /// Remove `uploads/<sha>` when every job that refers to it has given it up and no
+    /// submission committed it after the newest of those jobs was created (its job row may be
+    /// on its way). Runs in a write transaction, like [`Store::commit_upload`].
+    async fn purge_upload(&self, sha: &str) -> Result<bool> {
+        let now = self.now();
+        let mut tx = self.pool.begin_with("BEGIN IMMEDIATE").await?;
+        let unneeded = sqlx::query(
+            "SELECT 1 FROM uploads u WHERE u.sha256 = ?1 AND u.deleted_at IS NULL \
+             AND NOT EXISTS (SELECT 1 FROM jobs j WHERE (j.validation_sha256 = ?1 OR j.test_sha256 = ?1) \
+                             AND j.upload_deleted_at IS NULL) \
+             AND COALESCE(u.committed_at, u.created_at) <= \
+                 (SELECT MAX(created_at) FROM jobs j WHERE j.validation_sha256 = ?1 OR j.test_sha256 = ?1)",
+        )
+        .bind(sha)
+        .fetch_optional(&mut *tx)
+        .await?
+        .is_some();
+        if !unneeded {
+            tx.rollback().await?;
+            return Ok(false);
+        }
+        let path = self.upload_path(sha);
+        match tokio::fs::remove_file(&path).await {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(source) => {
+                tx.rollback().await?;
+                return Err(StoreError::Io {
+                    action: "cannot delete",
+                    path,
+                    source,
+                });
+            }
+        }
+        sqlx::query("UPDATE uploads SET deleted_at = ?2 WHERE sha256 = ?1")
+            .bind(sha)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        tracing::info!(sha256 = %sha, "upload file deleted: no job needs it");
+        Ok(true)
+    }
+}

@@ -1,0 +1,289 @@
+//! Black-box tests of the job life cycle and storage of `riskcert serve` (issue 9): retry,
+//! upload deletion and retention, keyset listings, size caps on labels, the per-job
+//! timeout, graceful restarts that never fail a job, and the life-cycle metrics.
+
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use crate::service::{
+    QUICK, SLOW, Server, TINY, check, get_json, http, submit_example, temp_dir, tiny_rollouts,
+    wait_job, wait_terminal,
+};
+
+fn id_of(a: &crate::service::Answer) -> String {
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    a.json()["id"].as_str().unwrap().to_string()
+}
+
+/// `POST /jobs/{id}/retry` re-runs a finished job from its stored upload (202, `retry_of`,
+/// Location); `DELETE /jobs/{id}` is 409 while it runs and deletes a finished job's upload
+/// (the job and certificate then say `upload_deleted_at`); a retry after that is 409; every
+/// answer is as openapi.yaml says; the metrics count the retry and the deletion.
+#[test]
+fn retry_and_delete_over_http() {
+    let dir = temp_dir("retry-http");
+    let srv = Server::start(&dir, &[]);
+    let first = id_of(&submit_example(&srv.url, QUICK, &[]));
+    let early = http(&srv.url, "POST", &format!("/jobs/{first}/retry"), &[], b"");
+    if early.status == 409 {
+        check("POST", "/jobs/{id}/retry", &early);
+    }
+    let done = wait_terminal(&srv.url, &first, Duration::from_secs(180));
+    assert_eq!(done["status"], "succeeded", "{done}");
+
+    let r = http(&srv.url, "POST", &format!("/jobs/{first}/retry"), &[], b"");
+    assert_eq!(r.status, 202, "{}", String::from_utf8_lossy(&r.body));
+    check("POST", "/jobs/{id}/retry", &r);
+    let second = r.json();
+    let second_id = second["id"].as_str().unwrap().to_string();
+    assert_eq!(r.header("location"), Some(format!("/jobs/{second_id}").as_str()));
+    assert_eq!(second["retry_of"], first.as_str());
+    assert_eq!(second["input"], done["input"]);
+    assert_eq!(second["request"], done["request"]);
+    let again = wait_terminal(&srv.url, &second_id, Duration::from_secs(180));
+    assert_eq!(again["status"], "succeeded", "{again}");
+
+    // A running job's upload cannot be deleted.
+    let slow = id_of(&submit_example(&srv.url, SLOW, &[]));
+    wait_job(&srv.url, &slow, Duration::from_secs(60), |j| j["status"] == "running");
+    let busy = http(&srv.url, "DELETE", &format!("/jobs/{slow}"), &[], b"");
+    assert_eq!(busy.status, 409, "{}", String::from_utf8_lossy(&busy.body));
+    check("DELETE", "/jobs/{id}", &busy);
+    http(&srv.url, "POST", &format!("/jobs/{slow}/cancel"), &[], b"");
+
+    let d = http(&srv.url, "DELETE", &format!("/jobs/{first}"), &[], b"");
+    assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
+    check("DELETE", "/jobs/{id}", &d);
+    assert!(d.json()["upload_deleted_at"].is_string());
+    let cid = done["certificate_id"].as_str().unwrap();
+    let cert = http(&srv.url, "GET", &format!("/certificates/{cid}"), &[], b"");
+    check("GET", "/certificates/{id}", &cert);
+    assert!(cert.json()["upload_deleted_at"].is_string());
+    let portions = get_json(&srv.url, &format!("/certificates/{cid}/portions"), 200);
+    assert!(!portions["items"].as_array().unwrap().is_empty());
+    let refused = http(&srv.url, "POST", &format!("/jobs/{first}/retry"), &[], b"");
+    assert_eq!(refused.status, 409);
+    check("POST", "/jobs/{id}/retry", &refused);
+    assert!(
+        String::from_utf8_lossy(&refused.body).contains("was deleted"),
+        "{}",
+        String::from_utf8_lossy(&refused.body)
+    );
+    let missing = http(&srv.url, "DELETE", "/jobs/no-such-job", &[], b"");
+    assert_eq!(missing.status, 404);
+
+    let m = String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
+    assert!(m.contains("riskcert_jobs_retried_total 1"), "{m}");
+    assert!(m.contains("riskcert_uploads_deleted_total 1"), "{m}");
+}
+
+/// `GET /jobs` and `GET /certificates` pages follow `next_cursor` through every row once;
+/// `cursor` with `offset` is 400; a bad cursor is 400.
+#[test]
+fn listings_page_by_cursor() {
+    let dir = temp_dir("cursor-http");
+    let srv = Server::start(&dir, &["--concurrent-fits", "1", "--workers", "1"]);
+    let mut ids: Vec<String> = (0..5)
+        .map(|i| {
+            let a = http(
+                &srv.url,
+                "POST",
+                &format!("/jobs?{TINY}&seed={i}"),
+                &[("Content-Type", "application/x-ndjson")],
+                &tiny_rollouts(i),
+            );
+            id_of(&a)
+        })
+        .collect();
+    ids.reverse();
+    let mut seen = Vec::new();
+    let mut path = "/jobs?limit=2".to_string();
+    for _ in 0..10 {
+        let a = http(&srv.url, "GET", &path, &[], b"");
+        check("GET", "/jobs", &a);
+        let page = a.json();
+        seen.extend(
+            page["items"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|j| j["id"].as_str().unwrap().to_string()),
+        );
+        match page["next_cursor"].as_str() {
+            Some(c) => path = format!("/jobs?limit=2&cursor={c}"),
+            None => break,
+        }
+    }
+    assert_eq!(seen, ids);
+    for id in &ids {
+        assert_eq!(wait_terminal(&srv.url, id, Duration::from_secs(120))["status"], "succeeded");
+    }
+    let first = get_json(&srv.url, "/certificates?limit=3", 200);
+    let c = first["next_cursor"].as_str().unwrap();
+    let rest = get_json(&srv.url, &format!("/certificates?limit=3&cursor={c}"), 200);
+    assert_eq!(first["items"].as_array().unwrap().len() + rest["items"].as_array().unwrap().len(), 5);
+    assert!(rest["next_cursor"].is_null());
+    assert_eq!(http(&srv.url, "GET", &format!("/jobs?cursor={c}&offset=2"), &[], b"").status, 400);
+    assert_eq!(http(&srv.url, "GET", "/jobs?cursor=nonsense", &[], b"").status, 400);
+}
+
+/// F7: a `policy_id` over 256 bytes or a metadata object over 64 KiB is a 422 naming the
+/// field, before anything is stored.
+#[test]
+fn oversized_metadata_is_422() {
+    let dir = temp_dir("caps-http");
+    let srv = Server::start(&dir, &[]);
+    for (meta, field) in [
+        (serde_json::json!({"policy_id": "A".repeat(300)}), "metadata.policy_id"),
+        (serde_json::json!({"notes": "n".repeat(70_000)}), "metadata is"),
+    ] {
+        let mut body = serde_json::to_vec(&serde_json::json!({ "metadata": meta })).unwrap();
+        body.push(b'\n');
+        body.extend(tiny_rollouts(1));
+        let a = http(
+            &srv.url,
+            "POST",
+            &format!("/jobs?{TINY}"),
+            &[("Content-Type", "application/x-ndjson")],
+            &body,
+        );
+        assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
+        check("POST", "/jobs", &a);
+        let detail = a.json()["detail"].as_str().unwrap().to_string();
+        assert!(detail.contains(field), "{detail}");
+    }
+    let jobs = get_json(&srv.url, "/jobs", 200);
+    assert!(jobs["items"].as_array().unwrap().is_empty(), "{jobs}");
+}
+
+/// `--job-timeout`: a run longer than the limit is stopped and the job failed with a message
+/// that names the flag; the metric counts it.
+#[test]
+fn job_timeout_fails_the_job() {
+    let dir = temp_dir("timeout");
+    let srv = Server::start(&dir, &["--job-timeout", "2s"]);
+    let id = id_of(&submit_example(&srv.url, SLOW, &[]));
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(60));
+    assert_eq!(done["status"], "failed", "{done}");
+    assert!(done["error"].as_str().unwrap().contains("--job-timeout 2s"), "{done}");
+    let m = String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
+    assert!(m.contains("riskcert_job_timeouts_total 1"), "{m}");
+}
+
+/// F8: six graceful restarts (SIGTERM, then a new process on the same data directory)
+/// during one job's run never fail it: it is queued or running after each, with
+/// `releases` = 6 and no lease loss.
+#[test]
+fn graceful_restarts_never_fail_a_job() {
+    let dir = temp_dir("rolling");
+    let flags = ["--lease", "3s", "--drain", "0s"];
+    let mut srv = Server::start(&dir, &flags);
+    let id = id_of(&submit_example(&srv.url, SLOW, &[]));
+    for n in 1..=6 {
+        wait_job(&srv.url, &id, Duration::from_secs(60), |j| j["status"] == "running");
+        srv.sigterm();
+        assert!(srv.wait_exit(Duration::from_secs(60)).success());
+        srv = Server::start(&dir, &flags);
+        let job = get_json(&srv.url, &format!("/jobs/{id}"), 200);
+        assert!(matches!(job["status"].as_str(), Some("queued" | "running")), "{job}");
+        assert_eq!(job["releases"], n, "{job}");
+        assert_eq!(job["lease_losses"], 0, "{job}");
+    }
+}
+
+/// `--delete-failed-uploads`: a cancelled job's upload is deleted by the next sweep (the job
+/// shows `upload_deleted_at`, the file is gone).
+#[test]
+fn delete_failed_uploads_flag() {
+    let dir = temp_dir("delete-failed");
+    let srv = Server::start(&dir, &["--delete-failed-uploads", "--sweep-interval", "1s"]);
+    let a = submit_example(&srv.url, SLOW, &[]);
+    let id = id_of(&a);
+    let sha = a.json()["input"]["sha256"].as_str().unwrap().to_string();
+    wait_job(&srv.url, &id, Duration::from_secs(60), |j| j["status"] == "running");
+    http(&srv.url, "POST", &format!("/jobs/{id}/cancel"), &[], b"");
+    let done: Value = wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
+        j["upload_deleted_at"].is_string()
+    });
+    assert_eq!(done["status"], "cancelled");
+    let until = Instant::now() + Duration::from_secs(10);
+    while dir.join("uploads").join(&sha).exists() {
+        assert!(Instant::now() < until, "the file was not deleted");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// O2 benchmark (`--ignored`): 10⁶ jobs (bulk-loaded into the SQLite file), then
+/// `GET /jobs?limit=50` through the binary: p50/p99 of the first page, of a page deep in
+/// the listing by cursor, and of a status-filtered page. Prints the numbers.
+#[test]
+#[ignore]
+fn listing_a_million_jobs() {
+    let dir = temp_dir("million");
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let n: i64 = 1_000_000;
+    let loaded = Instant::now();
+    rt.block_on(async {
+        let store = riskcert::store::Store::open(&dir, None).await.unwrap();
+        let raw = crate::store::raw_pool(&store).await;
+        sqlx::query(
+            "INSERT INTO uploads (sha256, bytes, format, episodes, steps, created_at) \
+             VALUES ('00000000000000000000000000000000000000000000000000000000000000aa', 1, 'jsonl', 1, 1, 0)",
+        )
+        .execute(&raw)
+        .await
+        .unwrap();
+        sqlx::query(
+            "WITH RECURSIVE k(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM k WHERE i < ?1) \
+             INSERT INTO jobs (id, status, created_at, updated_at, validation_sha256, request, request_sha256, policy_id, env_id) \
+             SELECT printf('%08x-0000-7000-8000-%012x', i, i), \
+                    CASE i % 10 WHEN 0 THEN 'failed' WHEN 1 THEN 'cancelled' ELSE 'succeeded' END, \
+                    1700000000000 + i, 1700000000000 + i, \
+                    '00000000000000000000000000000000000000000000000000000000000000aa', \
+                    '{\"config\":null,\"sets\":[[\"seed\",\"1\"]]}', 'r', 'policy-' || (i % 100), 'Ant-v4' FROM k",
+        )
+        .bind(n)
+        .execute(&raw)
+        .await
+        .unwrap();
+        raw.close().await;
+        store.checkpoint().await.unwrap();
+        store.close().await;
+    });
+    eprintln!("loaded {n} jobs in {:.1} s", loaded.elapsed().as_secs_f64());
+    let srv = Server::start(&dir, &["--workers", "1", "--concurrent-fits", "1"]);
+    let deep = {
+        // Walk 200 pages in by cursor, then time the page there.
+        let mut path = "/jobs?limit=50".to_string();
+        for _ in 0..200 {
+            let p = get_json(&srv.url, &path, 200);
+            path = format!("/jobs?limit=50&cursor={}", p["next_cursor"].as_str().unwrap());
+        }
+        path
+    };
+    for (what, path) in [
+        ("first page", "/jobs?limit=50".to_string()),
+        ("page 201 by cursor", deep),
+        ("status=failed", "/jobs?limit=50&status=failed".to_string()),
+        ("offset 500000 (deprecated)", "/jobs?limit=50&offset=500000".to_string()),
+    ] {
+        let mut ms: Vec<f64> = (0..200)
+            .map(|_| {
+                let t = Instant::now();
+                let a = http(&srv.url, "GET", &path, &[], b"");
+                assert_eq!(a.status, 200);
+                t.elapsed().as_secs_f64() * 1000.0
+            })
+            .collect();
+        ms.sort_by(f64::total_cmp);
+        eprintln!(
+            "GET {path} ({what}) at {n} jobs: p50 {:.2} ms, p99 {:.2} ms",
+            ms[ms.len() / 2],
+            ms[ms.len() * 99 / 100]
+        );
+        if !what.starts_with("offset") {
+            assert!(ms[ms.len() * 99 / 100] < 100.0, "{what}: p99 over 100 ms");
+        }
+    }
+}
