@@ -823,7 +823,7 @@ components:
           description: "The current training loss"
     JobList:
       type: "object"
-      required: ["items", "limit", "offset", "next_offset", "next_cursor"]
+      required: ["items", "limit", "offset", "next_offset"]
       properties:
         items:
           type: "array"
@@ -873,7 +873,7 @@ components:
           description: "`value_risk.bound_raw`"
     CertificateList:
       type: "object"
-      required: ["items", "limit", "offset", "next_offset", "next_cursor"]
+      required: ["items", "limit", "offset", "next_offset"]
       properties:
         items:
           type: "array"

@@ -448,7 +448,7 @@ fn document_is_well_formed() {
         if !public && !responses.contains_key("401") {
             problems.push(format!("{what}: no 401 although the route needs a token"));
         }
-        let write = method == "POST" && path != "/gate/flagger";
+        let write = (method == "POST" || method == "DELETE") && path != "/gate/flagger";
         let has_403 = responses.contains_key("403");
         if write != has_403 {
             problems.push(format!(
@@ -704,7 +704,7 @@ fn validate_response_is_not_vacuous() {
     );
     rejects("GET", "/nope", 200, "application/json", &job, "path");
     rejects(
-        "DELETE",
+        "PUT",
         "/jobs/{id}",
         200,
         "application/json",
