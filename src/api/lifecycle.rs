@@ -71,7 +71,11 @@ pub(super) async fn list_jobs(
         created_at: j.created_at,
         id: j.id.clone(),
     });
-    Ok(Json(listing(jobs.iter().map(job_json).collect(), last, &page)))
+    Ok(Json(listing(
+        jobs.iter().map(job_json).collect(),
+        last,
+        &page,
+    )))
 }
 
 pub(super) async fn list_certificates(
@@ -133,9 +137,14 @@ pub(super) async fn delete_job(
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    let job = st.inner.store.delete_job_upload(&id).await.inspect_err(|e| {
-        tracing::info!(job = %id, reason = %e, "upload deletion refused");
-    })?;
+    let job = st
+        .inner
+        .store
+        .delete_job_upload(&id)
+        .await
+        .inspect_err(|e| {
+            tracing::info!(job = %id, reason = %e, "upload deletion refused");
+        })?;
     st.inner.metrics.lifecycle.add(Event::UploadDeleted, 1);
     Ok(Json(job_json(&job)))
 }

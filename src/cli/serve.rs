@@ -153,6 +153,12 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
             humantime::format_duration(args.lease)
         ));
     }
+    if args.lease > Duration::from_secs(3600) {
+        return Err(format!(
+            "--lease {} is too long: a job whose process died waits this long before another worker takes it over; at most 1h",
+            humantime::format_duration(args.lease)
+        ));
+    }
     if args.upload_idle_timeout.is_zero() {
         return Err("--upload-idle-timeout must be more than 0s".into());
     }
@@ -225,7 +231,12 @@ async fn serve(args: &ServeArgs, workers: usize, fits: usize) -> Result<(), Stri
             .map(|d| Duration::from_secs(u64::from(d) * 86_400)),
         delete_failed: args.delete_failed_uploads,
     };
-    let sweeper = tokio::spawn(sweep(store.clone(), retention, args.sweep_interval, state.clone()));
+    let sweeper = tokio::spawn(sweep(
+        store.clone(),
+        retention,
+        args.sweep_interval,
+        state.clone(),
+    ));
     tracing::info!(%addr, workers, fits, data_dir = %args.data_dir.display(), auth = !args.tokens.is_empty(), "riskcert serving");
     println!("riskcert listening on http://{addr}");
 

@@ -25,13 +25,41 @@ pub enum Event {
 }
 
 const EVENTS: [(Event, &str, &str); 7] = [
-    (Event::LeaseLost, "riskcert_lease_losses_total", "Runs in this process whose lease another worker took over."),
-    (Event::Released, "riskcert_lease_releases_total", "Runs handed back to the queue at a graceful shutdown."),
-    (Event::WriteRetried, "riskcert_outcome_write_retries_total", "Transient errors writing a job's outcome, retried."),
-    (Event::WriteFailed, "riskcert_outcome_write_failures_total", "Job outcomes that could not be written."),
-    (Event::TimedOut, "riskcert_job_timeouts_total", "Runs stopped by --job-timeout."),
-    (Event::Retried, "riskcert_jobs_retried_total", "Jobs queued by POST /jobs/{id}/retry."),
-    (Event::UploadDeleted, "riskcert_uploads_deleted_total", "Job uploads deleted (DELETE /jobs/{id} or retention)."),
+    (
+        Event::LeaseLost,
+        "riskcert_lease_losses_total",
+        "Runs in this process whose lease another worker took over.",
+    ),
+    (
+        Event::Released,
+        "riskcert_lease_releases_total",
+        "Runs handed back to the queue at a graceful shutdown.",
+    ),
+    (
+        Event::WriteRetried,
+        "riskcert_outcome_write_retries_total",
+        "Transient errors writing a job's outcome, retried.",
+    ),
+    (
+        Event::WriteFailed,
+        "riskcert_outcome_write_failures_total",
+        "Job outcomes that could not be written.",
+    ),
+    (
+        Event::TimedOut,
+        "riskcert_job_timeouts_total",
+        "Runs stopped by --job-timeout.",
+    ),
+    (
+        Event::Retried,
+        "riskcert_jobs_retried_total",
+        "Jobs queued by POST /jobs/{id}/retry.",
+    ),
+    (
+        Event::UploadDeleted,
+        "riskcert_uploads_deleted_total",
+        "Job uploads deleted (DELETE /jobs/{id} or retention).",
+    ),
 ];
 
 /// The counters (all start at zero).

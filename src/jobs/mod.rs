@@ -221,7 +221,17 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
             "gave up after {} runs that ended without an outcome: each time its lease expired (the server process running it died, e.g. killed for memory, or lost the database); {} graceful release(s) at shutdown were not counted; see the server log",
             job.lease_losses, job.releases
         );
-        if let Err(e) = finish(shared, &id, owner, JobStatus::Failed, &why, 0.0, started + shared.config.lease).await {
+        if let Err(e) = finish(
+            shared,
+            &id,
+            owner,
+            JobStatus::Failed,
+            &why,
+            0.0,
+            started + shared.config.lease,
+        )
+        .await
+        {
             tracing::error!(job = %id, error = %e, "cannot fail a job past its attempts");
         }
         return;
@@ -250,7 +260,10 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
     let mut shutdown = shutdown.clone();
     // The lease is ours until this instant (extended by each successful heartbeat).
     let mut held_until = started + shared.config.lease;
-    let deadline = shared.config.job_timeout.map(|t| tokio::time::Instant::from_std(started + t));
+    let deadline = shared
+        .config
+        .job_timeout
+        .map(|t| tokio::time::Instant::from_std(started + t));
     let outcome = loop {
         tokio::select! {
             out = &mut fit => break out,
@@ -318,11 +331,29 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
                 "the run exceeded --job-timeout {} and was stopped after {seconds:.0} s; raise --job-timeout or ask for less work (train.epochs, mc_draws, model.hidden)",
                 humantime::format_duration(limit)
             );
-            finish(shared, &id, owner, JobStatus::Failed, &why, seconds, held_until).await
+            finish(
+                shared,
+                &id,
+                owner,
+                JobStatus::Failed,
+                &why,
+                seconds,
+                held_until,
+            )
+            .await
         }
         Ok(Ok(_)) if reason == STOP_CANCEL => {
             // The cancel was accepted while the last steps ran: the result is discarded.
-            finish(shared, &id, owner, JobStatus::Cancelled, "cancelled by request", seconds, held_until).await
+            finish(
+                shared,
+                &id,
+                owner,
+                JobStatus::Cancelled,
+                "cancelled by request",
+                seconds,
+                held_until,
+            )
+            .await
         }
         Ok(Err(CertifyError::Cancelled)) => {
             finish(
@@ -350,7 +381,10 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
         }
         Ok(Ok(cert)) => match record(&id, *cert) {
             Ok(rec) => {
-                let r = with_retry(shared, &id, held_until, || shared.store.succeed(owner, &rec)).await;
+                let r = with_retry(shared, &id, held_until, || {
+                    shared.store.succeed(owner, &rec)
+                })
+                .await;
                 match r {
                     Ok(Outcome::Succeeded) => {
                         shared.metrics.job_finished("succeeded", seconds);
@@ -369,7 +403,16 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
                         shared.metrics.lifecycle.add(Event::WriteFailed, 1);
                         tracing::error!(job = %id, error = %e, "cannot store the certificate; failing the job");
                         let why = format!("the certificate could not be stored: {e}");
-                        finish(shared, &id, owner, JobStatus::Failed, &why, seconds, held_until).await
+                        finish(
+                            shared,
+                            &id,
+                            owner,
+                            JobStatus::Failed,
+                            &why,
+                            seconds,
+                            held_until,
+                        )
+                        .await
                     }
                     Err(e) => Err(e),
                 }
@@ -414,7 +457,7 @@ const RETRY_MAX: Duration = Duration::from_secs(2);
 /// Run `op` again after each transient error, waiting 50 ms, 100 ms, … (at most 2 s) while
 /// the next try still starts before `held_until` (past it the lease may belong to another
 /// worker, whose compare-and-set makes any late write a no-op anyway).
-async fn with_retry<T, E: std::fmt::Display, F, Fut>(
+async fn with_retry<T, E, F, Fut>(
     shared: &Shared,
     id: &str,
     held_until: Instant,
@@ -423,7 +466,7 @@ async fn with_retry<T, E: std::fmt::Display, F, Fut>(
 where
     F: FnMut() -> Fut,
     Fut: std::future::Future<Output = Result<T, E>>,
-    E: Transient,
+    E: Transient + std::fmt::Display,
 {
     retry_transient(held_until, op, |e: &E| {
         shared.metrics.lifecycle.add(Event::WriteRetried, 1);
@@ -581,4 +624,70 @@ fn record(job_id: &str, mut cert: Certificate) -> Result<CertificateRecord, serd
         body: serde_json::to_string(&cert)?,
         portions,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Transient, retry_transient};
+    use std::time::{Duration, Instant};
+
+    #[derive(Debug)]
+    struct Busy(bool);
+    impl Transient for Busy {
+        fn is_transient(&self) -> bool {
+            self.0
+        }
+    }
+
+    /// Transient errors are retried (with a callback each time) until the call succeeds;
+    /// a permanent error, or a lease about to end, stops the retries at once.
+    #[test]
+    fn transient_errors_are_retried_while_the_lease_is_held() {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        rt.block_on(async {
+            let held = Instant::now() + Duration::from_secs(30);
+            let mut calls = 0;
+            let mut retries = 0;
+            let r: Result<u8, Busy> = retry_transient(
+                held,
+                || {
+                    calls += 1;
+                    let n = calls;
+                    async move { if n < 3 { Err(Busy(true)) } else { Ok(7) } }
+                },
+                |_| retries += 1,
+            )
+            .await;
+            assert_eq!((r.unwrap(), calls, retries), (7, 3, 2));
+
+            let mut calls = 0;
+            let r: Result<u8, Busy> = retry_transient(
+                held,
+                || {
+                    calls += 1;
+                    async { Err(Busy(false)) }
+                },
+                |_| {},
+            )
+            .await;
+            assert!(r.is_err());
+            assert_eq!(calls, 1, "a permanent error is not retried");
+
+            let mut calls = 0;
+            let r: Result<u8, Busy> = retry_transient(
+                Instant::now(),
+                || {
+                    calls += 1;
+                    async { Err(Busy(true)) }
+                },
+                |_| {},
+            )
+            .await;
+            assert!(r.is_err());
+            assert_eq!(calls, 1, "no retry past the lease");
+        });
+    }
 }

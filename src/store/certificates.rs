@@ -39,7 +39,10 @@ impl CertificateRecord {
 }
 
 /// Insert a certificate and its portion rows inside the caller's transaction.
-pub(super) async fn insert(tx: &mut sqlx::SqliteConnection, cert: &CertificateRecord) -> Result<()> {
+pub(super) async fn insert(
+    tx: &mut sqlx::SqliteConnection,
+    cert: &CertificateRecord,
+) -> Result<()> {
     sqlx::query(
         "INSERT INTO certificates (id, job_id, created_at, policy_id, env_id, method, bound, bound_raw, body) \
          VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
@@ -136,12 +139,16 @@ impl Store {
             .cursor
             .as_ref()
             .map_or((i64::MAX, String::new()), |c| (c.created_at, c.id.clone()));
-        let offset = if page.cursor.is_some() { 0 } else { page.offset };
+        let offset = if page.cursor.is_some() {
+            0
+        } else {
+            page.offset
+        };
         let after = page.cursor.is_some();
         let q = match (policy_id.is_some(), env_id.is_some(), after) {
-            (false, false, false) => {
-                sqlx::query(cert_select!("ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"))
-            }
+            (false, false, false) => sqlx::query(cert_select!(
+                "ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
+            )),
             (false, false, true) => sqlx::query(cert_select!(
                 "WHERE (created_at, id) < (?1, ?2) ORDER BY created_at DESC, id DESC LIMIT ?3 OFFSET ?4"
             )),
@@ -234,7 +241,11 @@ fn with_upload_deleted(body: &str, at: &str) -> String {
     let trimmed = body.trim_end();
     match trimmed.strip_suffix('}') {
         Some(head) => {
-            let sep = if head.trim_end().ends_with('{') { "" } else { "," };
+            let sep = if head.trim_end().ends_with('{') {
+                ""
+            } else {
+                ","
+            };
             format!("{head}{sep}\"upload_deleted_at\":\"{at}\"}}")
         }
         None => body.to_string(),
@@ -249,8 +260,12 @@ mod tests {
         let at = "2026-01-01T00:00:00.000Z";
         let v: serde_json::Value =
             serde_json::from_str(&super::with_upload_deleted(r#"{"a":0.1,"b":[1]}"#, at)).unwrap();
-        assert_eq!(v, serde_json::json!({"a": 0.1, "b": [1], "upload_deleted_at": at}));
-        let e: serde_json::Value = serde_json::from_str(&super::with_upload_deleted("{}", at)).unwrap();
+        assert_eq!(
+            v,
+            serde_json::json!({"a": 0.1, "b": [1], "upload_deleted_at": at})
+        );
+        let e: serde_json::Value =
+            serde_json::from_str(&super::with_upload_deleted("{}", at)).unwrap();
         assert_eq!(e["upload_deleted_at"], at);
     }
 }

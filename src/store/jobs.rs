@@ -93,7 +93,8 @@ impl Store {
                 .fetch_optional(&mut *tx)
                 .await?;
             if let Some(r) = row {
-                let (job_id, sha): (String, String) = (r.try_get("id")?, r.try_get("request_sha256")?);
+                let (job_id, sha): (String, String) =
+                    (r.try_get("id")?, r.try_get("request_sha256")?);
                 tx.rollback().await?;
                 if sha != new.request_sha256 {
                     return Err(StoreError::IdempotencyConflict {
@@ -162,7 +163,11 @@ impl Store {
             .cursor
             .as_ref()
             .map_or((i64::MAX, String::new()), |c| (c.created_at, c.id.clone()));
-        let offset = if page.cursor.is_some() { 0 } else { page.offset };
+        let offset = if page.cursor.is_some() {
+            0
+        } else {
+            page.offset
+        };
         let q = match (status, page.cursor.is_some()) {
             (None, false) => sqlx::query(job_select!(
                 "ORDER BY j.created_at DESC, j.id DESC LIMIT ?3 OFFSET ?4"
@@ -290,7 +295,8 @@ impl Store {
             Err(e @ StoreError::Corrupt { .. }) => {
                 tracing::error!(job = %id, error = %e, "claimed job cannot be decoded; failing it");
                 let why = format!("corrupt row: {e}; the job cannot be run (submit it again)");
-                self.finish(id, owner, JobStatus::Failed, Some(&why)).await?;
+                self.finish(id, owner, JobStatus::Failed, Some(&why))
+                    .await?;
                 Ok(None)
             }
             Err(e) => Err(e),

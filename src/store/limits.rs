@@ -33,15 +33,27 @@ pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()>
         policy_id.map_or(0, str::len),
         MAX_LABEL_BYTES,
     )?;
-    cap("metadata.env_id", env_id.map_or(0, str::len), MAX_LABEL_BYTES)
+    cap(
+        "metadata.env_id",
+        env_id.map_or(0, str::len),
+        MAX_LABEL_BYTES,
+    )
 }
 
 /// Check the settings a job row stores.
 pub fn check_settings(request: &JobRequest) -> Result<()> {
     let config = request.config.as_ref().map_or(0, |c| c.to_string().len());
     cap("config", config, MAX_SETTINGS_BYTES)?;
-    let sets: usize = request.sets.iter().map(|(k, v)| k.len() + v.len() + 6).sum();
-    cap("settings (query parameters)", sets + config, MAX_SETTINGS_BYTES)
+    let sets: usize = request
+        .sets
+        .iter()
+        .map(|(k, v)| k.len() + v.len() + 6)
+        .sum();
+    cap(
+        "settings (query parameters)",
+        sets + config,
+        MAX_SETTINGS_BYTES,
+    )
 }
 
 /// Everything a submission stores besides its bytes: the run metadata object of the

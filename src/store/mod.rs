@@ -34,9 +34,12 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use sqlx::Row;
-use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
 
 pub use error::{Result, StoreError};
+pub use jobs::Outcome;
 pub use limits::{
     MAX_LABEL_BYTES, MAX_METADATA_BYTES, MAX_SETTINGS_BYTES, check_labels, check_settings,
     check_submission,
@@ -46,7 +49,6 @@ pub use records::{
     PortionRow, Submitted, UploadInfo, metadata_label, new_id, now_ms, rfc3339,
 };
 pub use upload::{PendingUpload, UploadSink};
-pub use jobs::Outcome;
 pub use uploads::{Retention, STALE_PARTIAL};
 
 /// Largest WAL file kept on disk after a checkpoint (SQLite's `journal_size_limit`).

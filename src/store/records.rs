@@ -319,7 +319,8 @@ impl FromStr for Cursor {
         let bad = || format!("`{s}` is not a cursor (use the `next_cursor` of the previous page)");
         let (t, id) = s.split_once('.').ok_or_else(bad)?;
         let created_at = t.parse::<i64>().map_err(|_| bad())?;
-        if id.is_empty() || id.len() > 64 || !id.bytes().all(|b| b.is_ascii_hexdigit() || b == b'-') {
+        if id.is_empty() || id.len() > 64 || !id.bytes().all(|b| b.is_ascii_hexdigit() || b == b'-')
+        {
             return Err(bad());
         }
         Ok(Cursor {

@@ -37,7 +37,10 @@ fn retry_and_delete_over_http() {
     check("POST", "/jobs/{id}/retry", &r);
     let second = r.json();
     let second_id = second["id"].as_str().unwrap().to_string();
-    assert_eq!(r.header("location"), Some(format!("/jobs/{second_id}").as_str()));
+    assert_eq!(
+        r.header("location"),
+        Some(format!("/jobs/{second_id}").as_str())
+    );
     assert_eq!(second["retry_of"], first.as_str());
     assert_eq!(second["input"], done["input"]);
     assert_eq!(second["request"], done["request"]);
@@ -46,7 +49,9 @@ fn retry_and_delete_over_http() {
 
     // A running job's upload cannot be deleted.
     let slow = id_of(&submit_example(&srv.url, SLOW, &[]));
-    wait_job(&srv.url, &slow, Duration::from_secs(60), |j| j["status"] == "running");
+    wait_job(&srv.url, &slow, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    });
     let busy = http(&srv.url, "DELETE", &format!("/jobs/{slow}"), &[], b"");
     assert_eq!(busy.status, 409, "{}", String::from_utf8_lossy(&busy.body));
     check("DELETE", "/jobs/{id}", &busy);
@@ -117,15 +122,34 @@ fn listings_page_by_cursor() {
     }
     assert_eq!(seen, ids);
     for id in &ids {
-        assert_eq!(wait_terminal(&srv.url, id, Duration::from_secs(120))["status"], "succeeded");
+        assert_eq!(
+            wait_terminal(&srv.url, id, Duration::from_secs(120))["status"],
+            "succeeded"
+        );
     }
     let first = get_json(&srv.url, "/certificates?limit=3", 200);
     let c = first["next_cursor"].as_str().unwrap();
     let rest = get_json(&srv.url, &format!("/certificates?limit=3&cursor={c}"), 200);
-    assert_eq!(first["items"].as_array().unwrap().len() + rest["items"].as_array().unwrap().len(), 5);
+    assert_eq!(
+        first["items"].as_array().unwrap().len() + rest["items"].as_array().unwrap().len(),
+        5
+    );
     assert!(rest["next_cursor"].is_null());
-    assert_eq!(http(&srv.url, "GET", &format!("/jobs?cursor={c}&offset=2"), &[], b"").status, 400);
-    assert_eq!(http(&srv.url, "GET", "/jobs?cursor=nonsense", &[], b"").status, 400);
+    assert_eq!(
+        http(
+            &srv.url,
+            "GET",
+            &format!("/jobs?cursor={c}&offset=2"),
+            &[],
+            b""
+        )
+        .status,
+        400
+    );
+    assert_eq!(
+        http(&srv.url, "GET", "/jobs?cursor=nonsense", &[], b"").status,
+        400
+    );
 }
 
 /// F7: a `policy_id` over 256 bytes or a metadata object over 64 KiB is a 422 naming the
@@ -135,8 +159,14 @@ fn oversized_metadata_is_422() {
     let dir = temp_dir("caps-http");
     let srv = Server::start(&dir, &[]);
     for (meta, field) in [
-        (serde_json::json!({"policy_id": "A".repeat(300)}), "metadata.policy_id"),
-        (serde_json::json!({"notes": "n".repeat(70_000)}), "metadata is"),
+        (
+            serde_json::json!({"policy_id": "A".repeat(300)}),
+            "metadata.policy_id",
+        ),
+        (
+            serde_json::json!({"notes": "n".repeat(70_000)}),
+            "metadata is",
+        ),
     ] {
         let mut body = serde_json::to_vec(&serde_json::json!({ "metadata": meta })).unwrap();
         body.push(b'\n');
@@ -166,7 +196,10 @@ fn job_timeout_fails_the_job() {
     let id = id_of(&submit_example(&srv.url, SLOW, &[]));
     let done = wait_terminal(&srv.url, &id, Duration::from_secs(60));
     assert_eq!(done["status"], "failed", "{done}");
-    assert!(done["error"].as_str().unwrap().contains("--job-timeout 2s"), "{done}");
+    assert!(
+        done["error"].as_str().unwrap().contains("--job-timeout 2s"),
+        "{done}"
+    );
     let m = String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
     assert!(m.contains("riskcert_job_timeouts_total 1"), "{m}");
 }
@@ -181,12 +214,17 @@ fn graceful_restarts_never_fail_a_job() {
     let mut srv = Server::start(&dir, &flags);
     let id = id_of(&submit_example(&srv.url, SLOW, &[]));
     for n in 1..=6 {
-        wait_job(&srv.url, &id, Duration::from_secs(60), |j| j["status"] == "running");
+        wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
+            j["status"] == "running"
+        });
         srv.sigterm();
         assert!(srv.wait_exit(Duration::from_secs(60)).success());
         srv = Server::start(&dir, &flags);
         let job = get_json(&srv.url, &format!("/jobs/{id}"), 200);
-        assert!(matches!(job["status"].as_str(), Some("queued" | "running")), "{job}");
+        assert!(
+            matches!(job["status"].as_str(), Some("queued" | "running")),
+            "{job}"
+        );
         assert_eq!(job["releases"], n, "{job}");
         assert_eq!(job["lease_losses"], 0, "{job}");
     }
@@ -201,7 +239,9 @@ fn delete_failed_uploads_flag() {
     let a = submit_example(&srv.url, SLOW, &[]);
     let id = id_of(&a);
     let sha = a.json()["input"]["sha256"].as_str().unwrap().to_string();
-    wait_job(&srv.url, &id, Duration::from_secs(60), |j| j["status"] == "running");
+    wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    });
     http(&srv.url, "POST", &format!("/jobs/{id}/cancel"), &[], b"");
     let done: Value = wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
         j["upload_deleted_at"].is_string()
@@ -221,7 +261,10 @@ fn delete_failed_uploads_flag() {
 #[ignore]
 fn listing_a_million_jobs() {
     let dir = temp_dir("million");
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
     let n: i64 = 1_000_000;
     let loaded = Instant::now();
     rt.block_on(async {
@@ -258,7 +301,10 @@ fn listing_a_million_jobs() {
         let mut path = "/jobs?limit=50".to_string();
         for _ in 0..200 {
             let p = get_json(&srv.url, &path, 200);
-            path = format!("/jobs?limit=50&cursor={}", p["next_cursor"].as_str().unwrap());
+            path = format!(
+                "/jobs?limit=50&cursor={}",
+                p["next_cursor"].as_str().unwrap()
+            );
         }
         path
     };
@@ -266,7 +312,10 @@ fn listing_a_million_jobs() {
         ("first page", "/jobs?limit=50".to_string()),
         ("page 201 by cursor", deep),
         ("status=failed", "/jobs?limit=50&status=failed".to_string()),
-        ("offset 500000 (deprecated)", "/jobs?limit=50&offset=500000".to_string()),
+        (
+            "offset 500000 (deprecated)",
+            "/jobs?limit=50&offset=500000".to_string(),
+        ),
     ] {
         let mut ms: Vec<f64> = (0..200)
             .map(|_| {

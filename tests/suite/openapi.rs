@@ -703,14 +703,7 @@ fn validate_response_is_not_vacuous() {
         "418",
     );
     rejects("GET", "/nope", 200, "application/json", &job, "path");
-    rejects(
-        "PUT",
-        "/jobs/{id}",
-        200,
-        "application/json",
-        &job,
-        "method",
-    );
+    rejects("PUT", "/jobs/{id}", 200, "application/json", &job, "method");
     let mut bad_problem = problem.clone();
     bad_problem["type"] = json!("about:blank");
     rejects(

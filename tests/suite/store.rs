@@ -9,8 +9,8 @@
 use std::time::Duration;
 
 use riskcert::store::{
-    CertificateRecord, JobRequest, JobStatus, NewJob, Outcome, Page, PortionRow, Store,
-    StoreError, Submitted, UploadInfo,
+    CertificateRecord, JobRequest, JobStatus, NewJob, Outcome, Page, PortionRow, Store, StoreError,
+    Submitted, UploadInfo,
 };
 
 fn rt() -> tokio::runtime::Runtime {
@@ -404,7 +404,12 @@ fn graceful_releases_never_count_as_crashes() {
                 .unwrap()
                 .unwrap();
             assert_eq!(j.id, job.id);
-            assert!(store.release(&job.id, &format!("deploy-{n}")).await.unwrap());
+            assert!(
+                store
+                    .release(&job.id, &format!("deploy-{n}"))
+                    .await
+                    .unwrap()
+            );
         }
         let j = store.job(&job.id).await.unwrap();
         assert_eq!((j.attempts, j.releases, j.lease_losses), (6, 6, 0));
@@ -432,7 +437,13 @@ fn an_accepted_cancel_never_ends_succeeded() {
             .await
             .unwrap()
             .unwrap();
-        assert!(store.request_cancel(&job.id).await.unwrap().cancel_requested);
+        assert!(
+            store
+                .request_cancel(&job.id)
+                .await
+                .unwrap()
+                .cancel_requested
+        );
         assert_eq!(
             store.succeed("A", &certificate(&job.id)).await.unwrap(),
             Outcome::Cancelled
@@ -512,7 +523,10 @@ fn non_finite_numbers_are_refused_before_writing() {
         cert.portions[0].kl = f64::NAN;
         let e = store.succeed("A", &cert).await.unwrap_err();
         assert!(!e.is_transient());
-        assert!(e.to_string().contains("portions[recursive 1].kl is NaN"), "{e}");
+        assert!(
+            e.to_string().contains("portions[recursive 1].kl is NaN"),
+            "{e}"
+        );
         assert_eq!(store.certificates_of_job(&job.id).await.unwrap(), 0);
         assert!(
             store
@@ -560,10 +574,16 @@ fn a_second_store_takes_no_live_lease() {
         let b = Store::open(a.data_dir(), None).await.unwrap();
         for _ in 0..8 {
             assert!(b.claim("B", lease).await.unwrap().is_none());
-            a.heartbeat(&job.id, "A", lease, None).await.unwrap().unwrap();
+            a.heartbeat(&job.id, "A", lease, None)
+                .await
+                .unwrap()
+                .unwrap();
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        assert_eq!(b.job(&job.id).await.unwrap().lease_owner.as_deref(), Some("A"));
+        assert_eq!(
+            b.job(&job.id).await.unwrap().lease_owner.as_deref(),
+            Some("A")
+        );
     });
 }
 
@@ -636,7 +656,10 @@ fn oversized_labels_and_settings_are_refused() {
         big.policy_id = Some("p".repeat(riskcert::store::MAX_LABEL_BYTES + 1));
         match store.insert_job(big).await {
             Err(e @ StoreError::TooLarge { .. }) => {
-                assert!(e.to_string().starts_with("metadata.policy_id is 257 bytes"), "{e}")
+                assert!(
+                    e.to_string().starts_with("metadata.policy_id is 257 bytes"),
+                    "{e}"
+                )
             }
             other => panic!("{other:?}"),
         }
@@ -665,7 +688,9 @@ fn the_queue_cap_holds_under_concurrency() {
         let tasks: Vec<_> = (0..12)
             .map(|i| {
                 let (store, up) = (store.clone(), up.clone());
-                tokio::spawn(async move { store.insert_job(new_job(&up, None, &format!("r{i}"))).await })
+                tokio::spawn(
+                    async move { store.insert_job(new_job(&up, None, &format!("r{i}"))).await },
+                )
             })
             .collect();
         let mut ok = 0;
@@ -689,7 +714,15 @@ fn cursor_pages_visit_every_job_once() {
         let (store, up) = store_with_upload("pages", b"g").await;
         let mut ids = Vec::new();
         for i in 0..23 {
-            ids.push(created(store.insert_job(new_job(&up, None, &format!("r{i}"))).await.unwrap()).id);
+            ids.push(
+                created(
+                    store
+                        .insert_job(new_job(&up, None, &format!("r{i}")))
+                        .await
+                        .unwrap(),
+                )
+                .id,
+            );
         }
         ids.reverse();
         for status in [None, Some(JobStatus::Queued)] {
@@ -698,7 +731,9 @@ fn cursor_pages_visit_every_job_once() {
             loop {
                 let rows = store.jobs(status, page.clone()).await.unwrap();
                 seen.extend(rows.iter().map(|j| j.id.clone()));
-                let Some(last) = rows.last().filter(|_| rows.len() == 10) else { break };
+                let Some(last) = rows.last().filter(|_| rows.len() == 10) else {
+                    break;
+                };
                 page.cursor = Some(riskcert::store::Cursor {
                     created_at: last.created_at,
                     id: last.id.clone(),
@@ -709,7 +744,14 @@ fn cursor_pages_visit_every_job_once() {
         }
         // The old offset pages still work.
         let third = store
-            .jobs(None, Page { limit: 10, offset: 20, cursor: None })
+            .jobs(
+                None,
+                Page {
+                    limit: 10,
+                    offset: 20,
+                    cursor: None,
+                },
+            )
             .await
             .unwrap();
         assert_eq!(third.len(), 3);
@@ -722,15 +764,33 @@ fn cursor_pages_visit_every_job_once() {
 fn retry_and_upload_deletion() {
     rt().block_on(async {
         let (store, up) = store_with_upload("retry", b"r").await;
-        let job = created(store.insert_job(new_job(&up, Some("key"), "r1")).await.unwrap());
-        assert!(matches!(store.retry_job(&job.id).await, Err(StoreError::Active { .. })));
-        store.claim("A", Duration::from_secs(30)).await.unwrap().unwrap();
-        assert!(matches!(store.retry_job(&job.id).await, Err(StoreError::Active { .. })));
+        let job = created(
+            store
+                .insert_job(new_job(&up, Some("key"), "r1"))
+                .await
+                .unwrap(),
+        );
+        assert!(matches!(
+            store.retry_job(&job.id).await,
+            Err(StoreError::Active { .. })
+        ));
+        store
+            .claim("A", Duration::from_secs(30))
+            .await
+            .unwrap()
+            .unwrap();
+        assert!(matches!(
+            store.retry_job(&job.id).await,
+            Err(StoreError::Active { .. })
+        ));
         assert!(matches!(
             store.delete_job_upload(&job.id).await,
             Err(StoreError::Active { .. })
         ));
-        assert_eq!(store.succeed("A", &certificate(&job.id)).await.unwrap(), Outcome::Succeeded);
+        assert_eq!(
+            store.succeed("A", &certificate(&job.id)).await.unwrap(),
+            Outcome::Succeeded
+        );
         let again = store.retry_job(&job.id).await.unwrap();
         assert_eq!(again.status, JobStatus::Queued);
         assert_eq!(again.retry_of.as_deref(), Some(job.id.as_str()));
@@ -758,7 +818,11 @@ fn retry_and_upload_deletion() {
         assert!(!store.upload_path(&up.sha256).exists());
         // Deleting twice is the same as once.
         assert_eq!(
-            store.delete_job_upload(&job.id).await.unwrap().upload_deleted_at,
+            store
+                .delete_job_upload(&job.id)
+                .await
+                .unwrap()
+                .upload_deleted_at,
             deleted.upload_deleted_at
         );
     });
@@ -771,8 +835,15 @@ fn retention_deletes_old_and_failed_uploads() {
     rt().block_on(async {
         let (store, up) = store_with_upload("retention", b"old").await;
         let old = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
-        store.claim("A", Duration::from_secs(30)).await.unwrap().unwrap();
-        assert_eq!(store.succeed("A", &certificate(&old.id)).await.unwrap(), Outcome::Succeeded);
+        store
+            .claim("A", Duration::from_secs(30))
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(
+            store.succeed("A", &certificate(&old.id)).await.unwrap(),
+            Outcome::Succeeded
+        );
         let policy = riskcert::store::Retention {
             keep_uploads: Some(Duration::from_secs(86_400)),
             delete_failed: false,
@@ -781,18 +852,34 @@ fn retention_deletes_old_and_failed_uploads() {
         assert!(store.upload_path(&up.sha256).exists());
         store.step_wall_clock(86_400_000 + 1000);
         assert_eq!(store.apply_retention(&policy).await.unwrap(), 1);
-        assert!(store.job(&old.id).await.unwrap().upload_deleted_at.is_some());
+        assert!(
+            store
+                .job(&old.id)
+                .await
+                .unwrap()
+                .upload_deleted_at
+                .is_some()
+        );
         assert!(!store.upload_path(&up.sha256).exists());
         assert_eq!(store.certificates_of_job(&old.id).await.unwrap(), 1);
 
         let mut sink = store.begin_upload().await.unwrap();
         sink.write(b"failed one").await.unwrap();
         let pending = sink.finish().await.unwrap();
-        let info = UploadInfo { sha256: pending.sha256.clone(), bytes: pending.bytes, format: "jsonl".into(), episodes: 1, steps: 1 };
+        let info = UploadInfo {
+            sha256: pending.sha256.clone(),
+            bytes: pending.bytes,
+            format: "jsonl".into(),
+            episodes: 1,
+            steps: 1,
+        };
         store.commit_upload(pending, &info).await.unwrap();
         let bad = created(store.insert_job(new_job(&info, None, "r2")).await.unwrap());
         store.request_cancel(&bad.id).await.unwrap();
-        let failed = riskcert::store::Retention { keep_uploads: None, delete_failed: true };
+        let failed = riskcert::store::Retention {
+            keep_uploads: None,
+            delete_failed: true,
+        };
         assert_eq!(store.apply_retention(&failed).await.unwrap(), 1);
         assert!(!store.upload_path(&info.sha256).exists());
     });
@@ -815,6 +902,9 @@ fn checkpoints_keep_the_wal_bounded() {
         assert!(burst <= riskcert::store::WAL_SIZE_LIMIT, "{burst}");
         assert!(store.checkpoint().await.unwrap());
         let after = std::fs::metadata(&wal).map_or(0, |m| m.len());
-        assert!(after < 64 << 10, "WAL {after} bytes after a checkpoint (burst {burst})");
+        assert!(
+            after < 64 << 10,
+            "WAL {after} bytes after a checkpoint (burst {burst})"
+        );
     });
 }
