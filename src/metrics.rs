@@ -32,6 +32,8 @@ pub struct Metrics {
     job_durations: Mutex<BTreeMap<&'static str, Histogram>>,
     upload_bytes: AtomicU64,
     uploads_rejected: AtomicU64,
+    /// Job life-cycle counters (lease losses, releases, write retries, …).
+    pub lifecycle: crate::jobs::LifecycleCounters,
     /// HTTP connections open now.
     connections: Arc<AtomicU64>,
 }
@@ -160,6 +162,7 @@ impl Metrics {
             "riskcert_uploads_rejected_total {}",
             self.uploads_rejected.load(Ordering::Relaxed)
         );
+        self.lifecycle.render(&mut out);
         out.push_str("# HELP riskcert_http_connections HTTP connections open now.\n# TYPE riskcert_http_connections gauge\n");
         let _ = writeln!(
             out,

@@ -7,6 +7,7 @@
 mod audit;
 mod error;
 mod gates;
+mod lifecycle;
 mod limits;
 mod query;
 mod security;
@@ -27,7 +28,6 @@ use serde_json::{Value, json};
 
 pub use error::{ApiError, redact};
 pub use limits::{HttpPolicy, SMALL_BODY_LIMIT};
-use query::Params;
 pub use submit::Admission;
 pub use security::{HostPolicy, token_id};
 pub use serve::{ConnLimits, serve};
@@ -35,7 +35,7 @@ pub use serve::{ConnLimits, serve};
 use crate::certify::gate::GatePolicies;
 use crate::jobs::PoolHandle;
 use crate::metrics::{Metrics, StoreGauges};
-use crate::store::{Job, JobStatus, Page, Store, rfc3339};
+use crate::store::{Job, JobStatus, Store, rfc3339};
 
 /// Every route the router serves, as `(METHOD, path)` in axum's path syntax. The router is
 /// built from the same table, and the OpenAPI test compares it with `openapi.yaml`.
@@ -47,7 +47,9 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("POST", "/jobs"),
     ("GET", "/jobs"),
     ("GET", "/jobs/{id}"),
+    ("DELETE", "/jobs/{id}"),
     ("POST", "/jobs/{id}/cancel"),
+    ("POST", "/jobs/{id}/retry"),
     ("GET", "/jobs/{id}/gate"),
     ("GET", "/certificates"),
     ("GET", "/certificates/{id}"),
@@ -183,11 +185,13 @@ fn handler_for(method: &str, path: &str) -> MethodRouter<AppState> {
         ("GET", "/metrics") => get(metrics),
         // The one route that streams large bodies (its budget is --max-upload-bytes).
         ("POST", "/jobs") => post(submit::submit).layer(DefaultBodyLimit::disable()),
-        ("GET", "/jobs") => get(list_jobs),
+        ("GET", "/jobs") => get(lifecycle::list_jobs),
         ("GET", "/jobs/{id}") => get(get_job),
         ("POST", "/jobs/{id}/cancel") => post(cancel_job),
+        ("POST", "/jobs/{id}/retry") => post(lifecycle::retry_job),
+        ("DELETE", "/jobs/{id}") => axum::routing::delete(lifecycle::delete_job),
         ("GET", "/jobs/{id}/gate") => get(gates::job_gate),
-        ("GET", "/certificates") => get(list_certificates),
+        ("GET", "/certificates") => get(lifecycle::list_certificates),
         ("GET", "/certificates/{id}") => get(get_certificate),
         ("GET", "/certificates/{id}/portions") => get(get_portions),
         ("GET", "/certificates/{id}/gate") => get(gates::certificate_gate),
@@ -328,6 +332,10 @@ pub fn job_json(job: &Job) -> Value {
         "started_at": time_or_null(job.started_at),
         "finished_at": time_or_null(job.finished_at),
         "attempts": job.attempts,
+        "lease_losses": job.lease_losses,
+        "releases": job.releases,
+        "retry_of": job.retry_of,
+        "upload_deleted_at": time_or_null(job.upload_deleted_at),
         "cancel_requested": job.cancel_requested,
         "progress": job.progress.clone().unwrap_or(Value::Null),
         "error": job.error.as_deref().map(|e| redact(e).into_owned()),
@@ -346,28 +354,6 @@ pub fn job_json(job: &Job) -> Value {
     })
 }
 
-fn page(p: &mut Params) -> Result<Page, ApiError> {
-    let limit = p.int("limit", 1, 500)?.unwrap_or(50);
-    let offset = p.int("offset", 0, i64::MAX)?.unwrap_or(0);
-    Ok(Page { limit, offset })
-}
-
-fn listing(items: Vec<Value>, page: Page) -> Value {
-    let next = (items.len() as i64 == page.limit).then_some(page.offset + page.limit);
-    json!({"items": items, "limit": page.limit, "offset": page.offset, "next_offset": next})
-}
-
-async fn list_jobs(State(st): State<AppState>, mut p: Params) -> Result<Json<Value>, ApiError> {
-    let status = p
-        .take("status")
-        .map(|s| s.parse::<JobStatus>().map_err(ApiError::BadRequest))
-        .transpose()?;
-    let page = page(&mut p)?;
-    p.finish()?;
-    let jobs = st.inner.store.jobs(status, page).await?;
-    Ok(Json(listing(jobs.iter().map(job_json).collect(), page)))
-}
-
 async fn get_job(
     State(st): State<AppState>,
     Path(id): Path<String>,
@@ -382,26 +368,6 @@ async fn cancel_job(
     let job = st.inner.store.request_cancel(&id).await?;
     st.inner.pool.cancel_local(&id);
     Ok((StatusCode::ACCEPTED, Json(job_json(&job))))
-}
-
-async fn list_certificates(
-    State(st): State<AppState>,
-    mut p: Params,
-) -> Result<Json<Value>, ApiError> {
-    let policy = p.take("policy_id");
-    let env = p.take("env_id");
-    let page = page(&mut p)?;
-    p.finish()?;
-    let items = st
-        .inner
-        .store
-        .certificates(policy.as_deref(), env.as_deref(), page)
-        .await?;
-    let items = items
-        .into_iter()
-        .map(|c| serde_json::to_value(c).unwrap_or(Value::Null))
-        .collect();
-    Ok(Json(listing(items, page)))
 }
 
 async fn get_certificate(

@@ -130,6 +130,21 @@ pub struct ServeArgs {
     /// it are dropped, so shutdown takes at most --drain plus this (plus stopping the fits).
     #[arg(long, env = "RISKCERT_SHUTDOWN_GRACE", default_value = "10s", value_parser = parse_duration)]
     pub shutdown_grace: Duration,
+    /// Longest wall-clock time of one run of a job (e.g. 6h); a run still going is stopped
+    /// and the job failed, saying so. None: no limit.
+    #[arg(long, env = "RISKCERT_JOB_TIMEOUT", value_parser = parse_duration)]
+    pub job_timeout: Option<Duration>,
+    /// Delete a job's upload this many days after the job finished (certificates and their
+    /// portion rows stay; the job and certificate then show `upload_deleted_at`). None: keep.
+    #[arg(long, env = "RISKCERT_RETAIN_UPLOADS")]
+    pub retain_uploads: Option<u32>,
+    /// Delete the uploads of failed and cancelled jobs as soon as they finish.
+    #[arg(long, env = "RISKCERT_DELETE_FAILED_UPLOADS")]
+    pub delete_failed_uploads: bool,
+    /// How often the housekeeping sweep runs: stale partial uploads, retention, WAL
+    /// checkpoint (e.g. 5m).
+    #[arg(long, env = "RISKCERT_SWEEP_INTERVAL", default_value = "5m", value_parser = parse_duration)]
+    pub sweep_interval: Duration,
     /// Log filter (tracing env-filter syntax), e.g. `info` or `riskcert=debug`.
     #[arg(long, env = "RISKCERT_LOG", default_value = "info")]
     pub log: String,
@@ -266,6 +281,12 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
             humantime::format_duration(args.lease)
         ));
     }
+    if args.lease > Duration::from_secs(3600) {
+        return Err(format!(
+            "--lease {} is too long: a job whose process died waits this long before another worker takes it over; at most 1h",
+            humantime::format_duration(args.lease)
+        ));
+    }
     if args.upload_idle_timeout.is_zero() {
         return Err("--upload-idle-timeout must be more than 0s".into());
     }
@@ -295,6 +316,12 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     }
     let gate_policies = load_gate_policies(args.gate_policies.as_deref())?;
     admission(args)?;
+    if args.job_timeout.is_some_and(|t| t < Duration::from_secs(1)) {
+        return Err("--job-timeout must be at least 1s".into());
+    }
+    if args.sweep_interval < Duration::from_secs(1) {
+        return Err("--sweep-interval must be at least 1s".into());
+    }
     let filter = tracing_subscriber::EnvFilter::try_new(&args.log)
         .map_err(|e| format!("--log `{}`: {e}", args.log))?;
     let logs = tracing_subscriber::fmt()
@@ -421,16 +448,9 @@ async fn serve(
     let store = Store::open(&args.data_dir, args.database_url.as_deref())
         .await
         .map_err(|e| format!("cannot open the store in {}: {e}", args.data_dir.display()))?;
-    let requeued = store
-        .requeue_running()
-        .await
-        .map_err(|e| format!("cannot re-queue interrupted jobs: {e}"))?;
-    if requeued > 0 {
-        tracing::warn!(
-            jobs = requeued,
-            "re-queued jobs left running by a previous process"
-        );
-    }
+    // Jobs left `running` by a dead process are not re-queued here: another live process
+    // may hold them. Workers take a job over once its lease has expired (see store::claim).
+    store.set_max_queued(args.max_queued);
     let listener = tokio::net::TcpListener::bind(args.bind)
         .await
         .map_err(|e| format!("cannot listen on {}: {e}", args.bind))?;
@@ -438,9 +458,11 @@ async fn serve(
         .local_addr()
         .map_err(|e| format!("cannot read the bound address: {e}"))?;
     let auth = tokens.iter().any(|t| t.scope != Scope::Metrics);
+    let mut pool_config = PoolConfig::new(workers, fits, args.lease);
+    pool_config.job_timeout = args.job_timeout;
     let (pool, state) = wire(
         &store,
-        PoolConfig::new(workers, fits, args.lease),
+        pool_config,
         ApiConfig {
             max_upload_bytes: args.max_upload_bytes,
             max_queued: args.max_queued,
@@ -452,19 +474,20 @@ async fn serve(
     );
     let policy_names = gate_policies.names().join(",");
     let state = state.with_gate_policies(gate_policies);
-    // Partial uploads of crashed requests (a process killed mid-upload) are swept while
-    // running too, not only at start-up.
-    let sweeper = {
-        let store = store.clone();
-        tokio::spawn(async move {
-            let mut every = tokio::time::interval(crate::store::STALE_PARTIAL / 3);
-            loop {
-                every.tick().await;
-                let store = store.clone();
-                let _ = tokio::task::spawn_blocking(move || store.clean_partial_uploads()).await;
-            }
-        })
+    // Housekeeping, at start-up and every --sweep-interval: partial uploads of crashed
+    // requests, retention, and a WAL checkpoint that keeps the WAL file bounded.
+    let retention = crate::store::Retention {
+        keep_uploads: args
+            .retain_uploads
+            .map(|d| Duration::from_secs(u64::from(d) * 86_400)),
+        delete_failed: args.delete_failed_uploads,
     };
+    let sweeper = tokio::spawn(sweep(
+        store.clone(),
+        retention,
+        args.sweep_interval,
+        state.clone(),
+    ));
     tracing::info!(%addr, workers, fits, data_dir = %args.data_dir.display(), auth, gate_policies = %policy_names, "riskcert serving");
     if !auth && !addr.ip().is_loopback() {
         tracing::warn!(%addr, "--allow-anonymous: listening on a non-loopback address without tokens; anyone who can reach it may submit and cancel jobs");
@@ -526,6 +549,26 @@ async fn serve(
     store.close().await;
     tracing::info!("shutdown complete");
     served.map_err(|e| format!("server error: {e}"))
+}
+
+/// The housekeeping loop (see [`serve`]).
+async fn sweep(store: Store, retention: crate::store::Retention, every: Duration, state: AppState) {
+    let mut tick = tokio::time::interval(every);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    loop {
+        tick.tick().await;
+        let s = store.clone();
+        let _ = tokio::task::spawn_blocking(move || s.clean_partial_uploads()).await;
+        if retention != crate::store::Retention::default() {
+            match store.apply_retention(&retention).await {
+                Ok(n) => state.uploads_deleted(n),
+                Err(e) => tracing::error!(error = %e, "retention sweep failed"),
+            }
+        }
+        if let Err(e) = store.checkpoint().await {
+            tracing::warn!(error = %e, "WAL checkpoint failed");
+        }
+    }
 }
 
 async fn shutdown_signal() {

@@ -15,6 +15,7 @@ mod http_hardening;
 mod http_security;
 mod ingest;
 mod layers;
+mod lifecycle;
 mod limits;
 mod mcap;
 mod openapi;

@@ -448,7 +448,7 @@ fn document_is_well_formed() {
         if !public && !responses.contains_key("401") {
             problems.push(format!("{what}: no 401 although the route needs a token"));
         }
-        let write = method == "POST" && path != "/gate/flagger";
+        let write = (method == "POST" || method == "DELETE") && path != "/gate/flagger";
         let has_403 = responses.contains_key("403");
         // Any POST may also be 403 for a cross-site Origin; the write routes must say 403.
         let may_403 = write || method == "POST";
@@ -737,14 +737,7 @@ fn validate_response_is_not_vacuous() {
         "418",
     );
     rejects("GET", "/nope", 200, "application/json", &job, "path");
-    rejects(
-        "DELETE",
-        "/jobs/{id}",
-        200,
-        "application/json",
-        &job,
-        "method",
-    );
+    rejects("PUT", "/jobs/{id}", 200, "application/json", &job, "method");
     let mut bad_problem = problem.clone();
     bad_problem["type"] = json!("about:blank");
     rejects(
