@@ -28,9 +28,9 @@ use serde_json::{Value, json};
 
 pub use error::{ApiError, redact};
 pub use limits::{HttpPolicy, SMALL_BODY_LIMIT};
-pub use submit::Admission;
 pub use security::{HostPolicy, token_id};
 pub use serve::{ConnLimits, serve};
+pub use submit::Admission;
 
 use crate::certify::gate::GatePolicies;
 use crate::jobs::PoolHandle;

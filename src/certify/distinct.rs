@@ -45,8 +45,16 @@ fn episode_digest(set: &RolloutSet, e: usize) -> [u8; 32] {
     h.finalize().into()
 }
 
+/// Whether `set` holds its step columns (a set validated by `ingest::check_path` keeps none:
+/// its content is compared when the worker reads the upload in full).
+fn has_columns(set: &RolloutSet) -> bool {
+    set.observations.len() == set.steps() * set.obs_dim
+        && set.actions.len() == set.steps() * set.act_dim
+}
+
 /// Every episode of `validation` and `test` is distinct from every other one: no two have
-/// identical step columns, and no two declare the same seed. The error names both.
+/// identical step columns, and no two declare the same seed. The error names both. Content
+/// is compared only for sets that hold their step columns.
 pub fn check_distinct_episodes(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
@@ -61,7 +69,9 @@ pub fn check_distinct_episodes(
             } else {
                 Place::Test(e)
             };
-            if let Some(first) = by_digest.insert(episode_digest(set, e), here) {
+            if has_columns(set)
+                && let Some(first) = by_digest.insert(episode_digest(set, e), here)
+            {
                 return Err(CertifyError::Data(format!(
                     "{here} repeats {first} step for step: the bounds assume independent episodes, so every episode must appear once (remove the duplicate)"
                 )));

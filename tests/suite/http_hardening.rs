@@ -507,7 +507,11 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
     assert!(too_big.contains("--max-upload-bytes") && too_big.contains("client=127.0.0.1:"));
     let invalid = find("upload refused", "status=422");
     assert!(invalid.contains("reason="), "{invalid}");
-    let cancel = lines.iter().find(|l| l.contains("cancel")).unwrap();
+    // The audit line (the store logs its own "cancel requested" line without a client).
+    let cancel = lines
+        .iter()
+        .find(|l| l.contains("cancel") && l.contains("client="))
+        .unwrap();
     assert!(
         cancel.contains(&id) && cancel.contains(&token_id),
         "{cancel}"

@@ -265,8 +265,11 @@ fn cost_estimate_grows_with_the_work() {
     let c = resolve(&with(&[]), &meta);
     let r = cost::estimate(&c, &twice).flops / cost::estimate(&c, &counts).flops;
     assert!(r > 1.9 && r < 2.1, "pairs ×2 → flops ×{r}");
-    let nb = at(&with(&["baselines=false"]));
-    assert!(nb.flops < 0.6 * at(&with(&[])).flops);
+    // Without the network baselines the recursive method fits one chain instead of three;
+    // `select` still fits R-I and NR-I (its candidates) but no NR-NI.
+    let nb = at(&with(&["baselines=false", "method=recursive"]));
+    assert!(nb.flops < 0.6 * at(&with(&["method=recursive"])).flops);
+    assert!(at(&with(&["baselines=false"])).flops < at(&with(&[])).flops);
 }
 
 /// The shipped example and the 100-episode Ant fixture fit the default budget under the

@@ -25,8 +25,9 @@ pub struct Planning {
     /// The target the next fields plan for (`planning.target`, default half the headline).
     pub target_raw: f64,
     /// Validation episodes E′ at which the same recipe, at the same measured loss (and KL),
-    /// would reach the target: every sample size scaled by E′/E. Null when the measured loss
-    /// itself is above the target (no number of episodes helps: the predictor must improve).
+    /// would reach the target: every sample size scaled by E′/E. Null when the target is out
+    /// of reach at the measured loss (for a test-set headline: the loss itself is above it, so
+    /// the predictor must improve; for a chain: within 5·10⁴ units per statement).
     pub episodes_needed: Option<usize>,
     /// A smaller clip to declare for the next collection, from the squared errors of the
     /// headline predictor on its training episodes (never on the bound sample): their 99th

@@ -128,6 +128,9 @@ impl Budget {
     }
 }
 
+/// Largest sample size per statement that planning evaluates a chain at.
+pub(super) const PLANNING_MAX_UNITS: f64 = 5e4;
+
 /// How a candidate's bound is computed from its ingredients, so that it can be recomputed
 /// at other sample sizes (planning) or for a perfect predictor (the floor).
 #[derive(Debug, Clone)]
@@ -195,14 +198,27 @@ impl Recipe {
         .clamp(0.0, 1.0))
     }
 
+    /// The largest scale planning considers: 10⁶ for a test-set statement; for a chain, so
+    /// far that no statement exceeds [`PLANNING_MAX_UNITS`] units (the PAC-Bayes constant
+    /// ξ(n) costs O(n) to compute).
+    pub(super) fn max_scale(&self) -> f64 {
+        match self {
+            Recipe::TestSet { .. } => 1e6,
+            Recipe::Chain { inputs, .. } => {
+                let n = inputs.iter().map(|s| s.n).max().unwrap_or(1).max(1) as f64;
+                (PLANNING_MAX_UNITS / n).clamp(1.0, 1e6)
+            }
+        }
+    }
+
     /// The smallest scale s ≥ 1 at which the bound reaches `target` (on the \[0,1\]
-    /// scale), by bisection on s; `None` when even s = 10⁶ does not (the measured loss
-    /// itself is above the target).
+    /// scale), by bisection on s; `None` when even [`Recipe::max_scale`] does not (for a
+    /// test-set statement: the measured loss itself is above the target).
     pub(super) fn scale_for(&self, target: f64) -> Result<Option<f64>, CertifyError> {
         if self.bound(1.0, false)? <= target {
             return Ok(Some(1.0));
         }
-        let (mut lo, mut hi) = (1.0_f64, 1e6_f64);
+        let (mut lo, mut hi) = (1.0_f64, self.max_scale());
         if self.bound(hi, false)? > target {
             return Ok(None);
         }
@@ -213,7 +229,7 @@ impl Recipe {
             } else {
                 lo = mid;
             }
-            if hi / lo < 1.0 + 1e-4 {
+            if hi / lo < 1.0 + 1e-3 {
                 break;
             }
         }
