@@ -109,7 +109,7 @@ fn check_token(st: &AppState, req: &Request) -> Result<Caller, ApiError> {
     Ok(Caller(Some(token.id())))
 }
 
-/// What [`guard`] accepts in `Host` and `Origin`.
+/// What `guard` accepts in `Host` and `Origin`.
 #[derive(Debug, Clone, Default)]
 pub struct HostPolicy {
     /// Accepted `Host` values (`name:port`, lower case); empty: any. A server bound to a

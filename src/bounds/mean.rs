@@ -142,7 +142,7 @@ fn log_max_capital(xs: &[f64], bets: &[f64], m: f64) -> f64 {
 /// Hedged-capital betting lower bound on the mean of n i.i.d. \[0,1\] variables
 /// (Waudby-Smith & Ramdas, JRSS-B 2024), one-sided, in the order the sample is given:
 /// for a candidate mean m the capital K_t(m) = Π_{i≤t} (1 + λ_i(m)(x_i − m)) with the
-/// predictable plug-in bets λ_i(m) = min(λ̇_i, c/m) ([`plug_in_bets`], c = 3/4) is a
+/// predictable plug-in bets λ_i(m) = min(λ̇_i, c/m) (`plug_in_bets`, c = 3/4) is a
 /// non-negative martingale when E X = m, so by Ville's inequality
 /// P(sup_{t≤n} K_t(E X) ≥ 1/δ) ≤ δ. Every factor is non-increasing in m, so the rejected
 /// means {m : sup_t K_t(m) ≥ 1/δ} form an interval [0, m*); m* is found by bisection and the

@@ -188,7 +188,7 @@ fn failure_difference(
 /// P(E R_c < L_c or E R_i > U_i) ≤ δ_c + δ_i, so E R_c − E R_i ≥ L_c − U_i with probability
 /// ≥ 1 − δ'. The return-difference lower bound is the larger of (a) L_c − U_i with
 /// δ_c = δ_i = δ/4 (the Anderson-or-betting bounds of [`policy::return_bound`]) and (b) the
-/// index-paired betting bound at δ/2 ([`index_paired`]); by the union bound it holds with
+/// index-paired betting bound at δ/2 (`index_paired`); by the union bound it holds with
 /// probability ≥ 1 − δ. The upper bound is built the same way. The failure-rate difference
 /// is CP⁺(candidate, δ/2) − CP⁻(incumbent, δ/2). No pairing by seed is assumed or used.
 pub fn certify_comparison(

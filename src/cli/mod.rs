@@ -29,6 +29,9 @@ pub struct Cli {
 }
 
 /// Subcommands.
+// `serve`'s flags make its variant the largest by far; the value is parsed once at start-up
+// and never moved in a loop, so boxing it would buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Certify rollouts: parse, validate, bound, write a certificate and print a summary.

@@ -101,7 +101,7 @@ pub struct ServeArgs {
     pub allow_anonymous: bool,
     /// Further `Host` names accepted (comma-separated `name:port`, e.g. a reverse proxy's
     /// name). Bound to a loopback address, the server accepts only localhost, 127.0.0.1 and
-    /// [::1] with its port, and these (421 otherwise: DNS rebinding); bound elsewhere, any
+    /// `[::1]` with its port, and these (421 otherwise: DNS rebinding); bound elsewhere, any
     /// Host unless this is given.
     #[arg(long, env = "RISKCERT_ALLOWED_HOSTS", value_delimiter = ',')]
     pub allowed_hosts: Vec<String>,

@@ -487,7 +487,7 @@ impl Transient for store::StoreError {
     }
 }
 
-/// The retry loop of [`with_retry`], with `on_retry` called before each wait.
+/// The retry loop of `with_retry`, with `on_retry` called before each wait.
 pub async fn retry_transient<T, E: Transient, F, Fut>(
     held_until: Instant,
     mut op: F,

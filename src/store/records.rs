@@ -132,7 +132,7 @@ pub struct JobRequest {
 /// A new job to insert.
 #[derive(Debug, Clone)]
 pub struct NewJob {
-    /// The validation upload (already committed with [`Store::commit_upload`]).
+    /// The validation upload (already committed with `Store::commit_upload`).
     pub validation: UploadInfo,
     /// The test upload, if any.
     pub test: Option<UploadInfo>,

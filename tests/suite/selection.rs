@@ -384,3 +384,29 @@ fn ant_fixture_headline_beats_the_constant() {
     );
     assert!(vr.bound_raw <= 65_000.0, "{}", vr.bound_raw);
 }
+
+/// Too few episodes for the portion schedule (10 < the 22 the paper's T = 6 needs) drop the
+/// recursive candidate under `select` — written into `config`, its share of δ unused — rather
+/// than refusing the upload; the other candidates still make the headline.
+#[test]
+fn few_episodes_drop_the_recursive_candidate() {
+    let v = simple_set(10, 12, 23);
+    let sets: Vec<&str> = SELECT
+        .iter()
+        .copied()
+        .filter(|s| {
+            !s.starts_with("portions") && !s.starts_with("stages") && !s.starts_with("bound_start")
+        })
+        .collect();
+    let cert = run(&v, None, &sets, &[]).unwrap();
+    assert_eq!(cert.config.selection.recursive, 0.0);
+    let names: Vec<&str> = cert
+        .value_risk
+        .candidates
+        .iter()
+        .map(|c| c.method)
+        .collect();
+    assert_eq!(names, ["holdout", "nr-i", "constant"]);
+    let used: f64 = cert.value_risk.candidates.iter().map(|c| c.delta).sum();
+    assert!(used < cert.config.delta);
+}

@@ -119,10 +119,21 @@ pub fn auto_split(episodes: usize, unit: SampleUnit, method: Method) -> f64 {
 }
 
 /// Write the episode-count-dependent defaults into `config` (so the certificate records
-/// the values used): `split` when null.
+/// the values used): `split` when null, and `selection.recursive = 0` when the portions need
+/// more episodes than there are.
 pub fn resolve_for_episodes(config: &mut Config, episodes: usize) {
     if config.split.is_none() {
         config.split = Some(auto_split(episodes, config.sample_unit, config.method));
+    }
+    // Under `select`, too few episodes for the portion schedule drop the recursive
+    // candidate (its share of δ goes unused) instead of refusing the upload: the count
+    // is known before any bound is computed, so the choice stays data-free.
+    if config.method == Method::Select
+        && config.selection.recursive > 0.0
+        && config.selection.holdout + config.selection.nr_i + config.selection.constant > 0.0
+        && super::problem::cut_portions(episodes, &config.portions).is_err()
+    {
+        config.selection.recursive = 0.0;
     }
 }
 
