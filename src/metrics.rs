@@ -36,6 +36,8 @@ pub struct Metrics {
     pub lifecycle: crate::jobs::LifecycleCounters,
     /// HTTP connections open now.
     connections: Arc<AtomicU64>,
+    /// `POST /jobs` requests between their first byte and their answer.
+    uploads_in_flight: Arc<AtomicU64>,
 }
 
 /// The `method` label of a request: one of [`METHODS`], anything else is `OTHER` (hyper
@@ -80,7 +82,13 @@ impl Metrics {
         }
     }
 
-    /// Count a connection as open until the returned guard is dropped.
+    /// Count an upload (`POST /jobs`) as in flight until the returned guard drops.
+    pub fn upload_started(&self) -> OpenConnection {
+        self.uploads_in_flight.fetch_add(1, Ordering::Relaxed);
+        OpenConnection(self.uploads_in_flight.clone())
+    }
+
+    /// Counts one open connection until the returned guard drops.
     pub fn connection_opened(&self) -> OpenConnection {
         self.connections.fetch_add(1, Ordering::Relaxed);
         OpenConnection(self.connections.clone())
@@ -168,6 +176,12 @@ impl Metrics {
             out,
             "riskcert_http_connections {}",
             self.connections.load(Ordering::Relaxed)
+        );
+        out.push_str("# HELP riskcert_uploads_in_flight Uploads (POST /jobs) being received or validated now.\n# TYPE riskcert_uploads_in_flight gauge\n");
+        let _ = writeln!(
+            out,
+            "riskcert_uploads_in_flight {}",
+            self.uploads_in_flight.load(Ordering::Relaxed)
         );
         out.push_str("# HELP riskcert_http_requests_total HTTP requests by route template, method and status.\n# TYPE riskcert_http_requests_total counter\n");
         if let Ok(m) = self.http.lock() {

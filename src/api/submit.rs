@@ -145,6 +145,7 @@ struct Parts {
 }
 
 pub(super) async fn submit(State(st): State<AppState>, params: Params, req: Request) -> Response {
+    let _in_flight = st.inner.metrics.upload_started();
     match accept(&st, params, req).await {
         Ok(resp) => resp,
         Err(e) => {

@@ -711,20 +711,29 @@ fn sigterm_drains_and_releases_the_lease() {
     });
 }
 
-/// An upload cut off mid-body leaves no job and no file (neither in `uploads/` nor `tmp/`).
+/// An upload cut off mid-body leaves no job and no file (neither in `uploads/` nor `tmp/`);
+/// while it is being received `riskcert_uploads_in_flight` counts it, and after it is gone
+/// the gauge is back at 0.
 #[test]
 fn cut_upload_leaves_nothing() {
     let dir = temp_dir("cut");
     let srv = Server::start(&dir, &[]);
     let body = std::fs::read(example_validation()).unwrap();
+    let metrics =
+        || String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
     {
         let _s = partial_upload(&srv.url, &body, body.len() / 3);
-        std::thread::sleep(Duration::from_millis(200));
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        while !metrics().contains("riskcert_uploads_in_flight 1") {
+            assert!(std::time::Instant::now() < deadline, "{}", metrics());
+            std::thread::sleep(Duration::from_millis(50));
+        }
     } // dropped: the connection closes mid-body
     std::thread::sleep(Duration::from_millis(500));
     assert_nothing_stored(&srv.url, &dir);
     let m = String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
     assert!(m.contains("riskcert_uploads_rejected_total 1"), "{m}");
+    assert!(m.contains("riskcert_uploads_in_flight 0"), "{m}");
 }
 
 /// Malformed uploads: 422 naming the episode/step/field (or the setting), 415 for other
