@@ -3,13 +3,13 @@
 //! holdout candidate and of the selection over seeded repeats, the planning block, the
 //! data-free n of the stage objectives (validity review F1) and duplicate episodes (F11).
 
-use riskcert::certify::config::ConfigSources;
-use riskcert::certify::{Certificate, Inputs, certify};
+use riskcert::certify::Certificate;
 use riskcert::rollout::RolloutSet;
 use serde_json::Value;
 
 use super::value::{
-    SMALL, f, linear_reward, make_set, my_kl_inv_upper, run, simple_set, u, validity_reward,
+    SMALL, certify_sets, f, linear_reward, make_set, my_kl_inv_upper, run, simple_set, u,
+    validity_reward,
 };
 
 /// Settings of a small select run at the episode unit (the default method and unit).
@@ -178,15 +178,7 @@ fn holdout_and_selection_cover() {
             let mut sets: Vec<&str> = SELECT.to_vec();
             sets.extend_from_slice(extra);
             sets.extend_from_slice(&["discount=0.0001", "loss.clip=10", &seed]);
-            let cert = certify(
-                Inputs {
-                    validation: &v,
-                    test: Some(&t),
-                    parse_seconds: 0.0,
-                },
-                &ConfigSources::default().with_sets(&sets).unwrap(),
-            )
-            .unwrap();
+            let cert = certify_sets(&v, Some(&t), &sets);
             let vr = &cert.value_risk;
             let test = vr.test.expect("test risk at the unit");
             if vr.bound < test {
@@ -318,15 +310,7 @@ fn duplicate_episodes_are_refused() {
 fn certify_files(v: &std::path::Path, t: Option<&std::path::Path>, sets: &[&str]) -> Certificate {
     let vs = riskcert::ingest::read_path(v).unwrap();
     let ts = t.map(|t| riskcert::ingest::read_path(t).unwrap());
-    certify(
-        Inputs {
-            validation: &vs,
-            test: ts.as_ref(),
-            parse_seconds: 0.0,
-        },
-        &ConfigSources::default().with_sets(sets).unwrap(),
-    )
-    .unwrap()
+    certify_sets(&vs, ts.as_ref(), sets)
 }
 
 /// The shipped example with README command 1's settings: it declares `return_range`, so the

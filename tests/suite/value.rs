@@ -151,6 +151,23 @@ pub(super) fn run(
     )
 }
 
+/// Certify `v` (and test rollouts `t`) under `sets`, which must resolve and certify.
+pub(super) fn certify_sets<S: AsRef<str>>(
+    v: &RolloutSet,
+    t: Option<&RolloutSet>,
+    sets: &[S],
+) -> Certificate {
+    certify(
+        Inputs {
+            validation: v,
+            test: t,
+            parse_seconds: 0.0,
+        },
+        &ConfigSources::default().with_sets(sets).unwrap(),
+    )
+    .unwrap()
+}
+
 pub(super) fn f(v: &Value) -> f64 {
     v.as_f64()
         .unwrap_or_else(|| panic!("expected a number, got {v}"))
@@ -434,15 +451,7 @@ fn validity_experiment(presets: &[(&str, usize)]) {
             // posterior's true risk under the transition unit.
             let t = make_set(250, 20, 2, |_| gen_seed + 7_000_000, validity_reward);
             let sets = validity_sets(preset, 31 * r as u64 + 5);
-            let cert = certify(
-                Inputs {
-                    validation: &v,
-                    test: Some(&t),
-                    parse_seconds: 0.0,
-                },
-                &ConfigSources::default().with_sets(&sets).unwrap(),
-            )
-            .unwrap();
+            let cert = certify_sets(&v, Some(&t), &sets);
             let vr = &cert.value_risk;
             let test = vr.test.expect("test risk");
             assert!((0.0..=1.0).contains(&vr.bound) && (0.0..=1.0).contains(&test));
