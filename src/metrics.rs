@@ -158,31 +158,37 @@ impl Metrics {
                 );
             }
         }
-        out.push_str("# HELP riskcert_upload_bytes_total Bytes of accepted uploads.\n# TYPE riskcert_upload_bytes_total counter\n");
-        let _ = writeln!(
-            out,
-            "riskcert_upload_bytes_total {}",
-            self.upload_bytes.load(Ordering::Relaxed)
-        );
-        out.push_str("# HELP riskcert_uploads_rejected_total Uploads refused (invalid, too large, cut off).\n# TYPE riskcert_uploads_rejected_total counter\n");
-        let _ = writeln!(
-            out,
-            "riskcert_uploads_rejected_total {}",
-            self.uploads_rejected.load(Ordering::Relaxed)
-        );
+        let scalars: [(&str, &str, &str, &AtomicU64); 4] = [
+            (
+                "riskcert_upload_bytes_total",
+                "counter",
+                "Bytes of accepted uploads.",
+                &self.upload_bytes,
+            ),
+            (
+                "riskcert_uploads_rejected_total",
+                "counter",
+                "Uploads refused (invalid, too large, cut off).",
+                &self.uploads_rejected,
+            ),
+            (
+                "riskcert_http_connections",
+                "gauge",
+                "HTTP connections open now.",
+                &self.connections,
+            ),
+            (
+                "riskcert_uploads_in_flight",
+                "gauge",
+                "Uploads (POST /jobs) being received or validated now.",
+                &self.uploads_in_flight,
+            ),
+        ];
+        for (name, kind, help, value) in scalars {
+            let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} {kind}");
+            let _ = writeln!(out, "{name} {}", value.load(Ordering::Relaxed));
+        }
         self.lifecycle.render(&mut out);
-        out.push_str("# HELP riskcert_http_connections HTTP connections open now.\n# TYPE riskcert_http_connections gauge\n");
-        let _ = writeln!(
-            out,
-            "riskcert_http_connections {}",
-            self.connections.load(Ordering::Relaxed)
-        );
-        out.push_str("# HELP riskcert_uploads_in_flight Uploads (POST /jobs) being received or validated now.\n# TYPE riskcert_uploads_in_flight gauge\n");
-        let _ = writeln!(
-            out,
-            "riskcert_uploads_in_flight {}",
-            self.uploads_in_flight.load(Ordering::Relaxed)
-        );
         out.push_str("# HELP riskcert_http_requests_total HTTP requests by route template, method and status.\n# TYPE riskcert_http_requests_total counter\n");
         if let Ok(m) = self.http.lock() {
             for ((route, method, status), n) in m.iter() {

@@ -267,11 +267,6 @@ fn chain(config: &Config, method: Method, n: f64) -> Chain {
     }
 }
 
-/// The chains [`value_risk`](super::value::value_risk) fits under `config`.
-fn chains(config: &Config) -> Vec<Method> {
-    super::value::chains(config)
-}
-
 /// The estimated FLOPs and peak bytes of certifying an upload with `counts` under `config`
 /// (see the module docs for the formula).
 pub fn estimate(config: &Config, counts: &Counts) -> Cost {
@@ -284,7 +279,8 @@ pub fn estimate(config: &Config, counts: &Counts) -> Cost {
     let units: f64 = dims[1..].iter().sum();
     let p = w + units;
     let m = config.mc_draws as f64;
-    let methods = chains(config);
+    // The chains `value_risk` fits under `config`.
+    let methods = super::value::chains(config);
     let mut flops = 0.0;
     for &method in &methods {
         let c = chain(config, method, n);

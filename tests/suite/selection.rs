@@ -12,26 +12,13 @@ use super::value::{
     validity_reward,
 };
 
-/// Settings of a small select run at the episode unit (the default method and unit).
-const SELECT: &[&str] = &[
-    "preset=tight",
-    "stride=1",
-    "discount=0.5",
-    "loss.clip=20",
-    "mc_draws=2",
-    "model.hidden=[8]",
-    "train.epochs=5",
-    "train.lr=0.003",
-    "train.prior_epochs=20",
-    "train.prior_lr=0.01",
-    "train.batch_size=64",
-    "portions=uniform",
-    "stages=4",
-    "bound_start=2",
-    "baselines=false",
-    "time_feature=false",
-    "seed=3",
-];
+/// Settings of a small select run at the episode unit (the default method and unit): the
+/// shared small settings of `value::SMALL` with `method=select` (later settings win).
+fn select() -> Vec<&'static str> {
+    let mut sets = SMALL.to_vec();
+    sets.extend_from_slice(&["method=select", "seed=3"]);
+    sets
+}
 
 fn json(c: &Certificate) -> Value {
     serde_json::to_value(c).unwrap()
@@ -45,7 +32,7 @@ fn json(c: &Certificate) -> Value {
 #[test]
 fn select_headline_is_the_smallest_candidate_and_recomputes() {
     let v = simple_set(40, 12, 21);
-    let cert = run(&v, None, SELECT, &[]).unwrap();
+    let cert = run(&v, None, &select(), &[]).unwrap();
     let j = json(&cert);
     assert_eq!(j["config"]["method"], "select");
     assert_eq!(f(&j["config"]["split"]), 0.25, "auto split for 40 episodes");
@@ -109,7 +96,7 @@ fn planning_block_is_consistent() {
     let cert = run(
         &v,
         None,
-        SELECT,
+        &select(),
         &[
             "selection.holdout=1",
             "selection.nr_i=0",
@@ -175,7 +162,7 @@ fn holdout_and_selection_cover() {
             let v = make_set(30, 15, 2, |_| gen_seed, validity_reward);
             let t = make_set(250, 15, 2, |_| gen_seed + 9_000_000, validity_reward);
             let seed = format!("seed={}", 7 * r + 1);
-            let mut sets: Vec<&str> = SELECT.to_vec();
+            let mut sets: Vec<&str> = select();
             sets.extend_from_slice(extra);
             sets.extend_from_slice(&["discount=0.0001", "loss.clip=10", &seed]);
             let cert = certify_sets(&v, Some(&t), &sets);
@@ -285,14 +272,14 @@ fn duplicate_episodes_are_refused() {
     dup.terminated.push(v.terminated[2]);
     dup.truncated.push(v.truncated[2]);
     dup.seeds.push(None);
-    let e = run(&dup, None, SELECT, &[]).unwrap_err().to_string();
+    let e = run(&dup, None, &select(), &[]).unwrap_err().to_string();
     assert!(
         e.contains("validation episode 12 repeats validation episode 2"),
         "{e}"
     );
 
     let t = v.clone();
-    let e = run(&v, Some(&t), SELECT, &[]).unwrap_err().to_string();
+    let e = run(&v, Some(&t), &select(), &[]).unwrap_err().to_string();
     assert!(
         e.contains("test episode 0 repeats validation episode 0"),
         "{e}"
@@ -300,7 +287,7 @@ fn duplicate_episodes_are_refused() {
 
     let mut seeded = v.clone();
     seeded.seeds[7] = seeded.seeds[3];
-    let e = run(&seeded, None, SELECT, &[]).unwrap_err().to_string();
+    let e = run(&seeded, None, &select(), &[]).unwrap_err().to_string();
     assert!(
         e.contains("validation episode 7 declares seed") && e.contains("validation episode 3"),
         "{e}"
@@ -375,9 +362,8 @@ fn ant_fixture_headline_beats_the_constant() {
 #[test]
 fn few_episodes_drop_the_recursive_candidate() {
     let v = simple_set(10, 12, 23);
-    let sets: Vec<&str> = SELECT
-        .iter()
-        .copied()
+    let sets: Vec<&str> = select()
+        .into_iter()
         .filter(|s| {
             !s.starts_with("portions") && !s.starts_with("stages") && !s.starts_with("bound_start")
         })

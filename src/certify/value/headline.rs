@@ -10,7 +10,7 @@ use super::super::config::{Config, SampleUnit};
 use super::super::problem::Problem;
 use super::chain::ChainFit;
 use super::fit_err;
-use super::measure::{loss_draws, loss01, mean, unit_values};
+use super::measure::{loss_draws, mean, unit_values};
 use super::report::{
     Baseline, ByUnit, LastPortion, PortionReport, bound_statements, final_bound, stage_inputs,
 };
@@ -101,29 +101,37 @@ impl Fixed<'_> {
         }
     }
 
-    /// Per-point \[0,1\] losses on the kept steps of `eps`.
+    /// Raw squared errors (f − G)² on the kept steps of `eps`.
+    fn sq_errors(&self, problem: &Problem, eps: Range<usize>) -> Result<Vec<f64>, CertifyError> {
+        let pred = self.predictions(problem, eps.clone())?;
+        Ok(squared_errors(&pred, problem.y_of(eps)))
+    }
+
+    /// Per-point \[0,1\] losses min((f − G)², C)/C on the kept steps of `eps`.
     fn losses(
         &self,
         problem: &Problem,
         eps: Range<usize>,
         clip: f64,
     ) -> Result<Vec<f64>, CertifyError> {
-        let pred = self.predictions(problem, eps.clone())?;
-        Ok(pred
-            .iter()
-            .zip(problem.y_of(eps))
-            .map(|(&p, &g)| loss01(p, g, clip))
-            .collect())
+        Ok(clipped(&self.sq_errors(problem, eps)?, clip))
     }
+}
 
-    fn sq_errors(&self, problem: &Problem, eps: Range<usize>) -> Result<Vec<f64>, CertifyError> {
-        let pred = self.predictions(problem, eps.clone())?;
-        Ok(pred
-            .iter()
-            .zip(problem.y_of(eps))
-            .map(|(&p, &g)| (p as f64 - g).powi(2))
-            .collect())
-    }
+/// (f − G)² per point, computed as `loss01` does (so that clipping it gives the same bits).
+fn squared_errors(pred: &[f32], y: &[f64]) -> Vec<f64> {
+    pred.iter()
+        .zip(y)
+        .map(|(&p, &g)| {
+            let e = p as f64 - g;
+            e * e
+        })
+        .collect()
+}
+
+/// min(e², C)/C per point: the \[0,1\] loss of squared errors `sq`.
+fn clipped(sq: &[f64], clip: f64) -> Vec<f64> {
+    sq.iter().map(|&e2| e2.min(clip) / clip).collect()
 }
 
 /// Means of per-point values `v` on `eps` under both units.
@@ -162,7 +170,8 @@ pub(super) fn fixed_headline(
         episode: bound_at(SampleUnit::Episode)?.1,
         transition: bound_at(SampleUnit::Transition)?.1,
     };
-    let train_losses = predictor.losses(problem, 0..prior_end, clip)?;
+    let train_sq_errors = predictor.sq_errors(problem, 0..prior_end)?;
+    let train_losses = clipped(&train_sq_errors, clip);
     let train = unit_means(&train_losses, problem, 0..prior_end).at(unit);
     let test = ctx
         .test
@@ -187,7 +196,45 @@ pub(super) fn fixed_headline(
         delta,
         delta_mc: 0.0,
         recipe: Recipe::TestSet { loss: q, n, delta },
-        train_sq_errors: Some(predictor.sq_errors(problem, 0..prior_end)?),
+        train_sq_errors: Some(train_sq_errors),
+    })
+}
+
+/// What the certificate reports about a fitted chain's final posterior whatever δ it is
+/// stated at: its risks at both units on all validation episodes and on the test rollouts
+/// (one draw per point), and the squared errors of its means on the chain's prior block.
+pub(super) struct ChainEval {
+    train: ByUnit,
+    test: Option<ByUnit>,
+    train_sq_errors: Option<Vec<f64>>,
+}
+
+/// Evaluate `fit`'s final posterior once (shared by its baseline and candidate statements).
+pub(super) fn evaluate_chain(ctx: &Ctx<'_>, fit: &ChainFit) -> Result<ChainEval, CertifyError> {
+    let (problem, clip) = (ctx.problem, ctx.clip);
+    let post = &fit.final_posterior;
+    let all = 0..problem.episodes();
+    let train_draws = loss_draws(post, problem, all.clone(), 1, ctx.eval_seed, clip)?;
+    let test = ctx
+        .test
+        .map(|t| -> Result<ByUnit, CertifyError> {
+            let l = loss_draws(post, t, 0..t.episodes(), 1, ctx.eval_seed, clip)?;
+            Ok(unit_means(&l, t, 0..t.episodes()))
+        })
+        .transpose()?;
+    let train_sq_errors = match &fit.block_prior {
+        Some(_) if fit.prior_end > 0 => {
+            let pred = post
+                .predict_mean(problem.x_of(0..fit.prior_end))
+                .map_err(fit_err)?;
+            Some(squared_errors(&pred, problem.y_of(0..fit.prior_end)))
+        }
+        _ => None,
+    };
+    Ok(ChainEval {
+        train: unit_means(&train_draws, problem, all),
+        test,
+        train_sq_errors,
     })
 }
 
@@ -197,10 +244,11 @@ pub(super) fn chain_headline(
     ctx: &Ctx<'_>,
     method: &'static str,
     fit: &ChainFit,
+    eval: &ChainEval,
     delta: f64,
     delta_mc: f64,
 ) -> Result<Headline, CertifyError> {
-    let (config, problem, clip) = (ctx.config, ctx.problem, ctx.clip);
+    let config = ctx.config;
     let (unit, gamma) = (config.sample_unit, config.excess_gamma);
     let other = match unit {
         SampleUnit::Episode => SampleUnit::Transition,
@@ -226,16 +274,6 @@ pub(super) fn chain_headline(
             transition: bound,
         },
     };
-    let post = &fit.final_posterior;
-    let all = 0..problem.episodes();
-    let train_draws = loss_draws(post, problem, all.clone(), 1, ctx.eval_seed, clip)?;
-    let test = ctx
-        .test
-        .map(|t| -> Result<ByUnit, CertifyError> {
-            let l = loss_draws(post, t, 0..t.episodes(), 1, ctx.eval_seed, clip)?;
-            Ok(unit_means(&l, t, 0..t.episodes()))
-        })
-        .transpose()?;
     let last = portions.last();
     let last_portion = match &fit.last_portion {
         Some((kl, ep, tr)) => {
@@ -253,20 +291,6 @@ pub(super) fn chain_headline(
         }
         None => None,
     };
-    let train_sq_errors = match &fit.block_prior {
-        Some(_) if fit.prior_end > 0 => {
-            let pred = post
-                .predict_mean(problem.x_of(0..fit.prior_end))
-                .map_err(fit_err)?;
-            Some(
-                pred.iter()
-                    .zip(problem.y_of(0..fit.prior_end))
-                    .map(|(&p, &g)| (p as f64 - g).powi(2))
-                    .collect(),
-            )
-        }
-        _ => None,
-    };
     Ok(Headline {
         method,
         kind: CandidateKind::PacBayes,
@@ -276,8 +300,8 @@ pub(super) fn chain_headline(
         empirical: fit.final_empirical[usize::from(unit == SampleUnit::Transition)],
         n: last.map_or(0, |p| p.n_bound),
         episodes: last.map_or(0..0, |p| p.episodes[0]..p.episodes[1]),
-        train: Some(unit_means(&train_draws, problem, all).at(unit)),
-        test,
+        train: Some(eval.train.at(unit)),
+        test: eval.test,
         recipe: Recipe::Chain {
             inputs: stage_inputs(fit, unit),
             gamma,
@@ -289,6 +313,6 @@ pub(super) fn chain_headline(
         last_portion,
         delta,
         delta_mc,
-        train_sq_errors,
+        train_sq_errors: eval.train_sq_errors.clone(),
     })
 }

@@ -22,7 +22,7 @@ use super::problem::Problem;
 use crate::fit::{self, Backend, Control};
 
 use chain::{ChainFit, fit_chain};
-use headline::{Ctx, Fixed, Headline, chain_headline, fixed_headline};
+use headline::{ChainEval, Ctx, Fixed, Headline, chain_headline, evaluate_chain, fixed_headline};
 use plan::{plan_nr_i, plan_nr_ni, plan_recursive};
 use planning::PlanInputs;
 pub use planning::Planning;
@@ -236,12 +236,7 @@ pub fn value_risk(
             progress,
         )?);
     }
-    let fit_of = |m: Method| {
-        fits.iter()
-            .find(|f| f.method == m)
-            .ok_or_else(|| CertifyError::Data(format!("internal: chain {m:?} was not fitted")))
-    };
-    let mut fit_seconds: f64 = fits.iter().map(|f| f.fit_seconds).sum();
+    let fit_seconds: f64 = fits.iter().map(|f| f.fit_seconds).sum();
     let mut bound_seconds: f64 = fits.iter().map(|f| f.bound_seconds).sum();
 
     let t_b = Instant::now();
@@ -253,6 +248,21 @@ pub fn value_risk(
         segments: excess_segments(config)?,
         eval_seed: derive_seed(config.seed, SEED_EVAL, 0),
     };
+    let evals: Vec<ChainEval> = fits
+        .iter()
+        .map(|f| evaluate_chain(&ctx, f))
+        .collect::<Result<_, _>>()?;
+    let chain = |m: Method| -> Result<(&ChainFit, &ChainEval), CertifyError> {
+        let i = fits
+            .iter()
+            .position(|f| f.method == m)
+            .ok_or_else(|| CertifyError::Data(format!("internal: chain {m:?} was not fitted")))?;
+        Ok((&fits[i], &evals[i]))
+    };
+    let headline_of = |name: &'static str, m: Method, d: f64, dm: f64| {
+        let (fit, eval) = chain(m)?;
+        chain_headline(&ctx, name, fit, eval, d, dm)
+    };
     let (d, dm) = (config.delta, config.delta_mc);
     let c = baselines::best_constant(problem.y_of(0..h), clip);
     let baselines = Baselines {
@@ -263,7 +273,7 @@ pub fn value_risk(
             ),
         ),
         nr_ni: if config.baselines {
-            Some(chain_headline(&ctx, "nr-ni", fit_of(Method::NrNi)?, d, dm)?.baseline(
+            Some(headline_of("nr-ni", Method::NrNi, d, dm)?.baseline(
                 clip,
                 "one posterior trained on all validation episodes against the data-free prior π_0; PAC-Bayes-kl on all of them".into(),
             ))
@@ -271,7 +281,7 @@ pub fn value_risk(
             None
         },
         nr_i: if config.baselines {
-            Some(chain_headline(&ctx, "nr-i", fit_of(Method::NrI)?, d, dm)?.baseline(
+            Some(headline_of("nr-i", Method::NrI, d, dm)?.baseline(
                 clip,
                 format!("prior trained on episodes 0..{h}, posterior trained on episodes {h}..{e}; PAC-Bayes-kl on those"),
             ))
@@ -283,7 +293,8 @@ pub fn value_risk(
     // The headline's candidates, in a fixed order, each at its share of the budget.
     let mut heads: Vec<Headline> = Vec::new();
     if let Some((dk, _)) = budget.holdout {
-        let prior = fit_of(Method::NrI)?
+        let prior = chain(Method::NrI)?
+            .0
             .block_prior
             .as_ref()
             .ok_or_else(|| CertifyError::Data("internal: NR-I has no prior block".into()))?;
@@ -296,22 +307,16 @@ pub fn value_risk(
         )?);
     }
     if let Some((dk, dmk)) = budget.nr_i {
-        heads.push(chain_headline(&ctx, "nr-i", fit_of(Method::NrI)?, dk, dmk)?);
+        heads.push(headline_of("nr-i", Method::NrI, dk, dmk)?);
     }
     if let Some((dk, _)) = budget.constant {
         heads.push(fixed_headline(&ctx, "constant", Fixed::Constant(c), h, dk)?);
     }
     if let Some((dk, dmk)) = budget.recursive {
-        heads.push(chain_headline(
-            &ctx,
-            "recursive",
-            fit_of(Method::Recursive)?,
-            dk,
-            dmk,
-        )?);
+        heads.push(headline_of("recursive", Method::Recursive, dk, dmk)?);
     }
     if config.method == Method::NrNi {
-        heads.push(chain_headline(&ctx, "nr-ni", fit_of(Method::NrNi)?, d, dm)?);
+        heads.push(headline_of("nr-ni", Method::NrNi, d, dm)?);
     }
     let multi = matches!(config.method, Method::Select | Method::Best);
     let mut candidates: Vec<Candidate> = if multi {
@@ -336,7 +341,6 @@ pub fn value_risk(
         train_sq_errors: head.train_sq_errors.clone(),
     })?;
     bound_seconds += t_b.elapsed().as_secs_f64();
-    fit_seconds = fit_seconds.max(0.0);
 
     let notes = notes_for(config, &head, &baselines, &planning, &candidates, problem);
     let union = union_text(config, &candidates, &head);
