@@ -380,3 +380,22 @@ fn few_episodes_drop_the_recursive_candidate() {
     let used: f64 = cert.value_risk.candidates.iter().map(|c| c.delta).sum();
     assert!(used < cert.config.delta);
 }
+
+/// The selection settings are checked where they are resolved, each error naming its key:
+/// a share outside [0, 1], shares summing past 1 (the union bound would not hold), a `split`
+/// outside (0, 1), and a non-positive planning target.
+#[test]
+fn selection_settings_are_checked() {
+    let v = simple_set(12, 8, 41);
+    for (bad, key) in [
+        ("selection.holdout=1.5", "selection.holdout"),
+        ("selection.nr_i=-0.1", "selection.nr_i"),
+        ("selection.constant=0.5", "selection"),
+        ("split=1", "split"),
+        ("split=0", "split"),
+        ("planning.target=-3", "planning.target"),
+    ] {
+        let e = run(&v, None, &select(), &[bad]).unwrap_err().to_string();
+        assert!(e.contains(&format!("config key `{key}`")), "{bad}: {e}");
+    }
+}
