@@ -235,19 +235,32 @@ struct Chain {
     bound_rows: f64,
 }
 
-/// Training rows and minibatches of `pairs` trained for `epochs` in batches of `batch`.
-fn fit_rows(pairs: f64, epochs: f64, batch: f64) -> (f64, f64) {
-    (pairs * epochs, (pairs / batch).ceil() * epochs)
+/// Training rows and minibatches of `pairs` trained for at most `epochs` in batches of
+/// `batch` by `fits` fits, each cut to `max_steps` steps as the trainer cuts it (bounded
+/// above by treating the pairs as one fit of `fits`·`max_steps` steps).
+fn fit_rows(
+    pairs: f64,
+    epochs: f64,
+    batch: f64,
+    max_steps: Option<usize>,
+    fits: f64,
+) -> (f64, f64) {
+    let batches = (pairs / batch).ceil();
+    let epochs = match max_steps {
+        Some(s) if batches > 0.0 => epochs.min((fits * s as f64 / batches).ceil().max(1.0)),
+        _ => epochs,
+    };
+    (pairs * epochs, batches * epochs)
 }
 
 fn chain(config: &Config, method: Method, n: f64) -> Chain {
     let t = &config.train;
     let (b, ep, pep) = (t.batch_size as f64, t.epochs as f64, t.prior_epochs as f64);
-    let (prior_pairs, stage_pairs, bound_rows) = match method {
-        Method::NrNi => (0.0, n, n),
+    let (prior_pairs, stage_pairs, bound_rows, stating_fits) = match method {
+        Method::NrNi => (0.0, n, n, 1.0),
         Method::NrI => {
             let f = config.split.unwrap_or(0.5);
-            (n * f, n * (1.0 - f), n * (1.0 - f))
+            (n * f, n * (1.0 - f), n * (1.0 - f), 1.0)
         }
         Method::Recursive | Method::Best | Method::Select => {
             let f = &config.portions;
@@ -255,11 +268,12 @@ fn chain(config: &Config, method: Method, n: f64) -> Chain {
             let start = |i: usize| if i == 0 { 0.0 } else { f[i - 1] };
             let prior = start(s - 1);
             let bound: f64 = (s - 1..f.len()).map(|i| 1.0 - start(i)).sum();
-            (prior * n, (1.0 - prior) * n, bound * n)
+            let fits = (f.len() + 1).saturating_sub(s) as f64;
+            (prior * n, (1.0 - prior) * n, bound * n, fits)
         }
     };
-    let (pr, pb) = fit_rows(prior_pairs, pep, b);
-    let (sr, sb) = fit_rows(stage_pairs, ep, b);
+    let (pr, pb) = fit_rows(prior_pairs, pep, b, t.max_steps, 1.0);
+    let (sr, sb) = fit_rows(stage_pairs, ep, b, t.max_steps, stating_fits);
     Chain {
         train_rows: pr + sr,
         batches: pb + sb,

@@ -320,6 +320,9 @@ pub struct TrainOptions {
     pub batch_size: usize,
     /// Maximum number of epochs (0 = no training: the start is returned).
     pub epochs: usize,
+    /// Most minibatch steps of one call (`None`: no limit); see [`TrainOptions::epoch_limit`].
+    #[serde(default)]
+    pub max_steps: Option<usize>,
     /// Global gradient-norm clip (PyTorch `clip_grad_norm_`): if ‖g‖₂ over all trained
     /// parameters exceeds c, g ← g·c/(‖g‖₂ + 1e-6). `None` = no clipping.
     pub grad_clip_norm: Option<f64>,
@@ -343,12 +346,28 @@ impl Default for TrainOptions {
             lr: 0.02,
             batch_size: 32,
             epochs: 1,
+            max_steps: None,
             grad_clip_norm: Some(1.0),
             loss_clip: 3e5,
             seed: 0,
             train_log_var: true,
             early_stopping: None,
             backend: Backend::Flex,
+        }
+    }
+}
+
+impl TrainOptions {
+    /// The epochs a call on `n` training points may run. An epoch is B = ⌈n/b⌉ minibatch
+    /// steps (b = `batch_size`); with `max_steps` = S the limit is min(epochs, max(1, ⌈S/B⌉)),
+    /// so a fit's work stops growing with n once `epochs`·B would pass S, and a larger n
+    /// buys steps on fresh points instead of more passes over the same ones. It reads n
+    /// only, never a value of the data.
+    pub fn epoch_limit(&self, n: usize) -> usize {
+        let batches = n.div_ceil(self.batch_size.max(1)).max(1);
+        match self.max_steps {
+            Some(s) => self.epochs.min(s.div_ceil(batches).max(1)),
+            None => self.epochs,
         }
     }
 }

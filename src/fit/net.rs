@@ -112,6 +112,15 @@ struct LayerT {
     b_mu: Tensor<2>,
     w_var: Option<Tensor<2>>,
     b_var: Option<Tensor<2>>,
+    /// σ² when every weight variance of the layer is that one value and not trained: then
+    /// h² σ_W² = σ² Σ_i h_i² (a row sum instead of a matrix product).
+    w_var_uniform: Option<f32>,
+}
+
+/// The one value of `v`, if every element is that value (and `v` is not empty).
+fn uniform(v: &[f32]) -> Option<f32> {
+    let first = *v.first()?;
+    v.iter().all(|&x| x == first).then_some(first)
 }
 
 /// A network's parameters as tensors on one device.
@@ -140,6 +149,9 @@ impl NetT {
                 LayerT {
                     w_mu: leaf(upload(mu[w.clone()].to_vec(), i, o, dev), grad_mu),
                     b_mu: leaf(upload(mu[b.clone()].to_vec(), 1, o, dev), grad_mu),
+                    w_var_uniform: var
+                        .filter(|_| !grad_var)
+                        .and_then(|v| uniform(&v[w.clone()])),
                     w_var: var.map(|v| leaf(upload(v[w].to_vec(), i, o, dev), grad_var)),
                     b_var: var.map(|v| leaf(upload(v[b].to_vec(), 1, o, dev), grad_var)),
                 }
@@ -150,6 +162,8 @@ impl NetT {
 
     /// The local-reparameterization forward pass g(x') for a batch: at every layer
     /// a = (h μ_W + μ_b) + √(h² σ_W² + σ_b²) ⊙ ε, then ReLU except after the last layer.
+    /// Where a layer's weight variances are one untrained value σ², h² σ_W² is computed as
+    /// σ² Σ_i h_i² (the same number up to the order of the sum, at a fraction of the cost).
     /// `eps[l]` is batch × fan_out(l): ε itself, or ½ε when `train` (the autodiff form).
     /// Requires variances.
     pub(crate) fn forward_sample(
@@ -168,7 +182,10 @@ impl NetT {
                 unreachable!("forward_sample needs variances")
             };
             let m = h.matmul(layer.w_mu.clone()) + layer.b_mu.clone();
-            let v = hsq.matmul(wv.clone()) + bv.clone();
+            let v = match layer.w_var_uniform {
+                Some(s) => hsq.sum_dim(1).mul_scalar(s) + bv.clone(),
+                None => hsq.matmul(wv.clone()) + bv.clone(),
+            };
             let a = if train {
                 // e = ½ε here. With s₀ = √v held constant: v·(½ε/s₀) + ½ε·s₀ = ε√v in value,
                 // and its derivative in v is ½ε/√v, that of ε√v. This avoids burn's √

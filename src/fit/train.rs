@@ -115,6 +115,9 @@ impl Trainer {
         if !(options.loss_clip.is_finite() && options.loss_clip > 0.0) {
             return bad("options.loss_clip", "must be finite and > 0");
         }
+        if options.max_steps == Some(0) {
+            return bad("options.max_steps", "must be ≥ 1 (or none)");
+        }
         if let Some(es) = options.early_stopping {
             if es.patience == 0 {
                 return bad("options.early_stopping.patience", "must be ≥ 1");
@@ -346,7 +349,7 @@ impl Trainer {
 
         // Mean minibatch loss of each epoch run (index 0: unused).
         let mut epoch_means = vec![f64::NAN];
-        for epoch in 1..=o.epochs {
+        for epoch in 1..=o.epoch_limit(n) {
             shuffle_rng.shuffle(&mut order);
             let mut epoch_loss = 0.0f64;
             for (bi, idx) in order.chunks(bs).enumerate() {

@@ -35,6 +35,7 @@ fn small_options(epochs: usize, seed: u64, backend: Backend) -> TrainOptions {
         lr: 0.01,
         batch_size: 32,
         epochs,
+        max_steps: None,
         grad_clip_norm: Some(10.0),
         loss_clip: 100.0,
         seed,
@@ -371,6 +372,95 @@ fn gibbs_training_decreases_loss() {
         mse_after < 0.2 * mse_before && mse_after < 0.5,
         "{mse_after} vs {mse_before}"
     );
+}
+
+/// `max_steps` = S cuts a fit of n points in batches of b to min(epochs, max(1, ⌈S/B⌉))
+/// epochs, B = ⌈n/b⌉, whatever the data: 500 points in batches of 32 are 16 steps an epoch,
+/// so S = 40 runs 3 epochs (48 steps, counted by the progress callback), S = 1 one epoch and
+/// S = 10⁹ the 7 asked for; the same limit on other targets runs the same epochs; S = 0 is
+/// refused by name.
+#[test]
+fn max_steps_cuts_the_epochs_from_n_alone() {
+    let spec = NetworkSpec::plain(2, vec![8]);
+    let (x, y) = synthetic(500, 2, 4);
+    let prior = Posterior::init(&spec, MeanInit::KaimingUniform, -9.0, 1, Backend::Flex).unwrap();
+    let run = |max_steps: Option<usize>, y: &[f32]| {
+        let opts = TrainOptions {
+            max_steps,
+            ..small_options(7, 2, Backend::Flex)
+        };
+        assert_eq!(
+            opts.epoch_limit(500),
+            match max_steps {
+                Some(40) => 3,
+                Some(1) => 1,
+                _ => 7,
+            }
+        );
+        let data = TrainData {
+            x: &x,
+            y,
+            holdout: None,
+        };
+        let mut steps = 0usize;
+        let (_, rep) = Trainer::new(opts)
+            .unwrap()
+            .train(&prior, &prior, None, &data, &Objective::Gibbs, &mut |_| {
+                steps += 1;
+                Control::Continue
+            })
+            .unwrap();
+        (rep.epochs_run, steps)
+    };
+    assert_eq!(run(Some(40), &y), (3, 48));
+    assert_eq!(run(Some(1), &y), (1, 16));
+    assert_eq!(run(Some(1_000_000_000), &y), (7, 112));
+    assert_eq!(run(None, &y), (7, 112));
+    let shifted: Vec<f32> = y.iter().map(|v| v * 5.0 + 3.0).collect();
+    assert_eq!(run(Some(40), &shifted), (3, 48));
+    match Trainer::new(TrainOptions {
+        max_steps: Some(0),
+        ..TrainOptions::default()
+    }) {
+        Err(FitError::InvalidArgument { name, .. }) => assert_eq!(name, "options.max_steps"),
+        other => panic!("max_steps 0 accepted: {:?}", other.map(|_| ())),
+    }
+}
+
+/// A layer whose weight variances are all one value takes the row-sum shortcut
+/// σ² Σ_i h_i² for h² σ_W²; nudging one weight's log-variance per layer by 10⁻⁶ (enough to
+/// take the matrix product, far too little to move a draw beyond rounding) gives the same draws from the same seed up to rounding: the shortcut computes the same function.
+#[test]
+fn uniform_variance_shortcut_matches_the_matrix_product() {
+    let spec = NetworkSpec::plain(5, vec![32, 16]);
+    let p = Posterior::init(&spec, MeanInit::KaimingUniform, -2.0, 3, Backend::Flex).unwrap();
+    let mut params = p.parameters();
+    for l in &mut params.layers {
+        l.weight_log_var[0] += 1e-6;
+    }
+    let q = Posterior::from_parameters(&params, Backend::Flex).unwrap();
+    let (x, _) = synthetic(300, 5, 9);
+    let a = p.sample_outputs(&x, 4, 11).unwrap();
+    let b = q.sample_outputs(&x, 4, 11).unwrap();
+    assert_eq!(a.len(), 1200);
+    let scale = a.iter().map(|v| v.abs()).fold(0.0f32, f32::max);
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(u, v)| (u - v).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        worst <= 1e-4 * scale,
+        "largest difference {worst} at scale {scale}"
+    );
+    // The draws are not all equal to the mean: the variance path is exercised.
+    let mean = p.predict_mean(&x).unwrap();
+    let spread = a
+        .iter()
+        .zip(mean.iter().cycle())
+        .map(|(u, m)| (u - m).abs())
+        .fold(0.0f32, f32::max);
+    assert!(spread > 100.0 * worst.max(1e-6), "spread {spread}");
 }
 
 /// The ndarray backend produces a working fit too (the Gibbs loss decreases).

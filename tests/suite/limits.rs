@@ -245,6 +245,33 @@ fn cost_estimate_grows_with_the_work() {
     let e20 = at(&with(&["train.epochs=20", "train.prior_epochs=20"]));
     let ratio = e20.flops / e10.flops;
     assert!(ratio > 1.6 && ratio < 2.0, "epochs ×2 → flops ×{ratio}");
+    // A step limit cuts the epochs as the trainer does: 20 epochs at most 10 steps a fit
+    // cost less than 10 epochs without one, and a limit above the work changes nothing.
+    let capped = at(&with(&[
+        "train.epochs=20",
+        "train.prior_epochs=20",
+        "train.max_steps=10",
+    ]));
+    assert!(
+        capped.flops < e10.flops,
+        "{} vs {}",
+        capped.flops,
+        e10.flops
+    );
+    let loose = [
+        "train.epochs=20",
+        "train.prior_epochs=20",
+        "train.max_steps=1000000",
+    ];
+    assert_eq!(
+        at(&with(&loose)).flops,
+        at(&with(&[
+            "train.epochs=20",
+            "train.prior_epochs=20",
+            "train.max_steps=null"
+        ]))
+        .flops
+    );
     let w = at(&with(&["model.hidden=256,256"]));
     let w2 = at(&with(&["model.hidden=512,512"]));
     let r = w2.flops / w.flops;
@@ -259,9 +286,18 @@ fn cost_estimate_grows_with_the_work() {
         steps: 200_000,
         ..counts
     };
-    let c = resolve(&with(&[]), &meta);
+    let c = resolve(&with(&["train.max_steps=null"]), &meta);
     let r = cost::estimate(&c, &twice).flops / cost::estimate(&c, &counts).flops;
     assert!(r > 1.9 && r < 2.1, "pairs ×2 → flops ×{r}");
+    // Under the default step limit the prior fits stop growing (their epochs are cut), so
+    // twice the pairs cost less than twice the work, but more than the same work (the bound
+    // passes still read every pair).
+    let c = resolve(&with(&[]), &meta);
+    let r = cost::estimate(&c, &twice).flops / cost::estimate(&c, &counts).flops;
+    assert!(
+        r > 1.05 && r < 1.6,
+        "pairs ×2 under train.max_steps → flops ×{r}"
+    );
     // Without the network baselines the recursive method fits one chain instead of three;
     // `select` still fits R-I and NR-I (its candidates) but no NR-NI.
     let nb = at(&with(&["baselines=false", "method=recursive"]));
@@ -326,6 +362,8 @@ fn settings_have_absolute_maxima() {
         ("model.hidden=40000,40000", "model.hidden"),
         ("model.init_log_var=1000", "model.init_log_var"),
         ("train.prior_log_var=-1e300", "train.prior_log_var"),
+        ("train.max_steps=0", "train.max_steps"),
+        ("train.max_steps=-1", "train.max_steps"),
     ] {
         let mut sets = vec!["loss.clip=1", set];
         if set == "portions=uniform" {

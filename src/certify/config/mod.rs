@@ -95,6 +95,10 @@ pub struct TrainConfig {
     pub batch_size: usize,
     /// Epochs per stage (maximum, with early stopping).
     pub epochs: usize,
+    /// Most minibatch steps of one stage or prior fit (null: no limit). A fit on n training
+    /// points runs at most min(epochs, max(1, ⌈max_steps / ⌈n / batch_size⌉⌉)) epochs: its
+    /// cost stops growing with n once an epoch is long, and the limit reads n only.
+    pub max_steps: Option<usize>,
     /// Global gradient-norm clip (null: none).
     pub grad_clip: Option<f64>,
     /// One Adam state carried across stages (paper) instead of a fresh one per stage.
@@ -274,6 +278,7 @@ impl Config {
                 lr: if paper { 0.02 } else { 1e-3 },
                 batch_size: if paper { 32 } else { 256 },
                 epochs: if paper { 1 } else { 50 },
+                max_steps: if paper { None } else { Some(2000) },
                 grad_clip: Some(1.0),
                 shared_optimizer: paper,
                 early_stopping: !paper,

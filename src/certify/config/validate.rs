@@ -140,6 +140,9 @@ pub(super) fn validate(c: &Config) -> Result<()> {
     if c.train.epochs == 0 {
         return Err(bad("train.epochs", "must be ≥ 1"));
     }
+    if c.train.max_steps == Some(0) {
+        return Err(bad("train.max_steps", "must be ≥ 1 (or null for no limit)"));
+    }
     if !(c.train.holdout_fraction > 0.0 && c.train.holdout_fraction < 1.0) {
         return Err(bad(
             "train.holdout_fraction",

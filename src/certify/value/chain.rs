@@ -97,6 +97,7 @@ impl StageTrainer<'_> {
             } else {
                 t.epochs
             },
+            max_steps: t.max_steps,
             grad_clip_norm: t.grad_clip,
             loss_clip: self.clip,
             seed: derive_seed(self.config.seed, SEED_TRAIN, stage_stream(chain, stage)),
