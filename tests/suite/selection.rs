@@ -381,6 +381,28 @@ fn few_episodes_drop_the_recursive_candidate() {
     assert!(used < cert.config.delta);
 }
 
+/// R-I and NR-I fit their first prior on one block when `split` falls on R-I's portion edge
+/// (40 episodes, uniform portions of 10, `bound_start=2`, split 1/4: both 0..10), and it is
+/// fitted once, as NR-I's, with NR-I's seed: the holdout and NR-I candidates are bit-identical
+/// to a run where R-I's block differs (`bound_start=3`: 0..20, nothing shared), so sharing
+/// changes nothing of the chain that owns the prior.
+#[test]
+fn a_shared_prior_block_leaves_its_owner_unchanged() {
+    let v = simple_set(40, 12, 21);
+    let shared = run(&v, None, &select(), &[]).unwrap();
+    let mut sets = select();
+    sets.push("bound_start=3");
+    let apart = run(&v, None, &sets, &[]).unwrap();
+    let get = |c: &Certificate, m: &str| {
+        let k = c.value_risk.candidates.iter().find(|k| k.method == m).unwrap();
+        (k.bound.to_bits(), k.empirical.to_bits(), k.n)
+    };
+    for m in ["holdout", "nr-i"] {
+        assert_eq!(get(&shared, m), get(&apart, m), "{m}");
+    }
+    assert_ne!(get(&shared, "recursive"), get(&apart, "recursive"));
+}
+
 /// The selection settings are checked where they are resolved, each error naming its key:
 /// a share outside [0, 1], shares summing past 1 (the union bound would not hold), a `split`
 /// outside (0, 1), and a non-positive planning target.

@@ -264,12 +264,15 @@ fn columns(
 }
 
 /// Fit a chain and measure every statement's ingredients under both sample units.
+/// `block_prior`: the chain's first prior when another chain has already fitted it on the
+/// same block `0..plan.prior_end` under the same settings (else it is built here).
 pub(super) fn fit_chain(
     config: &Config,
     problem: &Problem,
     plan: &ChainPlan,
     chain: u64,
     train_delta: f64,
+    block_prior: Option<&Posterior>,
     progress: &mut dyn FnMut(&Progress) -> Control,
 ) -> Result<ChainFit, CertifyError> {
     let clip = loss_clip(config)?;
@@ -300,9 +303,15 @@ pub(super) fn fit_chain(
             loss: p.loss,
         })
     };
-    let (mut prior, _spec, _report) = build_prior(config, &prior_block, chain, &mut |p| {
-        stage_progress(plan.stages.first().map_or(1, |s| s.index), p)
-    })?;
+    let mut prior = match block_prior {
+        Some(p) => p.clone(),
+        None => {
+            build_prior(config, &prior_block, chain, &mut |p| {
+                stage_progress(plan.stages.first().map_or(1, |s| s.index), p)
+            })?
+            .0
+        }
+    };
     let block_prior = (plan.prior_end > 0).then(|| prior.clone());
     fit_seconds += t_fit.elapsed().as_secs_f64();
 

@@ -24,9 +24,9 @@ use super::config::{Config, Method, SampleUnit, Standardize};
 use super::problem::Problem;
 use crate::fit::{self, Control};
 
-use chain::{ChainFit, fit_chain};
+use chain::{ChainFit, build_prior, fit_chain};
 use headline::{ChainEval, Ctx, Fixed, Headline, chain_headline, evaluate_chain, fixed_headline};
-use plan::{plan_nr_i, plan_nr_ni, plan_recursive};
+use plan::{ChainPlan, plan_nr_i, plan_nr_ni, plan_recursive};
 use planning::PlanInputs;
 pub use planning::Planning;
 pub use report::{
@@ -397,28 +397,98 @@ fn fit_chains(
         *cancelled = answer == Control::Cancel;
         answer
     };
-    let chains: Vec<Method> = chains_to_fit(config, budget);
-    let results: Vec<Result<ChainFit, CertifyError>> = chains
-        .par_iter()
-        .enumerate()
-        .map(|(i, &method)| {
-            let (cfg, plan) = match method {
-                Method::Recursive => (config.clone(), plan_recursive(portions, config.bound_start)),
-                Method::NrI => (config.clone(), plan_nr_i(e, h)),
-                // NR-NI never standardizes from data: its bound sample is all of it.
-                _ => {
-                    let mut c = config.clone();
-                    c.model.standardize = Standardize::None;
-                    (c, plan_nr_ni(e))
-                }
-            };
-            let train_delta = budget.train_delta(method, config);
-            fit_chain(&cfg, problem, &plan, i as u64 + 1, train_delta, &mut |p| {
-                report(p)
-            })
+    let setups: Vec<(Method, Config, ChainPlan)> = chains_to_fit(config, budget)
+        .into_iter()
+        .map(|method| match method {
+            Method::Recursive => (
+                method,
+                config.clone(),
+                plan_recursive(portions, config.bound_start),
+            ),
+            Method::NrI => (method, config.clone(), plan_nr_i(e, h)),
+            // NR-NI never standardizes from data: its bound sample is all of it.
+            _ => {
+                let mut c = config.clone();
+                c.model.standardize = Standardize::None;
+                (method, c, plan_nr_ni(e))
+            }
         })
         .collect();
-    results.into_iter().collect()
+    let fit = |i: usize, block_prior: Option<&fit::Posterior>| {
+        let (method, cfg, plan) = &setups[i];
+        let train_delta = budget.train_delta(*method, config);
+        fit_chain(
+            cfg,
+            problem,
+            plan,
+            chain_id(i),
+            train_delta,
+            block_prior,
+            &mut |p| report(p),
+        )
+    };
+    let Some((owner, sharers)) = shared_prior_block(&setups) else {
+        let results: Vec<_> = (0..setups.len())
+            .into_par_iter()
+            .map(|i| fit(i, None))
+            .collect();
+        return results.into_iter().collect();
+    };
+    // The block prior is fitted once, as its owner's (with that chain's seed), while the
+    // chains that do not start from it run; then the chains that do.
+    let (cfg, plan) = (&setups[owner].1, &setups[owner].2);
+    let block = problem.restrict(0..plan.prior_end);
+    let stage = plan.stages.first().map_or(1, |s| s.index);
+    let name = report::method_name(setups[owner].0);
+    let (prior, others) = rayon::join(
+        || {
+            build_prior(cfg, &block, chain_id(owner), &mut |p| {
+                report(&Progress {
+                    chain: name,
+                    stage,
+                    stages: plan.stages.last().map_or(1, |s| s.index),
+                    epoch: p.epoch,
+                    batch: p.batch,
+                    batches: p.batches,
+                    loss: p.loss,
+                })
+            })
+        },
+        || {
+            (0..setups.len())
+                .into_par_iter()
+                .filter(|i| !sharers.contains(i))
+                .map(|i| (i, fit(i, None)))
+                .collect::<Vec<_>>()
+        },
+    );
+    let prior = prior?.0;
+    let mut results: Vec<(usize, Result<ChainFit, CertifyError>)> = sharers
+        .par_iter()
+        .map(|&i| (i, fit(i, Some(&prior))))
+        .collect();
+    results.extend(others);
+    results.sort_by_key(|(i, _)| *i);
+    results.into_iter().map(|(_, r)| r).collect()
+}
+
+/// The seed index of the `i`-th chain fitted.
+fn chain_id(i: usize) -> u64 {
+    i as u64 + 1
+}
+
+/// The chains that fit their first prior on one block under the same settings: R-I's
+/// `0..portions[bound_start − 1].end` and NR-I's `0..h` coincide when `split` falls on that
+/// portion edge (the default at the episode unit). Returns the owner (NR-I, whose prior is
+/// also the holdout network) and every chain that starts from it. Sharing is valid because
+/// the prior reads only the block, which neither chain's bounds use.
+fn shared_prior_block(setups: &[(Method, Config, ChainPlan)]) -> Option<(usize, Vec<usize>)> {
+    let find = |m: Method| setups.iter().position(|s| s.0 == m);
+    let (r, n) = (find(Method::Recursive)?, find(Method::NrI)?);
+    let same = setups[r].2.prior_end == setups[n].2.prior_end
+        && setups[n].2.prior_end > 0
+        && setups[r].1 == setups[n].1;
+    same.then(|| (n, vec![r, n]))
 }
 
 /// The wall-clock time `wall` of the concurrent chain fits split into (training, bound
