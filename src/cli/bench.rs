@@ -116,7 +116,7 @@ fn bench_ingest(path: &Path, repeat: usize) -> Result<(), String> {
         bytes.len() as f64 / 1e6
     );
     println!(
-        "  best {best:.3} s ({:.0} MB/s decompressed), median {median:.3} s ({:.0} MB/s), {repeat} runs, 1 thread",
+        "  best {best:.3} s ({:.0} MB/s decompressed), median {median:.3} s ({:.0} MB/s), {repeat} runs, parsing on 1 thread (gzip inflated on a second)",
         raw_mb / best,
         raw_mb / median
     );

@@ -14,8 +14,10 @@
 //! (decompressed) while it is parsed. What reading may produce is bounded by
 //! [`IngestLimits`]: decoded bytes (a counting reader under the parser), the longest line
 //! or document, episodes and steps; [`check_path`] validates without keeping the step
-//! columns, for admission checks that must not hold a whole upload in memory.
+//! columns, for admission checks that must not hold a whole upload in memory. A gzip stream
+//! is inflated on a second thread, a bounded queue ahead of the parser (`ahead`).
 
+mod ahead;
 mod columns;
 mod digest;
 mod error;
@@ -59,12 +61,12 @@ const GZIP_MAGIC: &[u8; 2] = &[0x1f, 0x8b];
 /// [`Source::sha256`]; on success the whole input has been read, including anything after
 /// the gzip stream (which must be another gzip member) and after the JSON document (which
 /// must be whitespace).
-pub fn read_reader<R: Read>(reader: R) -> Result<RolloutSet, IngestError> {
+pub fn read_reader<R: Read + Send>(reader: R) -> Result<RolloutSet, IngestError> {
     read_reader_with(reader, &IngestLimits::default())
 }
 
 /// [`read_reader`] under `limits`.
-pub fn read_reader_with<R: Read>(
+pub fn read_reader_with<R: Read + Send>(
     reader: R,
     limits: &IngestLimits,
 ) -> Result<RolloutSet, IngestError> {
@@ -72,7 +74,7 @@ pub fn read_reader_with<R: Read>(
 }
 
 /// Reads `reader` into the empty builder `b` (limits and column mode).
-fn read_any<R: Read>(reader: R, b: Builder) -> Result<RolloutSet, IngestError> {
+fn read_any<R: Read + Send>(reader: R, b: Builder) -> Result<RolloutSet, IngestError> {
     let limits = b.limits;
     let mut hashing = HashingReader::new(reader);
     let mut head = [0u8; 8];
@@ -93,13 +95,13 @@ fn read_any<R: Read>(reader: R, b: Builder) -> Result<RolloutSet, IngestError> {
     let max = limits.max_decoded_bytes;
     let (builder, format) = match compression {
         Compression::Gzip => {
+            // Inflating (and hashing the raw bytes) runs on a second thread while this one
+            // parses: the two cost about the same, so the read takes about half as long.
             let raw = BufReader::with_capacity(BUF_CAPACITY, head.chain(&mut hashing));
             let decoded = Counted::new(GzipMembers::new(raw), max);
-            parse_content(
-                BufReader::with_capacity(BUF_CAPACITY, decoded),
-                compression,
-                b,
-            )?
+            ahead::read_ahead(decoded, |r| {
+                parse_content(BufReader::with_capacity(BUF_CAPACITY, r), compression, b)
+            })?
         }
         _ => {
             let plain = Counted::new(head.chain(&mut hashing), max);

@@ -394,7 +394,12 @@ fn a_shared_prior_block_leaves_its_owner_unchanged() {
     sets.push("bound_start=3");
     let apart = run(&v, None, &sets, &[]).unwrap();
     let get = |c: &Certificate, m: &str| {
-        let k = c.value_risk.candidates.iter().find(|k| k.method == m).unwrap();
+        let k = c
+            .value_risk
+            .candidates
+            .iter()
+            .find(|k| k.method == m)
+            .unwrap();
         (k.bound.to_bits(), k.empirical.to_bits(), k.n)
     };
     for m in ["holdout", "nr-i"] {
