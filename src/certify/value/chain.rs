@@ -4,6 +4,8 @@
 use std::ops::Range;
 use std::time::Instant;
 
+use crate::bounds::Segments;
+
 use super::super::CertifyError;
 use super::super::config::{Config, Method, Preset, SampleUnit, Standardize};
 use super::super::problem::Problem;
@@ -273,7 +275,7 @@ pub(super) fn fit_chain(
     chain: u64,
     train_delta: f64,
     block_prior: Option<&Posterior>,
-    progress: &mut dyn FnMut(&Progress) -> Control,
+    progress: &mut (dyn FnMut(&Progress) -> Control + Send),
 ) -> Result<ChainFit, CertifyError> {
     let clip = loss_clip(config)?;
     let gamma = config.excess_gamma;
@@ -288,7 +290,6 @@ pub(super) fn fit_chain(
     let m = config.mc_draws;
     let t_fit = Instant::now();
     let mut fit_seconds = 0.0;
-    let mut bound_seconds = 0.0;
 
     // The prior block: a restricted copy of the problem, so nothing else can leak in.
     let prior_block = problem.restrict(0..plan.prior_end);
@@ -320,137 +321,197 @@ pub(super) fn fit_chain(
     let mut shared = Trainer::new(st.options(false, 0, chain))
         .map_err(fit_err)?
         .with_final_loss_pass(false);
-    let mut out = Vec::new();
-    let mut last_portion = None;
-    let mut previous: Option<(Range<usize>, Vec<f64>)> = None;
-    let mut final_empirical = [f64::NAN; 2];
+    let bench = Bench {
+        config,
+        problem,
+        chain,
+        clip,
+        gamma,
+        segments: &segments,
+        m,
+        total,
+    };
+    let mut measured = Measured::default();
+    // Stage t+1 trains from ρ_t alone while stage t's bound pass (which only reads ρ_t,
+    // ρ_{t−1} and earlier draws) runs beside it: on two threads the passes hide behind the
+    // training; on one they run in the same order as before.
+    let mut pending: Option<Trained> = None;
     for (k, stage) in plan.stages.iter().enumerate() {
         if stage.role == Role::Prior {
             continue;
         }
-        let t0 = Instant::now();
-        let n_units = objective_n(problem, stage, config.sample_unit);
-        let objective = stage_objective(config, stage.role, n_units, d_stmt);
-        let mut own;
-        let trainer = if config.train.shared_optimizer {
-            &mut shared
-        } else {
-            own = Trainer::new(st.options(false, k + 1, chain))
-                .map_err(fit_err)?
-                .with_final_loss_pass(false);
-            &mut own
-        };
-        let reference = objective.needs_reference().then_some(&prior);
-        let (post, report) = st.train(
-            trainer,
-            &prior,
-            &prior,
-            reference,
-            problem,
-            stage.train.clone(),
-            &objective,
-            &mut |p| stage_progress(stage.index, p),
-        )?;
-        let trained = t0.elapsed().as_secs_f64();
-        fit_seconds += trained;
-
-        // Bound pass on U_t: m draws per unit, posteriors drawn independently.
-        let t1 = Instant::now();
-        let kl = post.kl(&prior).map_err(fit_err)?;
-        let seed = derive_seed(config.seed, SEED_BOUND, stage_stream(chain, stage.index));
-        let lt = loss_draws(&post, problem, stage.bound.clone(), m, seed, clip)?;
-        let (episode, transition) = match stage.role {
-            Role::First => (
-                measure_loss(&lt, problem, stage.bound.clone(), SampleUnit::Episode),
-                measure_loss(&lt, problem, stage.bound.clone(), SampleUnit::Transition),
-            ),
-            _ => {
-                // ρ_{t−1}'s draws on U_{t−1} ⊇ U_t from the previous statement are independent
-                // draws of the prior, independent of ρ_t's draws: reuse their U_t columns.
-                let lp = match previous.take() {
-                    Some((prev_eps, prev)) => {
-                        columns(&prev, m, problem, prev_eps, stage.bound.clone())
-                    }
-                    None => {
-                        let rseed =
-                            derive_seed(config.seed, SEED_REF, stage_stream(chain, stage.index));
-                        loss_draws(&prior, problem, stage.bound.clone(), m, rseed, clip)?
-                    }
+        let (done, trained) = rayon::join(
+            || {
+                pending
+                    .take()
+                    .map(|t| measure_stage(&bench, t, &mut measured))
+            },
+            || -> Result<Trained, CertifyError> {
+                let t0 = Instant::now();
+                let n_units = objective_n(problem, stage, config.sample_unit);
+                let objective = stage_objective(config, stage.role, n_units, d_stmt);
+                let mut own;
+                let trainer = if config.train.shared_optimizer {
+                    &mut shared
+                } else {
+                    own = Trainer::new(st.options(false, k + 1, chain))
+                        .map_err(fit_err)?
+                        .with_final_loss_pass(false);
+                    &mut own
                 };
-                let delta: Vec<f64> = lt.iter().zip(&lp).map(|(a, b)| a - gamma * b).collect();
-                (
-                    measure_excess(
-                        &delta,
-                        problem,
-                        stage.bound.clone(),
-                        SampleUnit::Episode,
-                        &segments,
-                    ),
-                    measure_excess(
-                        &delta,
-                        problem,
-                        stage.bound.clone(),
-                        SampleUnit::Transition,
-                        &segments,
-                    ),
-                )
-            }
-        };
-        if k + 1 == total && stage.role == Role::Excess {
-            // ρ_T against ρ_{T−1} on S_T alone: the last-portion bound (a separate statement).
-            let sub = columns(&lt, m, problem, stage.bound.clone(), stage.train.clone());
-            last_portion = Some((
-                kl,
-                measure_loss(&sub, problem, stage.train.clone(), SampleUnit::Episode),
-                measure_loss(&sub, problem, stage.train.clone(), SampleUnit::Transition),
-            ));
-        }
-        let train_loss = mean(&columns(
-            &lt,
-            m,
-            problem,
-            stage.bound.clone(),
-            stage.train.clone(),
-        ));
-        final_empirical = [
-            mean(&unit_values(
-                &lt,
-                problem,
-                stage.bound.clone(),
-                SampleUnit::Episode,
-            )),
-            mean(&unit_values(
-                &lt,
-                problem,
-                stage.bound.clone(),
-                SampleUnit::Transition,
-            )),
-        ];
-        previous = Some((stage.bound.clone(), lt));
-        bound_seconds += t1.elapsed().as_secs_f64();
-        out.push(StatementData {
-            index: stage.index,
-            episodes: stage.bound.clone(),
-            n_train: problem.pair_range(stage.train.clone()).len(),
-            kl,
-            train_loss,
-            epochs_run: report.epochs_run,
-            best_epoch: report.best_epoch,
-            seconds: trained,
-            episode,
-            transition,
-        });
-        prior = post;
+                let reference = objective.needs_reference().then_some(&prior);
+                let (post, report) = st.train(
+                    trainer,
+                    &prior,
+                    &prior,
+                    reference,
+                    problem,
+                    stage.train.clone(),
+                    &objective,
+                    &mut |p| stage_progress(stage.index, p),
+                )?;
+                Ok(Trained {
+                    k,
+                    stage: stage.clone(),
+                    prior: prior.clone(),
+                    post,
+                    report,
+                    seconds: t0.elapsed().as_secs_f64(),
+                })
+            },
+        );
+        done.transpose()?;
+        let trained = trained?;
+        fit_seconds += trained.seconds;
+        prior = trained.post.clone();
+        pending = Some(trained);
+    }
+    if let Some(t) = pending {
+        measure_stage(&bench, t, &mut measured)?;
     }
     Ok(ChainFit {
         method: plan.method,
         prior_end: plan.prior_end,
         block_prior,
-        statements: out,
+        statements: measured.out,
         final_posterior: prior,
-        final_empirical,
-        last_portion,
+        final_empirical: measured.final_empirical,
+        last_portion: measured.last_portion,
         fit_seconds,
-        bound_seconds,
+        bound_seconds: measured.seconds,
     })
+}
+
+/// What a stage's bound pass reads besides the stage itself.
+struct Bench<'a> {
+    config: &'a Config,
+    problem: &'a Problem,
+    chain: u64,
+    clip: f64,
+    gamma: f64,
+    segments: &'a Segments,
+    m: usize,
+    /// Stages in the plan (the last one may also state the last-portion bound).
+    total: usize,
+}
+
+/// A trained stage waiting for its bound pass: ρ_t (`post`) and the prior it started from.
+struct Trained {
+    k: usize,
+    stage: StagePlan,
+    prior: Posterior,
+    post: Posterior,
+    report: fit::TrainReport,
+    seconds: f64,
+}
+
+/// The bound passes' results so far, in stage order.
+struct Measured {
+    out: Vec<StatementData>,
+    /// ρ_{t−1}'s draws on U_{t−1}, reused as the reference draws of stage t.
+    previous: Option<(Range<usize>, Vec<f64>)>,
+    last_portion: Option<(f64, UnitMeasure, UnitMeasure)>,
+    final_empirical: [f64; 2],
+    seconds: f64,
+}
+
+impl Default for Measured {
+    fn default() -> Self {
+        Measured {
+            out: Vec::new(),
+            previous: None,
+            last_portion: None,
+            final_empirical: [f64::NAN; 2],
+            seconds: 0.0,
+        }
+    }
+}
+
+/// The bound pass of one trained stage on U_t: m draws per unit, posteriors drawn
+/// independently; appends its statement's ingredients to `measured`.
+fn measure_stage(b: &Bench, t: Trained, measured: &mut Measured) -> Result<(), CertifyError> {
+    let (config, problem, m, clip) = (b.config, b.problem, b.m, b.clip);
+    let (stage, post, prior) = (&t.stage, &t.post, &t.prior);
+    let t1 = Instant::now();
+    let kl = post.kl(prior).map_err(fit_err)?;
+    let seed = derive_seed(config.seed, SEED_BOUND, stage_stream(b.chain, stage.index));
+    let lt = loss_draws(post, problem, stage.bound.clone(), m, seed, clip)?;
+    let (episode, transition) = match stage.role {
+        Role::First => (
+            measure_loss(&lt, problem, stage.bound.clone(), SampleUnit::Episode),
+            measure_loss(&lt, problem, stage.bound.clone(), SampleUnit::Transition),
+        ),
+        _ => {
+            // ρ_{t−1}'s draws on U_{t−1} ⊇ U_t from the previous statement are independent
+            // draws of the prior, independent of ρ_t's draws: reuse their U_t columns.
+            let lp = match measured.previous.take() {
+                Some((prev_eps, prev)) => columns(&prev, m, problem, prev_eps, stage.bound.clone()),
+                None => {
+                    let rseed =
+                        derive_seed(config.seed, SEED_REF, stage_stream(b.chain, stage.index));
+                    loss_draws(prior, problem, stage.bound.clone(), m, rseed, clip)?
+                }
+            };
+            let delta: Vec<f64> = lt.iter().zip(&lp).map(|(a, r)| a - b.gamma * r).collect();
+            let excess =
+                |unit| measure_excess(&delta, problem, stage.bound.clone(), unit, b.segments);
+            (excess(SampleUnit::Episode), excess(SampleUnit::Transition))
+        }
+    };
+    if t.k + 1 == b.total && stage.role == Role::Excess {
+        // ρ_T against ρ_{T−1} on S_T alone: the last-portion bound (a separate statement).
+        let sub = columns(&lt, m, problem, stage.bound.clone(), stage.train.clone());
+        measured.last_portion = Some((
+            kl,
+            measure_loss(&sub, problem, stage.train.clone(), SampleUnit::Episode),
+            measure_loss(&sub, problem, stage.train.clone(), SampleUnit::Transition),
+        ));
+    }
+    let train_loss = mean(&columns(
+        &lt,
+        m,
+        problem,
+        stage.bound.clone(),
+        stage.train.clone(),
+    ));
+    let final_of = |unit| mean(&unit_values(&lt, problem, stage.bound.clone(), unit));
+    measured.final_empirical = [
+        final_of(SampleUnit::Episode),
+        final_of(SampleUnit::Transition),
+    ];
+    measured.previous = Some((stage.bound.clone(), lt));
+    measured.seconds += t1.elapsed().as_secs_f64();
+    measured.out.push(StatementData {
+        index: stage.index,
+        episodes: stage.bound.clone(),
+        n_train: problem.pair_range(stage.train.clone()).len(),
+        kl,
+        train_loss,
+        epochs_run: t.report.epochs_run,
+        best_epoch: t.report.best_epoch,
+        seconds: t.seconds,
+        episode,
+        transition,
+    });
+    Ok(())
 }
