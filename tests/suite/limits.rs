@@ -289,10 +289,10 @@ fn cost_estimate_grows_with_the_work() {
     let c = resolve(&with(&["train.max_steps=null"]), &meta);
     let r = cost::estimate(&c, &twice).flops / cost::estimate(&c, &counts).flops;
     assert!(r > 1.9 && r < 2.1, "pairs ×2 → flops ×{r}");
-    // Under the default step limit the prior fits stop growing (their epochs are cut), so
-    // twice the pairs cost less than twice the work, but more than the same work (the bound
-    // passes still read every pair).
-    let c = resolve(&with(&[]), &meta);
+    // Under a step limit the fits stop growing (their epochs are cut), so twice the pairs
+    // cost less than twice the work, but more than the same work (the bound passes still
+    // read every pair).
+    let c = resolve(&with(&["train.max_steps=100"]), &meta);
     let r = cost::estimate(&c, &twice).flops / cost::estimate(&c, &counts).flops;
     assert!(
         r > 1.05 && r < 1.6,

@@ -278,7 +278,7 @@ impl Config {
                 lr: if paper { 0.02 } else { 1e-3 },
                 batch_size: if paper { 32 } else { 256 },
                 epochs: if paper { 1 } else { 50 },
-                max_steps: if paper { None } else { Some(2000) },
+                max_steps: if paper { None } else { Some(4000) },
                 grad_clip: Some(1.0),
                 shared_optimizer: paper,
                 early_stopping: !paper,
