@@ -289,8 +289,8 @@ impl Trainer {
         let ad = net::device(o.backend, true)?;
         let plain = net::device(o.backend, false)?;
 
+        // Squares are taken per minibatch (the same products), not kept for all n rows.
         let xs = net::standardize(spec, data.x);
-        let xsq = net::squared(&xs);
         let mut params = Params::new(start.mu.clone(), start.log_var.clone());
         let ref_var = reference.map(|r| net::variances(&r.log_var));
         let ref_net = match (reference, &ref_var) {
@@ -359,9 +359,9 @@ impl Trainer {
                 yb.clear();
                 for &i in idx {
                     xb.extend_from_slice(&xs[i * d..(i + 1) * d]);
-                    xsqb.extend_from_slice(&xsq[i * d..(i + 1) * d]);
                     yb.push(data.y[i]);
                 }
+                xsqb.extend(xb.iter().map(|v| v * v));
                 // The reference's losses (its own generator) are computed while the step's
                 // noise is drawn and its forward pass runs.
                 let ref_losses = || -> Result<Option<Vec<f64>>, FitError> {
