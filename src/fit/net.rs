@@ -59,11 +59,23 @@ pub(crate) fn standardize(spec: &NetworkSpec, x: &[f32]) -> Vec<f32> {
     let d = spec.input_dim;
     let mut out = Vec::with_capacity(x.len());
     for row in x.chunks_exact(d) {
-        for ((v, s), c) in row.iter().zip(&spec.input_shift).zip(&spec.input_scale) {
-            out.push((v - s) / c);
-        }
+        push_row(&mut out, row, Some(spec));
     }
     out
+}
+
+/// Appends one input row to `out`: standardized, x' = (x − shift) / scale, under `spec`;
+/// as it is (already standardized) under `None`.
+pub(crate) fn push_row(out: &mut Vec<f32>, row: &[f32], spec: Option<&NetworkSpec>) {
+    match spec {
+        Some(spec) => out.extend(
+            row.iter()
+                .zip(&spec.input_shift)
+                .zip(&spec.input_scale)
+                .map(|((v, s), c)| (v - s) / c),
+        ),
+        None => out.extend_from_slice(row),
+    }
 }
 
 /// σ² = e^{ln σ²} for every parameter, by [`variance`].
@@ -317,8 +329,10 @@ fn forward_with_eps(
 /// The window only shapes memory and scheduling, never the draws.
 const WINDOW_PER_THREAD: usize = 2;
 
-/// `draws` × n local-reparameterization draws of g over the standardized rows `xs`,
-/// processing the flat (draw, point) index space in chunks of [`CHUNK`] rows.
+/// `draws` × n local-reparameterization draws of g over the rows `xs` (standardized under
+/// `standardize` as each chunk gathers them, so no standardized copy of all n rows is
+/// kept; already standardized under `None`), processing the flat (draw, point) index space
+/// in chunks of [`CHUNK`] rows.
 ///
 /// Each chunk's noise is drawn from `rng` in chunk order (so the draws are those of a serial
 /// pass), the chunks are evaluated on the current rayon pool, and their outputs are
@@ -330,6 +344,7 @@ pub(crate) fn sample_outputs(
     mu: &[f32],
     var: &[f32],
     xs: &[f32],
+    standardize: Option<&NetworkSpec>,
     n: usize,
     draws: usize,
     rng: &mut Rng,
@@ -357,7 +372,7 @@ pub(crate) fn sample_outputs(
         let mut xb = Vec::with_capacity(b * d);
         for flat in start..start + b {
             let i = flat % n;
-            xb.extend_from_slice(&xs[i * d..(i + 1) * d]);
+            push_row(&mut xb, &xs[i * d..(i + 1) * d], standardize);
         }
         forward_with_eps(&net, shape, xb, b, eps, &dev)
     };

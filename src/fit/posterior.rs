@@ -283,7 +283,6 @@ impl Posterior {
     /// processed in chunks of 512 rows, forward-only on a non-autodiff device.
     pub fn sample_outputs(&self, x: &[f32], draws: usize, seed: u64) -> Result<Vec<f32>, FitError> {
         let n = rows(x, self.spec.input_dim, "x")?;
-        let xs = net::standardize(&self.spec, x);
         let shape = NetShape::of(&self.spec);
         let var = net::variances(&self.log_var);
         let mut rng = Rng::new(seed, STREAM_SAMPLE);
@@ -292,7 +291,8 @@ impl Posterior {
             &shape,
             &self.mu,
             &var,
-            &xs,
+            x,
+            Some(&self.spec),
             n,
             draws,
             &mut rng,

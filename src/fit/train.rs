@@ -87,7 +87,7 @@ impl Ctx<'_> {
         y: &[f32],
         rng: &mut Rng,
     ) -> Result<Vec<f64>, FitError> {
-        let g = net::sample_outputs(backend, &self.shape, mu, var, xs, y.len(), 1, rng)?;
+        let g = net::sample_outputs(backend, &self.shape, mu, var, xs, None, y.len(), 1, rng)?;
         Ok(g.iter().zip(y).map(|(&g, &y)| self.loss(g, y).0).collect())
     }
 }
