@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 use crate::support::server::{
-    Server, TINY, get_json, http, temp_dir, tiny_rollouts, wait_terminal,
+    Server, TINY, get_json, http, submit, temp_dir, tiny_rollouts, wait_terminal,
 };
 
 /// A running `riskcert worker`.
@@ -85,18 +85,6 @@ fn submit_tiny(url: &str, i: usize) -> String {
 /// Small jobs that train long enough (about half a second each) to be caught mid-fit.
 fn slower() -> String {
     TINY.replace("train.epochs=1", "train.epochs=40")
-}
-
-fn submit(url: &str, settings: &str, i: usize) -> String {
-    let a = http(
-        url,
-        "POST",
-        &format!("/jobs?{settings}&seed={i}"),
-        &[("Content-Type", "application/x-ndjson")],
-        &tiny_rollouts(i as u64 % 8),
-    );
-    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
-    a.json()["id"].as_str().unwrap().to_string()
 }
 
 fn count(url: &str, status: &str) -> usize {

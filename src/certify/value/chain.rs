@@ -278,7 +278,6 @@ pub(super) fn fit_chain(
     progress: &mut (dyn FnMut(&Progress) -> Control + Send),
 ) -> Result<ChainFit, CertifyError> {
     let clip = loss_clip(config)?;
-    let gamma = config.excess_gamma;
     let segments = excess_segments(config)?;
     let name = method_name(plan.method);
     let total = plan.stages.len();
@@ -287,23 +286,13 @@ pub(super) fn fit_chain(
     // Train against the δ each statement will be bounded at (the chain's share, split over
     // its statements).
     let d_stmt = train_delta / statements as f64;
-    let m = config.mc_draws;
     let t_fit = Instant::now();
     let mut fit_seconds = 0.0;
 
     // The prior block: a restricted copy of the problem, so nothing else can leak in.
     let prior_block = problem.restrict(0..plan.prior_end);
-    let mut stage_progress = |stage: usize, p: &fit::Progress| {
-        progress(&Progress {
-            chain: name,
-            stage,
-            stages: last_index,
-            epoch: p.epoch,
-            batch: p.batch,
-            batches: p.batches,
-            loss: p.loss,
-        })
-    };
+    let mut stage_progress =
+        |stage: usize, p: &fit::Progress| progress(&Progress::of_fit(name, stage, last_index, p));
     let mut prior = match block_prior {
         Some(p) => p.clone(),
         None => {
@@ -321,14 +310,12 @@ pub(super) fn fit_chain(
     let mut shared = Trainer::new(st.options(false, 0, chain))
         .map_err(fit_err)?
         .with_final_loss_pass(false);
-    let bench = Bench {
+    let pass = BoundPass {
         config,
         problem,
         chain,
         clip,
-        gamma,
         segments: &segments,
-        m,
         total,
     };
     let mut measured = Measured::default();
@@ -344,7 +331,7 @@ pub(super) fn fit_chain(
             || {
                 pending
                     .take()
-                    .map(|t| measure_stage(&bench, t, &mut measured))
+                    .map(|t| measure_stage(&pass, t, &mut measured))
             },
             || -> Result<Trained, CertifyError> {
                 let t0 = Instant::now();
@@ -387,7 +374,7 @@ pub(super) fn fit_chain(
         pending = Some(trained);
     }
     if let Some(t) = pending {
-        measure_stage(&bench, t, &mut measured)?;
+        measure_stage(&pass, t, &mut measured)?;
     }
     Ok(ChainFit {
         method: plan.method,
@@ -402,15 +389,14 @@ pub(super) fn fit_chain(
     })
 }
 
-/// What a stage's bound pass reads besides the stage itself.
-struct Bench<'a> {
+/// What a stage's bound pass reads besides the stage itself (`clip` and `segments` are
+/// resolved from `config` once per chain).
+struct BoundPass<'a> {
     config: &'a Config,
     problem: &'a Problem,
     chain: u64,
     clip: f64,
-    gamma: f64,
     segments: &'a Segments,
-    m: usize,
     /// Stages in the plan (the last one may also state the last-portion bound).
     total: usize,
 }
@@ -449,8 +435,9 @@ impl Default for Measured {
 
 /// The bound pass of one trained stage on U_t: m draws per unit, posteriors drawn
 /// independently; appends its statement's ingredients to `measured`.
-fn measure_stage(b: &Bench, t: Trained, measured: &mut Measured) -> Result<(), CertifyError> {
-    let (config, problem, m, clip) = (b.config, b.problem, b.m, b.clip);
+fn measure_stage(b: &BoundPass, t: Trained, measured: &mut Measured) -> Result<(), CertifyError> {
+    let (config, problem, clip) = (b.config, b.problem, b.clip);
+    let m = config.mc_draws;
     let (stage, post, prior) = (&t.stage, &t.post, &t.prior);
     let t1 = Instant::now();
     let kl = post.kl(prior).map_err(fit_err)?;
@@ -472,7 +459,11 @@ fn measure_stage(b: &Bench, t: Trained, measured: &mut Measured) -> Result<(), C
                     loss_draws(prior, problem, stage.bound.clone(), m, rseed, clip)?
                 }
             };
-            let delta: Vec<f64> = lt.iter().zip(&lp).map(|(a, r)| a - b.gamma * r).collect();
+            let delta: Vec<f64> = lt
+                .iter()
+                .zip(&lp)
+                .map(|(a, r)| a - config.excess_gamma * r)
+                .collect();
             let excess =
                 |unit| measure_excess(&delta, problem, stage.bound.clone(), unit, b.segments);
             (excess(SampleUnit::Episode), excess(SampleUnit::Transition))

@@ -55,6 +55,21 @@ pub struct Progress {
     pub loss: f64,
 }
 
+impl Progress {
+    /// The progress of stage `stage` of `stages` in chain `chain`, at the trainer's `p`.
+    fn of_fit(chain: &'static str, stage: usize, stages: usize, p: &fit::Progress) -> Progress {
+        Progress {
+            chain,
+            stage,
+            stages,
+            epoch: p.epoch,
+            batch: p.batch,
+            batches: p.batches,
+            loss: p.loss,
+        }
+    }
+}
+
 mod baselines;
 mod chain;
 mod headline;
@@ -439,19 +454,12 @@ fn fit_chains(
     let (cfg, plan) = (&setups[owner].1, &setups[owner].2);
     let block = problem.restrict(0..plan.prior_end);
     let stage = plan.stages.first().map_or(1, |s| s.index);
+    let stages = plan.stages.last().map_or(1, |s| s.index);
     let name = report::method_name(setups[owner].0);
     let (prior, others) = rayon::join(
         || {
             build_prior(cfg, &block, chain_id(owner), &mut |p| {
-                report(&Progress {
-                    chain: name,
-                    stage,
-                    stages: plan.stages.last().map_or(1, |s| s.index),
-                    epoch: p.epoch,
-                    batch: p.batch,
-                    batches: p.batches,
-                    loss: p.loss,
-                })
+                report(&Progress::of_fit(name, stage, stages, p))
             })
         },
         || {

@@ -5,7 +5,7 @@ use std::time::Duration;
 use std::time::Instant;
 
 use crate::support::server::{
-    Server, TINY, get_json, http, peak_rss_kib, temp_dir, tiny_rollouts, wait_terminal,
+    Server, TINY, get_json, http, peak_rss_kib, submit, temp_dir, wait_terminal,
 };
 
 /// What a load run measured.
@@ -25,19 +25,7 @@ fn load(name: &str, jobs: usize, pollers: usize) -> LoadReport {
     let dir = temp_dir(name);
     let srv = Server::start(&dir, &["--max-queued", "100000"]);
     let started = Instant::now();
-    let ids: Vec<String> = (0..jobs)
-        .map(|i| {
-            let a = http(
-                &srv.url,
-                "POST",
-                &format!("/jobs?{TINY}&seed={i}"),
-                &[("Content-Type", "application/x-ndjson")],
-                &tiny_rollouts(i as u64 % 8),
-            );
-            assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
-            a.json()["id"].as_str().unwrap().to_string()
-        })
-        .collect();
+    let ids: Vec<String> = (0..jobs).map(|i| submit(&srv.url, TINY, i)).collect();
     let finished = std::sync::atomic::AtomicBool::new(false);
     let latencies: Vec<f64> = std::thread::scope(|s| {
         let handles: Vec<_> = (0..pollers)

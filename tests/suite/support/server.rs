@@ -350,6 +350,20 @@ pub fn check(method: &str, template: &str, a: &Answer) {
     }
 }
 
+/// Submits job `i`: [`tiny_rollouts`] with salt i mod 8 under `settings` and `seed=i`;
+/// asserts the 202 and returns the job id.
+pub fn submit(url: &str, settings: &str, i: usize) -> String {
+    let a = http(
+        url,
+        "POST",
+        &format!("/jobs?{settings}&seed={i}"),
+        &[("Content-Type", "application/x-ndjson")],
+        &tiny_rollouts(i as u64 % 8),
+    );
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    a.json()["id"].as_str().unwrap().to_string()
+}
+
 /// Small generated rollouts (24 episodes × 30 steps, obs 4, act 2): a job on them with
 /// [`TINY`] takes a fraction of a second.
 pub fn tiny_rollouts(salt: u64) -> Vec<u8> {
