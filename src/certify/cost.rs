@@ -31,7 +31,7 @@
 //! It is an estimate, not a measurement: its use is to refuse before the `202` the jobs that
 //! would take days or more memory than the machine has, and to say what they would cost.
 //! It counts every epoch, so with early stopping it is an upper estimate. Measured on the
-//! shipped example (24 episodes, 20 601 steps, one core): `preset=paper` is estimated at
+//! shipped example as it then was (24 episodes, 20 601 steps, one core): `preset=paper` is estimated at
 //! 2.4·10¹⁰ FLOPs and 17 MiB and took 2.9 s of fit and bounds (≈ 8 GFLOP/s) at 21 MB peak
 //! RSS; the tight defaults are estimated at 6.6·10¹¹ FLOPs and 18 MiB and took 8 s (early
 //! stopping) at 23 MB.

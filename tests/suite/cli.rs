@@ -28,10 +28,10 @@ fn certify_example_writes_valid_certificate() {
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("failure rate"), "{stdout}");
-    assert!(stdout.contains("24 episodes"), "{stdout}");
+    assert!(stdout.contains("56 episodes"), "{stdout}");
     assert!(stdout.contains("value    L(ρ) ≤"), "{stdout}");
     let cert: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
-    assert_eq!(cert["input"]["episodes"], 24);
+    assert_eq!(cert["input"]["episodes"], 56);
     assert!(cert["value_risk"]["bound"].as_f64().unwrap() <= 1.0);
     assert_eq!(cert["input"]["test"]["episodes"], 10);
     assert_valid_certificate(&cert);

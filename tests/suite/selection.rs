@@ -300,10 +300,12 @@ fn certify_files(v: &std::path::Path, t: Option<&std::path::Path>, sets: &[&str]
     certify_sets(&vs, ts.as_ref(), sets)
 }
 
-/// The shipped example with README command 1's settings: it declares `return_range`, so the
-/// certificate has a return lower bound; the headline is the smallest candidate, and on 24
-/// episodes the planning block names the floor (more episodes) among the levers, since a
-/// perfect predictor's bound at n = 14 is most of it.
+/// Issue 11 item 4: the shipped example with README command 1's settings is a certificate
+/// worth having. It declares `return_range`, so there is a return lower bound; the headline
+/// is the smallest candidate and lies below the constant-predictor baseline the same
+/// certificate reports (each at δ = 0.025), so the summary does not say the network adds
+/// nothing; and the planning block still names more episodes among the levers, since on
+/// n = 42 bound episodes a perfect predictor's floor is most of the bound.
 #[test]
 fn example_certificate_reads_well() {
     let ex = crate::support::example_validation();
@@ -323,6 +325,20 @@ fn example_certificate_reads_well() {
         .map(|c| c.bound)
         .fold(f64::INFINITY, f64::min);
     assert_eq!(vr.bound, min);
+    let constant = cert.baselines.constant.bound_raw;
+    assert!(
+        vr.bound_raw < constant,
+        "example headline {} raw is not below the constant baseline {constant} raw",
+        vr.bound_raw
+    );
+    assert!(
+        !cert
+            .notes
+            .iter()
+            .any(|l| l.contains("no better than the constant")),
+        "{:?}",
+        cert.notes
+    );
     assert!(vr.planning.floor >= 0.5 * vr.bound, "{:?}", vr.planning);
     assert!(
         vr.planning.levers.contains(&"more_episodes"),

@@ -30,7 +30,7 @@ fn example_job_round_trip() {
         job["status"] == "queued" || job["status"] == "running",
         "{job}"
     );
-    assert_eq!(job["input"]["episodes"], 24);
+    assert_eq!(job["input"]["episodes"], 56);
 
     // Same key, same bytes and settings: the same job. Same key, other settings: 422.
     let again = submit_example(&srv.url, QUICK, &[("Idempotency-Key", "example-1")]);
