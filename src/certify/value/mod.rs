@@ -239,11 +239,6 @@ pub fn value_risk(
     check_settings(config, &budget, e)?;
     let h = split_end(config, e);
 
-    let t_chains = Instant::now();
-    let fits = fit_chains(config, problem, portions, &budget, h, progress)?;
-    let (fit_seconds, mut bound_seconds) = wall_split(t_chains.elapsed().as_secs_f64(), &fits);
-
-    let t_b = Instant::now();
     let ctx = Ctx {
         config,
         problem,
@@ -252,10 +247,14 @@ pub fn value_risk(
         segments: excess_segments(config)?,
         eval_seed: derive_seed(config.seed, SEED_EVAL, 0),
     };
-    let evals: Vec<ChainEval> = fits
-        .par_iter()
-        .map(|f| evaluate_chain(&ctx, f))
-        .collect::<Result<_, _>>()?;
+    let t_chains = Instant::now();
+    let (fits, evals): (Vec<ChainFit>, Vec<ChainEval>) =
+        fit_chains(&ctx, portions, &budget, h, progress)?
+            .into_iter()
+            .unzip();
+    let (fit_seconds, mut bound_seconds) = wall_split(t_chains.elapsed().as_secs_f64(), &fits);
+
+    let t_b = Instant::now();
     let chain = |m: Method| -> Result<(&ChainFit, &ChainEval), CertifyError> {
         let i = fits
             .iter()
@@ -385,19 +384,21 @@ pub fn value_risk(
 }
 
 /// Fit the run's chains (R-I, NR-I, NR-NI as [`chains_to_fit`] lists them) concurrently on
-/// the current rayon pool. Each chain reads only the problem, its plan and seeds derived from
-/// its index, so running them at once changes no number; the fits come back in list order
-/// and the first error in that order is returned. `progress` is called from whichever chain
+/// the current rayon pool, and evaluate each one ([`evaluate_chain`]: its train and test
+/// risks) as soon as it is fitted, so the evaluations fill the time a thread would wait for
+/// another chain. Each chain reads only the problem, its plan and seeds derived from its
+/// index, so running them at once changes no number; the fits come back in list order and
+/// the first error in that order is returned. `progress` is called from whichever chain
 /// reports, one call at a time; after it answered [`Control::Cancel`] once, every chain gets
 /// `Cancel` without a further call.
 fn fit_chains(
-    config: &Config,
-    problem: &Problem,
+    ctx: &Ctx<'_>,
     portions: &[Range<usize>],
     budget: &Budget,
     h: usize,
     progress: &mut (dyn FnMut(&Progress) -> Control + Send),
-) -> Result<Vec<ChainFit>, CertifyError> {
+) -> Result<Vec<(ChainFit, ChainEval)>, CertifyError> {
+    let (config, problem) = (ctx.config, ctx.problem);
     let e = problem.episodes();
     let shared = Mutex::new((progress, false));
     let report = |p: &Progress| -> Control {
@@ -429,10 +430,11 @@ fn fit_chains(
             }
         })
         .collect();
-    let fit = |i: usize, block_prior: Option<&fit::Posterior>| {
+    type Fitted = Result<(ChainFit, ChainEval), CertifyError>;
+    let fit = |i: usize, block_prior: Option<&fit::Posterior>| -> Fitted {
         let (method, cfg, plan) = &setups[i];
         let train_delta = budget.train_delta(*method, config);
-        fit_chain(
+        let mut chain = fit_chain(
             cfg,
             problem,
             plan,
@@ -440,7 +442,11 @@ fn fit_chains(
             train_delta,
             block_prior,
             &mut |p| report(p),
-        )
+        )?;
+        let t = Instant::now();
+        let eval = evaluate_chain(ctx, &chain)?;
+        chain.bound_seconds += t.elapsed().as_secs_f64();
+        Ok((chain, eval))
     };
     let Some((owner, sharers)) = shared_prior_block(&setups) else {
         let results: Vec<_> = (0..setups.len())
@@ -449,32 +455,40 @@ fn fit_chains(
             .collect();
         return results.into_iter().collect();
     };
-    // The block prior is fitted once, as its owner's (with that chain's seed), while the
-    // chains that do not start from it run; then the chains that do.
+    // The block prior is fitted once, as its owner's (with that chain's seed), on this thread
+    // while the chains that do not start from it are spawned for the others; then the chains
+    // that do, which an idle thread takes up without waiting for the spawned chains to end.
     let (cfg, plan) = (&setups[owner].1, &setups[owner].2);
-    let block = problem.restrict(0..plan.prior_end);
     let stage = plan.stages.first().map_or(1, |s| s.index);
     let stages = plan.stages.last().map_or(1, |s| s.index);
     let name = report::method_name(setups[owner].0);
-    let (prior, others) = rayon::join(
-        || {
-            build_prior(cfg, &block, chain_id(owner), &mut |p| {
-                report(&Progress::of_fit(name, stage, stages, p))
-            })
-        },
-        || {
-            (0..setups.len())
-                .into_par_iter()
-                .filter(|i| !sharers.contains(i))
-                .map(|i| (i, fit(i, None)))
-                .collect::<Vec<_>>()
-        },
-    );
-    let prior = prior?.0;
-    let mut results: Vec<(usize, Result<ChainFit, CertifyError>)> = sharers
-        .par_iter()
-        .map(|&i| (i, fit(i, Some(&prior))))
-        .collect();
+    let others = Mutex::new(Vec::new());
+    let mut results: Vec<(usize, Fitted)> = Vec::new();
+    rayon::scope(|s| {
+        for i in (0..setups.len()).filter(|i| !sharers.contains(i)) {
+            let (fit, others) = (&fit, &others);
+            s.spawn(move |_| {
+                let r = fit(i, None);
+                if let Ok(mut o) = others.lock() {
+                    o.push((i, r));
+                }
+            });
+        }
+        let block = problem.restrict(0..plan.prior_end);
+        let prior = build_prior(cfg, &block, chain_id(owner), &mut |p| {
+            report(&Progress::of_fit(name, stage, stages, p))
+        });
+        results = match prior {
+            Ok((prior, ..)) => sharers
+                .par_iter()
+                .map(|&i| (i, fit(i, Some(&prior))))
+                .collect(),
+            Err(e) => vec![(owner, Err(e))],
+        };
+    });
+    let others = others
+        .into_inner()
+        .map_err(|_| CertifyError::Data("internal: a chain fit panicked".into()))?;
     results.extend(others);
     results.sort_by_key(|(i, _)| *i);
     results.into_iter().map(|(_, r)| r).collect()
