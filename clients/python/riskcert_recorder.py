@@ -349,7 +349,8 @@ class RecordRollouts(_WrapperBase):  # type: ignore[misc, valid-type]
     Each ``reset`` starts an episode (ids 0, 1, 2, …); each ``step(action)`` writes the
     observation the action was taken in, the action, the reward and the end flags. An
     episode ends when a step returns ``terminated`` or ``truncated`` (or when ``reset`` or
-    ``close`` comes first; then both flags are false). ``close`` finishes the file.
+    ``close`` comes first; then both flags are false). A step that returns both, as
+    Gymnasium allows on a time limit's last step, is recorded as terminated only. ``close`` finishes the file.
 
     ``env_id`` and ``max_episode_steps`` are taken from ``env.spec`` unless given; other
     keyword arguments (``policy_id``, ``discount``, ``return_range``, …) go into the
@@ -411,6 +412,9 @@ class RecordRollouts(_WrapperBase):  # type: ignore[misc, valid-type]
         if not self._open:
             raise RuntimeError("call reset() before step(), and again after an episode ends")
         obs, reward, terminated, truncated, info = self.env.step(action)
+        # Gymnasium allows both flags at once (a terminal state on the time limit's last
+        # step); riskcert records one reason per end, and a terminal state wins.
+        recorded_truncated = bool(truncated) and not bool(terminated)
         self.recorder.write_step(
             self._episode,
             self._t,
@@ -418,12 +422,12 @@ class RecordRollouts(_WrapperBase):  # type: ignore[misc, valid-type]
             self._flat_action(action),
             reward,
             terminated,
-            truncated,
+            recorded_truncated,
         )
         self._t += 1
         self._obs = obs
         if terminated or truncated:
-            self._end(bool(terminated), bool(truncated))
+            self._end(bool(terminated), recorded_truncated)
         return obs, reward, terminated, truncated, info
 
     def close(self) -> None:

@@ -108,6 +108,41 @@ class RecorderTest(unittest.TestCase):
         self.assertEqual(first["observation"][0], 1.0)
         self.assertEqual(first["action"], [1.0])
 
+    def test_a_terminal_step_at_the_time_limit_is_recorded_as_terminated(self):
+        # Gymnasium lets a step return terminated and truncated both true (CartPole's pole
+        # falling on its 500th step); riskcert's convention has one reason per end, and a
+        # terminal state wins: its value is 0 whatever the time limit.
+        class FallsAtThree(gym.Env):
+            observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+            action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+            def reset(self, *, seed=None, options=None):
+                super().reset(seed=seed)
+                self.t = 0
+                return np.zeros(1, np.float32), {}
+
+            def step(self, action):
+                self.t += 1
+                return np.zeros(1, np.float32), 1.0, self.t == 3, False, {}
+
+        path = os.path.join(tempfile.mkdtemp(), "both.mcap")
+        inner = gym.wrappers.TimeLimit(FallsAtThree(), max_episode_steps=3)
+        env = rr.RecordRollouts(inner, path)
+        env.reset(seed=0)
+        flags = []
+        done = False
+        while not done:
+            _, _, term, trunc, _ = env.step(np.zeros(1, np.float32))
+            flags.append((term, trunc))
+            done = term or trunc
+        env.close()
+        self.assertEqual(flags[-1], (True, True), "the env itself returns both")
+        msgs, _ = messages(path)
+        steps = [json.loads(d) for t, _, _, d in msgs if t == rr.STEP_TOPIC]
+        ends = [json.loads(d) for t, _, _, d in msgs if t == rr.EPISODE_TOPIC]
+        self.assertEqual((steps[-1]["terminated"], steps[-1]["truncated"]), (True, False))
+        self.assertEqual((ends[0]["terminated"], ends[0]["truncated"]), (True, False))
+
     def test_non_finite_values_are_refused(self):
         w = rr.RolloutWriter(os.path.join(tempfile.mkdtemp(), "x.mcap"))
         with self.assertRaises(ValueError):
