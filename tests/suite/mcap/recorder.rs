@@ -86,3 +86,27 @@ fn python_recorder_output_ingests() {
     }
     assert_eq!(content_sha256(&json), content_sha256(&pb));
 }
+
+/// The Python recorder's own unit tests pass (`python3 -m unittest discover -s
+/// clients/python/tests`; among them a Gymnasium step that is terminated and truncated at
+/// once, recorded as terminated only). Skips without python3; without gymnasium or mcap the
+/// Python suite skips itself and reports OK.
+#[test]
+fn python_recorder_unit_tests_pass() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/clients/python/tests");
+    let run = std::process::Command::new("python3")
+        .args(["-m", "unittest", "discover", "-s", dir])
+        .output();
+    let out = match run {
+        Ok(out) => out,
+        Err(e) => {
+            eprintln!("SKIP: python3 not runnable ({e})");
+            return;
+        }
+    };
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    if stderr.contains("skipped") {
+        eprintln!("SKIP (python side): {}", stderr.trim());
+    }
+}
