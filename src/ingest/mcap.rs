@@ -53,9 +53,10 @@ mod frame;
 pub mod proto;
 mod records;
 mod steps;
+mod wire;
 
 use std::collections::HashMap;
-use std::io::{self, BufReader, Read};
+use std::io::{self, Read};
 
 use mcap::records::op;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
@@ -87,8 +88,6 @@ pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
 /// Default [`McapLimits::max_decoded_bytes`]: 1 GiB.
 pub const MAX_DECODED_BYTES: u64 = 1 << 30;
 
-/// Capacity of the buffer between the upload and the MCAP reader.
-const BUF_CAPACITY: usize = 256 * 1024;
 /// Most bytes handed to the MCAP reader at once: a record declaring a large length gets
 /// its buffer grown as its bytes arrive, not allocated up front.
 const READ_PIECE: usize = 256 * 1024;
@@ -124,7 +123,7 @@ impl Default for McapLimits {
 /// entry points [`read_reader_with`](super::read_reader_with) etc. use
 /// [`IngestLimits::mcap`](super::IngestLimits::mcap) for MCAP uploads).
 /// [`Source::sha256`] covers every byte read.
-pub fn read_reader_with_limits<R: Read>(
+pub fn read_reader_with_limits<R: Read + Send>(
     reader: R,
     limits: &McapLimits,
 ) -> Result<RolloutSet, IngestError> {
@@ -141,16 +140,16 @@ pub fn read_bytes_with_limits(
 
 /// Reads an MCAP upload whose first bytes `head` were already taken from `hashing`, into
 /// the empty builder `b` (which carries the episode/step limits and the column mode).
-pub(super) fn read_hashed<R: Read>(
+pub(super) fn read_hashed<R: Read + Send>(
     head: &[u8],
     mut hashing: HashingReader<R>,
     limits: &McapLimits,
     b: Builder,
 ) -> Result<RolloutSet, IngestError> {
-    let (builder, compression) = {
-        let src = BufReader::with_capacity(BUF_CAPACITY, head.chain(&mut hashing));
-        decode(src, limits, b)?
-    };
+    // Reading and hashing the raw bytes runs on a second thread, a bounded queue ahead of
+    // the decompressing and decoding on this one.
+    let (builder, compression) =
+        super::ahead::read_ahead(head.chain(&mut hashing), |r| decode(r, limits, b))?;
     io::copy(&mut hashing, &mut io::sink()).map_err(|source| IngestError::Read { source })?;
     let (sha256, bytes) = hashing.finish();
     Ok(super::finish(
@@ -367,7 +366,7 @@ struct Decoder {
     topics: Vec<String>,
     /// The channel of the last step message and its codec.
     last_step_channel: Option<(u16, Codec)>,
-    proto_step: proto::Step,
+    proto_step: wire::WireStep,
     obs: Vec<f32>,
     act: Vec<f32>,
     /// What the `/rollout/episode` cross-check left out.
@@ -386,7 +385,7 @@ impl Decoder {
             after_data_end: false,
             topics: Vec::new(),
             last_step_channel: None,
-            proto_step: proto::Step::default(),
+            proto_step: wire::WireStep::default(),
             obs: Vec::new(),
             act: Vec::new(),
             summary_notes: SummaryNotes::default(),
@@ -606,8 +605,7 @@ impl Decoder {
         match codec {
             Codec::Protobuf => {
                 let s = &mut self.proto_step;
-                s.clear();
-                s.merge(data).map_err(|e| bad(e.to_string()))?;
+                s.decode(data).map_err(bad)?;
                 self.steps.push(&StepIn {
                     episode: s.episode,
                     t: s.t,
