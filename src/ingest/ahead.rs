@@ -1,5 +1,6 @@
-//! Decoding ahead: a decompressing reader run on a second thread while the calling thread
-//! parses, joined by a bounded queue of byte pieces, so inflating and parsing overlap.
+//! Reading ahead: a reader run on a second thread while the calling thread parses, joined by
+//! a bounded queue of byte pieces, so inflating gzip (or reading and hashing an MCAP file's
+//! raw bytes) overlaps with parsing.
 //!
 //! At most [`QUEUE`] pieces of [`PIECE`] bytes wait between the two threads: memory stays
 //! bounded whatever the stream, and a decoded-size limit enforced by the source (a
