@@ -1,5 +1,5 @@
-//! The Python recorder (`clients/python/`): it embeds the current descriptor, and its output
-//! ingests.
+//! The Python recorder (`clients/python/`): it embeds the current descriptor, its output
+//! ingests, and its own unit tests pass.
 
 use riskcert::ingest::mcap::proto;
 use riskcert::ingest::{self, content_sha256};
@@ -10,6 +10,21 @@ use crate::support::tmp::TempDir;
 
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Runs `python3 ARGS…`; `None` (after printing why) where python3 cannot be started.
+fn python3<I, S>(args: I) -> Option<std::process::Output>
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    match std::process::Command::new("python3").args(args).output() {
+        Ok(out) => Some(out),
+        Err(e) => {
+            eprintln!("SKIP: python3 not runnable ({e})");
+            None
+        }
+    }
 }
 
 /// The Python recorder embeds the FileDescriptorSet (it has no protoc); it must be this one.
@@ -46,17 +61,9 @@ fn python_recorder_output_ingests() {
         "/clients/python/examples/record_pendulum.py"
     );
     let dir = TempDir::new("pyrec");
-    let run = std::process::Command::new("python3")
-        .arg(script)
-        .arg(&dir)
-        .args(["3", "20"])
-        .output();
-    let out = match run {
-        Ok(out) => out,
-        Err(e) => {
-            eprintln!("SKIP: python3 not runnable ({e})");
-            return;
-        }
+    let args: [&std::ffi::OsStr; 4] = [script.as_ref(), dir.as_ref(), "3".as_ref(), "20".as_ref()];
+    let Some(out) = python3(args) else {
+        return;
     };
     if out.status.code() == Some(77) {
         eprintln!("SKIP: {}", String::from_utf8_lossy(&out.stderr).trim());
@@ -94,15 +101,8 @@ fn python_recorder_output_ingests() {
 #[test]
 fn python_recorder_unit_tests_pass() {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/clients/python/tests");
-    let run = std::process::Command::new("python3")
-        .args(["-m", "unittest", "discover", "-s", dir])
-        .output();
-    let out = match run {
-        Ok(out) => out,
-        Err(e) => {
-            eprintln!("SKIP: python3 not runnable ({e})");
-            return;
-        }
+    let Some(out) = python3(["-m", "unittest", "discover", "-s", dir]) else {
+        return;
     };
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
