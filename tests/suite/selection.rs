@@ -372,6 +372,40 @@ fn ant_fixture_headline_beats_the_constant() {
     assert!(vr.bound_raw <= 65_000.0, "{}", vr.bound_raw);
 }
 
+/// Issue 11's goal on a real data set where the network is far better than a constant: the
+/// shipped CartPole-v1 rollouts of a linear policy (160 validation episodes, half of them
+/// falling; 100 test episodes; `clients/python/examples/record_cartpole.py`), certified with
+/// the clip declared from the environment alone ((1 − 0.99⁵⁰⁰)/0.01 = 99.343, squared). The
+/// network's test risk at the episode unit is at least 10× below the constant's, and then the
+/// headline is at most 0.75 × the constant baseline's bound (measured: 157× and 0.23).
+#[test]
+fn cartpole_headline_is_well_below_the_constant() {
+    let v = crate::support::repo_path("examples/cartpole-linear-validation.mcap");
+    let t = crate::support::repo_path("examples/cartpole-linear-test.mcap");
+    let cert = certify_files(&v, Some(&t), &["loss.clip=9869.0221"]);
+    let vr = &cert.value_risk;
+    let constant = &cert.baselines.constant;
+    let net_test = vr.test_by_unit.expect("a test file was given").episode;
+    let const_test = constant
+        .test_by_unit
+        .expect("the constant's test risk")
+        .episode;
+    eprintln!(
+        "cartpole: headline {} {:.1} raw, constant {:.1} raw; test {net_test:.3e} vs {const_test:.3e}",
+        vr.method, vr.bound_raw, constant.bound_raw
+    );
+    assert!(
+        const_test >= 10.0 * net_test,
+        "test risks {net_test} (network) and {const_test} (constant)"
+    );
+    assert!(
+        vr.bound_raw <= 0.75 * constant.bound_raw,
+        "headline {} raw against the constant's {} raw",
+        vr.bound_raw,
+        constant.bound_raw
+    );
+}
+
 /// Too few episodes for the portion schedule (10 < the 22 the paper's T = 6 needs) drop the
 /// recursive candidate under `select` — written into `config`, its share of δ unused — rather
 /// than refusing the upload; the other candidates still make the headline.
