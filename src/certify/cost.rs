@@ -236,8 +236,9 @@ struct Chain {
 }
 
 /// Training rows and minibatches of `pairs` trained for at most `epochs` in batches of
-/// `batch` by `fits` fits, each cut to `max_steps` steps as the trainer cuts it (bounded
-/// above by treating the pairs as one fit of `fits`·`max_steps` steps).
+/// `batch` by `fits` fits, each cut to `max_steps` steps by the trainer's own rule
+/// ([`TrainOptions::epoch_limit`](crate::fit::TrainOptions::epoch_limit)), bounded above by
+/// treating the pairs as one fit of `fits`·`max_steps` steps.
 fn fit_rows(
     pairs: f64,
     epochs: f64,
@@ -246,10 +247,13 @@ fn fit_rows(
     fits: f64,
 ) -> (f64, f64) {
     let batches = (pairs / batch).ceil();
-    let epochs = match max_steps {
-        Some(s) if batches > 0.0 => epochs.min((fits * s as f64 / batches).ceil().max(1.0)),
-        _ => epochs,
+    let options = crate::fit::TrainOptions {
+        batch_size: batch as usize,
+        epochs: epochs as usize,
+        max_steps: max_steps.map(|s| (fits * s as f64).ceil() as usize),
+        ..Default::default()
     };
+    let epochs = options.epoch_limit(pairs.ceil() as usize) as f64;
     (pairs * epochs, batches * epochs)
 }
 

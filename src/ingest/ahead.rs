@@ -60,9 +60,9 @@ fn produce<S: Read>(mut source: S, tx: SyncSender<io::Result<Vec<u8>>>) {
     }
 }
 
-/// Reads until `buf` is full, the source ends or it fails: the bytes read, and the error
-/// that stopped it, if one did.
-fn fill<S: Read>(source: &mut S, buf: &mut [u8]) -> (usize, Option<io::Error>) {
+/// Reads until `buf` is full, the source ends or it fails (retrying interrupted reads): the
+/// bytes read, and the error that stopped it, if one did. Also reads an upload's magic bytes.
+pub(super) fn fill<S: Read>(source: &mut S, buf: &mut [u8]) -> (usize, Option<io::Error>) {
     let mut n = 0;
     while n < buf.len() {
         match source.read(&mut buf[n..]) {

@@ -78,7 +78,10 @@ fn read_any<R: Read + Send>(reader: R, b: Builder) -> Result<RolloutSet, IngestE
     let limits = b.limits;
     let mut hashing = HashingReader::new(reader);
     let mut head = [0u8; 8];
-    let n = read_head(&mut hashing, &mut head).map_err(|source| IngestError::Read { source })?;
+    let (n, failed) = ahead::fill(&mut hashing, &mut head);
+    if let Some(source) = failed {
+        return Err(IngestError::Read { source });
+    }
     let head = &head[..n];
     if n == 0 {
         return Err(IngestError::Empty { detail: "0 bytes" });
@@ -166,20 +169,6 @@ fn path_into(path: &Path, b: Builder) -> Result<RolloutSet, IngestError> {
         IngestError::Read { source } => io_err(source),
         other => other,
     })
-}
-
-/// Reads up to `head.len()` bytes, fewer only at end of input.
-fn read_head<R: Read>(r: &mut R, head: &mut [u8]) -> io::Result<usize> {
-    let mut n = 0;
-    while n < head.len() {
-        match r.read(&mut head[n..]) {
-            Ok(0) => break,
-            Ok(k) => n += k,
-            Err(e) if e.kind() == io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e),
-        }
-    }
-    Ok(n)
 }
 
 /// Rejects containers this build cannot read.

@@ -289,13 +289,14 @@ pub(super) fn fit_chain(
     let t_fit = Instant::now();
     let mut fit_seconds = 0.0;
 
-    // The prior block: a restricted copy of the problem, so nothing else can leak in.
-    let prior_block = problem.restrict(0..plan.prior_end);
     let mut stage_progress =
         |stage: usize, p: &fit::Progress| progress(&Progress::of_fit(name, stage, last_index, p));
     let mut prior = match block_prior {
         Some(p) => p.clone(),
         None => {
+            // The prior block: a restricted copy of the problem, so nothing else can leak in
+            // (made only here: a chain handed its block prior needs no copy).
+            let prior_block = problem.restrict(0..plan.prior_end);
             build_prior(config, &prior_block, chain, &mut |p| {
                 stage_progress(plan.stages.first().map_or(1, |s| s.index), p)
             })?
