@@ -311,6 +311,33 @@ mod tests {
         );
     }
 
+    /// The group-nesting limit: unknown groups nested `MAX_GROUP_DEPTH` deep are skipped (the
+    /// fields after them still decode), one level deeper is refused by name, and a message of
+    /// a million open groups fails at the limit instead of exhausting the stack.
+    #[test]
+    fn group_nesting_stops_at_its_limit() {
+        let nested = |depth: usize, close: bool| {
+            let mut m = Vec::new();
+            for _ in 0..depth {
+                m.extend([0xc3, 0x01]); // start group 24
+            }
+            if close {
+                for _ in 0..depth {
+                    m.extend([0xc4, 0x01]); // end group 24
+                }
+            }
+            m.extend([0x10, 0x07]); // t = 7
+            m
+        };
+        let mut w = WireStep::default();
+        w.decode(&nested(MAX_GROUP_DEPTH, true)).unwrap();
+        assert_eq!(w.t, 7);
+        let err = w.decode(&nested(MAX_GROUP_DEPTH + 1, true)).unwrap_err();
+        assert!(err.contains("nest deeper than 100"), "{err}");
+        let err = w.decode(&nested(1_000_000, false)).unwrap_err();
+        assert!(err.contains("nest deeper than 100"), "{err}");
+    }
+
     /// Malformed messages are refused, each saying where, and prost refuses them too: a
     /// truncated varint or field, a packed run that is not whole floats, a known field with
     /// the wrong wire type, wire types 6 and 7, field 0, a group without its end.
