@@ -4,6 +4,7 @@
 //! it resolves every setting ([`config`]), makes the policy-level statements ([`policy`]) and
 //! records what each number assumes.
 
+mod arriving;
 pub mod comparison;
 pub mod config;
 pub mod cost;
@@ -13,6 +14,7 @@ pub mod policy;
 pub mod problem;
 pub mod value;
 
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use serde::Serialize;
@@ -24,6 +26,7 @@ pub use crate::fit::Control;
 /// The pool a run's threads come from (see `fit::with_threads`).
 pub use crate::fit::{available_threads, with_threads};
 use crate::rollout::{Compression, Format, RolloutSet};
+use arriving::TestProblem;
 use config::{Config, ConfigError, ConfigSources, SampleUnit};
 use policy::PolicyCertificate;
 use problem::Problem;
@@ -186,77 +189,136 @@ pub fn certify_with_progress(
     let started = Instant::now();
     let v = inputs.validation;
     let (config, policy) = checked_submission(v, inputs.test, sources)?;
-    // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at the
-    // transition unit (a stronger premise that replaces it).
-    let assumes = match config.sample_unit {
-        SampleUnit::Episode => vec!["iid_episodes"],
-        SampleUnit::Transition => vec!["iid_transitions"],
+    let arrived = inputs
+        .test
+        .map(|t| arriving::Arrived::of(t, &config))
+        .transpose()?;
+    let test = arrived
+        .as_ref()
+        .map_or(TestProblem::Absent, TestProblem::Ready);
+    let run = Run {
+        validation: v,
+        parse_seconds: inputs.parse_seconds,
+        started,
     };
-    let time_limit = if config.time_feature {
+    run.certify(config, policy, test, progress)
+}
+
+/// [`certify_with_progress`] with the test rollouts read beside the fits (issue 15): the test
+/// set only ever gives test risks, so the chains start on the validation set while
+/// `read_test` reads it on a thread of its own. There it is checked against the validation
+/// set as [`check_submission`] checks it (dimensions, distinct episodes and seeds, the time
+/// limit); the first evaluation that needs it waits for it. A test set that cannot be read
+/// or is refused fails the run with its own error, and no certificate is made without it.
+/// The certificate is the one [`certify_with_progress`] makes from the same sets, except
+/// `timing` (`parse_seconds` is the validation set's only: `validation_parse_seconds`).
+pub fn certify_reading_test(
+    validation: &RolloutSet,
+    validation_parse_seconds: f64,
+    read_test: impl FnOnce() -> Result<RolloutSet, CertifyError> + Send,
+    sources: &ConfigSources,
+    progress: &mut (dyn FnMut(&Progress) -> Control + Send),
+) -> Result<Certificate, CertifyError> {
+    let started = Instant::now();
+    let (config, policy) = checked_submission(validation, None, sources)?;
+    let cell = OnceLock::new();
+    let run = Run {
+        validation,
+        parse_seconds: validation_parse_seconds,
+        started,
+    };
+    let outcome = std::thread::scope(|s| {
+        s.spawn(|| arriving::read_beside(&cell, read_test, validation, &config));
+        run.certify(
+            config.clone(),
+            policy,
+            TestProblem::Arriving(&cell),
+            progress,
+        )
+    });
+    arriving::settle(outcome, cell)
+}
+
+/// One checked run: the validation set, and when the run started.
+struct Run<'a> {
+    validation: &'a RolloutSet,
+    parse_seconds: f64,
+    started: Instant,
+}
+
+impl Run<'_> {
+    /// The value-risk fits and the certificate, from settings and policy statements that
+    /// [`checked_submission`] resolved.
+    fn certify(
+        &self,
+        config: Config,
+        policy: PolicyCertificate,
+        test: TestProblem<'_>,
+        progress: &mut (dyn FnMut(&Progress) -> Control + Send),
+    ) -> Result<Certificate, CertifyError> {
+        let v = self.validation;
+        // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at
+        // the transition unit (a stronger premise that replaces it).
+        let assumes = match config.sample_unit {
+            SampleUnit::Episode => vec!["iid_episodes"],
+            SampleUnit::Transition => vec!["iid_transitions"],
+        };
+        let problem = Problem::build(v, config.discount, config.stride, time_limit(&config))?;
+        let portions = cut_used_portions(v.episodes(), &config)?;
+        let outcome = value::value_risk(&config, &problem, test, &portions, progress)?;
+        let mut notes = outcome.notes;
+        if config.sample_unit == SampleUnit::Transition {
+            notes.push(
+                "sample_unit=transition treats every kept step as an i.i.d. draw (as the paper does); steps of one episode are dependent, so value_risk.bound rests on that assumption — value_risk.by_unit.episode is the bound under i.i.d. episodes only".into(),
+            );
+        }
+        let input = InputInfo {
+            sha256: v.source.sha256.clone(),
+            content_sha256: crate::ingest::content_sha256(v),
+            format: v.source.format,
+            compression: v.source.compression,
+            bytes: v.source.bytes,
+            episodes: v.episodes(),
+            steps: v.steps(),
+            obs_dim: v.obs_dim,
+            act_dim: v.act_dim,
+            metadata: v.metadata.clone(),
+            test: test.input()?,
+            notes: v.notes.clone(),
+        };
+        let elapsed = self.started.elapsed().as_secs_f64();
+        Ok(Certificate {
+            schema: SCHEMA,
+            id: None,
+            job_id: None,
+            riskcert_version: env!("CARGO_PKG_VERSION"),
+            created_at: humantime::format_rfc3339_millis(std::time::SystemTime::now()).to_string(),
+            input,
+            config,
+            assumes,
+            value_risk: outcome.value_risk,
+            baselines: outcome.baselines,
+            policy,
+            incumbent_id: None,
+            comparison: None,
+            timing: Timing {
+                total_seconds: self.parse_seconds + elapsed,
+                parse_seconds: self.parse_seconds,
+                fit_seconds: outcome.fit_seconds,
+                bound_seconds: outcome.bound_seconds,
+            },
+            notes,
+        })
+    }
+}
+
+/// The time limit the network's time feature reads, when it is on.
+fn time_limit(config: &Config) -> Option<usize> {
+    if config.time_feature {
         config.time_limit
     } else {
         None
-    };
-    let problem = Problem::build(v, config.discount, config.stride, time_limit)?;
-    let test_problem = inputs
-        .test
-        .map(|t| Problem::build(t, config.discount, config.stride, time_limit))
-        .transpose()?;
-    let portions = cut_used_portions(v.episodes(), &config)?;
-    let outcome = value::value_risk(
-        &config,
-        &problem,
-        test_problem.as_ref(),
-        &portions,
-        progress,
-    )?;
-    let mut notes = outcome.notes;
-    if config.sample_unit == SampleUnit::Transition {
-        notes.push(
-            "sample_unit=transition treats every kept step as an i.i.d. draw (as the paper does); steps of one episode are dependent, so value_risk.bound rests on that assumption — value_risk.by_unit.episode is the bound under i.i.d. episodes only".into(),
-        );
     }
-    let input = InputInfo {
-        sha256: v.source.sha256.clone(),
-        content_sha256: crate::ingest::content_sha256(v),
-        format: v.source.format,
-        compression: v.source.compression,
-        bytes: v.source.bytes,
-        episodes: v.episodes(),
-        steps: v.steps(),
-        obs_dim: v.obs_dim,
-        act_dim: v.act_dim,
-        metadata: v.metadata.clone(),
-        test: inputs.test.map(|t| TestInput {
-            sha256: t.source.sha256.clone(),
-            episodes: t.episodes(),
-            steps: t.steps(),
-        }),
-        notes: v.notes.clone(),
-    };
-    let elapsed = started.elapsed().as_secs_f64();
-    Ok(Certificate {
-        schema: SCHEMA,
-        id: None,
-        job_id: None,
-        riskcert_version: env!("CARGO_PKG_VERSION"),
-        created_at: humantime::format_rfc3339_millis(std::time::SystemTime::now()).to_string(),
-        input,
-        config,
-        assumes,
-        value_risk: outcome.value_risk,
-        baselines: outcome.baselines,
-        policy,
-        incumbent_id: None,
-        comparison: None,
-        timing: Timing {
-            total_seconds: inputs.parse_seconds + elapsed,
-            parse_seconds: inputs.parse_seconds,
-            fit_seconds: outcome.fit_seconds,
-            bound_seconds: outcome.bound_seconds,
-        },
-        notes,
-    })
 }
 
 /// The portions the headline needs: only the recursive chain (`recursive`, `best`, `select`
@@ -339,26 +401,49 @@ fn checked_submission(
     let mut config = config::resolve(sources, &validation.metadata)?;
     value::resolve_for_episodes(&mut config, validation.episodes());
     distinct::check_distinct_episodes(validation, test)?;
-    if let Some(t) = test
-        && (t.obs_dim != validation.obs_dim || t.act_dim != validation.act_dim)
-    {
-        return Err(CertifyError::Data(format!(
-            "the test rollouts have obs_dim {} / act_dim {}, the validation rollouts {} / {}: they must come from the same environment",
-            t.obs_dim, t.act_dim, validation.obs_dim, validation.act_dim
-        )));
+    if let Some(t) = test {
+        check_dimensions(validation, t)?;
     }
     cut_used_portions(validation.episodes(), &config)?;
     value::loss_clip(&config)?;
     check_run_guards(validation, &config)?;
     let policy = policy::certify_policy(validation, &config)?;
-    if config.time_feature
-        && let Some(limit) = config.time_limit
-    {
-        for set in std::iter::once(validation).chain(test) {
-            for e in 0..set.episodes() {
-                problem::check_episode_length(set, e, limit)?;
-            }
-        }
+    for set in std::iter::once(validation).chain(test) {
+        check_episode_lengths(set, &config)?;
     }
     Ok((config, policy))
+}
+
+/// What [`checked_submission`] checks of a test set against its validation set under the
+/// resolved `config`: distinct episodes and seeds across both, the same dimensions, and the
+/// declared time limit.
+fn check_test(
+    validation: &RolloutSet,
+    test: &RolloutSet,
+    config: &Config,
+) -> Result<(), CertifyError> {
+    distinct::check_distinct_episodes(validation, Some(test))?;
+    check_dimensions(validation, test)?;
+    check_episode_lengths(test, config)
+}
+
+/// The test rollouts come from the validation rollouts' environment (same dimensions).
+fn check_dimensions(validation: &RolloutSet, test: &RolloutSet) -> Result<(), CertifyError> {
+    if test.obs_dim != validation.obs_dim || test.act_dim != validation.act_dim {
+        return Err(CertifyError::Data(format!(
+            "the test rollouts have obs_dim {} / act_dim {}, the validation rollouts {} / {}: they must come from the same environment",
+            test.obs_dim, test.act_dim, validation.obs_dim, validation.act_dim
+        )));
+    }
+    Ok(())
+}
+
+/// Every episode of `set` fits the declared time limit, when the time feature reads it.
+fn check_episode_lengths(set: &RolloutSet, config: &Config) -> Result<(), CertifyError> {
+    if let Some(limit) = time_limit(config) {
+        for e in 0..set.episodes() {
+            problem::check_episode_length(set, e, limit)?;
+        }
+    }
+    Ok(())
 }

@@ -72,7 +72,63 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
     let sources = sources
         .with_sets(&args.sets)
         .map_err(|e| CliError::input(e.to_string()))?;
-    // The uploads are independent: parse them on separate threads.
+    let threads = args
+        .threads
+        .map_or_else(crate::fit::available_threads, usize::from);
+    let mut cert = match (&args.test, &args.incumbent) {
+        (Some(test), None) => certify_test_beside(args, test, &sources, threads, started)?,
+        _ => certify_read_first(args, &sources, threads, started)?,
+    };
+    cert.incumbent_id = args.incumbent_id.clone();
+    if let Some(out) = &args.out {
+        write_atomically(out, &cert)?;
+    }
+    Ok(cert)
+}
+
+/// A certification error as the CLI reports it: bound arithmetic is internal, the rest is
+/// about the input.
+fn as_cli(e: certify::CertifyError) -> CliError {
+    match e {
+        certify::CertifyError::Bound(_) => CliError::other(e.to_string()),
+        _ => CliError::input(e.to_string()),
+    }
+}
+
+/// Certify with the test set read beside the fits: it only gives test risks, so the chains
+/// start as soon as the validation set is read (`certify::certify_reading_test`).
+fn certify_test_beside(
+    args: &CertifyArgs,
+    test: &Path,
+    sources: &ConfigSources,
+    threads: usize,
+    started: Instant,
+) -> Result<Certificate, CliError> {
+    let validation = read_rollouts(&args.validation, "validation rollouts")?;
+    let parse_seconds = started.elapsed().as_secs_f64();
+    // The message `read_rollouts` gives; `as_cli` makes it an input error, as it was.
+    let read_test = || {
+        ingest::read_path(test).map_err(|e| {
+            certify::CertifyError::Data(format!("test rollouts {}: {e}", test.display()))
+        })
+    };
+    crate::fit::with_threads(threads, || {
+        certify::certify_reading_test(&validation, parse_seconds, read_test, sources, &mut |_| {
+            certify::Control::Continue
+        })
+    })
+    .map_err(|e| CliError::other(e.to_string()))?
+    .map_err(as_cli)
+}
+
+/// Certify with every upload read first, on separate threads: what a comparison with an
+/// incumbent needs, since it is checked before anything is fitted.
+fn certify_read_first(
+    args: &CertifyArgs,
+    sources: &ConfigSources,
+    threads: usize,
+    started: Instant,
+) -> Result<Certificate, CliError> {
     let (validation, test, incumbent) = std::thread::scope(|s| {
         let test = args
             .test
@@ -95,15 +151,11 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
     let test = test.transpose()?;
     let incumbent = incumbent.transpose()?;
     let parse_seconds = started.elapsed().as_secs_f64();
-    let as_cli = |e: certify::CertifyError| match e {
-        certify::CertifyError::Bound(_) => CliError::other(e.to_string()),
-        _ => CliError::input(e.to_string()),
-    };
     // The comparison is checked before anything is fitted.
     let comparison = incumbent
         .as_ref()
         .map(|inc| {
-            certify::comparison::compare_submission(&validation, test.as_ref(), &sources, inc)
+            certify::comparison::compare_submission(&validation, test.as_ref(), sources, inc)
         })
         .transpose()
         .map_err(as_cli)?;
@@ -112,17 +164,10 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
         test: test.as_ref(),
         parse_seconds,
     };
-    let threads = args
-        .threads
-        .map_or_else(crate::fit::available_threads, usize::from);
-    let mut cert = crate::fit::with_threads(threads, || certify::certify(inputs, &sources))
+    let mut cert = crate::fit::with_threads(threads, || certify::certify(inputs, sources))
         .map_err(|e| CliError::other(e.to_string()))?
         .map_err(as_cli)?;
     cert.comparison = comparison;
-    cert.incumbent_id = args.incumbent_id.clone();
-    if let Some(out) = &args.out {
-        write_atomically(out, &cert)?;
-    }
     Ok(cert)
 }
 

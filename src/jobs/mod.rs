@@ -564,7 +564,8 @@ async fn finish(
 }
 
 /// Read the job's uploads and certify them (on a blocking thread); with an incumbent, add
-/// the comparison with its rollouts (checked before anything is fitted) and its id.
+/// the comparison with its rollouts (checked before anything is fitted) and its id; without
+/// one, the test upload is read beside the fits (`certify::certify_reading_test`).
 fn certify_job(
     store: &Store,
     job: &Job,
@@ -578,15 +579,40 @@ fn certify_job(
             .map_err(|e| CertifyError::Data(format!("stored {what} upload {sha}: {e}")))
     };
     let validation = read(&job.validation.sha256, "validation")?;
+    let sources = ConfigSources {
+        file: job.request.config.clone(),
+        sets: job.request.sets.clone(),
+    };
+    let mut last_report = Instant::now() - Duration::from_secs(1);
+    let mut on_progress = |p: &Progress| {
+        if last_report.elapsed() >= Duration::from_millis(200) {
+            last_report = Instant::now();
+            if let Ok(mut slot) = progress.lock() {
+                *slot = Some(progress_json(p));
+            }
+        }
+        if stop.load(Ordering::Relaxed) == GO {
+            Control::Continue
+        } else {
+            Control::Cancel
+        }
+    };
+    if let (Some(sha), None) = (job.test_sha256.as_deref(), incumbent) {
+        // With no comparison to check first, the test set is read beside the fits.
+        let cert = certify::certify_reading_test(
+            &validation,
+            parse_started.elapsed().as_secs_f64(),
+            || read(sha, "test"),
+            &sources,
+            &mut on_progress,
+        )?;
+        return Ok(Box::new(cert));
+    }
     let test = job
         .test_sha256
         .as_deref()
         .map(|sha| read(sha, "test"))
         .transpose()?;
-    let sources = ConfigSources {
-        file: job.request.config.clone(),
-        sets: job.request.sets.clone(),
-    };
     let comparison = incumbent
         .map(|inc| {
             let rollouts = ingest::read_path(&inc.path).map_err(|e| {
@@ -602,20 +628,6 @@ fn certify_job(
         validation: &validation,
         test: test.as_ref(),
         parse_seconds: parse_started.elapsed().as_secs_f64(),
-    };
-    let mut last_report = Instant::now() - Duration::from_secs(1);
-    let mut on_progress = |p: &Progress| {
-        if last_report.elapsed() >= Duration::from_millis(200) {
-            last_report = Instant::now();
-            if let Ok(mut slot) = progress.lock() {
-                *slot = Some(progress_json(p));
-            }
-        }
-        if stop.load(Ordering::Relaxed) == GO {
-            Control::Continue
-        } else {
-            Control::Cancel
-        }
     };
     let mut cert = certify::certify_with_progress(inputs, &sources, &mut on_progress)?;
     if let Some(inc) = incumbent {

@@ -3,6 +3,7 @@
 mod support;
 
 mod api;
+mod arriving;
 mod bounds_vectors;
 mod browser;
 mod certify;

@@ -26,22 +26,12 @@ const WIDE: &[&str] = &[
 /// The certificate's numbers: `value_risk`, `baselines` and `policy` with every wall-clock
 /// `seconds` field (at any depth) removed.
 fn numbers(c: &Certificate) -> Value {
-    fn strip(v: &mut Value) {
-        match v {
-            Value::Object(m) => {
-                m.remove("seconds");
-                m.values_mut().for_each(strip);
-            }
-            Value::Array(a) => a.iter_mut().for_each(strip),
-            _ => {}
-        }
-    }
     let mut v = serde_json::json!({
         "value_risk": serde_json::to_value(&c.value_risk).unwrap(),
         "baselines": serde_json::to_value(&c.baselines).unwrap(),
         "policy": serde_json::to_value(&c.policy).unwrap(),
     });
-    strip(&mut v);
+    crate::support::certificate::strip_seconds(&mut v);
     v
 }
 

@@ -6,6 +6,7 @@
 use std::ops::Range;
 
 use super::super::CertifyError;
+use super::super::arriving::TestProblem;
 use super::super::config::{Config, SampleUnit};
 use super::super::problem::Problem;
 use super::chain::ChainFit;
@@ -22,7 +23,8 @@ use crate::fit::{Posterior, clipped_loss};
 pub(super) struct Ctx<'a> {
     pub(super) config: &'a Config,
     pub(super) problem: &'a Problem,
-    pub(super) test: Option<&'a Problem>,
+    /// The test problem (possibly still arriving: see `certify::arriving`).
+    pub(super) test: TestProblem<'a>,
     pub(super) clip: f64,
     pub(super) segments: Segments,
     /// Seed of the single-draw train/test evaluations of posteriors.
@@ -172,6 +174,7 @@ pub(super) fn fixed_headline(
     let train = unit_means(&train_losses, problem, 0..prior_end).at(unit);
     let test = ctx
         .test
+        .problem()?
         .map(|t| -> Result<ByUnit, CertifyError> {
             let l = predictor.losses(t, 0..t.episodes(), clip)?;
             Ok(unit_means(&l, t, 0..t.episodes()))
@@ -214,6 +217,7 @@ pub(super) fn evaluate_chain(ctx: &Ctx<'_>, fit: &ChainFit) -> Result<ChainEval,
     let train_draws = loss_draws(post, problem, all.clone(), 1, ctx.eval_seed, clip)?;
     let test = ctx
         .test
+        .problem()?
         .map(|t| -> Result<ByUnit, CertifyError> {
             let l = loss_draws(post, t, 0..t.episodes(), 1, ctx.eval_seed, clip)?;
             Ok(unit_means(&l, t, 0..t.episodes()))

@@ -20,6 +20,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use super::CertifyError;
+use super::arriving::TestProblem;
 use super::config::{Config, Method, SampleUnit, Standardize};
 use super::problem::Problem;
 use crate::fit::{self, Control};
@@ -226,10 +227,10 @@ fn check_settings(config: &Config, budget: &Budget, episodes: usize) -> Result<(
 }
 
 /// The value-risk certificate and its baselines for `problem` (validation) under `config`.
-pub fn value_risk(
+pub(super) fn value_risk(
     config: &Config,
     problem: &Problem,
-    test: Option<&Problem>,
+    test: TestProblem<'_>,
     portions: &[Range<usize>],
     progress: &mut (dyn FnMut(&Progress) -> Control + Send),
 ) -> Result<ValueOutcome, CertifyError> {

@@ -1,0 +1,174 @@
+//! `certify_reading_test`: the test set read beside the fits (issue 15) gives the certificate
+//! the up-front path gives, and is refused for exactly what the up-front checks refuse,
+//! whenever it arrives; a reader that fails or panics fails the run instead of hanging it.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use riskcert::certify::{
+    Certificate, CertifyError, Control, certify_reading_test, certify_with_progress,
+};
+use riskcert::rollout::RolloutSet;
+use serde_json::Value;
+
+use crate::support::certificate::strip_seconds;
+use crate::support::synthetic::{SMALL, run, simple_set, sources};
+
+/// The settings of these runs: every chain (recursive, NR-I, NR-NI) and the selection, so
+/// that several evaluations may wait for the test set at once.
+const EVERY_CHAIN: &[&str] = &["baselines=true", "method=select", "stages=3"];
+
+fn beside(
+    v: &RolloutSet,
+    read: impl FnOnce() -> Result<RolloutSet, CertifyError> + Send,
+    extra: &[&str],
+) -> Result<Certificate, CertifyError> {
+    let sets: Vec<&str> = EVERY_CHAIN.iter().chain(extra).copied().collect();
+    certify_reading_test(v, 0.0, read, &sources(SMALL, &sets), &mut |_| {
+        Control::Continue
+    })
+}
+
+fn up_front(v: &RolloutSet, t: &RolloutSet, extra: &[&str]) -> Result<Certificate, CertifyError> {
+    let sets: Vec<&str> = EVERY_CHAIN.iter().chain(extra).copied().collect();
+    run(v, Some(t), SMALL, &sets)
+}
+
+/// A certificate's JSON without what differs between two runs of the same inputs (when it
+/// was made and how long each phase and stage took).
+fn comparable(c: &Certificate) -> Value {
+    let mut j = serde_json::to_value(c).unwrap();
+    let o = j.as_object_mut().unwrap();
+    o.remove("timing");
+    o.remove("created_at");
+    strip_seconds(&mut j);
+    j
+}
+
+/// The same inputs give the same certificate whether the test set is given up front, read
+/// beside the fits at once, or arrives only after the fits have finished (a reader that
+/// sleeps): every number, the test risks and `input.test` included.
+#[test]
+fn a_test_set_read_beside_the_fits_gives_the_same_certificate() {
+    let v = simple_set(24, 8, 9);
+    let t = simple_set(10, 8, 77);
+    let expected = comparable(&up_front(&v, &t, &[]).unwrap());
+    assert!(
+        expected["value_risk"]["test"].is_number() && expected["input"]["test"].is_object(),
+        "the up-front certificate reports test risks: {}",
+        expected["value_risk"]
+    );
+    let now = comparable(&beside(&v, || Ok(t.clone()), &[]).unwrap());
+    assert_eq!(now, expected);
+    let late = comparable(
+        &beside(
+            &v,
+            || {
+                std::thread::sleep(Duration::from_millis(300));
+                Ok(t.clone())
+            },
+            &[],
+        )
+        .unwrap(),
+    );
+    assert_eq!(late, expected);
+}
+
+/// Every refusal of the up-front checks is made of a test set that arrives beside the fits,
+/// with the same message: a test episode that repeats a validation episode step for step,
+/// a repeated seed, other dimensions, an episode over the declared time limit.
+#[test]
+fn a_test_set_arriving_late_is_refused_as_up_front() {
+    let v = simple_set(24, 8, 9);
+    let mut repeat = simple_set(6, 8, 77);
+    // Test episode 2 becomes validation episode 5, step for step (its seed is its own).
+    let (a, b) = (v.episode_range(5), repeat.episode_range(2));
+    repeat.observations[b.start * 2..b.end * 2]
+        .copy_from_slice(&v.observations[a.start * 2..a.end * 2]);
+    repeat.rewards[b.clone()].copy_from_slice(&v.rewards[a.clone()]);
+    let mut seed_only = simple_set(6, 8, 77);
+    seed_only.seeds[3] = v.seeds[0];
+    let mut wide = simple_set(6, 8, 77);
+    wide.obs_dim = 4;
+    wide.observations = wide.observations.repeat(2);
+    let long = simple_set(6, 12, 77);
+    let limit: &[&str] = &["time_feature=true", "time_limit=10"];
+    for (name, t, extra) in [
+        ("a repeated episode", repeat, &[][..]),
+        ("a repeated seed", seed_only, &[][..]),
+        ("other dimensions", wide, &[][..]),
+        ("an episode over the time limit", long, limit),
+    ] {
+        let want = up_front(&v, &t, extra).expect_err(name).to_string();
+        let got = beside(
+            &v,
+            || {
+                std::thread::sleep(Duration::from_millis(100));
+                Ok(t.clone())
+            },
+            extra,
+        )
+        .expect_err(name)
+        .to_string();
+        assert_eq!(got, want, "{name}");
+        assert!(
+            !got.contains("were refused"),
+            "{name}: the stand-in leaked: {got}"
+        );
+    }
+}
+
+/// A reader that fails gives its own error; one that panics gives an error at once rather
+/// than leaving the evaluations waiting for a test set that never comes.
+#[test]
+fn a_failing_or_panicking_test_reader_fails_the_run() {
+    let v = simple_set(24, 8, 9);
+    let err = beside(
+        &v,
+        || {
+            Err(CertifyError::Data(
+                "test rollouts t.jsonl: line 3: bad JSON".into(),
+            ))
+        },
+        &[],
+    )
+    .unwrap_err();
+    assert_eq!(err.to_string(), "test rollouts t.jsonl: line 3: bad JSON");
+    let err = beside(&v, || panic!("a reader bug"), &[]).unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("reading the test rollouts panicked"),
+        "{err}"
+    );
+}
+
+/// Cancelling a run whose test set is still being read returns `Cancelled` (not the test
+/// set's fate), and returns once the reader is done: the reader is not left running.
+#[test]
+fn cancelling_while_the_test_set_is_read_returns_cancelled() {
+    let v = simple_set(24, 8, 9);
+    let t = simple_set(10, 8, 77);
+    let read_done = AtomicBool::new(false);
+    let sets: Vec<&str> = EVERY_CHAIN.to_vec();
+    let r = certify_reading_test(
+        &v,
+        0.0,
+        || {
+            std::thread::sleep(Duration::from_millis(200));
+            read_done.store(true, Ordering::SeqCst);
+            Ok(t.clone())
+        },
+        &sources(SMALL, &sets),
+        &mut |_| Control::Cancel,
+    );
+    assert!(matches!(r, Err(CertifyError::Cancelled)), "{r:?}");
+    assert!(read_done.load(Ordering::SeqCst));
+    // And the up-front path cancels the same way.
+    let inputs = riskcert::certify::Inputs {
+        validation: &v,
+        test: Some(&t),
+        parse_seconds: 0.0,
+    };
+    let r = certify_with_progress(inputs, &sources(SMALL, &sets), &mut |_| Control::Cancel);
+    assert!(matches!(r, Err(CertifyError::Cancelled)), "{r:?}");
+}
