@@ -7,6 +7,7 @@
 //! split-kl / recursive statements; [`mean`] owns the bounds on one fixed sample (means,
 //! rates, CVaR).
 
+pub mod mc;
 pub mod mean;
 
 pub use mean::{
@@ -369,16 +370,19 @@ pub struct KlStatement {
     pub loss: f64,
     /// L̂_MC after the MC correction (= `loss` when no correction is applied).
     pub loss_mc_upper: f64,
+    /// How the correction was made ([`mc::mc_upper_paired`]); None without one.
+    pub mc: Option<mc::McUpper>,
     /// (KL + ln(ξ(n)/δ))/n.
     pub epsilon: f64,
     /// kl⁻¹⁺(loss_mc_upper, epsilon).
     pub bound: f64,
 }
 
-/// PAC-Bayes-kl with the Monte-Carlo correction applied first: `draws` = n·m independent
-/// \[0,1\] loss evaluations behind `loss`; `delta_mc = None` skips the correction (exact L̂).
+/// PAC-Bayes-kl with the Monte-Carlo correction applied first ([`mc::mc_upper_paired`]):
+/// `draws` = n·m independent \[0,1\] loss evaluations behind `loss`, `pairs` their spread
+/// (None with one draw per unit); `delta_mc = None` skips the correction (exact L̂).
 pub fn kl_statement(
-    loss: f64,
+    (loss, pairs): (f64, Option<mc::DrawPairs>),
     kl_div: f64,
     n: usize,
     draws: usize,
@@ -386,14 +390,15 @@ pub fn kl_statement(
     delta_mc: Option<f64>,
 ) -> Result<KlStatement> {
     let loss = check_unit("loss", loss)?;
-    let loss_mc_upper = match delta_mc {
-        Some(d) => mc_upper(loss, draws, d)?,
-        None => loss,
-    };
+    let mc = delta_mc
+        .map(|d| mc::mc_upper_paired(loss, draws, pairs, d))
+        .transpose()?;
+    let loss_mc_upper = mc.map_or(loss, |c| c.value);
     let epsilon = pac_bayes_epsilon(kl_div, n, delta)?;
     Ok(KlStatement {
         loss,
         loss_mc_upper,
+        mc,
         epsilon,
         bound: kl_inv_upper(loss_mc_upper, epsilon)?,
     })
@@ -406,6 +411,8 @@ pub struct SplitKlStatement {
     pub components: Vec<f64>,
     /// Ẑ_j after the MC correction at δ_mc/K each.
     pub components_mc_upper: Vec<f64>,
+    /// How each correction was made ([`mc::mc_upper_paired`]); empty without one.
+    pub components_mc: Vec<mc::McUpper>,
     /// Segment edges b_0..b_K.
     pub edges: Vec<f64>,
     /// (KL + ln(K ξ(n)/δ))/n.
@@ -414,9 +421,11 @@ pub struct SplitKlStatement {
     pub bound: f64,
 }
 
-/// PAC-Bayes-split-kl with each segment mean MC-corrected at δ_mc/K (`None`: no correction).
+/// PAC-Bayes-split-kl with each segment mean MC-corrected at δ_mc/K
+/// ([`mc::mc_upper_paired`], with the segment's `pairs` when given; `delta_mc = None`: no
+/// correction).
 pub fn split_kl_statement(
-    components: &[f64],
+    (components, pairs): (&[f64], Option<&[mc::DrawPairs]>),
     segments: &Segments,
     kl_div: f64,
     n: usize,
@@ -425,17 +434,31 @@ pub fn split_kl_statement(
     delta_mc: Option<f64>,
 ) -> Result<SplitKlStatement> {
     let k = segments.k();
-    let components_mc_upper = components
-        .iter()
-        .map(|&c| match delta_mc {
-            Some(d) => mc_upper(c, draws, d / k as f64),
-            None => check_unit("component", c),
-        })
-        .collect::<Result<Vec<_>>>()?;
+    if pairs.is_some_and(|p| p.len() != components.len()) {
+        return Err(BoundError::Inconsistent(
+            "one draw-pair spread per segment component".into(),
+        ));
+    }
+    let components_mc = match delta_mc {
+        Some(d) => components
+            .iter()
+            .enumerate()
+            .map(|(j, &c)| mc::mc_upper_paired(c, draws, pairs.map(|p| p[j]), d / k as f64))
+            .collect::<Result<Vec<_>>>()?,
+        None => Vec::new(),
+    };
+    let components_mc_upper = match delta_mc {
+        Some(_) => components_mc.iter().map(|c| c.value).collect(),
+        None => components
+            .iter()
+            .map(|&c| check_unit("component", c))
+            .collect::<Result<Vec<_>>>()?,
+    };
     let bound = split_kl(&components_mc_upper, segments, kl_div, n, delta)?;
     Ok(SplitKlStatement {
         components: components.to_vec(),
         components_mc_upper,
+        components_mc,
         edges: segments.edges().to_vec(),
         epsilon: split_kl_epsilon(kl_div, n, k, delta)?,
         bound,
@@ -449,11 +472,15 @@ pub enum StageMeasure {
     Loss {
         /// MC estimate of the loss on U_s.
         loss: f64,
+        /// The spread of its draws (None with one draw per unit).
+        pairs: Option<mc::DrawPairs>,
     },
     /// A later statement: segment means of the excess loss Δ = ℓ_t − γ ℓ_{t−1} on U_t.
     Excess {
         /// Segment means Ẑ_j of Δ.
         components: Vec<f64>,
+        /// The spread of each segment's draws (None with one draw per unit).
+        pairs: Option<Vec<mc::DrawPairs>>,
     },
 }
 
@@ -508,8 +535,8 @@ pub fn recursive(
     let mut out: Vec<StageBound> = Vec::with_capacity(stages.len());
     for (i, s) in stages.iter().enumerate() {
         let stage = match (&s.measure, out.last()) {
-            (StageMeasure::Loss { loss }, None) => {
-                let st = kl_statement(*loss, s.kl, s.n, s.draws, d, dmc)?;
+            (StageMeasure::Loss { loss, pairs }, None) => {
+                let st = kl_statement((*loss, *pairs), s.kl, s.n, s.draws, d, dmc)?;
                 StageBound {
                     b_t: st.bound,
                     kl_statement: Some(st),
@@ -517,8 +544,16 @@ pub fn recursive(
                     e_t: None,
                 }
             }
-            (StageMeasure::Excess { components }, Some(prev)) => {
-                let st = split_kl_statement(components, segments, s.kl, s.n, s.draws, d, dmc)?;
+            (StageMeasure::Excess { components, pairs }, Some(prev)) => {
+                let st = split_kl_statement(
+                    (components, pairs.as_deref()),
+                    segments,
+                    s.kl,
+                    s.n,
+                    s.draws,
+                    d,
+                    dmc,
+                )?;
                 let e_t = st.bound;
                 StageBound {
                     b_t: e_t + gamma * prev.b_t,

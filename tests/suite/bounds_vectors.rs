@@ -108,11 +108,14 @@ fn recursive_case(c: &Value) -> Vec<f64> {
         .iter()
         .map(|s| StageInput {
             measure: match s.get("emp") {
+                // The vectors' recursion has no MC correction (δ_mc = None): no draw pairs.
                 Some(e) => StageMeasure::Loss {
                     loss: e.as_f64().unwrap(),
+                    pairs: None,
                 },
                 None => StageMeasure::Excess {
                     components: floats(&s["components"]),
+                    pairs: None,
                 },
             },
             kl: f(s, "kl"),
@@ -386,4 +389,62 @@ fn mean_bounds_cover_at_nominal_rate() {
         betting_misses > 0,
         "the betting bounds never miss: suspiciously loose"
     );
+}
+
+/// The paired MC correction (`bounds::mc::mc_upper_paired`) holds over 2,000 seeded repeats
+/// of 2,000 units × 4 draws
+/// at δ_mc = 0.2: its value, and its empirical Bernstein part alone (valid at δ_mc/2), miss
+/// the exact mean of the unit means in at most δ·reps + 3σ of them, on independent but not
+/// identically distributed draws (every unit has its own mean): spread draws X = 2μ_i·U,
+/// near-constant draws X = μ_i + 0.001(U − ½), and rare spikes X = 1{U < μ_i}. Where the
+/// draws barely differ, the correction must be well under the kl bound's (the Bernstein branch
+/// is the one that works), so the coverage count is about that branch.
+#[test]
+fn paired_mc_correction_covers_at_nominal_rate() {
+    use riskcert::bounds::mc::{draw_pairs, mc_upper_paired};
+    let (reps, units, m, delta_mc) = (2000usize, 2000usize, 4usize, 0.2);
+    type Draw = fn(f64, f64) -> f64;
+    let cases: [(&str, Draw); 3] = [
+        ("spread", |mu, u| 2.0 * mu * u),
+        ("near-constant", |mu, u| mu + 0.001 * (u - 0.5)),
+        ("spikes", |mu, u| if u < mu { 1.0 } else { 0.0 }),
+    ];
+    for (seed, (name, draw)) in cases.iter().enumerate() {
+        let mut rng = SplitMix(7000 + seed as u64);
+        let (mut misses, mut bernstein_misses) = (0, 0);
+        let (mut slack, mut kl_slack) = (0.0, 0.0);
+        for _ in 0..reps {
+            let mu: Vec<f64> = (0..units).map(|_| 0.02 + 0.03 * rng.unit()).collect();
+            let truth = mu.iter().sum::<f64>() / units as f64;
+            // values[d·units + i]: draw d of unit i.
+            let values: Vec<f64> = (0..m)
+                .flat_map(|_| mu.clone())
+                .map(|mu_i| draw(mu_i, rng.unit()))
+                .collect();
+            let mean = values.iter().sum::<f64>() / values.len() as f64;
+            let pairs = draw_pairs(&values, units);
+            assert_eq!(pairs.map(|p| p.pairs), Some(units * m / 2));
+            let c = mc_upper_paired(mean, values.len(), pairs, delta_mc).unwrap();
+            misses += usize::from(c.value < truth);
+            bernstein_misses += usize::from(c.bernstein.unwrap() < truth);
+            slack += c.value - mean;
+            kl_slack += bounds::mc_upper(mean, values.len(), delta_mc).unwrap() - mean;
+        }
+        assert!(
+            misses <= allowed(reps, delta_mc),
+            "{name}: {misses} misses of {reps}"
+        );
+        assert!(
+            bernstein_misses <= allowed(reps, delta_mc / 2.0),
+            "{name}: Bernstein alone {bernstein_misses} misses of {reps}"
+        );
+        eprintln!(
+            "{name}: {misses} misses ({bernstein_misses} of the Bernstein part) of {reps}; mean slack {:.2e} (kl alone {:.2e})",
+            slack / reps as f64,
+            kl_slack / reps as f64
+        );
+        if *name == "near-constant" {
+            assert!(slack < 0.3 * kl_slack, "{name}: {slack} vs kl {kl_slack}");
+        }
+    }
 }

@@ -42,6 +42,23 @@ fn assert_close(what: &str, mine: f64, printed: f64) {
     );
 }
 
+/// The MC correction of a mean `mean` of `draws` values at δ `d` from what the JSON records
+/// of it (`empirical.mc[j]`): the kl-Chernoff bound without pairs; with pairs the smaller of
+/// the kl bound at d/2 and the empirical Bernstein bound of its pairs (d/4 each for the
+/// variance bound and the inequality), written out here from the formulas.
+fn my_mc_upper(mean: f64, draws: usize, mc: &Value, d: f64) -> f64 {
+    let n = draws as f64;
+    let pairs = u(&mc["pairs"]);
+    if pairs == 0 {
+        return my_kl_inv_upper(mean, (1.0 / d).ln() / n);
+    }
+    let kl = my_kl_inv_upper(mean, (2.0 / d).ln() / n);
+    let l = (4.0 / d).ln();
+    let v = 0.5 * my_kl_inv_upper(2.0 * f(&mc["mean_half_sq_diff"]), l / pairs as f64);
+    let a = l / (3.0 * n);
+    kl.min((mean + a + (a * a + 2.0 * v * l / n).sqrt()).min(1.0))
+}
+
 /// Recompute every statement of `cert` from its JSON; returns the number of statements.
 fn recompute_from_json(cert: &Value) -> usize {
     let cfg = &cert["config"];
@@ -69,13 +86,20 @@ fn recompute_from_json(cert: &Value) -> usize {
         );
         let nf = n as f64;
         let emp = &p["empirical"];
+        for c in emp["mc"].as_array().expect("empirical.mc") {
+            assert_eq!(
+                u(&c["pairs"]),
+                n * (u(&cfg["mc_draws"]) / 2),
+                "portion {i}: pairs = n_bound · ⌊mc_draws/2⌋"
+            );
+        }
         let b_t = f(&p["b_t"]);
         match prev_b {
             None => {
                 // First statement: PAC-Bayes-kl with the MC correction.
                 assert!(p["e_t"].is_null(), "first statement has no E_t: {p}");
                 let loss = f(&emp["loss"]);
-                let mc = my_kl_inv_upper(loss, (1.0 / delta_mc).ln() / draws as f64);
+                let mc = my_mc_upper(loss, draws, &emp["mc"][0], delta_mc);
                 assert_close(
                     &format!("portion {i} loss_mc_upper"),
                     mc,
@@ -99,8 +123,9 @@ fn recompute_from_json(cert: &Value) -> usize {
                 assert_close("b_K = 1", 1.0, edges[k]);
                 let printed_mc = fs(&emp["components_mc_upper"]);
                 assert_eq!(printed_mc.len(), k);
-                let mc_eps = (k as f64 / delta_mc).ln() / draws as f64;
-                let mc: Vec<f64> = comps.iter().map(|&c| my_kl_inv_upper(c, mc_eps)).collect();
+                let mc: Vec<f64> = (0..k)
+                    .map(|j| my_mc_upper(comps[j], draws, &emp["mc"][j], delta_mc / k as f64))
+                    .collect();
                 for j in 0..k {
                     assert_close(
                         &format!("portion {i} components_mc_upper[{j}]"),

@@ -280,9 +280,16 @@ pub(super) fn chain_headline(
         Some((kl, ep, tr)) => {
             let u = if unit == SampleUnit::Episode { ep } else { tr };
             match u.measure {
-                StageMeasure::Loss { loss } => Some(LastPortion {
-                    bound: bounds::kl_statement(loss, *kl, u.n, u.draws, delta, Some(delta_mc))?
-                        .bound,
+                StageMeasure::Loss { loss, pairs } => Some(LastPortion {
+                    bound: bounds::kl_statement(
+                        (loss, pairs),
+                        *kl,
+                        u.n,
+                        u.draws,
+                        delta,
+                        Some(delta_mc),
+                    )?
+                    .bound,
                     delta,
                     delta_mc,
                     confidence: 1.0 - delta - delta_mc,

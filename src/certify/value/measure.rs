@@ -1,5 +1,6 @@
 //! Bound-pass measurements: per-point loss draws of a posterior, their unit values
-//! (per episode or per step), and the ingredients of a PAC-Bayes-kl or split-kl statement.
+//! (per episode or per step), and the ingredients of a PAC-Bayes-kl or split-kl statement
+//! (the MC means and the spread of paired draws behind them).
 
 use std::ops::Range;
 
@@ -7,6 +8,7 @@ use super::super::CertifyError;
 use super::super::config::SampleUnit;
 use super::super::problem::Problem;
 use super::fit_err;
+use crate::bounds::mc::draw_pairs;
 use crate::bounds::{Segments, StageMeasure};
 use crate::fit::{Posterior, clipped_loss};
 
@@ -102,11 +104,13 @@ pub(super) fn measure_loss(
     unit: SampleUnit,
 ) -> UnitMeasure {
     let u = unit_values(v, problem, eps.clone(), unit);
+    let n = units(problem, eps, unit);
     UnitMeasure {
-        n: units(problem, eps, unit),
+        n,
         draws: u.len(),
         measure: StageMeasure::Loss {
             loss: mean(&u).clamp(0.0, 1.0),
+            pairs: draw_pairs(&u, n),
         },
     }
 }
@@ -127,7 +131,9 @@ pub(super) fn measure_excess(
     segments: &Segments,
 ) -> UnitMeasure {
     let k = segments.k();
+    let n = units(problem, eps.clone(), unit);
     let mut components = Vec::with_capacity(k);
+    let mut pairs = Some(Vec::with_capacity(k));
     let mut draws = 0;
     for j in 0..k {
         let z: Vec<f64> = delta
@@ -137,10 +143,14 @@ pub(super) fn measure_excess(
         let u = unit_values(&z, problem, eps.clone(), unit);
         draws = u.len();
         components.push(mean(&u).clamp(0.0, 1.0));
+        pairs = pairs.zip(draw_pairs(&u, n)).map(|(mut v, p)| {
+            v.push(p);
+            v
+        });
     }
     UnitMeasure {
-        n: units(problem, eps, unit),
+        n,
         draws,
-        measure: StageMeasure::Excess { components },
+        measure: StageMeasure::Excess { components, pairs },
     }
 }

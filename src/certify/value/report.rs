@@ -28,6 +28,40 @@ pub struct Empirical {
     /// Segment edges b_0..b_K.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub edges: Option<Vec<f64>>,
+    /// How each MC correction was made (`loss_mc_upper`, or each of `components_mc_upper`
+    /// in order): see [`McReport`].
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub mc: Vec<McReport>,
+}
+
+/// One MC correction (`bounds::mc::mc_upper_paired`): with one draw per unit the kl-Chernoff
+/// bound at the statement's δ_mc (for a segment, δ_mc/K); with paired draws the smaller of
+/// the kl bound at half of it and an empirical Bernstein bound whose variance bound comes
+/// from the pairs (a quarter each).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct McReport {
+    /// Independent pairs of draws of one unit, n·⌊m/2⌋ (0 with one draw per unit).
+    pub pairs: usize,
+    /// Mean of (X_a − X_b)²/2 over the pairs (null without pairs).
+    pub mean_half_sq_diff: Option<f64>,
+    /// The kl-Chernoff bound.
+    pub kl: f64,
+    /// The empirical Bernstein bound (null without pairs).
+    pub bernstein: Option<f64>,
+    /// The bound on the draws' mean variance it used (null without pairs).
+    pub variance_upper: Option<f64>,
+}
+
+impl McReport {
+    fn of(c: &bounds::mc::McUpper, pairs: Option<bounds::mc::DrawPairs>) -> McReport {
+        McReport {
+            pairs: pairs.map_or(0, |p| p.pairs),
+            mean_half_sq_diff: pairs.map(|p| p.mean_half_sq_diff),
+            kl: c.kl,
+            bernstein: c.bernstein,
+            variance_upper: c.variance_upper,
+        }
+    }
 }
 
 /// One statement of the chain, with everything needed to recompute B_t.
@@ -114,6 +148,11 @@ pub(super) fn bound_statements(
                         components: None,
                         components_mc_upper: None,
                         edges: None,
+                        mc: k
+                            .mc
+                            .iter()
+                            .map(|c| McReport::of(c, loss_pairs(inp)))
+                            .collect(),
                     },
                     k.epsilon,
                 ),
@@ -124,6 +163,12 @@ pub(super) fn bound_statements(
                         components: Some(sp.components.clone()),
                         components_mc_upper: Some(sp.components_mc_upper.clone()),
                         edges: Some(sp.edges.clone()),
+                        mc: sp
+                            .components_mc
+                            .iter()
+                            .enumerate()
+                            .map(|(j, c)| McReport::of(c, component_pairs(inp, j)))
+                            .collect(),
                     },
                     sp.epsilon,
                 ),
@@ -303,4 +348,22 @@ pub(super) fn method_name(m: Method) -> &'static str {
 
 pub(super) fn final_bound(statements: &[PortionReport]) -> f64 {
     statements.last().map_or(1.0, |s| s.b_t).clamp(0.0, 1.0)
+}
+
+/// The draw pairs behind a first statement's loss.
+fn loss_pairs(input: &StageInput) -> Option<bounds::mc::DrawPairs> {
+    match &input.measure {
+        bounds::StageMeasure::Loss { pairs, .. } => *pairs,
+        bounds::StageMeasure::Excess { .. } => None,
+    }
+}
+
+/// The draw pairs behind segment `j` of a later statement.
+fn component_pairs(input: &StageInput, j: usize) -> Option<bounds::mc::DrawPairs> {
+    match &input.measure {
+        bounds::StageMeasure::Excess { pairs, .. } => {
+            pairs.as_ref().and_then(|p| p.get(j).copied())
+        }
+        bounds::StageMeasure::Loss { .. } => None,
+    }
 }

@@ -10,6 +10,7 @@ use serde::Serialize;
 use super::super::CertifyError;
 use super::super::config::{Config, Method};
 use super::report::PortionReport;
+use crate::bounds::mc::DrawPairs;
 use crate::bounds::{self, Segments, StageInput, StageMeasure};
 
 /// The kinds of headline candidate.
@@ -178,13 +179,24 @@ impl Recipe {
                     .iter()
                     .map(|s| StageInput {
                         measure: match (&s.measure, perfect) {
-                            (StageMeasure::Loss { loss }, _) => StageMeasure::Loss {
+                            (StageMeasure::Loss { loss, pairs }, _) => StageMeasure::Loss {
                                 loss: factor(*loss),
+                                pairs: pairs.map(|p| scale_pairs(p, loss_factor, scaled)),
                             },
-                            (StageMeasure::Excess { .. }, true) => StageMeasure::Excess {
+                            (StageMeasure::Excess { pairs, .. }, true) => StageMeasure::Excess {
                                 components: zero_excess.clone(),
+                                pairs: pairs.as_ref().map(|v| {
+                                    v.iter().map(|&p| scale_pairs(p, 0.0, scaled)).collect()
+                                }),
                             },
-                            (m, false) => m.clone(),
+                            (StageMeasure::Excess { components, pairs }, false) => {
+                                StageMeasure::Excess {
+                                    components: components.clone(),
+                                    pairs: pairs.as_ref().map(|v| {
+                                        v.iter().map(|&p| scale_pairs(p, 1.0, scaled)).collect()
+                                    }),
+                                }
+                            }
                         },
                         kl: if perfect { 0.0 } else { s.kl },
                         n: scaled(s.n),
@@ -245,4 +257,13 @@ pub(super) fn choose_index(bounds: &[f64]) -> Option<usize> {
         .enumerate()
         .min_by(|a, b| a.1.total_cmp(b.1))
         .map(|(i, _)| i)
+}
+
+/// The draw pairs of a what-if statement: `scaled` pairs, whose spread scales with the square
+/// of the loss factor (losses c·X spread c² as much).
+fn scale_pairs(p: DrawPairs, loss_factor: f64, scaled: impl Fn(usize) -> usize) -> DrawPairs {
+    DrawPairs {
+        mean_half_sq_diff: (p.mean_half_sq_diff * loss_factor * loss_factor).clamp(0.0, 0.5),
+        pairs: scaled(p.pairs),
+    }
 }
