@@ -8,8 +8,8 @@ use serde_json::Value;
 
 use crate::support::ant_fixture;
 use crate::support::server::{
-    QUICK, SLOW, Server, TINY, check, gate_cli, get_json, http, submit_example, temp_dir, wait_job,
-    wait_terminal,
+    QUICK, SLOW, Server, TINY, check, gate_cli, get_json, http, multipart, submit_example,
+    temp_dir, tiny_rollouts, wait_job, wait_terminal,
 };
 
 /// The whole life of a job on the shipped example: 202 + Location, progress, success, the
@@ -236,42 +236,25 @@ fn ant_fixture_multipart() {
     };
     let dir = temp_dir("ant");
     let srv = Server::start(&dir, &[]);
-    let boundary = "riskcert-boundary-7d3f";
-    let mut body = Vec::new();
-    let part = |body: &mut Vec<u8>, name: &str, filename: Option<&str>, ct: &str, bytes: &[u8]| {
-        body.extend_from_slice(
-            format!("--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"").as_bytes(),
-        );
-        if let Some(f) = filename {
-            body.extend_from_slice(format!("; filename=\"{f}\"").as_bytes());
-        }
-        body.extend_from_slice(format!("\r\nContent-Type: {ct}\r\n\r\n").as_bytes());
-        body.extend_from_slice(bytes);
-        body.extend_from_slice(b"\r\n");
-    };
-    part(
-        &mut body,
-        "validation",
-        Some("validation.jsonl.gz"),
-        "application/x-ndjson",
-        &std::fs::read(&validation).unwrap(),
+    let (validation, test) = (
+        std::fs::read(&validation).unwrap(),
+        std::fs::read(&test).unwrap(),
     );
-    part(
-        &mut body,
-        "test",
-        Some("test.jsonl.gz"),
-        "application/x-ndjson",
-        &std::fs::read(&test).unwrap(),
-    );
-    part(
-        &mut body,
-        "config",
-        None,
-        "application/json",
-        br#"{"preset": "paper", "stages": 2, "loss": {"clip": 500000}, "train": {"epochs": 2}}"#,
-    );
-    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
-    let ct = format!("multipart/form-data; boundary={boundary}");
+    let (body, ct) = multipart(&[
+        (
+            "validation",
+            Some("validation.jsonl.gz"),
+            "application/x-ndjson",
+            &validation,
+        ),
+        ("test", Some("test.jsonl.gz"), "application/x-ndjson", &test),
+        (
+            "config",
+            None,
+            "application/json",
+            br#"{"preset": "paper", "stages": 2, "loss": {"clip": 500000}, "train": {"epochs": 2}}"#,
+        ),
+    ]);
     let a = http(
         &srv.url,
         "POST",
@@ -293,6 +276,43 @@ fn ant_fixture_multipart() {
     assert_eq!(cert["config"]["seed"], 3);
     assert_eq!(cert["config"]["loss"]["clip"].as_f64(), Some(500000.0));
     assert!(cert["value_risk"]["test"].as_f64().is_some());
+}
+
+/// The worker reads a job's test upload beside the fits (`certify_reading_test`): a test
+/// upload that repeats the validation episodes step for step, which the submission cannot see
+/// (it keeps no step columns), fails the job with the refusal naming both episodes, and no
+/// certificate is stored.
+#[test]
+fn a_test_upload_repeating_validation_episodes_fails_its_job() {
+    let dir = temp_dir("dup-test");
+    let srv = Server::start(&dir, &[]);
+    let rollouts = tiny_rollouts(5);
+    let (body, ct) = multipart(&[
+        (
+            "validation",
+            Some("v.jsonl"),
+            "application/x-ndjson",
+            &rollouts,
+        ),
+        ("test", Some("t.jsonl"), "application/x-ndjson", &rollouts),
+    ]);
+    let a = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}"),
+        &[("Content-Type", &ct)],
+        &body,
+    );
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(120));
+    assert_eq!(done["status"], "failed", "{done}");
+    let error = done["error"].as_str().unwrap_or_default();
+    assert!(
+        error.contains("test episode 0 repeats validation episode 0"),
+        "{done}"
+    );
+    assert!(done["certificate_id"].is_null(), "{done}");
 }
 
 /// An MCAP upload (protobuf messages, zstd chunks) is certified like JSON: the job

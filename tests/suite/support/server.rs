@@ -290,6 +290,26 @@ pub fn submit_example(url: &str, query: &str, extra: &[(&str, &str)]) -> Answer 
     http(url, "POST", &format!("/jobs?{query}"), &headers, &body)
 }
 
+/// A multipart/form-data body of `parts` (name, filename, content type, bytes) and its
+/// Content-Type header value.
+pub fn multipart(parts: &[(&str, Option<&str>, &str, &[u8])]) -> (Vec<u8>, String) {
+    let boundary = "riskcert-boundary-7d3f";
+    let mut body = Vec::new();
+    for (name, filename, ct, bytes) in parts {
+        body.extend_from_slice(
+            format!("--{boundary}\r\nContent-Disposition: form-data; name=\"{name}\"").as_bytes(),
+        );
+        if let Some(f) = filename {
+            body.extend_from_slice(format!("; filename=\"{f}\"").as_bytes());
+        }
+        body.extend_from_slice(format!("\r\nContent-Type: {ct}\r\n\r\n").as_bytes());
+        body.extend_from_slice(bytes);
+        body.extend_from_slice(b"\r\n");
+    }
+    body.extend_from_slice(format!("--{boundary}--\r\n").as_bytes());
+    (body, format!("multipart/form-data; boundary={boundary}"))
+}
+
 /// Poll a job until `done(job)` or the timeout; the last job JSON.
 pub fn wait_job(url: &str, id: &str, timeout: Duration, done: impl Fn(&Value) -> bool) -> Value {
     let until = Instant::now() + timeout;
