@@ -2,9 +2,9 @@
 //! empirical loss (m posterior draws per unit) to an upper bound on the exact empirical loss,
 //! either by the kl-Chernoff bound alone or, when the draws come in pairs, also by an
 //! empirical Bernstein bound that pays for the draws' own spread rather than for the worst
-//! spread a [0,1] mean could have.
+//! spread a \[0,1\] mean could have.
 //!
-//! The setting: given the bound sample, N = n·m independent values X_k ∈ [0,1] (the unit
+//! The setting: given the bound sample, N = n·m independent values X_k ∈ \[0,1\] (the unit
 //! losses of n units under m independent posterior draws each), with E X̄ = L̂ the exact
 //! empirical (Gibbs) loss. The values are independent but not identically distributed (each
 //! unit has its own mean μ_i and variance v_i); every bound below holds for that case.
@@ -13,7 +13,7 @@ use super::{Result, check_count, check_delta, check_unit, kl_inv_upper, mc_upper
 
 /// The spread of the draws behind an MC mean, from independent pairs of draws of the same
 /// unit: draws 2j and 2j+1 of every unit (j < ⌊m/2⌋) give D = (X_a − X_b)²/2, an unbiased
-/// estimate of that unit's variance v_i with 2D ∈ [0, 1].
+/// estimate of that unit's variance v_i with 2D ∈ \[0, 1\].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DrawPairs {
     /// The mean D̄ of the halved squared differences over all pairs.
@@ -43,7 +43,7 @@ pub struct McUpper {
 /// total probability δ_mc:
 /// - kl⁻¹⁺(X̄, ln(2/δ_mc)/N) (fails with probability ≤ δ_mc/2);
 /// - v̄ = (1/N)Σ_k Var X_k ≤ v̄⁺ = ½ kl⁻¹⁺(2D̄, ln(4/δ_mc)/P) over the P independent pairs
-///   (kl-Chernoff for the [0,1] values 2D, whose means average to 2v̄; fails with
+///   (kl-Chernoff for the \[0,1\] values 2D, whose means average to 2v̄; fails with
 ///   probability ≤ δ_mc/4);
 /// - Bernstein's inequality for the independent Y_k = E X_k − X_k ≤ 1:
 ///   P(Ȳ ≥ t) ≤ exp(−N t²/(2v̄ + 2t/3)), so with L = ln(4/δ_mc) and

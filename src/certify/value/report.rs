@@ -315,7 +315,7 @@ pub struct ValueRisk {
     pub planning: Planning,
 }
 
-/// What [`value_risk`](super::value_risk) returns.
+/// What `value_risk` returns.
 pub struct ValueOutcome {
     /// The headline section.
     pub value_risk: ValueRisk,
