@@ -69,7 +69,8 @@ pub fn mc_upper_paired(
         });
     };
     let two_d = check_unit("2·mean_half_sq_diff", 2.0 * p.mean_half_sq_diff)?;
-    let kl = kl_inv_upper(emp, (2.0 / delta_mc).ln() / n)?;
+    // kl⁻¹⁺(X̄, ln(2/δ_mc)/N): `mc_upper` at δ_mc/2 (1/(δ_mc/2) and 2/δ_mc round alike).
+    let kl = mc_upper(emp, draws, delta_mc / 2.0)?;
     let l = (4.0 / delta_mc).ln();
     let variance_upper = 0.5 * kl_inv_upper(two_d, l / p.pairs as f64)?;
     let a = l / (3.0 * n);

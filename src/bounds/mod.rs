@@ -439,20 +439,23 @@ pub fn split_kl_statement(
             "one draw-pair spread per segment component".into(),
         ));
     }
-    let components_mc = match delta_mc {
-        Some(d) => components
-            .iter()
-            .enumerate()
-            .map(|(j, &c)| mc::mc_upper_paired(c, draws, pairs.map(|p| p[j]), d / k as f64))
-            .collect::<Result<Vec<_>>>()?,
-        None => Vec::new(),
-    };
-    let components_mc_upper = match delta_mc {
-        Some(_) => components_mc.iter().map(|c| c.value).collect(),
-        None => components
-            .iter()
-            .map(|&c| check_unit("component", c))
-            .collect::<Result<Vec<_>>>()?,
+    let (components_mc, components_mc_upper) = match delta_mc {
+        Some(d) => {
+            let mc = components
+                .iter()
+                .enumerate()
+                .map(|(j, &c)| mc::mc_upper_paired(c, draws, pairs.map(|p| p[j]), d / k as f64))
+                .collect::<Result<Vec<_>>>()?;
+            let uppers = mc.iter().map(|c| c.value).collect();
+            (mc, uppers)
+        }
+        None => (
+            Vec::new(),
+            components
+                .iter()
+                .map(|&c| check_unit("component", c))
+                .collect::<Result<Vec<_>>>()?,
+        ),
     };
     let bound = split_kl(&components_mc_upper, segments, kl_div, n, delta)?;
     Ok(SplitKlStatement {

@@ -9,6 +9,7 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::OnceLock;
 
 use super::config::Config;
+use super::distinct::Seen;
 use super::problem::Problem;
 use super::{CertifyError, TestInput, check_test};
 use crate::rollout::RolloutSet;
@@ -81,18 +82,19 @@ fn refused() -> CertifyError {
     CertifyError::Data("the test rollouts were refused".into())
 }
 
-/// Reads the test set with `read`, checks it against `validation` under `config`
-/// ([`check_test`]) and fills `cell` with its [`Arrived`] or the first error; a panic in any
-/// of it fills the cell with an error too, so no evaluation waits forever.
+/// Reads the test set with `read`, checks it against `validation` (whose episodes `seen`
+/// indexes) under `config` ([`check_test`]) and fills `cell` with its [`Arrived`] or the
+/// first error; a panic in any of it fills the cell with an error too, so no evaluation
+/// waits forever.
 pub(super) fn read_beside(
     cell: &OnceLock<Result<Arrived, CertifyError>>,
     read: impl FnOnce() -> Result<RolloutSet, CertifyError>,
-    validation: &RolloutSet,
+    (validation, seen): (&RolloutSet, Seen),
     config: &Config,
 ) {
     let arrived = catch_unwind(AssertUnwindSafe(|| {
         let test = read()?;
-        check_test(validation, &test, config)?;
+        check_test(validation, &test, config, seen)?;
         Arrived::of(&test, config)
     }))
     .unwrap_or_else(|_| {

@@ -52,38 +52,46 @@ fn has_columns(set: &RolloutSet) -> bool {
         && set.actions.len() == set.steps() * set.act_dim
 }
 
-/// Every episode of `validation` and `test` is distinct from every other one: no two have
-/// identical step columns, and no two declare the same seed. The error names both. Content
-/// is compared only for sets that hold their step columns.
-pub fn check_distinct_episodes(
-    validation: &RolloutSet,
-    test: Option<&RolloutSet>,
-) -> Result<(), CertifyError> {
-    let mut by_digest: HashMap<[u8; 32], Place> = HashMap::new();
-    let mut by_seed: HashMap<i64, Place> = HashMap::new();
-    let sets = std::iter::once((validation, true)).chain(test.map(|t| (t, false)));
-    for (set, is_validation) in sets {
+/// The episodes seen so far, by content digest and by declared seed: built from the
+/// validation set once, then extended by a test set (possibly read later, on another
+/// thread), so that no validation episode is digested twice.
+#[derive(Debug, Default)]
+pub(super) struct Seen {
+    by_digest: HashMap<[u8; 32], Place>,
+    by_seed: HashMap<i64, Place>,
+}
+
+impl Seen {
+    /// The validation set's episodes, refused if two of them are the same.
+    pub(super) fn of_validation(validation: &RolloutSet) -> Result<Seen, CertifyError> {
+        let mut seen = Seen::default();
+        seen.add(validation, Place::Validation)?;
+        Ok(seen)
+    }
+
+    /// Adds the test set's episodes, refused if one repeats any episode seen so far.
+    pub(super) fn add_test(&mut self, test: &RolloutSet) -> Result<(), CertifyError> {
+        self.add(test, Place::Test)
+    }
+
+    fn add(&mut self, set: &RolloutSet, place: fn(usize) -> Place) -> Result<(), CertifyError> {
         for e in 0..set.episodes() {
-            let here = if is_validation {
-                Place::Validation(e)
-            } else {
-                Place::Test(e)
-            };
+            let here = place(e);
             if has_columns(set)
-                && let Some(first) = by_digest.insert(episode_digest(set, e), here)
+                && let Some(first) = self.by_digest.insert(episode_digest(set, e), here)
             {
                 return Err(CertifyError::Data(format!(
                     "{here} repeats {first} step for step: the bounds assume independent episodes, so every episode must appear once (remove the duplicate)"
                 )));
             }
             if let Some(Some(seed)) = set.seeds.get(e)
-                && let Some(first) = by_seed.insert(*seed, here)
+                && let Some(first) = self.by_seed.insert(*seed, here)
             {
                 return Err(CertifyError::Data(format!(
                     "{here} declares seed {seed}, as {first} does: episodes must be collected with independent seeds (remove the duplicate or fix the seeds)"
                 )));
             }
         }
+        Ok(())
     }
-    Ok(())
 }

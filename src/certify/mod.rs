@@ -220,7 +220,7 @@ pub fn certify_reading_test(
     progress: &mut (dyn FnMut(&Progress) -> Control + Send),
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
-    let (config, policy) = checked_submission(validation, None, sources)?;
+    let (config, policy, seen) = checked_validation(validation, sources)?;
     let cell = OnceLock::new();
     let run = Run {
         validation,
@@ -228,7 +228,7 @@ pub fn certify_reading_test(
         started,
     };
     let outcome = std::thread::scope(|s| {
-        s.spawn(|| arriving::read_beside(&cell, read_test, validation, &config));
+        s.spawn(|| arriving::read_beside(&cell, read_test, (validation, seen), &config));
         run.certify(
             config.clone(),
             policy,
@@ -398,31 +398,40 @@ fn checked_submission(
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
 ) -> Result<(Config, PolicyCertificate), CertifyError> {
-    let mut config = config::resolve(sources, &validation.metadata)?;
-    value::resolve_for_episodes(&mut config, validation.episodes());
-    distinct::check_distinct_episodes(validation, test)?;
+    let (config, policy, seen) = checked_validation(validation, sources)?;
     if let Some(t) = test {
-        check_dimensions(validation, t)?;
-    }
-    cut_used_portions(validation.episodes(), &config)?;
-    value::loss_clip(&config)?;
-    check_run_guards(validation, &config)?;
-    let policy = policy::certify_policy(validation, &config)?;
-    for set in std::iter::once(validation).chain(test) {
-        check_episode_lengths(set, &config)?;
+        check_test(validation, t, &config, seen)?;
     }
     Ok((config, policy))
 }
 
+/// Everything [`checked_submission`] checks that needs the validation set only; returns the
+/// validation episodes' index for the duplicate check of a test set ([`check_test`]).
+fn checked_validation(
+    validation: &RolloutSet,
+    sources: &ConfigSources,
+) -> Result<(Config, PolicyCertificate, distinct::Seen), CertifyError> {
+    let mut config = config::resolve(sources, &validation.metadata)?;
+    value::resolve_for_episodes(&mut config, validation.episodes());
+    let seen = distinct::Seen::of_validation(validation)?;
+    cut_used_portions(validation.episodes(), &config)?;
+    value::loss_clip(&config)?;
+    check_run_guards(validation, &config)?;
+    let policy = policy::certify_policy(validation, &config)?;
+    check_episode_lengths(validation, &config)?;
+    Ok((config, policy, seen))
+}
+
 /// What [`checked_submission`] checks of a test set against its validation set under the
-/// resolved `config`: distinct episodes and seeds across both, the same dimensions, and the
-/// declared time limit.
+/// resolved `config`: distinct episodes and seeds across both (`seen`: the validation
+/// episodes), the same dimensions, and the declared time limit.
 fn check_test(
     validation: &RolloutSet,
     test: &RolloutSet,
     config: &Config,
+    mut seen: distinct::Seen,
 ) -> Result<(), CertifyError> {
-    distinct::check_distinct_episodes(validation, Some(test))?;
+    seen.add_test(test)?;
     check_dimensions(validation, test)?;
     check_episode_lengths(test, config)
 }
