@@ -7,6 +7,7 @@
 use burn::tensor::{Device, Gradients, Tensor, TensorData, activation::relu};
 use rayon::prelude::*;
 
+use super::lrt;
 use super::rng::Rng;
 use super::{Backend, FitError, NetworkSpec};
 
@@ -287,39 +288,74 @@ pub(crate) fn squared(x: &[f32]) -> Vec<f32> {
     x.iter().map(|v| v * v).collect()
 }
 
-/// One local-reparameterization draw of g for `b` standardized rows `xb` on a non-autodiff
-/// device (`net` uploaded there with variances).
-pub(crate) fn sample_batch(
-    net: &NetT,
-    shape: &NetShape,
-    xb: Vec<f32>,
-    b: usize,
-    rng: &mut Rng,
-    dev: &Device,
-) -> Result<Vec<f32>, FitError> {
-    let eps = draw_eps(shape, b, rng, 1.0);
-    forward_with_eps(net, shape, xb, b, eps, dev)
+/// A network ready for forward-only local-reparameterization draws: its own buffers, drawn
+/// through [`lrt::sample`], or uploaded to a burn device. The buffers are used on burn-flex
+/// wherever no layer's weight variances are one value, and give the same bits as burn-flex
+/// there; burn keeps the rest (another backend, or burn's uniform-variance shortcut, which
+/// `lrt` does not reproduce).
+pub(crate) enum Sampler<'a> {
+    Buffers { mu: &'a [f32], var: &'a [f32] },
+    Burn { net: NetT, dev: Device },
 }
 
-/// g for `b` standardized rows `xb` with the noise `eps` (one b × fan_out buffer per layer, as
-/// [`draw_eps`] with scale 1 returns it), forward-only.
-fn forward_with_eps(
-    net: &NetT,
-    shape: &NetShape,
-    xb: Vec<f32>,
-    b: usize,
-    eps: Vec<Vec<f32>>,
-    dev: &Device,
-) -> Result<Vec<f32>, FitError> {
-    let d = shape.input_dim;
-    let xsq = squared(&xb);
-    let eps = eps
-        .into_iter()
-        .zip(&shape.layers)
-        .map(|(e, &(_, o, _))| upload(e, b, o, dev))
-        .collect();
-    let g = net.forward_sample(upload(xb, b, d, dev), upload(xsq, b, d, dev), eps, false);
-    download(g)
+impl<'a> Sampler<'a> {
+    /// The sampler of (μ, σ²) on `backend`.
+    pub(crate) fn new(
+        backend: Backend,
+        shape: &NetShape,
+        mu: &'a [f32],
+        var: &'a [f32],
+    ) -> Result<Sampler<'a>, FitError> {
+        let shortcut = shape
+            .layers
+            .iter()
+            .any(|&(i, o, off)| uniform(&var[off..off + i * o]).is_some());
+        if backend == Backend::Flex && !shortcut {
+            return Ok(Sampler::Buffers { mu, var });
+        }
+        let dev = device(backend, false)?;
+        let net = NetT::upload(shape, mu, Some(var), &dev, false, false);
+        Ok(Sampler::Burn { net, dev })
+    }
+
+    /// One local-reparameterization draw of g for `b` standardized rows `xb`, ε drawn from
+    /// `rng` ([`draw_eps`], scale 1).
+    pub(crate) fn draw(
+        &self,
+        shape: &NetShape,
+        xb: Vec<f32>,
+        b: usize,
+        rng: &mut Rng,
+    ) -> Result<Vec<f32>, FitError> {
+        let eps = draw_eps(shape, b, rng, 1.0);
+        self.with_eps(shape, xb, b, eps)
+    }
+
+    /// g for `b` standardized rows `xb` with the noise `eps` (one b × fan_out buffer per
+    /// layer, as [`draw_eps`] with scale 1 returns it).
+    fn with_eps(
+        &self,
+        shape: &NetShape,
+        xb: Vec<f32>,
+        b: usize,
+        eps: Vec<Vec<f32>>,
+    ) -> Result<Vec<f32>, FitError> {
+        let xsq = squared(&xb);
+        match self {
+            Sampler::Buffers { mu, var } => Ok(lrt::sample(shape, (mu, var), (&xb, &xsq), &eps, b)),
+            Sampler::Burn { net, dev } => {
+                let d = shape.input_dim;
+                let eps = eps
+                    .into_iter()
+                    .zip(&shape.layers)
+                    .map(|(e, &(_, o, _))| upload(e, b, o, dev))
+                    .collect();
+                let g =
+                    net.forward_sample(upload(xb, b, d, dev), upload(xsq, b, d, dev), eps, false);
+                download(g)
+            }
+        }
+    }
 }
 
 /// Chunks of a sampling pass whose noise is drawn ahead of their evaluation, per thread of
@@ -354,8 +390,7 @@ pub(crate) fn sample_outputs(
     if total == 0 {
         return Ok(out);
     }
-    let dev = device(backend, false)?;
-    let net = NetT::upload(shape, mu, Some(var), &dev, false, false);
+    let sampler = Sampler::new(backend, shape, mu, var)?;
     let d = shape.input_dim;
     let starts: Vec<usize> = (0..total).step_by(CHUNK).collect();
     let window = WINDOW_PER_THREAD * rayon::current_num_threads().max(1);
@@ -374,7 +409,7 @@ pub(crate) fn sample_outputs(
             let i = flat % n;
             push_row(&mut xb, &xs[i * d..(i + 1) * d], standardize);
         }
-        forward_with_eps(&net, shape, xb, b, eps, &dev)
+        sampler.with_eps(shape, xb, b, eps)
     };
     let mut next = draw(windows[0], rng);
     for (k, window) in windows.iter().enumerate() {

@@ -28,6 +28,7 @@ use std::time::Instant;
 use burn::tensor::Device;
 
 use super::adam::{Adam, Params};
+use super::lrt::LrtStep;
 use super::net::{self, NetShape, NetT};
 use super::objective;
 use super::posterior::{check_backend, kl_flat, rows};
@@ -294,14 +295,7 @@ impl Trainer {
         let mut params = Params::new(start.mu.clone(), start.log_var.clone());
         let ref_var = reference.map(|r| net::variances(&r.log_var));
         let ref_net = match (reference, &ref_var) {
-            (Some(r), Some(rv)) => Some(NetT::upload(
-                &ctx.shape,
-                &r.mu,
-                Some(rv),
-                &plain,
-                false,
-                false,
-            )),
+            (Some(r), Some(rv)) => Some(net::Sampler::new(o.backend, &ctx.shape, &r.mu, rv)?),
             _ => None,
         };
 
@@ -346,6 +340,12 @@ impl Trainer {
         let mut xb = Vec::with_capacity(bs * d);
         let mut xsqb = Vec::with_capacity(bs * d);
         let mut yb = Vec::with_capacity(bs);
+        // Trained variances are matrix-multiplied in every layer: there the hand-written step
+        // computes the same bits as burn-flex's graph. Untrained ones may take burn's uniform
+        // shortcut (`NetT::forward_sample`), which only the burn path reproduces, as it alone
+        // reproduces another backend.
+        let mut lrt =
+            (train_lv && o.backend == super::Backend::Flex).then(|| LrtStep::new(&ctx.shape));
 
         // Mean minibatch loss of each epoch run (index 0: unused).
         let mut epoch_means = vec![f64::NAN];
@@ -368,8 +368,7 @@ impl Trainer {
                     let Some(rn) = &ref_net else {
                         return Ok(None);
                     };
-                    let gr =
-                        net::sample_batch(rn, &ctx.shape, xb.clone(), b, &mut ref_rng, &plain)?;
+                    let gr = rn.draw(&ctx.shape, xb.clone(), b, &mut ref_rng)?;
                     Ok(Some(
                         gr.iter()
                             .zip(&yb)
@@ -377,10 +376,14 @@ impl Trainer {
                             .collect(),
                     ))
                 };
+                let path = match lrt.as_mut() {
+                    Some(step) => StepPath::Lrt(step),
+                    None => StepPath::Burn(&ad, &plain),
+                };
                 let step = minibatch_gradient(
                     &ctx,
                     objective,
-                    (&ad, &plain),
+                    path,
                     (&params.mu, &params.var),
                     kl,
                     (&xb, &xsqb, &yb),
@@ -480,7 +483,15 @@ struct Step {
     loss_sum: f64,
 }
 
-/// J on one minibatch and its full gradient (data term through burn, KL term in closed
+/// How a step differentiates the data term: through burn's autodiff graph (a device pair:
+/// autodiff, plain), or through the hand-written pass of [`LrtStep`] with its kept buffers.
+/// Both give the same bits; the hand-written one covers trained variances only.
+enum StepPath<'a> {
+    Burn(&'a Device, &'a Device),
+    Lrt(&'a mut LrtStep),
+}
+
+/// J on one minibatch and its full gradient (data term through `path`, KL term in closed
 /// form), written into `grads` = (∇_μ J, ∇_{ln σ²} J; the latter only if `train_lv`).
 ///
 /// `eps_half` draws ½ε per layer (the training form of [`NetT::forward_sample`]);
@@ -491,7 +502,7 @@ struct Step {
 fn minibatch_gradient(
     ctx: &Ctx,
     objective: &Objective,
-    (ad, plain): (&Device, &Device),
+    path: StepPath,
     (mu, var): (&[f32], &[f32]),
     kl: f64,
     (xb, xsqb, yb): (&[f32], &[f32], &[f32]),
@@ -502,28 +513,37 @@ fn minibatch_gradient(
     train_lv: bool,
 ) -> Result<Step, FitError> {
     let b = yb.len();
-    let d = ctx.shape.input_dim;
     // 1. forward with gradients (and the reference's losses beside it).
-    let netw = NetT::upload(&ctx.shape, mu, Some(var), ad, true, train_lv);
     let (forward, ref_losses) = rayon::join(
         || -> Result<_, FitError> {
-            let eps = eps_half()
-                .into_iter()
-                .zip(&ctx.shape.layers)
-                .map(|(e, &(_, out, _))| net::upload(e, b, out, plain))
-                .collect();
-            let gt = netw.forward_sample(
-                net::upload(xb.to_vec(), b, d, plain),
-                net::upload(xsqb.to_vec(), b, d, plain),
-                eps,
-                true,
-            );
-            let g = net::download_ref(&gt)?;
-            Ok((gt, g))
+            let eps = eps_half();
+            match path {
+                StepPath::Lrt(step) => {
+                    let g = step.forward((mu, var), (xb, xsqb), &eps, b);
+                    Ok((Backward::Lrt(step), g))
+                }
+                StepPath::Burn(ad, plain) => {
+                    let netw = NetT::upload(&ctx.shape, mu, Some(var), ad, true, train_lv);
+                    let eps = eps
+                        .into_iter()
+                        .zip(&ctx.shape.layers)
+                        .map(|(e, &(_, out, _))| net::upload(e, b, out, plain))
+                        .collect();
+                    let d = ctx.shape.input_dim;
+                    let gt = netw.forward_sample(
+                        net::upload(xb.to_vec(), b, d, plain),
+                        net::upload(xsqb.to_vec(), b, d, plain),
+                        eps,
+                        true,
+                    );
+                    let g = net::download_ref(&gt)?;
+                    Ok((Backward::Burn { netw, gt, plain }, g))
+                }
+            }
         },
         ref_losses,
     );
-    let (gt, g) = forward?;
+    let (backward, g) = forward?;
     let ref_losses = ref_losses?;
     let ref_losses = ref_losses.as_deref();
     // 2. losses and the objective on the CPU.
@@ -542,14 +562,18 @@ fn minibatch_gradient(
         .zip(&dloss_dg)
         .map(|(a, b)| (a * b) as f32)
         .collect();
-    let mut grads = (gt * net::upload(coef, b, 1, plain)).backward();
-    netw.gradients(
-        &ctx.shape,
-        &mut grads,
-        g_mu,
-        train_lv.then_some(&mut *g_var),
-    )?;
-    drop(grads);
+    match backward {
+        Backward::Lrt(step) => step.backward((mu, var), (xb, xsqb), &coef, (g_mu, g_var)),
+        Backward::Burn { netw, gt, plain } => {
+            let mut grads = (gt * net::upload(coef, b, 1, plain)).backward();
+            netw.gradients(
+                &ctx.shape,
+                &mut grads,
+                g_mu,
+                train_lv.then_some(&mut *g_var),
+            )?;
+        }
+    }
     // 4. the full gradient, with the KL term.
     let norm = full_gradient(ctx, mu, var, g_mu, g_var, ev.d_kl, uses_kl, train_lv);
     Ok(Step {
@@ -557,6 +581,18 @@ fn minibatch_gradient(
         norm,
         loss_sum: losses.iter().sum(),
     })
+}
+
+/// What a step's forward pass leaves for its backward pass (one per step, on the stack: the
+/// size of burn's variant costs nothing).
+#[allow(clippy::large_enum_variant)]
+enum Backward<'a> {
+    Burn {
+        netw: NetT,
+        gt: burn::tensor::Tensor<2>,
+        plain: &'a Device,
+    },
+    Lrt(&'a mut LrtStep),
 }
 
 /// Lanes of the reductions below: they run over `[f32; LANES]` blocks (`as_chunks`) with LANES
@@ -703,10 +739,10 @@ mod tests {
         h
     }
 
-    /// The trainer's gradient (burn backward of the data term, the √ trick, the σ² chain
-    /// rule, the closed-form KL gradient, the implicit kl⁻¹⁺ gradients and the clamp) equals
-    /// central finite differences of J computed independently in f64, along random directions,
-    /// for every objective.
+    /// The trainer's gradient (the data term's backward pass through burn's graph and through
+    /// `lrt`'s hand-written one, the √ trick, the σ² chain rule, the closed-form KL gradient,
+    /// the implicit kl⁻¹⁺ gradients and the clamp) equals central finite differences of J
+    /// computed independently in f64, along random directions, for every objective.
     #[test]
     fn gradient_matches_finite_differences() {
         let mut spec = NetworkSpec::plain(3, vec![5]);
@@ -788,14 +824,19 @@ mod tests {
         };
         let mu0: Vec<f64> = rho.mu.iter().map(|&v| v as f64).collect();
         let lv0: Vec<f64> = rho.log_var.iter().map(|&v| v as f64).collect();
-        for obj in &objectives {
+        let mut hand = LrtStep::new(&shape);
+        for (obj, by_hand) in objectives.iter().flat_map(|o| [(o, false), (o, true)]) {
+            let path = match by_hand {
+                true => StepPath::Lrt(&mut hand),
+                false => StepPath::Burn(&ad, &plain),
+            };
             let var = net::variances(&rho.log_var);
             let kl = kl_flat(&rho.mu, &rho.log_var, &prior.mu, &prior.log_var);
             let (mut gm, mut gv) = (vec![0.0f32; p], vec![0.0f32; p]);
             let step = minibatch_gradient(
                 &ctx,
                 obj,
-                (&ad, &plain),
+                path,
                 (&rho.mu, &var),
                 kl,
                 (&xs, &xsq, &y),
@@ -809,7 +850,7 @@ mod tests {
             let j0 = j_of(obj, &mu0, &lv0);
             assert!(
                 (step.value - j0).abs() < 1e-4,
-                "{obj:?}: J {} vs {j0}",
+                "{obj:?} (by hand: {by_hand}): J {} vs {j0}",
                 step.value
             );
             for trial in 0..4 {
@@ -830,7 +871,7 @@ mod tests {
                     + gv.iter().zip(&dlv).map(|(g, d)| *g as f64 * d).sum::<f64>();
                 assert!(
                     (fd - an).abs() <= 2e-3 * (fd.abs() + 0.05),
-                    "{obj:?} trial {trial}: finite difference {fd} vs gradient {an}"
+                    "{obj:?} (by hand: {by_hand}) trial {trial}: finite difference {fd} vs gradient {an}"
                 );
             }
         }
