@@ -2,10 +2,10 @@
 //! its backward pass and the matrix products they call (the `gemm` crate, which burn-flex's
 //! matrix products also run on), with every buffer kept from one minibatch to the next.
 //!
-//! It computes exactly what the burn graph of `net::NetT::forward_sample` (training form)
-//! and its `backward()` compute, operation for operation and in the same floating-point
-//! order, so a training run gives bit-identical posteriors on either path (a test compares
-//! them). What it saves is the graph: the per-step uploads of μ and σ², the tensors
+//! It computes exactly what burn-flex computes for the graph of `net::NetT::forward_sample`
+//! (training form) and its `backward()`, operation for operation and in the same
+//! floating-point order, so a training run gives bit-identical posteriors on either path
+//! (tests compare them); another backend keeps burn's graph. What it saves is the graph: the per-step uploads of μ and σ², the tensors
 //! allocated for every intermediate, the gradients read back.
 //!
 //! At layer l, with input h (b × i), h² its elementwise square and e = ½ε (b × o):
@@ -18,11 +18,13 @@
 //!   ∂/∂h = G μ_Wᵀ + ((∂/∂v σ²_Wᵀ)·h + (∂/∂v σ²_Wᵀ)·h) (the square's two factors summed
 //!   first, as burn's gradient registry adds them), G' = ∂/∂h where h > 0 (or NaN), else 0.
 //!
-//! Only layers whose weight variances are matrix-multiplied are covered: where burn's
-//! forward pass takes the uniform-variance shortcut (variances not trained), the trainer
-//! keeps the burn path, whose row sum this module does not reproduce.
+//! Where burn's pass takes its uniform-variance shortcut (σ² not trained and one value s for
+//! every weight of a layer: v = (Σ_c h²_c)·s + σ²_b, and backward ∂/∂h²_c = (Σ_j ∂/∂v_j)·s),
+//! so does this one, with the row sums taken by burn-flex's own kernel (`net::row_sums`):
+//! their order of additions is that SIMD kernel's, which depends on the CPU.
 
-use super::net::NetShape;
+use super::FitError;
+use super::net::{self, NetShape};
 
 /// Products at or above this many multiply-adds (m·n·k) run on the current rayon pool, as
 /// burn-flex's do (`PARALLEL_THRESHOLD` = 192³ there): the same parallel split, so the same
@@ -117,6 +119,8 @@ fn column_sums(x: &[f32], o: usize, out: &mut [f32]) {
 struct Saved {
     /// q₁ = e / √v, b × o.
     q1: Vec<f32>,
+    /// The layer's one weight variance where the forward pass took burn's shortcut.
+    uniform: Option<f32>,
     /// h' = ReLU(a), b × o (not kept for the last layer).
     h: Vec<f32>,
     /// h'², b × o (not kept for the last layer).
@@ -161,45 +165,29 @@ impl LrtStep {
     /// The training forward pass on `b` standardized rows `x` (b × d) with squares `xsq`
     /// and `eps_half[l]` = ½ε of layer l (b × fan_out): returns g (length b) and keeps what
     /// [`LrtStep::backward`] needs. `mu` and `var` are μ and σ² in the flat layout of
-    /// [`NetShape`].
+    /// [`NetShape`]; `train_var`: whether σ² is being trained (if not, a layer whose weight
+    /// variances are one value takes burn's shortcut, see [`pre_variance`]).
     pub(super) fn forward(
         &mut self,
         (mu, var): (&[f32], &[f32]),
         (x, xsq): (&[f32], &[f32]),
         eps_half: &[Vec<f32>],
-        b: usize,
-    ) -> Vec<f32> {
+        train_var: bool,
+    ) -> Result<Vec<f32>, FitError> {
+        let b = x.len() / self.shape.input_dim;
         let last = self.shape.layers.len() - 1;
         for (l, eps_half) in eps_half.iter().enumerate() {
             let (i, o, off) = self.shape.layers[l];
-            let (w, bias) = (off..off + i * o, off + i * o..off + i * o + o);
             let (below, rest) = self.saved.split_at_mut(l);
             let (h, hsq) = match below.last() {
                 Some(s) => (&s.h[..], &s.hsq[..]),
                 None => (x, xsq),
             };
-            let (m, v) = (&mut self.pre, &mut self.var);
-            resize(m, b * o);
-            resize(v, b * o);
-            matmul(
-                b,
-                o,
-                i,
-                Operand::row_major(h, i),
-                Operand::row_major(&mu[w.clone()], o),
-                m,
-            );
-            add_rows(m, &mu[bias.clone()]);
-            matmul(
-                b,
-                o,
-                i,
-                Operand::row_major(hsq, i),
-                Operand::row_major(&var[w], o),
-                v,
-            );
-            add_rows(v, &var[bias]);
             let saved = &mut rest[0];
+            saved.uniform = shortcut(var, (i, o, off), train_var);
+            let (m, v) = (&mut self.pre, &mut self.var);
+            pre_mean(b, (i, o, off), h, mu, m);
+            pre_variance(b, (i, o, off), hsq, var, saved.uniform, v)?;
             resize(&mut saved.q1, b * o);
             for (((a, &v), &e), q1) in m.iter_mut().zip(v.iter()).zip(eps_half).zip(&mut saved.q1) {
                 let s = v.sqrt();
@@ -207,7 +195,7 @@ impl LrtStep {
                 *a += v * *q1 + e * s;
             }
             if l == last {
-                return m.clone();
+                return Ok(m.clone());
             }
             resize(&mut saved.h, b * o);
             resize(&mut saved.hsq, b * o);
@@ -220,15 +208,15 @@ impl LrtStep {
     }
 
     /// The backward pass of Σ_i c_i g_i through the last [`LrtStep::forward`] (same `mu`,
-    /// `var`, `x`, `xsq`, b = `coef.len()`): writes ∂/∂μ into `g_mu` and ∂/∂σ² into `g_var`
-    /// (flat layouts of [`NetShape`]).
+    /// `var`, `x`, `xsq`, b = `coef.len()`): writes ∂/∂μ into `g_mu` and, if given (σ²
+    /// trained), ∂/∂σ² into `g_var` (flat layouts of [`NetShape`]).
     pub(super) fn backward(
         &mut self,
         (mu, var): (&[f32], &[f32]),
         (x, xsq): (&[f32], &[f32]),
         coef: &[f32],
-        (g_mu, g_var): (&mut [f32], &mut [f32]),
-    ) {
+        (g_mu, mut g_var): (&mut [f32], Option<&mut [f32]>),
+    ) -> Result<(), FitError> {
         let b = coef.len();
         self.grad.clear();
         self.grad.extend_from_slice(coef);
@@ -246,35 +234,40 @@ impl LrtStep {
             }
             let dv = &self.grad_v[..];
             column_sums(g, o, &mut g_mu[bias.clone()]);
-            column_sums(dv, o, &mut g_var[bias]);
-            let (ht, hsqt) = (Operand::transposed(h, i), Operand::transposed(hsq, i));
+            let ht = Operand::transposed(h, i);
             matmul(i, o, b, ht, Operand::row_major(g, o), &mut g_mu[w.clone()]);
-            matmul(
-                i,
-                o,
-                b,
-                hsqt,
-                Operand::row_major(dv, o),
-                &mut g_var[w.clone()],
-            );
+            if let Some(gv) = g_var.as_deref_mut() {
+                column_sums(dv, o, &mut gv[bias]);
+                let hsqt = Operand::transposed(hsq, i);
+                matmul(i, o, b, hsqt, Operand::row_major(dv, o), &mut gv[w.clone()]);
+            }
             if l == 0 {
                 break;
             }
             resize(&mut self.grad_h, b * i);
             resize(&mut self.grad_hsq, b * i);
-            let (mu_wt, var_wt) = (
-                Operand::transposed(&mu[w.clone()], o),
-                Operand::transposed(&var[w], o),
-            );
+            let mu_wt = Operand::transposed(&mu[w.clone()], o);
             matmul(b, i, o, Operand::row_major(g, o), mu_wt, &mut self.grad_h);
-            matmul(
-                b,
-                i,
-                o,
-                Operand::row_major(dv, o),
-                var_wt,
-                &mut self.grad_hsq,
-            );
+            match self.saved[l].uniform {
+                // v = (Σ_c h²_c)·s + σ²_b: ∂/∂h²_c = (Σ_j ∂/∂v_j)·s for every c.
+                Some(s) => {
+                    let sums = net::row_sums(dv, b, o)?;
+                    for (row, &sum) in self.grad_hsq.chunks_exact_mut(i).zip(&sums) {
+                        row.fill(sum * s);
+                    }
+                }
+                None => {
+                    let var_wt = Operand::transposed(&var[w], o);
+                    matmul(
+                        b,
+                        i,
+                        o,
+                        Operand::row_major(dv, o),
+                        var_wt,
+                        &mut self.grad_hsq,
+                    );
+                }
+            }
             let below = &self.saved[l - 1];
             resize(&mut self.grad, b * i);
             for (((g, &gh), &ghsq), &h) in self
@@ -289,51 +282,35 @@ impl LrtStep {
                 *g = if h.is_nan() || h > 0.0 { dh } else { 0.0 };
             }
         }
+        Ok(())
     }
 }
 
 /// One forward-only local-reparameterization draw of g for `b` standardized rows `x` (b × d)
 /// with squares `xsq` and the noise `eps[l]` = ε of layer l (b × fan_out): at every layer
 /// a = (h μ_W + μ_b) + √(h² σ²_W + σ²_b)·ε, ReLU except after the last; the arithmetic of
-/// `net::NetT::forward_sample`'s sampling form (bit-identical to it where no layer takes
-/// the uniform-variance shortcut).
+/// `net::NetT::forward_sample`'s sampling form on burn-flex, to the bit (σ² is not trained
+/// here, so a layer whose weight variances are one value takes the shortcut of
+/// [`pre_variance`], as burn's pass does).
 pub(super) fn sample(
     shape: &NetShape,
     (mu, var): (&[f32], &[f32]),
     (x, xsq): (&[f32], &[f32]),
     eps: &[Vec<f32>],
-    b: usize,
-) -> Vec<f32> {
+) -> Result<Vec<f32>, FitError> {
+    let b = x.len() / shape.input_dim;
     let last = shape.layers.len() - 1;
     let (mut h, mut hsq) = (Vec::new(), Vec::new());
-    for (l, &(i, o, off)) in shape.layers.iter().enumerate() {
-        let (w, bias) = (off..off + i * o, off + i * o..off + i * o + o);
+    for (l, &layer) in shape.layers.iter().enumerate() {
         let (hin, hsqin) = if l == 0 { (x, xsq) } else { (&h[..], &hsq[..]) };
-        let mut a = vec![0.0f32; b * o];
-        let mut v = vec![0.0f32; b * o];
-        matmul(
-            b,
-            o,
-            i,
-            Operand::row_major(hin, i),
-            Operand::row_major(&mu[w.clone()], o),
-            &mut a,
-        );
-        add_rows(&mut a, &mu[bias.clone()]);
-        matmul(
-            b,
-            o,
-            i,
-            Operand::row_major(hsqin, i),
-            Operand::row_major(&var[w], o),
-            &mut v,
-        );
-        add_rows(&mut v, &var[bias]);
+        let (mut a, mut v) = (Vec::new(), Vec::new());
+        pre_mean(b, layer, hin, mu, &mut a);
+        pre_variance(b, layer, hsqin, var, shortcut(var, layer, false), &mut v)?;
         for ((a, &v), &e) in a.iter_mut().zip(&v).zip(&eps[l]) {
             *a += v.sqrt() * e;
         }
         if l == last {
-            return a;
+            return Ok(a);
         }
         for (s, x) in v.iter_mut().zip(a.iter_mut()) {
             *x = relu(*x);
@@ -342,6 +319,54 @@ pub(super) fn sample(
         (h, hsq) = (a, v);
     }
     unreachable!("at least one layer")
+}
+
+/// The one value of a layer's weight variances, where burn's forward pass would use it:
+/// σ² not trained and every weight variance of the layer equal (`net::NetT::upload`'s rule).
+fn shortcut(var: &[f32], (i, o, off): (usize, usize, usize), train_var: bool) -> Option<f32> {
+    (!train_var)
+        .then(|| net::uniform(&var[off..off + i * o]))
+        .flatten()
+}
+
+/// m = h μ_W + μ_b (b × o) into `m`, for the layer `(i, o, off)`.
+fn pre_mean(b: usize, (i, o, off): (usize, usize, usize), h: &[f32], mu: &[f32], m: &mut Vec<f32>) {
+    resize(m, b * o);
+    let w = Operand::row_major(&mu[off..off + i * o], o);
+    matmul(b, o, i, Operand::row_major(h, i), w, m);
+    add_rows(m, &mu[off + i * o..off + i * o + o]);
+}
+
+/// v = h² σ²_W + σ²_b (b × o) into `v`, for the layer `(i, o, off)`: a product, or, where
+/// `uniform` gives σ²_W as one value s, burn's shortcut v = (Σ_c h²_c)·s + σ²_b, its row sums
+/// taken by burn-flex's own kernel ([`net::row_sums`]).
+fn pre_variance(
+    b: usize,
+    (i, o, off): (usize, usize, usize),
+    hsq: &[f32],
+    var: &[f32],
+    uniform: Option<f32>,
+    v: &mut Vec<f32>,
+) -> Result<(), FitError> {
+    resize(v, b * o);
+    let var_b = &var[off + i * o..off + i * o + o];
+    match uniform {
+        Some(s) => {
+            let sums = net::row_sums(hsq, b, i)?;
+            for (row, &sum) in v.chunks_exact_mut(o).zip(&sums) {
+                let t = sum * s;
+                for (v, &vb) in row.iter_mut().zip(var_b) {
+                    *v = t + vb;
+                }
+            }
+        }
+        None => {
+            let w = Operand::row_major(&var[off..off + i * o], o);
+            matmul(b, o, i, Operand::row_major(hsq, i), w, v);
+            add_rows(v, var_b);
+        }
+    }
+    Ok(())
 }
 
 /// ReLU as burn-flex computes it: x where x > 0 or x is NaN, else 0.
@@ -371,114 +396,139 @@ mod tests {
     use crate::fit::rng::Rng;
     use crate::fit::{Backend, MeanInit, NetworkSpec, Posterior};
 
+    /// The variances the tests run under: spread (every weight its own, log-variance in
+    /// [−9, −3]) or the initial one value per layer (burn's uniform shortcut when untrained).
+    fn variances(post: &Posterior, spread: bool, rng: &mut Rng) -> Vec<f32> {
+        let log_var: Vec<f32> = match spread {
+            true => post
+                .log_var
+                .iter()
+                .map(|_| (-9.0 + 6.0 * rng.open01()) as f32)
+                .collect(),
+            false => post.log_var.clone(),
+        };
+        net::variances(&log_var)
+    }
+
+    /// The paper's network, 27 → 256 → 256 → 1, at its initialization (log-variance −6).
+    fn paper_network(seed: u64) -> (NetShape, Posterior) {
+        let spec = NetworkSpec::plain(27, vec![256, 256]);
+        let post =
+            Posterior::init(&spec, MeanInit::KaimingUniform, -6.0, seed, Backend::Flex).unwrap();
+        (NetShape::of(&spec), post)
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
     /// The hand-written step and burn's graph (`NetT::forward_sample` in its training form,
-    /// then `backward()` of Σ c_i g_i) give the same g and the same gradients of μ and σ²,
-    /// to the bit: on the paper's network (27 → 256 → 256 → 1) at the paper's batch (32), the
-    /// default batch (256, whose products run on the pool) and a short last batch, with ReLUs
-    /// both active and inactive, and with buffers reused from a larger batch to a smaller one.
+    /// then `backward()` of Σ c_i g_i) give the same g and the same gradients, to the bit, on
+    /// the paper's network: at the paper's batch (32), the default batch (256, whose products
+    /// run on the pool) and a short last batch (7, with buffers kept from the larger ones);
+    /// with trained spread variances (gradients of μ and σ²), untrained spread ones (μ only)
+    /// and untrained uniform ones (μ only, through burn's row-sum shortcut); with ReLUs both
+    /// active and inactive.
     #[test]
     fn matches_burns_graph_bit_for_bit() {
-        let spec = NetworkSpec::plain(27, vec![256, 256]);
-        let shape = NetShape::of(&spec);
-        let post =
-            Posterior::init(&spec, MeanInit::KaimingUniform, -6.0, 3, Backend::Flex).unwrap();
+        let (shape, post) = paper_network(3);
         let mut rng = Rng::new(5, 5);
-        // Log-variances spread over [−9, −3], so no two layers share one variance.
-        let log_var: Vec<f32> = post
-            .log_var
-            .iter()
-            .map(|_| (-9.0 + 6.0 * rng.open01()) as f32)
-            .collect();
-        let var = net::variances(&log_var);
         let ad = net::device(Backend::Flex, true).unwrap();
         let plain = net::device(Backend::Flex, false).unwrap();
         let mut step = LrtStep::new(&shape);
         let p = post.num_params();
-        for b in [256, 32, 7] {
-            let x: Vec<f32> = (0..b * 27)
-                .map(|_| (3.0 * rng.open01() - 1.5) as f32)
-                .collect();
-            let xsq = net::squared(&x);
-            let eps = net::draw_eps(&shape, b, &mut rng, 0.5);
-            let coef: Vec<f32> = (0..b).map(|_| (rng.open01() - 0.5) as f32).collect();
+        for (spread, train_var) in [(true, true), (true, false), (false, false)] {
+            let var = variances(&post, spread, &mut rng);
+            let case = format!("spread {spread}, trained {train_var}");
+            for b in [256, 32, 7] {
+                let x: Vec<f32> = (0..b * 27)
+                    .map(|_| (3.0 * rng.open01() - 1.5) as f32)
+                    .collect();
+                let xsq = net::squared(&x);
+                let eps = net::draw_eps(&shape, b, &mut rng, 0.5);
+                let coef: Vec<f32> = (0..b).map(|_| (rng.open01() - 0.5) as f32).collect();
 
-            let netw = NetT::upload(&shape, &post.mu, Some(&var), &ad, true, true);
-            let eps_t = eps
-                .iter()
-                .zip(&shape.layers)
-                .map(|(e, &(_, o, _))| net::upload(e.clone(), b, o, &plain))
-                .collect();
-            let gt = netw.forward_sample(
-                net::upload(x.clone(), b, 27, &plain),
-                net::upload(xsq.clone(), b, 27, &plain),
-                eps_t,
-                true,
-            );
-            let g_burn = net::download_ref(&gt).unwrap();
-            let mut grads = (gt * net::upload(coef.clone(), b, 1, &plain)).backward();
-            let (mut gm_burn, mut gv_burn) = (vec![0.0f32; p], vec![0.0f32; p]);
-            netw.gradients(&shape, &mut grads, &mut gm_burn, Some(&mut gv_burn))
+                let netw = NetT::upload(&shape, &post.mu, Some(&var), &ad, true, train_var);
+                let eps_t = eps
+                    .iter()
+                    .zip(&shape.layers)
+                    .map(|(e, &(_, o, _))| net::upload(e.clone(), b, o, &plain))
+                    .collect();
+                let gt = netw.forward_sample(
+                    net::upload(x.clone(), b, 27, &plain),
+                    net::upload(xsq.clone(), b, 27, &plain),
+                    eps_t,
+                    true,
+                );
+                let g_burn = net::download_ref(&gt).unwrap();
+                let mut grads = (gt * net::upload(coef.clone(), b, 1, &plain)).backward();
+                let (mut gm_burn, mut gv_burn) = (vec![0.0f32; p], vec![0.0f32; p]);
+                netw.gradients(
+                    &shape,
+                    &mut grads,
+                    &mut gm_burn,
+                    train_var.then_some(&mut gv_burn[..]),
+                )
                 .unwrap();
 
-            let g = step.forward((&post.mu, &var), (&x, &xsq), &eps, b);
-            let (mut gm, mut gv) = (vec![f32::NAN; p], vec![f32::NAN; p]);
-            step.backward((&post.mu, &var), (&x, &xsq), &coef, (&mut gm, &mut gv));
+                let g = step
+                    .forward((&post.mu, &var), (&x, &xsq), &eps, train_var)
+                    .unwrap();
+                let (mut gm, mut gv) = (vec![f32::NAN; p], vec![0.0f32; p]);
+                step.backward(
+                    (&post.mu, &var),
+                    (&x, &xsq),
+                    &coef,
+                    (&mut gm, train_var.then_some(&mut gv[..])),
+                )
+                .unwrap();
 
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&g), bits(&g_burn), "g at b = {b}");
-            let first_diff = |a: &[f32], c: &[f32]| {
-                a.iter()
-                    .zip(c)
-                    .position(|(x, y)| x.to_bits() != y.to_bits())
-            };
-            assert_eq!(first_diff(&gm, &gm_burn), None, "∂μ at b = {b}");
-            assert_eq!(first_diff(&gv, &gv_burn), None, "∂σ² at b = {b}");
-            let inactive = step.saved[0].h.iter().filter(|&&h| h == 0.0).count();
-            assert!(
-                inactive > 0 && inactive < step.saved[0].h.len(),
-                "both ReLU branches taken"
-            );
+                assert_eq!(bits(&g), bits(&g_burn), "g at b = {b}, {case}");
+                assert!(bits(&gm) == bits(&gm_burn), "∂μ at b = {b}, {case}");
+                assert!(bits(&gv) == bits(&gv_burn), "∂σ² at b = {b}, {case}");
+                let shortcut = step.saved.iter().filter(|s| s.uniform.is_some()).count();
+                assert_eq!(shortcut, if spread { 0 } else { 3 }, "{case}");
+                let inactive = step.saved[0].h.iter().filter(|&&h| h == 0.0).count();
+                assert!(
+                    inactive > 0 && inactive < step.saved[0].h.len(),
+                    "both ReLU branches taken"
+                );
+            }
         }
     }
 
     /// The forward-only draw equals burn-flex's sampling form of `NetT::forward_sample` to the
-    /// bit, at a bound pass's chunk (512 rows, products on the pool) and a short one.
+    /// bit, at a bound pass's chunk (512 rows, products on the pool) and a short one, with
+    /// spread variances and with one value per layer (burn's row-sum shortcut).
     #[test]
     fn sample_matches_burns_forward_bit_for_bit() {
-        let spec = NetworkSpec::plain(27, vec![256, 256]);
-        let shape = NetShape::of(&spec);
-        let post =
-            Posterior::init(&spec, MeanInit::KaimingUniform, -6.0, 4, Backend::Flex).unwrap();
+        let (shape, post) = paper_network(4);
         let mut rng = Rng::new(6, 6);
-        let log_var: Vec<f32> = post
-            .log_var
-            .iter()
-            .map(|_| (-9.0 + 6.0 * rng.open01()) as f32)
-            .collect();
-        let var = net::variances(&log_var);
         let plain = net::device(Backend::Flex, false).unwrap();
-        let netw = NetT::upload(&shape, &post.mu, Some(&var), &plain, false, false);
-        for b in [512, 13] {
-            let x: Vec<f32> = (0..b * 27)
-                .map(|_| (3.0 * rng.open01() - 1.5) as f32)
-                .collect();
-            let xsq = net::squared(&x);
-            let eps = net::draw_eps(&shape, b, &mut rng, 1.0);
-            let eps_t = eps
-                .iter()
-                .zip(&shape.layers)
-                .map(|(e, &(_, o, _))| net::upload(e.clone(), b, o, &plain))
-                .collect();
-            let burn = net::download(netw.forward_sample(
-                net::upload(x.clone(), b, 27, &plain),
-                net::upload(xsq.clone(), b, 27, &plain),
-                eps_t,
-                false,
-            ))
-            .unwrap();
-            let g = sample(&shape, (&post.mu, &var), (&x, &xsq), &eps, b);
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&g), bits(&burn), "b = {b}");
+        for spread in [true, false] {
+            let var = variances(&post, spread, &mut rng);
+            let netw = NetT::upload(&shape, &post.mu, Some(&var), &plain, false, false);
+            for b in [512, 13] {
+                let x: Vec<f32> = (0..b * 27)
+                    .map(|_| (3.0 * rng.open01() - 1.5) as f32)
+                    .collect();
+                let xsq = net::squared(&x);
+                let eps = net::draw_eps(&shape, b, &mut rng, 1.0);
+                let eps_t = eps
+                    .iter()
+                    .zip(&shape.layers)
+                    .map(|(e, &(_, o, _))| net::upload(e.clone(), b, o, &plain))
+                    .collect();
+                let burn = net::download(netw.forward_sample(
+                    net::upload(x.clone(), b, 27, &plain),
+                    net::upload(xsq.clone(), b, 27, &plain),
+                    eps_t,
+                    false,
+                ))
+                .unwrap();
+                let g = sample(&shape, (&post.mu, &var), (&x, &xsq), &eps).unwrap();
+                assert_eq!(bits(&g), bits(&burn), "b = {b}, spread {spread}");
+            }
         }
     }
 }

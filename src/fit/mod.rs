@@ -10,12 +10,11 @@
 //! - training against a bound-shaped objective ([`Trainer`], [`Objective`]).
 //!
 //! Everything public is burn-free (`&[f32]`, `Vec<f32>`, `f64`, the structs below); burn
-//! tensors exist only inside `net` and `train`. Where burn-flex runs a local-reparameterization
-//! pass whose variances are all matrix-multiplied (every trained posterior), `lrt` runs the
-//! same operations on kept CPU buffers instead (the training step with its backward pass, and
-//! the forward-only draws), through the `gemm` crate burn-flex itself calls, with the same
-//! bits: burn's graph costs more than the 27 → 256 → 256 → 1 network's products at a batch
-//! of 32.
+//! tensors exist only inside `net` and `train`. On burn-flex, `lrt` runs the
+//! local-reparameterization passes (the training step with its backward pass, and the
+//! forward-only draws) on kept CPU buffers instead, through the `gemm` crate burn-flex itself
+//! calls, with the same bits: burn's graph costs more than the 27 → 256 → 256 → 1 network's
+//! products at a batch of 32.
 //!
 //! # Threads and determinism
 //! All randomness (mean initialization, minibatch order, the ε of every local-reparameterization

@@ -99,6 +99,14 @@ pub(crate) fn variance(log_var: f32) -> f32 {
     log_var.exp().max(f32::MIN_POSITIVE)
 }
 
+/// Σ_c x[r, c] for every row r of the row-major `rows × cols` matrix `x`, by burn-flex's own
+/// last-dimension sum (`sum_dim(1)`, a SIMD kernel whose order of additions only it defines):
+/// the row sums of burn's uniform-variance shortcut, for [`lrt`]'s passes.
+pub(crate) fn row_sums(x: &[f32], rows: usize, cols: usize) -> Result<Vec<f32>, FitError> {
+    let dev = Device::flex();
+    download(upload(x[..rows * cols].to_vec(), rows, cols, &dev).sum_dim(1))
+}
+
 /// A 2-D tensor from a CPU buffer.
 pub(crate) fn upload(v: Vec<f32>, rows: usize, cols: usize, dev: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(v, [rows, cols]), dev)
@@ -131,7 +139,7 @@ struct LayerT {
 }
 
 /// The one value of `v`, if every element is that value (and `v` is not empty).
-fn uniform(v: &[f32]) -> Option<f32> {
+pub(crate) fn uniform(v: &[f32]) -> Option<f32> {
     let first = *v.first()?;
     v.iter().all(|&x| x == first).then_some(first)
 }
@@ -289,10 +297,8 @@ pub(crate) fn squared(x: &[f32]) -> Vec<f32> {
 }
 
 /// A network ready for forward-only local-reparameterization draws: its own buffers, drawn
-/// through [`lrt::sample`], or uploaded to a burn device. The buffers are used on burn-flex
-/// wherever no layer's weight variances are one value, and give the same bits as burn-flex
-/// there; burn keeps the rest (another backend, or burn's uniform-variance shortcut, which
-/// `lrt` does not reproduce).
+/// through [`lrt::sample`] (on burn-flex, with the same bits as burn-flex), or uploaded to
+/// another backend's device.
 pub(crate) enum Sampler<'a> {
     Buffers { mu: &'a [f32], var: &'a [f32] },
     Burn { net: NetT, dev: Device },
@@ -306,11 +312,7 @@ impl<'a> Sampler<'a> {
         mu: &'a [f32],
         var: &'a [f32],
     ) -> Result<Sampler<'a>, FitError> {
-        let shortcut = shape
-            .layers
-            .iter()
-            .any(|&(i, o, off)| uniform(&var[off..off + i * o]).is_some());
-        if backend == Backend::Flex && !shortcut {
+        if backend == Backend::Flex {
             return Ok(Sampler::Buffers { mu, var });
         }
         let dev = device(backend, false)?;
@@ -342,7 +344,7 @@ impl<'a> Sampler<'a> {
     ) -> Result<Vec<f32>, FitError> {
         let xsq = squared(&xb);
         match self {
-            Sampler::Buffers { mu, var } => Ok(lrt::sample(shape, (mu, var), (&xb, &xsq), &eps, b)),
+            Sampler::Buffers { mu, var } => lrt::sample(shape, (mu, var), (&xb, &xsq), &eps),
             Sampler::Burn { net, dev } => {
                 let d = shape.input_dim;
                 let eps = eps

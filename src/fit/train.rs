@@ -340,10 +340,8 @@ impl Trainer {
         let mut xb = Vec::with_capacity(bs * d);
         let mut xsqb = Vec::with_capacity(bs * d);
         let mut yb = Vec::with_capacity(bs);
-        // Trained variances are matrix-multiplied in every layer: there the hand-written step
-        // computes the same bits as burn-flex's graph. Untrained ones may take burn's uniform
-        // shortcut (`NetT::forward_sample`), which only the burn path reproduces, as it alone
-        // reproduces another backend.
+        // On burn-flex the hand-written step computes the same bits as burn's graph; another
+        // backend keeps the graph.
         let mut lrt =
             (train_lv && o.backend == super::Backend::Flex).then(|| LrtStep::new(&ctx.shape));
 
@@ -519,7 +517,7 @@ fn minibatch_gradient(
             let eps = eps_half();
             match path {
                 StepPath::Lrt(step) => {
-                    let g = step.forward((mu, var), (xb, xsqb), &eps, b);
+                    let g = step.forward((mu, var), (xb, xsqb), &eps, train_lv)?;
                     Ok((Backward::Lrt(step), g))
                 }
                 StepPath::Burn(ad, plain) => {
@@ -563,7 +561,12 @@ fn minibatch_gradient(
         .map(|(a, b)| (a * b) as f32)
         .collect();
     match backward {
-        Backward::Lrt(step) => step.backward((mu, var), (xb, xsqb), &coef, (g_mu, g_var)),
+        Backward::Lrt(step) => step.backward(
+            (mu, var),
+            (xb, xsqb),
+            &coef,
+            (g_mu, train_lv.then_some(&mut *g_var)),
+        )?,
         Backward::Burn { netw, gt, plain } => {
             let mut grads = (gt * net::upload(coef, b, 1, plain)).backward();
             netw.gradients(
