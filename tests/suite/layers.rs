@@ -64,7 +64,7 @@ fn only_in(crate_name: &str, allowed: &[&str]) -> Vec<String> {
 #[test]
 fn each_framework_is_named_by_one_layer() {
     // Not vacuous: with no allowed place, each framework is found where it is used.
-    for name in ["sqlx", "axum", "tower_http", "burn"] {
+    for name in ["sqlx", "axum", "tower_http", "burn", "gemm"] {
         assert!(
             !only_in(name, &[]).is_empty(),
             "the scan does not see {name} at all"
@@ -75,6 +75,8 @@ fn each_framework_is_named_by_one_layer() {
     bad.extend(only_in("axum", &["api/"]));
     bad.extend(only_in("tower_http", &["api/"]));
     bad.extend(only_in("burn", &["fit/"]));
+    // The network's matrix products are `fit`'s too (`fit::lrt`, beside burn).
+    bad.extend(only_in("gemm", &["fit/"]));
     let sync_layers = ["bounds.rs", "rollout.rs", "ingest/", "fit/", "certify/"];
     for (file, lines) in sources() {
         if sync_layers.iter().any(|s| file.starts_with(s)) {
@@ -90,4 +92,24 @@ fn each_framework_is_named_by_one_layer() {
         }
     }
     assert!(bad.is_empty(), "layering violations:\n{}", bad.join("\n"));
+}
+
+/// `unsafe` (denied crate-wide) is allowed in one place: `fit::lrt::matmul`, the call of
+/// `gemm::gemm`, behind its bounds checks.
+#[test]
+fn unsafe_code_is_only_the_matrix_product_call() {
+    let mut places = Vec::new();
+    for (file, lines) in sources() {
+        for (i, l) in lines.iter().enumerate() {
+            let code = l.split("//").next().unwrap_or("");
+            if code.contains("unsafe {")
+                || code.contains("unsafe fn")
+                || code.contains("unsafe impl")
+            {
+                places.push(format!("src/{file}:{}", i + 1));
+            }
+        }
+    }
+    assert_eq!(places.len(), 1, "unsafe code at: {places:?}");
+    assert!(places[0].starts_with("src/fit/lrt.rs:"), "{places:?}");
 }
