@@ -5,8 +5,9 @@
 //! It computes exactly what burn-flex computes for the graph of `net::NetT::forward_sample`
 //! (training form) and its `backward()`, operation for operation and in the same
 //! floating-point order, so a training run gives bit-identical posteriors on either path
-//! (tests compare them); another backend keeps burn's graph. What it saves is the graph: the per-step uploads of μ and σ², the tensors
-//! allocated for every intermediate, the gradients read back.
+//! (tests compare them); another backend keeps burn's graph. What it saves is the graph: the
+//! per-step uploads of μ and σ², the tensors allocated for every intermediate, the gradients
+//! read back.
 //!
 //! At layer l, with input h (b × i), h² its elementwise square and e = ½ε (b × o):
 //!

@@ -342,8 +342,7 @@ impl Trainer {
         let mut yb = Vec::with_capacity(bs);
         // On burn-flex the hand-written step computes the same bits as burn's graph; another
         // backend keeps the graph.
-        let mut lrt =
-            (train_lv && o.backend == super::Backend::Flex).then(|| LrtStep::new(&ctx.shape));
+        let mut lrt = (o.backend == super::Backend::Flex).then(|| LrtStep::new(&ctx.shape));
 
         // Mean minibatch loss of each epoch run (index 0: unused).
         let mut epoch_means = vec![f64::NAN];
@@ -483,7 +482,7 @@ struct Step {
 
 /// How a step differentiates the data term: through burn's autodiff graph (a device pair:
 /// autodiff, plain), or through the hand-written pass of [`LrtStep`] with its kept buffers.
-/// Both give the same bits; the hand-written one covers trained variances only.
+/// Both give the same bits on burn-flex, where the trainer takes the hand-written one.
 enum StepPath<'a> {
     Burn(&'a Device, &'a Device),
     Lrt(&'a mut LrtStep),

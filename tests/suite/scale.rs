@@ -82,9 +82,10 @@ fn submit_tiny(url: &str, i: usize) -> String {
     submit(url, TINY, i)
 }
 
-/// Small jobs that train long enough (about half a second each) to be caught mid-fit.
+/// Small jobs that train long enough (about half a second each, since the training step runs
+/// without burn's graph) to be caught mid-fit.
 fn slower() -> String {
-    TINY.replace("train.epochs=1", "train.epochs=40")
+    TINY.replace("train.epochs=1", "train.epochs=400")
 }
 
 fn count(url: &str, status: &str) -> usize {
