@@ -186,7 +186,7 @@ impl LrtStep {
             };
             let saved = &mut rest[0];
             saved.uniform = shortcut(var, (i, o, off), train_var);
-            let (m, v) = (&mut self.pre, &mut self.var);
+            let (m, v) = (sized(&mut self.pre, b * o), sized(&mut self.var, b * o));
             pre_mean(b, (i, o, off), h, mu, m);
             pre_variance(b, (i, o, off), hsq, var, saved.uniform, v)?;
             resize(&mut saved.q1, b * o);
@@ -196,7 +196,7 @@ impl LrtStep {
                 *a += v * *q1 + e * s;
             }
             if l == last {
-                return Ok(m.clone());
+                return Ok(m.to_vec());
             }
             resize(&mut saved.h, b * o);
             resize(&mut saved.hsq, b * o);
@@ -299,25 +299,52 @@ pub(super) fn sample(
     (x, xsq): (&[f32], &[f32]),
     eps: &[Vec<f32>],
 ) -> Result<Vec<f32>, FitError> {
+    // The thread's kept buffers, or fresh ones where this thread is already inside a draw (a
+    // product on the pool may run another chunk's draw here while it waits).
+    SCRATCH.with(|scratch| match scratch.try_borrow_mut() {
+        Ok(mut kept) => sample_into(shape, (mu, var), (x, xsq), eps, &mut kept),
+        Err(_) => sample_into(shape, (mu, var), (x, xsq), eps, &mut Default::default()),
+    })
+}
+
+thread_local! {
+    /// Per thread, the activations of [`sample`]'s layers, kept from one chunk to the next.
+    static SCRATCH: std::cell::RefCell<[Vec<f32>; 4]> = Default::default();
+}
+
+/// [`sample`] with the buffers `[m/a, v, h, h²]` (any contents; overwritten).
+fn sample_into(
+    shape: &NetShape,
+    (mu, var): (&[f32], &[f32]),
+    (x, xsq): (&[f32], &[f32]),
+    eps: &[Vec<f32>],
+    [pre, pre_var, h, hsq]: &mut [Vec<f32>; 4],
+) -> Result<Vec<f32>, FitError> {
     let b = x.len() / shape.input_dim;
     let last = shape.layers.len() - 1;
-    let (mut h, mut hsq) = (Vec::new(), Vec::new());
     for (l, &layer) in shape.layers.iter().enumerate() {
-        let (hin, hsqin) = if l == 0 { (x, xsq) } else { (&h[..], &hsq[..]) };
-        let (mut a, mut v) = (Vec::new(), Vec::new());
-        pre_mean(b, layer, hin, mu, &mut a);
-        pre_variance(b, layer, hsqin, var, shortcut(var, layer, false), &mut v)?;
-        for ((a, &v), &e) in a.iter_mut().zip(&v).zip(&eps[l]) {
+        let (i, o) = (layer.0, layer.1);
+        let (hin, hsqin) = if l == 0 {
+            (x, xsq)
+        } else {
+            (&h[..b * i], &hsq[..b * i])
+        };
+        let (a, v) = (sized(pre, b * o), sized(pre_var, b * o));
+        pre_mean(b, layer, hin, mu, a);
+        pre_variance(b, layer, hsqin, var, shortcut(var, layer, false), v)?;
+        for ((a, &v), &e) in a.iter_mut().zip(v.iter()).zip(&eps[l]) {
             *a += v.sqrt() * e;
         }
         if l == last {
-            return Ok(a);
+            return Ok(a.to_vec());
         }
         for (s, x) in v.iter_mut().zip(a.iter_mut()) {
             *x = relu(*x);
             *s = *x * *x;
         }
-        (h, hsq) = (a, v);
+        // This layer's a and v (now h' and h'²) are the next layer's input.
+        std::mem::swap(pre, h);
+        std::mem::swap(pre_var, hsq);
     }
     unreachable!("at least one layer")
 }
@@ -330,15 +357,14 @@ fn shortcut(var: &[f32], (i, o, off): (usize, usize, usize), train_var: bool) ->
         .flatten()
 }
 
-/// m = h μ_W + μ_b (b × o) into `m`, for the layer `(i, o, off)`.
-fn pre_mean(b: usize, (i, o, off): (usize, usize, usize), h: &[f32], mu: &[f32], m: &mut Vec<f32>) {
-    resize(m, b * o);
+/// m = h μ_W + μ_b (b × o) into `m` (b·o long), for the layer `(i, o, off)`.
+fn pre_mean(b: usize, (i, o, off): (usize, usize, usize), h: &[f32], mu: &[f32], m: &mut [f32]) {
     let w = Operand::row_major(&mu[off..off + i * o], o);
     matmul(b, o, i, Operand::row_major(h, i), w, m);
     add_rows(m, &mu[off + i * o..off + i * o + o]);
 }
 
-/// v = h² σ²_W + σ²_b (b × o) into `v`, for the layer `(i, o, off)`: a product, or, where
+/// v = h² σ²_W + σ²_b (b × o) into `v` (b·o long), for the layer `(i, o, off)`: a product, or, where
 /// `uniform` gives σ²_W as one value s, burn's shortcut v = (Σ_c h²_c)·s + σ²_b, its row sums
 /// taken by burn-flex's own kernel ([`net::row_sums`]).
 fn pre_variance(
@@ -347,9 +373,8 @@ fn pre_variance(
     hsq: &[f32],
     var: &[f32],
     uniform: Option<f32>,
-    v: &mut Vec<f32>,
+    v: &mut [f32],
 ) -> Result<(), FitError> {
-    resize(v, b * o);
     let var_b = &var[off + i * o..off + i * o + o];
     match uniform {
         Some(s) => {
@@ -383,6 +408,16 @@ fn add_rows(x: &mut [f32], row: &[f32]) {
             *v += b;
         }
     }
+}
+
+/// The first `len` elements of `v`, which is lengthened (with zeros) where it is shorter and
+/// otherwise kept as it is, so a buffer reused for layers of different widths is not
+/// refilled each time (callers overwrite every element they read).
+fn sized(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if v.len() < len {
+        v.resize(len, 0.0);
+    }
+    &mut v[..len]
 }
 
 /// Sets `v`'s length to `len` (new elements 0; their values are always overwritten).

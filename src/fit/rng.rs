@@ -72,16 +72,7 @@ impl Rng {
     /// The next 64 random bits.
     #[inline(always)]
     pub(crate) fn next_u64(&mut self) -> u64 {
-        let s = &mut self.s;
-        let result = s[0].wrapping_add(s[3]).rotate_left(23).wrapping_add(s[0]);
-        let t = s[1] << 17;
-        s[2] ^= s[0];
-        s[3] ^= s[1];
-        s[1] ^= s[2];
-        s[0] ^= s[3];
-        s[2] ^= t;
-        s[3] = s[3].rotate_left(45);
-        result
+        xoshiro_next(&mut self.s)
     }
 
     /// A uniform in the open interval (0, 1), 53 bits of resolution.
@@ -136,8 +127,11 @@ impl Rng {
         let t32 = tables32();
         let len = out.len();
         let mut k = 0;
+        // The state is worked on in a local copy, which the compiler keeps in registers, and
+        // handed back to `self` only around the slow branch, which draws from it too.
+        let mut s = self.s;
         while k < len {
-            let bits = self.next_u64();
+            let bits = xoshiro_next(&mut s);
             for half in [bits as u32, (bits >> 32) as u32] {
                 if k == len {
                     break;
@@ -148,12 +142,18 @@ impl Rng {
                 if x.abs() < t32.x[i + 1] {
                     out[k] = x;
                     k += 1;
-                } else if let Some(x) = self.normal_slow(t, i, u as f64, x as f64) {
-                    out[k] = x as f32;
-                    k += 1;
+                } else {
+                    self.s = s;
+                    let slow = self.normal_slow(t, i, u as f64, x as f64);
+                    s = self.s;
+                    if let Some(x) = slow {
+                        out[k] = x as f32;
+                        k += 1;
+                    }
                 }
             }
         }
+        self.s = s;
     }
 
     /// Fisher–Yates shuffle of `v` in place.
@@ -163,6 +163,21 @@ impl Rng {
             v.swap(i, j);
         }
     }
+}
+
+/// One step of xoshiro256++ on the state `s`: returns the output
+/// rotl(s₀ + s₃, 23) + s₀ and advances the state.
+#[inline(always)]
+fn xoshiro_next(s: &mut [u64; 4]) -> u64 {
+    let result = s[0].wrapping_add(s[3]).rotate_left(23).wrapping_add(s[0]);
+    let t = s[1] << 17;
+    s[2] ^= s[0];
+    s[3] ^= s[1];
+    s[1] ^= s[2];
+    s[0] ^= s[3];
+    s[2] ^= t;
+    s[3] = s[3].rotate_left(45);
+    result
 }
 
 /// Start of the tail of the 256-layer normal ziggurat.
@@ -374,6 +389,54 @@ mod tests {
         ("final_eps", 42, &[0x3D509383, 0x3DA722D2]),
         ("below_1000", 42, &[0x217, 0x19F, 0x358, 0x375]),
     ];
+
+    /// The draws of [`Rng::fill_normal_f32`] written out the plain way, on `rng`'s own state
+    /// throughout (the draws its local copy of the state must reproduce).
+    pub(super) fn fill_normal_plain(rng: &mut Rng, out: &mut [f32]) {
+        let (t, t32) = (tables(), tables32());
+        let mut k = 0;
+        while k < out.len() {
+            let bits = rng.next_u64();
+            for half in [bits as u32, (bits >> 32) as u32] {
+                if k == out.len() {
+                    break;
+                }
+                let i = (half & 0xff) as usize;
+                let u = ((half >> 8) as f32 + 0.5) * (2.0 / 16_777_216.0) - 1.0;
+                let x = u * t32.x[i];
+                if x.abs() < t32.x[i + 1] {
+                    out[k] = x;
+                    k += 1;
+                } else if let Some(x) = rng.normal_slow(t, i, u as f64, x as f64) {
+                    out[k] = x as f32;
+                    k += 1;
+                }
+            }
+        }
+    }
+
+    /// [`Rng::fill_normal_f32`] draws what the plain loop draws and leaves the generator where
+    /// the plain loop leaves it, across the slow branches (wedge and tail draws, which take
+    /// further words from the state in the middle of a fill): short, odd and long fills one
+    /// after another on one generator, for 20 seeds.
+    #[test]
+    fn normals_equal_the_plain_loop() {
+        let lengths = [0, 1, 2, 3, 17, 513, 1000, 100_003];
+        let mut tails = 0;
+        for seed in 0..20u64 {
+            let (mut a, mut b) = (Rng::new(seed, 77), Rng::new(seed, 77));
+            for &n in &lengths {
+                let (mut x, mut y) = (vec![0.0f32; n], vec![0.0f32; n]);
+                a.fill_normal_f32(&mut x);
+                fill_normal_plain(&mut b, &mut y);
+                let bits = |v: &[f32]| v.iter().map(|z| z.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&x), bits(&y), "seed {seed}, length {n}");
+                assert_eq!(a.s, b.s, "generator state after seed {seed}, length {n}");
+                tails += x.iter().filter(|v| v.abs() as f64 > ZIG_R).count();
+            }
+        }
+        assert!(tails > 0, "the fills reached the tail branch");
+    }
 
     /// The ziggurat recursion closes: the top layer ends at x ≈ 0 with f ≈ 1, so the
     /// layers tile the density (a wrong R or V would leave a gap or an overlap).
