@@ -136,10 +136,8 @@ impl Rng {
                 if k == len {
                     break;
                 }
-                let i = (half & 0xff) as usize;
-                let u = ((half >> 8) as f32 + 0.5) * (2.0 / 16_777_216.0) - 1.0;
-                let x = u * t32.x[i];
-                if x.abs() < t32.x[i + 1] {
+                let (i, u, x, inside) = candidate(t32, half);
+                if inside {
                     out[k] = x;
                     k += 1;
                 } else {
@@ -163,6 +161,17 @@ impl Rng {
             v.swap(i, j);
         }
     }
+}
+
+/// The ziggurat candidate of 32 random bits: the layer i (the low 8 bits), the uniform
+/// u = (k + ½)·2⁻²³ − 1 ∈ (−1, 1) of the top 24 bits k, x = u·x_i, and whether x lies inside
+/// layer i's rectangle, |x| < x_{i+1} (then it is accepted as it is).
+#[inline(always)]
+fn candidate(t32: &Tables32, half: u32) -> (usize, f32, f32, bool) {
+    let i = (half & 0xff) as usize;
+    let u = ((half >> 8) as f32 + 0.5) * (2.0 / 16_777_216.0) - 1.0;
+    let x = u * t32.x[i];
+    (i, u, x, x.abs() < t32.x[i + 1])
 }
 
 /// One step of xoshiro256++ on the state `s`: returns the output
@@ -401,10 +410,8 @@ mod tests {
                 if k == out.len() {
                     break;
                 }
-                let i = (half & 0xff) as usize;
-                let u = ((half >> 8) as f32 + 0.5) * (2.0 / 16_777_216.0) - 1.0;
-                let x = u * t32.x[i];
-                if x.abs() < t32.x[i + 1] {
+                let (i, u, x, inside) = candidate(t32, half);
+                if inside {
                     out[k] = x;
                     k += 1;
                 } else if let Some(x) = rng.normal_slow(t, i, u as f64, x as f64) {
