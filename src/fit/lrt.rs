@@ -185,7 +185,7 @@ impl LrtStep {
                 None => (x, xsq),
             };
             let saved = &mut rest[0];
-            saved.uniform = shortcut(var, (i, o, off), train_var);
+            saved.uniform = net::uniform_shortcut(var, (i, o, off), train_var);
             let (m, v) = (sized(&mut self.pre, b * o), sized(&mut self.var, b * o));
             pre_mean(b, (i, o, off), h, mu, m);
             pre_variance(b, (i, o, off), hsq, var, saved.uniform, v)?;
@@ -219,8 +219,7 @@ impl LrtStep {
         (g_mu, mut g_var): (&mut [f32], Option<&mut [f32]>),
     ) -> Result<(), FitError> {
         let b = coef.len();
-        self.grad.clear();
-        self.grad.extend_from_slice(coef);
+        sized(&mut self.grad, b).copy_from_slice(coef);
         for l in (0..self.shape.layers.len()).rev() {
             let (i, o, off) = self.shape.layers[l];
             let (w, bias) = (off..off + i * o, off + i * o..off + i * o + o);
@@ -229,11 +228,11 @@ impl LrtStep {
                 _ => (&self.saved[l - 1].h[..], &self.saved[l - 1].hsq[..]),
             };
             let g = &self.grad[..b * o];
-            resize(&mut self.grad_v, b * o);
-            for ((dv, &g), &q1) in self.grad_v.iter_mut().zip(g).zip(&self.saved[l].q1) {
+            let dv = sized(&mut self.grad_v, b * o);
+            for ((dv, &g), &q1) in dv.iter_mut().zip(g).zip(&self.saved[l].q1) {
                 *dv = g * q1;
             }
-            let dv = &self.grad_v[..];
+            let dv = &*dv;
             column_sums(g, o, &mut g_mu[bias.clone()]);
             let ht = Operand::transposed(h, i);
             matmul(i, o, b, ht, Operand::row_major(g, o), &mut g_mu[w.clone()]);
@@ -245,38 +244,27 @@ impl LrtStep {
             if l == 0 {
                 break;
             }
-            resize(&mut self.grad_h, b * i);
-            resize(&mut self.grad_hsq, b * i);
+            let grad_h = sized(&mut self.grad_h, b * i);
+            let grad_hsq = sized(&mut self.grad_hsq, b * i);
             let mu_wt = Operand::transposed(&mu[w.clone()], o);
-            matmul(b, i, o, Operand::row_major(g, o), mu_wt, &mut self.grad_h);
+            matmul(b, i, o, Operand::row_major(g, o), mu_wt, grad_h);
             match self.saved[l].uniform {
                 // v = (Σ_c h²_c)·s + σ²_b: ∂/∂h²_c = (Σ_j ∂/∂v_j)·s for every c.
                 Some(s) => {
                     let sums = net::row_sums(dv, b, o)?;
-                    for (row, &sum) in self.grad_hsq.chunks_exact_mut(i).zip(&sums) {
+                    for (row, &sum) in grad_hsq.chunks_exact_mut(i).zip(&sums) {
                         row.fill(sum * s);
                     }
                 }
                 None => {
                     let var_wt = Operand::transposed(&var[w], o);
-                    matmul(
-                        b,
-                        i,
-                        o,
-                        Operand::row_major(dv, o),
-                        var_wt,
-                        &mut self.grad_hsq,
-                    );
+                    matmul(b, i, o, Operand::row_major(dv, o), var_wt, grad_hsq);
                 }
             }
             let below = &self.saved[l - 1];
-            resize(&mut self.grad, b * i);
-            for (((g, &gh), &ghsq), &h) in self
-                .grad
-                .iter_mut()
-                .zip(&self.grad_h)
-                .zip(&self.grad_hsq)
-                .zip(&below.h)
+            let grad = sized(&mut self.grad, b * i);
+            for (((g, &gh), &ghsq), &h) in
+                grad.iter_mut().zip(&*grad_h).zip(&*grad_hsq).zip(&below.h)
             {
                 let from_square = ghsq * h;
                 let dh = gh + (from_square + from_square);
@@ -331,7 +319,14 @@ fn sample_into(
         };
         let (a, v) = (sized(pre, b * o), sized(pre_var, b * o));
         pre_mean(b, layer, hin, mu, a);
-        pre_variance(b, layer, hsqin, var, shortcut(var, layer, false), v)?;
+        pre_variance(
+            b,
+            layer,
+            hsqin,
+            var,
+            net::uniform_shortcut(var, layer, false),
+            v,
+        )?;
         for ((a, &v), &e) in a.iter_mut().zip(v.iter()).zip(&eps[l]) {
             *a += v.sqrt() * e;
         }
@@ -347,14 +342,6 @@ fn sample_into(
         std::mem::swap(pre_var, hsq);
     }
     unreachable!("at least one layer")
-}
-
-/// The one value of a layer's weight variances, where burn's forward pass would use it:
-/// σ² not trained and every weight variance of the layer equal (`net::NetT::upload`'s rule).
-fn shortcut(var: &[f32], (i, o, off): (usize, usize, usize), train_var: bool) -> Option<f32> {
-    (!train_var)
-        .then(|| net::uniform(&var[off..off + i * o]))
-        .flatten()
 }
 
 /// m = h μ_W + μ_b (b × o) into `m` (b·o long), for the layer `(i, o, off)`.
@@ -485,17 +472,8 @@ mod tests {
                 let coef: Vec<f32> = (0..b).map(|_| (rng.open01() - 0.5) as f32).collect();
 
                 let netw = NetT::upload(&shape, &post.mu, Some(&var), &ad, true, train_var);
-                let eps_t = eps
-                    .iter()
-                    .zip(&shape.layers)
-                    .map(|(e, &(_, o, _))| net::upload(e.clone(), b, o, &plain))
-                    .collect();
-                let gt = netw.forward_sample(
-                    net::upload(x.clone(), b, 27, &plain),
-                    net::upload(xsq.clone(), b, 27, &plain),
-                    eps_t,
-                    true,
-                );
+                let x2 = (x.clone(), xsq.clone());
+                let gt = netw.forward_sample_from(&shape, x2, eps.clone(), true, &plain);
                 let g_burn = net::download_ref(&gt).unwrap();
                 let mut grads = (gt * net::upload(coef.clone(), b, 1, &plain)).backward();
                 let (mut gm_burn, mut gv_burn) = (vec![0.0f32; p], vec![0.0f32; p]);
@@ -550,18 +528,10 @@ mod tests {
                     .collect();
                 let xsq = net::squared(&x);
                 let eps = net::draw_eps(&shape, b, &mut rng, 1.0);
-                let eps_t = eps
-                    .iter()
-                    .zip(&shape.layers)
-                    .map(|(e, &(_, o, _))| net::upload(e.clone(), b, o, &plain))
-                    .collect();
-                let burn = net::download(netw.forward_sample(
-                    net::upload(x.clone(), b, 27, &plain),
-                    net::upload(xsq.clone(), b, 27, &plain),
-                    eps_t,
-                    false,
-                ))
-                .unwrap();
+                let x2 = (x.clone(), xsq.clone());
+                let burn =
+                    net::download(netw.forward_sample_from(&shape, x2, eps.clone(), false, &plain))
+                        .unwrap();
                 let g = sample(&shape, (&post.mu, &var), (&x, &xsq), &eps).unwrap();
                 assert_eq!(bits(&g), bits(&burn), "b = {b}, spread {spread}");
             }

@@ -138,8 +138,22 @@ struct LayerT {
     w_var_uniform: Option<f32>,
 }
 
+/// The one value of a layer's weight variances where the local-reparameterization pass takes
+/// its uniform-variance shortcut, h² σ_W² = σ² Σ_i h_i²: σ² not `trained` and every weight
+/// variance of the layer `(fan_in, fan_out, offset)` equal. The one rule of burn's pass
+/// ([`NetT::upload`]) and of `lrt`'s.
+pub(crate) fn uniform_shortcut(
+    var: &[f32],
+    (i, o, off): (usize, usize, usize),
+    trained: bool,
+) -> Option<f32> {
+    (!trained)
+        .then(|| uniform(&var[off..off + i * o]))
+        .flatten()
+}
+
 /// The one value of `v`, if every element is that value (and `v` is not empty).
-pub(crate) fn uniform(v: &[f32]) -> Option<f32> {
+fn uniform(v: &[f32]) -> Option<f32> {
     let first = *v.first()?;
     v.iter().all(|&x| x == first).then_some(first)
 }
@@ -170,9 +184,7 @@ impl NetT {
                 LayerT {
                     w_mu: leaf(upload(mu[w.clone()].to_vec(), i, o, dev), grad_mu),
                     b_mu: leaf(upload(mu[b.clone()].to_vec(), 1, o, dev), grad_mu),
-                    w_var_uniform: var
-                        .filter(|_| !grad_var)
-                        .and_then(|v| uniform(&v[w.clone()])),
+                    w_var_uniform: var.and_then(|v| uniform_shortcut(v, (i, o, off), grad_var)),
                     w_var: var.map(|v| leaf(upload(v[w].to_vec(), i, o, dev), grad_var)),
                     b_var: var.map(|v| leaf(upload(v[b].to_vec(), 1, o, dev), grad_var)),
                 }
@@ -226,6 +238,26 @@ impl NetT {
             hsq = h.clone().square();
         }
         out.expect("at least one layer")
+    }
+
+    /// [`NetT::forward_sample`] on CPU buffers uploaded to `dev`: the rows `x` (b × d), their
+    /// squares `xsq` and the noise `eps` (one b × fan_out buffer per layer).
+    pub(crate) fn forward_sample_from(
+        &self,
+        shape: &NetShape,
+        (x, xsq): (Vec<f32>, Vec<f32>),
+        eps: Vec<Vec<f32>>,
+        train: bool,
+        dev: &Device,
+    ) -> Tensor<2> {
+        let d = shape.input_dim;
+        let b = x.len() / d;
+        let eps = eps
+            .into_iter()
+            .zip(&shape.layers)
+            .map(|(e, &(_, o, _))| upload(e, b, o, dev))
+            .collect();
+        self.forward_sample(upload(x, b, d, dev), upload(xsq, b, d, dev), eps, train)
     }
 
     /// The mean forward pass g_μ(x').
@@ -320,41 +352,31 @@ impl<'a> Sampler<'a> {
         Ok(Sampler::Burn { net, dev })
     }
 
-    /// One local-reparameterization draw of g for `b` standardized rows `xb`, ε drawn from
+    /// One local-reparameterization draw of g for the standardized rows `xb`, ε drawn from
     /// `rng` ([`draw_eps`], scale 1).
     pub(crate) fn draw(
         &self,
         shape: &NetShape,
         xb: Vec<f32>,
-        b: usize,
         rng: &mut Rng,
     ) -> Result<Vec<f32>, FitError> {
-        let eps = draw_eps(shape, b, rng, 1.0);
-        self.with_eps(shape, xb, b, eps)
+        let eps = draw_eps(shape, xb.len() / shape.input_dim, rng, 1.0);
+        self.with_eps(shape, xb, eps)
     }
 
-    /// g for `b` standardized rows `xb` with the noise `eps` (one b × fan_out buffer per
+    /// g for the standardized rows `xb` with the noise `eps` (one rows × fan_out buffer per
     /// layer, as [`draw_eps`] with scale 1 returns it).
     fn with_eps(
         &self,
         shape: &NetShape,
         xb: Vec<f32>,
-        b: usize,
         eps: Vec<Vec<f32>>,
     ) -> Result<Vec<f32>, FitError> {
         let xsq = squared(&xb);
         match self {
             Sampler::Buffers { mu, var } => lrt::sample(shape, (mu, var), (&xb, &xsq), &eps),
             Sampler::Burn { net, dev } => {
-                let d = shape.input_dim;
-                let eps = eps
-                    .into_iter()
-                    .zip(&shape.layers)
-                    .map(|(e, &(_, o, _))| upload(e, b, o, dev))
-                    .collect();
-                let g =
-                    net.forward_sample(upload(xb, b, d, dev), upload(xsq, b, d, dev), eps, false);
-                download(g)
+                download(net.forward_sample_from(shape, (xb, xsq), eps, false, dev))
             }
         }
     }
@@ -411,7 +433,7 @@ pub(crate) fn sample_outputs(
             let i = flat % n;
             push_row(&mut xb, &xs[i * d..(i + 1) * d], standardize);
         }
-        sampler.with_eps(shape, xb, b, eps)
+        sampler.with_eps(shape, xb, eps)
     };
     let mut next = draw(windows[0], rng);
     for (k, window) in windows.iter().enumerate() {

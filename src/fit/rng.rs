@@ -401,7 +401,7 @@ mod tests {
 
     /// The draws of [`Rng::fill_normal_f32`] written out the plain way, on `rng`'s own state
     /// throughout (the draws its local copy of the state must reproduce).
-    pub(super) fn fill_normal_plain(rng: &mut Rng, out: &mut [f32]) {
+    fn fill_normal_plain(rng: &mut Rng, out: &mut [f32]) {
         let (t, t32) = (tables(), tables32());
         let mut k = 0;
         while k < out.len() {

@@ -365,7 +365,7 @@ impl Trainer {
                     let Some(rn) = &ref_net else {
                         return Ok(None);
                     };
-                    let gr = rn.draw(&ctx.shape, xb.clone(), b, &mut ref_rng)?;
+                    let gr = rn.draw(&ctx.shape, xb.clone(), &mut ref_rng)?;
                     Ok(Some(
                         gr.iter()
                             .zip(&yb)
@@ -521,18 +521,8 @@ fn minibatch_gradient(
                 }
                 StepPath::Burn(ad, plain) => {
                     let netw = NetT::upload(&ctx.shape, mu, Some(var), ad, true, train_lv);
-                    let eps = eps
-                        .into_iter()
-                        .zip(&ctx.shape.layers)
-                        .map(|(e, &(_, out, _))| net::upload(e, b, out, plain))
-                        .collect();
-                    let d = ctx.shape.input_dim;
-                    let gt = netw.forward_sample(
-                        net::upload(xb.to_vec(), b, d, plain),
-                        net::upload(xsqb.to_vec(), b, d, plain),
-                        eps,
-                        true,
-                    );
+                    let x = (xb.to_vec(), xsqb.to_vec());
+                    let gt = netw.forward_sample_from(&ctx.shape, x, eps, true, plain);
                     let g = net::download_ref(&gt)?;
                     Ok((Backward::Burn { netw, gt, plain }, g))
                 }

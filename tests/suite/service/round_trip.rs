@@ -8,7 +8,7 @@ use serde_json::Value;
 
 use crate::support::ant_fixture;
 use crate::support::server::{
-    QUICK, SLOW, Server, TINY, check, gate_cli, get_json, http, multipart, submit_example,
+    QUICK, SLOW, Server, TINY, check, gate_cli, get_json, http, submit_example, submit_multipart,
     temp_dir, tiny_rollouts, wait_job, wait_terminal,
 };
 
@@ -240,7 +240,7 @@ fn ant_fixture_multipart() {
         std::fs::read(&validation).unwrap(),
         std::fs::read(&test).unwrap(),
     );
-    let (body, ct) = multipart(&[
+    let a = submit_multipart(&srv.url, "seed=3", &[
         (
             "validation",
             Some("validation.jsonl.gz"),
@@ -255,13 +255,6 @@ fn ant_fixture_multipart() {
             br#"{"preset": "paper", "stages": 2, "loss": {"clip": 500000}, "train": {"epochs": 2}}"#,
         ),
     ]);
-    let a = http(
-        &srv.url,
-        "POST",
-        "/jobs?seed=3",
-        &[("Content-Type", &ct)],
-        &body,
-    );
     assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
     let id = a.json()["id"].as_str().unwrap().to_string();
     let done = wait_terminal(&srv.url, &id, Duration::from_secs(300));
@@ -287,21 +280,18 @@ fn a_test_upload_repeating_validation_episodes_fails_its_job() {
     let dir = temp_dir("dup-test");
     let srv = Server::start(&dir, &[]);
     let rollouts = tiny_rollouts(5);
-    let (body, ct) = multipart(&[
-        (
-            "validation",
-            Some("v.jsonl"),
-            "application/x-ndjson",
-            &rollouts,
-        ),
-        ("test", Some("t.jsonl"), "application/x-ndjson", &rollouts),
-    ]);
-    let a = http(
+    let a = submit_multipart(
         &srv.url,
-        "POST",
-        &format!("/jobs?{TINY}"),
-        &[("Content-Type", &ct)],
-        &body,
+        TINY,
+        &[
+            (
+                "validation",
+                Some("v.jsonl"),
+                "application/x-ndjson",
+                &rollouts,
+            ),
+            ("test", Some("t.jsonl"), "application/x-ndjson", &rollouts),
+        ],
     );
     assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
     let id = a.json()["id"].as_str().unwrap().to_string();

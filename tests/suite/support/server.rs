@@ -290,9 +290,26 @@ pub fn submit_example(url: &str, query: &str, extra: &[(&str, &str)]) -> Answer 
     http(url, "POST", &format!("/jobs?{query}"), &headers, &body)
 }
 
+/// POST a multipart/form-data body of `parts` (name, filename, content type, bytes) to
+/// `/jobs?{query}`.
+pub fn submit_multipart(
+    url: &str,
+    query: &str,
+    parts: &[(&str, Option<&str>, &str, &[u8])],
+) -> Answer {
+    let (body, ct) = multipart(parts);
+    http(
+        url,
+        "POST",
+        &format!("/jobs?{query}"),
+        &[("Content-Type", &ct)],
+        &body,
+    )
+}
+
 /// A multipart/form-data body of `parts` (name, filename, content type, bytes) and its
 /// Content-Type header value.
-pub fn multipart(parts: &[(&str, Option<&str>, &str, &[u8])]) -> (Vec<u8>, String) {
+fn multipart(parts: &[(&str, Option<&str>, &str, &[u8])]) -> (Vec<u8>, String) {
     let boundary = "riskcert-boundary-7d3f";
     let mut body = Vec::new();
     for (name, filename, ct, bytes) in parts {
