@@ -101,6 +101,27 @@ impl RolloutSet {
         self.episode_offsets[e + 1] - self.episode_offsets[e]
     }
 
+    /// A copy of everything but the step columns: `observations` and `actions` are empty, as
+    /// in a set that `ingest::check_path` validated. It is what a run still needs of its
+    /// validation set once the network's inputs are built, at 8 bytes per step (the rewards)
+    /// instead of 4·(obs_dim + act_dim) + 8.
+    pub fn without_step_columns(&self) -> RolloutSet {
+        RolloutSet {
+            obs_dim: self.obs_dim,
+            act_dim: self.act_dim,
+            observations: Vec::new(),
+            actions: Vec::new(),
+            rewards: self.rewards.clone(),
+            episode_offsets: self.episode_offsets.clone(),
+            terminated: self.terminated.clone(),
+            truncated: self.truncated.clone(),
+            seeds: self.seeds.clone(),
+            metadata: self.metadata.clone(),
+            notes: self.notes.clone(),
+            source: self.source.clone(),
+        }
+    }
+
     /// Observation of global step `i`.
     pub fn observation(&self, i: usize) -> &[f32] {
         &self.observations[i * self.obs_dim..(i + 1) * self.obs_dim]

@@ -196,15 +196,24 @@ pub fn certify_with_progress(
     let test = arrived
         .as_ref()
         .map_or(TestProblem::Absent, TestProblem::Ready);
-    let run = Run {
-        validation: v,
-        parse_seconds: inputs.parse_seconds,
-        started,
-    };
+    let run = Run::prepare(v, &config, inputs.parse_seconds, started)?;
     run.certify(config, policy, test, progress)
 }
 
-/// [`certify_with_progress`] with the test rollouts read beside the fits (issue 15): the test
+/// [`certify_with_progress`] of a validation set the run owns, without test rollouts. The
+/// set's step columns (its observations and actions: most of its memory) are dropped as
+/// soon as the network's inputs are built from them, so the fits do not run beside them
+/// (issue 15). The certificate is the one [`certify_with_progress`] makes, except `timing`.
+pub fn certify_validation(
+    validation: RolloutSet,
+    parse_seconds: f64,
+    sources: &ConfigSources,
+    progress: &mut (dyn FnMut(&Progress) -> Control + Send),
+) -> Result<Certificate, CertifyError> {
+    certify_owned(validation, parse_seconds, None, sources, progress)
+}
+
+/// [`certify_validation`] with the test rollouts read beside the fits (issue 15): the test
 /// set only ever gives test risks, so the chains start on the validation set while
 /// `read_test` reads it on a thread of its own. There it is checked against the validation
 /// set as [`check_submission`] checks it (dimensions, distinct episodes and seeds, the time
@@ -213,68 +222,81 @@ pub fn certify_with_progress(
 /// The certificate is the one [`certify_with_progress`] makes from the same sets, except
 /// `timing` (`parse_seconds` is the validation set's only: `validation_parse_seconds`).
 pub fn certify_reading_test(
-    validation: &RolloutSet,
+    validation: RolloutSet,
     validation_parse_seconds: f64,
     read_test: impl FnOnce() -> Result<RolloutSet, CertifyError> + Send,
     sources: &ConfigSources,
     progress: &mut (dyn FnMut(&Progress) -> Control + Send),
 ) -> Result<Certificate, CertifyError> {
-    let started = Instant::now();
-    let (config, policy, seen) = checked_validation(validation, sources)?;
-    let cell = OnceLock::new();
-    let run = Run {
+    let read_test: ReadTest<'_> = Box::new(read_test);
+    certify_owned(
         validation,
-        parse_seconds: validation_parse_seconds,
-        started,
-    };
+        validation_parse_seconds,
+        Some(read_test),
+        sources,
+        progress,
+    )
+}
+
+/// Reads a run's test rollouts (on the thread [`arriving::read_beside`] runs on).
+type ReadTest<'a> = Box<dyn FnOnce() -> Result<RolloutSet, CertifyError> + Send + 'a>;
+
+/// [`certify_validation`] and [`certify_reading_test`]: the validation set is checked, the
+/// run's inputs are built from it, and only its copy without step columns
+/// ([`RolloutSet::without_step_columns`]) is kept, for the test set's checks.
+fn certify_owned(
+    validation: RolloutSet,
+    parse_seconds: f64,
+    read_test: Option<ReadTest<'_>>,
+    sources: &ConfigSources,
+    progress: &mut (dyn FnMut(&Progress) -> Control + Send),
+) -> Result<Certificate, CertifyError> {
+    let started = Instant::now();
+    let (config, policy, seen) = checked_validation(&validation, sources)?;
+    let header = validation.without_step_columns();
+    let cell = OnceLock::new();
     let outcome = std::thread::scope(|s| {
-        s.spawn(|| arriving::read_beside(&cell, read_test, (validation, seen), &config));
-        run.certify(
-            config.clone(),
-            policy,
-            TestProblem::Arriving(&cell),
-            progress,
-        )
+        let test = match read_test {
+            Some(read) => {
+                let (cell, header, config) = (&cell, &header, &config);
+                s.spawn(move || arriving::read_beside(cell, read, (header, seen), config));
+                TestProblem::Arriving(cell)
+            }
+            None => TestProblem::Absent,
+        };
+        let run = Run::prepare(&validation, &config, parse_seconds, started)?;
+        drop(validation);
+        run.certify(config.clone(), policy, test, progress)
     });
     arriving::settle(outcome, cell)
 }
 
-/// One checked run: the validation set, and when the run started.
-struct Run<'a> {
-    validation: &'a RolloutSet,
+/// One checked run: the network's inputs and the identity of the validation set, and when
+/// the run started.
+struct Run {
+    problem: Problem,
+    /// `input.test` is filled in when the certificate is made.
+    input: InputInfo,
     parse_seconds: f64,
     started: Instant,
 }
 
-impl Run<'_> {
-    /// The value-risk fits and the certificate, from settings and policy statements that
-    /// [`checked_submission`] resolved.
-    fn certify(
-        &self,
-        config: Config,
-        policy: PolicyCertificate,
-        test: TestProblem<'_>,
-        progress: &mut (dyn FnMut(&Progress) -> Control + Send),
-    ) -> Result<Certificate, CertifyError> {
-        let v = self.validation;
-        // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at
-        // the transition unit (a stronger premise that replaces it).
-        let assumes = match config.sample_unit {
-            SampleUnit::Episode => vec!["iid_episodes"],
-            SampleUnit::Transition => vec!["iid_transitions"],
-        };
-        let problem = Problem::build(v, config.discount, config.stride, time_limit(&config))?;
-        let portions = cut_used_portions(v.episodes(), &config)?;
-        let outcome = value::value_risk(&config, &problem, test, &portions, progress)?;
-        let mut notes = outcome.notes;
-        if config.sample_unit == SampleUnit::Transition {
-            notes.push(
-                "sample_unit=transition treats every kept step as an i.i.d. draw (as the paper does); steps of one episode are dependent, so value_risk.bound rests on that assumption — value_risk.by_unit.episode is the bound under i.i.d. episodes only".into(),
-            );
-        }
+impl Run {
+    /// The problem of the checked validation set `v` under `config`, and its identity (the
+    /// content digest is taken beside the problem's build, on the current rayon pool).
+    fn prepare(
+        v: &RolloutSet,
+        config: &Config,
+        parse_seconds: f64,
+        started: Instant,
+    ) -> Result<Run, CertifyError> {
+        let (problem, content_sha256) = rayon::join(
+            || Problem::build(v, config.discount, config.stride, time_limit(config)),
+            || crate::ingest::content_sha256(v),
+        );
         let input = InputInfo {
             sha256: v.source.sha256.clone(),
-            content_sha256: crate::ingest::content_sha256(v),
+            content_sha256,
             format: v.source.format,
             compression: v.source.compression,
             bytes: v.source.bytes,
@@ -283,8 +305,43 @@ impl Run<'_> {
             obs_dim: v.obs_dim,
             act_dim: v.act_dim,
             metadata: v.metadata.clone(),
-            test: test.input()?,
+            test: None,
             notes: v.notes.clone(),
+        };
+        Ok(Run {
+            problem: problem?,
+            input,
+            parse_seconds,
+            started,
+        })
+    }
+
+    /// The value-risk fits and the certificate, from settings and policy statements that
+    /// [`checked_submission`] resolved.
+    fn certify(
+        self,
+        config: Config,
+        policy: PolicyCertificate,
+        test: TestProblem<'_>,
+        progress: &mut (dyn FnMut(&Progress) -> Control + Send),
+    ) -> Result<Certificate, CertifyError> {
+        // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at
+        // the transition unit (a stronger premise that replaces it).
+        let assumes = match config.sample_unit {
+            SampleUnit::Episode => vec!["iid_episodes"],
+            SampleUnit::Transition => vec!["iid_transitions"],
+        };
+        let portions = cut_used_portions(self.problem.episodes(), &config)?;
+        let outcome = value::value_risk(&config, &self.problem, test, &portions, progress)?;
+        let mut notes = outcome.notes;
+        if config.sample_unit == SampleUnit::Transition {
+            notes.push(
+                "sample_unit=transition treats every kept step as an i.i.d. draw (as the paper does); steps of one episode are dependent, so value_risk.bound rests on that assumption — value_risk.by_unit.episode is the bound under i.i.d. episodes only".into(),
+            );
+        }
+        let input = InputInfo {
+            test: test.input()?,
+            ..self.input
         };
         let elapsed = self.started.elapsed().as_secs_f64();
         Ok(Certificate {

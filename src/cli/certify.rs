@@ -75,9 +75,9 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
     let threads = args
         .threads
         .map_or_else(crate::fit::available_threads, usize::from);
-    let mut cert = match (&args.test, &args.incumbent) {
-        (Some(test), None) => certify_test_beside(args, test, &sources, threads, started)?,
-        _ => certify_read_first(args, &sources, threads, started)?,
+    let mut cert = match &args.incumbent {
+        None => certify_owning(args, &sources, threads, started)?,
+        Some(_) => certify_read_first(args, &sources, threads, started)?,
     };
     cert.incumbent_id = args.incumbent_id.clone();
     if let Some(out) = &args.out {
@@ -95,30 +95,32 @@ fn as_cli(e: certify::CertifyError) -> CliError {
     }
 }
 
-/// Certify with the test set read beside the fits: it only gives test risks, so the chains
-/// start as soon as the validation set is read (`certify::certify_reading_test`).
-fn certify_test_beside(
+/// Certify without an incumbent: the run owns the validation set, whose step columns it
+/// drops once the network's inputs are built (`certify::certify_validation`), and a test set
+/// is read beside the fits, since it only gives test risks (`certify::certify_reading_test`).
+fn certify_owning(
     args: &CertifyArgs,
-    test: &Path,
     sources: &ConfigSources,
     threads: usize,
     started: Instant,
 ) -> Result<Certificate, CliError> {
     let validation = read_rollouts(&args.validation, "validation rollouts")?;
     let parse_seconds = started.elapsed().as_secs_f64();
-    // The message `read_rollouts` gives; `as_cli` makes it an input error, as it was.
-    let read_test = || {
-        ingest::read_path(test).map_err(|e| {
-            certify::CertifyError::Data(format!("test rollouts {}: {e}", test.display()))
-        })
-    };
-    crate::fit::with_threads(threads, || {
-        certify::certify_reading_test(&validation, parse_seconds, read_test, sources, &mut |_| {
-            certify::Control::Continue
-        })
-    })
-    .map_err(|e| CliError::other(e.to_string()))?
-    .map_err(as_cli)
+    let go = &mut |_: &certify::Progress| certify::Control::Continue;
+    let cert = crate::fit::with_threads(threads, || match &args.test {
+        None => certify::certify_validation(validation, parse_seconds, sources, go),
+        Some(test) => {
+            // The message `read_rollouts` gives; `as_cli` makes it an input error, as it was.
+            let read_test = || {
+                ingest::read_path(test).map_err(|e| {
+                    certify::CertifyError::Data(format!("test rollouts {}: {e}", test.display()))
+                })
+            };
+            certify::certify_reading_test(validation, parse_seconds, read_test, sources, go)
+        }
+    });
+    cert.map_err(|e| CliError::other(e.to_string()))?
+        .map_err(as_cli)
 }
 
 /// Certify with every upload read first, on separate threads: what a comparison with an

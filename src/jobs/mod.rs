@@ -565,7 +565,8 @@ async fn finish(
 
 /// Read the job's uploads and certify them (on a blocking thread); with an incumbent, add
 /// the comparison with its rollouts (checked before anything is fitted) and its id; without
-/// one, the test upload is read beside the fits (`certify::certify_reading_test`).
+/// one, the run owns the validation set (`certify::certify_validation`) and the test upload
+/// is read beside the fits (`certify::certify_reading_test`).
 fn certify_job(
     store: &Store,
     job: &Job,
@@ -597,15 +598,23 @@ fn certify_job(
             Control::Cancel
         }
     };
-    if let (Some(sha), None) = (job.test_sha256.as_deref(), incumbent) {
-        // With no comparison to check first, the test set is read beside the fits.
-        let cert = certify::certify_reading_test(
-            &validation,
-            parse_started.elapsed().as_secs_f64(),
-            || read(sha, "test"),
-            &sources,
-            &mut on_progress,
-        )?;
+    if incumbent.is_none() {
+        // With no comparison to check first, the run owns the validation set (and drops its
+        // step columns once the network's inputs are built), and a test set is read beside
+        // the fits.
+        let parse_seconds = parse_started.elapsed().as_secs_f64();
+        let cert = match job.test_sha256.as_deref() {
+            None => {
+                certify::certify_validation(validation, parse_seconds, &sources, &mut on_progress)
+            }
+            Some(sha) => certify::certify_reading_test(
+                validation,
+                parse_seconds,
+                || read(sha, "test"),
+                &sources,
+                &mut on_progress,
+            ),
+        }?;
         return Ok(Box::new(cert));
     }
     let test = job

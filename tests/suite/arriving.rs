@@ -1,12 +1,16 @@
-//! `certify_reading_test`: the test set read beside the fits (issue 15) gives the certificate
-//! the up-front path gives, and is refused for exactly what the up-front checks refuse,
-//! whenever it arrives; a reader that fails or panics fails the run instead of hanging it.
+//! The runs that own their validation set (issue 15): `certify_reading_test`, the test set
+//! read beside the fits, gives the certificate the up-front path gives, and is refused for
+//! exactly what the up-front checks refuse, whenever it arrives; a reader that fails or
+//! panics fails the run instead of hanging it. `certify_validation`, without a test set,
+//! gives the borrowed path's certificate too, though both drop the validation set's step
+//! columns before the fits.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use riskcert::certify::{
-    Certificate, CertifyError, Control, certify_reading_test, certify_with_progress,
+    Certificate, CertifyError, Control, certify_reading_test, certify_validation,
+    certify_with_progress,
 };
 use riskcert::rollout::RolloutSet;
 use serde_json::Value;
@@ -24,7 +28,7 @@ fn beside(
     extra: &[&str],
 ) -> Result<Certificate, CertifyError> {
     let sets: Vec<&str> = EVERY_CHAIN.iter().chain(extra).copied().collect();
-    certify_reading_test(v, 0.0, read, &sources(SMALL, &sets), &mut |_| {
+    certify_reading_test(v.clone(), 0.0, read, &sources(SMALL, &sets), &mut |_| {
         Control::Continue
     })
 }
@@ -72,6 +76,26 @@ fn a_test_set_read_beside_the_fits_gives_the_same_certificate() {
         .unwrap(),
     );
     assert_eq!(late, expected);
+}
+
+/// Without a test set, a run that owns its validation set (and drops its observations and
+/// actions once the network's inputs are built) gives the certificate of the run that
+/// borrows it: every number, `input` (its content digest included) and the notes.
+#[test]
+fn a_run_owning_its_validation_set_gives_the_same_certificate() {
+    let v = simple_set(24, 8, 9);
+    let sets: Vec<&str> = EVERY_CHAIN.to_vec();
+    let expected = comparable(&run(&v, None, SMALL, &sets).unwrap());
+    assert!(
+        expected["input"]["content_sha256"].is_string(),
+        "{}",
+        expected["input"]
+    );
+    let owned = certify_validation(v.clone(), 0.0, &sources(SMALL, &sets), &mut |_| {
+        Control::Continue
+    })
+    .unwrap();
+    assert_eq!(comparable(&owned), expected);
 }
 
 /// Every refusal of the up-front checks is made of a test set that arrives beside the fits,
@@ -151,7 +175,7 @@ fn cancelling_while_the_test_set_is_read_returns_cancelled() {
     let read_done = AtomicBool::new(false);
     let sets: Vec<&str> = EVERY_CHAIN.to_vec();
     let r = certify_reading_test(
-        &v,
+        v.clone(),
         0.0,
         || {
             std::thread::sleep(Duration::from_millis(200));

@@ -164,6 +164,8 @@ fn check_path_keeps_no_step_columns() {
     assert_eq!(lean.metadata, full.metadata);
     assert!(lean.observations.is_empty() && lean.actions.is_empty());
     assert!(!full.observations.is_empty());
+    // What a run keeps of its validation set once the network's inputs are built.
+    assert_eq!(full.without_step_columns(), lean);
     let dir = temp_dir("lean");
     let bad = dir.join("bad.jsonl");
     std::fs::write(
