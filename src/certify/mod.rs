@@ -253,13 +253,14 @@ fn certify_owned(
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
     let (config, policy, seen) = checked_validation(&validation, sources)?;
-    let header = validation.without_step_columns();
+    // The test set's checks need the validation set's episodes, not its step columns.
+    let reader = read_test.map(|read| (read, validation.without_step_columns()));
     let cell = OnceLock::new();
     let outcome = std::thread::scope(|s| {
-        let test = match read_test {
-            Some(read) => {
-                let (cell, header, config) = (&cell, &header, &config);
-                s.spawn(move || arriving::read_beside(cell, read, (header, seen), config));
+        let test = match reader {
+            Some((read, header)) => {
+                let (cell, config) = (&cell, &config);
+                s.spawn(move || arriving::read_beside(cell, read, (&header, seen), config));
                 TestProblem::Arriving(cell)
             }
             None => TestProblem::Absent,
