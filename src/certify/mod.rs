@@ -242,8 +242,9 @@ pub fn certify_reading_test(
 type ReadTest<'a> = Box<dyn FnOnce() -> Result<RolloutSet, CertifyError> + Send + 'a>;
 
 /// [`certify_validation`] and [`certify_reading_test`]: the validation set is checked, the
-/// run's inputs are built from it, and only its copy without step columns
-/// ([`RolloutSet::without_step_columns`]) is kept, for the test set's checks.
+/// run's inputs are built from it, and it is dropped before the fits; when a test set is
+/// read beside them, its checks get the validation set's copy without step columns
+/// ([`RolloutSet::without_step_columns`]).
 fn certify_owned(
     validation: RolloutSet,
     parse_seconds: f64,
