@@ -458,6 +458,42 @@ fn steps_must_be_contiguous_and_counted_from_zero() {
     );
 }
 
+/// Records are decoded on a second thread, a few batches of ≈ 256 KiB behind the reader: a
+/// step-order error deep in a 1.3 MB file is still the one at its step, and an integrity
+/// error after it (here the file cut short) is still the one reported, since the first
+/// content error is only returned once the whole file has been read.
+#[test]
+fn a_late_content_error_is_located_and_loses_to_a_later_truncation() {
+    let obs = [0.25f32; 64];
+    let steps: Vec<proto::Step> = (0..4_000u64)
+        .filter(|&t| t != 3_000)
+        .map(|t| step(7, t, &obs))
+        .collect();
+    let bytes = raw_steps(&steps);
+    assert!(bytes.len() > 1_000_000, "{} bytes", bytes.len());
+    let e = err(&bytes);
+    assert_eq!(
+        order_problem(&e),
+        (
+            &StepOrder::Gap {
+                expected: 3_000,
+                got: 3_001
+            },
+            at(0, 3_001)
+        )
+    );
+    let cut = bytes.len() - 100;
+    match err(&bytes[..cut]) {
+        IngestError::McapTruncated { size, .. } => assert_eq!(size, cut as u64),
+        other => panic!("expected McapTruncated, got {other:?}"),
+    }
+    // Without the gap the same file reads, every step in order.
+    let whole: Vec<proto::Step> = (0..4_000u64).map(|t| step(7, t, &obs)).collect();
+    let set = ok(&raw_steps(&whole));
+    assert_eq!(set.steps(), 4_000);
+    assert_eq!(set.observations.len(), 4_000 * 64);
+}
+
 #[test]
 fn episodes_are_ordered_by_first_appearance() {
     let s = |e, t, x: f32| step(e, t, &[x, x]);
