@@ -108,7 +108,7 @@ fn throughput() {
         std::fs::write(&path, bytes).unwrap();
         let child = std::process::Command::new(std::env::current_exe().unwrap())
             .args([
-                "mcap::throughput_child",
+                "mcap::throughput::throughput_child",
                 "--ignored",
                 "--exact",
                 "--nocapture",
