@@ -77,7 +77,7 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
         .map_or_else(crate::fit::available_threads, usize::from);
     let mut cert = match &args.incumbent {
         None => certify_owning(args, &sources, threads, started)?,
-        Some(_) => certify_read_first(args, &sources, threads, started)?,
+        Some(incumbent) => certify_read_first(args, incumbent, &sources, threads, started)?,
     };
     cert.incumbent_id = args.incumbent_id.clone();
     if let Some(out) = &args.out {
@@ -127,6 +127,7 @@ fn certify_owning(
 /// incumbent needs, since it is checked before anything is fitted.
 fn certify_read_first(
     args: &CertifyArgs,
+    incumbent: &Path,
     sources: &ConfigSources,
     threads: usize,
     started: Instant,
@@ -136,31 +137,22 @@ fn certify_read_first(
             .test
             .as_ref()
             .map(|p| s.spawn(move || read_rollouts(p, "test rollouts")));
-        let incumbent = args
-            .incumbent
-            .as_ref()
-            .map(|p| s.spawn(move || read_rollouts(p, "incumbent rollouts")));
+        let incumbent = s.spawn(move || read_rollouts(incumbent, "incumbent rollouts"));
         let validation = read_rollouts(&args.validation, "validation rollouts");
-        let join = |h: Option<std::thread::ScopedJoinHandle<'_, _>>| {
-            h.map(|h| {
-                h.join()
-                    .unwrap_or_else(|_| Err(CliError::other("a rollout parser panicked")))
-            })
+        let join = |h: std::thread::ScopedJoinHandle<'_, _>| {
+            h.join()
+                .unwrap_or_else(|_| Err(CliError::other("a rollout parser panicked")))
         };
-        (validation, join(test), join(incumbent))
+        (validation, test.map(join), join(incumbent))
     });
     let validation = validation?;
     let test = test.transpose()?;
-    let incumbent = incumbent.transpose()?;
+    let incumbent = incumbent?;
     let parse_seconds = started.elapsed().as_secs_f64();
     // The comparison is checked before anything is fitted.
-    let comparison = incumbent
-        .as_ref()
-        .map(|inc| {
-            certify::comparison::compare_submission(&validation, test.as_ref(), sources, inc)
-        })
-        .transpose()
-        .map_err(as_cli)?;
+    let comparison =
+        certify::comparison::compare_submission(&validation, test.as_ref(), sources, &incumbent)
+            .map_err(as_cli)?;
     let inputs = Inputs {
         validation: &validation,
         test: test.as_ref(),
@@ -169,7 +161,7 @@ fn certify_read_first(
     let mut cert = crate::fit::with_threads(threads, || certify::certify(inputs, sources))
         .map_err(|e| CliError::other(e.to_string()))?
         .map_err(as_cli)?;
-    cert.comparison = comparison;
+    cert.comparison = Some(comparison);
     Ok(cert)
 }
 

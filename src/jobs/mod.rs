@@ -598,7 +598,7 @@ fn certify_job(
             Control::Cancel
         }
     };
-    if incumbent.is_none() {
+    let Some(inc) = incumbent else {
         // With no comparison to check first, the run owns the validation set (and drops its
         // step columns once the network's inputs are built), and a test set is read beside
         // the fits.
@@ -616,33 +616,28 @@ fn certify_job(
             ),
         }?;
         return Ok(Box::new(cert));
-    }
+    };
     let test = job
         .test_sha256
         .as_deref()
         .map(|sha| read(sha, "test"))
         .transpose()?;
-    let comparison = incumbent
-        .map(|inc| {
-            let rollouts = ingest::read_path(&inc.path).map_err(|e| {
-                CertifyError::Data(format!(
-                    "the incumbent certificate {}'s upload {}: {e}",
-                    inc.certificate_id, inc.sha256
-                ))
-            })?;
-            certify::comparison::compare_submission(&validation, test.as_ref(), &sources, &rollouts)
-        })
-        .transpose()?;
+    let rollouts = ingest::read_path(&inc.path).map_err(|e| {
+        CertifyError::Data(format!(
+            "the incumbent certificate {}'s upload {}: {e}",
+            inc.certificate_id, inc.sha256
+        ))
+    })?;
+    let comparison =
+        certify::comparison::compare_submission(&validation, test.as_ref(), &sources, &rollouts)?;
     let inputs = Inputs {
         validation: &validation,
         test: test.as_ref(),
         parse_seconds: parse_started.elapsed().as_secs_f64(),
     };
     let mut cert = certify::certify_with_progress(inputs, &sources, &mut on_progress)?;
-    if let Some(inc) = incumbent {
-        cert.comparison = comparison;
-        cert.incumbent_id = Some(inc.certificate_id.clone());
-    }
+    cert.comparison = Some(comparison);
+    cert.incumbent_id = Some(inc.certificate_id.clone());
     Ok(Box::new(cert))
 }
 
