@@ -220,26 +220,23 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
     }
 }
 
-/// Run one claimed job to its outcome.
+/// Run one claimed job to its outcome: give up on a job past its attempts, else fit it
+/// while [`supervise`] keeps its lease, then write what came of it ([`Finisher::outcome`]).
 async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Receiver<bool>) {
     let started = Instant::now();
     let id = job.id.clone();
+    let to = Finisher {
+        shared,
+        id: &id,
+        owner,
+    };
     if job.lease_losses >= shared.config.max_attempts {
         let why = format!(
             "gave up after {} runs that ended without an outcome: each time its lease expired (the server process running it died, e.g. killed for memory, or lost the database); {} graceful release(s) at shutdown were not counted; see the server log",
             job.lease_losses, job.releases
         );
-        if let Err(e) = finish(
-            shared,
-            &id,
-            owner,
-            JobStatus::Failed,
-            &why,
-            0.0,
-            started + shared.config.lease,
-        )
-        .await
-        {
+        let held_until = started + shared.config.lease;
+        if let Err(e) = to.finish(JobStatus::Failed, &why, 0.0, held_until).await {
             tracing::error!(job = %id, error = %e, "cannot fail a job past its attempts");
         }
         return;
@@ -254,7 +251,37 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
         r.insert(id.clone(), stop.clone());
     }
     let progress: Arc<Mutex<Option<Value>>> = Arc::new(Mutex::new(None));
-    // Resolved again at run time: retention may have deleted its upload since submission.
+    let fit = spawn_fit(shared, &job, started, &stop, &progress).await;
+    let (outcome, held_until) =
+        supervise(shared, &to, fit, &stop, &progress, shutdown, started).await;
+    if let Ok(mut r) = shared.running.lock() {
+        r.remove(&id);
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    let reason = stop.load(Ordering::SeqCst);
+    match to.outcome(outcome, reason, seconds, held_until).await {
+        Ok(true) => {}
+        Ok(false) => tracing::warn!(job = %id, owner, "outcome not written: lease no longer held"),
+        Err(e) => {
+            shared.metrics.lifecycle.add(Event::WriteFailed, 1);
+            tracing::error!(job = %id, error = %e, "cannot write the job's outcome; its lease will expire and another worker will run it")
+        }
+    }
+}
+
+/// What a fit's blocking task returns: the certificate, the reason it has none, or its panic.
+type FitOutcome = Result<Result<Box<Certificate>, CertifyError>, tokio::task::JoinError>;
+
+/// Resolves the job's incumbent (again at run time: retention may have deleted its upload
+/// since submission), then starts the fit on the blocking pool with the configured threads.
+async fn spawn_fit(
+    shared: &Arc<Shared>,
+    job: &Job,
+    started: Instant,
+    stop: &Arc<AtomicU8>,
+    progress: &Arc<Mutex<Option<Value>>>,
+) -> JoinHandle<Result<Box<Certificate>, CertifyError>> {
+    let id = &job.id;
     let incumbent = match job.request.incumbent.as_deref() {
         Some(cid) => retry_transient(
             started + shared.config.lease,
@@ -266,42 +293,56 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
         .map_err(|e| CertifyError::Data(e.to_string())),
         None => Ok(None),
     };
-
-    let fit = {
-        let store = shared.store.clone();
-        let job = job.clone();
-        let stop = stop.clone();
-        let progress = progress.clone();
-        let threads = shared.config.threads_per_fit;
-        tokio::task::spawn_blocking(move || {
-            let incumbent = incumbent?;
-            certify::with_threads(threads, || {
-                certify_job(&store, &job, incumbent.as_ref(), &stop, &progress)
-            })
-            .map_err(|e| CertifyError::Data(format!("fit threads: {e}")))?
+    let store = shared.store.clone();
+    let job = job.clone();
+    let (stop, progress) = (stop.clone(), progress.clone());
+    let threads = shared.config.threads_per_fit;
+    tokio::task::spawn_blocking(move || {
+        let incumbent = incumbent?;
+        certify::with_threads(threads, || {
+            certify_job(&store, &job, incumbent.as_ref(), &stop, &progress)
         })
-    };
+        .map_err(|e| CertifyError::Data(format!("fit threads: {e}")))?
+    })
+}
+
+/// Waits for `fit` while keeping its lease: a heartbeat every `heartbeat` (carrying the
+/// latest progress; a cancel it brings back, or a lost lease, sets `stop`), the job timeout
+/// and the pool's shutdown (each sets `stop` once). Returns the fit's outcome and the
+/// instant until which the lease is held (extended by each successful heartbeat).
+async fn supervise(
+    shared: &Shared,
+    to: &Finisher<'_>,
+    fit: JoinHandle<Result<Box<Certificate>, CertifyError>>,
+    stop: &AtomicU8,
+    progress: &Mutex<Option<Value>>,
+    shutdown: &watch::Receiver<bool>,
+    started: Instant,
+) -> (FitOutcome, Instant) {
+    let (id, owner) = (to.id, to.owner);
     tokio::pin!(fit);
     let mut beat = tokio::time::interval(shared.config.heartbeat);
     beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut shutdown = shutdown.clone();
-    // The lease is ours until this instant (extended by each successful heartbeat).
     let mut held_until = started + shared.config.lease;
     let deadline = shared
         .config
         .job_timeout
         .map(|t| tokio::time::Instant::from_std(started + t));
+    let raise = |reason: u8| {
+        let _ = stop.compare_exchange(GO, reason, Ordering::SeqCst, Ordering::SeqCst);
+    };
     let outcome = loop {
         tokio::select! {
             out = &mut fit => break out,
             _ = beat.tick() => {
                 let p = progress.lock().ok().and_then(|mut p| p.take());
                 let sent = Instant::now();
-                match shared.store.heartbeat(&id, owner, shared.config.lease, p.as_ref()).await {
+                match shared.store.heartbeat(id, owner, shared.config.lease, p.as_ref()).await {
                     Ok(Some(cancel)) => {
                         held_until = sent + shared.config.lease;
                         if cancel {
-                            let _ = stop.compare_exchange(GO, STOP_CANCEL, Ordering::SeqCst, Ordering::SeqCst);
+                            raise(STOP_CANCEL);
                         }
                     }
                     Ok(None) => {
@@ -312,160 +353,147 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
                     Err(e) => tracing::error!(job = %id, error = %e, "heartbeat failed"),
                 }
             }
-            _ = sleep_until(deadline), if stop.load(Ordering::SeqCst) == GO => {
-                let _ = stop.compare_exchange(GO, STOP_TIMEOUT, Ordering::SeqCst, Ordering::SeqCst);
-            }
-            _ = shutdown.changed() => {
-                let _ = stop.compare_exchange(GO, STOP_SHUTDOWN, Ordering::SeqCst, Ordering::SeqCst);
-            }
+            _ = sleep_until(deadline), if stop.load(Ordering::SeqCst) == GO => raise(STOP_TIMEOUT),
+            _ = shutdown.changed() => raise(STOP_SHUTDOWN),
         }
     };
-    if let Ok(mut r) = shared.running.lock() {
-        r.remove(&id);
-    }
-    let seconds = started.elapsed().as_secs_f64();
-    let reason = stop.load(Ordering::SeqCst);
-    let written = match outcome {
-        Err(join) => {
-            tracing::error!(job = %id, error = %join, "the fit panicked");
-            finish(
-                shared,
-                &id,
-                owner,
-                JobStatus::Failed,
-                "internal error while certifying (see the server log)",
-                seconds,
-                held_until,
-            )
-            .await
-        }
-        Ok(_) if reason == STOP_LEASE_LOST => {
-            tracing::warn!(job = %id, "result discarded: the lease belongs to another worker");
-            Ok(false)
-        }
-        Ok(Err(CertifyError::Cancelled)) if reason == STOP_SHUTDOWN => {
-            let r = with_retry(shared, &id, held_until, || shared.store.release(&id, owner)).await;
-            if matches!(r, Ok(true)) {
-                shared.metrics.lifecycle.add(Event::Released, 1);
-                tracing::info!(job = %id, "lease released at shutdown; the job is queued again (not counted as a crash)");
+    (outcome, held_until)
+}
+
+/// Writes a job's outcome as `owner` (retrying transient errors while the lease is held).
+/// Each write returns whether it took effect (`false`: the lease is no longer ours).
+struct Finisher<'a> {
+    shared: &'a Shared,
+    id: &'a str,
+    owner: &'a str,
+}
+
+impl Finisher<'_> {
+    /// The outcome of a fit that ended for `reason` (the `stop` flag's last value).
+    async fn outcome(
+        &self,
+        outcome: FitOutcome,
+        reason: u8,
+        seconds: f64,
+        held_until: Instant,
+    ) -> store::Result<bool> {
+        let (shared, id) = (self.shared, self.id);
+        match outcome {
+            Err(join) => {
+                tracing::error!(job = %id, error = %join, "the fit panicked");
+                let why = "internal error while certifying (see the server log)";
+                self.finish(JobStatus::Failed, why, seconds, held_until)
+                    .await
             }
-            r
-        }
-        Ok(Err(CertifyError::Cancelled)) if reason == STOP_TIMEOUT => {
-            shared.metrics.lifecycle.add(Event::TimedOut, 1);
-            let limit = shared.config.job_timeout.unwrap_or_default();
-            let why = format!(
-                "the run exceeded --job-timeout {} and was stopped after {seconds:.0} s; raise --job-timeout or ask for less work (train.epochs, mc_draws, model.hidden)",
-                humantime::format_duration(limit)
-            );
-            finish(
-                shared,
-                &id,
-                owner,
-                JobStatus::Failed,
-                &why,
-                seconds,
-                held_until,
-            )
-            .await
-        }
-        Ok(Ok(_)) if reason == STOP_CANCEL => {
-            // The cancel was accepted while the last steps ran: the result is discarded.
-            finish(
-                shared,
-                &id,
-                owner,
-                JobStatus::Cancelled,
-                "cancelled by request",
-                seconds,
-                held_until,
-            )
-            .await
-        }
-        Ok(Err(CertifyError::Cancelled)) => {
-            finish(
-                shared,
-                &id,
-                owner,
-                JobStatus::Cancelled,
-                "cancelled by request",
-                seconds,
-                held_until,
-            )
-            .await
-        }
-        Ok(Err(e)) => {
-            finish(
-                shared,
-                &id,
-                owner,
-                JobStatus::Failed,
-                &e.to_string(),
-                seconds,
-                held_until,
-            )
-            .await
-        }
-        Ok(Ok(cert)) => match record(&id, *cert) {
-            Ok(rec) => {
-                let r = with_retry(shared, &id, held_until, || {
-                    shared.store.succeed(owner, &rec)
+            Ok(_) if reason == STOP_LEASE_LOST => {
+                tracing::warn!(job = %id, "result discarded: the lease belongs to another worker");
+                Ok(false)
+            }
+            Ok(Err(CertifyError::Cancelled)) if reason == STOP_SHUTDOWN => {
+                let r = with_retry(shared, id, held_until, || {
+                    shared.store.release(id, self.owner)
                 })
                 .await;
-                match r {
-                    Ok(Outcome::Succeeded) => {
-                        shared.metrics.job_finished("succeeded", seconds);
-                        tracing::info!(job = %id, certificate = %rec.id, bound = rec.bound, seconds, "job succeeded");
-                        Ok(true)
-                    }
-                    Ok(Outcome::Cancelled) => {
-                        shared.metrics.job_finished("cancelled", seconds);
-                        tracing::info!(job = %id, seconds, "job finished as cancelled: its cancel was accepted before the result was stored");
-                        Ok(true)
-                    }
-                    Ok(Outcome::LeaseLost) => Ok(false),
-                    Err(e) if !e.is_transient() => {
-                        // Deterministic (a constraint, a non-finite number): running it again
-                        // would fail again, so fail it with the cause.
-                        shared.metrics.lifecycle.add(Event::WriteFailed, 1);
-                        tracing::error!(job = %id, error = %e, "cannot store the certificate; failing the job");
-                        let why = format!("the certificate could not be stored: {e}");
-                        finish(
-                            shared,
-                            &id,
-                            owner,
-                            JobStatus::Failed,
-                            &why,
-                            seconds,
-                            held_until,
-                        )
-                        .await
-                    }
-                    Err(e) => Err(e),
+                if matches!(r, Ok(true)) {
+                    shared.metrics.lifecycle.add(Event::Released, 1);
+                    tracing::info!(job = %id, "lease released at shutdown; the job is queued again (not counted as a crash)");
                 }
+                r
             }
+            Ok(Err(CertifyError::Cancelled)) if reason == STOP_TIMEOUT => {
+                shared.metrics.lifecycle.add(Event::TimedOut, 1);
+                let limit = shared.config.job_timeout.unwrap_or_default();
+                let why = format!(
+                    "the run exceeded --job-timeout {} and was stopped after {seconds:.0} s; raise --job-timeout or ask for less work (train.epochs, mc_draws, model.hidden)",
+                    humantime::format_duration(limit)
+                );
+                self.finish(JobStatus::Failed, &why, seconds, held_until)
+                    .await
+            }
+            // Cancelled by request (also when the cancel was accepted while the last steps
+            // ran: the result is discarded).
+            Ok(Ok(_)) if reason == STOP_CANCEL => self.cancelled(seconds, held_until).await,
+            Ok(Err(CertifyError::Cancelled)) => self.cancelled(seconds, held_until).await,
+            Ok(Err(e)) => {
+                self.finish(JobStatus::Failed, &e.to_string(), seconds, held_until)
+                    .await
+            }
+            Ok(Ok(cert)) => self.succeed(*cert, seconds, held_until).await,
+        }
+    }
+
+    /// Ends the job as cancelled by request.
+    async fn cancelled(&self, seconds: f64, held_until: Instant) -> store::Result<bool> {
+        let why = "cancelled by request";
+        self.finish(JobStatus::Cancelled, why, seconds, held_until)
+            .await
+    }
+
+    /// Stores the certificate; a write that fails for good fails the job with the cause.
+    async fn succeed(
+        &self,
+        cert: Certificate,
+        seconds: f64,
+        held_until: Instant,
+    ) -> store::Result<bool> {
+        let (shared, id) = (self.shared, self.id);
+        let rec = match record(id, cert) {
+            Ok(rec) => rec,
             Err(e) => {
                 tracing::error!(job = %id, error = %e, "cannot serialize the certificate");
-                finish(
-                    shared,
-                    &id,
-                    owner,
-                    JobStatus::Failed,
-                    "internal error while storing the certificate (see the server log)",
-                    seconds,
-                    held_until,
-                )
-                .await
+                let why = "internal error while storing the certificate (see the server log)";
+                return self
+                    .finish(JobStatus::Failed, why, seconds, held_until)
+                    .await;
             }
-        },
-    };
-    match written {
-        Ok(true) => {}
-        Ok(false) => tracing::warn!(job = %id, owner, "outcome not written: lease no longer held"),
-        Err(e) => {
-            shared.metrics.lifecycle.add(Event::WriteFailed, 1);
-            tracing::error!(job = %id, error = %e, "cannot write the job's outcome; its lease will expire and another worker will run it")
+        };
+        let r = with_retry(shared, id, held_until, || {
+            shared.store.succeed(self.owner, &rec)
+        })
+        .await;
+        match r {
+            Ok(Outcome::Succeeded) => {
+                shared.metrics.job_finished("succeeded", seconds);
+                tracing::info!(job = %id, certificate = %rec.id, bound = rec.bound, seconds, "job succeeded");
+                Ok(true)
+            }
+            Ok(Outcome::Cancelled) => {
+                shared.metrics.job_finished("cancelled", seconds);
+                tracing::info!(job = %id, seconds, "job finished as cancelled: its cancel was accepted before the result was stored");
+                Ok(true)
+            }
+            Ok(Outcome::LeaseLost) => Ok(false),
+            Err(e) if !e.is_transient() => {
+                // Deterministic (a constraint, a non-finite number): running it again would
+                // fail again, so fail it with the cause.
+                shared.metrics.lifecycle.add(Event::WriteFailed, 1);
+                tracing::error!(job = %id, error = %e, "cannot store the certificate; failing the job");
+                let why = format!("the certificate could not be stored: {e}");
+                self.finish(JobStatus::Failed, &why, seconds, held_until)
+                    .await
+            }
+            Err(e) => Err(e),
         }
+    }
+
+    /// Ends the job with `status` and `error` (its cause, shown to the submitter).
+    async fn finish(
+        &self,
+        status: JobStatus,
+        error: &str,
+        seconds: f64,
+        held_until: Instant,
+    ) -> store::Result<bool> {
+        let (shared, id) = (self.shared, self.id);
+        let r = with_retry(shared, id, held_until, || {
+            shared.store.finish(id, self.owner, status, Some(error))
+        })
+        .await;
+        if matches!(r, Ok(true)) {
+            shared.metrics.job_finished(status.as_str(), seconds);
+            tracing::info!(job = %id, status = %status, error, seconds, "job finished");
+        }
+        r
     }
 }
 
@@ -541,26 +569,6 @@ where
             r => return r,
         }
     }
-}
-
-async fn finish(
-    shared: &Shared,
-    id: &str,
-    owner: &str,
-    status: JobStatus,
-    error: &str,
-    seconds: f64,
-    held_until: Instant,
-) -> store::Result<bool> {
-    let r = with_retry(shared, id, held_until, || {
-        shared.store.finish(id, owner, status, Some(error))
-    })
-    .await;
-    if matches!(r, Ok(true)) {
-        shared.metrics.job_finished(status.as_str(), seconds);
-        tracing::info!(job = %id, status = %status, error, seconds, "job finished");
-    }
-    r
 }
 
 /// Read the job's uploads and certify them (on a blocking thread); with an incumbent, add
