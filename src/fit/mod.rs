@@ -38,6 +38,7 @@ mod objective;
 mod pool;
 mod posterior;
 mod rng;
+mod step;
 mod train;
 
 pub use pool::{available_threads, with_threads};
