@@ -66,6 +66,30 @@ fn comparison_lines(s: &mut String, cmp: &ComparisonCertificate, incumbent_id: O
 /// Render the summary of a certificate.
 pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     let mut s = String::new();
+    input_lines(&mut s, cert, args);
+    value_lines(&mut s, cert);
+    baseline_line(&mut s, cert);
+    policy_lines(&mut s, cert);
+    if let Some(cmp) = &cert.comparison {
+        comparison_lines(&mut s, cmp, cert.incumbent_id.as_deref());
+    }
+    for n in &cert.notes {
+        let _ = writeln!(s, "note     {n}");
+    }
+    let t = &cert.timing;
+    let _ = writeln!(
+        s,
+        "timing   {:.2} s (parse {:.2}, fit {:.2}, bounds {:.2})",
+        t.total_seconds, t.parse_seconds, t.fit_seconds, t.bound_seconds
+    );
+    if let Some(out) = &args.out {
+        let _ = writeln!(s, "written  {}", out.display());
+    }
+    s
+}
+
+/// The title and the `input`, `test` and `config` lines.
+fn input_lines(s: &mut String, cert: &Certificate, args: &CertifyArgs) {
     let i = &cert.input;
     let c = &cert.config;
     let _ = writeln!(
@@ -105,6 +129,11 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
         c.delta_mc,
         c.seed
     );
+}
+
+/// The value-risk headline, its candidates and stages, and the planning lines.
+fn value_lines(s: &mut String, cert: &Certificate) {
+    let c = &cert.config;
     let v = &cert.value_risk;
     let clip = c.loss.clip.unwrap_or(1.0);
     let _ = writeln!(
@@ -174,6 +203,11 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     for a in &pl.advice {
         let _ = writeln!(s, "  lever  {a}");
     }
+}
+
+/// The baselines' bounds, on one line.
+fn baseline_line(s: &mut String, cert: &Certificate) {
+    let c = &cert.config;
     let b = &cert.baselines;
     let mut line = format!("baseline constant {:.1} raw", b.constant.bound_raw);
     if let Some(x) = &b.nr_i {
@@ -187,6 +221,11 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
         "{line}   (each a separate statement at δ = {}, network ones also at δ_mc = {})",
         c.delta, c.delta_mc
     );
+}
+
+/// The policy statements: mean return, failure rate, expected return, CVaR.
+fn policy_lines(s: &mut String, cert: &Certificate) {
+    let c = &cert.config;
     let p = &cert.policy;
     let _ = writeln!(
         s,
@@ -231,20 +270,4 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
             cv.confidence
         );
     }
-    if let Some(cmp) = &cert.comparison {
-        comparison_lines(&mut s, cmp, cert.incumbent_id.as_deref());
-    }
-    for n in &cert.notes {
-        let _ = writeln!(s, "note     {n}");
-    }
-    let t = &cert.timing;
-    let _ = writeln!(
-        s,
-        "timing   {:.2} s (parse {:.2}, fit {:.2}, bounds {:.2})",
-        t.total_seconds, t.parse_seconds, t.fit_seconds, t.bound_seconds
-    );
-    if let Some(out) = &args.out {
-        let _ = writeln!(s, "written  {}", out.display());
-    }
-    s
 }
