@@ -256,90 +256,12 @@ pub(super) fn value_risk(
     let (fit_seconds, mut bound_seconds) = wall_split(t_chains.elapsed().as_secs_f64(), &fits);
 
     let t_b = Instant::now();
-    let chain = |m: Method| -> Result<(&ChainFit, &ChainEval), CertifyError> {
-        let i = fits
-            .iter()
-            .position(|f| f.method == m)
-            .ok_or_else(|| CertifyError::Data(format!("internal: chain {m:?} was not fitted")))?;
-        Ok((&fits[i], &evals[i]))
-    };
-    let headline_of = |name: &'static str, m: Method, d: f64, dm: f64| {
-        let (fit, eval) = chain(m)?;
-        chain_headline(&ctx, name, fit, eval, d, dm)
-    };
-    let (d, dm) = (config.delta, config.delta_mc);
+    let fitted = Fitted { fits, evals };
     let c = baselines::best_constant(problem.y_of(0..h), clip);
-    let baselines = Baselines {
-        constant: fixed_headline(&ctx, CONSTANT_METHOD, Fixed::Constant(c), h, d)?.baseline(
-            clip,
-            format!(
-                "constant prediction {c:.3} fitted on episodes 0..{h}; test-set kl bound kl⁻¹⁺(L̂, ln(1/δ)/n) on episodes {h}..{e}"
-            ),
-        ),
-        nr_ni: if config.baselines {
-            Some(headline_of("nr-ni", Method::NrNi, d, dm)?.baseline(
-                clip,
-                "one posterior trained on all validation episodes against the data-free prior π_0; PAC-Bayes-kl on all of them".into(),
-            ))
-        } else {
-            None
-        },
-        nr_i: if config.baselines {
-            Some(headline_of("nr-i", Method::NrI, d, dm)?.baseline(
-                clip,
-                format!("prior trained on episodes 0..{h}, posterior trained on episodes {h}..{e}; PAC-Bayes-kl on those"),
-            ))
-        } else {
-            None
-        },
-    };
-
-    // The headline's candidates, in a fixed order, each at its share of the budget.
-    let mut heads: Vec<Headline> = Vec::new();
-    if let Some((dk, _)) = budget.holdout {
-        let prior = chain(Method::NrI)?
-            .0
-            .block_prior
-            .as_ref()
-            .ok_or_else(|| CertifyError::Data("internal: NR-I has no prior block".into()))?;
-        heads.push(fixed_headline(
-            &ctx,
-            "holdout",
-            Fixed::Network(prior),
-            h,
-            dk,
-        )?);
-    }
-    if let Some((dk, dmk)) = budget.nr_i {
-        heads.push(headline_of("nr-i", Method::NrI, dk, dmk)?);
-    }
-    if let Some((dk, _)) = budget.constant {
-        heads.push(fixed_headline(
-            &ctx,
-            CONSTANT_METHOD,
-            Fixed::Constant(c),
-            h,
-            dk,
-        )?);
-    }
-    if let Some((dk, dmk)) = budget.recursive {
-        heads.push(headline_of("recursive", Method::Recursive, dk, dmk)?);
-    }
-    if config.method == Method::NrNi {
-        heads.push(headline_of("nr-ni", Method::NrNi, d, dm)?);
-    }
+    let baselines = fitted.baselines(&ctx, c, h)?;
+    let heads = fitted.candidates(&ctx, &budget, c, h)?;
     let multi = matches!(config.method, Method::Select | Method::Best);
-    let mut candidates: Vec<Candidate> = if multi {
-        heads.iter().map(|x| x.candidate(clip)).collect()
-    } else {
-        Vec::new()
-    };
-    let chosen = select::choose_index(&heads.iter().map(|x| x.bound).collect::<Vec<_>>())
-        .ok_or_else(|| CertifyError::Data("internal: no headline candidate".into()))?;
-    if let Some(cand) = candidates.get_mut(chosen) {
-        cand.chosen = true;
-    }
-    let head = heads.swap_remove(chosen);
+    let (head, candidates) = choose(heads, multi, clip)?;
     let planning = planning::plan(PlanInputs {
         recipe: &head.recipe,
         bound: head.bound,
@@ -355,6 +277,7 @@ pub(super) fn value_risk(
     let notes = notes_for(config, &head, &baselines, &planning, &candidates, problem);
     let union = union_text(config, &candidates, &head);
     let test_unit = head.test.map(|t| t.at(config.sample_unit));
+    let (d, dm) = (config.delta, config.delta_mc);
     let value_risk = ValueRisk {
         method: head.method,
         bound: head.bound,
@@ -382,6 +305,135 @@ pub(super) fn value_risk(
         bound_seconds,
         notes,
     })
+}
+
+/// The fitted chains with their evaluations, in [`chains_to_fit`]'s order.
+struct Fitted {
+    fits: Vec<ChainFit>,
+    evals: Vec<ChainEval>,
+}
+
+impl Fitted {
+    fn chain(&self, m: Method) -> Result<(&ChainFit, &ChainEval), CertifyError> {
+        let i = self
+            .fits
+            .iter()
+            .position(|f| f.method == m)
+            .ok_or_else(|| CertifyError::Data(format!("internal: chain {m:?} was not fitted")))?;
+        Ok((&self.fits[i], &self.evals[i]))
+    }
+
+    /// The headline of chain `m` stated at (δ, δ_mc) = (`d`, `dm`).
+    fn headline(
+        &self,
+        ctx: &Ctx<'_>,
+        name: &'static str,
+        m: Method,
+        d: f64,
+        dm: f64,
+    ) -> Result<Headline, CertifyError> {
+        let (fit, eval) = self.chain(m)?;
+        chain_headline(ctx, name, fit, eval, d, dm)
+    }
+
+    /// The baselines, each a separate statement at the run's δ (and δ_mc): the constant `c`
+    /// fitted on episodes `0..h`, and with `baselines` set NR-NI and NR-I.
+    fn baselines(&self, ctx: &Ctx<'_>, c: f64, h: usize) -> Result<Baselines, CertifyError> {
+        let (config, clip, e) = (ctx.config, ctx.clip, ctx.problem.episodes());
+        let (d, dm) = (config.delta, config.delta_mc);
+        let constant = fixed_headline(ctx, CONSTANT_METHOD, Fixed::Constant(c), h, d)?.baseline(
+            clip,
+            format!(
+                "constant prediction {c:.3} fitted on episodes 0..{h}; test-set kl bound kl⁻¹⁺(L̂, ln(1/δ)/n) on episodes {h}..{e}"
+            ),
+        );
+        if !config.baselines {
+            return Ok(Baselines {
+                constant,
+                nr_ni: None,
+                nr_i: None,
+            });
+        }
+        Ok(Baselines {
+            constant,
+            nr_ni: Some(self.headline(ctx, "nr-ni", Method::NrNi, d, dm)?.baseline(
+                clip,
+                "one posterior trained on all validation episodes against the data-free prior π_0; PAC-Bayes-kl on all of them".into(),
+            )),
+            nr_i: Some(self.headline(ctx, "nr-i", Method::NrI, d, dm)?.baseline(
+                clip,
+                format!("prior trained on episodes 0..{h}, posterior trained on episodes {h}..{e}; PAC-Bayes-kl on those"),
+            )),
+        })
+    }
+
+    /// The headline's candidates, in a fixed order (holdout network, NR-I, constant,
+    /// recursive; NR-NI alone when it is the method), each at its share of `budget`.
+    fn candidates(
+        &self,
+        ctx: &Ctx<'_>,
+        budget: &Budget,
+        c: f64,
+        h: usize,
+    ) -> Result<Vec<Headline>, CertifyError> {
+        let config = ctx.config;
+        let mut heads = Vec::new();
+        if let Some((dk, _)) = budget.holdout {
+            let prior = self
+                .chain(Method::NrI)?
+                .0
+                .block_prior
+                .as_ref()
+                .ok_or_else(|| CertifyError::Data("internal: NR-I has no prior block".into()))?;
+            heads.push(fixed_headline(
+                ctx,
+                "holdout",
+                Fixed::Network(prior),
+                h,
+                dk,
+            )?);
+        }
+        if let Some((dk, dmk)) = budget.nr_i {
+            heads.push(self.headline(ctx, "nr-i", Method::NrI, dk, dmk)?);
+        }
+        if let Some((dk, _)) = budget.constant {
+            heads.push(fixed_headline(
+                ctx,
+                CONSTANT_METHOD,
+                Fixed::Constant(c),
+                h,
+                dk,
+            )?);
+        }
+        if let Some((dk, dmk)) = budget.recursive {
+            heads.push(self.headline(ctx, "recursive", Method::Recursive, dk, dmk)?);
+        }
+        if config.method == Method::NrNi {
+            let (d, dm) = (config.delta, config.delta_mc);
+            heads.push(self.headline(ctx, "nr-ni", Method::NrNi, d, dm)?);
+        }
+        Ok(heads)
+    }
+}
+
+/// The chosen headline ([`select::choose_index`]) and, when the method selects among
+/// several (`multi`), every candidate as reported, the chosen one marked.
+fn choose(
+    mut heads: Vec<Headline>,
+    multi: bool,
+    clip: f64,
+) -> Result<(Headline, Vec<Candidate>), CertifyError> {
+    let mut candidates: Vec<Candidate> = if multi {
+        heads.iter().map(|x| x.candidate(clip)).collect()
+    } else {
+        Vec::new()
+    };
+    let chosen = select::choose_index(&heads.iter().map(|x| x.bound).collect::<Vec<_>>())
+        .ok_or_else(|| CertifyError::Data("internal: no headline candidate".into()))?;
+    if let Some(cand) = candidates.get_mut(chosen) {
+        cand.chosen = true;
+    }
+    Ok((heads.swap_remove(chosen), candidates))
 }
 
 /// Fit the run's chains (R-I, NR-I, NR-NI as [`chains_to_fit`] lists them) concurrently on
