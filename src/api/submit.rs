@@ -227,7 +227,37 @@ fn check_incumbent_dims(inc: &IncumbentUpload, candidate: &RolloutSet) -> Result
     }
 }
 
+/// `POST /jobs`: admit (not draining, queue not full), resolve the incumbent, read the body
+/// into uploads within the size limit, validate them, then store the job (or replay the one
+/// an idempotency key already names) and answer `202`.
 async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Response, ApiError> {
+    admit(st).await?;
+    // Before the body is read: an unusable incumbent stores nothing.
+    let incumbent = match params.take("incumbent") {
+        Some(id) => Some(incumbent_of(st, &id).await?),
+        None => None,
+    };
+    let headers = req.headers().clone();
+    let key = idempotency_key(&headers, req.extensions().get::<Caller>())?;
+    let max = st.inner.config.max_upload_bytes;
+    check_body_headers(&headers, max)?;
+    let mut budget = Budget { used: 0, max };
+    let parts = read_parts(st, req, &headers, &mut budget).await?;
+    let request = JobRequest {
+        config: parts.config.clone(),
+        sets: params.0,
+        incumbent: incumbent.as_ref().map(|i| i.certificate_id.clone()),
+    };
+    let checked = check_parts(st, &parts, &request).await?;
+    crate::store::check_submission(&checked.0.metadata, &request)?;
+    if let Some(inc) = &incumbent {
+        check_incumbent_dims(inc, &checked.0)?;
+    }
+    store_job(st, parts, request, key, &checked).await
+}
+
+/// Refuses a submission while the server drains or its queue is full (`503` with a retry).
+async fn admit(st: &AppState) -> Result<(), ApiError> {
     if st.draining() {
         return Err(ApiError::Unavailable {
             detail: "this server is shutting down and accepts no new jobs; retry on another instance or after the restart".into(),
@@ -244,14 +274,12 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
             retry_after: super::error::RETRY_AFTER_QUEUE_FULL,
         });
     }
-    // Before the body is read: an unusable incumbent stores nothing.
-    let incumbent = match params.take("incumbent") {
-        Some(id) => Some(incumbent_of(st, &id).await?),
-        None => None,
-    };
-    let headers = req.headers().clone();
-    let key = idempotency_key(&headers, req.extensions().get::<Caller>())?;
-    let max = st.inner.config.max_upload_bytes;
+    Ok(())
+}
+
+/// Refuses a body whose declared length is over `max` or whose encoding is not gzip or
+/// identity, before any of it is read.
+fn check_body_headers(headers: &HeaderMap, max: u64) -> Result<(), ApiError> {
     if let Some(len) = headers
         .get(header::CONTENT_LENGTH)
         .and_then(|v| v.to_str().ok())
@@ -268,13 +296,23 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
             )));
         }
     }
-    let mut budget = Budget { used: 0, max };
-    let media = media_type(&headers).unwrap_or_default();
-    let parts = if media == "multipart/form-data" {
+    Ok(())
+}
+
+/// The body's uploads, by media type: multipart parts, or one raw validation upload,
+/// streamed to the store's scratch space within `budget`.
+async fn read_parts(
+    st: &AppState,
+    req: Request,
+    headers: &HeaderMap,
+    budget: &mut Budget,
+) -> Result<Parts, ApiError> {
+    let media = media_type(headers).unwrap_or_default();
+    Ok(if media == "multipart/form-data" {
         let mp = Multipart::from_request(req, st)
             .await
             .map_err(|e| ApiError::BadRequest(e.body_text()))?;
-        multipart_parts(st, mp, &mut budget).await?
+        multipart_parts(st, mp, budget).await?
     } else if RAW_TYPES.contains(&media.as_str()) {
         let mut sink = st.inner.store.begin_upload().await?;
         let mut body = req.into_body().into_data_stream();
@@ -293,12 +331,16 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
             "Content-Type `{}` is not accepted; send application/x-mcap, application/json or application/x-ndjson (optionally gzip), or multipart/form-data with parts validation, test, config",
             if media.is_empty() { "(none)" } else { &media }
         )));
-    };
-    let request = JobRequest {
-        config: parts.config.clone(),
-        sets: params.0,
-        incumbent: incumbent.as_ref().map(|i| i.certificate_id.clone()),
-    };
+    })
+}
+
+/// Validates the uploads with the request's settings on a blocking thread (parsing is CPU
+/// work), one admission slot held.
+async fn check_parts(
+    st: &AppState,
+    parts: &Parts,
+    request: &JobRequest,
+) -> Result<(RolloutSet, Option<RolloutSet>), ApiError> {
     // Validate on a blocking thread: parsing is CPU work.
     let (v_path, t_path) = (
         parts.validation.path().to_path_buf(),
@@ -310,17 +352,24 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
     };
     let admission = st.inner.config.admission.clone();
     let permit = admission.slot().await?;
-    let checked = tokio::task::spawn_blocking(move || {
+    tokio::task::spawn_blocking(move || {
         let checked = validate(&v_path, t_path.as_deref(), &sources, &admission);
         drop(permit);
         checked
     })
     .await
-    .map_err(|e| ApiError::Internal(format!("validation task: {e}")))??;
-    crate::store::check_submission(&checked.0.metadata, &request)?;
-    if let Some(inc) = &incumbent {
-        check_incumbent_dims(inc, &checked.0)?;
-    }
+    .map_err(|e| ApiError::Internal(format!("validation task: {e}")))?
+}
+
+/// Stores the job with its uploads, or answers with the job `key` already names for the
+/// same request.
+async fn store_job(
+    st: &AppState,
+    parts: Parts,
+    request: JobRequest,
+    key: Option<String>,
+    checked: &(RolloutSet, Option<RolloutSet>),
+) -> Result<Response, ApiError> {
     let request_sha256 = request_hash(&parts, &request);
     if let Some(k) = &key
         && let Some(job) = st.inner.store.find_idempotent(k, &request_sha256).await?
