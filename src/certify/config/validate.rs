@@ -22,6 +22,14 @@ fn in_open_unit(key: &str, v: f64) -> Result<()> {
 /// Every range check of a resolved config, in the order the keys are documented.
 pub(super) fn validate(c: &Config) -> Result<()> {
     validate_selection(c)?;
+    validate_confidence(c)?;
+    validate_schedule(c)?;
+    validate_declared(c)?;
+    validate_model(c)
+}
+
+/// δ, δ_mc, γ, the policy statements' δ and α, the discount.
+fn validate_confidence(c: &Config) -> Result<()> {
     in_open_unit("delta", c.delta)?;
     in_open_unit("delta_mc", c.delta_mc)?;
     if c.delta + c.delta_mc >= 1.0 {
@@ -51,6 +59,11 @@ pub(super) fn validate(c: &Config) -> Result<()> {
     if !(c.discount.is_finite() && c.discount > 0.0 && c.discount <= 1.0) {
         return Err(bad("discount", format!("{} is not in (0, 1]", c.discount)));
     }
+    Ok(())
+}
+
+/// The stages, the work caps, stride, draws, segments, `bound_start` and the portions.
+fn validate_schedule(c: &Config) -> Result<()> {
     if c.stages == 0 {
         return Err(bad("stages", "T = 0: at least one portion is needed"));
     }
@@ -86,6 +99,12 @@ pub(super) fn validate(c: &Config) -> Result<()> {
             format!("{p:?}: fractions must lie in (0, 1] and end at 1.0"),
         ));
     }
+    Ok(())
+}
+
+/// The declared facts: the clip C, the return range, the time limit (and the time feature
+/// that needs it).
+fn validate_declared(c: &Config) -> Result<()> {
     if let Some(clip) = c.loss.clip
         && !(clip.is_finite() && clip > 0.0)
     {
@@ -113,6 +132,11 @@ pub(super) fn validate(c: &Config) -> Result<()> {
     if c.time_limit == Some(0) {
         return Err(bad("time_limit", "must be ≥ 1"));
     }
+    Ok(())
+}
+
+/// The network's layers and the training settings.
+fn validate_model(c: &Config) -> Result<()> {
     if c.model.hidden.is_empty() || c.model.hidden.contains(&0) {
         return Err(bad(
             "model.hidden",
