@@ -1,0 +1,270 @@
+//! The store's uploads on both engines: content addressing, durability of de-duplicated
+//! uploads, partial-upload sweeps, upload deletion and retention, the WAL's checkpoints, and a
+//! database from an earlier release.
+
+use super::*;
+
+on_both_engines! {
+    /// The upload file is content-addressed: its name is the SHA-256 of its bytes, and nothing
+    /// is left in `tmp/`.
+    fn upload_is_content_addressed() {
+        rt().block_on(async {
+            let (store, info) = store_with_upload("addressed", b"hello rollouts").await;
+            let on_disk = std::fs::read(store.upload_path(&info.sha256)).unwrap();
+            assert_eq!(on_disk, b"hello rollouts");
+            use sha2::Digest;
+            let expect: String = sha2::Sha256::digest(b"hello rollouts")
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect();
+            assert_eq!(info.sha256, expect);
+            assert_eq!(
+                std::fs::read_dir(store.data_dir().join("tmp"))
+                    .unwrap()
+                    .count(),
+                0
+            );
+        });
+    }
+}
+
+/// F11: a partial upload still being written is never swept, however old its mtime (here
+/// set 20 minutes back), by a second store opening the same directory; it then commits. A
+/// dead writer's `.partial` is swept at once, a file caught before its lock only when stale.
+#[test]
+fn the_sweeper_keeps_live_partial_uploads() {
+    rt().block_on(async {
+        let dir = crate::support::server::temp_dir("sweep");
+        let store = Store::open(&dir, None).await.unwrap();
+        let mut sink = store.begin_upload().await.unwrap();
+        sink.write(b"validation part").await.unwrap();
+        let pending = sink.finish().await.unwrap();
+        let old = std::time::SystemTime::now() - Duration::from_secs(20 * 60);
+        std::fs::File::options()
+            .write(true)
+            .open(pending.path())
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        let second = Store::open(&dir, None).await.unwrap();
+        second.clean_partial_uploads();
+        assert!(pending.path().exists(), "a live upload was swept");
+        let info = crate::support::store::upload_info(&pending.sha256, pending.bytes);
+        store.commit_upload(pending, &info).await.unwrap();
+        assert!(store.upload_path(&info.sha256).exists());
+        // A crash's leftover (nobody holds it) of the same age goes.
+        let leftover = dir.join("tmp").join("crashed.partial");
+        std::fs::write(&leftover, b"x").unwrap();
+        std::fs::File::options()
+            .write(true)
+            .open(&leftover)
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        second.clean_partial_uploads();
+        assert!(!leftover.exists());
+        // An unlocked `.partial` goes at once, however young (its writer locked it before
+        // naming it so, hence is gone); a young unlocked `.creating` (a writer between its
+        // create and its lock) stays until it is STALE_PARTIAL old.
+        let young = dir.join("tmp").join("killed.partial");
+        std::fs::write(&young, b"x").unwrap();
+        let creating = dir.join("tmp").join("racing.creating");
+        std::fs::write(&creating, b"").unwrap();
+        second.clean_partial_uploads();
+        assert!(!young.exists(), "a dead writer's young .partial was kept");
+        assert!(creating.exists(), "a young .creating file was swept");
+        std::fs::File::options()
+            .write(true)
+            .open(&creating)
+            .unwrap()
+            .set_modified(old)
+            .unwrap();
+        second.clean_partial_uploads();
+        assert!(!creating.exists(), "an old .creating file was kept");
+    });
+}
+
+on_both_engines! {
+    /// F12: committing bytes that are already stored (de-duplication) still fsyncs the
+    /// directory before returning, like a first commit.
+    fn a_deduplicated_upload_is_made_durable() {
+        rt().block_on(async {
+            let (store, info) = store_with_upload("dedup", b"same bytes").await;
+            let before = store.directory_syncs();
+            let mut sink = store.begin_upload().await.unwrap();
+            sink.write(b"same bytes").await.unwrap();
+            let pending = sink.finish().await.unwrap();
+            let tmp = pending.path().to_path_buf();
+            store.commit_upload(pending, &info).await.unwrap();
+            assert_eq!(store.directory_syncs(), before + 1);
+            assert!(!tmp.exists(), "the duplicate temp file is removed");
+        });
+    }
+}
+
+on_both_engines! {
+    /// Retry: refused while the job is active; afterwards a new queued job with the same upload
+    /// and settings, `retry_of` the old one; refused once the upload is deleted.
+    fn retry_and_upload_deletion() {
+        rt().block_on(async {
+            let (store, up) = store_with_upload("retry", b"r").await;
+            let job = created(
+                store
+                    .insert_job(new_job(&up, Some("key"), "r1"))
+                    .await
+                    .unwrap(),
+            );
+            assert!(matches!(
+                store.retry_job(&job.id).await,
+                Err(StoreError::Active { .. })
+            ));
+            store
+                .claim("A", Duration::from_secs(30))
+                .await
+                .unwrap()
+                .unwrap();
+            assert!(matches!(
+                store.retry_job(&job.id).await,
+                Err(StoreError::Active { .. })
+            ));
+            assert!(matches!(
+                store.delete_job_upload(&job.id).await,
+                Err(StoreError::Active { .. })
+            ));
+            assert_eq!(
+                store.succeed("A", &certificate(&job.id)).await.unwrap(),
+                Outcome::Succeeded
+            );
+            let again = store.retry_job(&job.id).await.unwrap();
+            assert_eq!(again.status, JobStatus::Queued);
+            assert_eq!(again.retry_of.as_deref(), Some(job.id.as_str()));
+            assert_eq!(again.validation, job.validation);
+            assert_eq!(again.request, job.request);
+            assert_ne!(again.id, job.id);
+
+            // Delete the first job's upload: the file stays while the retry (same bytes) needs it.
+            let deleted = store.delete_job_upload(&job.id).await.unwrap();
+            assert!(deleted.upload_deleted_at.is_some());
+            assert!(store.upload_path(&up.sha256).exists());
+            assert!(matches!(
+                store.retry_job(&job.id).await,
+                Err(StoreError::UploadDeleted { .. })
+            ));
+            // The certificate and its rows stay, and the certificate says the upload is gone.
+            let cid = deleted.certificate_id.unwrap();
+            let body: serde_json::Value =
+                serde_json::from_str(&store.certificate(&cid).await.unwrap()).unwrap();
+            assert!(body["upload_deleted_at"].is_string(), "{body}");
+            assert_eq!(store.portions(&cid).await.unwrap().len(), 1);
+            // Deleting the queued retry cancels it, and now no job needs the file.
+            let cancelled = store.delete_job_upload(&again.id).await.unwrap();
+            assert_eq!(cancelled.status, JobStatus::Cancelled);
+            assert!(!store.upload_path(&up.sha256).exists());
+            // Deleting twice is the same as once.
+            assert_eq!(
+                store
+                    .delete_job_upload(&job.id)
+                    .await
+                    .unwrap()
+                    .upload_deleted_at,
+                deleted.upload_deleted_at
+            );
+        });
+    }
+}
+
+on_both_engines! {
+    /// Retention: uploads of jobs finished longer ago than the period are deleted (the job says
+    /// so); younger ones stay; `delete_failed` deletes failed/cancelled jobs' uploads at once.
+    fn retention_deletes_old_and_failed_uploads() {
+        rt().block_on(async {
+            let (store, up) = store_with_upload("retention", b"old").await;
+            let old = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+            store
+                .claim("A", Duration::from_secs(30))
+                .await
+                .unwrap()
+                .unwrap();
+            assert_eq!(
+                store.succeed("A", &certificate(&old.id)).await.unwrap(),
+                Outcome::Succeeded
+            );
+            let policy = riskcert::store::Retention {
+                keep_uploads: Some(Duration::from_secs(86_400)),
+                delete_failed: false,
+            };
+            assert_eq!(store.apply_retention(&policy).await.unwrap(), 0);
+            assert!(store.upload_path(&up.sha256).exists());
+            store.step_wall_clock(86_400_000 + 1000);
+            assert_eq!(store.apply_retention(&policy).await.unwrap(), 1);
+            assert!(
+                store
+                    .job(&old.id)
+                    .await
+                    .unwrap()
+                    .upload_deleted_at
+                    .is_some()
+            );
+            assert!(!store.upload_path(&up.sha256).exists());
+            assert_eq!(store.certificates_of_job(&old.id).await.unwrap(), 1);
+
+            let info = crate::support::store::commit_bytes(&store, b"failed one").await;
+            let bad = created(store.insert_job(new_job(&info, None, "r2")).await.unwrap());
+            store.request_cancel(&bad.id).await.unwrap();
+            let failed = riskcert::store::Retention {
+                keep_uploads: None,
+                delete_failed: true,
+            };
+            assert_eq!(store.apply_retention(&failed).await.unwrap(), 1);
+            assert!(!store.upload_path(&info.sha256).exists());
+        });
+    }
+}
+
+/// WAL: after a burst of large writes a checkpoint truncates the WAL file to (nearly) zero,
+/// and `journal_size_limit` keeps it under [`riskcert::store::WAL_SIZE_LIMIT`].
+#[test]
+fn checkpoints_keep_the_wal_bounded() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("wal", b"w").await;
+        let wal = store.data_dir().join("riskcert.db-wal");
+        let big = serde_json::json!({"notes": "x".repeat(60_000)});
+        for i in 0..150 {
+            let mut j = new_job(&up, None, &format!("r{i}"));
+            j.request.config = Some(big.clone());
+            store.insert_job(j).await.unwrap();
+        }
+        let burst = std::fs::metadata(&wal).map_or(0, |m| m.len());
+        assert!(burst <= riskcert::store::WAL_SIZE_LIMIT, "{burst}");
+        assert!(store.checkpoint().await.unwrap());
+        let after = std::fs::metadata(&wal).map_or(0, |m| m.len());
+        assert!(
+            after < 64 << 10,
+            "WAL {after} bytes after a checkpoint (burst {burst})"
+        );
+    });
+}
+
+/// A database created before the migrations moved to `migrations/sqlite/` (by the previous
+/// release, both migrations applied, `tests/data/sqlite-schema-v2.db`) still opens: sqlx
+/// finds the same checksums, and jobs can be queued and claimed in it.
+#[test]
+fn an_existing_sqlite_database_still_opens() {
+    rt().block_on(async {
+        let dir = crate::support::server::temp_dir("old-db");
+        std::fs::copy(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/sqlite-schema-v2.db"),
+            dir.join("riskcert.db"),
+        )
+        .unwrap();
+        let store = Store::open(&dir, None).await.unwrap();
+        let info = crate::support::store::commit_bytes(&store, b"old").await;
+        let job = created(store.insert_job(new_job(&info, None, "r1")).await.unwrap());
+        let claimed = store
+            .claim("A", Duration::from_secs(30))
+            .await
+            .unwrap()
+            .unwrap();
+        assert_eq!(claimed.id, job.id);
+    });
+}
