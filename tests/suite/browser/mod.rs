@@ -8,11 +8,10 @@
 //! `<target>/ui-screenshots/<page>.png` for a reviewer.
 //!
 //! Skips, saying why, only where `/usr/bin/chromium` or `/usr/bin/chromedriver` is absent
-//! (`.ci/run` installs them with apt-get).
+//! (`.ci/run` installs them with apt-get). The WebDriver client is `webdriver`.
 
-use std::net::TcpListener;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+mod webdriver;
+
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
@@ -21,307 +20,7 @@ use crate::support::server::{
     QUICK, SLOW, Server, get_json, http, submit_example, temp_dir, wait_job,
 };
 use crate::support::{example_test, example_validation};
-
-const CHROMIUM: &str = "/usr/bin/chromium";
-const CHROMEDRIVER: &str = "/usr/bin/chromedriver";
-/// The key WebDriver names an element reference by (W3C WebDriver §12.1).
-const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
-
-/// Why the browser tests cannot run here, if they cannot.
-fn missing_browser() -> Option<String> {
-    [CHROMIUM, CHROMEDRIVER]
-        .iter()
-        .find(|p| !Path::new(p).exists())
-        .map(|p| format!("skipped: {p} is missing (.ci/run installs chromium and chromium-driver with apt-get)"))
-}
-
-/// A chromedriver process on a free loopback port.
-struct Driver {
-    child: Child,
-    url: String,
-    agent: ureq::Agent,
-}
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-impl Driver {
-    fn start() -> Driver {
-        let port = free_port();
-        let child = Command::new(CHROMEDRIVER)
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start chromedriver");
-        let agent = ureq::Agent::config_builder()
-            .http_status_as_error(false)
-            .timeout_global(Some(Duration::from_secs(60)))
-            .build()
-            .new_agent();
-        let d = Driver {
-            child,
-            url: format!("http://127.0.0.1:{port}"),
-            agent,
-        };
-        let until = Instant::now() + Duration::from_secs(20);
-        while d.call("GET", "/status", None).is_err() {
-            assert!(Instant::now() < until, "chromedriver did not start");
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        d
-    }
-
-    /// One WebDriver command: its `value`, or the error's message.
-    fn call(&self, method: &str, path: &str, body: Option<Value>) -> Result<Value, String> {
-        let url = format!("{}{path}", self.url);
-        let resp = match (method, body) {
-            ("GET", _) => self.agent.get(&url).call(),
-            ("DELETE", _) => self.agent.delete(&url).call(),
-            (_, b) => self
-                .agent
-                .post(&url)
-                .header("Content-Type", "application/json")
-                .send(b.unwrap_or(json!({})).to_string()),
-        }
-        .map_err(|e| format!("{method} {path}: {e}"))?;
-        let ok = resp.status().is_success();
-        let text = resp
-            .into_body()
-            .read_to_string()
-            .map_err(|e| e.to_string())?;
-        let v: Value = serde_json::from_str(&text).map_err(|e| format!("{e}: {text}"))?;
-        if ok {
-            Ok(v["value"].clone())
-        } else {
-            Err(format!("{method} {path}: {}", v["value"]))
-        }
-    }
-
-    /// A fresh headless Chromium (its own temporary profile) logging the console.
-    fn session(&self, profile: &Path) -> Browser<'_> {
-        let caps = json!({"capabilities": {"alwaysMatch": {
-            "browserName": "chrome",
-            "goog:loggingPrefs": {"browser": "ALL"},
-            "goog:chromeOptions": {
-                "binary": CHROMIUM,
-                "args": ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                    "--no-first-run", "--disable-background-networking",
-                    "--disable-component-update", "--disable-sync",
-                    format!("--user-data-dir={}", profile.display()),
-                    "--window-size=1280,800"],
-            },
-        }}});
-        let v = self
-            .call("POST", "/session", Some(caps))
-            .expect("a Chromium session");
-        Browser {
-            driver: self,
-            id: v["sessionId"].as_str().unwrap().to_string(),
-        }
-    }
-}
-
-/// One browser session.
-struct Browser<'a> {
-    driver: &'a Driver,
-    id: String,
-}
-
-impl Drop for Browser<'_> {
-    fn drop(&mut self) {
-        let _ = self
-            .driver
-            .call("DELETE", &format!("/session/{}", self.id), None);
-    }
-}
-
-impl Browser<'_> {
-    fn cmd(&self, method: &str, path: &str, body: Option<Value>) -> Value {
-        let p = format!("/session/{}{path}", self.id);
-        self.driver.call(method, &p, body).unwrap()
-    }
-
-    fn go(&self, url: &str) {
-        self.cmd("POST", "/url", Some(json!({"url": url})));
-    }
-
-    /// Run `script` (a function body; `arguments` are `args`) in the page; its return value.
-    fn js(&self, script: &str, args: Value) -> Value {
-        self.cmd(
-            "POST",
-            "/execute/sync",
-            Some(json!({"script": script, "args": args})),
-        )
-    }
-
-    /// Poll `script` until it returns something truthy (not null/false/""), or panic.
-    fn wait_for(&self, what: &str, script: &str) -> Value {
-        let until = Instant::now() + Duration::from_secs(30);
-        loop {
-            let v = self.js(script, json!([]));
-            let truthy = !(v.is_null() || v == json!(false) || v == json!(""));
-            if truthy {
-                return v;
-            }
-            assert!(
-                Instant::now() < until,
-                "waited 30 s for {what}; the page says: {}",
-                self.js(
-                    "return document.getElementById('main').innerText",
-                    json!([])
-                )
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-
-    /// Load `url` and wait until the page has rendered (main's state is not `loading`);
-    /// that state.
-    fn open(&self, url: &str) -> String {
-        self.go(url);
-        let s = self.wait_for(
-            &format!("{url} to render"),
-            "const m = document.getElementById('main'); \
-             return m && m.dataset.state !== 'loading' ? m.dataset.state : null",
-        );
-        s.as_str().unwrap().to_string()
-    }
-
-    /// The console entries since the last call (chromedriver's log endpoint).
-    fn console(&self) -> Vec<Value> {
-        let body = Some(json!({"type": "browser"}));
-        let p = format!("/session/{}/se/log", self.id);
-        let v = self.driver.call("POST", &p, body.clone()).or_else(|_| {
-            self.driver
-                .call("POST", &format!("/session/{}/log", self.id), body)
-        });
-        v.expect("the browser log")
-            .as_array()
-            .cloned()
-            .unwrap_or_default()
-    }
-
-    /// Panic with the entries if the console has errors or warnings (e.g. a CSP refusal).
-    fn assert_clean_console(&self, page: &str) {
-        let bad: Vec<Value> = self
-            .console()
-            .into_iter()
-            .filter(|e| e["level"] == "SEVERE" || e["level"] == "WARNING")
-            .collect();
-        assert!(bad.is_empty(), "{page}: console errors: {bad:#?}");
-    }
-
-    fn click(&self, css: &str) {
-        let el = self.cmd(
-            "POST",
-            "/element",
-            Some(json!({"using": "css selector", "value": css})),
-        );
-        let id = el[ELEMENT].as_str().unwrap().to_string();
-        self.cmd("POST", &format!("/element/{id}/click"), Some(json!({})));
-    }
-
-    fn type_into(&self, css: &str, text: &str) {
-        let el = self.cmd(
-            "POST",
-            "/element",
-            Some(json!({"using": "css selector", "value": css})),
-        );
-        let id = el[ELEMENT].as_str().unwrap().to_string();
-        self.cmd(
-            "POST",
-            &format!("/element/{id}/value"),
-            Some(json!({"text": text})),
-        );
-    }
-
-    /// A screenshot of the whole page at `width` px, under `<target>/ui-screenshots/`.
-    fn screenshot(&self, name: &str, width: u64) -> PathBuf {
-        self.cmd(
-            "POST",
-            "/window/rect",
-            Some(json!({"width": width, "height": 800})),
-        );
-        let h = self
-            .js(
-                "return Math.ceil(document.documentElement.scrollHeight)",
-                json!([]),
-            )
-            .as_u64()
-            .unwrap_or(800);
-        self.cmd(
-            "POST",
-            "/window/rect",
-            Some(json!({"width": width, "height": h.clamp(800, 6000) + 160})),
-        );
-        self.js("window.scrollTo(0, 0)", json!([]));
-        std::thread::sleep(Duration::from_millis(300)); // charts follow the resize
-        let png = base64_decode(self.cmd("GET", "/screenshot", None).as_str().unwrap());
-        self.cmd(
-            "POST",
-            "/window/rect",
-            Some(json!({"width": 1280, "height": 800})),
-        );
-        let dir = screenshot_dir();
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join(format!("{name}.png"));
-        std::fs::write(&path, png).unwrap();
-        path
-    }
-}
-
-/// `$CARGO_TARGET_DIR/ui-screenshots`, else `target/ui-screenshots` beside the test binary.
-fn screenshot_dir() -> PathBuf {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .or_else(|| {
-            let exe = std::env::current_exe().ok()?;
-            // target/<profile>/deps/suite-…
-            exe.ancestors().nth(3).map(Path::to_path_buf)
-        })
-        .unwrap_or_else(|| PathBuf::from("target"));
-    target.join("ui-screenshots")
-}
-
-/// Standard base64 (RFC 4648 §4), as WebDriver sends screenshots.
-fn base64_decode(s: &str) -> Vec<u8> {
-    let val = |c: u8| -> u32 {
-        match c {
-            b'A'..=b'Z' => u32::from(c - b'A'),
-            b'a'..=b'z' => u32::from(c - b'a') + 26,
-            b'0'..=b'9' => u32::from(c - b'0') + 52,
-            b'+' => 62,
-            b'/' => 63,
-            _ => panic!("not base64: {c}"),
-        }
-    };
-    let clean: Vec<u8> = s.bytes().filter(|c| !c.is_ascii_whitespace()).collect();
-    let mut out = Vec::with_capacity(clean.len() / 4 * 3);
-    for chunk in clean.chunks(4) {
-        let data: Vec<u8> = chunk.iter().copied().filter(|&c| c != b'=').collect();
-        let mut n = 0u32;
-        for (i, &c) in data.iter().enumerate() {
-            n |= val(c) << (18 - 6 * i);
-        }
-        for i in 0..data.len().saturating_sub(1) {
-            out.push((n >> (16 - 8 * i)) as u8);
-        }
-    }
-    out
-}
+use webdriver::{Browser, Driver, missing_browser};
 
 // ---------------------------------------------------------------- the page's formats
 
@@ -476,7 +175,20 @@ fn dashboard_pages_show_the_apis_numbers() {
     let profile = temp_dir("browser-profile");
     let b = driver.session(&profile);
 
-    // The log channel catches what the pages are checked for: an error and a CSP refusal.
+    // One browser session visits every page in turn.
+    page_checks_and_formats(&b, &url);
+    let cert = certificate_page(&b, &url, &certs[2]);
+    gate_tester(&b, &url, &certs[2]);
+    policy_pages(&b, &url, &cert, &certs);
+    empty_and_error_states(&b, &url);
+    compare_and_certificates_pages(&b, &url, &certs);
+    jobs_page(&b, &url);
+    let _ = std::fs::remove_dir_all(&profile);
+}
+
+/// The log channel catches what the pages are checked for (an error and a CSP refusal), and
+/// this file's copy of the page's number formats agrees with the page's own.
+fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
     assert_eq!(b.open(&format!("{url}/ui/jobs")), "ready");
     b.console();
     b.js(
@@ -496,7 +208,6 @@ fn dashboard_pages_show_the_apis_numbers() {
         "an inline script was not refused: {probe:?}"
     );
     assert!(b.js("return window.inlineRan ?? null", json!([])).is_null());
-    // This file's copy of the page's number formats agrees with the page's own.
     let samples: Vec<(&str, f64)> = [
         ("unit", vec![0.0, 0.29191717322159444, 0.99995, 1.385917754]),
         (
@@ -525,12 +236,14 @@ fn dashboard_pages_show_the_apis_numbers() {
     );
     let ours: Vec<String> = samples.iter().map(|(k, x)| page_format(k, *x)).collect();
     assert_eq!(js, json!(ours), "page formats for {samples:?}");
+}
 
-    // Certificate page: every number is the API's, formatted as documented.
-    let cert_id = &certs[2];
-    let cert = get_json(&url, &format!("/certificates/{cert_id}"), 200);
+/// The certificate page shows every number as the API gives it, formatted as documented,
+/// with its headline sentence, plots and config table; returns the certificate's JSON.
+fn certificate_page(b: &Browser<'_>, url: &str, cert_id: &str) -> Value {
+    let cert = get_json(url, &format!("/certificates/{cert_id}"), 200);
     assert_eq!(b.open(&format!("{url}/ui/certificates/{cert_id}")), "ready");
-    let checked = check_fields(&b, "#main", &cert);
+    let checked = check_fields(b, "#main", &cert);
     for must in [
         "value_risk.bound",
         "value_risk.bound_raw",
@@ -571,7 +284,11 @@ fn dashboard_pages_show_the_apis_numbers() {
     b.screenshot("certificate", 1280);
     b.screenshot("certificate-narrow", 420);
 
-    // The gate tester shows the verdict the gate route gives for the same question.
+    cert
+}
+
+/// The gate tester shows the verdict the gate route gives for the same question.
+fn gate_tester(b: &Browser<'_>, url: &str, cert_id: &str) {
     b.type_into("#gate-target", "0.5");
     b.click("#gate-form button[type=submit]");
     let shown = b.wait_for(
@@ -579,17 +296,20 @@ fn dashboard_pages_show_the_apis_numbers() {
         "const v = document.querySelector('#gate-result [data-verdict]'); return v && v.dataset.verdict",
     );
     let api = get_json(
-        &url,
+        url,
         &format!("/certificates/{cert_id}/gate?metric=value_risk.bound&max=0.5"),
         200,
     );
     assert_eq!(shown, api["verdict"]);
     b.assert_clean_console("gate tester");
+}
 
-    // Policy history: every certificate of the policy, oldest first.
+/// The policy history lists every certificate of the policy, oldest first, with the API's
+/// bounds and gate verdicts; the policies page lists the policy.
+fn policy_pages(b: &Browser<'_>, url: &str, cert: &Value, certs: &[String]) {
     let policy = cert["input"]["metadata"]["policy_id"].as_str().unwrap();
     let listing = get_json(
-        &url,
+        url,
         &format!("/certificates?policy_id={policy}&limit=500"),
         200,
     );
@@ -611,7 +331,7 @@ fn dashboard_pages_show_the_apis_numbers() {
         "return document.querySelector('#history tbody tr [data-field=\"value_risk.bound\"]').dataset.value",
         json!([]),
     );
-    let oldest = get_json(&url, &format!("/certificates/{}", want[0]), 200);
+    let oldest = get_json(url, &format!("/certificates/{}", want[0]), 200);
     assert_eq!(
         first_bound.as_str().unwrap().parse::<f64>().unwrap(),
         oldest["value_risk"]["bound"].as_f64().unwrap()
@@ -627,7 +347,7 @@ fn dashboard_pages_show_the_apis_numbers() {
         .iter()
         .map(|id| {
             get_json(
-                &url,
+                url,
                 &format!("/certificates/{id}/gate?metric=value_risk.bound&max=0.9"),
                 200,
             )["verdict"]
@@ -646,8 +366,10 @@ fn dashboard_pages_show_the_apis_numbers() {
     assert_eq!(listed, json!([policy]));
     b.assert_clean_console("policies");
     b.screenshot("policies", 1280);
+}
 
-    // Empty and error states say so (and an API error is the API's message, not a crash).
+/// Empty and error states say so (and an API error is the API's message, not a crash).
+fn empty_and_error_states(b: &Browser<'_>, url: &str) {
     assert_eq!(b.open(&format!("{url}/ui/jobs?status=failed")), "ready");
     let jobs_state = b.wait_for(
         "the failed jobs",
@@ -672,8 +394,11 @@ fn dashboard_pages_show_the_apis_numbers() {
         assert!(m.contains("404"), "unexpected console entry: {e}");
     }
     b.screenshot("certificate-not-found", 1280);
+}
 
-    // Compare: both certificates side by side, B_t curves overlaid.
+/// Compare shows both certificates side by side with their B_t curves overlaid; the
+/// certificates page loads clean.
+fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) {
     let pair = format!("{},{}", certs[0], certs[2]);
     assert_eq!(b.open(&format!("{url}/ui/compare?ids={pair}")), "ready");
     let heads = b.js(
@@ -692,7 +417,7 @@ fn dashboard_pages_show_the_apis_numbers() {
         json!([]),
     );
     let bound_of = |id: &str| {
-        get_json(&url, &format!("/certificates/{id}"), 200)["value_risk"]["bound"]
+        get_json(url, &format!("/certificates/{id}"), 200)["value_risk"]["bound"]
             .as_f64()
             .unwrap()
     };
@@ -716,10 +441,13 @@ fn dashboard_pages_show_the_apis_numbers() {
     assert_eq!(b.open(&format!("{url}/ui/certificates")), "ready");
     b.assert_clean_console("certificates");
     b.screenshot("certificates", 1280);
+}
 
-    // Jobs: every job listed with its status; the cancel button cancels a running job.
-    let slow = certify_example(&url, SLOW, false, &[]);
-    wait_job(&url, &slow, Duration::from_secs(60), |j| {
+/// The jobs page lists every job with its status, and its cancel button cancels a running
+/// job.
+fn jobs_page(b: &Browser<'_>, url: &str) {
+    let slow = certify_example(url, SLOW, false, &[]);
+    wait_job(url, &slow, Duration::from_secs(60), |j| {
         j["status"] == "running"
     });
     assert_eq!(b.open(&format!("{url}/ui/")), "ready");
@@ -731,10 +459,10 @@ fn dashboard_pages_show_the_apis_numbers() {
     b.click(&format!(
         "tr[data-job-id=\"{slow}\"] button[data-action=cancel]"
     ));
-    wait_job(&url, &slow, Duration::from_secs(60), |j| {
+    wait_job(url, &slow, Duration::from_secs(60), |j| {
         j["status"] == "cancelled"
     });
-    let all = get_json(&url, "/jobs?limit=100", 200);
+    let all = get_json(url, "/jobs?limit=100", 200);
     let want: Vec<(String, String)> = all["items"]
         .as_array()
         .unwrap()
@@ -757,7 +485,6 @@ fn dashboard_pages_show_the_apis_numbers() {
     b.assert_clean_console("jobs");
     b.screenshot("jobs", 1280);
     b.screenshot("jobs-narrow", 420);
-    let _ = std::fs::remove_dir_all(&profile);
 }
 
 /// With tokens, a page prompts for one (its data request got 401), loads once a token is
@@ -859,19 +586,4 @@ fn dashboard_token_flow() {
     );
     b.assert_clean_console("certificate with a token");
     let _ = std::fs::remove_dir_all(&profile);
-}
-
-/// The screenshot decoder is RFC 4648 base64 (§10 vectors).
-#[test]
-fn base64_decoder_vectors() {
-    for (enc, dec) in [
-        ("", ""),
-        ("Zg==", "f"),
-        ("Zm8=", "fo"),
-        ("Zm9v", "foo"),
-        ("Zm9vYg==", "foob"),
-        ("Zm9vYmFy", "foobar"),
-    ] {
-        assert_eq!(base64_decode(enc), dec.as_bytes());
-    }
 }
