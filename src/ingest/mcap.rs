@@ -29,9 +29,10 @@
 //!
 //! # Hostile files
 //!
-//! The bytes go through the `mcap` crate's sans-io [`LinearReader`], fed no more than it
-//! asks for, while a framer follows the same bytes through the top-level records, so that
-//! errors name the record (and its offset) the reader was in. Before anything of a
+//! The bytes go through the `mcap` crate's sans-io
+//! [`LinearReader`](mcap::sans_io::LinearReader), fed no more than it asks for, while a
+//! framer follows the same bytes through the top-level records, so that errors name the
+//! record (and its offset) the reader was in. Before anything of a
 //! declared size is allocated it is checked against [`McapLimits`]: each record's length
 //! (outside chunks here, inside chunks by the reader's record limit), each chunk's
 //! compressed and decompressed size, and the running total of decoded bytes. Chunk,
