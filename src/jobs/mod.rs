@@ -252,8 +252,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
     }
     let progress: Arc<Mutex<Option<Value>>> = Arc::new(Mutex::new(None));
     let fit = spawn_fit(shared, &job, started, &stop, &progress).await;
-    let (outcome, held_until) =
-        supervise(shared, &to, fit, &stop, &progress, shutdown, started).await;
+    let (outcome, held_until) = supervise(&to, fit, &stop, &progress, shutdown, started).await;
     if let Ok(mut r) = shared.running.lock() {
         r.remove(&id);
     }
@@ -269,6 +268,9 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
     }
 }
 
+/// A fit on the blocking pool: its certificate or the reason it has none.
+type FitTask = JoinHandle<Result<Box<Certificate>, CertifyError>>;
+
 /// What a fit's blocking task returns: the certificate, the reason it has none, or its panic.
 type FitOutcome = Result<Result<Box<Certificate>, CertifyError>, tokio::task::JoinError>;
 
@@ -280,7 +282,7 @@ async fn spawn_fit(
     started: Instant,
     stop: &Arc<AtomicU8>,
     progress: &Arc<Mutex<Option<Value>>>,
-) -> JoinHandle<Result<Box<Certificate>, CertifyError>> {
+) -> FitTask {
     let id = &job.id;
     let incumbent = match job.request.incumbent.as_deref() {
         Some(cid) => retry_transient(
@@ -311,15 +313,14 @@ async fn spawn_fit(
 /// and the pool's shutdown (each sets `stop` once). Returns the fit's outcome and the
 /// instant until which the lease is held (extended by each successful heartbeat).
 async fn supervise(
-    shared: &Shared,
-    to: &Finisher<'_>,
-    fit: JoinHandle<Result<Box<Certificate>, CertifyError>>,
+    job: &Finisher<'_>,
+    fit: FitTask,
     stop: &AtomicU8,
     progress: &Mutex<Option<Value>>,
     shutdown: &watch::Receiver<bool>,
     started: Instant,
 ) -> (FitOutcome, Instant) {
-    let (id, owner) = (to.id, to.owner);
+    let (shared, id, owner) = (job.shared, job.id, job.owner);
     tokio::pin!(fit);
     let mut beat = tokio::time::interval(shared.config.heartbeat);
     beat.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
