@@ -291,24 +291,21 @@ pub(super) fn fit_chain(
 
     let mut stage_progress =
         |stage: usize, p: &fit::Progress| progress(&Progress::of_fit(name, stage, last_index, p));
-    let mut prior = match block_prior {
-        Some(p) => p.clone(),
-        None => {
-            // The prior block: a restricted copy of the problem, so nothing else can leak in
-            // (made only here: a chain handed its block prior needs no copy).
-            let prior_block = problem.restrict(0..plan.prior_end);
-            build_prior(config, &prior_block, chain, &mut |p| {
-                stage_progress(plan.stages.first().map_or(1, |s| s.index), p)
-            })?
-            .0
-        }
-    };
+    let first = plan.stages.first().map_or(1, |s| s.index);
+    let mut prior = first_prior(config, problem, plan, chain, block_prior, &mut |p| {
+        stage_progress(first, p)
+    })?;
     let block_prior = (plan.prior_end > 0).then(|| prior.clone());
     fit_seconds += t_fit.elapsed().as_secs_f64();
 
-    let st = StageTrainer { config, clip };
+    let statements = Statements {
+        st: StageTrainer { config, clip },
+        problem,
+        chain,
+        d_stmt,
+    };
     // The training loss of ρ_t on S_t ⊂ U_t comes from the bound pass: no extra pass.
-    let mut shared = Trainer::new(st.options(false, 0, chain))
+    let mut shared = Trainer::new(statements.st.options(false, 0, chain))
         .map_err(fit_err)?
         .with_final_loss_pass(false);
     let pass = BoundPass {
@@ -334,37 +331,9 @@ pub(super) fn fit_chain(
                     .take()
                     .map(|t| measure_stage(&pass, t, &mut measured))
             },
-            || -> Result<Trained, CertifyError> {
-                let t0 = Instant::now();
-                let n_units = objective_n(problem, stage, config.sample_unit);
-                let objective = stage_objective(config, stage.role, n_units, d_stmt);
-                let mut own;
-                let trainer = if config.train.shared_optimizer {
-                    &mut shared
-                } else {
-                    own = Trainer::new(st.options(false, k + 1, chain))
-                        .map_err(fit_err)?
-                        .with_final_loss_pass(false);
-                    &mut own
-                };
-                let reference = objective.needs_reference().then_some(&prior);
-                let (post, report) = st.train(
-                    trainer,
-                    &prior,
-                    &prior,
-                    reference,
-                    problem,
-                    stage.train.clone(),
-                    &objective,
-                    &mut |p| stage_progress(stage.index, p),
-                )?;
-                Ok(Trained {
-                    k,
-                    stage: stage.clone(),
-                    prior: prior.clone(),
-                    post,
-                    report,
-                    seconds: t0.elapsed().as_secs_f64(),
+            || {
+                statements.train(&mut shared, k, stage, &prior, &mut |p| {
+                    stage_progress(stage.index, p)
                 })
             },
         );
@@ -388,6 +357,80 @@ pub(super) fn fit_chain(
         fit_seconds,
         bound_seconds: measured.seconds,
     })
+}
+
+/// A chain's first prior: `block_prior` when another chain has fitted it, else built here
+/// on the prior block `0..plan.prior_end` ([`build_prior`]).
+fn first_prior(
+    config: &Config,
+    problem: &Problem,
+    plan: &ChainPlan,
+    chain: u64,
+    block_prior: Option<&Posterior>,
+    progress: &mut dyn FnMut(&fit::Progress) -> Control,
+) -> Result<Posterior, CertifyError> {
+    if let Some(p) = block_prior {
+        return Ok(p.clone());
+    }
+    // The prior block: a restricted copy of the problem, so nothing else can leak in (made
+    // only here: a chain handed its block prior needs no copy).
+    let prior_block = problem.restrict(0..plan.prior_end);
+    Ok(build_prior(config, &prior_block, chain, progress)?.0)
+}
+
+/// What training a chain's statement stages reads besides the stage: the chain's trainer
+/// settings, its seed index and the δ each statement is bounded at.
+struct Statements<'a> {
+    st: StageTrainer<'a>,
+    problem: &'a Problem,
+    chain: u64,
+    d_stmt: f64,
+}
+
+impl Statements<'_> {
+    /// Train statement stage `k` (`stage`) from `prior`, ρ_{t−1}, with its objective: on the
+    /// chain's `shared` optimizer under `train.shared_optimizer`, else on a fresh one.
+    fn train(
+        &self,
+        shared: &mut Trainer,
+        k: usize,
+        stage: &StagePlan,
+        prior: &Posterior,
+        progress: &mut dyn FnMut(&fit::Progress) -> Control,
+    ) -> Result<Trained, CertifyError> {
+        let (config, problem) = (self.st.config, self.problem);
+        let t0 = Instant::now();
+        let n_units = objective_n(problem, stage, config.sample_unit);
+        let objective = stage_objective(config, stage.role, n_units, self.d_stmt);
+        let mut own;
+        let trainer = if config.train.shared_optimizer {
+            shared
+        } else {
+            own = Trainer::new(self.st.options(false, k + 1, self.chain))
+                .map_err(fit_err)?
+                .with_final_loss_pass(false);
+            &mut own
+        };
+        let reference = objective.needs_reference().then_some(prior);
+        let (post, report) = self.st.train(
+            trainer,
+            prior,
+            prior,
+            reference,
+            problem,
+            stage.train.clone(),
+            &objective,
+            progress,
+        )?;
+        Ok(Trained {
+            k,
+            stage: stage.clone(),
+            prior: prior.clone(),
+            post,
+            report,
+            seconds: t0.elapsed().as_secs_f64(),
+        })
+    }
 }
 
 /// What a stage's bound pass reads besides the stage itself (`clip` and `segments` are
