@@ -15,6 +15,8 @@ use riskcert::store::{
     Submitted, UploadInfo,
 };
 
+use crate::support::store::{claim, claimed};
+
 thread_local! {
     /// The database URL of the engine the current test runs on (`None`: SQLite in the data
     /// directory).
@@ -144,18 +146,10 @@ on_both_engines! {
             assert_eq!(a.status, JobStatus::Running);
             // Live lease: nobody else can take it.
             assert!(
-                store
-                    .claim("B", Duration::from_secs(30))
-                    .await
-                    .unwrap()
-                    .is_none()
+                claim(&store, "B").await.is_none()
             );
             tokio::time::sleep(Duration::from_millis(120)).await;
-            let b = store
-                .claim("B", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .unwrap();
+            let b = claimed(&store, "B").await;
             assert_eq!(b.id, job.id);
             assert_eq!(b.attempts, 2);
             assert_eq!(
@@ -275,11 +269,7 @@ on_both_engines! {
                 })
             ));
             let r = created(store.insert_job(new_job(&up, None, "r2")).await.unwrap());
-            store
-                .claim("A", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .unwrap();
+            claimed(&store, "A").await;
             let flagged = store.request_cancel(&r.id).await.unwrap();
             assert_eq!(flagged.status, JobStatus::Running);
             assert!(flagged.cancel_requested);
@@ -411,11 +401,7 @@ on_both_engines! {
             let (store, up) = store_with_upload("releases", b"not rollouts").await;
             let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
             for n in 1..=6 {
-                let j = store
-                    .claim(&format!("deploy-{n}"), Duration::from_secs(30))
-                    .await
-                    .unwrap()
-                    .unwrap();
+                let j = claimed(&store, &format!("deploy-{n}")).await;
                 assert_eq!(j.id, job.id);
                 assert!(
                     store
@@ -446,11 +432,7 @@ on_both_engines! {
         rt().block_on(async {
             let (store, up) = store_with_upload("cancel-race", b"c").await;
             let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
-            store
-                .claim("A", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .unwrap();
+            claimed(&store, "A").await;
             assert!(
                 store
                     .request_cancel(&job.id)
@@ -483,13 +465,7 @@ fn a_corrupt_row_fails_instead_of_looping() {
             .execute(&raw)
             .await
             .unwrap();
-        assert!(
-            store
-                .claim("A", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .is_none()
-        );
+        assert!(claim(&store, "A").await.is_none());
         let (status, error): (String, String) =
             sqlx::query_as("SELECT status, error FROM jobs WHERE id = ?1")
                 .bind(&job.id)
@@ -498,13 +474,7 @@ fn a_corrupt_row_fails_instead_of_looping() {
                 .unwrap();
         assert_eq!(status, "failed");
         assert!(error.starts_with("corrupt row"), "{error}");
-        assert!(
-            store
-                .claim("A", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .is_none()
-        );
+        assert!(claim(&store, "A").await.is_none());
     });
 }
 
@@ -515,11 +485,7 @@ on_both_engines! {
         rt().block_on(async {
             let (store, up) = store_with_upload("nan", b"n").await;
             let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
-            store
-                .claim("A", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .unwrap();
+            claimed(&store, "A").await;
             let mut cert = certificate(&job.id);
             cert.portions[0].kl = f64::NAN;
             let e = store.succeed("A", &cert).await.unwrap_err();

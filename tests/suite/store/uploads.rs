@@ -118,11 +118,7 @@ on_both_engines! {
                 store.retry_job(&job.id).await,
                 Err(StoreError::Active { .. })
             ));
-            store
-                .claim("A", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .unwrap();
+            claimed(&store, "A").await;
             assert!(matches!(
                 store.retry_job(&job.id).await,
                 Err(StoreError::Active { .. })
@@ -180,11 +176,7 @@ on_both_engines! {
         rt().block_on(async {
             let (store, up) = store_with_upload("retention", b"old").await;
             let old = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
-            store
-                .claim("A", Duration::from_secs(30))
-                .await
-                .unwrap()
-                .unwrap();
+            claimed(&store, "A").await;
             assert_eq!(
                 store.succeed("A", &certificate(&old.id)).await.unwrap(),
                 Outcome::Succeeded
@@ -260,11 +252,7 @@ fn an_existing_sqlite_database_still_opens() {
         let store = Store::open(&dir, None).await.unwrap();
         let info = crate::support::store::commit_bytes(&store, b"old").await;
         let job = created(store.insert_job(new_job(&info, None, "r1")).await.unwrap());
-        let claimed = store
-            .claim("A", Duration::from_secs(30))
-            .await
-            .unwrap()
-            .unwrap();
+        let claimed = claimed(&store, "A").await;
         assert_eq!(claimed.id, job.id);
     });
 }

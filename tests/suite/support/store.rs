@@ -4,7 +4,7 @@
 
 use std::time::Duration;
 
-use riskcert::store::{Store, UploadInfo};
+use riskcert::store::{Job, Store, UploadInfo};
 
 /// Stream `bytes` into `store` as an upload and commit it, recorded as one JSONL episode of
 /// one step (the store does not parse uploads).
@@ -40,4 +40,16 @@ pub async fn raw_pool(store: &Store) -> sqlx::SqlitePool {
         )
         .await
         .unwrap()
+}
+
+/// `owner`'s claim under a 30 s lease: the job it got, or `None` when nothing is claimable.
+pub async fn claim(store: &Store, owner: &str) -> Option<Job> {
+    store.claim(owner, Duration::from_secs(30)).await.unwrap()
+}
+
+/// `owner`'s claim under a 30 s lease, which must get a job.
+pub async fn claimed(store: &Store, owner: &str) -> Job {
+    claim(store, owner)
+        .await
+        .unwrap_or_else(|| panic!("{owner} found nothing to claim"))
 }
