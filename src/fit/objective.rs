@@ -134,104 +134,133 @@ pub(crate) fn evaluate(
 ) -> Eval {
     let b = loss.len().max(1) as f64;
     let mean = loss.iter().sum::<f64>() / b;
+    let refl = ref_loss.unwrap_or(&[]);
+    let uniform = |d_loss: Option<&mut [f64]>, g: f64| {
+        if let Some(d) = d_loss {
+            d.fill(g);
+        }
+    };
     match *obj {
         Objective::Gibbs => {
-            if let Some(d) = d_loss {
-                d.fill(1.0 / b);
-            }
+            uniform(d_loss, 1.0 / b);
             Eval {
                 value: mean,
                 d_kl: 0.0,
             }
         }
         Objective::McAllester { n_bound, delta } => {
-            let n = n_bound as f64;
-            let r = ((kl + (2.0 * n.sqrt() / delta).ln()) / (2.0 * n)).max(0.0);
-            if let Some(d) = d_loss {
-                d.fill(1.0 / b);
-            }
-            Eval {
-                value: mean + r.sqrt(),
-                d_kl: 1.0 / (4.0 * n * r.sqrt().max(1e-300)),
-            }
+            uniform(d_loss, 1.0 / b);
+            mcallester(mean, kl, n_bound as f64, delta)
         }
         Objective::KlInverse { n_bound, delta } => {
-            let n = n_bound as f64;
-            let eps = ((kl + (2.0 * n.sqrt() / delta).ln()) / n).max(0.0);
-            let p = kl_inv_upper(mean, eps);
-            let (a, bb) = kl_inv_upper_grad(mean, eps, p);
-            if let Some(d) = d_loss {
-                d.fill(a / b);
-            }
-            Eval {
-                value: p,
-                d_kl: bb / n,
-            }
+            let (eval, d_mean) = kl_inverse(mean, kl, n_bound as f64, delta);
+            uniform(d_loss, d_mean / b);
+            eval
         }
         Objective::SplitKlPinsker {
             gamma,
             n_bound,
             delta,
         } => {
-            let n = n_bound as f64;
-            let refl = ref_loss.unwrap_or(&[]);
-            let (mut zp, mut zm) = (0.0, 0.0);
-            for (l, r) in loss.iter().zip(refl) {
-                let delta_i = l - gamma * r;
-                zp += delta_i.max(0.0);
-                zm += (-delta_i).max(0.0);
-            }
-            zp /= b;
-            zm /= b;
-            let r = ((kl + (4.0 * n.sqrt() / delta).ln()) / (2.0 * n)).max(0.0);
             // ∂(ẑ⁺ − ẑ⁻)/∂ℓ_i = 1/B for Δ_i ≠ 0 (and the same subgradient at Δ_i = 0).
-            if let Some(d) = d_loss {
-                d.fill(1.0 / b);
-            }
-            Eval {
-                value: zp + r.sqrt() - zm + gamma * r.sqrt(),
-                d_kl: (1.0 + gamma) / (4.0 * n * r.sqrt().max(1e-300)),
-            }
+            uniform(d_loss, 1.0 / b);
+            split_kl_pinsker(loss, refl, gamma, kl, n_bound as f64, delta)
         }
         Objective::SplitKlInverse {
             gamma,
             n_bound,
             delta,
-        } => {
-            let n = n_bound as f64;
-            let refl = ref_loss.unwrap_or(&[]);
-            let (mut z1, mut z2) = (0.0, 0.0);
-            for (l, r) in loss.iter().zip(refl) {
-                let delta_i = l - gamma * r;
-                z1 += ((delta_i + gamma) / gamma).clamp(0.0, 1.0);
-                z2 += delta_i.clamp(0.0, 1.0);
+        } => split_kl_inverse(loss, refl, gamma, kl, n_bound as f64, delta, d_loss),
+    }
+}
+
+/// McAllester: J = L̂ + √r, r = (KL + ln(2√n/δ))/(2n); ∂J/∂KL = 1/(4n√r).
+fn mcallester(mean: f64, kl: f64, n: f64, delta: f64) -> Eval {
+    let r = ((kl + (2.0 * n.sqrt() / delta).ln()) / (2.0 * n)).max(0.0);
+    Eval {
+        value: mean + r.sqrt(),
+        d_kl: 1.0 / (4.0 * n * r.sqrt().max(1e-300)),
+    }
+}
+
+/// PAC-Bayes-kl: J = kl⁻¹⁺(L̂, ε), ε = (KL + ln(2√n/δ))/n. Returns J with ∂J/∂KL = (∂p*/∂ε)/n,
+/// and ∂J/∂L̂ = ∂p*/∂q.
+fn kl_inverse(mean: f64, kl: f64, n: f64, delta: f64) -> (Eval, f64) {
+    let eps = ((kl + (2.0 * n.sqrt() / delta).ln()) / n).max(0.0);
+    let p = kl_inv_upper(mean, eps);
+    let (a, bb) = kl_inv_upper_grad(mean, eps, p);
+    (
+        Eval {
+            value: p,
+            d_kl: bb / n,
+        },
+        a,
+    )
+}
+
+/// Split-kl with Pinsker on the excess Δ_i = ℓ_i − γ·ℓ'_i split at 0:
+/// J = ẑ⁺ + √r − (ẑ⁻ − γ√r), ẑ^± the means of max(±Δ_i, 0), r = (KL + ln(4√n/δ))/(2n);
+/// ∂J/∂KL = (1 + γ)/(4n√r).
+fn split_kl_pinsker(loss: &[f64], refl: &[f64], gamma: f64, kl: f64, n: f64, delta: f64) -> Eval {
+    let b = loss.len().max(1) as f64;
+    let (mut zp, mut zm) = (0.0, 0.0);
+    for (l, r) in loss.iter().zip(refl) {
+        let delta_i = l - gamma * r;
+        zp += delta_i.max(0.0);
+        zm += (-delta_i).max(0.0);
+    }
+    zp /= b;
+    zm /= b;
+    let r = ((kl + (4.0 * n.sqrt() / delta).ln()) / (2.0 * n)).max(0.0);
+    Eval {
+        value: zp + r.sqrt() - zm + gamma * r.sqrt(),
+        d_kl: (1.0 + gamma) / (4.0 * n * r.sqrt().max(1e-300)),
+    }
+}
+
+/// Split-kl on the excess Δ_i = ℓ_i − γ·ℓ'_i ∈ [−γ, 1] in two segments:
+/// J = −γ + γ·kl⁻¹⁺(Ẑ₁, ε) + kl⁻¹⁺(Ẑ₂, ε), Ẑ₁ the mean of clip((Δ_i + γ)/γ, 0, 1), Ẑ₂ of
+/// clip(Δ_i, 0, 1), ε = (KL + ln(4√n/δ))/n. Writes ∂J/∂ℓ_i into `d_loss` when given.
+fn split_kl_inverse(
+    loss: &[f64],
+    refl: &[f64],
+    gamma: f64,
+    kl: f64,
+    n: f64,
+    delta: f64,
+    d_loss: Option<&mut [f64]>,
+) -> Eval {
+    let b = loss.len().max(1) as f64;
+    let (mut z1, mut z2) = (0.0, 0.0);
+    for (l, r) in loss.iter().zip(refl) {
+        let delta_i = l - gamma * r;
+        z1 += ((delta_i + gamma) / gamma).clamp(0.0, 1.0);
+        z2 += delta_i.clamp(0.0, 1.0);
+    }
+    z1 /= b;
+    z2 /= b;
+    let eps = ((kl + (2.0 * 2.0 * n.sqrt() / delta).ln()) / n).max(0.0);
+    let p1 = kl_inv_upper(z1, eps);
+    let p2 = kl_inv_upper(z2, eps);
+    let (a1, b1) = kl_inv_upper_grad(z1, eps, p1);
+    let (a2, b2) = kl_inv_upper_grad(z2, eps, p2);
+    if let Some(d) = d_loss {
+        // ∂Ẑ₁/∂ℓ_i = 1[−γ < Δ_i < 0]/(γB), ∂Ẑ₂/∂ℓ_i = 1[0 < Δ_i < 1]/B.
+        for ((di, l), r) in d.iter_mut().zip(loss).zip(refl) {
+            let delta_i = l - gamma * r;
+            let mut g = 0.0;
+            if delta_i > -gamma && delta_i < 0.0 {
+                g += gamma * a1 / (gamma * b);
             }
-            z1 /= b;
-            z2 /= b;
-            let eps = ((kl + (2.0 * 2.0 * n.sqrt() / delta).ln()) / n).max(0.0);
-            let p1 = kl_inv_upper(z1, eps);
-            let p2 = kl_inv_upper(z2, eps);
-            let (a1, b1) = kl_inv_upper_grad(z1, eps, p1);
-            let (a2, b2) = kl_inv_upper_grad(z2, eps, p2);
-            if let Some(d) = d_loss {
-                // ∂Ẑ₁/∂ℓ_i = 1[−γ < Δ_i < 0]/(γB), ∂Ẑ₂/∂ℓ_i = 1[0 < Δ_i < 1]/B.
-                for ((di, l), r) in d.iter_mut().zip(loss).zip(refl) {
-                    let delta_i = l - gamma * r;
-                    let mut g = 0.0;
-                    if delta_i > -gamma && delta_i < 0.0 {
-                        g += gamma * a1 / (gamma * b);
-                    }
-                    if delta_i > 0.0 && delta_i < 1.0 {
-                        g += a2 / b;
-                    }
-                    *di = g;
-                }
+            if delta_i > 0.0 && delta_i < 1.0 {
+                g += a2 / b;
             }
-            Eval {
-                value: -gamma + gamma * p1 + p2,
-                d_kl: (gamma * b1 + b2) / n,
-            }
+            *di = g;
         }
+    }
+    Eval {
+        value: -gamma + gamma * p1 + p2,
+        d_kl: (gamma * b1 + b2) / n,
     }
 }
 
