@@ -452,37 +452,9 @@ fn fit_chains(
     progress: &mut (dyn FnMut(&Progress) -> Control + Send),
 ) -> Result<Vec<(ChainFit, ChainEval)>, CertifyError> {
     let (config, problem) = (ctx.config, ctx.problem);
-    let e = problem.episodes();
-    let shared = Mutex::new((progress, false));
-    let report = |p: &Progress| -> Control {
-        let Ok(mut guard) = shared.lock() else {
-            return Control::Cancel;
-        };
-        let (callback, cancelled) = &mut *guard;
-        if *cancelled {
-            return Control::Cancel;
-        }
-        let answer = callback(p);
-        *cancelled = answer == Control::Cancel;
-        answer
-    };
-    let setups: Vec<(Method, Config, ChainPlan)> = chains_to_fit(config, budget)
-        .into_iter()
-        .map(|method| match method {
-            Method::Recursive => (
-                method,
-                config.clone(),
-                plan_recursive(portions, config.bound_start),
-            ),
-            Method::NrI => (method, config.clone(), plan_nr_i(e, h)),
-            // NR-NI never standardizes from data: its bound sample is all of it.
-            _ => {
-                let mut c = config.clone();
-                c.model.standardize = Standardize::None;
-                (method, c, plan_nr_ni(e))
-            }
-        })
-        .collect();
+    let progress = OneAtATime::new(progress);
+    let report = |p: &Progress| progress.report(p);
+    let setups = chain_setups(config, budget, portions, problem.episodes(), h);
     type Fitted = Result<(ChainFit, ChainEval), CertifyError>;
     let fit = |i: usize, block_prior: Option<&fit::Posterior>| -> Fitted {
         let (method, cfg, plan) = &setups[i];
@@ -545,6 +517,65 @@ fn fit_chains(
     results.extend(others);
     results.sort_by_key(|(i, _)| *i);
     results.into_iter().map(|(_, r)| r).collect()
+}
+
+/// The chains a run fits, each with its settings and plan, in [`chains_to_fit`]'s order:
+/// R-I on `portions`, NR-I with its prior on episodes `0..h`, NR-NI on all `e` episodes.
+fn chain_setups(
+    config: &Config,
+    budget: &Budget,
+    portions: &[Range<usize>],
+    e: usize,
+    h: usize,
+) -> Vec<(Method, Config, ChainPlan)> {
+    chains_to_fit(config, budget)
+        .into_iter()
+        .map(|method| match method {
+            Method::Recursive => (
+                method,
+                config.clone(),
+                plan_recursive(portions, config.bound_start),
+            ),
+            Method::NrI => (method, config.clone(), plan_nr_i(e, h)),
+            // NR-NI never standardizes from data: its bound sample is all of it.
+            _ => {
+                let mut c = config.clone();
+                c.model.standardize = Standardize::None;
+                (method, c, plan_nr_ni(e))
+            }
+        })
+        .collect()
+}
+
+/// A progress callback shared by concurrent chains: called one report at a time; after it
+/// answered [`Control::Cancel`] once, every later report gets `Cancel` without a call.
+struct OneAtATime<'p> {
+    /// The callback, and whether it has answered `Cancel`.
+    state: Mutex<(&'p mut Callback<'p>, bool)>,
+}
+
+/// A run's progress callback.
+type Callback<'p> = dyn FnMut(&Progress) -> Control + Send + 'p;
+
+impl<'p> OneAtATime<'p> {
+    fn new(callback: &'p mut Callback<'p>) -> Self {
+        OneAtATime {
+            state: Mutex::new((callback, false)),
+        }
+    }
+
+    fn report(&self, p: &Progress) -> Control {
+        let Ok(mut guard) = self.state.lock() else {
+            return Control::Cancel;
+        };
+        let (callback, cancelled) = &mut *guard;
+        if *cancelled {
+            return Control::Cancel;
+        }
+        let answer = callback(p);
+        *cancelled = answer == Control::Cancel;
+        answer
+    }
 }
 
 /// The seed index of the `i`-th chain fitted.
