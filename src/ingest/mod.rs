@@ -333,33 +333,10 @@ fn parse_content<B: BufRead>(
     compression: Compression,
     mut b: Builder,
 ) -> Result<(Builder, Format), IngestError> {
-    let read_err = |e| stream_error(e, compression);
     let max_line = b.limits.max_line_bytes;
     let mut buf: Vec<u8> = Vec::with_capacity(BUF_CAPACITY);
-    let mut line = 0usize;
-    let mut any = false;
-    // The first non-blank line.
-    loop {
-        let skipped = skip_blank_lines(&mut r, compression)?;
-        line += skipped;
-        any |= skipped > 0;
-        if read_line(&mut r, &mut buf, max_line, line + 1, compression)? == 0 {
-            return Err(IngestError::Empty {
-                detail: if any || compression == Compression::None {
-                    "whitespace only"
-                } else {
-                    "the gzip stream decompresses to 0 bytes"
-                },
-            });
-        }
-        any = true;
-        line += 1;
-        if !is_blank(&buf) {
-            break;
-        }
-    }
+    let first_line = first_nonblank_line(&mut r, &mut buf, max_line, compression)?;
     check_magic(buf.trim_ascii_start())?;
-    let first_line = line;
     b.cur = line_cursor(first_line, None);
     let (text, had_newline) = strip_newline(&buf);
     let mut de = serde_json::Deserializer::from_slice(text);
@@ -378,60 +355,124 @@ fn parse_content<B: BufRead>(
         {
             // The first object continues on the next line: a (pretty-printed) JSON
             // document, held whole (at most `max_line_bytes`) while it is parsed.
-            let mut doc = std::mem::take(&mut buf);
-            let room = max_line.saturating_add(1).saturating_sub(doc.len() as u64);
-            r.by_ref()
-                .take(room)
-                .read_to_end(&mut doc)
-                .map_err(read_err)?;
-            if doc.len() as u64 > max_line {
-                return Err(IngestError::LimitExceeded {
-                    limit: Limit::DocumentBytes,
-                    value: max_line,
-                    line: Some(first_line),
-                });
-            }
-            let limits = b.limits;
-            let keep = b.keep_steps;
+            let doc = whole_document(
+                r,
+                std::mem::take(&mut buf),
+                first_line,
+                max_line,
+                compression,
+            )?;
+            let (limits, keep) = (b.limits, b.keep_steps);
             return parse_document(&doc, first_line, Builder::with(limits, keep));
         }
         Err(e) => return Err(b.error_from_json(e, first_line)),
     };
     if first == First::Document {
-        // A one-line JSON document: only whitespace may follow.
-        loop {
-            if read_line(&mut r, &mut buf, max_line, line + 1, compression)? == 0 {
-                break;
-            }
-            line += 1;
-            if let Some(col) = buf.iter().position(|c| !c.is_ascii_whitespace()) {
-                return Err(trailing(line, col + 1));
-            }
-        }
+        only_whitespace_follows(&mut r, &mut buf, first_line, max_line, compression)?;
         return finish_check(b, Format::Json);
     }
-    // JSONL: one episode per line.
+    jsonl_episodes(&mut r, &mut buf, first_line, compression, &mut b)?;
+    finish_check(b, Format::Jsonl)
+}
+
+/// Reads up to and including the first line that is not blank into `buf` and returns its
+/// 1-based number; an upload with none is `Empty`.
+fn first_nonblank_line<B: BufRead>(
+    r: &mut B,
+    buf: &mut Vec<u8>,
+    max_line: u64,
+    compression: Compression,
+) -> Result<usize, IngestError> {
+    let mut line = 0usize;
+    let mut any = false;
     loop {
-        line += skip_blank_lines(&mut r, compression)?;
-        if read_line(&mut r, &mut buf, max_line, line + 1, compression)? == 0 {
-            break;
+        let skipped = skip_blank_lines(r, compression)?;
+        line += skipped;
+        any |= skipped > 0;
+        if read_line(r, buf, max_line, line + 1, compression)? == 0 {
+            return Err(IngestError::Empty {
+                detail: if any || compression == Compression::None {
+                    "whitespace only"
+                } else {
+                    "the gzip stream decompresses to 0 bytes"
+                },
+            });
+        }
+        any = true;
+        line += 1;
+        if !is_blank(buf) {
+            return Ok(line);
+        }
+    }
+}
+
+/// The rest of the stream appended to `doc` (the document's first line, number
+/// `first_line`): the whole document, refused past `max_line` bytes.
+fn whole_document<B: BufRead>(
+    mut r: B,
+    mut doc: Vec<u8>,
+    first_line: usize,
+    max_line: u64,
+    compression: Compression,
+) -> Result<Vec<u8>, IngestError> {
+    let room = max_line.saturating_add(1).saturating_sub(doc.len() as u64);
+    r.by_ref()
+        .take(room)
+        .read_to_end(&mut doc)
+        .map_err(|e| stream_error(e, compression))?;
+    if doc.len() as u64 > max_line {
+        return Err(IngestError::LimitExceeded {
+            limit: Limit::DocumentBytes,
+            value: max_line,
+            line: Some(first_line),
+        });
+    }
+    Ok(doc)
+}
+
+/// After a one-line JSON document (line `line`), only whitespace may follow.
+fn only_whitespace_follows<B: BufRead>(
+    r: &mut B,
+    buf: &mut Vec<u8>,
+    mut line: usize,
+    max_line: u64,
+    compression: Compression,
+) -> Result<(), IngestError> {
+    while read_line(r, buf, max_line, line + 1, compression)? != 0 {
+        line += 1;
+        if let Some(col) = buf.iter().position(|c| !c.is_ascii_whitespace()) {
+            return Err(trailing(line, col + 1));
+        }
+    }
+    Ok(())
+}
+
+/// JSONL after its first line (number `line`): one episode per non-blank line, into `b`.
+fn jsonl_episodes<B: BufRead>(
+    r: &mut B,
+    buf: &mut Vec<u8>,
+    mut line: usize,
+    compression: Compression,
+    b: &mut Builder,
+) -> Result<(), IngestError> {
+    let max_line = b.limits.max_line_bytes;
+    loop {
+        line += skip_blank_lines(r, compression)?;
+        if read_line(r, buf, max_line, line + 1, compression)? == 0 {
+            return Ok(());
         }
         line += 1;
-        if is_blank(&buf) {
+        if is_blank(buf) {
             continue;
         }
         b.cur = line_cursor(line, Some(b.episodes()));
-        let (text, _) = strip_newline(&buf);
+        let (text, _) = strip_newline(buf);
         let mut de = serde_json::Deserializer::from_slice(text);
-        EpisodeSeed {
-            b: &mut b,
-            jsonl: true,
-        }
-        .deserialize(&mut de)
-        .and_then(|()| de.end())
-        .map_err(|e| b.error_from_json(e, line))?;
+        EpisodeSeed { b, jsonl: true }
+            .deserialize(&mut de)
+            .and_then(|()| de.end())
+            .map_err(|e| b.error_from_json(e, line))?;
     }
-    finish_check(b, Format::Jsonl)
 }
 
 /// Parses a whole JSON document whose first line is upload line `first_line`.
