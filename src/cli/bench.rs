@@ -194,6 +194,11 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
         ("NR-NI", "nr-ni", &[]),
         ("NR-I", "nr-i", &[]),
     ];
+    let inputs = Inputs {
+        validation: &validation,
+        test: test.as_ref(),
+        parse_seconds: parse_v + parse_t,
+    };
     for preset in ["paper", "tight"] {
         for (label, method, extra) in configs {
             for seed in 0..args.seeds.max(1) {
@@ -208,36 +213,10 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
                 ];
                 sets.extend(extra.iter().map(|s| s.to_string()));
                 sets.extend(args.sets.iter().cloned());
-                let sources = ConfigSources::default()
-                    .with_sets(&sets)
-                    .map_err(|e| e.to_string())?;
-                reset_peak_rss();
-                let t = Instant::now();
-                let inputs = Inputs {
-                    validation: &validation,
-                    test: test.as_ref(),
-                    parse_seconds: parse_v + parse_t,
-                };
-                let cert = crate::fit::with_threads(threads, || certify::certify(inputs, &sources))
-                    .map_err(|e| e.to_string())?
+                let row = format!("{preset:<7} {label:<9} {seed:>4}");
+                let columns = certify_row(inputs, &sets, threads)
                     .map_err(|e| format!("{preset} {label}: {e}"))?;
-                let wall = t.elapsed().as_secs_f64() + parse_v + parse_t;
-                let clip = cert.config.loss.clip.unwrap_or(1.0);
-                let v = &cert.value_risk;
-                println!(
-                    "{:<7} {:<9} {:>4} {:>7.2} {:>7.2} {:>7.2} {:>7.0} {:>8} {:>10.0} {:>9.0} {:>9}",
-                    preset,
-                    label,
-                    seed,
-                    wall,
-                    cert.timing.fit_seconds,
-                    cert.timing.bound_seconds,
-                    peak_rss_mib().unwrap_or(f64::NAN),
-                    v.portions.len(),
-                    v.bound_raw,
-                    v.train.map_or(f64::NAN, |t| t * clip),
-                    v.test_raw.map_or("-".into(), |x| format!("{x:.0}")),
-                );
+                println!("{row} {columns}");
             }
         }
     }
@@ -245,4 +224,32 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
         "(total_s includes parsing both files, one after the other; {threads} thread(s) per run)"
     );
     Ok(())
+}
+
+/// One row of `bench certify`: certify `inputs` under `sets` on `threads` threads and return
+/// the columns after the row's label (total, fit and bound seconds, peak RSS, statements,
+/// the bound, the train and test risks in raw units).
+fn certify_row(inputs: Inputs<'_>, sets: &[String], threads: usize) -> Result<String, String> {
+    let sources = ConfigSources::default()
+        .with_sets(sets)
+        .map_err(|e| e.to_string())?;
+    reset_peak_rss();
+    let t = Instant::now();
+    let cert = crate::fit::with_threads(threads, || certify::certify(inputs, &sources))
+        .map_err(|e| e.to_string())?
+        .map_err(|e| e.to_string())?;
+    let wall = t.elapsed().as_secs_f64() + inputs.parse_seconds;
+    let clip = cert.config.loss.clip.unwrap_or(1.0);
+    let v = &cert.value_risk;
+    Ok(format!(
+        "{:>7.2} {:>7.2} {:>7.2} {:>7.0} {:>8} {:>10.0} {:>9.0} {:>9}",
+        wall,
+        cert.timing.fit_seconds,
+        cert.timing.bound_seconds,
+        peak_rss_mib().unwrap_or(f64::NAN),
+        v.portions.len(),
+        v.bound_raw,
+        v.train.map_or(f64::NAN, |t| t * clip),
+        v.test_raw.map_or("-".into(), |x| format!("{x:.0}")),
+    ))
 }
