@@ -319,26 +319,7 @@ impl Framer {
         };
         if buf.len() == CHUNK_FIXED_LEN - 8 {
             // Now the compression string and the compressed size.
-            if name_len > MAX_COMPRESSION_NAME {
-                return Err(IngestError::McapCompression {
-                    at,
-                    compression: format!("<a {name_len}-byte name>"),
-                });
-            }
-            let need = CHUNK_FIXED_LEN + name_len;
-            if need as u64 > cur.len {
-                return Err(IngestError::McapInvalid {
-                    at: Some(at),
-                    detail: format!(
-                        "the chunk header needs {need} bytes but the record declares only {}",
-                        cur.len
-                    ),
-                });
-            }
-            let mut next = Vec::with_capacity(need);
-            next.extend_from_slice(buf);
-            self.state = State::ChunkHeader { buf: next, need };
-            return Ok(());
+            return self.wait_for_compression_name(cur, buf, name_len);
         }
         let uncompressed = u64_at(16);
         let name = &buf[32..32 + name_len];
@@ -356,6 +337,70 @@ impl Framer {
             }
         };
         let body = cur.len - header_len;
+        self.check_chunk_sizes(at, compression, compressed, uncompressed, body)?;
+        self.add_decoded(uncompressed, Some(at))?;
+        self.chunks[slot] += 1;
+        self.last_chunk = Some((at, compression));
+        if compression.is_empty() {
+            self.state = State::ChunkRecords {
+                left: compressed,
+                buf: [0; RECORD_HEADER_LEN],
+                have: 0,
+                skip: 0,
+                padding: body - compressed,
+            };
+            return Ok(());
+        }
+        self.state = State::Body { remaining: body };
+        if body == 0 {
+            self.end_record();
+        }
+        Ok(())
+    }
+
+    /// The chunk header's fixed part is read (`buf`): check its compression name's length
+    /// `name_len` against the limit and the record, then wait for the name and the
+    /// compressed size.
+    fn wait_for_compression_name(
+        &mut self,
+        cur: Current,
+        buf: &[u8],
+        name_len: usize,
+    ) -> Result<(), IngestError> {
+        let at = cur.at;
+        if name_len > MAX_COMPRESSION_NAME {
+            return Err(IngestError::McapCompression {
+                at,
+                compression: format!("<a {name_len}-byte name>"),
+            });
+        }
+        let need = CHUNK_FIXED_LEN + name_len;
+        if need as u64 > cur.len {
+            return Err(IngestError::McapInvalid {
+                at: Some(at),
+                detail: format!(
+                    "the chunk header needs {need} bytes but the record declares only {}",
+                    cur.len
+                ),
+            });
+        }
+        let mut next = Vec::with_capacity(need);
+        next.extend_from_slice(buf);
+        self.state = State::ChunkHeader { buf: next, need };
+        Ok(())
+    }
+
+    /// A chunk's declared sizes against its record and the limits: the compressed bytes fit
+    /// the `body` after the header, neither size is over its limit, and an uncompressed
+    /// chunk's two sizes agree.
+    fn check_chunk_sizes(
+        &self,
+        at: RecordAt,
+        compression: &str,
+        compressed: u64,
+        uncompressed: u64,
+        body: u64,
+    ) -> Result<(), IngestError> {
         if compressed > body {
             return Err(IngestError::McapInvalid {
                 at: Some(at),
@@ -389,23 +434,6 @@ impl Framer {
                      uncompressed size of {uncompressed}"
                 ),
             });
-        }
-        self.add_decoded(uncompressed, Some(at))?;
-        self.chunks[slot] += 1;
-        self.last_chunk = Some((at, compression));
-        if compression.is_empty() {
-            self.state = State::ChunkRecords {
-                left: compressed,
-                buf: [0; RECORD_HEADER_LEN],
-                have: 0,
-                skip: 0,
-                padding: body - compressed,
-            };
-            return Ok(());
-        }
-        self.state = State::Body { remaining: body };
-        if body == 0 {
-            self.end_record();
         }
         Ok(())
     }
