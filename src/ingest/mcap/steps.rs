@@ -4,7 +4,6 @@
 //! `/rollout/episode` summaries are checked against the episodes they name.
 
 use std::collections::HashMap;
-use std::collections::hash_map::Entry;
 
 use crate::ingest::columns::Builder;
 use crate::ingest::error::{IngestError, Location, StepOrder};
@@ -76,68 +75,8 @@ impl Steps {
     /// Appends one step, checking its place in the sequence and its values.
     pub fn push(&mut self, s: &StepIn<'_>) -> Result<(), IngestError> {
         let open = match self.open {
-            Some(open) if open.id == s.episode => {
-                let at = loc(open.position, s.t);
-                let order = |problem| IngestError::McapStepOrder {
-                    at,
-                    episode_id: s.episode,
-                    problem,
-                };
-                if let Some((end, flag)) = open.ended {
-                    return Err(order(StepOrder::AfterEnd { end, flag }));
-                }
-                if s.t < open.next_t {
-                    return Err(order(StepOrder::Duplicate {
-                        t: s.t,
-                        expected: open.next_t,
-                    }));
-                }
-                if s.t > open.next_t {
-                    return Err(order(StepOrder::Gap {
-                        expected: open.next_t,
-                        got: s.t,
-                    }));
-                }
-                open
-            }
-            _ => {
-                let next = self.b.episodes() + usize::from(self.open.is_some());
-                let position = match self.positions.entry(s.episode) {
-                    Entry::Occupied(e) => {
-                        let position = *e.get();
-                        return Err(IngestError::McapStepOrder {
-                            at: loc(position, s.t),
-                            episode_id: s.episode,
-                            problem: StepOrder::NotContiguous {
-                                interrupted_by: position + 1,
-                            },
-                        });
-                    }
-                    Entry::Vacant(_) => next,
-                };
-                if next as u64 >= self.b.limits.max_episodes {
-                    return Err(IngestError::LimitExceeded {
-                        limit: crate::ingest::Limit::Episodes,
-                        value: self.b.limits.max_episodes,
-                        line: None,
-                    });
-                }
-                if s.t != 0 {
-                    return Err(IngestError::McapStepOrder {
-                        at: loc(position, s.t),
-                        episode_id: s.episode,
-                        problem: StepOrder::FirstNotZero { t: s.t },
-                    });
-                }
-                Open {
-                    id: s.episode,
-                    position,
-                    next_t: 0,
-                    ended: None,
-                    terminated: false,
-                    truncated: false,
-                }
-            }
+            Some(open) if open.id == s.episode => continue_episode(open, s)?,
+            _ => self.open_episode(s)?,
         };
         let at = loc(open.position, s.t);
         self.check_values(s, at)?;
@@ -178,6 +117,44 @@ impl Steps {
             ..open
         });
         Ok(())
+    }
+
+    /// The first step `s` of a new episode: its id was not seen before (episodes are
+    /// contiguous), the episode cap is not reached, and it starts at t = 0.
+    fn open_episode(&self, s: &StepIn<'_>) -> Result<Open, IngestError> {
+        let next = self.b.episodes() + usize::from(self.open.is_some());
+        if let Some(&seen) = self.positions.get(&s.episode) {
+            return Err(IngestError::McapStepOrder {
+                at: loc(seen, s.t),
+                episode_id: s.episode,
+                problem: StepOrder::NotContiguous {
+                    interrupted_by: seen + 1,
+                },
+            });
+        }
+        let position = next;
+        if next as u64 >= self.b.limits.max_episodes {
+            return Err(IngestError::LimitExceeded {
+                limit: crate::ingest::Limit::Episodes,
+                value: self.b.limits.max_episodes,
+                line: None,
+            });
+        }
+        if s.t != 0 {
+            return Err(IngestError::McapStepOrder {
+                at: loc(position, s.t),
+                episode_id: s.episode,
+                problem: StepOrder::FirstNotZero { t: s.t },
+            });
+        }
+        Ok(Open {
+            id: s.episode,
+            position,
+            next_t: 0,
+            ended: None,
+            terminated: false,
+            truncated: false,
+        })
     }
 
     fn check_values(&mut self, s: &StepIn<'_>, at: Location) -> Result<(), IngestError> {
@@ -316,4 +293,30 @@ impl WithoutStep for Location {
     fn without_step(self) -> Self {
         Location { step: None, ..self }
     }
+}
+
+/// Step `s` of the open episode `open`: the episode has not ended and `s` is its next step.
+fn continue_episode(open: Open, s: &StepIn<'_>) -> Result<Open, IngestError> {
+    let at = loc(open.position, s.t);
+    let order = |problem| IngestError::McapStepOrder {
+        at,
+        episode_id: s.episode,
+        problem,
+    };
+    if let Some((end, flag)) = open.ended {
+        return Err(order(StepOrder::AfterEnd { end, flag }));
+    }
+    if s.t < open.next_t {
+        return Err(order(StepOrder::Duplicate {
+            t: s.t,
+            expected: open.next_t,
+        }));
+    }
+    if s.t > open.next_t {
+        return Err(order(StepOrder::Gap {
+            expected: open.next_t,
+            got: s.t,
+        }));
+    }
+    Ok(open)
 }
