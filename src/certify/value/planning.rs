@@ -76,8 +76,47 @@ pub(super) fn plan(p: PlanInputs<'_>) -> Result<Planning, CertifyError> {
         .and_then(|e| percentile(e, 0.99))
         .filter(|&q| q > 0.0 && q * CLIP_HEADROOM < p.clip)
         .map(round_up_2_significant);
-    let now_raw = p.bound * p.clip;
-    let mut options: Vec<(&'static str, f64, String)> = Vec::new();
+    let goal = Goal {
+        floor,
+        target_raw,
+        episodes_needed,
+    };
+    let options = lever_options(&p, &goal, suggested_clip)?;
+    let (levers, advice) = kept_levers(options, p.bound * p.clip, episodes_needed);
+    Ok(Planning {
+        episodes: p.episodes,
+        n: p.n,
+        floor,
+        floor_raw: floor * p.clip,
+        empirical_raw: p.empirical * p.clip,
+        target_raw,
+        episodes_needed,
+        suggested_clip,
+        levers,
+        advice,
+    })
+}
+
+/// What the levers are measured against: the floor at this n (\[0,1\] scale), the target
+/// (raw) and the episodes that would reach it at the measured loss.
+struct Goal {
+    floor: f64,
+    target_raw: f64,
+    episodes_needed: Option<usize>,
+}
+
+/// A lever: its name, the bound (raw) it would give, and its advice in words.
+type Lever = (&'static str, f64, String);
+
+/// Every lever with the bound it would give, best first: twice the episodes, half the
+/// measured loss, and (when the training errors suggest one) a smaller declared clip.
+fn lever_options(
+    p: &PlanInputs<'_>,
+    goal: &Goal,
+    suggested_clip: Option<f64>,
+) -> Result<Vec<Lever>, CertifyError> {
+    let (target_raw, episodes_needed) = (goal.target_raw, goal.episodes_needed);
+    let mut options: Vec<Lever> = Vec::new();
     let more = p.recipe.bound_with(2.0, 1.0)? * p.clip;
     options.push((
         "more_episodes",
@@ -87,7 +126,7 @@ pub(super) fn plan(p: PlanInputs<'_>) -> Result<Planning, CertifyError> {
             2 * p.episodes,
             p.episodes,
             p.n,
-            floor * p.clip,
+            goal.floor * p.clip,
             match episodes_needed {
                 Some(e) => format!("; ≈ {e} episodes would reach {target_raw:.0} raw"),
                 None => String::new(),
@@ -121,6 +160,17 @@ pub(super) fn plan(p: PlanInputs<'_>) -> Result<Planning, CertifyError> {
         ));
     }
     options.sort_by(|a, b| a.1.total_cmp(&b.1));
+    Ok(options)
+}
+
+/// The levers worth naming, from `options` (best first) against today's bound `now_raw`: the
+/// best one, every one that gains at least [`LEVER_MIN_GAIN`], and a better network whenever
+/// no number of episodes reaches the target. Returns their names and their advice.
+fn kept_levers(
+    options: Vec<Lever>,
+    now_raw: f64,
+    episodes_needed: Option<usize>,
+) -> (Vec<&'static str>, Vec<String>) {
     let mut levers = Vec::new();
     let mut advice = Vec::new();
     for (i, (lever, raw, text)) in options.into_iter().enumerate() {
@@ -133,18 +183,7 @@ pub(super) fn plan(p: PlanInputs<'_>) -> Result<Planning, CertifyError> {
             advice.push(text);
         }
     }
-    Ok(Planning {
-        episodes: p.episodes,
-        n: p.n,
-        floor,
-        floor_raw: floor * p.clip,
-        empirical_raw: p.empirical * p.clip,
-        target_raw,
-        episodes_needed,
-        suggested_clip,
-        levers,
-        advice,
-    })
+    (levers, advice)
 }
 
 /// The q-quantile of `v` (nearest rank), `None` when empty.
