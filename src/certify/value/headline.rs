@@ -276,29 +276,7 @@ pub(super) fn chain_headline(
         },
     };
     let last = portions.last();
-    let last_portion = match &fit.last_portion {
-        Some((kl, ep, tr)) => {
-            let u = if unit == SampleUnit::Episode { ep } else { tr };
-            match u.measure {
-                StageMeasure::Loss { loss, pairs } => Some(LastPortion {
-                    bound: bounds::kl_statement(
-                        (loss, pairs),
-                        *kl,
-                        u.n,
-                        u.draws,
-                        delta,
-                        Some(delta_mc),
-                    )?
-                    .bound,
-                    delta,
-                    delta_mc,
-                    confidence: 1.0 - delta - delta_mc,
-                }),
-                _ => None,
-            }
-        }
-        None => None,
-    };
+    let last_portion = last_portion_bound(fit, unit, delta, delta_mc)?;
     Ok(Headline {
         method,
         kind: CandidateKind::PacBayes,
@@ -323,4 +301,28 @@ pub(super) fn chain_headline(
         delta_mc,
         train_sq_errors: eval.train_sq_errors.clone(),
     })
+}
+
+/// The last-portion bound of `fit` under `unit` (ρ_T against ρ_{T−1} on S_T alone, a
+/// separate PAC-Bayes-kl statement at its own δ and δ_mc), when the chain has one.
+fn last_portion_bound(
+    fit: &ChainFit,
+    unit: SampleUnit,
+    delta: f64,
+    delta_mc: f64,
+) -> Result<Option<LastPortion>, CertifyError> {
+    let Some((kl, ep, tr)) = &fit.last_portion else {
+        return Ok(None);
+    };
+    let u = if unit == SampleUnit::Episode { ep } else { tr };
+    let StageMeasure::Loss { loss, pairs } = u.measure else {
+        return Ok(None);
+    };
+    let bound = bounds::kl_statement((loss, pairs), *kl, u.n, u.draws, delta, Some(delta_mc))?;
+    Ok(Some(LastPortion {
+        bound: bound.bound,
+        delta,
+        delta_mc,
+        confidence: 1.0 - delta - delta_mc,
+    }))
 }
