@@ -352,64 +352,8 @@ impl Decoder {
     fn record(&mut self, opcode: u8, data: &[u8], at: Option<RecordAt>) -> Result<(), IngestError> {
         let invalid = |detail: String| IngestError::McapInvalid { at, detail };
         match opcode {
-            op::SCHEMA => {
-                let s = records::schema(data).map_err(invalid)?;
-                if s.id == 0 {
-                    return Err(invalid(
-                        "a Schema record has id 0, which is reserved".into(),
-                    ));
-                }
-                let info = SchemaInfo {
-                    name: s.name.to_string(),
-                    encoding: s.encoding.to_string(),
-                    data: s.data.to_vec(),
-                };
-                match self.schemas.get(&s.id) {
-                    Some(old) if *old != info => {
-                        return Err(invalid(format!(
-                            "two different Schema records have id {}",
-                            s.id
-                        )));
-                    }
-                    Some(_) => {}
-                    None => {
-                        self.schemas.insert(s.id, info);
-                    }
-                }
-            }
-            op::CHANNEL => {
-                let c = records::channel(data).map_err(invalid)?;
-                if let Some(old) = self.channels.get(&c.id) {
-                    if old.topic != c.topic
-                        || old.schema_id != c.schema_id
-                        || old.message_encoding != c.message_encoding
-                    {
-                        return Err(invalid(format!(
-                            "two different Channel records have id {}",
-                            c.id
-                        )));
-                    }
-                    return Ok(());
-                }
-                let role = match c.topic {
-                    STEP_TOPIC => Role::Step,
-                    EPISODE_TOPIC => Role::Episode,
-                    _ => Role::Other,
-                };
-                if !self.topics.iter().any(|t| t == c.topic) && self.topics.len() < 8 {
-                    self.topics.push(c.topic.to_string());
-                }
-                self.channels.insert(
-                    c.id,
-                    ChannelInfo {
-                        schema_id: c.schema_id,
-                        topic: c.topic.to_string(),
-                        message_encoding: c.message_encoding.to_string(),
-                        role,
-                        codec: None,
-                    },
-                );
-            }
+            op::SCHEMA => self.schema(records::schema(data).map_err(invalid)?, at)?,
+            op::CHANNEL => self.channel(records::channel(data).map_err(invalid)?, at)?,
             op::MESSAGE => {
                 let m = records::message(data).map_err(invalid)?;
                 if self.after_data_end {
@@ -421,30 +365,111 @@ impl Decoder {
                 }
                 self.message(m.channel_id, m.data, at)?;
             }
-            op::METADATA => {
-                let m = records::metadata(data).map_err(invalid)?;
-                if m.name == METADATA_NAME {
-                    let here = at.unwrap_or(RecordAt {
-                        kind: "Metadata",
-                        offset: 0,
-                    });
-                    if let Some(first) = self.metadata_at {
-                        return Err(IngestError::McapMetadata {
-                            at: here,
-                            detail: format!(
-                                "a second Metadata record named `{METADATA_NAME}` (the first is \
-                                 the {first}); write the run metadata once"
-                            ),
-                        });
-                    }
-                    self.metadata_at = Some(here);
-                    self.steps.b.metadata = Some(metadata_values(&m.entries));
-                }
-            }
+            op::METADATA => self.metadata(records::metadata(data).map_err(invalid)?, at)?,
             op::DATA_END => self.after_data_end = true,
             // Header, Footer, Chunk (read through by the reader), indexes, statistics,
             // attachments and unknown records carry nothing the certificate uses.
             _ => {}
+        }
+        Ok(())
+    }
+
+    /// A Schema record: id 0 is reserved, and an id seen before must carry the same schema.
+    fn schema(
+        &mut self,
+        s: records::SchemaRec<'_>,
+        at: Option<RecordAt>,
+    ) -> Result<(), IngestError> {
+        let invalid = |detail: String| IngestError::McapInvalid { at, detail };
+        if s.id == 0 {
+            return Err(invalid(
+                "a Schema record has id 0, which is reserved".into(),
+            ));
+        }
+        let info = SchemaInfo {
+            name: s.name.to_string(),
+            encoding: s.encoding.to_string(),
+            data: s.data.to_vec(),
+        };
+        match self.schemas.get(&s.id) {
+            Some(old) if *old != info => {
+                return Err(invalid(format!(
+                    "two different Schema records have id {}",
+                    s.id
+                )));
+            }
+            Some(_) => {}
+            None => {
+                self.schemas.insert(s.id, info);
+            }
+        }
+        Ok(())
+    }
+
+    /// A Channel record: an id seen before must carry the same channel; a new one gets its
+    /// role from its topic.
+    fn channel(
+        &mut self,
+        c: records::ChannelRec<'_>,
+        at: Option<RecordAt>,
+    ) -> Result<(), IngestError> {
+        let invalid = |detail: String| IngestError::McapInvalid { at, detail };
+        if let Some(old) = self.channels.get(&c.id) {
+            if old.topic != c.topic
+                || old.schema_id != c.schema_id
+                || old.message_encoding != c.message_encoding
+            {
+                return Err(invalid(format!(
+                    "two different Channel records have id {}",
+                    c.id
+                )));
+            }
+            return Ok(());
+        }
+        let role = match c.topic {
+            STEP_TOPIC => Role::Step,
+            EPISODE_TOPIC => Role::Episode,
+            _ => Role::Other,
+        };
+        if !self.topics.iter().any(|t| t == c.topic) && self.topics.len() < 8 {
+            self.topics.push(c.topic.to_string());
+        }
+        self.channels.insert(
+            c.id,
+            ChannelInfo {
+                schema_id: c.schema_id,
+                topic: c.topic.to_string(),
+                message_encoding: c.message_encoding.to_string(),
+                role,
+                codec: None,
+            },
+        );
+        Ok(())
+    }
+
+    /// A Metadata record: the one named [`METADATA_NAME`] (at most once) is the run's
+    /// metadata; others are ignored.
+    fn metadata(
+        &mut self,
+        m: records::MetadataRec<'_>,
+        at: Option<RecordAt>,
+    ) -> Result<(), IngestError> {
+        if m.name == METADATA_NAME {
+            let here = at.unwrap_or(RecordAt {
+                kind: "Metadata",
+                offset: 0,
+            });
+            if let Some(first) = self.metadata_at {
+                return Err(IngestError::McapMetadata {
+                    at: here,
+                    detail: format!(
+                        "a second Metadata record named `{METADATA_NAME}` (the first is \
+                         the {first}); write the run metadata once"
+                    ),
+                });
+            }
+            self.metadata_at = Some(here);
+            self.steps.b.metadata = Some(metadata_values(&m.entries));
         }
         Ok(())
     }
