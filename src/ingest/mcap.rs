@@ -488,6 +488,28 @@ impl Decoder {
             self.step_messages += 1;
             return self.step(codec, data, index, at);
         }
+        let Some((role, codec)) = self.channel_codec(channel_id, at)? else {
+            return Ok(());
+        };
+        match role {
+            Role::Step => {
+                self.last_step_channel = Some((channel_id, codec));
+                let index = self.step_messages;
+                self.step_messages += 1;
+                self.step(codec, data, index, at)
+            }
+            _ => self.summary(codec, data, at),
+        }
+    }
+
+    /// The role and codec of a Message's channel `channel_id` (its schema resolved on first
+    /// use); `None` for a channel whose messages are ignored (another topic, or summaries in
+    /// another shape, which are optional and noted).
+    fn channel_codec(
+        &mut self,
+        channel_id: u16,
+        at: Option<RecordAt>,
+    ) -> Result<Option<(Role, Codec)>, IngestError> {
         let Some(channel) = self.channels.get_mut(&channel_id) else {
             return Err(IngestError::McapInvalid {
                 at,
@@ -499,7 +521,7 @@ impl Decoder {
         };
         let role = channel.role;
         if role == Role::Other {
-            return Ok(());
+            return Ok(None);
         }
         let codec = match channel.codec {
             Some(codec) => codec,
@@ -517,7 +539,7 @@ impl Decoder {
                             "MCAP channel {channel_id} on `{EPISODE_TOPIC}`: {problem}; its summaries were ignored"
                         ));
                         channel.role = Role::Other;
-                        return Ok(());
+                        return Ok(None);
                     }
                     Err(problem) => {
                         return Err(IngestError::McapSchema {
@@ -531,43 +553,43 @@ impl Decoder {
                 codec
             }
         };
-        match role {
-            Role::Step => {
-                self.last_step_channel = Some((channel_id, codec));
-                let index = self.step_messages;
-                self.step_messages += 1;
-                self.step(codec, data, index, at)
+        Ok(Some((role, codec)))
+    }
+
+    /// A `/rollout/episode` summary message, checked later against the episode it names.
+    fn summary(
+        &mut self,
+        codec: Codec,
+        data: &[u8],
+        at: Option<RecordAt>,
+    ) -> Result<(), IngestError> {
+        let index = self.episode_messages;
+        self.episode_messages += 1;
+        let bad = |detail: String| IngestError::McapMessage {
+            topic: EPISODE_TOPIC,
+            index,
+            encoding: codec.name(),
+            at,
+            detail,
+        };
+        let s = match codec {
+            Codec::Protobuf => {
+                let e = proto::Episode::decode(data).map_err(|e| bad(e.to_string()))?;
+                SummaryIn {
+                    episode: e.episode,
+                    steps: Some(e.steps),
+                    terminated: Some(e.terminated),
+                    truncated: Some(e.truncated),
+                    seed: e.seed,
+                }
             }
-            _ => {
-                let index = self.episode_messages;
-                self.episode_messages += 1;
-                let bad = |detail: String| IngestError::McapMessage {
-                    topic: EPISODE_TOPIC,
-                    index,
-                    encoding: codec.name(),
-                    at,
-                    detail,
-                };
-                let s = match codec {
-                    Codec::Protobuf => {
-                        let e = proto::Episode::decode(data).map_err(|e| bad(e.to_string()))?;
-                        SummaryIn {
-                            episode: e.episode,
-                            steps: Some(e.steps),
-                            terminated: Some(e.terminated),
-                            truncated: Some(e.truncated),
-                            seed: e.seed,
-                        }
-                    }
-                    Codec::Json => match self.summary_notes.json(data) {
-                        Some(s) => s,
-                        None => return Ok(()),
-                    },
-                };
-                self.steps.summary(s);
-                Ok(())
-            }
-        }
+            Codec::Json => match self.summary_notes.json(data) {
+                Some(s) => s,
+                None => return Ok(()),
+            },
+        };
+        self.steps.summary(s);
+        Ok(())
     }
 
     fn step(
