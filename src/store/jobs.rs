@@ -8,8 +8,8 @@
 
 use std::time::{Duration, Instant};
 
-use sqlx::Row;
 use sqlx::sqlite::SqliteRow;
+use sqlx::{PgPool, Row, SqlitePool};
 
 use super::engine::{DbPool, Engine, on_pool, pg_now};
 use super::lease::Sighting;
@@ -269,32 +269,29 @@ impl Store {
     pub async fn claim(&self, owner: &str, lease: Duration) -> Result<Option<Job>> {
         let now = self.now();
         let lease_ms = millis(lease);
-        let pool = match &self.pool {
-            DbPool::Sqlite(p) => p,
-            DbPool::Postgres(p) => {
-                let row = sqlx::query(concat!(
-                    "WITH c AS (SELECT id, status AS was FROM jobs WHERE status = 'queued' \
-                     OR (status = 'running' AND lease_expires_at < ", pg_now!(), ") \
-                     ORDER BY status = 'queued', created_at, id LIMIT 1 FOR UPDATE SKIP LOCKED) \
-                     UPDATE jobs j SET status = 'running', lease_owner = $1, lease_ms = $2, \
-                     lease_expires_at = ", pg_now!(), " + $2, lease_seq = j.lease_seq + 1, attempts = j.attempts + 1, \
-                     lease_losses = j.lease_losses + CASE WHEN c.was = 'running' THEN 1 ELSE 0 END, \
-                     started_at = COALESCE(j.started_at, $3), updated_at = $3, progress = NULL \
-                     FROM c WHERE j.id = c.id RETURNING j.id, c.was"
-                ))
-                .bind(owner)
-                .bind(lease_ms)
-                .bind(now)
-                .fetch_optional(p)
-                .await?;
-                let Some(r) = row else { return Ok(None) };
-                let (id, was): (String, String) = (r.try_get("id")?, r.try_get("was")?);
-                if was == "running" {
-                    tracing::warn!(job = %id, owner, "lease expired without an outcome; job taken over");
-                }
-                return self.claimed(&id, owner).await;
-            }
+        let id = match &self.pool {
+            DbPool::Postgres(p) => claim_postgres(p, owner, lease_ms, now).await?,
+            DbPool::Sqlite(p) => match self.take_over_expired(p, owner, lease_ms, now).await? {
+                Some(id) => Some(id),
+                None => claim_queued_sqlite(p, owner, lease_ms, now).await?,
+            },
         };
+        match id {
+            Some(id) => self.claimed(&id, owner).await,
+            None => Ok(None),
+        }
+    }
+
+    /// SQLite: the first running job whose lease this process has seen expire (judged by
+    /// observation on a monotonic clock, `lease.rs`) taken over by `owner`, if any; a
+    /// compare-and-set on its lease sequence, so a heartbeat in between wins.
+    async fn take_over_expired(
+        &self,
+        pool: &SqlitePool,
+        owner: &str,
+        lease_ms: i64,
+        now: i64,
+    ) -> Result<Option<String>> {
         let running: Vec<Sighting> = sqlx::query(
             "SELECT id, lease_seq, COALESCE(lease_ms, 30000) AS lease_ms FROM jobs WHERE status = 'running' \
              ORDER BY created_at, id",
@@ -331,26 +328,10 @@ impl Store {
             .await?;
             if taken.is_some() {
                 tracing::warn!(job = %s.id, owner, "lease expired without an outcome; job taken over");
-                return self.claimed(&s.id, owner).await;
+                return Ok(Some(s.id));
             }
         }
-        let claimed = sqlx::query(
-            "UPDATE jobs SET status = 'running', lease_owner = $1, lease_expires_at = $2, lease_ms = $4, \
-             lease_seq = lease_seq + 1, attempts = attempts + 1, \
-             started_at = COALESCE(started_at, $3), updated_at = $3, progress = NULL \
-             WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY created_at, id LIMIT 1) \
-             RETURNING id",
-        )
-        .bind(owner)
-        .bind(now.saturating_add(lease_ms))
-        .bind(now)
-        .bind(lease_ms)
-        .fetch_optional(pool)
-        .await?;
-        match claimed {
-            Some(r) => self.claimed(&r.try_get::<String, _>("id")?, owner).await,
-            None => Ok(None),
-        }
+        Ok(None)
     }
 
     /// Read a job just claimed; a row that cannot be decoded is failed at once.
@@ -615,4 +596,64 @@ impl Store {
         tracing::info!(job = %new_id, retry_of = %id, was = %status, "job queued as a retry");
         self.job(&new_id).await
     }
+}
+
+/// PostgreSQL: the oldest queued job, or else a running one whose lease has expired by the
+/// database's clock, claimed by `owner` in one statement (`FOR UPDATE SKIP LOCKED`).
+async fn claim_postgres(
+    p: &PgPool,
+    owner: &str,
+    lease_ms: i64,
+    now: i64,
+) -> Result<Option<String>> {
+    let row = sqlx::query(concat!(
+        "WITH c AS (SELECT id, status AS was FROM jobs WHERE status = 'queued' ",
+        "OR (status = 'running' AND lease_expires_at < ",
+        pg_now!(),
+        ") ORDER BY status = 'queued', created_at, id LIMIT 1 FOR UPDATE SKIP LOCKED) ",
+        "UPDATE jobs j SET status = 'running', lease_owner = $1, lease_ms = $2, ",
+        "lease_expires_at = ",
+        pg_now!(),
+        " + $2, lease_seq = j.lease_seq + 1, attempts = j.attempts + 1, ",
+        "lease_losses = j.lease_losses + CASE WHEN c.was = 'running' THEN 1 ELSE 0 END, ",
+        "started_at = COALESCE(j.started_at, $3), updated_at = $3, progress = NULL ",
+        "FROM c WHERE j.id = c.id RETURNING j.id, c.was"
+    ))
+    .bind(owner)
+    .bind(lease_ms)
+    .bind(now)
+    .fetch_optional(p)
+    .await?;
+    let Some(r) = row else { return Ok(None) };
+    let (id, was): (String, String) = (r.try_get("id")?, r.try_get("was")?);
+    if was == "running" {
+        tracing::warn!(job = %id, owner, "lease expired without an outcome; job taken over");
+    }
+    Ok(Some(id))
+}
+
+/// SQLite: the oldest queued job claimed by `owner`.
+async fn claim_queued_sqlite(
+    pool: &SqlitePool,
+    owner: &str,
+    lease_ms: i64,
+    now: i64,
+) -> Result<Option<String>> {
+    let claimed = sqlx::query(
+        "UPDATE jobs SET status = 'running', lease_owner = $1, lease_expires_at = $2, lease_ms = $4, \
+         lease_seq = lease_seq + 1, attempts = attempts + 1, \
+         started_at = COALESCE(started_at, $3), updated_at = $3, progress = NULL \
+         WHERE id = (SELECT id FROM jobs WHERE status = 'queued' ORDER BY created_at, id LIMIT 1) \
+         RETURNING id",
+    )
+    .bind(owner)
+    .bind(now.saturating_add(lease_ms))
+    .bind(now)
+    .bind(lease_ms)
+    .fetch_optional(pool)
+    .await?;
+    claimed
+        .map(|r| r.try_get::<String, _>("id"))
+        .transpose()
+        .map_err(Into::into)
 }
