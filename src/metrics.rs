@@ -131,33 +131,7 @@ impl Metrics {
             "# HELP riskcert_queue_depth Jobs waiting for a worker.\n# TYPE riskcert_queue_depth gauge\n",
         );
         let _ = writeln!(out, "riskcert_queue_depth {}", gauges.queue_depth);
-        out.push_str("# HELP riskcert_job_duration_seconds Wall-clock seconds of job runs on a worker, by final state.\n# TYPE riskcert_job_duration_seconds histogram\n");
-        if let Ok(m) = self.job_durations.lock() {
-            for (state, h) in m.iter() {
-                for (i, le) in JOB_DURATION_BUCKETS.iter().enumerate() {
-                    let _ = writeln!(
-                        out,
-                        "riskcert_job_duration_seconds_bucket{{state=\"{state}\",le=\"{le}\"}} {}",
-                        h.buckets[i]
-                    );
-                }
-                let _ = writeln!(
-                    out,
-                    "riskcert_job_duration_seconds_bucket{{state=\"{state}\",le=\"+Inf\"}} {}",
-                    h.count
-                );
-                let _ = writeln!(
-                    out,
-                    "riskcert_job_duration_seconds_sum{{state=\"{state}\"}} {}",
-                    h.sum
-                );
-                let _ = writeln!(
-                    out,
-                    "riskcert_job_duration_seconds_count{{state=\"{state}\"}} {}",
-                    h.count
-                );
-            }
-        }
+        self.render_job_durations(&mut out);
         let scalars: [(&str, &str, &str, &AtomicU64); 4] = [
             (
                 "riskcert_upload_bytes_total",
@@ -189,6 +163,43 @@ impl Metrics {
             let _ = writeln!(out, "{name} {}", value.load(Ordering::Relaxed));
         }
         self.lifecycle.render(&mut out);
+        self.render_http(&mut out);
+        out
+    }
+
+    /// The job-duration histogram by final state, in the exposition format.
+    fn render_job_durations(&self, out: &mut String) {
+        out.push_str("# HELP riskcert_job_duration_seconds Wall-clock seconds of job runs on a worker, by final state.\n# TYPE riskcert_job_duration_seconds histogram\n");
+        if let Ok(m) = self.job_durations.lock() {
+            for (state, h) in m.iter() {
+                for (i, le) in JOB_DURATION_BUCKETS.iter().enumerate() {
+                    let _ = writeln!(
+                        out,
+                        "riskcert_job_duration_seconds_bucket{{state=\"{state}\",le=\"{le}\"}} {}",
+                        h.buckets[i]
+                    );
+                }
+                let _ = writeln!(
+                    out,
+                    "riskcert_job_duration_seconds_bucket{{state=\"{state}\",le=\"+Inf\"}} {}",
+                    h.count
+                );
+                let _ = writeln!(
+                    out,
+                    "riskcert_job_duration_seconds_sum{{state=\"{state}\"}} {}",
+                    h.sum
+                );
+                let _ = writeln!(
+                    out,
+                    "riskcert_job_duration_seconds_count{{state=\"{state}\"}} {}",
+                    h.count
+                );
+            }
+        }
+    }
+
+    /// HTTP requests by route template, method and status, in the exposition format.
+    fn render_http(&self, out: &mut String) {
         out.push_str("# HELP riskcert_http_requests_total HTTP requests by route template, method and status.\n# TYPE riskcert_http_requests_total counter\n");
         if let Ok(m) = self.http.lock() {
             for ((route, method, status), n) in m.iter() {
@@ -199,6 +210,5 @@ impl Metrics {
                 );
             }
         }
-        out
     }
 }
