@@ -76,6 +76,8 @@ fn bad_settings_name_the_key() {
         ("delta=1.5", "delta"),
         ("delta_mc=abc", "delta_mc"),
         ("stages=0", "stages"),
+        ("stages=1000000", "stages"),
+        ("stages=5", "stages"),
         ("loss.clip=-3", "loss.clip"),
         ("return_range=5,1", "return_range"),
         ("portions=0.5,0.4,1", "portions"),

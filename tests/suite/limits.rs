@@ -357,7 +357,7 @@ fn settings_have_absolute_maxima() {
         ("train.prior_epochs=100000000", "train.prior_epochs"),
         ("mc_draws=1000000000", "mc_draws"),
         ("stages=1000000000000", "stages"),
-        ("portions=uniform", "portions"),
+        ("portions=uniform", "`stages`"),
         ("excess_segments=100000", "excess_segments"),
         ("train.batch_size=100000000", "train.batch_size"),
         ("model.hidden=100000", "model.hidden"),

@@ -256,9 +256,16 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
     if c.portion_schedule == Schedule::Explicit {
         c.stages = c.portions.len();
     } else {
+        // A schedule that cannot cut T portions names `stages` when T was set (its value is
+        // what is out of range, or what the paper schedule lacks), else the schedule.
+        let key = if r.is_explicit("stages") {
+            "stages"
+        } else {
+            "portions"
+        };
         c.portions = schedule_fractions(c.portion_schedule, c.stages).map_err(|reason| {
             ConfigError::BadValue {
-                key: "portions".into(),
+                key: key.into(),
                 reason,
             }
         })?;
