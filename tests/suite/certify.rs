@@ -64,6 +64,15 @@ fn sets_and_presets() {
     assert_eq!(c.portions, vec![0.125, 0.25, 0.5, 1.0]);
     let c = resolve(&["portions=uniform", "stages=4"]).unwrap();
     assert_eq!(c.portions, vec![0.25, 0.5, 0.75, 1.0]);
+    // One hidden layer: a bare width is a one-element list, as a bare fraction is for
+    // `portions`.
+    for one in ["model.hidden=64", "model.hidden=[64]"] {
+        assert_eq!(resolve(&[one]).unwrap().model.hidden, vec![64], "{one}");
+    }
+    assert_eq!(
+        resolve(&["model.hidden=64,32"]).unwrap().model.hidden,
+        vec![64, 32]
+    );
 }
 
 /// Unknown keys and bad values are errors that name the key.

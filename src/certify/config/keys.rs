@@ -136,6 +136,8 @@ impl Resolver {
                 self.set_raw("portion_schedule", Value::String("explicit".into()))?;
                 ("portions", Value::Array(vec![value.clone()]))
             }
+            // One hidden layer: a bare width is the list of that one width.
+            ("model.hidden", Value::Number(_)) => ("model.hidden", Value::Array(vec![value])),
             _ => (key, value),
         };
         self.set_raw(key, value)?;
