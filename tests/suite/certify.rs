@@ -75,6 +75,26 @@ fn sets_and_presets() {
     );
 }
 
+/// An unknown key close to a known one (a typo, or a known key's last segment alone) names
+/// it as a suggestion; one close to none suggests nothing.
+#[test]
+fn unknown_keys_suggest_the_closest_known_key() {
+    for (set, suggested) in [
+        ("modle.hidden=[3]", Some("model.hidden")),
+        ("loss.clp=5", Some("loss.clip")),
+        ("clip=5", Some("loss.clip")),
+        ("epochs=3", Some("train.epochs")),
+        ("stage=3", Some("stages")),
+        ("zzzz=1", None),
+    ] {
+        let e = resolve(&[set]).expect_err(set).to_string();
+        match suggested {
+            Some(k) => assert!(e.contains(&format!("did you mean `{k}`?")), "{set}: {e}"),
+            None => assert!(!e.contains("did you mean"), "{set}: {e}"),
+        }
+    }
+}
+
 /// Unknown keys and bad values are errors that name the key.
 #[test]
 fn bad_settings_name_the_key() {

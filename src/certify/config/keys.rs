@@ -55,6 +55,25 @@ fn known_keys(tree: &Value, prefix: &str, out: &mut Vec<String>) {
     }
 }
 
+/// The known key an unknown `key` most likely meant: the one whose last segment is `key`
+/// (`clip` → `loss.clip`), else the most similar by Jaro–Winkler similarity when it is at
+/// least [`SUGGEST_SIMILARITY`] (a typo such as `modle.hidden`); `None` when none is close.
+fn closest_key(key: &str, known: &[String]) -> Option<String> {
+    let segment = format!(".{key}");
+    if let Some(k) = known.iter().find(|k| k.ends_with(&segment)) {
+        return Some(k.clone());
+    }
+    known
+        .iter()
+        .map(|k| (strsim::jaro_winkler(key, k), k))
+        .filter(|(similarity, _)| *similarity >= SUGGEST_SIMILARITY)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, k)| k.clone())
+}
+
+/// The Jaro–Winkler similarity from which an unknown key is offered a known one.
+const SUGGEST_SIMILARITY: f64 = 0.85;
+
 fn slot<'a>(tree: &'a mut Value, key: &str) -> Option<&'a mut Value> {
     let mut cur = tree;
     for part in key.split('.') {
@@ -148,6 +167,7 @@ impl Resolver {
     fn set_raw(&mut self, key: &str, value: Value) -> Result<()> {
         let unknown = || ConfigError::UnknownKey {
             key: key.to_string(),
+            suggestion: closest_key(key, &self.known),
             known: self.known.join(", "),
         };
         if !self.known.iter().any(|k| k == key) {

@@ -28,10 +28,12 @@ use schedule::PAPER_T6;
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum ConfigError {
     /// The key is not a configuration setting.
-    #[error("unknown config key `{key}` (known keys: {known})")]
+    #[error("unknown config key `{key}`{} (known keys: {known})", did_you_mean(.suggestion))]
     UnknownKey {
         /// The dot path given.
         key: String,
+        /// The known dot path closest to it, if one is close.
+        suggestion: Option<String>,
         /// Every known dot path, comma separated.
         known: String,
     },
@@ -57,6 +59,13 @@ pub enum ConfigError {
 }
 
 type Result<T> = std::result::Result<T, ConfigError>;
+
+/// "; did you mean `k`?" for a suggested key `k`, else nothing.
+fn did_you_mean(suggestion: &Option<String>) -> String {
+    suggestion
+        .as_ref()
+        .map_or_else(String::new, |k| format!("; did you mean `{k}`?"))
+}
 
 /// The bounded loss.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
