@@ -132,6 +132,12 @@ impl Resolver {
     }
 
     fn apply(&mut self, key: &str, value: Value) -> Result<()> {
+        // A list key given one number is the list of that number (`model.hidden=64`, a
+        // single portion `portions=1`).
+        let value = match value {
+            Value::Number(_) if LIST_KEYS.contains(&key) => Value::Array(vec![value]),
+            other => other,
+        };
         // `portions` takes a schedule name or a list of cumulative fractions.
         let (key, value) = match (key, &value) {
             ("portions", Value::String(s)) => {
@@ -151,12 +157,6 @@ impl Resolver {
                 self.set_raw("portion_schedule", Value::String("explicit".into()))?;
                 ("portions", value)
             }
-            ("portions", Value::Number(_)) => {
-                self.set_raw("portion_schedule", Value::String("explicit".into()))?;
-                ("portions", Value::Array(vec![value.clone()]))
-            }
-            // One hidden layer: a bare width is the list of that one width.
-            ("model.hidden", Value::Number(_)) => ("model.hidden", Value::Array(vec![value])),
             _ => (key, value),
         };
         self.set_raw(key, value)?;

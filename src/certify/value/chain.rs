@@ -361,7 +361,7 @@ pub(super) fn fit_chain(
 
 /// A chain's first prior: `block_prior` when another chain has fitted it, else built here
 /// on the prior block `0..plan.prior_end` ([`build_prior`]).
-fn first_prior(
+pub(super) fn first_prior(
     config: &Config,
     problem: &Problem,
     plan: &ChainPlan,

@@ -25,7 +25,7 @@ use super::config::{Config, Method, SampleUnit, Standardize};
 use super::problem::Problem;
 use crate::fit::{self, Control};
 
-use chain::{ChainFit, build_prior, fit_chain};
+use chain::{ChainFit, first_prior, fit_chain};
 use headline::{ChainEval, Ctx, Fixed, Headline, chain_headline, evaluate_chain, fixed_headline};
 use plan::{ChainPlan, plan_nr_i, plan_nr_ni, plan_recursive};
 use planning::PlanInputs;
@@ -499,12 +499,11 @@ fn fit_chains(
                 }
             });
         }
-        let block = problem.restrict(0..plan.prior_end);
-        let prior = build_prior(cfg, &block, chain_id(owner), &mut |p| {
+        let prior = first_prior(cfg, problem, plan, chain_id(owner), None, &mut |p| {
             report(&Progress::of_fit(name, stage, stages, p))
         });
         results = match prior {
-            Ok((prior, ..)) => sharers
+            Ok(prior) => sharers
                 .par_iter()
                 .map(|&i| (i, fit(i, Some(&prior))))
                 .collect(),
