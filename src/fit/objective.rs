@@ -133,7 +133,8 @@ pub(crate) fn evaluate(
     d_loss: Option<&mut [f64]>,
 ) -> Eval {
     let b = loss.len().max(1) as f64;
-    let mean = loss.iter().sum::<f64>() / b;
+    // The minibatch mean L̂ = Σ ℓ_i / B, which the split objectives do not use.
+    let mean = || loss.iter().sum::<f64>() / b;
     let refl = ref_loss.unwrap_or(&[]);
     let uniform = |d_loss: Option<&mut [f64]>, g: f64| {
         if let Some(d) = d_loss {
@@ -144,16 +145,16 @@ pub(crate) fn evaluate(
         Objective::Gibbs => {
             uniform(d_loss, 1.0 / b);
             Eval {
-                value: mean,
+                value: mean(),
                 d_kl: 0.0,
             }
         }
         Objective::McAllester { n_bound, delta } => {
             uniform(d_loss, 1.0 / b);
-            mcallester(mean, kl, n_bound as f64, delta)
+            mcallester(mean(), kl, n_bound as f64, delta)
         }
         Objective::KlInverse { n_bound, delta } => {
-            let (eval, d_mean) = kl_inverse(mean, kl, n_bound as f64, delta);
+            let (eval, d_mean) = kl_inverse(mean(), kl, n_bound as f64, delta);
             uniform(d_loss, d_mean / b);
             eval
         }

@@ -95,6 +95,26 @@ fn unknown_keys_suggest_the_closest_known_key() {
     }
 }
 
+/// A value outside a closed set close to an allowed one (a typo, another case, `_` for `-`)
+/// names it as a suggestion; one close to none suggests nothing.
+#[test]
+fn bad_choices_suggest_the_closest_allowed_value() {
+    for (set, suggested) in [
+        ("method=recursve", Some("recursive")),
+        ("method=NR_I", Some("nr-i")),
+        ("sample_unit=Transition", Some("transition")),
+        ("preset=tigth", Some("tight")),
+        ("portions=geometrc", Some("geometric")),
+        ("method=zzzz", None),
+    ] {
+        let e = resolve(&[set]).expect_err(set).to_string();
+        match suggested {
+            Some(v) => assert!(e.contains(&format!("did you mean `{v}`?")), "{set}: {e}"),
+            None => assert!(!e.contains("did you mean"), "{set}: {e}"),
+        }
+    }
+}
+
 /// Unknown keys and bad values are errors that name the key.
 #[test]
 fn bad_settings_name_the_key() {

@@ -185,14 +185,24 @@ pub fn allowed(key: &str) -> Option<Vec<String>> {
     })
 }
 
-/// The reason given for a value outside a closed set: the value and every allowed one.
+/// The reason given for a value outside a closed set: the value, every allowed one, and the
+/// [`closest`](super::closest) of them when one is close.
 pub(super) fn not_one_of(value: &serde_json::Value, allowed: &[String]) -> String {
-    let shown = match value {
-        serde_json::Value::String(s) => format!("`{s}`"),
-        other => other.to_string(),
+    not_one_of_or(value, allowed, "")
+}
+
+/// [`not_one_of`] with `or` (" nor …", another accepted form) after the list.
+pub(super) fn not_one_of_or(value: &serde_json::Value, allowed: &[String], or: &str) -> String {
+    let (shown, suggestion) = match value {
+        serde_json::Value::String(s) => (format!("`{s}`"), super::closest(s, allowed)),
+        other => (other.to_string(), None),
     };
     let list: Vec<String> = allowed.iter().map(|a| format!("`{a}`")).collect();
-    format!("{shown} is not one of {}", list.join(", "))
+    format!(
+        "{shown} is not one of {}{or}{}",
+        list.join(", "),
+        super::did_you_mean(&suggestion)
+    )
 }
 
 #[cfg(test)]

@@ -4,10 +4,10 @@
 
 use serde_json::{Map, Value};
 
-use super::choices::{allowed, not_one_of, spellings};
+use super::choices::{allowed, not_one_of, not_one_of_or, spellings};
 use super::schedule::schedule_fractions;
 use super::validate::validate;
-use super::{Config, ConfigError, Preset, Result, Schedule};
+use super::{Config, ConfigError, Preset, Result, Schedule, closest};
 
 /// Where settings come from, lowest precedence first: preset defaults, upload metadata
 /// (`return_range`, `max_episode_steps` → `time_limit`, `env_id` → `stride`; a `discount` in
@@ -56,23 +56,15 @@ fn known_keys(tree: &Value, prefix: &str, out: &mut Vec<String>) {
 }
 
 /// The known key an unknown `key` most likely meant: the one whose last segment is `key`
-/// (`clip` → `loss.clip`), else the most similar by Jaro–Winkler similarity when it is at
-/// least [`SUGGEST_SIMILARITY`] (a typo such as `modle.hidden`); `None` when none is close.
+/// (`clip` → `loss.clip`), else the [`closest`] (a typo such as `modle.hidden`); `None` when
+/// none is close.
 fn closest_key(key: &str, known: &[String]) -> Option<String> {
     let segment = format!(".{key}");
     if let Some(k) = known.iter().find(|k| k.ends_with(&segment)) {
         return Some(k.clone());
     }
-    known
-        .iter()
-        .map(|k| (strsim::jaro_winkler(key, k), k))
-        .filter(|(similarity, _)| *similarity >= SUGGEST_SIMILARITY)
-        .max_by(|a, b| a.0.total_cmp(&b.0))
-        .map(|(_, k)| k.clone())
+    closest(key, known)
 }
-
-/// The Jaro–Winkler similarity from which an unknown key is offered a known one.
-const SUGGEST_SIMILARITY: f64 = 0.85;
 
 fn slot<'a>(tree: &'a mut Value, key: &str) -> Option<&'a mut Value> {
     let mut cur = tree;
@@ -147,9 +139,10 @@ impl Resolver {
                     .map(|()| self.explicit.push("portion_schedule".into()))
                     .map_err(|_| ConfigError::BadValue {
                         key: "portions".into(),
-                        reason: format!(
-                            "{}, or a list of cumulative fractions",
-                            not_one_of(&value, &spellings::<Schedule>())
+                        reason: not_one_of_or(
+                            &value,
+                            &spellings::<Schedule>(),
+                            " nor a list of cumulative fractions",
                         ),
                     });
             }

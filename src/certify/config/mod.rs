@@ -60,12 +60,32 @@ pub enum ConfigError {
 
 type Result<T> = std::result::Result<T, ConfigError>;
 
-/// "; did you mean `k`?" for a suggested key `k`, else nothing.
+/// "; did you mean `k`?" for a suggested key or value `k`, else nothing.
 fn did_you_mean(suggestion: &Option<String>) -> String {
     suggestion
         .as_ref()
         .map_or_else(String::new, |k| format!("; did you mean `{k}`?"))
 }
+
+/// The candidate a mistyped `word` most likely meant: one equal to it up to case and `_`
+/// for `-` (`NR_I` → `nr-i`), else the most similar by Jaro–Winkler similarity (on lower
+/// case) when that is at least [`SUGGEST_SIMILARITY`]; `None` when none is close.
+fn closest(word: &str, candidates: &[String]) -> Option<String> {
+    let normal = |w: &str| w.to_lowercase().replace('_', "-");
+    let word = normal(word);
+    if let Some(c) = candidates.iter().find(|c| normal(c) == word) {
+        return Some(c.clone());
+    }
+    candidates
+        .iter()
+        .map(|c| (strsim::jaro_winkler(&word, &normal(c)), c))
+        .filter(|(similarity, _)| *similarity >= SUGGEST_SIMILARITY)
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, c)| c.clone())
+}
+
+/// The Jaro–Winkler similarity from which a mistyped key or value is offered a known one.
+const SUGGEST_SIMILARITY: f64 = 0.85;
 
 /// The bounded loss.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
