@@ -174,57 +174,7 @@ impl Framer {
                     }
                     n
                 }
-                State::ChunkRecords {
-                    left,
-                    buf,
-                    have,
-                    skip,
-                    padding: _,
-                } => {
-                    if *skip > 0 {
-                        let n = (*skip).min(bytes.len() as u64);
-                        *skip -= n;
-                        *left -= n;
-                        n as usize
-                    } else {
-                        if *have == 0 && *left < RECORD_HEADER_LEN as u64 {
-                            let left = *left;
-                            return Err(self.chunk_record_error(format!(
-                                "the chunk's records end {left} bytes after byte {}, inside \
-                                 the 9-byte opcode and length of a record",
-                                self.pos
-                            )));
-                        }
-                        let n = (RECORD_HEADER_LEN - *have).min(bytes.len());
-                        buf[*have..*have + n].copy_from_slice(&bytes[..n]);
-                        *have += n;
-                        *left -= n as u64;
-                        if *have == RECORD_HEADER_LEN {
-                            *have = 0;
-                            let (opcode, len) = record_header(&buf[..]);
-                            let start = self.pos + n as u64 - RECORD_HEADER_LEN as u64;
-                            if len > *left {
-                                let end = self.pos + n as u64 + *left;
-                                return Err(self.chunk_record_error(format!(
-                                    "the {} record at byte {start} inside the chunk declares \
-                                     {len} bytes, past the end of the chunk's records at byte \
-                                     {end}",
-                                    kind(opcode)
-                                )));
-                            }
-                            if len > self.limits.max_record_bytes {
-                                return Err(IngestError::McapTooLarge {
-                                    what: record_in_chunk(opcode),
-                                    at: self.record(),
-                                    size: len,
-                                    limit: self.limits.max_record_bytes,
-                                });
-                            }
-                            *skip = len;
-                        }
-                        n
-                    }
-                }
+                State::ChunkRecords { .. } => self.chunk_records(bytes)?,
                 State::Body { remaining } => {
                     let n = (*remaining).min(bytes.len() as u64);
                     *remaining -= n;
@@ -261,6 +211,64 @@ impl Framer {
             bytes = &bytes[taken..];
         }
         Ok(())
+    }
+
+    /// Follows the bytes of a chunk's records: skips the body of the record in progress, or
+    /// reads the next record's 9-byte opcode and length and checks the length against what is
+    /// left of the chunk and the record-size limit. Returns how many of `bytes` it took.
+    fn chunk_records(&mut self, bytes: &[u8]) -> Result<usize, IngestError> {
+        let State::ChunkRecords {
+            left,
+            buf,
+            have,
+            skip,
+            padding: _,
+        } = &mut self.state
+        else {
+            unreachable!("called in the ChunkRecords state");
+        };
+        if *skip > 0 {
+            let n = (*skip).min(bytes.len() as u64);
+            *skip -= n;
+            *left -= n;
+            return Ok(n as usize);
+        }
+        if *have == 0 && *left < RECORD_HEADER_LEN as u64 {
+            let left = *left;
+            return Err(self.chunk_record_error(format!(
+                "the chunk's records end {left} bytes after byte {}, inside the 9-byte opcode \
+                 and length of a record",
+                self.pos
+            )));
+        }
+        let n = (RECORD_HEADER_LEN - *have).min(bytes.len());
+        buf[*have..*have + n].copy_from_slice(&bytes[..n]);
+        *have += n;
+        *left -= n as u64;
+        if *have < RECORD_HEADER_LEN {
+            return Ok(n);
+        }
+        *have = 0;
+        let (opcode, len) = record_header(&buf[..]);
+        if len > *left {
+            let start = self.pos + n as u64 - RECORD_HEADER_LEN as u64;
+            let end = self.pos + n as u64 + *left;
+            return Err(self.chunk_record_error(format!(
+                "the {} record at byte {start} inside the chunk declares {len} bytes, past the \
+                 end of the chunk's records at byte {end}",
+                kind(opcode)
+            )));
+        }
+        if len > self.limits.max_record_bytes {
+            return Err(IngestError::McapTooLarge {
+                what: record_in_chunk(opcode),
+                at: self.record(),
+                size: len,
+                limit: self.limits.max_record_bytes,
+            });
+        }
+        *skip = len;
+        Ok(n)
     }
 
     fn start_record(&mut self, opcode: u8, len: u64, start: u64) -> Result<(), IngestError> {
