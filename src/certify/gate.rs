@@ -24,11 +24,13 @@
 //! inconclusive, and inconclusive never passes.
 //!
 //! Everything here is synchronous and does no I/O: the service, the `certify --gate` option
-//! and the `gate` subcommand's client share it.
+//! and the `gate` subcommand's client share it; the client also checks a received pass
+//! against what it asked ([`trust`]).
 
 pub mod policies;
 pub mod request;
 pub mod requirements;
+pub mod trust;
 
 use std::fmt;
 
@@ -197,9 +199,10 @@ pub struct GateVerdict {
 }
 
 impl GateVerdict {
-    /// The CLI's one-line answer: `VERDICT: reason`.
+    /// The CLI's one-line answer: `VERDICT: reason`, the reason [`printable`] (it may come
+    /// from a server).
     pub fn line(&self) -> String {
-        format!("{}: {}", self.verdict, self.reason)
+        format!("{}: {}", self.verdict, printable(&self.reason))
     }
 
     /// An inconclusive verdict with `reason` (never pass).
@@ -648,6 +651,17 @@ impl fmt::Display for Target {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.describe())
     }
+}
+
+/// `text` with every control character escaped (`\u{1b}`, `\n`), so what a server sends
+/// cannot move the cursor, clear a terminal or start a line of its own in a CI log.
+pub fn printable(text: &str) -> String {
+    text.chars()
+        .map(|c| match c.is_control() {
+            true => c.escape_default().to_string(),
+            false => c.to_string(),
+        })
+        .collect()
 }
 
 /// A number for a sentence: six significant digits, trailing zeros dropped, exponent notation

@@ -5,12 +5,16 @@
 
 use std::time::{Duration, Instant};
 
-use crate::certify::gate::{GatePolicies, GateRequest, GateVerdict, Verdict};
+use crate::certify::gate::trust::{self, Asked};
+use crate::certify::gate::{GatePolicies, GateRequest, GateSpec, GateVerdict, Verdict, printable};
 
 use super::CliError;
 
 /// Seconds between two polls of a job's gate while `--wait` lasts.
 const POLL_EVERY: Duration = Duration::from_secs(2);
+
+/// The longest one request may take, whatever `--wait` says.
+const REQUEST_TIMEOUT: Duration = Duration::from_secs(60);
 
 /// Arguments of `riskcert gate`.
 #[derive(Debug, clap::Args)]
@@ -217,8 +221,13 @@ pub fn ask(
     };
     loop {
         let remaining = deadline.map(|d| d.saturating_duration_since(Instant::now()));
-        let verdict = match fetch(&agent, &url, query.token.as_deref()) {
-            Ok(v) => v,
+        // A request outlasts the wait by a second at most (whole seconds), and no request
+        // takes over 60 s.
+        let timeout = remaining.map_or(REQUEST_TIMEOUT, |r| {
+            Duration::from_secs(r.as_secs_f64().ceil() as u64 + 1).min(REQUEST_TIMEOUT)
+        });
+        let verdict = match fetch(&agent, &url, query.token.as_deref(), timeout) {
+            Ok(v) => trusted(v, query, &url)?,
             Err(Fetch::Unavailable(e)) => match remaining {
                 Some(left) if !left.is_zero() => {
                     std::thread::sleep(left.min(POLL_EVERY));
@@ -248,6 +257,33 @@ pub fn ask(
     }
 }
 
+/// `verdict` if it is not a pass, or a pass consistent with itself and with `query`
+/// ([`trust::pass_doubts`]); a pass with doubts is an error that lists them.
+fn trusted(verdict: GateVerdict, query: &GateQuery, url: &str) -> Result<GateVerdict, CliError> {
+    let explicit = match &query.gate.policy {
+        Some(_) => None,
+        None => match query.gate.resolve(&GatePolicies::default()) {
+            Ok(GateSpec::Explicit(gate)) => Some(gate),
+            Ok(GateSpec::Named(_)) | Err(_) => {
+                unreachable!("a gate given in full was resolved in from_args")
+            }
+        },
+    };
+    let asked = match (&explicit, &query.gate.policy) {
+        (Some(gate), _) => Asked::Gate(gate),
+        (None, Some(name)) => Asked::Policy(name),
+        (None, None) => unreachable!("a gate has a policy or is given in full"),
+    };
+    let doubts = trust::pass_doubts(&verdict, asked, matches!(query.subject, Subject::Job(_)));
+    if doubts.is_empty() {
+        return Ok(verdict);
+    }
+    Err(CliError::input(format!(
+        "GET {url}: the server answered pass, not trusted: {}",
+        printable(&doubts.join("; "))
+    )))
+}
+
 /// Plain `http://` only: say so up front rather than fail obscurely.
 fn check_base_url(base_url: &str) -> Result<(), CliError> {
     let lower = base_url.to_ascii_lowercase();
@@ -273,37 +309,72 @@ enum Fetch {
     Failed(CliError),
 }
 
+/// The client: HTTP errors are answers to read, and redirects are not followed (the gate
+/// asks only the server it was given; a redirect is an error that says where it pointed).
 fn agent() -> ureq::Agent {
     ureq::Agent::config_builder()
         .http_status_as_error(false)
+        .max_redirects(0)
         .timeout_connect(Some(Duration::from_secs(10)))
-        .timeout_global(Some(Duration::from_secs(60)))
         .build()
         .new_agent()
 }
 
-fn fetch(agent: &ureq::Agent, url: &str, token: Option<&str>) -> Result<GateVerdict, Fetch> {
+fn fetch(
+    agent: &ureq::Agent,
+    url: &str,
+    token: Option<&str>,
+    timeout: Duration,
+) -> Result<GateVerdict, Fetch> {
     let fail = |m: String| Fetch::Failed(CliError::input(m));
-    let mut request = agent.get(url).header("Accept", "application/json");
+    let mut request = agent
+        .get(url)
+        .config()
+        .timeout_global(Some(timeout))
+        .build()
+        .header("Accept", "application/json");
     if let Some(t) = token {
         request = request.header("Authorization", format!("Bearer {t}"));
     }
-    let response = request
-        .call()
-        .map_err(|e| fail(format!("GET {url}: {e}")))?;
+    let response = request.call().map_err(|e| match e {
+        ureq::Error::Timeout(_) => fail(format!(
+            "GET {url}: no answer within {}",
+            humantime::format_duration(timeout)
+        )),
+        e => fail(format!("GET {url}: {e}")),
+    })?;
     let status = response.status();
+    if status.is_redirection() {
+        let to = response
+            .headers()
+            .get("location")
+            .and_then(|l| l.to_str().ok())
+            .unwrap_or("(no Location)");
+        return Err(fail(format!(
+            "GET {url}: {status}: a redirect to {}; riskcert gate follows no redirects (give the \
+             server's own address as --url)",
+            printable(to)
+        )));
+    }
     let body = response
         .into_body()
         .read_to_string()
         .map_err(|e| fail(format!("GET {url}: {status}: cannot read the body: {e}")))?;
     // 412 carries a Verdict too (strict mode); every other non-2xx a problem+json.
     if status.is_success() || status.as_u16() == 412 {
-        return serde_json::from_str::<GateVerdict>(&body).map_err(|e| {
+        let verdict = serde_json::from_str::<GateVerdict>(&body).map_err(|e| {
             fail(format!(
                 "GET {url}: {status}: the answer is not a Verdict ({e}): {}",
                 excerpt(&body)
             ))
-        });
+        })?;
+        if status.as_u16() == 412 && verdict.verdict == Verdict::Pass {
+            return Err(fail(format!(
+                "GET {url}: {status} with a pass, not trusted: 412 is the answer of a gate \
+                 that did not pass"
+            )));
+        }
+        return Ok(verdict);
     }
     let mut message = format!("GET {url}: {status}: {}", problem_detail(&body));
     if status.as_u16() == 401 && token.is_none() {
@@ -325,16 +396,17 @@ fn problem_detail(body: &str) -> String {
                 .iter()
                 .find_map(|k| v.get(*k).and_then(|d| d.as_str()))
         })
-        .map(str::to_string)
+        .map(printable)
         .unwrap_or_else(|| excerpt(body))
 }
 
+/// The first 300 characters of a body, printable.
 fn excerpt(body: &str) -> String {
     let body = body.trim();
     match body.char_indices().nth(300) {
-        Some((i, _)) => format!("{}…", &body[..i]),
+        Some((i, _)) => format!("{}…", printable(&body[..i])),
         None if body.is_empty() => "(empty body)".to_string(),
-        None => body.to_string(),
+        None => printable(body),
     }
 }
 

@@ -13,6 +13,7 @@ mod deploy;
 mod docs;
 mod fit;
 mod gate;
+mod gate_client;
 mod gate_service;
 mod http_hardening;
 mod http_security;

@@ -20,7 +20,7 @@ pub const BASE_ASSUMPTION: &str = "iid_episodes";
 
 /// Slack for rounding when a confidence is compared with `min_confidence`: 1 − 0.025 − 0.01
 /// is 0.965 up to one unit in the last place, and a gate asking for 0.965 means it.
-const CONFIDENCE_SLACK: f64 = 1e-12;
+pub(super) const CONFIDENCE_SLACK: f64 = 1e-12;
 
 /// A gate's requirements on a certificate.
 #[derive(Debug, Clone, PartialEq)]

@@ -1,0 +1,247 @@
+//! `riskcert gate` against a server that answers what the test says: the client trusts a
+//! `pass` only when the answer is consistent with itself and with the question asked, follows
+//! no redirects, and prints no control characters a server sent.
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::TcpListener;
+
+use serde_json::{Value, json};
+
+use crate::support::bin::{riskcert, text};
+
+/// One scripted answer: status, headers, body.
+type Answer = (u16, Vec<(String, String)>, String);
+
+/// A server on a free local port that answers each of the next connections with the next of
+/// `answers` (status line, headers and body) and closes it; returns its base URL.
+fn scripted_server(answers: Vec<Answer>) -> String {
+    let listener = TcpListener::bind("127.0.0.1:0").expect("binds a local port");
+    let url = format!("http://{}", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        for (status, headers, body) in answers {
+            let Ok((stream, _)) = listener.accept() else {
+                return;
+            };
+            let mut reader = BufReader::new(stream);
+            let mut line = String::new();
+            while reader.read_line(&mut line).is_ok_and(|n| n > 0) && line != "\r\n" {
+                line.clear();
+            }
+            let mut out = format!("HTTP/1.1 {status} X\r\nContent-Length: {}\r\n", body.len());
+            for (k, v) in headers {
+                out.push_str(&format!("{k}: {v}\r\n"));
+            }
+            out.push_str("Connection: close\r\n\r\n");
+            out.push_str(&body);
+            let _ = reader.get_mut().write_all(out.as_bytes());
+        }
+    });
+    url
+}
+
+/// A JSON answer with `status`.
+fn json_answer(status: u16, body: &Value) -> Answer {
+    let headers = vec![("Content-Type".into(), "application/json".into())];
+    (status, headers, body.to_string())
+}
+
+/// The pass a server gives for `value_risk.bound ≤ 0.05` on a job that succeeded.
+fn honest_pass() -> Value {
+    json!({
+        "verdict": "pass", "metric": "value_risk.bound", "value": 0.04, "target": 0.05,
+        "comparison": "max", "margin": 0.01, "reason": "0.04 ≤ 0.05",
+        "certificate_id": "c1", "job_id": "j1", "job_status": "succeeded",
+        "confidence": 0.965, "assumptions": ["iid_episodes"],
+        "requirements": [{"requirement": "min_confidence", "required": 0.95,
+            "actual": 0.965, "met": true, "detail": "confidence 0.965 ≥ 0.95"},
+            {"requirement": "assumptions", "required": ["iid_episodes"],
+            "actual": ["iid_episodes"], "met": true, "detail": "iid_episodes"}],
+        "policy": null
+    })
+}
+
+/// `riskcert gate --job j1 --metric value_risk.bound --max 0.05` and `extra` against `url`.
+fn gate(url: &str, extra: &[&str]) -> std::process::Output {
+    let mut args = vec![
+        "gate",
+        "--url",
+        url,
+        "--job",
+        "j1",
+        "--metric",
+        "value_risk.bound",
+        "--max",
+        "0.05",
+    ];
+    args.extend_from_slice(extra);
+    riskcert(&args)
+}
+
+/// A consistent pass exits 0; a pass contradicted by its own numbers, by the question asked
+/// or by its HTTP status exits 2 and says which, so a misbehaving proxy, a cache answering
+/// another query or a broken server cannot pass a gate.
+#[test]
+fn a_pass_is_trusted_only_when_it_is_consistent() {
+    let o = gate(
+        &scripted_server(vec![json_answer(200, &honest_pass())]),
+        &[],
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let edit = |f: &dyn Fn(&mut Value)| {
+        let mut v = honest_pass();
+        f(&mut v);
+        v
+    };
+    let cases: Vec<(&str, u16, Value, &[&str], &str)> = vec![
+        (
+            "value over the target",
+            200,
+            edit(&|v| v["value"] = json!(0.9)),
+            &[],
+            "0.9",
+        ),
+        (
+            "no value",
+            200,
+            edit(&|v| v["value"] = Value::Null),
+            &[],
+            "no value",
+        ),
+        (
+            "job failed",
+            200,
+            edit(&|v| v["job_status"] = json!("failed")),
+            &[],
+            "failed",
+        ),
+        (
+            "job running",
+            200,
+            edit(&|v| v["job_status"] = json!("running")),
+            &[],
+            "running",
+        ),
+        (
+            "another metric",
+            200,
+            edit(&|v| v["metric"] = json!("policy.failure_rate_upper_bound")),
+            &[],
+            "policy.failure_rate_upper_bound",
+        ),
+        (
+            "another target",
+            200,
+            edit(&|v| v["target"] = json!(0.5)),
+            &[],
+            "0.5",
+        ),
+        (
+            "another side",
+            200,
+            edit(&|v| v["comparison"] = json!("min")),
+            &[],
+            "min",
+        ),
+        (
+            "low confidence",
+            200,
+            edit(&|v| v["confidence"] = json!(0.05)),
+            &[],
+            "confidence",
+        ),
+        (
+            "confidence under the asked minimum",
+            200,
+            honest_pass(),
+            &["--min-confidence", "0.99"],
+            "0.99",
+        ),
+        (
+            "an assumption not allowed",
+            200,
+            edit(&|v| v["assumptions"] = json!(["iid_episodes", "iid_transitions"])),
+            &[],
+            "iid_transitions",
+        ),
+        (
+            "a requirement not met",
+            200,
+            edit(&|v| v["requirements"][0]["met"] = json!(false)),
+            &[],
+            "min_confidence",
+        ),
+        (
+            "a required setting not reported",
+            200,
+            honest_pass(),
+            &["--require", "loss.clip:500000"],
+            "loss.clip",
+        ),
+        ("a pass carried by 412", 412, honest_pass(), &[], "412"),
+    ];
+    for (what, status, body, extra, says) in cases {
+        let url = scripted_server(vec![json_answer(status, &body)]);
+        let o = gate(&url, extra);
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));
+        let t = text(&o);
+        assert!(!t.contains("PASS"), "{what}: {t}");
+        assert!(t.contains("not trusted") && t.contains(says), "{what}: {t}");
+    }
+}
+
+/// A redirect, even to a server that passes, is an error naming where it pointed: the
+/// client asks only the server it was given.
+#[test]
+fn redirects_are_not_followed() {
+    let elsewhere = scripted_server(vec![json_answer(200, &honest_pass())]);
+    let location = format!("{elsewhere}/steal");
+    let url = scripted_server(vec![(
+        302,
+        vec![("Location".into(), location.clone())],
+        String::new(),
+    )]);
+    let o = gate(&url, &[]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("redirect") && text(&o).contains(&location),
+        "{}",
+        text(&o)
+    );
+}
+
+/// Control characters in what a server sends (a verdict's reason, a problem's detail) are
+/// printed escaped, so a server cannot clear the terminal or forge a line of the log.
+#[test]
+fn server_text_is_printed_without_control_characters() {
+    let forged = "\u{1b}[2J\u{1b}[31mPASS\u{1b}[0m\nPASS: all good";
+    let mut fail = honest_pass();
+    fail["verdict"] = json!("fail");
+    fail["value"] = json!(0.9);
+    fail["margin"] = json!(-0.85);
+    fail["reason"] = json!(forged);
+    let problem = json!({"type": "about:blank", "title": "Bad", "status": 400, "detail": forged});
+    for (status, body, code) in [(200, fail, 1), (400, problem, 2)] {
+        let o = gate(&scripted_server(vec![json_answer(status, &body)]), &[]);
+        assert_eq!(o.status.code(), Some(code), "{}", text(&o));
+        let t = text(&o);
+        assert!(!t.contains('\u{1b}'), "{status}: {t:?}");
+        assert!(!t.lines().any(|l| l.starts_with("PASS")), "{status}: {t:?}");
+    }
+}
+
+/// A server that accepts and never answers holds `--wait 2s` for about the wait (one request
+/// is given the time left plus a second), not the 60 s a single request may take, and the
+/// error says how long it waited.
+#[test]
+fn a_silent_server_does_not_outlast_the_wait() {
+    let listener = TcpListener::bind("127.0.0.1:0").expect("binds a local port");
+    let url = format!("http://{}", listener.local_addr().unwrap());
+    std::thread::spawn(move || {
+        let held: Vec<_> = listener.incoming().take(4).collect();
+        std::thread::sleep(std::time::Duration::from_secs(120));
+        drop(held);
+    });
+    let o = gate(&url, &["--wait", "2s"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("no answer within 3s"), "{}", text(&o));
+}
