@@ -64,7 +64,7 @@ pub struct ServeArgs {
     /// `SECRET:read` (GET routes and gates only) or `SECRET:metrics` (only /metrics, which
     /// then needs a token). None: no authentication. Prefer --token-file: arguments are
     /// visible to every local user (`ps`).
-    #[arg(long = "token", env = "RISKCERT_TOKENS", value_delimiter = ',', value_parser = parse_token)]
+    #[arg(long = "token", env = "RISKCERT_TOKENS", value_delimiter = ',', value_parser = token_arg)]
     pub tokens: Vec<TokenArg>,
     /// Named gate policies (a JSON file, see deploy/gate-policies.example.json) that gates
     /// reference as `policy=NAME`; a malformed file stops start-up.
@@ -162,29 +162,47 @@ pub struct ServeArgs {
 }
 
 /// A parsed `--token`.
+/// One `--token` value as given: parsed (and checked) by [`tokens`], so that no error
+/// message repeats it; its `Debug` hides it.
 #[derive(Clone)]
-pub struct TokenArg(Token);
+pub struct TokenArg(String);
 
 impl std::fmt::Debug for TokenArg {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        self.0.fmt(f)
+        f.write_str("TokenArg(***)")
     }
 }
 
-fn parse_token(s: &str) -> Result<TokenArg, String> {
+fn token_arg(s: &str) -> Result<TokenArg, String> {
+    Ok(TokenArg(s.to_string()))
+}
+
+/// `SECRET`, or `SECRET:SCOPE` with SCOPE exactly `read`, `write` or `metrics`. Anything else
+/// after a last `:` is an error rather than part of a write-scoped secret (a mistyped
+/// `:READ` or `:ro` would otherwise grant write access); a secret containing `:` is given
+/// with its scope written out. Messages never repeat the token.
+fn parse_token(s: &str) -> Result<Token, String> {
     let (secret, scope) = match s.rsplit_once(':') {
         Some((secret, "read")) => (secret, Scope::Read),
         Some((secret, "write")) => (secret, Scope::Write),
         Some((secret, "metrics")) => (secret, Scope::Metrics),
-        _ => (s, Scope::Write),
+        Some(_) => {
+            return Err(
+                "what follows the last `:` is not a scope: give exactly `read`, `write` \
+                        or `metrics` (lower case), or write the scope out (SECRET:write) when \
+                        the secret itself contains `:`"
+                    .into(),
+            );
+        }
+        None => (s, Scope::Write),
     };
     if secret.len() < 16 || !secret.bytes().all(|b| b.is_ascii_graphic()) {
         return Err("a token must be at least 16 visible ASCII characters (then optionally :read, :write or :metrics)".into());
     }
-    Ok(TokenArg(Token {
+    Ok(Token {
         secret: secret.to_string(),
         scope,
-    }))
+    })
 }
 
 fn parse_flops(s: &str) -> Result<f64, String> {
@@ -321,28 +339,44 @@ pub fn load_gate_policies(path: Option<&std::path::Path>) -> Result<GatePolicies
     GatePolicies::parse(&text).map_err(|e| format!("--gate-policies {}: {e}", path.display()))
 }
 
-/// `--token` and the lines of `--token-file` together.
+/// `--token` and the lines of `--token-file` together, each secret once. Errors name the
+/// `--token` value by its position or the file's line, never the token.
 fn tokens(args: &ServeArgs) -> Result<Vec<Token>, String> {
-    let mut out: Vec<Token> = args.tokens.iter().map(|t| t.0.clone()).collect();
-    let Some(path) = &args.token_file else {
-        return Ok(out);
-    };
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("--token-file {}: {e}", path.display()))?;
-    for (n, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
+    let mut out: Vec<(String, Token)> = Vec::new();
+    for (k, t) in args.tokens.iter().enumerate() {
+        let token = parse_token(t.0.trim()).map_err(|e| format!("--token value {}: {e}", k + 1))?;
+        out.push((format!("--token value {}", k + 1), token));
+    }
+    if let Some(path) = &args.token_file {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("--token-file {}: {e}", path.display()))?;
+        let mut found = false;
+        for (n, line) in text.lines().enumerate() {
+            let line = line.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let token = parse_token(line)
+                .map_err(|e| format!("--token-file {} line {}: {e}", path.display(), n + 1))?;
+            out.push((
+                format!("--token-file {} line {}", path.display(), n + 1),
+                token,
+            ));
+            found = true;
         }
-        // The message never repeats the line: it is a secret.
-        let t = parse_token(line)
-            .map_err(|e| format!("--token-file {} line {}: {e}", path.display(), n + 1))?;
-        out.push(t.0);
+        if !found {
+            return Err(format!("--token-file {}: no token in it", path.display()));
+        }
     }
-    if out.is_empty() {
-        return Err(format!("--token-file {}: no token in it", path.display()));
+    for (i, (at, t)) in out.iter().enumerate() {
+        if let Some((again, _)) = out[..i].iter().find(|(_, u)| u.secret == t.secret) {
+            return Err(format!(
+                "{again} and {at} give the same secret: each secret has one scope (remove the \
+                 line or value you do not mean)"
+            ));
+        }
     }
-    Ok(out)
+    Ok(out.into_iter().map(|(_, t)| t).collect())
 }
 
 /// Warn when a token file can be read by other local users.

@@ -183,6 +183,66 @@ fn token_file_scopes_and_bearer_case() {
     assert!(!err.contains(secret_like), "{err}");
 }
 
+/// A token's scope is one of `read`, `write`, `metrics`, exactly: a mistyped scope
+/// (`:READ`, `:ro`) would otherwise become part of a secret with write scope, and one secret
+/// given twice (demoted by adding it again as `:read`) would keep its first scope. Either
+/// stops start-up with exit 2, naming where, never echoing the secret.
+#[test]
+fn token_scopes_are_exact_and_secrets_unique() {
+    let dir = temp_dir("token-scopes");
+    let file = dir.join("tokens");
+    let secret = "scope-probe-token-0123456789";
+    // A server that starts is killed after 20 s, so a regression fails instead of hanging.
+    let start = |args: &[&str]| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["serve", "--data-dir"])
+            .arg(dir.join("data"))
+            .args(["--bind", "127.0.0.1:0", "--workers", "0"])
+            .args(args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        for _ in 0..200 {
+            if child.try_wait().unwrap().is_some() {
+                break;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        let _ = child.kill();
+        child.wait_with_output().unwrap()
+    };
+    let file_arg = file.to_str().unwrap();
+    for (what, lines, says) in [
+        ("upper case", format!("{secret}:READ\n"), "line 1"),
+        ("unknown scope", format!("# c\n{secret}:ro\n"), "line 2"),
+        (
+            "twice",
+            format!("{secret}\n{secret}:read\n"),
+            "line 2 give the same secret",
+        ),
+    ] {
+        std::fs::write(&file, lines).unwrap();
+        let o = start(&["--token-file", file_arg]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{what}: {err}");
+        assert!(err.contains(says) && !err.contains(secret), "{what}: {err}");
+    }
+    for (what, tokens) in [
+        ("unknown scope", format!("{secret}:admin")),
+        ("twice", format!("{secret}:write,{secret}:read")),
+        ("a space inside", format!("{secret}, {secret} x")),
+    ] {
+        let o = start(&["--token", &tokens]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{what}: {err}");
+        assert!(
+            err.contains("--token") && !err.contains(secret),
+            "{what}: {err}"
+        );
+    }
+}
+
 /// F18 (files): a data directory the server creates is 0700 with `uploads/` and `tmp/`
 /// 0700, and the database, its WAL and every stored upload are 0600.
 #[test]
