@@ -129,6 +129,10 @@ fn bad_settings_name_the_key() {
         ("stages=5", "stages"),
         ("loss.clip=-3", "loss.clip"),
         ("return_range=5,1", "return_range"),
+        // Finite ends whose width R_max − R_min is not: every return statement would be NaN.
+        ("return_range=-1e308,1e308", "return_range"),
+        ("train.statement_patience=0", "train.statement_patience"),
+        ("train.patience=0", "train.patience"),
         ("portions=0.5,0.4,1", "portions"),
         ("method=magic", "method"),
         ("preset=loose", "preset"),

@@ -476,3 +476,28 @@ fn selection_settings_are_checked() {
         assert!(e.contains(&format!("config key `{key}`")), "{bad}: {e}");
     }
 }
+
+/// A setting the run cannot honour is refused with advice that can be followed: with one
+/// portion (T = 1), `bound_start` cannot exceed 1, so the advice is the standardization.
+#[test]
+fn standardization_advice_fits_the_portion_count() {
+    let v = simple_set(12, 10, 3);
+    let advice = |extra: &[&str]| run(&v, None, SMALL, extra).unwrap_err().to_string();
+    let one = advice(&[
+        "method=recursive",
+        "portions=1",
+        "bound_start=1",
+        "model.standardize=first_portion",
+    ]);
+    assert!(
+        one.contains("`bound_start`") && one.contains("T = 1"),
+        "{one}"
+    );
+    assert!(!one.contains("bound_start ≥ 2"), "{one}");
+    let six = advice(&[
+        "method=recursive",
+        "bound_start=1",
+        "model.standardize=first_portion",
+    ]);
+    assert!(six.contains("set bound_start ≥ 2"), "{six}");
+}

@@ -114,11 +114,11 @@ fn validate_declared(c: &Config) -> Result<()> {
         ));
     }
     if let Some([lo, hi]) = c.return_range
-        && !(lo.is_finite() && hi.is_finite() && hi > lo)
+        && !(lo.is_finite() && hi.is_finite() && hi > lo && (hi - lo).is_finite())
     {
         return Err(bad(
             "return_range",
-            format!("[{lo}, {hi}]: need finite R_min < R_max"),
+            format!("[{lo}, {hi}]: need finite R_min < R_max with a finite width R_max − R_min"),
         ));
     }
     if c.time_feature && c.time_limit.is_none() {
@@ -155,11 +155,11 @@ fn validate_model(c: &Config) -> Result<()> {
     if c.train.batch_size == 0 {
         return Err(bad("train.batch_size", "must be ≥ 1"));
     }
-    if c.train.patience == 0 || c.train.statement_patience == 0 {
-        return Err(bad(
-            "train.patience",
-            "patience and statement_patience must be ≥ 1",
-        ));
+    if c.train.patience == 0 {
+        return Err(bad("train.patience", "must be ≥ 1"));
+    }
+    if c.train.statement_patience == 0 {
+        return Err(bad("train.statement_patience", "must be ≥ 1"));
     }
     if c.train.epochs == 0 {
         return Err(bad("train.epochs", "must be ≥ 1"));

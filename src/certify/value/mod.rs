@@ -208,11 +208,17 @@ fn check_settings(config: &Config, budget: &Budget, episodes: usize) -> Result<(
         && config.bound_start < 2
         && budget.recursive.is_some()
     {
+        // bound_start ranges over 1..=T: with T = 1 only the standardization can change.
+        let fix = match config.stages {
+            1 => "with one portion (T = 1) set model.standardize=none, or give more portions",
+            _ => "set bound_start ≥ 2 or model.standardize=none",
+        };
         return Err(CertifyError::Setting {
             key: "bound_start".into(),
-            reason: "model.standardize=first_portion computes the standardization from S_1, so the \
-                     recursive bounds must exclude S_1: set bound_start ≥ 2 or model.standardize=none"
-                .into(),
+            reason: format!(
+                "model.standardize=first_portion computes the standardization from S_1, so the \
+                 recursive bounds must exclude S_1: {fix}"
+            ),
         });
     }
     if episodes < 2 {
