@@ -231,14 +231,14 @@ fn check_incumbent_dims(inc: &IncumbentUpload, candidate: &RolloutSet) -> Result
 /// into uploads within the size limit, validate them, then store the job (or replay the one
 /// an idempotency key already names) and answer `202`.
 async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Response, ApiError> {
-    admit(st).await?;
+    let headers = req.headers().clone();
+    let key = idempotency_key(&headers, req.extensions().get::<Caller>())?;
+    admit(st, key.as_deref()).await?;
     // Before the body is read: an unusable incumbent stores nothing.
     let incumbent = match params.take("incumbent") {
         Some(id) => Some(incumbent_of(st, &id).await?),
         None => None,
     };
-    let headers = req.headers().clone();
-    let key = idempotency_key(&headers, req.extensions().get::<Caller>())?;
     let max = st.inner.config.max_upload_bytes;
     check_body_headers(&headers, max)?;
     let mut budget = Budget { used: 0, max };
@@ -256,8 +256,11 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
     store_job(st, parts, request, key, &checked).await
 }
 
-/// Refuses a submission while the server drains or its queue is full (`503` with a retry).
-async fn admit(st: &AppState) -> Result<(), ApiError> {
+/// Refuses a submission while the server drains or its queue is full (`503` with a retry),
+/// before its body is read. A full queue lets through a request whose `Idempotency-Key` was
+/// used, a likely retry of a lost `202`: its body decides (a replay is answered with its
+/// job; anything else meets the cap again when the job is inserted).
+async fn admit(st: &AppState, key: Option<&str>) -> Result<(), ApiError> {
     if st.draining() {
         return Err(ApiError::Unavailable {
             detail: "this server is shutting down and accepts no new jobs; retry on another instance or after the restart".into(),
@@ -266,6 +269,11 @@ async fn admit(st: &AppState) -> Result<(), ApiError> {
     }
     let depth = st.inner.store.queue_depth().await?;
     if depth >= st.inner.config.max_queued {
+        if let Some(k) = key
+            && st.inner.store.idempotency_key_used(k).await?
+        {
+            return Ok(());
+        }
         return Err(ApiError::Unavailable {
             detail: format!(
                 "the queue is full ({depth} jobs waiting, --max-queued {}); retry later",

@@ -73,6 +73,18 @@ fn status_of(id: &str, s: &str) -> Result<JobStatus> {
 }
 
 impl Store {
+    /// Whether a job was submitted under this (caller-scoped) `Idempotency-Key`.
+    pub async fn idempotency_key_used(&self, key: &str) -> Result<bool> {
+        let used = on_pool!(&self.pool, |p| {
+            sqlx::query("SELECT 1 AS one FROM jobs WHERE idempotency_key = $1")
+                .bind(key)
+                .fetch_optional(p)
+                .await?
+                .is_some()
+        });
+        Ok(used)
+    }
+
     /// Find the job an `Idempotency-Key` names: `Ok(Some)` when the request matches,
     /// [`StoreError::IdempotencyConflict`] when it does not.
     pub async fn find_idempotent(&self, key: &str, request_sha256: &str) -> Result<Option<Job>> {

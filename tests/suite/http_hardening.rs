@@ -558,3 +558,50 @@ fn idempotency_keys_per_token_and_query_order_free() {
         String::from_utf8_lossy(&changed.body)
     );
 }
+
+/// A retry whose `202` was lost is answered with its job even when the queue is full (of that
+/// very job): the queue cap refuses new work, not a replay. A new key, or none, still gets the
+/// `503` before its body is used.
+#[test]
+fn a_replay_is_answered_when_the_queue_is_full() {
+    let dir = temp_dir("idem-full");
+    let srv = Server::start(&dir, &["--workers", "0", "--max-queued", "1"]);
+    let submit = |key: Option<&str>, salt: u64| {
+        let mut headers = vec![("Content-Type", "application/x-ndjson")];
+        if let Some(k) = key {
+            headers.push(("Idempotency-Key", k));
+        }
+        http(
+            &srv.url,
+            "POST",
+            &format!("/jobs?{TINY}"),
+            &headers,
+            &tiny_rollouts(salt),
+        )
+    };
+    let first = submit(Some("retry-7"), 1);
+    assert_eq!(
+        first.status,
+        202,
+        "{}",
+        String::from_utf8_lossy(&first.body)
+    );
+    let again = submit(Some("retry-7"), 1);
+    assert_eq!(
+        again.status,
+        202,
+        "{}",
+        String::from_utf8_lossy(&again.body)
+    );
+    assert_eq!(again.json()["id"], first.json()["id"]);
+    assert_eq!(again.header("idempotent-replayed"), Some("true"));
+    for (key, salt) in [(Some("retry-8"), 2), (None, 3)] {
+        let refused = submit(key, salt);
+        assert_eq!(
+            refused.status,
+            503,
+            "{key:?}: {}",
+            String::from_utf8_lossy(&refused.body)
+        );
+    }
+}
