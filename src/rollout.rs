@@ -2,6 +2,7 @@
 
 use serde::Serialize;
 use serde_json::{Map, Value};
+use sha2::{Digest, Sha256};
 
 /// Container format of an upload.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -78,6 +79,10 @@ pub struct RolloutSet {
     pub notes: Vec<String>,
     /// Provenance of the bytes.
     pub source: Source,
+    /// Each episode's content digest ([`EpisodeHasher`]), computed while an upload is
+    /// checked without keeping its step columns (`ingest::check_path`); empty when the
+    /// columns are kept, which [`RolloutSet::episode_digest`] then reads.
+    pub episode_digests: Vec<[u8; 32]>,
 }
 
 impl RolloutSet {
@@ -119,7 +124,25 @@ impl RolloutSet {
             metadata: self.metadata.clone(),
             notes: self.notes.clone(),
             source: self.source.clone(),
+            episode_digests: self.episode_digests.clone(),
         }
+    }
+
+    /// Episode `e`'s content digest ([`EpisodeHasher`]): from its step columns when the set
+    /// has them, else the one computed while it was checked; `None` when neither is there.
+    pub fn episode_digest(&self, e: usize) -> Option<[u8; 32]> {
+        let r = self.episode_range(e);
+        let has_columns = self.observations.len() == self.steps() * self.obs_dim
+            && self.actions.len() == self.steps() * self.act_dim;
+        if !has_columns {
+            return self.episode_digests.get(e).copied();
+        }
+        let mut h = EpisodeHasher::default();
+        for i in r.clone() {
+            h.observation(&self.observations[i * self.obs_dim..(i + 1) * self.obs_dim]);
+            h.action(&self.actions[i * self.act_dim..(i + 1) * self.act_dim]);
+        }
+        Some(h.finish(&self.rewards[r], self.terminated[e], self.truncated[e]))
     }
 
     /// Observation of global step `i`.
@@ -146,5 +169,49 @@ impl RolloutSet {
             }
         }
         out
+    }
+}
+
+/// The content digest of one episode, fed step by step as an upload streams (observation and
+/// action rows in step order, in any interleaving of the two):
+/// SHA-256(T ‖ SHA-256(observation bits) ‖ SHA-256(action bits) ‖ reward bits ‖ flags), with
+/// T the step count as u64 and every value's IEEE bits little-endian. Two episodes have the
+/// same digest exactly when they are the same step for step (up to SHA-256 collisions).
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeHasher {
+    observations: Sha256,
+    actions: Sha256,
+    bytes: Vec<u8>,
+}
+
+impl EpisodeHasher {
+    /// The next step's observation row.
+    pub fn observation(&mut self, row: &[f32]) {
+        Self::feed(&mut self.observations, &mut self.bytes, row);
+    }
+
+    /// The next step's action row.
+    pub fn action(&mut self, row: &[f32]) {
+        Self::feed(&mut self.actions, &mut self.bytes, row);
+    }
+
+    fn feed(h: &mut Sha256, bytes: &mut Vec<u8>, row: &[f32]) {
+        bytes.clear();
+        bytes.extend(row.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+        h.update(&bytes[..]);
+    }
+
+    /// The digest of the episode fed so far, with its rewards and end flags; the hasher is
+    /// left empty for the next episode.
+    pub fn finish(&mut self, rewards: &[f64], terminated: bool, truncated: bool) -> [u8; 32] {
+        let mut h = Sha256::new();
+        h.update((rewards.len() as u64).to_le_bytes());
+        h.update(std::mem::take(&mut self.observations).finalize());
+        h.update(std::mem::take(&mut self.actions).finalize());
+        for r in rewards {
+            h.update(r.to_bits().to_le_bytes());
+        }
+        h.update([u8::from(terminated), u8::from(truncated)]);
+        h.finalize().into()
     }
 }

@@ -1,11 +1,10 @@
 //! Duplicate episodes break the i.i.d. premise every bound rests on (validity review F11):
 //! an episode repeated across a prior block and a bound sample is data the prior has seen,
 //! and one repeated between validation and test makes the test risk no audit at all. Found
-//! here by content (a digest of each episode's step columns) and by declared seed.
+//! here by content (each episode's digest, `RolloutSet::episode_digest`, also for a set
+//! checked without its step columns) and by declared seed.
 
 use std::collections::HashMap;
-
-use sha2::{Digest, Sha256};
 
 use super::CertifyError;
 use crate::rollout::RolloutSet;
@@ -24,32 +23,6 @@ impl std::fmt::Display for Place {
             Place::Test(e) => write!(f, "test episode {e}"),
         }
     }
-}
-
-/// SHA-256 of episode `e`'s observations, actions, rewards (their bit patterns) and end
-/// flags: equal exactly when the two episodes are the same step for step.
-fn episode_digest(set: &RolloutSet, e: usize) -> [u8; 32] {
-    let r = set.episode_range(e);
-    let mut h = Sha256::new();
-    h.update((r.len() as u64).to_le_bytes());
-    for x in &set.observations[r.start * set.obs_dim..r.end * set.obs_dim] {
-        h.update(x.to_bits().to_le_bytes());
-    }
-    for x in &set.actions[r.start * set.act_dim..r.end * set.act_dim] {
-        h.update(x.to_bits().to_le_bytes());
-    }
-    for x in &set.rewards[r] {
-        h.update(x.to_bits().to_le_bytes());
-    }
-    h.update([u8::from(set.terminated[e]), u8::from(set.truncated[e])]);
-    h.finalize().into()
-}
-
-/// Whether `set` holds its step columns (a set validated by `ingest::check_path` keeps none:
-/// its content is compared when the worker reads the upload in full).
-fn has_columns(set: &RolloutSet) -> bool {
-    set.observations.len() == set.steps() * set.obs_dim
-        && set.actions.len() == set.steps() * set.act_dim
 }
 
 /// The episodes seen so far, by content digest and by declared seed: built from the
@@ -77,8 +50,8 @@ impl Seen {
     fn add(&mut self, set: &RolloutSet, place: fn(usize) -> Place) -> Result<(), CertifyError> {
         for e in 0..set.episodes() {
             let here = place(e);
-            if has_columns(set)
-                && let Some(first) = self.by_digest.insert(episode_digest(set, e), here)
+            if let Some(digest) = set.episode_digest(e)
+                && let Some(first) = self.by_digest.insert(digest, here)
             {
                 return Err(CertifyError::Data(format!(
                     "{here} repeats {first} step for step: the bounds assume independent episodes, so every episode must appear once (remove the duplicate)"

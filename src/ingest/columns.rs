@@ -6,6 +6,7 @@ use serde_json::{Map, Value};
 
 use super::error::{IngestError, Location};
 use super::limits::{IngestLimits, Limit};
+use crate::rollout::EpisodeHasher;
 
 /// Where the parser is: what the next error should name.
 #[derive(Debug, Clone, Copy, Default)]
@@ -42,6 +43,10 @@ pub(crate) struct Builder {
     pub keep_steps: bool,
     /// Remarks on what was read but not used (become `input.notes`).
     pub notes: Vec<String>,
+    /// Without the step columns: the open episode's rows, hashed as they arrive …
+    pub hasher: Option<EpisodeHasher>,
+    /// … and each completed episode's content digest (`RolloutSet::episode_digests`).
+    pub digests: Vec<[u8; 32]>,
 }
 
 impl Builder {
@@ -55,7 +60,22 @@ impl Builder {
             offsets: vec![0],
             limits,
             keep_steps,
+            hasher: (!keep_steps).then(EpisodeHasher::default),
             ..Builder::default()
+        }
+    }
+
+    /// Without the step columns: records the content digest of the episode just completed,
+    /// steps `start..end` (its rows were hashed as they arrived).
+    pub fn digest_episode(&mut self, start: usize, end: usize) {
+        if let Some(h) = self.hasher.as_mut() {
+            let e = self.terminated.len() - 1;
+            let digest = h.finish(
+                &self.rewards[start..end],
+                self.terminated[e],
+                self.truncated[e],
+            );
+            self.digests.push(digest);
         }
     }
 

@@ -253,6 +253,7 @@ pub(crate) fn finish_episode(b: &mut Builder, ep: Episode) -> Result<(), IngestE
     b.terminated.push(terminated);
     b.truncated.push(truncated);
     b.seeds.push(ep.seed.flatten());
+    b.digest_episode(end - t, end);
     Ok(())
 }
 
@@ -344,6 +345,12 @@ impl<'de> Visitor<'de> for RowSeed<'_> {
             out.push(y);
         }
         let got = out.len() - start;
+        if let Some(h) = b.hasher.as_mut() {
+            match self.which {
+                Matrix::Observations => h.observation(&out[start..]),
+                Matrix::Actions => h.action(&out[start..]),
+            }
+        }
         if !b.keep_steps {
             // Checked as it arrived; only its length matters from here on.
             out.truncate(start);

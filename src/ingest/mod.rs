@@ -535,5 +535,6 @@ fn finish(b: Builder, source: Source) -> RolloutSet {
         metadata: b.metadata.unwrap_or_default(),
         notes: b.notes,
         source,
+        episode_digests: b.digests,
     }
 }

@@ -36,6 +36,7 @@ fn episodes(returns: &[f64], failed: &[bool]) -> RolloutSet {
             compression: Compression::None,
             bytes: 0,
         },
+        episode_digests: Vec::new(),
     }
 }
 

@@ -100,6 +100,9 @@ impl Steps {
         if self.b.keep_steps {
             self.b.observations.extend_from_slice(s.observation);
             self.b.actions.extend_from_slice(s.action);
+        } else if let Some(h) = self.b.hasher.as_mut() {
+            h.observation(s.observation);
+            h.action(s.action);
         }
         self.b.rewards.push(s.reward);
         let ended = if s.terminated {
@@ -218,11 +221,13 @@ impl Steps {
     /// Closes the open episode.
     fn close(&mut self) {
         if let Some(open) = self.open.take() {
+            let start = self.b.offsets.last().copied().unwrap_or(0);
             let end = self.b.rewards.len();
             self.b.offsets.push(end);
             self.b.terminated.push(open.terminated);
             self.b.truncated.push(open.truncated);
             self.b.seeds.push(None);
+            self.b.digest_episode(start, end);
         }
     }
 

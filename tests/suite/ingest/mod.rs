@@ -224,6 +224,43 @@ fn every_container_gives_the_same_set() {
     assert_eq!(&set, first);
 }
 
+/// An upload checked without its step columns (`check_path`, as the service does before its
+/// `202`) digests each episode as it streams, to the very digest the full read computes from
+/// the columns, whatever the container (JSONL, JSON document, gzip, MCAP): so a duplicate is
+/// found at the door and by the worker alike. Distinct episodes get distinct digests.
+#[test]
+fn checked_uploads_digest_episodes_as_the_full_read_does() {
+    let dir = crate::support::tmp::TempDir::new("digests");
+    let eps = small_episodes();
+    let meta = small_metadata();
+    let doc = json!({"metadata": meta, "episodes": eps});
+    let forms: Vec<(&str, Vec<u8>)> = vec![
+        ("jsonl", jsonl(Some(&meta), &eps)),
+        ("json", serde_json::to_vec_pretty(&doc).unwrap()),
+        ("jsonl.gz", gzip(&jsonl(Some(&meta), &eps))),
+        ("mcap", crate::support::mcap_files::generated_upload(6, 5)),
+    ];
+    let mut by_form = Vec::new();
+    for (name, bytes) in &forms {
+        let path = dir.join(format!("upload.{name}"));
+        std::fs::write(&path, bytes).unwrap();
+        let checked = ingest::check_path(&path, &Default::default()).unwrap();
+        let full = ingest::read_path(&path).unwrap();
+        assert!(checked.observations.is_empty() && full.episode_digests.is_empty());
+        assert_eq!(checked.episode_digests.len(), full.episodes(), "{name}");
+        let from_columns: Vec<[u8; 32]> = (0..full.episodes())
+            .map(|e| full.episode_digest(e).unwrap())
+            .collect();
+        assert_eq!(checked.episode_digests, from_columns, "{name}");
+        let mut distinct = from_columns.clone();
+        distinct.sort_unstable();
+        distinct.dedup();
+        assert_eq!(distinct.len(), from_columns.len(), "{name}");
+        by_form.push(from_columns);
+    }
+    assert!(by_form[..3].iter().all(|d| *d == by_form[0]));
+}
+
 /// `content_sha256` follows its documented byte layout exactly, and changes when one value
 /// changes.
 #[test]

@@ -271,12 +271,12 @@ fn ant_fixture_multipart() {
     assert!(cert["value_risk"]["test"].as_f64().is_some());
 }
 
-/// The worker reads a job's test upload beside the fits (`certify_reading_test`): a test
-/// upload that repeats the validation episodes step for step, which the submission cannot see
-/// (it keeps no step columns), fails the job with the refusal naming both episodes, and no
-/// certificate is stored.
+/// Validity review F11 at the door: a test upload that repeats validation episodes step for
+/// step, or a validation upload that repeats one of its own episodes (here with the fields
+/// of the repeat in another order), is a `422` naming both episodes before anything is
+/// stored: the submission keeps no step columns but digests each episode as it streams.
 #[test]
-fn a_test_upload_repeating_validation_episodes_fails_its_job() {
+fn uploads_repeating_episodes_are_refused_before_202() {
     let dir = temp_dir("dup-test");
     let srv = Server::start(&dir, &[]);
     let rollouts = tiny_rollouts(5);
@@ -293,16 +293,32 @@ fn a_test_upload_repeating_validation_episodes_fails_its_job() {
             ("test", Some("t.jsonl"), "application/x-ndjson", &rollouts),
         ],
     );
-    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
-    let id = a.json()["id"].as_str().unwrap().to_string();
-    let done = wait_terminal(&srv.url, &id, Duration::from_secs(120));
-    assert_eq!(done["status"], "failed", "{done}");
-    let error = done["error"].as_str().unwrap_or_default();
+    assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
+    let detail = a.json()["detail"].as_str().unwrap_or_default().to_string();
     assert!(
-        error.contains("test episode 0 repeats validation episode 0"),
-        "{done}"
+        detail.contains("test episode 0 repeats validation episode 0"),
+        "{detail}"
     );
-    assert!(done["certificate_id"].is_null(), "{done}");
+    let text = String::from_utf8(rollouts).unwrap();
+    let third: serde_json::Map<String, Value> =
+        serde_json::from_str(text.lines().nth(2).unwrap()).unwrap();
+    let reordered: serde_json::Map<String, Value> = third.into_iter().rev().collect();
+    let repeated = format!("{text}{}\n", Value::Object(reordered));
+    let b = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}"),
+        &[("Content-Type", "application/x-ndjson")],
+        repeated.as_bytes(),
+    );
+    assert_eq!(b.status, 422, "{}", String::from_utf8_lossy(&b.body));
+    let detail = b.json()["detail"].as_str().unwrap_or_default().to_string();
+    assert!(
+        detail.contains("validation episode 24 repeats validation episode 2"),
+        "{detail}"
+    );
+    let jobs = http(&srv.url, "GET", "/jobs", &[], b"").json();
+    assert_eq!(jobs["items"].as_array().map(Vec::len), Some(0), "{jobs}");
 }
 
 /// An MCAP upload (protobuf messages, zstd chunks) is certified like JSON: the job

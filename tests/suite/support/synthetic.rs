@@ -66,6 +66,7 @@ pub fn make_set(
             compression: Compression::None,
             bytes: 0,
         },
+        episode_digests: Vec::new(),
     }
 }
 
