@@ -106,10 +106,10 @@ impl RolloutSet {
         self.episode_offsets[e + 1] - self.episode_offsets[e]
     }
 
-    /// A copy of everything but the step columns: `observations` and `actions` are empty, as
-    /// in a set that `ingest::check_path` validated. It is what a run still needs of its
-    /// validation set once the network's inputs are built, at 8 bytes per step (the rewards)
-    /// instead of 4·(obs_dim + act_dim) + 8.
+    /// A copy of everything but the step columns: `observations` and `actions` are empty and
+    /// each episode's digest is kept instead, as in a set that `ingest::check_path`
+    /// validated. It is what a run still needs of its validation set once the network's
+    /// inputs are built, at 8 bytes per step (the rewards) instead of 4·(obs_dim + act_dim) + 8.
     pub fn without_step_columns(&self) -> RolloutSet {
         RolloutSet {
             obs_dim: self.obs_dim,
@@ -124,7 +124,9 @@ impl RolloutSet {
             metadata: self.metadata.clone(),
             notes: self.notes.clone(),
             source: self.source.clone(),
-            episode_digests: self.episode_digests.clone(),
+            episode_digests: (0..self.episodes())
+                .filter_map(|e| self.episode_digest(e))
+                .collect(),
         }
     }
 

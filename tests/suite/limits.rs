@@ -459,7 +459,10 @@ fn run_time_guards_are_422_and_nr_methods_ignore_portions() {
     let a = post(&srv.url, "loss.clip=100&method=nr-ni", &one);
     assert_eq!(a.status, 422, "{}", detail(&a));
     assert!(detail(&a).contains("method"), "{}", detail(&a));
-    let huge = "{\"observations\": [[0.5], [1.0], [2.0]], \"actions\": [[0.0], [0.0], [0.0]], \"rewards\": [3e38, 3e38, 3e38], \"terminated\": true, \"truncated\": false}\n".repeat(24);
+    // Distinct episodes (a repeated one is refused first, as a duplicate).
+    let huge: String = (0..24)
+        .map(|e| format!("{{\"observations\": [[{e}], [1.0], [2.0]], \"actions\": [[0.0], [0.0], [0.0]], \"rewards\": [3e38, 3e38, 3e38], \"terminated\": true, \"truncated\": false}}\n"))
+        .collect();
     let a = post(
         &srv.url,
         "loss.clip=100&preset=paper&stages=2",

@@ -501,3 +501,29 @@ fn standardization_advice_fits_the_portion_count() {
     ]);
     assert!(six.contains("set bound_start ≥ 2"), "{six}");
 }
+
+/// Early stopping holds out part of every block it trains on: a prior block or bound sample
+/// of one episode (a split near 0 or 1, or under 4 episodes) is refused before any fit,
+/// naming the setting to change, where it used to fail inside the fit naming an internal
+/// argument; blocks of 2 and 2 still certify.
+#[test]
+fn early_stopping_needs_two_episodes_per_block() {
+    for (n, extra, key) in [
+        (20, &["split=0.01"][..], "`split`"),
+        (20, &["split=0.99"][..], "`split`"),
+        (3, &[][..], "`train.early_stopping`"),
+    ] {
+        let v = simple_set(n, 6, 5);
+        let mut sets = vec!["method=nr-i", "train.early_stopping=true"];
+        sets.extend_from_slice(extra);
+        let e = run(&v, None, SMALL, &sets).unwrap_err().to_string();
+        assert!(
+            e.contains(key) && e.contains("at least 2"),
+            "{n} {extra:?}: {e}"
+        );
+        assert!(!e.contains("data.holdout"), "{e}");
+    }
+    let v = simple_set(4, 6, 5);
+    let sets = ["method=nr-i", "train.early_stopping=true", "split=0.5"];
+    run(&v, None, SMALL, &sets).expect("2 + 2 episodes certify with early stopping");
+}

@@ -229,7 +229,46 @@ fn check_settings(config: &Config, budget: &Budget, episodes: usize) -> Result<(
             ),
         });
     }
+    let h = split_end(config, episodes);
+    if config.train.early_stopping && chains_to_fit(config, budget).contains(&Method::NrI) {
+        check_early_stopping_blocks(h, episodes)?;
+    }
     Ok(())
+}
+
+/// Early stopping holds out part of each block it trains on, so the NR-I chain's prior block
+/// (`h` episodes) and bound sample (`episodes − h`) need at least 2 episodes each.
+fn check_early_stopping_blocks(h: usize, episodes: usize) -> Result<(), CertifyError> {
+    let fix = "train.early_stopping=false, or more episodes";
+    let (key, reason) = if episodes < 4 {
+        (
+            "train.early_stopping",
+            format!(
+                "{episodes} validation episodes: early stopping holds out part of the prior \
+                 block and of the bound sample, so each needs at least 2 (4 episodes); give {fix}"
+            ),
+        )
+    } else if h < 2 || episodes - h < 2 {
+        let (block, size) = match h < 2 {
+            true => ("the prior block", h),
+            false => ("the bound sample", episodes - h),
+        };
+        (
+            "split",
+            format!(
+                "{block} is {size} of the {episodes} validation episodes, and early stopping \
+                 holds out part of it, so it needs at least 2 (one to fit on, one held out): \
+                 give a split between 2/{episodes} and {}/{episodes}, {fix}",
+                episodes - 2
+            ),
+        )
+    } else {
+        return Ok(());
+    };
+    Err(CertifyError::Setting {
+        key: key.into(),
+        reason,
+    })
 }
 
 /// The value-risk certificate and its baselines for `problem` (validation) under `config`.
