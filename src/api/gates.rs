@@ -32,13 +32,14 @@ fn take_all(p: &mut Params, key: &str) -> Vec<String> {
 
 /// The gate of a `/gate` route's query (`policy`, or `metric`, `max` | `min`,
 /// `min_confidence`, `allow`…, `require`…) and `strict`.
+/// Every parameter but the repeatable `allow` and `require` is given at most once.
 fn gate_query(st: &AppState, mut p: Params) -> Result<(GateSpec, bool), ApiError> {
     let request = GateRequest {
-        policy: p.take("policy"),
-        metric: p.take("metric"),
-        max: p.take("max"),
-        min: p.take("min"),
-        min_confidence: p.take("min_confidence"),
+        policy: p.single("policy")?,
+        metric: p.single("metric")?,
+        max: p.single("max")?,
+        min: p.single("min")?,
+        min_confidence: p.single("min_confidence")?,
         allow: take_all(&mut p, "allow"),
         require: take_all(&mut p, "require"),
     };
@@ -116,7 +117,59 @@ struct FlaggerHook {
     name: Option<String>,
     namespace: Option<String>,
     phase: Option<String>,
-    metadata: BTreeMap<String, String>,
+    metadata: Metadata,
+}
+
+/// The keys a webhook's metadata may hold.
+const METADATA_KEYS: [&str; 9] = [
+    "certificate_id",
+    "job_id",
+    "policy",
+    "metric",
+    "max",
+    "min",
+    "min_confidence",
+    "allow",
+    "require",
+];
+
+/// A webhook's metadata: string values under [`METADATA_KEYS`], each key once (an unknown
+/// key is a typo that would drop a requirement; a repeated one would decide silently).
+#[derive(Debug)]
+struct Metadata(BTreeMap<String, String>);
+
+impl<'de> serde::Deserialize<'de> for Metadata {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Keys;
+        impl<'de> serde::de::Visitor<'de> for Keys {
+            type Value = Metadata;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str("an object of strings")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut m: A,
+            ) -> Result<Metadata, A::Error> {
+                use serde::de::Error;
+                let mut out = BTreeMap::new();
+                while let Some((k, v)) = m.next_entry::<String, String>()? {
+                    if !METADATA_KEYS.contains(&k.as_str()) {
+                        return Err(A::Error::custom(format!(
+                            "metadata key `{k}` is not a gate field (known: {})",
+                            METADATA_KEYS.join(", ")
+                        )));
+                    }
+                    if out.insert(k.clone(), v).is_some() {
+                        return Err(A::Error::custom(format!(
+                            "metadata key `{k}` is given more than once; give it once"
+                        )));
+                    }
+                }
+                Ok(Metadata(out))
+            }
+        }
+        d.deserialize_map(Keys)
+    }
 }
 
 /// Flagger's webhook: `{"name", "namespace", "phase", "metadata": {"certificate_id" |
@@ -137,7 +190,7 @@ pub(super) async fn flagger(
         ))
     })?;
     tracing::info!(canary = ?hook.name, namespace = ?hook.namespace, phase = ?hook.phase, "flagger webhook");
-    let field = |k: &str| hook.metadata.get(k).cloned();
+    let field = |k: &str| hook.metadata.0.get(k).cloned();
     let request = GateRequest {
         policy: field("policy"),
         metric: field("metric"),

@@ -53,9 +53,20 @@ impl Params {
             .transpose()
     }
 
-    /// `true`/`false` (also `1`/`0`).
+    /// Remove and return the one value of `key`; given more than once, a 400 (for parameters
+    /// whose repeats would otherwise decide silently, such as a gate's target).
+    pub fn single(&mut self, key: &str) -> Result<Option<String>, ApiError> {
+        if self.0.iter().filter(|(k, _)| k == key).count() > 1 {
+            return Err(ApiError::BadRequest(format!(
+                "query parameter `{key}` is given more than once; give it once"
+            )));
+        }
+        Ok(self.take(key))
+    }
+
+    /// `true`/`false` (also `1`/`0`), given at most once ([`Params::single`]).
     pub fn bool(&mut self, key: &str) -> Result<Option<bool>, ApiError> {
-        self.take(key)
+        self.single(key)?
             .map(|v| match v.as_str() {
                 "true" | "1" => Ok(true),
                 "false" | "0" => Ok(false),

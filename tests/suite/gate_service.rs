@@ -363,6 +363,74 @@ fn gates_check_statements_and_requirements() {
 }
 
 /// Without `--gate-policies`, a policy name is a 400 saying the server has none.
+/// A gate is read exactly as written: a parameter that takes one value given twice
+/// (`max=0.01&max=0.9`: the last would loosen the gate, `strict=true&strict=false` defeat
+/// `curl --fail`) is a `400`, as are an unknown key or a repeated key in Flagger's metadata
+/// (a typo such as `requires` would drop a requirement). The repeatable `allow` and
+/// `require` stay repeatable; every refusal comes before the certificate is looked up.
+#[test]
+fn gates_refuse_repeated_and_unknown_parameters() {
+    let dir = temp_dir("gates-repeats");
+    let srv = Server::start(&dir, &[]);
+    let gate = "/certificates/x/gate?metric=value_risk.bound";
+    for (query, key) in [
+        ("&max=0.01&max=0.9", "max"),
+        ("&max=0.01&strict=true&strict=false", "strict"),
+        (
+            "&max=0.01&min_confidence=0.99&min_confidence=0.5",
+            "min_confidence",
+        ),
+        ("&max=0.01&metric=value_risk.test", "metric"),
+    ] {
+        let a = http(&srv.url, "GET", &format!("{gate}{query}"), &[], b"");
+        assert_eq!(
+            a.status,
+            400,
+            "{query}: {}",
+            String::from_utf8_lossy(&a.body)
+        );
+        let detail = a.json()["detail"].as_str().unwrap().to_string();
+        assert!(
+            detail.contains(&format!("`{key}`")) && detail.contains("more than once"),
+            "{detail}"
+        );
+    }
+    let repeatable = format!(
+        "{gate}&max=0.01&require=loss.clip:1&require=stride:5&allow=iid_transitions&allow=iid_episodes"
+    );
+    assert_eq!(http(&srv.url, "GET", &repeatable, &[], b"").status, 404);
+
+    let hook = |metadata: &str| {
+        let body = format!(
+            r#"{{"name": "c", "namespace": "n", "phase": "pre-rollout", "metadata": {metadata}}}"#
+        );
+        let ct = [("Content-Type", "application/json")];
+        http(&srv.url, "POST", "/gate/flagger", &ct, body.as_bytes())
+    };
+    let known = r#"{"certificate_id": "x", "metric": "value_risk.bound", "max": "0.05"}"#;
+    assert_eq!(hook(known).status, 412);
+    for (metadata, says) in [
+        (
+            r#"{"certificate_id": "x", "metric": "value_risk.bound", "max": "0.05", "requires": "loss.clip:1"}"#,
+            "`requires`",
+        ),
+        (
+            r#"{"certificate_id": "x", "metric": "value_risk.bound", "max": "0.01", "max": "0.9"}"#,
+            "`max`",
+        ),
+    ] {
+        let a = hook(metadata);
+        assert_eq!(
+            a.status,
+            400,
+            "{metadata}: {}",
+            String::from_utf8_lossy(&a.body)
+        );
+        let detail = a.json()["detail"].as_str().unwrap().to_string();
+        assert!(detail.contains(says), "{detail}");
+    }
+}
+
 #[test]
 fn policy_without_a_file_is_400() {
     let dir = temp_dir("gates-nofile");
