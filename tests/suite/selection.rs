@@ -407,8 +407,8 @@ fn cartpole_headline_is_well_below_the_constant() {
 }
 
 /// Too few episodes for the portion schedule (10 < the 22 the paper's T = 6 needs) drop the
-/// recursive candidate under `select` — written into `config`, its share of δ unused — rather
-/// than refusing the upload; the other candidates still make the headline.
+/// recursive candidate under `select` — written into `config`, its share of δ unused, a note
+/// saying why — rather than refusing the upload; the other candidates still make the headline.
 #[test]
 fn few_episodes_drop_the_recursive_candidate() {
     let v = simple_set(10, 12, 23);
@@ -429,6 +429,16 @@ fn few_episodes_drop_the_recursive_candidate() {
     assert_eq!(names, ["holdout", "nr-i", "constant"]);
     let used: f64 = cert.value_risk.candidates.iter().map(|c| c.delta).sum();
     assert!(used < cert.config.delta);
+    // The certificate says why, with the episodes the portions need.
+    let why = cert
+        .notes
+        .iter()
+        .find(|n| n.starts_with("no recursive candidate"))
+        .unwrap_or_else(|| panic!("no note on the dropped candidate: {:?}", cert.notes));
+    assert!(
+        why.contains("out of 10") && why.contains("goes unused"),
+        "{why}"
+    );
 }
 
 /// R-I and NR-I fit their first prior on one block when `split` falls on R-I's portion edge

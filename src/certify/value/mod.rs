@@ -699,6 +699,15 @@ fn notes_for(
                 .join(", ")
         ));
     }
+    if config.method == Method::Select
+        && config.selection.recursive == 0.0
+        && let Err(e) = super::problem::cut_portions(problem.episodes(), &config.portions)
+    {
+        // resolve_for_episodes dropped it (or the config gave it no share).
+        notes.push(format!(
+            "no recursive candidate: {e}; its share of δ, if any, goes unused"
+        ));
+    }
     let constant = &baselines.constant;
     if head.method != CONSTANT_METHOD && head.bound >= constant.bound {
         notes.push(format!(
