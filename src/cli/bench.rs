@@ -24,13 +24,13 @@ pub struct BenchArgs {
     #[arg(long)]
     pub test: Option<PathBuf>,
     /// Repetitions of `ingest` (the best and the median are reported).
-    #[arg(long, default_value_t = 5)]
-    pub repeat: usize,
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
+    pub repeat: u64,
     /// Extra settings for every `certify` configuration (e.g. `--set time_limit=1000`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
     /// Seeds per `certify` configuration.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
     pub seeds: u64,
     /// Threads of each `certify` run (default: every core this process may use); the
     /// certificates are the same at any value.
@@ -89,7 +89,7 @@ fn decompressed_len(bytes: &[u8]) -> std::io::Result<u64> {
 pub fn run(args: &BenchArgs) -> Result<(), String> {
     let path = args.file.clone().unwrap_or_else(default_file);
     match args.what {
-        BenchKind::Ingest => bench_ingest(&path, args.repeat.max(1)),
+        BenchKind::Ingest => bench_ingest(&path, args.repeat as usize),
         BenchKind::Certify => bench_certify(&path, args),
         BenchKind::Scaling => scaling::run(&path, args),
     }
@@ -148,7 +148,21 @@ pub fn reset_peak_rss() {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
 }
 
+/// The settings each row of `bench certify` fixes (its label says them); `--set` may not
+/// change them, or the table would label rows with what did not run.
+const ROW_KEYS: [&str; 5] = ["preset", "method", "portions", "stages", "seed"];
+
 fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
+    for set in &args.sets {
+        let key = set.split_once('=').map_or(set.as_str(), |(k, _)| k).trim();
+        if ROW_KEYS.contains(&key) {
+            return Err(format!(
+                "--set {set}: `{key}` is what the rows of bench certify vary (preset, method, \
+                 portions, stages, seed via --seeds); give other settings, or run \
+                 `riskcert certify` for one configuration"
+            ));
+        }
+    }
     let test_path = args
         .test
         .clone()
@@ -201,7 +215,7 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
     };
     for preset in ["paper", "tight"] {
         for (label, method, extra) in configs {
-            for seed in 0..args.seeds.max(1) {
+            for seed in 0..args.seeds {
                 let mut sets: Vec<String> = vec![
                     format!("preset={preset}"),
                     format!("method={method}"),

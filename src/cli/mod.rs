@@ -94,7 +94,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Certify(args) => certify::command(args),
-        Command::Bench(args) => bench::run(args).map(|()| 0).map_err(CliError::other),
+        Command::Bench(args) => bench::run(args).map(|()| 0).map_err(CliError::input),
         Command::Gate(args) => gate_command(args),
         Command::Serve(args) => serve::run(args).map(|()| 0).map_err(CliError::input),
         Command::Worker(args) => worker::run(args).map(|()| 0).map_err(CliError::input),

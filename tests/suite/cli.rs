@@ -145,3 +145,33 @@ fn return_range_enables_return_statements() {
             <= 1.0
     );
 }
+
+/// `bench certify` labels each row with the preset, method, portions and seed it ran, so a
+/// `--set` of one of those is refused (it would make every label false); zero repeats or
+/// seeds are refused rather than run once; bad benchmark inputs exit 2 like certify's.
+#[test]
+fn bench_refuses_settings_that_would_mislabel_its_rows() {
+    let example = example_validation();
+    let file = example.to_str().unwrap();
+    for set in ["method=nr-ni", "preset=paper", "portions=0.5,1", "seed=3"] {
+        let o = riskcert(&["bench", "certify", "--file", file, "--set", set]);
+        assert_eq!(o.status.code(), Some(2), "{set}: {}", text(&o));
+        let key = set.split('=').next().unwrap();
+        assert!(
+            text(&o).contains(&format!("`{key}`")),
+            "{set}: {}",
+            text(&o)
+        );
+        assert!(
+            !text(&o).contains("R-I T=6"),
+            "{set}: ran rows: {}",
+            text(&o)
+        );
+    }
+    for args in [["ingest", "--repeat"], ["certify", "--seeds"]] {
+        let o = riskcert(&["bench", args[0], "--file", file, args[1], "0"]);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+    }
+    let o = riskcert(&["bench", "ingest", "--file", "/nonexistent/rollouts.jsonl"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+}
