@@ -1,5 +1,7 @@
 //! Tests for the `riskcert` binary: exit codes, summaries, and nothing written on failure.
 
+use std::path::Path;
+
 use crate::support::bin::{riskcert, text};
 use crate::support::certificate::assert_valid_certificate;
 use crate::support::tmp::TempDir;
@@ -174,4 +176,53 @@ fn bench_refuses_settings_that_would_mislabel_its_rows() {
     }
     let o = riskcert(&["bench", "ingest", "--file", "/nonexistent/rollouts.jsonl"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+}
+
+/// `bench scaling` repeats JSONL rollouts whatever their form: the shipped example (gzip,
+/// with a metadata line, the default input of a checkout without the fixture) and the same
+/// file uncompressed both run past their 56 episodes, and the table's row says so; an MCAP
+/// file is refused saying what the benchmark reads.
+#[test]
+fn bench_scaling_repeats_the_shipped_example() {
+    let dir = TempDir::new("scaling");
+    let example = example_validation();
+    let plain = dir.join("plain.jsonl");
+    let bytes = std::fs::read(&example).unwrap();
+    let mut jsonl = String::new();
+    std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&bytes[..]), &mut jsonl)
+        .unwrap();
+    std::fs::write(&plain, jsonl).unwrap();
+    let test = example_test();
+    for file in [example.as_path(), plain.as_path()] {
+        let o = riskcert(&[
+            "bench",
+            "scaling",
+            "--file",
+            file.to_str().unwrap(),
+            "--test",
+            test.to_str().unwrap(),
+            "--episodes",
+            "60",
+            "--set",
+            "train.epochs=1",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}: {}", file.display(), text(&o));
+        assert!(
+            text(&o).lines().any(|l| l.trim_start().starts_with("60 ")),
+            "{}",
+            text(&o)
+        );
+    }
+    let mcap =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cartpole-linear-validation.mcap");
+    let o = riskcert(&[
+        "bench",
+        "scaling",
+        "--file",
+        mcap.to_str().unwrap(),
+        "--episodes",
+        "60",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("JSONL"), "{}", text(&o));
 }

@@ -8,32 +8,47 @@ use std::time::Instant;
 use super::{BenchArgs, cpu_seconds, peak_rss_mib, reset_peak_rss, threads_of};
 use crate::cli::{CertifyArgs, run_certify};
 
-/// Write `episodes` episodes to `out` (gzip JSONL): the JSONL episodes of `source` over and
-/// over, copy k with its `episode` renumbered and its first observation's first value
-/// shifted by k·10⁻³, so that no two episodes are the same (certify refuses duplicates).
-/// Streams one episode at a time, so the benchmark's own memory stays small.
+/// Write `episodes` episodes to `out` (gzip JSONL): the JSONL episodes of `source` (plain or
+/// gzip) over and over, its metadata line once at the top, copy k with its `episode`
+/// renumbered and its first observation's first value shifted by k·10⁻³, so that no two
+/// episodes are the same (certify refuses duplicates). Streams one line at a time, so the
+/// benchmark's own memory (which the table's peak RSS would show) stays small.
 fn repeat_into(source: &Path, episodes: usize, out: &Path) -> Result<(), String> {
-    let open = || -> Result<_, String> {
-        let f = std::fs::File::open(source).map_err(|e| format!("{}: {e}", source.display()))?;
-        Ok(BufReader::new(flate2::read::MultiGzDecoder::new(f)).lines())
+    const JSONL_ONLY: &str =
+        "bench scaling repeats JSONL rollouts, plain or gzip, one episode per line";
+    let at = |e: &dyn std::fmt::Display| format!("{}: {e}", source.display());
+    let open = || -> Result<Box<dyn BufRead>, String> {
+        let mut f = BufReader::new(std::fs::File::open(source).map_err(|e| at(&e))?);
+        let gzip = f.fill_buf().map_err(|e| at(&e))?.starts_with(&[0x1f, 0x8b]);
+        Ok(match gzip {
+            true => Box::new(BufReader::new(flate2::bufread::MultiGzDecoder::new(f))),
+            false => Box::new(f),
+        })
     };
     let file = std::fs::File::create(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let mut gz = flate2::write::GzEncoder::new(file, flate2::Compression::fast());
-    let (mut lines, mut copy, mut written) = (open()?, 0u32, 0);
+    let (mut lines, mut copy, mut written) = (open()?.lines(), 0u32, 0);
     while written < episodes {
         let Some(line) = lines.next() else {
             if written == 0 {
-                return Err(format!("{}: no episodes", source.display()));
+                return Err(at(&"no episodes"));
             }
-            (lines, copy) = (open()?, copy + 1);
+            (lines, copy) = (open()?.lines(), copy + 1);
             continue;
         };
-        let line = line.map_err(|e| format!("{}: {e}", source.display()))?;
+        let line = line.map_err(|e| at(&format!("{e} ({JSONL_ONLY})")))?;
         if line.trim().is_empty() {
             continue;
         }
         let mut ep: serde_json::Value =
-            serde_json::from_str(&line).map_err(|e| format!("{}: {e}", source.display()))?;
+            serde_json::from_str(&line).map_err(|e| at(&format!("{e} ({JSONL_ONLY})")))?;
+        if ep.get("metadata").is_some() {
+            if copy == 0 {
+                serde_json::to_writer(&mut gz, &ep).map_err(|e| e.to_string())?;
+                gz.write_all(b"\n").map_err(|e| e.to_string())?;
+            }
+            continue;
+        }
         ep["episode"] = written.into();
         if let Some(v) = ep.pointer_mut("/observations/0/0")
             && let Some(x) = v.as_f64()
