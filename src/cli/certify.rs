@@ -185,13 +185,12 @@ pub(super) fn command(args: &CertifyArgs) -> Result<u8, CliError> {
         .transpose()
         .map_err(CliError::input)?;
     let cert = run_certify(args)?;
-    if args.json {
-        println!(
-            "{}",
+    match args.json {
+        true => super::print_out(&format!(
+            "{}\n",
             serde_json::to_string_pretty(&cert).unwrap_or_default()
-        );
-    } else {
-        print!("{}", summary::render(&cert, args));
+        ))?,
+        false => super::print_out(&summary::render(&cert, args))?,
     }
     let Some(gate) = gate else {
         return Ok(0);
@@ -202,7 +201,7 @@ pub(super) fn command(args: &CertifyArgs) -> Result<u8, CliError> {
     if args.json {
         eprintln!("gate: {}", verdict.line());
     } else {
-        println!("gate: {}", verdict.line());
+        super::print_out(&format!("gate: {}\n", verdict.line()))?;
     }
     Ok(verdict.verdict.exit_code())
 }

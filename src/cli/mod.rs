@@ -75,17 +75,24 @@ impl CliError {
     }
 }
 
+/// Writes `text` to stdout; a closed pipe (`riskcert gate --json | head -c 100`) is an
+/// error (exit 2: never a pass whose answer was not read in full) instead of a panic.
+fn print_out(text: &str) -> Result<(), CliError> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    out.write_all(text.as_bytes())
+        .and_then(|()| out.flush())
+        .map_err(|e| CliError::input(format!("writing to stdout: {e}")))
+}
+
 /// `riskcert gate`: print the verdict and return its exit code; every error exits 2.
 fn gate_command(args: &gate::GateArgs) -> Result<u8, CliError> {
     let verdict = gate::run(args).map_err(|e| CliError { code: 2, ..e })?;
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&verdict).unwrap_or_default()
-        );
-    } else {
-        println!("{}", verdict.line());
-    }
+    let text = match args.json {
+        true => serde_json::to_string_pretty(&verdict).unwrap_or_default(),
+        false => verdict.line(),
+    };
+    print_out(&format!("{text}\n"))?;
     Ok(verdict.verdict.exit_code())
 }
 

@@ -339,6 +339,25 @@ pub fn load_gate_policies(path: Option<&std::path::Path>) -> Result<GatePolicies
     GatePolicies::parse(&text).map_err(|e| format!("--gate-policies {}: {e}", path.display()))
 }
 
+/// Says so on stderr when every user may read a token file: its secrets are then not
+/// private (`chmod 600` it; group access, as a Kubernetes secret mounted 0440 has, is left
+/// to the operator).
+fn warn_if_readable_by_others(path: &std::path::Path) {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        if let Ok(m) = std::fs::metadata(path)
+            && m.permissions().mode() & 0o007 != 0
+        {
+            eprintln!(
+                "warning: --token-file {}: mode {:o} lets every user read the secrets; chmod 600 it",
+                path.display(),
+                m.permissions().mode() & 0o777
+            );
+        }
+    }
+}
+
 /// `--token` and the lines of `--token-file` together, each secret once. Errors name the
 /// `--token` value by its position or the file's line, never the token.
 fn tokens(args: &ServeArgs) -> Result<Vec<Token>, String> {
@@ -350,6 +369,7 @@ fn tokens(args: &ServeArgs) -> Result<Vec<Token>, String> {
     if let Some(path) = &args.token_file {
         let text = std::fs::read_to_string(path)
             .map_err(|e| format!("--token-file {}: {e}", path.display()))?;
+        warn_if_readable_by_others(path);
         let mut found = false;
         for (n, line) in text.lines().enumerate() {
             let line = line.trim();

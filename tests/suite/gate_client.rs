@@ -245,3 +245,30 @@ fn a_silent_server_does_not_outlast_the_wait() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("no answer within 3s"), "{}", text(&o));
 }
+
+/// A reader that stops early (`riskcert gate --json | head -c 100`) gets exit 2 and a
+/// one-line error, not a panic with a backtrace, and never the pass exit code.
+#[test]
+fn a_closed_stdout_is_an_error_not_a_panic() {
+    let url = scripted_server(vec![json_answer(200, &honest_pass())]);
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "gate",
+            "--url",
+            &url,
+            "--job",
+            "j1",
+            "--metric",
+            "value_risk.bound",
+        ])
+        .args(["--max", "0.05", "--json"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(!err.contains("panicked") && err.contains("stdout"), "{err}");
+}

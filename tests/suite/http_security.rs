@@ -228,6 +228,20 @@ fn token_scopes_are_exact_and_secrets_unique() {
         assert_eq!(o.status.code(), Some(2), "{what}: {err}");
         assert!(err.contains(says) && !err.contains(secret), "{what}: {err}");
     }
+    // A token file every user can read is named in a warning (here before a bad line stops
+    // start-up); one private to its owner (and group) is not.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        for (mode, warned) in [(0o644, true), (0o640, false), (0o600, false)] {
+            std::fs::write(&file, format!("{secret}\n{secret}x:ro\n")).unwrap();
+            std::fs::set_permissions(&file, std::fs::Permissions::from_mode(mode)).unwrap();
+            let o = start(&["--token-file", file_arg]);
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{mode:o}: {err}");
+            assert_eq!(err.contains("chmod 600"), warned, "{mode:o}: {err}");
+        }
+    }
     for (what, tokens) in [
         ("unknown scope", format!("{secret}:admin")),
         ("twice", format!("{secret}:write,{secret}:read")),
