@@ -367,7 +367,7 @@ impl fmt::Display for OverBudget {
         };
         write!(
             f,
-            "this job would cost about {needed} ({} of memory, {}), over this server's {} limit of {limit}; estimated from {}: lower model.hidden, mc_draws, train.epochs, train.prior_epochs or stages, turn baselines off, or send fewer episodes",
+            "this job would cost about {needed} ({} of memory, {}), over the {} limit of {limit}; estimated from {}: lower model.hidden, mc_draws, train.epochs, train.prior_epochs or stages, turn baselines off, or send fewer episodes",
             show_bytes(self.cost.bytes),
             show_flops(self.cost.flops),
             self.resource.name(),

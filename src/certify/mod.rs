@@ -464,6 +464,28 @@ fn checked_submission(
     Ok((config, policy))
 }
 
+/// Refuses a run on `validation` (and `test`, if read) whose estimated peak memory
+/// ([`cost::estimate`]) is over `max_bytes`, before anything is fitted; any other problem of
+/// the settings is left to the run, which reports it. The CLI gives the memory the machine
+/// has available, so a huge `model.hidden` is an error naming it instead of an abort.
+pub fn check_memory(
+    validation: &RolloutSet,
+    test: Option<&RolloutSet>,
+    sources: &ConfigSources,
+    max_bytes: f64,
+) -> Result<(), CertifyError> {
+    let Ok(mut config) = config::resolve(sources, &validation.metadata) else {
+        return Ok(());
+    };
+    value::resolve_for_episodes(&mut config, validation.episodes());
+    let counts = cost::Counts::of(validation, test, config.stride);
+    let budget = cost::Budget {
+        max_flops: f64::INFINITY,
+        max_bytes,
+    };
+    cost::check(&config, &counts, cost::estimate(&config, &counts), &budget)
+}
+
 /// Everything [`checked_submission`] checks that needs the validation set only; returns the
 /// validation episodes' index for the duplicate check of a test set ([`check_test`]).
 fn checked_validation(

@@ -9,6 +9,7 @@ use super::{CliError, summary};
 use crate::certify::config::ConfigSources;
 use crate::certify::{self, Certificate, Inputs};
 use crate::ingest;
+use crate::rollout::RolloutSet;
 
 /// Arguments of `riskcert certify`.
 #[derive(Debug, clap::Args)]
@@ -106,6 +107,7 @@ fn certify_owning(
 ) -> Result<Certificate, CliError> {
     let validation = read_rollouts(&args.validation, "validation rollouts")?;
     let parse_seconds = started.elapsed().as_secs_f64();
+    within_available_memory(&validation, None, sources)?;
     let go = &mut |_: &certify::Progress| certify::Control::Continue;
     let cert = crate::fit::with_threads(threads, || match &args.test {
         None => certify::certify_validation(validation, parse_seconds, sources, go),
@@ -149,6 +151,7 @@ fn certify_read_first(
     let test = test.transpose()?;
     let incumbent = incumbent?;
     let parse_seconds = started.elapsed().as_secs_f64();
+    within_available_memory(&validation, test.as_ref(), sources)?;
     // The comparison is checked before anything is fitted.
     let comparison =
         certify::comparison::compare_submission(&validation, test.as_ref(), sources, &incumbent)
@@ -163,6 +166,28 @@ fn certify_read_first(
         .map_err(as_cli)?;
     cert.comparison = Some(comparison);
     Ok(cert)
+}
+
+/// Refuses (exit 2) a run whose estimated peak memory is over the memory this machine has
+/// available (`MemAvailable` of /proc/meminfo; no check where it cannot be read).
+fn within_available_memory(
+    validation: &RolloutSet,
+    test: Option<&RolloutSet>,
+    sources: &ConfigSources,
+) -> Result<(), CliError> {
+    let Some(available) = available_memory_bytes() else {
+        return Ok(());
+    };
+    certify::check_memory(validation, test, sources, available)
+        .map_err(|e| CliError::input(format!("{e} (the memory this machine has available)")))
+}
+
+/// `MemAvailable` of /proc/meminfo, in bytes.
+fn available_memory_bytes() -> Option<f64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024.0)
 }
 
 /// Write the certificate to `path` through a temporary file and a rename, so a reader never

@@ -226,3 +226,44 @@ fn bench_scaling_repeats_the_shipped_example() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("JSONL"), "{}", text(&o));
 }
+
+/// A network too large for this machine (`model.hidden=32768,32768`, the 2³⁰ weights the
+/// setting allows, about 65 GiB by the cost estimate) is an exit-2 error naming the setting
+/// and the memory available, before anything is fitted, instead of an allocation abort
+/// with a backtrace. Skipped where that much memory is available or it cannot be read.
+#[test]
+fn a_network_larger_than_the_memory_is_refused() {
+    let available_gib = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|m| {
+            let line = m
+                .lines()
+                .find(|l| l.starts_with("MemAvailable:"))?
+                .to_string();
+            line.split_whitespace().nth(1)?.parse::<f64>().ok()
+        })
+        .map(|kib| kib / (1024.0 * 1024.0));
+    match available_gib {
+        None => return eprintln!("skipped: no MemAvailable in /proc/meminfo"),
+        Some(g) if g >= 60.0 => {
+            return eprintln!("skipped: {g:.0} GiB available, enough for the network");
+        }
+        Some(_) => {}
+    }
+    let v = example_validation();
+    let o = riskcert(&[
+        "certify",
+        v.to_str().unwrap(),
+        "--set",
+        "loss.clip=500000",
+        "--set",
+        "model.hidden=32768,32768",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let t = text(&o);
+    assert!(t.contains("model.hidden") && t.contains("available"), "{t}");
+    assert!(
+        !t.contains("backtrace") && !t.contains("memory allocation"),
+        "{t}"
+    );
+}

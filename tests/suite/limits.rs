@@ -341,7 +341,7 @@ fn defaults_fit_the_budget_and_poison_settings_do_not() {
             let e = cost::check(&c, &counts, est, &budget)
                 .unwrap_err()
                 .to_string();
-            assert!(e.contains("over this server's job"), "{poison}: {e}");
+            assert!(e.contains("over the job"), "{poison}: {e}");
         }
     }
 }
