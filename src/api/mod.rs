@@ -245,6 +245,7 @@ impl AppState {
 pub fn router(state: AppState) -> Router {
     route_tables(Router::new())
         .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(
             state.clone(),
             security::auth,
@@ -287,6 +288,14 @@ pub fn worker_router(state: AppState) -> Router {
         .fallback(not_found)
         .layer(middleware::from_fn(security::headers))
         .with_state(state)
+}
+
+async fn method_not_allowed(req: Request) -> ApiError {
+    ApiError::MethodNotAllowed(format!(
+        "{} is not a method of {} (the Allow header lists those that are)",
+        req.method(),
+        req.uri().path()
+    ))
 }
 
 async fn not_found(req: Request) -> ApiError {

@@ -376,7 +376,7 @@ fn shutdown_200_stalled_connections() {
 }
 
 /// F6: 300 requests with random methods add no series: every `method` label of
-/// `riskcert_http_requests_total` is from the fixed set.
+/// `riskcert_http_requests_total` is from the fixed set; each is a problem+json 405.
 #[test]
 fn random_methods_do_not_grow_the_metrics() {
     let dir = temp_dir("methods");
@@ -390,6 +390,16 @@ fn random_methods_do_not_grow_the_metrics() {
         let a = http(&srv.url, &method, "/livez", &[], b"");
         assert_eq!(a.status, 405, "{method}");
     }
+    // A 405 is a problem like every other error, with the methods that are allowed.
+    let a = http(&srv.url, "PUT", "/jobs", &[], b"");
+    assert_eq!(a.status, 405);
+    assert_eq!(a.header("content-type"), Some("application/problem+json"));
+    assert_eq!(a.json()["type"], "urn:riskcert:problem:method-not-allowed");
+    assert!(
+        a.header("allow").is_some_and(|m| m.contains("POST")),
+        "{:?}",
+        a.header("allow")
+    );
     let m = String::from_utf8(http(&srv.url, "GET", "/metrics", &[], b"").body).unwrap();
     let series: Vec<&str> = m
         .lines()
