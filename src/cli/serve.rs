@@ -162,7 +162,7 @@ pub struct ServeArgs {
 }
 
 /// A parsed `--token`.
-/// One `--token` value as given: parsed (and checked) by [`tokens`], so that no error
+/// One `--token` value as given: parsed (and checked) by `tokens`, so that no error
 /// message repeats it; its `Debug` hides it.
 #[derive(Clone)]
 pub struct TokenArg(String);
