@@ -87,11 +87,16 @@ fn unknown_keys_suggest_the_closest_known_key() {
         ("stage=3", Some("stages")),
         ("zzzz=1", None),
     ] {
-        let e = resolve(&[set]).expect_err(set).to_string();
-        match suggested {
-            Some(k) => assert!(e.contains(&format!("did you mean `{k}`?")), "{set}: {e}"),
-            None => assert!(!e.contains("did you mean"), "{set}: {e}"),
-        }
+        assert_suggests(set, suggested);
+    }
+}
+
+/// `set` is refused with "did you mean `suggested`?", or with no suggestion.
+fn assert_suggests(set: &str, suggested: Option<&str>) {
+    let e = resolve(&[set]).expect_err(set).to_string();
+    match suggested {
+        Some(k) => assert!(e.contains(&format!("did you mean `{k}`?")), "{set}: {e}"),
+        None => assert!(!e.contains("did you mean"), "{set}: {e}"),
     }
 }
 
@@ -107,11 +112,7 @@ fn bad_choices_suggest_the_closest_allowed_value() {
         ("portions=geometrc", Some("geometric")),
         ("method=zzzz", None),
     ] {
-        let e = resolve(&[set]).expect_err(set).to_string();
-        match suggested {
-            Some(v) => assert!(e.contains(&format!("did you mean `{v}`?")), "{set}: {e}"),
-            None => assert!(!e.contains("did you mean"), "{set}: {e}"),
-        }
+        assert_suggests(set, suggested);
     }
 }
 

@@ -512,6 +512,18 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
     assert!(!text.contains(secret), "the log contains the secret");
 }
 
+/// `again` is a replay of `first`: a `202` with its job and `Idempotent-Replayed: true`.
+fn assert_replay(first: &Answer, again: &Answer) {
+    assert_eq!(
+        again.status,
+        202,
+        "{}",
+        String::from_utf8_lossy(&again.body)
+    );
+    assert_eq!(again.json()["id"], first.json()["id"]);
+    assert_eq!(again.header("idempotent-replayed"), Some("true"));
+}
+
 /// O8: Idempotency-Keys are scoped per token (two tenants using one key get two jobs, not a
 /// 422), and a retry with its query parameters in another order is a replay, not a 422.
 #[test]
@@ -550,15 +562,7 @@ fn idempotency_keys_per_token_and_query_order_free() {
     assert_ne!(first.json()["id"], other.json()["id"]);
     assert_eq!(other.header("idempotent-replayed"), None);
     let reordered: Vec<&str> = TINY.split('&').rev().collect();
-    let again = submit(a, &reordered.join("&"), 1);
-    assert_eq!(
-        again.status,
-        202,
-        "{}",
-        String::from_utf8_lossy(&again.body)
-    );
-    assert_eq!(again.json()["id"], first.json()["id"]);
-    assert_eq!(again.header("idempotent-replayed"), Some("true"));
+    assert_replay(&first, &submit(a, &reordered.join("&"), 1));
     // A different request under the same key and token is still refused.
     let changed = submit(a, &format!("{TINY}&seed=9"), 1);
     assert_eq!(
@@ -596,15 +600,7 @@ fn a_replay_is_answered_when_the_queue_is_full() {
         "{}",
         String::from_utf8_lossy(&first.body)
     );
-    let again = submit(Some("retry-7"), 1);
-    assert_eq!(
-        again.status,
-        202,
-        "{}",
-        String::from_utf8_lossy(&again.body)
-    );
-    assert_eq!(again.json()["id"], first.json()["id"]);
-    assert_eq!(again.header("idempotent-replayed"), Some("true"));
+    assert_replay(&first, &submit(Some("retry-7"), 1));
     for (key, salt) in [(Some("retry-8"), 2), (None, 3)] {
         let refused = submit(key, salt);
         assert_eq!(
