@@ -171,8 +171,16 @@ fn path_into(path: &Path, b: Builder) -> Result<RolloutSet, IngestError> {
     })
 }
 
-/// Rejects containers this build cannot read.
+/// Rejects containers this build cannot read, and JSON text that starts with a UTF-8
+/// byte-order mark (which JSON forbids: RFC 8259 §8.1; serde_json would say only "expected
+/// value at line 1, column 1").
 fn check_magic(head: &[u8]) -> Result<(), IngestError> {
+    if head.starts_with(&[0xEF, 0xBB, 0xBF]) {
+        return Err(IngestError::UnsupportedFormat {
+            format: "UTF-8 text with a byte-order mark (EF BB BF)",
+            hint: "save the file as UTF-8 without the BOM (JSON text must not start with one)",
+        });
+    }
     if head.starts_with(MCAP_MAGIC) {
         // Only reached inside gzip: plain MCAP is read before this check.
         return Err(IngestError::UnsupportedFormat {

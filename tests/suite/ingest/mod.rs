@@ -372,6 +372,18 @@ fn empty_upload() {
     assert_mentions(&err(b""), &["empty"]);
 }
 
+/// A UTF-8 byte-order mark before the JSON (an editor's "UTF-8 with BOM"), plain or inside
+/// gzip, is refused saying so, where serde_json alone says "expected value at line 1,
+/// column 1".
+#[test]
+fn a_byte_order_mark_is_named() {
+    let mut bom = vec![0xEF, 0xBB, 0xBF];
+    bom.extend(jsonl(Some(&small_metadata()), &small_episodes()));
+    for bytes in [bom.clone(), gzip(&bom)] {
+        assert_mentions(&err(&bytes), &["byte-order mark", "without the BOM"]);
+    }
+}
+
 /// MCAP magic is read as MCAP (here: a file cut off after seven empty records); MCAP inside
 /// gzip is `UnsupportedFormat` (see tests/suite/mcap.rs for MCAP itself).
 #[test]
