@@ -213,6 +213,23 @@ pub fn ask(
     wait: Option<Duration>,
 ) -> Result<GateVerdict, CliError> {
     check_base_url(base_url)?;
+    // What was asked, resolved once: the gate given in full, or the policy's name.
+    let explicit = match &query.gate.policy {
+        Some(_) => None,
+        None => match query
+            .gate
+            .resolve(&GatePolicies::default())
+            .map_err(|e| CliError::input(cli_words(&e)))?
+        {
+            GateSpec::Explicit(gate) => Some(gate),
+            GateSpec::Named(_) => None,
+        },
+    };
+    let asked = match (&explicit, &query.gate.policy) {
+        (Some(gate), _) => Asked::Gate(gate),
+        (None, name) => Asked::Policy(name.as_deref().unwrap_or_default()),
+    };
+    let about_a_job = matches!(query.subject, Subject::Job(_));
     let agent = agent();
     let url = query.url(base_url);
     let deadline = match (&query.subject, wait) {
@@ -227,7 +244,7 @@ pub fn ask(
             Duration::from_secs(r.as_secs_f64().ceil() as u64 + 1).min(REQUEST_TIMEOUT)
         });
         let verdict = match fetch(&agent, &url, query.token.as_deref(), timeout) {
-            Ok(v) => trusted(v, query, &url)?,
+            Ok(v) => trusted(v, asked, about_a_job, &url)?,
             Err(Fetch::Unavailable(e)) => match remaining {
                 Some(left) if !left.is_zero() => {
                     std::thread::sleep(left.min(POLL_EVERY));
@@ -257,24 +274,15 @@ pub fn ask(
     }
 }
 
-/// `verdict` if it is not a pass, or a pass consistent with itself and with `query`
-/// ([`trust::pass_doubts`]); a pass with doubts is an error that lists them.
-fn trusted(verdict: GateVerdict, query: &GateQuery, url: &str) -> Result<GateVerdict, CliError> {
-    let explicit = match &query.gate.policy {
-        Some(_) => None,
-        None => match query.gate.resolve(&GatePolicies::default()) {
-            Ok(GateSpec::Explicit(gate)) => Some(gate),
-            Ok(GateSpec::Named(_)) | Err(_) => {
-                unreachable!("a gate given in full was resolved in from_args")
-            }
-        },
-    };
-    let asked = match (&explicit, &query.gate.policy) {
-        (Some(gate), _) => Asked::Gate(gate),
-        (None, Some(name)) => Asked::Policy(name),
-        (None, None) => unreachable!("a gate has a policy or is given in full"),
-    };
-    let doubts = trust::pass_doubts(&verdict, asked, matches!(query.subject, Subject::Job(_)));
+/// `verdict` if it is not a pass, or a pass consistent with itself and with what was
+/// `asked` ([`trust::pass_doubts`]); a pass with doubts is an error that lists them.
+fn trusted(
+    verdict: GateVerdict,
+    asked: Asked,
+    about_a_job: bool,
+    url: &str,
+) -> Result<GateVerdict, CliError> {
+    let doubts = trust::pass_doubts(&verdict, asked, about_a_job);
     if doubts.is_empty() {
         return Ok(verdict);
     }
