@@ -19,3 +19,4 @@ pub mod jobs;
 pub mod metrics;
 pub mod rollout;
 pub mod store;
+pub mod strict_json;

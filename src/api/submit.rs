@@ -591,7 +591,7 @@ async fn multipart_parts(
                         )));
                     }
                 }
-                let v: Value = serde_json::from_slice(&buf).map_err(|e| {
+                let v: Value = crate::strict_json::from_slice(&buf).map_err(|e| {
                     ApiError::Unprocessable(format!("config part: invalid JSON: {e}"))
                 })?;
                 if !v.is_object() {

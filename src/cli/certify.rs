@@ -65,7 +65,7 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
     if let Some(p) = &args.config {
         let bytes = std::fs::read(p)
             .map_err(|e| CliError::input(format!("config file {}: {e}", p.display())))?;
-        let v = serde_json::from_slice(&bytes).map_err(|e| {
+        let v = crate::strict_json::from_slice(&bytes).map_err(|e| {
             CliError::input(format!("config file {}: invalid JSON: {e}", p.display()))
         })?;
         sources.file = Some(v);

@@ -14,6 +14,7 @@ use serde_json::{Map, Value};
 
 use super::columns::{Builder, Cursor};
 use super::error::{IngestError, Location};
+use crate::strict_json::UniqueKeys;
 
 impl Builder {
     /// Parks `err` and returns the placeholder serde error that aborts the parse.
@@ -550,7 +551,11 @@ impl<'de> Visitor<'de> for FirstSeed<'_> {
                     }
                     saw_metadata = true;
                     b.cur.field = Some("metadata");
-                    b.metadata = Some(map.next_value::<Map<String, Value>>()?);
+                    let v = map.next_value_seed(UniqueKeys::at("metadata"))?.0;
+                    b.metadata = Some(
+                        serde_json::from_value::<Map<String, Value>>(v)
+                            .map_err(de::Error::custom)?,
+                    );
                     b.cur = top;
                 }
                 Key::Episodes => {

@@ -57,6 +57,34 @@ fn unknown_key_exits_2_and_writes_nothing() {
     assert!(!out.exists());
 }
 
+/// A `--config` file that gives a key twice exits 2 naming the key and writes nothing,
+/// instead of certifying with the last of the two values.
+#[test]
+fn config_file_with_a_repeated_key_exits_2() {
+    let dir = tmp("dup-config");
+    let (config, out) = (dir.join("config.json"), dir.join("cert.json"));
+    std::fs::write(
+        &config,
+        r#"{"loss": {"clip": 500000}, "stages": 2, "stages": 6}"#,
+    )
+    .unwrap();
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("the key `stages` appears twice"),
+        "{}",
+        text(&o)
+    );
+    assert!(!out.exists());
+}
+
 /// A bad value exits 2 and names the key and the value.
 #[test]
 fn bad_value_exits_2_naming_key() {

@@ -576,6 +576,16 @@ fn bad_policy_files_name_the_problem() {
             r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "env_id": {"Ant-v4": {"min": 0}}}}}"#,
             "gate policy `p`, env_id `Ant-v4`: metric `value_risk.bound` is an upper bound",
         ),
+        // A repeated key would keep its last value; a reviewer reading the first would
+        // approve a different gate than the one applied.
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 0.01}, "p": {"metric": "value_risk.bound", "max": 100}}}"#,
+            "the key `policies.p` appears twice",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "require": {"delta": 0.01, "delta": 0.2}}}}"#,
+            "the key `policies.p.require.delta` appears twice",
+        ),
     ];
     for (text, says) in cases {
         let e = GatePolicies::parse(text).unwrap_err();

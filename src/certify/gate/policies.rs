@@ -138,6 +138,8 @@ impl GatePolicies {
                 "not a gate policy file ({{\"policies\": {{NAME: {{\"metric\", \"max\" | \"min\", …}}}}}}): {e}"
             )
         })?;
+        // A policy, env_id or requirement given twice would otherwise keep its last value.
+        crate::strict_json::from_str(text).map_err(|e| format!("gate policy file: {e}"))?;
         if doc.policies.is_empty() {
             return Err("`policies` is empty: the file defines no gate policy".into());
         }

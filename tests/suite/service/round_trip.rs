@@ -321,6 +321,61 @@ fn uploads_repeating_episodes_are_refused_before_202() {
     assert_eq!(jobs["items"].as_array().map(Vec::len), Some(0), "{jobs}");
 }
 
+/// A key given twice, in the `config` part or in the upload's run metadata, is a `422`
+/// naming it before anything is stored: serde_json alone would keep the last value, so the
+/// settings a reviewer reads first would not be the ones certified.
+#[test]
+fn repeated_keys_in_config_or_metadata_are_refused_before_202() {
+    let dir = temp_dir("dup-keys");
+    let srv = Server::start(&dir, &[]);
+    let rollouts = tiny_rollouts(7);
+    let a = submit_multipart(
+        &srv.url,
+        TINY,
+        &[
+            (
+                "validation",
+                Some("v.jsonl"),
+                "application/x-ndjson",
+                &rollouts,
+            ),
+            (
+                "config",
+                None,
+                "application/json",
+                br#"{"policy": {"delta": 0.001, "delta": 0.5}}"#,
+            ),
+        ],
+    );
+    assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
+    let detail = a.json()["detail"].as_str().unwrap_or_default().to_string();
+    assert!(
+        detail.contains("the key `policy.delta` appears twice"),
+        "{detail}"
+    );
+    let with_metadata = [
+        br#"{"metadata": {"env_id": "Ant-v4", "gamma": 0.99, "env_id": "Pendulum-v1"}}"#.as_slice(),
+        b"\n",
+        &rollouts,
+    ]
+    .concat();
+    let b = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}"),
+        &[("Content-Type", "application/x-ndjson")],
+        &with_metadata,
+    );
+    assert_eq!(b.status, 422, "{}", String::from_utf8_lossy(&b.body));
+    let detail = b.json()["detail"].as_str().unwrap_or_default().to_string();
+    assert!(
+        detail.contains("the key `metadata.env_id` appears twice"),
+        "{detail}"
+    );
+    let jobs = http(&srv.url, "GET", "/jobs", &[], b"").json();
+    assert_eq!(jobs["items"].as_array().map(Vec::len), Some(0), "{jobs}");
+}
+
 /// An MCAP upload (protobuf messages, zstd chunks) is certified like JSON: the job
 /// succeeds and the certificate says `format: mcap` with the metadata record's env_id.
 #[test]
