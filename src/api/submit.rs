@@ -59,6 +59,9 @@ pub struct Admission {
     pub limits: IngestLimits,
     /// What one job may cost.
     pub budget: JobBudget,
+    /// Threads a job's fit runs on (`--threads-per-fit`): its memory estimate counts the
+    /// fits and bound passes that can run at once on them.
+    pub fit_threads: usize,
     /// Validations running at once.
     pub max_validations: usize,
     /// Longest wait for a validation slot.
@@ -73,9 +76,18 @@ impl Admission {
         Admission {
             limits,
             budget,
+            fit_threads: 1,
             max_validations: n,
             validation_wait: VALIDATION_WAIT,
             slots: Arc::new(Semaphore::new(n)),
+        }
+    }
+
+    /// This admission for jobs whose fits run on `threads` threads.
+    pub fn on_threads(self, threads: usize) -> Self {
+        Admission {
+            fit_threads: threads.max(1),
+            ..self
         }
     }
 
@@ -471,15 +483,16 @@ fn validate(
         .map(|p| ingest::check_path(p, limits))
         .transpose()
         .map_err(|e| ingest_error("test rollouts", e))?;
-    certify::check_submission_within(&v, t.as_ref(), sources, &admission.budget).map_err(|e| {
-        match e {
+    let threads = admission.fit_threads;
+    certify::check_submission_within(&v, t.as_ref(), sources, &admission.budget, threads).map_err(
+        |e| match e {
             CertifyError::OverBudget(o) => ApiError::Unprocessable(format!(
                 "{o} (server settings --max-job-cost {:e} FLOPs, --max-job-memory {} bytes)",
                 admission.budget.max_flops, admission.budget.max_bytes
             )),
             other => ApiError::Unprocessable(other.to_string()),
-        }
-    })?;
+        },
+    )?;
     Ok((v, t))
 }
 

@@ -20,21 +20,33 @@
 //! FLOPs = Σ_c [13·W·R_c + 20·P·B_c + 4·W·mc_draws·U_c] + 4·W·(n + n_test)·chains.
 //!
 //! The chains are the headline's (R-I; NR-NI; NR-I; R-I and NR-I for `best`) and, with
-//! `baselines`, NR-NI and NR-I. Peak bytes are the parsed rollouts (4 bytes a value, 8 a
+//! `baselines`, NR-NI and NR-I.
+//!
+//! Peak bytes are the process itself (32 MiB), the parsed rollouts (4 bytes a value, 8 a
 //! reward, ~26 an episode) and the learning problem (4·d + 8 bytes a pair, twice for the
-//! copies a stage restricts to, and 8 bytes a step of returns), 64 bytes a parameter (means,
-//! variances, gradients, Adam moments, the prior and the reference), the activations of a
+//! copies a stage restricts to, and 8 bytes a step of returns), and then, for each fit or
+//! bound pass that can run at once, 96 bytes a parameter (the posterior, its gradients and
+//! Adam moments, early stopping's best, the prior and the reference, and the chain's
+//! posteriors awaiting their bound pass: [`FIT_BYTES_PER_PARAM`]), the activations of a
 //! minibatch or sampling chunk (8 f32 per unit) and the bound pass's draws, 28 bytes per
-//! (draw, pair): the f32 outputs, the f64 losses of this stage and the previous one, and
-//! the unit values.
+//! (draw, pair): the f32 outputs, the f64 losses of this stage and the previous one, and the
+//! unit values. What can run at once is the chains' trainings and, beside each chain that
+//! states more than one stage, the bound pass of its previous stage, at most one per thread:
+//!
+//! bytes = 32 MiB + rollouts + problem + min(threads, tasks) · (96·P + activations + draws).
 //!
 //! It is an estimate, not a measurement: its use is to refuse before the `202` the jobs that
 //! would take days or more memory than the machine has, and to say what they would cost.
-//! It counts every epoch, so with early stopping it is an upper estimate. Measured on the
-//! shipped example as it then was (24 episodes, 20 601 steps, one core): `preset=paper` is estimated at
-//! 2.4·10¹⁰ FLOPs and 17 MiB and took 2.9 s of fit and bounds (≈ 8 GFLOP/s) at 21 MB peak
-//! RSS; the tight defaults are estimated at 6.6·10¹¹ FLOPs and 18 MiB and took 8 s (early
-//! stopping) at 23 MB.
+//! It counts every epoch, so with early stopping it is an upper estimate of the work; the
+//! memory is an upper estimate too, counting every task that could run at once as a whole
+//! fit. Measured with `riskcert bench scaling` (the shipped example's 56 episodes, stride
+//! 20, two epochs), the estimate over the peak RSS is 1.03–1.07 on one thread and 1.16–1.45
+//! on two for `model.hidden` 2048² and 4096² (0.46–3.4 GiB), 1.3–1.7 for a single chain
+//! (`method=recursive`, `nr-i`, `nr-ni`), and 1.2–1.4 for the default network on the Ant
+//! fixture repeated to 100 and 1,000 episodes, where the data dominate. The shipped example
+//! as it then was (24 episodes, 20 601 steps, one core): `preset=paper` is estimated
+//! at 2.4·10¹⁰ FLOPs and took 2.9 s of fit and bounds (≈ 8 GFLOP/s); the tight defaults are
+//! estimated at 6.6·10¹¹ FLOPs and took 8 s (early stopping).
 
 use std::fmt;
 
@@ -183,6 +195,8 @@ pub struct Cost {
     pub flops: f64,
     /// Peak bytes of memory.
     pub bytes: f64,
+    /// Fits and bound passes counted as running at once: the job's, at most its threads.
+    pub at_once: usize,
 }
 
 /// What one job may cost (the service's `--max-job-cost` and `--max-job-memory`).
@@ -227,12 +241,15 @@ impl Resource {
     }
 }
 
-/// A chain to fit: its training rows, minibatches and bound rows per draw.
+/// A chain to fit: its training rows, minibatches and bound rows per draw, and how many of
+/// its parts can run at once: its training, and beside it the bound pass of its previous
+/// stage when it states more than one stage.
 #[derive(Debug, Clone, Copy)]
 struct Chain {
     train_rows: f64,
     batches: f64,
     bound_rows: f64,
+    tasks: usize,
 }
 
 /// Training rows and minibatches of `pairs` trained for at most `epochs` in batches of
@@ -282,12 +299,25 @@ fn chain(config: &Config, method: Method, n: f64) -> Chain {
         train_rows: pr + sr,
         batches: pb + sb,
         bound_rows,
+        tasks: if stating_fits > 1.0 { 2 } else { 1 },
     }
 }
 
+/// Bytes a running fit holds per Gaussian parameter (f32 values), counted from the code:
+/// the trainer's μ, log σ² and σ² (12), the gradients of μ and σ² (8), Adam's two moments of
+/// each (16), early stopping's best μ and log σ² (8), the prior's μ, log σ² and 1/σ² (12)
+/// and the reference posterior's sampler (8); the chain's prior for the next stage, the
+/// stage's posterior awaiting its bound pass, the block prior and the bound pass's sampler
+/// (8 each). Measured: 92–97 bytes a parameter on one thread at widths 2048 and 4096.
+pub const FIT_BYTES_PER_PARAM: f64 = 96.0;
+
+/// The process before any fit: the executable, the allocator's arenas, the thread stacks
+/// (18 MB measured with an 8-unit network).
+pub const PROCESS_BYTES: f64 = (32u64 << 20) as f64;
+
 /// The estimated FLOPs and peak bytes of certifying an upload with `counts` under `config`
-/// (see the module docs for the formula).
-pub fn estimate(config: &Config, counts: &Counts) -> Cost {
+/// on `threads` threads (see the module docs for the formula).
+pub fn estimate(config: &Config, counts: &Counts, threads: usize) -> Cost {
     let n = counts.pairs as f64;
     let d = (counts.obs_dim + usize::from(config.time_feature)) as f64;
     let mut dims = vec![d];
@@ -299,10 +329,11 @@ pub fn estimate(config: &Config, counts: &Counts) -> Cost {
     let m = config.mc_draws as f64;
     // The chains `value_risk` fits under `config`.
     let methods = super::value::chains(config);
-    let mut flops = 0.0;
+    let (mut flops, mut tasks) = (0.0, 0);
     for &method in &methods {
         let c = chain(config, method, n);
         flops += 13.0 * w * c.train_rows + 20.0 * p * c.batches + 4.0 * w * m * c.bound_rows;
+        tasks += c.tasks;
     }
     let n_test = counts.test_pairs as f64;
     flops += 4.0 * w * (n + n_test) * methods.len() as f64;
@@ -315,13 +346,15 @@ pub fn estimate(config: &Config, counts: &Counts) -> Cost {
         + set_bytes(counts.test_steps, counts.test_episodes);
     let problem =
         2.0 * (n + n_test) * (4.0 * d + 8.0) + 8.0 * (counts.steps + counts.test_steps) as f64;
-    let params = 64.0 * p;
     let rows = (config.train.batch_size as f64).max(SAMPLE_CHUNK);
     let activations = 8.0 * 4.0 * rows * (units + d);
     let draws = 28.0 * m * n.max(n_test);
+    let at_once = tasks.clamp(1, threads.max(1));
+    let fits = at_once as f64 * (FIT_BYTES_PER_PARAM * p + activations + draws);
     Cost {
         flops,
-        bytes: rollouts + problem + params + activations + draws,
+        bytes: PROCESS_BYTES + rollouts + problem + fits,
+        at_once,
     }
 }
 
@@ -367,7 +400,7 @@ impl fmt::Display for OverBudget {
         };
         write!(
             f,
-            "this job would cost about {needed} ({} of memory, {}), over the {} limit of {limit}; estimated from {}: lower model.hidden, mc_draws, train.epochs, train.prior_epochs or stages, turn baselines off, or send fewer episodes",
+            "this job would cost about {needed} ({} of memory, {}), over the {} limit of {limit}; estimated from {}: lower model.hidden, mc_draws, train.epochs, train.prior_epochs or stages, turn baselines off, run on fewer threads, or send fewer episodes",
             show_bytes(self.cost.bytes),
             show_flops(self.cost.flops),
             self.resource.name(),
@@ -397,7 +430,7 @@ pub fn check(
             cost,
             limit,
             drivers: format!(
-                "{} kept pairs of {} episodes (obs_dim {}), model.hidden {:?}, mc_draws {}, train.epochs {}, train.prior_epochs {}, stages {}, train.batch_size {}, baselines {}",
+                "{} kept pairs of {} episodes (obs_dim {}), model.hidden {:?}, mc_draws {}, train.epochs {}, train.prior_epochs {}, stages {}, train.batch_size {}, baselines {}, {} fit(s) at once",
                 counts.pairs,
                 counts.episodes,
                 counts.obs_dim,
@@ -407,7 +440,8 @@ pub fn check(
                 config.train.prior_epochs,
                 config.stages,
                 config.train.batch_size,
-                config.baselines
+                config.baselines,
+                cost.at_once
             ),
         })),
     }

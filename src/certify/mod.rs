@@ -419,18 +419,19 @@ fn check_run_guards(v: &RolloutSet, config: &Config) -> Result<(), CertifyError>
     Ok(())
 }
 
-/// [`check_submission`] and the job's [`cost::estimate`], refused when it is over `budget`:
-/// what the service checks before it answers `202`. Works on sets read with
-/// [`crate::ingest::check_path`] (no step columns).
+/// [`check_submission`] and the job's [`cost::estimate`] on `threads` threads, refused when
+/// it is over `budget`: what the service checks before it answers `202`. Works on sets read
+/// with [`crate::ingest::check_path`] (no step columns).
 pub fn check_submission_within(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
     budget: &cost::Budget,
+    threads: usize,
 ) -> Result<(Config, cost::Cost), CertifyError> {
     let (config, _) = checked_submission(validation, test, sources)?;
     let counts = cost::Counts::of(validation, test, config.stride);
-    let estimate = cost::estimate(&config, &counts);
+    let estimate = cost::estimate(&config, &counts, threads);
     cost::check(&config, &counts, estimate, budget)?;
     Ok((config, estimate))
 }
@@ -464,26 +465,42 @@ fn checked_submission(
     Ok((config, policy))
 }
 
-/// Refuses a run on `validation` (and `test`, if read) whose estimated peak memory
-/// ([`cost::estimate`]) is over `max_bytes`, before anything is fitted; any other problem of
-/// the settings is left to the run, which reports it. The CLI gives the memory the machine
-/// has available, so a huge `model.hidden` is an error naming it instead of an abort.
+/// Refuses a run on `validation` (and `test`, if read) on `threads` threads whose estimated
+/// peak memory ([`cost::estimate`]) is over `max_bytes`, before anything is fitted; any
+/// other problem of the settings is left to the run, which reports it. The CLI gives the
+/// memory the machine has available, so a huge `model.hidden` is an error naming it instead
+/// of an abort.
 pub fn check_memory(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
     max_bytes: f64,
+    threads: usize,
 ) -> Result<(), CertifyError> {
-    let Ok(mut config) = config::resolve(sources, &validation.metadata) else {
+    let Some((config, counts, estimate)) = estimate_run(validation, test, sources, threads) else {
         return Ok(());
     };
-    value::resolve_for_episodes(&mut config, validation.episodes());
-    let counts = cost::Counts::of(validation, test, config.stride);
     let budget = cost::Budget {
         max_flops: f64::INFINITY,
         max_bytes,
     };
-    cost::check(&config, &counts, cost::estimate(&config, &counts), &budget)
+    cost::check(&config, &counts, estimate, &budget)
+}
+
+/// The [`cost::estimate`] of certifying `validation` (and `test`) under `sources` on
+/// `threads` threads, with the resolved settings and counts it was made from; `None` when
+/// the settings do not resolve (the run reports why).
+pub fn estimate_run(
+    validation: &RolloutSet,
+    test: Option<&RolloutSet>,
+    sources: &ConfigSources,
+    threads: usize,
+) -> Option<(Config, cost::Counts, cost::Cost)> {
+    let mut config = config::resolve(sources, &validation.metadata).ok()?;
+    value::resolve_for_episodes(&mut config, validation.episodes());
+    let counts = cost::Counts::of(validation, test, config.stride);
+    let estimate = cost::estimate(&config, &counts, threads);
+    Some((config, counts, estimate))
 }
 
 /// Everything [`checked_submission`] checks that needs the validation set only; returns the

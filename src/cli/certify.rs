@@ -107,7 +107,7 @@ fn certify_owning(
 ) -> Result<Certificate, CliError> {
     let validation = read_rollouts(&args.validation, "validation rollouts")?;
     let parse_seconds = started.elapsed().as_secs_f64();
-    within_available_memory(&validation, None, sources)?;
+    within_available_memory(&validation, None, sources, threads)?;
     let go = &mut |_: &certify::Progress| certify::Control::Continue;
     let cert = crate::fit::with_threads(threads, || match &args.test {
         None => certify::certify_validation(validation, parse_seconds, sources, go),
@@ -151,7 +151,7 @@ fn certify_read_first(
     let test = test.transpose()?;
     let incumbent = incumbent?;
     let parse_seconds = started.elapsed().as_secs_f64();
-    within_available_memory(&validation, test.as_ref(), sources)?;
+    within_available_memory(&validation, test.as_ref(), sources, threads)?;
     // The comparison is checked before anything is fitted.
     let comparison =
         certify::comparison::compare_submission(&validation, test.as_ref(), sources, &incumbent)
@@ -168,17 +168,19 @@ fn certify_read_first(
     Ok(cert)
 }
 
-/// Refuses (exit 2) a run whose estimated peak memory is over the memory this machine has
-/// available (`MemAvailable` of /proc/meminfo; no check where it cannot be read).
+/// Refuses (exit 2) a run on `threads` threads whose estimated peak memory is over the
+/// memory this machine has available (`MemAvailable` of /proc/meminfo; no check where it
+/// cannot be read).
 fn within_available_memory(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
+    threads: usize,
 ) -> Result<(), CliError> {
     let Some(available) = available_memory_bytes() else {
         return Ok(());
     };
-    certify::check_memory(validation, test, sources, available)
+    certify::check_memory(validation, test, sources, available, threads)
         .map_err(|e| CliError::input(format!("{e} (the memory this machine has available)")))
 }
 

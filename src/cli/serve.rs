@@ -438,6 +438,7 @@ async fn serve(
     if let Some(t) = args.threads_per_fit {
         pool_config.threads_per_fit = usize::from(t);
     }
+    let fit_threads = pool_config.threads_per_fit;
     let (pool, state) = wire(
         &store,
         pool_config,
@@ -447,7 +448,7 @@ async fn serve(
             upload_idle_timeout: args.upload_idle_timeout,
             http: http_policy(args, addr),
             tokens,
-            admission: admission(args)?,
+            admission: admission(args)?.on_threads(fit_threads),
         },
     );
     let policy_names = gate_policies.names().join(",");

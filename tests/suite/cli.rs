@@ -57,6 +57,54 @@ fn unknown_key_exits_2_and_writes_nothing() {
     assert!(!out.exists());
 }
 
+/// The memory estimate that `certify` checks against the machine and the service against
+/// `--max-job-memory` is an upper estimate of the measured peak, and not a loose one: on
+/// one and two threads, for a network whose parameters dominate the memory (1024 × 1024,
+/// about a million Gaussian parameters), `bench scaling`'s peak RSS of the whole run is
+/// at most the estimate and at least half of it.
+#[test]
+fn the_memory_estimate_bounds_the_measured_peak() {
+    for threads in ["1", "2"] {
+        let o = riskcert(&[
+            "bench",
+            "scaling",
+            "--file",
+            example_validation().to_str().unwrap(),
+            "--episodes",
+            "56",
+            "--threads",
+            threads,
+            "--set",
+            "stride=20",
+            "--set",
+            "train.epochs=2",
+            "--set",
+            "train.prior_epochs=2",
+            "--set",
+            "model.hidden=1024,1024",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+        let out = text(&o);
+        let header: Vec<&str> = out
+            .lines()
+            .find(|l| l.trim_start().starts_with("episodes"))
+            .unwrap()
+            .split_whitespace()
+            .collect();
+        let row: Vec<f64> = out
+            .lines()
+            .find(|l| l.trim_start().starts_with("56 "))
+            .unwrap()
+            .split_whitespace()
+            .map(|v| v.parse().unwrap_or(f64::NAN))
+            .collect();
+        let col = |name: &str| row[header.iter().position(|h| *h == name).unwrap()];
+        let (rss, est) = (col("rss_MiB"), col("est_MiB"));
+        eprintln!("{threads} thread(s): peak {rss} MiB, estimate {est} MiB");
+        assert!(rss <= est && est <= 2.0 * rss, "{threads} thread(s): {out}");
+    }
+}
+
 /// A `--config` file that gives a key twice exits 2 naming the key and writes nothing,
 /// instead of certifying with the last of the two values.
 #[test]

@@ -238,7 +238,7 @@ fn cost_estimate_grows_with_the_work() {
         act_dim: 8,
         ..Counts::default()
     };
-    let at = |sets: &[&str]| cost::estimate(&resolve(sets, &meta), &counts);
+    let at = |sets: &[&str]| cost::estimate(&resolve(sets, &meta), &counts, 1);
     let base = ["loss.clip=1", "train.early_stopping=false"];
     let with = |extra: &[&'static str]| -> Vec<&str> {
         base.iter().copied().chain(extra.iter().copied()).collect()
@@ -289,13 +289,13 @@ fn cost_estimate_grows_with_the_work() {
         ..counts
     };
     let c = resolve(&with(&["train.max_steps=null"]), &meta);
-    let r = cost::estimate(&c, &twice).flops / cost::estimate(&c, &counts).flops;
+    let r = cost::estimate(&c, &twice, 1).flops / cost::estimate(&c, &counts, 1).flops;
     assert!(r > 1.9 && r < 2.1, "pairs ×2 → flops ×{r}");
     // Under a step limit the fits stop growing (their epochs are cut), so twice the pairs
     // cost less than twice the work, but more than the same work (the bound passes still
     // read every pair).
     let c = resolve(&with(&["train.max_steps=100"]), &meta);
-    let r = cost::estimate(&c, &twice).flops / cost::estimate(&c, &counts).flops;
+    let r = cost::estimate(&c, &twice, 1).flops / cost::estimate(&c, &counts, 1).flops;
     assert!(
         r > 1.05 && r < 1.6,
         "pairs ×2 under train.max_steps → flops ×{r}"
@@ -305,6 +305,19 @@ fn cost_estimate_grows_with_the_work() {
     let nb = at(&with(&["baselines=false", "method=recursive"]));
     assert!(nb.flops < 0.6 * at(&with(&["method=recursive"])).flops);
     assert!(at(&with(&["baselines=false"])).flops < at(&with(&[])).flops);
+    // Memory grows with the threads while there are fits and bound passes to run at once,
+    // and not beyond: with the baselines, R-I's training and its pipelined bound pass, NR-I
+    // and NR-NI are four; NR-NI alone is one.
+    let on = |sets: &[&'static str], threads: usize| {
+        cost::estimate(&resolve(&with(sets), &meta), &counts, threads).bytes
+    };
+    assert!(on(&[], 2) > on(&[], 1));
+    assert!(on(&[], 4) > on(&[], 3));
+    assert_eq!(on(&[], 4), on(&[], 64));
+    assert_eq!(
+        on(&["method=nr-ni", "baselines=false"], 1),
+        on(&["method=nr-ni", "baselines=false"], 64)
+    );
 }
 
 /// The shipped example and the 100-episode Ant fixture fit the default budget under the
@@ -324,7 +337,7 @@ fn defaults_fit_the_budget_and_poison_settings_do_not() {
             &["loss.clip=500000", "preset=paper"],
         ] {
             let c = resolve(sets, &set.metadata);
-            let est = cost::estimate(&c, &Counts::of(&set, None, c.stride));
+            let est = cost::estimate(&c, &Counts::of(&set, None, c.stride), 1);
             eprintln!(
                 "{}: {sets:?}: {:.2e} FLOPs, {}",
                 f.display(),
@@ -337,7 +350,7 @@ fn defaults_fit_the_budget_and_poison_settings_do_not() {
         for poison in ["model.hidden=20000,20000", "mc_draws=40000"] {
             let c = resolve(&["loss.clip=500000", poison], &set.metadata);
             let counts = Counts::of(&set, None, c.stride);
-            let est = cost::estimate(&c, &counts);
+            let est = cost::estimate(&c, &counts, 1);
             let e = cost::check(&c, &counts, est, &budget)
                 .unwrap_err()
                 .to_string();

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use super::{BenchArgs, cpu_seconds, peak_rss_mib, reset_peak_rss, threads_of};
+use crate::certify::{self, config::ConfigSources};
 use crate::cli::{CertifyArgs, run_certify};
 
 /// Write `episodes` episodes to `out` (gzip JSONL): the JSONL episodes of `source` (plain or
@@ -95,7 +96,7 @@ fn table(
         args.sets.join(" ")
     );
     println!(
-        "{:>8} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>8} {:>9} {:>10}",
+        "{:>8} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>9} {:>10}",
         "episodes",
         "steps",
         "wall_s",
@@ -104,6 +105,7 @@ fn table(
         "fit_s",
         "bound_s",
         "rss_MiB",
+        "est_MiB",
         "ms/episode",
         "bound_raw"
     );
@@ -131,9 +133,11 @@ fn table(
             .map_err(|e| format!("{episodes} episodes: {}", e.message))?;
         let wall = t.elapsed().as_secs_f64();
         let cpu = cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
+        let rss = peak_rss_mib().unwrap_or(f64::NAN);
+        let estimate = estimated_mib(&certify_args, threads)?;
         let _ = std::fs::remove_file(&file);
         println!(
-            "{:>8} {:>8} {:>8.2} {:>7} {:>7.2} {:>7.2} {:>7.2} {:>8.0} {:>9.1} {:>10.0}",
+            "{:>8} {:>8} {:>8.2} {:>7} {:>7.2} {:>7.2} {:>7.2} {:>8.0} {:>8.0} {:>9.1} {:>10.0}",
             episodes,
             cert.input.steps,
             wall,
@@ -141,11 +145,29 @@ fn table(
             cert.timing.parse_seconds,
             cert.timing.fit_seconds,
             cert.timing.bound_seconds,
-            peak_rss_mib().unwrap_or(f64::NAN),
+            rss,
+            estimate,
             1e3 * wall / episodes.max(1) as f64,
             cert.value_risk.bound_raw,
         );
     }
-    println!("(wall_s and cpu_s: the whole `riskcert certify` run, parsing both files included)");
+    println!(
+        "(wall_s and cpu_s: the whole `riskcert certify` run, parsing both files included; \
+         est_MiB: the peak memory the service's --max-job-memory and certify's check estimate)"
+    );
     Ok(())
+}
+
+/// The estimated peak memory of the run `args` on `threads` threads, in MiB, read after the
+/// run so that reading the rollouts again does not count in its peak.
+fn estimated_mib(args: &CertifyArgs, threads: usize) -> Result<f64, String> {
+    let read = |p: &Path| crate::ingest::read_path(p).map_err(|e| format!("{}: {e}", p.display()));
+    let validation = read(&args.validation)?;
+    let test = args.test.as_deref().map(read).transpose()?;
+    let sources = ConfigSources::default()
+        .with_sets(&args.sets)
+        .map_err(|e| e.to_string())?;
+    let (_, _, cost) = certify::estimate_run(&validation, test.as_ref(), &sources, threads)
+        .ok_or("the settings do not resolve")?;
+    Ok(cost.bytes / f64::from(1u32 << 20))
 }
