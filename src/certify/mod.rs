@@ -12,6 +12,7 @@ mod distinct;
 pub mod gate;
 pub mod policy;
 pub mod problem;
+pub mod show;
 pub mod value;
 
 use std::sync::OnceLock;

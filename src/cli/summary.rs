@@ -6,6 +6,7 @@ use super::CertifyArgs;
 use crate::certify::Certificate;
 use crate::certify::comparison::ComparisonCertificate;
 use crate::certify::policy::Statement;
+use crate::certify::show::{Fixed, raw, shortest};
 
 /// The serialized (lower-case) name of a config enum value.
 fn name<T: serde::Serialize>(v: &T) -> String {
@@ -19,7 +20,7 @@ fn name<T: serde::Serialize>(v: &T) -> String {
 fn parts(st: &Statement) -> String {
     st.parts
         .iter()
-        .map(|p| format!("; {} {:.2} at δ {}", p.method, p.value, p.delta))
+        .map(|p| format!("; {} {} at δ {}", p.method, Fixed(p.value, 2), p.delta))
         .collect()
 }
 
@@ -29,13 +30,13 @@ fn comparison_lines(s: &mut String, cmp: &ComparisonCertificate, incumbent_id: O
     let inc = &cmp.incumbent;
     let _ = writeln!(
         s,
-        "compare  incumbent {}{} episodes (sha256 {}…), mean return {:.2}, {} failures; candidate − incumbent mean {:.2}",
+        "compare  incumbent {}{} episodes (sha256 {}…), mean return {}, {} failures; candidate − incumbent mean {}",
         incumbent_id.map_or(String::new(), |id| format!("certificate {id}, ")),
         inc.episodes,
         &inc.sha256[..12.min(inc.sha256.len())],
-        inc.mean_return,
+        Fixed(inc.mean_return, 2),
         inc.failures,
-        cmp.mean_return_difference
+        Fixed(cmp.mean_return_difference, 2)
     );
     match (
         &cmp.return_difference_lower_bound,
@@ -44,8 +45,11 @@ fn comparison_lines(s: &mut String, cmp: &ComparisonCertificate, incumbent_id: O
         (Some(lo), Some(hi)) => {
             let _ = writeln!(
                 s,
-                "  return difference           ≥ {:.2}, ≤ {:.2}   (two statements, each at confidence {:.4}; {})",
-                lo.value, hi.value, lo.confidence, lo.method
+                "  return difference           ≥ {}, ≤ {}   (two statements, each at confidence {:.4}; {})",
+                Fixed(lo.value, 2),
+                Fixed(hi.value, 2),
+                lo.confidence,
+                lo.method
             );
         }
         _ => {
@@ -138,9 +142,10 @@ fn value_lines(s: &mut String, cert: &Certificate) {
     let clip = c.loss.clip.unwrap_or(1.0);
     let _ = writeln!(
         s,
-        "value    L(ρ) ≤ {:.5} ({:.1} raw, clip C = {clip}) with probability ≥ {:.3}, method {}, unit {}{}",
+        "value    L(ρ) ≤ {:.5} ({} raw, clip C = {}) with probability ≥ {:.3}, method {}, unit {}{}",
         v.bound,
-        v.bound_raw,
+        raw(v.bound_raw),
+        shortest(clip),
         v.confidence,
         v.method,
         name(&c.sample_unit),
@@ -152,49 +157,49 @@ fn value_lines(s: &mut String, cert: &Certificate) {
     );
     let _ = writeln!(
         s,
-        "         by unit: episode {:.1} raw, transition {:.1} raw{}{}",
-        v.by_unit.episode * clip,
-        v.by_unit.transition * clip,
+        "         by unit: episode {} raw, transition {} raw{}{}",
+        raw(v.by_unit.episode * clip),
+        raw(v.by_unit.transition * clip),
         v.train
-            .map(|t| format!("; train {:.1} raw", t * clip))
+            .map(|t| format!("; train {} raw", raw(t * clip)))
             .unwrap_or_default(),
         v.test_raw
-            .map(|t| format!(", test {t:.1} raw"))
+            .map(|t| format!(", test {} raw", raw(t)))
             .unwrap_or_default()
     );
     for k in &v.candidates {
         let _ = writeln!(
             s,
-            "  {} {:<9} {:>10.1} raw  (δ {:.2e}, δ_mc {:.2e}, n {}, empirical {:.1} raw)",
+            "  {} {:<9} {:>10} raw  (δ {:.2e}, δ_mc {:.2e}, n {}, empirical {} raw)",
             if k.chosen { "*" } else { " " },
             k.method,
-            k.bound_raw,
+            raw(k.bound_raw),
             k.delta,
             k.delta_mc,
             k.n,
-            k.empirical * clip
+            raw(k.empirical * clip)
         );
     }
     for p in &v.portions {
         let _ = writeln!(
             s,
-            "  stage {} U=[{},{}) n={} KL={:.3} ε={:.2e} B_t={:.1} raw",
+            "  stage {} U=[{},{}) n={} KL={:.3} ε={:.2e} B_t={} raw",
             p.index,
             p.episodes[0],
             p.episodes[1],
             p.n_bound,
             p.kl,
             p.epsilon,
-            p.b_t * clip
+            raw(p.b_t * clip)
         );
     }
     let pl = &v.planning;
     let _ = writeln!(
         s,
-        "planning floor {:.1} raw at n = {} (a perfect predictor); target {:.1} raw {}",
-        pl.floor_raw,
+        "planning floor {} raw at n = {} (a perfect predictor); target {} raw {}",
+        raw(pl.floor_raw),
         pl.n,
-        pl.target_raw,
+        raw(pl.target_raw),
         match pl.episodes_needed {
             Some(e) => format!("needs ≈ {e} episodes at the measured loss"),
             None => "is below the measured loss: more episodes cannot reach it".into(),
@@ -209,12 +214,12 @@ fn value_lines(s: &mut String, cert: &Certificate) {
 fn baseline_line(s: &mut String, cert: &Certificate) {
     let c = &cert.config;
     let b = &cert.baselines;
-    let mut line = format!("baseline constant {:.1} raw", b.constant.bound_raw);
+    let mut line = format!("baseline constant {} raw", raw(b.constant.bound_raw));
     if let Some(x) = &b.nr_i {
-        line += &format!(", NR-I {:.1} raw", x.bound_raw);
+        line += &format!(", NR-I {} raw", raw(x.bound_raw));
     }
     if let Some(x) = &b.nr_ni {
-        line += &format!(", NR-NI {:.1} raw", x.bound_raw);
+        line += &format!(", NR-NI {} raw", raw(x.bound_raw));
     }
     let _ = writeln!(
         s,
@@ -232,7 +237,11 @@ fn policy_lines(s: &mut String, cert: &Certificate) {
         "policy   ({} episodes; each statement at its own δ = {})",
         p.episodes, c.policy.delta
     );
-    let _ = writeln!(s, "  mean return                 {:.2}", p.mean_return);
+    let _ = writeln!(
+        s,
+        "  mean return                 {}",
+        Fixed(p.mean_return, 2)
+    );
     let f = &p.failure_rate_upper_bound;
     let _ = writeln!(
         s,
@@ -244,8 +253,8 @@ fn policy_lines(s: &mut String, cert: &Certificate) {
             for (what, rel, r) in [("≥", "lower", lo), ("≤", "upper", hi)] {
                 let _ = writeln!(
                     s,
-                    "  expected return             {what} {:.2}   ({rel}: {}, confidence {:.4}{})",
-                    r.value,
+                    "  expected return             {what} {}   ({rel}: {}, confidence {:.4}{})",
+                    Fixed(r.value, 2),
                     r.method,
                     r.confidence,
                     parts(r)

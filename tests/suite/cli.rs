@@ -105,6 +105,37 @@ fn the_memory_estimate_bounds_the_measured_peak() {
     }
 }
 
+/// A huge clip (a reward scale of 10³⁰⁰) gives a readable summary: raw values, in the
+/// summary and in the certificate's advice, print in scientific notation instead of
+/// hundreds of digits.
+#[test]
+fn a_huge_clip_prints_short_lines() {
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "loss.clip=1e300",
+        "--set",
+        "preset=paper",
+        "--set",
+        "stages=2",
+        "--set",
+        "train.epochs=2",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("clip C = 1e300"), "{stdout}");
+    let mut run = 0;
+    let longest_digits = stdout.chars().fold(0, |most, c| {
+        run = if c.is_ascii_digit() { run + 1 } else { 0 };
+        most.max(run)
+    });
+    assert!(
+        longest_digits < 20,
+        "a number of {longest_digits} digits: {stdout}"
+    );
+}
+
 /// A `--config` file that gives a key twice exits 2 naming the key and writes nothing,
 /// instead of certifying with the last of the two values.
 #[test]

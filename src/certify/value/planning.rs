@@ -6,6 +6,7 @@ use serde::Serialize;
 
 use super::super::CertifyError;
 use super::select::Recipe;
+use crate::certify::show::Fixed;
 
 /// The certificate's `value_risk.planning` block (raw = \[0,1\] scale × C).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -122,13 +123,14 @@ fn lever_options(
         "more_episodes",
         more,
         format!(
-            "more episodes: {} instead of {} would give ≈ {more:.0} raw (the floor of a perfect predictor at n = {} is {:.0} raw){}",
+            "more episodes: {} instead of {} would give ≈ {} raw (the floor of a perfect predictor at n = {} is {} raw){}",
             2 * p.episodes,
             p.episodes,
+            Fixed(more, 0),
             p.n,
-            goal.floor * p.clip,
+            Fixed(goal.floor * p.clip, 0),
             match episodes_needed {
-                Some(e) => format!("; ≈ {e} episodes would reach {target_raw:.0} raw"),
+                Some(e) => format!("; ≈ {e} episodes would reach {} raw", Fixed(target_raw, 0)),
                 None => String::new(),
             }
         ),
@@ -138,11 +140,15 @@ fn lever_options(
         "better_network",
         better,
         format!(
-            "a better network: half the measured loss ({:.0} instead of {:.0} raw) would give ≈ {better:.0} raw{}",
-            0.5 * p.empirical * p.clip,
-            p.empirical * p.clip,
+            "a better network: half the measured loss ({} instead of {} raw) would give ≈ {} raw{}",
+            Fixed(0.5 * p.empirical * p.clip, 0),
+            Fixed(p.empirical * p.clip, 0),
+            Fixed(better, 0),
             if episodes_needed.is_none() {
-                format!("; the measured loss is above the target {target_raw:.0} raw, which no number of episodes can fix")
+                format!(
+                    "; the measured loss is above the target {} raw, which no number of episodes can fix",
+                    Fixed(target_raw, 0)
+                )
             } else {
                 String::new()
             }
@@ -154,8 +160,9 @@ fn lever_options(
             "smaller_clip",
             at,
             format!(
-                "a smaller declared clip: 99 % of the predictor's squared errors on its training episodes are below {c:.2e} (C = {:.2e}); declared before collecting new rollouts, loss.clip = {c:.2e} would give ≈ {at:.0} raw at the same raw loss",
-                p.clip
+                "a smaller declared clip: 99 % of the predictor's squared errors on its training episodes are below {c:.2e} (C = {:.2e}); declared before collecting new rollouts, loss.clip = {c:.2e} would give ≈ {} raw at the same raw loss",
+                p.clip,
+                Fixed(at, 0)
             ),
         ));
     }
