@@ -408,13 +408,18 @@ fn check_run_guards(v: &RolloutSet, config: &Config) -> Result<(), CertifyError>
         crate::bounds::Segments::excess(config.excess_gamma)?;
     }
     let g = v.returns_to_go(config.discount);
-    if let Some(i) = g.iter().position(|x| !(*x as f32).is_finite()) {
+    let outside = |i: &usize| !(g[*i] as f32).is_finite();
+    if let Some(i) = (0..g.len()).find(outside) {
+        // Returns-to-go sum from the episode's end, so the step that names the problem is
+        // the last one whose sum is out of range: there the rewards first add up too far.
         let e = v.episode_offsets.partition_point(|&o| o <= i) - 1;
+        let start = v.episode_offsets[e];
+        let last = (i..v.episode_offsets[e + 1]).rfind(outside).unwrap_or(i);
         return Err(CertifyError::Data(format!(
-            "episode {e}, step {}: the return-to-go at discount {} is {:e}, too large for the network's f32 targets; rescale the rewards",
-            i - v.episode_offsets[e],
+            "validation episode {e}, step {}: the return-to-go at discount {}, summed from the episode's end, reaches {:e} here, too large for the network's f32 targets (at most ±3.4e38); rescale the rewards",
+            last - start,
             config.discount,
-            g[i]
+            g[last]
         )));
     }
     Ok(())

@@ -1,6 +1,5 @@
 //! `riskcert bench`: throughput and peak memory of the pipeline's phases on real rollouts.
 
-use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -75,13 +74,32 @@ pub fn peak_rss_mib() -> Option<f64> {
 }
 
 fn decompressed_len(bytes: &[u8]) -> std::io::Result<u64> {
-    if bytes.starts_with(&[0x1f, 0x8b]) {
+    if is_gzip(bytes) {
         let mut d = flate2::read::MultiGzDecoder::new(bytes);
         std::io::copy(&mut d, &mut std::io::sink())
     } else {
-        let mut r = bytes;
-        let mut buf = Vec::new();
-        r.read_to_end(&mut buf).map(|n| n as u64)
+        Ok(bytes.len() as u64)
+    }
+}
+
+fn is_gzip(bytes: &[u8]) -> bool {
+    bytes.starts_with(&[0x1f, 0x8b])
+}
+
+/// What `bench ingest` measured its rate on, and how the parse ran, for `bytes`.
+fn ingest_input_kind(bytes: &[u8]) -> (&'static str, &'static str) {
+    if is_gzip(bytes) {
+        (
+            "decompressed JSON",
+            "parsing on 1 thread, gzip inflated on a second",
+        )
+    } else if bytes.starts_with(b"\x89MCAP") {
+        (
+            "MCAP as stored",
+            "chunks read and decompressed on 1 thread, records decoded on a second",
+        )
+    } else {
+        ("plain JSON", "parsing on 1 thread")
     }
 }
 
@@ -111,12 +129,13 @@ fn bench_ingest(path: &Path, repeat: usize) -> Result<(), String> {
     times.sort_by(f64::total_cmp);
     let (best, median) = (times[0], times[times.len() / 2]);
     println!("bench ingest: {}", path.display());
+    let (measured, how) = ingest_input_kind(&bytes);
     println!(
-        "  input {:.1} MB on disk, {raw_mb:.1} MB decompressed JSON, {steps} steps",
+        "  input {:.1} MB on disk, {raw_mb:.1} MB {measured}, {steps} steps",
         bytes.len() as f64 / 1e6
     );
     println!(
-        "  best {best:.3} s ({:.0} MB/s decompressed), median {median:.3} s ({:.0} MB/s), {repeat} runs, parsing on 1 thread (gzip inflated on a second)",
+        "  best {best:.3} s ({:.0} MB/s of {measured}), median {median:.3} s ({:.0} MB/s), {repeat} runs, {how}",
         raw_mb / best,
         raw_mb / median
     );

@@ -285,6 +285,33 @@ fn bench_refuses_settings_that_would_mislabel_its_rows() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
 
+/// `bench ingest` says what its rate is of: decompressed JSON for gzip, the stored bytes
+/// for MCAP, and no gzip thread for either MCAP or plain JSON.
+#[test]
+fn bench_ingest_names_what_it_measured() {
+    let mcap = example_validation().with_file_name("cartpole-linear-validation.mcap");
+    for (file, says, not) in [
+        (example_validation(), "MB/s of decompressed JSON", "MCAP"),
+        (mcap, "MB/s of MCAP as stored", "gzip"),
+    ] {
+        let o = riskcert(&[
+            "bench",
+            "ingest",
+            "--file",
+            file.to_str().unwrap(),
+            "--repeat",
+            "1",
+        ]);
+        assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+        let t = text(&o);
+        assert!(
+            t.contains(says) && !t.contains(not),
+            "{}: {t}",
+            file.display()
+        );
+    }
+}
+
 /// `bench scaling` repeats JSONL rollouts whatever their form: the shipped example (gzip,
 /// with a metadata line, the default input of a checkout without the fixture) and the same
 /// file uncompressed both run past their 56 episodes, and the table's row says so; an MCAP

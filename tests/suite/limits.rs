@@ -482,7 +482,13 @@ fn run_time_guards_are_422_and_nr_methods_ignore_portions() {
         huge.as_bytes(),
     );
     assert_eq!(a.status, 422, "{}", detail(&a));
-    assert!(detail(&a).contains("return-to-go"), "{}", detail(&a));
+    // Named where the sum first leaves f32 counting from the end (3e38 + 0.99·3e38 at
+    // step 1), not at step 0 where it merely stays out.
+    assert!(
+        detail(&a).contains("validation episode 0, step 1: the return-to-go"),
+        "{}",
+        detail(&a)
+    );
     let a = post(&srv.url, "loss.clip=100&model.init_log_var=500", &tiny);
     assert_eq!(a.status, 422, "{}", detail(&a));
     assert_nothing_stored(&srv.url, &dir);

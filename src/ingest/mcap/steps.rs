@@ -145,7 +145,7 @@ impl Steps {
         }
         if s.t != 0 {
             return Err(IngestError::McapStepOrder {
-                at: loc(position, s.t),
+                at: loc(position, 0),
                 episode_id: s.episode,
                 problem: StepOrder::FirstNotZero { t: s.t },
             });
@@ -302,7 +302,9 @@ impl WithoutStep for Location {
 
 /// Step `s` of the open episode `open`: the episode has not ended and `s` is its next step.
 fn continue_episode(open: Open, s: &StepIn<'_>) -> Result<Open, IngestError> {
-    let at = loc(open.position, s.t);
+    // The step is the message's place in its episode (what `step` means in every error),
+    // which `t` is only once the order holds.
+    let at = loc(open.position, open.next_t);
     let order = |problem| IngestError::McapStepOrder {
         at,
         episode_id: s.episode,

@@ -402,11 +402,12 @@ fn steps_must_be_contiguous_and_counted_from_zero() {
     let e = err(&raw_steps(&[s(5, 0), s(5, 1), s(5, 1)]));
     assert_eq!(
         order_problem(&e),
-        (&StepOrder::Duplicate { t: 1, expected: 2 }, at(0, 1))
+        (&StepOrder::Duplicate { t: 1, expected: 2 }, at(0, 2))
     );
+    // `step` is the message's place in its episode (the third), not its `t`.
     assert_mentions(
         &e,
-        &["episode 0, step 1", "episode id 5", "t = 1 appears again"],
+        &["episode 0, step 2", "episode id 5", "t = 1 appears again"],
     );
     // Missing t.
     let e = err(&raw_steps(&[s(5, 0), s(5, 1), s(5, 4)]));
@@ -417,15 +418,22 @@ fn steps_must_be_contiguous_and_counted_from_zero() {
                 expected: 2,
                 got: 4
             },
-            at(0, 4)
+            at(0, 2)
         )
     );
-    assert_mentions(&e, &["t jumps to 4 after 1", "t = 2..4 are missing"]);
+    assert_mentions(
+        &e,
+        &[
+            "episode 0, step 2",
+            "t jumps to 4 after 1",
+            "t = 2..4 are missing",
+        ],
+    );
     // An episode that does not start at 0.
     let e = err(&raw_steps(&[s(5, 0), s(6, 1)]));
     assert_eq!(
         order_problem(&e),
-        (&StepOrder::FirstNotZero { t: 1 }, at(1, 1))
+        (&StepOrder::FirstNotZero { t: 1 }, at(1, 0))
     );
     // Steps of episode 5 after episode 6 began.
     let e = err(&raw_steps(&[s(5, 0), s(6, 0), s(5, 1)]));
@@ -479,7 +487,7 @@ fn a_late_content_error_is_located_and_loses_to_a_later_truncation() {
                 expected: 3_000,
                 got: 3_001
             },
-            at(0, 3_001)
+            at(0, 3_000)
         )
     );
     let cut = bytes.len() - 100;
