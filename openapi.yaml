@@ -37,6 +37,8 @@ info:
     else (it is unknown there: 401).
 
     Every route may also answer:
+    * **400** for an HTTP/1.1 request without a `Host` header, any request with more than
+      one, or a `Host` that is not a `host[:port]` (RFC 9112 §3.2);
     * **421** when the server is bound to a loopback address and `Host` is not `localhost`,
       `127.0.0.1` or `[::1]` with its port (or an `--allowed-hosts` name): DNS rebinding;
     * **403** for a POST whose `Origin` is neither the server's own nor in

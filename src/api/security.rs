@@ -5,7 +5,7 @@
 //! carries (Content-Security-Policy, X-Frame-Options, nosniff).
 
 use axum::extract::{MatchedPath, Request, State};
-use axum::http::{HeaderMap, HeaderValue, Method, header};
+use axum::http::{HeaderMap, HeaderValue, Method, Version, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use sha2::{Digest, Sha256};
@@ -140,18 +140,59 @@ impl HostPolicy {
 /// * a request other than GET/HEAD/OPTIONS with an `Origin` that is neither the server's
 ///   own (`http(s)://` + its `Host`) nor on the allow-list is 403 (a cross-site form POST
 ///   needs no CORS preflight, and the browser would send it).
+///
+/// Before both, the `Host` header itself (RFC 9112 §3.2): an HTTP/1.1 request without one, a
+/// request with more than one, or one that is not a `host[:port]` is 400.
 pub async fn guard(State(st): State<AppState>, req: Request, next: Next) -> Response {
-    match check_origin(&st.inner.config.http.hosts, req.method(), req.headers()) {
+    let checked = one_host(req.version(), req.headers()).and_then(|host| {
+        check_origin(
+            &st.inner.config.http.hosts,
+            req.method(),
+            req.headers(),
+            host,
+        )
+    });
+    match checked {
         Ok(()) => next.run(req).await,
         Err(e) => e.into_response(),
     }
 }
 
-fn check_origin(policy: &HostPolicy, method: &Method, headers: &HeaderMap) -> Result<(), ApiError> {
-    let host = headers
-        .get(header::HOST)
-        .and_then(|h| h.to_str().ok())
-        .map(|h| h.trim().to_ascii_lowercase());
+/// The request's one `Host`, lower case (`None`: an HTTP/1.0 request without one).
+fn one_host(version: Version, headers: &HeaderMap) -> Result<Option<String>, ApiError> {
+    let mut hosts = headers.get_all(header::HOST).iter();
+    let (Some(h), None) = (hosts.next(), hosts.next()) else {
+        let n = headers.get_all(header::HOST).iter().count();
+        return match n {
+            0 if version < Version::HTTP_11 => Ok(None),
+            0 => Err(ApiError::BadRequest(
+                "the request has no Host header; HTTP/1.1 requires one (RFC 9112 §3.2)".into(),
+            )),
+            n => Err(ApiError::BadRequest(format!(
+                "the request has {n} Host headers; give one (RFC 9112 §3.2)"
+            ))),
+        };
+    };
+    // host = reg-name / IPv4 / [IPv6] with an optional port: no spaces, commas, slashes or
+    // user info.
+    let valid = |c: char| c.is_ascii_alphanumeric() || "-._~:[]%!$&'()*+;=".contains(c);
+    match h.to_str() {
+        Ok(v) if !v.trim().is_empty() && v.trim().chars().all(valid) => {
+            Ok(Some(v.trim().to_ascii_lowercase()))
+        }
+        _ => Err(ApiError::BadRequest(format!(
+            "the Host header `{}` is not a host[:port] (RFC 9112 §3.2)",
+            printable(&String::from_utf8_lossy(h.as_bytes()))
+        ))),
+    }
+}
+
+fn check_origin(
+    policy: &HostPolicy,
+    method: &Method,
+    headers: &HeaderMap,
+    host: Option<String>,
+) -> Result<(), ApiError> {
     if !policy.hosts.is_empty()
         && let Some(h) = &host
         && !policy.hosts.iter().any(|a| a.eq_ignore_ascii_case(h))
@@ -264,7 +305,11 @@ mod tests {
             }
             h
         };
-        let status = |m: Method, h: HeaderMap| check_origin(&p, &m, &h).map_err(|e| e.status());
+        let status = |m: Method, h: HeaderMap| {
+            one_host(Version::HTTP_11, &h)
+                .and_then(|host| check_origin(&p, &m, &h, host))
+                .map_err(|e| e.status())
+        };
         assert!(status(Method::GET, req("localhost:8080", None)).is_ok());
         assert!(status(Method::GET, req("[::1]:8080", None)).is_ok());
         assert_eq!(

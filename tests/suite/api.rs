@@ -30,13 +30,19 @@ async fn app(name: &str) -> (axum::Router, Store, Pool) {
     (api::router(state), store, pool)
 }
 
+/// A GET request as an HTTP/1.1 client sends it: with a `Host` (the router refuses a
+/// request without one, RFC 9112 §3.2).
+fn with_host(req: axum::http::request::Builder) -> Request<Body> {
+    req.header("host", "localhost").body(Body::empty()).unwrap()
+}
+
 async fn call(
     app: &axum::Router,
     uri: &str,
 ) -> (StatusCode, String, Option<String>, serde_json::Value) {
     let resp = app
         .clone()
-        .oneshot(Request::get(uri).body(Body::empty()).unwrap())
+        .oneshot(with_host(Request::get(uri)))
         .await
         .unwrap();
     let status = resp.status();
@@ -144,7 +150,7 @@ fn dashboard_pages_and_scripts() {
             let uri = uri.to_string();
             async move {
                 let resp = app
-                    .oneshot(Request::get(uri.as_str()).body(Body::empty()).unwrap())
+                    .oneshot(with_host(Request::get(uri.as_str())))
                     .await
                     .unwrap();
                 let status = resp.status();

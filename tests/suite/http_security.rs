@@ -40,6 +40,38 @@ fn host_and_origin_checks() {
     assert_eq!(get(&format!("LOCALHOST:{port}")).status, 200);
     assert_eq!(get("localhost:1").status, 421);
 
+    // RFC 9112 §3.2: an HTTP/1.1 request without Host, or with two, is a 400; so is a Host
+    // that is not a host[:port]. HTTP/1.0 may leave Host out.
+    for (request, says) in [
+        (
+            "GET /jobs HTTP/1.1\r\nConnection: close\r\n\r\n".to_string(),
+            "no Host",
+        ),
+        (
+            format!(
+                "GET /jobs HTTP/1.1\r\nHost: {host}\r\nHost: rebind.evil.example:{port}\r\nConnection: close\r\n\r\n"
+            ),
+            "2 Host",
+        ),
+        (
+            format!(
+                "GET /jobs HTTP/1.1\r\nHost: {host}, rebind.evil.example\r\nConnection: close\r\n\r\n"
+            ),
+            "not a host",
+        ),
+    ] {
+        let a = raw(&srv.url, &request);
+        assert_eq!(
+            a.status,
+            400,
+            "{request:?}: {}",
+            String::from_utf8_lossy(&a.body)
+        );
+        assert!(detail(&a).contains(says), "{request:?}: {}", detail(&a));
+    }
+    let old = raw(&srv.url, "GET /livez HTTP/1.0\r\n\r\n");
+    assert_eq!(old.status, 200, "{}", String::from_utf8_lossy(&old.body));
+
     let tiny = tiny_rollouts(7);
     let post = |origin: &str| {
         http(
