@@ -303,6 +303,19 @@ fn required_settings_and_confidence_floor() {
         "{}",
         v.reason
     );
+    // A string against a number (or values equal once rounded) would read as equal:
+    // such a pair is shown in full, with its types.
+    let v = with(&|r| {
+        r.require_one("loss.clip", serde_json::json!("500000"))
+            .unwrap()
+    });
+    assert_eq!(v.verdict, Verdict::Inconclusive);
+    assert!(
+        v.reason
+            .contains("(a number), required \"500000\" (a string)"),
+        "{}",
+        v.reason
+    );
     let v = with(&|r| r.add_required("train.epochs:2").unwrap());
     assert_eq!(v.verdict, Verdict::Inconclusive);
     assert!(
@@ -652,6 +665,11 @@ fn parse_gate_reads_requirements() {
     assert_eq!(g.requirements.settings.len(), 2);
     let g = gate::parse_gate("policy.return_lower_bound>=100").unwrap();
     assert_eq!(g.requirements, Requirements::default());
+    let g = gate::parse_gate("value_risk.bound<=1 require=model.hidden:[64,64]").unwrap();
+    assert_eq!(
+        g.requirements.settings[0].value,
+        serde_json::json!([64, 64])
+    );
     for (bad, says) in [
         ("value_risk.test<=1", "not a statement"),
         ("value_risk.bound>=0", "`max`"),
@@ -659,6 +677,29 @@ fn parse_gate_reads_requirements() {
         ("value_risk.bound<=1 min_confidence=2", "min_confidence"),
         ("value_risk.bound<=1 require=loss.clip", "KEY:VALUE"),
         ("min_confidence=0.9", "<="),
+        // An unknown requirement word is named as one, not read as part of the number.
+        ("value_risk.bound<=1 foo=1", "got \"foo=1\""),
+        // What would otherwise keep the last of two values, or allow nothing, is refused.
+        (
+            "value_risk.bound<=1 min_confidence=0.9 min_confidence=0.99",
+            "`min_confidence` is given twice",
+        ),
+        (
+            "value_risk.bound<=1 require=loss.clip:1 require=config.loss.clip:2",
+            "config.loss.clip is required twice",
+        ),
+        (
+            "value_risk.bound<=1 allow=iid_transition",
+            "did you mean `iid_transitions`?",
+        ),
+        (
+            "value_risk.bound<=1 allow=foo",
+            "known: iid_episodes, iid_transitions",
+        ),
+        (
+            "value_risk.bound<=1 require=model.hidden:64,64",
+            "goes in brackets, model.hidden:[64,64]",
+        ),
     ] {
         let e = gate::parse_gate(bad).unwrap_err();
         assert!(e.contains(says), "{bad}: {e}");

@@ -70,7 +70,7 @@ fn did_you_mean(suggestion: &Option<String>) -> String {
 /// The candidate a mistyped `word` most likely meant: one equal to it up to case and `_`
 /// for `-` (`NR_I` → `nr-i`), else the most similar by Jaro–Winkler similarity (on lower
 /// case) when that is at least [`SUGGEST_SIMILARITY`]; `None` when none is close.
-fn closest(word: &str, candidates: &[String]) -> Option<String> {
+pub(crate) fn closest(word: &str, candidates: &[String]) -> Option<String> {
     let normal = |w: &str| w.to_lowercase().replace('_', "-");
     let word = normal(word);
     if let Some(c) = candidates.iter().find(|c| normal(c) == word) {

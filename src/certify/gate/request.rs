@@ -141,8 +141,16 @@ pub fn env_label(certificate: &Value) -> Option<String> {
     }
 }
 
-/// The words after `riskcert certify --gate`'s condition that start a requirement.
-const GATE_WORDS: [&str; 3] = ["min_confidence=", "allow=", "require="];
+/// Whether a word of `riskcert certify --gate` is a requirement `KEY=VALUE` (a key of
+/// letters, digits, `_` and `.` right before `=`), not part of the condition.
+fn is_requirement(word: &str) -> bool {
+    word.split_once('=').is_some_and(|(key, _)| {
+        !key.is_empty()
+            && key
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.'))
+    })
+}
 
 /// Parse `riskcert certify --gate`: a condition (`METRIC<=X` or `METRIC>=X`, see
 /// [`parse_condition`]) followed by requirements, separated by spaces:
@@ -151,13 +159,20 @@ pub fn parse_gate(s: &str) -> Result<Gate, String> {
     let tokens: Vec<&str> = s.split_whitespace().collect();
     let first = tokens
         .iter()
-        .position(|t| GATE_WORDS.iter().any(|w| t.starts_with(w)))
+        .position(|t| is_requirement(t))
         .unwrap_or(tokens.len());
     let (metric, target) = parse_condition(&tokens[..first].join(" "))?;
     let mut requirements = Requirements::default();
+    let mut confidence_given = false;
     for t in &tokens[first..] {
         let done = match t.split_once('=') {
-            Some(("min_confidence", v)) => requirements.set_min_confidence(v),
+            Some(("min_confidence", _)) if confidence_given => {
+                Err("`min_confidence` is given twice; give it once".to_string())
+            }
+            Some(("min_confidence", v)) => {
+                confidence_given = true;
+                requirements.set_min_confidence(v)
+            }
             Some(("allow", v)) => requirements.add_allowed(v),
             Some(("require", v)) => requirements.add_required(v),
             _ => Err(format!(

@@ -18,6 +18,9 @@ pub const DEFAULT_MIN_CONFIDENCE: f64 = 0.95;
 /// The assumption every statement of a certificate rests on; every gate allows it.
 pub const BASE_ASSUMPTION: &str = "iid_episodes";
 
+/// Every assumption a certificate can rest on (its schema's `assumes` values).
+pub const ASSUMPTIONS: [&str; 2] = [BASE_ASSUMPTION, "iid_transitions"];
+
 /// Slack for rounding when a confidence is compared with `min_confidence`: 1 − 0.025 − 0.01
 /// is 0.965 up to one unit in the last place, and a gate asking for 0.965 means it.
 pub(super) const CONFIDENCE_SLACK: f64 = 1e-12;
@@ -105,12 +108,17 @@ impl Requirements {
         Ok(())
     }
 
-    /// Allow one assumption, a word of letters, digits and `_`.
+    /// Allow one assumption, one of [`ASSUMPTIONS`]: a mistyped name would allow nothing
+    /// and leave the gate inconclusive for a reason the operator did not mean.
     pub fn allow_one(&mut self, name: &str) -> Result<(), String> {
         let name = name.trim();
-        if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+        if !ASSUMPTIONS.contains(&name) {
+            let known: Vec<String> = ASSUMPTIONS.iter().map(|a| a.to_string()).collect();
+            let hint = crate::certify::config::closest(name, &known)
+                .map_or_else(String::new, |k| format!("did you mean `{k}`? "));
             return Err(format!(
-                "`allow`: {name:?} is not an assumption name (e.g. iid_transitions)"
+                "`allow`: {name:?} is not an assumption a certificate can rest on; {hint}(known: {})",
+                ASSUMPTIONS.join(", ")
             ));
         }
         self.allow.insert(name.to_string());
@@ -125,7 +133,8 @@ impl Requirements {
             let item = item.trim();
             let Some(at) = item.find([':', '=']) else {
                 return Err(format!(
-                    "`require`: {item:?} is not KEY:VALUE (e.g. loss.clip:500000)"
+                    "`require`: {item:?} is not KEY:VALUE (e.g. loss.clip:500000; a list value \
+                     goes in brackets, model.hidden:[64,64])"
                 ));
             };
             let (key, text) = (&item[..at], item[at + 1..].trim());
@@ -150,7 +159,11 @@ impl Requirements {
                 "`require`: {key:?} is not a setting's dot path (e.g. loss.clip)"
             ));
         }
-        self.settings.retain(|s| s.key != key);
+        if self.settings.iter().any(|s| s.key == key) {
+            return Err(format!(
+                "`require`: config.{key} is required twice; require each setting once"
+            ));
+        }
         self.settings.push(RequiredSetting {
             key: key.to_string(),
             value,
@@ -261,10 +274,15 @@ fn check_setting(certificate: &Value, s: &RequiredSetting) -> RequirementResult 
             ),
         ),
         Some(a) if same_setting(a, &s.value) => (true, format!("config.{} = {required}", s.key)),
-        Some(a) => (
-            false,
-            format!("config.{} = {}, required {required}", s.key, show(a)),
-        ),
+        Some(a) => {
+            let (mut has, mut wants) = (show(a), required.clone());
+            if has == wants {
+                // Rounding, or a string against a number, hides the difference: in full.
+                has = format!("{a} ({})", kind(a));
+                wants = format!("{} ({})", s.value, kind(&s.value));
+            }
+            (false, format!("config.{} = {has}, required {wants}", s.key))
+        }
     };
     RequirementResult {
         requirement: format!("config.{}", s.key),
@@ -338,6 +356,18 @@ fn show(v: &Value) -> String {
         Value::Number(n) if n.is_f64() => n.as_f64().map_or_else(|| n.to_string(), fmt_num),
         Value::String(s) => s.clone(),
         other => other.to_string(),
+    }
+}
+
+/// What kind of JSON value `v` is, for a message.
+fn kind(v: &Value) -> &'static str {
+    match v {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "a list",
+        Value::Object(_) => "an object",
     }
 }
 
