@@ -8,8 +8,8 @@ use serde_json::Value;
 
 use crate::support::ant_fixture;
 use crate::support::server::{
-    QUICK, SLOW, Server, TINY, check, gate_cli, get_json, http, submit_example, submit_multipart,
-    temp_dir, tiny_rollouts, wait_job, wait_terminal,
+    Answer, QUICK, SLOW, Server, TINY, assert_nothing_stored, check, detail, gate_cli, get_json,
+    http, submit_example, submit_multipart, temp_dir, tiny_rollouts, wait_job, wait_terminal,
 };
 
 /// The whole life of a job on the shipped example: 202 + Location, progress, success, the
@@ -271,6 +271,28 @@ fn ant_fixture_multipart() {
     assert!(cert["value_risk"]["test"].as_f64().is_some());
 }
 
+/// POST `rollouts` (JSONL) as the `validation` part, with one more part (name, filename,
+/// content type, bytes), under the [`TINY`] settings.
+fn submit_validation_and(
+    url: &str,
+    rollouts: &[u8],
+    part: (&str, Option<&str>, &str, &[u8]),
+) -> Answer {
+    let validation = (
+        "validation",
+        Some("v.jsonl"),
+        "application/x-ndjson",
+        rollouts,
+    );
+    submit_multipart(url, TINY, &[validation, part])
+}
+
+/// `a` is a `422` whose problem detail says `says`.
+fn assert_refused(a: &Answer, says: &str) {
+    assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
+    assert!(detail(a).contains(says), "{}", detail(a));
+}
+
 /// Validity review F11 at the door: a test upload that repeats validation episodes step for
 /// step, or a validation upload that repeats one of its own episodes (here with the fields
 /// of the repeat in another order), is a `422` naming both episodes before anything is
@@ -280,25 +302,12 @@ fn uploads_repeating_episodes_are_refused_before_202() {
     let dir = temp_dir("dup-test");
     let srv = Server::start(&dir, &[]);
     let rollouts = tiny_rollouts(5);
-    let a = submit_multipart(
+    let a = submit_validation_and(
         &srv.url,
-        TINY,
-        &[
-            (
-                "validation",
-                Some("v.jsonl"),
-                "application/x-ndjson",
-                &rollouts,
-            ),
-            ("test", Some("t.jsonl"), "application/x-ndjson", &rollouts),
-        ],
+        &rollouts,
+        ("test", Some("t.jsonl"), "application/x-ndjson", &rollouts),
     );
-    assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
-    let detail = a.json()["detail"].as_str().unwrap_or_default().to_string();
-    assert!(
-        detail.contains("test episode 0 repeats validation episode 0"),
-        "{detail}"
-    );
+    assert_refused(&a, "test episode 0 repeats validation episode 0");
     let text = String::from_utf8(rollouts).unwrap();
     let third: serde_json::Map<String, Value> =
         serde_json::from_str(text.lines().nth(2).unwrap()).unwrap();
@@ -311,14 +320,8 @@ fn uploads_repeating_episodes_are_refused_before_202() {
         &[("Content-Type", "application/x-ndjson")],
         repeated.as_bytes(),
     );
-    assert_eq!(b.status, 422, "{}", String::from_utf8_lossy(&b.body));
-    let detail = b.json()["detail"].as_str().unwrap_or_default().to_string();
-    assert!(
-        detail.contains("validation episode 24 repeats validation episode 2"),
-        "{detail}"
-    );
-    let jobs = http(&srv.url, "GET", "/jobs", &[], b"").json();
-    assert_eq!(jobs["items"].as_array().map(Vec::len), Some(0), "{jobs}");
+    assert_refused(&b, "validation episode 24 repeats validation episode 2");
+    assert_nothing_stored(&srv.url, &dir);
 }
 
 /// A key given twice, in the `config` part or in the upload's run metadata, is a `422`
@@ -329,30 +332,17 @@ fn repeated_keys_in_config_or_metadata_are_refused_before_202() {
     let dir = temp_dir("dup-keys");
     let srv = Server::start(&dir, &[]);
     let rollouts = tiny_rollouts(7);
-    let a = submit_multipart(
+    let a = submit_validation_and(
         &srv.url,
-        TINY,
-        &[
-            (
-                "validation",
-                Some("v.jsonl"),
-                "application/x-ndjson",
-                &rollouts,
-            ),
-            (
-                "config",
-                None,
-                "application/json",
-                br#"{"policy": {"delta": 0.001, "delta": 0.5}}"#,
-            ),
-        ],
+        &rollouts,
+        (
+            "config",
+            None,
+            "application/json",
+            br#"{"policy": {"delta": 0.001, "delta": 0.5}}"#,
+        ),
     );
-    assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
-    let detail = a.json()["detail"].as_str().unwrap_or_default().to_string();
-    assert!(
-        detail.contains("the key `policy.delta` appears twice"),
-        "{detail}"
-    );
+    assert_refused(&a, "the key `policy.delta` appears twice");
     let with_metadata = [
         br#"{"metadata": {"env_id": "Ant-v4", "gamma": 0.99, "env_id": "Pendulum-v1"}}"#.as_slice(),
         b"\n",
@@ -366,14 +356,8 @@ fn repeated_keys_in_config_or_metadata_are_refused_before_202() {
         &[("Content-Type", "application/x-ndjson")],
         &with_metadata,
     );
-    assert_eq!(b.status, 422, "{}", String::from_utf8_lossy(&b.body));
-    let detail = b.json()["detail"].as_str().unwrap_or_default().to_string();
-    assert!(
-        detail.contains("the key `metadata.env_id` appears twice"),
-        "{detail}"
-    );
-    let jobs = http(&srv.url, "GET", "/jobs", &[], b"").json();
-    assert_eq!(jobs["items"].as_array().map(Vec::len), Some(0), "{jobs}");
+    assert_refused(&b, "the key `metadata.env_id` appears twice");
+    assert_nothing_stored(&srv.url, &dir);
 }
 
 /// An MCAP upload (protobuf messages, zstd chunks) is certified like JSON: the job
