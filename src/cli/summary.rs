@@ -20,7 +20,14 @@ fn name<T: serde::Serialize>(v: &T) -> String {
 fn parts(st: &Statement) -> String {
     st.parts
         .iter()
-        .map(|p| format!("; {} {} at δ {}", p.method, Fixed(p.value, 2), p.delta))
+        .map(|p| {
+            format!(
+                "; {} {} at δ {}",
+                p.method,
+                Fixed(p.value, 2),
+                shortest(p.delta)
+            )
+        })
         .collect()
 }
 
@@ -129,8 +136,8 @@ fn input_lines(s: &mut String, cert: &Certificate, args: &CertifyArgs) {
         name(&c.method),
         name(&c.sample_unit),
         c.stride,
-        c.delta,
-        c.delta_mc,
+        shortest(c.delta),
+        shortest(c.delta_mc),
         c.seed
     );
 }
@@ -224,7 +231,8 @@ fn baseline_line(s: &mut String, cert: &Certificate) {
     let _ = writeln!(
         s,
         "{line}   (each a separate statement at δ = {}, network ones also at δ_mc = {})",
-        c.delta, c.delta_mc
+        shortest(c.delta),
+        shortest(c.delta_mc)
     );
 }
 
@@ -235,7 +243,8 @@ fn policy_lines(s: &mut String, cert: &Certificate) {
     let _ = writeln!(
         s,
         "policy   ({} episodes; each statement at its own δ = {})",
-        p.episodes, c.policy.delta
+        p.episodes,
+        shortest(c.policy.delta)
     );
     let _ = writeln!(
         s,

@@ -105,9 +105,9 @@ fn the_memory_estimate_bounds_the_measured_peak() {
     }
 }
 
-/// A huge clip (a reward scale of 10³⁰⁰) gives a readable summary: raw values, in the
-/// summary and in the certificate's advice, print in scientific notation instead of
-/// hundreds of digits.
+/// A huge clip (a reward scale of 10³⁰⁰) and tiny δs give a readable summary: raw values
+/// and δs, in the summary and in the certificate's advice, print in scientific notation
+/// instead of hundreds of digits.
 #[test]
 fn a_huge_clip_prints_short_lines() {
     let o = riskcert(&[
@@ -115,6 +115,12 @@ fn a_huge_clip_prints_short_lines() {
         example_validation().to_str().unwrap(),
         "--set",
         "loss.clip=1e300",
+        "--set",
+        "delta=1e-300",
+        "--set",
+        "delta_mc=1e-300",
+        "--set",
+        "policy.delta=1e-300",
         "--set",
         "preset=paper",
         "--set",
@@ -162,6 +168,20 @@ fn config_file_with_a_repeated_key_exits_2() {
         text(&o)
     );
     assert!(!out.exists());
+    // The same setting as a dotted key and inside its object is given twice too.
+    std::fs::write(&config, r#"{"loss.clip": 1000, "loss": {"clip": 500000}}"#).unwrap();
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("`loss.clip`") && text(&o).contains("twice"),
+        "{}",
+        text(&o)
+    );
 }
 
 /// A bad value exits 2 and names the key and the value.

@@ -226,7 +226,17 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
         }
         let mut pairs = Vec::new();
         flatten(file, "", &mut pairs);
+        let mut seen = std::collections::HashSet::new();
         for (k, v) in pairs {
+            if !seen.insert(k.clone()) {
+                // `{"loss.clip": 1000, "loss": {"clip": 500000}}`: one setting, two values.
+                return Err(ConfigError::BadValue {
+                    key: k,
+                    reason: "the config file gives it twice, as a dotted key and inside its \
+                             object; give it once"
+                        .into(),
+                });
+            }
             r.apply(&k, v)?;
         }
     }
