@@ -665,10 +665,20 @@ fn parse_gate_reads_requirements() {
     assert_eq!(g.requirements.settings.len(), 2);
     let g = gate::parse_gate("policy.return_lower_bound>=100").unwrap();
     assert_eq!(g.requirements, Requirements::default());
-    let g = gate::parse_gate("value_risk.bound<=1 require=model.hidden:[64,64]").unwrap();
+    // A list value may hold spaces inside its brackets, as in the query and `gate --require`.
+    for text in [
+        "value_risk.bound<=1 require=model.hidden:[64,64]",
+        "value_risk.bound <= 1  require=model.hidden:[64, 64]",
+    ] {
+        let g = gate::parse_gate(text).unwrap();
+        assert_eq!(
+            g.requirements.settings[0].value,
+            serde_json::json!([64, 64])
+        );
+    }
     assert_eq!(
-        g.requirements.settings[0].value,
-        serde_json::json!([64, 64])
+        gate::parse_gate("value_risk.bound <=-0.5").unwrap().target,
+        Target::Max(-0.5)
     );
     for (bad, says) in [
         ("value_risk.test<=1", "not a statement"),
@@ -679,6 +689,11 @@ fn parse_gate_reads_requirements() {
         ("min_confidence=0.9", "<="),
         // An unknown requirement word is named as one, not read as part of the number.
         ("value_risk.bound<=1 foo=1", "got \"foo=1\""),
+        ("value_risk.bound<=2 bogus", "got \"bogus\""),
+        (
+            "value_risk.bound <= 2 min_confidence = 0.9",
+            "(no spaces around `=`); got \"min_confidence\"",
+        ),
         // What would otherwise keep the last of two values, or allow nothing, is refused.
         (
             "value_risk.bound<=1 min_confidence=0.9 min_confidence=0.99",

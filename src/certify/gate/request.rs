@@ -141,30 +141,51 @@ pub fn env_label(certificate: &Value) -> Option<String> {
     }
 }
 
-/// Whether a word of `riskcert certify --gate` is a requirement `KEY=VALUE` (a key of
-/// letters, digits, `_` and `.` right before `=`), not part of the condition.
-fn is_requirement(word: &str) -> bool {
-    word.split_once('=').is_some_and(|(key, _)| {
-        !key.is_empty()
-            && key
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.'))
-    })
+/// `riskcert certify --gate`'s condition (through the number after its operator) and the
+/// text after it; without an operator, the whole text (which [`parse_condition`] refuses).
+fn split_condition(s: &str) -> (&str, &str) {
+    let Some(at) = ["<=", ">="].iter().filter_map(|op| s.find(op)).min() else {
+        return (s, "");
+    };
+    let after = &s[at + 2..];
+    let lead = after.len() - after.trim_start().len();
+    let end = after[lead..]
+        .find(char::is_whitespace)
+        .map_or(after.len(), |i| lead + i);
+    s.split_at(at + 2 + end)
+}
+
+/// The words of `s` split at whitespace outside brackets, so that a list value may hold
+/// spaces (`require=model.hidden:[256, 256]`).
+fn words(s: &str) -> Vec<&str> {
+    let (mut out, mut depth, mut start) = (Vec::new(), 0i32, None);
+    for (i, c) in s.char_indices() {
+        match c {
+            '[' | '{' => depth += 1,
+            ']' | '}' => depth -= 1,
+            c if c.is_whitespace() && depth <= 0 => {
+                if let Some(b) = start.take() {
+                    out.push(&s[b..i]);
+                }
+                continue;
+            }
+            _ => {}
+        }
+        start.get_or_insert(i);
+    }
+    out.extend(start.map(|b| &s[b..]));
+    out
 }
 
 /// Parse `riskcert certify --gate`: a condition (`METRIC<=X` or `METRIC>=X`, see
 /// [`parse_condition`]) followed by requirements, separated by spaces:
 /// `value_risk.bound<=0.05 min_confidence=0.99 allow=iid_transitions require=loss.clip:500000`.
 pub fn parse_gate(s: &str) -> Result<Gate, String> {
-    let tokens: Vec<&str> = s.split_whitespace().collect();
-    let first = tokens
-        .iter()
-        .position(|t| is_requirement(t))
-        .unwrap_or(tokens.len());
-    let (metric, target) = parse_condition(&tokens[..first].join(" "))?;
+    let (condition, rest) = split_condition(s);
+    let (metric, target) = parse_condition(condition.trim())?;
     let mut requirements = Requirements::default();
     let mut confidence_given = false;
-    for t in &tokens[first..] {
+    for t in words(rest) {
         let done = match t.split_once('=') {
             Some(("min_confidence", _)) if confidence_given => {
                 Err("`min_confidence` is given twice; give it once".to_string())
@@ -177,7 +198,7 @@ pub fn parse_gate(s: &str) -> Result<Gate, String> {
             Some(("require", v)) => requirements.add_required(v),
             _ => Err(format!(
                 "after the condition come only min_confidence=C, allow=ASSUMPTION,… and \
-                 require=KEY:VALUE,…; got {t:?}"
+                 require=KEY:VALUE,… (no spaces around `=`); got {t:?}"
             )),
         };
         done.map_err(|e| format!("gate {s:?}: {e}"))?;
