@@ -22,7 +22,7 @@
 //! The chains are the headline's (R-I; NR-NI; NR-I; R-I and NR-I for `best`) and, with
 //! `baselines`, NR-NI and NR-I.
 //!
-//! Peak bytes are the process itself (32 MiB), the parsed rollouts (4 bytes a value, 8 a
+//! Peak bytes are the process itself (64 MiB), the parsed rollouts (4 bytes a value, 8 a
 //! reward, ~26 an episode) and the learning problem (4·d + 8 bytes a pair, twice for the
 //! copies a stage restricts to, and 8 bytes a step of returns), and then, for each fit or
 //! bound pass that can run at once, 96 bytes a parameter (the posterior, its gradients and
@@ -33,7 +33,7 @@
 //! unit values. What can run at once is the chains' trainings and, beside each chain that
 //! states more than one stage, the bound pass of its previous stage, at most one per thread:
 //!
-//! bytes = 32 MiB + rollouts + problem + min(threads, tasks) · (96·P + activations + draws).
+//! bytes = 64 MiB + rollouts + problem + min(threads, tasks) · (96·P + activations + draws).
 //!
 //! It is an estimate, not a measurement: its use is to refuse before the `202` the jobs that
 //! would take days or more memory than the machine has, and to say what they would cost.
@@ -311,9 +311,11 @@ fn chain(config: &Config, method: Method, n: f64) -> Chain {
 /// (8 each). Measured: 92–97 bytes a parameter on one thread at widths 2048 and 4096.
 pub const FIT_BYTES_PER_PARAM: f64 = 96.0;
 
-/// The process before any fit: the executable, the allocator's arenas, the thread stacks
-/// (18 MB measured with an 8-unit network).
-pub const PROCESS_BYTES: f64 = (32u64 << 20) as f64;
+/// The process besides its data and fits: the executable, the thread stacks, the parser's
+/// buffers and what the allocator's per-thread arenas keep (18 MB measured with an 8-unit
+/// network on the shipped example; up to 40 MB more than the other terms on two threads
+/// with 1,120 episodes and a 16-unit network, where parsing dominates).
+pub const PROCESS_BYTES: f64 = (64u64 << 20) as f64;
 
 /// The estimated FLOPs and peak bytes of certifying an upload with `counts` under `config`
 /// on `threads` threads (see the module docs for the formula).
@@ -346,7 +348,10 @@ pub fn estimate(config: &Config, counts: &Counts, threads: usize) -> Cost {
         + set_bytes(counts.test_steps, counts.test_episodes);
     let problem =
         2.0 * (n + n_test) * (4.0 * d + 8.0) + 8.0 * (counts.steps + counts.test_steps) as f64;
-    let rows = (config.train.batch_size as f64).max(SAMPLE_CHUNK);
+    // A minibatch or sampling chunk holds at most the pairs there are.
+    let rows = (config.train.batch_size as f64)
+        .max(SAMPLE_CHUNK)
+        .min(n.max(n_test).max(1.0));
     let activations = 8.0 * 4.0 * rows * (units + d);
     let draws = 28.0 * m * n.max(n_test);
     let at_once = tasks.clamp(1, threads.max(1));
@@ -398,9 +403,18 @@ impl fmt::Display for OverBudget {
             Resource::Compute => (show_flops(self.cost.flops), show_flops(self.limit)),
             Resource::Memory => (show_bytes(self.cost.bytes), show_bytes(self.limit)),
         };
+        // What moves this resource: epochs and stages add work, not memory.
+        let levers = match self.resource {
+            Resource::Compute => {
+                "lower model.hidden, mc_draws, train.epochs, train.prior_epochs or stages, turn baselines off, or send fewer episodes"
+            }
+            Resource::Memory => {
+                "lower model.hidden, mc_draws or train.batch_size, turn baselines off, run on fewer threads, or send fewer episodes"
+            }
+        };
         write!(
             f,
-            "this job would cost about {needed} ({} of memory, {}), over the {} limit of {limit}; estimated from {}: lower model.hidden, mc_draws, train.epochs, train.prior_epochs or stages, turn baselines off, run on fewer threads, or send fewer episodes",
+            "this job would cost about {needed} ({} of memory, {}), over the {} limit of {limit}; estimated from {}: {levers}",
             show_bytes(self.cost.bytes),
             show_flops(self.cost.flops),
             self.resource.name(),
