@@ -12,6 +12,17 @@ use serde::Deserializer;
 use serde::de::{self, DeserializeSeed, MapAccess, SeqAccess, Visitor};
 use serde_json::{Map, Number, Value};
 
+/// The end of the error that names a repeated key (after the key).
+const REPEATED: &str = "appears twice; give each key once";
+
+/// The message of `e` when it is a repeated key's (`the key \`a.b\` appears twice; …`),
+/// without serde_json's position, for a reader that reports positions its own way.
+pub fn repeated_key(e: &impl fmt::Display) -> Option<String> {
+    let text = e.to_string();
+    let end = text.find(REPEATED)? + REPEATED.len();
+    Some(text[..end].to_string())
+}
+
 /// A JSON value read by [`UniqueKeys`]: every object in it names each key once.
 #[derive(Debug, Clone, PartialEq)]
 pub struct UniqueValue(pub Value);
@@ -125,7 +136,7 @@ impl<'de> Visitor<'de> for UniqueKeys {
             let seed = self.child(&key);
             if out.contains_key(&key) {
                 return Err(de::Error::custom(format!(
-                    "the key `{}` appears twice; give each key once",
+                    "the key `{}` {REPEATED}",
                     seed.path
                 )));
             }
@@ -166,6 +177,8 @@ mod tests {
             let e = from_str(text).unwrap_err().to_string();
             assert!(e.contains(path) && e.contains("twice"), "{text}: {e}");
             assert!(e.contains("line 1"), "{text}: {e}");
+            let bare = repeated_key(&from_str(text).unwrap_err()).unwrap();
+            assert!(bare.ends_with("give each key once"), "{bare}");
         }
         // The same key in sibling objects is not a repeat.
         assert!(from_str(r#"{"a": {"x": 1}, "b": {"x": 2}}"#).is_ok());

@@ -505,6 +505,9 @@ fn http_policy(args: &ServeArgs, addr: SocketAddr) -> HttpPolicy {
             .map(|h| h.trim().to_ascii_lowercase())
             .filter(|h| !h.is_empty()),
     );
+    // Each name once (the bound address is often 127.0.0.1:PORT already), in order.
+    let mut seen = std::collections::HashSet::new();
+    hosts.retain(|h| seen.insert(h.clone()));
     HttpPolicy {
         hosts: HostPolicy {
             hosts,

@@ -551,7 +551,19 @@ impl<'de> Visitor<'de> for FirstSeed<'_> {
                     }
                     saw_metadata = true;
                     b.cur.field = Some("metadata");
-                    let v = map.next_value_seed(UniqueKeys::at("metadata"))?.0;
+                    let v = match map.next_value_seed(UniqueKeys::at("metadata")) {
+                        Ok(v) => v.0,
+                        Err(e) => {
+                            // Not a wrong type: a key given twice, named by its path.
+                            let Some(message) = crate::strict_json::repeated_key(&e) else {
+                                return Err(e);
+                            };
+                            return Err(b.fail(IngestError::Structure {
+                                at: top.at,
+                                message,
+                            }));
+                        }
+                    };
                     b.metadata = Some(
                         serde_json::from_value::<Map<String, Value>>(v)
                             .map_err(de::Error::custom)?,

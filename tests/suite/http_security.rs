@@ -35,6 +35,14 @@ fn host_and_origin_checks() {
         String::from_utf8_lossy(&rebound.body)
     );
     assert!(detail(&rebound).contains("rebind.evil.example"));
+    // The accepted names are listed once each (the bound address is also a loopback name).
+    let own = format!("127.0.0.1:{port}");
+    assert_eq!(
+        detail(&rebound).matches(&own).count(),
+        1,
+        "{}",
+        detail(&rebound)
+    );
     crate::support::server::check("GET", "/jobs", &rebound);
     assert_eq!(get(&format!("localhost:{port}")).status, 200);
     assert_eq!(get(&format!("LOCALHOST:{port}")).status, 200);

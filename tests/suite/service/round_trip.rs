@@ -357,6 +357,7 @@ fn repeated_keys_in_config_or_metadata_are_refused_before_202() {
         &with_metadata,
     );
     assert_refused(&b, "the key `metadata.env_id` appears twice");
+    assert!(!detail(&b).contains("wrong type"), "{}", detail(&b));
     assert_nothing_stored(&srv.url, &dir);
 }
 
