@@ -40,10 +40,11 @@
 //! It counts every epoch, so with early stopping it is an upper estimate of the work; the
 //! memory is an upper estimate too, counting every task that could run at once as a whole
 //! fit. Measured with `riskcert bench scaling` (the shipped example's 56 episodes, stride
-//! 20, two epochs), the estimate over the peak RSS is 1.03–1.07 on one thread and 1.16–1.45
-//! on two for `model.hidden` 2048² and 4096² (0.46–3.4 GiB), 1.3–1.7 for a single chain
-//! (`method=recursive`, `nr-i`, `nr-ni`), and 1.2–1.4 for the default network on the Ant
-//! fixture repeated to 100 and 1,000 episodes, where the data dominate. The shipped example
+//! 20, two epochs), the estimate over the peak RSS is 1.07–1.14 on one thread and 1.24–1.45
+//! on two for `model.hidden` 2048² and 4096² (0.45–2.4 GiB), 1.35–1.72 for a single chain
+//! (`method=recursive`, `nr-i`, `nr-ni`), 1.37 for 1,120 episodes and a 16-unit network
+//! on two threads (parsing dominates), and 1.6 for the default network on the Ant fixture
+//! repeated to 100 and 1,000 episodes. The shipped example
 //! as it then was (24 episodes, 20 601 steps, one core): `preset=paper` is estimated
 //! at 2.4·10¹⁰ FLOPs and took 2.9 s of fit and bounds (≈ 8 GFLOP/s); the tight defaults are
 //! estimated at 6.6·10¹¹ FLOPs and took 8 s (early stopping).
