@@ -160,18 +160,21 @@ pub async fn guard(State(st): State<AppState>, req: Request, next: Next) -> Resp
 
 /// The request's one `Host`, lower case (`None`: an HTTP/1.0 request without one).
 fn one_host(version: Version, headers: &HeaderMap) -> Result<Option<String>, ApiError> {
-    let mut hosts = headers.get_all(header::HOST).iter();
-    let (Some(h), None) = (hosts.next(), hosts.next()) else {
-        let n = headers.get_all(header::HOST).iter().count();
-        return match n {
-            0 if version < Version::HTTP_11 => Ok(None),
-            0 => Err(ApiError::BadRequest(
+    let hosts: Vec<&HeaderValue> = headers.get_all(header::HOST).iter().collect();
+    let h = match hosts[..] {
+        [h] => h,
+        [] if version < Version::HTTP_11 => return Ok(None),
+        [] => {
+            return Err(ApiError::BadRequest(
                 "the request has no Host header; HTTP/1.1 requires one (RFC 9112 §3.2)".into(),
-            )),
-            n => Err(ApiError::BadRequest(format!(
-                "the request has {n} Host headers; give one (RFC 9112 §3.2)"
-            ))),
-        };
+            ));
+        }
+        _ => {
+            return Err(ApiError::BadRequest(format!(
+                "the request has {} Host headers; give one (RFC 9112 §3.2)",
+                hosts.len()
+            )));
+        }
     };
     // host = reg-name / IPv4 / [IPv6] with an optional port: no spaces, commas, slashes or
     // user info.

@@ -330,9 +330,10 @@ impl Run {
     ) -> Result<Certificate, CertifyError> {
         // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at
         // the transition unit (a stronger premise that replaces it).
+        let [episodes, transitions] = gate::requirements::ASSUMPTIONS;
         let assumes = match config.sample_unit {
-            SampleUnit::Episode => vec!["iid_episodes"],
-            SampleUnit::Transition => vec!["iid_transitions"],
+            SampleUnit::Episode => vec![episodes],
+            SampleUnit::Transition => vec![transitions],
         };
         let portions = cut_used_portions(self.problem.episodes(), &config)?;
         let outcome = value::value_risk(&config, &self.problem, test, &portions, progress)?;

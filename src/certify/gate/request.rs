@@ -155,28 +155,6 @@ fn split_condition(s: &str) -> (&str, &str) {
     s.split_at(at + 2 + end)
 }
 
-/// The words of `s` split at whitespace outside brackets, so that a list value may hold
-/// spaces (`require=model.hidden:[256, 256]`).
-fn words(s: &str) -> Vec<&str> {
-    let (mut out, mut depth, mut start) = (Vec::new(), 0i32, None);
-    for (i, c) in s.char_indices() {
-        match c {
-            '[' | '{' => depth += 1,
-            ']' | '}' => depth -= 1,
-            c if c.is_whitespace() && depth <= 0 => {
-                if let Some(b) = start.take() {
-                    out.push(&s[b..i]);
-                }
-                continue;
-            }
-            _ => {}
-        }
-        start.get_or_insert(i);
-    }
-    out.extend(start.map(|b| &s[b..]));
-    out
-}
-
 /// Parse `riskcert certify --gate`: a condition (`METRIC<=X` or `METRIC>=X`, see
 /// [`parse_condition`]) followed by requirements, separated by spaces:
 /// `value_risk.bound<=0.05 min_confidence=0.99 allow=iid_transitions require=loss.clip:500000`.
@@ -185,7 +163,9 @@ pub fn parse_gate(s: &str) -> Result<Gate, String> {
     let (metric, target) = parse_condition(condition.trim())?;
     let mut requirements = Requirements::default();
     let mut confidence_given = false;
-    for t in words(rest) {
+    // Words split at whitespace outside brackets, so that a list value may hold spaces
+    // (`require=model.hidden:[256, 256]`).
+    for t in super::requirements::split_outside_brackets(rest, char::is_whitespace) {
         let done = match t.split_once('=') {
             Some(("min_confidence", _)) if confidence_given => {
                 Err("`min_confidence` is given twice; give it once".to_string())

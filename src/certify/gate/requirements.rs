@@ -329,20 +329,26 @@ pub fn same_setting(actual: &Value, required: &Value) -> bool {
 /// Split a comma-separated list, keeping commas inside `[…]` or `{…}` (a required list value
 /// such as `return_range:[0,4000]`); empty items are dropped.
 pub fn split_list(list: &str) -> Vec<&str> {
+    split_outside_brackets(list, |c| c == ',')
+}
+
+/// Split `text` at the characters `separator` accepts outside `[…]` and `{…}`; items that
+/// are empty or blank are dropped.
+pub(super) fn split_outside_brackets(text: &str, separator: impl Fn(char) -> bool) -> Vec<&str> {
     let mut items = Vec::new();
     let (mut depth, mut start) = (0i32, 0usize);
-    for (i, c) in list.char_indices() {
+    for (i, c) in text.char_indices() {
         match c {
             '[' | '{' => depth += 1,
             ']' | '}' => depth -= 1,
-            ',' if depth <= 0 => {
-                items.push(&list[start..i]);
-                start = i + 1;
+            c if depth <= 0 && separator(c) => {
+                items.push(&text[start..i]);
+                start = i + c.len_utf8();
             }
             _ => {}
         }
     }
-    items.push(&list[start..]);
+    items.push(&text[start..]);
     items.into_iter().filter(|s| !s.trim().is_empty()).collect()
 }
 
