@@ -38,9 +38,11 @@ info:
 
     Every route may also answer:
     * **400** for an HTTP/1.1 request without a `Host` header, any request with more than
-      one, or a `Host` that is not a `host[:port]` (RFC 9112 §3.2);
+      one, or a `Host` that is not a `host[:port]` with a port of 0–65535 (RFC 9112 §3.2);
     * **421** when the server is bound to a loopback address and `Host` is not `localhost`,
-      `127.0.0.1` or `[::1]` with its port (or an `--allowed-hosts` name): DNS rebinding;
+      `127.0.0.1` or `[::1]` with its port (or an `--allowed-hosts` name): DNS rebinding.
+      Names are compared lower-cased, without a trailing dot or a port's leading zeros, IPv6
+      in its shortest form; an absolute-form target's authority stands for `Host`;
     * **403** for a POST whose `Origin` is neither the server's own nor in
       `--allowed-origins`: cross-site request forgery;
     * **413** for a body over 64 KiB on any route but `POST /jobs`, and **408** when a body

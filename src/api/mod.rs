@@ -30,7 +30,7 @@ use serde_json::{Value, json};
 
 pub use error::{ApiError, redact};
 pub use limits::{HttpPolicy, SMALL_BODY_LIMIT};
-pub use security::{HostPolicy, token_id};
+pub use security::{HostPolicy, normal_host, token_id};
 pub use serve::{ConnLimits, serve, serve_worker};
 pub use submit::Admission;
 

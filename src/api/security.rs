@@ -142,9 +142,11 @@ impl HostPolicy {
 ///   needs no CORS preflight, and the browser would send it).
 ///
 /// Before both, the `Host` header itself (RFC 9112 §3.2): an HTTP/1.1 request without one, a
-/// request with more than one, or one that is not a `host[:port]` is 400.
+/// request with more than one, or one that is not a `host[:port]` is 400. A request whose
+/// target is in absolute form (`GET http://name:port/path`) is judged by that authority,
+/// which RFC 9112 §3.2.2 says replaces the `Host` header.
 pub async fn guard(State(st): State<AppState>, req: Request, next: Next) -> Response {
-    let checked = one_host(req.version(), req.headers()).and_then(|host| {
+    let checked = request_host(&req).and_then(|host| {
         check_origin(
             &st.inner.config.http.hosts,
             req.method(),
@@ -158,7 +160,23 @@ pub async fn guard(State(st): State<AppState>, req: Request, next: Next) -> Resp
     }
 }
 
-/// The request's one `Host`, lower case (`None`: an HTTP/1.0 request without one).
+/// The name the request is addressed to, in [`normal_host`]'s form: the authority of an
+/// absolute-form target, else the one `Host` header.
+fn request_host(req: &Request) -> Result<Option<String>, ApiError> {
+    let host = one_host(req.version(), req.headers())?;
+    match req.uri().authority() {
+        Some(a) => normal_host(a.as_str()).map(Some).ok_or_else(|| {
+            ApiError::BadRequest(format!(
+                "the request target's authority `{}` is not a host[:port] (RFC 9112 §3.2.2)",
+                printable(a.as_str())
+            ))
+        }),
+        None => Ok(host),
+    }
+}
+
+/// The request's one `Host`, in [`normal_host`]'s form (`None`: an HTTP/1.0 request without
+/// one).
 fn one_host(version: Version, headers: &HeaderMap) -> Result<Option<String>, ApiError> {
     let hosts: Vec<&HeaderValue> = headers.get_all(header::HOST).iter().collect();
     let h = match hosts[..] {
@@ -176,18 +194,50 @@ fn one_host(version: Version, headers: &HeaderMap) -> Result<Option<String>, Api
             )));
         }
     };
-    // host = reg-name / IPv4 / [IPv6] with an optional port: no spaces, commas, slashes or
-    // user info.
-    let valid = |c: char| c.is_ascii_alphanumeric() || "-._~:[]%!$&'()*+;=".contains(c);
-    match h.to_str() {
-        Ok(v) if !v.trim().is_empty() && v.trim().chars().all(valid) => {
-            Ok(Some(v.trim().to_ascii_lowercase()))
-        }
-        _ => Err(ApiError::BadRequest(format!(
+    match h.to_str().ok().and_then(normal_host) {
+        Some(v) => Ok(Some(v)),
+        None => Err(ApiError::BadRequest(format!(
             "the Host header `{}` is not a host[:port] (RFC 9112 §3.2)",
             printable(&String::from_utf8_lossy(h.as_bytes()))
         ))),
     }
+}
+
+/// `host[:port]` (RFC 3986 §3.2.2–3.2.3) in one spelling per address, or `None` when it is
+/// not one:
+/// * `host` is a reg-name (letters, digits, `-._~`, `%`-escapes, sub-delims), an IPv4 address
+///   or `[IPv6]`; it is lower-cased, a reg-name loses one trailing dot (`localhost.` is
+///   `localhost`), an IPv6 address is written in its shortest form (`[0:0::1]` is `[::1]`);
+/// * `port` is digits naming 0–65535, written without leading zeros; an empty
+///   port (`name:`) is no port.
+///
+/// No spaces, commas, slashes or user info: `a.example, b.example` or `u@a.example` is none.
+pub fn normal_host(v: &str) -> Option<String> {
+    let v = v.trim().to_ascii_lowercase();
+    let (name, port) = if let Some(rest) = v.strip_prefix('[') {
+        let (ip, after) = rest.split_once(']')?;
+        let ip: std::net::Ipv6Addr = ip.parse().ok()?;
+        (
+            format!("[{ip}]"),
+            after.strip_prefix(':').or(after.is_empty().then_some(""))?,
+        )
+    } else {
+        let (name, port) = v.split_once(':').unwrap_or((&v, ""));
+        let reg = |c: char| c.is_ascii_alphanumeric() || "-._~%!$&'()*+;=".contains(c);
+        let name = name.strip_suffix('.').unwrap_or(name);
+        if name.is_empty() || !name.chars().all(reg) {
+            return None;
+        }
+        (name.to_string(), port)
+    };
+    if port.is_empty() {
+        return Some(name);
+    }
+    if !port.bytes().all(|b| b.is_ascii_digit()) {
+        return None;
+    }
+    let port: u16 = port.parse().ok()?;
+    Some(format!("{name}:{port}"))
 }
 
 fn check_origin(
@@ -214,9 +264,12 @@ fn check_origin(
         return Ok(());
     }
     let origin = origin.to_str().unwrap_or("").trim().to_ascii_lowercase();
-    let own = host
-        .as_deref()
-        .is_some_and(|h| origin == format!("http://{h}") || origin == format!("https://{h}"));
+    // The Origin's host in Host's spelling (`http://LocalHost.:8080` is this server too).
+    let origin_host = ["http://", "https://"]
+        .iter()
+        .find_map(|scheme| origin.strip_prefix(scheme))
+        .and_then(normal_host);
+    let own = host.is_some() && origin_host == host;
     let listed = policy
         .origins
         .iter()
@@ -293,6 +346,37 @@ mod tests {
         }
     }
 
+    /// `normal_host` gives one spelling per address and refuses what is not `host[:port]`.
+    #[test]
+    fn host_spellings() {
+        for (given, want) in [
+            ("LocalHost:8080", Some("localhost:8080")),
+            ("localhost.:8080", Some("localhost:8080")),
+            ("localhost:08080", Some("localhost:8080")),
+            ("localhost:", Some("localhost")),
+            ("certs.example", Some("certs.example")),
+            ("127.0.0.1:80", Some("127.0.0.1:80")),
+            ("[0:0::1]:8080", Some("[::1]:8080")),
+            ("[::1]", Some("[::1]")),
+            ("[::1]8080", None),
+            ("[::1", None),
+            ("[evil.example]:80", None),
+            ("localhost:8080x", None),
+            ("localhost:65536", None),
+            ("localhost:000008080", Some("localhost:8080")),
+            ("localhost:+80", None),
+            ("a:b:c", None),
+            ("", None),
+            (".", None),
+            (":8080", None),
+            ("u@localhost:8080", None),
+            ("a.example, b.example", None),
+            ("a.example/x", None),
+        ] {
+            assert_eq!(normal_host(given).as_deref(), want, "{given:?}");
+        }
+    }
+
     /// Host and Origin decisions, one case per rule.
     #[test]
     fn host_and_origin_rules() {
@@ -326,6 +410,11 @@ mod tests {
         let post = |o: &str| status(Method::POST, req("127.0.0.1:8080", Some(o)));
         assert!(post("http://127.0.0.1:8080").is_ok());
         assert!(post("https://ci.example").is_ok());
+        assert!(post("http://127.0.0.1:08080").is_ok());
+        assert_eq!(
+            post("http://127.0.0.1:8080.evil.example"),
+            Err(axum::http::StatusCode::FORBIDDEN)
+        );
         assert_eq!(
             post("http://evil.example"),
             Err(axum::http::StatusCode::FORBIDDEN)

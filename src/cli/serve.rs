@@ -318,6 +318,7 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     }
     let gate_policies = load_gate_policies(args.gate_policies.as_deref())?;
     admission(args)?;
+    allowed_hosts(args)?;
     if args.job_timeout.is_some_and(|t| t < Duration::from_secs(1)) {
         return Err("--job-timeout must be at least 1s".into());
     }
@@ -446,7 +447,7 @@ async fn serve(
             max_upload_bytes: args.max_upload_bytes,
             max_queued: args.max_queued,
             upload_idle_timeout: args.upload_idle_timeout,
-            http: http_policy(args, addr),
+            http: http_policy(args, addr)?,
             tokens,
             admission: admission(args)?.on_threads(fit_threads),
         },
@@ -489,8 +490,21 @@ async fn serve(
     served.map_err(|e| format!("server error: {e}"))
 }
 
+/// `--allowed-hosts` in the spelling the requests' `Host` is compared in (`Name.` is `name`);
+/// a value that is not `host[:port]` is an error naming it.
+fn allowed_hosts(args: &ServeArgs) -> Result<Vec<String>, String> {
+    let given = args.allowed_hosts.iter().filter(|h| !h.trim().is_empty());
+    given
+        .map(|h| {
+            crate::api::normal_host(h).ok_or_else(|| {
+                format!("--allowed-hosts: `{h}` is not a host[:port] (e.g. certs.example:8080)")
+            })
+        })
+        .collect()
+}
+
 /// The Host/Origin policy and body deadlines for a server listening on `addr`.
-fn http_policy(args: &ServeArgs, addr: SocketAddr) -> HttpPolicy {
+fn http_policy(args: &ServeArgs, addr: SocketAddr) -> Result<HttpPolicy, String> {
     let mut hosts = if addr.ip().is_loopback() {
         let mut h = HostPolicy::loopback(addr.port());
         // The bound address itself, e.g. 127.0.0.2:8080.
@@ -499,16 +513,11 @@ fn http_policy(args: &ServeArgs, addr: SocketAddr) -> HttpPolicy {
     } else {
         Vec::new()
     };
-    hosts.extend(
-        args.allowed_hosts
-            .iter()
-            .map(|h| h.trim().to_ascii_lowercase())
-            .filter(|h| !h.is_empty()),
-    );
+    hosts.extend(allowed_hosts(args)?);
     // Each name once (the bound address is often 127.0.0.1:PORT already), in order.
     let mut seen = std::collections::HashSet::new();
     hosts.retain(|h| seen.insert(h.clone()));
-    HttpPolicy {
+    Ok(HttpPolicy {
         hosts: HostPolicy {
             hosts,
             origins: args
@@ -520,5 +529,5 @@ fn http_policy(args: &ServeArgs, addr: SocketAddr) -> HttpPolicy {
         },
         upload_timeout: args.upload_timeout,
         body_timeout: args.idle_timeout,
-    }
+    })
 }

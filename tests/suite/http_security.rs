@@ -47,6 +47,30 @@ fn host_and_origin_checks() {
     assert_eq!(get(&format!("localhost:{port}")).status, 200);
     assert_eq!(get(&format!("LOCALHOST:{port}")).status, 200);
     assert_eq!(get("localhost:1").status, 421);
+    // One spelling per address: a trailing dot, a leading zero in the port and a long form
+    // of ::1 name this server too.
+    assert_eq!(get(&format!("localhost.:{port}")).status, 200);
+    assert_eq!(get(&format!("localhost:0{port}")).status, 200);
+    assert_eq!(get(&format!("[0:0::1]:{port}")).status, 200);
+    // RFC 9112 §3.2.2: an absolute-form target's authority replaces Host, so a rebinding
+    // page cannot hide its name there behind a loopback Host.
+    let absolute = |authority: &str| {
+        raw(
+            &srv.url,
+            &format!(
+                "GET http://{authority}/jobs HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
+            ),
+        )
+    };
+    let hidden = absolute(&format!("rebind.evil.example:{port}"));
+    assert_eq!(
+        hidden.status,
+        421,
+        "{}",
+        String::from_utf8_lossy(&hidden.body)
+    );
+    assert!(detail(&hidden).contains("rebind.evil.example"));
+    assert_eq!(absolute(&host).status, 200);
 
     // RFC 9112 §3.2: an HTTP/1.1 request without Host, or with two, is a 400; so is a Host
     // that is not a host[:port]. HTTP/1.0 may leave Host out.
@@ -65,6 +89,19 @@ fn host_and_origin_checks() {
             format!(
                 "GET /jobs HTTP/1.1\r\nHost: {host}, rebind.evil.example\r\nConnection: close\r\n\r\n"
             ),
+            "not a host",
+        ),
+        (
+            // A port that is no port is malformed, not a foreign name (400, not 421).
+            format!("GET /jobs HTTP/1.1\r\nHost: localhost:{port}x\r\nConnection: close\r\n\r\n"),
+            "not a host",
+        ),
+        (
+            "GET /jobs HTTP/1.1\r\nHost: localhost:99999\r\nConnection: close\r\n\r\n".to_string(),
+            "not a host",
+        ),
+        (
+            "GET /jobs HTTP/1.1\r\nHost: [::1\r\nConnection: close\r\n\r\n".to_string(),
             "not a host",
         ),
     ] {
@@ -119,7 +156,8 @@ fn host_and_origin_checks() {
 }
 
 /// F16: without a token, a non-loopback `--bind` is refused (exit 2, saying how to proceed)
-/// before anything is created; `--allow-anonymous` starts it with a warning.
+/// before anything is created, as is an `--allowed-hosts` value that is not `host[:port]`;
+/// `--allow-anonymous` starts it with a warning.
 #[test]
 fn non_loopback_without_tokens_needs_allow_anonymous() {
     let dir = temp_dir("anonymous").join("data");
@@ -134,6 +172,21 @@ fn non_loopback_without_tokens_needs_allow_anonymous() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(
         err.contains("--allow-anonymous") && err.contains("--token-file"),
+        "{err}"
+    );
+    assert!(!dir.exists(), "the refused start created {}", dir.display());
+    // So is an --allowed-hosts value that no Host could match.
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--allowed-hosts"])
+        .arg("certs.example:8080,https://certs.example")
+        .arg("--data-dir")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("`https://certs.example` is not a host"),
         "{err}"
     );
     assert!(!dir.exists(), "the refused start created {}", dir.display());
