@@ -282,7 +282,9 @@ paths:
         `validation` (required), `test` (optional) and `config` (optional JSON object).
 
         Every query pair is a config setting in dot-path form, as `--set` on the command line
-        (`?preset=paper&loss.clip=500000&seed=3`), except `incumbent`.
+        (`?preset=paper&loss.clip=500000&seed=3`), except `incumbent`. Each is given once: a
+        setting or `incumbent` given twice is a 400 (on every route, only the gate routes'
+        `allow` and `require` repeat).
 
         `incumbent=CERTIFICATE_ID` compares the candidate (these rollouts) with the incumbent
         policy whose certificate that is: the job reads the validation upload the incumbent's
@@ -300,7 +302,8 @@ paths:
           description: |
             Certificate id of the incumbent policy to compare with. Its job's validation upload
             must still be stored (404 for an unknown certificate, 409 for a deleted upload, 422
-            when its rollouts have other observation or action dimensions). Stored in the job's
+            when its rollouts have other observation or action dimensions or are this very
+            upload, 400 when empty). Stored in the job's
             `request.incumbent`, covered by the Idempotency-Key comparison.
           schema:
             type: "string"
@@ -437,7 +440,8 @@ paths:
             config key, including every setting guard the fit would enforce), a setting over
             its absolute maximum, a job whose estimated cost is over `--max-job-cost` (FLOPs)
             or `--max-job-memory` (the detail gives the estimate and the limit), an `incumbent`
-            whose rollouts have other dimensions than these, or an Idempotency-Key reused with
+            whose rollouts have other dimensions than these or are this upload itself, or an
+            Idempotency-Key reused with
             a different request. Nothing is stored.
           content:
             "application/problem+json":
@@ -786,6 +790,8 @@ paths:
           $ref: "#/components/responses/GateFailed"
         "413":
           $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
         "421":
           $ref: "#/components/responses/Misdirected"
 components:
@@ -975,7 +981,7 @@ components:
           schema:
             type: "string"
     BadRequest:
-      description: "Malformed request: a bad query parameter, header or multipart body"
+      description: "Malformed request: a bad, unknown or repeated query parameter (only a gate's `allow` and `require` repeat), header or multipart body"
       content:
         "application/problem+json":
           schema:

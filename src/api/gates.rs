@@ -16,32 +16,18 @@ use super::{ApiError, AppState};
 use crate::certify::gate::{GateRequest, GateSpec, GateVerdict, Verdict};
 use crate::store::JobStatus;
 
-/// Remove and return every value of the repeatable parameter `key`, in order.
-fn take_all(p: &mut Params, key: &str) -> Vec<String> {
-    let mut values = Vec::new();
-    p.0.retain(|(k, v)| {
-        if k == key {
-            values.push(v.clone());
-            false
-        } else {
-            true
-        }
-    });
-    values
-}
-
 /// The gate of a `/gate` route's query (`policy`, or `metric`, `max` | `min`,
 /// `min_confidence`, `allow`…, `require`…) and `strict`.
 /// Every parameter but the repeatable `allow` and `require` is given at most once.
 fn gate_query(st: &AppState, mut p: Params) -> Result<(GateSpec, bool), ApiError> {
     let request = GateRequest {
-        policy: p.single("policy")?,
-        metric: p.single("metric")?,
-        max: p.single("max")?,
-        min: p.single("min")?,
-        min_confidence: p.single("min_confidence")?,
-        allow: take_all(&mut p, "allow"),
-        require: take_all(&mut p, "require"),
+        policy: p.take("policy")?,
+        metric: p.take("metric")?,
+        max: p.take("max")?,
+        min: p.take("min")?,
+        min_confidence: p.take("min_confidence")?,
+        allow: p.take_all("allow"),
+        require: p.take_all("require"),
     };
     let strict = p.bool("strict")?.unwrap_or(false);
     p.finish()?;
@@ -177,18 +163,34 @@ impl<'de> serde::Deserialize<'de> for Metadata {
 /// "require"?}}`; 200 lets the rollout proceed, 412 halts it.
 pub(super) async fn flagger(
     State(st): State<AppState>,
+    headers: axum::http::HeaderMap,
     body: axum::body::Body,
 ) -> Result<(StatusCode, Json<GateVerdict>), ApiError> {
+    // Flagger sends JSON; anything else (a form, text) is someone else's request.
+    let media = super::submit::media_type(&headers).unwrap_or_default();
+    if media != "application/json" {
+        return Err(ApiError::UnsupportedMediaType(format!(
+            "Content-Type `{}` is not accepted; the webhook body is application/json",
+            if media.is_empty() { "(none)" } else { &media }
+        )));
+    }
     // Bounded by `limits::bodies` (SMALL_BODY_LIMIT, --idle-timeout); an error here is a
     // cut connection or one of those limits, whose 413/408 replaces this answer.
     let body = axum::body::to_bytes(body, usize::MAX)
         .await
         .map_err(|e| ApiError::BadRequest(format!("the webhook body could not be read: {e}")))?;
-    let hook: FlaggerHook = serde_json::from_slice(&body).map_err(|e| {
+    let not_a_hook = |why: &dyn std::fmt::Display| {
         ApiError::BadRequest(format!(
-            "the webhook body is not a Flagger webhook ({{\"name\", \"namespace\", \"phase\", \"metadata\": {{string: string}}}}): {e}"
+            "the webhook body is not a Flagger webhook ({{\"name\", \"namespace\", \"phase\", \"metadata\": {{string: string}}}}): {why}"
         ))
-    })?;
+    };
+    // An object with each key once (a repeated key would let a reader and this server see
+    // different gates); serde alone would also read a JSON array as the struct's fields.
+    let value = crate::strict_json::from_slice(&body).map_err(|e| not_a_hook(&e))?;
+    if !value.is_object() {
+        return Err(not_a_hook(&"the body must be a JSON object"));
+    }
+    let hook: FlaggerHook = serde_json::from_value(value).map_err(|e| not_a_hook(&e))?;
     tracing::info!(canary = ?hook.name, namespace = ?hook.namespace, phase = ?hook.phase, "flagger webhook");
     let field = |k: &str| hook.metadata.0.get(k).cloned();
     let request = GateRequest {

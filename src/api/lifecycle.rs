@@ -26,7 +26,7 @@ fn page(p: &mut Params) -> Result<Page, ApiError> {
     let limit = p.int("limit", 1, 500)?.unwrap_or(50);
     let offset = p.int("offset", 0, i64::MAX)?;
     let cursor = p
-        .take("cursor")
+        .take("cursor")?
         .map(|c| c.parse::<Cursor>().map_err(ApiError::BadRequest))
         .transpose()?;
     if offset.is_some() && cursor.is_some() {
@@ -61,7 +61,7 @@ pub(super) async fn list_jobs(
     mut p: Params,
 ) -> Result<Json<Value>, ApiError> {
     let status = p
-        .take("status")
+        .take("status")?
         .map(|s| s.parse::<JobStatus>().map_err(ApiError::BadRequest))
         .transpose()?;
     let page = page(&mut p)?;
@@ -82,8 +82,8 @@ pub(super) async fn list_certificates(
     State(st): State<AppState>,
     mut p: Params,
 ) -> Result<Json<Value>, ApiError> {
-    let policy = p.take("policy_id");
-    let env = p.take("env_id");
+    let policy = p.take("policy_id")?;
+    let env = p.take("env_id")?;
     let page = page(&mut p)?;
     p.finish()?;
     let items = st

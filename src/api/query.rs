@@ -27,23 +27,51 @@ impl<S: Send + Sync> FromRequestParts<S> for Params {
 }
 
 impl Params {
-    /// Remove and return the last value of `key`.
-    pub fn take(&mut self, key: &str) -> Option<String> {
-        let mut found = None;
+    /// Remove and return the one value of `key`. A parameter given more than once is a 400:
+    /// which of two values counts would be a guess (one reader takes the first, another the
+    /// last), and a gate's target or a listing's filter must not be that. Only
+    /// [`Params::take_all`]'s parameters repeat.
+    pub fn take(&mut self, key: &str) -> Result<Option<String>, ApiError> {
+        let mut values = self.take_all(key);
+        if values.len() > 1 {
+            return Err(ApiError::BadRequest(format!(
+                "query parameter `{key}` is given more than once; give it once"
+            )));
+        }
+        Ok(values.pop())
+    }
+
+    /// Remove and return every value of the repeatable parameter `key`, in order.
+    pub fn take_all(&mut self, key: &str) -> Vec<String> {
+        let mut values = Vec::new();
         self.0.retain(|(k, v)| {
             if k == key {
-                found = Some(v.clone());
+                values.push(v.clone());
                 false
             } else {
                 true
             }
         });
-        found
+        values
+    }
+
+    /// Every parameter not taken, as settings (`loss.clip=500000`), each given once.
+    pub fn settings(mut self) -> Result<Vec<(String, String)>, ApiError> {
+        let mut keys: Vec<String> = self.0.iter().map(|(k, _)| k.clone()).collect();
+        keys.dedup();
+        for k in keys {
+            if self.0.iter().filter(|(key, _)| *key == k).count() > 1 {
+                return Err(ApiError::BadRequest(format!(
+                    "setting `{k}` is given more than once in the query; give it once"
+                )));
+            }
+        }
+        Ok(std::mem::take(&mut self.0))
     }
 
     /// An integer in `[lo, hi]`.
     pub fn int(&mut self, key: &str, lo: i64, hi: i64) -> Result<Option<i64>, ApiError> {
-        self.take(key)
+        self.take(key)?
             .map(|v| match v.parse::<i64>() {
                 Ok(n) if (lo..=hi).contains(&n) => Ok(n),
                 _ => Err(ApiError::BadRequest(format!(
@@ -53,25 +81,14 @@ impl Params {
             .transpose()
     }
 
-    /// Remove and return the one value of `key`; given more than once, a 400 (for parameters
-    /// whose repeats would otherwise decide silently, such as a gate's target).
-    pub fn single(&mut self, key: &str) -> Result<Option<String>, ApiError> {
-        if self.0.iter().filter(|(k, _)| k == key).count() > 1 {
-            return Err(ApiError::BadRequest(format!(
-                "query parameter `{key}` is given more than once; give it once"
-            )));
-        }
-        Ok(self.take(key))
-    }
-
-    /// `true`/`false` (also `1`/`0`), given at most once ([`Params::single`]).
+    /// `true`/`false` (also `1`/`0`), given at most once.
     pub fn bool(&mut self, key: &str) -> Result<Option<bool>, ApiError> {
-        self.single(key)?
+        self.take(key)?
             .map(|v| match v.as_str() {
                 "true" | "1" => Ok(true),
                 "false" | "0" => Ok(false),
                 _ => Err(ApiError::BadRequest(format!(
-                    "query parameter `{key}` must be true or false, got `{v}`"
+                    "query parameter `{key}` must be true or false (or 1 or 0), got `{v}`"
                 ))),
             })
             .transpose()

@@ -182,7 +182,7 @@ pub(super) async fn submit(State(st): State<AppState>, params: Params, req: Requ
     }
 }
 
-fn media_type(headers: &HeaderMap) -> Option<String> {
+pub(super) fn media_type(headers: &HeaderMap) -> Option<String> {
     let ct = headers.get(header::CONTENT_TYPE)?.to_str().ok()?;
     Some(
         ct.split(';')
@@ -225,9 +225,19 @@ async fn incumbent_of(st: &AppState, id: &str) -> Result<IncumbentUpload, ApiErr
         })
 }
 
-/// 422 when the incumbent's certificate records other dimensions than the candidate's
-/// rollouts have (the comparison would fail when the job runs).
-fn check_incumbent_dims(inc: &IncumbentUpload, candidate: &RolloutSet) -> Result<(), ApiError> {
+/// 422 when the candidate's upload is the incumbent's own (the comparison would set a
+/// policy against itself as if it were another), or when the incumbent's certificate
+/// records other dimensions than the candidate's rollouts have (the comparison would fail
+/// when the job runs). A copy of the incumbent's episodes in another encoding fails the job
+/// by the comparison's own check, naming the episodes.
+fn check_incumbent(inc: &IncumbentUpload, candidate: &RolloutSet) -> Result<(), ApiError> {
+    if inc.sha256 == candidate.source.sha256 {
+        return Err(ApiError::Unprocessable(format!(
+            "the candidate's rollouts are the incumbent certificate's own upload (sha256 {}): \
+             compare the candidate's own rollouts with {}",
+            inc.sha256, inc.certificate_id
+        )));
+    }
     match inc.dims {
         Some((obs, act)) if (obs, act) != (candidate.obs_dim as u64, candidate.act_dim as u64) => {
             Err(ApiError::Unprocessable(format!(
@@ -247,23 +257,29 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
     let key = idempotency_key(&headers, req.extensions().get::<Caller>())?;
     admit(st, key.as_deref()).await?;
     // Before the body is read: an unusable incumbent stores nothing.
-    let incumbent = match params.take("incumbent") {
+    let incumbent = match params.take("incumbent")? {
+        Some(id) if id.trim().is_empty() => {
+            return Err(ApiError::BadRequest(
+                "query parameter `incumbent` is empty; give the incumbent's certificate id, or leave it out".into(),
+            ));
+        }
         Some(id) => Some(incumbent_of(st, &id).await?),
         None => None,
     };
+    let sets = params.settings()?;
     let max = st.inner.config.max_upload_bytes;
     check_body_headers(&headers, max)?;
     let mut budget = Budget { used: 0, max };
     let parts = read_parts(st, req, &headers, &mut budget).await?;
     let request = JobRequest {
         config: parts.config.clone(),
-        sets: params.0,
+        sets,
         incumbent: incumbent.as_ref().map(|i| i.certificate_id.clone()),
     };
     let checked = check_parts(st, &parts, &request).await?;
     crate::store::check_submission(&checked.0.metadata, &request)?;
     if let Some(inc) = &incumbent {
-        check_incumbent_dims(inc, &checked.0)?;
+        check_incumbent(inc, &checked.0)?;
     }
     store_job(st, parts, request, key, &checked).await
 }
@@ -319,6 +335,24 @@ fn check_body_headers(headers: &HeaderMap, max: u64) -> Result<(), ApiError> {
     Ok(())
 }
 
+/// `Content-Encoding: gzip` on a body that does not start with gzip's magic bytes
+/// (`1f 8b`) is a 400: the sender meant to compress and did not, or labelled another body;
+/// reading it as plain bytes would certify something other than what was declared.
+fn check_declared_gzip(headers: &HeaderMap, head: &[u8]) -> Result<(), ApiError> {
+    let gzip = headers
+        .get(header::CONTENT_ENCODING)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.trim().eq_ignore_ascii_case("gzip"));
+    if gzip && head != [0x1f, 0x8b] {
+        return Err(ApiError::BadRequest(
+            "Content-Encoding is gzip, but the body does not start with gzip's magic bytes 1f 8b; \
+             compress the body, or leave the header out"
+                .into(),
+        ));
+    }
+    Ok(())
+}
+
 /// The body's uploads, by media type: multipart parts, or one raw validation upload,
 /// streamed to the store's scratch space within `budget`.
 async fn read_parts(
@@ -336,11 +370,15 @@ async fn read_parts(
     } else if RAW_TYPES.contains(&media.as_str()) {
         let mut sink = st.inner.store.begin_upload().await?;
         let mut body = req.into_body().into_data_stream();
+        let mut head = Vec::with_capacity(2);
         while let Some(chunk) = idle(st, body.next()).await? {
             let chunk = chunk.map_err(body_error)?;
             budget.take(chunk.len())?;
+            let more = 2usize.saturating_sub(head.len()).min(chunk.len());
+            head.extend_from_slice(&chunk[..more]);
             sink.write(&chunk).await?;
         }
+        check_declared_gzip(headers, &head)?;
         Parts {
             validation: sink.finish().await?,
             test: None,

@@ -216,6 +216,7 @@ pub fn certify_comparison(
             incumbent.obs_dim, incumbent.act_dim, candidate.obs_dim, candidate.act_dim
         )));
     }
+    check_independent(candidate, incumbent)?;
     let (lower, upper) = match config.return_range {
         None => {
             notes.push(
@@ -261,6 +262,26 @@ pub fn certify_comparison(
         failure_rate_difference_upper_bound: failure_difference((kc, nc), (ki, ni), delta)?,
         notes,
     })
+}
+
+/// Refuses an incumbent episode that repeats a candidate episode step for step (by content
+/// digest, `RolloutSet::episode_digest`): the statements assume two independent samples,
+/// and a repeat means the same rollouts were given twice (`--incumbent` naming the
+/// candidate's own file, say), which would compare a policy with itself and call it another.
+/// Declared seeds may repeat: evaluating both policies on the same seeds is common practice.
+fn check_independent(candidate: &RolloutSet, incumbent: &RolloutSet) -> Result<(), CertifyError> {
+    let by_digest: std::collections::HashMap<[u8; 32], usize> = (0..candidate.episodes())
+        .filter_map(|e| Some((candidate.episode_digest(e)?, e)))
+        .collect();
+    for e in 0..incumbent.episodes() {
+        if let Some(c) = incumbent.episode_digest(e).and_then(|d| by_digest.get(&d)) {
+            return Err(CertifyError::Data(format!(
+                "incumbent episode {e} repeats candidate episode {c} step for step: the comparison needs \
+                 the incumbent's own rollouts, independent of the candidate's (is the incumbent the candidate's own upload?)"
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// The comparison of a submission with its incumbent, under the settings the submission

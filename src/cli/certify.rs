@@ -36,8 +36,8 @@ pub struct CertifyArgs {
     /// `min_confidence=C` (default 0.95), `allow=ASSUMPTION,…` (default: only iid_episodes),
     /// `require=KEY:VALUE,…` (settings of the resolved config), e.g.
     /// "value_risk.bound<=0.05 require=loss.clip:500000". Prints `gate: VERDICT: reason` and
-    /// exits 0 pass, 1 fail, 2 inconclusive; a gate that is not well formed (a metric that
-    /// is not a statement) exits 2 before certifying.
+    /// exits 0 pass, 1 fail, 2 inconclusive or any error; a gate that is not well formed (a
+    /// metric that is not a statement) exits 2 before certifying.
     #[arg(long, value_name = "GATE")]
     pub gate: Option<String>,
     /// The incumbent policy's rollouts: adds a `comparison` block (bounds on the candidate's
@@ -46,7 +46,8 @@ pub struct CertifyArgs {
     pub incumbent: Option<PathBuf>,
     /// The incumbent's certificate id, recorded as the certificate's `incumbent_id` so a
     /// chain of promotions can be followed (needs `--incumbent`; default null).
-    #[arg(long, value_name = "ID", requires = "incumbent")]
+    #[arg(long, value_name = "ID", requires = "incumbent",
+          value_parser = clap::builder::NonEmptyStringValueParser::new())]
     pub incumbent_id: Option<String>,
     /// Threads the fit may use (default: every core this process may use). The certificate
     /// is bit-identical at any value, so it is not recorded in it.
@@ -76,13 +77,15 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
     let threads = args
         .threads
         .map_or_else(crate::fit::available_threads, usize::from);
+    // Before the fit: a path that cannot be written fails now, not after hours of fitting.
+    let out = args.out.as_deref().map(OutFile::create).transpose()?;
     let mut cert = match &args.incumbent {
         None => certify_owning(args, &sources, threads, started)?,
         Some(incumbent) => certify_read_first(args, incumbent, &sources, threads, started)?,
     };
     cert.incumbent_id = args.incumbent_id.clone();
-    if let Some(out) = &args.out {
-        write_atomically(out, &cert)?;
+    if let Some(out) = out {
+        out.write(&cert)?;
     }
     Ok(cert)
 }
@@ -194,17 +197,72 @@ fn available_memory_bytes() -> Option<f64> {
 
 /// Write the certificate to `path` through a temporary file and a rename, so a reader never
 /// sees a partial certificate and a failed run leaves nothing behind.
-fn write_atomically(path: &Path, cert: &Certificate) -> Result<(), CliError> {
-    let json = serde_json::to_vec_pretty(cert).map_err(|e| CliError::other(e.to_string()))?;
-    let tmp = path.with_extension("json.partial");
-    let fail = |e: std::io::Error| CliError::other(format!("cannot write {}: {e}", path.display()));
-    std::fs::write(&tmp, json).map_err(fail)?;
-    std::fs::rename(&tmp, path).map_err(fail)
+/// `--out`, written atomically: the certificate goes to `PATH.json.partial`, created before
+/// the fit (so a directory that does not exist, or one without write permission, is an
+/// input error at once), and is renamed over `PATH` once complete. A run that fails removes
+/// the partial file; a reader of `PATH` never sees half a certificate.
+struct OutFile {
+    path: PathBuf,
+    partial: PathBuf,
+    file: Option<std::fs::File>,
+    renamed: bool,
+}
+
+impl OutFile {
+    fn create(path: &Path) -> Result<Self, CliError> {
+        let cannot = |e: &dyn std::fmt::Display| {
+            CliError::input(format!("--out {}: cannot write there: {e}", path.display()))
+        };
+        if path.is_dir() {
+            return Err(cannot(&"it is a directory; give a file name"));
+        }
+        let partial = path.with_extension("json.partial");
+        let file = std::fs::File::create(&partial).map_err(|e| cannot(&e))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            partial,
+            file: Some(file),
+            renamed: false,
+        })
+    }
+
+    fn write(mut self, cert: &Certificate) -> Result<(), CliError> {
+        use std::io::Write;
+        let json = serde_json::to_vec_pretty(cert).map_err(|e| CliError::other(e.to_string()))?;
+        let fail = |e: std::io::Error| {
+            CliError::other(format!("cannot write {}: {e}", self.path.display()))
+        };
+        let mut file = self.file.take().expect("an OutFile is written once");
+        file.write_all(&json)
+            .and_then(|()| file.sync_all())
+            .map_err(fail)?;
+        std::fs::rename(&self.partial, &self.path).map_err(fail)?;
+        self.renamed = true;
+        Ok(())
+    }
+}
+
+impl Drop for OutFile {
+    /// A run that ends before [`OutFile::write`] renamed it leaves no partial file behind.
+    fn drop(&mut self) {
+        if !self.renamed {
+            let _ = std::fs::remove_file(&self.partial);
+        }
+    }
 }
 
 /// `riskcert certify`: certify, print, then apply `--gate` if given. Returns the exit code:
-/// 0, or the gate's verdict code. A bad condition fails before anything is certified.
+/// 0, or the gate's verdict code. A bad condition fails before anything is certified. Under
+/// `--gate` every error exits 2, since 1 is the gate's "fail".
 pub(super) fn command(args: &CertifyArgs) -> Result<u8, CliError> {
+    let gated = args.gate.is_some();
+    certify_and_gate(args).map_err(|e| match gated {
+        true => CliError { code: 2, ..e },
+        false => e,
+    })
+}
+
+fn certify_and_gate(args: &CertifyArgs) -> Result<u8, CliError> {
     let gate = args
         .gate
         .as_deref()

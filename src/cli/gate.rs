@@ -292,8 +292,23 @@ fn trusted(
     )))
 }
 
-/// Plain `http://` only: say so up front rather than fail obscurely.
+/// Plain `http://` only: say so up front rather than fail obscurely. A URL with user info
+/// (`http://user:secret@host`) is refused without being echoed: it would not be sent, yet
+/// every error line names the URL, and CI logs would show the secret.
 fn check_base_url(base_url: &str) -> Result<(), CliError> {
+    let authority = base_url
+        .split_once("://")
+        .map_or(base_url, |(_, rest)| rest)
+        .split(['/', '?', '#'])
+        .next()
+        .unwrap_or("");
+    if authority.contains('@') {
+        return Err(CliError::input(
+            "--url carries credentials (user:password@), which riskcert gate does not send and \
+             would print in its messages; give the server's token with --token or \
+             $RISKCERT_TOKEN instead",
+        ));
+    }
     let lower = base_url.to_ascii_lowercase();
     if lower.starts_with("https://") {
         return Err(CliError::input(format!(

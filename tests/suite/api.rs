@@ -93,8 +93,8 @@ fn readyz_is_503_when_the_database_is_gone() {
     });
 }
 
-/// Unknown routes, unknown or malformed query parameters and unknown ids answer 404/400
-/// problem documents that say what was wrong.
+/// Unknown routes, unknown, malformed or repeated query parameters and unknown ids answer
+/// 404/400 problem documents that say what was wrong.
 #[test]
 fn unknown_routes_and_parameters() {
     rt().block_on(async {
@@ -111,6 +111,20 @@ fn unknown_routes_and_parameters() {
         let (status, _, _, body) = call(&app, "/jobs?limit=0").await;
         assert_eq!(status, StatusCode::BAD_REQUEST);
         assert!(body["detail"].as_str().unwrap().contains("limit"), "{body}");
+        // A parameter given twice is a 400 on every route, not "the last one wins".
+        for (uri, key) in [
+            ("/jobs?status=succeeded&status=failed", "status"),
+            ("/jobs?limit=abc&limit=1", "limit"),
+            ("/certificates?env_id=a&env_id=b", "env_id"),
+        ] {
+            let (status, _, _, body) = call(&app, uri).await;
+            assert_eq!(status, StatusCode::BAD_REQUEST, "{uri}: {body}");
+            let detail = body["detail"].as_str().unwrap();
+            assert!(
+                detail.contains(&format!("`{key}` is given more than once")),
+                "{uri}: {detail}"
+            );
+        }
         let (status, _, _, _) = call(&app, "/certificates/01a2-none").await;
         assert_eq!(status, StatusCode::NOT_FOUND);
         let (status, _, _, body) = call(

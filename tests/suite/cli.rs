@@ -57,6 +57,41 @@ fn unknown_key_exits_2_and_writes_nothing() {
     assert!(!out.exists());
 }
 
+/// An `--out` that cannot be written is an input error found before the fit (exit 2, which
+/// under `--gate` is "inconclusive", never the gate's "fail" 1), naming `--out`; a run that
+/// fails after `--out` was opened leaves neither the certificate nor its partial file.
+#[test]
+fn an_unwritable_out_exits_2_before_the_fit() {
+    let dir = tmp("unwritable-out");
+    let example = example_validation();
+    let example = example.to_str().unwrap();
+    let missing_dir = dir.join("no-such-dir").join("cert.json");
+    for out in [missing_dir.as_path(), &dir] {
+        let o = riskcert(&[
+            "certify",
+            example,
+            "--out",
+            out.to_str().unwrap(),
+            "--gate",
+            "value_risk.bound<=1",
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains("--out"), "{}", text(&o));
+        assert!(!text(&o).contains("gate:"), "{}", text(&o));
+    }
+    let out = dir.join("cert.json");
+    let o = riskcert(&[
+        "certify",
+        dir.join("missing.jsonl").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains("missing.jsonl"), "{}", text(&o));
+    let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+    assert!(left.is_empty(), "a failed run left {left:?}");
+}
+
 /// The memory estimate that `certify` checks against the machine and the service against
 /// `--max-job-memory` is an upper estimate of the measured peak, and not a loose one: on
 /// one and two threads, for a network whose parameters dominate the memory (1024 × 1024,

@@ -213,9 +213,34 @@ fn policy_delta_at_least_half_is_refused() {
 fn incumbent_outside_range_names_the_episode() {
     let cfg = resolve(&["return_range=0,10"]).unwrap();
     let ok = episodes(&[1.0, 2.0], &[false, false]);
-    let bad = episodes(&[1.0, 2.0, 11.0], &[false; 3]);
+    let bad = episodes(&[1.5, 2.5, 11.0], &[false; 3]);
     let e = comparison::certify_comparison(&ok, &bad, &cfg).unwrap_err();
     assert!(e.to_string().contains("incumbent episode 2"), "{e}");
+}
+
+/// An incumbent that repeats a candidate episode step for step (the candidate's own file
+/// given as `--incumbent`, or one episode copied) is refused naming both episodes; equal
+/// returns alone, in episodes that differ, are no repeat.
+#[test]
+fn an_incumbent_repeating_the_candidate_is_refused() {
+    let cfg = resolve(&["return_range=0,10"]).unwrap();
+    let candidate = episodes(&[1.0, 2.0, 3.0], &[false; 3]);
+    let e = comparison::certify_comparison(&candidate, &candidate, &cfg).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("incumbent episode 0 repeats candidate episode 0"),
+        "{e}"
+    );
+    let copied = episodes(&[5.0, 3.0], &[false, false]);
+    let e = comparison::certify_comparison(&candidate, &copied, &cfg).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("incumbent episode 1 repeats candidate episode 2"),
+        "{e}"
+    );
+    let mut other = episodes(&[1.0, 2.0, 3.0], &[false; 3]);
+    other.observations = vec![0.5; 3];
+    assert!(comparison::certify_comparison(&candidate, &other, &cfg).is_ok());
 }
 
 /// `riskcert certify VAL --incumbent ROLLOUTS` adds a `comparison` block (statements with
@@ -282,8 +307,9 @@ fn certify_with_incumbent_adds_comparison() {
     assert!(stdout.contains("expected return             ≤"), "{stdout}");
 }
 
-/// `--incumbent-id` is recorded as `incumbent_id`; without `--incumbent` it is refused
-/// (exit 2) before anything is read.
+/// `--incumbent-id` is recorded as `incumbent_id`; without `--incumbent`, or empty, it is
+/// refused (exit 2) before anything is read; the candidate's own file as `--incumbent` is
+/// refused naming the repeated episodes.
 #[test]
 fn incumbent_id_is_recorded_and_needs_an_incumbent() {
     let (val, inc) = (example_validation(), example_test());
@@ -335,6 +361,28 @@ fn incumbent_id_is_recorded_and_needs_an_incumbent() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+    // An empty id would be recorded as a blank, and the candidate's own file is no
+    // incumbent: both exit 2 saying so.
+    for (args, says) in [
+        (
+            ["--incumbent", inc.to_str().unwrap(), "--incumbent-id", ""],
+            "--incumbent-id",
+        ),
+        (
+            [
+                "--incumbent",
+                val.to_str().unwrap(),
+                "--set",
+                "loss.clip=500000",
+            ],
+            "incumbent episode 0 repeats candidate episode 0",
+        ),
+    ] {
+        let o = riskcert(&[&["certify", val.to_str().unwrap()][..], &args].concat());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(says), "{err}");
+    }
 }
 
 /// An incumbent file that cannot be read exits 2 naming it, before anything is fitted.
@@ -359,7 +407,7 @@ fn comparison_without_range_keeps_failure_difference() {
     let cfg = resolve(&[]).unwrap();
     let c = comparison::certify_comparison(
         &episodes(&[1.0, 2.0, 3.0], &[true, false, false]),
-        &episodes(&[1.0, 2.0], &[true, true]),
+        &episodes(&[1.5, 2.0], &[true, true]),
         &cfg,
     )
     .unwrap();

@@ -69,7 +69,9 @@ fn gates_check_statements_and_requirements() {
     let policies = example_policies();
     let srv = Server::start(&dir, &["--gate-policies", policies.to_str().unwrap()]);
     let (_, honest) = certify(&srv.url, QUICK);
-    let (gamed_job, gamed) = certify(&srv.url, &format!("{QUICK}&{GAMED}"));
+    // GAMED's clip replaces QUICK's (a setting given twice in a query is a 400).
+    let quick_unclipped = QUICK.replace("loss.clip=500000&", "");
+    let (gamed_job, gamed) = certify(&srv.url, &format!("{quick_unclipped}&{GAMED}"));
     let hid = honest["id"].as_str().unwrap().to_string();
     let gid = gamed["id"].as_str().unwrap().to_string();
     assert!((gamed["value_risk"]["confidence"].as_f64().unwrap() - 0.05).abs() < 1e-9);
@@ -416,7 +418,7 @@ fn gates_refuse_repeated_and_unknown_parameters() {
         ),
         (
             r#"{"certificate_id": "x", "metric": "value_risk.bound", "max": "0.01", "max": "0.9"}"#,
-            "`max`",
+            "`metadata.max` appears twice",
         ),
     ] {
         let a = hook(metadata);
@@ -428,6 +430,40 @@ fn gates_refuse_repeated_and_unknown_parameters() {
         );
         let detail = a.json()["detail"].as_str().unwrap().to_string();
         assert!(detail.contains(says), "{detail}");
+    }
+    // A JSON array is no webhook, even one whose items serde could read as the fields; the
+    // answer names no internal type.
+    let ct = [("Content-Type", "application/json")];
+    for body in [
+        format!(r#"["c", "n", "pre-rollout", {known}]"#),
+        "[]".to_string(),
+    ] {
+        let a = http(&srv.url, "POST", "/gate/flagger", &ct, body.as_bytes());
+        assert_eq!(
+            a.status,
+            400,
+            "{body}: {}",
+            String::from_utf8_lossy(&a.body)
+        );
+        let detail = a.json()["detail"].as_str().unwrap().to_string();
+        assert!(detail.contains("must be a JSON object"), "{detail}");
+        assert!(!detail.contains("FlaggerHook"), "{detail}");
+    }
+    // Flagger posts JSON: a form or text body, or none declared, is a 415.
+    let body = format!(r#"{{"name": "c", "metadata": {known}}}"#);
+    for ct in [
+        &[("Content-Type", "text/plain")][..],
+        &[("Content-Type", "application/x-www-form-urlencoded")][..],
+        &[][..],
+    ] {
+        let a = http(&srv.url, "POST", "/gate/flagger", ct, body.as_bytes());
+        assert_eq!(
+            a.status,
+            415,
+            "{ct:?}: {}",
+            String::from_utf8_lossy(&a.body)
+        );
+        check("POST", "/gate/flagger", &a);
     }
 }
 
@@ -604,8 +640,9 @@ fn certify_bad_gate_exits_2_first() {
     }
 }
 
-/// `riskcert gate`: argument errors, metrics that are not statements and an unreachable
-/// server exit 2, and the message says what was wrong (`""` = any message).
+/// `riskcert gate`: argument errors, metrics that are not statements, a URL with
+/// credentials (never echoed) and an unreachable server exit 2, and the message says what
+/// was wrong (`""` = any message).
 #[test]
 fn gate_command_errors_exit_2() {
     const LOCAL: &str = "http://127.0.0.1:9"; // nothing listens on discard: connection refused
@@ -730,6 +767,20 @@ fn gate_command_errors_exit_2() {
             "https is not supported",
         ),
         (
+            "credentials in the URL (never echoed)",
+            &[
+                "--metric",
+                "value_risk.bound",
+                "--certificate",
+                "c",
+                "--max",
+                "1",
+                "--url",
+                "http://user:hunter2@127.0.0.1:9",
+            ],
+            "--token",
+        ),
+        (
             "unreachable server",
             &[
                 "--metric",
@@ -751,5 +802,6 @@ fn gate_command_errors_exit_2() {
         let o = riskcert(&argv);
         assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));
         assert!(text(&o).contains(says), "{what}: {}", text(&o));
+        assert!(!text(&o).contains("hunter2"), "{what}: {}", text(&o));
     }
 }

@@ -87,7 +87,8 @@ fn flagger_snippet() -> (String, String, serde_json::Map<String, Value>) {
 /// a candidate compared with it (certificate with `comparison` and `incumbent_id`, valid
 /// under the schema, gated by `comparison.return_difference_lower_bound --min -25` over
 /// HTTP, by `riskcert gate` and by the docs' Flagger snippet), the refusals before the 202
-/// (unknown incumbent 404, other dimensions 422, deleted upload 409; nothing stored), the
+/// (unknown incumbent 404, other dimensions 422, the incumbent's own upload 422, an empty
+/// or repeated `incumbent` and a repeated setting 400, deleted upload 409; nothing stored), the
 /// Idempotency-Key covering `incumbent`, and a job whose incumbent upload was deleted while
 /// it was queued failing with the reason.
 #[test]
@@ -171,6 +172,45 @@ fn promotion_through_the_service() {
         "{}",
         a.json()
     );
+    // The incumbent's own upload as the candidate would compare a policy with itself (422);
+    // an empty incumbent id, or a parameter given twice, is a 400 before the body is read.
+    for (body, query, status, says) in [
+        (
+            &incumbent_bytes,
+            with_inc.clone(),
+            422,
+            "incumbent certificate's own upload",
+        ),
+        (
+            &candidate_bytes,
+            format!("{quick}&incumbent="),
+            400,
+            "`incumbent` is empty",
+        ),
+        (
+            &candidate_bytes,
+            format!("{with_inc}&incumbent=no-such-certificate"),
+            400,
+            "`incumbent` is given more than once",
+        ),
+        (
+            &candidate_bytes,
+            format!("{quick}&loss.clip=7"),
+            400,
+            "`loss.clip` is given more than once",
+        ),
+    ] {
+        let a = post_rollouts(url, body, &query, &[]);
+        assert_eq!(
+            a.status,
+            status,
+            "{query}: {}",
+            String::from_utf8_lossy(&a.body)
+        );
+        check("POST", "/jobs", &a);
+        let detail = a.json()["detail"].as_str().unwrap().to_string();
+        assert!(detail.contains(says), "{query}: {detail}");
+    }
     assert_eq!(jobs_count(url), before);
 
     let done = wait_terminal(url, &cand_job, Duration::from_secs(300));

@@ -35,7 +35,8 @@ fn cut_upload_leaves_nothing() {
 }
 
 /// Malformed uploads: 422 naming the episode/step/field (or the setting), 415 for other
-/// media types, 413 over the size limit; none stores a job or a file.
+/// media types, 400 for a body declared gzip that is not, 413 over the size limit; none
+/// stores a job or a file.
 #[test]
 fn bad_uploads_are_refused_and_store_nothing() {
     let dir = temp_dir("bad");
@@ -113,6 +114,31 @@ fn bad_uploads_are_refused_and_store_nothing() {
     let a = post("text/plain", "loss.clip=10", &small);
     assert_eq!(a.status, 415);
     check("POST", "/jobs", &a);
+    // A body declared gzip that is not: 400, not read as plain bytes; a real gzip body with
+    // the same header is read (the 422 is about its missing clip, after decoding).
+    let declared = |body: &[u8]| {
+        http(
+            &srv.url,
+            "POST",
+            "/jobs?preset=paper",
+            &[
+                ("Content-Type", "application/x-ndjson"),
+                ("Content-Encoding", "gzip"),
+            ],
+            body,
+        )
+    };
+    let a = declared(&small);
+    assert_eq!(a.status, 400, "{}", String::from_utf8_lossy(&a.body));
+    check("POST", "/jobs", &a);
+    assert!(
+        a.json()["detail"].as_str().unwrap().contains("magic bytes"),
+        "{}",
+        a.json()
+    );
+    let a = declared(&crate::support::ingest::gzip(&small));
+    assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
+    assert!(a.json()["detail"].as_str().unwrap().contains("loss.clip"));
     let big = std::fs::read(example_validation()).unwrap();
     assert!(big.len() > 2 << 20);
     let a = post("application/x-ndjson", "loss.clip=10", &big);
