@@ -140,7 +140,18 @@ impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
         match e {
             StoreError::NotFound { .. } => ApiError::NotFound(e.to_string()),
-            StoreError::IdempotencyConflict { .. } => ApiError::Unprocessable(e.to_string()),
+            // The store's key is `<caller>:<key>` (submit::idempotency_key); the caller
+            // gave only `<key>`, so that is what the answer names.
+            StoreError::IdempotencyConflict { key, job_id } => {
+                let given = key.split_once(':').map_or(key.as_str(), |(_, k)| k);
+                ApiError::Unprocessable(
+                    StoreError::IdempotencyConflict {
+                        key: given.to_string(),
+                        job_id,
+                    }
+                    .to_string(),
+                )
+            }
             StoreError::Finished { .. } => ApiError::Conflict(e.to_string()),
             StoreError::Active { .. } | StoreError::UploadDeleted { .. } => {
                 ApiError::Conflict(e.to_string())

@@ -133,7 +133,8 @@ pub(super) fn check_caps(c: &Config) -> Result<(), ConfigError> {
             return Err(bad(
                 key,
                 format!(
-                    "{lv}: a log-variance must be finite and within ±{}",
+                    "{}: a log-variance must be finite and within ±{}",
+                    super::show::shortest(lv),
                     caps::MAX_ABS_LOG_VAR
                 ),
             ));

@@ -69,6 +69,8 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
         let v = crate::strict_json::from_slice(&bytes).map_err(|e| {
             CliError::input(format!("config file {}: invalid JSON: {e}", p.display()))
         })?;
+        certify::config::check_file(&v)
+            .map_err(|e| CliError::input(format!("config file {}: {e}", p.display())))?;
         sources.file = Some(v);
     }
     let sources = sources

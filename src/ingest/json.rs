@@ -41,6 +41,11 @@ impl Builder {
             Some(i) => full[..i].to_string(),
             None => full,
         };
+        // serde names Rust types; the user wrote JSON (a seed is the only integer field).
+        let message = message.replace(
+            "expected i64",
+            "expected a whole number from -2^63 to 2^63 - 1",
+        );
         let cur = self.cur;
         match e.classify() {
             serde_json::error::Category::Data => match cur.field {

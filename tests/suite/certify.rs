@@ -263,4 +263,52 @@ fn metadata_fills_declared_settings() {
     // A time feature without a declared limit is refused, naming the key.
     let e = resolve(&["time_feature=true"]).unwrap_err();
     assert!(e.to_string().contains("time_limit"), "{e}");
+    // A bad declared value names the key plainly and says where the value came from.
+    let meta: Map<String, Value> = json!({"return_range": "abc", "max_episode_steps": -5})
+        .as_object()
+        .unwrap()
+        .clone();
+    let e = config::resolve(&ConfigSources::default(), &meta).unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("bad value for config key `return_range`: ")
+            && e.to_string().contains("metadata `return_range`"),
+        "{e}"
+    );
+    let s = ConfigSources::default()
+        .with_sets(["return_range=0,1"])
+        .unwrap();
+    let e = config::resolve(&s, &meta).unwrap_err();
+    assert!(
+        e.to_string()
+            .starts_with("bad value for config key `time_limit`: -5 is negative")
+            && e.to_string().contains("metadata `max_episode_steps`"),
+        "{e}"
+    );
+}
+
+/// A value of the wrong kind is explained in the setting's words, not serde's ("expected
+/// usize"), naming the offending item of a list; numbers print in their short form.
+#[test]
+fn wrong_kinds_of_values_are_explained() {
+    for (set, says) in [
+        ("stride=-1", "-1 is negative: give a whole number ≥ 0"),
+        ("train.epochs=2.5", "2.5 is not a whole number"),
+        ("stride=abc", "`abc` is not a whole number ≥ 0"),
+        (
+            "seed=18446744073709551616",
+            "is too large: give a whole number from 0 to 18446744073709551615",
+        ),
+        ("loss.clip=1e999", "1e999 is too large for a number"),
+        ("loss.clip=abc", "`abc` is not a number"),
+        ("model.hidden=64,-3", "[64,-3]: -3 is negative"),
+        ("return_range=0,abc", "`abc` is not a number"),
+        ("baselines=3", "3 is not true or false"),
+        ("model.init_log_var=1e308", "1e308: a log-variance"),
+        ("return_range=-1e308,1e308", "[-1e308, 1e308]"),
+    ] {
+        let e = resolve(&["loss.clip=10", set]).expect_err(set).to_string();
+        assert!(e.contains(says), "{set}: {e}");
+        assert!(!e.contains("expected") && e.len() < 300, "{set}: {e}");
+    }
 }

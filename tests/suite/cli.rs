@@ -178,7 +178,8 @@ fn a_huge_clip_prints_short_lines() {
 }
 
 /// A `--config` file that gives a key twice exits 2 naming the key and writes nothing,
-/// instead of certifying with the last of the two values.
+/// instead of certifying with the last of the two values; its unknown keys and values of
+/// the wrong kind exit 2 naming the file.
 #[test]
 fn config_file_with_a_repeated_key_exits_2() {
     let dir = tmp("dup-config");
@@ -217,6 +218,32 @@ fn config_file_with_a_repeated_key_exits_2() {
         "{}",
         text(&o)
     );
+    // An unknown key or a value of the wrong kind in the file names the file.
+    for (content, says) in [
+        (
+            r#"{"loss": {"clip": 500000}, "nope": 1}"#,
+            "unknown config key `nope`",
+        ),
+        (
+            r#"{"loss": {"clip": 500000}, "stride": -2}"#,
+            "`stride`: -2 is negative",
+        ),
+    ] {
+        std::fs::write(&config, content).unwrap();
+        let o = riskcert(&[
+            "certify",
+            example_validation().to_str().unwrap(),
+            "--config",
+            config.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        let named = format!("config file {}: ", config.display());
+        assert!(
+            text(&o).contains(&named) && text(&o).contains(says),
+            "{}",
+            text(&o)
+        );
+    }
 }
 
 /// A bad value exits 2 and names the key and the value.

@@ -143,6 +143,13 @@ fn promotion_through_the_service() {
         "{}",
         String::from_utf8_lossy(&other.body)
     );
+    // The answer names the key as sent, not the store's caller-scoped form.
+    let detail = other.json()["detail"].as_str().unwrap().to_string();
+    assert!(
+        detail.contains("Idempotency-Key `promote-1` was already used")
+            && !detail.contains("anonymous"),
+        "{detail}"
+    );
 
     // Refusals before the 202: nothing is stored.
     let before = jobs_count(url);

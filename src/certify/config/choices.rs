@@ -1,5 +1,6 @@
 //! The settings with a closed set of values, as enums whose serde names are the spellings
-//! configs and certificates use, and the table that lets an error list the allowed values.
+//! configs and certificates use, the table that lets an error list the allowed values, and
+//! the words an error uses for a value of the wrong kind.
 
 use serde::{Deserialize, Serialize};
 
@@ -203,6 +204,66 @@ pub(super) fn not_one_of_or(value: &serde_json::Value, allowed: &[String], or: &
         list.join(", "),
         super::did_you_mean(&suggestion)
     )
+}
+
+/// The reason given for a value of the wrong kind, in the setting's words rather than
+/// serde's (`e`, "invalid type: string \"abc\", expected usize"): a negative count, a
+/// fraction where a count goes, a count too large for 64 bits, a number too large for a
+/// float (`1e999`, which reaches here as the string the user typed), text where a number
+/// goes. Anything else keeps serde's message after the value.
+pub(super) fn wrong_type(value: &serde_json::Value, e: &str) -> String {
+    use serde_json::Value;
+    let expected = e.rsplit_once("expected ").map(|(_, t)| t.trim());
+    let max = match expected {
+        Some("usize" | "u64") => Some(u64::MAX),
+        Some("u32") => Some(u32::MAX.into()),
+        Some("u16") => Some(u16::MAX.into()),
+        Some("u8") => Some(u8::MAX.into()),
+        _ => None,
+    };
+    let unsigned = max.is_some();
+    let float = matches!(expected, Some("f64" | "f32"));
+    let whole = |n: &serde_json::Number| n.as_f64().is_some_and(|x| x.fract() == 0.0);
+    match value {
+        Value::Number(n) if unsigned && n.as_i64().is_some_and(|x| x < 0) => {
+            format!("{n} is negative: give a whole number ≥ 0")
+        }
+        Value::Number(n) if unsigned && whole(n) => format!(
+            "{} is too large: give a whole number from 0 to {}",
+            super::super::show::shortest(n.as_f64().unwrap_or(f64::INFINITY)),
+            max.unwrap_or(u64::MAX)
+        ),
+        Value::Number(n) if unsigned => format!("{n} is not a whole number"),
+        Value::String(s) if float && s.trim().parse::<f64>().is_ok_and(f64::is_infinite) => {
+            format!("{s} is too large for a number (the largest is about 1.8e308)")
+        }
+        Value::Array(items) if unsigned || float => {
+            let fits = |x: &&Value| if unsigned { x.is_u64() } else { x.is_number() };
+            match items.iter().find(|x| !fits(x)) {
+                Some(item) => format!("{}: {}", shown(value), wrong_type(item, e)),
+                None => format!("{value}: {e}"),
+            }
+        }
+        _ if expected == Some("a boolean") => format!("{} is not true or false", shown(value)),
+        Value::String(_) | Value::Bool(_) | Value::Object(_) if unsigned || float => {
+            let kind = if unsigned {
+                "a whole number ≥ 0"
+            } else {
+                "a number"
+            };
+            format!("{} is not {kind}", shown(value))
+        }
+        _ => format!("{value}: {e}"),
+    }
+}
+
+/// A value as the user wrote it: a string without JSON quotes, at most 100 characters.
+fn shown(value: &serde_json::Value) -> String {
+    let text = match value {
+        serde_json::Value::String(s) => format!("`{s}`"),
+        other => other.to_string(),
+    };
+    text.chars().take(100).collect()
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 
 use serde_json::{Map, Value};
 
-use super::choices::{allowed, not_one_of, not_one_of_or, spellings};
+use super::choices::{allowed, not_one_of, not_one_of_or, spellings, wrong_type};
 use super::schedule::schedule_fractions;
 use super::validate::validate;
 use super::{Config, ConfigError, Preset, Result, Schedule, closest};
@@ -172,7 +172,7 @@ impl Resolver {
             *slot(&mut self.tree, key).expect("slot exists") = old;
             let reason = match allowed(key) {
                 Some(values) => not_one_of(&value, &values),
-                None => format!("{value}: {e}"),
+                None => wrong_type(&value, &e.to_string()),
             };
             return Err(ConfigError::BadValue {
                 key: key.to_string(),
@@ -189,6 +189,44 @@ impl Resolver {
     fn config(&self) -> Config {
         serde_json::from_value(self.tree.clone()).expect("checked on every set")
     }
+}
+
+/// The config file's own mistakes, found without the other sources so that the caller can
+/// name the file: not an object, an unknown key, a value of the wrong kind, a setting given
+/// both as a dotted key and nested. What only the combination of sources decides (a range
+/// check across keys) is left to [`resolve`].
+pub fn check_file(file: &Value) -> Result<()> {
+    let sources = ConfigSources {
+        file: Some(file.clone()),
+        sets: Vec::new(),
+    };
+    let mut r = Resolver::new(find_preset(&sources)?);
+    apply_file(&mut r, file)
+}
+
+fn apply_file(r: &mut Resolver, file: &Value) -> Result<()> {
+    if !file.is_object() {
+        return Err(ConfigError::BadValue {
+            key: "(config file)".into(),
+            reason: "the config file must hold a JSON object".into(),
+        });
+    }
+    let mut pairs = Vec::new();
+    flatten(file, "", &mut pairs);
+    let mut seen = std::collections::HashSet::new();
+    for (k, v) in pairs {
+        if !seen.insert(k.clone()) {
+            // `{"loss.clip": 1000, "loss": {"clip": 500000}}`: one setting, two values.
+            return Err(ConfigError::BadValue {
+                key: k,
+                reason: "the config file gives it twice, as a dotted key and inside its \
+                         object; give it once"
+                    .into(),
+            });
+        }
+        r.apply(&k, v)?;
+    }
+    Ok(())
 }
 
 fn find_preset(sources: &ConfigSources) -> Result<Preset> {
@@ -218,27 +256,7 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
     let preset = find_preset(sources)?;
     let mut r = Resolver::new(preset);
     if let Some(file) = &sources.file {
-        if !file.is_object() {
-            return Err(ConfigError::BadValue {
-                key: "(config file)".into(),
-                reason: "the config file must hold a JSON object".into(),
-            });
-        }
-        let mut pairs = Vec::new();
-        flatten(file, "", &mut pairs);
-        let mut seen = std::collections::HashSet::new();
-        for (k, v) in pairs {
-            if !seen.insert(k.clone()) {
-                // `{"loss.clip": 1000, "loss": {"clip": 500000}}`: one setting, two values.
-                return Err(ConfigError::BadValue {
-                    key: k,
-                    reason: "the config file gives it twice, as a dotted key and inside its \
-                             object; give it once"
-                        .into(),
-                });
-            }
-            r.apply(&k, v)?;
-        }
+        apply_file(&mut r, file)?;
     }
     for (k, v) in &sources.sets {
         let value = parse_set_value(k, v);
@@ -255,9 +273,11 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
             && !v.is_null()
         {
             r.set_raw(key, v.clone()).map_err(|e| match e {
-                ConfigError::BadValue { reason, .. } => ConfigError::BadValue {
-                    key: format!("{key} (from the upload's metadata `{meta}`)"),
-                    reason,
+                ConfigError::BadValue { key: bad, reason } => ConfigError::BadValue {
+                    key: bad,
+                    reason: format!(
+                        "{reason} (the value is the upload's metadata `{meta}`; fix it there, or give `{key}` to override it)"
+                    ),
                 },
                 other => other,
             })?;

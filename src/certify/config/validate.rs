@@ -3,6 +3,7 @@
 //! of [`super::choices`]) are checked when they are parsed, not here.
 
 use super::{Config, ConfigError, Result};
+use crate::certify::show::shortest;
 
 pub(in crate::certify) fn bad(key: &str, reason: impl Into<String>) -> ConfigError {
     ConfigError::BadValue {
@@ -15,7 +16,7 @@ fn in_open_unit(key: &str, v: f64) -> Result<()> {
     if v.is_finite() && v > 0.0 && v < 1.0 {
         Ok(())
     } else {
-        Err(bad(key, format!("{v} is not in (0, 1)")))
+        Err(bad(key, format!("{} is not in (0, 1)", shortest(v))))
     }
 }
 
@@ -53,11 +54,14 @@ fn validate_confidence(c: &Config) -> Result<()> {
     if !(c.policy.cvar_alpha > 0.0 && c.policy.cvar_alpha <= 1.0) {
         return Err(bad(
             "policy.cvar_alpha",
-            format!("{} is not in (0, 1]", c.policy.cvar_alpha),
+            format!("{} is not in (0, 1]", shortest(c.policy.cvar_alpha)),
         ));
     }
     if !(c.discount.is_finite() && c.discount > 0.0 && c.discount <= 1.0) {
-        return Err(bad("discount", format!("{} is not in (0, 1]", c.discount)));
+        return Err(bad(
+            "discount",
+            format!("{} is not in (0, 1]", shortest(c.discount)),
+        ));
     }
     Ok(())
 }
@@ -110,7 +114,7 @@ fn validate_declared(c: &Config) -> Result<()> {
     {
         return Err(bad(
             "loss.clip",
-            format!("{clip}: the clip C must be a finite number > 0"),
+            format!("{}: the clip C must be a finite number > 0", shortest(clip)),
         ));
     }
     if let Some([lo, hi]) = c.return_range
@@ -118,7 +122,11 @@ fn validate_declared(c: &Config) -> Result<()> {
     {
         return Err(bad(
             "return_range",
-            format!("[{lo}, {hi}]: need finite R_min < R_max with a finite width R_max − R_min"),
+            format!(
+                "[{}, {}]: need finite R_min < R_max with a finite width R_max − R_min",
+                shortest(lo),
+                shortest(hi)
+            ),
         ));
     }
     if c.time_feature && c.time_limit.is_none() {
@@ -144,12 +152,15 @@ fn validate_model(c: &Config) -> Result<()> {
         ));
     }
     if !(c.train.lr.is_finite() && c.train.lr > 0.0) {
-        return Err(bad("train.lr", format!("{} must be > 0", c.train.lr)));
+        return Err(bad(
+            "train.lr",
+            format!("{} must be > 0", shortest(c.train.lr)),
+        ));
     }
     if !(c.train.prior_lr.is_finite() && c.train.prior_lr > 0.0) {
         return Err(bad(
             "train.prior_lr",
-            format!("{} must be > 0", c.train.prior_lr),
+            format!("{} must be > 0", shortest(c.train.prior_lr)),
         ));
     }
     if c.train.batch_size == 0 {
@@ -170,7 +181,7 @@ fn validate_model(c: &Config) -> Result<()> {
     if !(c.train.holdout_fraction > 0.0 && c.train.holdout_fraction < 1.0) {
         return Err(bad(
             "train.holdout_fraction",
-            format!("{} is not in (0, 1)", c.train.holdout_fraction),
+            format!("{} is not in (0, 1)", shortest(c.train.holdout_fraction)),
         ));
     }
     if let Some(g) = c.train.grad_clip
@@ -178,7 +189,7 @@ fn validate_model(c: &Config) -> Result<()> {
     {
         return Err(bad(
             "train.grad_clip",
-            format!("{g} must be > 0 (or null for none)"),
+            format!("{} must be > 0 (or null for none)", shortest(g)),
         ));
     }
     Ok(())
@@ -199,7 +210,7 @@ fn validate_selection(c: &Config) -> Result<()> {
     ];
     for (key, v) in weights {
         if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
-            return Err(bad(key, format!("{v} is not in [0, 1]")));
+            return Err(bad(key, format!("{} is not in [0, 1]", shortest(v))));
         }
     }
     let sum: f64 = weights.iter().map(|(_, v)| v).sum();
@@ -216,7 +227,7 @@ fn validate_selection(c: &Config) -> Result<()> {
     {
         return Err(bad(
             "planning.target",
-            format!("{t} is not a positive number"),
+            format!("{} is not a positive number", shortest(t)),
         ));
     }
     Ok(())
