@@ -42,10 +42,12 @@ impl Builder {
             None => full,
         };
         // serde names Rust types; the user wrote JSON (a seed is the only integer field).
-        let message = message.replace(
-            "expected i64",
-            "expected a whole number from -2^63 to 2^63 - 1",
-        );
+        let message = message
+            .replace(
+                "expected i64",
+                "expected a whole number from -2^63 to 2^63 - 1",
+            )
+            .replace("expected f64", "expected a number");
         let cur = self.cur;
         match e.classify() {
             serde_json::error::Category::Data => match cur.field {

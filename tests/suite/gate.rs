@@ -495,7 +495,8 @@ fn example_policies() -> String {
 }
 
 /// The shipped example policy file loads; `prod` has an `Ant-v4` override (target 0.9, the
-/// same requirements) and applies its own gate to any other environment.
+/// same requirements) and applies its own gate to any other environment; a nested
+/// `require` is read as its dot paths.
 #[test]
 fn example_policy_file_loads_with_env_overrides() {
     let policies = GatePolicies::parse(&example_policies()).unwrap();
@@ -534,6 +535,15 @@ fn example_policy_file_loads_with_env_overrides() {
         policies.get("no-regression").unwrap().gate.target,
         Target::Min(-25.0)
     );
+    // A nested `require` reads as its dot paths: it passes and fails as the dotted one does.
+    let nested = GatePolicies::parse(
+        r#"{"policies": {"n": {"metric": "value_risk.bound", "max": 0.9, "require": {"loss": {"clip": 500000}}}}}"#,
+    )
+    .unwrap();
+    let n = GateSpec::Named(nested.get("n").unwrap().clone()).for_certificate(&cert());
+    assert_eq!(n.requirements.settings[0].key, "loss.clip");
+    assert_eq!(n.evaluate(&cert()).verdict, Verdict::Pass);
+    assert_eq!(n.evaluate(&gamed()).verdict, Verdict::Inconclusive);
 }
 
 /// Malformed policy files are refused with the policy and the problem named.
@@ -598,6 +608,16 @@ fn bad_policy_files_name_the_problem() {
         (
             r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "require": {"delta": 0.01, "delta": 0.2}}}}"#,
             "the key `policies.p.require.delta` appears twice",
+        ),
+        // Nested and dotted name one setting: two values for it are refused, not two
+        // requirements of which one compares a whole object.
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "require": {"loss": {"clip": 500000}, "loss.clip": 1e15}}}}"#,
+            "config.loss.clip is required twice",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "require": {"loss": {}}}}}"#,
+            "`loss` is an empty object",
         ),
     ];
     for (text, says) in cases {

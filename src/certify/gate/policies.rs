@@ -109,15 +109,38 @@ impl PolicyDoc {
         for a in self.allow.iter().flatten() {
             requirements.allow_one(a)?;
         }
+        let mut settings = Vec::new();
         for (key, value) in self.require.iter().flatten() {
+            setting_leaves(key, value, &mut settings)?;
+        }
+        for (key, value) in settings {
             if value.is_null() {
                 return Err(format!(
                     "`require`: `{key}` is null; give the value it must have"
                 ));
             }
-            requirements.require_one(key, value.clone())?;
+            requirements.require_one(&key, value)?;
         }
         Gate::new(metric, target, requirements)
+    }
+}
+
+/// A `require` entry as dot paths to values, the way the certificate's `config` is read:
+/// `{"loss": {"clip": 500000}}` is `loss.clip = 500000`, so it and `{"loss.clip": …}` are
+/// one setting (required twice, which `require_one` refuses), not an object to compare
+/// whole. An empty object requires nothing and is an error.
+fn setting_leaves(key: &str, value: &Value, out: &mut Vec<(String, Value)>) -> Result<(), String> {
+    match value {
+        Value::Object(m) if m.is_empty() => Err(format!(
+            "`require`: `{key}` is an empty object; require its settings by name (e.g. {key}.clip)"
+        )),
+        Value::Object(m) => m
+            .iter()
+            .try_for_each(|(k, v)| setting_leaves(&format!("{key}.{k}"), v, out)),
+        leaf => {
+            out.push((key.to_string(), leaf.clone()));
+            Ok(())
+        }
     }
 }
 

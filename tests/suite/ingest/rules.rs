@@ -397,6 +397,9 @@ fn wrong_types() {
             "{line}: {e:?}"
         );
         assert_mentions(&e, &["episode 0 (line 2)", &format!("field `{field}`")]);
+        if field == "observations" {
+            assert_mentions(&e, &["expected a number"]);
+        }
         if field == "seed" {
             // In JSON's words, not Rust's (`i64`).
             assert_mentions(&e, &["a whole number from -2^63 to 2^63 - 1"]);
