@@ -26,6 +26,19 @@ fn example_policies() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/gate-policies.example.json")
 }
 
+/// Assert `a` is a `status` problem whose detail contains `says` (`what` names the case in
+/// the failure message).
+fn assert_refused(a: &Answer, status: u16, says: &str, what: &str) {
+    assert_eq!(
+        a.status,
+        status,
+        "{what}: {}",
+        String::from_utf8_lossy(&a.body)
+    );
+    let detail = a.json()["detail"].as_str().unwrap_or_default().to_string();
+    assert!(detail.contains(says), "{what}: {detail}");
+}
+
 /// Assert the answer is as openapi.yaml says.
 fn check(method: &str, template: &str, a: &Answer) {
     let ct = a.header("content-type").unwrap_or_default().to_string();
@@ -385,17 +398,8 @@ fn gates_refuse_repeated_and_unknown_parameters() {
         ("&max=0.01&metric=value_risk.test", "metric"),
     ] {
         let a = http(&srv.url, "GET", &format!("{gate}{query}"), &[], b"");
-        assert_eq!(
-            a.status,
-            400,
-            "{query}: {}",
-            String::from_utf8_lossy(&a.body)
-        );
-        let detail = a.json()["detail"].as_str().unwrap().to_string();
-        assert!(
-            detail.contains(&format!("`{key}`")) && detail.contains("more than once"),
-            "{detail}"
-        );
+        let says = format!("`{key}` is given more than once");
+        assert_refused(&a, 400, &says, query);
     }
     let repeatable = format!(
         "{gate}&max=0.01&require=loss.clip:1&require=stride:5&allow=iid_transitions&allow=iid_episodes"
@@ -421,15 +425,7 @@ fn gates_refuse_repeated_and_unknown_parameters() {
             "`metadata.max` appears twice",
         ),
     ] {
-        let a = hook(metadata);
-        assert_eq!(
-            a.status,
-            400,
-            "{metadata}: {}",
-            String::from_utf8_lossy(&a.body)
-        );
-        let detail = a.json()["detail"].as_str().unwrap().to_string();
-        assert!(detail.contains(says), "{detail}");
+        assert_refused(&hook(metadata), 400, says, metadata);
     }
     // A JSON array is no webhook, even one whose items serde could read as the fields; the
     // answer names no internal type.
@@ -439,15 +435,8 @@ fn gates_refuse_repeated_and_unknown_parameters() {
         "[]".to_string(),
     ] {
         let a = http(&srv.url, "POST", "/gate/flagger", &ct, body.as_bytes());
-        assert_eq!(
-            a.status,
-            400,
-            "{body}: {}",
-            String::from_utf8_lossy(&a.body)
-        );
-        let detail = a.json()["detail"].as_str().unwrap().to_string();
-        assert!(detail.contains("must be a JSON object"), "{detail}");
-        assert!(!detail.contains("FlaggerHook"), "{detail}");
+        assert_refused(&a, 400, "must be a JSON object", &body);
+        assert!(!String::from_utf8_lossy(&a.body).contains("FlaggerHook"));
     }
     // Flagger posts JSON: a form or text body, or none declared, is a 415.
     let body = format!(r#"{{"name": "c", "metadata": {known}}}"#);
@@ -457,12 +446,7 @@ fn gates_refuse_repeated_and_unknown_parameters() {
         &[][..],
     ] {
         let a = http(&srv.url, "POST", "/gate/flagger", ct, body.as_bytes());
-        assert_eq!(
-            a.status,
-            415,
-            "{ct:?}: {}",
-            String::from_utf8_lossy(&a.body)
-        );
+        assert_refused(&a, 415, "application/json", &format!("{ct:?}"));
         check("POST", "/gate/flagger", &a);
     }
 }
