@@ -86,6 +86,23 @@ paths:
                 const: "/ui/"
         "421":
           $ref: "#/components/responses/Misdirected"
+  "/ui":
+    get:
+      operationId: "uiHome"
+      tags: ["dashboard"]
+      summary: "Redirects to the dashboard (`/ui/`), as `/` does"
+      security: []
+      responses:
+        "303":
+          description: "See the dashboard"
+          headers:
+            Location:
+              description: "`/ui/`"
+              required: true
+              schema:
+                const: "/ui/"
+        "421":
+          $ref: "#/components/responses/Misdirected"
   "/ui/":
     get:
       operationId: "uiJobs"
@@ -241,6 +258,7 @@ paths:
       operationId: "readyz"
       tags: ["ops"]
       summary: "Readiness probe"
+      description: "503 while draining, while the database does not answer, or while the data directory's `uploads/` and `tmp/` are not writable directories (a lost volume mount)."
       security: []
       responses:
         "200":

@@ -67,6 +67,22 @@ pub fn check_lease(lease: Duration) -> Result<(), String> {
     Ok(())
 }
 
+/// Refuse a shutdown wait (`--drain`, `--shutdown-grace`) over 1 h: shutdown takes at most
+/// their sum, which an orchestrator's kill timeout must cover; a day-long drain is a typo.
+pub fn check_shutdown_wait(flag: &str, wait: Duration) -> Result<(), String> {
+    if wait > Duration::from_secs(3600) {
+        return Err(format!(
+            "{flag} is too long ({}): shutdown waits this long before it ends; at most 1h",
+            humantime::format_duration(wait)
+        ));
+    }
+    Ok(())
+}
+
+/// The most `--workers` (job runners) a process starts: each holds a task and a database
+/// connection's worth of state, while at most `--concurrent-fits` of them fit at once.
+pub const MAX_WORKERS: usize = 1024;
+
 /// Create the private data directory (and the SQLite file when it is the store) and open
 /// the store at `database_url` (default: SQLite in `data_dir`).
 pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<Store, String> {

@@ -140,7 +140,7 @@ pub(super) async fn delete_job(
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    let job = st
+    let (job, newly) = st
         .inner
         .store
         .delete_job_upload(&id)
@@ -148,6 +148,9 @@ pub(super) async fn delete_job(
         .inspect_err(|e| {
             tracing::info!(job = %id, reason = %e, "upload deletion refused");
         })?;
-    st.inner.metrics.lifecycle.add(Event::UploadDeleted, 1);
+    // A repeated DELETE deleted nothing: it is not counted again.
+    if newly {
+        st.inner.metrics.lifecycle.add(Event::UploadDeleted, 1);
+    }
     Ok(Json(job_json(&job)))
 }

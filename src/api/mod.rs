@@ -96,6 +96,7 @@ route_tables! {
     /// The dashboard: `/` redirects to it; its pages and embedded assets.
     dashboard {
         GET "/" => ui::to_dashboard;
+        GET "/ui" => ui::to_dashboard;
         GET "/ui/" => ui::page;
         GET "/ui/jobs" => ui::page;
         GET "/ui/certificates" => ui::page;
@@ -111,6 +112,7 @@ route_tables! {
 /// assets (their data requests carry the reader's token).
 pub const PUBLIC: &[&str] = &[
     "/",
+    "/ui",
     "/livez",
     "/readyz",
     "/metrics",
@@ -278,12 +280,12 @@ pub fn router(state: AppState) -> Router {
         .with_state(state)
 }
 
-/// The HTTP surface of a `riskcert worker`: `/livez`, `/readyz` (the database answers, not
-/// draining) and `/metrics` (this process's fits and the shared queue), nothing else.
+/// The HTTP surface of a `riskcert worker`: `/livez`, `/readyz` (the database answers, the
+/// uploads can be read, not draining) and `/metrics` (this process's fits and the shared queue), nothing else.
 pub fn worker_router(state: AppState) -> Router {
     Router::new()
         .route("/livez", get(livez))
-        .route("/readyz", get(readyz))
+        .route("/readyz", get(worker_readyz))
         .route("/metrics", get(metrics))
         .fallback(not_found)
         .layer(middleware::from_fn(security::headers))
@@ -319,7 +321,19 @@ async fn livez() -> &'static str {
     "ok\n"
 }
 
+/// The API's `/readyz`: its uploads must be storable.
 async fn readyz(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
+    ready(&st, true).await
+}
+
+/// A worker's `/readyz`: as the API's, but its uploads need only be readable.
+async fn worker_readyz(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
+    ready(&st, false).await
+}
+
+/// Ready unless draining, the database does not answer, or the uploads cannot be stored
+/// (`write`) or read.
+async fn ready(st: &AppState, write: bool) -> Result<Json<Value>, ApiError> {
     if st.draining() {
         return Err(ApiError::Unavailable {
             detail: "draining: this server is shutting down".into(),
@@ -333,7 +347,19 @@ async fn readyz(State(st): State<AppState>) -> Result<Json<Value>, ApiError> {
             retry_after: error::RETRY_AFTER_NOT_READY,
         }
     })?;
+    uploads_usable(st, write).await?;
     Ok(Json(json!({"status": "ready"})))
+}
+
+/// 503 unless the data directory's uploads can be stored (`write`) or read.
+async fn uploads_usable(st: &AppState, write: bool) -> Result<(), ApiError> {
+    st.inner.store.uploads_usable(write).await.map_err(|e| {
+        tracing::error!(error = %e, "the uploads directory is unusable");
+        ApiError::Unavailable {
+            detail: "the data directory's uploads cannot be used (is its volume mounted?)".into(),
+            retry_after: error::RETRY_AFTER_NOT_READY,
+        }
+    })
 }
 
 async fn metrics(State(st): State<AppState>) -> Result<Response, ApiError> {

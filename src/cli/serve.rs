@@ -145,7 +145,8 @@ pub struct ServeArgs {
     /// portion rows stay; the job and certificate then show `upload_deleted_at`). None: keep.
     #[arg(long, env = "RISKCERT_RETAIN_UPLOADS")]
     pub retain_uploads: Option<u32>,
-    /// Delete the uploads of failed and cancelled jobs as soon as they finish.
+    /// Delete the uploads of failed and cancelled jobs at the first sweep after they finish
+    /// (at start-up and every `--sweep-interval`).
     #[arg(long, env = "RISKCERT_DELETE_FAILED_UPLOADS")]
     pub delete_failed_uploads: bool,
     /// How often the housekeeping sweep runs: stale partial uploads, retention, WAL
@@ -262,11 +263,12 @@ fn parse_duration(s: &str) -> Result<Duration, String> {
     humantime::parse_duration(s).map_err(|e| format!("`{s}` is not a duration like 30s or 2m: {e}"))
 }
 
-/// Bytes with an optional binary suffix: `1048576`, `64KiB`, `512MiB`, `1GiB`.
+/// Bytes with an optional binary suffix: `1048576`, `64KiB`, `512MiB`, `1GiB`, `1TiB`.
 pub fn parse_size(s: &str) -> Result<u64, String> {
     let t = s.trim();
     let (num, mult) = [
-        ("GiB", 1u64 << 30),
+        ("TiB", 1u64 << 40),
+        ("GiB", 1 << 30),
         ("MiB", 1 << 20),
         ("KiB", 1 << 10),
         ("B", 1),
@@ -289,20 +291,27 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
         return Err("--concurrent-fits must be at least 1".into());
     }
     app::check_lease(args.lease)?;
-    if args.upload_idle_timeout.is_zero() {
-        return Err("--upload-idle-timeout must be more than 0s".into());
-    }
     if args.max_queued < 1 {
         return Err("--max-queued must be at least 1".into());
     }
+    // Under a second, every upload or slow client would time out (`--idle-timeout 1ns`).
     for (flag, d) in [
         ("--header-timeout", args.header_timeout),
         ("--idle-timeout", args.idle_timeout),
         ("--upload-timeout", args.upload_timeout),
+        ("--upload-idle-timeout", args.upload_idle_timeout),
     ] {
-        if d.is_zero() {
-            return Err(format!("{flag} must be more than 0s"));
+        if d < Duration::from_secs(1) {
+            return Err(format!("{flag} must be at least 1s"));
         }
+    }
+    app::check_shutdown_wait("--drain", args.drain)?;
+    app::check_shutdown_wait("--shutdown-grace", args.shutdown_grace)?;
+    if workers > app::MAX_WORKERS {
+        return Err(format!(
+            "--workers {workers} is over the maximum {}; at most --concurrent-fits ({fits}) of them fit at once",
+            app::MAX_WORKERS
+        ));
     }
     if args.max_connections == 0 {
         return Err("--max-connections must be at least 1".into());

@@ -63,6 +63,7 @@ pub fn run(args: &WorkerArgs) -> Result<(), String> {
         return Err("--concurrent-fits must be at least 1".into());
     }
     app::check_lease(args.lease)?;
+    app::check_shutdown_wait("--drain", args.drain)?;
     if args.job_timeout.is_some_and(|t| t < Duration::from_secs(1)) {
         return Err("--job-timeout must be at least 1s".into());
     }

@@ -166,6 +166,36 @@ impl Store {
         Ok(())
     }
 
+    /// Whether uploads can be stored (`write`: `uploads/` and `tmp/` under the data directory
+    /// are directories that are not read-only) or read (`uploads/` is a directory): a lost
+    /// volume mount, or a file put in their place, fails every `POST /jobs` (or every job)
+    /// while the database still answers. Read by `/readyz`.
+    pub async fn uploads_usable(&self, write: bool) -> Result<()> {
+        let subs: &[&str] = if write {
+            &["uploads", "tmp"]
+        } else {
+            &["uploads"]
+        };
+        for sub in subs {
+            let path = self.data_dir.join(sub);
+            let meta = tokio::fs::metadata(&path)
+                .await
+                .map_err(|source| StoreError::Io {
+                    action: "cannot read",
+                    path: path.clone(),
+                    source,
+                })?;
+            if !meta.is_dir() || (write && meta.permissions().readonly()) {
+                return Err(StoreError::Io {
+                    action: "cannot use for uploads",
+                    path,
+                    source: std::io::Error::other("not a writable directory"),
+                });
+            }
+        }
+        Ok(())
+    }
+
     /// Copy the WAL into the database and truncate it to zero bytes
     /// (`wal_checkpoint(TRUNCATE)`); returns whether it completed (a reader in another
     /// connection can hold it back; the next call catches up). With `journal_size_limit`

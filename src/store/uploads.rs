@@ -27,7 +27,7 @@ pub const STALE_PARTIAL: Duration = Duration::from_secs(15 * 60);
 pub struct Retention {
     /// Delete the uploads of jobs that finished at least this long ago.
     pub keep_uploads: Option<Duration>,
-    /// Delete the uploads of failed and cancelled jobs as soon as they finish.
+    /// Delete the uploads of failed and cancelled jobs (at the first sweep after they finish).
     pub delete_failed: bool,
 }
 
@@ -106,10 +106,11 @@ impl Store {
 
     /// `DELETE /jobs/{id}`: give up a queued or finished job's upload. A queued job is
     /// cancelled (it cannot run without its bytes); a running one is [`StoreError::Active`];
-    /// deleting twice is the same as once. The file goes once no other job needs it.
-    pub async fn delete_job_upload(&self, id: &str) -> Result<Job> {
+    /// deleting twice is the same as once (the second changes nothing and returns `false`
+    /// with the job: no log line, no count). The file goes once no other job needs it.
+    pub async fn delete_job_upload(&self, id: &str) -> Result<(Job, bool)> {
         let now = self.now();
-        let status = on_pool!(&self.pool, |p| {
+        let (status, newly) = on_pool!(&self.pool, |p| {
             let mut tx = p.begin_write().await?;
             let status: String = sqlx::query(p.pick(
                 "SELECT status FROM jobs WHERE id = $1",
@@ -145,24 +146,29 @@ impl Store {
                 .bind(now)
                 .execute(&mut *tx)
                 .await?;
+                    tx.commit().await?;
+                    (status, true)
                 }
                 _ => {
-                    sqlx::query(
-                    "UPDATE jobs SET upload_deleted_at = COALESCE(upload_deleted_at, $2), updated_at = $2 WHERE id = $1",
+                    let changed = sqlx::query(
+                    "UPDATE jobs SET upload_deleted_at = $2, updated_at = $2 WHERE id = $1 AND upload_deleted_at IS NULL",
                 )
                 .bind(id)
                 .bind(now)
                 .execute(&mut *tx)
-                .await?;
+                .await?
+                .rows_affected();
+                    tx.commit().await?;
+                    (status, changed > 0)
                 }
             }
-            tx.commit().await?;
-            status
         });
-        tracing::info!(job = %id, was = %status, reason = "DELETE /jobs/{id}", "job upload deleted");
+        if newly {
+            tracing::info!(job = %id, was = %status, reason = "DELETE /jobs/{id}", "job upload deleted");
+        }
         let job = self.job(id).await?;
         self.purge_uploads_of(&job).await?;
-        Ok(job)
+        Ok((job, newly))
     }
 
     /// One retention sweep: mark the uploads of the jobs `policy` names as deleted and

@@ -72,6 +72,37 @@ fn rt() -> tokio::runtime::Runtime {
         .unwrap()
 }
 
+/// `/readyz` is 503 naming the uploads while the data directory's `uploads/` is not a
+/// directory (a lost volume mount: every `POST /jobs` would fail), and 200 again once it is.
+#[test]
+fn readyz_is_503_while_uploads_cannot_be_stored() {
+    rt().block_on(async {
+        let dir = crate::support::server::temp_dir("readyz-uploads");
+        let store = Store::open(&dir, None).await.unwrap();
+        let (pool, state) = riskcert::cli::serve::wire(
+            &store,
+            PoolConfig::new(1, 1, Duration::from_secs(30)),
+            ApiConfig::default(),
+        );
+        let app = api::router(state);
+        assert_eq!(call(&app, "/readyz").await.0, StatusCode::OK);
+        let (uploads, aside) = (dir.join("uploads"), dir.join("uploads.aside"));
+        std::fs::rename(&uploads, &aside).unwrap();
+        std::fs::write(&uploads, b"not a directory").unwrap();
+        let (status, _, retry, body) = call(&app, "/readyz").await;
+        assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{body}");
+        assert!(retry.is_some());
+        assert!(
+            body["detail"].as_str().unwrap().contains("uploads"),
+            "{body}"
+        );
+        std::fs::remove_file(&uploads).unwrap();
+        std::fs::rename(&aside, &uploads).unwrap();
+        assert_eq!(call(&app, "/readyz").await.0, StatusCode::OK);
+        pool.shutdown().await;
+    });
+}
+
 /// `/readyz` is 503 with Retry-After once the database cannot be reached; `/livez` stays 200.
 #[test]
 fn readyz_is_503_when_the_database_is_gone() {
@@ -137,7 +168,7 @@ fn unknown_routes_and_parameters() {
     });
 }
 
-/// `/` redirects to the dashboard; the dashboard's pages and assets are served without a
+/// `/` and `/ui` redirect to the dashboard; the dashboard's pages and assets are served without a
 /// token (on a server that has tokens), with their media types; an unknown asset is a
 /// problem+json 404; and every script parses (`node --check`, skipped where Node.js is
 /// absent).
@@ -185,8 +216,14 @@ fn dashboard_pages_and_scripts() {
                 (status, ct, loc, body)
             }
         };
-        let (status, _, loc, _) = get("/").await;
-        assert_eq!((status, loc.as_str()), (StatusCode::SEE_OTHER, "/ui/"));
+        for home in ["/", "/ui"] {
+            let (status, _, loc, _) = get(home).await;
+            assert_eq!(
+                (status, loc.as_str()),
+                (StatusCode::SEE_OTHER, "/ui/"),
+                "{home}"
+            );
+        }
         for page in [
             "/ui/",
             "/ui/jobs",

@@ -591,9 +591,10 @@ fn sixteen_concurrent_uploads_peak_rss() {
     assert_nothing_stored(&srv.url, &dir);
 }
 
-/// A bad admission setting stops `riskcert serve` at start-up with exit code 2 and a
-/// message naming it (a decoded-bytes limit above what the workers re-read with, zero
-/// validations, a non-positive job cost).
+/// A bad admission or connection setting stops `riskcert serve` at start-up with exit code
+/// 2 and a message naming it (a decoded-bytes limit above what the workers re-read with,
+/// zero validations, a non-positive job cost, a timeout under 1 s, a shutdown wait over
+/// 1 h, more than 1,024 job runners).
 #[test]
 fn bad_admission_flags_stop_start_up() {
     let dir = temp_dir("flags");
@@ -603,6 +604,25 @@ fn bad_admission_flags_stop_start_up() {
         (["--max-validations", "0"], "--max-validations"),
         (["--max-job-cost", "0"], "max-job-cost"),
         (["--max-job-memory", "lots"], "max-job-memory"),
+        // Timeouts under a second would time every client out; shutdown waits over an hour
+        // and thousands of idle job runners are typos.
+        (
+            ["--idle-timeout", "1ns"],
+            "--idle-timeout must be at least 1s",
+        ),
+        (
+            ["--upload-timeout", "1ms"],
+            "--upload-timeout must be at least 1s",
+        ),
+        (["--drain", "100000h"], "--drain is too long"),
+        (
+            ["--shutdown-grace", "2h"],
+            "--shutdown-grace is too long (2h)",
+        ),
+        (
+            ["--workers", "100000"],
+            "--workers 100000 is over the maximum 1024",
+        ),
     ] {
         let o = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
             .args(["serve", "--bind", "127.0.0.1:0", "--data-dir"])

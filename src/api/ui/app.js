@@ -196,16 +196,20 @@ RC.every = function every(ms, fn) {
 RC.render = async function render() {
   for (const stop of stops) stop();
   stops = [];
-  const path = decodeURI(location.pathname).replace(/\/+$/, '') || '/ui';
+  // Matched still encoded, so that an id holding `/` (`team%2Fppo`) stays one segment; each
+  // captured segment is then decoded whole (decodeURIComponent: `%2F`, `%40`, `%3A` too).
+  const path = location.pathname.replace(/\/+$/, '') || '/ui';
   const params = new URLSearchParams(location.search);
   const main = RC.main();
   for (const p of pages) {
-    const m = path.match(p.pattern);
-    if (!m) continue;
+    const raw = path.match(p.pattern);
+    if (!raw) continue;
     document.body.dataset.page = p.name;
     for (const a of document.querySelectorAll('#nav a')) a.classList.toggle('active', a.dataset.nav === p.name || (p.name === 'certificate' && a.dataset.nav === 'certificates') || (p.name === 'policy' && a.dataset.nav === 'policies'));
     RC.setState(main, 'loading', 'Loading…');
     try {
+      // A malformed escape (`%E0%A4%A`) is a URIError shown as the page's error.
+      const m = raw.map((g, i) => (i === 0 || g === undefined ? g : decodeURIComponent(g)));
       await p.render(main, m, params);
     } catch (e) {
       RC.showError(main, e);

@@ -380,6 +380,19 @@ fn empty_and_error_states(b: &Browser<'_>, url: &str) {
         b.open(&format!("{url}/ui/policies/no-such-policy")),
         "empty"
     );
+    // A policy id with reserved characters, as its link encodes it, is decoded whole (the
+    // page names `team/ppo@v2`, not `team%2Fppo%40v2`); a malformed escape is an error
+    // state, not an uncaught exception.
+    assert_eq!(
+        b.open(&format!("{url}/ui/policies/team%2Fppo%40v2")),
+        "empty"
+    );
+    let said = b.js(
+        "return document.getElementById('main').innerText",
+        json!([]),
+    );
+    assert!(said.as_str().unwrap().contains("“team/ppo@v2”"), "{said}");
+    assert_eq!(b.open(&format!("{url}/ui/policies/%E0%A4%A")), "error");
     assert_eq!(
         b.open(&format!("{url}/ui/certificates/no-such-id")),
         "error"

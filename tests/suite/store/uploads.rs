@@ -139,8 +139,8 @@ on_both_engines! {
             assert_ne!(again.id, job.id);
 
             // Delete the first job's upload: the file stays while the retry (same bytes) needs it.
-            let deleted = store.delete_job_upload(&job.id).await.unwrap();
-            assert!(deleted.upload_deleted_at.is_some());
+            let (deleted, newly) = store.delete_job_upload(&job.id).await.unwrap();
+            assert!(newly && deleted.upload_deleted_at.is_some());
             assert!(store.upload_path(&up.sha256).exists());
             assert!(matches!(
                 store.retry_job(&job.id).await,
@@ -153,18 +153,16 @@ on_both_engines! {
             assert!(body["upload_deleted_at"].is_string(), "{body}");
             assert_eq!(store.portions(&cid).await.unwrap().len(), 1);
             // Deleting the queued retry cancels it, and now no job needs the file.
-            let cancelled = store.delete_job_upload(&again.id).await.unwrap();
+            let (cancelled, newly) = store.delete_job_upload(&again.id).await.unwrap();
+            assert!(newly);
             assert_eq!(cancelled.status, JobStatus::Cancelled);
             assert!(!store.upload_path(&up.sha256).exists());
-            // Deleting twice is the same as once.
-            assert_eq!(
-                store
-                    .delete_job_upload(&job.id)
-                    .await
-                    .unwrap()
-                    .upload_deleted_at,
-                deleted.upload_deleted_at
-            );
+            // Deleting twice is the same as once, and says it deleted nothing (not counted
+            // or logged again, `updated_at` unchanged).
+            let (twice, newly) = store.delete_job_upload(&job.id).await.unwrap();
+            assert!(!newly);
+            assert_eq!(twice.upload_deleted_at, deleted.upload_deleted_at);
+            assert_eq!(twice.updated_at, deleted.updated_at);
         });
     }
 }
