@@ -90,14 +90,58 @@ pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<S
     if database_url.is_none() {
         private_db_file(&data_dir.join("riskcert.db"));
     }
+    // Name what failed to open: the database the URL names (its password redacted), or the
+    // data directory's own SQLite file.
+    let place = match database_url {
+        Some(url) => format!("the database {}", without_password(url)),
+        None => format!("the store in {}", data_dir.display()),
+    };
     Store::open(data_dir, database_url)
         .await
-        .map_err(|e| format!("cannot open the store in {}: {e}", data_dir.display()))
+        .map_err(|e| format!("cannot open {place}: {e}"))
+}
+
+/// `url` with its passwords replaced by `***`, in the user info and in a `password=` query
+/// parameter (`postgres://app:secret@db/riskcert` → `postgres://app:***@db/riskcert`), for
+/// messages.
+fn without_password(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return url.to_string();
+    };
+    let end = rest.find(['/', '?', '#']).unwrap_or(rest.len());
+    let authority = match rest[..end].rsplit_once('@') {
+        Some((user_info, host)) => {
+            let user = user_info.split_once(':').map_or(user_info, |(u, _)| u);
+            let hidden = if user_info.contains(':') { ":***" } else { "" };
+            format!("{user}{hidden}@{host}")
+        }
+        None => rest[..end].to_string(),
+    };
+    let tail = match rest[end..].split_once('?') {
+        Some((path, query)) => {
+            let params: Vec<String> = query
+                .split('&')
+                .map(|kv| match kv.split_once('=') {
+                    Some((k, _)) if k.eq_ignore_ascii_case("password") => format!("{k}=***"),
+                    _ => kv.to_string(),
+                })
+                .collect();
+            format!("{path}?{}", params.join("&"))
+        }
+        None => rest[end..].to_string(),
+    };
+    format!("{scheme}://{authority}{tail}")
 }
 
 /// Create the data directory and its `uploads/` and `tmp/` readable by this user only
 /// (0700); an existing data directory that others may enter is kept as it is, with a warning.
 fn private_dirs(dir: &Path) -> Result<(), String> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(format!(
+            "the data directory {} is not a directory; give a directory (it is created if missing)",
+            dir.display()
+        ));
+    }
     #[cfg(unix)]
     if let Ok(meta) = std::fs::metadata(dir) {
         use std::os::unix::fs::PermissionsExt;
@@ -271,5 +315,30 @@ pub async fn shutdown_signal() {
     tokio::select! {
         _ = ctrl_c => {}
         _ = term => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A database URL in a message keeps its user and host, never its password.
+    #[test]
+    fn database_urls_lose_their_password() {
+        for (url, shown) in [
+            (
+                "postgres://app:secret@db:5432/riskcert",
+                "postgres://app:***@db:5432/riskcert",
+            ),
+            ("postgres://app@db/riskcert", "postgres://app@db/riskcert"),
+            (
+                "postgres://db/riskcert?sslmode=require&password=x",
+                "postgres://db/riskcert?sslmode=require&password=***",
+            ),
+            ("sqlite:///data/riskcert.db", "sqlite:///data/riskcert.db"),
+            ("postgres://a:b@c@db/x", "postgres://a:***@db/x"),
+        ] {
+            assert_eq!(without_password(url), shown, "{url}");
+        }
     }
 }

@@ -594,7 +594,8 @@ fn sixteen_concurrent_uploads_peak_rss() {
 /// A bad admission or connection setting stops `riskcert serve` at start-up with exit code
 /// 2 and a message naming it (a decoded-bytes limit above what the workers re-read with,
 /// zero validations, a non-positive job cost, a timeout under 1 s, a shutdown wait over
-/// 1 h, more than 1,024 job runners).
+/// 1 h, more than 1,024 job runners, a data directory that is a file, a database URL that
+/// names no database).
 #[test]
 fn bad_admission_flags_stop_start_up() {
     let dir = temp_dir("flags");
@@ -634,4 +635,29 @@ fn bad_admission_flags_stop_start_up() {
         assert_eq!(o.status.code(), Some(2), "{bad:?}: {err}");
         assert!(err.contains(names), "{bad:?}: {err}");
     }
+    // A data directory that is a file is named as such (no advice to chmod it), and a
+    // database URL naming a file that is no database is named, its password hidden.
+    let file = dir.join("a-file");
+    std::fs::write(&file, b"not a database").unwrap();
+    let serve = |extra: &[&str], data: &std::path::Path| {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--data-dir"])
+            .arg(data)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2));
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    let err = serve(&[], &file);
+    assert!(
+        err.contains("is not a directory") && !err.contains("chmod"),
+        "{err}"
+    );
+    let url = format!("sqlite://{}", file.display());
+    let err = serve(&["--database-url", &url], &dir.join("data"));
+    assert!(
+        err.contains(&format!("cannot open the database {url}")),
+        "{err}"
+    );
 }
