@@ -584,21 +584,39 @@ paths:
       tags: ["jobs"]
       summary: "Queue a new job from a finished job's stored upload and settings"
       description: |
-        The new job has the same uploads, settings and labels, no Idempotency-Key, and
-        `retry_of` naming the old job. 409 while the job is queued or running, or once its
-        upload was deleted. Needs a write token.
+        The new job has the same uploads, settings and labels, and `retry_of` naming the old
+        job. 409 while the job is queued or running, or once its upload was deleted. Needs a
+        write token.
       parameters:
         - $ref: "#/components/parameters/JobId"
+        - name: "Idempotency-Key"
+          in: "header"
+          required: false
+          description: |
+            1 to 255 visible ASCII characters. The same key on a retry of the same job answers
+            202 with the job the first retry queued and `Idempotent-Replayed: true` (a double
+            click queues one job); a key already used for anything else is 422.
+          schema:
+            type: "string"
+            minLength: 1
+            maxLength: 255
       responses:
         "202":
-          description: "The new job, queued"
+          description: "The new job, queued (or, on an idempotent replay, the one queued before)"
           headers:
             Location:
               $ref: "#/components/headers/Location"
+            Idempotent-Replayed:
+              description: "`true` when the answer is a replay of an earlier retry with the same Idempotency-Key"
+              required: false
+              schema:
+                const: "true"
           content:
             "application/json":
               schema:
                 $ref: "#/components/schemas/Job"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "403":
@@ -611,6 +629,12 @@ paths:
           $ref: "#/components/responses/PayloadTooLarge"
         "421":
           $ref: "#/components/responses/Misdirected"
+        "422":
+          description: "The Idempotency-Key was already used for another request"
+          content:
+            "application/problem+json":
+              schema:
+                $ref: "#/components/schemas/Problem"
         "503":
           $ref: "#/components/responses/ServiceUnavailable"
   "/jobs/{id}/gate":

@@ -4,14 +4,14 @@
 
 use axum::Json;
 use axum::extract::{Path, State};
-use axum::http::{HeaderValue, StatusCode, header};
-use axum::response::{IntoResponse, Response};
+
+use axum::response::Response;
 use serde_json::{Value, json};
 
 use super::query::Params;
 use super::{ApiError, AppState, job_json};
 use crate::jobs::Event;
-use crate::store::{CertificateSummary, Cursor, JobStatus, Page};
+use crate::store::{CertificateSummary, Cursor, JobStatus, Page, Submitted};
 
 impl AppState {
     /// Count `n` job uploads deleted by the retention sweep.
@@ -115,23 +115,35 @@ pub(super) fn certificate_cursor(c: &CertificateSummary) -> Option<Cursor> {
 pub(super) async fn retry_job(
     State(st): State<AppState>,
     Path(id): Path<String>,
+    caller: Option<axum::Extension<super::security::Caller>>,
+    headers: axum::http::HeaderMap,
 ) -> Result<Response, ApiError> {
+    let key = super::submit::idempotency_key(&headers, caller.as_deref())?;
     if st.draining() {
         return Err(ApiError::Unavailable {
             detail: "this server is shutting down and accepts no new jobs; retry on another instance or after the restart".into(),
             retry_after: super::error::RETRY_AFTER_DRAINING,
         });
     }
-    let job = st.inner.store.retry_job(&id).await.inspect_err(|e| {
-        tracing::info!(job = %id, reason = %e, "retry refused");
-    })?;
-    st.inner.metrics.lifecycle.add(Event::Retried, 1);
-    st.inner.pool.notify();
-    let mut resp = (StatusCode::ACCEPTED, Json(job_json(&job))).into_response();
-    if let Ok(loc) = HeaderValue::from_str(&format!("/jobs/{}", job.id)) {
-        resp.headers_mut().insert(header::LOCATION, loc);
+    let retried = st
+        .inner
+        .store
+        .retry_job(&id, key.as_deref())
+        .await
+        .inspect_err(|e| {
+            tracing::info!(job = %id, reason = %e, "retry refused");
+        })?;
+    // A retry sent again with its Idempotency-Key (a double click, a client's retry) gets
+    // the job the first one queued.
+    let (job, replayed) = match retried {
+        Submitted::Created(job) => (job, false),
+        Submitted::Replayed(job) => (job, true),
+    };
+    if !replayed {
+        st.inner.metrics.lifecycle.add(Event::Retried, 1);
+        st.inner.pool.notify();
     }
-    Ok(resp)
+    Ok(super::submit::accepted(&job, replayed))
 }
 
 /// `DELETE /jobs/{id}`: delete a queued or finished job's upload (a queued job is cancelled);

@@ -196,7 +196,7 @@ pub(super) fn media_type(headers: &HeaderMap) -> Option<String> {
 /// The `Idempotency-Key` header, scoped to the caller: the store sees
 /// `<token id>:<key>` (`anonymous:<key>` without tokens), so two tenants using the same key
 /// never meet each other's job or conflict.
-fn idempotency_key(
+pub(super) fn idempotency_key(
     headers: &HeaderMap,
     caller: Option<&Caller>,
 ) -> Result<Option<String>, ApiError> {
@@ -470,7 +470,8 @@ async fn store_job(
     Ok(accepted(&job, replayed))
 }
 
-fn accepted(job: &crate::store::Job, replayed: bool) -> Response {
+/// `202` with the job and its `Location`, and `Idempotent-Replayed: true` for a replay.
+pub(super) fn accepted(job: &crate::store::Job, replayed: bool) -> Response {
     let mut resp = (StatusCode::ACCEPTED, Json(job_json(job))).into_response();
     if let Ok(loc) = HeaderValue::from_str(&format!("/jobs/{}", job.id)) {
         resp.headers_mut().insert(header::LOCATION, loc);

@@ -556,11 +556,30 @@ impl Store {
     /// `retry_of`: [`StoreError::Active`] while the job is queued or running,
     /// [`StoreError::UploadDeleted`] once its upload is gone, [`StoreError::QueueFull`] at
     /// the queue cap (checked in the same transaction).
-    pub async fn retry_job(&self, id: &str) -> Result<Job> {
+    pub async fn retry_job(&self, id: &str, key: Option<&str>) -> Result<Submitted> {
         let now = self.now();
         let new_id = super::new_id();
         let status = on_pool!(&self.pool, |p| {
             let mut tx = p.begin_write().await?;
+            if let Some(key) = key {
+                // The key names an earlier retry of this job: the same request, replayed.
+                let row = sqlx::query("SELECT id, retry_of FROM jobs WHERE idempotency_key = $1")
+                    .bind(key)
+                    .fetch_optional(&mut *tx)
+                    .await?;
+                if let Some(r) = row {
+                    let (job_id, of): (String, Option<String>) =
+                        (r.try_get("id")?, r.try_get("retry_of")?);
+                    tx.rollback().await?;
+                    if of.as_deref() != Some(id) {
+                        return Err(StoreError::IdempotencyConflict {
+                            key: key.to_string(),
+                            job_id,
+                        });
+                    }
+                    return Ok(Submitted::Replayed(self.job(&job_id).await?));
+                }
+            }
             let row = sqlx::query(
                 "SELECT j.status, COALESCE(j.upload_deleted_at, v.deleted_at, t.deleted_at) AS deleted \
                  FROM jobs j JOIN uploads v ON v.sha256 = j.validation_sha256 \
@@ -592,13 +611,14 @@ impl Store {
             check_queue!(self, tx);
             sqlx::query(
                 "INSERT INTO jobs (id, status, created_at, updated_at, validation_sha256, test_sha256, request, \
-                 request_sha256, policy_id, env_id, retry_of) \
-                 SELECT $1, 'queued', $2, $2, validation_sha256, test_sha256, request, request_sha256, policy_id, env_id, id \
+                 request_sha256, policy_id, env_id, retry_of, idempotency_key) \
+                 SELECT $1, 'queued', $2, $2, validation_sha256, test_sha256, request, request_sha256, policy_id, env_id, id, $4 \
                  FROM jobs WHERE id = $3",
             )
             .bind(&new_id)
             .bind(now)
             .bind(id)
+            .bind(key)
             .execute(&mut *tx)
             .await?;
             tx.commit().await?;
@@ -606,7 +626,7 @@ impl Store {
         });
         self.announce_job().await;
         tracing::info!(job = %new_id, retry_of = %id, was = %status, "job queued as a retry");
-        self.job(&new_id).await
+        Ok(Submitted::Created(self.job(&new_id).await?))
     }
 }
 

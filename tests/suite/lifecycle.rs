@@ -19,7 +19,8 @@ fn id_of(a: &crate::support::server::Answer) -> String {
 /// `POST /jobs/{id}/retry` re-runs a finished job from its stored upload (202, `retry_of`,
 /// Location); `DELETE /jobs/{id}` is 409 while it runs and deletes a finished job's upload
 /// (the job and certificate then say `upload_deleted_at`); a retry after that is 409; every
-/// answer is as openapi.yaml says; the metrics count the retry and the deletion.
+/// answer is as openapi.yaml says; a retry repeated with its Idempotency-Key and a
+/// repeated DELETE change nothing; the metrics count one retry and one deletion.
 #[test]
 fn retry_and_delete_over_http() {
     let dir = temp_dir("retry-http");
@@ -32,11 +33,18 @@ fn retry_and_delete_over_http() {
     let done = wait_terminal(&srv.url, &first, Duration::from_secs(180));
     assert_eq!(done["status"], "succeeded", "{done}");
 
-    let r = http(&srv.url, "POST", &format!("/jobs/{first}/retry"), &[], b"");
+    let key = [("Idempotency-Key", "retry-1")];
+    let r = http(&srv.url, "POST", &format!("/jobs/{first}/retry"), &key, b"");
     assert_eq!(r.status, 202, "{}", String::from_utf8_lossy(&r.body));
     check("POST", "/jobs/{id}/retry", &r);
     let second = r.json();
     let second_id = second["id"].as_str().unwrap().to_string();
+    // The same retry sent again with its key (a double click) is the same job, not a
+    // second one (the metrics below count one retry).
+    let replay = http(&srv.url, "POST", &format!("/jobs/{first}/retry"), &key, b"");
+    assert_eq!(replay.status, 202);
+    assert_eq!(replay.header("idempotent-replayed"), Some("true"));
+    assert_eq!(replay.json()["id"], second_id.as_str());
     assert_eq!(
         r.header("location"),
         Some(format!("/jobs/{second_id}").as_str())
@@ -61,6 +69,13 @@ fn retry_and_delete_over_http() {
     assert_eq!(d.status, 200, "{}", String::from_utf8_lossy(&d.body));
     check("DELETE", "/jobs/{id}", &d);
     assert!(d.json()["upload_deleted_at"].is_string());
+    // Deleting again changes nothing (the metrics below count one deletion).
+    let twice = http(&srv.url, "DELETE", &format!("/jobs/{first}"), &[], b"");
+    assert_eq!(twice.status, 200);
+    assert_eq!(
+        twice.json()["upload_deleted_at"],
+        d.json()["upload_deleted_at"]
+    );
     let cid = done["certificate_id"].as_str().unwrap();
     let cert = http(&srv.url, "GET", &format!("/certificates/{cid}"), &[], b"");
     check("GET", "/certificates/{id}", &cert);

@@ -115,12 +115,12 @@ on_both_engines! {
                     .unwrap(),
             );
             assert!(matches!(
-                store.retry_job(&job.id).await,
+                store.retry_job(&job.id, None).await,
                 Err(StoreError::Active { .. })
             ));
             claimed(&store, "A").await;
             assert!(matches!(
-                store.retry_job(&job.id).await,
+                store.retry_job(&job.id, None).await,
                 Err(StoreError::Active { .. })
             ));
             assert!(matches!(
@@ -131,7 +131,16 @@ on_both_engines! {
                 store.succeed("A", &certificate(&job.id)).await.unwrap(),
                 Outcome::Succeeded
             );
-            let again = store.retry_job(&job.id).await.unwrap();
+            let again = created(store.retry_job(&job.id, Some("k:r1")).await.unwrap());
+            // The same key again is the same retry; on another job's retry it is a conflict.
+            assert!(matches!(
+                store.retry_job(&job.id, Some("k:r1")).await.unwrap(),
+                Submitted::Replayed(j) if j.id == again.id
+            ));
+            assert!(matches!(
+                store.retry_job(&again.id, Some("k:r1")).await,
+                Err(StoreError::IdempotencyConflict { .. })
+            ));
             assert_eq!(again.status, JobStatus::Queued);
             assert_eq!(again.retry_of.as_deref(), Some(job.id.as_str()));
             assert_eq!(again.validation, job.validation);
@@ -143,7 +152,7 @@ on_both_engines! {
             assert!(newly && deleted.upload_deleted_at.is_some());
             assert!(store.upload_path(&up.sha256).exists());
             assert!(matches!(
-                store.retry_job(&job.id).await,
+                store.retry_job(&job.id, None).await,
                 Err(StoreError::UploadDeleted { .. })
             ));
             // The certificate and its rows stay, and the certificate says the upload is gone.
