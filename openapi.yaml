@@ -1273,6 +1273,21 @@ components:
         loss:
           type: ["number", "null"]
           description: "The current training loss"
+        chains:
+          type: "object"
+          description: |
+            Every chain reported so far, with its stage. Chains are fitted at once; the fields
+            above describe the one with the most stages, so that they only move forward.
+          additionalProperties:
+            type: "object"
+            required: ["stage", "stages"]
+            properties:
+              stage:
+                type: "integer"
+                minimum: 1
+              stages:
+                type: "integer"
+                minimum: 1
     JobList:
       type: "object"
       required: ["items", "limit", "offset", "next_offset"]

@@ -396,11 +396,13 @@ fn certify_job(
         sets: job.request.sets.clone(),
     };
     let mut last_report = Instant::now() - Duration::from_secs(1);
+    let mut board = ProgressBoard::default();
     let mut on_progress = |p: &Progress| {
+        board.record(p);
         if last_report.elapsed() >= Duration::from_millis(200) {
             last_report = Instant::now();
             if let Ok(mut slot) = progress.lock() {
-                *slot = Some(progress_json(p));
+                *slot = board.json();
             }
         }
         if stop.load(Ordering::Relaxed) == GO {
@@ -452,7 +454,37 @@ fn certify_job(
     Ok(Box::new(cert))
 }
 
-/// The progress JSON shown in `GET /jobs/{id}`.
+/// The latest progress of each chain of a run. Chains are fitted at once, so the last report
+/// alone would jump between them (`recursive 5/6`, `nr-i 2/2`, `recursive 5/6`); the job's
+/// `progress` is the chain with the most stages (the longest; ties by name), which only
+/// moves forward, with every chain's `stage` of `stages` under `chains`.
+#[derive(Debug, Default)]
+struct ProgressBoard(std::collections::BTreeMap<&'static str, Progress>);
+
+impl ProgressBoard {
+    fn record(&mut self, p: &Progress) {
+        self.0.insert(p.chain, p.clone());
+    }
+
+    fn json(&self) -> Option<Value> {
+        let lead = self.0.values().max_by_key(|p| p.stages)?;
+        let mut v = progress_json(lead);
+        let chains: serde_json::Map<String, Value> = self
+            .0
+            .values()
+            .map(|p| {
+                (
+                    p.chain.to_string(),
+                    json!({"stage": p.stage, "stages": p.stages}),
+                )
+            })
+            .collect();
+        v["chains"] = Value::Object(chains);
+        Some(v)
+    }
+}
+
+/// The progress JSON of one chain, as shown in `GET /jobs/{id}`.
 pub fn progress_json(p: &Progress) -> Value {
     json!({
         "chain": p.chain,
@@ -463,4 +495,52 @@ pub fn progress_json(p: &Progress) -> Value {
         "batches": p.batches,
         "loss": if p.loss.is_finite() { json!(p.loss) } else { Value::Null },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(chain: &'static str, stage: usize, stages: usize) -> Progress {
+        Progress {
+            chain,
+            stage,
+            stages,
+            epoch: 1,
+            batch: 1,
+            batches: 2,
+            loss: 0.5,
+        }
+    }
+
+    /// Reports from chains fitted at once do not make the job's progress jump back: it
+    /// follows the chain with the most stages, and lists every chain's stage.
+    #[test]
+    fn progress_follows_the_longest_chain() {
+        let mut board = ProgressBoard::default();
+        assert_eq!(board.json(), None);
+        board.record(&at("nr-i", 1, 2));
+        assert_eq!(board.json().unwrap()["chain"], "nr-i");
+        let mut shown = Vec::new();
+        for p in [
+            at("recursive", 5, 6),
+            at("nr-i", 2, 2),
+            at("recursive", 6, 6),
+        ] {
+            board.record(&p);
+            let v = board.json().unwrap();
+            shown.push((v["chain"].clone(), v["stage"].clone()));
+        }
+        assert_eq!(
+            shown,
+            [
+                (json!("recursive"), json!(5)),
+                (json!("recursive"), json!(5)),
+                (json!("recursive"), json!(6))
+            ]
+        );
+        let v = board.json().unwrap();
+        assert_eq!(v["chains"]["nr-i"], json!({"stage": 2, "stages": 2}));
+        assert_eq!(v["chains"]["recursive"], json!({"stage": 6, "stages": 6}));
+    }
 }
