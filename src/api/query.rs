@@ -56,17 +56,14 @@ impl Params {
     }
 
     /// Every parameter not taken, as settings (`loss.clip=500000`), each given once.
-    pub fn settings(mut self) -> Result<Vec<(String, String)>, ApiError> {
-        let mut keys: Vec<String> = self.0.iter().map(|(k, _)| k.clone()).collect();
-        keys.dedup();
-        for k in keys {
-            if self.0.iter().filter(|(key, _)| *key == k).count() > 1 {
-                return Err(ApiError::BadRequest(format!(
-                    "setting `{k}` is given more than once in the query; give it once"
-                )));
-            }
+    pub fn settings(self) -> Result<Vec<(String, String)>, ApiError> {
+        let mut seen = std::collections::HashSet::new();
+        if let Some((k, _)) = self.0.iter().find(|(k, _)| !seen.insert(k.as_str())) {
+            return Err(ApiError::BadRequest(format!(
+                "setting `{k}` is given more than once in the query; give it once"
+            )));
         }
-        Ok(std::mem::take(&mut self.0))
+        Ok(self.0)
     }
 
     /// An integer in `[lo, hi]`.
