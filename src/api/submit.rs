@@ -343,7 +343,7 @@ fn check_declared_gzip(headers: &HeaderMap, head: &[u8]) -> Result<(), ApiError>
         .get(header::CONTENT_ENCODING)
         .and_then(|v| v.to_str().ok())
         .is_some_and(|v| v.trim().eq_ignore_ascii_case("gzip"));
-    if gzip && head != [0x1f, 0x8b] {
+    if gzip && !crate::ingest::is_gzip(head) {
         return Err(ApiError::BadRequest(
             "Content-Encoding is gzip, but the body does not start with gzip's magic bytes 1f 8b; \
              compress the body, or leave the header out"

@@ -74,7 +74,7 @@ pub fn peak_rss_mib() -> Option<f64> {
 }
 
 fn decompressed_len(bytes: &[u8]) -> std::io::Result<u64> {
-    if is_gzip(bytes) {
+    if ingest::is_gzip(bytes) {
         let mut d = flate2::read::MultiGzDecoder::new(bytes);
         std::io::copy(&mut d, &mut std::io::sink())
     } else {
@@ -82,13 +82,9 @@ fn decompressed_len(bytes: &[u8]) -> std::io::Result<u64> {
     }
 }
 
-fn is_gzip(bytes: &[u8]) -> bool {
-    bytes.starts_with(&[0x1f, 0x8b])
-}
-
 /// What `bench ingest` measured its rate on, and how the parse ran, for `bytes`.
 fn ingest_input_kind(bytes: &[u8]) -> (&'static str, &'static str) {
-    if is_gzip(bytes) {
+    if ingest::is_gzip(bytes) {
         (
             "decompressed JSON",
             "parsing on 1 thread, gzip inflated on a second",

@@ -54,6 +54,11 @@ const ZSTD_MAGIC: &[u8; 4] = &[0x28, 0xb5, 0x2f, 0xfd];
 /// gzip member magic.
 const GZIP_MAGIC: &[u8; 2] = &[0x1f, 0x8b];
 
+/// Whether `head` (a file's or a body's first bytes) starts a gzip member.
+pub fn is_gzip(head: &[u8]) -> bool {
+    head.starts_with(GZIP_MAGIC)
+}
+
 /// Reads and validates an upload from `reader`, streaming, under the default
 /// [`IngestLimits`].
 ///
@@ -90,7 +95,7 @@ fn read_any<R: Read + Send>(reader: R, b: Builder) -> Result<RolloutSet, IngestE
         return mcap::read_hashed(head, hashing, &limits.mcap(), b);
     }
     check_magic(head)?;
-    let compression = if head.starts_with(GZIP_MAGIC) {
+    let compression = if is_gzip(head) {
         Compression::Gzip
     } else {
         Compression::None

@@ -21,12 +21,13 @@ fn host_and_origin_checks() {
     let srv = Server::start(&dir, &["--allowed-origins", "https://ci.example"]);
     let host = addr(&srv.url).to_string();
     let port = host.rsplit(':').next().unwrap();
-    let get = |h: &str| {
+    let request = |target: &str, h: &str| {
         raw(
             &srv.url,
-            &format!("GET /jobs HTTP/1.1\r\nHost: {h}\r\nConnection: close\r\n\r\n"),
+            &format!("GET {target} HTTP/1.1\r\nHost: {h}\r\nConnection: close\r\n\r\n"),
         )
     };
+    let get = |h: &str| request("/jobs", h);
     let rebound = get(&format!("rebind.evil.example:{port}"));
     assert_eq!(
         rebound.status,
@@ -54,14 +55,7 @@ fn host_and_origin_checks() {
     assert_eq!(get(&format!("[0:0::1]:{port}")).status, 200);
     // RFC 9112 §3.2.2: an absolute-form target's authority replaces Host, so a rebinding
     // page cannot hide its name there behind a loopback Host.
-    let absolute = |authority: &str| {
-        raw(
-            &srv.url,
-            &format!(
-                "GET http://{authority}/jobs HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"
-            ),
-        )
-    };
+    let absolute = |authority: &str| request(&format!("http://{authority}/jobs"), &host);
     let hidden = absolute(&format!("rebind.evil.example:{port}"));
     assert_eq!(
         hidden.status,

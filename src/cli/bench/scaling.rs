@@ -20,7 +20,7 @@ fn repeat_into(source: &Path, episodes: usize, out: &Path) -> Result<(), String>
     let at = |e: &dyn std::fmt::Display| format!("{}: {e}", source.display());
     let open = || -> Result<Box<dyn BufRead>, String> {
         let mut f = BufReader::new(std::fs::File::open(source).map_err(|e| at(&e))?);
-        let gzip = f.fill_buf().map_err(|e| at(&e))?.starts_with(&[0x1f, 0x8b]);
+        let gzip = crate::ingest::is_gzip(f.fill_buf().map_err(|e| at(&e))?);
         Ok(match gzip {
             true => Box::new(BufReader::new(flate2::bufread::MultiGzDecoder::new(f))),
             false => Box::new(f),
