@@ -1,5 +1,5 @@
 // The jobs page (/ui/ and /ui/jobs): a live list (polled every 2 s) with status, progress
-// (stage t of T, epoch, batch), elapsed time, policy/env, error, and cancel/retry buttons
+// (stage t of T, epoch, batch, and every other chain's stage), elapsed time, policy/env, error, and cancel/retry buttons
 // (the API decides: a read token gets its 403 shown).
 'use strict';
 (() => {
@@ -17,8 +17,12 @@
     const words = [`stage ${p.stage} of ${p.stages}`, `epoch ${p.epoch}`, `batch ${p.batch}/${p.batches}`];
     if (p.chain) words.push(p.chain);
     if (typeof p.loss === 'number') words.push('loss ' + p.loss.toPrecision(3));
-    return h('div', { class: 'progress', data: { stage: p.stage, stages: p.stages, epoch: p.epoch, batch: p.batch } },
-      h('div', { class: 'bar' }, fill), h('small', {}, words.join(' · ')));
+    // The chains fitted beside the one above (baselines, NR-I), each at its own stage.
+    const others = Object.entries(p.chains || {}).filter(([name]) => name !== p.chain);
+    const chains = others.map(([name, c]) => `${name} ${c.stage}/${c.stages}`);
+    return h('div', { class: 'progress', data: { stage: p.stage, stages: p.stages, epoch: p.epoch, batch: p.batch, chains: others.map(([name]) => name).join(' ') } },
+      h('div', { class: 'bar' }, fill), h('small', {}, words.join(' · ')),
+      chains.length ? h('small', { class: 'chains muted' }, 'also ' + chains.join(' · ')) : null);
   }
 
   function elapsed(job) {

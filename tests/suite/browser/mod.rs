@@ -163,7 +163,8 @@ fn dashboard_pages_show_the_apis_numbers() {
         return;
     }
     let dir = temp_dir("browser");
-    let srv = Server::start(&dir, &["--workers", "2"]);
+    // Two threads per fit, so that the slow job's chains are fitted at once (jobs page).
+    let srv = Server::start(&dir, &["--workers", "2", "--threads-per-fit", "2"]);
     let url = srv.url.clone();
     let jobs = [
         certify_example(&url, &format!("{QUICK}&seed=1"), false, &[]),
@@ -456,18 +457,52 @@ fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) 
     b.screenshot("certificates", 1280);
 }
 
-/// The jobs page lists every job with its status, and its cancel button cancels a running
-/// job.
+/// The jobs page lists every job with its status, shows a running job's progress with the
+/// stage of every chain the API reports, and its cancel button cancels a running job.
 fn jobs_page(b: &Browser<'_>, url: &str) {
     let slow = certify_example(url, SLOW, false, &[]);
-    wait_job(url, &slow, Duration::from_secs(60), |j| {
+    let running = wait_job(url, &slow, Duration::from_secs(60), |j| {
         j["status"] == "running"
+            && j["progress"]["chains"]
+                .as_object()
+                .is_some_and(|c| c.len() > 1)
     });
+    let reported: Vec<String> = running["progress"]["chains"]
+        .as_object()
+        .unwrap()
+        .keys()
+        .cloned()
+        .collect();
     assert_eq!(b.open(&format!("{url}/ui/")), "ready");
-    b.wait_for(
-        "the running job's progress",
-        &format!("return document.querySelector('tr[data-job-id=\"{slow}\"] .progress')"),
+    // Chains only join the board, so the page, polled later, shows at least these: the lead
+    // chain in the first line, every other one with its `stage/stages` in the second.
+    let shown = b.wait_for(
+        "the running job's progress with every chain",
+        &format!(
+            "const p = document.querySelector('tr[data-job-id=\"{slow}\"] .progress'); \
+             if (!p) return null; \
+             const lead = p.querySelector('small').textContent.split(' · ').slice(3); \
+             const others = p.dataset.chains ? p.dataset.chains.split(' ') : []; \
+             const want = {reported}; \
+             if (!want.every(c => others.includes(c) || lead.includes(c))) return null; \
+             return [others, p.querySelector('.chains').textContent]",
+            reported = json!(reported)
+        ),
     );
+    let line = shown[1].as_str().unwrap();
+    for name in shown[0].as_array().unwrap() {
+        let name = name.as_str().unwrap();
+        let at = line
+            .find(&format!("{name} "))
+            .unwrap_or_else(|| panic!("{name} not in {line:?}"));
+        let (stage, stages) = line[at + name.len() + 1..]
+            .split(' ')
+            .next()
+            .and_then(|s| s.split_once('/'))
+            .unwrap_or_else(|| panic!("no stage/stages after {name} in {line:?}"));
+        let (stage, stages): (u32, u32) = (stage.parse().unwrap(), stages.parse().unwrap());
+        assert!((1..=stages).contains(&stage), "{name}: {stage}/{stages}");
+    }
     b.screenshot("jobs-running", 1280);
     b.click(&format!(
         "tr[data-job-id=\"{slow}\"] button[data-action=cancel]"
