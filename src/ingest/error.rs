@@ -202,10 +202,12 @@ pub enum IngestError {
         at: Location,
     },
     /// The first observation has no values.
-    #[error("{at}: field `observations` has 0 values; observations need at least one dimension")]
+    #[error("{at}: field `{field}` has 0 values; observations need at least one dimension")]
     ZeroObsDim {
         /// Where (step included).
         at: Location,
+        /// The field as the format names it (`observations` in JSON, `observation` in MCAP).
+        field: &'static str,
     },
     /// A step's observation or action has a different number of values than the first step
     /// of the upload.
@@ -552,7 +554,7 @@ impl IngestError {
             | DuplicateField { at, .. }
             | WrongType { at, .. }
             | EmptyEpisode { at }
-            | ZeroObsDim { at }
+            | ZeroObsDim { at, .. }
             | Dimension { at, .. }
             | NonFinite { at, .. }
             | LengthMismatch { at, .. }
@@ -585,7 +587,7 @@ impl IngestError {
             | DuplicateField { at, .. }
             | WrongType { at, .. }
             | EmptyEpisode { at }
-            | ZeroObsDim { at }
+            | ZeroObsDim { at, .. }
             | Dimension { at, .. }
             | NonFinite { at, .. }
             | LengthMismatch { at, .. }

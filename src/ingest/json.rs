@@ -375,7 +375,10 @@ impl<'de> Visitor<'de> for RowSeed<'_> {
                 }))
             }
             (Some(_), _) => Ok(()),
-            (None, Matrix::Observations) if got == 0 => Err(b.fail(IngestError::ZeroObsDim { at })),
+            (None, Matrix::Observations) if got == 0 => Err(b.fail(IngestError::ZeroObsDim {
+                at,
+                field: "observations",
+            })),
             (None, Matrix::Observations) => {
                 b.obs_dim = Some(got);
                 Ok(())

@@ -20,6 +20,10 @@
 //!   `episode`, `steps`, `terminated`, `truncated`, optional `seed`) are cross-checked against
 //!   the steps (length and end flags); their seeds become [`RolloutSet::seeds`].
 //! - Every other topic is ignored, and so are attachments and unknown records.
+//! - Records where the MCAP specification puts them: the Header first and once, and inside
+//!   a chunk only Schema, Channel and Message records (and unknown opcodes, skipped). A
+//!   Chunk nested in a chunk would otherwise be skipped with its steps, so any other
+//!   record inside a chunk is an error naming the chunk.
 //!
 //! Episodes are ordered by the first appearance of their id. The steps of an episode are
 //! contiguous with `t` = 0, 1, 2, …; an episode ends at its first step with `terminated` or

@@ -91,7 +91,8 @@ fn read_any<R: Read + Send>(reader: R, b: Builder) -> Result<RolloutSet, IngestE
     if n == 0 {
         return Err(IngestError::Empty { detail: "0 bytes" });
     }
-    if head.starts_with(MCAP_MAGIC) {
+    // A file shorter than the magic but a prefix of it is a truncated MCAP file, not JSON.
+    if head.starts_with(MCAP_MAGIC) || (n < MCAP_MAGIC.len() && MCAP_MAGIC.starts_with(head)) {
         return mcap::read_hashed(head, hashing, &limits.mcap(), b);
     }
     check_magic(head)?;

@@ -110,6 +110,8 @@ pub(crate) struct Framer {
     decoded: u64,
     /// Chunks seen per compression: uncompressed, zstd, lz4.
     chunks: [u64; 3],
+    /// Whether the reader has handed over the Header record.
+    header_seen: bool,
 }
 
 impl Framer {
@@ -122,7 +124,47 @@ impl Framer {
             last_chunk: None,
             decoded: 0,
             chunks: [0; 3],
+            header_seen: false,
         }
+    }
+
+    /// Checks that a record the reader hands over is where MCAP allows it: the Header first
+    /// and once, and inside a chunk only Schema, Channel and Message records (unknown and
+    /// private opcodes aside, which readers skip). Anything else there is a broken writer's
+    /// work, and skipping it could lose data silently: the records of a Chunk nested in a
+    /// chunk are never decompressed.
+    pub fn check_placement(&mut self, opcode: u8) -> Result<(), IngestError> {
+        let at = self.record();
+        let invalid = |detail: String| IngestError::McapInvalid { at, detail };
+        let in_chunk = self.within_chunk();
+        if !self.header_seen && (opcode != op::HEADER || in_chunk) {
+            return Err(invalid(format!(
+                "the file's first record is not a Header record but {}{} {} record; an MCAP \
+                 file starts with its Header",
+                if in_chunk { "a Chunk holding " } else { "" },
+                article(kind(opcode)),
+                kind(opcode)
+            )));
+        }
+        let allowed = matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE)
+            || kind(opcode) == "unknown"
+            || kind(opcode) == "private";
+        if in_chunk && !allowed {
+            return Err(invalid(format!(
+                "{} {} record inside the chunk; MCAP chunks hold only Schema, Channel and \
+                 Message records (write it outside the chunks)",
+                article(kind(opcode)),
+                kind(opcode)
+            )));
+        }
+        if opcode == op::HEADER && self.header_seen {
+            return Err(invalid(
+                "a second Header record; an MCAP file has one, right after the opening magic"
+                    .to_string(),
+            ));
+        }
+        self.header_seen = true;
+        Ok(())
     }
 
     /// The top-level record the reader is in (or has just finished).
@@ -593,8 +635,25 @@ impl Framer {
                 ),
             },
             McapError::Parse(e) => invalid(format!("a record does not parse ({e})")),
+            // The lz4 decoder reports corrupt data as an I/O error.
+            McapError::Io(e) if self.within_chunk() => {
+                let compression = self.last_chunk.map(|(_, c)| c).unwrap_or("chunk");
+                invalid(format!("the {compression} data does not decompress ({e})"))
+            }
             other => invalid(other.to_string()),
         }
+    }
+
+    /// Whether the top-level record the reader is in (or has just finished) is a chunk: a
+    /// record it hands over now comes from that chunk.
+    fn within_chunk(&self) -> bool {
+        matches!(
+            self.current,
+            Some(Current {
+                opcode: op::CHUNK,
+                ..
+            })
+        )
     }
 
     fn in_chunk(&self) -> bool {
@@ -611,6 +670,15 @@ impl Framer {
     fn end_of_magic(&self) -> Option<u64> {
         let c = self.current?;
         (c.opcode == op::FOOTER).then(|| c.at.offset + RECORD_HEADER_LEN as u64 + c.len + 8)
+    }
+}
+
+/// `a` or `an` before a record kind.
+fn article(kind: &str) -> &'static str {
+    if kind.starts_with(['A', 'E', 'I', 'O', 'U', 'a', 'e', 'i', 'o', 'u']) {
+        "an"
+    } else {
+        "a"
     }
 }
 

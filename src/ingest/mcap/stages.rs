@@ -100,6 +100,7 @@ fn read_records<R: Read>(
                 reader.notify_read(k);
             }
             Ok(LinearReadEvent::Record { opcode, data }) => {
+                framer.check_placement(opcode)?;
                 batch.push(opcode, data, framer.record());
                 if batch.bytes.len() >= BATCH_BYTES {
                     let mut next = used.try_recv().unwrap_or_default();

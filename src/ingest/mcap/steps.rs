@@ -163,7 +163,12 @@ impl Steps {
     fn check_values(&mut self, s: &StepIn<'_>, at: Location) -> Result<(), IngestError> {
         let b = &mut self.b;
         match b.obs_dim {
-            None if s.observation.is_empty() => return Err(IngestError::ZeroObsDim { at }),
+            None if s.observation.is_empty() => {
+                return Err(IngestError::ZeroObsDim {
+                    at,
+                    field: "observation",
+                });
+            }
             None => b.obs_dim = Some(s.observation.len()),
             Some(expected) if expected != s.observation.len() => {
                 return Err(IngestError::Dimension {

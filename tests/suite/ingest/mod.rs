@@ -8,6 +8,7 @@ use serde_json::{Value, json};
 use sha2::{Digest, Sha256};
 
 use crate::support::ingest::{assert_mentions, err, gzip};
+use crate::support::mcap_files::{header_record, record};
 use crate::support::{ant_fixture, example_validation};
 
 mod rules;
@@ -384,15 +385,17 @@ fn a_byte_order_mark_is_named() {
     }
 }
 
-/// MCAP magic is read as MCAP (here: a file cut off after seven empty records); MCAP inside
-/// gzip is `UnsupportedFormat` (see tests/suite/mcap.rs for MCAP itself).
+/// MCAP magic is read as MCAP (here: a Header, then a file cut off after seven empty
+/// records); MCAP inside gzip is `UnsupportedFormat` (see tests/suite/mcap for MCAP itself).
 #[test]
 fn mcap_magic_is_read_as_mcap_and_gzipped_mcap_is_unsupported() {
     let mut mcap = b"\x89MCAP0\r\n".to_vec();
+    let (opcode, header) = header_record();
+    record(&mut mcap, opcode, &header);
     mcap.extend_from_slice(&[0u8; 64]);
     let e = err(&mcap);
     assert!(
-        matches!(e, IngestError::McapTruncated { size: 72, .. }),
+        matches!(e, IngestError::McapTruncated { size, .. } if size == mcap.len() as u64),
         "{e:?}"
     );
     let e = err(&gzip(&mcap));

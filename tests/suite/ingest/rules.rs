@@ -154,6 +154,7 @@ fn ragged_observation_dimensions() {
     // An observation needs at least one value.
     let e = err(&lines(&[&episode_line("[[]]", "[[0]]", "[0]")]));
     assert!(matches!(e, IngestError::ZeroObsDim { .. }), "{e:?}");
+    assert_mentions(&e, &["field `observations` has 0 values"]);
 }
 
 /// `NaN`/`Infinity` tokens in observations, actions and rewards are invalid JSON naming

@@ -572,6 +572,8 @@ fn dimension_changes_and_bad_values_are_located() {
     // An empty observation.
     let e = err(&raw_steps(&[step(0, 0, &[])]));
     assert!(matches!(e, IngestError::ZeroObsDim { .. }), "{e:?}");
+    // Named as the MCAP message names it (the JSON field is `observations`).
+    assert_mentions(&e, &["field `observation` has 0 values"]);
     // NaN and infinities.
     let e = err(&raw_steps(&[step(0, 0, &[1.0]), step(0, 1, &[f32::NAN])]));
     assert!(

@@ -355,18 +355,56 @@ pub fn message_body(channel_id: u16, data: &[u8]) -> Vec<u8> {
 
 /// An unchunked file: magic, Header, the given records, Data End, Footer, magic (CRCs 0).
 pub fn raw_file(records: &[(u8, Vec<u8>)]) -> Vec<u8> {
-    let mut out = mcap::MAGIC.to_vec();
+    let mut all = vec![header_record()];
+    all.extend_from_slice(records);
+    bare_file(&all)
+}
+
+/// A Header record (profile "", library `riskcert-test`).
+pub fn header_record() -> (u8, Vec<u8>) {
     let mut header = Vec::new();
     mstr(&mut header, "");
     mstr(&mut header, "riskcert-test");
-    record(&mut out, op::HEADER, &header);
-    for (opcode, body) in records {
-        record(&mut out, *opcode, body);
-    }
+    (op::HEADER, header)
+}
+
+/// Magic, the given records (no Header added), Data End, Footer, magic (CRCs 0).
+pub fn bare_file(records: &[(u8, Vec<u8>)]) -> Vec<u8> {
+    let mut out = mcap::MAGIC.to_vec();
+    out.extend_from_slice(&records_bytes(records));
     record(&mut out, op::DATA_END, &0u32.to_le_bytes());
     record(&mut out, op::FOOTER, &[0u8; 20]);
     out.extend_from_slice(mcap::MAGIC);
     out
+}
+
+/// Records back to back, as in a file or inside a chunk.
+pub fn records_bytes(records: &[(u8, Vec<u8>)]) -> Vec<u8> {
+    let mut out = Vec::new();
+    for (opcode, body) in records {
+        record(&mut out, *opcode, body);
+    }
+    out
+}
+
+/// A Chunk record whose (compressed) records are `data`, declaring `uncompressed` bytes of
+/// records; CRC 0, so that it is not checked.
+pub fn raw_chunk(compression: &str, uncompressed: u64, data: &[u8]) -> (u8, Vec<u8>) {
+    let mut b = Vec::new();
+    b.extend_from_slice(&0u64.to_le_bytes());
+    b.extend_from_slice(&0u64.to_le_bytes());
+    b.extend_from_slice(&uncompressed.to_le_bytes());
+    b.extend_from_slice(&0u32.to_le_bytes());
+    mstr(&mut b, compression);
+    b.extend_from_slice(&(data.len() as u64).to_le_bytes());
+    b.extend_from_slice(data);
+    (op::CHUNK, b)
+}
+
+/// An uncompressed Chunk record holding `records`.
+pub fn plain_chunk(records: &[(u8, Vec<u8>)]) -> (u8, Vec<u8>) {
+    let data = records_bytes(records);
+    raw_chunk("", data.len() as u64, &data)
 }
 
 /// The SCHEMA record of the riskcert protobuf descriptor with id `id` for message `name`
@@ -389,10 +427,16 @@ pub fn raw_steps(steps: &[proto::Step]) -> Vec<u8> {
         proto_schema(1, proto::STEP_NAME),
         proto_channel(1, rmcap::STEP_TOPIC),
     ];
-    for s in steps {
-        recs.push((op::MESSAGE, message_body(1, &s.encode_to_vec())));
-    }
+    recs.extend(step_messages(steps));
     raw_file(&recs)
+}
+
+/// The MESSAGE records of `steps` on channel 1 (protobuf, as [`raw_steps`] declares it).
+pub fn step_messages(steps: &[proto::Step]) -> Vec<(u8, Vec<u8>)> {
+    steps
+        .iter()
+        .map(|s| (op::MESSAGE, message_body(1, &s.encode_to_vec())))
+        .collect()
 }
 
 pub fn step(episode: u64, t: u64, obs: &[f32]) -> proto::Step {
