@@ -258,7 +258,7 @@ paths:
       operationId: "readyz"
       tags: ["ops"]
       summary: "Readiness probe"
-      description: "503 while draining, while the database does not answer, or while the data directory's `uploads/` and `tmp/` are not writable directories (a lost volume mount)."
+      description: "503 while draining, while the database does not answer within 0.8 s, or while the data directory's `uploads/` and `tmp/` are not writable directories (a lost volume mount)."
       security: []
       responses:
         "200":
@@ -276,6 +276,7 @@ paths:
       operationId: "metrics"
       tags: ["ops"]
       summary: "Prometheus metrics"
+      description: "This process's counters, and the store's job counts when the store answers within 2 s (`riskcert_store_up` says whether they are there): a database outage leaves out only those."
       security: []
       responses:
         "200":

@@ -87,9 +87,6 @@ pub const MAX_WORKERS: usize = 1024;
 /// the store at `database_url` (default: SQLite in `data_dir`).
 pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<Store, String> {
     private_dirs(data_dir)?;
-    if database_url.is_none() {
-        private_db_file(&data_dir.join("riskcert.db"));
-    }
     // Name what failed to open: the database the URL names (its password redacted), or the
     // data directory's own SQLite file.
     let place = match database_url {
@@ -104,7 +101,7 @@ pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<S
 /// `url` with its passwords replaced by `***`, in the user info and in a `password=` query
 /// parameter (`postgres://app:secret@db/riskcert` → `postgres://app:***@db/riskcert`), for
 /// messages.
-fn without_password(url: &str) -> String {
+pub fn without_password(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else {
         return url.to_string();
     };
@@ -162,16 +159,6 @@ fn private_dirs(dir: &Path) -> Result<(), String> {
             .map_err(|e| format!("cannot create the data directory {}: {e}", d.display()))?;
     }
     Ok(())
-}
-
-/// Create the database file readable by this user only (0600) before SQLite opens it (it
-/// gives its `-wal` and `-shm` files the same mode); an existing file is left alone.
-fn private_db_file(path: &Path) {
-    let mut o = std::fs::OpenOptions::new();
-    o.write(true).create_new(true);
-    #[cfg(unix)]
-    std::os::unix::fs::OpenOptionsExt::mode(&mut o, 0o600);
-    let _ = o.open(path);
 }
 
 /// The pool settings for `workers` workers running `fits` fits at once under `lease`; on

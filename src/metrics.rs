@@ -118,19 +118,29 @@ impl Metrics {
         }
     }
 
-    /// The exposition text.
-    pub fn render(&self, gauges: &StoreGauges) -> String {
+    /// The exposition text. Without `gauges` (the store did not answer in time) the
+    /// store's series are left out and `riskcert_store_up` is 0; this process's own
+    /// counters are always there, since an outage is when they matter.
+    pub fn render(&self, gauges: Option<&StoreGauges>) -> String {
         let mut out = String::new();
         out.push_str(
-            "# HELP riskcert_jobs Jobs in the store by state.\n# TYPE riskcert_jobs gauge\n",
+            "# HELP riskcert_store_up Whether the store answered this scrape's job counts.\n\
+             # TYPE riskcert_store_up gauge\n",
         );
-        for (state, n) in &gauges.jobs {
-            let _ = writeln!(out, "riskcert_jobs{{state=\"{state}\"}} {n}");
+        let _ = writeln!(out, "riskcert_store_up {}", u8::from(gauges.is_some()));
+        if let Some(gauges) = gauges {
+            out.push_str(
+                "# HELP riskcert_jobs Jobs in the store by state.\n# TYPE riskcert_jobs gauge\n",
+            );
+            for (state, n) in &gauges.jobs {
+                let _ = writeln!(out, "riskcert_jobs{{state=\"{state}\"}} {n}");
+            }
+            out.push_str(
+                "# HELP riskcert_queue_depth Jobs waiting for a worker.\n\
+                 # TYPE riskcert_queue_depth gauge\n",
+            );
+            let _ = writeln!(out, "riskcert_queue_depth {}", gauges.queue_depth);
         }
-        out.push_str(
-            "# HELP riskcert_queue_depth Jobs waiting for a worker.\n# TYPE riskcert_queue_depth gauge\n",
-        );
-        let _ = writeln!(out, "riskcert_queue_depth {}", gauges.queue_depth);
         self.render_job_durations(&mut out);
         let scalars: [(&str, &str, &str, &AtomicU64); 4] = [
             (

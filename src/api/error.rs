@@ -162,7 +162,7 @@ impl From<StoreError> for ApiError {
                 retry_after: RETRY_AFTER_QUEUE_FULL,
             },
             e if e.is_transient() => ApiError::Unavailable {
-                detail: "the database is busy; retry shortly".into(),
+                detail: "the database is unavailable or busy; retry shortly".into(),
                 retry_after: RETRY_AFTER_DATABASE_BUSY,
             },
             other => ApiError::Internal(other.to_string()),

@@ -340,13 +340,19 @@ async fn ready(st: &AppState, write: bool) -> Result<Json<Value>, ApiError> {
             retry_after: error::RETRY_AFTER_NOT_READY,
         });
     }
-    st.inner.store.ping().await.map_err(|e| {
-        tracing::error!(error = %e, "database unreachable");
-        ApiError::Unavailable {
+    let answered = tokio::time::timeout(STORE_PROBE_TIMEOUT, st.inner.store.ping()).await;
+    let why = match answered {
+        Ok(Ok(())) => None,
+        Ok(Err(e)) => Some(e.to_string()),
+        Err(_) => Some(format!("no answer within {STORE_PROBE_TIMEOUT:?}")),
+    };
+    if let Some(why) = why {
+        tracing::error!(error = %why, "database unreachable");
+        return Err(ApiError::Unavailable {
             detail: "the database is unreachable".into(),
             retry_after: error::RETRY_AFTER_NOT_READY,
-        }
-    })?;
+        });
+    }
     uploads_usable(st, write).await?;
     Ok(Json(json!({"status": "ready"})))
 }
@@ -362,16 +368,35 @@ async fn uploads_usable(st: &AppState, write: bool) -> Result<(), ApiError> {
     })
 }
 
+/// How long `/readyz` waits for the database: under a readiness probe's own timeout (1 s
+/// by default in Kubernetes), so that an outage is answered with a 503, not timed out.
+const STORE_PROBE_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(800);
+/// How long `/metrics` waits for the store's job counts before answering without them:
+/// well under a scrape's timeout (10 s by default in Prometheus).
+const METRICS_STORE_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(2);
+
 async fn metrics(State(st): State<AppState>) -> Result<Response, ApiError> {
-    let counts = st.inner.store.job_counts().await?;
-    let gauges = StoreGauges {
-        jobs: counts.iter().map(|(s, n)| (s.as_str(), *n)).collect(),
-        queue_depth: counts
-            .iter()
-            .find(|c| c.0 == JobStatus::Queued)
-            .map_or(0, |c| c.1),
+    let counts = tokio::time::timeout(METRICS_STORE_TIMEOUT, st.inner.store.job_counts()).await;
+    let gauges = match counts {
+        Ok(Ok(counts)) => Some(StoreGauges {
+            jobs: counts.iter().map(|(s, n)| (s.as_str(), *n)).collect(),
+            queue_depth: counts
+                .iter()
+                .find(|c| c.0 == JobStatus::Queued)
+                .map_or(0, |c| c.1),
+        }),
+        Ok(Err(e)) => {
+            tracing::warn!(error = %e, "metrics without the store's job counts");
+            None
+        }
+        Err(_) => {
+            tracing::warn!(
+                "metrics without the store's job counts: no answer within {METRICS_STORE_TIMEOUT:?}"
+            );
+            None
+        }
     };
-    let mut resp = st.inner.metrics.render(&gauges).into_response();
+    let mut resp = st.inner.metrics.render(gauges.as_ref()).into_response();
     resp.headers_mut().insert(
         header::CONTENT_TYPE,
         HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),

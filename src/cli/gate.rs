@@ -66,7 +66,8 @@ pub struct GateArgs {
     #[arg(long, value_name = "KEY:VALUE")]
     pub require: Vec<String>,
     /// With --job: poll every 2 s while the job is queued or running, up to this long
-    /// (e.g. 90s, 10m); when it runs out the verdict is inconclusive.
+    /// (e.g. 90s, 10m), also through 503s and refused connections (a server restarting);
+    /// when it runs out the verdict is inconclusive.
     #[arg(long, requires = "job", value_parser = humantime::parse_duration)]
     pub wait: Option<Duration>,
     /// Bearer token, when the server requires one [default: $RISKCERT_TOKEN].
@@ -202,7 +203,8 @@ pub fn run(args: &GateArgs) -> Result<GateVerdict, CliError> {
 
 /// Ask the server at `base_url` for `query`'s verdict. With `wait` and a job, poll every 2 s
 /// (never past the deadline) while the verdict is inconclusive and the job queued or
-/// running; 503 answers are retried too while time is left. When the wait runs out the last
+/// running; 503 answers and refused or dropped connections (a restarting server) are
+/// retried too while time is left. When the wait runs out the last
 /// verdict is returned, still inconclusive, its reason saying so.
 ///
 /// Every failure (no connection, a 4xx/5xx answer, a body that is not a Verdict) is a
@@ -326,7 +328,8 @@ fn check_base_url(base_url: &str) -> Result<(), CliError> {
 
 /// Why one request gave no verdict.
 enum Fetch {
-    /// 503: the server is draining or its queue is full; worth retrying while waiting.
+    /// 503 (the server is draining or its queue is full) or no connection (restarting):
+    /// worth retrying while waiting.
     Unavailable(CliError),
     /// Anything else.
     Failed(CliError),
@@ -364,6 +367,10 @@ fn fetch(
             "GET {url}: no answer within {}",
             humantime::format_duration(timeout)
         )),
+        // A server restarting (a rolling deploy) refuses or drops connections for a while.
+        e if unreachable_for_now(&e) => {
+            Fetch::Unavailable(CliError::input(format!("GET {url}: {e}")))
+        }
         e => fail(format!("GET {url}: {e}")),
     })?;
     let status = response.status();
@@ -407,6 +414,25 @@ fn fetch(
         Err(Fetch::Unavailable(CliError::input(message)))
     } else {
         Err(fail(message))
+    }
+}
+
+/// Whether a request failed the way a restarting server makes it fail: the connection
+/// refused, reset or cut before an answer. (An unknown host is not: more likely a typo.)
+fn unreachable_for_now(e: &ureq::Error) -> bool {
+    use std::io::ErrorKind;
+    match e {
+        ureq::Error::ConnectionFailed => true,
+        ureq::Error::Io(io) => matches!(
+            io.kind(),
+            ErrorKind::ConnectionRefused
+                | ErrorKind::ConnectionReset
+                | ErrorKind::ConnectionAborted
+                | ErrorKind::BrokenPipe
+                | ErrorKind::UnexpectedEof
+                | ErrorKind::NotConnected
+        ),
+        _ => false,
     }
 }
 

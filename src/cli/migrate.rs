@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use crate::store::Store;
+use crate::app;
 
 /// Arguments of `riskcert migrate-store`.
 #[derive(Debug, clap::Args)]
@@ -20,17 +20,37 @@ pub struct MigrateArgs {
     pub data_dir: PathBuf,
 }
 
-/// Copy every row; stop every `riskcert serve` and `riskcert worker` first.
+/// Copy every row; stop every `riskcert serve` and `riskcert worker` first (a source with
+/// live leases is refused). Messages name a URL with its password replaced by `***`.
 pub fn run(args: &MigrateArgs) -> Result<(), String> {
+    // The data directory is the deployment's, not one to create: a mistyped one would
+    // leave an empty `riskcert-data/` behind.
+    if !args.data_dir.is_dir() {
+        return Err(format!(
+            "--data-dir {}: not a directory; give the data directory both stores use (their \
+             uploads/ are there)",
+            args.data_dir.display()
+        ));
+    }
     let runtime = crate::app::runtime()?;
     runtime.block_on(async {
-        let from = Store::open(&args.data_dir, Some(&args.from))
+        let from = app::open_store(&args.data_dir, Some(&args.from))
             .await
-            .map_err(|e| format!("--from {}: {e}", args.from))?;
-        let to = Store::open(&args.data_dir, Some(&args.to))
-            .await
-            .map_err(|e| format!("--to: {e}"))?;
-        let copied = to.copy_from(&from).await.map_err(|e| format!("--to: {e}"));
+            .map_err(|e| format!("--from: {e}"))?;
+        let to = match app::open_store(&args.data_dir, Some(&args.to)).await {
+            Ok(to) => to,
+            Err(e) => {
+                from.close().await;
+                return Err(format!("--to: {e}"));
+            }
+        };
+        let copied = to.copy_from(&from).await.map_err(|e| {
+            format!(
+                "copying {} into {}: {e}",
+                app::without_password(&args.from),
+                app::without_password(&args.to)
+            )
+        });
         from.close().await;
         to.close().await;
         println!("copied {}", copied?);

@@ -6,7 +6,7 @@
 
 use sqlx::Row;
 
-use super::engine::{Engine, on_pool};
+use super::engine::{Engine, on_pool, pg_now};
 use super::{Result, Store, StoreError};
 
 /// A column's type, as both schemas declare it.
@@ -186,13 +186,45 @@ impl Store {
         Ok(n)
     }
 
+    /// Running jobs whose lease has not expired, oldest first (by this store's clock; on
+    /// PostgreSQL the database's): a process still works on them, or was killed less than a
+    /// lease ago.
+    async fn live_leases(&self) -> Result<Vec<String>> {
+        let now = self.now();
+        let ids: Vec<String> = on_pool!(&self.pool, |p| {
+            sqlx::query_scalar(p.pick(
+                "SELECT id FROM jobs WHERE status = 'running' AND lease_expires_at > $1 \
+                 ORDER BY created_at, id",
+                concat!(
+                    "SELECT id FROM jobs WHERE status = 'running' AND lease_expires_at > ",
+                    pg_now!(),
+                    " ORDER BY created_at, id"
+                ),
+            ))
+            .bind(now)
+            .fetch_all(p)
+            .await?
+        });
+        Ok(ids)
+    }
+
     /// Copy every row of `from` into this store, which must be empty (a target with rows is
     /// refused, so running the copy twice cannot duplicate or mix anything): all rows in one
     /// transaction, or none. Returns the rows copied per table.
+    ///
+    /// A source with live leases is refused: the processes using it would go on accepting
+    /// and finishing jobs that the copy never sees.
     pub async fn copy_from(&self, from: &Store) -> Result<Copied> {
         let existing = self.row_count().await?;
         if existing > 0 {
             return Err(StoreError::NotEmpty { rows: existing });
+        }
+        let live = from.live_leases().await?;
+        if let Some(first) = live.first() {
+            return Err(StoreError::InUse {
+                count: live.len(),
+                first: first.clone(),
+            });
         }
         let mut data = Vec::new();
         for (table, cols, order) in TABLES {

@@ -25,7 +25,7 @@ use sqlx::sqlite::{SqlitePool, SqliteRow};
 use sqlx::{Decode, Postgres, Row, Sqlite, Transaction, Type};
 use tokio::sync::Notify;
 
-use super::Result;
+use super::{Result, StoreError};
 
 /// The database's clock in Unix milliseconds (PostgreSQL), as a literal for `concat!`:
 /// `clock_timestamp()`, so two statements of one transaction see time pass.
@@ -61,14 +61,23 @@ pub enum EngineKind {
 }
 
 impl EngineKind {
-    /// The engine a database URL names: `postgres://` or `postgresql://` is PostgreSQL,
-    /// anything else (`sqlite://…`, none) SQLite.
-    pub fn of_url(url: Option<&str>) -> EngineKind {
-        match url {
-            Some(u) if u.starts_with("postgres://") || u.starts_with("postgresql://") => {
-                EngineKind::Postgres
+    /// The engine a database URL names: `postgres://` or `postgresql://` is PostgreSQL;
+    /// `sqlite:…`, a plain path or none is SQLite; another scheme (`mysql://…`) is refused
+    /// rather than taken for a file name.
+    pub fn of_url(url: Option<&str>) -> Result<EngineKind> {
+        let Some(u) = url else {
+            return Ok(EngineKind::Sqlite);
+        };
+        match u.split_once("://").map(|(scheme, _)| scheme) {
+            Some(s)
+                if s.eq_ignore_ascii_case("postgres") || s.eq_ignore_ascii_case("postgresql") =>
+            {
+                Ok(EngineKind::Postgres)
             }
-            _ => EngineKind::Sqlite,
+            Some(s) if !s.eq_ignore_ascii_case("sqlite") => Err(StoreError::UnsupportedUrl {
+                scheme: s.to_string(),
+            }),
+            _ => Ok(EngineKind::Sqlite),
         }
     }
 
@@ -164,11 +173,29 @@ impl Cols for PgRow {
 /// Connect to PostgreSQL at `url` and apply its migrations (sqlx serializes concurrent
 /// migrators with an advisory lock, so several processes may start at once).
 pub(super) async fn connect_postgres(url: &str) -> Result<PgPool> {
-    let pool = PgPoolOptions::new()
+    let pool = match PgPoolOptions::new()
         .max_connections(8)
         .acquire_timeout(Duration::from_secs(10))
         .connect(url)
-        .await?;
+        .await
+    {
+        Ok(pool) => pool,
+        // The pool says only that it timed out; one connection of its own says why
+        // (refused, unknown host, authentication).
+        Err(sqlx::Error::PoolTimedOut) => {
+            use sqlx::Connection;
+            let why = tokio::time::timeout(
+                Duration::from_secs(5),
+                sqlx::postgres::PgConnection::connect(url),
+            )
+            .await;
+            return Err(match why {
+                Ok(Err(e)) => e.into(),
+                _ => sqlx::Error::PoolTimedOut.into(),
+            });
+        }
+        Err(e) => return Err(e.into()),
+    };
     super::migrations::postgres().run(&pool).await?;
     Ok(pool)
 }

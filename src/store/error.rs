@@ -105,6 +105,33 @@ pub enum StoreError {
         /// Rows in the target's tables.
         rows: i64,
     },
+    /// A database URL of a scheme the store does not run on.
+    #[error(
+        "`{scheme}://` is not a database riskcert runs on; give sqlite://PATH or \
+         postgres://USER@HOST/DATABASE"
+    )]
+    UnsupportedUrl {
+        /// The URL's scheme.
+        scheme: String,
+    },
+    /// The directory of a SQLite database file does not exist.
+    #[error("the directory {} of the SQLite database does not exist; create it first", dir.display())]
+    MissingDirectory {
+        /// The missing directory.
+        dir: PathBuf,
+    },
+    /// `riskcert migrate-store` from a store that processes are still using.
+    #[error(
+        "the source store has {count} running job(s) with live leases (first: {first}): stop \
+         every riskcert serve and worker that uses it, or wait a lease (30 s by default) after \
+         one was killed, then migrate (nothing was copied)"
+    )]
+    InUse {
+        /// Running jobs whose lease has not expired.
+        count: usize,
+        /// One of them.
+        first: String,
+    },
     /// A stored row could not be decoded (corrupt or hand-edited database).
     #[error("stored {what} is corrupt: {reason}")]
     Corrupt {

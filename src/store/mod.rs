@@ -95,7 +95,7 @@ impl Store {
             })?;
         }
         let job_queued = Arc::new(Notify::new());
-        let (pool, listener) = match (EngineKind::of_url(database_url), database_url) {
+        let (pool, listener) = match (EngineKind::of_url(database_url)?, database_url) {
             (EngineKind::Postgres, Some(url)) => {
                 let pool = engine::connect_postgres(url).await?;
                 let task =
@@ -221,19 +221,53 @@ impl Store {
     }
 }
 
+/// Create a missing SQLite database file readable by its owner only (0600: it holds every
+/// certificate and job) before SQLite opens it, which gives its `-wal` and `-shm` files the
+/// same mode; its directory must exist. An existing file is left alone.
+fn private_db_file(path: &Path) -> Result<()> {
+    if path.as_os_str().is_empty() || path.exists() {
+        return Ok(());
+    }
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+    if let Some(dir) = dir.filter(|d| !d.is_dir()) {
+        return Err(StoreError::MissingDirectory {
+            dir: dir.to_path_buf(),
+        });
+    }
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).create_new(true);
+    #[cfg(unix)]
+    std::os::unix::fs::OpenOptionsExt::mode(&mut o, 0o600);
+    match o.open(path) {
+        Ok(_) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => Ok(()),
+        Err(source) => Err(StoreError::Io {
+            action: "cannot create the database file",
+            path: path.to_path_buf(),
+            source,
+        }),
+    }
+}
+
 /// Open the SQLite database (WAL, `synchronous=FULL`, foreign keys, a bounded WAL) and
 /// apply its migrations.
 async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx::SqlitePool> {
     let options = match database_url {
         Some(url) => SqliteConnectOptions::from_str(url)?,
         None => SqliteConnectOptions::new().filename(data_dir.join("riskcert.db")),
+    };
+    let in_memory =
+        database_url.is_some_and(|u| u.contains(":memory:") || u.contains("mode=memory"));
+    if !in_memory {
+        private_db_file(options.get_filename())?;
     }
-    .create_if_missing(true)
-    .journal_mode(SqliteJournalMode::Wal)
-    .synchronous(SqliteSynchronous::Full)
-    .foreign_keys(true)
-    .pragma("journal_size_limit", WAL_SIZE_LIMIT.to_string())
-    .busy_timeout(Duration::from_secs(10));
+    let options = options
+        .create_if_missing(true)
+        .journal_mode(SqliteJournalMode::Wal)
+        .synchronous(SqliteSynchronous::Full)
+        .foreign_keys(true)
+        .pragma("journal_size_limit", WAL_SIZE_LIMIT.to_string())
+        .busy_timeout(Duration::from_secs(10));
     let pool = SqlitePoolOptions::new()
         .max_connections(8)
         .acquire_timeout(Duration::from_secs(10))

@@ -17,6 +17,12 @@ type Answer = (u16, Vec<(String, String)>, String);
 fn scripted_server(answers: Vec<Answer>) -> String {
     let listener = TcpListener::bind("127.0.0.1:0").expect("binds a local port");
     let url = format!("http://{}", listener.local_addr().unwrap());
+    answer_on(listener, answers);
+    url
+}
+
+/// Answers each of the next connections to `listener` with the next of `answers`.
+fn answer_on(listener: TcpListener, answers: Vec<Answer>) {
     std::thread::spawn(move || {
         for (status, headers, body) in answers {
             let Ok((stream, _)) = listener.accept() else {
@@ -36,7 +42,6 @@ fn scripted_server(answers: Vec<Answer>) -> String {
             let _ = reader.get_mut().write_all(out.as_bytes());
         }
     });
-    url
 }
 
 /// A JSON answer with `status`.
@@ -244,6 +249,41 @@ fn a_silent_server_does_not_outlast_the_wait() {
     let o = gate(&url, &["--wait", "2s"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("no answer within 3s"), "{}", text(&o));
+}
+
+/// A server that refuses connections while `--wait` runs (restarting, as in a rolling
+/// deploy) is waited for as a 503 is: the gate passes once it answers. Without `--wait` a
+/// refused connection is exit 2 at once, naming the URL.
+#[test]
+fn a_restarting_server_is_waited_for() {
+    let listener = TcpListener::bind("127.0.0.1:0").expect("binds a local port");
+    let addr = listener.local_addr().unwrap();
+    drop(listener);
+    let url = format!("http://{addr}");
+    let o = gate(&url, &[]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(text(&o).contains(&format!("GET {url}/")), "{}", text(&o));
+
+    let waiting = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "gate",
+            "--url",
+            &url,
+            "--job",
+            "j1",
+            "--metric",
+            "value_risk.bound",
+        ])
+        .args(["--max", "0.05", "--wait", "60s"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let listener = TcpListener::bind(addr).expect("the port is free again");
+    answer_on(listener, vec![json_answer(200, &honest_pass())]);
+    let o = waiting.wait_with_output().unwrap();
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
 }
 
 /// A reader that stops early (`riskcert gate --json | head -c 100`) gets exit 2 and a

@@ -20,6 +20,8 @@ use crate::support::server::{
 /// A running `riskcert worker`.
 struct Worker {
     child: Child,
+    /// `http://…` of its `/livez`, `/readyz` and `/metrics`.
+    url: String,
 }
 
 impl Worker {
@@ -40,15 +42,18 @@ impl Worker {
             .spawn()
             .expect("spawn riskcert worker");
         let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-        loop {
+        let url = loop {
             match lines.next() {
-                Some(Ok(l)) if l.starts_with("riskcert worker listening on ") => break,
+                Some(Ok(l)) if l.starts_with("riskcert worker listening on ") => {
+                    let addr = l["riskcert worker listening on ".len()..].trim();
+                    break format!("http://{}", addr.trim_start_matches("http://"));
+                }
                 Some(Ok(_)) => {}
                 _ => panic!("riskcert worker exited before listening"),
             }
-        }
+        };
         std::thread::spawn(move || for _ in lines {});
-        Worker { child }
+        Worker { child, url }
     }
 
     fn kill9(&mut self) {
@@ -173,9 +178,34 @@ fn workers_killed_mid_fit_lose_no_job_on_postgres() {
     eprintln!("{kills} kills while jobs ran; {lost} runs lost and re-run");
 }
 
+/// `GET path` from a client that gives up after `patience` (a probe's or a scrape's own
+/// timeout): the status and body, or `None` when no answer came in time.
+fn probe(url: &str, path: &str, patience: Duration) -> Option<(u16, String)> {
+    let addr = url.trim_start_matches("http://");
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    s.set_read_timeout(Some(patience)).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    match std::io::Read::read_to_end(&mut s, &mut raw) {
+        Ok(_) => {}
+        Err(e) if raw.is_empty() && e.kind() == std::io::ErrorKind::WouldBlock => return None,
+        Err(e) if raw.is_empty() && e.kind() == std::io::ErrorKind::TimedOut => return None,
+        Err(_) => {}
+    }
+    let text = String::from_utf8_lossy(&raw).to_string();
+    let status = text.split(' ').nth(1)?.parse().ok()?;
+    Some((status, text))
+}
+
 /// A worker whose database goes away for 10 s (the PostgreSQL server stopped at once, as
 /// in a crash, then started again) recovers: every job submitted before the outage
-/// succeeds exactly once.
+/// succeeds exactly once. Meanwhile the API's and the worker's `/readyz` answer 503 and
+/// their `/metrics` answer with their own counters and `riskcert_store_up 0`, each before
+/// a client with a 5 s timeout gives up (the store's own timeout is 10 s).
 #[test]
 fn a_worker_survives_a_database_outage() {
     let Some(cluster) = crate::support::pg::Cluster::start() else {
@@ -184,7 +214,7 @@ fn a_worker_survives_a_database_outage() {
     let url = cluster.database();
     let dir = temp_dir("scale-outage");
     let srv = api(&dir, &url);
-    let _worker = Worker::start(&dir, &url, &["--lease", "5s"]);
+    let worker = Worker::start(&dir, &url, &["--lease", "5s"]);
     let settings = slower();
     let ids: Vec<String> = (0..8).map(|i| submit(&srv.url, &settings, i)).collect();
     let until = Instant::now() + Duration::from_secs(60);
@@ -192,8 +222,29 @@ fn a_worker_survives_a_database_outage() {
         assert!(Instant::now() < until, "no job started");
         std::thread::sleep(Duration::from_millis(50));
     }
+    for base in [&srv.url, &worker.url] {
+        let (status, text) = probe(base, "/metrics", Duration::from_secs(5)).unwrap();
+        assert_eq!(status, 200, "{text}");
+        assert!(text.contains("riskcert_store_up 1"), "{text}");
+    }
+    let down = Instant::now();
     cluster.stop();
-    std::thread::sleep(Duration::from_secs(10));
+    for base in [&srv.url, &worker.url] {
+        let answer = |path| {
+            probe(base, path, Duration::from_secs(5)).unwrap_or_else(|| {
+                panic!("{base}{path}: no answer in 5 s while the database is down")
+            })
+        };
+        let (status, text) = answer("/readyz");
+        assert_eq!(status, 503, "{text}");
+        assert!(text.contains("the database is unreachable"), "{text}");
+        let (status, text) = answer("/metrics");
+        assert_eq!(status, 200, "{text}");
+        assert!(text.contains("riskcert_store_up 0"), "{text}");
+        assert!(text.contains("riskcert_http_requests_total"), "{text}");
+        assert!(!text.contains("riskcert_queue_depth "), "{text}");
+    }
+    std::thread::sleep(Duration::from_secs(10).saturating_sub(down.elapsed()));
     cluster.resume();
     assert_exactly_once(&srv.url, &ids, Duration::from_secs(180));
 }

@@ -383,7 +383,7 @@ on_both_engines! {
             let error = done.error.unwrap();
             assert!(error.contains("stored validation upload"), "{error}");
             assert_eq!(store.certificates_of_job(&bad.id).await.unwrap(), 0);
-            let text = metrics.render(&Default::default());
+            let text = metrics.render(Some(&Default::default()));
             assert!(
                 text.contains("riskcert_job_duration_seconds_count{state=\"failed\"} 1"),
                 "{text}"
@@ -674,4 +674,5 @@ on_both_engines! {
 }
 
 // Declared after `on_both_engines!` and the helpers, which it uses.
+mod migrate;
 mod uploads;
