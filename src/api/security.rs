@@ -71,17 +71,24 @@ pub async fn auth(State(st): State<AppState>, mut req: Request, next: Next) -> R
             resp.extensions_mut().insert(caller);
             resp
         }
-        Err(e) => e.into_response(),
+        Err((e, caller)) => {
+            let mut resp = e.into_response();
+            resp.extensions_mut().insert(caller);
+            resp
+        }
     }
 }
 
-fn check_token(st: &AppState, req: &Request) -> Result<Caller, ApiError> {
+/// The caller a request's token names, or the refusal with the caller known so far (a
+/// recognised read token refused a write is logged under its id, an unknown one as `-`).
+fn check_token(st: &AppState, req: &Request) -> Result<Caller, (ApiError, Caller)> {
     let tokens = &st.inner.config.tokens;
     let route = matched_route(req);
+    let unknown = || (ApiError::Unauthorized, Caller(None));
     let found = || {
         bearer(req.headers())
             .and_then(|p| tokens.iter().find(|t| same_secret(&t.secret, p)))
-            .ok_or(ApiError::Unauthorized)
+            .ok_or_else(unknown)
     };
     if route.as_deref() == Some("/metrics") && tokens.iter().any(|t| t.scope == Scope::Metrics) {
         return found().map(|t| Caller(Some(t.id())));
@@ -92,7 +99,7 @@ fn check_token(st: &AppState, req: &Request) -> Result<Caller, ApiError> {
     }
     // A metrics token is no API token: elsewhere it is as unknown as any other string.
     let token = found().and_then(|t| match t.scope {
-        Scope::Metrics => Err(ApiError::Unauthorized),
+        Scope::Metrics => Err(unknown()),
         _ => Ok(t),
     })?;
     // Every method but GET/HEAD changes state (POST, and DELETE or PUT on routes added
@@ -100,8 +107,12 @@ fn check_token(st: &AppState, req: &Request) -> Result<Caller, ApiError> {
     let writes = !matches!(*req.method(), Method::GET | Method::HEAD)
         && route.as_deref() != Some("/gate/flagger");
     if writes && token.scope != Scope::Write {
-        return Err(ApiError::Forbidden(
-            "this token is read-only; submitting and cancelling jobs needs a write token".into(),
+        return Err((
+            ApiError::Forbidden(
+                "this token is read-only; submitting and cancelling jobs needs a write token"
+                    .into(),
+            ),
+            Caller(Some(token.id())),
         ));
     }
     Ok(Caller(Some(token.id())))

@@ -28,7 +28,8 @@ const EVENTS: [(Event, &str, &str); 7] = [
     (
         Event::LeaseLost,
         "riskcert_lease_losses_total",
-        "Runs in this process whose lease another worker took over.",
+        "Runs in this process that found their lease taken over by another worker (a run \
+         whose process died counts only in its job's lease_losses).",
     ),
     (
         Event::Released,

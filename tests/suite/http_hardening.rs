@@ -428,15 +428,18 @@ fn random_methods_do_not_grow_the_metrics() {
 }
 
 /// O5: refused uploads, auth failures and cancels are logged at info with the client's
-/// address, the token's id (never its secret), the job id and the reason.
+/// address, the token's id (never its secret; also for a read token refused a write), the
+/// job id and the reason.
 #[test]
 fn refusals_and_cancels_are_logged_with_client_and_token_id() {
     let dir = temp_dir("audit");
     let log = dir.join("serve.log");
     let secret = "audit-write-token-0123456789";
+    let read = "audit-read-token-0123456789";
+    let tokens = format!("{secret}:write,{read}:read");
     let srv = Server::spawn(
         &dir.join("data"),
-        &["--token", secret, "--max-upload-bytes", "64KiB"],
+        &["--token", &tokens, "--max-upload-bytes", "64KiB"],
         "info",
         Stdio::from(std::fs::File::create(&log).unwrap()),
     );
@@ -446,6 +449,22 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
         ("Content-Type", "application/x-ndjson"),
     ];
     assert_eq!(http(&srv.url, "GET", "/jobs", &[], b"").status, 401);
+    let read_auth = format!("Bearer {read}");
+    let read_auth = [
+        ("Authorization", read_auth.as_str()),
+        ("Content-Type", "application/x-ndjson"),
+    ];
+    assert_eq!(
+        http(
+            &srv.url,
+            "POST",
+            &format!("/jobs?{QUICK}"),
+            &read_auth,
+            b"{"
+        )
+        .status,
+        403
+    );
     let big = vec![b'x'; 100 << 10];
     assert_eq!(
         http(&srv.url, "POST", &format!("/jobs?{QUICK}"), &auth, &big).status,
@@ -476,7 +495,10 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
     let until = Instant::now() + Duration::from_secs(10);
     let text = loop {
         let text = std::fs::read_to_string(&log).unwrap();
-        if text.contains("cancel") || Instant::now() > until {
+        if text.contains("cancel requested client=")
+            || text.contains("cancel refused client=")
+            || Instant::now() > until
+        {
             break text;
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -495,6 +517,13 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
         refused.contains("INFO") && refused.contains("client=127.0.0.1:"),
         "{refused}"
     );
+    // A recognised token refused a write is named by its id.
+    let forbidden = find("upload refused", "status=403");
+    let read_id = riskcert::api::token_id(read);
+    assert!(
+        forbidden.contains(&format!("token={read_id}")),
+        "{forbidden}"
+    );
     let too_big = find("upload refused", "status=413");
     assert!(too_big.contains(&format!("token={token_id}")), "{too_big}");
     assert!(too_big.contains("--max-upload-bytes") && too_big.contains("client=127.0.0.1:"));
@@ -503,13 +532,17 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
     // The audit line (the store logs its own "cancel requested" line without a client).
     let cancel = lines
         .iter()
-        .find(|l| l.contains("cancel") && l.contains("client="))
+        .find(|l| {
+            (l.contains("cancel requested") || l.contains("cancel refused"))
+                && l.contains("client=")
+        })
         .unwrap();
     assert!(
         cancel.contains(&id) && cancel.contains(&token_id),
         "{cancel}"
     );
     assert!(!text.contains(secret), "the log contains the secret");
+    assert!(!text.contains(read), "the log contains the read token");
 }
 
 /// `again` is a replay of `first`: a `202` with its job and `Idempotent-Replayed: true`.
