@@ -48,8 +48,11 @@ info:
     * **413** for a body over 64 KiB on any route but `POST /jobs`, and **408** when a body
       does not arrive within `--idle-timeout` (`--upload-timeout` for `POST /jobs`).
 
-    Every answer carries `X-Content-Type-Options: nosniff`; the HTML page also a
-    `Content-Security-Policy` and `X-Frame-Options: DENY`. A connection must send complete
+    Every answer carries `X-Content-Type-Options: nosniff` and, but for the dashboard's
+    assets (`no-cache`), `Cache-Control: no-store`; the HTML page also a
+    `Content-Security-Policy` and `X-Frame-Options: DENY`. (The HTTP layer's own `414` and
+    `431`, to a request line or headers too long to read, carry neither; their bodies are
+    empty.) A connection must send complete
     request headers within `--header-timeout` (also the keep-alive idle limit) or it is
     closed.
   license:

@@ -299,9 +299,11 @@ fn printable(s: &str) -> String {
     s.chars().filter(|c| !c.is_control()).take(100).collect()
 }
 
-/// `X-Content-Type-Options: nosniff` on every answer; on HTML answers also the
-/// [`DASHBOARD_CSP`], `X-Frame-Options: DENY` for browsers without `frame-ancestors`, and
-/// `Referrer-Policy: no-referrer`.
+/// `X-Content-Type-Options: nosniff` on every answer, and `Cache-Control: no-store` on
+/// every answer that sets no caching of its own (jobs, certificates and verdicts are not
+/// for a cache to keep or to hand to another client, whatever it makes of
+/// `Authorization`); on HTML answers also the [`DASHBOARD_CSP`], `X-Frame-Options: DENY`
+/// for browsers without `frame-ancestors`, and `Referrer-Policy: no-referrer`.
 pub async fn headers(req: Request, next: Next) -> Response {
     let mut resp = next.run(req).await;
     let h = resp.headers_mut();
@@ -309,6 +311,9 @@ pub async fn headers(req: Request, next: Next) -> Response {
         header::X_CONTENT_TYPE_OPTIONS,
         HeaderValue::from_static("nosniff"),
     );
+    if !h.contains_key(header::CACHE_CONTROL) {
+        h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    }
     let html = h
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())

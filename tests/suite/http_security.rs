@@ -378,7 +378,7 @@ fn data_files_are_private() {
 /// F17: the dashboard's pages carry a CSP that runs only this origin's script and style
 /// files (the shell has no inline script, style or handler, which it would refuse), fetches
 /// only from this origin and forbids framing, plus `X-Frame-Options: DENY` and `nosniff`;
-/// JSON answers carry `nosniff`.
+/// JSON answers carry `nosniff` and `Cache-Control: no-store`.
 #[test]
 fn html_answers_carry_csp_and_frame_headers() {
     let dir = temp_dir("csp");
@@ -408,8 +408,14 @@ fn html_answers_carry_csp_and_frame_headers() {
     assert_eq!(page.header("x-content-type-options"), Some("nosniff"));
     let js = http(&srv.url, "GET", "/ui/assets/app.js", &[], b"");
     assert_eq!(js.header("x-content-type-options"), Some("nosniff"));
+    // Assets are revalidated on each load; data answers (and errors) are never stored.
+    assert_eq!(js.header("cache-control"), Some("no-cache"));
     let jobs = http(&srv.url, "GET", "/jobs", &[], b"");
     assert_eq!(jobs.header("x-content-type-options"), Some("nosniff"));
+    assert_eq!(jobs.header("cache-control"), Some("no-store"));
+    let missing = http(&srv.url, "GET", "/certificates/nope", &[], b"");
+    assert_eq!(missing.status, 404);
+    assert_eq!(missing.header("cache-control"), Some("no-store"));
 }
 
 /// F18 (paths): a job whose stored upload cannot be read fails, and neither its `error`

@@ -32,7 +32,12 @@ RC.clear = el => { while (el.firstChild) el.removeChild(el.firstChild); return e
 RC.main = () => document.getElementById('main');
 RC.link = (href, ...children) => RC.h('a', { href }, ...children);
 RC.certLink = id => RC.h('a', { href: '/ui/certificates/' + encodeURIComponent(id), class: 'mono' }, RC.shortId(id));
-RC.policyLink = p => (p ? RC.h('a', { href: '/ui/policies/' + encodeURIComponent(p) }, p) : RC.h('span', { class: 'muted' }, '—'));
+/** A string a submitter chose (policy or env id), isolated (`<bdi>`): a direction override
+ * in it cannot reorder the text after it, and a long one may wrap anywhere. */
+RC.user = s => RC.h('bdi', {}, s);
+/** Plain-text isolation for places without elements (the document title). */
+RC.userText = s => '\u2068' + s + '\u2069';
+RC.policyLink = p => (p ? RC.h('a', { href: '/ui/policies/' + encodeURIComponent(p) }, RC.user(p)) : RC.h('span', { class: 'muted' }, '—'));
 RC.shortId = id => (id ? (String(id).length > 16 ? String(id).slice(0, 8) + '…' + String(id).slice(-6) : String(id)) : '—');
 
 /** A page's states: loading, empty (with a message), error (with the API's message). */

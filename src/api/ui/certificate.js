@@ -252,7 +252,7 @@
         h('h1', {}, 'Certificate ', h('span', { class: 'mono', id: 'certificate-id', data: { certificateId: c.id } }, c.id)),
         h('span', { class: 'spacer' }),
         RC.link('/ui/compare?ids=' + encodeURIComponent(c.id), 'compare…'), ' ', download(c, JSON.stringify(c, null, 2))),
-      h('p', { class: 'muted' }, 'policy ', RC.policyLink(meta.policy_id), ' · env ', meta.env_id || '—', ' · job ', h('span', { class: 'mono' }, RC.shortId(c.job_id)),
+      h('p', { class: 'muted' }, 'policy ', RC.policyLink(meta.policy_id), ' · env ', meta.env_id ? RC.user(meta.env_id) : '—', ' · job ', h('span', { class: 'mono' }, RC.shortId(c.job_id)),
         ' · created ', RC.time(c.created_at), ' · riskcert ', c.riskcert_version || '', c.timing ? ` · ${c.timing.total_seconds.toFixed(1)} s` : ''),
       RC.section('Headline', headline(c), (c.notes || []).length ? h('ul', { class: 'notes' }, c.notes.map(n => h('li', {}, n))) : null,
         c.value_risk.planning && (c.value_risk.planning.advice || []).length ? h('details', {}, h('summary', {}, 'what would move the bound'), h('ul', {}, c.value_risk.planning.advice.map(a => h('li', {}, a)))) : null),

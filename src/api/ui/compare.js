@@ -14,7 +14,7 @@
       const box = h('input', { type: 'checkbox', checked: selected.has(c.id), 'aria-label': 'select ' + c.id });
       box.addEventListener('change', () => { if (box.checked) selected.add(c.id); else selected.delete(c.id); update(); });
       return h('tr', { data: { certificateId: c.id } }, h('td', {}, box), h('td', {}, RC.certLink(c.id)), h('td', {}, RC.time(c.created_at)),
-        h('td', {}, RC.policyLink(c.policy_id)), h('td', {}, c.env_id || '—'), h('td', {}, c.method || '—'),
+        h('td', {}, RC.policyLink(c.policy_id)), h('td', {}, c.env_id ? RC.user(c.env_id) : '—'), h('td', {}, c.method || '—'),
         h('td', {}, h('strong', {}, field('bound', c.bound, 'unit'))), h('td', {}, field('bound_raw', c.bound_raw, 'raw')));
     });
     update();
@@ -60,7 +60,7 @@
     const certs = await RC.mapLimit(ids, 4, id => RC.api('/certificates/' + encodeURIComponent(id)));
     const portions = await RC.mapLimit(ids, 4, id => RC.api('/certificates/' + encodeURIComponent(id) + '/portions'));
     const head = ['', ...certs.map((c, i) => h('span', {}, h('span', { class: 'swatch', data: { color: i } }), RC.certLink(c.id),
-      h('div', { class: 'muted small' }, ((c.input && c.input.metadata) || {}).policy_id || '', ' · ', RC.time(c.created_at))))];
+      h('div', { class: 'muted small' }, RC.user(((c.input && c.input.metadata) || {}).policy_id || ''), ' · ', RC.time(c.created_at))))];
     const rows = ROWS.map(([label, path, kind, better]) => {
       const vals = certs.map(c => get(c, path));
       const nums = vals.filter(v => typeof v === 'number');

@@ -56,7 +56,7 @@
       h('td', {}, h('span', { class: 'badge ' + job.status }, job.status)),
       h('td', { class: 'progress-cell' }, progress(job)),
       h('td', {}, elapsed(job), h('div', { class: 'muted small' }, RC.time(job.created_at))),
-      h('td', {}, RC.policyLink(job.policy_id), h('div', { class: 'muted small' }, job.env_id || '')),
+      h('td', {}, RC.policyLink(job.policy_id), h('div', { class: 'muted small' }, job.env_id ? RC.user(job.env_id) : '')),
       h('td', {}, `${RC.num(input.episodes, 'int')} ep`, h('div', { class: 'muted small' }, `${RC.num(input.steps, 'int')} steps · ${input.format || ''}`)),
       h('td', {}, job.certificate_id ? RC.certLink(job.certificate_id) : h('span', { class: 'muted' }, '—')),
       h('td', { class: 'error-text' }, job.error || ''),

@@ -17,7 +17,7 @@
       RC.section(`${page.items.length} policies`, RC.table(['policy', 'environments', 'certificates', 'latest', 'latest bound', 'latest bound (raw)'],
         page.items.map(p => h('tr', { data: { policyId: p.policy_id } },
           h('td', {}, RC.policyLink(p.policy_id)),
-          h('td', {}, (p.env_ids || []).join(', ') || '—'),
+          h('td', {}, (p.env_ids || []).length ? p.env_ids.map((e, i) => [i ? ', ' : '', RC.user(e)]) : '—'),
           h('td', {}, RC.num(p.certificates, 'int')),
           h('td', {}, RC.certLink(p.latest.id), h('div', { class: 'muted small' }, RC.time(p.latest.created_at))),
           h('td', {}, field('latest.bound', p.latest.bound, 'unit')),
@@ -40,10 +40,10 @@
 
   RC.page('policy', /^\/ui\/policies\/([^/]+)$/, async (main, m) => {
     const policy = m[1];
-    document.title = 'riskcert · policy ' + policy;
+    document.title = 'riskcert · policy ' + RC.userText(policy);
     const list = await RC.all('/certificates?policy_id=' + encodeURIComponent(policy), HISTORY_MAX);
     if (!list.length) {
-      RC.setState(main, 'empty', `No certificates for policy “${policy}”. `, RC.link('/ui/policies', 'All policies'));
+      RC.setState(main, 'empty', 'No certificates for policy “', RC.user(policy), '”. ', RC.link('/ui/policies', 'All policies'));
       return;
     }
     const chronological = list.slice(0, HISTORY_MAX).reverse();
@@ -88,7 +88,7 @@
         : last.bound > first.bound ? `not certifiably better: the headline bound went from ${RC.fmt.unit(first.bound)} to ${RC.fmt.unit(last.bound)}`
           : 'the headline bound did not change') : 'one certificate so far';
     RC.setState(main, 'ready',
-      h('div', { class: 'page-head' }, h('h1', {}, 'Policy ', h('span', { id: 'policy-id' }, policy)), h('span', { class: 'spacer' }),
+      h('div', { class: 'page-head' }, h('h1', {}, 'Policy ', h('bdi', { id: 'policy-id' }, policy)), h('span', { class: 'spacer' }),
         RC.link('/ui/compare?ids=' + rows.slice(-4).map(r => encodeURIComponent(r.id)).join(','), 'compare the latest')),
       h('p', { class: 'lead', id: 'trend' }, `${rows.length} certificate${rows.length === 1 ? '' : 's'}, oldest first; ${trend}.`,
         list.length > HISTORY_MAX ? ` (the newest ${HISTORY_MAX} shown)` : ''),

@@ -10,6 +10,7 @@
 //! Skips, saying why, only where `/usr/bin/chromium` or `/usr/bin/chromedriver` is absent
 //! (`.ci/run` installs them with apt-get). The WebDriver client is `webdriver`.
 
+mod hostile;
 mod webdriver;
 
 use std::time::{Duration, Instant};
