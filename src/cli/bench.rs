@@ -33,7 +33,7 @@ pub struct BenchArgs {
     pub seeds: u64,
     /// Threads of each `certify` run (default: every core this process may use); the
     /// certificates are the same at any value.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<u16>,
     /// Episode counts of `scaling` (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "100,400,1000")]

@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use super::out_file::{OutFile, Prepared};
 use super::{CliError, summary};
 use crate::certify::config::ConfigSources;
 use crate::certify::{self, Certificate, Inputs};
@@ -51,7 +52,7 @@ pub struct CertifyArgs {
     pub incumbent_id: Option<String>,
     /// Threads the fit may use (default: every core this process may use). The certificate
     /// is bit-identical at any value, so it is not recorded in it.
-    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u16).range(1..))]
+    #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<u16>,
 }
 
@@ -61,6 +62,16 @@ fn read_rollouts(path: &Path, what: &str) -> Result<crate::rollout::RolloutSet, 
 
 /// Run `riskcert certify`: returns the certificate, having written `--out` if given.
 pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
+    let (cert, out) = certify_prepared(args)?;
+    if let Some(out) = out {
+        out.commit()?;
+    }
+    Ok(cert)
+}
+
+/// The certificate, and the `--out` file written beside its destination, not yet in place
+/// (so that a run failing after this, on stdout say, leaves nothing).
+fn certify_prepared(args: &CertifyArgs) -> Result<(Certificate, Option<Prepared>), CliError> {
     let started = Instant::now();
     let mut sources = ConfigSources::default();
     if let Some(p) = &args.config {
@@ -80,16 +91,35 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
         .threads
         .map_or_else(crate::fit::available_threads, usize::from);
     // Before the fit: a path that cannot be written fails now, not after hours of fitting.
-    let out = args.out.as_deref().map(OutFile::create).transpose()?;
+    let inputs: Vec<&Path> = [
+        Some(&args.validation),
+        args.test.as_ref(),
+        args.config.as_ref(),
+    ]
+    .into_iter()
+    .chain([args.incumbent.as_ref()])
+    .flatten()
+    .map(PathBuf::as_path)
+    .collect();
+    let out = args
+        .out
+        .as_deref()
+        .map(|p| OutFile::check(p, &inputs))
+        .transpose()?;
     let mut cert = match &args.incumbent {
         None => certify_owning(args, &sources, threads, started)?,
         Some(incumbent) => certify_read_first(args, incumbent, &sources, threads, started)?,
     };
     cert.incumbent_id = args.incumbent_id.clone();
-    if let Some(out) = out {
-        out.write(&cert)?;
-    }
-    Ok(cert)
+    let prepared = match out {
+        Some(out) => {
+            let json =
+                serde_json::to_vec_pretty(&cert).map_err(|e| CliError::other(e.to_string()))?;
+            Some(out.prepare(json)?)
+        }
+        None => None,
+    };
+    Ok((cert, prepared))
 }
 
 /// A certification error as the CLI reports it: bound arithmetic is internal, the rest is
@@ -197,62 +227,6 @@ fn available_memory_bytes() -> Option<f64> {
     Some(kib * 1024.0)
 }
 
-/// Write the certificate to `path` through a temporary file and a rename, so a reader never
-/// sees a partial certificate and a failed run leaves nothing behind.
-/// `--out`, written atomically: the certificate goes to `PATH.json.partial`, created before
-/// the fit (so a directory that does not exist, or one without write permission, is an
-/// input error at once), and is renamed over `PATH` once complete. A run that fails removes
-/// the partial file; a reader of `PATH` never sees half a certificate.
-struct OutFile {
-    path: PathBuf,
-    partial: PathBuf,
-    file: Option<std::fs::File>,
-    renamed: bool,
-}
-
-impl OutFile {
-    fn create(path: &Path) -> Result<Self, CliError> {
-        let cannot = |e: &dyn std::fmt::Display| {
-            CliError::input(format!("--out {}: cannot write there: {e}", path.display()))
-        };
-        if path.is_dir() {
-            return Err(cannot(&"it is a directory; give a file name"));
-        }
-        let partial = path.with_extension("json.partial");
-        let file = std::fs::File::create(&partial).map_err(|e| cannot(&e))?;
-        Ok(Self {
-            path: path.to_path_buf(),
-            partial,
-            file: Some(file),
-            renamed: false,
-        })
-    }
-
-    fn write(mut self, cert: &Certificate) -> Result<(), CliError> {
-        use std::io::Write;
-        let json = serde_json::to_vec_pretty(cert).map_err(|e| CliError::other(e.to_string()))?;
-        let fail = |e: std::io::Error| {
-            CliError::other(format!("cannot write {}: {e}", self.path.display()))
-        };
-        let mut file = self.file.take().expect("an OutFile is written once");
-        file.write_all(&json)
-            .and_then(|()| file.sync_all())
-            .map_err(fail)?;
-        std::fs::rename(&self.partial, &self.path).map_err(fail)?;
-        self.renamed = true;
-        Ok(())
-    }
-}
-
-impl Drop for OutFile {
-    /// A run that ends before [`OutFile::write`] renamed it leaves no partial file behind.
-    fn drop(&mut self) {
-        if !self.renamed {
-            let _ = std::fs::remove_file(&self.partial);
-        }
-    }
-}
-
 /// `riskcert certify`: certify, print, then apply `--gate` if given. Returns the exit code:
 /// 0, or the gate's verdict code. A bad condition fails before anything is certified. Under
 /// `--gate` every error exits 2, since 1 is the gate's "fail".
@@ -271,13 +245,17 @@ fn certify_and_gate(args: &CertifyArgs) -> Result<u8, CliError> {
         .map(certify::gate::parse_gate)
         .transpose()
         .map_err(CliError::input)?;
-    let cert = run_certify(args)?;
+    let (cert, out) = certify_prepared(args)?;
     match args.json {
         true => super::print_out(&format!(
             "{}\n",
             serde_json::to_string_pretty(&cert).unwrap_or_default()
         ))?,
         false => super::print_out(&summary::render(&cert, args))?,
+    }
+    // Printed first: a run whose stdout fails leaves no `--out` file.
+    if let Some(out) = out {
+        out.commit()?;
     }
     let Some(gate) = gate else {
         return Ok(0);

@@ -8,6 +8,7 @@ mod bench;
 mod certify;
 pub mod gate;
 pub mod migrate;
+mod out_file;
 pub mod serve;
 mod summary;
 pub mod worker;
@@ -17,6 +18,30 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 pub use certify::{CertifyArgs, run_certify};
+
+/// Most threads per core a fit may be given: more only slow it (its certificate is the same
+/// at any count), and thousands stall the machine.
+const MAX_THREADS_PER_CORE: usize = 8;
+
+/// A thread count (`--threads`, `--threads-per-fit`): 1 to [`MAX_THREADS_PER_CORE`] per
+/// core this process may use.
+pub(crate) fn parse_threads(s: &str) -> Result<u16, String> {
+    let n: u16 = s
+        .parse()
+        .map_err(|_| format!("`{s}` is not a whole number from 1 to 65535"))?;
+    let cores = crate::fit::available_threads();
+    let max = cores.saturating_mul(MAX_THREADS_PER_CORE);
+    if n == 0 {
+        return Err("at least 1 thread is needed".into());
+    }
+    if usize::from(n) > max {
+        return Err(format!(
+            "at most {max} here ({MAX_THREADS_PER_CORE} per core, and this process may use \
+             {cores}): more threads only slow a fit, whose certificate is the same at any count"
+        ));
+    }
+    Ok(n)
+}
 
 /// Risk certificates for reinforcement-learning policies.
 #[derive(Debug, Parser)]

@@ -40,7 +40,7 @@ pub struct ServeArgs {
     /// Threads of each fit (default: cores / concurrent fits, at least 1, so the fits running
     /// at once never use more threads than there are cores); certificates are the same at
     /// any value.
-    #[arg(long, env = "RISKCERT_THREADS_PER_FIT", value_parser = clap::value_parser!(u16).range(1..))]
+    #[arg(long, env = "RISKCERT_THREADS_PER_FIT", value_parser = super::parse_threads)]
     pub threads_per_fit: Option<u16>,
     /// Largest request body, all parts together: bytes, or with a suffix KiB, MiB, GiB.
     #[arg(long, env = "RISKCERT_MAX_UPLOAD_BYTES", default_value = "1GiB", value_parser = parse_size)]

@@ -138,9 +138,17 @@ fn bad_settings_name_the_key() {
         ("method=magic", "method"),
         ("preset=loose", "preset"),
         ("policy.cvar_alpha=0", "policy.cvar_alpha"),
+        // So small that a share of it underflows: refused before the fit, not after it.
+        ("delta=1e-320", "delta"),
+        ("delta_mc=5e-324", "delta_mc"),
+        ("policy.delta=5e-324", "policy.delta"),
     ] {
         let e = resolve(&[set]).expect_err(set);
         assert!(e.to_string().contains(&format!("`{key}`")), "{set}: {e}");
+    }
+    // The smallest δ the check accepts.
+    for set in ["delta=1e-300", "delta_mc=1e-300", "policy.delta=1e-300"] {
+        resolve(&[set]).unwrap_or_else(|e| panic!("{set}: {e}"));
     }
     assert!(matches!(
         resolve(&["noequals"]),

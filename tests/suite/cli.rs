@@ -483,3 +483,166 @@ fn a_network_larger_than_the_memory_is_refused() {
         "{t}"
     );
 }
+
+/// Settings that make a fit of the example quick.
+const QUICK_FIT: [&str; 8] = [
+    "--set",
+    "loss.clip=500000",
+    "--set",
+    "train.epochs=2",
+    "--set",
+    "train.prior_epochs=2",
+    "--set",
+    "baselines=false",
+];
+
+/// `--out` naming one of the run's own inputs (also through a symlink or a hard link) is
+/// refused before the fit, and the input is left as it was: the certificate used to
+/// replace the rollouts it was computed from.
+#[test]
+fn an_out_that_is_an_input_is_refused_and_the_input_kept() {
+    let dir = tmp("out-is-input");
+    let validation = dir.join("validation.jsonl.gz");
+    std::fs::copy(example_validation(), &validation).unwrap();
+    let config = dir.join("config.json");
+    std::fs::write(&config, br#"{"seed": 3}"#).unwrap();
+    let link = dir.join("link.json");
+    std::os::unix::fs::symlink(&validation, &link).unwrap();
+    let hard = dir.join("hard.json");
+    std::fs::hard_link(&config, &hard).unwrap();
+    let before = std::fs::read(&validation).unwrap();
+    for out in [&validation, &link, &config, &hard] {
+        let v = validation.to_str().unwrap();
+        let mut args = vec!["certify", v, "--config", config.to_str().unwrap()];
+        args.extend(QUICK_FIT);
+        args.extend(["--out", out.to_str().unwrap()]);
+        let o = riskcert(&args);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains("is the run's input"), "{}", text(&o));
+    }
+    assert_eq!(std::fs::read(&validation).unwrap(), before);
+    assert_eq!(std::fs::read(&config).unwrap(), br#"{"seed": 3}"#);
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+}
+
+/// `--out` through a symlink writes the file it points to and keeps the link; to something
+/// that is not a regular file (`/dev/full` behind a link) it writes through, so the error is
+/// the device's (no space left), and the link is not replaced by a file.
+#[test]
+fn an_out_through_a_link_or_to_a_device_is_written_through() {
+    let dir = tmp("out-through");
+    let file = dir.join("real.json");
+    let link = dir.join("link.json");
+    std::os::unix::fs::symlink(&file, &link).unwrap();
+    let example = example_validation();
+    let mut args = vec!["certify", example.to_str().unwrap()];
+    args.extend(QUICK_FIT);
+    let run = |out: &Path| {
+        let mut a = args.clone();
+        a.extend(["--out", out.to_str().unwrap()]);
+        riskcert(&a)
+    };
+    let o = run(&link);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    let cert: serde_json::Value = serde_json::from_slice(&std::fs::read(&file).unwrap()).unwrap();
+    assert_eq!(cert["input"]["episodes"], 56);
+
+    let full = dir.join("full");
+    std::os::unix::fs::symlink("/dev/full", &full).unwrap();
+    let o = run(&full);
+    assert_ne!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(text(&o).contains("No space left"), "{}", text(&o));
+    assert!(
+        std::fs::symlink_metadata(&full)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(!names.iter().any(|n| n.contains("partial")), "{names:?}");
+}
+
+/// A run killed during the fit (SIGTERM), and a run whose stdout fails after the fit, leave
+/// no file: not the certificate, not a temporary one.
+#[test]
+fn a_killed_or_failed_run_leaves_no_file() {
+    let dir = tmp("out-killed");
+    let out = dir.join("cert.json");
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .arg("certify")
+        .arg(example_validation())
+        .args(["--set", "loss.clip=500000", "--set", "train.epochs=400"])
+        .args(["--set", "train.early_stopping=false", "--out"])
+        .arg(&out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let status = child.wait().unwrap();
+    assert!(
+        !status.success(),
+        "the fit ended within 3 s: make it longer"
+    );
+    let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+    assert!(left.is_empty(), "a killed run left {left:?}");
+
+    let example = example_validation();
+    let mut args = vec!["certify", example.to_str().unwrap(), "--json"];
+    args.extend(QUICK_FIT);
+    args.extend(["--out", out.to_str().unwrap()]);
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(&args)
+        .stdout(
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open("/dev/full")
+                .unwrap(),
+        )
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
+    assert!(left.is_empty(), "a run whose stdout failed left {left:?}");
+}
+
+/// A thread count far over the cores (`--threads 10000` started 10,000 threads and stalled
+/// the machine for half an hour) is refused at once, exit 2, saying how many are allowed.
+#[test]
+fn thread_counts_far_over_the_cores_are_refused() {
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let over = (cores * 8 + 1).to_string();
+    let example = example_validation();
+    let example = example.to_str().unwrap();
+    for args in [
+        vec!["certify", example, "--threads", &over],
+        vec!["bench", "scaling", "--file", example, "--threads", &over],
+        vec!["serve", "--threads-per-fit", &over],
+    ] {
+        let o = riskcert(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        assert!(
+            text(&o).contains(&format!("at most {}", cores * 8)),
+            "{}",
+            text(&o)
+        );
+    }
+}

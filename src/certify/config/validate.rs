@@ -29,10 +29,32 @@ pub(super) fn validate(c: &Config) -> Result<()> {
     validate_model(c)
 }
 
+/// The smallest δ, δ_mc or policy δ accepted. The budgets are split over candidates,
+/// stages and statements, and ln(1/δ) must stay finite in every share; far above the point
+/// where a share underflows (δ ≈ 5e-324), and far below any confidence that says more than
+/// the trivial bound.
+const MIN_DELTA: f64 = 1e-300;
+
+fn a_delta(key: &str, v: f64) -> Result<()> {
+    in_open_unit(key, v)?;
+    if v < MIN_DELTA {
+        return Err(bad(
+            key,
+            format!(
+                "{} is below {}: shares of it underflow (and the bound at such a confidence \
+                 is the trivial one)",
+                shortest(v),
+                shortest(MIN_DELTA)
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// δ, δ_mc, γ, the policy statements' δ and α, the discount.
 fn validate_confidence(c: &Config) -> Result<()> {
-    in_open_unit("delta", c.delta)?;
-    in_open_unit("delta_mc", c.delta_mc)?;
+    a_delta("delta", c.delta)?;
+    a_delta("delta_mc", c.delta_mc)?;
     if c.delta + c.delta_mc >= 1.0 {
         return Err(bad(
             "delta",
@@ -40,14 +62,15 @@ fn validate_confidence(c: &Config) -> Result<()> {
         ));
     }
     in_open_unit("excess_gamma", c.excess_gamma)?;
-    in_open_unit("policy.delta", c.policy.delta)?;
+    a_delta("policy.delta", c.policy.delta)?;
     if c.policy.delta >= 0.5 {
         return Err(bad(
             "policy.delta",
             format!(
-                "{} must be < 0.5: the Anderson and CVaR bounds use the DKW inequality with \
-                 Massart's constant, proved only for δ ≤ 1/2",
-                c.policy.delta
+                "{} is not below 1/2 (0.5): the Anderson and CVaR bounds use the DKW \
+                 inequality with Massart's constant, proved for δ ≤ 1/2, and the boundary \
+                 itself is refused too (validity review F5)",
+                shortest(c.policy.delta)
             ),
         ));
     }
