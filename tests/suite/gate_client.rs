@@ -82,6 +82,26 @@ fn gate(url: &str, extra: &[&str]) -> std::process::Output {
     riskcert(&args)
 }
 
+/// [`gate`]'s command, spawned with its stdout and stderr piped.
+fn spawn_gate(url: &str, extra: &[&str]) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "gate",
+            "--url",
+            url,
+            "--job",
+            "j1",
+            "--metric",
+            "value_risk.bound",
+        ])
+        .args(["--max", "0.05"])
+        .args(extra)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("runs the binary")
+}
+
 /// A consistent pass exits 0; a pass contradicted by its own numbers, by the question asked
 /// or by its HTTP status exits 2 and says which, so a misbehaving proxy, a cache answering
 /// another query or a broken server cannot pass a gate.
@@ -264,21 +284,7 @@ fn a_restarting_server_is_waited_for() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains(&format!("GET {url}/")), "{}", text(&o));
 
-    let waiting = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args([
-            "gate",
-            "--url",
-            &url,
-            "--job",
-            "j1",
-            "--metric",
-            "value_risk.bound",
-        ])
-        .args(["--max", "0.05", "--wait", "60s"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let waiting = spawn_gate(&url, &["--wait", "60s"]);
     std::thread::sleep(std::time::Duration::from_millis(1500));
     let listener = TcpListener::bind(addr).expect("the port is free again");
     answer_on(listener, vec![json_answer(200, &honest_pass())]);
@@ -291,21 +297,7 @@ fn a_restarting_server_is_waited_for() {
 #[test]
 fn a_closed_stdout_is_an_error_not_a_panic() {
     let url = scripted_server(vec![json_answer(200, &honest_pass())]);
-    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args([
-            "gate",
-            "--url",
-            &url,
-            "--job",
-            "j1",
-            "--metric",
-            "value_risk.bound",
-        ])
-        .args(["--max", "0.05", "--json"])
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_gate(&url, &["--json"]);
     drop(child.stdout.take());
     let o = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
