@@ -116,6 +116,8 @@ EPISODE_JSON_SCHEMA = {
 
 
 def _varint(n: int) -> bytes:
+    if not -(1 << 63) <= n < (1 << 64):
+        raise ValueError("%d does not fit a protobuf varint (int64 or uint64)" % n)
     n &= (1 << 64) - 1  # int64 negatives as two's complement, like protobuf
     out = bytearray()
     while True:
@@ -183,18 +185,48 @@ def encode_episode_protobuf(
 
 
 def _metadata_strings(metadata: Mapping[str, Any]) -> Dict[str, str]:
-    """Metadata values as MCAP strings: strings stay as they are, anything else is JSON."""
+    """Metadata values as MCAP strings, as riskcert reads them back: a string stays as it is
+    unless it would parse as JSON (``"42"``, ``"null"``, ``"[1, 2]"``), which riskcert would
+    read as that value, so it is JSON-quoted; anything else is JSON (numpy scalars and arrays
+    as their Python values). A value JSON cannot hold (NaN, a set, an object) is a
+    ``ValueError`` naming the key."""
     out = {}
     for k, v in metadata.items():
         if v is None:
             continue
         if isinstance(v, str):
-            out[str(k)] = v
-        else:
-            if isinstance(v, tuple):
-                v = list(v)
+            try:
+                json.loads(v)
+            except ValueError:
+                out[str(k)] = v
+            else:
+                out[str(k)] = json.dumps(v)
+            continue
+        if isinstance(v, tuple):
+            v = list(v)
+        if hasattr(v, "tolist"):  # numpy scalars and arrays
+            v = v.tolist()
+        try:
             out[str(k)] = json.dumps(v, allow_nan=False)
+        except (TypeError, ValueError) as e:
+            raise ValueError("metadata %r: %r cannot be written as JSON (%s)" % (k, v, e)) from None
     return out
+
+
+def _whole(name: str, v: Any, lo: int, hi: int) -> int:
+    """``v`` as an int in [lo, hi], or a ``ValueError`` naming ``name``."""
+    if isinstance(v, bool) or not isinstance(v, int):
+        if hasattr(v, "item") and isinstance(v.item(), int):  # numpy integers
+            v = v.item()
+        else:
+            raise ValueError("%s must be a whole number, not %r" % (name, v))
+    if not lo <= v <= hi:
+        raise ValueError("%s %d is outside [%d, %d]" % (name, v, lo, hi))
+    return v
+
+
+_U64 = (0, (1 << 64) - 1)
+_I64 = (-(1 << 63), (1 << 63) - 1)
 
 
 def _floats(x: Any) -> list:
@@ -233,6 +265,7 @@ class RolloutWriter:
             "lz4": CompressionType.LZ4,
             "none": CompressionType.NONE,
         }[compression]
+        _metadata_strings(metadata or {})  # refused now, not when the file is finished
         self._own = isinstance(output, str)
         self._stream = open(output, "wb") if self._own else output
         self._writer = Writer(self._stream, chunk_size=chunk_size, compression=comp)
@@ -257,7 +290,9 @@ class RolloutWriter:
         self._finished = False
 
     def set_metadata(self, **values: Any) -> None:
-        """Adds or replaces run metadata (env_id, policy_id, discount, return_range, …)."""
+        """Adds or replaces run metadata (env_id, policy_id, discount, return_range, …); a
+        value JSON cannot hold is a ``ValueError`` here, and nothing is changed."""
+        _metadata_strings(values)
         self._metadata.update(values)
 
     def _put(self, channel: int, data: bytes) -> None:
@@ -278,6 +313,7 @@ class RolloutWriter:
         truncated: bool,
     ) -> None:
         """Writes one step message (observation and action are flattened to float32)."""
+        episode, t = _whole("episode", episode, *_U64), _whole("t", t, *_U64)
         obs, act, reward = _floats(observation), _floats(action), float(reward)
         if self.encoding == "protobuf":
             data = encode_step_protobuf(episode, t, obs, act, reward, bool(terminated), bool(truncated))
@@ -301,6 +337,9 @@ class RolloutWriter:
         self, episode: int, steps: int, terminated: bool, truncated: bool, seed: Optional[int] = None
     ) -> None:
         """Writes the ``/rollout/episode`` summary of a finished episode."""
+        episode, steps = _whole("episode", episode, *_U64), _whole("steps", steps, *_U64)
+        if seed is not None:
+            seed = _whole("seed", seed, *_I64)
         if self.encoding == "protobuf":
             data = encode_episode_protobuf(episode, steps, bool(terminated), bool(truncated), seed)
         else:
@@ -320,9 +359,10 @@ class RolloutWriter:
         """Writes the metadata record and the summary; closes a file opened by path."""
         if self._finished:
             return
+        strings = _metadata_strings(self._metadata)
         self._finished = True
-        if self._metadata:
-            self._writer.add_metadata(METADATA_NAME, _metadata_strings(self._metadata))
+        if strings:
+            self._writer.add_metadata(METADATA_NAME, strings)
         self._writer.finish()
         if self._own:
             self._stream.close()
@@ -386,6 +426,8 @@ class RecordRollouts(_WrapperBase):  # type: ignore[misc, valid-type]
         self._open = False
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        if seed is not None:
+            _whole("seed", seed, *_I64)  # the summary's int64, refused before the episode
         self._end(False, False)
         obs, info = self.env.reset(seed=seed, options=options)
         self._episode += 1

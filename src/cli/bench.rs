@@ -35,9 +35,11 @@ pub struct BenchArgs {
     /// certificates are the same at any value.
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<u16>,
-    /// Episode counts of `scaling` (comma-separated).
-    #[arg(long, value_delimiter = ',', default_value = "100,400,1000")]
-    pub episodes: Vec<usize>,
+    /// Episode counts of `scaling` (comma-separated), each from 1 to 10,000 (the repeated
+    /// file is written to the temporary directory first).
+    #[arg(long, value_delimiter = ',', default_value = "100,400,1000",
+          value_parser = clap::value_parser!(u64).range(1..=scaling::MAX_EPISODES))]
+    pub episodes: Vec<u64>,
 }
 
 /// Benchmarks.
@@ -141,6 +143,16 @@ fn bench_ingest(path: &Path, repeat: usize) -> Result<(), String> {
     Ok(())
 }
 
+/// The test rollouts: `--test` (which must exist), else `test.jsonl.gz` beside `path` when
+/// there is one.
+fn test_file(args: &BenchArgs, path: &Path) -> Result<Option<PathBuf>, String> {
+    match &args.test {
+        Some(t) if !t.is_file() => Err(format!("--test {}: no such file", t.display())),
+        Some(t) => Ok(Some(t.clone())),
+        None => Ok(Some(path.with_file_name("test.jsonl.gz")).filter(|t| t.is_file())),
+    }
+}
+
 /// `--threads`, or every core this process may use.
 fn threads_of(args: &BenchArgs) -> usize {
     args.threads
@@ -178,30 +190,24 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
             ));
         }
     }
-    let test_path = args
-        .test
-        .clone()
-        .unwrap_or_else(|| path.with_file_name("test.jsonl.gz"));
+    let test_path = test_file(args, path)?;
     let threads = threads_of(args);
     let t = Instant::now();
     let validation = ingest::read_path(path).map_err(|e| e.to_string())?;
     let parse_v = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let test = if test_path.exists() {
-        Some(ingest::read_path(&test_path).map_err(|e| e.to_string())?)
-    } else {
-        None
-    };
+    let test = test_path
+        .as_deref()
+        .map(|t| ingest::read_path(t).map_err(|e| format!("{}: {e}", t.display())))
+        .transpose()?;
     let parse_t = t.elapsed().as_secs_f64();
     println!(
         "bench certify: {} ({} episodes) + {} — parse {parse_v:.2} s + {parse_t:.2} s",
         path.display(),
         validation.episodes(),
-        if test.is_some() {
-            test_path.display().to_string()
-        } else {
-            "no test set".into()
-        }
+        test_path
+            .as_deref()
+            .map_or("no test set".into(), |t| t.display().to_string())
     );
     println!(
         "{:<7} {:<9} {:>4} {:>7} {:>7} {:>7} {:>7} {:>8} {:>10} {:>9} {:>9}",

@@ -300,16 +300,20 @@ impl SummaryNotes {
         field("terminated", terminated.is_some());
         let truncated = m.get("truncated").and_then(Value::as_bool);
         field("truncated", truncated.is_some());
+        // A seed is data (the duplicate-seed check reads it), not only a cross-check: one
+        // that cannot be read is an error, as in JSONL, not a field left out.
         let seed = m.get("seed").and_then(Value::as_i64);
-        if m.get("seed").is_some_and(|v| !v.is_null() && !v.is_i64()) {
-            field("seed", false);
-        }
+        let unreadable_seed = m
+            .get("seed")
+            .filter(|v| !v.is_null() && !v.is_i64())
+            .map(|v| v.to_string().chars().take(40).collect());
         Some(SummaryIn {
             episode,
             steps,
             terminated,
             truncated,
             seed,
+            unreadable_seed,
         })
     }
 }
@@ -585,6 +589,7 @@ impl Decoder {
                     terminated: Some(e.terminated),
                     truncated: Some(e.truncated),
                     seed: e.seed,
+                    unreadable_seed: None,
                 }
             }
             Codec::Json => match self.summary_notes.json(data) {

@@ -441,6 +441,34 @@ fn bench_scaling_repeats_the_shipped_example() {
     ]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("JSONL"), "{}", text(&o));
+    // A `--test` that does not exist is an error, not "no test set"; an episode count of 0
+    // or over 10,000 (which would write gigabytes before the fit) is refused at once.
+    let file = example.to_str().unwrap();
+    for (kind, extra, says) in [
+        (
+            "scaling",
+            ["--test", "/nonexistent/test.jsonl.gz"],
+            "no such file",
+        ),
+        (
+            "certify",
+            ["--test", "/nonexistent/test.jsonl.gz"],
+            "no such file",
+        ),
+        ("scaling", ["--episodes", "0"], "--episodes"),
+        ("scaling", ["--episodes", "100000"], "--episodes"),
+    ] {
+        let mut args = vec!["bench", kind, "--file", file];
+        args.extend(extra);
+        let o = riskcert(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        assert!(text(&o).contains(says), "{args:?}: {}", text(&o));
+        assert!(
+            !text(&o).contains("episodes    steps"),
+            "{args:?} began: {}",
+            text(&o)
+        );
+    }
 }
 
 /// A network too large for this machine (`model.hidden=32768,32768`, the 2³⁰ weights the

@@ -149,6 +149,46 @@ class RecorderTest(unittest.TestCase):
             w.write_step(0, 0, [float("nan")], [], 0.0, False, False)
         w.finish()
 
+    def test_metadata_is_checked_when_given_and_read_back_as_given(self):
+        path = os.path.join(tempfile.mkdtemp(), "m.mcap")
+        # JSON cannot hold these: refused when given, not when the file is finished (which
+        # used to lose the whole recording).
+        for bad in [float("nan"), {1, 2}, object()]:
+            with self.assertRaises(ValueError):
+                rr.RolloutWriter(path, metadata={"discount": bad})
+        w = rr.RolloutWriter(path, metadata={"discount": np.float32(0.5), "return_range": np.array([0, 10])})
+        with self.assertRaises(ValueError):
+            w.set_metadata(note=float("inf"))
+        # Strings that look like JSON stay strings; riskcert reads back what was given.
+        w.set_metadata(policy_id="42", env_id="null", note="[1, 2]", algorithm="SAC")
+        w.write_step(0, 0, [1.0], [0.0], 1.0, True, False)
+        w.finish()
+        with open(path, "rb") as f:
+            meta = next(make_reader(f).iter_metadata()).metadata
+        self.assertEqual(json.loads(meta["discount"]), 0.5)
+        self.assertEqual(json.loads(meta["return_range"]), [0, 10])
+        self.assertEqual(json.loads(meta["policy_id"]), "42")
+        self.assertEqual(json.loads(meta["env_id"]), "null")
+        self.assertEqual(json.loads(meta["note"]), "[1, 2]")
+        self.assertEqual(meta["algorithm"], "SAC")
+
+    def test_ids_and_seeds_outside_their_integer_types_are_refused(self):
+        for encoding in ["json", "protobuf"]:
+            w = rr.RolloutWriter(os.path.join(tempfile.mkdtemp(), "s.mcap"), encoding=encoding)
+            for bad in [2**64, -1, 1.5, True]:
+                with self.assertRaises(ValueError):
+                    w.write_step(bad, 0, [1.0], [0.0], 1.0, False, False)
+            with self.assertRaises(ValueError):
+                w.write_episode(0, 1, True, False, seed=2**63)
+            with self.assertRaises(ValueError):
+                w.write_episode(0, 1, True, False, seed=-(2**63) - 1)
+            w.write_episode(0, 1, True, False, seed=-(2**63))
+            w.finish()
+        env = rr.RecordRollouts(gym.make("CartPole-v1"), os.path.join(tempfile.mkdtemp(), "c.mcap"))
+        with self.assertRaises(ValueError):
+            env.reset(seed=2**64 + 3)
+        env.close()
+
     def test_submit_posts_the_file(self):
         seen = {}
 

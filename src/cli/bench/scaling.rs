@@ -5,7 +5,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use super::{BenchArgs, cpu_seconds, peak_rss_mib, reset_peak_rss, threads_of};
+use super::{BenchArgs, cpu_seconds, peak_rss_mib, reset_peak_rss, test_file, threads_of};
 use crate::certify::{self, config::ConfigSources};
 use crate::cli::{CertifyArgs, run_certify};
 
@@ -14,7 +14,7 @@ use crate::cli::{CertifyArgs, run_certify};
 /// renumbered and its first observation's first value shifted by k·10⁻³, so that no two
 /// episodes are the same (certify refuses duplicates). Streams one line at a time, so the
 /// benchmark's own memory (which the table's peak RSS would show) stays small.
-fn repeat_into(source: &Path, episodes: usize, out: &Path) -> Result<(), String> {
+fn repeat_into(source: &Path, episodes: u64, out: &Path) -> Result<(), String> {
     const JSONL_ONLY: &str =
         "bench scaling repeats JSONL rollouts, plain or gzip, one episode per line";
     let at = |e: &dyn std::fmt::Display| format!("{}: {e}", source.display());
@@ -64,23 +64,24 @@ fn repeat_into(source: &Path, episodes: usize, out: &Path) -> Result<(), String>
     Ok(())
 }
 
+/// The most episodes one row repeats the file to (about 10 GB of JSONL for the Ant fixture's
+/// 850-step episodes, written gzipped to the temporary directory before the fit).
+pub const MAX_EPISODES: u64 = 10_000;
+
 /// Run the scaling benchmark and print its table.
 pub fn run(path: &Path, args: &BenchArgs) -> Result<(), String> {
     let threads = threads_of(args);
-    let test = args
-        .test
-        .clone()
-        .unwrap_or_else(|| path.with_file_name("test.jsonl.gz"));
+    let test = test_file(args, path)?;
     let dir = std::env::temp_dir().join(format!("riskcert-scaling-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let result = table(path, &test, &dir, threads, args);
+    let result = table(path, test.as_deref(), &dir, threads, args);
     let _ = std::fs::remove_dir_all(&dir);
     result
 }
 
 fn table(
     path: &Path,
-    test: &Path,
+    test: Option<&Path>,
     dir: &Path,
     threads: usize,
     args: &BenchArgs,
@@ -88,11 +89,7 @@ fn table(
     println!(
         "bench scaling: {} repeated, test {}, {threads} thread(s), settings: loss.clip=500000 {}",
         path.display(),
-        if test.exists() {
-            test.display().to_string()
-        } else {
-            "none".into()
-        },
+        test.map_or("none".into(), |t| t.display().to_string()),
         args.sets.join(" ")
     );
     println!(
@@ -116,7 +113,7 @@ fn table(
         sets.extend(args.sets.iter().cloned());
         let certify_args = CertifyArgs {
             validation: file.clone(),
-            test: test.exists().then(|| test.to_path_buf()),
+            test: test.map(Path::to_path_buf),
             config: None,
             sets,
             out: None,

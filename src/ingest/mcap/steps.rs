@@ -22,7 +22,7 @@ pub(crate) struct StepIn<'a> {
 }
 
 /// One decoded `/rollout/episode` summary.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 /// Fields the summary does not carry (in a recognised form) are `None` and not checked.
 pub(crate) struct SummaryIn {
     pub episode: u64,
@@ -30,6 +30,8 @@ pub(crate) struct SummaryIn {
     pub terminated: Option<bool>,
     pub truncated: Option<bool>,
     pub seed: Option<i64>,
+    /// A `seed` given but not a whole number in the i64 range (JSON summaries), as sent.
+    pub unreadable_seed: Option<String>,
 }
 
 /// The episode whose steps are arriving.
@@ -267,6 +269,15 @@ impl Steps {
                 ));
             };
             let at = loc(position, 0).without_step();
+            if let Some(seed) = &s.unreadable_seed {
+                return Err(mismatch(
+                    at,
+                    format!(
+                        "declares `seed` {seed}; expected a whole number from -2^63 to \
+                         2^63 - 1 (or null)"
+                    ),
+                ));
+            }
             let len = (self.b.offsets[position + 1] - self.b.offsets[position]) as u64;
             if let Some(steps) = s.steps
                 && steps != len

@@ -316,7 +316,8 @@ fn mixed_chunk_compressions() {
 /// Item 7: `/rollout/episode` summaries in another shape (other field names such as
 /// `length`, extra fields, a foreign protobuf schema) do not make a file unreadable: the
 /// recognised fields are cross-checked, the rest is ignored and said in the set's notes
-/// (the certificate's `input.notes`); a recognised field that disagrees is still an error.
+/// (the certificate's `input.notes`); a recognised field that disagrees is still an error,
+/// and so is a `seed` that is not a whole number in the i64 range.
 #[test]
 fn episode_summaries_of_another_shape_are_ignored_with_a_note() {
     let file = |summary: &[u8]| {
@@ -357,6 +358,26 @@ fn episode_summaries_of_another_shape_are_ignored_with_a_note() {
     // Recognised and wrong: still refused.
     let e = err(&file(br#"{"episode": 0, "steps": 5, "extra": true}"#));
     assert_mentions(&e, &["says 5 steps"]);
+    // A seed is data (the duplicate-seed check reads it): one that cannot be read is
+    // refused as in JSONL, not dropped with a note.
+    for seed in [
+        "18446744073709551619",
+        "9223372036854775808",
+        "\"abc\"",
+        "1.5",
+        "true",
+    ] {
+        let summary = format!(r#"{{"episode": 0, "steps": 1, "seed": {seed}}}"#);
+        let e = err(&file(summary.as_bytes()));
+        assert_mentions(
+            &e,
+            &["episode 0", "declares `seed`", "whole number from -2^63"],
+        );
+    }
+    assert_eq!(
+        ok(&file(br#"{"episode": 0, "seed": null}"#)).seeds,
+        vec![None]
+    );
     // A protobuf summary channel with a foreign schema: ignored with a note.
     let set = ok(&raw_file(&[
         proto_schema(1, proto::STEP_NAME),
