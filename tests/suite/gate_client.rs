@@ -7,7 +7,7 @@ use std::net::TcpListener;
 
 use serde_json::{Value, json};
 
-use crate::support::bin::{riskcert, text};
+use crate::support::bin::text;
 
 /// One scripted answer: status, headers, body.
 type Answer = (u16, Vec<(String, String)>, String);
@@ -67,19 +67,9 @@ fn honest_pass() -> Value {
 
 /// `riskcert gate --job j1 --metric value_risk.bound --max 0.05` and `extra` against `url`.
 fn gate(url: &str, extra: &[&str]) -> std::process::Output {
-    let mut args = vec![
-        "gate",
-        "--url",
-        url,
-        "--job",
-        "j1",
-        "--metric",
-        "value_risk.bound",
-        "--max",
-        "0.05",
-    ];
-    args.extend_from_slice(extra);
-    riskcert(&args)
+    spawn_gate(url, extra)
+        .wait_with_output()
+        .expect("the gate runs")
 }
 
 /// [`gate`]'s command, spawned with its stdout and stderr piped.
