@@ -37,14 +37,14 @@ enum Target {
 }
 
 /// The certificate written beside its destination, waiting for [`Prepared::commit`]; dropped
-/// uncommitted, it is removed.
+/// uncommitted, its temporary file is removed.
 #[derive(Debug)]
 pub(super) struct Prepared {
     shown: PathBuf,
     json: Vec<u8>,
-    /// The temporary file and what it replaces (`None`: written through at commit).
-    replace: Option<(PathBuf, PathBuf)>,
-    through: Option<PathBuf>,
+    target: Target,
+    /// The temporary file of a [`Target::Replace`], once created.
+    partial: Option<PathBuf>,
     done: bool,
 }
 
@@ -91,25 +91,22 @@ impl OutFile {
         let mut prepared = Prepared {
             shown: self.shown,
             json,
-            replace: None,
-            through: None,
+            target: self.target,
+            partial: None,
             done: false,
         };
-        match self.target {
-            Target::Through(p) => prepared.through = Some(p),
-            Target::Replace(p) => {
-                let partial = temporary(&p);
-                // Recorded first, so that a failed write below removes what it left.
-                prepared.replace = Some((partial.clone(), p));
-                let mut file = std::fs::OpenOptions::new()
-                    .write(true)
-                    .create_new(true)
-                    .open(&partial)
-                    .map_err(|e| prepared.fail(e))?;
-                file.write_all(&prepared.json)
-                    .and_then(|()| file.sync_all())
-                    .map_err(|e| prepared.fail(e))?;
-            }
+        if let Target::Replace(p) = &prepared.target {
+            let partial = temporary(p);
+            let mut file = std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&partial)
+                .map_err(|e| prepared.fail(e))?;
+            // Recorded before writing, so that a failed write removes what it left.
+            prepared.partial = Some(partial);
+            file.write_all(&prepared.json)
+                .and_then(|()| file.sync_all())
+                .map_err(|e| prepared.fail(e))?;
         }
         Ok(prepared)
     }
@@ -123,15 +120,16 @@ impl Prepared {
     /// Puts the certificate in place: the rename over the file it replaces, or the write
     /// through.
     pub(super) fn commit(mut self) -> Result<(), CliError> {
-        if let Some((partial, target)) = &self.replace {
-            std::fs::rename(partial, target).map_err(|e| self.fail(e))?;
-        }
-        if let Some(path) = &self.through {
-            std::fs::OpenOptions::new()
+        match (&self.target, &self.partial) {
+            (Target::Replace(target), Some(partial)) => {
+                std::fs::rename(partial, target).map_err(|e| self.fail(e))?;
+            }
+            (Target::Through(path), _) => std::fs::OpenOptions::new()
                 .write(true)
                 .open(path)
                 .and_then(|mut f| f.write_all(&self.json).and_then(|()| f.flush()))
-                .map_err(|e| self.fail(e))?;
+                .map_err(|e| self.fail(e))?,
+            (Target::Replace(_), None) => unreachable!("prepare wrote the temporary file"),
         }
         self.done = true;
         Ok(())
@@ -141,7 +139,7 @@ impl Prepared {
 impl Drop for Prepared {
     /// A run that ends before [`Prepared::commit`] leaves no temporary file behind.
     fn drop(&mut self) {
-        if let (false, Some((partial, _))) = (self.done, &self.replace) {
+        if let (false, Some(partial)) = (self.done, &self.partial) {
             let _ = std::fs::remove_file(partial);
         }
     }

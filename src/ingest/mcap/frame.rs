@@ -147,8 +147,7 @@ impl Framer {
             )));
         }
         let allowed = matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE)
-            || kind(opcode) == "unknown"
-            || kind(opcode) == "private";
+            || matches!(kind(opcode), "unknown" | "private");
         if in_chunk && !allowed {
             return Err(invalid(format!(
                 "{} {} record inside the chunk; MCAP chunks hold only Schema, Channel and \
@@ -656,14 +655,9 @@ impl Framer {
         )
     }
 
+    /// Inside a chunk's body (its records or padding), not between records.
     fn in_chunk(&self) -> bool {
-        matches!(
-            self.current,
-            Some(Current {
-                opcode: op::CHUNK,
-                ..
-            })
-        ) && matches!(self.state, State::Body { .. })
+        self.within_chunk() && matches!(self.state, State::Body { .. })
     }
 
     /// Offset just after the closing magic, once the Footer has been seen.

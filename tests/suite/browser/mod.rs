@@ -389,21 +389,15 @@ fn empty_and_error_states(b: &Browser<'_>, url: &str) {
         b.open(&format!("{url}/ui/policies/team%2Fppo%40v2")),
         "empty"
     );
-    let said = b.js(
-        "return document.getElementById('main').innerText",
-        json!([]),
-    );
-    assert!(said.as_str().unwrap().contains("“team/ppo@v2”"), "{said}");
+    let said = b.main_text();
+    assert!(said.contains("“team/ppo@v2”"), "{said}");
     assert_eq!(b.open(&format!("{url}/ui/policies/%E0%A4%A")), "error");
     assert_eq!(
         b.open(&format!("{url}/ui/certificates/no-such-id")),
         "error"
     );
-    let said = b.js(
-        "return document.getElementById('main').innerText",
-        json!([]),
-    );
-    assert!(said.as_str().unwrap().starts_with("404: "), "{said}");
+    let said = b.main_text();
+    assert!(said.starts_with("404: "), "{said}");
     for e in b.console() {
         let m = e["message"].as_str().unwrap_or("");
         assert!(m.contains("404"), "unexpected console entry: {e}");

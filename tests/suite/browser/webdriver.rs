@@ -160,6 +160,15 @@ impl Browser<'_> {
     }
 
     /// Poll `script` until it returns something truthy (not null/false/""), or panic.
+    /// The text the page's `#main` shows.
+    pub(super) fn main_text(&self) -> String {
+        let v = self.js(
+            "return document.getElementById('main').innerText",
+            json!([]),
+        );
+        v.as_str().unwrap_or_default().to_string()
+    }
+
     pub(super) fn wait_for(&self, what: &str, script: &str) -> Value {
         let until = Instant::now() + Duration::from_secs(30);
         loop {
@@ -171,10 +180,7 @@ impl Browser<'_> {
             assert!(
                 Instant::now() < until,
                 "waited 30 s for {what}; the page says: {}",
-                self.js(
-                    "return document.getElementById('main').innerText",
-                    json!([])
-                )
+                self.main_text()
             );
             std::thread::sleep(Duration::from_millis(100));
         }
