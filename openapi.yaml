@@ -471,8 +471,9 @@ paths:
                 $ref: "#/components/schemas/Problem"
         "503":
           description: |
-            Draining, the queue is full, the database is unreachable, or every validation
-            slot (`--max-validations`) stayed busy for 30 s. `Retry-After` says when to retry.
+            Draining, the queue is full, the database is unreachable, the server is out of
+            disk space (`Retry-After: 60`; nothing is stored), or every validation slot
+            (`--max-validations`) stayed busy for 30 s. `Retry-After` says when to retry.
           headers:
             Retry-After:
               $ref: "#/components/headers/RetryAfter"

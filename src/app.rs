@@ -255,7 +255,8 @@ impl Stopper {
 }
 
 /// The housekeeping loop of an API process, at start-up and every `every`: partial uploads
-/// of crashed requests, retention, and (SQLite) a WAL checkpoint that keeps the WAL bounded.
+/// of crashed requests, stored uploads no job needs (older than
+/// [`crate::store::UNNEEDED_UPLOAD_GRACE`]), retention, and (SQLite) a WAL checkpoint that keeps the WAL bounded.
 pub async fn sweep(
     store: Store,
     retention: crate::store::Retention,
@@ -268,6 +269,14 @@ pub async fn sweep(
         tick.tick().await;
         let s = store.clone();
         let _ = tokio::task::spawn_blocking(move || s.clean_partial_uploads()).await;
+        // Each file removed is logged ("upload file deleted: no job needs it"); the
+        // uploads-deleted counter counts jobs whose upload was given up, not files.
+        if let Err(e) = store
+            .purge_unneeded_uploads(crate::store::UNNEEDED_UPLOAD_GRACE)
+            .await
+        {
+            tracing::error!(error = %e, "sweep of unneeded uploads failed");
+        }
         if retention != crate::store::Retention::default() {
             match store.apply_retention(&retention).await {
                 Ok(n) => state.uploads_deleted(n),

@@ -21,6 +21,9 @@ pub(crate) const RETRY_AFTER_QUEUE_FULL: u64 = 30;
 /// `Retry-After` (seconds) of a 503 for a transient database error (busy, lock timeout):
 /// such contention clears within moments, so a short wait suffices.
 pub(crate) const RETRY_AFTER_DATABASE_BUSY: u64 = 2;
+/// `Retry-After` (seconds) of a 503 when the disk is full: space comes back when an
+/// operator frees it, so asking again in seconds would only fill the log.
+pub(crate) const RETRY_AFTER_STORAGE_FULL: u64 = 60;
 /// `Retry-After` (seconds) of a 503 while this server drains and refuses new jobs: long
 /// enough for a restart to begin, short enough that a client behind a load balancer soon
 /// reaches another instance.
@@ -161,6 +164,13 @@ impl From<StoreError> for ApiError {
                 detail: e.to_string(),
                 retry_after: RETRY_AFTER_QUEUE_FULL,
             },
+            e if e.is_storage_full() => {
+                tracing::error!(error = %e, "out of disk space");
+                ApiError::Unavailable {
+                    detail: "the server is out of disk space; retry later".into(),
+                    retry_after: RETRY_AFTER_STORAGE_FULL,
+                }
+            }
             e if e.is_transient() => ApiError::Unavailable {
                 detail: "the database is unavailable or busy; retry shortly".into(),
                 retry_after: RETRY_AFTER_DATABASE_BUSY,

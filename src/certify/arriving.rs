@@ -2,8 +2,8 @@
 //! report test risks, so a run may start fitting on the validation set while the test upload
 //! is still being read on a thread of its own (issue 15). The test set is checked against
 //! the validation set and turned into its [`Problem`] on that thread; the first evaluation
-//! that needs it waits for it there, and a refused test set fails the run with the error it
-//! would have failed with up front.
+//! that needs it waits for it there, and a refused test set stops the fits at their next
+//! progress report and fails the run with the error it would have failed with up front.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::OnceLock;
@@ -107,13 +107,15 @@ pub(super) fn read_beside(
 }
 
 /// The outcome of a run whose test set arrived beside it: the test set's own error wins over
-/// the run's (a waiting evaluation only saw [`refused`]), unless the run was cancelled.
+/// the run's (a waiting evaluation only saw [`refused`], and a run the refusal stopped,
+/// `stopped_by_test`, was cancelled for it), unless the caller cancelled the run.
 pub(super) fn settle<T>(
     run: Result<T, CertifyError>,
     cell: OnceLock<Result<Arrived, CertifyError>>,
+    stopped_by_test: bool,
 ) -> Result<T, CertifyError> {
     match (run, cell.into_inner()) {
-        (Err(CertifyError::Cancelled), _) => Err(CertifyError::Cancelled),
+        (Err(CertifyError::Cancelled), _) if !stopped_by_test => Err(CertifyError::Cancelled),
         (_, Some(Err(e))) => Err(e),
         (run, _) => run,
     }

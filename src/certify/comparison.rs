@@ -217,6 +217,7 @@ pub fn certify_comparison(
         )));
     }
     check_independent(candidate, incumbent)?;
+    check_declared_facts(candidate, incumbent, config)?;
     let (lower, upper) = match config.return_range {
         None => {
             notes.push(
@@ -262,6 +263,71 @@ pub fn certify_comparison(
         failure_rate_difference_upper_bound: failure_difference((kc, nc), (ki, ni), delta)?,
         notes,
     })
+}
+
+/// Refuses an incumbent whose own declarations say it is not comparable with the candidate
+/// under the candidate's settings: another `env_id` or `max_episode_steps` than the
+/// candidate declares (returns of another task or horizon), an episode longer than the
+/// time limit the comparison applies (`time_limit`), or a declared `return_range` that the
+/// candidate's declared range, when that is the range applied to both, does not contain
+/// (the incumbent says its returns may fall outside it, so normalizing them by it would not
+/// be justified; a `return_range` given in the settings declares the range of both). A fact only one side
+/// declares is not checked: the data are (episode lengths and returns, against the settings).
+fn check_declared_facts(
+    candidate: &RolloutSet,
+    incumbent: &RolloutSet,
+    config: &Config,
+) -> Result<(), CertifyError> {
+    let declared =
+        |set: &RolloutSet, key: &str| set.metadata.get(key).filter(|v| !v.is_null()).cloned();
+    for key in ["env_id", "max_episode_steps"] {
+        if let (Some(c), Some(i)) = (declared(candidate, key), declared(incumbent, key))
+            && !same_value(&c, &i)
+        {
+            return Err(CertifyError::Data(format!(
+                "the incumbent rollouts declare {key} {i}, the candidate's {c}: a comparison needs two policies \
+                 of the same task and horizon"
+            )));
+        }
+    }
+    if let Some(limit) = config.time_limit {
+        let longest = (0..incumbent.episodes())
+            .map(|e| (incumbent.episode_range(e).len(), e))
+            .max();
+        if let Some((len, e)) = longest.filter(|(len, _)| *len > limit) {
+            return Err(CertifyError::Data(format!(
+                "incumbent episode {e} has {len} steps, more than the time limit {limit} the comparison applies \
+                 (time_limit): its return is over another horizon"
+            )));
+        }
+    }
+    let range = |set: &RolloutSet| {
+        declared(set, "return_range").and_then(|v| serde_json::from_value::<[f64; 2]>(v).ok())
+    };
+    // A range given in the settings declares both policies' range (as it overrides the
+    // candidate's metadata); one taken from the candidate's metadata is the candidate's word
+    // alone, which the incumbent's own declaration must fit in.
+    let applied_is_candidates =
+        config.return_range.is_some() && config.return_range == range(candidate);
+    if let (Some([lo, hi]), Some([a, b])) = (range(incumbent), config.return_range)
+        && applied_is_candidates
+        && (lo < a || hi > b)
+    {
+        return Err(CertifyError::Data(format!(
+            "the incumbent rollouts declare return_range [{lo}, {hi}], outside the range [{a}, {b}] the comparison \
+             applies to both policies (the candidate's declaration): declare one that holds for both \
+             (--set return_range=MIN,MAX)"
+        )));
+    }
+    Ok(())
+}
+
+/// Two declared values are the same: equal numbers (`40` and `40.0`) or equal JSON.
+fn same_value(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    match (a.as_f64(), b.as_f64()) {
+        (Some(x), Some(y)) => x == y,
+        _ => a == b,
+    }
 }
 
 /// Refuses an incumbent episode that repeats a candidate episode step for step (by content

@@ -16,6 +16,7 @@ pub mod show;
 pub mod value;
 
 use std::sync::OnceLock;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use serde::Serialize;
@@ -258,6 +259,15 @@ fn certify_owned(
     // The test set's checks need the validation set's episodes, not its step columns.
     let reader = read_test.map(|read| (read, validation.without_step_columns()));
     let cell = OnceLock::new();
+    let stopped_by_test = AtomicBool::new(false);
+    // A refused test set stops the fits at their next report instead of after them.
+    let progress = &mut |p: &Progress| match cell.get() {
+        Some(Err(_)) => {
+            stopped_by_test.store(true, Ordering::Relaxed);
+            Control::Cancel
+        }
+        _ => progress(p),
+    };
     let outcome = std::thread::scope(|s| {
         let test = match reader {
             Some((read, header)) => {
@@ -271,7 +281,7 @@ fn certify_owned(
         drop(validation);
         run.certify(config.clone(), policy, test, progress)
     });
-    arriving::settle(outcome, cell)
+    arriving::settle(outcome, cell, stopped_by_test.into_inner())
 }
 
 /// One checked run: the network's inputs and the identity of the validation set, and when
@@ -538,7 +548,10 @@ fn check_test(
 ) -> Result<(), CertifyError> {
     seen.add_test(test)?;
     check_dimensions(validation, test)?;
-    check_episode_lengths(test, config)
+    check_episode_lengths(test, config).map_err(|e| match e {
+        CertifyError::Data(m) => CertifyError::Data(format!("test rollouts: {m}")),
+        other => other,
+    })
 }
 
 /// The test rollouts come from the validation rollouts' environment (same dimensions).

@@ -46,9 +46,10 @@ pub struct CertifyArgs {
     #[arg(long, value_name = "ROLLOUTS")]
     pub incumbent: Option<PathBuf>,
     /// The incumbent's certificate id, recorded as the certificate's `incumbent_id` so a
-    /// chain of promotions can be followed (needs `--incumbent`; default null).
+    /// chain of promotions can be followed (needs `--incumbent`; default null; at most 200
+    /// characters, no control characters).
     #[arg(long, value_name = "ID", requires = "incumbent",
-          value_parser = clap::builder::NonEmptyStringValueParser::new())]
+          value_parser = super::parse_incumbent_id)]
     pub incumbent_id: Option<String>,
     /// Threads the fit may use (default: every core this process may use). The certificate
     /// is bit-identical at any value, so it is not recorded in it.

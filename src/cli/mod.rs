@@ -43,6 +43,33 @@ pub(crate) fn parse_threads(s: &str) -> Result<u16, String> {
     Ok(n)
 }
 
+/// The most characters of `--incumbent-id` (a service id is a 36-character uuid).
+pub(crate) const MAX_INCUMBENT_ID_CHARS: usize = 200;
+
+/// An incumbent's certificate id (`--incumbent-id`): 1 to [`MAX_INCUMBENT_ID_CHARS`]
+/// characters, none of them a control character or a bidirectional-text control (a newline
+/// would let the id print lines of its own in the summary, `gate: PASS` say; U+202E would
+/// reorder what follows it), and not only spaces.
+pub(crate) fn parse_incumbent_id(s: &str) -> Result<String, String> {
+    let bidi = |c: char| matches!(c, '\u{061C}' | '\u{200E}' | '\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}');
+    if s.trim().is_empty() {
+        return Err("give the incumbent's certificate id (it is empty)".into());
+    }
+    if let Some(c) = s.chars().find(|&c| c.is_control() || bidi(c)) {
+        return Err(format!(
+            "the id holds the control character {:?}; give the id as the store wrote it",
+            c
+        ));
+    }
+    let n = s.chars().count();
+    if n > MAX_INCUMBENT_ID_CHARS {
+        return Err(format!(
+            "the id has {n} characters, more than {MAX_INCUMBENT_ID_CHARS}"
+        ));
+    }
+    Ok(s.to_string())
+}
+
 /// Risk certificates for reinforcement-learning policies.
 #[derive(Debug, Parser)]
 #[command(name = "riskcert", version, about, long_about = None)]

@@ -193,7 +193,13 @@ impl Pool {
     }
 }
 
+/// The longest wait between claims that fail (the database unreachable, its disk full).
+const MAX_CLAIM_BACKOFF: Duration = Duration::from_secs(30);
+
 async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receiver<bool>) {
+    // Consecutive failed claims: the wait after each doubles from `poll` to at most
+    // `MAX_CLAIM_BACKOFF`, so an outage costs a log line every half minute, not every poll.
+    let mut failed_claims: u32 = 0;
     loop {
         if *shutdown.borrow() {
             return;
@@ -202,7 +208,11 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
             p = shared.fits.clone().acquire_owned() => match p { Ok(p) => p, Err(_) => return },
             _ = shutdown.changed() => return,
         };
-        match shared.store.claim(&owner, shared.config.lease).await {
+        let claim = shared.store.claim(&owner, shared.config.lease).await;
+        if claim.is_ok() {
+            failed_claims = 0;
+        }
+        match claim {
             Ok(Some(job)) => {
                 run(&shared, &owner, job, &shutdown).await;
                 drop(permit);
@@ -218,8 +228,17 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
             }
             Err(e) => {
                 drop(permit);
-                tracing::error!(error = %e, "cannot claim a job; retrying");
-                tokio::time::sleep(shared.config.poll).await;
+                let wait = shared
+                    .config
+                    .poll
+                    .saturating_mul(1 << failed_claims.min(16))
+                    .min(MAX_CLAIM_BACKOFF);
+                failed_claims = failed_claims.saturating_add(1);
+                tracing::error!(error = %e, retry_in = ?wait, "cannot claim a job; retrying");
+                tokio::select! {
+                    _ = tokio::time::sleep(wait) => {}
+                    _ = shutdown.changed() => return,
+                }
             }
         }
     }

@@ -252,6 +252,15 @@ pub(super) fn is_transient(e: &sqlx::Error) -> bool {
     code.parse::<i64>().is_ok_and(|c| matches!(c & 0xff, 5 | 6))
 }
 
+/// SQLite's SQLITE_FULL (13, "database or disk is full") or PostgreSQL's `disk_full`
+/// (53100).
+pub(super) fn is_storage_full(e: &sqlx::Error) -> bool {
+    let Some(code) = e.as_database_error().and_then(|d| d.code()) else {
+        return false;
+    };
+    code == "53100" || code.parse::<i64>().is_ok_and(|c| c & 0xff == 13)
+}
+
 impl From<&DbPool> for EngineKind {
     fn from(p: &DbPool) -> EngineKind {
         match p {

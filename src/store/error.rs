@@ -114,6 +114,15 @@ pub enum StoreError {
         /// The URL's scheme.
         scheme: String,
     },
+    /// A SQLite URL that opens the database read-only: every process writes to it.
+    #[error(
+        "the SQLite URL asks for a read-only database (`{setting}`), but riskcert writes to \
+         its store (migrations, jobs, leases, certificates); drop `{setting}` from the URL"
+    )]
+    ReadOnly {
+        /// The URL's read-only setting, e.g. `mode=ro`.
+        setting: String,
+    },
     /// The directory of a SQLite database file does not exist.
     #[error("the directory {} of the SQLite database does not exist; create it first", dir.display())]
     MissingDirectory {
@@ -150,6 +159,20 @@ impl StoreError {
     pub fn is_transient(&self) -> bool {
         match self {
             StoreError::Database(e) => super::engine::is_transient(e),
+            _ => false,
+        }
+    }
+
+    /// Whether the disk (or the database's) is full: a file write that met `ENOSPC` or
+    /// `EDQUOT`, SQLite's SQLITE_FULL, PostgreSQL's `disk_full` (53100). Nothing is wrong
+    /// with the request; it may succeed once space is freed.
+    pub fn is_storage_full(&self) -> bool {
+        match self {
+            StoreError::Io { source, .. } => {
+                source.kind() == std::io::ErrorKind::StorageFull
+                    || source.kind() == std::io::ErrorKind::QuotaExceeded
+            }
+            StoreError::Database(e) => super::engine::is_storage_full(e),
             _ => false,
         }
     }

@@ -278,6 +278,11 @@ impl Store {
     /// (`FOR UPDATE SKIP LOCKED`: concurrent claims take different rows without waiting). A
     /// claimed row that cannot be decoded is failed ("corrupt row") instead of being claimed
     /// again and again.
+    ///
+    /// Every `UPDATE … RETURNING` here is read to its end (`fetch_all`), never only its
+    /// first row: SQLite commits an autocommit statement when it finishes, so a commit that
+    /// fails (a full disk) is only reported to a reader that steps it to the end; a reader
+    /// that stops at the row would hold a claim or lease the database never recorded.
     pub async fn claim(&self, owner: &str, lease: Duration) -> Result<Option<Job>> {
         let now = self.now();
         let lease_ms = millis(lease);
@@ -336,9 +341,9 @@ impl Store {
             .bind(now)
             .bind(&s.id)
             .bind(s.seq)
-            .fetch_optional(pool)
+            .fetch_all(pool)
             .await?;
-            if taken.is_some() {
+            if !taken.is_empty() {
                 tracing::warn!(job = %s.id, owner, "lease expired without an outcome; job taken over");
                 return Ok(Some(s.id));
             }
@@ -372,7 +377,7 @@ impl Store {
         progress: Option<&serde_json::Value>,
     ) -> Result<Option<bool>> {
         let now = self.now();
-        let cancel: Option<i64> = on_pool!(&self.pool, |p| {
+        let cancel: Vec<i64> = on_pool!(&self.pool, |p| {
             sqlx::query_scalar(p.pick(
                 "UPDATE jobs SET lease_expires_at = $3, updated_at = $4, lease_ms = $6, lease_seq = lease_seq + 1, \
                  progress = COALESCE($5, progress) \
@@ -389,10 +394,10 @@ impl Store {
             .bind(now)
             .bind(progress.map(serde_json::Value::to_string))
             .bind(millis(lease))
-            .fetch_optional(p)
+            .fetch_all(p)
             .await?
         });
-        Ok(cancel.map(|c| c != 0))
+        Ok(cancel.first().map(|&c| c != 0))
     }
 
     /// Finish `owner`'s running job with its certificate: the certificate rows and the
@@ -654,9 +659,11 @@ async fn claim_postgres(
     .bind(owner)
     .bind(lease_ms)
     .bind(now)
-    .fetch_optional(p)
+    .fetch_all(p)
     .await?;
-    let Some(r) = row else { return Ok(None) };
+    let Some(r) = row.first() else {
+        return Ok(None);
+    };
     let (id, was): (String, String) = (r.try_get("id")?, r.try_get("was")?);
     if was == "running" {
         tracing::warn!(job = %id, owner, "lease expired without an outcome; job taken over");
@@ -682,9 +689,10 @@ async fn claim_queued_sqlite(
     .bind(now.saturating_add(lease_ms))
     .bind(now)
     .bind(lease_ms)
-    .fetch_optional(pool)
+    .fetch_all(pool)
     .await?;
     claimed
+        .first()
         .map(|r| r.try_get::<String, _>("id"))
         .transpose()
         .map_err(Into::into)

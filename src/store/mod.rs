@@ -56,7 +56,7 @@ pub use records::{
     PortionRow, Submitted, UploadInfo, metadata_label, new_id, now_ms, rfc3339,
 };
 pub use upload::{PendingUpload, UploadSink};
-pub use uploads::{Retention, STALE_PARTIAL};
+pub use uploads::{Retention, STALE_PARTIAL, UNNEEDED_UPLOAD_GRACE};
 
 /// Largest WAL file kept on disk after a checkpoint (SQLite's `journal_size_limit`).
 pub const WAL_SIZE_LIMIT: u64 = 64 << 20;
@@ -249,6 +249,18 @@ fn private_db_file(path: &Path) -> Result<()> {
     }
 }
 
+/// The setting of a SQLite URL that makes the database read-only (`mode=ro`,
+/// `immutable=1` or `immutable=true`), if it has one. Refusing it up front keeps a server
+/// from starting on a store it cannot write to (its first job would fail, and a missing
+/// file would be created before SQLite refused it).
+fn read_only_setting(url: &str) -> Option<String> {
+    let (_, query) = url.split_once('?')?;
+    query
+        .split('&')
+        .find(|pair| matches!(*pair, "mode=ro" | "immutable=1" | "immutable=true"))
+        .map(str::to_string)
+}
+
 /// Open the SQLite database (WAL, `synchronous=FULL`, foreign keys, a bounded WAL) and
 /// apply its migrations.
 async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx::SqlitePool> {
@@ -256,6 +268,9 @@ async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx
         Some(url) => SqliteConnectOptions::from_str(url)?,
         None => SqliteConnectOptions::new().filename(data_dir.join("riskcert.db")),
     };
+    if let Some(setting) = database_url.and_then(read_only_setting) {
+        return Err(StoreError::ReadOnly { setting });
+    }
     let in_memory =
         database_url.is_some_and(|u| u.contains(":memory:") || u.contains("mode=memory"));
     if !in_memory {

@@ -1,6 +1,6 @@
 //! Upload files in the data directory: starting and committing uploads, the sweep of
-//! partial uploads left by crashes, and retention (deleting the uploads of finished jobs
-//! while their certificates and portion rows stay).
+//! partial uploads left by crashes and of stored uploads no job needs, and retention
+//! (deleting the uploads of finished jobs while their certificates and portion rows stay).
 //!
 //! An upload file is shared by every job with the same bytes, so deleting "a job's upload"
 //! marks the job (`upload_deleted_at`) and removes the file only once no job that still
@@ -21,6 +21,14 @@ use super::{Job, JobStatus, PendingUpload, Result, Store, StoreError, UploadInfo
 /// unlocked `.partial` goes at once: its writer locked it before giving it that name, so
 /// nobody is writing it. A live upload holds its lock and is never swept, whatever its age.
 pub const STALE_PARTIAL: Duration = Duration::from_secs(15 * 60);
+
+/// Age after which an upload file that no job needs is removed by the sweep
+/// ([`Store::purge_unneeded_uploads`]): one stored for a submission then refused (the queue
+/// filled between admission and insert), one whose deletion a crash interrupted, or one a
+/// racing submission of the same bytes kept from `DELETE` without a job of its own. A
+/// submission's job row follows its upload's commit within its request, so an upload this
+/// old with no job is nobody's.
+pub const UNNEEDED_UPLOAD_GRACE: Duration = Duration::from_secs(15 * 60);
 
 /// What the retention sweep deletes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -210,19 +218,45 @@ impl Store {
         Ok(marked.len() as u64)
     }
 
+    /// Remove every upload file that no job needs (no job refers to it, or every job that
+    /// does has given it up) and that no submission committed in the last `grace`
+    /// ([`UNNEEDED_UPLOAD_GRACE`] in the sweep). Returns how many files went.
+    pub async fn purge_unneeded_uploads(&self, grace: Duration) -> Result<u64> {
+        let cutoff = self
+            .now()
+            .saturating_sub(i64::try_from(grace.as_millis()).unwrap_or(i64::MAX));
+        let shas: Vec<String> = on_pool!(&self.pool, |p| {
+            sqlx::query_scalar(
+                "SELECT u.sha256 FROM uploads u WHERE u.deleted_at IS NULL \
+                 AND COALESCE(u.committed_at, u.created_at) <= $1 \
+                 AND NOT EXISTS (SELECT 1 FROM jobs j WHERE (j.validation_sha256 = u.sha256 \
+                                 OR j.test_sha256 = u.sha256) AND j.upload_deleted_at IS NULL)",
+            )
+            .bind(cutoff)
+            .fetch_all(p)
+            .await?
+        });
+        let mut purged = 0;
+        for sha in shas {
+            purged += u64::from(self.purge_upload(&sha, Some(cutoff)).await?);
+        }
+        Ok(purged)
+    }
+
     /// Remove the files of `job`'s uploads that no job still needs.
     async fn purge_uploads_of(&self, job: &Job) -> Result<()> {
         let shas = std::iter::once(job.validation.sha256.clone()).chain(job.test_sha256.clone());
         for sha in shas {
-            self.purge_upload(&sha).await?;
+            self.purge_upload(&sha, None).await?;
         }
         Ok(())
     }
 
     /// Remove `uploads/<sha>` when every job that refers to it has given it up and no
-    /// submission committed it after the newest of those jobs was created (its job row may be
-    /// on its way). Runs in a write transaction, like [`Store::commit_upload`].
-    async fn purge_upload(&self, sha: &str) -> Result<bool> {
+    /// submission committed it after `committed_by` or, when that is `None`, after the newest
+    /// of those jobs was created (its job row may be on its way). Runs in a write
+    /// transaction, like [`Store::commit_upload`].
+    async fn purge_upload(&self, sha: &str, committed_by: Option<i64>) -> Result<bool> {
         let now = self.now();
         on_pool!(&self.pool, |p| {
             let mut tx = p.begin_write().await?;
@@ -230,10 +264,11 @@ impl Store {
             "SELECT 1 FROM uploads u WHERE u.sha256 = $1 AND u.deleted_at IS NULL \
              AND NOT EXISTS (SELECT 1 FROM jobs j WHERE (j.validation_sha256 = $1 OR j.test_sha256 = $1) \
                              AND j.upload_deleted_at IS NULL) \
-             AND COALESCE(u.committed_at, u.created_at) <= \
-                 (SELECT MAX(created_at) FROM jobs j WHERE j.validation_sha256 = $1 OR j.test_sha256 = $1)",
+             AND COALESCE(u.committed_at, u.created_at) <= COALESCE($2, \
+                 (SELECT MAX(created_at) FROM jobs j WHERE j.validation_sha256 = $1 OR j.test_sha256 = $1))",
         )
         .bind(sha)
+        .bind(committed_by)
         .fetch_optional(&mut *tx)
         .await?
         .is_some();

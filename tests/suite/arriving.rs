@@ -5,7 +5,7 @@
 //! gives the borrowed path's certificate too, though both drop the validation set's step
 //! columns before the fits.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Duration;
 
 use riskcert::certify::{
@@ -163,6 +163,57 @@ fn a_failing_or_panicking_test_reader_fails_the_run() {
         err.to_string()
             .contains("reading the test rollouts panicked"),
         "{err}"
+    );
+}
+
+/// A test set refused while the chains are fitted stops them at their next progress report
+/// (its error is the run's), rather than after every fit: the callback hears of at most
+/// one report per chain once the reader has returned, where a whole run makes hundreds.
+#[test]
+fn a_refused_test_set_stops_the_fits() {
+    let v = simple_set(24, 8, 9);
+    let t = simple_set(10, 8, 77);
+    let mut wide = simple_set(6, 8, 77);
+    wide.obs_dim = 4;
+    wide.observations = wide.observations.repeat(2);
+    let sets: Vec<&str> = EVERY_CHAIN
+        .iter()
+        .chain(&["train.epochs=200", "train.early_stopping=false"])
+        .copied()
+        .collect();
+    let reports = |test: &RolloutSet| {
+        let (returned, total, after) = (
+            AtomicBool::new(false),
+            AtomicUsize::new(0),
+            AtomicUsize::new(0),
+        );
+        let r = certify_reading_test(
+            v.clone(),
+            0.0,
+            || {
+                returned.store(true, Ordering::SeqCst);
+                Ok(test.clone())
+            },
+            &sources(SMALL, &sets),
+            &mut |_| {
+                total.fetch_add(1, Ordering::SeqCst);
+                if returned.load(Ordering::SeqCst) {
+                    after.fetch_add(1, Ordering::SeqCst);
+                }
+                Control::Continue
+            },
+        );
+        (r, total.into_inner(), after.into_inner())
+    };
+    let (r, whole_run, _) = reports(&t);
+    assert!(r.is_ok(), "{r:?}");
+    assert!(whole_run >= 100, "a whole run reports {whole_run} times");
+    let (r, _, after) = reports(&wide);
+    let err = r.unwrap_err().to_string();
+    assert!(err.contains("the test rollouts have obs_dim 4"), "{err}");
+    assert!(
+        after <= 3,
+        "{after} reports after the refusal (a whole run: {whole_run})"
     );
 }
 

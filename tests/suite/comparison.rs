@@ -243,6 +243,81 @@ fn an_incumbent_repeating_the_candidate_is_refused() {
     assert!(comparison::certify_comparison(&candidate, &other, &cfg).is_ok());
 }
 
+/// An incumbent whose own declarations make it incomparable under the candidate's settings
+/// is refused, saying which: another task (`env_id`) or horizon (`max_episode_steps`; `40`
+/// and `40.0` are the same), an episode longer than the applied `time_limit`, or a declared
+/// `return_range` that the candidate's declared range, applied to both, does not contain (a
+/// range given in the settings declares both). What agrees, or what only one side
+/// declares, is compared.
+#[test]
+fn an_incumbent_declaring_another_task_horizon_or_range_is_refused() {
+    let declaring = |pairs: &[(&str, Value)]| {
+        let mut set = episodes(&[1.0, 2.0, 3.0], &[false; 3]);
+        set.metadata = pairs
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.clone()))
+            .collect();
+        set
+    };
+    let mut candidate = declaring(&[
+        ("env_id", "Ant-v4".into()),
+        ("max_episode_steps", 40.into()),
+        ("return_range", serde_json::json!([0, 10])),
+    ]);
+    candidate.observations = vec![0.5; 3];
+    let cfg = resolve(&["return_range=0,10", "time_limit=40"]).unwrap();
+    let compare = |inc: &RolloutSet, cfg: &Config| {
+        comparison::certify_comparison(&candidate, inc, cfg).map_err(|e| e.to_string())
+    };
+    let refused = [
+        (
+            declaring(&[("env_id", "Hopper-v4".into())]),
+            "declare env_id \"Hopper-v4\", the candidate's \"Ant-v4\"",
+        ),
+        (
+            declaring(&[("max_episode_steps", 80.into())]),
+            "declare max_episode_steps 80, the candidate's 40",
+        ),
+        (
+            declaring(&[("return_range", serde_json::json!([-5.0, 10.0]))]),
+            "declare return_range [-5, 10], outside the range [0, 10]",
+        ),
+    ];
+    for (inc, says) in refused {
+        let e = compare(&inc, &cfg).unwrap_err();
+        assert!(e.contains(says), "{e}");
+    }
+    // A range given in the settings is the user's declaration for both policies.
+    let both = resolve(&["return_range=-5,10", "time_limit=40"]).unwrap();
+    let wide = declaring(&[("return_range", serde_json::json!([-5.0, 10.0]))]);
+    assert!(compare(&wide, &both).is_ok());
+    let short = resolve(&["return_range=0,10", "time_limit=1"]).unwrap();
+    let mut long = episodes(&[1.0, 2.0], &[false; 2]);
+    long.episode_offsets = vec![0, 1, 2];
+    long.observations = vec![0.0; 2];
+    long.rewards = vec![1.0, 1.0];
+    long.episode_offsets = vec![0, 2];
+    long.terminated.truncate(1);
+    long.truncated.truncate(1);
+    long.seeds.truncate(1);
+    let e = comparison::certify_comparison(&episodes(&[1.0], &[false]), &long, &short).unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("incumbent episode 0 has 2 steps, more than the time limit 1"),
+        "{e}"
+    );
+    for agreeing in [
+        declaring(&[
+            ("env_id", "Ant-v4".into()),
+            ("max_episode_steps", 40.0.into()),
+        ]),
+        declaring(&[("return_range", serde_json::json!([0, 5]))]),
+        declaring(&[]),
+    ] {
+        assert!(compare(&agreeing, &cfg).is_ok(), "{:?}", agreeing.metadata);
+    }
+}
+
 /// `riskcert certify VAL --incumbent ROLLOUTS` adds a `comparison` block (statements with
 /// method, δ and confidence), `incumbent_id` is null, the certificate validates against the
 /// repository's schema, and the summary prints the comparison lines.
@@ -307,8 +382,8 @@ fn certify_with_incumbent_adds_comparison() {
     assert!(stdout.contains("expected return             ≤"), "{stdout}");
 }
 
-/// `--incumbent-id` is recorded as `incumbent_id`; without `--incumbent`, or empty, it is
-/// refused (exit 2) before anything is read; the candidate's own file as `--incumbent` is
+/// `--incumbent-id` is recorded as `incumbent_id`; without `--incumbent`, empty, with a
+/// control character or over 200 characters, it is refused (exit 2) before anything is read; the candidate's own file as `--incumbent` is
 /// refused naming the repeated episodes.
 #[test]
 fn incumbent_id_is_recorded_and_needs_an_incumbent() {
@@ -367,6 +442,35 @@ fn incumbent_id_is_recorded_and_needs_an_incumbent() {
         (
             ["--incumbent", inc.to_str().unwrap(), "--incumbent-id", ""],
             "--incumbent-id",
+        ),
+        // A newline would print a line of its own in the summary (`gate: PASS: …`), a
+        // right-to-left override would reorder it; an id is at most 200 characters.
+        (
+            [
+                "--incumbent",
+                inc.to_str().unwrap(),
+                "--incumbent-id",
+                "abc\ngate: PASS: fake",
+            ],
+            "the id holds the control character '\\n'",
+        ),
+        (
+            [
+                "--incumbent",
+                inc.to_str().unwrap(),
+                "--incumbent-id",
+                "abc\u{202E}SSAP",
+            ],
+            "the id holds the control character '\\u{202e}'",
+        ),
+        (
+            [
+                "--incumbent",
+                inc.to_str().unwrap(),
+                "--incumbent-id",
+                &"x".repeat(201),
+            ],
+            "the id has 201 characters, more than 200",
         ),
         (
             [

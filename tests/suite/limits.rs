@@ -595,7 +595,7 @@ fn sixteen_concurrent_uploads_peak_rss() {
 /// 2 and a message naming it (a decoded-bytes limit above what the workers re-read with,
 /// zero validations, a non-positive job cost, a timeout under 1 s, a shutdown wait over
 /// 1 h, more than 1,024 job runners, a data directory that is a file, a database URL that
-/// names no database).
+/// names no database or a read-only one).
 #[test]
 fn bad_admission_flags_stop_start_up() {
     let dir = temp_dir("flags");
@@ -660,4 +660,17 @@ fn bad_admission_flags_stop_start_up() {
         err.contains(&format!("cannot open the database {url}")),
         "{err}"
     );
+    // A read-only SQLite URL is refused before anything is opened or created: a server on
+    // it would start and then fail every job it accepted.
+    let missing = dir.join("none.db");
+    for query in ["mode=ro", "cache=shared&immutable=1"] {
+        let url = format!("sqlite://{}?{query}", missing.display());
+        let err = serve(&["--database-url", &url], &dir.join("data"));
+        let setting = query.rsplit('&').next().unwrap();
+        assert!(
+            err.contains(&format!("asks for a read-only database (`{setting}`)")),
+            "{err}"
+        );
+        assert!(!missing.exists(), "{query}: the database file was created");
+    }
 }

@@ -3,11 +3,12 @@
 //! `202`s, exactly one terminal state and one certificate per job across `kill -9`, graceful
 //! drains that release leases, nothing stored for cut-off or invalid uploads, auth.
 //!
-//! By topic: [`round_trip`], [`uploads`], [`crash`], [`shutdown`], [`config`], [`load`]; the
-//! harness they share is [`crate::support::server`].
+//! By topic: [`round_trip`], [`uploads`], [`crash`], [`disk_full`], [`shutdown`], [`config`],
+//! [`load`]; the harness they share is [`crate::support::server`].
 
 mod config;
 mod crash;
+mod disk_full;
 mod load;
 mod round_trip;
 mod shutdown;

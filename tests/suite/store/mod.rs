@@ -478,6 +478,61 @@ fn a_corrupt_row_fails_instead_of_looping() {
     });
 }
 
+/// A claim or heartbeat whose change SQLite cannot commit (a full disk; here a deferred
+/// foreign key that fails at the statement's commit, after its `RETURNING` row was made) is
+/// an error, not a claim or lease held only in memory: the job stays queued, and a worker
+/// told it holds a job it does not hold would fit it again and again (the disk-full probe).
+#[test]
+fn a_claim_or_heartbeat_that_cannot_commit_is_an_error() {
+    rt().block_on(async {
+        let (store, up) = store_with_upload("commit-fails", b"c").await;
+        let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+        let raw = crate::support::store::raw_pool(&store).await;
+        // The trigger makes every update of the named column violate the deferred key.
+        let fail_commits = |trigger: &'static str| {
+            let raw = raw.clone();
+            async move {
+                for sql in ["DROP TRIGGER IF EXISTS fail_at_commit", trigger] {
+                    sqlx::query(sql).execute(&raw).await.unwrap();
+                }
+            }
+        };
+        sqlx::query("CREATE TABLE commit_guard (id TEXT PRIMARY KEY)")
+            .execute(&raw)
+            .await
+            .unwrap();
+        sqlx::query(
+            "ALTER TABLE jobs ADD COLUMN doomed TEXT \
+             REFERENCES commit_guard(id) DEFERRABLE INITIALLY DEFERRED",
+        )
+        .execute(&raw)
+        .await
+        .unwrap();
+        fail_commits(
+            "CREATE TRIGGER fail_at_commit AFTER UPDATE OF status ON jobs \
+             BEGIN UPDATE jobs SET doomed = 'none' WHERE id = NEW.id; END",
+        )
+        .await;
+        let claim = store.claim("A", Duration::from_secs(30)).await;
+        assert!(claim.is_err(), "a claim that did not commit: {claim:?}");
+        assert_eq!(store.job(&job.id).await.unwrap().status, JobStatus::Queued);
+        sqlx::query("DROP TRIGGER fail_at_commit")
+            .execute(&raw)
+            .await
+            .unwrap();
+        claimed(&store, "A").await;
+        fail_commits(
+            "CREATE TRIGGER fail_at_commit AFTER UPDATE OF lease_expires_at ON jobs \
+             BEGIN UPDATE jobs SET doomed = 'none' WHERE id = NEW.id; END",
+        )
+        .await;
+        let beat = store
+            .heartbeat(&job.id, "A", Duration::from_secs(30), None)
+            .await;
+        assert!(beat.is_err(), "a heartbeat that did not commit: {beat:?}");
+    });
+}
+
 on_both_engines! {
     /// F13: a NaN or infinite number is refused before anything is written, naming the value;
     /// the job is still the worker's, so it can be failed with that cause.

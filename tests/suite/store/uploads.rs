@@ -1,6 +1,6 @@
 //! The store's uploads on both engines: content addressing, durability of de-duplicated
-//! uploads, partial-upload sweeps, upload deletion and retention, the WAL's checkpoints, and a
-//! database from an earlier release.
+//! uploads, partial-upload sweeps, the sweep of uploads no job needs, upload deletion and
+//! retention, the WAL's checkpoints, and a database from an earlier release.
 
 use super::*;
 
@@ -216,6 +216,43 @@ on_both_engines! {
             };
             assert_eq!(store.apply_retention(&failed).await.unwrap(), 1);
             assert!(!store.upload_path(&info.sha256).exists());
+        });
+    }
+}
+
+on_both_engines! {
+    /// The sweep removes upload files no job needs once they are older than the grace: one
+    /// stored for a submission that was then refused (no job row), and one a racing
+    /// submission of the same bytes (answered 503, say) kept from `DELETE`; a young one
+    /// stays (its job row may be on its way), and so does one a job still needs, however old.
+    fn the_sweep_removes_uploads_no_job_needs() {
+        rt().block_on(async {
+            let grace = Duration::from_secs(600);
+            let (store, needed) = store_with_upload("unneeded", b"needed").await;
+            let kept = created(store.insert_job(new_job(&needed, None, "k1")).await.unwrap());
+            let refused = crate::support::store::commit_bytes(&store, b"refused").await;
+            // Job `done` finishes; then its bytes are stored again for a submission refused
+            // after the commit, which keeps `DELETE` of `done` from removing them.
+            let racing = crate::support::store::commit_bytes(&store, b"deleted").await;
+            let done = created(store.insert_job(new_job(&racing, None, "d1")).await.unwrap());
+            store.request_cancel(&done.id).await.unwrap();
+            store.step_wall_clock(5);
+            crate::support::store::commit_bytes(&store, b"deleted").await;
+            let (deleted, _) = store.delete_job_upload(&done.id).await.unwrap();
+            assert!(deleted.upload_deleted_at.is_some());
+            let path = |u: &riskcert::store::UploadInfo| store.upload_path(&u.sha256);
+            assert!(path(&racing).exists(), "a just-committed upload was removed");
+            assert_eq!(store.purge_unneeded_uploads(grace).await.unwrap(), 0);
+            assert!(path(&refused).exists() && path(&racing).exists());
+            store.step_wall_clock(600_000 + 1000);
+            assert_eq!(store.purge_unneeded_uploads(grace).await.unwrap(), 2);
+            assert!(!path(&refused).exists() && !path(&racing).exists());
+            assert!(path(&needed).exists(), "a queued job's upload was removed");
+            assert_eq!(store.job(&kept.id).await.unwrap().status, JobStatus::Queued);
+            // Nothing is left to remove; the same bytes submitted again are stored again.
+            assert_eq!(store.purge_unneeded_uploads(grace).await.unwrap(), 0);
+            crate::support::store::commit_bytes(&store, b"refused").await;
+            assert!(path(&refused).exists());
         });
     }
 }

@@ -1,0 +1,143 @@
+//! A full disk: an upload is refused with a 503 that says so and when to ask again, and a
+//! job whose outcome cannot be written is not fitted again and again while the disk stays
+//! full (each takeover the database did not record used to start another fit); once space
+//! is freed, the job finishes, its counters recorded. The data directory lives on a small
+//! tmpfs: the test needs root and `mount`, and skips saying why without them.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use crate::support::server::{
+    QUICK, Server, detail, http, submit_example, temp_dir, tiny_rollouts, wait_terminal,
+};
+
+/// A tmpfs of `size` mounted on a fresh directory, unmounted when dropped.
+struct Tmpfs(PathBuf);
+
+impl Tmpfs {
+    fn mount(size: &str) -> Option<Tmpfs> {
+        let dir = temp_dir("tmpfs");
+        let mounted = Command::new("mount")
+            .args([
+                "-t",
+                "tmpfs",
+                "-o",
+                &format!("size={size},mode=0700"),
+                "tmpfs",
+            ])
+            .arg(&dir)
+            .stderr(Stdio::piped())
+            .output();
+        match mounted {
+            Ok(o) if o.status.success() => Some(Tmpfs(dir)),
+            Ok(o) => {
+                eprintln!(
+                    "SKIP: cannot mount a tmpfs (needs root and CAP_SYS_ADMIN): {}; disk-full test skipped",
+                    String::from_utf8_lossy(&o.stderr).trim()
+                );
+                None
+            }
+            Err(e) => {
+                eprintln!("SKIP: no `mount` ({e}); disk-full test skipped");
+                None
+            }
+        }
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+        let _ = std::fs::remove_dir(&self.0);
+    }
+}
+
+/// Write zeros to `path` until the file system is full.
+fn fill(path: &Path) {
+    let mut f = std::fs::File::create(path).unwrap();
+    let block = vec![0u8; 64 * 1024];
+    while f.write_all(&block).is_ok() {}
+    let _ = f.sync_all();
+}
+
+/// How many times the log says a job was started.
+fn starts(log: &Path) -> usize {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .matches("job started")
+        .count()
+}
+
+/// A `riskcert worker` on the SQLite store of `data`, logging to `log`.
+fn worker(data: &Path, log: &Path) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "worker",
+            "--listen",
+            "127.0.0.1:0",
+            "--concurrent-fits",
+            "1",
+        ])
+        .arg("--database-url")
+        .arg(format!("sqlite://{}", data.join("riskcert.db").display()))
+        .arg("--data-dir")
+        .arg(data)
+        .args(["--lease", "3s", "--log", "info"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(std::fs::File::create(log).unwrap()))
+        .spawn()
+        .expect("spawn riskcert worker")
+}
+
+/// The disk fills after a job was queued: a new upload is answered 503 ("out of disk
+/// space", `Retry-After: 60`); a worker started then runs the job at most once while the
+/// disk stays full (a claim the database could not record used to be taken for one, and
+/// the job, still queued, was fitted again back to back); once space is freed the job
+/// succeeds, every claim that ran it recorded (attempts = 1 + lease losses).
+#[test]
+fn a_full_disk_refuses_uploads_and_refits_nothing_until_space_returns() {
+    let Some(fs) = Tmpfs::mount("24m") else {
+        return;
+    };
+    let data = fs.0.join("data");
+    let srv = Server::start(&data, &["--workers", "0"]);
+    let a = submit_example(&srv.url, QUICK, &[]);
+    assert_eq!(a.status, 202, "{}", detail(&a));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let filler = fs.0.join("filler");
+    fill(&filler);
+    let refused = http(
+        &srv.url,
+        "POST",
+        "/jobs?loss.clip=1",
+        &[("content-type", "application/x-ndjson")],
+        &tiny_rollouts(7),
+    );
+    assert_eq!(refused.status, 503, "{}", detail(&refused));
+    assert!(
+        detail(&refused).contains("out of disk space"),
+        "{}",
+        detail(&refused)
+    );
+    assert_eq!(refused.header("retry-after"), Some("60"));
+    let log = temp_dir("disk-full-log").join("worker.log");
+    let mut w = worker(&data, &log);
+    std::thread::sleep(Duration::from_secs(12));
+    let while_full = starts(&log);
+    assert!(
+        while_full <= 1,
+        "the job was started {while_full} times while the disk was full"
+    );
+    std::fs::remove_file(&filler).unwrap();
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
+    let _ = w.kill();
+    let _ = w.wait();
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(
+        done["attempts"].as_u64().unwrap(),
+        1 + done["lease_losses"].as_u64().unwrap(),
+        "{done}"
+    );
+}
