@@ -696,7 +696,7 @@ pub(crate) fn fmt_num(x: f64) -> String {
 }
 
 /// Value and target for a sentence; in full when the short forms would look equal.
-fn fmt_pair(value: f64, target: f64) -> (String, String) {
+pub(crate) fn fmt_pair(value: f64, target: f64) -> (String, String) {
     let (v, t) = (fmt_num(value), fmt_num(target));
     if v == t && value != target {
         (value.to_string(), target.to_string())

@@ -348,10 +348,14 @@ impl Run {
         let portions = cut_used_portions(self.problem.episodes(), &config)?;
         let outcome = value::value_risk(&config, &self.problem, test, &portions, progress)?;
         let mut notes = outcome.notes;
-        if config.sample_unit == SampleUnit::Transition {
-            notes.push(
+        match config.sample_unit {
+            SampleUnit::Transition => notes.push(
                 "sample_unit=transition treats every kept step as an i.i.d. draw (as the paper does); steps of one episode are dependent, so value_risk.bound rests on that assumption — value_risk.by_unit.episode is the bound under i.i.d. episodes only".into(),
-            );
+            ),
+            // The one number of an episode-unit certificate that assumes more than it does.
+            SampleUnit::Episode => notes.push(
+                "by_unit.transition assumes i.i.d. steps (iid_transitions), unlike the rest of this certificate: a comparison with the paper's unit, not a guarantee".into(),
+            ),
         }
         let input = InputInfo {
             test: test.input()?,

@@ -246,6 +246,17 @@ fn certify_and_gate(args: &CertifyArgs) -> Result<u8, CliError> {
         .map(certify::gate::parse_gate)
         .transpose()
         .map_err(CliError::input)?;
+    if let Some(g) = gate
+        .as_ref()
+        .filter(|g| g.metric.starts_with("comparison."))
+        && args.incumbent.is_none()
+    {
+        return Err(CliError::input(format!(
+            "--gate {}: a comparison statement needs --incumbent ROLLOUTS (without it the \
+             certificate has no comparison block)",
+            g.metric
+        )));
+    }
     let (cert, out) = certify_prepared(args)?;
     match args.json {
         true => super::print_out(&format!(

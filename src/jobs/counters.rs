@@ -1,6 +1,6 @@
-//! Counters of the job life cycle in this process (lease losses, graceful releases,
-//! outcome-write retries and failures, timeouts, retries and upload deletions), rendered
-//! into `/metrics` beside the HTTP metrics.
+//! Counters of the job life cycle in this process (lease losses, takeovers, graceful
+//! releases, outcome-write retries and failures, timeouts, retries and upload deletions),
+//! rendered into `/metrics` beside the HTTP metrics.
 
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -22,9 +22,11 @@ pub enum Event {
     Retried,
     /// A job's upload given up (`DELETE /jobs/{id}` or retention).
     UploadDeleted,
+    /// A job claimed from a run whose lease had expired without an outcome.
+    TakenOver,
 }
 
-const EVENTS: [(Event, &str, &str); 7] = [
+const EVENTS: [(Event, &str, &str); 8] = [
     (
         Event::LeaseLost,
         "riskcert_lease_losses_total",
@@ -55,6 +57,12 @@ const EVENTS: [(Event, &str, &str); 7] = [
         Event::Retried,
         "riskcert_jobs_retried_total",
         "Jobs queued by POST /jobs/{id}/retry.",
+    ),
+    (
+        Event::TakenOver,
+        "riskcert_jobs_taken_over_total",
+        "Jobs this process claimed from a run whose lease had expired without an outcome (its \
+         holder died, stalled or lost the database); each is one of the job's lease_losses.",
     ),
     (
         Event::UploadDeleted,

@@ -41,7 +41,7 @@ use crate::certify::config::ConfigSources;
 use crate::certify::{self, Certificate, CertifyError, Control, Inputs, Progress};
 use crate::ingest;
 use crate::metrics::Metrics;
-use crate::store::{self, Job, JobStatus, Store};
+use crate::store::{self, Claim, Job, JobStatus, Store};
 
 /// Settings of the pool.
 #[derive(Debug, Clone)]
@@ -208,12 +208,15 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
             p = shared.fits.clone().acquire_owned() => match p { Ok(p) => p, Err(_) => return },
             _ = shutdown.changed() => return,
         };
-        let claim = shared.store.claim(&owner, shared.config.lease).await;
+        let claim = shared.store.claim_job(&owner, shared.config.lease).await;
         if claim.is_ok() {
             failed_claims = 0;
         }
         match claim {
-            Ok(Some(job)) => {
+            Ok(Some(Claim { job, taken_over })) => {
+                if taken_over {
+                    shared.metrics.lifecycle.add(Event::TakenOver, 1);
+                }
                 run(&shared, &owner, job, &shutdown).await;
                 drop(permit);
             }

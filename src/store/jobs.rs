@@ -284,19 +284,30 @@ impl Store {
     /// fails (a full disk) is only reported to a reader that steps it to the end; a reader
     /// that stops at the row would hold a claim or lease the database never recorded.
     pub async fn claim(&self, owner: &str, lease: Duration) -> Result<Option<Job>> {
+        Ok(self.claim_job(owner, lease).await?.map(|c| c.job))
+    }
+
+    /// [`Store::claim`], saying whether the job was taken over from a run whose lease had
+    /// expired without an outcome (its `lease_losses` grew by one in the claim).
+    pub async fn claim_job(&self, owner: &str, lease: Duration) -> Result<Option<Claim>> {
         let now = self.now();
         let lease_ms = millis(lease);
-        let id = match &self.pool {
+        let claimed = match &self.pool {
             DbPool::Postgres(p) => claim_postgres(p, owner, lease_ms, now).await?,
             DbPool::Sqlite(p) => match self.take_over_expired(p, owner, lease_ms, now).await? {
-                Some(id) => Some(id),
-                None => claim_queued_sqlite(p, owner, lease_ms, now).await?,
+                Some(id) => Some((id, true)),
+                None => claim_queued_sqlite(p, owner, lease_ms, now)
+                    .await?
+                    .map(|id| (id, false)),
             },
         };
-        match id {
-            Some(id) => self.claimed(&id, owner).await,
-            None => Ok(None),
-        }
+        let Some((id, taken_over)) = claimed else {
+            return Ok(None);
+        };
+        Ok(self
+            .claimed(&id, owner)
+            .await?
+            .map(|job| Claim { job, taken_over }))
     }
 
     /// SQLite: the first running job whose lease this process has seen expire (judged by
@@ -635,14 +646,24 @@ impl Store {
     }
 }
 
+/// A job claimed by [`Store::claim_job`].
+#[derive(Debug, Clone)]
+pub struct Claim {
+    /// The job, now `running` under the claimer's lease.
+    pub job: Job,
+    /// Whether it was taken over from a run whose lease expired without an outcome.
+    pub taken_over: bool,
+}
+
 /// PostgreSQL: the oldest queued job, or else a running one whose lease has expired by the
-/// database's clock, claimed by `owner` in one statement (`FOR UPDATE SKIP LOCKED`).
+/// database's clock, claimed by `owner` in one statement (`FOR UPDATE SKIP LOCKED`); with
+/// whether it was such a takeover.
 async fn claim_postgres(
     p: &PgPool,
     owner: &str,
     lease_ms: i64,
     now: i64,
-) -> Result<Option<String>> {
+) -> Result<Option<(String, bool)>> {
     let row = sqlx::query(concat!(
         "WITH c AS (SELECT id, status AS was FROM jobs WHERE status = 'queued' ",
         "OR (status = 'running' AND lease_expires_at < ",
@@ -665,10 +686,11 @@ async fn claim_postgres(
         return Ok(None);
     };
     let (id, was): (String, String) = (r.try_get("id")?, r.try_get("was")?);
-    if was == "running" {
+    let taken_over = was == "running";
+    if taken_over {
         tracing::warn!(job = %id, owner, "lease expired without an outcome; job taken over");
     }
-    Ok(Some(id))
+    Ok(Some((id, taken_over)))
 }
 
 /// SQLite: the oldest queued job claimed by `owner`.

@@ -46,7 +46,7 @@ use engine::{DbPool, on_pool};
 
 pub use copy::Copied;
 pub use error::{Result, StoreError};
-pub use jobs::Outcome;
+pub use jobs::{Claim, Outcome};
 pub use limits::{
     MAX_LABEL_BYTES, MAX_METADATA_BYTES, MAX_SETTINGS_BYTES, check_labels, check_settings,
     check_submission,

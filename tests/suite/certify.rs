@@ -295,6 +295,106 @@ fn metadata_fills_declared_settings() {
     );
 }
 
+/// A whole number written as a float (`2.0`, `1e3`, a writer's `40.0`) is that number
+/// wherever a count goes, from `--set`, a config file or the metadata; a fraction still is
+/// not one.
+#[test]
+fn whole_numbers_written_as_floats_are_counts() {
+    let c = resolve(&["stages=2.0", "seed=1e3", "time_limit=40.0"]).unwrap();
+    assert_eq!((c.stages, c.seed, c.time_limit), (2, 1000, Some(40)));
+    let meta = json!({"max_episode_steps": 40.0})
+        .as_object()
+        .unwrap()
+        .clone();
+    let c = config::resolve(&ConfigSources::default(), &meta).unwrap();
+    assert_eq!(c.time_limit, Some(40));
+    let e = resolve(&["stages=2.5"]).unwrap_err().to_string();
+    assert!(e.contains("2.5 is not a whole number"), "{e}");
+}
+
+/// Two settings of one source that contradict each other are refused, naming both, rather
+/// than one dropped in silence: a list of `portions` with another `portion_schedule`, or
+/// `stages` other than the list's length. Across sources the later wins, as for any key.
+#[test]
+fn contradicting_settings_of_one_source_are_refused() {
+    let e = resolve(&["portions=0.5,1", "portion_schedule=geometric"]).unwrap_err();
+    assert!(
+        matches!(e, ConfigError::Contradiction { .. })
+            && e.to_string()
+                .contains("`portions` contradicts `portion_schedule` in the --set arguments"),
+        "{e}"
+    );
+    let e = resolve(&["portions=geometric", "portion_schedule=paper"]).unwrap_err();
+    assert!(e.to_string().contains("contradicts"), "{e}");
+    let e = resolve(&["stages=4", "portions=0.5,1"])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("4 stages, but `portions` lists 2 cumulative fractions"),
+        "{e}"
+    );
+    // Agreeing spellings are no contradiction; a later source overrides an earlier one.
+    assert_eq!(
+        resolve(&["portions=0.5,1", "portion_schedule=explicit", "stages=2"])
+            .unwrap()
+            .stages,
+        2
+    );
+    let file = ConfigSources {
+        file: Some(json!({"portions": [0.5, 1.0]})),
+        sets: Vec::new(),
+    }
+    .with_sets(["portion_schedule=geometric", "stages=4"])
+    .unwrap();
+    let c = config::resolve(&file, &Map::new()).unwrap();
+    assert_eq!(
+        (c.portion_schedule, c.stages),
+        (config::Schedule::Geometric, 4)
+    );
+    let both_in_file = ConfigSources {
+        file: Some(json!({"portions": [0.5, 1.0], "portion_schedule": "geometric"})),
+        sets: Vec::new(),
+    };
+    let e = config::resolve(&both_in_file, &Map::new()).unwrap_err();
+    assert!(e.to_string().contains("in the config file"), "{e}");
+}
+
+/// The upload's metadata and a config file are held to what they say: an `env_id` that is
+/// no string is an error (the stride is chosen from it), in any case (`ant-v4` is Ant's);
+/// an inverted `return_range` says it came from the metadata; an empty section of a config
+/// file sets nothing, and a file that is no object says what it is.
+#[test]
+fn metadata_and_config_files_are_held_to_their_words() {
+    let meta = |v: Value| v.as_object().unwrap().clone();
+    let e = config::resolve(&ConfigSources::default(), &meta(json!({"env_id": 5})))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("metadata `env_id` is 5, not a string"), "{e}");
+    let c = config::resolve(
+        &ConfigSources::default(),
+        &meta(json!({"env_id": "ant-v4"})),
+    )
+    .unwrap();
+    assert_eq!(c.stride, 5);
+    let e = config::resolve(
+        &ConfigSources::default(),
+        &meta(json!({"return_range": [50, 0]})),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("return_range") && e.contains("the upload's metadata `return_range`"),
+        "{e}"
+    );
+    assert!(config::check_file(&json!({"planning": {}, "loss": {"clip": 10}})).is_ok());
+    let e = config::check_file(&json!([1])).unwrap_err().to_string();
+    assert!(
+        e.starts_with("the config file must hold a JSON object of settings")
+            && e.ends_with("not an array"),
+        "{e}"
+    );
+}
+
 /// A value of the wrong kind is explained in the setting's words, not serde's ("expected
 /// usize"), naming the offending item of a list; numbers print in their short form.
 #[test]

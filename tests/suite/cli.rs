@@ -92,6 +92,34 @@ fn an_unwritable_out_exits_2_before_the_fit() {
     assert!(left.is_empty(), "a failed run left {left:?}");
 }
 
+/// A `--gate` that could only be inconclusive is refused (exit 2) before anything is read or
+/// fitted: a comparison statement without `--incumbent`, a required setting no
+/// certificate has (with the closest one), a requirement word given twice. The validation
+/// path does not exist, so an error naming the gate shows it came first.
+#[test]
+fn a_gate_that_cannot_be_judged_exits_2_before_the_fit() {
+    let missing = tmp("gate-first").join("missing.jsonl");
+    for (gate, says) in [
+        (
+            "comparison.return_difference_lower_bound>=0",
+            "a comparison statement needs --incumbent ROLLOUTS",
+        ),
+        (
+            "value_risk.bound<=1 require=Loss.Clip:100",
+            "did you mean `loss.clip`?",
+        ),
+        (
+            "value_risk.bound<=1 allow=iid_episodes allow=iid_transitions",
+            "`allow` is given twice",
+        ),
+    ] {
+        let o = riskcert(&["certify", missing.to_str().unwrap(), "--gate", gate]);
+        assert_eq!(o.status.code(), Some(2), "{gate}: {}", text(&o));
+        assert!(text(&o).contains(says), "{gate}: {}", text(&o));
+        assert!(!text(&o).contains("missing.jsonl"), "{gate}: {}", text(&o));
+    }
+}
+
 /// The memory estimate that `certify` checks against the machine and the service against
 /// `--max-job-memory` is an upper estimate of the measured peak, and not a loose one: on
 /// one and two threads, for a network whose parameters dominate the memory (1024 × 1024,

@@ -231,6 +231,23 @@ fn absent_statement_is_inconclusive_and_quotes_the_note() {
     assert!(v.reason.contains("null"), "{}", v.reason);
 }
 
+/// A confidence just under `min_confidence` is written in full on both sides, never as
+/// "0.965 < 0.965".
+#[test]
+fn a_confidence_just_short_is_written_in_full() {
+    let g = gate::parse_gate("value_risk.bound<=1 min_confidence=0.9650000001").unwrap();
+    let mut c = cert();
+    c["value_risk"]["confidence"] = json!(0.965);
+    let v = g.evaluate(&c);
+    assert_eq!(v.verdict, Verdict::Inconclusive, "{}", v.reason);
+    assert!(
+        v.reason
+            .contains("confidence 0.965 < min_confidence 0.9650000001"),
+        "{}",
+        v.reason
+    );
+}
+
 /// The F10 game (δ = 0.9, δ_mc = 0.05, i.i.d. transitions, clip 1e15) is inconclusive under
 /// the default requirements, naming the confidence and the assumption; it passes only for a
 /// gate that explicitly accepts both, and a required clip refuses it again.
@@ -720,8 +737,25 @@ fn parse_gate_reads_requirements() {
             "`min_confidence` is given twice",
         ),
         (
-            "value_risk.bound<=1 require=loss.clip:1 require=config.loss.clip:2",
+            "value_risk.bound<=1 require=loss.clip:1,config.loss.clip:2",
             "config.loss.clip is required twice",
+        ),
+        (
+            "value_risk.bound<=1 require=loss.clip:1 require=seed:2",
+            "`require` is given twice; give it once (a list separated by commas)",
+        ),
+        (
+            "value_risk.bound<=1 allow=iid_episodes allow=iid_transitions",
+            "`allow` is given twice",
+        ),
+        // A setting no certificate has is named before anything is fitted.
+        (
+            "value_risk.bound<=1 require=Loss.Clip:100",
+            "unknown config key `Loss.Clip`; did you mean `loss.clip`?",
+        ),
+        (
+            "value_risk.bound<=1 require=bogus.key:5",
+            "unknown config key `bogus.key`",
         ),
         (
             "value_risk.bound<=1 allow=iid_transition",

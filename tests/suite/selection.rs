@@ -495,6 +495,7 @@ fn standardization_advice_fits_the_portion_count() {
     let advice = |extra: &[&str]| run(&v, None, SMALL, extra).unwrap_err().to_string();
     let one = advice(&[
         "method=recursive",
+        "stages=1",
         "portions=1",
         "bound_start=1",
         "model.standardize=first_portion",

@@ -87,6 +87,22 @@ fn parse_set_value(key: &str, raw: &str) -> Value {
     serde_json::from_str::<Value>(raw).unwrap_or_else(|_| Value::String(raw.to_string()))
 }
 
+/// `value` with every number that is a whole number written as a float (`2.0`, `1e3`,
+/// `40.0` from a writer that stores every number as a float) as that whole number, so that
+/// a count accepts it; only up to 2^53, where floats stop being exact integers.
+fn whole_numbers(value: Value) -> Value {
+    match value {
+        Value::Number(n) if n.is_f64() => match n.as_f64() {
+            Some(x) if x.fract() == 0.0 && x.abs() <= 9_007_199_254_740_992.0 => {
+                Value::from(x as i64)
+            }
+            _ => Value::Number(n),
+        },
+        Value::Array(items) => Value::Array(items.into_iter().map(whole_numbers).collect()),
+        other => other,
+    }
+}
+
 fn flatten(v: &Value, prefix: &str, out: &mut Vec<(String, Value)>) {
     match v {
         Value::Object(m) if !m.is_empty() || prefix.is_empty() => {
@@ -109,6 +125,11 @@ struct Resolver {
     known: Vec<String>,
     /// Keys the user gave explicitly (metadata never overrides those).
     explicit: Vec<String>,
+    /// Every setting as the user wrote it, with the source it came from (0 the config
+    /// file, 1 the `--set`s), for [`contradictions`].
+    written: Vec<(String, usize, Value)>,
+    /// The source being applied.
+    layer: usize,
 }
 
 impl Resolver {
@@ -120,10 +141,14 @@ impl Resolver {
             tree,
             known,
             explicit: Vec::new(),
+            written: Vec::new(),
+            layer: 0,
         }
     }
 
     fn apply(&mut self, key: &str, value: Value) -> Result<()> {
+        self.written
+            .push((key.to_string(), self.layer, whole_numbers(value.clone())));
         // A list key given one number is the list of that number (`model.hidden=64`, a
         // single portion `portions=1`).
         let value = match value {
@@ -158,6 +183,7 @@ impl Resolver {
     }
 
     fn set_raw(&mut self, key: &str, value: Value) -> Result<()> {
+        let value = whole_numbers(value);
         let unknown = || ConfigError::UnknownKey {
             key: key.to_string(),
             suggestion: closest_key(key, &self.known),
@@ -191,6 +217,20 @@ impl Resolver {
     }
 }
 
+/// Whether `key` (a dot path, e.g. `loss.clip`) is a setting of the resolved config; else
+/// the [`ConfigError::UnknownKey`] that names the closest known one.
+pub fn check_setting(key: &str) -> Result<()> {
+    let r = Resolver::new(Preset::Tight);
+    if r.known.iter().any(|k| k == key) {
+        return Ok(());
+    }
+    Err(ConfigError::UnknownKey {
+        key: key.to_string(),
+        suggestion: closest_key(key, &r.known),
+        known: r.known.join(", "),
+    })
+}
+
 /// The config file's own mistakes, found without the other sources so that the caller can
 /// name the file: not an object, an unknown key, a value of the wrong kind, a setting given
 /// both as a dotted key and nested. What only the combination of sources decides (a range
@@ -206,15 +246,19 @@ pub fn check_file(file: &Value) -> Result<()> {
 
 fn apply_file(r: &mut Resolver, file: &Value) -> Result<()> {
     if !file.is_object() {
-        return Err(ConfigError::BadValue {
-            key: "(config file)".into(),
-            reason: "the config file must hold a JSON object".into(),
-        });
+        return Err(ConfigError::NotAnObject(json_kind(file)));
     }
     let mut pairs = Vec::new();
     flatten(file, "", &mut pairs);
     let mut seen = std::collections::HashSet::new();
     for (k, v) in pairs {
+        // An empty section (`"planning": {}`) sets nothing.
+        let section = format!("{k}.");
+        if v.as_object().is_some_and(Map::is_empty)
+            && r.known.iter().any(|known| known.starts_with(&section))
+        {
+            continue;
+        }
         if !seen.insert(k.clone()) {
             // `{"loss.clip": 1000, "loss": {"clip": 500000}}`: one setting, two values.
             return Err(ConfigError::BadValue {
@@ -227,6 +271,18 @@ fn apply_file(r: &mut Resolver, file: &Value) -> Result<()> {
         r.apply(&k, v)?;
     }
     Ok(())
+}
+
+/// What kind of JSON value `v` is, for messages ("an array").
+fn json_kind(v: &Value) -> &'static str {
+    match v {
+        Value::Null => "null",
+        Value::Bool(_) => "a boolean",
+        Value::Number(_) => "a number",
+        Value::String(_) => "a string",
+        Value::Array(_) => "an array",
+        Value::Object(_) => "an object",
+    }
 }
 
 fn find_preset(sources: &ConfigSources) -> Result<Preset> {
@@ -258,10 +314,12 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
     if let Some(file) = &sources.file {
         apply_file(&mut r, file)?;
     }
+    r.layer = 1;
     for (k, v) in &sources.sets {
         let value = parse_set_value(k, v);
         r.apply(k, value)?;
     }
+    contradictions(&r.written)?;
     // Declared facts from the upload's metadata fill what the user left unset.
     let meta_keys = [
         ("return_range", "return_range"),
@@ -284,10 +342,20 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
         }
     }
     if !r.is_explicit("stride")
-        && let Some(env) = metadata.get("env_id").and_then(Value::as_str)
+        && let Some(env) = metadata.get("env_id").filter(|v| !v.is_null())
     {
-        // The paper's strides: 5 for Ant and HalfCheetah, 3 otherwise.
-        let s = if env.starts_with("Ant") || env.starts_with("HalfCheetah") {
+        let Some(env) = env.as_str() else {
+            return Err(ConfigError::BadValue {
+                key: "stride".into(),
+                reason: format!(
+                    "the upload's metadata `env_id` is {env}, not a string, and the stride is \
+                     chosen from it; fix it there, or give `stride`"
+                ),
+            });
+        };
+        // The paper's strides: 5 for Ant and HalfCheetah, 3 otherwise (in any case).
+        let env = env.to_ascii_lowercase();
+        let s = if env.starts_with("ant") || env.starts_with("halfcheetah") {
             5
         } else {
             3
@@ -322,6 +390,92 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
         // Prior on the first portions, statements on the last two (the reference design).
         c.bound_start = c.stages.saturating_sub(1).max(2).min(c.stages.max(1));
     }
-    validate(&c)?;
+    if c.portion_schedule == Schedule::Explicit
+        && let Some(stages) = last_written(&r.written, "stages").and_then(Value::as_u64)
+        && stages != c.portions.len() as u64
+    {
+        return Err(ConfigError::BadValue {
+            key: "stages".into(),
+            reason: format!(
+                "{stages} stages, but `portions` lists {} cumulative fractions (with a list, \
+                 the stages are its length); give one of them",
+                c.portions.len()
+            ),
+        });
+    }
+    // A range check of a value the metadata gave says where it came from.
+    validate(&c).map_err(|e| match e {
+        ConfigError::BadValue { key, reason }
+            if !r.is_explicit(&key) && from_metadata(&key, metadata).is_some() =>
+        {
+            let meta = from_metadata(&key, metadata).unwrap_or_default();
+            ConfigError::BadValue {
+                reason: format!(
+                    "{reason} (the value is the upload's metadata `{meta}`; fix it there, or give `{key}` to override it)"
+                ),
+                key,
+            }
+        }
+        other => other,
+    })?;
     Ok(c)
+}
+
+/// The metadata field a setting takes its default from, when the upload declares it.
+fn from_metadata(key: &str, metadata: &Map<String, Value>) -> Option<&'static str> {
+    let meta = match key {
+        "return_range" => "return_range",
+        "time_limit" => "max_episode_steps",
+        _ => return None,
+    };
+    metadata.get(meta).filter(|v| !v.is_null()).map(|_| meta)
+}
+
+/// The value last written for `key`, in any source.
+fn last_written<'a>(written: &'a [(String, usize, Value)], key: &str) -> Option<&'a Value> {
+    written
+        .iter()
+        .rev()
+        .find(|(k, _, _)| k == key)
+        .map(|(_, _, v)| v)
+}
+
+/// Settings of one source that contradict each other: `portions` (a list, or a schedule's
+/// name) and `portion_schedule` naming another schedule. Across sources the later one
+/// wins, as for any key (`--set portion_schedule=geometric` over a file's list); within
+/// one, the one applied last would silently drop the other.
+fn contradictions(written: &[(String, usize, Value)]) -> Result<()> {
+    for layer in [0, 1] {
+        let last = |key: &str| {
+            written
+                .iter()
+                .rev()
+                .find(|(k, l, _)| k == key && *l == layer)
+                .map(|(_, _, v)| v)
+        };
+        let (Some(portions), Some(schedule)) = (last("portions"), last("portion_schedule")) else {
+            continue;
+        };
+        let named = |v: &Value| serde_json::from_value::<Schedule>(v.clone()).ok();
+        let implied = match portions {
+            Value::String(_) => named(portions),
+            _ => Some(Schedule::Explicit),
+        };
+        if implied != named(schedule) {
+            return Err(ConfigError::Contradiction {
+                key: "portions".into(),
+                other: "portion_schedule".into(),
+                source_name: if layer == 0 {
+                    "the config file"
+                } else {
+                    "the --set arguments"
+                },
+                reason: format!(
+                    "`portions` is {portions} and `portion_schedule` is {schedule} (a list of \
+                     portions is the `explicit` schedule)"
+                ),
+            });
+        }
+    }
+    Ok(())
 }

@@ -18,7 +18,7 @@ mod validate;
 pub use choices::{
     Backend, FailureEvent, LossKind, MeanInit, Method, Preset, SampleUnit, Schedule, Standardize,
 };
-pub use keys::{ConfigSources, check_file, resolve};
+pub use keys::{ConfigSources, check_file, check_setting, resolve};
 pub use schedule::schedule_fractions;
 pub(super) use validate::bad;
 
@@ -43,6 +43,24 @@ pub enum ConfigError {
         /// The dot path.
         key: String,
         /// What is wrong with it.
+        reason: String,
+    },
+    /// A config file that holds something other than a JSON object.
+    #[error(
+        "the config file must hold a JSON object of settings, e.g. {{\"loss\": {{\"clip\": 500000}}}}, not {0}"
+    )]
+    NotAnObject(&'static str),
+    /// Two settings of one source that contradict each other (`portions=0.5,1` with
+    /// `portion_schedule=geometric`): neither is dropped in silence.
+    #[error("`{key}` contradicts `{other}` in {source_name}: {reason}; give one of them")]
+    Contradiction {
+        /// The setting named first.
+        key: String,
+        /// The setting it contradicts.
+        other: String,
+        /// Where both were given (`the config file`, `the --set arguments`).
+        source_name: &'static str,
+        /// How they disagree.
         reason: String,
     },
     /// A `--set` argument without `=`.

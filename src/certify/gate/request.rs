@@ -162,20 +162,26 @@ pub fn parse_gate(s: &str) -> Result<Gate, String> {
     let (condition, rest) = split_condition(s);
     let (metric, target) = parse_condition(condition.trim())?;
     let mut requirements = Requirements::default();
-    let mut confidence_given = false;
+    let mut given = std::collections::BTreeSet::new();
     // Words split at whitespace outside brackets, so that a list value may hold spaces
     // (`require=model.hidden:[256, 256]`).
     for t in super::requirements::split_outside_brackets(rest, char::is_whitespace) {
         let done = match t.split_once('=') {
-            Some(("min_confidence", _)) if confidence_given => {
-                Err("`min_confidence` is given twice; give it once".to_string())
+            Some((word @ ("min_confidence" | "allow" | "require"), _)) if !given.insert(word) => {
+                Err(format!(
+                    "`{word}` is given twice; give it once (a list separated by commas)"
+                ))
             }
-            Some(("min_confidence", v)) => {
-                confidence_given = true;
-                requirements.set_min_confidence(v)
-            }
+            Some(("min_confidence", v)) => requirements.set_min_confidence(v),
             Some(("allow", v)) => requirements.add_allowed(v),
-            Some(("require", v)) => requirements.add_required(v),
+            Some(("require", v)) => requirements.add_required(v).and_then(|()| {
+                // A setting no certificate has would leave the gate inconclusive after
+                // the whole fit: name it now.
+                requirements.settings.iter().try_for_each(|r| {
+                    crate::certify::config::check_setting(&r.key)
+                        .map_err(|e| format!("`require`: {e}"))
+                })
+            }),
             _ => Err(format!(
                 "after the condition come only min_confidence=C, allow=ASSUMPTION,… and \
                  require=KEY:VALUE,… (no spaces around `=`); got {t:?}"

@@ -10,7 +10,7 @@ use std::collections::BTreeSet;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use super::fmt_num;
+use super::{fmt_num, fmt_pair};
 
 /// The confidence a gate asks for unless told otherwise.
 pub const DEFAULT_MIN_CONFIDENCE: f64 = 0.95;
@@ -191,22 +191,14 @@ impl Requirements {
     fn check_confidence(&self, metric: &str, confidence: Option<f64>) -> RequirementResult {
         let min = self.min_confidence;
         let (met, detail) = match confidence {
-            Some(c) if c >= min - CONFIDENCE_SLACK => (
-                true,
-                format!(
-                    "confidence {} ≥ min_confidence {}",
-                    fmt_num(c),
-                    fmt_num(min)
-                ),
-            ),
-            Some(c) => (
-                false,
-                format!(
-                    "confidence {} < min_confidence {}",
-                    fmt_num(c),
-                    fmt_num(min)
-                ),
-            ),
+            Some(c) if c >= min - CONFIDENCE_SLACK => {
+                let (c, min) = fmt_pair(c, min);
+                (true, format!("confidence {c} ≥ min_confidence {min}"))
+            }
+            Some(c) => {
+                let (c, min) = fmt_pair(c, min);
+                (false, format!("confidence {c} < min_confidence {min}"))
+            }
             None => (
                 false,
                 format!(

@@ -1,11 +1,14 @@
 //! Durability across crashes: after `kill -9` a restarted server finishes each job exactly
-//! once, and a dead process's lease expires while a live one's job finishes.
+//! once, and a dead process's lease expires while a live one's job finishes (and counts
+//! the takeover).
 
 use std::time::Duration;
 
 use serde_json::Value;
 
-use crate::support::server::{Server, get_json, submit_example, temp_dir, wait_job, wait_terminal};
+use crate::support::server::{
+    Server, get_json, http, submit_example, temp_dir, wait_job, wait_terminal,
+};
 
 /// `kill -9` in the middle of a fit, restart on the same data directory: the job is
 /// re-queued, runs again and ends exactly once, with exactly one certificate.
@@ -88,6 +91,13 @@ fn a_dead_processs_lease_expires_and_a_live_one_finishes_the_job() {
     let done = wait_terminal(&live.url, &id, Duration::from_secs(300));
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(done["attempts"], 2, "{done}");
+    // The live process counts the takeover: the dead one can count nothing.
+    let metrics = http(&live.url, "GET", "/metrics", &[], b"");
+    let metrics = String::from_utf8_lossy(&metrics.body);
+    assert!(
+        metrics.contains("\nriskcert_jobs_taken_over_total 1\n"),
+        "{metrics}"
+    );
     let certs = get_json(&live.url, "/certificates?limit=500", 200);
     let mine = certs["items"]
         .as_array()
