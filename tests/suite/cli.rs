@@ -120,6 +120,55 @@ fn a_gate_that_cannot_be_judged_exits_2_before_the_fit() {
     }
 }
 
+/// A run estimated to take over ten minutes says so on stderr before its fit (the CLI has
+/// no cost cap, so a typo such as `train.epochs=100000` would otherwise run for a day
+/// without a word); the process is killed once it has said it. The defaults say nothing.
+#[test]
+fn a_run_estimated_to_take_hours_says_so_before_the_fit() {
+    use std::io::{BufRead, BufReader};
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(["certify", example_validation().to_str().unwrap()])
+        .args(["--set", "loss.clip=500000", "--set", "train.epochs=100000"])
+        .args([
+            "--set",
+            "train.early_stopping=false",
+            "--set",
+            "train.max_steps=null",
+        ])
+        .args(["--threads", "1"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let first = BufReader::new(child.stderr.take().unwrap())
+        .lines()
+        .next()
+        .and_then(Result::ok)
+        .unwrap_or_default();
+    let _ = child.kill();
+    let _ = child.wait();
+    assert!(
+        first.starts_with("note: these settings are estimated at up to ")
+            && first.contains(" h on 1 thread(s)")
+            && first.ends_with("; Ctrl-C stops it"),
+        "{first}"
+    );
+    let quick = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "loss.clip=500000",
+        "--set",
+        "baselines=false",
+    ]);
+    assert!(quick.status.success(), "{}", text(&quick));
+    assert!(
+        !String::from_utf8_lossy(&quick.stderr).contains("estimated at"),
+        "{}",
+        text(&quick)
+    );
+}
+
 /// The memory estimate that `certify` checks against the machine and the service against
 /// `--max-job-memory` is an upper estimate of the measured peak, and not a loose one: on
 /// one and two threads, for a network whose parameters dominate the memory (1024 × 1024,
