@@ -304,6 +304,14 @@ fn check_declared_facts(
     let range = |set: &RolloutSet| {
         declared(set, "return_range").and_then(|v| serde_json::from_value::<[f64; 2]>(v).ok())
     };
+    if let Some(v) = declared(incumbent, "return_range")
+        && !range(incumbent).is_some_and(|[lo, hi]| lo < hi)
+    {
+        return Err(CertifyError::Data(format!(
+            "the incumbent rollouts declare return_range {v}, which is no range [MIN, MAX] with \
+             MIN < MAX: fix their metadata"
+        )));
+    }
     // A range given in the settings declares both policies' range (as it overrides the
     // candidate's metadata); one taken from the candidate's metadata is the candidate's word
     // alone, which the incumbent's own declaration must fit in.
@@ -313,10 +321,15 @@ fn check_declared_facts(
         && applied_is_candidates
         && (lo < a || hi > b)
     {
+        let show = super::show::shortest;
         return Err(CertifyError::Data(format!(
-            "the incumbent rollouts declare return_range [{lo}, {hi}], outside the range [{a}, {b}] the comparison \
+            "the incumbent rollouts declare return_range [{}, {}], outside the range [{}, {}] the comparison \
              applies to both policies (the candidate's declaration): declare one that holds for both \
-             (--set return_range=MIN,MAX)"
+             (the setting return_range=MIN,MAX)",
+            show(lo),
+            show(hi),
+            show(a),
+            show(b)
         )));
     }
     Ok(())

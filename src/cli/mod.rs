@@ -47,11 +47,17 @@ pub(crate) fn parse_threads(s: &str) -> Result<u16, String> {
 pub(crate) const MAX_INCUMBENT_ID_CHARS: usize = 200;
 
 /// An incumbent's certificate id (`--incumbent-id`): 1 to [`MAX_INCUMBENT_ID_CHARS`]
-/// characters, none of them a control character or a bidirectional-text control (a newline
-/// would let the id print lines of its own in the summary, `gate: PASS` say; U+202E would
-/// reorder what follows it), and not only spaces.
+/// characters, none of them a control character, a bidirectional-text control, an
+/// invisible formatting character or a line separator (a newline or U+2028 would let the
+/// id print lines of its own in the summary, `gate: PASS` say; U+202E would reorder what
+/// follows it; U+200B would hide in it), and not only spaces.
 pub(crate) fn parse_incumbent_id(s: &str) -> Result<String, String> {
-    let bidi = |c: char| matches!(c, '\u{061C}' | '\u{200E}' | '\u{200F}' | '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}');
+    // Bidirectional controls, zero-width and invisible formatting characters, the line and
+    // paragraph separators, the byte-order mark and the soft hyphen.
+    let bidi = |c: char| {
+        matches!(c, '\u{00AD}' | '\u{061C}' | '\u{200B}'..='\u{200F}' | '\u{2028}'..='\u{202E}'
+            | '\u{2060}'..='\u{2069}' | '\u{FEFF}')
+    };
     if s.trim().is_empty() {
         return Err("give the incumbent's certificate id (it is empty)".into());
     }

@@ -249,16 +249,21 @@ fn private_db_file(path: &Path) -> Result<()> {
     }
 }
 
-/// The setting of a SQLite URL that makes the database read-only (`mode=ro`,
-/// `immutable=1` or `immutable=true`), if it has one. Refusing it up front keeps a server
-/// from starting on a store it cannot write to (its first job would fail, and a missing
-/// file would be created before SQLite refused it).
-fn read_only_setting(url: &str) -> Option<String> {
-    let (_, query) = url.split_once('?')?;
-    query
-        .split('&')
-        .find(|pair| matches!(*pair, "mode=ro" | "immutable=1" | "immutable=true"))
-        .map(str::to_string)
+/// The setting that makes these SQLite options read-only (`mode=ro`, or `immutable`), if
+/// any, read from the options as sqlx parsed them (so that a percent-encoded `mode=r%6F`
+/// is caught too). Refusing it up front keeps a server from starting on a store it cannot
+/// write to (its first job would fail, and a missing file would be created before SQLite
+/// refused it).
+fn read_only_setting(options: &SqliteConnectOptions) -> Option<String> {
+    use sqlx::ConnectOptions;
+    options
+        .to_url_lossy()
+        .query_pairs()
+        .find_map(|(k, v)| match (&*k, &*v) {
+            ("mode", "ro") => Some("mode=ro".to_string()),
+            ("immutable", "true") => Some("immutable".to_string()),
+            _ => None,
+        })
 }
 
 /// Open the SQLite database (WAL, `synchronous=FULL`, foreign keys, a bounded WAL) and
@@ -268,7 +273,7 @@ async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx
         Some(url) => SqliteConnectOptions::from_str(url)?,
         None => SqliteConnectOptions::new().filename(data_dir.join("riskcert.db")),
     };
-    if let Some(setting) = database_url.and_then(read_only_setting) {
+    if let Some(setting) = read_only_setting(&options) {
         return Err(StoreError::ReadOnly { setting });
     }
     let in_memory =

@@ -296,10 +296,20 @@ fn metadata_fills_declared_settings() {
 }
 
 /// A whole number written as a float (`2.0`, `1e3`, a writer's `40.0`) is that number
-/// wherever a count goes, from `--set`, a config file or the metadata; a fraction still is
-/// not one.
+/// wherever a count goes, from `--set`, a config file or the metadata; a fraction, a float
+/// at or past 2^53, and an object are not.
 #[test]
 fn whole_numbers_written_as_floats_are_counts() {
+    // An object is no value of any setting (it used to panic restoring the old value).
+    for set in ["seed={}", "loss.clip={}", "return_range={}"] {
+        let e = resolve(&[set]).unwrap_err().to_string();
+        assert!(
+            e.contains("{} is an object, not a value of this setting"),
+            "{set}: {e}"
+        );
+    }
+    // 2^53 + 1 written as a float reads as 2^53: not taken for a count.
+    assert!(resolve(&["seed=9007199254740993.0"]).is_err());
     let c = resolve(&["stages=2.0", "seed=1e3", "time_limit=40.0"]).unwrap();
     assert_eq!((c.stages, c.seed, c.time_limit), (2, 1000, Some(40)));
     let meta = json!({"max_episode_steps": 40.0})
@@ -320,8 +330,9 @@ fn contradicting_settings_of_one_source_are_refused() {
     let e = resolve(&["portions=0.5,1", "portion_schedule=geometric"]).unwrap_err();
     assert!(
         matches!(e, ConfigError::Contradiction { .. })
-            && e.to_string()
-                .contains("`portions` contradicts `portion_schedule` in the --set arguments"),
+            && e.to_string().contains(
+                "`portions` contradicts `portion_schedule` in the settings given one by one"
+            ),
         "{e}"
     );
     let e = resolve(&["portions=geometric", "portion_schedule=paper"]).unwrap_err();
@@ -347,6 +358,14 @@ fn contradicting_settings_of_one_source_are_refused() {
     .with_sets(["portion_schedule=geometric", "stages=4"])
     .unwrap();
     let c = config::resolve(&file, &Map::new()).unwrap();
+    // A list given after a file's `stages` sets the stages (the re-probe's regression).
+    let later_list = ConfigSources {
+        file: Some(json!({"stages": 2, "portion_schedule": "geometric"})),
+        sets: Vec::new(),
+    }
+    .with_sets(["portions=0.25,0.5,1"])
+    .unwrap();
+    assert_eq!(config::resolve(&later_list, &Map::new()).unwrap().stages, 3);
     assert_eq!(
         (c.portion_schedule, c.stages),
         (config::Schedule::Geometric, 4)

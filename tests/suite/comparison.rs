@@ -246,8 +246,8 @@ fn an_incumbent_repeating_the_candidate_is_refused() {
 /// An incumbent whose own declarations make it incomparable under the candidate's settings
 /// is refused, saying which: another task (`env_id`) or horizon (`max_episode_steps`; `40`
 /// and `40.0` are the same), an episode longer than the applied `time_limit`, or a declared
-/// `return_range` that the candidate's declared range, applied to both, does not contain (a
-/// range given in the settings declares both). What agrees, or what only one side
+/// `return_range` that is no range or that the candidate's declared range, applied to both,
+/// does not contain (a range given in the settings declares both). What agrees, or what only one side
 /// declares, is compared.
 #[test]
 fn an_incumbent_declaring_another_task_horizon_or_range_is_refused() {
@@ -281,6 +281,14 @@ fn an_incumbent_declaring_another_task_horizon_or_range_is_refused() {
         (
             declaring(&[("return_range", serde_json::json!([-5.0, 10.0]))]),
             "declare return_range [-5, 10], outside the range [0, 10]",
+        ),
+        (
+            declaring(&[("return_range", serde_json::json!([10, 0]))]),
+            "declare return_range [10,0], which is no range [MIN, MAX] with MIN < MAX",
+        ),
+        (
+            declaring(&[("return_range", serde_json::json!("[0,10]"))]),
+            "which is no range",
         ),
     ];
     for (inc, says) in refused {
@@ -462,6 +470,15 @@ fn incumbent_id_is_recorded_and_needs_an_incumbent() {
                 "abc\u{202E}SSAP",
             ],
             "the id holds the control character '\\u{202e}'",
+        ),
+        (
+            [
+                "--incumbent",
+                inc.to_str().unwrap(),
+                "--incumbent-id",
+                "abc\u{2028}gate: PASS",
+            ],
+            "the id holds the control character '\\u{2028}'",
         ),
         (
             [

@@ -758,6 +758,14 @@ fn parse_gate_reads_requirements() {
             "unknown config key `bogus.key`",
         ),
         (
+            "value_risk.bound<=1 require=",
+            "`require=` has nothing after it",
+        ),
+        (
+            "value_risk.bound<=1 allow=",
+            "`allow=` has nothing after it",
+        ),
+        (
             "value_risk.bound<=1 allow=iid_transition",
             "did you mean `iid_transitions`?",
         ),

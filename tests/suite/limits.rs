@@ -663,10 +663,13 @@ fn bad_admission_flags_stop_start_up() {
     // A read-only SQLite URL is refused before anything is opened or created: a server on
     // it would start and then fail every job it accepted.
     let missing = dir.join("none.db");
-    for query in ["mode=ro", "cache=shared&immutable=1"] {
+    for (query, setting) in [
+        ("mode=ro", "mode=ro"),
+        ("mode=r%6F", "mode=ro"),
+        ("cache=shared&immutable=1", "immutable"),
+    ] {
         let url = format!("sqlite://{}?{query}", missing.display());
         let err = serve(&["--database-url", &url], &dir.join("data"));
-        let setting = query.rsplit('&').next().unwrap();
         assert!(
             err.contains(&format!("asks for a read-only database (`{setting}`)")),
             "{err}"

@@ -89,11 +89,12 @@ fn parse_set_value(key: &str, raw: &str) -> Value {
 
 /// `value` with every number that is a whole number written as a float (`2.0`, `1e3`,
 /// `40.0` from a writer that stores every number as a float) as that whole number, so that
-/// a count accepts it; only up to 2^53, where floats stop being exact integers.
+/// a count accepts it; only below 2^53, from where a float no longer tells neighbouring
+/// integers apart (`9007199254740993.0` is read as …992).
 fn whole_numbers(value: Value) -> Value {
     match value {
         Value::Number(n) if n.is_f64() => match n.as_f64() {
-            Some(x) if x.fract() == 0.0 && x.abs() <= 9_007_199_254_740_992.0 => {
+            Some(x) if x.fract() == 0.0 && x.abs() < 9_007_199_254_740_992.0 => {
                 Value::from(x as i64)
             }
             _ => Value::Number(n),
@@ -191,6 +192,13 @@ impl Resolver {
         };
         if !self.known.iter().any(|k| k == key) {
             return Err(unknown());
+        }
+        if value.is_object() {
+            // Every setting is a leaf: an object (`seed={}`) is no value of any.
+            return Err(ConfigError::BadValue {
+                key: key.to_string(),
+                reason: format!("{value} is an object, not a value of this setting"),
+            });
         }
         let before = slot(&mut self.tree, key).ok_or_else(unknown)?;
         let old = std::mem::replace(before, value.clone());
@@ -390,8 +398,19 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
         // Prior on the first portions, statements on the last two (the reference design).
         c.bound_start = c.stages.saturating_sub(1).max(2).min(c.stages.max(1));
     }
+    // `stages` given with a list of portions, or after it: a list given in a later source
+    // than `stages` sets the stages (its length), as any later source wins.
+    let list_layer = r
+        .written
+        .iter()
+        .rev()
+        .find(|(k, _, v)| k == "portions" && v.is_array())
+        .map(|(_, l, _)| *l);
+    let stages_written = r.written.iter().rev().find(|(k, _, _)| k == "stages");
     if c.portion_schedule == Schedule::Explicit
-        && let Some(stages) = last_written(&r.written, "stages").and_then(Value::as_u64)
+        && let (Some(list_layer), Some((_, stages_layer, stages))) = (list_layer, stages_written)
+        && *stages_layer >= list_layer
+        && let Some(stages) = stages.as_u64()
         && stages != c.portions.len() as u64
     {
         return Err(ConfigError::BadValue {
@@ -431,15 +450,6 @@ fn from_metadata(key: &str, metadata: &Map<String, Value>) -> Option<&'static st
     metadata.get(meta).filter(|v| !v.is_null()).map(|_| meta)
 }
 
-/// The value last written for `key`, in any source.
-fn last_written<'a>(written: &'a [(String, usize, Value)], key: &str) -> Option<&'a Value> {
-    written
-        .iter()
-        .rev()
-        .find(|(k, _, _)| k == key)
-        .map(|(_, _, v)| v)
-}
-
 /// Settings of one source that contradict each other: `portions` (a list, or a schedule's
 /// name) and `portion_schedule` naming another schedule. Across sources the later one
 /// wins, as for any key (`--set portion_schedule=geometric` over a file's list); within
@@ -468,7 +478,7 @@ fn contradictions(written: &[(String, usize, Value)]) -> Result<()> {
                 source_name: if layer == 0 {
                     "the config file"
                 } else {
-                    "the --set arguments"
+                    "the settings given one by one (`--set`, or the query of `POST /jobs`)"
                 },
                 reason: format!(
                     "`portions` is {portions} and `portion_schedule` is {schedule} (a list of \

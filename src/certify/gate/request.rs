@@ -172,6 +172,14 @@ pub fn parse_gate(s: &str) -> Result<Gate, String> {
                     "`{word}` is given twice; give it once (a list separated by commas)"
                 ))
             }
+            Some((word @ ("allow" | "require"), "")) => Err(format!(
+                "`{word}=` has nothing after it; give {} or leave the word out",
+                if word == "allow" {
+                    "ASSUMPTION,…"
+                } else {
+                    "KEY:VALUE,…"
+                }
+            )),
             Some(("min_confidence", v)) => requirements.set_min_confidence(v),
             Some(("allow", v)) => requirements.add_allowed(v),
             Some(("require", v)) => requirements.add_required(v).and_then(|()| {
