@@ -328,7 +328,35 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
         r.apply(k, value)?;
     }
     contradictions(&r.written)?;
-    // Declared facts from the upload's metadata fill what the user left unset.
+    apply_metadata(&mut r, metadata)?;
+    let mut c = r.config();
+    derive(&r, &mut c)?;
+    stages_against_list(&r.written, &c)?;
+    // A range check of a value the metadata gave says where it came from.
+    validate(&c).map_err(|e| match e {
+        ConfigError::BadValue { key, reason } => match from_metadata(&key, metadata) {
+            Some(meta) if !r.is_explicit(&key) => ConfigError::BadValue {
+                reason: metadata_hint(&reason, meta, &key),
+                key,
+            },
+            _ => ConfigError::BadValue { key, reason },
+        },
+        other => other,
+    })?;
+    Ok(c)
+}
+
+/// `reason` saying that the value came from the upload's metadata field `meta` and how to
+/// override it with the setting `key`.
+fn metadata_hint(reason: &str, meta: &str, key: &str) -> String {
+    format!(
+        "{reason} (the value is the upload's metadata `{meta}`; fix it there, or give `{key}` to override it)"
+    )
+}
+
+/// Declared facts from the upload's metadata fill what the user left unset: `return_range`,
+/// `time_limit` (from `max_episode_steps`) and the stride (from `env_id`).
+fn apply_metadata(r: &mut Resolver, metadata: &Map<String, Value>) -> Result<()> {
     let meta_keys = [
         ("return_range", "return_range"),
         ("time_limit", "max_episode_steps"),
@@ -341,36 +369,41 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
             r.set_raw(key, v.clone()).map_err(|e| match e {
                 ConfigError::BadValue { key: bad, reason } => ConfigError::BadValue {
                     key: bad,
-                    reason: format!(
-                        "{reason} (the value is the upload's metadata `{meta}`; fix it there, or give `{key}` to override it)"
-                    ),
+                    reason: metadata_hint(&reason, meta, key),
                 },
                 other => other,
             })?;
         }
     }
-    if !r.is_explicit("stride")
-        && let Some(env) = metadata.get("env_id").filter(|v| !v.is_null())
-    {
-        let Some(env) = env.as_str() else {
-            return Err(ConfigError::BadValue {
-                key: "stride".into(),
-                reason: format!(
-                    "the upload's metadata `env_id` is {env}, not a string, and the stride is \
-                     chosen from it; fix it there, or give `stride`"
-                ),
-            });
-        };
-        // The paper's strides: 5 for Ant and HalfCheetah, 3 otherwise (in any case).
-        let env = env.to_ascii_lowercase();
-        let s = if env.starts_with("ant") || env.starts_with("halfcheetah") {
-            5
-        } else {
-            3
-        };
-        r.set_raw("stride", Value::from(s))?;
+    let Some(env) = metadata.get("env_id").filter(|v| !v.is_null()) else {
+        return Ok(());
+    };
+    if r.is_explicit("stride") {
+        return Ok(());
     }
-    let mut c = r.config();
+    let Some(env) = env.as_str() else {
+        return Err(ConfigError::BadValue {
+            key: "stride".into(),
+            reason: format!(
+                "the upload's metadata `env_id` is {env}, not a string, and the stride is \
+                 chosen from it; fix it there, or give `stride`"
+            ),
+        });
+    };
+    // The paper's strides: 5 for Ant and HalfCheetah, 3 otherwise (in any case).
+    let env = env.to_ascii_lowercase();
+    let stride = if env.starts_with("ant") || env.starts_with("halfcheetah") {
+        5
+    } else {
+        3
+    };
+    r.set_raw("stride", Value::from(stride))
+}
+
+/// The settings derived from others unless given: the time feature (on with a declared
+/// time limit under `tight`), the portions of a named schedule (or the stages of a list),
+/// and `bound_start` (1 under `paper`; the last two stages state under `tight`).
+fn derive(r: &Resolver, c: &mut Config) -> Result<()> {
     if !r.is_explicit("time_feature") && c.preset == Preset::Tight {
         c.time_feature = c.time_limit.is_some();
     }
@@ -398,15 +431,19 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
         // Prior on the first portions, statements on the last two (the reference design).
         c.bound_start = c.stages.saturating_sub(1).max(2).min(c.stages.max(1));
     }
-    // `stages` given with a list of portions, or after it: a list given in a later source
-    // than `stages` sets the stages (its length), as any later source wins.
-    let list_layer = r
-        .written
+    Ok(())
+}
+
+/// `stages` given with a list of `portions`, or in a later source than the list, must be
+/// the list's length; a list given in a later source than `stages` sets the stages, as any
+/// later source wins.
+fn stages_against_list(written: &[(String, usize, Value)], c: &Config) -> Result<()> {
+    let list_layer = written
         .iter()
         .rev()
         .find(|(k, _, v)| k == "portions" && v.is_array())
         .map(|(_, l, _)| *l);
-    let stages_written = r.written.iter().rev().find(|(k, _, _)| k == "stages");
+    let stages_written = written.iter().rev().find(|(k, _, _)| k == "stages");
     if c.portion_schedule == Schedule::Explicit
         && let (Some(list_layer), Some((_, stages_layer, stages))) = (list_layer, stages_written)
         && *stages_layer >= list_layer
@@ -422,22 +459,7 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
             ),
         });
     }
-    // A range check of a value the metadata gave says where it came from.
-    validate(&c).map_err(|e| match e {
-        ConfigError::BadValue { key, reason }
-            if !r.is_explicit(&key) && from_metadata(&key, metadata).is_some() =>
-        {
-            let meta = from_metadata(&key, metadata).unwrap_or_default();
-            ConfigError::BadValue {
-                reason: format!(
-                    "{reason} (the value is the upload's metadata `{meta}`; fix it there, or give `{key}` to override it)"
-                ),
-                key,
-            }
-        }
-        other => other,
-    })?;
-    Ok(c)
+    Ok(())
 }
 
 /// The metadata field a setting takes its default from, when the upload declares it.
