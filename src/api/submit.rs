@@ -227,8 +227,8 @@ async fn incumbent_of(st: &AppState, id: &str) -> Result<IncumbentUpload, ApiErr
 
 /// 422 when the candidate's upload is the incumbent's own (the comparison would set a
 /// policy against itself as if it were another), or when the incumbent's certificate
-/// records other dimensions than the candidate's rollouts have (the comparison would fail
-/// when the job runs). A copy of the incumbent's episodes in another encoding fails the job
+/// records other dimensions, or another declared `env_id` or `max_episode_steps`, than the
+/// candidate's rollouts have (the comparison would fail when the job runs). A copy of the incumbent's episodes in another encoding fails the job
 /// by the comparison's own check, naming the episodes.
 fn check_incumbent(inc: &IncumbentUpload, candidate: &RolloutSet) -> Result<(), ApiError> {
     if inc.sha256 == candidate.source.sha256 {
@@ -245,7 +245,14 @@ fn check_incumbent(inc: &IncumbentUpload, candidate: &RolloutSet) -> Result<(), 
                 inc.certificate_id, candidate.obs_dim, candidate.act_dim
             )))
         }
-        _ => Ok(()),
+        _ => {
+            certify::comparison::check_same_task(&candidate.metadata, &inc.metadata).map_err(|e| {
+                ApiError::Unprocessable(format!(
+                    "incumbent certificate {}: {e}",
+                    inc.certificate_id
+                ))
+            })
+        }
     }
 }
 

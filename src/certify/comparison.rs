@@ -280,16 +280,7 @@ fn check_declared_facts(
 ) -> Result<(), CertifyError> {
     let declared =
         |set: &RolloutSet, key: &str| set.metadata.get(key).filter(|v| !v.is_null()).cloned();
-    for key in ["env_id", "max_episode_steps"] {
-        if let (Some(c), Some(i)) = (declared(candidate, key), declared(incumbent, key))
-            && !same_value(&c, &i)
-        {
-            return Err(CertifyError::Data(format!(
-                "the incumbent rollouts declare {key} {i}, the candidate's {c}: a comparison needs two policies \
-                 of the same task and horizon"
-            )));
-        }
-    }
+    check_same_task(&candidate.metadata, &incumbent.metadata)?;
     if let Some(limit) = config.time_limit {
         let longest = (0..incumbent.episodes())
             .map(|e| (incumbent.episode_range(e).len(), e))
@@ -331,6 +322,30 @@ fn check_declared_facts(
             show(a),
             show(b)
         )));
+    }
+    Ok(())
+}
+
+/// Refuses an incumbent whose metadata declares another `env_id` or `max_episode_steps`
+/// than the candidate's (returns of another task or horizon); a fact only one side
+/// declares is not checked. Also what the service checks before its `202`, on the
+/// metadata the incumbent's certificate recorded.
+pub fn check_same_task(
+    candidate: &serde_json::Map<String, serde_json::Value>,
+    incumbent: &serde_json::Map<String, serde_json::Value>,
+) -> Result<(), CertifyError> {
+    for key in ["env_id", "max_episode_steps"] {
+        let declared = |m: &serde_json::Map<String, serde_json::Value>| {
+            m.get(key).filter(|v| !v.is_null()).cloned()
+        };
+        if let (Some(c), Some(i)) = (declared(candidate), declared(incumbent))
+            && !same_value(&c, &i)
+        {
+            return Err(CertifyError::Data(format!(
+                "the incumbent rollouts declare {key} {i}, the candidate's {c}: a comparison needs two policies \
+                 of the same task and horizon"
+            )));
+        }
     }
     Ok(())
 }

@@ -22,6 +22,8 @@ pub struct IncumbentUpload {
     pub path: PathBuf,
     /// `input.obs_dim` and `input.act_dim` of the certificate, when recorded.
     pub dims: Option<(u64, u64)>,
+    /// `input.metadata` of the certificate (what its rollouts declared), empty when absent.
+    pub metadata: serde_json::Map<String, Value>,
 }
 
 /// Why an incumbent cannot be used.
@@ -95,5 +97,9 @@ pub async fn resolve(
         sha256: job.validation.sha256,
         path,
         dims: dim("obs_dim").zip(dim("act_dim")),
+        metadata: cert["input"]["metadata"]
+            .as_object()
+            .cloned()
+            .unwrap_or_default(),
     })
 }

@@ -179,9 +179,26 @@ fn promotion_through_the_service() {
         "{}",
         a.json()
     );
+    // Rollouts of another task (the same columns, another declared `env_id`) are refused
+    // before the 202, by the metadata the incumbent's certificate recorded.
+    let other_task = {
+        use std::io::Read;
+        let mut text = String::new();
+        flate2::read::GzDecoder::new(&candidate_bytes[..])
+            .read_to_string(&mut text)
+            .unwrap();
+        text.replacen("\"env_id\": \"Ant-v4\"", "\"env_id\": \"Hopper-v4\"", 1)
+            .into_bytes()
+    };
     // The incumbent's own upload as the candidate would compare a policy with itself (422);
     // an empty incumbent id, or a parameter given twice, is a 400 before the body is read.
     for (body, query, status, says) in [
+        (
+            &other_task,
+            with_inc.clone(),
+            422,
+            "declare env_id \"Ant-v4\", the candidate's \"Hopper-v4\"",
+        ),
         (
             &incumbent_bytes,
             with_inc.clone(),
