@@ -70,9 +70,20 @@ fn starts(log: &Path) -> usize {
         .count()
 }
 
+/// A child process killed (and reaped) when dropped, so that a failing assertion leaves no
+/// worker running.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// A `riskcert worker` on the SQLite store of `data`, logging to `log`.
-fn worker(data: &Path, log: &Path) -> std::process::Child {
-    Command::new(env!("CARGO_BIN_EXE_riskcert"))
+fn worker(data: &Path, log: &Path) -> KillOnDrop {
+    let child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
         .args([
             "worker",
             "--listen",
@@ -88,7 +99,8 @@ fn worker(data: &Path, log: &Path) -> std::process::Child {
         .stdout(Stdio::null())
         .stderr(Stdio::from(std::fs::File::create(log).unwrap()))
         .spawn()
-        .expect("spawn riskcert worker")
+        .expect("spawn riskcert worker");
+    KillOnDrop(child)
 }
 
 /// The disk fills after a job was queued: a new upload is answered 503 ("out of disk
@@ -123,7 +135,7 @@ fn a_full_disk_refuses_uploads_and_refits_nothing_until_space_returns() {
     );
     assert_eq!(refused.header("retry-after"), Some("60"));
     let log = temp_dir("disk-full-log").join("worker.log");
-    let mut w = worker(&data, &log);
+    let w = worker(&data, &log);
     std::thread::sleep(Duration::from_secs(12));
     let while_full = starts(&log);
     assert!(
@@ -132,8 +144,7 @@ fn a_full_disk_refuses_uploads_and_refits_nothing_until_space_returns() {
     );
     std::fs::remove_file(&filler).unwrap();
     let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
-    let _ = w.kill();
-    let _ = w.wait();
+    drop(w);
     assert_eq!(done["status"], "succeeded", "{done}");
     assert_eq!(
         done["attempts"].as_u64().unwrap(),
