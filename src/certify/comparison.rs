@@ -271,15 +271,15 @@ pub fn certify_comparison(
 /// time limit the comparison applies (`time_limit`), or a declared `return_range` that the
 /// candidate's declared range, when that is the range applied to both, does not contain
 /// (the incumbent says its returns may fall outside it, so normalizing them by it would not
-/// be justified; a `return_range` given in the settings declares the range of both). A fact only one side
-/// declares is not checked: the data are (episode lengths and returns, against the settings).
+/// be justified; a `return_range` given in the settings declares the range of both). A
+/// fact only one side declares is not checked: the data are (episode lengths and returns,
+/// against the settings).
 fn check_declared_facts(
     candidate: &RolloutSet,
     incumbent: &RolloutSet,
     config: &Config,
 ) -> Result<(), CertifyError> {
-    let declared =
-        |set: &RolloutSet, key: &str| set.metadata.get(key).filter(|v| !v.is_null()).cloned();
+    let declared = |set: &RolloutSet, key: &str| declared(&set.metadata, key);
     check_same_task(&candidate.metadata, &incumbent.metadata)?;
     if let Some(limit) = config.time_limit {
         let longest = (0..incumbent.episodes())
@@ -335,10 +335,7 @@ pub fn check_same_task(
     incumbent: &serde_json::Map<String, serde_json::Value>,
 ) -> Result<(), CertifyError> {
     for key in ["env_id", "max_episode_steps"] {
-        let declared = |m: &serde_json::Map<String, serde_json::Value>| {
-            m.get(key).filter(|v| !v.is_null()).cloned()
-        };
-        if let (Some(c), Some(i)) = (declared(candidate), declared(incumbent))
+        if let (Some(c), Some(i)) = (declared(candidate, key), declared(incumbent, key))
             && !same_value(&c, &i)
         {
             return Err(CertifyError::Data(format!(
@@ -348,6 +345,14 @@ pub fn check_same_task(
         }
     }
     Ok(())
+}
+
+/// What `metadata` declares for `key` (absent or null: nothing).
+fn declared(
+    metadata: &serde_json::Map<String, serde_json::Value>,
+    key: &str,
+) -> Option<serde_json::Value> {
+    metadata.get(key).filter(|v| !v.is_null()).cloned()
 }
 
 /// Two declared values are the same: equal numbers (`40` and `40.0`) or equal JSON.

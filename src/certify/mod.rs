@@ -486,28 +486,6 @@ fn checked_submission(
     Ok((config, policy))
 }
 
-/// Refuses a run on `validation` (and `test`, if read) on `threads` threads whose estimated
-/// peak memory ([`cost::estimate`]) is over `max_bytes`, before anything is fitted; any
-/// other problem of the settings is left to the run, which reports it. The CLI gives the
-/// memory the machine has available, so a huge `model.hidden` is an error naming it instead
-/// of an abort.
-pub fn check_memory(
-    validation: &RolloutSet,
-    test: Option<&RolloutSet>,
-    sources: &ConfigSources,
-    max_bytes: f64,
-    threads: usize,
-) -> Result<(), CertifyError> {
-    let Some((config, counts, estimate)) = estimate_run(validation, test, sources, threads) else {
-        return Ok(());
-    };
-    let budget = cost::Budget {
-        max_flops: f64::INFINITY,
-        max_bytes,
-    };
-    cost::check(&config, &counts, estimate, &budget)
-}
-
 /// The [`cost::estimate`] of certifying `validation` (and `test`) under `sources` on
 /// `threads` threads, with the resolved settings and counts it was made from; `None` when
 /// the settings do not resolve (the run reports why).

@@ -143,8 +143,7 @@ fn certify_owning(
 ) -> Result<Certificate, CliError> {
     let validation = read_rollouts(&args.validation, "validation rollouts")?;
     let parse_seconds = started.elapsed().as_secs_f64();
-    within_available_memory(&validation, None, sources, threads)?;
-    note_long_run(&validation, None, sources, threads);
+    check_estimate(&validation, None, sources, threads)?;
     let go = &mut |_: &certify::Progress| certify::Control::Continue;
     let cert = crate::fit::with_threads(threads, || match &args.test {
         None => certify::certify_validation(validation, parse_seconds, sources, go),
@@ -188,8 +187,7 @@ fn certify_read_first(
     let test = test.transpose()?;
     let incumbent = incumbent?;
     let parse_seconds = started.elapsed().as_secs_f64();
-    within_available_memory(&validation, test.as_ref(), sources, threads)?;
-    note_long_run(&validation, test.as_ref(), sources, threads);
+    check_estimate(&validation, test.as_ref(), sources, threads)?;
     // The comparison is checked before anything is fitted.
     let comparison =
         certify::comparison::compare_submission(&validation, test.as_ref(), sources, &incumbent)
@@ -213,53 +211,56 @@ const FLOPS_PER_THREAD: f64 = 8e9;
 /// A run estimated to take longer than this (seconds) is announced before its fit.
 const LONG_RUN_SECONDS: f64 = 600.0;
 
-/// Says on stderr, before the fit, when the settings are estimated to take more than
-/// [`LONG_RUN_SECONDS`] (`train.epochs=1000000`, `mc_draws=100000`): the CLI has no cost
-/// cap (the service's is `--max-job-cost`), so a typo would otherwise run for hours
-/// without a word. The estimate counts every epoch, so it is an upper one.
-fn note_long_run(
-    validation: &RolloutSet,
-    test: Option<&RolloutSet>,
-    sources: &ConfigSources,
-    threads: usize,
-) {
-    let Some((config, _, cost)) = certify::estimate_run(validation, test, sources, threads) else {
-        return;
-    };
-    let seconds = cost.flops / (FLOPS_PER_THREAD * threads.max(1) as f64);
-    if seconds > LONG_RUN_SECONDS {
-        let hours = seconds / 3600.0;
-        let took = if hours >= 1.0 {
-            format!("{hours:.1} h")
-        } else {
-            format!("{:.0} min", seconds / 60.0)
-        };
-        let sooner = match config.train.early_stopping {
-            true => " (early stopping may end it sooner)",
-            false => "",
-        };
-        eprintln!(
-            "note: these settings are estimated at up to {:.2e} FLOPs, about {took} on {threads} \
-             thread(s) at 8 GFLOP/s each{sooner}; Ctrl-C stops it",
-            cost.flops
-        );
-    }
-}
-
-/// Refuses (exit 2) a run on `threads` threads whose estimated peak memory is over the
-/// memory this machine has available (`MemAvailable` of /proc/meminfo; no check where it
-/// cannot be read).
-fn within_available_memory(
+/// Before the fit, from one [`certify::estimate_run`] of the run on `threads` threads:
+/// refuses (exit 2) a run whose estimated peak memory is over the memory this machine has
+/// available (`MemAvailable` of /proc/meminfo; no check where it cannot be read), so a huge
+/// `model.hidden` is an error naming it instead of an abort, and says on stderr when it is
+/// estimated to take more than [`LONG_RUN_SECONDS`] (`train.epochs=1000000`,
+/// `mc_draws=100000`): the CLI has no cost cap (the service's is `--max-job-cost`), so a
+/// typo would otherwise run for hours without a word. The estimate counts every epoch, so
+/// it is an upper one. Settings that do not resolve are left to the run, which reports them.
+fn check_estimate(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
     threads: usize,
 ) -> Result<(), CliError> {
-    let Some(available) = available_memory_bytes() else {
+    let Some((config, counts, cost)) = certify::estimate_run(validation, test, sources, threads)
+    else {
         return Ok(());
     };
-    certify::check_memory(validation, test, sources, available, threads)
-        .map_err(|e| CliError::input(format!("{e} (the memory this machine has available)")))
+    if let Some(available) = available_memory_bytes() {
+        let budget = certify::cost::Budget {
+            max_flops: f64::INFINITY,
+            max_bytes: available,
+        };
+        certify::cost::check(&config, &counts, cost, &budget)
+            .map_err(|e| CliError::input(format!("{e} (the memory this machine has available)")))?;
+    }
+    note_long_run(&config, cost.flops, threads);
+    Ok(())
+}
+
+/// The stderr note of [`check_estimate`] for a run of `flops` on `threads` threads.
+fn note_long_run(config: &certify::config::Config, flops: f64, threads: usize) {
+    let seconds = flops / (FLOPS_PER_THREAD * threads.max(1) as f64);
+    if seconds <= LONG_RUN_SECONDS {
+        return;
+    }
+    let hours = seconds / 3600.0;
+    let took = if hours >= 1.0 {
+        format!("{hours:.1} h")
+    } else {
+        format!("{:.0} min", seconds / 60.0)
+    };
+    let sooner = match config.train.early_stopping {
+        true => " (early stopping may end it sooner)",
+        false => "",
+    };
+    eprintln!(
+        "note: these settings are estimated at up to {flops:.2e} FLOPs, about {took} on {threads} \
+         thread(s) at 8 GFLOP/s each{sooner}; Ctrl-C stops it"
+    );
 }
 
 /// `MemAvailable` of /proc/meminfo, in bytes.
