@@ -324,8 +324,10 @@ paths:
           description: |
             Certificate id of the incumbent policy to compare with. Its job's validation upload
             must still be stored (404 for an unknown certificate, 409 for a deleted upload, 422
-            when its rollouts have other observation or action dimensions or are this very
-            upload, 400 when empty). Stored in the job's
+            when the comparison refuses the two, computed before the 202: other observation or
+            action dimensions, another declared env_id, max_episode_steps or return_range, an
+            episode over the time limit, a repeated episode, or this very upload; 400 when
+            empty). Stored in the job's
             `request.incumbent`, covered by the Idempotency-Key comparison.
           schema:
             type: "string"
@@ -462,7 +464,8 @@ paths:
             config key, including every setting guard the fit would enforce), a setting over
             its absolute maximum, a job whose estimated cost is over `--max-job-cost` (FLOPs)
             or `--max-job-memory` (the detail gives the estimate and the limit), an `incumbent`
-            whose rollouts have other dimensions than these or are this upload itself, or an
+            the comparison refuses (other dimensions, task, horizon or declared range, an
+            episode over the time limit, a repeated episode, this upload itself), or an
             Idempotency-Key reused with
             a different request. Nothing is stored.
           content:

@@ -225,35 +225,18 @@ async fn incumbent_of(st: &AppState, id: &str) -> Result<IncumbentUpload, ApiErr
         })
 }
 
-/// 422 when the candidate's upload is the incumbent's own (the comparison would set a
-/// policy against itself as if it were another), or when the incumbent's certificate
-/// records other dimensions, or another declared `env_id` or `max_episode_steps`, than the
-/// candidate's rollouts have (the comparison would fail when the job runs). A copy of the incumbent's episodes in another encoding fails the job
-/// by the comparison's own check, naming the episodes.
-fn check_incumbent(inc: &IncumbentUpload, candidate: &RolloutSet) -> Result<(), ApiError> {
-    if inc.sha256 == candidate.source.sha256 {
+/// 422 when the candidate's upload is the incumbent's own: the comparison would set a
+/// policy against itself as if it were another. (Every other refusal of the comparison is
+/// checked with the rollouts, in [`validate`].)
+fn check_not_own_upload(inc: &IncumbentUpload, candidate_sha256: &str) -> Result<(), ApiError> {
+    if inc.sha256 == candidate_sha256 {
         return Err(ApiError::Unprocessable(format!(
             "the candidate's rollouts are the incumbent certificate's own upload (sha256 {}): \
              compare the candidate's own rollouts with {}",
             inc.sha256, inc.certificate_id
         )));
     }
-    match inc.dims {
-        Some((obs, act)) if (obs, act) != (candidate.obs_dim as u64, candidate.act_dim as u64) => {
-            Err(ApiError::Unprocessable(format!(
-                "the incumbent certificate {} was computed on rollouts with obs_dim {obs} / act_dim {act}, the candidate's have {} / {}: they must come from the same environment",
-                inc.certificate_id, candidate.obs_dim, candidate.act_dim
-            )))
-        }
-        _ => {
-            certify::comparison::check_same_task(&candidate.metadata, &inc.metadata).map_err(|e| {
-                ApiError::Unprocessable(format!(
-                    "incumbent certificate {}: {e}",
-                    inc.certificate_id
-                ))
-            })
-        }
-    }
+    Ok(())
 }
 
 /// `POST /jobs`: admit (not draining, queue not full), resolve the incumbent, read the body
@@ -283,11 +266,11 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
         sets,
         incumbent: incumbent.as_ref().map(|i| i.certificate_id.clone()),
     };
-    let checked = check_parts(st, &parts, &request).await?;
-    crate::store::check_submission(&checked.0.metadata, &request)?;
     if let Some(inc) = &incumbent {
-        check_incumbent(inc, &checked.0)?;
+        check_not_own_upload(inc, &parts.validation.sha256)?;
     }
+    let checked = check_parts(st, &parts, &request, incumbent).await?;
+    crate::store::check_submission(&checked.0.metadata, &request)?;
     store_job(st, parts, request, key, &checked).await
 }
 
@@ -405,6 +388,7 @@ async fn check_parts(
     st: &AppState,
     parts: &Parts,
     request: &JobRequest,
+    incumbent: Option<IncumbentUpload>,
 ) -> Result<(RolloutSet, Option<RolloutSet>), ApiError> {
     // Validate on a blocking thread: parsing is CPU work.
     let (v_path, t_path) = (
@@ -418,7 +402,13 @@ async fn check_parts(
     let admission = st.inner.config.admission.clone();
     let permit = admission.slot().await?;
     tokio::task::spawn_blocking(move || {
-        let checked = validate(&v_path, t_path.as_deref(), &sources, &admission);
+        let checked = validate(
+            &v_path,
+            t_path.as_deref(),
+            incumbent.as_ref(),
+            &sources,
+            &admission,
+        );
         drop(permit);
         checked
     })
@@ -519,6 +509,7 @@ fn ingest_error(which: &str, e: IngestError) -> ApiError {
 fn validate(
     validation: &std::path::Path,
     test: Option<&std::path::Path>,
+    incumbent: Option<&IncumbentUpload>,
     sources: &ConfigSources,
     admission: &Admission,
 ) -> Result<Checked, ApiError> {
@@ -530,16 +521,46 @@ fn validate(
         .transpose()
         .map_err(|e| ingest_error("test rollouts", e))?;
     let threads = admission.fit_threads;
-    certify::check_submission_within(&v, t.as_ref(), sources, &admission.budget, threads).map_err(
-        |e| match e {
-            CertifyError::OverBudget(o) => ApiError::Unprocessable(format!(
-                "{o} (server settings --max-job-cost {:e} FLOPs, --max-job-memory {} bytes)",
-                admission.budget.max_flops, admission.budget.max_bytes
-            )),
-            other => ApiError::Unprocessable(other.to_string()),
-        },
-    )?;
+    let (config, _) =
+        certify::check_submission_within(&v, t.as_ref(), sources, &admission.budget, threads)
+            .map_err(|e| match e {
+                CertifyError::OverBudget(o) => ApiError::Unprocessable(format!(
+                    "{o} (server settings --max-job-cost {:e} FLOPs, --max-job-memory {} bytes)",
+                    admission.budget.max_flops, admission.budget.max_bytes
+                )),
+                other => ApiError::Unprocessable(other.to_string()),
+            })?;
+    if let Some(inc) = incumbent {
+        check_comparison(&v, inc, &config, limits)?;
+    }
     Ok((v, t))
+}
+
+/// The comparison the job will add, computed now on the incumbent's stored rollouts (read
+/// without their step columns), so that every refusal of it (other dimensions, task,
+/// horizon or declared range, an episode over the time limit, a repeated episode, a return
+/// outside the applied range) is a 422 before the 202 rather than a failed job. An
+/// incumbent upload that cannot be read any more is a 409, as at resolution.
+fn check_comparison(
+    candidate: &RolloutSet,
+    inc: &IncumbentUpload,
+    config: &certify::config::Config,
+    limits: &IngestLimits,
+) -> Result<(), ApiError> {
+    let rollouts = ingest::check_path(&inc.path, limits).map_err(|e| {
+        ApiError::Conflict(
+            IncumbentError::UploadGone {
+                certificate_id: inc.certificate_id.clone(),
+                reason: format!("its validation upload {} cannot be read: {e}", inc.sha256),
+            }
+            .to_string(),
+        )
+    })?;
+    certify::comparison::certify_comparison(candidate, &rollouts, config)
+        .map(drop)
+        .map_err(|e| {
+            ApiError::Unprocessable(format!("incumbent certificate {}: {e}", inc.certificate_id))
+        })
 }
 
 fn upload_info(p: &PendingUpload, set: &RolloutSet) -> UploadInfo {

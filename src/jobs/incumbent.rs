@@ -20,10 +20,6 @@ pub struct IncumbentUpload {
     pub sha256: String,
     /// The stored file.
     pub path: PathBuf,
-    /// `input.obs_dim` and `input.act_dim` of the certificate, when recorded.
-    pub dims: Option<(u64, u64)>,
-    /// `input.metadata` of the certificate (what its rollouts declared), empty when absent.
-    pub metadata: serde_json::Map<String, Value>,
 }
 
 /// Why an incumbent cannot be used.
@@ -90,16 +86,10 @@ pub async fn resolve(
             job.validation.sha256
         )));
     }
-    let dim = |k: &str| cert["input"][k].as_u64();
     Ok(IncumbentUpload {
         certificate_id: certificate_id.to_string(),
         job_id,
         sha256: job.validation.sha256,
         path,
-        dims: dim("obs_dim").zip(dim("act_dim")),
-        metadata: cert["input"]["metadata"]
-            .as_object()
-            .cloned()
-            .unwrap_or_default(),
     })
 }

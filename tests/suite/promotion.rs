@@ -24,6 +24,27 @@ fn post_rollouts(url: &str, body: &[u8], query: &str, extra: &[(&str, &str)]) ->
     http(url, "POST", &format!("/jobs?{query}"), &headers, body)
 }
 
+/// The JSONL rollouts `text` (one episode a line, its flags those of its end) with every
+/// episode longer than `steps` cut to its first `steps` steps: truncated there, its next
+/// observation the final one.
+fn truncated_episodes(text: &str, steps: usize) -> Vec<u8> {
+    let mut out = String::new();
+    for line in text.lines() {
+        let mut v: Value = serde_json::from_str(line).unwrap();
+        if v["rewards"].as_array().is_some_and(|r| r.len() > steps) {
+            v["final_observation"] = v["observations"][steps].clone();
+            for k in ["observations", "actions", "rewards"] {
+                v[k].as_array_mut().unwrap().truncate(steps);
+            }
+            v["terminated"] = json!(false);
+            v["truncated"] = json!(true);
+        }
+        out.push_str(&v.to_string());
+        out.push('\n');
+    }
+    out.into_bytes()
+}
+
 fn jobs_count(url: &str) -> usize {
     get_json(url, "/jobs?limit=100", 200)["items"]
         .as_array()
@@ -87,7 +108,8 @@ fn flagger_snippet() -> (String, String, serde_json::Map<String, Value>) {
 /// a candidate compared with it (certificate with `comparison` and `incumbent_id`, valid
 /// under the schema, gated by `comparison.return_difference_lower_bound --min -25` over
 /// HTTP, by `riskcert gate` and by the docs' Flagger snippet), the refusals before the 202
-/// (unknown incumbent 404, other dimensions 422, the incumbent's own upload 422, an empty
+/// (unknown incumbent 404, other dimensions, task, horizon or declared range 422, the
+/// incumbent's own upload 422, an empty
 /// or repeated `incumbent` and a repeated setting 400, deleted upload 409; nothing stored), the
 /// Idempotency-Key covering `incumbent`, and a job whose incumbent upload was deleted while
 /// it was queued failing with the reason.
@@ -181,15 +203,30 @@ fn promotion_through_the_service() {
     );
     // Rollouts of another task (the same columns, another declared `env_id`) are refused
     // before the 202, by the metadata the incumbent's certificate recorded.
-    let other_task = {
+    let candidate_text = {
         use std::io::Read;
         let mut text = String::new();
         flate2::read::GzDecoder::new(&candidate_bytes[..])
             .read_to_string(&mut text)
             .unwrap();
-        text.replacen("\"env_id\": \"Ant-v4\"", "\"env_id\": \"Hopper-v4\"", 1)
-            .into_bytes()
+        text
     };
+    let other_task = candidate_text
+        .replacen("\"env_id\": \"Ant-v4\"", "\"env_id\": \"Hopper-v4\"", 1)
+        .into_bytes();
+    // The candidate declares a narrower return range than the incumbent, and no range is
+    // given in the settings: the incumbent's returns are not known to lie in it.
+    let narrower = candidate_text
+        .replacen(
+            "\"return_range\": [-1000, 7000]",
+            "\"return_range\": [-500, 7000]",
+            1,
+        )
+        .into_bytes();
+    assert_ne!(narrower, candidate_text.as_bytes());
+    // The candidate's episodes cut at 900 steps, compared under `time_limit=900`: the
+    // incumbent has 1,000-step episodes, returns over another horizon.
+    let shorter = truncated_episodes(&candidate_text, 900);
     // The incumbent's own upload as the candidate would compare a policy with itself (422);
     // an empty incumbent id, or a parameter given twice, is a 400 before the body is read.
     for (body, query, status, says) in [
@@ -198,6 +235,18 @@ fn promotion_through_the_service() {
             with_inc.clone(),
             422,
             "declare env_id \"Ant-v4\", the candidate's \"Hopper-v4\"",
+        ),
+        (
+            &narrower,
+            format!("{QUICK}&baselines=false&incumbent={inc_id}"),
+            422,
+            "declare return_range [-1000, 7000], outside the range [-500, 7000]",
+        ),
+        (
+            &shorter,
+            format!("{with_inc}&time_limit=900"),
+            422,
+            "steps, more than the time limit 900",
         ),
         (
             &incumbent_bytes,
