@@ -123,6 +123,16 @@ pub enum StoreError {
         /// The URL's read-only setting, e.g. `mode=ro`.
         setting: String,
     },
+    /// A SQLite URL of an in-memory database: accepted jobs would not outlive the process.
+    #[error(
+        "the SQLite URL names an in-memory SQLite database (`{setting}`), which would forget \
+         every accepted job when the process exits, and which no `riskcert worker` can share: \
+         give a file (sqlite://PATH), or leave --database-url out for <data-dir>/riskcert.db"
+    )]
+    InMemory {
+        /// The URL's in-memory setting, e.g. `mode=memory`.
+        setting: String,
+    },
     /// The directory of a SQLite database file does not exist.
     #[error("the directory {} of the SQLite database does not exist; create it first", dir.display())]
     MissingDirectory {

@@ -249,19 +249,35 @@ fn private_db_file(path: &Path) -> Result<()> {
     }
 }
 
-/// The setting that makes these SQLite options read-only (`mode=ro`, or `immutable`), if
-/// any, read from the options as sqlx parsed them (so that a percent-encoded `mode=r%6F`
-/// is caught too). Refusing it up front keeps a server from starting on a store it cannot
-/// write to (its first job would fail, and a missing file would be created before SQLite
-/// refused it).
-fn read_only_setting(options: &SqliteConnectOptions) -> Option<String> {
-    use sqlx::ConnectOptions;
-    options
-        .to_url_lossy()
-        .query_pairs()
-        .find_map(|(k, v)| match (&*k, &*v) {
-            ("mode", "ro") => Some("mode=ro".to_string()),
-            ("immutable", "true") => Some("immutable".to_string()),
+/// Why the SQLite `url` names a database the store cannot use, if it does: read-only
+/// (`mode=ro`, `immutable`: a server would start and then fail every job it accepted, and
+/// a missing file would be created before SQLite refused it) or in memory (`:memory:`,
+/// `mode=memory`: every accepted job would be forgotten when the process exits, and no
+/// `riskcert worker` could share it). The query is decoded as sqlx decodes it (a
+/// percent-encoded `mode=r%6F` is caught too), from the URL as given: sqlx's own rebuilt
+/// URL of an in-memory database does not parse.
+fn unusable_sqlite_url(url: &str) -> Option<StoreError> {
+    let rest = url
+        .trim_start_matches("sqlite://")
+        .trim_start_matches("sqlite:");
+    let (database, query) = rest.split_once('?').unwrap_or((rest, ""));
+    let in_memory = |setting: &str| StoreError::InMemory {
+        setting: setting.to_string(),
+    };
+    if database == ":memory:" {
+        return Some(in_memory(":memory:"));
+    }
+    let pairs: Vec<(String, String)> = serde_urlencoded::from_str(query).unwrap_or_default();
+    pairs
+        .iter()
+        .find_map(|(k, v)| match (k.as_str(), v.as_str()) {
+            ("mode", "ro") => Some(StoreError::ReadOnly {
+                setting: "mode=ro".into(),
+            }),
+            ("immutable", "true" | "1") => Some(StoreError::ReadOnly {
+                setting: "immutable".into(),
+            }),
+            ("mode", "memory") => Some(in_memory("mode=memory")),
             _ => None,
         })
 }
@@ -270,17 +286,15 @@ fn read_only_setting(options: &SqliteConnectOptions) -> Option<String> {
 /// apply its migrations.
 async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx::SqlitePool> {
     let options = match database_url {
-        Some(url) => SqliteConnectOptions::from_str(url)?,
+        Some(url) => {
+            if let Some(e) = unusable_sqlite_url(url) {
+                return Err(e);
+            }
+            SqliteConnectOptions::from_str(url)?
+        }
         None => SqliteConnectOptions::new().filename(data_dir.join("riskcert.db")),
     };
-    if let Some(setting) = read_only_setting(&options) {
-        return Err(StoreError::ReadOnly { setting });
-    }
-    let in_memory =
-        database_url.is_some_and(|u| u.contains(":memory:") || u.contains("mode=memory"));
-    if !in_memory {
-        private_db_file(options.get_filename())?;
-    }
+    private_db_file(options.get_filename())?;
     let options = options
         .create_if_missing(true)
         .journal_mode(SqliteJournalMode::Wal)

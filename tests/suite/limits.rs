@@ -595,7 +595,7 @@ fn sixteen_concurrent_uploads_peak_rss() {
 /// 2 and a message naming it (a decoded-bytes limit above what the workers re-read with,
 /// zero validations, a non-positive job cost, a timeout under 1 s, a shutdown wait over
 /// 1 h, more than 1,024 job runners, a data directory that is a file, a database URL that
-/// names no database or a read-only one).
+/// names no database, a read-only or an in-memory one).
 #[test]
 fn bad_admission_flags_stop_start_up() {
     let dir = temp_dir("flags");
@@ -676,4 +676,27 @@ fn bad_admission_flags_stop_start_up() {
         );
         assert!(!missing.exists(), "{query}: the database file was created");
     }
+    // An in-memory database would forget every accepted job when the process exits (and no
+    // `riskcert worker` could share it); every spelling is refused, none panics (sqlx's own
+    // URL of `sqlite::memory:` is unparseable), and so is a path with a `:` in its host part.
+    for url in [
+        "sqlite::memory:",
+        "sqlite://:memory:",
+        "sqlite://?mode=memory",
+        "sqlite://a.db?mode=memor%79&cache=shared",
+    ] {
+        let err = serve(&["--database-url", url], &dir.join("data"));
+        assert!(
+            err.contains("an in-memory SQLite database") && !err.contains("panicked"),
+            "{url}: {err}"
+        );
+    }
+    let err = serve(
+        &["--database-url", "sqlite://with:colon/r.db?mode=ro"],
+        &dir.join("data"),
+    );
+    assert!(
+        err.contains("asks for a read-only database (`mode=ro`)"),
+        "{err}"
+    );
 }
