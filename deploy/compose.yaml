@@ -2,6 +2,7 @@
 # sharing one uploads volume. From the repository root:
 #
 #   umask 077; printf '%s:write\n%s:read\n' "$(openssl rand -hex 24)" "$(openssl rand -hex 24)" > deploy/tokens
+#   export API_TOKENS="$(cat deploy/tokens)"                # the API's token file, below
 #   export POSTGRES_PASSWORD="$(openssl rand -hex 24)"      # hex: no URL escaping needed
 #   docker compose -f deploy/compose.yaml up -d --build
 #   docker compose -f deploy/compose.yaml up -d --scale worker=4   # more workers
@@ -52,7 +53,13 @@ services:
       RISKCERT_DRAIN: 5s
       RISKCERT_SHUTDOWN_GRACE: 10s
     secrets:
-      - riskcert_tokens
+      # Written into the container for the image's user (10001), readable by it alone. A
+      # `file:` secret would be bind-mounted with its owner and mode on the host, which that
+      # user cannot read when it is the recipe's 0600 file of another uid.
+      - source: riskcert_tokens
+        uid: "10001"
+        gid: "10001"
+        mode: 0o400
     ports:
       - "8080:8080"
     # Longer than --drain + --shutdown-grace: SIGKILL only after the API has closed itself.
@@ -100,4 +107,4 @@ volumes:
 
 secrets:
   riskcert_tokens:
-    file: ./tokens
+    environment: API_TOKENS

@@ -99,11 +99,19 @@ pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<S
 }
 
 /// `url` with its passwords replaced by `***`, in the user info and in a `password=` query
-/// parameter (`postgres://app:secret@db/riskcert` → `postgres://app:***@db/riskcert`), for
-/// messages.
+/// parameter (`postgres://app:secret@db/riskcert` → `postgres://app:***@db/riskcert`), or
+/// in a `password=` word of a string that is no URL, for messages.
 pub fn without_password(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else {
-        return url.to_string();
+        // No URL: a libpq `key=value` string, say; hide each `password=` word.
+        let words: Vec<String> = url
+            .split(' ')
+            .map(|w| match w.split_once('=') {
+                Some((k, _)) if k.eq_ignore_ascii_case("password") => format!("{k}=***"),
+                _ => w.to_string(),
+            })
+            .collect();
+        return words.join(" ");
     };
     let end = rest.find(['/', '?', '#']).unwrap_or(rest.len());
     let authority = match rest[..end].rsplit_once('@') {

@@ -29,6 +29,26 @@ data:
   gate-policies.json: |
     {
       "policies": {
+        "prod": {
+          "description": "Promote to production: the value network's risk bound at the clip the team agreed on, under i.i.d. episodes, with at least 95 % confidence.",
+          "metric": "value_risk.bound",
+          "max": 0.05,
+          "min_confidence": 0.95,
+          "allow": [],
+          "require": {"loss.clip": 500000, "sample_unit": "episode"},
+          "env_id": {
+            "Ant-v4": {
+              "description": "Ant's returns are heavy-tailed at this clip: a looser target, the same trust.",
+              "max": 0.9
+            }
+          }
+        },
+        "failures": {
+          "description": "Canary: at most 1 episode in 2 fails, with at least 97.5 % confidence.",
+          "metric": "policy.failure_rate_upper_bound",
+          "max": 0.5,
+          "min_confidence": 0.975
+        },
         "no-regression": {
           "description": "The candidate's expected return is not worse than the incumbent's by more than 25, with at least 95 % confidence.",
           "metric": "comparison.return_difference_lower_bound",

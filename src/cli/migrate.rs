@@ -32,6 +32,16 @@ pub fn run(args: &MigrateArgs) -> Result<(), String> {
             args.data_dir.display()
         ));
     }
+    // The source must exist: opening a mistyped SQLite path would create an empty store
+    // and "copy" nothing, successfully.
+    if let Some(file) = crate::store::sqlite_file(&args.from)
+        && !file.is_file()
+    {
+        return Err(format!(
+            "--from: {} is no SQLite database file; name the store to copy from",
+            file.display()
+        ));
+    }
     let runtime = crate::app::runtime()?;
     runtime.block_on(async {
         let from = app::open_store(&args.data_dir, Some(&args.from))

@@ -409,15 +409,16 @@ fn tokens(args: &ServeArgs) -> Result<Vec<Token>, String> {
     Ok(out.into_iter().map(|(_, t)| t).collect())
 }
 
-/// Warn when a token file can be read by other local users.
+/// Warn when a token file can be read by other local users (its "other" bits). Its group
+/// is the owner's choice: a Kubernetes Secret is mounted 0440 for the pod's `fsGroup`.
 fn check_token_file_mode(path: &std::path::Path) {
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
         if let Ok(meta) = std::fs::metadata(path)
-            && meta.permissions().mode() & 0o077 != 0
+            && meta.permissions().mode() & 0o007 != 0
         {
-            tracing::warn!(token_file = %path.display(), "the token file is readable by other local users; chmod 600 it");
+            tracing::warn!(token_file = %path.display(), "the token file is readable by other local users; chmod 600 (or 640) it");
         }
     }
 }

@@ -62,12 +62,20 @@ pub enum EngineKind {
 
 impl EngineKind {
     /// The engine a database URL names: `postgres://` or `postgresql://` is PostgreSQL;
-    /// `sqlite:…`, a plain path or none is SQLite; another scheme (`mysql://…`) is refused
-    /// rather than taken for a file name.
+    /// `sqlite:…` or none is SQLite; another scheme (`mysql://…`) is refused rather than
+    /// taken for a file name, and so is a string with no scheme (a libpq `host=… password=…`
+    /// string, a bare path), which sqlx would open as a SQLite file of that name: each
+    /// process given it would run on its own private store.
     pub fn of_url(url: Option<&str>) -> Result<EngineKind> {
         let Some(u) = url else {
             return Ok(EngineKind::Sqlite);
         };
+        let sqlite_prefix = u
+            .get(..7)
+            .is_some_and(|p| p.eq_ignore_ascii_case("sqlite:"));
+        if !u.contains("://") && !sqlite_prefix {
+            return Err(StoreError::NoScheme);
+        }
         match u.split_once("://").map(|(scheme, _)| scheme) {
             Some(s)
                 if s.eq_ignore_ascii_case("postgres") || s.eq_ignore_ascii_case("postgresql") =>

@@ -123,6 +123,12 @@ pub enum StoreError {
         /// The URL's read-only setting, e.g. `mode=ro`.
         setting: String,
     },
+    /// A database URL with no scheme.
+    #[error(
+        "the database URL has no scheme; give sqlite://PATH or postgres://USER@HOST/DATABASE \
+         (a libpq `host=… dbname=…` string is not read: write it as a postgres:// URL)"
+    )]
+    NoScheme,
     /// A SQLite URL of an in-memory database: accepted jobs would not outlive the process.
     #[error(
         "the SQLite URL names an in-memory SQLite database (`{setting}`), which would forget \

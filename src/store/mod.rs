@@ -282,6 +282,18 @@ fn unusable_sqlite_url(url: &str) -> Option<StoreError> {
         })
 }
 
+/// The database file a SQLite URL names (`None` for another engine or a URL sqlx cannot
+/// read), for a caller that must not create it (`riskcert migrate-store --from`).
+pub fn sqlite_file(url: &str) -> Option<PathBuf> {
+    match EngineKind::of_url(Some(url)) {
+        Ok(EngineKind::Sqlite) if unusable_sqlite_url(url).is_none() => {
+            let options = SqliteConnectOptions::from_str(url).ok()?;
+            Some(options.get_filename().to_path_buf())
+        }
+        _ => None,
+    }
+}
+
 /// Open the SQLite database (WAL, `synchronous=FULL`, foreign keys, a bounded WAL) and
 /// apply its migrations.
 async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx::SqlitePool> {

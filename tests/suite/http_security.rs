@@ -219,8 +219,8 @@ fn non_loopback_without_tokens_needs_allow_anonymous() {
 
 /// F18 / O8 (tokens): tokens from `--token-file` (comments and blank lines skipped) work and
 /// are not on the command line; the Bearer scheme is case-insensitive; a `metrics` token
-/// makes `/metrics` need a token and opens nothing else (401); a bad line stops start-up with
-/// exit 2 naming the line, never echoing it.
+/// makes `/metrics` need a token and opens nothing else (401); a file other users may read
+/// is warned about; a bad line stops start-up with exit 2 naming the line, never echoing it.
 #[test]
 fn token_file_scopes_and_bearer_case() {
     let dir = temp_dir("token-file");
@@ -235,6 +235,26 @@ fn token_file_scopes_and_bearer_case() {
         format!("# riskcert tokens\n\n{write}\n  {read}:read\n{metrics}:metrics\n"),
     )
     .unwrap();
+    // A token file others may read is warned about; one its group may read (a Kubernetes
+    // Secret mounted 0440 with an fsGroup) or only its owner is not.
+    for (mode, warned) in [(0o644, true), (0o604, true), (0o440, false), (0o600, false)] {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&file, std::fs::Permissions::from_mode(mode)).unwrap();
+        let log = dir.join(format!("serve-{mode:o}.log"));
+        let srv = Server::spawn(
+            &dir.join("data"),
+            &["--token-file", file.to_str().unwrap()],
+            "warn",
+            std::fs::File::create(&log).unwrap().into(),
+        );
+        drop(srv);
+        let text = std::fs::read_to_string(&log).unwrap();
+        assert_eq!(
+            text.contains("the token file is readable by other local users"),
+            warned,
+            "mode {mode:o}: {text}"
+        );
+    }
     let srv = Server::start(&dir.join("data"), &["--token-file", file.to_str().unwrap()]);
     let cmdline = std::fs::read(format!("/proc/{}/cmdline", srv.pid())).unwrap_or_default();
     let cmdline = String::from_utf8_lossy(&cmdline);

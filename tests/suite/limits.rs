@@ -691,6 +691,14 @@ fn bad_admission_flags_stop_start_up() {
             "{url}: {err}"
         );
     }
+    // A string with no scheme (a libpq one) is not a SQLite file of that name.
+    let libpq = "host=127.0.0.1 password=Serve_PW_123 dbname=x";
+    let err = serve(&["--database-url", libpq], &dir.join("data"));
+    assert!(
+        err.contains("has no scheme") && !err.contains("Serve_PW_123"),
+        "{err}"
+    );
+    assert!(!std::path::Path::new(libpq).exists());
     let err = serve(
         &["--database-url", "sqlite://with:colon/r.db?mode=ro"],
         &dir.join("data"),

@@ -1,6 +1,7 @@
 //! deploy/compose.yaml.
 
 use super::*;
+use serde_json::json;
 
 fn duration_field(v: &Value, what: &str) -> f64 {
     seconds(v.as_str().unwrap_or_else(|| panic!("{what}: no duration")))
@@ -32,8 +33,8 @@ fn service_env(svc: &Value, env_file: &BTreeMap<String, String>) -> BTreeMap<Str
 
 /// compose.yaml: PostgreSQL, one API (`serve --workers 0`) and two workers on one database
 /// and one shared data volume, the env file's keys known, every flag and explicit variable
-/// known to its command, healthchecks on public routes at each process's port, and stop
-/// grace periods longer than the drains.
+/// known to its command, healthchecks on public routes at each process's port, stop grace
+/// periods longer than the drains, and a token file the API's user can read.
 #[test]
 fn compose_runs_postgres_one_api_and_two_workers_on_one_volume() {
     let doc = yaml_docs(&read("compose.yaml"), "compose.yaml").remove(0);
@@ -134,4 +135,21 @@ fn compose_runs_postgres_one_api_and_two_workers_on_one_volume() {
     );
     assert_eq!(worker["deploy"]["replicas"], 2);
     assert!(api["ports"].as_array().is_some_and(|p| !p.is_empty()));
+    // The token file is readable by the image's user: a `file:` secret is a bind mount
+    // keeping its host owner and mode (0600, another uid), which Compose cannot change, so
+    // the secret comes from the environment, written for uid 10001 (the Dockerfile's USER).
+    let token_file = &service_env(api, &BTreeMap::new())["RISKCERT_TOKEN_FILE"];
+    let secret = &api["secrets"][0];
+    let name = secret["source"].as_str().expect("the long secret syntax");
+    assert_eq!(token_file, &format!("/run/secrets/{name}"));
+    assert_eq!(
+        (&secret["uid"], &secret["gid"]),
+        (&json!("10001"), &json!("10001"))
+    );
+    assert_eq!(secret["mode"], json!(0o400));
+    let source = doc["secrets"][name].as_object().unwrap();
+    assert!(
+        source.contains_key("environment") && !source.contains_key("file"),
+        "{source:?}"
+    );
 }

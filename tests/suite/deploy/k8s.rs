@@ -127,12 +127,12 @@ fn kubernetes_manifests_are_consistent() {
     let cm = get("ConfigMap", "riskcert-gate-policies");
     let policies: Value =
         serde_json::from_str(cm["data"]["gate-policies.json"].as_str().unwrap()).unwrap();
-    for (name, p) in policies["policies"].as_object().unwrap() {
-        assert_eq!(
-            p, &example["policies"][name],
-            "gate policy {name} differs from the example's"
-        );
-    }
+    // The same policies, every one of them (a subset would make `policy=prod` a 400 on a
+    // cluster while it passes everywhere else).
+    assert_eq!(
+        policies, example,
+        "the ConfigMap's gate policies differ from deploy/gate-policies.example.json"
+    );
 
     let mut pod_labels = Vec::new();
     for (name, sub) in [("riskcert-api", "serve"), ("riskcert-worker", "worker")] {

@@ -1,6 +1,7 @@
 //! `riskcert migrate-store` refuses what would lose rows or leak a secret: a source that a
-//! running process still uses, a URL of a scheme no store runs on, a SQLite file in a
-//! missing directory, a data directory that does not exist (nothing created); passwords in
+//! running process still uses, a URL of a scheme no store runs on or of none, a source that
+//! does not exist, a SQLite file in a missing directory, a data directory that does not
+//! exist (nothing created); passwords in
 //! URLs never reach its output; the SQLite file it creates is its owner's only (0600).
 
 use std::path::Path;
@@ -9,12 +10,16 @@ use std::time::Duration;
 
 use crate::support::server::{SLOW, Server, submit_example, temp_dir, wait_job};
 
+/// `riskcert migrate-store`, run in `data_dir` where it exists (so a URL taken for a
+/// relative file name would leave that file there).
 fn migrate(from: &str, to: &str, data_dir: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args(["migrate-store", "--from", from, "--to", to, "--data-dir"])
-        .arg(data_dir)
-        .output()
-        .unwrap()
+    let mut c = Command::new(env!("CARGO_BIN_EXE_riskcert"));
+    c.args(["migrate-store", "--from", from, "--to", to, "--data-dir"])
+        .arg(data_dir);
+    if data_dir.is_dir() {
+        c.current_dir(data_dir);
+    }
+    c.output().unwrap()
 }
 
 /// The exit code 1 and stderr of a refused migration, with a check that no secret leaked.
@@ -66,6 +71,8 @@ fn migrate_store_refuses_a_store_in_use() {
 #[test]
 fn migrate_store_names_bad_urls_and_directories_without_their_passwords() {
     let dir = temp_dir("migrate-urls");
+    // An empty file is an empty SQLite database: a source to copy from.
+    std::fs::write(dir.join("copy.db"), b"").unwrap();
     let target = sqlite_url(&dir.join("copy.db"));
     // A setting PostgreSQL's driver refuses at once; the password stays hidden.
     let err = refused(&migrate(
@@ -91,7 +98,7 @@ fn migrate_store_names_bad_urls_and_directories_without_their_passwords() {
     // A SQLite file in a directory that does not exist names the directory.
     let missing = dir.join("no-such-dir");
     let err = refused(&migrate(
-        &sqlite_url(&dir.join("riskcert.db")),
+        &target,
         &sqlite_url(&missing.join("copy.db")),
         &dir,
     ));
@@ -112,4 +119,28 @@ fn migrate_store_names_bad_urls_and_directories_without_their_passwords() {
         "{err}"
     );
     assert!(!missing.exists());
+    // A libpq key=value string (or any string with no scheme) is refused, not opened as a
+    // SQLite file named after it, with its password hidden.
+    let libpq = "host=127.0.0.1 port=1 user=rc password=S3cretPW dbname=rc";
+    let err = refused(&migrate(&target, libpq, &dir));
+    assert!(
+        err.contains("the database URL has no scheme")
+            && err.contains("host=127.0.0.1 port=1 user=rc password=*** dbname=rc"),
+        "{err}"
+    );
+    assert!(
+        !dir.join(libpq).exists(),
+        "a SQLite file named after the string"
+    );
+    // A source that does not exist is refused, not created empty and "copied".
+    let typo = dir.join("typo.db");
+    let err = refused(&migrate(&sqlite_url(&typo), &target, &dir));
+    assert!(
+        err.contains(&format!(
+            "--from: {} is no SQLite database file",
+            typo.display()
+        )),
+        "{err}"
+    );
+    assert!(!typo.exists(), "the missing source was created");
 }
