@@ -51,20 +51,48 @@ RC.setState = function setState(el, state, ...content) {
 RC.showError = (el, e) => RC.setState(el, 'error', e && e.message ? e.message : String(e));
 
 // ---------------------------------------------------------------- numbers
-// unit: a [0,1]-scale bound, 4 decimals. raw: ≥ 100 rounded and grouped ("145,959"),
-// else 4 significant digits. p: a probability, 5 decimals without trailing zeros.
-// ret: a return, 1 decimal. int: grouped. pct: a share as a percentage, 1 decimal.
+// unit: a [0,1]-scale bound, 4 decimals. raw: 100 ≤ |x| < 1e15 rounded and grouped
+// ("145,959"), else 4 significant digits ("6.823e+24"). p: a probability, 5 decimals without
+// trailing zeros. ret: a return, 1 decimal. int: grouped. pct: a share as a percentage.
 const group = s => s.replace(/\B(?=(\d{3})+(?!\d))/g, ',');
+const grouped = x => Math.abs(x) >= 100 && Math.abs(x) < 1e15;
 RC.fmt = {
   unit: x => x.toFixed(4),
-  raw: x => (Math.abs(x) >= 100 ? group(String(Math.round(x))) : x.toPrecision(4)),
+  raw: x => (grouped(x) ? group(String(Math.round(x))) : x.toPrecision(4)),
   p: x => String(Number(x.toFixed(5))),
   ret: x => x.toFixed(1),
   int: x => group(String(Math.round(x))),
   pct: x => (100 * x).toFixed(1) + ' %',
 };
-/** The number `x` in format `kind`, or "—" when absent. */
-RC.num = (x, kind) => (typeof x === 'number' && Number.isFinite(x) ? RC.fmt[kind](x) : '—');
+/** One unit of the last digit format `kind` shows of `v`. */
+const lastDigit = {
+  unit: () => 1e-4, p: () => 1e-5, ret: () => 0.1,
+  raw: v => (grouped(v) ? 1 : 10 ** (Math.floor(Math.log10(Math.abs(v) || 1)) - 3)),
+};
+/**
+ * `x` in format `base`, rounded towards `side` ('+': up, '-': down) where nearest rounding
+ * would state more than `x`: an upper bound is never shown below its value, a lower bound
+ * (or a confidence) never above, so a gate at the number shown agrees with the page. The
+ * comparison is of doubles, as the gate compares them.
+ */
+function directed(x, base, side) {
+  let s = RC.fmt[base](x);
+  for (let i = 0; i < 3; i++) {
+    const v = Number(s.replace(/,/g, ''));
+    if (side === '+' ? v >= x : v <= x) break;
+    s = RC.fmt[base](side === '+' ? v + lastDigit[base](v) : v - lastDigit[base](v));
+  }
+  return s;
+}
+/**
+ * The number `x` in format `kind`, or "—" when absent. A kind ending in `+` is an upper
+ * bound (shown rounded up), in `-` a lower bound or a confidence (shown rounded down).
+ */
+RC.num = function num(x, kind) {
+  if (!(typeof x === 'number' && Number.isFinite(x))) return '—';
+  const side = kind.slice(-1);
+  return side === '+' || side === '-' ? directed(x, kind.slice(0, -1), side) : RC.fmt[kind](x);
+};
 /**
  * A number with its provenance, for readers and the browser tests: data-field is the JSON
  * path it was read from, data-value the JSON number itself, data-format the format.
@@ -225,6 +253,23 @@ RC.render = async function render() {
 };
 
 /** A titled section: h2 + optional note + content. */
+/**
+ * Links between the pages of a listing: "newest" when `params` holds a cursor, "older" when
+ * the API's `page` has a next one (its `next_cursor`, kept in this page's URL).
+ */
+RC.pager = function pager(page, params) {
+  const at = cursor => {
+    const q = new URLSearchParams(params);
+    if (cursor) q.set('cursor', cursor); else q.delete('cursor');
+    const s = q.toString();
+    return location.pathname + (s ? '?' + s : '');
+  };
+  const links = [params.get('cursor') ? RC.link(at(null), '← newest') : null, page.next_cursor ? RC.link(at(page.next_cursor), 'older →') : null].filter(Boolean);
+  return links.length ? RC.h('nav', { class: 'pager', 'aria-label': 'pages' }, links.map((l, i) => [i ? ' · ' : '', l])) : null;
+};
+/** `path` with the `cursor` of `params`, if any, for the API. */
+RC.withCursor = (path, params) => (params.get('cursor') ? path + (path.includes('?') ? '&' : '?') + 'cursor=' + encodeURIComponent(params.get('cursor')) : path);
+
 RC.section = (title, ...content) => RC.h('section', { class: 'card' }, RC.h('h2', {}, title), ...content);
 /** A table from header labels and rows of cells. */
 RC.table = (head, rows, attrs) => RC.h('table', attrs || {},

@@ -26,15 +26,15 @@
     const unit = (c.config && c.config.sample_unit) || 'episode';
     return h('div', { class: 'headline', id: 'headline' },
       h('p', { class: 'statement' },
-        'With probability ≥ ', field('value_risk.confidence', v.confidence, 'p'),
+        'With probability ≥ ', field('value_risk.confidence', v.confidence, 'p-'),
         ' the critic’s expected clipped squared error of the return-to-go, ', UNIT_WORDS[unit] || unit,
-        ', is at most ', h('strong', {}, field('value_risk.bound', v.bound, 'unit')),
-        ' on the [0, 1] scale, i.e. ', h('strong', {}, field('value_risk.bound_raw', v.bound_raw, 'raw')),
+        ', is at most ', h('strong', {}, field('value_risk.bound', v.bound, 'unit+')),
+        ' on the [0, 1] scale, i.e. ', h('strong', {}, field('value_risk.bound_raw', v.bound_raw, 'raw+')),
         ' raw (squared return units; clip C = ', field('config.loss.clip', clip, 'raw'), ').'),
       h('div', { class: 'tiles' },
-        tile('bound', field('value_risk.bound', v.bound, 'unit'), '[0, 1] scale'),
-        tile('bound, raw', field('value_risk.bound_raw', v.bound_raw, 'raw'), 'return²'),
-        tile('confidence', field('value_risk.confidence', v.confidence, 'p'), `δ = ${v.delta}, δ_mc = ${v.delta_mc}`),
+        tile('bound', field('value_risk.bound', v.bound, 'unit+'), '[0, 1] scale'),
+        tile('bound, raw', field('value_risk.bound_raw', v.bound_raw, 'raw+'), 'return²'),
+        tile('confidence', field('value_risk.confidence', v.confidence, 'p-'), `δ = ${v.delta}, δ_mc = ${v.delta_mc}`),
         tile('test risk', field('value_risk.test', v.test, 'unit'), v.test_raw !== undefined && v.test_raw !== null ? [field('value_risk.test_raw', v.test_raw, 'raw'), ' raw'] : 'no test rollouts'),
         tile('empirical', field('value_risk.empirical', v.empirical, 'unit'), 'on the bound sample'),
         tile('method', h('span', { data: { field: 'value_risk.method' } }, v.method), c.config && c.config.method === 'select' ? 'chosen by method=select' : 'config.method')),
@@ -65,11 +65,11 @@
       rows.map(r => h('tr', { class: r.headline ? 'chosen' : '', data: { statement: r.path } },
         h('td', {}, r.label, r.s.description ? h('div', { class: 'muted small' }, r.s.description) : null),
         h('td', {}, r.kind || ''),
-        h('td', {}, field(r.path + '.confidence', r.s.confidence, 'p')),
+        h('td', {}, field(r.path + '.confidence', r.s.confidence, 'p-')),
         h('td', {}, field(r.path + '.n', r.s.n, 'int')),
         h('td', {}, field(r.path + '.empirical', r.s.empirical, 'unit')),
-        h('td', {}, h('strong', {}, field(r.path + '.bound', r.s.bound, 'unit'))),
-        h('td', {}, field(r.path + '.bound_raw', r.s.bound_raw, 'raw')),
+        h('td', {}, h('strong', {}, field(r.path + '.bound', r.s.bound, 'unit+'))),
+        h('td', {}, field(r.path + '.bound_raw', r.s.bound_raw, 'raw+')),
         h('td', {}, field(r.testPath, r.test, 'unit')))), { id: 'statements' });
     const sec = RC.section('Headline beside every candidate and baseline',
       h('p', { class: 'muted' }, '★ marks the headline. Bounds hold with the probability in their row; the test risk is measured on the test rollouts (not a bound).'),
@@ -107,8 +107,8 @@
           h('td', {}, p.index), h('td', {}, p.episodes ? `${p.episodes[0]}..${p.episodes[1]}` : '—'),
           h('td', {}, RC.num(p.n_train, 'int')), h('td', {}, RC.num(p.n_bound, 'int')),
           h('td', {}, RC.num(p.kl, 'raw')), h('td', {}, RC.num(p.epsilon, 'unit')),
-          h('td', {}, RC.num(p.e_t, 'unit')), h('td', {}, h('strong', { data: { bt: p.b_t } }, RC.num(p.b_t, 'unit'))),
-          h('td', {}, RC.num(typeof p.b_t === 'number' ? p.b_t * C : null, 'raw')))), { class: 'portions', data: { chain } }));
+          h('td', {}, RC.num(p.e_t, 'unit+')), h('td', {}, h('strong', { data: { bt: p.b_t } }, RC.num(p.b_t, 'unit+'))),
+          h('td', {}, RC.num(typeof p.b_t === 'number' ? p.b_t * C : null, 'raw+')))), { class: 'portions', data: { chain } }));
     }
     const sec = RC.section('B_t and E_t per portion',
       by.size ? h('p', { class: 'muted' }, 'B_t bounds the risk of the portion’s posterior; E_t the excess over the previous one (recursive chains). Left axis [0, 1]; right axis raw (× C).')
@@ -131,22 +131,52 @@
   function policySection(c) {
     const p = c.policy;
     if (!p) return RC.section('Policy statements', h('p', { class: 'empty' }, 'No policy statements.'));
-    const names = [['return_lower_bound', 'E[return] ≥', 'ret'], ['return_upper_bound', 'E[return] ≤', 'ret'],
-      ['failure_rate_upper_bound', 'P(failure) ≤', 'unit'], ['cvar_upper_bound', 'CVaR of normalized loss ≤', 'unit']];
-    const rows = names.filter(([k]) => p[k]).map(([k, label, kind]) => h('tr', { data: { statement: 'policy.' + k } },
-      h('td', {}, k.replace(/_/g, ' ')),
-      h('td', {}, label, ' ', h('strong', {}, field(`policy.${k}.value`, p[k].value, kind))),
-      h('td', {}, field(`policy.${k}.empirical`, p[k].empirical, kind)),
-      h('td', {}, field(`policy.${k}.confidence`, p[k].confidence, 'p')),
-      h('td', {}, field(`policy.${k}.n`, p[k].n, 'int')),
-      h('td', {}, p[k].method || ''),
-      h('td', { class: 'small' }, p[k].meaning || '')));
+    // The bound's format rounds away from what it states (`-`: down, `+`: up).
+    const names = [['return_lower_bound', 'E[return] ≥', 'ret-'], ['return_upper_bound', 'E[return] ≤', 'ret+'],
+      ['failure_rate_upper_bound', 'P(failure) ≤', 'unit+'], ['cvar_upper_bound', 'CVaR of normalized loss ≤', 'unit+']];
+    const rows = names.filter(([k]) => p[k]).map(([k, label, kind]) => statementRow('policy.' + k, p[k], label, kind));
     return RC.section('Policy statements',
       RC.dl([['episodes', field('policy.episodes', p.episodes, 'int')], ['mean return', field('policy.mean_return', p.mean_return, 'ret')],
         ['failures', [field('policy.failures', p.failures, 'int'), ' — ', p.failure_definition || '']]]),
       rows.length ? RC.table(['statement', 'bound', 'empirical', 'confidence', 'n', 'method', 'meaning'], rows, { id: 'policy-statements' })
         : h('p', { class: 'empty' }, 'No policy statements (no return range declared).'),
       (p.notes || []).map(n => h('p', { class: 'muted small' }, n)));
+  }
+
+  /** One row of a statement table: name, bound in `kind`, empirical, confidence, n, method, meaning. */
+  function statementRow(path, st, label, kind) {
+    return h('tr', { data: { statement: path } },
+      h('td', {}, path.split('.').pop().replace(/_/g, ' ')),
+      h('td', {}, label, ' ', h('strong', {}, field(`${path}.value`, st.value, kind))),
+      h('td', {}, field(`${path}.empirical`, st.empirical, kind.slice(0, -1))),
+      h('td', {}, field(`${path}.confidence`, st.confidence, 'p-')),
+      h('td', {}, field(`${path}.n`, st.n, 'int')),
+      h('td', {}, st.method || ''),
+      h('td', { class: 'small' }, st.meaning || ''));
+  }
+
+  /**
+   * The candidate against its incumbent: the incumbent (a link to its certificate, when its
+   * id was recorded), and the comparison statements as the policy statements are shown.
+   */
+  function comparisonSection(c) {
+    const k = c.comparison;
+    const inc = k.incumbent || {};
+    const names = [['return_difference_lower_bound', 'E[return] − incumbent’s ≥', 'ret-'],
+      ['return_difference_upper_bound', 'E[return] − incumbent’s ≤', 'ret+'],
+      ['failure_rate_difference_upper_bound', 'P(failure) − incumbent’s ≤', 'unit+']];
+    const rows = names.filter(([n]) => k[n]).map(([n, label, kind]) => statementRow('comparison.' + n, k[n], label, kind));
+    return RC.section('Comparison with the incumbent',
+      RC.dl([
+        ['incumbent', c.incumbent_id ? h('span', { id: 'incumbent' }, RC.certLink(c.incumbent_id), ' ', RC.link('/ui/compare?ids=' + [c.incumbent_id, c.id].map(encodeURIComponent).join(','), 'compare side by side'))
+          : h('span', { class: 'muted', id: 'incumbent' }, 'no certificate id recorded (riskcert certify --incumbent without --incumbent-id)')],
+        ['incumbent rollouts', [field('comparison.incumbent.episodes', inc.episodes, 'int'), ' episodes, mean return ', field('comparison.incumbent.mean_return', inc.mean_return, 'ret'),
+          ', ', field('comparison.incumbent.failures', inc.failures, 'int'), ' failures; sha256 ', h('code', { class: 'digest' }, inc.sha256 || '—')]],
+        ['mean return difference', field('comparison.mean_return_difference', k.mean_return_difference, 'ret')],
+      ]),
+      RC.table(['statement', 'bound', 'empirical', 'confidence', 'n', 'method', 'meaning'], rows, { id: 'comparison-statements' }),
+      names.some(([n]) => !k[n]) ? h('p', { class: 'muted small' }, 'A statement that is absent needs a declared return range (return_range=MIN,MAX).') : null,
+      (k.notes || []).map(n => h('p', { class: 'muted small' }, n)));
   }
 
   function inputSection(c) {
@@ -199,7 +229,12 @@
       ev.preventDefault();
       const q = new URLSearchParams();
       if (policy.value.trim()) q.set('policy', policy.value.trim());
-      else {
+      else if (target.value.trim() === '') {
+        // Nothing to ask the API: say so at the field (a `max=` would only come back a 400).
+        target.setCustomValidity('give a target, or a gate policy');
+        target.reportValidity();
+        return;
+      } else {
         q.set('metric', metric.value);
         q.set(cmp.value, target.value);
         if (conf.value) q.set('min_confidence', conf.value);
@@ -207,6 +242,7 @@
       onGate(q);
     });
     target.required = false;
+    target.addEventListener('input', () => target.setCustomValidity(''));
     return form;
   };
 
@@ -251,13 +287,13 @@
       h('div', { class: 'page-head' },
         h('h1', {}, 'Certificate ', h('span', { class: 'mono', id: 'certificate-id', data: { certificateId: c.id } }, c.id)),
         h('span', { class: 'spacer' }),
-        RC.link('/ui/compare?ids=' + encodeURIComponent(c.id), 'compare…'), ' ', download(c, JSON.stringify(c, null, 2))),
+        RC.link('/ui/compare?ids=' + [c.incumbent_id, c.id].filter(Boolean).map(encodeURIComponent).join(','), 'compare…'), ' ', download(c, JSON.stringify(c, null, 2))),
       h('p', { class: 'muted' }, 'policy ', RC.policyLink(meta.policy_id), ' · env ', meta.env_id ? RC.user(meta.env_id) : '—', ' · job ', h('span', { class: 'mono' }, RC.shortId(c.job_id)),
         ' · created ', RC.time(c.created_at), ' · riskcert ', c.riskcert_version || '', c.timing ? ` · ${c.timing.total_seconds.toFixed(1)} s` : ''),
       RC.section('Headline', headline(c), (c.notes || []).length ? h('ul', { class: 'notes' }, c.notes.map(n => h('li', {}, n))) : null,
         c.value_risk.planning && (c.value_risk.planning.advice || []).length ? h('details', {}, h('summary', {}, 'what would move the bound'), h('ul', {}, c.value_risk.planning.advice.map(a => h('li', {}, a)))) : null),
       ports.sec, stmts.sec, policySection(c),
-      c.comparison ? RC.section('Comparison with the incumbent', h('pre', { class: 'json' }, JSON.stringify(c.comparison, null, 2))) : null,
+      c.comparison ? comparisonSection(c) : null,
       gateSection(c), inputSection(c), configSection(c));
     ports.draw();
     stmts.draw();

@@ -5,10 +5,19 @@
 (() => {
   const { h, field } = RC;
 
-  function picker(items, chosen) {
+  /** The listing's rows with a tick box each; with `remember`, the ticks are kept in the
+   * page's URL (`ids=`), so that Back from the comparison finds them ticked. */
+  function picker(items, chosen, remember) {
     const selected = new Set(chosen);
     const go = h('button', { type: 'button', id: 'compare-go', disabled: selected.size < 2 }, 'Compare selected');
-    const update = () => { go.disabled = selected.size < 2; go.textContent = `Compare ${selected.size} selected`; };
+    const update = () => {
+      go.disabled = selected.size < 2;
+      go.textContent = `Compare ${selected.size} selected`;
+      if (!remember) return;
+      const q = new URLSearchParams(location.search);
+      if (selected.size) q.set('ids', [...selected].join(',')); else q.delete('ids');
+      history.replaceState(null, '', location.pathname + (q.toString() ? '?' + q : ''));
+    };
     go.addEventListener('click', () => { location.href = '/ui/compare?ids=' + [...selected].map(encodeURIComponent).join(','); });
     const rows = items.map(c => {
       const box = h('input', { type: 'checkbox', checked: selected.has(c.id), 'aria-label': 'select ' + c.id });
@@ -22,29 +31,62 @@
       RC.table(['', 'certificate', 'created', 'policy', 'env', 'method', 'bound', 'bound (raw)'], rows, { id: 'certificates', class: 'wide' })];
   }
 
-  async function listing(main, title, chosen) {
-    const page = await RC.api('/certificates?limit=200');
+  const idsOf = params => (params.get('ids') || '').split(',').map(s => s.trim()).filter(Boolean);
+
+  async function listing(main, title, chosen, params, remember) {
+    const page = await RC.api(RC.withCursor('/certificates?limit=200', params));
     if (!page.items.length) {
-      RC.setState(main, 'empty', 'No certificates yet: they appear here when jobs succeed.');
+      RC.setState(main, 'empty', params.get('cursor') ? 'No older certificates.' : 'No certificates yet: they appear here when jobs succeed.');
       return;
     }
-    RC.setState(main, 'ready', h('div', { class: 'page-head' }, h('h1', {}, title)), RC.section(`${page.items.length} newest certificates`, picker(page.items, chosen)));
+    // A chosen certificate this page does not list is named, so that the count is explained.
+    const hidden = chosen.filter(id => !page.items.some(c => c.id === id));
+    RC.setState(main, 'ready', h('div', { class: 'page-head' }, h('h1', {}, title)),
+      RC.section(`${page.items.length} ${params.get('cursor') ? 'older' : 'newest'} certificates`,
+        hidden.length ? h('p', { class: 'muted', id: 'also-selected' }, 'also selected: ', hidden.map((id, i) => [i ? ', ' : '', RC.certLink(id)])) : null,
+        picker(page.items, chosen, remember), RC.pager(page, params)));
   }
 
-  RC.page('certificates', /^\/ui\/certificates$/, main => listing(main, 'Certificates', []));
+  RC.page('certificates', /^\/ui\/certificates$/, (main, _m, params) => listing(main, 'Certificates', idsOf(params), params, true));
 
   const get = (o, path) => path.split('.').reduce((x, k) => (x === null || x === undefined ? undefined : x[k]), o);
-  /** Rows of the comparison: [label, JSON path, format, better: 'low' | 'high' | null]. */
+  /**
+   * Rows of the comparison: [label, JSON path, format, better: 'low' | 'high' | null, kind].
+   * A bound's format rounds away from what it states (`+` up, `-` down). `kind` says when
+   * values of a row are comparable at all: 'value' rows bound each critic's error on its own
+   * rollouts, comparable only at one clip and one sample unit (and no sign of which policy
+   * is better); 'comparison' rows only among certificates with one incumbent.
+   */
   const ROWS = [
-    ['headline bound', 'value_risk.bound', 'unit', 'low'], ['headline bound (raw)', 'value_risk.bound_raw', 'raw', 'low'],
-    ['confidence', 'value_risk.confidence', 'p', 'high'], ['test risk', 'value_risk.test', 'unit', 'low'],
-    ['empirical (bound sample)', 'value_risk.empirical', 'unit', 'low'], ['headline method', 'value_risk.method', 'text', null],
-    ['E[return] ≥', 'policy.return_lower_bound.value', 'ret', 'high'], ['E[return] ≤', 'policy.return_upper_bound.value', 'ret', null],
-    ['P(failure) ≤', 'policy.failure_rate_upper_bound.value', 'unit', 'low'], ['CVaR ≤', 'policy.cvar_upper_bound.value', 'unit', 'low'],
-    ['mean return', 'policy.mean_return', 'ret', 'high'], ['episodes', 'input.episodes', 'int', null], ['test episodes', 'input.test.episodes', 'int', null],
+    ['headline bound', 'value_risk.bound', 'unit+', 'low', 'value'], ['headline bound (raw)', 'value_risk.bound_raw', 'raw+', 'low', 'value'],
+    ['confidence', 'value_risk.confidence', 'p-', 'high', 'value'], ['test risk', 'value_risk.test', 'unit', 'low', 'value'],
+    ['empirical (bound sample)', 'value_risk.empirical', 'unit', 'low', 'value'], ['headline method', 'value_risk.method', 'text', null],
+    ['E[return] ≥', 'policy.return_lower_bound.value', 'ret-', 'high'], ['E[return] ≤', 'policy.return_upper_bound.value', 'ret+', null],
+    ['P(failure) ≤', 'policy.failure_rate_upper_bound.value', 'unit+', 'low'], ['CVaR ≤', 'policy.cvar_upper_bound.value', 'unit+', 'low'],
+    ['mean return', 'policy.mean_return', 'ret', 'high'],
+    ['incumbent', 'incumbent_id', 'text', null],
+    ['E[return] − incumbent’s ≥', 'comparison.return_difference_lower_bound.value', 'ret-', 'high', 'comparison'],
+    ['E[return] − incumbent’s ≤', 'comparison.return_difference_upper_bound.value', 'ret+', null, 'comparison'],
+    ['P(failure) − incumbent’s ≤', 'comparison.failure_rate_difference_upper_bound.value', 'unit+', 'low', 'comparison'],
+    ['episodes', 'input.episodes', 'int', null], ['test episodes', 'input.test.episodes', 'int', null],
     ['clip C', 'config.loss.clip', 'raw', null], ['δ', 'config.delta', 'p', null], ['preset', 'config.preset', 'text', null],
     ['method', 'config.method', 'text', null], ['sample unit', 'config.sample_unit', 'text', null], ['seed', 'config.seed', 'int', null],
   ];
+  const same = (certs, path) => new Set(certs.map(c => JSON.stringify(get(c, path) ?? null))).size === 1;
+  /** Why the values of a row of `kind` are not ranked among `certs`, or null when they are. */
+  function unranked(certs, kind) {
+    if (kind === 'value' && !same(certs, 'config.loss.clip')) return 'the clips differ';
+    if (kind === 'value' && !same(certs, 'config.sample_unit')) return 'the sample units differ';
+    if (kind === 'comparison' && !same(certs.filter(c => c.comparison), 'incumbent_id')) return 'the incumbents differ';
+    return null;
+  }
+
+  /** A cell of row `path`: a number field, or text (the incumbent as a link). */
+  function cell(path, kind, v) {
+    if (kind !== 'text') return field(path, v, kind);
+    if (v === undefined || v === null) return h('span', { data: { field: path } }, '—');
+    return path === 'incumbent_id' ? RC.certLink(String(v)) : h('span', { data: { field: path } }, String(v));
+  }
 
   /** The B_t curve to overlay: the stored rows of the headline chain, else a chain candidate. */
   function curve(c, stored) {
@@ -55,25 +97,33 @@
   }
 
   RC.page('compare', /^\/ui\/compare$/, async (main, _m, params) => {
-    const ids = (params.get('ids') || '').split(',').map(s => s.trim()).filter(Boolean);
-    if (ids.length < 2) return listing(main, 'Compare certificates', ids);
+    const ids = idsOf(params);
+    if (ids.length < 2) return listing(main, 'Compare certificates', ids, params, false);
     const certs = await RC.mapLimit(ids, 4, id => RC.api('/certificates/' + encodeURIComponent(id)));
     const portions = await RC.mapLimit(ids, 4, id => RC.api('/certificates/' + encodeURIComponent(id) + '/portions'));
-    const head = ['', ...certs.map((c, i) => h('span', {}, h('span', { class: 'swatch', data: { color: i } }), RC.certLink(c.id),
+    // The swatch takes its series' colour (through the CSSOM: the CSP allows no inline style).
+    const swatch = i => { const el = h('span', { class: 'swatch' }); el.style.backgroundColor = RC.colors[i % RC.colors.length]; return el; };
+    const head = ['', ...certs.map((c, i) => h('span', {}, swatch(i), RC.certLink(c.id),
       h('div', { class: 'muted small' }, RC.user(((c.input && c.input.metadata) || {}).policy_id || ''), ' · ', RC.time(c.created_at))))];
-    const rows = ROWS.map(([label, path, kind, better]) => {
-      const vals = certs.map(c => get(c, path));
-      const nums = vals.filter(v => typeof v === 'number');
-      const differ = new Set(nums).size > 1;
-      const best = better && differ ? (better === 'low' ? Math.min(...nums) : Math.max(...nums)) : null;
-      return h('tr', { data: { row: path } }, h('th', { scope: 'row' }, label),
-        vals.map(v => h('td', { class: best !== null && v === best ? 'best' : '' },
-          kind === 'text' ? h('span', { data: { field: path } }, v === undefined || v === null ? '—' : String(v)) : field(path, v, kind))));
-    });
+    const notes = new Set();
+    const rows = ROWS.filter(([, path, , , kind]) => kind !== 'comparison' || certs.some(c => get(c, path) !== undefined))
+      .map(([label, path, kind, better, rowKind]) => {
+        const vals = certs.map(c => get(c, path));
+        const nums = vals.filter(v => typeof v === 'number');
+        const why = better ? unranked(certs, rowKind) : null;
+        if (why && new Set(nums).size > 1) notes.add(`${label}: not ranked, ${why}`);
+        const best = better && !why && new Set(nums).size > 1 ? (better === 'low' ? Math.min(...nums) : Math.max(...nums)) : null;
+        return h('tr', { data: { row: path } }, h('th', { scope: 'row' }, label),
+          vals.map(v => h('td', { class: best !== null && v === best ? 'best' : '' }, cell(path, kind, v))));
+      });
     const chart = h('div', { id: 'chart-compare' });
     RC.setState(main, 'ready',
       h('div', { class: 'page-head' }, h('h1', {}, `Comparing ${certs.length} certificates`), h('span', { class: 'spacer' }), RC.link('/ui/compare?ids=' + ids.map(encodeURIComponent).join(',').replace(/,[^,]*$/, ''), 'drop the last')),
-      RC.section('Statements side by side', h('p', { class: 'muted' }, 'The best value of each row is marked (lower bounds and risks, higher confidence and return lower bounds).'),
+      RC.section('Statements side by side',
+        h('p', { class: 'muted' }, 'The best value of each row is marked (lower risks and upper bounds, higher confidence and lower bounds). ',
+          'The value-risk rows bound each critic’s error on its own policy’s rollouts: they say how far each certificate’s value estimates can be trusted, not which policy is better. ',
+          'Which policy is better is certified only by a candidate compared with its incumbent (the incumbent rows).'),
+        notes.size ? h('ul', { class: 'notes', id: 'compare-notes' }, [...notes].map(n => h('li', {}, n))) : null,
         h('div', { class: 'scroll' }, RC.table(head, rows, { id: 'compare', class: 'wide compare' }))),
       RC.section('B_t per portion, overlaid', chart));
     const curves = certs.map((c, i) => curve(c, portions[i].items || []));

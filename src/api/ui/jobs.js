@@ -77,14 +77,16 @@
     let first = true;
     await RC.every(2000, async () => {
       try {
-        const page = await RC.api('/jobs?limit=100' + (status ? '&status=' + status : ''));
+        const page = await RC.api(RC.withCursor('/jobs?limit=100' + (status ? '&status=' + status : ''), params));
         stamp.textContent = 'updated ' + new Date().toLocaleTimeString('en-GB') + ' · refreshes every 2 s';
         if (!page.items.length) {
           RC.setState(body, 'empty', status ? `No ${status} jobs.` : 'No jobs yet. Submit rollouts with POST /jobs (see docs/service.md).');
         } else {
           RC.setState(body, 'ready', h('div', { class: 'card' }, RC.table(
             ['job', 'status', 'progress', 'elapsed', 'policy / env', 'input', 'certificate', 'error', ''],
-            page.items.map(j => row(j, report)), { id: 'jobs', class: 'wide' })));
+            page.items.map(j => row(j, report)), { id: 'jobs', class: 'wide' }),
+          h('p', { class: 'muted small' }, `${page.items.length} job${page.items.length === 1 ? '' : 's'}${params.get('cursor') ? ' (an older page)' : ', newest first'}`),
+          RC.pager(page, params)));
         }
       } catch (e) {
         if (first) throw e;

@@ -20,8 +20,8 @@
           h('td', {}, (p.env_ids || []).length ? p.env_ids.map((e, i) => [i ? ', ' : '', RC.user(e)]) : '—'),
           h('td', {}, RC.num(p.certificates, 'int')),
           h('td', {}, RC.certLink(p.latest.id), h('div', { class: 'muted small' }, RC.time(p.latest.created_at))),
-          h('td', {}, field('latest.bound', p.latest.bound, 'unit')),
-          h('td', {}, field('latest.bound_raw', p.latest.bound_raw, 'raw')))), { id: 'policies', class: 'wide' }),
+          h('td', {}, field('latest.bound', p.latest.bound, 'unit+')),
+          h('td', {}, field('latest.bound_raw', p.latest.bound_raw, 'raw+')))), { id: 'policies', class: 'wide' }),
       page.truncated ? h('p', { class: 'muted' }, 'Only the newest certificates were scanned; counts are lower bounds.') : null));
   });
 
@@ -59,9 +59,9 @@
         return h('tr', { data: { certificateId: r.id, index: i } },
           h('td', {}, i + 1), h('td', {}, RC.time(r.created_at)), h('td', {}, RC.certLink(r.id)), h('td', {}, r.method || '—'),
           h('td', {}, RC.num(r.episodes, 'int')),
-          h('td', {}, h('strong', {}, field('value_risk.bound', r.bound, 'unit'))), h('td', {}, field('value_risk.bound_raw', r.bound_raw, 'raw')),
-          h('td', {}, field('value_risk.test', r.test, 'unit')), h('td', {}, field('policy.return_lower_bound.value', r.return_lb, 'ret')),
-          h('td', {}, field('policy.failure_rate_upper_bound.value', r.failure_ub, 'unit')), cell);
+          h('td', {}, h('strong', {}, field('value_risk.bound', r.bound, 'unit+'))), h('td', {}, field('value_risk.bound_raw', r.bound_raw, 'raw+')),
+          h('td', {}, field('value_risk.test', r.test, 'unit')), h('td', {}, field('policy.return_lower_bound.value', r.return_lb, 'ret-')),
+          h('td', {}, field('policy.failure_rate_upper_bound.value', r.failure_ub, 'unit+')), cell);
       }), { id: 'history', class: 'wide' });
     const form = RC.gateForm(async q => {
       gateOut.textContent = 'Asking the gate for every certificate…';
@@ -83,10 +83,15 @@
       }
     });
     const first = rows[0], last = rows[rows.length - 1];
-    const trend = rows.length > 1 && typeof first.bound === 'number' && typeof last.bound === 'number'
-      ? (last.bound < first.bound ? `certifiably better: the headline bound went from ${RC.fmt.unit(first.bound)} to ${RC.fmt.unit(last.bound)}`
-        : last.bound > first.bound ? `not certifiably better: the headline bound went from ${RC.fmt.unit(first.bound)} to ${RC.fmt.unit(last.bound)}`
-          : 'the headline bound did not change') : 'one certificate so far';
+    // Every bound of the history, not only the first and the last; and no claim that one
+    // certificate is better than another: two separate bounds certify no difference (a
+    // candidate certified with incumbent= does).
+    const bounds = rows.map(r => r.bound).filter(b => typeof b === 'number');
+    const ub = x => RC.num(x, 'unit+');
+    const trend = rows.length < 2 ? 'one certificate so far'
+      : bounds.length < 2 ? 'too few headline bounds to follow'
+        : `headline bound ${ub(first.bound)} (oldest) to ${ub(last.bound)} (latest), between ${ub(Math.min(...bounds))} and ${ub(Math.max(...bounds))} over the history; `
+          + 'each holds on its own: a difference between them is not certified (certify a candidate with incumbent= for that)';
     RC.setState(main, 'ready',
       h('div', { class: 'page-head' }, h('h1', {}, 'Policy ', h('bdi', { id: 'policy-id' }, policy)), h('span', { class: 'spacer' }),
         RC.link('/ui/compare?ids=' + rows.slice(-4).map(r => encodeURIComponent(r.id)).join(','), 'compare the latest')),

@@ -50,11 +50,51 @@ fn to_precision4(x: f64) -> String {
     format!("{x:.*}", (3 - e) as usize)
 }
 
-/// `RC.fmt[kind](x)` of `app.js` (unit, raw, p, ret, int).
+/// JavaScript's `x.toPrecision(4)` for |x| ≥ 1e15 ("6.823e+24").
+fn to_precision4_exp(x: f64) -> String {
+    let s = format!("{x:.3e}");
+    match s.split_once('e') {
+        Some((m, e)) if !e.starts_with('-') => format!("{m}e+{e}"),
+        _ => s,
+    }
+}
+
+/// The number a page's text shows ("445,602" → 445602).
+fn shown_number(text: &str) -> f64 {
+    text.replace(',', "").parse().unwrap()
+}
+
+/// `RC.num(x, kind)` of `app.js`: `RC.fmt[kind](x)` (unit, raw, p, ret, int), or for a kind
+/// ending in `+` (`-`) that format rounded up (down) by one unit of its last digit where
+/// nearest rounding would show a number below (above) `x`.
 fn page_format(kind: &str, x: f64) -> String {
+    if let Some((base, up)) = kind
+        .strip_suffix('+')
+        .map(|b| (b, true))
+        .or_else(|| kind.strip_suffix('-').map(|b| (b, false)))
+    {
+        let mut s = page_format(base, x);
+        for _ in 0..3 {
+            let v = shown_number(&s);
+            if (up && v >= x) || (!up && v <= x) {
+                break;
+            }
+            let step = match base {
+                "unit" => 1e-4,
+                "p" => 1e-5,
+                "ret" => 0.1,
+                "raw" if (100.0..1e15).contains(&v.abs()) => 1.0,
+                "raw" => 10f64.powi(v.abs().log10().floor() as i32 - 3),
+                other => panic!("no directed format {other}"),
+            };
+            s = page_format(base, if up { v + step } else { v - step });
+        }
+        return s;
+    }
     let js_round = |x: f64| (x + 0.5).floor() as i64;
     match kind {
         "unit" => format!("{x:.4}"),
+        "raw" if x.abs() >= 1e15 => to_precision4_exp(x),
         "raw" if x.abs() >= 100.0 => group(js_round(x)),
         "raw" => to_precision4(x),
         "p" => {
@@ -103,6 +143,13 @@ fn check_fields(b: &Browser<'_>, scope: &str, doc: &Value) -> Vec<String> {
                     .unwrap_or_else(|| panic!("{path}: the API gives {want}"));
                 assert_eq!(shown, api, "{path}: data-value differs from the API");
                 assert_eq!(text, page_format(kind, api), "{path}: shown as {text}");
+                // A bound shown never states more than the certificate: an upper bound is
+                // not shown below its value, a lower bound (or confidence) not above.
+                if kind.ends_with('+') {
+                    assert!(shown_number(text) >= api, "{path}: {text} < {api}");
+                } else if kind.ends_with('-') {
+                    assert!(shown_number(text) <= api, "{path}: {text} > {api}");
+                }
             }
         }
         checked.push(path.to_string());
@@ -173,6 +220,19 @@ fn dashboard_pages_show_the_apis_numbers() {
         certify_example(&url, "loss.clip=500000", true, &[]),
     ];
     let certs: Vec<String> = jobs.iter().map(|j| wait_certificate(&url, j)).collect();
+    // The test rollouts as a candidate compared with the first certificate.
+    let a = http(
+        &url,
+        "POST",
+        &format!(
+            "/jobs?{QUICK}&return_range=-1000,7000&incumbent={}",
+            certs[0]
+        ),
+        &[("Content-Type", "application/x-ndjson")],
+        &std::fs::read(example_test()).unwrap(),
+    );
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let candidate = wait_certificate(&url, a.json()["id"].as_str().unwrap());
     let driver = Driver::start();
     let profile = temp_dir("browser-profile");
     let b = driver.session(&profile);
@@ -184,6 +244,7 @@ fn dashboard_pages_show_the_apis_numbers() {
     policy_pages(&b, &url, &cert, &certs);
     empty_and_error_states(&b, &url);
     compare_and_certificates_pages(&b, &url, &certs);
+    comparison_pages(&b, &url, &candidate, &certs[0]);
     jobs_page(&b, &url);
     let _ = std::fs::remove_dir_all(&profile);
 }
@@ -238,6 +299,40 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
     );
     let ours: Vec<String> = samples.iter().map(|(k, x)| page_format(k, *x)).collect();
     assert_eq!(js, json!(ours), "page formats for {samples:?}");
+    // Bounds, rounded away from what they state (the probe's cases: a lower bound 2304.083
+    // shown as 2304.1 failed a gate at min=2304.1, an upper bound 0.891204 shown as 0.8912
+    // failed one at max=0.8912); numbers of 1e21 and more are no longer grouped digits of
+    // an exponent ("6.822,963,075,242,841e+24").
+    let directed: Vec<(&str, f64, &str)> = vec![
+        ("ret-", 2304.0831266884925, "2304.0"),
+        ("ret-", -1000.04, "-1000.1"),
+        ("ret+", 2304.0831266884925, "2304.1"),
+        ("unit+", 0.8912042341370575, "0.8913"),
+        ("unit+", 0.8912, "0.8912"),
+        ("unit+", 0.99996, "1.0000"),
+        ("raw+", 445601.2, "445,602"),
+        ("raw+", 12.34561, "12.35"),
+        ("raw+", 6.822963075242841e24, "6.823e+24"),
+        ("raw", 6.822963075242841e24, "6.823e+24"),
+        ("raw+", 6.822263075242841e24, "6.823e+24"),
+        ("p-", 0.97875, "0.97875"),
+        ("p-", 0.123456789, "0.12345"),
+    ];
+    let js = b.js(
+        "return arguments[0].map(([k, x]) => window.RC.num(x, k))",
+        json!([directed
+            .iter()
+            .map(|(k, x, _)| json!([k, x]))
+            .collect::<Vec<_>>()]),
+    );
+    let ours: Vec<&str> = directed
+        .iter()
+        .map(|(k, x, want)| {
+            assert_eq!(page_format(k, *x), *want, "{k} {x}");
+            *want
+        })
+        .collect();
+    assert_eq!(js, json!(ours), "directed page formats");
 }
 
 /// The certificate page shows every number as the API gives it, formatted as documented,
@@ -263,8 +358,8 @@ fn certificate_page(b: &Browser<'_>, url: &str, cert_id: &str) -> Value {
         json!([]),
     );
     let sentence = sentence.as_str().unwrap();
-    let bound = page_format("unit", cert["value_risk"]["bound"].as_f64().unwrap());
-    let raw = page_format("raw", cert["value_risk"]["bound_raw"].as_f64().unwrap());
+    let bound = page_format("unit+", cert["value_risk"]["bound"].as_f64().unwrap());
+    let raw = page_format("raw+", cert["value_risk"]["bound_raw"].as_f64().unwrap());
     assert!(
         sentence.starts_with("With probability ≥ 0.965 the critic")
             && sentence.contains(&format!(
@@ -450,6 +545,58 @@ fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) 
     assert_eq!(b.open(&format!("{url}/ui/certificates")), "ready");
     b.assert_clean_console("certificates");
     b.screenshot("certificates", 1280);
+}
+
+/// A candidate's certificate page shows its comparison statements as the API gives them
+/// (bounds rounded away from what they state), its incumbent as a link, and a compare link
+/// with both; compare shows the comparison rows, ranking them only among certificates of
+/// one incumbent.
+fn comparison_pages(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str) {
+    let cert = get_json(url, &format!("/certificates/{candidate}"), 200);
+    assert_eq!(cert["incumbent_id"], incumbent);
+    assert_eq!(
+        b.open(&format!("{url}/ui/certificates/{candidate}")),
+        "ready"
+    );
+    let checked = check_fields(b, "#main", &cert);
+    for must in [
+        "comparison.return_difference_lower_bound.value",
+        "comparison.return_difference_upper_bound.value",
+        "comparison.failure_rate_difference_upper_bound.value",
+        "comparison.return_difference_lower_bound.confidence",
+        "comparison.incumbent.episodes",
+        "comparison.mean_return_difference",
+    ] {
+        assert!(checked.iter().any(|c| c == must), "{must} is not shown");
+    }
+    let links = b.js(
+        "return [document.querySelector('#incumbent a').getAttribute('href'), \
+           [...document.querySelectorAll('.page-head a')].map(a => a.getAttribute('href')).find(h => h.startsWith('/ui/compare'))]",
+        json!([]),
+    );
+    assert_eq!(
+        links,
+        json!([
+            format!("/ui/certificates/{incumbent}"),
+            format!("/ui/compare?ids={incumbent},{candidate}")
+        ])
+    );
+    b.assert_clean_console("comparison certificate");
+    b.screenshot("certificate-comparison", 1280);
+
+    assert_eq!(
+        b.open(&format!("{url}/ui/compare?ids={incumbent},{candidate}")),
+        "ready"
+    );
+    let row = b.js(
+        "return [...document.querySelectorAll('#compare tr[data-row=\"comparison.return_difference_lower_bound.value\"] td')] \
+           .map(td => [td.querySelector('[data-value]') ? Number(td.querySelector('[data-value]').dataset.value) : null, td.className])",
+        json!([]),
+    );
+    let lower = cert["comparison"]["return_difference_lower_bound"]["value"].clone();
+    // The incumbent has no comparison: nothing to rank, nothing marked.
+    assert_eq!(row, json!([[null, ""], [lower, ""]]), "{row}");
+    b.assert_clean_console("compare with the incumbent");
 }
 
 /// The jobs page lists every job with its status, shows a running job's progress with the
