@@ -677,6 +677,50 @@ fn jobs_page(b: &Browser<'_>, url: &str) {
     b.screenshot("jobs-narrow", 420);
 }
 
+/// The jobs listing pages through the API's cursor: 101 jobs show as the newest 100 with an
+/// "older →" link, whose page holds the oldest job and a link back to the newest.
+#[test]
+fn the_jobs_listing_pages_through_the_cursor() {
+    if let Some(why) = missing_browser() {
+        eprintln!("{why}");
+        return;
+    }
+    let dir = temp_dir("browser-pages");
+    let srv = Server::start(&dir, &["--workers", "0"]);
+    let url = srv.url.clone();
+    let ids: Vec<String> = (0..101)
+        .map(|i| crate::support::server::submit(&url, crate::support::server::TINY, i))
+        .collect();
+    let driver = Driver::start();
+    let profile = temp_dir("browser-pages-profile");
+    let b = driver.session(&profile);
+    let page = |b: &Browser<'_>| {
+        b.js(
+            "return [[...document.querySelectorAll('#jobs tbody tr')].length, \
+               [...document.querySelectorAll('nav.pager a')].map(a => [a.textContent, a.getAttribute('href')])]",
+            json!([]),
+        )
+    };
+    assert_eq!(b.open(&format!("{url}/ui/jobs")), "ready");
+    let first = page(&b);
+    assert_eq!(first[0], 100, "{first}");
+    let links = first[1].as_array().unwrap();
+    assert_eq!(links.len(), 1, "{first}");
+    assert_eq!(links[0][0], "older →");
+    let older = links[0][1].as_str().unwrap().to_string();
+    assert!(older.starts_with("/ui/jobs?cursor="), "{older}");
+    assert_eq!(b.open(&format!("{url}{older}")), "ready");
+    let second = page(&b);
+    assert_eq!(second, json!([1, [["← newest", "/ui/jobs"]]]), "{second}");
+    let shown = b.js(
+        "return document.querySelector('#jobs tbody tr').dataset.jobId",
+        json!([]),
+    );
+    assert_eq!(shown, json!(ids[0]), "the older page is not the oldest job");
+    b.assert_clean_console("jobs, an older page");
+    let _ = std::fs::remove_dir_all(&profile);
+}
+
 /// With tokens, a page prompts for one (its data request got 401), loads once a token is
 /// entered, keeps it in `sessionStorage` and never in the URL, carries it to the next page,
 /// and shows the API's 403 when a read token presses a write button.
