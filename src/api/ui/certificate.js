@@ -279,6 +279,8 @@
       RC.api('/certificates/' + encodeURIComponent(id)),
       RC.api('/certificates/' + encodeURIComponent(id) + '/portions'),
     ]);
+    // Its job says whether its rollouts are still kept (an incumbent needs them).
+    const job = c.job_id ? await RC.api('/jobs/' + encodeURIComponent(c.job_id)).catch(() => null) : null;
     const meta = (c.input && c.input.metadata) || {};
     document.title = 'riskcert · certificate ' + RC.shortId(c.id);
     const stmts = statementsSection(c);
@@ -290,6 +292,8 @@
         RC.link('/ui/compare?ids=' + [c.incumbent_id, c.id].filter(Boolean).map(encodeURIComponent).join(','), 'compare…'), ' ', download(c, JSON.stringify(c, null, 2))),
       h('p', { class: 'muted' }, 'policy ', RC.policyLink(meta.policy_id), ' · env ', meta.env_id ? RC.user(meta.env_id) : '—', ' · job ', h('span', { class: 'mono' }, RC.shortId(c.job_id)),
         ' · created ', RC.time(c.created_at), ' · riskcert ', c.riskcert_version || '', c.timing ? ` · ${c.timing.total_seconds.toFixed(1)} s` : ''),
+      job && job.upload_deleted_at ? h('p', { class: 'notice', id: 'upload-gone' }, `Its rollouts were deleted at ${RC.time(job.upload_deleted_at)}: the certificate stands, `
+        + 'but it can no longer be the incumbent of a comparison (a job naming it is refused with 409); certify the policy’s rollouts again for one that can.') : null,
       RC.section('Headline', headline(c), (c.notes || []).length ? h('ul', { class: 'notes' }, c.notes.map(n => h('li', {}, n))) : null,
         c.value_risk.planning && (c.value_risk.planning.advice || []).length ? h('details', {}, h('summary', {}, 'what would move the bound'), h('ul', {}, c.value_risk.planning.advice.map(a => h('li', {}, a)))) : null),
       ports.sec, stmts.sec, policySection(c),

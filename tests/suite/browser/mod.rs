@@ -550,7 +550,8 @@ fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) 
 /// A candidate's certificate page shows its comparison statements as the API gives them
 /// (bounds rounded away from what they state), its incumbent as a link, and a compare link
 /// with both; compare shows the comparison rows, ranking them only among certificates of
-/// one incumbent.
+/// one incumbent; once the incumbent's rollouts are deleted, its page says it can be no
+/// incumbent.
 fn comparison_pages(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str) {
     let cert = get_json(url, &format!("/certificates/{candidate}"), 200);
     assert_eq!(cert["incumbent_id"], incumbent);
@@ -597,6 +598,35 @@ fn comparison_pages(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str
     // The incumbent has no comparison: nothing to rank, nothing marked.
     assert_eq!(row, json!([[null, ""], [lower, ""]]), "{row}");
     b.assert_clean_console("compare with the incumbent");
+
+    // Once the incumbent's rollouts are deleted, its page says it can be no incumbent.
+    let gone = |b: &Browser<'_>| {
+        assert_eq!(
+            b.open(&format!("{url}/ui/certificates/{incumbent}")),
+            "ready"
+        );
+        b.js(
+            "const e = document.getElementById('upload-gone'); return e && e.textContent",
+            json!([]),
+        )
+    };
+    assert!(gone(b).is_null());
+    let job = get_json(url, &format!("/certificates/{incumbent}"), 200)["job_id"].clone();
+    let a = http(
+        url,
+        "DELETE",
+        &format!("/jobs/{}", job.as_str().unwrap()),
+        &[],
+        b"",
+    );
+    assert_eq!(a.status, 200, "{}", String::from_utf8_lossy(&a.body));
+    let said = gone(b);
+    assert!(
+        said.as_str()
+            .is_some_and(|t| t.contains("can no longer be the incumbent")),
+        "{said}"
+    );
+    b.assert_clean_console("a certificate whose rollouts are deleted");
 }
 
 /// The jobs page lists every job with its status, shows a running job's progress with the
