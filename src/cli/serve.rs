@@ -409,20 +409,6 @@ fn tokens(args: &ServeArgs) -> Result<Vec<Token>, String> {
     Ok(out.into_iter().map(|(_, t)| t).collect())
 }
 
-/// Warn when a token file can be read by other local users (its "other" bits). Its group
-/// is the owner's choice: a Kubernetes Secret is mounted 0440 for the pod's `fsGroup`.
-fn check_token_file_mode(path: &std::path::Path) {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        if let Ok(meta) = std::fs::metadata(path)
-            && meta.permissions().mode() & 0o007 != 0
-        {
-            tracing::warn!(token_file = %path.display(), "the token file is readable by other local users; chmod 600 (or 640) it");
-        }
-    }
-}
-
 async fn serve(
     args: &ServeArgs,
     tokens: Vec<Token>,
@@ -430,9 +416,6 @@ async fn serve(
     fits: usize,
     gate_policies: GatePolicies,
 ) -> Result<(), String> {
-    if let Some(p) = &args.token_file {
-        check_token_file_mode(p);
-    }
     let store = app::open_store(&args.data_dir, args.database_url.as_deref()).await?;
     // Jobs left `running` by a dead process are not re-queued here: another live process
     // may hold them. Workers take a job over once its lease has expired (see store::claim).

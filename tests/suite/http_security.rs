@@ -250,7 +250,7 @@ fn token_file_scopes_and_bearer_case() {
         drop(srv);
         let text = std::fs::read_to_string(&log).unwrap();
         assert_eq!(
-            text.contains("the token file is readable by other local users"),
+            text.contains("lets every user read the secrets"),
             warned,
             "mode {mode:o}: {text}"
         );
