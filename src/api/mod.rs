@@ -281,13 +281,19 @@ pub fn router(state: AppState) -> Router {
 }
 
 /// The HTTP surface of a `riskcert worker`: `/livez`, `/readyz` (the database answers, the
-/// uploads can be read, not draining) and `/metrics` (this process's fits and the shared queue), nothing else.
+/// uploads can be read, not draining) and `/metrics` (this process's fits and the shared
+/// queue), nothing else; `/metrics` needs a token as the API's does (when a metrics token
+/// is configured).
 pub fn worker_router(state: AppState) -> Router {
     Router::new()
         .route("/livez", get(livez))
         .route("/readyz", get(worker_readyz))
         .route("/metrics", get(metrics))
         .fallback(not_found)
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            security::auth,
+        ))
         .layer(middleware::from_fn(security::headers))
         .with_state(state)
 }

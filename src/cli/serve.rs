@@ -377,27 +377,13 @@ fn tokens(args: &ServeArgs) -> Result<Vec<Token>, String> {
         out.push((format!("--token value {}", k + 1), token));
     }
     if let Some(path) = &args.token_file {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("--token-file {}: {e}", path.display()))?;
-        warn_if_readable_by_others(path);
-        let mut found = false;
-        for (n, line) in text.lines().enumerate() {
-            let line = line.trim();
-            if line.is_empty() || line.starts_with('#') {
-                continue;
-            }
-            let token = parse_token(line)
-                .map_err(|e| format!("--token-file {} line {}: {e}", path.display(), n + 1))?;
-            out.push((
-                format!("--token-file {} line {}", path.display(), n + 1),
-                token,
-            ));
-            found = true;
-        }
-        if !found {
-            return Err(format!("--token-file {}: no token in it", path.display()));
-        }
+        out.extend(file_tokens(path)?);
     }
+    distinct_secrets(out)
+}
+
+/// The tokens, refused when two give one secret (`at` says where each came from).
+pub(super) fn distinct_secrets(out: Vec<(String, Token)>) -> Result<Vec<Token>, String> {
     for (i, (at, t)) in out.iter().enumerate() {
         if let Some((again, _)) = out[..i].iter().find(|(_, u)| u.secret == t.secret) {
             return Err(format!(
@@ -407,6 +393,29 @@ fn tokens(args: &ServeArgs) -> Result<Vec<Token>, String> {
         }
     }
     Ok(out.into_iter().map(|(_, t)| t).collect())
+}
+
+/// The tokens of a `--token-file`, each with where it is (`--token-file PATH line N`): one
+/// a line in the syntax of `--token`, blank lines and `#` comments skipped, at least one.
+/// Errors name the file's line, never the token.
+pub(super) fn file_tokens(path: &std::path::Path) -> Result<Vec<(String, Token)>, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("--token-file {}: {e}", path.display()))?;
+    warn_if_readable_by_others(path);
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let at = format!("--token-file {} line {}", path.display(), n + 1);
+        let token = parse_token(line).map_err(|e| format!("{at}: {e}"))?;
+        out.push((at, token));
+    }
+    if out.is_empty() {
+        return Err(format!("--token-file {}: no token in it", path.display()));
+    }
+    Ok(out)
 }
 
 async fn serve(

@@ -43,6 +43,12 @@ pub struct WorkerArgs {
     /// Longest wall-clock time of one run of a job (e.g. 6h). None: no limit.
     #[arg(long, env = "RISKCERT_JOB_TIMEOUT", value_parser = parse_duration)]
     pub job_timeout: Option<Duration>,
+    /// A file of bearer tokens in the syntax of `riskcert serve --token-file` (the API's own
+    /// file will do). A worker serves only probes and metrics: with a `SECRET:metrics` token
+    /// in it, `/metrics` needs that token (or a read or write one); `/livez` and `/readyz`
+    /// stay open. None: `/metrics` is open to whoever reaches --listen.
+    #[arg(long, env = "RISKCERT_TOKEN_FILE")]
+    pub token_file: Option<PathBuf>,
     /// Log filter (tracing env-filter syntax), e.g. `info` or `riskcert=debug`.
     #[arg(long, env = "RISKCERT_LOG", default_value = "info")]
     pub log: String,
@@ -67,11 +73,15 @@ pub fn run(args: &WorkerArgs) -> Result<(), String> {
     if args.job_timeout.is_some_and(|t| t < Duration::from_secs(1)) {
         return Err("--job-timeout must be at least 1s".into());
     }
+    let tokens = match &args.token_file {
+        Some(path) => super::serve::distinct_secrets(super::serve::file_tokens(path)?)?,
+        None => Vec::new(),
+    };
     app::init_logs(&args.log, args.log_format)?;
-    app::runtime()?.block_on(work(args, fits))
+    app::runtime()?.block_on(work(args, fits, tokens))
 }
 
-async fn work(args: &WorkerArgs, fits: usize) -> Result<(), String> {
+async fn work(args: &WorkerArgs, fits: usize, tokens: Vec<api::Token>) -> Result<(), String> {
     let store = app::open_store(&args.data_dir, Some(&args.database_url)).await?;
     let listener = tokio::net::TcpListener::bind(args.listen)
         .await
@@ -81,7 +91,11 @@ async fn work(args: &WorkerArgs, fits: usize) -> Result<(), String> {
         .map_err(|e| format!("cannot read the bound address: {e}"))?;
     let mut config = app::pool_config(&store, fits, fits, args.lease);
     config.job_timeout = args.job_timeout;
-    let (pool, state) = app::wire(&store, config, ApiConfig::default());
+    let api_config = ApiConfig {
+        tokens,
+        ..ApiConfig::default()
+    };
+    let (pool, state) = app::wire(&store, config, api_config);
     tracing::info!(%addr, fits, engine = store.engine().as_str(), data_dir = %args.data_dir.display(), "riskcert worker running");
     println!("riskcert worker listening on http://{addr}");
     let (shutdown, stopper) = app::shutdown_on_signal(state.clone(), pool, args.drain);

@@ -290,6 +290,63 @@ fn token_file_scopes_and_bearer_case() {
     assert!(!err.contains(secret_like), "{err}");
 }
 
+/// A worker given a token file with a metrics token serves `/metrics` only with a token
+/// (metrics, read or write), while `/livez` and `/readyz` stay open; without a token file
+/// `/metrics` is open. Its process is killed when the check ends, whatever happens.
+#[test]
+fn a_workers_metrics_need_its_metrics_token() {
+    struct Worker(std::process::Child);
+    impl Drop for Worker {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let dir = temp_dir("worker-tokens");
+    let (metrics, read) = (
+        "worker-metrics-token-0123456789",
+        "worker-read-token-0123456789",
+    );
+    let file = dir.join("tokens");
+    std::fs::write(&file, format!("{metrics}:metrics\n{read}:read\n")).unwrap();
+    let start = |extra: &[&std::ffi::OsStr]| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["worker", "--listen", "127.0.0.1:0", "--database-url"])
+            .arg(format!("sqlite://{}", dir.join("riskcert.db").display()))
+            .arg("--data-dir")
+            .arg(&dir)
+            .args(extra)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let out = std::io::BufReader::new(child.stdout.take().unwrap());
+        let line = std::io::BufRead::lines(out)
+            .map_while(Result::ok)
+            .find_map(|l| {
+                l.strip_prefix("riskcert worker listening on ")
+                    .map(str::to_string)
+            })
+            .expect("the worker did not say where it listens");
+        (Worker(child), line.trim().to_string())
+    };
+    let (w, url) = start(&["--token-file".as_ref(), file.as_os_str()]);
+    let status = |path: &str, token: Option<&str>| {
+        let auth = token.map(|t| format!("Bearer {t}"));
+        let h: Vec<(&str, &str)> = auth.iter().map(|a| ("Authorization", a.as_str())).collect();
+        http(&url, "GET", path, &h, b"").status
+    };
+    assert_eq!(status("/metrics", None), 401);
+    assert_eq!(status("/metrics", Some("not-a-token-of-this-worker")), 401);
+    assert_eq!(status("/metrics", Some(metrics)), 200);
+    assert_eq!(status("/metrics", Some(read)), 200);
+    assert_eq!(status("/livez", None), 200);
+    assert_eq!(status("/readyz", None), 200);
+    drop(w);
+    let (_w, url) = start(&[]);
+    assert_eq!(http(&url, "GET", "/metrics", &[], b"").status, 200);
+}
+
 /// A token's scope is one of `read`, `write`, `metrics`, exactly: a mistyped scope
 /// (`:READ`, `:ro`) would otherwise become part of a secret with write scope, and one secret
 /// given twice (demoted by adding it again as `:read`) would keep its first scope. Either
