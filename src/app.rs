@@ -99,19 +99,20 @@ pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<S
 }
 
 /// `url` with its passwords replaced by `***`, in the user info and in a `password=` query
-/// parameter (`postgres://app:secret@db/riskcert` → `postgres://app:***@db/riskcert`), or
-/// in a `password=` word of a string that is no URL, for messages.
+/// parameter (`postgres://app:secret@db/riskcert` → `postgres://app:***@db/riskcert`), for
+/// messages; a string that is no URL (and no `sqlite:PATH`) is not shown at all.
 pub fn without_password(url: &str) -> String {
     let Some((scheme, rest)) = url.split_once("://") else {
-        // No URL: a libpq `key=value` string, say; hide each `password=` word.
-        let words: Vec<String> = url
-            .split(' ')
-            .map(|w| match w.split_once('=') {
-                Some((k, _)) if k.eq_ignore_ascii_case("password") => format!("{k}=***"),
-                _ => w.to_string(),
-            })
-            .collect();
-        return words.join(" ");
+        // `sqlite:PATH` has no password. Anything else with no `://` (a libpq `key=value`
+        // string, `postgres:user:pw@host`) is not shown at all: its password could be
+        // spelled in too many ways (`password = x`, quoted, after a tab) to hide each.
+        if url
+            .get(..7)
+            .is_some_and(|p| p.eq_ignore_ascii_case("sqlite:"))
+        {
+            return url.to_string();
+        }
+        return "(a value that is no URL, not shown: it may hold a password)".into();
     };
     let end = rest.find(['/', '?', '#']).unwrap_or(rest.len());
     let authority = match rest[..end].rsplit_once('@') {

@@ -139,6 +139,12 @@ pub enum StoreError {
         /// The URL's in-memory setting, e.g. `mode=memory`.
         setting: String,
     },
+    /// A SQLite URL that names no plain database file.
+    #[error("the SQLite URL cannot hold riskcert's store: {reason}")]
+    NoSqliteFile {
+        /// What it names instead, and what to give.
+        reason: String,
+    },
     /// The directory of a SQLite database file does not exist.
     #[error("the directory {} of the SQLite database does not exist; create it first", dir.display())]
     MissingDirectory {

@@ -249,13 +249,27 @@ fn private_db_file(path: &Path) -> Result<()> {
     }
 }
 
-/// Why the SQLite `url` names a database the store cannot use, if it does: read-only
-/// (`mode=ro`, `immutable`: a server would start and then fail every job it accepted, and
-/// a missing file would be created before SQLite refused it) or in memory (`:memory:`,
-/// `mode=memory`: every accepted job would be forgotten when the process exits, and no
-/// `riskcert worker` could share it). The query is decoded as sqlx decodes it (a
-/// percent-encoded `mode=r%6F` is caught too), from the URL as given: sqlx's own rebuilt
-/// URL of an in-memory database does not parse.
+/// `url` with its `sqlite:` scheme in lower case, as sqlx reads it: sqlx strips only a
+/// lower-case scheme, so `SQLITE:x.db` would open a file named `SQLITE:x.db`.
+fn lower_sqlite_scheme(url: &str) -> std::borrow::Cow<'_, str> {
+    match url.get(..7) {
+        Some(p) if p.eq_ignore_ascii_case("sqlite:") && p != "sqlite:" => {
+            format!("sqlite:{}", &url[7..]).into()
+        }
+        _ => url.into(),
+    }
+}
+
+/// Why the SQLite `url` (its scheme in lower case) names a database the store cannot use,
+/// if it does: read-only (`mode=ro`, `immutable`: a server would start and then fail every
+/// job it accepted, and a missing file would be created before SQLite refused it), in memory
+/// (`:memory:`, percent-encoded or not, `mode=memory`: every accepted job would be forgotten
+/// when the process exits, and no `riskcert worker` could share it), or no plain file: an
+/// empty path (a private temporary database for each connection), a SQLite `file:` URI
+/// (whose own parameters, `mode=memory` among them, SQLite reads), another VFS (`memdb`).
+/// The query is decoded as sqlx decodes it (a percent-encoded `mode=r%6F` is caught too),
+/// and the path as sqlx resolves it; from the URL as given, since sqlx's own rebuilt URL of
+/// an in-memory database does not parse.
 fn unusable_sqlite_url(url: &str) -> Option<StoreError> {
     let rest = url
         .trim_start_matches("sqlite://")
@@ -264,11 +278,12 @@ fn unusable_sqlite_url(url: &str) -> Option<StoreError> {
     let in_memory = |setting: &str| StoreError::InMemory {
         setting: setting.to_string(),
     };
+    let no_file = |reason: String| StoreError::NoSqliteFile { reason };
     if database == ":memory:" {
         return Some(in_memory(":memory:"));
     }
     let pairs: Vec<(String, String)> = serde_urlencoded::from_str(query).unwrap_or_default();
-    pairs
+    let refused = pairs
         .iter()
         .find_map(|(k, v)| match (k.as_str(), v.as_str()) {
             ("mode", "ro") => Some(StoreError::ReadOnly {
@@ -278,16 +293,42 @@ fn unusable_sqlite_url(url: &str) -> Option<StoreError> {
                 setting: "immutable".into(),
             }),
             ("mode", "memory") => Some(in_memory("mode=memory")),
+            ("vfs", vfs) => Some(no_file(format!(
+                "it asks for the SQLite VFS `{vfs}`; riskcert's store runs on the default one \
+             (a `memdb` one would be forgotten at exit): drop `vfs`"
+            ))),
             _ => None,
-        })
+        });
+    if refused.is_some() {
+        return refused;
+    }
+    let options = SqliteConnectOptions::from_str(url).ok()?;
+    let file = options.get_filename().to_string_lossy();
+    if file.is_empty() {
+        Some(no_file(
+            "it names no file (SQLite would give each connection a private temporary \
+             database): give sqlite://PATH"
+                .into(),
+        ))
+    } else if file == ":memory:" {
+        Some(in_memory(":memory:"))
+    } else if file.starts_with("file:") {
+        Some(no_file(format!(
+            "its path `{file}` is a SQLite `file:` URI, whose own parameters (mode=memory, \
+             vfs) SQLite would read: give the path itself (sqlite://PATH)"
+        )))
+    } else {
+        None
+    }
 }
 
 /// The database file a SQLite URL names (`None` for another engine or a URL sqlx cannot
 /// read), for a caller that must not create it (`riskcert migrate-store --from`).
 pub fn sqlite_file(url: &str) -> Option<PathBuf> {
-    match EngineKind::of_url(Some(url)) {
-        Ok(EngineKind::Sqlite) if unusable_sqlite_url(url).is_none() => {
-            let options = SqliteConnectOptions::from_str(url).ok()?;
+    let url = lower_sqlite_scheme(url);
+    match EngineKind::of_url(Some(&url)) {
+        Ok(EngineKind::Sqlite) if unusable_sqlite_url(&url).is_none() => {
+            let options = SqliteConnectOptions::from_str(&url).ok()?;
             Some(options.get_filename().to_path_buf())
         }
         _ => None,
@@ -299,10 +340,11 @@ pub fn sqlite_file(url: &str) -> Option<PathBuf> {
 async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx::SqlitePool> {
     let options = match database_url {
         Some(url) => {
-            if let Some(e) = unusable_sqlite_url(url) {
+            let url = lower_sqlite_scheme(url);
+            if let Some(e) = unusable_sqlite_url(&url) {
                 return Err(e);
             }
-            SqliteConnectOptions::from_str(url)?
+            SqliteConnectOptions::from_str(&url)?
         }
         None => SqliteConnectOptions::new().filename(data_dir.join("riskcert.db")),
     };

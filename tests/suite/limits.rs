@@ -684,6 +684,9 @@ fn bad_admission_flags_stop_start_up() {
         "sqlite://:memory:",
         "sqlite://?mode=memory",
         "sqlite://a.db?mode=memor%79&cache=shared",
+        "SQLITE::memory:",
+        "Sqlite://:memory:",
+        "sqlite://%3Amemory%3A",
     ] {
         let err = serve(&["--database-url", url], &dir.join("data"));
         assert!(
@@ -691,6 +694,28 @@ fn bad_admission_flags_stop_start_up() {
             "{url}: {err}"
         );
     }
+    // Nor a URL that names no plain file: an empty path (a temporary database for each
+    // connection), a SQLite `file:` URI (its own `mode=memory`), another VFS (`memdb`).
+    for (url, says) in [
+        ("sqlite://", "names no file"),
+        ("sqlite:", "names no file"),
+        ("sqlite:file::memory:", "is a SQLite `file:` URI"),
+        (
+            "sqlite://file:x.db%3Fmode%3Dmemory",
+            "is a SQLite `file:` URI",
+        ),
+        ("sqlite://m.db?vfs=memdb", "the SQLite VFS `memdb`"),
+    ] {
+        let err = serve(&["--database-url", url], &dir.join("data"));
+        assert!(
+            err.contains("cannot hold riskcert's store") && err.contains(says),
+            "{url}: {err}"
+        );
+    }
+    assert!(
+        !std::path::Path::new("m.db").exists()
+            && !std::path::Path::new("file:x.db?mode=memory").exists()
+    );
     // A string with no scheme (a libpq one) is not a SQLite file of that name.
     let libpq = "host=127.0.0.1 password=Serve_PW_123 dbname=x";
     let err = serve(&["--database-url", libpq], &dir.join("data"));

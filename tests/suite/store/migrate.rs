@@ -123,9 +123,18 @@ fn migrate_store_names_bad_urls_and_directories_without_their_passwords() {
     // SQLite file named after it, with its password hidden.
     let libpq = "host=127.0.0.1 port=1 user=rc password=S3cretPW dbname=rc";
     let err = refused(&migrate(&target, libpq, &dir));
+    // However the password is spelled (libpq allows spaces, quotes, tabs; a URL without
+    // its `//`), it is never shown.
+    for odd in [
+        "host=db password = S3cretPW user=app",
+        "host=db password='S3cretPW x' user=app",
+        "host=db\tpassword=S3cretPW",
+        "postgres:app:S3cretPW@h/db",
+    ] {
+        refused(&migrate(&target, odd, &dir));
+    }
     assert!(
-        err.contains("the database URL has no scheme")
-            && err.contains("host=127.0.0.1 port=1 user=rc password=*** dbname=rc"),
+        err.contains("the database URL has no scheme") && err.contains("not shown"),
         "{err}"
     );
     assert!(
@@ -143,4 +152,20 @@ fn migrate_store_names_bad_urls_and_directories_without_their_passwords() {
         "{err}"
     );
     assert!(!typo.exists(), "the missing source was created");
+    // A scheme in capitals names the same file (sqlx strips only `sqlite:`: it opened a
+    // file named `SQLITE:…`), and a store in memory is no target.
+    let upper = dir.join("upper.db");
+    let o = migrate(&target, &format!("SQLITE:{}", upper.display()), &dir);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        upper.is_file(),
+        "the migrated store is not at {}",
+        upper.display()
+    );
+    let err = refused(&migrate(
+        &target,
+        &format!("sqlite://{}?vfs=memdb", dir.join("m.db").display()),
+        &dir,
+    ));
+    assert!(err.contains("the SQLite VFS `memdb`"), "{err}");
 }
