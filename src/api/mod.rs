@@ -5,6 +5,7 @@
 //! auth and page headers `security`; the audit log `audit`.
 
 mod audit;
+mod comparing;
 mod error;
 mod gates;
 mod lifecycle;

@@ -26,13 +26,14 @@ use std::time::Duration;
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 
+use super::comparing;
 use super::query::Params;
 use super::security::Caller;
 use super::{ApiError, AppState, job_json};
 use crate::certify::cost::Budget as JobBudget;
 use crate::certify::{self, CertifyError, config::ConfigSources};
 use crate::ingest::{self, IngestError, IngestLimits, Limit};
-use crate::jobs::incumbent::{self, IncumbentError, IncumbentUpload};
+use crate::jobs::incumbent::IncumbentUpload;
 use crate::rollout::{Format, RolloutSet};
 use crate::store::{JobRequest, NewJob, PendingUpload, Submitted, UploadInfo, UploadSink};
 
@@ -67,6 +68,8 @@ pub struct Admission {
     /// Longest wait for a validation slot.
     pub validation_wait: Duration,
     slots: Arc<Semaphore>,
+    /// The incumbent rollouts last read for a comparison check.
+    incumbents: comparing::LastIncumbent,
 }
 
 impl Admission {
@@ -80,6 +83,7 @@ impl Admission {
             max_validations: n,
             validation_wait: VALIDATION_WAIT,
             slots: Arc::new(Semaphore::new(n)),
+            incumbents: comparing::LastIncumbent::default(),
         }
     }
 
@@ -213,32 +217,6 @@ pub(super) fn idempotency_key(
     Ok(Some(format!("{scope}:{s}")))
 }
 
-/// The incumbent a submission names (`incumbent=CERTIFICATE_ID`): 404 for an unknown
-/// certificate, 409 when its validation upload is no longer stored.
-async fn incumbent_of(st: &AppState, id: &str) -> Result<IncumbentUpload, ApiError> {
-    incumbent::resolve(&st.inner.store, id)
-        .await
-        .map_err(|e| match e {
-            IncumbentError::UnknownCertificate(_) => ApiError::NotFound(e.to_string()),
-            IncumbentError::UploadGone { .. } => ApiError::Conflict(e.to_string()),
-            IncumbentError::Store(e) => e.into(),
-        })
-}
-
-/// 422 when the candidate's upload is the incumbent's own: the comparison would set a
-/// policy against itself as if it were another. (Every other refusal of the comparison is
-/// checked with the rollouts, in [`validate`].)
-fn check_not_own_upload(inc: &IncumbentUpload, candidate_sha256: &str) -> Result<(), ApiError> {
-    if inc.sha256 == candidate_sha256 {
-        return Err(ApiError::Unprocessable(format!(
-            "the candidate's rollouts are the incumbent certificate's own upload (sha256 {}): \
-             compare the candidate's own rollouts with {}",
-            inc.sha256, inc.certificate_id
-        )));
-    }
-    Ok(())
-}
-
 /// `POST /jobs`: admit (not draining, queue not full), resolve the incumbent, read the body
 /// into uploads within the size limit, validate them, then store the job (or replay the one
 /// an idempotency key already names) and answer `202`.
@@ -253,7 +231,7 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
                 "query parameter `incumbent` is empty; give the incumbent's certificate id, or leave it out".into(),
             ));
         }
-        Some(id) => Some(incumbent_of(st, &id).await?),
+        Some(id) => Some(comparing::incumbent_of(st, &id).await?),
         None => None,
     };
     let sets = params.settings()?;
@@ -267,7 +245,7 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
         incumbent: incumbent.as_ref().map(|i| i.certificate_id.clone()),
     };
     if let Some(inc) = &incumbent {
-        check_not_own_upload(inc, &parts.validation.sha256)?;
+        comparing::check_not_own_upload(inc, &parts.validation.sha256)?;
     }
     let checked = check_parts(st, &parts, &request, incumbent).await?;
     crate::store::check_submission(&checked.0.metadata, &request)?;
@@ -531,36 +509,9 @@ fn validate(
                 other => ApiError::Unprocessable(other.to_string()),
             })?;
     if let Some(inc) = incumbent {
-        check_comparison(&v, inc, &config, limits)?;
+        comparing::check_comparison(&v, inc, &config, sources, &admission.incumbents)?;
     }
     Ok((v, t))
-}
-
-/// The comparison the job will add, computed now on the incumbent's stored rollouts (read
-/// without their step columns), so that every refusal of it (other dimensions, task,
-/// horizon or declared range, an episode over the time limit, a repeated episode, a return
-/// outside the applied range) is a 422 before the 202 rather than a failed job. An
-/// incumbent upload that cannot be read any more is a 409, as at resolution.
-fn check_comparison(
-    candidate: &RolloutSet,
-    inc: &IncumbentUpload,
-    config: &certify::config::Config,
-    limits: &IngestLimits,
-) -> Result<(), ApiError> {
-    let rollouts = ingest::check_path(&inc.path, limits).map_err(|e| {
-        ApiError::Conflict(
-            IncumbentError::UploadGone {
-                certificate_id: inc.certificate_id.clone(),
-                reason: format!("its validation upload {} cannot be read: {e}", inc.sha256),
-            }
-            .to_string(),
-        )
-    })?;
-    certify::comparison::certify_comparison(candidate, &rollouts, config)
-        .map(drop)
-        .map_err(|e| {
-            ApiError::Unprocessable(format!("incumbent certificate {}: {e}", inc.certificate_id))
-        })
 }
 
 fn upload_info(p: &PendingUpload, set: &RolloutSet) -> UploadInfo {

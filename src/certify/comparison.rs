@@ -196,6 +196,31 @@ pub fn certify_comparison(
     incumbent: &RolloutSet,
     config: &Config,
 ) -> Result<ComparisonCertificate, CertifyError> {
+    comparison_with(candidate, incumbent, config, None)
+}
+
+/// [`certify_comparison`] under the settings `sources` that `config` was resolved from, so
+/// that a `return_range` the settings give is known for one (it declares both policies'
+/// range), even when it equals the candidate's own declaration.
+pub fn certify_comparison_under(
+    candidate: &RolloutSet,
+    incumbent: &RolloutSet,
+    config: &Config,
+    sources: &super::config::ConfigSources,
+) -> Result<ComparisonCertificate, CertifyError> {
+    let from_settings = super::config::sets_explicitly(sources, "return_range")?;
+    comparison_with(candidate, incumbent, config, Some(from_settings))
+}
+
+/// The comparison; `range_from_settings` says whether the settings gave the applied
+/// `return_range` (`None`: not known, then a range equal to the candidate's declaration is
+/// taken for it).
+fn comparison_with(
+    candidate: &RolloutSet,
+    incumbent: &RolloutSet,
+    config: &Config,
+    range_from_settings: Option<bool>,
+) -> Result<ComparisonCertificate, CertifyError> {
     let delta = config.policy.delta;
     let (nc, ni) = (candidate.episodes(), incumbent.episodes());
     let (rc, ri) = (candidate.episode_returns(), incumbent.episode_returns());
@@ -217,7 +242,7 @@ pub fn certify_comparison(
         )));
     }
     check_independent(candidate, incumbent)?;
-    check_declared_facts(candidate, incumbent, config)?;
+    check_declared_facts(candidate, incumbent, config, range_from_settings)?;
     let (lower, upper) = match config.return_range {
         None => {
             notes.push(
@@ -278,6 +303,7 @@ fn check_declared_facts(
     candidate: &RolloutSet,
     incumbent: &RolloutSet,
     config: &Config,
+    range_from_settings: Option<bool>,
 ) -> Result<(), CertifyError> {
     let declared = |set: &RolloutSet, key: &str| declared(&set.metadata, key);
     check_same_task(&candidate.metadata, &incumbent.metadata)?;
@@ -306,8 +332,11 @@ fn check_declared_facts(
     // A range given in the settings declares both policies' range (as it overrides the
     // candidate's metadata); one taken from the candidate's metadata is the candidate's word
     // alone, which the incumbent's own declaration must fit in.
-    let applied_is_candidates =
-        config.return_range.is_some() && config.return_range == range(candidate);
+    let applied_is_candidates = config.return_range.is_some()
+        && match range_from_settings {
+            Some(given) => !given,
+            None => config.return_range == range(candidate),
+        };
     if let (Some([lo, hi]), Some([a, b])) = (range(incumbent), config.return_range)
         && applied_is_candidates
         && (lo < a || hi > b)
@@ -394,5 +423,5 @@ pub fn compare_submission(
     incumbent: &RolloutSet,
 ) -> Result<ComparisonCertificate, CertifyError> {
     let config = super::check_submission(validation, test, sources)?;
-    certify_comparison(validation, incumbent, &config)
+    certify_comparison_under(validation, incumbent, &config, sources)
 }

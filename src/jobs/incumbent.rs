@@ -20,6 +20,10 @@ pub struct IncumbentUpload {
     pub sha256: String,
     /// The stored file.
     pub path: PathBuf,
+    /// `input.obs_dim` and `input.act_dim` of the certificate, when recorded.
+    pub dims: Option<(u64, u64)>,
+    /// `input.metadata` of the certificate (what its rollouts declared), empty when absent.
+    pub metadata: serde_json::Map<String, Value>,
 }
 
 /// Why an incumbent cannot be used.
@@ -79,6 +83,7 @@ pub async fn resolve(
             rfc3339(at)
         )));
     }
+    let dim = |k: &str| cert["input"][k].as_u64();
     let path = store.upload_path(&job.validation.sha256);
     if !path.is_file() {
         return Err(gone(format!(
@@ -91,5 +96,10 @@ pub async fn resolve(
         job_id,
         sha256: job.validation.sha256,
         path,
+        dims: dim("obs_dim").zip(dim("act_dim")),
+        metadata: cert["input"]["metadata"]
+            .as_object()
+            .cloned()
+            .unwrap_or_default(),
     })
 }

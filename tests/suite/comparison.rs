@@ -247,8 +247,8 @@ fn an_incumbent_repeating_the_candidate_is_refused() {
 /// is refused, saying which: another task (`env_id`) or horizon (`max_episode_steps`; `40`
 /// and `40.0` are the same), an episode longer than the applied `time_limit`, or a declared
 /// `return_range` that is no range or that the candidate's declared range, applied to both,
-/// does not contain (a range given in the settings declares both). What agrees, or what only one side
-/// declares, is compared.
+/// does not contain (a range given in the settings declares both, also when it equals the
+/// candidate's). What agrees, or what only one side declares, is compared.
 #[test]
 fn an_incumbent_declaring_another_task_horizon_or_range_is_refused() {
     let declaring = |pairs: &[(&str, Value)]| {
@@ -324,6 +324,24 @@ fn an_incumbent_declaring_another_task_horizon_or_range_is_refused() {
     ] {
         assert!(compare(&agreeing, &cfg).is_ok(), "{:?}", agreeing.metadata);
     }
+    // Under the settings the config came from, a range they give declares both policies'
+    // range even when it equals the candidate's own declaration (the re-probe: the
+    // documented `return_range=-1000,7000&incumbent=…` was refused for a wider incumbent);
+    // a range taken from the candidate's metadata is still the candidate's word alone.
+    let under = |sets: &[&str]| {
+        let sources = ConfigSources::default()
+            .with_sets(sets.iter().copied())
+            .unwrap();
+        let cfg = config::resolve(&sources, &candidate.metadata).unwrap();
+        comparison::certify_comparison_under(&candidate, &wide, &cfg, &sources)
+            .map_err(|e| e.to_string())
+    };
+    assert!(under(&["return_range=0,10", "time_limit=40"]).is_ok());
+    let e = under(&["time_limit=40"]).unwrap_err();
+    assert!(
+        e.contains("declare return_range [-5, 10], outside the range [0, 10]"),
+        "{e}"
+    );
 }
 
 /// `riskcert certify VAL --incumbent ROLLOUTS` adds a `comparison` block (statements with

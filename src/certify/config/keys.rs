@@ -317,6 +317,18 @@ fn find_preset(sources: &ConfigSources) -> Result<Preset> {
 /// then `--set`s, then derived settings (portions from the schedule, time feature, stride),
 /// then range checks. The result has every default written out.
 pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result<Config> {
+    let r = settings(sources)?;
+    resolve_from(r, metadata)
+}
+
+/// Whether the settings themselves (the config file or a `--set`, not a preset or the
+/// upload's metadata) give `key`.
+pub fn sets_explicitly(sources: &ConfigSources, key: &str) -> Result<bool> {
+    Ok(settings(sources)?.is_explicit(key))
+}
+
+/// The preset with the config file and the `--set`s applied, in that order.
+fn settings(sources: &ConfigSources) -> Result<Resolver> {
     let preset = find_preset(sources)?;
     let mut r = Resolver::new(preset);
     if let Some(file) = &sources.file {
@@ -327,6 +339,11 @@ pub fn resolve(sources: &ConfigSources, metadata: &Map<String, Value>) -> Result
         let value = parse_set_value(k, v);
         r.apply(k, value)?;
     }
+    Ok(r)
+}
+
+/// The rest of [`resolve`]: contradictions, the metadata's facts, derived values, checks.
+fn resolve_from(mut r: Resolver, metadata: &Map<String, Value>) -> Result<Config> {
     contradictions(&r.written)?;
     apply_metadata(&mut r, metadata)?;
     let mut c = r.config();

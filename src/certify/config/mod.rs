@@ -18,7 +18,7 @@ mod validate;
 pub use choices::{
     Backend, FailureEvent, LossKind, MeanInit, Method, Preset, SampleUnit, Schedule, Standardize,
 };
-pub use keys::{ConfigSources, check_file, check_setting, resolve};
+pub use keys::{ConfigSources, check_file, check_setting, resolve, sets_explicitly};
 pub use schedule::schedule_fractions;
 pub(super) use validate::bad;
 

@@ -1,0 +1,157 @@
+//! The comparison a submission naming an incumbent (`POST /jobs?incumbent=CERTIFICATE_ID`)
+//! will get, checked before its `202`: the incumbent resolved (404, 409), the candidate not
+//! its own upload, what the incumbent's certificate recorded (dimensions, task, horizon:
+//! cheap, before any read), then the comparison itself on the incumbent's stored rollouts,
+//! the last of which are kept so that many candidates against one incumbent read it once.
+
+use std::sync::{Arc, Mutex};
+
+use super::{ApiError, AppState};
+use crate::certify::{self, config::ConfigSources};
+use crate::ingest::{self, IngestLimits};
+use crate::jobs::incumbent::{self, IncumbentError, IncumbentUpload};
+use crate::rollout::RolloutSet;
+
+/// The incumbent a submission names: 404 for an unknown certificate, 409 when its
+/// validation upload is no longer stored.
+pub(super) async fn incumbent_of(st: &AppState, id: &str) -> Result<IncumbentUpload, ApiError> {
+    incumbent::resolve(&st.inner.store, id)
+        .await
+        .map_err(|e| match e {
+            IncumbentError::UnknownCertificate(_) => ApiError::NotFound(e.to_string()),
+            IncumbentError::UploadGone { .. } => ApiError::Conflict(e.to_string()),
+            IncumbentError::Store(e) => e.into(),
+        })
+}
+
+/// 422 when the candidate's upload is the incumbent's own: the comparison would set a
+/// policy against itself as if it were another.
+pub(super) fn check_not_own_upload(
+    inc: &IncumbentUpload,
+    candidate_sha256: &str,
+) -> Result<(), ApiError> {
+    if inc.sha256 == candidate_sha256 {
+        return Err(ApiError::Unprocessable(format!(
+            "the candidate's rollouts are the incumbent certificate's own upload (sha256 {}): \
+             compare the candidate's own rollouts with {}",
+            inc.sha256, inc.certificate_id
+        )));
+    }
+    Ok(())
+}
+
+/// The most steps of incumbent rollouts kept between submissions (8 bytes a step: 32 MiB);
+/// a larger incumbent is read for each.
+const MAX_KEPT_STEPS: usize = 4 << 20;
+
+/// The incumbent rollouts (read without their step columns) of the last comparison
+/// checked, by upload SHA-256: a few bytes a step, and one read for any number of
+/// candidates against the same incumbent (which a burst of small submissions naming a
+/// large incumbent would otherwise each pay for, holding a validation slot).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct LastIncumbent(Arc<Mutex<Option<Kept>>>);
+
+/// An incumbent upload's SHA-256 and its rollouts.
+type Kept = (String, Arc<RolloutSet>);
+
+impl LastIncumbent {
+    /// The rollouts of `inc`, from the last read when it was this upload's.
+    fn rollouts(&self, inc: &IncumbentUpload) -> Result<Arc<RolloutSet>, ApiError> {
+        if let Ok(last) = self.0.lock()
+            && let Some((sha, set)) = last.as_ref()
+            && *sha == inc.sha256
+        {
+            return Ok(set.clone());
+        }
+        // Read as the job will read it (under no limit of today's settings: it was accepted
+        // under its own).
+        let set = ingest::check_path(&inc.path, &IngestLimits::default()).map_err(|e| {
+            ApiError::Conflict(
+                IncumbentError::UploadGone {
+                    certificate_id: inc.certificate_id.clone(),
+                    reason: format!("its validation upload {} cannot be read: {e}", inc.sha256),
+                }
+                .to_string(),
+            )
+        })?;
+        let set = Arc::new(set);
+        if set.steps() <= MAX_KEPT_STEPS
+            && let Ok(mut last) = self.0.lock()
+        {
+            *last = Some((inc.sha256.clone(), set.clone()));
+        }
+        Ok(set)
+    }
+}
+
+/// 422 unless the comparison the job will add can be made: first what the incumbent's
+/// certificate recorded (its rollouts' dimensions, declared `env_id` and
+/// `max_episode_steps`), then the comparison itself on its rollouts (an episode over the
+/// time limit, a declared range outside the candidate's, a repeated episode, a return
+/// outside the applied range), so that none of these fails the job after its `202`. An
+/// incumbent upload that cannot be read any more is a 409, as at resolution.
+pub(super) fn check_comparison(
+    candidate: &RolloutSet,
+    inc: &IncumbentUpload,
+    config: &certify::config::Config,
+    sources: &ConfigSources,
+    last: &LastIncumbent,
+) -> Result<(), ApiError> {
+    let refused = |e: certify::CertifyError| {
+        ApiError::Unprocessable(format!("incumbent certificate {}: {e}", inc.certificate_id))
+    };
+    if let Some((obs, act)) = inc.dims
+        && (obs, act) != (candidate.obs_dim as u64, candidate.act_dim as u64)
+    {
+        return Err(ApiError::Unprocessable(format!(
+            "the incumbent certificate {} was computed on rollouts with obs_dim {obs} / act_dim {act}, the candidate's have {} / {}: they must come from the same environment",
+            inc.certificate_id, candidate.obs_dim, candidate.act_dim
+        )));
+    }
+    certify::comparison::check_same_task(&candidate.metadata, &inc.metadata).map_err(refused)?;
+    let rollouts = last.rollouts(inc)?;
+    certify::comparison::certify_comparison_under(candidate, &rollouts, config, sources)
+        .map(drop)
+        .map_err(refused)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One incumbent's rollouts are read once for any number of comparison checks: a
+    /// second check finds them kept even once the file is gone; another incumbent is read.
+    #[test]
+    fn the_last_incumbent_is_read_once() {
+        let dir =
+            std::env::temp_dir().join(format!("riskcert-last-incumbent-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let episode = |r: f64| {
+            format!(
+                "{{\"observations\": [[0.0], [1.0]], \"actions\": [[0.0], [1.0]], \"rewards\": [{r}, 1.0], \"terminated\": false, \"truncated\": true}}\n"
+            )
+        };
+        let upload = |name: &str, text: String| {
+            let path = dir.join(name);
+            std::fs::write(&path, text).unwrap();
+            IncumbentUpload {
+                certificate_id: format!("cert-{name}"),
+                job_id: "job".into(),
+                sha256: name.into(),
+                path,
+                dims: Some((1, 1)),
+                metadata: Default::default(),
+            }
+        };
+        let a = upload("a", episode(1.0) + &episode(2.0));
+        let last = LastIncumbent::default();
+        assert_eq!(last.rollouts(&a).unwrap().episodes(), 2);
+        std::fs::remove_file(&a.path).unwrap();
+        assert_eq!(last.rollouts(&a).unwrap().episodes(), 2, "read again");
+        let b = upload("b", episode(3.0));
+        assert_eq!(last.rollouts(&b).unwrap().episodes(), 1);
+        // `a` is no longer the last one: its missing file is a 409.
+        assert!(matches!(last.rollouts(&a), Err(ApiError::Conflict(_))));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
