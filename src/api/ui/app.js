@@ -77,12 +77,17 @@ const lastDigit = {
  */
 function directed(x, base, side) {
   let s = RC.fmt[base](x);
+  // The last digit of `x` itself: that of a value rounded across a decade (0.99995 shown
+  // as 1.000) is one digit short.
+  const step = lastDigit[base](x);
   for (let i = 0; i < 3; i++) {
     const v = Number(s.replace(/,/g, ''));
     if (side === '+' ? v >= x : v <= x) break;
-    s = RC.fmt[base](side === '+' ? v + lastDigit[base](v) : v - lastDigit[base](v));
+    const next = side === '+' ? v + step : v - step;
+    if (!Number.isFinite(next)) break;
+    s = RC.fmt[base](next);
   }
-  return s;
+  return /^-0(\.0*)?$/.test(s) ? s.slice(1) : s;
 }
 /**
  * The number `x` in format `kind`, or "—" when absent. A kind ending in `+` is an upper

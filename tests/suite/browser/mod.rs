@@ -74,20 +74,25 @@ fn page_format(kind: &str, x: f64) -> String {
         .or_else(|| kind.strip_suffix('-').map(|b| (b, false)))
     {
         let mut s = page_format(base, x);
+        // One unit of the last digit of `x` (not of its rounded value, a decade up).
+        let step = match base {
+            "unit" => 1e-4,
+            "p" => 1e-5,
+            "ret" => 0.1,
+            "raw" if (100.0..1e15).contains(&x.abs()) => 1.0,
+            "raw" => 10f64.powi(x.abs().log10().floor() as i32 - 3),
+            other => panic!("no directed format {other}"),
+        };
         for _ in 0..3 {
             let v = shown_number(&s);
             if (up && v >= x) || (!up && v <= x) {
                 break;
             }
-            let step = match base {
-                "unit" => 1e-4,
-                "p" => 1e-5,
-                "ret" => 0.1,
-                "raw" if (100.0..1e15).contains(&v.abs()) => 1.0,
-                "raw" => 10f64.powi(v.abs().log10().floor() as i32 - 3),
-                other => panic!("no directed format {other}"),
-            };
             s = page_format(base, if up { v + step } else { v - step });
+        }
+        // No "-0.0": a zero is shown unsigned.
+        if s.starts_with('-') && shown_number(&s) == 0.0 {
+            s.remove(0);
         }
         return s;
     }
@@ -317,6 +322,12 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
         ("raw+", 6.822263075242841e24, "6.823e+24"),
         ("p-", 0.97875, "0.97875"),
         ("p-", 0.123456789, "0.12345"),
+        // The re-probe's cases: a digit kept across a decade, no negative zero.
+        ("raw-", 0.99995, "0.9999"),
+        ("raw+", -99.9951, "-99.99"),
+        ("raw-", 99.9951, "99.99"),
+        ("ret+", -0.04, "0.0"),
+        ("unit+", -1e-7, "0.0000"),
     ];
     let js = b.js(
         "return arguments[0].map(([k, x]) => window.RC.num(x, k))",
