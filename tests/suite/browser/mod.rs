@@ -346,24 +346,36 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
     assert_eq!(js, json!(ours), "directed page formats");
 }
 
+/// Open certificate `id`'s page: every number on it is the API's ([`check_fields`]), and
+/// each of `must` is among them. Returns the certificate's JSON.
+fn open_certificate(b: &Browser<'_>, url: &str, id: &str, must: &[&str]) -> Value {
+    let cert = get_json(url, &format!("/certificates/{id}"), 200);
+    assert_eq!(b.open(&format!("{url}/ui/certificates/{id}")), "ready");
+    let checked = check_fields(b, "#main", &cert);
+    for m in must {
+        assert!(checked.iter().any(|c| c == m), "{m} is not shown");
+    }
+    cert
+}
+
 /// The certificate page shows every number as the API gives it, formatted as documented,
 /// with its headline sentence, plots and config table; returns the certificate's JSON.
 fn certificate_page(b: &Browser<'_>, url: &str, cert_id: &str) -> Value {
-    let cert = get_json(url, &format!("/certificates/{cert_id}"), 200);
-    assert_eq!(b.open(&format!("{url}/ui/certificates/{cert_id}")), "ready");
-    let checked = check_fields(b, "#main", &cert);
-    for must in [
-        "value_risk.bound",
-        "value_risk.bound_raw",
-        "value_risk.confidence",
-        "value_risk.test",
-        "policy.return_lower_bound.value",
-        "policy.failure_rate_upper_bound.value",
-        "input.episodes",
-        "baselines.constant.bound",
-    ] {
-        assert!(checked.iter().any(|c| c == must), "{must} is not shown");
-    }
+    let cert = open_certificate(
+        b,
+        url,
+        cert_id,
+        &[
+            "value_risk.bound",
+            "value_risk.bound_raw",
+            "value_risk.confidence",
+            "value_risk.test",
+            "policy.return_lower_bound.value",
+            "policy.failure_rate_upper_bound.value",
+            "input.episodes",
+            "baselines.constant.bound",
+        ],
+    );
     let sentence = b.js(
         "return document.querySelector('#headline .statement').innerText",
         json!([]),
@@ -564,23 +576,20 @@ fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) 
 /// one incumbent; once the incumbent's rollouts are deleted, its page says it can be no
 /// incumbent.
 fn comparison_pages(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str) {
-    let cert = get_json(url, &format!("/certificates/{candidate}"), 200);
-    assert_eq!(cert["incumbent_id"], incumbent);
-    assert_eq!(
-        b.open(&format!("{url}/ui/certificates/{candidate}")),
-        "ready"
+    let cert = open_certificate(
+        b,
+        url,
+        candidate,
+        &[
+            "comparison.return_difference_lower_bound.value",
+            "comparison.return_difference_upper_bound.value",
+            "comparison.failure_rate_difference_upper_bound.value",
+            "comparison.return_difference_lower_bound.confidence",
+            "comparison.incumbent.episodes",
+            "comparison.mean_return_difference",
+        ],
     );
-    let checked = check_fields(b, "#main", &cert);
-    for must in [
-        "comparison.return_difference_lower_bound.value",
-        "comparison.return_difference_upper_bound.value",
-        "comparison.failure_rate_difference_upper_bound.value",
-        "comparison.return_difference_lower_bound.confidence",
-        "comparison.incumbent.episodes",
-        "comparison.mean_return_difference",
-    ] {
-        assert!(checked.iter().any(|c| c == must), "{must} is not shown");
-    }
+    assert_eq!(cert["incumbent_id"], incumbent);
     let links = b.js(
         "return [document.querySelector('#incumbent a').getAttribute('href'), \
            [...document.querySelectorAll('.page-head a')].map(a => a.getAttribute('href')).find(h => h.startsWith('/ui/compare'))]",
