@@ -98,43 +98,59 @@ pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<S
         .map_err(|e| format!("cannot open {place}: {e}"))
 }
 
-/// `url` with its passwords replaced by `***`, in the user info and in a `password=` query
-/// parameter (`postgres://app:secret@db/riskcert` → `postgres://app:***@db/riskcert`), for
-/// messages; a string that is no URL (and no `sqlite:PATH`) is not shown at all.
+/// `url` with its passwords replaced by `***`, in the user info and in the value of any
+/// query parameter whose (decoded) name holds `pass` (`postgres://app:secret@db/riskcert`
+/// → `postgres://app:***@db/riskcert`), for messages. The user info ends at the last `@`,
+/// so an unencoded `/`, `?`, `#` or `@` in a password stays hidden. A value that is no URL
+/// (its scheme no plain word: a libpq `key=value` string, even one holding `://`) and no
+/// `sqlite:PATH` is not shown at all: its password could be spelled in too many ways
+/// (`password = x`, quoted, after a tab) to hide each.
 pub fn without_password(url: &str) -> String {
+    let not_shown = || "(a value that is no URL, not shown: it may hold a password)".to_string();
+    if url
+        .get(..7)
+        .is_some_and(|p| p.eq_ignore_ascii_case("sqlite:"))
+    {
+        return url.to_string();
+    }
     let Some((scheme, rest)) = url.split_once("://") else {
-        // `sqlite:PATH` has no password. Anything else with no `://` (a libpq `key=value`
-        // string, `postgres:user:pw@host`) is not shown at all: its password could be
-        // spelled in too many ways (`password = x`, quoted, after a tab) to hide each.
-        if url
-            .get(..7)
-            .is_some_and(|p| p.eq_ignore_ascii_case("sqlite:"))
-        {
-            return url.to_string();
-        }
-        return "(a value that is no URL, not shown: it may hold a password)".into();
+        return not_shown();
     };
-    let end = rest.find(['/', '?', '#']).unwrap_or(rest.len());
-    let authority = match rest[..end].rsplit_once('@') {
-        Some((user_info, host)) => {
-            let user = user_info.split_once(':').map_or(user_info, |(u, _)| u);
-            let hidden = if user_info.contains(':') { ":***" } else { "" };
-            format!("{user}{hidden}@{host}")
-        }
-        None => rest[..end].to_string(),
+    if !crate::store::is_url_scheme(scheme) {
+        return not_shown();
+    }
+    let (user_info, after) = match rest.rsplit_once('@') {
+        Some((u, a)) => (Some(u), a),
+        None => (None, rest),
     };
-    let tail = match rest[end..].split_once('?') {
+    let end = after.find(['/', '?', '#']).unwrap_or(after.len());
+    let authority = match user_info {
+        Some(u) => {
+            let user = u.split_once(':').map_or(u, |(user, _)| user);
+            let hidden = if u.contains(':') { ":***" } else { "" };
+            format!("{user}{hidden}@{}", &after[..end])
+        }
+        None => after[..end].to_string(),
+    };
+    let tail = match after[end..].split_once('?') {
         Some((path, query)) => {
             let params: Vec<String> = query
                 .split('&')
-                .map(|kv| match kv.split_once('=') {
-                    Some((k, _)) if k.eq_ignore_ascii_case("password") => format!("{k}=***"),
-                    _ => kv.to_string(),
+                .map(|kv| {
+                    let (k, _) = kv.split_once('=').unwrap_or((kv, ""));
+                    let decoded: Vec<(String, String)> =
+                        serde_urlencoded::from_str(k).unwrap_or_default();
+                    let name = decoded.first().map_or(k.to_string(), |(n, _)| n.clone());
+                    if name.to_ascii_lowercase().contains("pass") || name.contains('%') {
+                        format!("{k}=***")
+                    } else {
+                        kv.to_string()
+                    }
                 })
                 .collect();
             format!("{path}?{}", params.join("&"))
         }
-        None => rest[end..].to_string(),
+        None => after[end..].to_string(),
     };
     format!("{scheme}://{authority}{tail}")
 }
@@ -342,6 +358,22 @@ mod tests {
             ),
             ("sqlite:///data/riskcert.db", "sqlite:///data/riskcert.db"),
             ("postgres://a:b@c@db/x", "postgres://a:***@db/x"),
+            // The re-probe's: unencoded `/`, `?`, `#` in a password, an encoded key, a
+            // libpq string holding `://`.
+            (
+                "postgres://app:hun/ter2@db:5/x",
+                "postgres://app:***@db:5/x",
+            ),
+            ("postgres://app:hun?ter2@db/x", "postgres://app:***@db/x"),
+            ("postgres://app:hun#ter2@db/x", "postgres://app:***@db/x"),
+            (
+                "postgres://app@db/x?pass%77ord=hunter2&sslpassword=h4",
+                "postgres://app@db/x?pass%77ord=***&sslpassword=***",
+            ),
+            (
+                "host=db password=hunter2 options=a://b",
+                "(a value that is no URL, not shown: it may hold a password)",
+            ),
         ] {
             assert_eq!(without_password(url), shown, "{url}");
         }

@@ -2,7 +2,7 @@
 //! will get, checked before its `202`: the incumbent resolved (404, 409), the candidate not
 //! its own upload, what the incumbent's certificate recorded (dimensions, task, horizon:
 //! cheap, before any read), then the comparison itself on the incumbent's stored rollouts,
-//! the last of which are kept so that many candidates against one incumbent read it once.
+//! those of the incumbents in use kept so that many candidates against one read it once.
 
 use std::sync::{Arc, Mutex};
 
@@ -40,28 +40,31 @@ pub(super) fn check_not_own_upload(
     Ok(())
 }
 
-/// The most steps of incumbent rollouts kept between submissions (8 bytes a step: 32 MiB);
-/// a larger incumbent is read for each.
+/// The most steps of incumbent rollouts kept between submissions, all incumbents together
+/// (about 8 bytes a step: 32 MiB); a larger incumbent is read for each submission.
 const MAX_KEPT_STEPS: usize = 4 << 20;
 
-/// The incumbent rollouts (read without their step columns) of the last comparison
-/// checked, by upload SHA-256: a few bytes a step, and one read for any number of
-/// candidates against the same incumbent (which a burst of small submissions naming a
-/// large incumbent would otherwise each pay for, holding a validation slot).
+/// The incumbent rollouts (read without their step columns) of the last comparisons
+/// checked, most recent first, by upload SHA-256, at most [`MAX_KEPT_STEPS`] together: one
+/// read for any number of candidates against the incumbents in use (which a burst of small
+/// submissions naming large incumbents would otherwise each pay for, holding a validation
+/// slot).
 #[derive(Debug, Clone, Default)]
-pub(crate) struct LastIncumbent(Arc<Mutex<Option<Kept>>>);
+pub(crate) struct LastIncumbent(Arc<Mutex<Vec<Kept>>>);
 
 /// An incumbent upload's SHA-256 and its rollouts.
 type Kept = (String, Arc<RolloutSet>);
 
 impl LastIncumbent {
-    /// The rollouts of `inc`, from the last read when it was this upload's.
+    /// The rollouts of `inc`, kept from an earlier read of this upload or read now.
     fn rollouts(&self, inc: &IncumbentUpload) -> Result<Arc<RolloutSet>, ApiError> {
-        if let Ok(last) = self.0.lock()
-            && let Some((sha, set)) = last.as_ref()
-            && *sha == inc.sha256
+        if let Ok(mut kept) = self.0.lock()
+            && let Some(at) = kept.iter().position(|(sha, _)| *sha == inc.sha256)
         {
-            return Ok(set.clone());
+            let hit = kept.remove(at);
+            let set = hit.1.clone();
+            kept.insert(0, hit);
+            return Ok(set);
         }
         // Read as the job will read it (under no limit of today's settings: it was accepted
         // under its own).
@@ -76,9 +79,13 @@ impl LastIncumbent {
         })?;
         let set = Arc::new(set);
         if set.steps() <= MAX_KEPT_STEPS
-            && let Ok(mut last) = self.0.lock()
+            && let Ok(mut kept) = self.0.lock()
         {
-            *last = Some((inc.sha256.clone(), set.clone()));
+            kept.insert(0, (inc.sha256.clone(), set.clone()));
+            // The least recently used go first, until the rest fit.
+            while kept.iter().map(|(_, s)| s.steps()).sum::<usize>() > MAX_KEPT_STEPS {
+                kept.pop();
+            }
         }
         Ok(set)
     }
@@ -119,10 +126,11 @@ pub(super) fn check_comparison(
 mod tests {
     use super::*;
 
-    /// One incumbent's rollouts are read once for any number of comparison checks: a
-    /// second check finds them kept even once the file is gone; another incumbent is read.
+    /// An incumbent's rollouts are read once for any number of comparison checks, also
+    /// when two incumbents take turns: a later check finds them kept even once their files
+    /// are gone.
     #[test]
-    fn the_last_incumbent_is_read_once() {
+    fn the_last_incumbents_are_read_once() {
         let dir =
             std::env::temp_dir().join(format!("riskcert-last-incumbent-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
@@ -150,8 +158,15 @@ mod tests {
         assert_eq!(last.rollouts(&a).unwrap().episodes(), 2, "read again");
         let b = upload("b", episode(3.0));
         assert_eq!(last.rollouts(&b).unwrap().episodes(), 1);
-        // `a` is no longer the last one: its missing file is a 409.
-        assert!(matches!(last.rollouts(&a), Err(ApiError::Conflict(_))));
+        std::fs::remove_file(&b.path).unwrap();
+        for _ in 0..3 {
+            assert_eq!(last.rollouts(&a).unwrap().episodes(), 2);
+            assert_eq!(last.rollouts(&b).unwrap().episodes(), 1);
+        }
+        // One never read and missing is a 409.
+        let c = upload("c", episode(4.0));
+        std::fs::remove_file(&c.path).unwrap();
+        assert!(matches!(last.rollouts(&c), Err(ApiError::Conflict(_))));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

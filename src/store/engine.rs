@@ -51,6 +51,14 @@ pub(super) enum DbPool {
     Postgres(PgPool),
 }
 
+/// `s` is a URL scheme (RFC 3986: a letter, then letters, digits, `+`, `-`, `.`), not the
+/// start of a libpq `key=value` string that happens to hold `://`.
+pub fn is_url_scheme(s: &str) -> bool {
+    let mut chars = s.chars();
+    chars.next().is_some_and(|c| c.is_ascii_alphabetic())
+        && chars.all(|c| c.is_ascii_alphanumeric() || "+-.".contains(c))
+}
+
 /// Which engine a store runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EngineKind {
@@ -73,7 +81,8 @@ impl EngineKind {
         let sqlite_prefix = u
             .get(..7)
             .is_some_and(|p| p.eq_ignore_ascii_case("sqlite:"));
-        if !u.contains("://") && !sqlite_prefix {
+        let plain_scheme = u.split_once("://").is_some_and(|(s, _)| is_url_scheme(s));
+        if !plain_scheme && !sqlite_prefix {
             return Err(StoreError::NoScheme);
         }
         match u.split_once("://").map(|(scheme, _)| scheme) {

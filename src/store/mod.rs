@@ -41,8 +41,8 @@ use sqlx::Row;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use tokio::sync::Notify;
 
-pub use engine::EngineKind;
 use engine::{DbPool, on_pool};
+pub use engine::{EngineKind, is_url_scheme};
 
 pub use copy::Copied;
 pub use error::{Result, StoreError};

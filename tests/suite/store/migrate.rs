@@ -130,6 +130,9 @@ fn migrate_store_names_bad_urls_and_directories_without_their_passwords() {
         "host=db password='S3cretPW x' user=app",
         "host=db\tpassword=S3cretPW",
         "postgres:app:S3cretPW@h/db",
+        "host=db password=S3cretPW options=a://b",
+        "postgres://rc:S3cretPW/x@127.0.0.1:1/rc",
+        "postgres://rc@127.0.0.1:1/rc?pass%77ord=S3cretPW",
     ] {
         refused(&migrate(&target, odd, &dir));
     }
