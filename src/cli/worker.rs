@@ -64,6 +64,12 @@ fn parse_duration(s: &str) -> Result<Duration, String> {
 /// Run a worker until SIGTERM or Ctrl-C: claim, fit, write outcomes; at shutdown, stop the
 /// fits and release their leases.
 pub fn run(args: &WorkerArgs) -> Result<(), String> {
+    if args.token_file.is_none() && std::env::var_os("RISKCERT_TOKENS").is_some() {
+        eprintln!(
+            "warning: riskcert worker does not read RISKCERT_TOKENS (the API's --token); its \
+             /metrics stays open: give the tokens in a file, --token-file (RISKCERT_TOKEN_FILE)"
+        );
+    }
     let fits = args.concurrent_fits.unwrap_or_else(cores);
     if fits == 0 {
         return Err("--concurrent-fits must be at least 1".into());

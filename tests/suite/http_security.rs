@@ -345,6 +345,22 @@ fn a_workers_metrics_need_its_metrics_token() {
     drop(w);
     let (_w, url) = start(&[]);
     assert_eq!(http(&url, "GET", "/metrics", &[], b"").status, 200);
+    // The API's RISKCERT_TOKENS is not the worker's: it says so rather than look guarded.
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "worker",
+            "--listen",
+            "127.0.0.1:0",
+            "--concurrent-fits",
+            "0",
+        ])
+        .arg("--database-url")
+        .arg(format!("sqlite://{}", dir.join("riskcert.db").display()))
+        .env("RISKCERT_TOKENS", format!("{metrics}:metrics"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("does not read RISKCERT_TOKENS"), "{err}");
 }
 
 /// A token's scope is one of `read`, `write`, `metrics`, exactly: a mistyped scope
