@@ -107,10 +107,7 @@ pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<S
 /// (`password = x`, quoted, after a tab) to hide each.
 pub fn without_password(url: &str) -> String {
     let not_shown = || "(a value that is no URL, not shown: it may hold a password)".to_string();
-    if url
-        .get(..7)
-        .is_some_and(|p| p.eq_ignore_ascii_case("sqlite:"))
-    {
+    if crate::store::has_sqlite_scheme(url) {
         return url.to_string();
     }
     let Some((scheme, rest)) = url.split_once("://") else {

@@ -107,13 +107,13 @@ pub(super) fn check_comparison(
     let refused = |e: certify::CertifyError| {
         ApiError::Unprocessable(format!("incumbent certificate {}: {e}", inc.certificate_id))
     };
-    if let Some((obs, act)) = inc.dims
-        && (obs, act) != (candidate.obs_dim as u64, candidate.act_dim as u64)
-    {
-        return Err(ApiError::Unprocessable(format!(
-            "the incumbent certificate {} was computed on rollouts with obs_dim {obs} / act_dim {act}, the candidate's have {} / {}: they must come from the same environment",
-            inc.certificate_id, candidate.obs_dim, candidate.act_dim
-        )));
+    if let Some((obs, act)) = inc.dims {
+        let recorded = (obs as usize, act as usize);
+        certify::comparison::check_same_dimensions(
+            (candidate.obs_dim, candidate.act_dim),
+            recorded,
+        )
+        .map_err(refused)?;
     }
     certify::comparison::check_same_task(&candidate.metadata, &inc.metadata).map_err(refused)?;
     let rollouts = last.rollouts(inc)?;

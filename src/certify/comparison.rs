@@ -235,12 +235,10 @@ fn comparison_with(
          (no pairing by seed is used; the index-paired part matches episodes by position, which is valid for independent samples \
          and drops the larger sample's extra episodes); each statement holds at its own δ = {delta}"
     )];
-    if candidate.obs_dim != incumbent.obs_dim || candidate.act_dim != incumbent.act_dim {
-        return Err(CertifyError::Data(format!(
-            "the incumbent rollouts have obs_dim {} / act_dim {}, the candidate's {} / {}: they must come from the same environment",
-            incumbent.obs_dim, incumbent.act_dim, candidate.obs_dim, candidate.act_dim
-        )));
-    }
+    check_same_dimensions(
+        (candidate.obs_dim, candidate.act_dim),
+        (incumbent.obs_dim, incumbent.act_dim),
+    )?;
     check_independent(candidate, incumbent)?;
     check_declared_facts(candidate, incumbent, config, range_from_settings)?;
     let (lower, upper) = match config.return_range {
@@ -372,6 +370,23 @@ pub fn check_same_task(
                  of the same task and horizon"
             )));
         }
+    }
+    Ok(())
+}
+
+/// Refuses an incumbent whose rollouts have other observation or action dimensions
+/// (`(obs_dim, act_dim)`) than the candidate's: they come from another environment. Also
+/// what the service checks before its `202`, on the dimensions the incumbent's
+/// certificate recorded.
+pub fn check_same_dimensions(
+    candidate: (usize, usize),
+    incumbent: (usize, usize),
+) -> Result<(), CertifyError> {
+    if candidate != incumbent {
+        return Err(CertifyError::Data(format!(
+            "the incumbent rollouts have obs_dim {} / act_dim {}, the candidate's {} / {}: they must come from the same environment",
+            incumbent.0, incumbent.1, candidate.0, candidate.1
+        )));
     }
     Ok(())
 }

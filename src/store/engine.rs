@@ -59,6 +59,12 @@ pub fn is_url_scheme(s: &str) -> bool {
         && chars.all(|c| c.is_ascii_alphanumeric() || "+-.".contains(c))
 }
 
+/// `url` starts with the `sqlite:` scheme, in any case.
+pub fn has_sqlite_scheme(url: &str) -> bool {
+    url.get(..7)
+        .is_some_and(|p| p.eq_ignore_ascii_case("sqlite:"))
+}
+
 /// Which engine a store runs on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EngineKind {
@@ -78,9 +84,7 @@ impl EngineKind {
         let Some(u) = url else {
             return Ok(EngineKind::Sqlite);
         };
-        let sqlite_prefix = u
-            .get(..7)
-            .is_some_and(|p| p.eq_ignore_ascii_case("sqlite:"));
+        let sqlite_prefix = has_sqlite_scheme(u);
         let plain_scheme = u.split_once("://").is_some_and(|(s, _)| is_url_scheme(s));
         if !plain_scheme && !sqlite_prefix {
             return Err(StoreError::NoScheme);

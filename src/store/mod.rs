@@ -42,7 +42,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, S
 use tokio::sync::Notify;
 
 use engine::{DbPool, on_pool};
-pub use engine::{EngineKind, is_url_scheme};
+pub use engine::{EngineKind, has_sqlite_scheme, is_url_scheme};
 
 pub use copy::Copied;
 pub use error::{Result, StoreError};
@@ -252,11 +252,10 @@ fn private_db_file(path: &Path) -> Result<()> {
 /// `url` with its `sqlite:` scheme in lower case, as sqlx reads it: sqlx strips only a
 /// lower-case scheme, so `SQLITE:x.db` would open a file named `SQLITE:x.db`.
 fn lower_sqlite_scheme(url: &str) -> std::borrow::Cow<'_, str> {
-    match url.get(..7) {
-        Some(p) if p.eq_ignore_ascii_case("sqlite:") && p != "sqlite:" => {
-            format!("sqlite:{}", &url[7..]).into()
-        }
-        _ => url.into(),
+    if engine::has_sqlite_scheme(url) && !url.starts_with("sqlite:") {
+        format!("sqlite:{}", &url[7..]).into()
+    } else {
+        url.into()
     }
 }
 
