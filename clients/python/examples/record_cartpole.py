@@ -40,7 +40,7 @@ def main() -> None:
     out = sys.argv[1]
     os.makedirs(out, exist_ok=True)
     for split, seeds in SPLITS:
-        env = RecordRollouts(
+        with RecordRollouts(
             gym.make("CartPole-v1"),
             os.path.join(out, f"cartpole-linear-{split}.mcap"),
             encoding="protobuf",
@@ -49,14 +49,13 @@ def main() -> None:
             discount=0.99,
             return_range=[0, 500],
             split=split,
-        )
-        for seed in seeds:
-            obs, _ = env.reset(seed=seed)
-            done = False
-            while not done:
-                obs, _, terminated, truncated, _ = env.step(int(float(W @ obs) > 0.0))
-                done = terminated or truncated
-        env.close()
+        ) as env:
+            for seed in seeds:
+                obs, _ = env.reset(seed=seed)
+                done = False
+                while not done:
+                    obs, _, terminated, truncated, _ = env.step(int(float(W @ obs) > 0.0))
+                    done = terminated or truncated
 
 
 if __name__ == "__main__":

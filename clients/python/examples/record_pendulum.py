@@ -22,7 +22,8 @@ except ImportError as e:  # pragma: no cover
 
 
 def record(path: str, encoding: str, episodes: int, steps: int) -> None:
-    env = RecordRollouts(
+    # The least reward per step is -(pi^2 + 0.1 * 8^2 + 0.001 * 2^2) = -16.2736044.
+    with RecordRollouts(
         gym.make("Pendulum-v1", max_episode_steps=steps),
         path,
         encoding=encoding,
@@ -30,16 +31,15 @@ def record(path: str, encoding: str, episodes: int, steps: int) -> None:
         policy_id="sine-policy",
         discount=0.99,
         return_range=[-16.2736044 * steps, 0],
-    )
-    for episode in range(episodes):
-        obs, _ = env.reset(seed=100 + episode)
-        t, done = 0, False
-        while not done:
-            action = np.array([2.0 * np.sin(0.3 * t + episode)], dtype=np.float32)
-            obs, reward, terminated, truncated, _ = env.step(action)
-            done = terminated or truncated
-            t += 1
-    env.close()
+    ) as env:
+        for episode in range(episodes):
+            obs, _ = env.reset(seed=100 + episode)
+            t, done = 0, False
+            while not done:
+                action = np.array([2.0 * np.sin(0.3 * t + episode)], dtype=np.float32)
+                obs, reward, terminated, truncated, _ = env.step(action)
+                done = terminated or truncated
+                t += 1
 
 
 def main() -> None:
