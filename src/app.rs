@@ -138,7 +138,10 @@ pub fn without_password(url: &str) -> String {
                     let decoded: Vec<(String, String)> =
                         serde_urlencoded::from_str(k).unwrap_or_default();
                     let name = decoded.first().map_or(k.to_string(), |(n, _)| n.clone());
-                    if name.to_ascii_lowercase().contains("pass") || name.contains('%') {
+                    if !crate::store::looks_like_a_parameter_name(&name) {
+                        // A secret pasted in place of a name (`?S3cret`) is no name to show.
+                        "***".to_string()
+                    } else if name.contains("pass") {
                         format!("{k}=***")
                     } else {
                         kv.to_string()
@@ -366,6 +369,11 @@ mod tests {
             (
                 "postgres://app@db/x?pass%77ord=hunter2&sslpassword=h4",
                 "postgres://app@db/x?pass%77ord=***&sslpassword=***",
+            ),
+            // A secret pasted where a parameter's name goes is not shown either.
+            (
+                "postgres://app@db/x?sslmode=require&Hunter2_Secret",
+                "postgres://app@db/x?sslmode=require&***",
             ),
             (
                 "host=db password=hunter2 options=a://b",

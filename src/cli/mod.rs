@@ -163,7 +163,7 @@ pub fn main() -> ExitCode {
         Command::Gate(args) => gate_command(args),
         Command::Serve(args) => serve::run(args).map(|()| 0).map_err(CliError::input),
         Command::Worker(args) => worker::run(args).map(|()| 0).map_err(CliError::input),
-        Command::MigrateStore(args) => migrate::run(args).map(|()| 0).map_err(CliError::other),
+        Command::MigrateStore(args) => migrate::run(args).map(|()| 0),
     };
     match result {
         Ok(code) => ExitCode::from(code),

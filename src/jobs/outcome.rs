@@ -113,12 +113,21 @@ impl Finisher<'_> {
                 Ok(true)
             }
             Ok(Outcome::LeaseLost) => Ok(false),
-            Err(e) if !e.is_transient() => {
+            // A full disk (the database's or the data directory's) is no fault of the job:
+            // the error goes up, the lease expires and the job is run again once space is
+            // freed, as for a claim or heartbeat the database could not record.
+            Err(e) if !e.is_transient() && !e.is_storage_full() => {
                 // Deterministic (a constraint, a non-finite number): running it again would
-                // fail again, so fail it with the cause.
+                // fail again, so fail it with the cause; a database's own message (its files,
+                // its source lines) stays in the log.
                 shared.metrics.lifecycle.add(Event::WriteFailed, 1);
                 tracing::error!(job = %id, error = %e, "cannot store the certificate; failing the job");
-                let why = format!("the certificate could not be stored: {e}");
+                let why = match e {
+                    store::StoreError::Database(_) | store::StoreError::Migrate(_) => {
+                        "the certificate could not be stored: the database refused it (see the server log)".to_string()
+                    }
+                    e => format!("the certificate could not be stored: {e}"),
+                };
                 self.finish(JobStatus::Failed, &why, seconds, held_until)
                     .await
             }

@@ -191,9 +191,65 @@ impl Cols for PgRow {
     }
 }
 
+/// Whether a URL query parameter's decoded `name` looks like one (`sslmode`,
+/// `options[search_path]`: lower-case letters, digits, `_-.[]`, at most 40 bytes), so that
+/// messages may show it; anything else may be a secret pasted in the wrong place.
+pub fn looks_like_a_parameter_name(name: &str) -> bool {
+    name.len() <= 40
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b"_-.[]".contains(&b))
+}
+
+/// The query parameters sqlx's PostgreSQL driver reads (its `PgConnectOptions` URL parser,
+/// besides `options[NAME]`); it skips any other with a warning that logs the value.
+const POSTGRES_URL_PARAMETERS: &[&str] = &[
+    "sslmode",
+    "ssl-mode",
+    "sslrootcert",
+    "ssl-root-cert",
+    "ssl-ca",
+    "sslcert",
+    "ssl-cert",
+    "sslkey",
+    "ssl-key",
+    "statement-cache-capacity",
+    "host",
+    "hostaddr",
+    "port",
+    "dbname",
+    "user",
+    "password",
+    "application_name",
+    "options",
+];
+
+/// Refuse a PostgreSQL `url` with a query parameter the driver would skip: the setting the
+/// operator meant (libpq's `sslpassword`, `connect_timeout`, `target_session_attrs`) would
+/// silently not apply, and the driver's warning would write its value (a key's passphrase)
+/// to the log. The query is decoded as the driver decodes it (form-urlencoded, up to `#`).
+fn check_postgres_parameters(url: &str) -> Result<()> {
+    let query = url.split_once('?').map_or("", |(_, q)| q);
+    let query = query.split_once('#').map_or(query, |(q, _)| q);
+    let pairs: Vec<(String, String)> = serde_urlencoded::from_str(query).unwrap_or_default();
+    let unknown = pairs.iter().map(|(k, _)| k.as_str()).find(|k| {
+        let per_option = k.starts_with("options[") && k.ends_with(']');
+        !(POSTGRES_URL_PARAMETERS.contains(k) || per_option)
+    });
+    let Some(key) = unknown else { return Ok(()) };
+    Err(StoreError::UnknownPostgresParameter {
+        key: if looks_like_a_parameter_name(key) {
+            format!("`{key}`")
+        } else {
+            "(a name not shown: it does not look like one, and may be a misplaced secret)".into()
+        },
+    })
+}
+
 /// Connect to PostgreSQL at `url` and apply its migrations (sqlx serializes concurrent
 /// migrators with an advisory lock, so several processes may start at once).
 pub(super) async fn connect_postgres(url: &str) -> Result<PgPool> {
+    check_postgres_parameters(url)?;
     let pool = match PgPoolOptions::new()
         .max_connections(8)
         .acquire_timeout(Duration::from_secs(10))

@@ -123,6 +123,20 @@ pub enum StoreError {
         /// The URL's read-only setting, e.g. `mode=ro`.
         setting: String,
     },
+    /// A PostgreSQL URL parameter the driver does not read: it would be ignored (and sqlx
+    /// would log its value, which may be a secret such as libpq's `sslpassword`).
+    #[error(
+        "the PostgreSQL URL has the parameter {key}, which riskcert's PostgreSQL driver does \
+         not read (it would be ignored): it reads sslmode, sslrootcert, sslcert, sslkey, host, \
+         hostaddr, port, dbname, user, password, application_name, options and \
+         statement-cache-capacity. An encrypted client key (libpq's sslpassword) is not \
+         supported: give an unencrypted sslkey file that only the server's user can read"
+    )]
+    UnknownPostgresParameter {
+        /// The parameter's name in backquotes, or a placeholder where the name does not look
+        /// like one (a misplaced secret is not echoed).
+        key: String,
+    },
     /// A database URL with no scheme.
     #[error(
         "the database URL has no scheme; give sqlite://PATH or postgres://USER@HOST/DATABASE \
@@ -174,6 +188,12 @@ pub enum StoreError {
 }
 
 impl StoreError {
+    /// Whether the call was refused before it changed anything, for what it was asked
+    /// (a target that holds rows, a source still in use): a refusal, not a failure.
+    pub fn is_refusal(&self) -> bool {
+        matches!(self, StoreError::NotEmpty { .. } | StoreError::InUse { .. })
+    }
+
     /// Whether the same call may succeed if retried shortly: the database was locked or
     /// busy (SQLite's SQLITE_BUSY / SQLITE_LOCKED; PostgreSQL's serialization failures,
     /// deadlocks and shutdowns), the connection broke, or no pooled connection came free in

@@ -724,6 +724,25 @@ fn bad_admission_flags_stop_start_up() {
         "{err}"
     );
     assert!(!std::path::Path::new(libpq).exists());
+    // A PostgreSQL parameter the driver does not read (libpq's `sslpassword`) is refused
+    // before any connection, naming the key, never the value: the driver would skip it
+    // with a warning that logs the passphrase. A name that looks like none is not echoed.
+    for (query, says) in [
+        ("sslmode=disable&sslpassword=Key_PW_456", "`sslpassword`"),
+        ("connect_timeout=5", "`connect_timeout`"),
+        ("Key_PW_456", "(a name not shown"),
+    ] {
+        let url = format!("postgres://u:Url_PW_789@127.0.0.1:1/db?{query}");
+        let err = serve(&["--database-url", &url], &dir.join("data"));
+        assert!(
+            err.contains("which riskcert's PostgreSQL driver does not read") && err.contains(says),
+            "{query}: {err}"
+        );
+        assert!(
+            !err.contains("Key_PW_456") && !err.contains("Url_PW_789"),
+            "{query}: {err}"
+        );
+    }
     let err = serve(
         &["--database-url", "sqlite://with:colon/r.db?mode=ro"],
         &dir.join("data"),

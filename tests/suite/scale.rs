@@ -333,10 +333,11 @@ fn migrate_store_copies_sqlite_into_postgres() {
         "{}",
         String::from_utf8_lossy(&o.stdout)
     );
+    // A second run into the now non-empty target is refused (exit 2), copying nothing.
     let again = migrate();
-    assert_eq!(again.status.code(), Some(1));
+    assert_eq!(again.status.code(), Some(2));
     assert!(
-        String::from_utf8_lossy(&again.stderr).contains("not"),
+        String::from_utf8_lossy(&again.stderr).contains("already holds"),
         "{}",
         String::from_utf8_lossy(&again.stderr)
     );

@@ -1,4 +1,5 @@
-//! A full disk: an upload is refused with a 503 that says so and when to ask again, and a
+//! A full disk: an upload is refused with a 503 that says so and when to ask again, a
+//! certificate the database has no room for fails no job, and a
 //! job whose outcome cannot be written is not fitted again and again while the disk stays
 //! full (each takeover the database did not record used to start another fit); once space
 //! is freed, the job finishes, its counters recorded. The data directory lives on a small
@@ -18,13 +19,18 @@ struct Tmpfs(PathBuf);
 
 impl Tmpfs {
     fn mount(size: &str) -> Option<Tmpfs> {
+        Tmpfs::mount_with(size, "0700")
+    }
+
+    /// A tmpfs whose root has `mode` (0755 lets PostgreSQL's own user through).
+    fn mount_with(size: &str, mode: &str) -> Option<Tmpfs> {
         let dir = temp_dir("tmpfs");
         let mounted = Command::new("mount")
             .args([
                 "-t",
                 "tmpfs",
                 "-o",
-                &format!("size={size},mode=0700"),
+                &format!("size={size},mode={mode}"),
                 "tmpfs",
             ])
             .arg(&dir)
@@ -83,6 +89,12 @@ impl Drop for KillOnDrop {
 
 /// A `riskcert worker` on the SQLite store of `data`, logging to `log`.
 fn worker(data: &Path, log: &Path) -> KillOnDrop {
+    let url = format!("sqlite://{}", data.join("riskcert.db").display());
+    worker_on(&url, data, log)
+}
+
+/// A `riskcert worker` on the store at `url` with the data directory `data`.
+fn worker_on(url: &str, data: &Path, log: &Path) -> KillOnDrop {
     let child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
         .args([
             "worker",
@@ -92,7 +104,7 @@ fn worker(data: &Path, log: &Path) -> KillOnDrop {
             "1",
         ])
         .arg("--database-url")
-        .arg(format!("sqlite://{}", data.join("riskcert.db").display()))
+        .arg(url)
         .arg("--data-dir")
         .arg(data)
         .args(["--lease", "3s", "--log", "info"])
@@ -151,4 +163,56 @@ fn a_full_disk_refuses_uploads_and_refits_nothing_until_space_returns() {
         1 + done["lease_losses"].as_u64().unwrap(),
         "{done}"
     );
+}
+
+/// The database's disk is full when a job's certificate is stored (on PostgreSQL the job's
+/// row, its claim and heartbeats still fit in the table's pages; the certificate does not):
+/// the job is not failed for it (it was, for good, with PostgreSQL's "could not extend file
+/// … at line N" as its error); its lease expires, and once space is freed it is run again
+/// and succeeds. Needs root (tmpfs) and PostgreSQL; skips saying why without them.
+#[test]
+fn a_full_database_disk_delays_a_certificate_and_fails_no_job() {
+    let Some(fs) = Tmpfs::mount_with("96m", "0755") else {
+        return;
+    };
+    let Some(cluster) = crate::support::pg::Cluster::start_in(&fs.0) else {
+        return;
+    };
+    let url = cluster.database();
+    let data = temp_dir("db-full-data");
+    let srv = Server::start(&data, &["--workers", "0", "--database-url", &url]);
+    let log = temp_dir("db-full-log").join("worker.log");
+    let w = worker_on(&url, &data, &log);
+    // A first job gives the tables their first pages. Then the disk fills with the worker
+    // idle: the next job's row, its claim, heartbeats and the failure a worker would write
+    // still fit in those pages, its certificate does not.
+    let first = submit_example(&srv.url, QUICK, &[]);
+    let first = first.json()["id"].as_str().unwrap().to_string();
+    let done = wait_terminal(&srv.url, &first, Duration::from_secs(120));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let filler = fs.0.join("filler");
+    fill(&filler);
+    let a = submit_example(&srv.url, QUICK, &[("Idempotency-Key", "second")]);
+    assert_eq!(a.status, 202, "{}", detail(&a));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let logged = |what: &str| {
+        std::fs::read_to_string(&log)
+            .unwrap_or_default()
+            .contains(what)
+    };
+    let until = std::time::Instant::now() + Duration::from_secs(90);
+    while !logged("cannot write the job's outcome") {
+        let job = crate::support::server::get_json(&srv.url, &format!("/jobs/{id}"), 200);
+        assert_ne!(job["status"], "failed", "failed for a full disk: {job}");
+        assert!(
+            std::time::Instant::now() < until,
+            "the outcome write never met the full disk: {}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::fs::remove_file(&filler).unwrap();
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
+    drop(w);
+    assert_eq!(done["status"], "succeeded", "{done}");
 }

@@ -22,10 +22,11 @@ fn migrate(from: &str, to: &str, data_dir: &Path) -> Output {
     c.output().unwrap()
 }
 
-/// The exit code 1 and stderr of a refused migration, with a check that no secret leaked.
+/// The exit code 2 (nothing copied, as a refused `serve` start-up) and stderr of a refused
+/// migration, with a check that no secret leaked.
 fn refused(o: &Output) -> String {
     let err = String::from_utf8_lossy(&o.stderr).to_string();
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(!err.contains("S3cretPW"), "a password in the output: {err}");
     err
 }

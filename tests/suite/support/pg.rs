@@ -70,13 +70,19 @@ impl Cluster {
     /// `initdb` a cluster in a new temporary directory and start it; `None` (saying why on
     /// stderr) when PostgreSQL is not installed.
     pub fn start() -> Option<Cluster> {
+        Cluster::start_in(&std::env::temp_dir())
+    }
+
+    /// [`Cluster::start`] with the cluster's directory under `parent` (a small file system
+    /// that a test fills, say; `parent` must let the cluster's owner through).
+    pub fn start_in(parent: &Path) -> Option<Cluster> {
         let Some(bin) = bin_dir() else {
             eprintln!(
                 "SKIP: no PostgreSQL binaries under /usr/lib/postgresql/*/bin (apt-get install postgresql); PostgreSQL test skipped"
             );
             return None;
         };
-        let dir = std::env::temp_dir().join(format!(
+        let dir = parent.join(format!(
             "riskcert-pg-{}-{}",
             std::process::id(),
             riskcert::store::new_id()
@@ -121,10 +127,12 @@ impl Cluster {
 
     /// Start the server (again) on its port and wait until it accepts connections.
     pub fn resume(&self) {
+        // The Unix socket goes to the temporary directory itself (its name holds the port):
+        // under a deep `dir` its path would pass the 107-byte limit of a socket address.
         let opts = format!(
             "-p {} -k {} -c listen_addresses=127.0.0.1 -c fsync=off -c max_connections=300",
             self.port,
-            self.dir.display()
+            std::env::temp_dir().display()
         );
         let status = as_owner(&self.bin.join("pg_ctl"))
             .arg("-D")
