@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use super::CertifyError;
-use super::config::Config;
+use super::config::{Config, RepeatedEpisodes};
 use super::policy::{self, PartBound, Side, Statement};
 use crate::bounds;
 use crate::rollout::RolloutSet;
@@ -239,7 +239,12 @@ fn comparison_with(
         (candidate.obs_dim, candidate.act_dim),
         (incumbent.obs_dim, incumbent.act_dim),
     )?;
-    check_independent(candidate, incumbent)?;
+    // Declared chance repeats (small discrete environments) may coincide across the two
+    // policies too; the service still refuses the candidate's own upload as incumbent.
+    match config.repeated_episodes {
+        RepeatedEpisodes::Refuse => check_independent(candidate, incumbent)?,
+        RepeatedEpisodes::Independent => check_not_the_same_rollouts(candidate, incumbent)?,
+    }
     check_declared_facts(candidate, incumbent, config, range_from_settings)?;
     let (lower, upper) = match config.return_range {
         None => {
@@ -412,6 +417,8 @@ fn same_value(a: &serde_json::Value, b: &serde_json::Value) -> bool {
 /// and a repeat means the same rollouts were given twice (`--incumbent` naming the
 /// candidate's own file, say), which would compare a policy with itself and call it another.
 /// Declared seeds may repeat: evaluating both policies on the same seeds is common practice.
+/// Not checked under `repeated_episodes=independent`, which declares coinciding episodes
+/// independent draws.
 fn check_independent(candidate: &RolloutSet, incumbent: &RolloutSet) -> Result<(), CertifyError> {
     let by_digest: std::collections::HashMap<[u8; 32], usize> = (0..candidate.episodes())
         .filter_map(|e| Some((candidate.episode_digest(e)?, e)))
@@ -423,6 +430,24 @@ fn check_independent(candidate: &RolloutSet, incumbent: &RolloutSet) -> Result<(
                  the incumbent's own rollouts, independent of the candidate's (is the incumbent the candidate's own upload?)"
             )));
         }
+    }
+    Ok(())
+}
+
+/// Under declared chance repeats, refuses only an incumbent whose episodes are the
+/// candidate's, all of them in order (the candidate's own rollouts given twice): chance does
+/// not repeat a whole sample.
+fn check_not_the_same_rollouts(
+    candidate: &RolloutSet,
+    incumbent: &RolloutSet,
+) -> Result<(), CertifyError> {
+    let digests = |s: &RolloutSet| -> Vec<Option<[u8; 32]>> {
+        (0..s.episodes()).map(|e| s.episode_digest(e)).collect()
+    };
+    if digests(candidate) == digests(incumbent) {
+        return Err(CertifyError::Data(
+            "the incumbent's episodes are the candidate's, every one in order: the comparison needs the incumbent's own rollouts (is the incumbent the candidate's own upload?)".into(),
+        ));
     }
     Ok(())
 }

@@ -2,11 +2,15 @@
 //! an episode repeated across a prior block and a bound sample is data the prior has seen,
 //! and one repeated between validation and test makes the test risk no audit at all. Found
 //! here by content (each episode's digest, `RolloutSet::episode_digest`, also for a set
-//! checked without its step columns) and by declared seed.
+//! checked without its step columns) and by declared seed. A content repeat is refused
+//! unless the submitter declared that independent episodes repeat by chance
+//! (`repeated_episodes=independent`: small discrete environments); then it is counted. A
+//! repeated declared seed is refused either way.
 
 use std::collections::HashMap;
 
 use super::CertifyError;
+use super::config::RepeatedEpisodes;
 use crate::rollout::RolloutSet;
 
 /// Where an episode comes from, for the error message.
@@ -28,16 +32,28 @@ impl std::fmt::Display for Place {
 /// The episodes seen so far, by content digest and by declared seed: built from the
 /// validation set once, then extended by a test set (possibly read later, on another
 /// thread), so that no validation episode is digested twice.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub(super) struct Seen {
     by_digest: HashMap<[u8; 32], Place>,
     by_seed: HashMap<i64, Place>,
+    policy: RepeatedEpisodes,
+    /// Episodes kept that repeat an earlier one step for step (under `independent` only).
+    pub(super) repeats: usize,
 }
 
 impl Seen {
-    /// The validation set's episodes, refused if two of them are the same.
-    pub(super) fn of_validation(validation: &RolloutSet) -> Result<Seen, CertifyError> {
-        let mut seen = Seen::default();
+    /// The validation set's episodes, refused if two of them are the same (unless `policy`
+    /// declares chance repeats) or declare the same seed.
+    pub(super) fn of_validation(
+        validation: &RolloutSet,
+        policy: RepeatedEpisodes,
+    ) -> Result<Seen, CertifyError> {
+        let mut seen = Seen {
+            by_digest: HashMap::new(),
+            by_seed: HashMap::new(),
+            policy,
+            repeats: 0,
+        };
         seen.add(validation, Place::Validation)?;
         Ok(seen)
     }
@@ -50,12 +66,18 @@ impl Seen {
     fn add(&mut self, set: &RolloutSet, place: fn(usize) -> Place) -> Result<(), CertifyError> {
         for e in 0..set.episodes() {
             let here = place(e);
-            if let Some(digest) = set.episode_digest(e)
-                && let Some(first) = self.by_digest.insert(digest, here)
-            {
-                return Err(CertifyError::Data(format!(
-                    "{here} repeats {first} step for step: the bounds assume independent episodes, so every episode must appear once (remove the duplicate)"
-                )));
+            if let Some(digest) = set.episode_digest(e) {
+                match self.by_digest.get(&digest) {
+                    Some(&first) if self.policy == RepeatedEpisodes::Refuse => {
+                        return Err(CertifyError::Data(format!(
+                            "{here} repeats {first} step for step: the bounds assume independent episodes, and a copy counted twice makes them too tight. If the file holds a copy, remove the copy; if independent episodes of this environment can coincide (discrete states, short episodes), declare repeated_episodes=independent (the certificate then assumes independent_repeats, which a gate must allow)"
+                        )));
+                    }
+                    Some(_) => self.repeats += 1,
+                    None => {
+                        self.by_digest.insert(digest, here);
+                    }
+                }
             }
             if let Some(Some(seed)) = set.seeds.get(e)
                 && let Some(first) = self.by_seed.insert(*seed, here)

@@ -29,7 +29,7 @@ pub use crate::fit::Control;
 pub use crate::fit::{available_threads, with_threads};
 use crate::rollout::{Compression, Format, RolloutSet};
 use arriving::TestProblem;
-use config::{Config, ConfigError, ConfigSources, SampleUnit};
+use config::{Config, ConfigError, ConfigSources, RepeatedEpisodes, SampleUnit};
 use policy::PolicyCertificate;
 use problem::Problem;
 pub use value::Progress;
@@ -190,7 +190,7 @@ pub fn certify_with_progress(
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
     let v = inputs.validation;
-    let (config, policy) = checked_submission(v, inputs.test, sources)?;
+    let (config, policy, repeats) = checked_submission(v, inputs.test, sources)?;
     let arrived = inputs
         .test
         .map(|t| arriving::Arrived::of(t, &config))
@@ -198,7 +198,7 @@ pub fn certify_with_progress(
     let test = arrived
         .as_ref()
         .map_or(TestProblem::Absent, TestProblem::Ready);
-    let run = Run::prepare(v, &config, inputs.parse_seconds, started)?;
+    let run = Run::prepare(v, &config, repeats, inputs.parse_seconds, started)?;
     run.certify(config, policy, test, progress)
 }
 
@@ -256,6 +256,7 @@ fn certify_owned(
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
     let (config, policy, seen) = checked_validation(&validation, sources)?;
+    let repeats = seen.repeats;
     // The test set's checks need the validation set's episodes, not its step columns.
     let reader = read_test.map(|read| (read, validation.without_step_columns()));
     let cell = OnceLock::new();
@@ -277,7 +278,7 @@ fn certify_owned(
             }
             None => TestProblem::Absent,
         };
-        let run = Run::prepare(&validation, &config, parse_seconds, started)?;
+        let run = Run::prepare(&validation, &config, repeats, parse_seconds, started)?;
         drop(validation);
         run.certify(config.clone(), policy, test, progress)
     });
@@ -290,6 +291,8 @@ struct Run {
     problem: Problem,
     /// `input.test` is filled in when the certificate is made.
     input: InputInfo,
+    /// Validation episodes kept that repeat an earlier one (`repeated_episodes=independent`).
+    repeats: usize,
     parse_seconds: f64,
     started: Instant,
 }
@@ -300,6 +303,7 @@ impl Run {
     fn prepare(
         v: &RolloutSet,
         config: &Config,
+        repeats: usize,
         parse_seconds: f64,
         started: Instant,
     ) -> Result<Run, CertifyError> {
@@ -324,6 +328,7 @@ impl Run {
         Ok(Run {
             problem: problem?,
             input,
+            repeats,
             parse_seconds,
             started,
         })
@@ -340,11 +345,14 @@ impl Run {
     ) -> Result<Certificate, CertifyError> {
         // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at
         // the transition unit (a stronger premise that replaces it).
-        let [episodes, transitions] = gate::requirements::ASSUMPTIONS;
-        let assumes = match config.sample_unit {
+        let [episodes, transitions, repeats] = gate::requirements::ASSUMPTIONS;
+        let mut assumes = match config.sample_unit {
             SampleUnit::Episode => vec![episodes],
             SampleUnit::Transition => vec![transitions],
         };
+        if config.repeated_episodes == RepeatedEpisodes::Independent {
+            assumes.push(repeats);
+        }
         let portions = cut_used_portions(self.problem.episodes(), &config)?;
         let outcome = value::value_risk(&config, &self.problem, test, &portions, progress)?;
         let mut notes = outcome.notes;
@@ -356,6 +364,12 @@ impl Run {
             SampleUnit::Episode => notes.push(
                 "by_unit.transition assumes i.i.d. steps (iid_transitions), unlike the rest of this certificate: a comparison with the paper's unit, not a guarantee".into(),
             ),
+        }
+        if config.repeated_episodes == RepeatedEpisodes::Independent {
+            notes.push(format!(
+                "repeated_episodes=independent: {} validation episode(s) repeat an earlier one step for step and were kept as independent draws that coincided (test episodes that repeat one are kept too); were they copies, every bound would be too tight, so the certificate assumes independent_repeats, which a gate must allow",
+                self.repeats
+            ));
         }
         let input = InputInfo {
             test: test.input()?,
@@ -450,7 +464,7 @@ pub fn check_submission_within(
     budget: &cost::Budget,
     threads: usize,
 ) -> Result<(Config, cost::Cost), CertifyError> {
-    let (config, _) = checked_submission(validation, test, sources)?;
+    let (config, ..) = checked_submission(validation, test, sources)?;
     let counts = cost::Counts::of(validation, test, config.stride);
     let estimate = cost::estimate(&config, &counts, threads);
     cost::check(&config, &counts, estimate, budget)?;
@@ -470,20 +484,22 @@ pub fn check_submission(
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
 ) -> Result<Config, CertifyError> {
-    checked_submission(validation, test, sources).map(|(config, _)| config)
+    checked_submission(validation, test, sources).map(|(config, ..)| config)
 }
 
-/// [`check_submission`], keeping the policy statements it computes on the way.
+/// [`check_submission`], keeping the policy statements it computes on the way and the
+/// number of validation episodes kept that repeat an earlier one.
 fn checked_submission(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
-) -> Result<(Config, PolicyCertificate), CertifyError> {
+) -> Result<(Config, PolicyCertificate, usize), CertifyError> {
     let (config, policy, seen) = checked_validation(validation, sources)?;
+    let repeats = seen.repeats;
     if let Some(t) = test {
         check_test(validation, t, &config, seen)?;
     }
-    Ok((config, policy))
+    Ok((config, policy, repeats))
 }
 
 /// The [`cost::estimate`] of certifying `validation` (and `test`) under `sources` on
@@ -510,7 +526,7 @@ fn checked_validation(
 ) -> Result<(Config, PolicyCertificate, distinct::Seen), CertifyError> {
     let mut config = config::resolve(sources, &validation.metadata)?;
     value::resolve_for_episodes(&mut config, validation.episodes());
-    let seen = distinct::Seen::of_validation(validation)?;
+    let seen = distinct::Seen::of_validation(validation, config.repeated_episodes)?;
     cut_used_portions(validation.episodes(), &config)?;
     value::loss_clip(&config)?;
     check_run_guards(validation, &config)?;

@@ -220,7 +220,8 @@ fn incumbent_outside_range_names_the_episode() {
 
 /// An incumbent that repeats a candidate episode step for step (the candidate's own file
 /// given as `--incumbent`, or one episode copied) is refused naming both episodes; equal
-/// returns alone, in episodes that differ, are no repeat.
+/// returns alone, in episodes that differ, are no repeat; declared chance repeats are not
+/// refused, the candidate's own rollouts still are.
 #[test]
 fn an_incumbent_repeating_the_candidate_is_refused() {
     let cfg = resolve(&["return_range=0,10"]).unwrap();
@@ -241,6 +242,12 @@ fn an_incumbent_repeating_the_candidate_is_refused() {
     let mut other = episodes(&[1.0, 2.0, 3.0], &[false; 3]);
     other.observations = vec![0.5; 3];
     assert!(comparison::certify_comparison(&candidate, &other, &cfg).is_ok());
+    // Declared chance repeats (`repeated_episodes=independent`) may coincide across the two
+    // policies; the candidate's own rollouts given again are still refused.
+    let chance = resolve(&["return_range=0,10", "repeated_episodes=independent"]).unwrap();
+    assert!(comparison::certify_comparison(&candidate, &copied, &chance).is_ok());
+    let e = comparison::certify_comparison(&candidate, &candidate, &chance).unwrap_err();
+    assert!(e.to_string().contains("every one in order"), "{e}");
 }
 
 /// An incumbent whose own declarations make it incomparable under the candidate's settings

@@ -257,7 +257,11 @@ fn stage_objective_n_reads_no_later_episode() {
 
 /// Validity review F11: an episode repeated step for step (within the validation set, or
 /// between validation and test) and a repeated declared seed are errors naming both
-/// episodes.
+/// episodes; the message does not tell the submitter to drop one of two chance repeats,
+/// but names `repeated_episodes=independent`. Under that declaration (small discrete
+/// environments, where independent episodes coincide by nature) the repeats are kept and
+/// counted, the certificate assumes `independent_repeats`, and a gate passes it only where
+/// it allows that; a repeated seed is still refused.
 #[test]
 fn duplicate_episodes_are_refused() {
     let v = simple_set(12, 8, 31);
@@ -274,9 +278,39 @@ fn duplicate_episodes_are_refused() {
     dup.seeds.push(None);
     let e = run(&dup, None, &select(), &[]).unwrap_err().to_string();
     assert!(
-        e.contains("validation episode 12 repeats validation episode 2"),
+        e.contains("validation episode 12 repeats validation episode 2")
+            && e.contains("repeated_episodes=independent"),
         "{e}"
     );
+    let independent = ["repeated_episodes=independent"];
+    // Test episodes repeating validation ones, without seeds (a repeated seed is refused).
+    let mut unseeded = v.clone();
+    unseeded.seeds = vec![None; v.episodes()];
+    let cert = json(&run(&dup, Some(&unseeded), &select(), &independent).unwrap());
+    assert_eq!(cert["config"]["repeated_episodes"], "independent");
+    assert_eq!(
+        cert["assumes"],
+        serde_json::json!(["iid_episodes", "independent_repeats"])
+    );
+    assert!(
+        cert["notes"].as_array().unwrap().iter().any(|n| n
+            .as_str()
+            .unwrap()
+            .starts_with("repeated_episodes=independent: 1 validation episode(s) repeat")),
+        "{}",
+        cert["notes"]
+    );
+    use riskcert::certify::gate::{Verdict, parse_gate};
+    let gate = |g: &str| parse_gate(g).unwrap().evaluate(&cert).verdict;
+    assert_eq!(gate("value_risk.bound<=1"), Verdict::Inconclusive);
+    assert_eq!(
+        gate("value_risk.bound<=1 allow=independent_repeats"),
+        Verdict::Pass
+    );
+    // Without the declaration nothing changes: refused, and the default is written out.
+    let plain = json(&run(&v, None, &select(), &[]).unwrap());
+    assert_eq!(plain["config"]["repeated_episodes"], "refuse");
+    assert_eq!(plain["assumes"], serde_json::json!(["iid_episodes"]));
 
     let t = v.clone();
     let e = run(&v, Some(&t), &select(), &[]).unwrap_err().to_string();
@@ -287,11 +321,13 @@ fn duplicate_episodes_are_refused() {
 
     let mut seeded = v.clone();
     seeded.seeds[7] = seeded.seeds[3];
-    let e = run(&seeded, None, &select(), &[]).unwrap_err().to_string();
-    assert!(
-        e.contains("validation episode 7 declares seed") && e.contains("validation episode 3"),
-        "{e}"
-    );
+    for sets in [&[][..], &independent[..]] {
+        let e = run(&seeded, None, &select(), sets).unwrap_err().to_string();
+        assert!(
+            e.contains("validation episode 7 declares seed") && e.contains("validation episode 3"),
+            "{sets:?}: {e}"
+        );
+    }
 }
 
 fn certify_files(v: &std::path::Path, t: Option<&std::path::Path>, sets: &[&str]) -> Certificate {

@@ -50,6 +50,22 @@ pub enum SampleUnit {
     Transition,
 }
 
+/// What an episode that repeats another step for step is taken for
+/// (`repeated_episodes`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RepeatedEpisodes {
+    /// A copy (the default): refused, naming both, since a copy counted twice makes every
+    /// bound too tight.
+    #[default]
+    Refuse,
+    /// Declared independent draws that coincided (small discrete environments, short
+    /// episodes, where independent episodes repeat by nature): kept, and the certificate
+    /// assumes it (`independent_repeats`, which a gate must allow). A repeated declared
+    /// seed is still refused.
+    Independent,
+}
+
 /// How the validation episodes are cut into portions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -132,6 +148,9 @@ impl Choice for Method {
 impl Choice for SampleUnit {
     const ALL: &'static [Self] = &[SampleUnit::Episode, SampleUnit::Transition];
 }
+impl Choice for RepeatedEpisodes {
+    const ALL: &'static [Self] = &[RepeatedEpisodes::Refuse, RepeatedEpisodes::Independent];
+}
 impl Choice for Schedule {
     const ALL: &'static [Self] = &[
         Schedule::Paper,
@@ -176,6 +195,7 @@ pub fn allowed(key: &str) -> Option<Vec<String>> {
         "preset" => spellings::<Preset>(),
         "method" => spellings::<Method>(),
         "sample_unit" => spellings::<SampleUnit>(),
+        "repeated_episodes" => spellings::<RepeatedEpisodes>(),
         "portion_schedule" => spellings::<Schedule>(),
         "loss.kind" => spellings::<LossKind>(),
         "backend" => spellings::<Backend>(),
@@ -296,6 +316,10 @@ mod tests {
         assert_eq!(spellings::<Preset>(), serde_spellings::<Preset>());
         assert_eq!(spellings::<Method>(), serde_spellings::<Method>());
         assert_eq!(spellings::<SampleUnit>(), serde_spellings::<SampleUnit>());
+        assert_eq!(
+            spellings::<RepeatedEpisodes>(),
+            serde_spellings::<RepeatedEpisodes>()
+        );
         assert_eq!(spellings::<Schedule>(), serde_spellings::<Schedule>());
         assert_eq!(spellings::<LossKind>(), serde_spellings::<LossKind>());
         assert_eq!(spellings::<Standardize>(), serde_spellings::<Standardize>());

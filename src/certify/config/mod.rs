@@ -16,7 +16,8 @@ mod schedule;
 mod validate;
 
 pub use choices::{
-    Backend, FailureEvent, LossKind, MeanInit, Method, Preset, SampleUnit, Schedule, Standardize,
+    Backend, FailureEvent, LossKind, MeanInit, Method, Preset, RepeatedEpisodes, SampleUnit,
+    Schedule, Standardize,
 };
 pub use keys::{ConfigSources, check_file, check_setting, resolve, sets_explicitly};
 pub use schedule::schedule_fractions;
@@ -251,6 +252,11 @@ pub struct Config {
     pub seed: u64,
     /// Also fit the NR-NI and NR-I baselines (the constant baseline is always reported).
     pub baselines: bool,
+    /// What an episode that repeats another step for step is taken for: a copy, refused
+    /// (`refuse`, the default), or a declared chance repeat of independent draws
+    /// (`independent`, which the certificate then assumes).
+    #[serde(default)]
+    pub repeated_episodes: RepeatedEpisodes,
     /// Fraction of the validation episodes, from the start, that build the prior of NR-I,
     /// the fixed (holdout) network and the constant; the rest is their bound sample. null
     /// resolves from the episode count and the unit (see `value_risk::auto_split`); the
@@ -301,6 +307,7 @@ impl Config {
             backend: Backend::Flex,
             seed: 0,
             baselines: true,
+            repeated_episodes: RepeatedEpisodes::Refuse,
             split: None,
             // The holdout network is the expected winner wherever the floor ln(1/δ)/n matters
             // (episode units, few episodes); the others insure against it failing to learn.

@@ -69,7 +69,7 @@ fn validate_confidence(c: &Config) -> Result<()> {
             format!(
                 "{} is not below 1/2 (0.5): the Anderson and CVaR bounds use the DKW \
                  inequality with Massart's constant, proved for δ ≤ 1/2, and the boundary \
-                 itself is refused too (validity review F5)",
+                 itself is refused too",
                 shortest(c.policy.delta)
             ),
         ));

@@ -182,14 +182,7 @@ pub fn parse_gate(s: &str) -> Result<Gate, String> {
             )),
             Some(("min_confidence", v)) => requirements.set_min_confidence(v),
             Some(("allow", v)) => requirements.add_allowed(v),
-            Some(("require", v)) => requirements.add_required(v).and_then(|()| {
-                // A setting no certificate has would leave the gate inconclusive after
-                // the whole fit: name it now.
-                requirements.settings.iter().try_for_each(|r| {
-                    crate::certify::config::check_setting(&r.key)
-                        .map_err(|e| format!("`require`: {e}"))
-                })
-            }),
+            Some(("require", v)) => requirements.add_required(v),
             _ => Err(format!(
                 "after the condition come only min_confidence=C, allow=ASSUMPTION,… and \
                  require=KEY:VALUE,… (no spaces around `=`); got {t:?}"

@@ -18,8 +18,11 @@ pub const DEFAULT_MIN_CONFIDENCE: f64 = 0.95;
 /// The assumption every statement of a certificate rests on; every gate allows it.
 pub const BASE_ASSUMPTION: &str = "iid_episodes";
 
-/// Every assumption a certificate can rest on (its schema's `assumes` values).
-pub const ASSUMPTIONS: [&str; 2] = [BASE_ASSUMPTION, "iid_transitions"];
+/// Every assumption a certificate can rest on (its schema's `assumes` values): i.i.d.
+/// episodes; i.i.d. transitions (`sample_unit=transition`); episodes that repeat another
+/// step for step being independent draws that coincided, not copies
+/// (`repeated_episodes=independent`).
+pub const ASSUMPTIONS: [&str; 3] = [BASE_ASSUMPTION, "iid_transitions", "independent_repeats"];
 
 /// Slack for rounding when a confidence is compared with `min_confidence`: 1 − 0.025 − 0.01
 /// is 0.965 up to one unit in the last place, and a gate asking for 0.965 means it.
@@ -148,7 +151,8 @@ impl Requirements {
         Ok(())
     }
 
-    /// Require `config.<key> = value`; `key` may start with `config.`.
+    /// Require `config.<key> = value`; `key` may start with `config.`, and must be a setting
+    /// of the resolved config (a typo is an error naming the closest one).
     pub fn require_one(&mut self, key: &str, value: Value) -> Result<(), String> {
         let key = key.trim();
         let key = key.strip_prefix("config.").unwrap_or(key);
@@ -164,6 +168,9 @@ impl Requirements {
                 "`require`: config.{key} is required twice; require each setting once"
             ));
         }
+        // A setting no certificate has would leave every verdict inconclusive (a gate
+        // policy, a CI step stuck for good): name it now, with the closest known one.
+        crate::certify::config::check_setting(key).map_err(|e| format!("`require`: {e}"))?;
         self.settings.push(RequiredSetting {
             key: key.to_string(),
             value,
@@ -430,5 +437,15 @@ mod tests {
                 .unwrap_err()
                 .contains("no value")
         );
+        // A setting no certificate has is refused in every form that requires one (the
+        // query of a gate, `riskcert gate --require`, a gate-policy file), naming the
+        // closest: it would leave every verdict inconclusive.
+        let typo = r.add_required("loss.clp:500000").unwrap_err();
+        assert!(
+            typo.contains("`loss.clp`") && typo.contains("`loss.clip`"),
+            "{typo}"
+        );
+        let typo = r.require_one("train.epoch", json!(5)).unwrap_err();
+        assert!(typo.contains("`train.epochs`"), "{typo}");
     }
 }

@@ -116,7 +116,8 @@ pub(crate) fn loss_clip(config: &Config) -> Result<f64, CertifyError> {
         CertifyError::Config(super::config::ConfigError::Missing {
         key: "loss.clip".into(),
         why: "the value-risk bound needs a declared loss clip C (ℓ = min((f(x) − G)², C)/C), e.g. \
-              --set loss.clip=500000 for Ant (paper: Walker2d 3e5, HalfCheetah 9e5, else 3e5); \
+              loss.clip=500000 for Ant (paper: Walker2d 3e5, HalfCheetah 9e5, else 3e5): \
+              `--set loss.clip=500000` in the CLI, `?loss.clip=500000` in the service; \
               it is never derived from the data being bounded"
             .into(),
     })
