@@ -38,10 +38,18 @@ data:
           "require": {"loss.clip": 500000, "sample_unit": "episode"},
           "env_id": {
             "Ant-v4": {
-              "description": "Ant's returns are heavy-tailed at this clip: a looser target, the same trust.",
-              "max": 0.9
+              "description": "Ant's deployments are costlier: a stricter target, the same trust. An override must be at least as strict as its policy: any submitter can label an upload Ant-v4.",
+              "max": 0.04
             }
           }
+        },
+        "prod-ant": {
+          "description": "Promote Ant to production: Ant's returns are heavy-tailed at this clip, so a looser target under its own name, which only Ant's pipeline asks for (as an env_id override of prod it would let any upload labelled Ant-v4 through).",
+          "metric": "value_risk.bound",
+          "max": 0.9,
+          "min_confidence": 0.95,
+          "allow": [],
+          "require": {"loss.clip": 500000, "sample_unit": "episode"}
         },
         "failures": {
           "description": "Canary: at most 1 episode in 2 fails, with at least 97.5 % confidence.",

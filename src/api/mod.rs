@@ -290,7 +290,7 @@ pub fn worker_router(state: AppState) -> Router {
         .route("/livez", get(livez))
         .route("/readyz", get(worker_readyz))
         .route("/metrics", get(metrics))
-        .fallback(not_found)
+        .fallback(no_route)
         .layer(middleware::from_fn_with_state(
             state.clone(),
             security::auth,
@@ -307,7 +307,18 @@ async fn method_not_allowed(req: Request) -> ApiError {
     ))
 }
 
-async fn not_found(req: Request) -> ApiError {
+/// An unknown path: a dashboard page address (`GET /ui/…` outside `/ui/assets/`, a typo or
+/// an old link) answers 404 with the dashboard's shell, whose script says there is no such
+/// page and links to the jobs; anything else a problem document.
+async fn not_found(req: Request) -> Response {
+    if ui::is_page_address(&req) {
+        return (StatusCode::NOT_FOUND, axum::response::Html(ui::SHELL)).into_response();
+    }
+    no_route(req).await.into_response()
+}
+
+/// An unknown path of a worker (which has no dashboard), or of the API outside `/ui/`.
+async fn no_route(req: Request) -> ApiError {
     ApiError::NotFound(format!("no route {} {}", req.method(), req.uri().path()))
 }
 

@@ -93,7 +93,10 @@ fn check_token(st: &AppState, req: &Request) -> Result<Caller, (ApiError, Caller
     if route.as_deref() == Some("/metrics") && tokens.iter().any(|t| t.scope == Scope::Metrics) {
         return found().map(|t| Caller(Some(t.id())));
     }
-    let public = route.as_deref().is_some_and(|r| PUBLIC.contains(&r));
+    let public = match route.as_deref() {
+        Some(r) => PUBLIC.contains(&r),
+        None => super::ui::is_page_address(req),
+    };
     if tokens.is_empty() || public {
         return Ok(Caller(None));
     }

@@ -15,7 +15,8 @@ use crate::rollout::RolloutSet;
 /// Arguments of `riskcert certify`.
 #[derive(Debug, clap::Args)]
 pub struct CertifyArgs {
-    /// Validation rollouts (JSON or JSONL, plain or gzip): the bounds are computed on these.
+    /// Validation rollouts (JSON or JSONL, plain or gzip, or MCAP; see docs/formats.md): the
+    /// bounds are computed on these.
     pub validation: PathBuf,
     /// Held-out test rollouts: only used to report test risks.
     #[arg(long)]

@@ -242,6 +242,21 @@ fn dashboard_pages_and_scripts() {
                     .contains("/ui/assets/app.js")
             );
         }
+        // A page address the dashboard does not have (a typo, an old link) is a 404 that
+        // still carries the shell, without a token, so the reader sees "no dashboard page"
+        // and a link to the jobs rather than a problem document (the browser test reads it).
+        for miss in ["/ui/nope", "/ui/certificates/a/b"] {
+            let (status, ct, _, body) = get(miss).await;
+            assert_eq!(status, StatusCode::NOT_FOUND, "{miss}");
+            assert!(ct.starts_with("text/html"), "{miss}: {ct}");
+            assert!(
+                String::from_utf8(body)
+                    .unwrap()
+                    .contains("/ui/assets/app.js")
+            );
+        }
+        // Anything else unknown still needs the token, and a missing asset is no page.
+        assert_eq!(get("/nope").await.0, StatusCode::UNAUTHORIZED);
         // The data still needs the token.
         assert_eq!(get("/jobs").await.0, StatusCode::UNAUTHORIZED);
         assert_eq!(get("/policies").await.0, StatusCode::UNAUTHORIZED);

@@ -504,6 +504,10 @@ fn gate_requests_resolve_or_name_the_problem() {
     );
 }
 
+fn spec_of(policies: &GatePolicies, name: &str) -> GateSpec {
+    GateSpec::Named(policies.get(name).unwrap().clone())
+}
+
 fn example_policies() -> String {
     std::fs::read_to_string(
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/gate-policies.example.json"),
@@ -511,17 +515,22 @@ fn example_policies() -> String {
     .unwrap()
 }
 
-/// The shipped example policy file loads; `prod` has an `Ant-v4` override (target 0.9, the
-/// same requirements) and applies its own gate to any other environment; a nested
-/// `require` is read as its dot paths.
+/// The shipped example policy file loads; `prod` has an `Ant-v4` override that is stricter
+/// (target 0.04, the same requirements: any submitter can label an upload `Ant-v4`, so an
+/// override never loosens its policy) and applies its own gate to any other environment;
+/// Ant's looser target is a policy of its own name (`prod-ant`); a nested `require` is read
+/// as its dot paths.
 #[test]
 fn example_policy_file_loads_with_env_overrides() {
     let policies = GatePolicies::parse(&example_policies()).unwrap();
-    assert_eq!(policies.names(), ["failures", "no-regression", "prod"]);
+    assert_eq!(
+        policies.names(),
+        ["failures", "no-regression", "prod", "prod-ant"]
+    );
     let prod = policies.get("prod").unwrap();
     let spec = GateSpec::Named(prod.clone());
     let ant = spec.for_certificate(&cert());
-    assert_eq!(ant.target, Target::Max(0.9));
+    assert_eq!(ant.target, Target::Max(0.04));
     assert_eq!(ant.policy_env.as_deref(), Some("Ant-v4"));
     assert_eq!(ant.requirements.settings.len(), 2);
     let mut other = cert();
@@ -529,6 +538,19 @@ fn example_policy_file_loads_with_env_overrides() {
     let hopper = spec.for_certificate(&other);
     assert_eq!(hopper.target, Target::Max(0.05));
     assert_eq!(hopper.policy_env, None);
+    // No override is looser than its policy: the label a submitter writes cannot loosen it.
+    for policy in policies.names() {
+        let p = policies.get(policy).unwrap();
+        for (env, g) in &p.by_env {
+            match (g.target, p.gate.target) {
+                (Target::Max(o), Target::Max(b)) => assert!(o <= b, "{policy}/{env}"),
+                (Target::Min(o), Target::Min(b)) => assert!(o >= b, "{policy}/{env}"),
+                other => panic!("{policy}/{env}: {other:?}"),
+            }
+        }
+    }
+    let prod_ant = spec_of(&policies, "prod-ant").for_certificate(&other);
+    assert_eq!(prod_ant.target, Target::Max(0.9));
     // The named policy's verdict says which policy decided.
     let v = ant.evaluate(&cert());
     assert_eq!(v.verdict, Verdict::Pass, "{}", v.reason);
@@ -607,6 +629,11 @@ fn bad_policy_files_name_the_problem() {
         (
             r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "require": {"loss.clip": null}}}}"#,
             "null",
+        ),
+        // A setting no certificate has would make the policy inconclusive for good.
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "require": {"loss.clp": 5}}}}"#,
+            "did you mean `loss.clip`",
         ),
         (
             r#"{"policies": {"p q": {"metric": "value_risk.bound", "max": 1}}}"#,

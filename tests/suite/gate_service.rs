@@ -221,6 +221,11 @@ fn gates_check_statements_and_requirements() {
             "metric=value_risk.bound&max=1&require=loss.clip",
             "KEY:VALUE",
         ),
+        // A setting no certificate has (a typo) would leave the gate inconclusive forever.
+        (
+            "metric=value_risk.bound&max=1&require=loss.clp:500000",
+            "did you mean `loss.clip`",
+        ),
         (
             "metric=value_risk.bound&max=1&allow=iid%20transitions",
             "`allow`",
@@ -237,12 +242,23 @@ fn gates_check_statements_and_requirements() {
         }
     }
 
-    // Named policies: the operator's gate; the Ant-v4 override of `prod` applies.
+    // Named policies: the operator's gate; the (stricter) Ant-v4 override of `prod`
+    // applies, and Ant's looser target is a policy of its own name.
     let bound = honest["value_risk"]["bound"].as_f64().unwrap();
     let v = verdict(&hid, "policy=prod");
     assert_eq!(v["policy"], "prod");
-    assert_eq!(v["target"], 0.9);
+    assert_eq!(v["target"], 0.04);
     assert!(unmet(&v).is_empty(), "{v}");
+    assert_eq!(
+        v["verdict"],
+        if bound <= 0.04 { "pass" } else { "fail" },
+        "{v}"
+    );
+    let v = verdict(&hid, "policy=prod-ant");
+    assert_eq!(
+        (v["policy"].clone(), v["target"].clone()),
+        (json!("prod-ant"), json!(0.9))
+    );
     assert_eq!(
         v["verdict"],
         if bound <= 0.9 { "pass" } else { "fail" },
@@ -298,7 +314,7 @@ fn gates_check_statements_and_requirements() {
     let a = hook(json!({"certificate_id": gid, "policy": "prod"}));
     assert_eq!(a.status, 412);
     assert_eq!(a.json()["policy"], "prod");
-    let a = hook(json!({"certificate_id": hid, "policy": "prod"}));
+    let a = hook(json!({"certificate_id": hid, "policy": "prod-ant"}));
     assert_eq!(a.status, if bound <= 0.9 { 200 } else { 412 });
     let a = hook(json!({"certificate_id": "gone", "policy": "prod"}));
     assert_eq!(a.status, 412);

@@ -7,7 +7,7 @@
 //! `README.md` beside this file for its version and digest).
 
 use axum::extract::Path;
-use axum::http::{HeaderValue, header};
+use axum::http::{HeaderValue, Method, header};
 use axum::response::{Html, IntoResponse, Redirect, Response};
 
 use super::ApiError;
@@ -51,6 +51,16 @@ pub(super) async fn to_dashboard() -> Redirect {
 /// `GET /ui/…` (every page): the shell (a path parameter is the script's to read).
 pub(super) async fn page() -> Html<&'static str> {
     Html(SHELL)
+}
+
+/// Whether an unmatched request asks for a dashboard page: `GET` or `HEAD` of a path under
+/// `/ui/` but not under `/ui/assets/` (a missing asset is a missing file, not a page). Such a
+/// request needs no token, as the pages it stands for need none: it is answered the shell.
+pub(super) fn is_page_address(req: &axum::extract::Request) -> bool {
+    let path = req.uri().path();
+    matches!(*req.method(), Method::GET | Method::HEAD)
+        && path.starts_with("/ui/")
+        && !path.starts_with("/ui/assets/")
 }
 
 /// `GET /ui/assets/{file}`: one embedded asset, or 404.

@@ -516,6 +516,14 @@ fn empty_and_error_states(b: &Browser<'_>, url: &str) {
     );
     let said = b.main_text();
     assert!(said.starts_with("404: "), "{said}");
+    // An address the dashboard has no page for (its 404 carries the shell) says so and
+    // links to the jobs, rather than showing a problem document.
+    assert_eq!(b.open(&format!("{url}/ui/no-such-page")), "error");
+    let said = b.main_text();
+    assert!(
+        said.contains("No dashboard page at /ui/no-such-page") && said.contains("Go to the jobs"),
+        "{said}"
+    );
     for e in b.console() {
         let m = e["message"].as_str().unwrap_or("");
         assert!(m.contains("404"), "unexpected console entry: {e}");
