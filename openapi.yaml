@@ -34,7 +34,7 @@ info:
     read-only token on a write route (`POST /jobs`, `POST /jobs/{id}/cancel`,
     `POST /jobs/{id}/retry`, `DELETE /jobs/{id}`) is 403. With a
     `metrics`-scoped token configured, `/metrics` needs a token too; that token opens nothing
-    else (it is unknown there: 401).
+    else (403, saying it is a metrics token).
 
     Every route may also answer:
     * **400** for an HTTP/1.1 request without a `Host` header, any request with more than

@@ -15,13 +15,18 @@ use crate::rollout::RolloutSet;
 /// The incumbent a submission names: 404 for an unknown certificate, 409 when its
 /// validation upload is no longer stored.
 pub(super) async fn incumbent_of(st: &AppState, id: &str) -> Result<IncumbentUpload, ApiError> {
-    incumbent::resolve(&st.inner.store, id)
-        .await
-        .map_err(|e| match e {
-            IncumbentError::UnknownCertificate(_) => ApiError::NotFound(e.to_string()),
-            IncumbentError::UploadGone { .. } => ApiError::Conflict(e.to_string()),
-            IncumbentError::Store(e) => e.into(),
-        })
+    match incumbent::resolve(&st.inner.store, id).await {
+        Ok(inc) => Ok(inc),
+        // A job's id given for its certificate's says so (the two look alike).
+        Err(e @ IncumbentError::UnknownCertificate(_)) => {
+            Err(ApiError::NotFound(match super::job_instead(st, id).await {
+                Some(hint) => format!("{e}: {hint}"),
+                None => e.to_string(),
+            }))
+        }
+        Err(e @ IncumbentError::UploadGone { .. }) => Err(ApiError::Conflict(e.to_string())),
+        Err(IncumbentError::Store(e)) => Err(e.into()),
+    }
 }
 
 /// 422 when the candidate's upload is the incumbent's own: the comparison would set a

@@ -51,7 +51,10 @@ async fn certificate_verdict(
     id: &str,
     spec: &GateSpec,
 ) -> Result<GateVerdict, ApiError> {
-    let body = st.inner.store.certificate(id).await?;
+    let body = match st.inner.store.certificate(id).await {
+        Ok(body) => body,
+        Err(e) => return Err(super::unless_a_job(st, id, e).await),
+    };
     let cert: Value = serde_json::from_str(&body)
         .map_err(|e| ApiError::Internal(format!("stored certificate {id} is not JSON: {e}")))?;
     Ok(spec.for_certificate(&cert).evaluate(&cert))

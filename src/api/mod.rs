@@ -38,7 +38,7 @@ pub use submit::Admission;
 use crate::certify::gate::GatePolicies;
 use crate::jobs::PoolHandle;
 use crate::metrics::{Metrics, StoreGauges};
-use crate::store::{Job, JobStatus, Store, rfc3339};
+use crate::store::{Job, JobStatus, Store, StoreError, rfc3339};
 
 /// Declares the route tables: one block per resource, each line `METHOD "path" => handler`
 /// (optionally `, layer L` for a layer on that route alone). It emits [`ROUTES`] (every
@@ -480,11 +480,46 @@ async fn cancel_job(
     Ok((StatusCode::ACCEPTED, Json(job_json(&job))))
 }
 
+/// `e` as an answer; where it is a missing certificate whose id is a job's (the two look
+/// alike, and a `202` names the job), a 404 saying so and naming the job's certificate, or
+/// the job's state when it has none.
+pub(super) async fn unless_a_job(st: &AppState, id: &str, e: StoreError) -> ApiError {
+    if !matches!(
+        e,
+        StoreError::NotFound {
+            what: "certificate",
+            ..
+        }
+    ) {
+        return e.into();
+    }
+    match job_instead(st, id).await {
+        Some(hint) => ApiError::NotFound(format!("{e}: {hint}")),
+        None => e.into(),
+    }
+}
+
+/// Where `id`, given as a certificate's, is a job's: which certificate that job has, or its
+/// state when it has none.
+pub(super) async fn job_instead(st: &AppState, id: &str) -> Option<String> {
+    let job = st.inner.store.job(id).await.ok()?;
+    Some(match &job.certificate_id {
+        Some(cid) => format!("{id} is a job's id; its certificate is {cid}"),
+        None => format!(
+            "{id} is a job's id, and the job ({}) has no certificate (GET /jobs/{id})",
+            job.status.as_str()
+        ),
+    })
+}
+
 async fn get_certificate(
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let body = st.inner.store.certificate(&id).await?;
+    let body = match st.inner.store.certificate(&id).await {
+        Ok(body) => body,
+        Err(e) => return Err(unless_a_job(&st, &id, e).await),
+    };
     let mut resp = body.into_response();
     resp.headers_mut().insert(
         header::CONTENT_TYPE,
@@ -497,6 +532,9 @@ async fn get_portions(
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    let rows = st.inner.store.portions(&id).await?;
+    let rows = match st.inner.store.portions(&id).await {
+        Ok(rows) => rows,
+        Err(e) => return Err(unless_a_job(&st, &id, e).await),
+    };
     Ok(Json(json!({"certificate_id": id, "items": rows})))
 }

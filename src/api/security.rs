@@ -61,7 +61,7 @@ fn matched_route(req: &Request) -> Option<String> {
 
 /// Bearer-token auth. Public routes answer without a token, except `/metrics` when a
 /// `metrics`-scoped token is configured (then it, or any other token, is required). Write
-/// routes need a write token; a metrics token opens nothing else (401 there). The request (for the handlers) and the response (for the log) carry a [`Caller`]
+/// routes need a write token; a metrics token opens nothing else (403 there, saying so). The request (for the handlers) and the response (for the log) carry a [`Caller`]
 /// naming the token.
 pub async fn auth(State(st): State<AppState>, mut req: Request, next: Next) -> Response {
     match check_token(&st, &req) {
@@ -100,9 +100,15 @@ fn check_token(st: &AppState, req: &Request) -> Result<Caller, (ApiError, Caller
     if tokens.is_empty() || public {
         return Ok(Caller(None));
     }
-    // A metrics token is no API token: elsewhere it is as unknown as any other string.
+    // A metrics token is no API token: elsewhere it is refused, saying so (a 401 would
+    // read as "no token sent"), and logged under its id.
     let token = found().and_then(|t| match t.scope {
-        Scope::Metrics => Err(unknown()),
+        Scope::Metrics => Err((
+            ApiError::Forbidden(
+                "this token is a metrics token: it opens only GET /metrics; reading needs a read or write token".into(),
+            ),
+            Caller(Some(t.id())),
+        )),
         _ => Ok(t),
     })?;
     // Every method but GET/HEAD changes state (POST, and DELETE or PUT on routes added

@@ -23,6 +23,25 @@ pub use certify::{CertifyArgs, run_certify};
 /// at any count), and thousands stall the machine.
 const MAX_THREADS_PER_CORE: usize = 8;
 
+/// A listening address (`--bind`, `--listen`): an IP address and a port. A host name is
+/// refused saying so (`localhost:8080` would otherwise get "invalid socket address syntax").
+pub(crate) fn parse_listen_addr(s: &str) -> Result<std::net::SocketAddr, String> {
+    s.parse().map_err(|_| {
+        let loopback = s
+            .rsplit_once(':')
+            .is_some_and(|(host, _)| host.eq_ignore_ascii_case("localhost"));
+        format!(
+            "`{s}` is not an IP address and port, e.g. 127.0.0.1:8080 or [::1]:8080 (a host \
+             name is not looked up{})",
+            if loopback {
+                "; for localhost give 127.0.0.1"
+            } else {
+                ""
+            }
+        )
+    })
+}
+
 /// A thread count (`--threads`, `--threads-per-fit`): 1 to [`MAX_THREADS_PER_CORE`] per
 /// core this process may use.
 pub(crate) fn parse_threads(s: &str) -> Result<u16, String> {

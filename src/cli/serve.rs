@@ -19,7 +19,8 @@ fn cores() -> usize {
 #[derive(Debug, clap::Args)]
 pub struct ServeArgs {
     /// Address to listen on (port 0 picks a free port; the chosen address is printed).
-    #[arg(long, env = "RISKCERT_BIND", default_value = "127.0.0.1:8080")]
+    #[arg(long, env = "RISKCERT_BIND", default_value = "127.0.0.1:8080",
+          value_parser = super::parse_listen_addr)]
     pub bind: SocketAddr,
     /// Directory for the uploads (and the SQLite database, when it is the store), created
     /// if missing; with several processes (API replicas, `riskcert worker`s), one directory
@@ -317,11 +318,20 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
         return Err("--max-connections must be at least 1".into());
     }
     let tokens = tokens(args)?;
+    // `riskcert gate` reads its one token from RISKCERT_TOKEN; the server's are elsewhere,
+    // and an operator who set the client's variable believes the server guarded.
+    if tokens.is_empty() && std::env::var_os("RISKCERT_TOKEN").is_some() {
+        eprintln!(
+            "warning: riskcert serve does not read RISKCERT_TOKEN (riskcert gate's token); it \
+             reads RISKCERT_TOKENS (--token) and RISKCERT_TOKEN_FILE (--token-file): this \
+             server runs without tokens"
+        );
+    }
     let authenticated = tokens.iter().any(|t| t.scope != Scope::Metrics);
     if !args.bind.ip().is_loopback() && !authenticated && !args.allow_anonymous {
         return Err(format!(
             "refusing to listen on {} without a token: anyone who can reach it could submit and cancel jobs and read every certificate. \
-             Give --token-file (or --token), bind 127.0.0.1, or pass --allow-anonymous to accept this",
+             Give --token-file (RISKCERT_TOKEN_FILE) or --token (RISKCERT_TOKENS), bind 127.0.0.1, or pass --allow-anonymous to accept this",
             args.bind
         ));
     }

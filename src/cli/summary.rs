@@ -228,12 +228,16 @@ fn baseline_line(s: &mut String, cert: &Certificate) {
     if let Some(x) = &b.nr_ni {
         line += &format!(", NR-NI {} raw", raw(x.bound_raw));
     }
-    let _ = writeln!(
-        s,
-        "{line}   (each a separate statement at δ = {}, network ones also at δ_mc = {})",
-        shortest(c.delta),
-        shortest(c.delta_mc)
-    );
+    let networks = b.nr_i.is_some() || b.nr_ni.is_some();
+    let statements = match networks {
+        true => format!(
+            "each a separate statement at δ = {}, network ones also at δ_mc = {}",
+            shortest(c.delta),
+            shortest(c.delta_mc)
+        ),
+        false => format!("a separate statement at δ = {}", shortest(c.delta)),
+    };
+    let _ = writeln!(s, "{line}   ({statements})");
 }
 
 /// The policy statements: mean return, failure rate, expected return, CVaR.

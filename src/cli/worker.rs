@@ -27,7 +27,8 @@ pub struct WorkerArgs {
     pub data_dir: PathBuf,
     /// Address of the probes and metrics (`/livez`, `/readyz`, `/metrics`; port 0 picks a
     /// free port, printed).
-    #[arg(long, env = "RISKCERT_WORKER_LISTEN", default_value = "127.0.0.1:9091")]
+    #[arg(long, env = "RISKCERT_WORKER_LISTEN", default_value = "127.0.0.1:9091",
+          value_parser = super::parse_listen_addr)]
     pub listen: SocketAddr,
     /// Fits running at once, one core each (default: the number of cores).
     #[arg(long, env = "RISKCERT_CONCURRENT_FITS")]

@@ -438,4 +438,14 @@ fn wrong_kinds_of_values_are_explained() {
         assert!(e.contains(says), "{set}: {e}");
         assert!(!e.contains("expected") && e.len() < 300, "{set}: {e}");
     }
+    // A number in quotes (an upload's metadata, a config file) is shown as the string it is.
+    let mut metadata = Map::new();
+    metadata.insert("max_episode_steps".into(), json!("4"));
+    let e = config::resolve(&ConfigSources::default(), &metadata)
+        .expect_err("a quoted number")
+        .to_string();
+    assert!(
+        e.contains("the string \"4\" is not a whole number ≥ 0: write the number without quotes"),
+        "{e}"
+    );
 }

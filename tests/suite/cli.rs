@@ -167,6 +167,13 @@ fn a_run_estimated_to_take_hours_says_so_before_the_fit() {
         "{}",
         text(&quick)
     );
+    // Without network baselines the summary's baseline line speaks of the constant alone.
+    let summary = String::from_utf8_lossy(&quick.stdout);
+    let line = summary.lines().find(|l| l.starts_with("baseline")).unwrap();
+    assert!(
+        line.ends_with("(a separate statement at δ = 0.025)") && !line.contains("NR-I"),
+        "{line}"
+    );
 }
 
 /// The memory estimate that `certify` checks against the machine and the service against

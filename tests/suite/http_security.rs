@@ -149,9 +149,10 @@ fn host_and_origin_checks() {
     assert_eq!(own.status, 202, "{}", String::from_utf8_lossy(&own.body));
 }
 
-/// F16: without a token, a non-loopback `--bind` is refused (exit 2, saying how to proceed)
-/// before anything is created, as is an `--allowed-hosts` value that is not `host[:port]`;
-/// `--allow-anonymous` starts it with a warning.
+/// F16: without a token, a non-loopback `--bind` is refused (exit 2, saying how to proceed,
+/// flags and variables) before anything is created, as is an `--allowed-hosts` value that
+/// is not `host[:port]`; `--allow-anonymous` starts it with a warning. `RISKCERT_TOKEN`
+/// (`riskcert gate`'s variable) is said not to be read.
 #[test]
 fn non_loopback_without_tokens_needs_allow_anonymous() {
     let dir = temp_dir("anonymous").join("data");
@@ -160,15 +161,28 @@ fn non_loopback_without_tokens_needs_allow_anonymous() {
         .arg(&dir)
         .env_remove("RISKCERT_TOKENS")
         .env_remove("RISKCERT_TOKEN_FILE")
+        .env("RISKCERT_TOKEN", "gate-client-token-0123456789")
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(
-        err.contains("--allow-anonymous") && err.contains("--token-file"),
+        err.contains("--allow-anonymous")
+            && err.contains("--token-file (RISKCERT_TOKEN_FILE)")
+            && err.contains("does not read RISKCERT_TOKEN (riskcert gate's token)")
+            && !err.contains("gate-client-token"),
         "{err}"
     );
     assert!(!dir.exists(), "the refused start created {}", dir.display());
+    // A host name for --bind is refused saying what to give instead.
+    let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(["serve", "--bind", "localhost:0", "--data-dir"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("for localhost give 127.0.0.1"), "{err}");
     // So is an --allowed-hosts value that no Host could match.
     let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
         .args(["serve", "--bind", "127.0.0.1:0", "--allowed-hosts"])
@@ -219,7 +233,7 @@ fn non_loopback_without_tokens_needs_allow_anonymous() {
 
 /// F18 / O8 (tokens): tokens from `--token-file` (comments and blank lines skipped) work and
 /// are not on the command line; the Bearer scheme is case-insensitive; a `metrics` token
-/// makes `/metrics` need a token and opens nothing else (401); a file other users may read
+/// makes `/metrics` need a token and opens nothing else (403, saying so); a file others may read
 /// is warned about; a bad line stops start-up with exit 2 naming the line, never echoing it.
 #[test]
 fn token_file_scopes_and_bearer_case() {
@@ -271,7 +285,16 @@ fn token_file_scopes_and_bearer_case() {
     assert_eq!(status("/metrics", None), 401);
     assert_eq!(status("/metrics", Some(format!("Bearer {metrics}"))), 200);
     assert_eq!(status("/metrics", Some(format!("Bearer {read}"))), 200);
-    assert_eq!(status("/jobs", Some(format!("Bearer {metrics}"))), 401);
+    // A metrics token elsewhere is refused as what it is, not as no token at all.
+    let a = http(
+        &srv.url,
+        "GET",
+        "/jobs",
+        &[("Authorization", &format!("Bearer {metrics}"))],
+        b"",
+    );
+    assert_eq!(a.status, 403);
+    assert!(detail(&a).contains("a metrics token"), "{}", detail(&a));
     assert_eq!(status("/livez", None), 200);
     drop(srv);
 

@@ -189,6 +189,34 @@ fn promotion_through_the_service() {
             .unwrap()
             .contains("no-such-certificate")
     );
+    // A job's id given as the incumbent certificate's (the two look alike) is a 404 that
+    // names the job's certificate; so is the job's id at the certificate routes.
+    let hint = format!("{inc_job} is a job's id; its certificate is {inc_id}");
+    let a = post_rollouts(
+        url,
+        &candidate_bytes,
+        &format!("{quick}&incumbent={inc_job}"),
+        &[],
+    );
+    assert_eq!(a.status, 404, "{}", String::from_utf8_lossy(&a.body));
+    assert!(
+        a.json()["detail"].as_str().unwrap().contains(&hint),
+        "{}",
+        a.json()
+    );
+    for path in [
+        format!("/certificates/{inc_job}"),
+        format!("/certificates/{inc_job}/portions"),
+        format!("/certificates/{inc_job}/gate?metric=value_risk.bound&max=1"),
+    ] {
+        let a = http(url, "GET", &path, &[], b"");
+        assert_eq!(a.status, 404, "{path}");
+        assert!(
+            a.json()["detail"].as_str().unwrap().contains(&hint),
+            "{path}: {}",
+            a.json()
+        );
+    }
     let a = post_rollouts(
         url,
         &tiny_rollouts(1),

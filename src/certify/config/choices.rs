@@ -271,7 +271,15 @@ pub(super) fn wrong_type(value: &serde_json::Value, e: &str) -> String {
             } else {
                 "a number"
             };
-            format!("{} is not {kind}", shown(value))
+            match value {
+                // A number in quotes (a metadata value written as a string): shown with its
+                // quotes, or the message would read "`4` is not a whole number".
+                Value::String(s) if s.trim().parse::<f64>().is_ok() => format!(
+                    "the string \"{}\" is not {kind}: write the number without quotes",
+                    s.chars().take(100).collect::<String>()
+                ),
+                _ => format!("{} is not {kind}", shown(value)),
+            }
         }
         _ => format!("{value}: {e}"),
     }
