@@ -53,7 +53,7 @@ pub struct CertifyArgs {
           value_parser = super::parse_incumbent_id)]
     pub incumbent_id: Option<String>,
     /// Threads the fit may use (default: every core this process may use). The certificate
-    /// is bit-identical at any value, so it is not recorded in it.
+    /// is bit-identical at any value (on one CPU model), so it is not recorded in it.
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<u16>,
 }
