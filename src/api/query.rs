@@ -6,9 +6,10 @@ use axum::http::request::Parts;
 
 use super::ApiError;
 
-/// The decoded query pairs of a request, in order.
+/// The decoded query pairs of a request, in order, and the keys the handler asked for (so
+/// that an unknown one is answered with the known ones).
 #[derive(Debug, Clone, Default)]
-pub struct Params(pub Vec<(String, String)>);
+pub struct Params(pub Vec<(String, String)>, Vec<String>);
 
 impl<S: Send + Sync> FromRequestParts<S> for Params {
     type Rejection = ApiError;
@@ -22,7 +23,7 @@ impl<S: Send + Sync> FromRequestParts<S> for Params {
                 .map_err(|e| ApiError::BadRequest(format!("malformed query string: {e}")))?,
             None => Vec::new(),
         };
-        Ok(Params(pairs))
+        Ok(Params(pairs, Vec::new()))
     }
 }
 
@@ -43,6 +44,7 @@ impl Params {
 
     /// Remove and return every value of the repeatable parameter `key`, in order.
     pub fn take_all(&mut self, key: &str) -> Vec<String> {
+        self.1.push(key.to_string());
         let mut values = Vec::new();
         self.0.retain(|(k, v)| {
             if k == key {
@@ -91,13 +93,24 @@ impl Params {
             .transpose()
     }
 
-    /// Fail on any parameter not taken.
+    /// Fail on any parameter not taken, naming the route's parameters (and the closest one).
     pub fn finish(self) -> Result<(), ApiError> {
         match self.0.first() {
             None => Ok(()),
-            Some((k, _)) => Err(ApiError::BadRequest(format!(
-                "unknown query parameter `{k}`"
-            ))),
+            Some((k, _)) => {
+                let mut asked = self.1.clone();
+                asked.dedup();
+                let hint = crate::certify::config::closest(k, &asked)
+                    .map_or_else(String::new, |c| format!("did you mean `{c}`? "));
+                Err(ApiError::BadRequest(format!(
+                    "unknown query parameter `{k}`; {hint}this route takes {}",
+                    asked
+                        .iter()
+                        .map(|a| format!("`{a}`"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )))
+            }
         }
     }
 }

@@ -68,6 +68,21 @@ fn syntax_context(at: &Location, field: &Option<&'static str>) -> String {
     }
 }
 
+/// What the two commonest syntax errors of a first upload mean: two JSON values on one line
+/// (JSONL whose newlines were dropped, as `curl -d` drops them), and a first byte that starts
+/// no JSON value (a file of another kind).
+fn syntax_hint(line: usize, column: usize, message: &str) -> &'static str {
+    if message.starts_with("trailing characters") {
+        "; JSONL holds one episode object per line (a client that drops newlines, such as \
+         `curl -d`, joins them: send the file as it is, `curl --data-binary @FILE`)"
+    } else if (line, column) == (1, 1) && message.starts_with("expected value") {
+        "; the upload starts with no JSON value: riskcert reads JSON, JSONL (both optionally \
+         gzip) and MCAP (docs/formats.md)"
+    } else {
+        ""
+    }
+}
+
 fn fewer_or_more(field: &str, len: usize, expected: usize) -> String {
     if len < expected {
         format!("`{field}` is shorter by {}", expected - len)
@@ -136,8 +151,9 @@ pub enum IngestError {
     NoEpisodes,
     /// Invalid JSON (including `NaN`/`Infinity` tokens, which JSON does not allow).
     #[error(
-        "invalid JSON at line {line}, column {column}{}: {message}",
-        syntax_context(at, field)
+        "invalid JSON at line {line}, column {column}{}: {message}{}",
+        syntax_context(at, field),
+        syntax_hint(*line, *column, message)
     )]
     Syntax {
         /// 1-based line of the upload (after decompression).

@@ -221,6 +221,11 @@ fn gates_check_statements_and_requirements() {
             "metric=value_risk.bound&max=1&require=loss.clip",
             "KEY:VALUE",
         ),
+        // An unknown parameter is named with the route's own and the closest of them.
+        (
+            "metric=value_risk.bound&maxx=1",
+            "unknown query parameter `maxx`; did you mean `max`? this route takes",
+        ),
         // A setting no certificate has (a typo) would leave the gate inconclusive forever.
         (
             "metric=value_risk.bound&max=1&require=loss.clp:500000",

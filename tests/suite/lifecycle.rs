@@ -150,6 +150,14 @@ fn listings_page_by_cursor() {
         5
     );
     assert!(rest["next_cursor"].is_null());
+    // A filter's typo is refused naming the filters this listing has.
+    let typo = http(&srv.url, "GET", "/certificates?policy=redq", &[], b"");
+    assert_eq!(typo.status, 400);
+    let said = typo.json()["detail"].as_str().unwrap().to_string();
+    assert!(
+        said.contains("did you mean `policy_id`?") && said.contains("`env_id`"),
+        "{said}"
+    );
     assert_eq!(
         http(
             &srv.url,

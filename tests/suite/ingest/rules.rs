@@ -32,6 +32,21 @@ fn invalid_json_names_line() {
         }
         assert_mentions(&e, &["invalid JSON at line 4, column 45", "episode 2"]);
     }
+    // JSONL whose newlines a client dropped (`curl -d`) says so; so does a file that starts
+    // with no JSON value.
+    let joined = format!("{good}{good}");
+    assert_mentions(
+        &err(joined.as_bytes()),
+        &[
+            "trailing characters",
+            "one episode object per line",
+            "--data-binary",
+        ],
+    );
+    assert_mentions(
+        &err(b"\x01\x02 not rollouts"),
+        &["line 1, column 1", "starts with no JSON value", "MCAP"],
+    );
     // Pretty-printed document: the line is counted in the whole document.
     let mut doc = serde_json::to_string_pretty(&json!({"episodes": small_episodes()})).unwrap();
     let pos = doc.find("-3.75").unwrap();
