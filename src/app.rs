@@ -98,9 +98,10 @@ pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<S
         .map_err(|e| format!("cannot open {place}: {e}"))
 }
 
-/// `url` with its passwords replaced by `***`, in the user info and in the value of any
-/// query parameter whose (decoded) name holds `pass` (`postgres://app:secret@db/riskcert`
-/// → `postgres://app:***@db/riskcert`), for messages. The user info ends at the last `@`,
+/// `url` with its passwords replaced by `***`, in the user info and in the value of every
+/// query parameter but those the driver reads that hold no secret
+/// ([`crate::store::shows_parameter_value`]; a name that looks like none is hidden too)
+/// (`postgres://app:secret@db/riskcert` → `postgres://app:***@db/riskcert`), for messages. The user info ends at the last `@`,
 /// so an unencoded `/`, `?`, `#` or `@` in a password stays hidden. A value that is no URL
 /// (its scheme no plain word: a libpq `key=value` string, even one holding `://`) and no
 /// `sqlite:PATH` is not shown at all: its password could be spelled in too many ways
@@ -141,7 +142,9 @@ pub fn without_password(url: &str) -> String {
                     if !crate::store::looks_like_a_parameter_name(&name) {
                         // A secret pasted in place of a name (`?S3cret`) is no name to show.
                         "***".to_string()
-                    } else if name.contains("pass") {
+                    } else if !crate::store::shows_parameter_value(&name) {
+                        // A password, or a value under a name the driver does not read
+                        // (`pwd`, `token`): it may be a secret.
                         format!("{k}=***")
                     } else {
                         kv.to_string()
@@ -374,6 +377,11 @@ mod tests {
             (
                 "postgres://app@db/x?sslmode=require&Hunter2_Secret",
                 "postgres://app@db/x?sslmode=require&***",
+            ),
+            // Only the values of parameters the driver reads and that hold no secret show.
+            (
+                "postgres://app@db/x?pwd=h2&token=h3&connect_timeout=h4&application_name=rc",
+                "postgres://app@db/x?pwd=***&token=***&connect_timeout=***&application_name=rc",
             ),
             (
                 "host=db password=hunter2 options=a://b",

@@ -105,7 +105,7 @@ fn check_token(st: &AppState, req: &Request) -> Result<Caller, (ApiError, Caller
     let token = found().and_then(|t| match t.scope {
         Scope::Metrics => Err((
             ApiError::Forbidden(
-                "this token is a metrics token: it opens only GET /metrics; reading needs a read or write token".into(),
+                "this token is a metrics token: it opens only GET /metrics; other routes need a read token (a write token to submit or cancel)".into(),
             ),
             Caller(Some(t.id())),
         )),

@@ -434,20 +434,34 @@ fn check_independent(candidate: &RolloutSet, incumbent: &RolloutSet) -> Result<(
     Ok(())
 }
 
-/// Under declared chance repeats, refuses only an incumbent whose episodes are the
-/// candidate's, all of them in order (the candidate's own rollouts given twice): chance does
-/// not repeat a whole sample.
+/// Under declared chance repeats, refuses a sample whose episodes are all among the other's
+/// (in any order, any number of times): the candidate's own rollouts given again, reordered,
+/// doubled or cut. Chance does not repeat a whole sample, unless the environment has very
+/// few distinct episodes, where a comparison shows nothing anyway.
 fn check_not_the_same_rollouts(
     candidate: &RolloutSet,
     incumbent: &RolloutSet,
 ) -> Result<(), CertifyError> {
-    let digests = |s: &RolloutSet| -> Vec<Option<[u8; 32]>> {
-        (0..s.episodes()).map(|e| s.episode_digest(e)).collect()
+    let digests = |s: &RolloutSet| -> std::collections::HashSet<[u8; 32]> {
+        (0..s.episodes())
+            .filter_map(|e| s.episode_digest(e))
+            .collect()
     };
-    if digests(candidate) == digests(incumbent) {
-        return Err(CertifyError::Data(
-            "the incumbent's episodes are the candidate's, every one in order: the comparison needs the incumbent's own rollouts (is the incumbent the candidate's own upload?)".into(),
-        ));
+    let (c, i) = (digests(candidate), digests(incumbent));
+    if !c.is_empty() && !i.is_empty() && (i.is_subset(&c) || c.is_subset(&i)) {
+        return Err(CertifyError::Data(format!(
+            "every episode of the {} is also one of the {}'s (in some order): the comparison needs the incumbent's own rollouts, independent of the candidate's (is the incumbent the candidate's own upload, reordered or cut?)",
+            if i.is_subset(&c) {
+                "incumbent"
+            } else {
+                "candidate"
+            },
+            if i.is_subset(&c) {
+                "candidate"
+            } else {
+                "incumbent"
+            },
+        )));
     }
     Ok(())
 }

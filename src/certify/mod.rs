@@ -366,9 +366,14 @@ impl Run {
             ),
         }
         if config.repeated_episodes == RepeatedEpisodes::Independent {
+            let kept = match self.repeats {
+                0 => "no validation episode repeats another".to_string(),
+                n => format!(
+                    "{n} validation episode(s) repeat an earlier one step for step and were kept as independent draws that coincided"
+                ),
+            };
             notes.push(format!(
-                "repeated_episodes=independent: {} validation episode(s) repeat an earlier one step for step and were kept as independent draws that coincided (test episodes that repeat one are kept too); were they copies, every bound would be too tight, so the certificate assumes independent_repeats, which a gate must allow",
-                self.repeats
+                "repeated_episodes=independent: {kept}; a test episode that repeats one is kept too (not counted here); were repeats copies, every bound would be too tight, so the certificate assumes independent_repeats, which a gate must allow"
             ));
         }
         let input = InputInfo {

@@ -201,6 +201,15 @@ pub fn looks_like_a_parameter_name(name: &str) -> bool {
             .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b"_-.[]".contains(&b))
 }
 
+/// Whether a message may show the value of the PostgreSQL URL parameter `name`: one the
+/// driver reads that holds no secret (`sslmode`, `host`, `options`); any other value (a
+/// `password`, or one under a name the driver does not read: `pwd`, `token`) is hidden.
+pub fn shows_parameter_value(name: &str) -> bool {
+    name != "password"
+        && (POSTGRES_URL_PARAMETERS.contains(&name)
+            || (name.starts_with("options[") && name.ends_with(']')))
+}
+
 /// The query parameters sqlx's PostgreSQL driver reads (its `PgConnectOptions` URL parser,
 /// besides `options[NAME]`); it skips any other with a warning that logs the value.
 const POSTGRES_URL_PARAMETERS: &[&str] = &[
@@ -236,7 +245,14 @@ fn check_postgres_parameters(url: &str) -> Result<()> {
         let per_option = k.starts_with("options[") && k.ends_with(']');
         !(POSTGRES_URL_PARAMETERS.contains(k) || per_option)
     });
-    let Some(key) = unknown else { return Ok(()) };
+    let Some(key) = unknown else {
+        // Given twice, the driver keeps one silently (which, the reader must guess).
+        let mut seen = std::collections::HashSet::new();
+        return match pairs.iter().find(|(k, _)| !seen.insert(k.as_str())) {
+            Some((k, _)) => Err(StoreError::RepeatedPostgresParameter { key: k.clone() }),
+            None => Ok(()),
+        };
+    };
     Err(StoreError::UnknownPostgresParameter {
         key: if looks_like_a_parameter_name(key) {
             format!("`{key}`")

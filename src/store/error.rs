@@ -137,6 +137,15 @@ pub enum StoreError {
         /// like one (a misplaced secret is not echoed).
         key: String,
     },
+    /// A PostgreSQL URL parameter given twice (one of a known name, so it is shown).
+    #[error(
+        "the PostgreSQL URL gives the parameter `{key}` twice; give it once (the driver would \
+         keep one of them without a word)"
+    )]
+    RepeatedPostgresParameter {
+        /// The parameter's name.
+        key: String,
+    },
     /// A database URL with no scheme.
     #[error(
         "the database URL has no scheme; give sqlite://PATH or postgres://USER@HOST/DATABASE \

@@ -42,7 +42,10 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, S
 use tokio::sync::Notify;
 
 use engine::{DbPool, on_pool};
-pub use engine::{EngineKind, has_sqlite_scheme, is_url_scheme, looks_like_a_parameter_name};
+pub use engine::{
+    EngineKind, has_sqlite_scheme, is_url_scheme, looks_like_a_parameter_name,
+    shows_parameter_value,
+};
 
 pub use copy::Copied;
 pub use error::{Result, StoreError};

@@ -247,7 +247,18 @@ fn an_incumbent_repeating_the_candidate_is_refused() {
     let chance = resolve(&["return_range=0,10", "repeated_episodes=independent"]).unwrap();
     assert!(comparison::certify_comparison(&candidate, &copied, &chance).is_ok());
     let e = comparison::certify_comparison(&candidate, &candidate, &chance).unwrap_err();
-    assert!(e.to_string().contains("every one in order"), "{e}");
+    assert!(
+        e.to_string().contains("every episode of the incumbent"),
+        "{e}"
+    );
+    // Reordered, cut or doubled, the candidate's own episodes are refused too.
+    let reordered = episodes(&[3.0, 2.0, 1.0], &[false; 3]);
+    let cut = episodes(&[1.0, 2.0], &[false; 2]);
+    let doubled = episodes(&[1.0, 1.0, 2.0, 2.0, 3.0, 3.0], &[false; 6]);
+    for other in [&reordered, &cut, &doubled] {
+        let e = comparison::certify_comparison(&candidate, other, &chance).unwrap_err();
+        assert!(e.to_string().contains("is also one of the"), "{e}");
+    }
 }
 
 /// An incumbent whose own declarations make it incomparable under the candidate's settings

@@ -743,6 +743,27 @@ fn bad_admission_flags_stop_start_up() {
             "{query}: {err}"
         );
     }
+    // A parameter given twice would be kept once, silently; the value of one the driver
+    // does not read is hidden in the message (it may be a secret: `pwd`, `token`).
+    let err = serve(
+        &[
+            "--database-url",
+            "postgres://u@127.0.0.1:1/db?sslmode=disable&sslmode=require",
+        ],
+        &dir.join("data"),
+    );
+    assert!(err.contains("gives the parameter `sslmode` twice"), "{err}");
+    let err = serve(
+        &[
+            "--database-url",
+            "postgres://u@127.0.0.1:1/db?pwd=Pwd_PW_321",
+        ],
+        &dir.join("data"),
+    );
+    assert!(
+        err.contains("`pwd`") && !err.contains("Pwd_PW_321"),
+        "{err}"
+    );
     let err = serve(
         &["--database-url", "sqlite://with:colon/r.db?mode=ro"],
         &dir.join("data"),

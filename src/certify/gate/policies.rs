@@ -114,11 +114,6 @@ impl PolicyDoc {
             setting_leaves(key, value, &mut settings)?;
         }
         for (key, value) in settings {
-            if value.is_null() {
-                return Err(format!(
-                    "`require`: `{key}` is null; give the value it must have"
-                ));
-            }
             requirements.require_one(&key, value)?;
         }
         Gate::new(metric, target, requirements)

@@ -168,6 +168,12 @@ impl Requirements {
                 "`require`: config.{key} is required twice; require each setting once"
             ));
         }
+        // A certificate writes every setting out, so null is never a resolved value.
+        if value.is_null() {
+            return Err(format!(
+                "`require`: `{key}` is null; give the value it must have"
+            ));
+        }
         // A setting no certificate has would leave every verdict inconclusive (a gate
         // policy, a CI step stuck for good): name it now, with the closest known one.
         crate::certify::config::check_setting(key).map_err(|e| format!("`require`: {e}"))?;
@@ -447,5 +453,8 @@ mod tests {
         );
         let typo = r.require_one("train.epoch", json!(5)).unwrap_err();
         assert!(typo.contains("`train.epochs`"), "{typo}");
+        // Null is no resolved value: refused in every form, as a policy file refuses it.
+        let null = r.add_required("split:null").unwrap_err();
+        assert!(null.contains("`split` is null"), "{null}");
     }
 }
