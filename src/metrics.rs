@@ -32,6 +32,7 @@ pub struct Metrics {
     job_durations: Mutex<BTreeMap<&'static str, Histogram>>,
     upload_bytes: AtomicU64,
     uploads_rejected: AtomicU64,
+    uploads_refused_out_of_space: AtomicU64,
     /// Job life-cycle counters (lease losses, releases, write retries, …).
     pub lifecycle: crate::jobs::LifecycleCounters,
     /// HTTP connections open now.
@@ -104,6 +105,12 @@ impl Metrics {
         self.uploads_rejected.fetch_add(1, Ordering::Relaxed);
     }
 
+    /// Count an upload refused because the data directory or the database had no space.
+    pub fn upload_refused_out_of_space(&self) {
+        self.uploads_refused_out_of_space
+            .fetch_add(1, Ordering::Relaxed);
+    }
+
     /// Record a job run that ended in `state` after `seconds` on a worker.
     pub fn job_finished(&self, state: &'static str, seconds: f64) {
         if let Ok(mut m) = self.job_durations.lock() {
@@ -142,7 +149,7 @@ impl Metrics {
             let _ = writeln!(out, "riskcert_queue_depth {}", gauges.queue_depth);
         }
         self.render_job_durations(&mut out);
-        let scalars: [(&str, &str, &str, &AtomicU64); 4] = [
+        let scalars: [(&str, &str, &str, &AtomicU64); 5] = [
             (
                 "riskcert_upload_bytes_total",
                 "counter",
@@ -154,6 +161,12 @@ impl Metrics {
                 "counter",
                 "Uploads refused (invalid, too large, cut off).",
                 &self.uploads_rejected,
+            ),
+            (
+                "riskcert_uploads_refused_out_of_space_total",
+                "counter",
+                "Uploads refused with a 503 because the data directory or the database had no space.",
+                &self.uploads_refused_out_of_space,
             ),
             (
                 "riskcert_http_connections",

@@ -23,6 +23,8 @@ pub(crate) const RETRY_AFTER_QUEUE_FULL: u64 = 30;
 pub(crate) const RETRY_AFTER_DATABASE_BUSY: u64 = 2;
 /// `Retry-After` (seconds) of a 503 when the disk is full: space comes back when an
 /// operator frees it, so asking again in seconds would only fill the log.
+///
+/// No other 503 waits this long: [`ApiError::is_out_of_space`] tells a full disk by it.
 pub(crate) const RETRY_AFTER_STORAGE_FULL: u64 = 60;
 /// `Retry-After` (seconds) of a 503 while this server drains and refuses new jobs: long
 /// enough for a restart to begin, short enough that a client behind a load balancer soon
@@ -96,6 +98,11 @@ pub enum ApiError {
 }
 
 impl ApiError {
+    /// Whether this is the `503` of a full disk (the data directory's or the database's).
+    pub fn is_out_of_space(&self) -> bool {
+        matches!(self, ApiError::Unavailable { retry_after, .. } if *retry_after == RETRY_AFTER_STORAGE_FULL)
+    }
+
     /// The status code.
     pub fn status(&self) -> StatusCode {
         match self {

@@ -181,6 +181,9 @@ pub(super) async fn submit(State(st): State<AppState>, params: Params, req: Requ
             ) {
                 st.inner.metrics.upload_rejected();
             }
+            if e.is_out_of_space() {
+                st.inner.metrics.upload_refused_out_of_space();
+            }
             e.into_response()
         }
     }

@@ -146,6 +146,12 @@ fn a_full_disk_refuses_uploads_and_refits_nothing_until_space_returns() {
         detail(&refused)
     );
     assert_eq!(refused.header("retry-after"), Some("60"));
+    // An operator sees it in the metrics, apart from a full queue's or a draining 503.
+    let m = String::from_utf8_lossy(&http(&srv.url, "GET", "/metrics", &[], b"").body).to_string();
+    assert!(
+        m.contains("riskcert_uploads_refused_out_of_space_total 1"),
+        "{m}"
+    );
     let log = temp_dir("disk-full-log").join("worker.log");
     let w = worker(&data, &log);
     std::thread::sleep(Duration::from_secs(12));
