@@ -224,7 +224,11 @@ fn dashboard_pages_and_scripts() {
                 "{home}"
             );
         }
-        for page in [
+        // Every page answers the shell; so does, as a 404 and still without a token, an
+        // address the dashboard does not have (a typo, an old link), so that the reader sees
+        // "no dashboard page" and a link to the jobs rather than a problem document (the
+        // browser test reads it).
+        let pages = [
             "/ui/",
             "/ui/jobs",
             "/ui/certificates",
@@ -232,23 +236,16 @@ fn dashboard_pages_and_scripts() {
             "/ui/policies",
             "/ui/policies/p%2F1",
             "/ui/compare",
-        ] {
+        ];
+        let misses = ["/ui/nope", "/ui/certificates/a/b"];
+        let expected = pages
+            .iter()
+            .map(|p| (*p, StatusCode::OK))
+            .chain(misses.iter().map(|p| (*p, StatusCode::NOT_FOUND)));
+        for (page, want) in expected {
             let (status, ct, _, body) = get(page).await;
-            assert_eq!(status, StatusCode::OK, "{page}");
+            assert_eq!(status, want, "{page}");
             assert!(ct.starts_with("text/html"), "{page}: {ct}");
-            assert!(
-                String::from_utf8(body)
-                    .unwrap()
-                    .contains("/ui/assets/app.js")
-            );
-        }
-        // A page address the dashboard does not have (a typo, an old link) is a 404 that
-        // still carries the shell, without a token, so the reader sees "no dashboard page"
-        // and a link to the jobs rather than a problem document (the browser test reads it).
-        for miss in ["/ui/nope", "/ui/certificates/a/b"] {
-            let (status, ct, _, body) = get(miss).await;
-            assert_eq!(status, StatusCode::NOT_FOUND, "{miss}");
-            assert!(ct.starts_with("text/html"), "{miss}: {ct}");
             assert!(
                 String::from_utf8(body)
                     .unwrap()
