@@ -19,13 +19,22 @@ use crate::rollout::RolloutSet;
 pub(super) struct Arrived {
     pub(super) input: TestInput,
     pub(super) problem: Problem,
+    /// Test episodes kept that repeat an earlier one (`repeated_episodes=independent`), as
+    /// [`check_test`] counted them.
+    repeats: usize,
 }
 
 impl Arrived {
     /// The problem of `test` under `config` (stride, discount, time feature), with its
-    /// identity. Checks nothing against the validation set: see [`check_test`].
-    pub(super) fn of(test: &RolloutSet, config: &Config) -> Result<Arrived, CertifyError> {
+    /// identity and the `repeats` [`check_test`] counted. Checks nothing against the
+    /// validation set: see [`check_test`].
+    pub(super) fn of(
+        test: &RolloutSet,
+        config: &Config,
+        repeats: usize,
+    ) -> Result<Arrived, CertifyError> {
         Ok(Arrived {
+            repeats,
             input: TestInput {
                 sha256: test.source.sha256.clone(),
                 episodes: test.episodes(),
@@ -64,6 +73,12 @@ impl<'a> TestProblem<'a> {
         Ok(self.arrived()?.map(|a| a.input.clone()))
     }
 
+    /// The test episodes kept that repeat an earlier one (0 without a test set), waiting as
+    /// [`TestProblem::problem`] does.
+    pub(super) fn repeats(self) -> Result<usize, CertifyError> {
+        Ok(self.arrived()?.map_or(0, |a| a.repeats))
+    }
+
     fn arrived(self) -> Result<Option<&'a Arrived>, CertifyError> {
         match self {
             TestProblem::Absent => Ok(None),
@@ -94,8 +109,8 @@ pub(super) fn read_beside(
 ) {
     let arrived = catch_unwind(AssertUnwindSafe(|| {
         let test = read()?;
-        check_test(validation, &test, config, seen)?;
-        Arrived::of(&test, config)
+        let repeats = check_test(validation, &test, config, seen)?;
+        Arrived::of(&test, config, repeats)
     }))
     .unwrap_or_else(|_| {
         Err(CertifyError::Data(

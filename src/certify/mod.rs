@@ -190,10 +190,10 @@ pub fn certify_with_progress(
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
     let v = inputs.validation;
-    let (config, policy, repeats) = checked_submission(v, inputs.test, sources)?;
+    let (config, policy, [repeats, test_repeats]) = checked_submission(v, inputs.test, sources)?;
     let arrived = inputs
         .test
-        .map(|t| arriving::Arrived::of(t, &config))
+        .map(|t| arriving::Arrived::of(t, &config, test_repeats))
         .transpose()?;
     let test = arrived
         .as_ref()
@@ -366,14 +366,14 @@ impl Run {
             ),
         }
         if config.repeated_episodes == RepeatedEpisodes::Independent {
-            let kept = match self.repeats {
-                0 => "no validation episode repeats another".to_string(),
-                n => format!(
-                    "{n} validation episode(s) repeat an earlier one step for step and were kept as independent draws that coincided"
+            let kept = match (self.repeats, test.repeats()?) {
+                (0, 0) => "no episode repeats another".to_string(),
+                (v, t) => format!(
+                    "{v} validation and {t} test episode(s) repeat an earlier one step for step and were kept as independent draws that coincided"
                 ),
             };
             notes.push(format!(
-                "repeated_episodes=independent: {kept}; a test episode that repeats one is kept too (not counted here); were repeats copies, every bound would be too tight, so the certificate assumes independent_repeats, which a gate must allow"
+                "repeated_episodes=independent: {kept}; were repeats copies, every bound would be too tight, so the certificate assumes independent_repeats, which a gate must allow"
             ));
         }
         let input = InputInfo {
@@ -493,18 +493,19 @@ pub fn check_submission(
 }
 
 /// [`check_submission`], keeping the policy statements it computes on the way and the
-/// number of validation episodes kept that repeat an earlier one.
+/// numbers of validation and of test episodes kept that repeat an earlier one.
 fn checked_submission(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
-) -> Result<(Config, PolicyCertificate, usize), CertifyError> {
+) -> Result<(Config, PolicyCertificate, [usize; 2]), CertifyError> {
     let (config, policy, seen) = checked_validation(validation, sources)?;
     let repeats = seen.repeats;
-    if let Some(t) = test {
-        check_test(validation, t, &config, seen)?;
-    }
-    Ok((config, policy, repeats))
+    let test_repeats = match test {
+        Some(t) => check_test(validation, t, &config, seen)?,
+        None => 0,
+    };
+    Ok((config, policy, [repeats, test_repeats]))
 }
 
 /// The [`cost::estimate`] of certifying `validation` (and `test`) under `sources` on
@@ -542,19 +543,22 @@ fn checked_validation(
 
 /// What [`checked_submission`] checks of a test set against its validation set under the
 /// resolved `config`: distinct episodes and seeds across both (`seen`: the validation
-/// episodes), the same dimensions, and the declared time limit.
+/// episodes), the same dimensions, and the declared time limit. Returns how many test
+/// episodes were kept that repeat an earlier one (`repeated_episodes=independent`).
 fn check_test(
     validation: &RolloutSet,
     test: &RolloutSet,
     config: &Config,
     mut seen: distinct::Seen,
-) -> Result<(), CertifyError> {
+) -> Result<usize, CertifyError> {
+    let before = seen.repeats;
     seen.add_test(test)?;
     check_dimensions(validation, test)?;
     check_episode_lengths(test, config).map_err(|e| match e {
         CertifyError::Data(m) => CertifyError::Data(format!("test rollouts: {m}")),
         other => other,
-    })
+    })?;
+    Ok(seen.repeats - before)
 }
 
 /// The test rollouts come from the validation rollouts' environment (same dimensions).

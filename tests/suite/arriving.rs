@@ -76,6 +76,26 @@ fn a_test_set_read_beside_the_fits_gives_the_same_certificate() {
         .unwrap(),
     );
     assert_eq!(late, expected);
+    // Under declared chance repeats, a test set that repeats validation episodes is kept,
+    // and both paths count its repeats in the note alike.
+    let mut copies = v.clone();
+    copies.seeds = vec![None; v.episodes()];
+    let independent = ["repeated_episodes=independent"];
+    let expected = comparable(&up_front(&v, &copies, &independent).unwrap());
+    let note = expected["notes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(Value::as_str)
+        .find(|n| n.starts_with("repeated_episodes=independent"))
+        .unwrap()
+        .to_string();
+    assert!(
+        note.contains("0 validation and 24 test episode(s) repeat"),
+        "{note}"
+    );
+    let now = comparable(&beside(&v, || Ok(copies.clone()), &independent).unwrap());
+    assert_eq!(now, expected);
 }
 
 /// Without a test set, a run that owns its validation set (and drops its observations and

@@ -293,10 +293,13 @@ fn duplicate_episodes_are_refused() {
         serde_json::json!(["iid_episodes", "independent_repeats"])
     );
     assert!(
-        cert["notes"].as_array().unwrap().iter().any(|n| n
-            .as_str()
+        cert["notes"]
+            .as_array()
             .unwrap()
-            .starts_with("repeated_episodes=independent: 1 validation episode(s) repeat")),
+            .iter()
+            .any(|n| n.as_str().unwrap().starts_with(
+                "repeated_episodes=independent: 1 validation and 12 test episode(s) repeat"
+            )),
         "{}",
         cert["notes"]
     );
