@@ -9,7 +9,12 @@ use super::ApiError;
 /// The decoded query pairs of a request, in order, and the keys the handler asked for (so
 /// that an unknown one is answered with the known ones).
 #[derive(Debug, Clone, Default)]
-pub struct Params(pub Vec<(String, String)>, Vec<String>);
+pub struct Params {
+    /// The pairs not taken yet.
+    pairs: Vec<(String, String)>,
+    /// Every key a getter asked for, in order.
+    asked: Vec<String>,
+}
 
 impl<S: Send + Sync> FromRequestParts<S> for Params {
     type Rejection = ApiError;
@@ -23,7 +28,10 @@ impl<S: Send + Sync> FromRequestParts<S> for Params {
                 .map_err(|e| ApiError::BadRequest(format!("malformed query string: {e}")))?,
             None => Vec::new(),
         };
-        Ok(Params(pairs, Vec::new()))
+        Ok(Params {
+            pairs,
+            asked: Vec::new(),
+        })
     }
 }
 
@@ -44,9 +52,11 @@ impl Params {
 
     /// Remove and return every value of the repeatable parameter `key`, in order.
     pub fn take_all(&mut self, key: &str) -> Vec<String> {
-        self.1.push(key.to_string());
+        if !self.asked.iter().any(|a| a == key) {
+            self.asked.push(key.to_string());
+        }
         let mut values = Vec::new();
-        self.0.retain(|(k, v)| {
+        self.pairs.retain(|(k, v)| {
             if k == key {
                 values.push(v.clone());
                 false
@@ -60,12 +70,12 @@ impl Params {
     /// Every parameter not taken, as settings (`loss.clip=500000`), each given once.
     pub fn settings(self) -> Result<Vec<(String, String)>, ApiError> {
         let mut seen = std::collections::HashSet::new();
-        if let Some((k, _)) = self.0.iter().find(|(k, _)| !seen.insert(k.as_str())) {
+        if let Some((k, _)) = self.pairs.iter().find(|(k, _)| !seen.insert(k.as_str())) {
             return Err(ApiError::BadRequest(format!(
                 "setting `{k}` is given more than once in the query; give it once"
             )));
         }
-        Ok(self.0)
+        Ok(self.pairs)
     }
 
     /// An integer in `[lo, hi]`.
@@ -95,12 +105,11 @@ impl Params {
 
     /// Fail on any parameter not taken, naming the route's parameters (and the closest one).
     pub fn finish(self) -> Result<(), ApiError> {
-        match self.0.first() {
+        match self.pairs.first() {
             None => Ok(()),
             Some((k, _)) => {
-                let mut asked = self.1.clone();
-                asked.dedup();
-                let hint = crate::certify::config::closest(k, &asked)
+                let asked = &self.asked;
+                let hint = crate::certify::config::closest(k, asked)
                     .map_or_else(String::new, |c| format!("did you mean `{c}`? "));
                 Err(ApiError::BadRequest(format!(
                     "unknown query parameter `{k}`; {hint}this route takes {}",

@@ -228,14 +228,16 @@ impl Resolver {
 /// Whether `key` (a dot path, e.g. `loss.clip`) is a setting of the resolved config; else
 /// the [`ConfigError::UnknownKey`] that names the closest known one.
 pub fn check_setting(key: &str) -> Result<()> {
-    let r = Resolver::new(Preset::Tight);
-    if r.known.iter().any(|k| k == key) {
+    // Every gate request checks its `require` keys: the known ones are listed once.
+    static KNOWN: std::sync::OnceLock<Vec<String>> = std::sync::OnceLock::new();
+    let known = KNOWN.get_or_init(|| Resolver::new(Preset::Tight).known);
+    if known.iter().any(|k| k == key) {
         return Ok(());
     }
     Err(ConfigError::UnknownKey {
         key: key.to_string(),
-        suggestion: closest_key(key, &r.known),
-        known: r.known.join(", "),
+        suggestion: closest_key(key, known),
+        known: known.join(", "),
     })
 }
 
