@@ -177,8 +177,12 @@ impl RolloutSet {
 /// The content digest of one episode, fed step by step as an upload streams (observation and
 /// action rows in step order, in any interleaving of the two):
 /// SHA-256(T ‖ SHA-256(observation bits) ‖ SHA-256(action bits) ‖ reward bits ‖ flags), with
-/// T the step count as u64 and every value's IEEE bits little-endian. Two episodes have the
-/// same digest exactly when they are the same step for step (up to SHA-256 collisions).
+/// T the step count as u64 and every value's IEEE bits little-endian, with −0.0 taken as 0.0
+/// (x + 0.0 in IEEE arithmetic): the fit and the bounds cannot tell the two zeros apart, so
+/// an episode that differs from another only in the sign of a zero (one recorder writes
+/// `-0.0` where another writes `0.0`) is the same episode to every statement. Two episodes
+/// have the same digest exactly when they are the same step for step, zeros of either sign
+/// equal (up to SHA-256 collisions).
 #[derive(Debug, Clone, Default)]
 pub struct EpisodeHasher {
     observations: Sha256,
@@ -199,7 +203,7 @@ impl EpisodeHasher {
 
     fn feed(h: &mut Sha256, bytes: &mut Vec<u8>, row: &[f32]) {
         bytes.clear();
-        bytes.extend(row.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+        bytes.extend(row.iter().flat_map(|x| (x + 0.0).to_bits().to_le_bytes()));
         h.update(&bytes[..]);
     }
 
@@ -211,7 +215,7 @@ impl EpisodeHasher {
         h.update(std::mem::take(&mut self.observations).finalize());
         h.update(std::mem::take(&mut self.actions).finalize());
         for r in rewards {
-            h.update(r.to_bits().to_le_bytes());
+            h.update((r + 0.0).to_bits().to_le_bytes());
         }
         h.update([u8::from(terminated), u8::from(truncated)]);
         h.finalize().into()

@@ -23,8 +23,6 @@ pub(crate) const RETRY_AFTER_QUEUE_FULL: u64 = 30;
 pub(crate) const RETRY_AFTER_DATABASE_BUSY: u64 = 2;
 /// `Retry-After` (seconds) of a 503 when the disk is full: space comes back when an
 /// operator frees it, so asking again in seconds would only fill the log.
-///
-/// No other 503 waits this long: [`ApiError::is_out_of_space`] tells a full disk by it.
 pub(crate) const RETRY_AFTER_STORAGE_FULL: u64 = 60;
 /// `Retry-After` (seconds) of a 503 while this server drains and refuses new jobs: long
 /// enough for a restart to begin, short enough that a client behind a load balancer soon
@@ -84,6 +82,10 @@ pub enum ApiError {
     /// 422: well-formed but invalid content (rollouts, settings, idempotency reuse).
     #[error("{0}")]
     Unprocessable(String),
+    /// 503 with `Retry-After: 60` (`RETRY_AFTER_STORAGE_FULL`): the data directory's or the
+    /// database's disk is full (the cause is logged, not returned).
+    #[error("the server is out of disk space; retry later")]
+    OutOfSpace,
     /// 503 with `Retry-After`.
     #[error("{detail}")]
     Unavailable {
@@ -100,7 +102,7 @@ pub enum ApiError {
 impl ApiError {
     /// Whether this is the `503` of a full disk (the data directory's or the database's).
     pub fn is_out_of_space(&self) -> bool {
-        matches!(self, ApiError::Unavailable { retry_after, .. } if *retry_after == RETRY_AFTER_STORAGE_FULL)
+        matches!(self, ApiError::OutOfSpace)
     }
 
     /// The status code.
@@ -120,7 +122,7 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::Misdirected(_) => StatusCode::MISDIRECTED_REQUEST,
             ApiError::Unprocessable(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            ApiError::Unavailable { .. } => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Unavailable { .. } | ApiError::OutOfSpace => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -140,7 +142,7 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => "unsupported-media-type",
             ApiError::Misdirected(_) => "misdirected-request",
             ApiError::Unprocessable(_) => "unprocessable",
-            ApiError::Unavailable { .. } => "unavailable",
+            ApiError::Unavailable { .. } | ApiError::OutOfSpace => "unavailable",
             ApiError::Internal(_) => "internal",
         }
     }
@@ -173,10 +175,7 @@ impl From<StoreError> for ApiError {
             },
             e if e.is_storage_full() => {
                 tracing::error!(error = %e, "out of disk space");
-                ApiError::Unavailable {
-                    detail: "the server is out of disk space; retry later".into(),
-                    retry_after: RETRY_AFTER_STORAGE_FULL,
-                }
+                ApiError::OutOfSpace
             }
             e if e.is_transient() => ApiError::Unavailable {
                 detail: "the database is unavailable or busy; retry shortly".into(),
@@ -259,6 +258,12 @@ impl IntoResponse for ApiError {
         match &self {
             ApiError::Unavailable { retry_after, .. } => {
                 h.insert(header::RETRY_AFTER, HeaderValue::from(*retry_after));
+            }
+            ApiError::OutOfSpace => {
+                h.insert(
+                    header::RETRY_AFTER,
+                    HeaderValue::from(RETRY_AFTER_STORAGE_FULL),
+                );
             }
             ApiError::Unauthorized => {
                 h.insert(

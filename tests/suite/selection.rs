@@ -262,25 +262,34 @@ fn stage_objective_n_reads_no_later_episode() {
 /// environments, where independent episodes coincide by nature) the repeats are kept and
 /// counted, the certificate assumes `independent_repeats`, and a gate passes it only where
 /// it allows that; a repeated seed is still refused.
+///
+/// A copy whose zeros have the other sign (`-0.0` for `0.0`, in an observation, an action
+/// and a reward) is the same episode to the fit and the bounds, and is refused alike.
 #[test]
 fn duplicate_episodes_are_refused() {
     let v = simple_set(12, 8, 31);
-    let mut dup = v.clone();
-    let r = v.episode_range(2);
-    dup.observations
-        .extend_from_slice(&v.observations[r.start * v.obs_dim..r.end * v.obs_dim]);
-    dup.actions
-        .extend_from_slice(&v.actions[r.start * v.act_dim..r.end * v.act_dim]);
-    dup.rewards.extend_from_slice(&v.rewards[r.clone()]);
-    dup.episode_offsets.push(dup.rewards.len());
-    dup.terminated.push(v.terminated[2]);
-    dup.truncated.push(v.truncated[2]);
-    dup.seeds.push(None);
+    let dup = with_copy_of(&v, 2);
     let e = run(&dup, None, &select(), &[]).unwrap_err().to_string();
     assert!(
         e.contains("validation episode 12 repeats validation episode 2")
             && e.contains("repeated_episodes=independent"),
         "{e}"
+    );
+    let mut zeroed = v.clone();
+    let r = v.episode_range(2);
+    zeroed.observations[r.start * v.obs_dim + 1] = 0.0;
+    zeroed.actions[(r.end - 1) * v.act_dim] = 0.0;
+    zeroed.rewards[r.start] = 0.0;
+    let mut signed = with_copy_of(&zeroed, 2);
+    let c = signed.episode_range(12);
+    signed.observations[c.start * v.obs_dim + 1] = -0.0;
+    signed.actions[(c.end - 1) * v.act_dim] = -0.0;
+    signed.rewards[c.start] = -0.0;
+    assert!(signed.rewards[c.start].is_sign_negative());
+    let e = run(&signed, None, &select(), &[]).unwrap_err().to_string();
+    assert!(
+        e.contains("validation episode 12 repeats validation episode 2"),
+        "a copy differing only in the sign of its zeros: {e}"
     );
     let independent = ["repeated_episodes=independent"];
     // Test episodes repeating validation ones, without seeds (a repeated seed is refused).
@@ -331,6 +340,22 @@ fn duplicate_episodes_are_refused() {
             "{sets:?}: {e}"
         );
     }
+}
+
+/// `set` with a copy of its episode `e` appended (no seed declared for the copy).
+fn with_copy_of(set: &RolloutSet, e: usize) -> RolloutSet {
+    let mut out = set.clone();
+    let r = set.episode_range(e);
+    out.observations
+        .extend_from_slice(&set.observations[r.start * set.obs_dim..r.end * set.obs_dim]);
+    out.actions
+        .extend_from_slice(&set.actions[r.start * set.act_dim..r.end * set.act_dim]);
+    out.rewards.extend_from_slice(&set.rewards[r]);
+    out.episode_offsets.push(out.rewards.len());
+    out.terminated.push(set.terminated[e]);
+    out.truncated.push(set.truncated[e]);
+    out.seeds.push(None);
+    out
 }
 
 fn certify_files(v: &std::path::Path, t: Option<&std::path::Path>, sets: &[&str]) -> Certificate {
