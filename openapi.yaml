@@ -26,7 +26,14 @@ info:
 
     Every error is `application/problem+json` (RFC 9457) with `type`
     (`urn:riskcert:problem:<slug>`), `title`, `status` and a precise `detail`. A 503 also
-    carries `Retry-After`.
+    carries `Retry-After`. Two answers are not problems: a strict gate's `412` is the
+    verdict itself (`application/json`, as its `200` is), and an unknown address under
+    `/ui/` is a `404` with the dashboard's HTML page, which says that it is unknown.
+
+    A route's query parameters are the ones it lists: an unknown one, or one given twice
+    (only the gate routes' `allow` and `require` repeat), is a 400 naming it, on the routes
+    that take none too (`GET /jobs/{id}`, `DELETE /jobs/{id}`, `POST /jobs/{id}/retry`, …).
+    Only the probes, `/metrics` and the dashboard's pages ignore a query string.
 
     Authentication is optional: when the server has tokens configured, every route except
     `/livez`, `/readyz` and `/metrics` needs `Authorization: Bearer <token>` (the scheme in
@@ -34,7 +41,7 @@ info:
     read-only token on a write route (`POST /jobs`, `POST /jobs/{id}/cancel`,
     `POST /jobs/{id}/retry`, `DELETE /jobs/{id}`) is 403. With a
     `metrics`-scoped token configured, `/metrics` needs a token too; that token opens nothing
-    else (403, saying it is a metrics token).
+    else (403 on every other route that needs a token, saying it is a metrics token).
 
     Every route may also answer:
     * **400** for an HTTP/1.1 request without a `Host` header, any request with more than
@@ -43,8 +50,11 @@ info:
       `127.0.0.1` or `[::1]` with its port (or an `--allowed-hosts` name): DNS rebinding.
       Names are compared lower-cased, without a trailing dot or a port's leading zeros, IPv6
       in its shortest form; an absolute-form target's authority stands for `Host`;
-    * **403** for a POST whose `Origin` is neither the server's own nor in
-      `--allowed-origins`: cross-site request forgery;
+    * **403** for a request other than GET, HEAD or OPTIONS (a POST, a DELETE) whose
+      `Origin` is neither the server's own nor in `--allowed-origins`: cross-site request
+      forgery;
+    * **405** for a method the route does not serve, with `Allow` listing those it does
+      (every GET route also answers HEAD, without a body);
     * **413** for a body over 64 KiB on any route but `POST /jobs`, and **408** when a body
       does not arrive within `--idle-timeout` (`--upload-timeout` for `POST /jobs`).
 
@@ -508,6 +518,8 @@ paths:
           $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
         "421":
           $ref: "#/components/responses/Misdirected"
   "/jobs/{id}":
@@ -524,8 +536,12 @@ paths:
             "application/json":
               schema:
                 $ref: "#/components/schemas/Job"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
         "404":
           $ref: "#/components/responses/NotFound"
         "421":
@@ -548,6 +564,8 @@ paths:
             "application/json":
               schema:
                 $ref: "#/components/schemas/Job"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "403":
@@ -572,6 +590,8 @@ paths:
             "application/json":
               schema:
                 $ref: "#/components/schemas/Job"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "403":
@@ -675,6 +695,8 @@ paths:
           $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
         "404":
           $ref: "#/components/responses/NotFound"
         "412":
@@ -713,6 +735,8 @@ paths:
           $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
         "421":
           $ref: "#/components/responses/Misdirected"
   "/certificates/{id}":
@@ -729,8 +753,12 @@ paths:
             "application/json":
               schema:
                 $ref: "#/components/schemas/Certificate"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
         "404":
           $ref: "#/components/responses/NotFound"
         "421":
@@ -749,8 +777,12 @@ paths:
             "application/json":
               schema:
                 $ref: "#/components/schemas/PortionList"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
         "404":
           $ref: "#/components/responses/NotFound"
         "421":
@@ -785,6 +817,8 @@ paths:
           $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
         "404":
           $ref: "#/components/responses/NotFound"
         "412":
@@ -808,6 +842,8 @@ paths:
           $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
+        "403":
+          $ref: "#/components/responses/Forbidden"
         "421":
           $ref: "#/components/responses/Misdirected"
   "/gate/flagger":
@@ -1046,7 +1082,7 @@ components:
           schema:
             $ref: "#/components/schemas/Problem"
     Forbidden:
-      description: "A read-only token on a write route, or a POST whose Origin is another site's"
+      description: "A read-only token on a write route, a metrics token on any route but /metrics, or a POST or DELETE whose Origin is another site's"
       content:
         "application/problem+json":
           schema:

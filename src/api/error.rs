@@ -231,6 +231,16 @@ pub fn redact(text: &str) -> Cow<'_, str> {
     out
 }
 
+/// The problem's `title`: the status's reason phrase as RFC 9110 names it (§15.5.14 and
+/// §15.5.21 renamed 413 and 422; the `http` crate keeps the older names).
+fn title(status: StatusCode) -> &'static str {
+    match status {
+        StatusCode::PAYLOAD_TOO_LARGE => "Content Too Large",
+        StatusCode::UNPROCESSABLE_ENTITY => "Unprocessable Content",
+        s => s.canonical_reason().unwrap_or("error"),
+    }
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = self.status();
@@ -244,7 +254,7 @@ impl IntoResponse for ApiError {
         }
         let body = json!({
             "type": format!("urn:riskcert:problem:{}", self.slug()),
-            "title": status.canonical_reason().unwrap_or("error"),
+            "title": title(status),
             "status": status.as_u16(),
             "detail": detail,
         });

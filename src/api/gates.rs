@@ -165,6 +165,7 @@ impl<'de> serde::Deserialize<'de> for Metadata {
 /// "job_id", and "policy" or "metric", "max" | "min", "min_confidence"?, "allow"?,
 /// "require"?}}`; 200 lets the rollout proceed, 412 halts it.
 pub(super) async fn flagger(
+    _: super::query::NoQuery,
     State(st): State<AppState>,
     headers: axum::http::HeaderMap,
     body: axum::body::Body,

@@ -113,6 +113,7 @@ pub(super) fn certificate_cursor(c: &CertificateSummary) -> Option<Cursor> {
 /// `Location`; 409 while the job is queued or running or once its upload is deleted; 503
 /// when the queue is full.
 pub(super) async fn retry_job(
+    _: super::query::NoQuery,
     State(st): State<AppState>,
     Path(id): Path<String>,
     caller: Option<axum::Extension<super::security::Caller>>,
@@ -149,6 +150,7 @@ pub(super) async fn retry_job(
 /// `DELETE /jobs/{id}`: delete a queued or finished job's upload (a queued job is cancelled);
 /// 200 with the job (`upload_deleted_at` set); 409 for a running job.
 pub(super) async fn delete_job(
+    _: super::query::NoQuery,
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {

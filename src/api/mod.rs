@@ -465,6 +465,7 @@ pub fn job_json(job: &Job) -> Value {
 }
 
 async fn get_job(
+    _: query::NoQuery,
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
@@ -472,6 +473,7 @@ async fn get_job(
 }
 
 async fn cancel_job(
+    _: query::NoQuery,
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<(StatusCode, Json<Value>), ApiError> {
@@ -513,6 +515,7 @@ pub(super) async fn job_instead(st: &AppState, id: &str) -> Option<String> {
 }
 
 async fn get_certificate(
+    _: query::NoQuery,
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
@@ -529,6 +532,7 @@ async fn get_certificate(
 }
 
 async fn get_portions(
+    _: query::NoQuery,
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {

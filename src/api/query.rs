@@ -35,6 +35,21 @@ impl<S: Send + Sync> FromRequestParts<S> for Params {
     }
 }
 
+/// A route that takes no query parameters: any parameter is a 400 naming it, as on the
+/// routes that take some (a typo such as `DELETE /jobs/{id}?dry_run=1` must not act as if
+/// it meant something).
+#[derive(Debug, Clone, Copy)]
+pub struct NoQuery;
+
+impl<S: Send + Sync> FromRequestParts<S> for NoQuery {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
+        Params::from_request_parts(parts, state).await?.finish()?;
+        Ok(NoQuery)
+    }
+}
+
 impl Params {
     /// Remove and return the one value of `key`. A parameter given more than once is a 400:
     /// which of two values counts would be a guess (one reader takes the first, another the
@@ -109,6 +124,11 @@ impl Params {
             None => Ok(()),
             Some((k, _)) => {
                 let asked = &self.asked;
+                if asked.is_empty() {
+                    return Err(ApiError::BadRequest(format!(
+                        "unknown query parameter `{k}`; this route takes no query parameters"
+                    )));
+                }
                 let hint = crate::certify::config::closest(k, asked)
                     .map_or_else(String::new, |c| format!("did you mean `{c}`? "));
                 Err(ApiError::BadRequest(format!(

@@ -6,6 +6,7 @@ use serde::Serialize;
 use super::CertifyError;
 use super::config::{Config, RepeatedEpisodes};
 use super::policy::{self, PartBound, Side, Statement};
+use super::show::{self, Outward, Toward, lower};
 use crate::bounds;
 use crate::rollout::RolloutSet;
 
@@ -83,31 +84,42 @@ fn return_difference(
     let (ib, i_raw) = policy::return_bound(inc, range, other, quarter)?;
     let split = c_raw[0] - i_raw[0];
     let paired = width * index_paired(cand, inc, side, half)?;
-    let (value, rel, c_side, i_side) = match side {
-        Side::Lower => (split.max(paired), "≥", "lower", "upper"),
-        Side::Upper => (split.min(paired), "≤", "upper", "lower"),
+    let (value, rel, c_side, i_side, toward) = match side {
+        Side::Lower => (split.max(paired), "≥", "lower", "upper", Toward::Down),
+        Side::Upper => (split.min(paired), "≤", "upper", "lower", Toward::Up),
+    };
+    let other_way = match toward {
+        Toward::Down => Toward::Up,
+        Toward::Up => Toward::Down,
     };
     let mut parts = vec![
         PartBound {
             method: format!("candidate_{c_side}"),
             delta: quarter,
             value: c_raw[0],
+            within: None,
         },
         PartBound {
             method: format!("incumbent_{i_side}"),
             delta: quarter,
             value: i_raw[0],
+            within: None,
         },
         PartBound {
             method: "index_paired_betting".into(),
             delta: half,
             value: paired,
+            within: None,
         },
     ];
-    for (who, b, raw) in [("candidate", &cb, c_raw), ("incumbent", &ib, i_raw)] {
+    for (who, its_side, b, raw) in [
+        ("candidate", c_side, &cb, c_raw),
+        ("incumbent", i_side, &ib, i_raw),
+    ] {
         for p in policy::return_parts(b, raw) {
             parts.push(PartBound {
                 method: format!("{who}_{}", p.method),
+                within: Some(format!("{who}_{its_side}")),
                 ..p
             });
         }
@@ -124,15 +136,17 @@ fn return_difference(
         method: DIFFERENCE_METHOD.into(),
         parts,
         meaning: format!(
-            "E[return(candidate)] − E[return(incumbent)] {rel} {value:.2} with probability ≥ {:.4}: the tighter of \
-             (a) the candidate's {c_side} bound ({:.2}) minus the incumbent's {i_side} bound ({:.2}), each at δ/4 = {quarter} \
+            "E[return(candidate)] − E[return(incumbent)] {rel} {} with probability ≥ {}: the tighter of \
+             (a) the candidate's {c_side} bound ({}) minus the incumbent's {i_side} bound ({}), each at δ/4 = {quarter} \
              (Anderson or betting), and (b) the betting bound on the differences of the first {} episodes of each, \
-             paired in the order given ({paired:.2}, at δ/2 = {half}); returns normalized by [{}, {}]; \
+             paired in the order given ({}, at δ/2 = {half}); returns normalized by [{}, {}]; \
              the two samples are independent (not paired by seed)",
-            1.0 - delta,
-            c_raw[0],
-            i_raw[0],
+            Outward(value, 2, toward),
+            lower(1.0 - delta, 4),
+            Outward(c_raw[0], 2, toward),
+            Outward(i_raw[0], 2, other_way),
             cand.len().min(inc.len()),
+            Outward(paired, 2, toward),
             range[0],
             range[1]
         ),
@@ -165,17 +179,22 @@ fn failure_difference(
                 method: "candidate_clopper_pearson_upper".into(),
                 delta: half,
                 value: upper,
+                within: None,
             },
             PartBound {
                 method: "incumbent_clopper_pearson_lower".into(),
                 delta: half,
                 value: lower,
+                within: None,
             },
         ],
         meaning: format!(
-            "P(failure | candidate) − P(failure | incumbent) ≤ {value:.4} with probability ≥ {:.4} \
-             (exact Clopper–Pearson: candidate upper {upper:.4} minus incumbent lower {lower:.4}, each at δ/2 = {half})",
-            1.0 - delta
+            "P(failure | candidate) − P(failure | incumbent) ≤ {} with probability ≥ {} \
+             (exact Clopper–Pearson: candidate upper {} minus incumbent lower {}, each at δ/2 = {half})",
+            show::upper(value, 4),
+            show::lower(1.0 - delta, 4),
+            show::upper(upper, 4),
+            show::lower(lower, 4)
         ),
     })
 }

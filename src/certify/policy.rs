@@ -5,6 +5,7 @@ use serde::Serialize;
 
 use super::CertifyError;
 use super::config::Config;
+use super::show::{Outward, Toward, lower, upper};
 use crate::bounds::{self, MeanBound};
 use crate::rollout::RolloutSet;
 
@@ -52,6 +53,12 @@ pub struct PartBound {
     pub delta: f64,
     /// Its value, in the statement's unit.
     pub value: f64,
+    /// The part this one is inside of, when it is one of the two bounds whose tighter that
+    /// part is (`candidate_lower` is the larger of `candidate_anderson` and
+    /// `candidate_betting`, each at half its δ); absent for a part the statement combines
+    /// directly. The parts without `within` are those whose δ's add up to the statement's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub within: Option<String>,
 }
 
 /// The certificate's `policy` section.
@@ -150,11 +157,13 @@ pub fn return_parts(b: &MeanBound, raw: [f64; 3]) -> Vec<PartBound> {
             method: "anderson".into(),
             delta: b.part_delta,
             value: raw[1],
+            within: None,
         },
         PartBound {
             method: "betting".into(),
             delta: b.part_delta,
             value: raw[2],
+            within: None,
         },
     ]
 }
@@ -167,10 +176,11 @@ fn return_statement(
     delta: f64,
 ) -> Result<Statement, CertifyError> {
     let (b, raw) = return_bound(u, range, side, delta)?;
-    let (rel, pick) = match side {
-        Side::Lower => ("≥", "larger"),
-        Side::Upper => ("≤", "smaller"),
+    let (rel, pick, toward) = match side {
+        Side::Lower => ("≥", "larger", Toward::Down),
+        Side::Upper => ("≤", "smaller", Toward::Up),
     };
+    let shown = |x: f64| Outward(x, 2, toward);
     Ok(Statement {
         value: raw[0],
         empirical: mean_return,
@@ -183,12 +193,12 @@ fn return_statement(
         method: RETURN_METHOD.into(),
         parts: return_parts(&b, raw),
         meaning: format!(
-            "E[return] {rel} {:.2} with probability ≥ {:.4}: the {pick} of Anderson's DKW bound ({:.2}) \
-             and the hedged-capital betting bound ({:.2}), each at δ/2 = {}, on returns normalized by [{}, {}]",
-            raw[0],
-            1.0 - delta,
-            raw[1],
-            raw[2],
+            "E[return] {rel} {} with probability ≥ {}: the {pick} of Anderson's DKW bound ({}) \
+             and the hedged-capital betting bound ({}), each at δ/2 = {}, on returns normalized by [{}, {}]",
+            shown(raw[0]),
+            lower(1.0 - delta, 4),
+            shown(raw[1]),
+            shown(raw[2]),
             b.part_delta,
             range[0],
             range[1]
@@ -211,8 +221,9 @@ fn failure_statement(failures: usize, n: usize, delta: f64) -> Result<Statement,
         method: "clopper_pearson".into(),
         parts: Vec::new(),
         meaning: format!(
-            "P(failure) ≤ {cp:.4} with probability ≥ {:.4} (exact Clopper–Pearson)",
-            1.0 - delta
+            "P(failure) ≤ {} with probability ≥ {} (exact Clopper–Pearson)",
+            upper(cp, 4),
+            lower(1.0 - delta, 4)
         ),
     })
 }
@@ -245,10 +256,11 @@ fn cvar_statement(
         method: "dkw_cvar".into(),
         parts: Vec::new(),
         meaning: format!(
-            "the mean of the worst {:.0} % of normalized losses is ≤ {cvar:.4} (mean return in that tail ≥ {:.2}) with probability ≥ {:.4}",
+            "the mean of the worst {:.0} % of normalized losses is ≤ {} (mean return in that tail ≥ {}) with probability ≥ {}",
             alpha * 100.0,
-            hi - width * cvar,
-            1.0 - delta
+            upper(cvar, 4),
+            lower(hi - width * cvar, 2),
+            lower(1.0 - delta, 4)
         ),
     })
 }

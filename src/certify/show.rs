@@ -36,9 +36,129 @@ pub fn shortest(x: f64) -> String {
     }
 }
 
+/// The direction a shown number is rounded in, so that the text never states more than the
+/// certificate: an upper bound up, a lower bound and a confidence down.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Toward {
+    /// Round up (an upper bound: `≤ 0.14102` for 0.141016…).
+    Up,
+    /// Round down (a lower bound, a confidence: `≥ 0.989` for 0.98999…).
+    Down,
+}
+
+impl Toward {
+    fn round(self, x: f64) -> f64 {
+        match self {
+            Toward::Up => x.ceil(),
+            Toward::Down => x.floor(),
+        }
+    }
+
+    /// Whether `shown` (the number the text says) lies on this side of `x`, or on it.
+    fn holds(self, shown: f64, x: f64) -> bool {
+        match self {
+            Toward::Up => shown >= x,
+            Toward::Down => shown <= x,
+        }
+    }
+
+    /// One step of `unit` further this way.
+    fn step(self, unit: f64) -> f64 {
+        match self {
+            Toward::Up => unit,
+            Toward::Down => -unit,
+        }
+    }
+}
+
+/// A bound or a confidence shown with `.1` decimals rounded [`Toward`] its safe side, in
+/// scientific notation (three decimals of the mantissa, rounded the same way) where [`Fixed`]
+/// would use it. For decimals d, the shown value is ⌈x·10^d⌉/10^d (up) or ⌊x·10^d⌋/10^d
+/// (down): less than 10^−d from x, and never on the unsafe side of it (checked on the shown
+/// number itself, since the product x·10^d is rounded).
+pub struct Outward(pub f64, pub usize, pub Toward);
+
+/// An upper bound `x` with `decimals` decimals, rounded up ([`Outward`]).
+pub fn upper(x: f64, decimals: usize) -> Outward {
+    Outward(x, decimals, Toward::Up)
+}
+
+/// A lower bound or a confidence `x` with `decimals` decimals, rounded down ([`Outward`]).
+pub fn lower(x: f64, decimals: usize) -> Outward {
+    Outward(x, decimals, Toward::Down)
+}
+
+impl fmt::Display for Outward {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let Outward(x, decimals, toward) = *self;
+        let decimals = decimals.min(17);
+        let smallest = 0.5 * 10f64.powi(-(decimals as i32));
+        if !x.is_finite() || x == 0.0 {
+            return f.pad(&format!("{x:.decimals$}"));
+        }
+        // The products below are rounded; one step more where that put the shown number on
+        // the wrong side of x (the shown text parses back to exactly the number compared).
+        if x.abs() >= 1e9 || x.abs() < smallest {
+            let e = x.abs().log10().floor() as i32;
+            let mut m = toward.round(x / 10f64.powi(e) * 1e3);
+            let text = loop {
+                let (mut mm, mut ee) = (m / 1e3, e);
+                if mm.abs() >= 10.0 {
+                    (mm, ee) = (mm / 10.0, e + 1);
+                }
+                let text = format!("{mm:.3}e{ee}");
+                match text.parse::<f64>() {
+                    Ok(shown) if !toward.holds(shown, x) => m += toward.step(1.0),
+                    _ => break text,
+                }
+            };
+            return f.pad(&text);
+        }
+        let scale = 10f64.powi(decimals as i32);
+        let mut k = toward.round(x * scale);
+        while !toward.holds(k / scale, x) {
+            k += toward.step(1.0);
+        }
+        f.pad(&format!("{:.decimals$}", k / scale))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A bound shown rounded never lies on the unsafe side of the stated one: upper bounds
+    /// round up, lower bounds and confidences down, at any magnitude (fixed decimals or
+    /// scientific notation), and a value already at the shown precision is unchanged.
+    #[test]
+    fn outward_rounding_never_states_more_than_the_value() {
+        assert_eq!(lower(0.989_999_999_999, 3).to_string(), "0.989");
+        assert_eq!(upper(0.141_016_188, 5).to_string(), "0.14102");
+        assert_eq!(upper(0.141_014, 5).to_string(), "0.14102");
+        assert_eq!(lower(0.141_019, 5).to_string(), "0.14101");
+        assert_eq!(lower(0.975, 3).to_string(), "0.975");
+        assert_eq!(upper(0.5, 4).to_string(), "0.5000");
+        assert_eq!(lower(-12.341, 2).to_string(), "-12.35");
+        assert_eq!(upper(-12.349, 2).to_string(), "-12.34");
+        assert_eq!(lower(9.999_999_999_999_766e-5, 3).to_string(), "9.999e-5");
+        assert_eq!(upper(9.999_6e-5, 3).to_string(), "1.000e-4");
+        assert_eq!(upper(2.500_01e12, 1).to_string(), "2.501e12");
+        assert_eq!(lower(-2.500_01e12, 1).to_string(), "-2.501e12");
+        assert_eq!(format!("{:>8}", upper(3.21, 1)), "     3.3");
+        assert_eq!(upper(0.0, 3).to_string(), "0.000");
+        // Against the value itself, over many magnitudes and both signs.
+        let mut x = 1.234_567_891e-7_f64;
+        while x < 1e12 {
+            for v in [x, -x] {
+                for d in [1, 3, 5] {
+                    let up: f64 = upper(v, d).to_string().parse().unwrap();
+                    let down: f64 = lower(v, d).to_string().parse().unwrap();
+                    assert!(up >= v && down <= v, "{v} at {d}: {up} / {down}");
+                }
+            }
+            x *= 7.3;
+        }
+    }
 
     /// Numbers print with their decimals between what those decimals show and 10⁹, and in
     /// scientific notation outside, padded to the width asked either way.

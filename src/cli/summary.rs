@@ -6,7 +6,7 @@ use super::CertifyArgs;
 use crate::certify::Certificate;
 use crate::certify::comparison::ComparisonCertificate;
 use crate::certify::policy::Statement;
-use crate::certify::show::{Fixed, raw, shortest};
+use crate::certify::show::{Fixed, lower, raw, shortest, upper};
 
 /// The serialized (lower-case) name of a config enum value.
 fn name<T: serde::Serialize>(v: &T) -> String {
@@ -52,10 +52,10 @@ fn comparison_lines(s: &mut String, cmp: &ComparisonCertificate, incumbent_id: O
         (Some(lo), Some(hi)) => {
             let _ = writeln!(
                 s,
-                "  return difference           ≥ {}, ≤ {}   (two statements, each at confidence {:.4}; {})",
-                Fixed(lo.value, 2),
-                Fixed(hi.value, 2),
-                lo.confidence,
+                "  return difference           ≥ {}, ≤ {}   (two statements, each at confidence {}; {})",
+                lower(lo.value, 2),
+                upper(hi.value, 2),
+                lower(lo.confidence, 4),
                 lo.method
             );
         }
@@ -69,8 +69,11 @@ fn comparison_lines(s: &mut String, cmp: &ComparisonCertificate, incumbent_id: O
     let f = &cmp.failure_rate_difference_upper_bound;
     let _ = writeln!(
         s,
-        "  failure-rate difference     ≤ {:.4}   (empirical {:.4}; {}, confidence {:.4})",
-        f.value, f.empirical, f.method, f.confidence
+        "  failure-rate difference     ≤ {}   (empirical {:.4}; {}, confidence {})",
+        upper(f.value, 4),
+        f.empirical,
+        f.method,
+        lower(f.confidence, 4)
     );
 }
 
@@ -149,11 +152,11 @@ fn value_lines(s: &mut String, cert: &Certificate) {
     let clip = c.loss.clip.unwrap_or(1.0);
     let _ = writeln!(
         s,
-        "value    L(ρ) ≤ {:.5} ({} raw, clip C = {}) with probability ≥ {:.3}, method {}, unit {}{}",
-        v.bound,
-        raw(v.bound_raw),
+        "value    L(ρ) ≤ {} ({} raw, clip C = {}) with probability ≥ {}, method {}, unit {}{}",
+        upper(v.bound, 5),
+        upper(v.bound_raw, 1),
         shortest(clip),
-        v.confidence,
+        lower(v.confidence, 3),
         v.method,
         name(&c.sample_unit),
         if c.sample_unit == crate::certify::config::SampleUnit::Transition {
@@ -165,8 +168,8 @@ fn value_lines(s: &mut String, cert: &Certificate) {
     let _ = writeln!(
         s,
         "         by unit: episode {} raw, transition {} raw{}{}",
-        raw(v.by_unit.episode * clip),
-        raw(v.by_unit.transition * clip),
+        upper(v.by_unit.episode * clip, 1),
+        upper(v.by_unit.transition * clip, 1),
         v.train
             .map(|t| format!("; train {} raw", raw(t * clip)))
             .unwrap_or_default(),
@@ -180,7 +183,7 @@ fn value_lines(s: &mut String, cert: &Certificate) {
             "  {} {:<9} {:>10} raw  (δ {:.2e}, δ_mc {:.2e}, n {}, empirical {} raw)",
             if k.chosen { "*" } else { " " },
             k.method,
-            raw(k.bound_raw),
+            upper(k.bound_raw, 1),
             k.delta,
             k.delta_mc,
             k.n,
@@ -197,7 +200,7 @@ fn value_lines(s: &mut String, cert: &Certificate) {
             p.n_bound,
             p.kl,
             p.epsilon,
-            raw(p.b_t * clip)
+            upper(p.b_t * clip, 1)
         );
     }
     let pl = &v.planning;
@@ -221,12 +224,12 @@ fn value_lines(s: &mut String, cert: &Certificate) {
 fn baseline_line(s: &mut String, cert: &Certificate) {
     let c = &cert.config;
     let b = &cert.baselines;
-    let mut line = format!("baseline constant {} raw", raw(b.constant.bound_raw));
+    let mut line = format!("baseline constant {} raw", upper(b.constant.bound_raw, 1));
     if let Some(x) = &b.nr_i {
-        line += &format!(", NR-I {} raw", raw(x.bound_raw));
+        line += &format!(", NR-I {} raw", upper(x.bound_raw, 1));
     }
     if let Some(x) = &b.nr_ni {
-        line += &format!(", NR-NI {} raw", raw(x.bound_raw));
+        line += &format!(", NR-NI {} raw", upper(x.bound_raw, 1));
     }
     let networks = b.nr_i.is_some() || b.nr_ni.is_some();
     let statements = match networks {
@@ -258,18 +261,25 @@ fn policy_lines(s: &mut String, cert: &Certificate) {
     let f = &p.failure_rate_upper_bound;
     let _ = writeln!(
         s,
-        "  failure rate                ≤ {:.4}   ({} of {} episodes: {}; {}, confidence {:.4})",
-        f.value, p.failures, p.episodes, p.failure_definition, f.method, f.confidence
+        "  failure rate                ≤ {}   ({} of {} episodes: {}; {}, confidence {})",
+        upper(f.value, 4),
+        p.failures,
+        p.episodes,
+        p.failure_definition,
+        f.method,
+        lower(f.confidence, 4)
     );
     match (&p.return_lower_bound, &p.return_upper_bound) {
         (Some(lo), Some(hi)) => {
-            for (what, rel, r) in [("≥", "lower", lo), ("≤", "upper", hi)] {
+            for (what, rel, r, shown) in [
+                ("≥", "lower", lo, lower(lo.value, 2)),
+                ("≤", "upper", hi, upper(hi.value, 2)),
+            ] {
                 let _ = writeln!(
                     s,
-                    "  expected return             {what} {}   ({rel}: {}, confidence {:.4}{})",
-                    Fixed(r.value, 2),
+                    "  expected return             {what} {shown}   ({rel}: {}, confidence {}{})",
                     r.method,
-                    r.confidence,
+                    lower(r.confidence, 4),
                     parts(r)
                 );
             }
@@ -284,12 +294,12 @@ fn policy_lines(s: &mut String, cert: &Certificate) {
     if let Some(cv) = &p.cvar_upper_bound {
         let _ = writeln!(
             s,
-            "  CVaR_{} of normalized loss  ≤ {:.4}   (empirical {:.4}; {}, confidence {:.4})",
+            "  CVaR_{} of normalized loss  ≤ {}   (empirical {:.4}; {}, confidence {})",
             cv.alpha.unwrap_or_default(),
-            cv.value,
+            upper(cv.value, 4),
             cv.empirical,
             cv.method,
-            cv.confidence
+            lower(cv.confidence, 4)
         );
     }
 }

@@ -177,29 +177,47 @@ where
     .await
 }
 
+/// The PAC-Bayes chains a certificate reports statement by statement, each once, by name
+/// (`recursive`, `nr-i`, `nr-ni`): every candidate chain of a selection (the chosen one or
+/// not), and the headline's chain when it was not selected among candidates. The fixed
+/// predictors (`holdout`, `constant`) make one test-set statement and have no portions.
+fn fitted_chains(
+    cert: &Certificate,
+) -> impl Iterator<Item = (String, &[crate::certify::value::PortionReport])> {
+    let vr = &cert.value_risk;
+    let headline = vr.method.to_string();
+    let candidates = vr
+        .candidates
+        .iter()
+        .filter(|c| !c.portions.is_empty())
+        .map(|c| (c.method.to_string(), c.portions.as_slice()));
+    let unselected = !vr.portions.is_empty() && !vr.candidates.iter().any(|c| c.method == headline);
+    let headline = unselected.then_some((headline, vr.portions.as_slice()));
+    candidates.chain(headline)
+}
+
 /// The stored form of a finished certificate: ids set, per-portion rows extracted.
 fn record(job_id: &str, mut cert: Certificate) -> Result<CertificateRecord, serde_json::Error> {
     let id = store::new_id();
     cert.id = Some(id.clone());
     cert.job_id = Some(job_id.to_string());
     let meta = |k: &str| store::metadata_label(&cert.input.metadata, k);
-    let chain = cert.value_risk.method.to_string();
-    let portions = cert
-        .value_risk
-        .portions
-        .iter()
-        .map(|p| PortionRow {
-            chain: chain.clone(),
-            index: p.index as i64,
-            episodes: [p.episodes[0] as i64, p.episodes[1] as i64],
-            n_train: p.n_train as i64,
-            n_bound: p.n_bound as i64,
-            kl: p.kl,
-            epsilon: p.epsilon,
-            e_t: p.e_t,
-            b_t: p.b_t,
-            train_loss: Some(p.train_loss).filter(|v| v.is_finite()),
-            seconds: Some(p.seconds),
+    let method = cert.value_risk.method.to_string();
+    let portions = fitted_chains(&cert)
+        .flat_map(|(chain, portions)| {
+            portions.iter().map(move |p| PortionRow {
+                chain: chain.clone(),
+                index: p.index as i64,
+                episodes: [p.episodes[0] as i64, p.episodes[1] as i64],
+                n_train: p.n_train as i64,
+                n_bound: p.n_bound as i64,
+                kl: p.kl,
+                epsilon: p.epsilon,
+                e_t: p.e_t,
+                b_t: p.b_t,
+                train_loss: Some(p.train_loss).filter(|v| v.is_finite()),
+                seconds: Some(p.seconds),
+            })
         })
         .collect();
     Ok(CertificateRecord {
@@ -208,7 +226,7 @@ fn record(job_id: &str, mut cert: Certificate) -> Result<CertificateRecord, serd
         created_at: store::now_ms(),
         policy_id: meta("policy_id"),
         env_id: meta("env_id"),
-        method: chain,
+        method,
         bound: cert.value_risk.bound,
         bound_raw: cert.value_risk.bound_raw,
         body: serde_json::to_string(&cert)?,

@@ -33,6 +33,30 @@ fn retry_and_delete_over_http() {
     let done = wait_terminal(&srv.url, &first, Duration::from_secs(180));
     assert_eq!(done["status"], "succeeded", "{done}");
 
+    // A route that takes no query parameters refuses one (a typo such as `dry_run` must
+    // not delete or retry as if it meant something), and one given twice, changing nothing.
+    for (method, path, template) in [
+        ("DELETE", format!("/jobs/{first}"), "/jobs/{id}"),
+        ("POST", format!("/jobs/{first}/retry"), "/jobs/{id}/retry"),
+        ("POST", format!("/jobs/{first}/cancel"), "/jobs/{id}/cancel"),
+        ("GET", format!("/jobs/{first}"), "/jobs/{id}"),
+    ] {
+        for query in ["dry_run=1", "a=1&a=2"] {
+            let a = http(&srv.url, method, &format!("{path}?{query}"), &[], b"");
+            assert_eq!(a.status, 400, "{method} {path}?{query}");
+            check(method, template, &a);
+            let detail = a.json()["detail"].as_str().unwrap().to_string();
+            assert!(
+                detail.contains("this route takes no query parameters"),
+                "{detail}"
+            );
+        }
+    }
+    let untouched = get_json(&srv.url, &format!("/jobs/{first}"), 200);
+    assert!(untouched["upload_deleted_at"].is_null(), "{untouched}");
+    let listed = get_json(&srv.url, "/jobs", 200);
+    assert_eq!(listed["items"].as_array().unwrap().len(), 1, "{listed}");
+
     let key = [("Idempotency-Key", "retry-1")];
     let r = http(&srv.url, "POST", &format!("/jobs/{first}/retry"), &key, b"");
     assert_eq!(r.status, 202, "{}", String::from_utf8_lossy(&r.body));

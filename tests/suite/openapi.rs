@@ -212,8 +212,9 @@ fn document_is_well_formed() {
             )),
         }
 
-        // Responses: present; 401 on every secured route, 403 on the write routes; errors are
-        // problem+json (412 is a Verdict); 401 has WWW-Authenticate, 503 Retry-After.
+        // Responses: present; 401 and 403 on every secured route (a metrics token opens
+        // none of them, and a read token no write route); errors are problem+json (412 is a
+        // Verdict); 401 has WWW-Authenticate, 503 Retry-After.
         let Some(responses) = op["responses"].as_object().filter(|r| !r.is_empty()) else {
             problems.push(format!("{what}: no responses"));
             continue;
@@ -221,13 +222,11 @@ fn document_is_well_formed() {
         if !public && !responses.contains_key("401") {
             problems.push(format!("{what}: no 401 although the route needs a token"));
         }
-        let write = (method == "POST" || method == "DELETE") && path != "/gate/flagger";
         let has_403 = responses.contains_key("403");
-        // Any POST may also be 403 for a cross-site Origin; the write routes must say 403.
-        let may_403 = write || method == "POST";
-        if (write && !has_403) || (has_403 && !may_403) {
+        if has_403 == public {
             problems.push(format!(
-                "{what}: 403 declared: {has_403}, write route: {write}"
+                "{what}: 403 declared: {has_403}, needs a token: {}",
+                !public
             ));
         }
         for (status, r) in responses {

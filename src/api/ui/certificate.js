@@ -85,7 +85,8 @@
     }) };
   }
 
-  /** Chains → portions: the stored rows (the headline's chain) and each candidate chain. */
+  /** Chains → portions: each candidate chain and the headline's, then the stored rows (every
+   *  fitted chain) in their place. */
   function chains(c, stored) {
     const by = new Map();
     for (const k of c.value_risk.candidates || []) if (Array.isArray(k.portions) && k.portions.length) by.set(k.method, k.portions);

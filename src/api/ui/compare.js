@@ -88,12 +88,15 @@
     return path === 'incumbent_id' ? RC.certLink(String(v)) : h('span', { data: { field: path } }, String(v));
   }
 
-  /** The B_t curve to overlay: the stored rows of the headline chain, else a chain candidate. */
+  /** The B_t curve to overlay: one chain (the headline's, else recursive, else the first) of
+   *  the stored rows, which hold every fitted chain, else of the certificate's candidates. */
   function curve(c, stored) {
-    if (stored.length) return stored;
-    const chains = (c.value_risk.candidates || []).filter(x => Array.isArray(x.portions) && x.portions.length);
-    const k = chains.find(x => x.method === 'recursive') || chains[0];
-    return k ? k.portions.map(p => Object.assign({ chain: k.method }, p)) : [];
+    const rows = stored.length ? stored : (c.value_risk.candidates || [])
+      .filter(x => Array.isArray(x.portions) && x.portions.length)
+      .flatMap(k => k.portions.map(p => Object.assign({ chain: k.method }, p)));
+    const names = [...new Set(rows.map(p => p.chain))];
+    const pick = [c.value_risk.method, 'recursive'].find(n => names.includes(n)) || names[0];
+    return rows.filter(p => p.chain === pick);
   }
 
   RC.page('compare', /^\/ui\/compare$/, async (main, _m, params) => {

@@ -669,10 +669,10 @@ fn union_text(config: &Config, candidates: &[Candidate], head: &Headline) -> Str
         .map(|c| format!("{} (δ {:.3e}, δ_mc {:.3e})", c.method, c.delta, c.delta_mc))
         .collect();
     format!(
-        "the headline is the smallest of {} candidates stated at shares of the budget fixed before any bound data was seen: {}; together they use at most δ = {d} and δ_mc = {dm}, so all hold at once with probability ≥ {:.4}. by_unit, last_portion and the baselines are separate statements at their own δ",
+        "the headline is the smallest of {} candidates stated at shares of the budget fixed before any bound data was seen: {}; together they use at most δ = {d} and δ_mc = {dm}, so all hold at once with probability ≥ {}. by_unit, last_portion and the baselines are separate statements at their own δ",
         candidates.len(),
         parts.join(", "),
-        1.0 - d - dm
+        super::show::lower(1.0 - d - dm, 4)
     )
 }
 
@@ -733,9 +733,14 @@ fn notes_for(
             .train
             .is_some_and(|t| t >= ZERO_PREDICTOR_SHARE * zero_loss)
     {
+        let train = head.train.unwrap_or(f64::NAN);
+        let how = if train > zero_loss {
+            "is above the loss of predicting zero"
+        } else {
+            "is within 10 % of the loss of predicting zero"
+        };
         notes.push(format!(
-            "the headline predictor's training loss {:.4} is within 10 % of predicting zero ({zero_loss:.4}): this recipe does no better than predicting zero",
-            head.train.unwrap_or(f64::NAN)
+            "the headline predictor's training loss {train:.4} {how} ({zero_loss:.4}): this recipe does no better than predicting zero"
         ));
     }
     notes

@@ -83,7 +83,18 @@ pub(super) fn plan(p: PlanInputs<'_>) -> Result<Planning, CertifyError> {
         episodes_needed,
     };
     let options = lever_options(&p, &goal, suggested_clip)?;
-    let (levers, advice) = kept_levers(options, p.bound * p.clip, episodes_needed);
+    let best_raw = options.first().map_or(f64::INFINITY, |o| o.1);
+    let now_raw = p.bound * p.clip;
+    let (levers, mut advice) = kept_levers(options, now_raw, episodes_needed);
+    if levers.is_empty() {
+        advice.push(format!(
+            "no lever moves the bound: twice the episodes, half the measured loss or a smaller clip each leave it at ≈ {} raw or more, against today's {} raw; even a perfect predictor's bound at n = {} is {} raw, so each statement has too few units: make fewer statements (fewer stages, or method=select) or collect many more episodes",
+            Fixed(best_raw, 0),
+            Fixed(now_raw, 0),
+            p.n,
+            Fixed(floor * p.clip, 0)
+        ));
+    }
     Ok(Planning {
         episodes: p.episodes,
         n: p.n,
@@ -170,9 +181,11 @@ fn lever_options(
     Ok(options)
 }
 
-/// The levers worth naming, from `options` (best first) against today's bound `now_raw`: the
-/// best one, every one that gains at least [`LEVER_MIN_GAIN`], and a better network whenever
-/// no number of episodes reaches the target. Returns their names and their advice.
+/// The levers worth naming, from `options` (best first) against today's bound `now_raw`: of
+/// those that would lower it at all, the best one, every one that gains at least
+/// [`LEVER_MIN_GAIN`], and a better network whenever no number of episodes reaches the
+/// target. None when no lever lowers the bound (a chain on so few units that even its best
+/// lever leaves it at the trivial 1·C). Returns their names and their advice.
 fn kept_levers(
     options: Vec<Lever>,
     now_raw: f64,
@@ -182,10 +195,10 @@ fn kept_levers(
     let mut advice = Vec::new();
     for (i, (lever, raw, text)) in options.into_iter().enumerate() {
         let gain = (now_raw - raw) / now_raw.max(f64::MIN_POSITIVE);
-        if i == 0
+        let named = i == 0
             || gain >= LEVER_MIN_GAIN
-            || (lever == "better_network" && episodes_needed.is_none())
-        {
+            || (lever == "better_network" && episodes_needed.is_none());
+        if gain > 0.0 && named {
             levers.push(lever);
             advice.push(text);
         }
@@ -213,6 +226,23 @@ fn round_up_2_significant(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A lever is named only if it would lower the bound: at the trivial bound (every option
+    /// predicting 1·C) none is, though the best one would otherwise always be named.
+    #[test]
+    fn only_levers_that_lower_the_bound_are_named() {
+        let lever = |name, raw: f64| (name, raw, format!("{name} {raw}"));
+        let stuck = vec![lever("more_episodes", 5e5), lever("better_network", 5e5)];
+        assert_eq!(kept_levers(stuck, 5e5, None), (vec![], vec![]));
+        let helps = vec![
+            lever("more_episodes", 3e5),
+            lever("smaller_clip", 4.8e5),
+            lever("better_network", 4.9e5),
+        ];
+        let (named, advice) = kept_levers(helps, 5e5, None);
+        assert_eq!(named, ["more_episodes", "better_network"]);
+        assert_eq!(advice.len(), 2);
+    }
 
     /// A perfect predictor's test-set floor is 1 − δ^{1/n}, and the episodes needed for a
     /// target shrink the floor to it (floor(s·n) at the returned scale ≤ target).

@@ -495,3 +495,62 @@ fn cancel_running_job_and_bad_settings() {
         );
     }
 }
+
+/// `GET /certificates/{id}/portions` holds the statements of every chain the job fitted:
+/// under the default selection each chain candidate's (the chosen one or not), `chain`
+/// naming it, row for row as the certificate states them. (The list held the headline's
+/// chain alone, and so was empty whenever a fixed predictor was the headline.)
+#[test]
+fn portions_list_every_fitted_chain() {
+    let dir = temp_dir("portions");
+    let srv = Server::start(&dir, &[]);
+    let a = http(
+        &srv.url,
+        "POST",
+        "/jobs?loss.clip=100&stages=2&train.epochs=1&model.hidden=16,16&baselines=false",
+        &[("Content-Type", "application/x-ndjson")],
+        &tiny_rollouts(11),
+    );
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(120));
+    assert_eq!(done["status"], "succeeded", "{done}");
+    let cid = done["certificate_id"].as_str().unwrap();
+    let cert = get_json(&srv.url, &format!("/certificates/{cid}"), 200);
+    assert_eq!(cert["config"]["method"], "select", "{}", cert["config"]);
+    let a = http(
+        &srv.url,
+        "GET",
+        &format!("/certificates/{cid}/portions"),
+        &[],
+        b"",
+    );
+    check("GET", "/certificates/{id}/portions", &a);
+    let rows = a.json()["items"].as_array().unwrap().clone();
+    let chains: Vec<&Value> = cert["value_risk"]["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|c| c["portions"].as_array().is_some_and(|p| !p.is_empty()))
+        .collect();
+    assert!(
+        chains.len() >= 2,
+        "recursive and nr-i: {}",
+        cert["value_risk"]
+    );
+    let mut expected = 0;
+    for c in &chains {
+        let name = c["method"].as_str().unwrap();
+        let stored: Vec<&Value> = rows.iter().filter(|r| r["chain"] == name).collect();
+        let stated = c["portions"].as_array().unwrap();
+        assert_eq!(stored.len(), stated.len(), "{name}: {rows:?}");
+        for (r, s) in stored.iter().zip(stated) {
+            assert_eq!(
+                (&r["index"], &r["b_t"], &r["kl"]),
+                (&s["index"], &s["b_t"], &s["kl"])
+            );
+        }
+        expected += stated.len();
+    }
+    assert_eq!(rows.len(), expected, "{rows:?}");
+}
