@@ -19,31 +19,69 @@ pub struct BenchArgs {
     /// shipped example).
     #[arg(long)]
     pub file: Option<PathBuf>,
-    /// Test rollouts for `certify` (default: the fixture's test.jsonl.gz beside `--file`).
+    /// Test rollouts for `certify` and `scaling` (default: the test file beside `--file`:
+    /// `test.jsonl.gz`, or `NAME-test.jsonl.gz` beside `NAME-validation.jsonl.gz`).
     #[arg(long)]
     pub test: Option<PathBuf>,
-    /// Repetitions of `ingest` (the best and the median are reported).
-    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u64).range(1..))]
-    pub repeat: u64,
-    /// Extra settings for every `certify` configuration (e.g. `--set time_limit=1000`).
+    /// Repetitions of `ingest`, 1 to 1,000 (the best and the median are reported; default 5).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=MAX_RUNS))]
+    pub repeat: Option<u64>,
+    /// Extra settings for every `certify` or `scaling` run (e.g. `--set time_limit=1000`).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub sets: Vec<String>,
-    /// Seeds per `certify` configuration.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
-    pub seeds: u64,
-    /// Threads of each `certify` run (default: every core this process may use); the
-    /// certificates are the same at any value.
+    /// Seeds per `certify` configuration, 1 to 1,000 (default 1).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=MAX_RUNS))]
+    pub seeds: Option<u64>,
+    /// Threads of each `certify` or `scaling` run (default: every core this process may
+    /// use); the certificates are the same at any value.
     #[arg(long, value_name = "N", value_parser = super::parse_threads)]
     pub threads: Option<u16>,
     /// Episode counts of `scaling` (comma-separated), each from 1 to 10,000 (the repeated
-    /// file is written to the temporary directory first).
-    #[arg(long, value_delimiter = ',', default_value = "100,400,1000",
+    /// file is written to the temporary directory first; default 100,400,1000).
+    #[arg(long, value_delimiter = ',',
           value_parser = clap::value_parser!(u64).range(1..=scaling::MAX_EPISODES))]
-    pub episodes: Vec<u64>,
+    pub episodes: Option<Vec<u64>>,
+}
+
+/// The most `--repeat` and `--seeds` take: each is a whole run, so more would be hours, not
+/// a better measurement.
+const MAX_RUNS: u64 = 1_000;
+
+/// The episode counts of `scaling` without `--episodes`.
+const DEFAULT_EPISODES: [u64; 3] = [100, 400, 1000];
+
+impl BenchArgs {
+    /// A flag given for a benchmark that does not read it is an error naming the ones that
+    /// do, rather than a run that silently measured something else.
+    fn check_flags(&self) -> Result<(), String> {
+        use BenchKind::{Certify, Ingest, Scaling};
+        let given: [(&str, bool, &[BenchKind]); 6] = [
+            ("--test", self.test.is_some(), &[Certify, Scaling]),
+            ("--repeat", self.repeat.is_some(), &[Ingest]),
+            ("--set", !self.sets.is_empty(), &[Certify, Scaling]),
+            ("--seeds", self.seeds.is_some(), &[Certify]),
+            ("--threads", self.threads.is_some(), &[Certify, Scaling]),
+            ("--episodes", self.episodes.is_some(), &[Scaling]),
+        ];
+        for (flag, set, readers) in given {
+            if set && !readers.contains(&self.what) {
+                let names: Vec<String> = readers
+                    .iter()
+                    .map(|k| format!("bench {}", k.name()))
+                    .collect();
+                return Err(format!(
+                    "bench {} does not read {flag}; {} does (leave {flag} out, or run that benchmark)",
+                    self.what.name(),
+                    names.join(" and ")
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Benchmarks.
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum BenchKind {
     /// Parse + validate + hash: MB/s of decompressed JSON and peak memory.
     Ingest,
@@ -52,9 +90,22 @@ pub enum BenchKind {
     Certify,
     /// `riskcert certify` with its defaults (clip 5e5, `--set` settings added) on the
     /// rollouts repeated to each of `--episodes` episodes (each copy's first observation
-    /// shifted so no two episodes are equal), written to a temporary directory: wall and CPU
-    /// time, peak RSS and time per episode, parsing included.
+    /// moved by a few units in the last place of its f32 and its seed dropped, so no two
+    /// episodes are equal), written to a new private temporary directory that is removed
+    /// at the end (also on an error, Ctrl-C or SIGTERM): wall and CPU time, peak RSS and time
+    /// per episode, parsing included.
     Scaling,
+}
+
+impl BenchKind {
+    /// The name on the command line.
+    fn name(self) -> &'static str {
+        match self {
+            BenchKind::Ingest => "ingest",
+            BenchKind::Certify => "certify",
+            BenchKind::Scaling => "scaling",
+        }
+    }
 }
 
 /// The default benchmark input.
@@ -103,9 +154,10 @@ fn ingest_input_kind(bytes: &[u8]) -> (&'static str, &'static str) {
 
 /// Run a benchmark and print its report.
 pub fn run(args: &BenchArgs) -> Result<(), String> {
+    args.check_flags()?;
     let path = args.file.clone().unwrap_or_else(default_file);
     match args.what {
-        BenchKind::Ingest => bench_ingest(&path, args.repeat as usize),
+        BenchKind::Ingest => bench_ingest(&path, args.repeat.unwrap_or(5) as usize),
         BenchKind::Certify => bench_certify(&path, args),
         BenchKind::Scaling => scaling::run(&path, args),
     }
@@ -119,8 +171,7 @@ fn bench_ingest(path: &Path, repeat: usize) -> Result<(), String> {
     let mut steps = 0;
     for _ in 0..repeat {
         let t = Instant::now();
-        let set = ingest::read_reader(std::fs::File::open(path).map_err(|e| e.to_string())?)
-            .map_err(|e| e.to_string())?;
+        let set = ingest::read_path(path).map_err(|e| format!("{}: {e}", path.display()))?;
         times.push(t.elapsed().as_secs_f64());
         steps = set.steps();
     }
@@ -143,13 +194,27 @@ fn bench_ingest(path: &Path, repeat: usize) -> Result<(), String> {
     Ok(())
 }
 
-/// The test rollouts: `--test` (which must exist), else `test.jsonl.gz` beside `path` when
-/// there is one.
+/// The test rollouts: `--test` (which must be a file), else the test file beside `path`
+/// when there is one: `NAME-test.jsonl.gz` beside `NAME-validation.jsonl.gz` (the shipped
+/// example), else `test.jsonl.gz` (the fixture).
 fn test_file(args: &BenchArgs, path: &Path) -> Result<Option<PathBuf>, String> {
     match &args.test {
+        Some(t) if t.is_dir() => Err(format!("--test {}: a directory, not a file", t.display())),
         Some(t) if !t.is_file() => Err(format!("--test {}: no such file", t.display())),
         Some(t) => Ok(Some(t.clone())),
-        None => Ok(Some(path.with_file_name("test.jsonl.gz")).filter(|t| t.is_file())),
+        None => {
+            let name = path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .unwrap_or_default();
+            let beside = name
+                .contains("validation")
+                .then(|| path.with_file_name(name.replacen("validation", "test", 1)));
+            Ok(beside
+                .into_iter()
+                .chain([path.with_file_name("test.jsonl.gz")])
+                .find(|t| t.is_file() && t != path))
+        }
     }
 }
 
@@ -236,7 +301,7 @@ fn bench_certify(path: &Path, args: &BenchArgs) -> Result<(), String> {
     };
     for preset in ["paper", "tight"] {
         for (label, method, extra) in configs {
-            for seed in 0..args.seeds {
+            for seed in 0..args.seeds.unwrap_or(1) {
                 let mut sets: Vec<String> = vec![
                     format!("preset={preset}"),
                     format!("method={method}"),

@@ -555,6 +555,150 @@ fn bench_scaling_repeats_the_shipped_example() {
     }
 }
 
+/// `bench scaling` writes its repeated files into a new private directory of its own under
+/// `TMPDIR` (never one at a name it could predict, which another user might have made) and
+/// removes it on success, on every error and on Ctrl-C or SIGTERM (exit 130, 143). Its
+/// copies differ even where a 10⁻³ shift would vanish in f32 (a first observation of 10⁵)
+/// and where episodes declare seeds; a line that is not an episode object, a bad `--set` and
+/// a flag the benchmark does not read are refused before anything is written.
+#[test]
+fn bench_scaling_keeps_its_scratch_files_private_and_removes_them() {
+    let dir = TempDir::new("scaling-scratch");
+    let tmp = dir.join("tmp");
+    std::fs::create_dir(&tmp).unwrap();
+    let leftovers = || std::fs::read_dir(&tmp).unwrap().count();
+    let bench = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .arg("bench")
+            .args(args)
+            .env("TMPDIR", &tmp)
+            .output()
+            .unwrap()
+    };
+    // Eight of the example's episodes, seeded, with a first observation of 10⁵ + i.
+    let bytes = std::fs::read(example_validation()).unwrap();
+    let mut jsonl = String::new();
+    std::io::Read::read_to_string(&mut flate2::read::GzDecoder::new(&bytes[..]), &mut jsonl)
+        .unwrap();
+    let mut lines = jsonl.lines();
+    let mut out = format!("{}\n", lines.next().unwrap());
+    for (i, line) in lines.take(8).enumerate() {
+        let mut ep: serde_json::Value = serde_json::from_str(line).unwrap();
+        ep["seed"] = (1000 + i).into();
+        ep["observations"][0][0] = (1e5 + i as f64).into();
+        out += &format!("{ep}\n");
+    }
+    let seeded = dir.join("seeded.jsonl");
+    std::fs::write(&seeded, out).unwrap();
+    let file = seeded.to_str().unwrap();
+    let o = bench(&[
+        "scaling",
+        "--file",
+        file,
+        "--episodes",
+        "24",
+        "--set",
+        "train.epochs=1",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(text(&o).lines().any(|l| l.trim_start().starts_with("24 ")));
+    assert_eq!(leftovers(), 0, "after a run");
+    // The shipped example's test file is found beside it (`NAME-test.jsonl.gz`).
+    let example = example_validation();
+    let o = bench(&[
+        "scaling",
+        "--file",
+        example.to_str().unwrap(),
+        "--episodes",
+        "56",
+        "--set",
+        "train.epochs=1",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    assert!(
+        text(&o).contains("test ") && text(&o).contains("ant-redq-100k-test.jsonl.gz"),
+        "{}",
+        text(&o)
+    );
+
+    let array = dir.join("array.jsonl");
+    std::fs::write(&array, "[1, 2]\n").unwrap();
+    for (args, says) in [
+        (
+            vec![
+                "scaling",
+                "--file",
+                array.to_str().unwrap(),
+                "--episodes",
+                "5",
+            ],
+            "JSONL",
+        ),
+        (
+            vec![
+                "scaling",
+                "--file",
+                file,
+                "--episodes",
+                "5000",
+                "--set",
+                "bogus=1",
+            ],
+            "`bogus`",
+        ),
+        (
+            vec!["ingest", "--file", file, "--episodes", "5"],
+            "does not read --episodes",
+        ),
+        (
+            vec!["certify", "--file", file, "--repeat", "2"],
+            "does not read --repeat",
+        ),
+        (
+            vec!["ingest", "--file", file, "--repeat", "1000000"],
+            "--repeat",
+        ),
+    ] {
+        let o = bench(&args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", text(&o));
+        assert!(text(&o).contains(says), "{args:?}: {}", text(&o));
+        assert!(!text(&o).contains("panicked"), "{args:?}: {}", text(&o));
+        assert_eq!(leftovers(), 0, "{args:?}");
+    }
+
+    for (signal, code) in [("-TERM", 143), ("-INT", 130)] {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["bench", "scaling", "--file", file, "--episodes", "10000"])
+            .env("TMPDIR", &tmp)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let t = std::time::Instant::now();
+        while leftovers() == 0 {
+            assert!(t.elapsed().as_secs() < 60, "no scratch directory appeared");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+        let scratch = std::fs::read_dir(&tmp).unwrap().next().unwrap().unwrap();
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = scratch.metadata().unwrap().permissions().mode();
+            assert_eq!(mode & 0o777, 0o700, "{}", scratch.path().display());
+        }
+        // Let it begin writing, then stop it.
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let killed = std::process::Command::new("kill")
+            .args([signal, &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(killed.success());
+        let status = child.wait().unwrap();
+        assert_eq!(status.code(), Some(code), "{signal}: {status:?}");
+        assert_eq!(leftovers(), 0, "after {signal}");
+    }
+}
+
 /// A network too large for this machine (`model.hidden=32768,32768`, the 2³⁰ weights the
 /// setting allows, about 65 GiB by the cost estimate) is an exit-2 error naming the setting
 /// and the memory available, before anything is fitted, instead of an allocation abort

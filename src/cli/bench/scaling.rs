@@ -9,10 +9,12 @@ use super::{BenchArgs, cpu_seconds, peak_rss_mib, reset_peak_rss, test_file, thr
 use crate::certify::{self, config::ConfigSources};
 use crate::cli::{CertifyArgs, run_certify};
 
-/// Write `episodes` episodes to `out` (gzip JSONL): the JSONL episodes of `source` (plain or
-/// gzip) over and over, its metadata line once at the top, copy k with its `episode`
-/// renumbered and its first observation's first value shifted by k·10⁻³, so that no two
-/// episodes are the same (certify refuses duplicates). Streams one line at a time, so the
+/// Write `episodes` episodes to `out` (gzip JSONL, a new file): the JSONL episodes of `source`
+/// (plain or gzip) over and over, its metadata line once at the top, copy k with its
+/// `episode` renumbered, its declared `seed` dropped (a seed repeated is refused) and its
+/// first observation's first value moved k units in the last place of its f32 (away from
+/// zero, toward it at the largest finite values), so that no two episodes are the same
+/// (certify refuses duplicates) at any magnitude. Streams one line at a time, so the
 /// benchmark's own memory (which the table's peak RSS would show) stays small.
 fn repeat_into(source: &Path, episodes: u64, out: &Path) -> Result<(), String> {
     const JSONL_ONLY: &str =
@@ -26,7 +28,11 @@ fn repeat_into(source: &Path, episodes: u64, out: &Path) -> Result<(), String> {
             false => Box::new(f),
         })
     };
-    let file = std::fs::File::create(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(out)
+        .map_err(|e| format!("{}: {e}", out.display()))?;
     let mut gz = flate2::write::GzEncoder::new(file, flate2::Compression::fast());
     let (mut lines, mut copy, mut written) = (open()?.lines(), 0u32, 0);
     while written < episodes {
@@ -43,6 +49,11 @@ fn repeat_into(source: &Path, episodes: u64, out: &Path) -> Result<(), String> {
         }
         let mut ep: serde_json::Value =
             serde_json::from_str(&line).map_err(|e| at(&format!("{e} ({JSONL_ONLY})")))?;
+        if !ep.is_object() || ep.get("episodes").is_some() {
+            return Err(at(&format!(
+                "a line is not one episode's JSON object ({JSONL_ONLY}; a JSON document with an `episodes` list is not JSONL)"
+            )));
+        }
         if ep.get("metadata").is_some() {
             if copy == 0 {
                 serde_json::to_writer(&mut gz, &ep).map_err(|e| e.to_string())?;
@@ -51,10 +62,15 @@ fn repeat_into(source: &Path, episodes: u64, out: &Path) -> Result<(), String> {
             continue;
         }
         ep["episode"] = written.into();
-        if let Some(v) = ep.pointer_mut("/observations/0/0")
-            && let Some(x) = v.as_f64()
-        {
-            *v = (x + f64::from(copy) * 1e-3).into();
+        if copy > 0 {
+            if let Some(fields) = ep.as_object_mut() {
+                fields.remove("seed");
+            }
+            if let Some(v) = ep.pointer_mut("/observations/0/0")
+                && let Some(x) = v.as_f64()
+            {
+                *v = f64::from(ulps_away(x as f32, copy)).into();
+            }
         }
         serde_json::to_writer(&mut gz, &ep).map_err(|e| e.to_string())?;
         gz.write_all(b"\n").map_err(|e| e.to_string())?;
@@ -64,19 +80,134 @@ fn repeat_into(source: &Path, episodes: u64, out: &Path) -> Result<(), String> {
     Ok(())
 }
 
+/// `x` moved `k` units in the last place of an f32: away from zero (so k ↦ the result is
+/// one-to-one for every finite x), or toward it where that would overflow to infinity.
+fn ulps_away(x: f32, k: u32) -> f32 {
+    let away = f32::from_bits(x.to_bits().wrapping_add(k));
+    if away.is_finite() && away.is_sign_negative() == x.is_sign_negative() {
+        away
+    } else {
+        f32::from_bits(x.to_bits() - k)
+    }
+}
+
 /// The most episodes one row repeats the file to (about 10 GB of JSONL for the Ant fixture's
 /// 850-step episodes, written gzipped to the temporary directory before the fit).
 pub const MAX_EPISODES: u64 = 10_000;
 
-/// Run the scaling benchmark and print its table.
+/// Run the scaling benchmark and print its table. The source file and the settings are
+/// checked first (reading the source once, and resolving the settings against its
+/// metadata), so a typo costs a second, not the minutes of writing the repeated files.
 pub fn run(path: &Path, args: &BenchArgs) -> Result<(), String> {
     let threads = threads_of(args);
     let test = test_file(args, path)?;
-    let dir = std::env::temp_dir().join(format!("riskcert-scaling-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let result = table(path, test.as_deref(), &dir, threads, args);
-    let _ = std::fs::remove_dir_all(&dir);
-    result
+    let source = crate::ingest::read_path(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let sets = settings(args);
+    let sources = ConfigSources::default()
+        .with_sets(&sets)
+        .map_err(|e| e.to_string())?;
+    certify::config::resolve(&sources, &source.metadata).map_err(|e| e.to_string())?;
+    drop(source);
+    let scratch = ScratchDir::new()?;
+    scratch.remove_on_signal();
+    table(path, test.as_deref(), &scratch.0, threads, args)
+}
+
+/// `loss.clip=500000` and the `--set`s, in that order (later ones win).
+fn settings(args: &BenchArgs) -> Vec<String> {
+    let mut sets = vec!["loss.clip=500000".to_string()];
+    sets.extend(args.sets.iter().cloned());
+    sets
+}
+
+/// A new directory of this process's own under the temporary directory (`TMPDIR`, else
+/// `/tmp`), mode 0700, removed with everything in it when dropped (the run's end, an error,
+/// a panic such as a closed stdout). Never one that exists already: another user's
+/// directory or link at the predicted name would otherwise receive the repeated files.
+struct ScratchDir(PathBuf);
+
+impl ScratchDir {
+    fn new() -> Result<ScratchDir, String> {
+        let base = std::env::temp_dir();
+        let base = if base.as_os_str().is_empty() {
+            PathBuf::from("/tmp")
+        } else {
+            base
+        };
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.subsec_nanos());
+        let mut builder = std::fs::DirBuilder::new();
+        #[cfg(unix)]
+        std::os::unix::fs::DirBuilderExt::mode(&mut builder, 0o700);
+        for attempt in 0..100u32 {
+            let dir = base.join(format!(
+                "riskcert-scaling-{}-{:08x}",
+                std::process::id(),
+                nanos.wrapping_add(attempt.wrapping_mul(0x9e37_79b9))
+            ));
+            match builder.create(&dir) {
+                Ok(()) => return Ok(ScratchDir(dir)),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(e) => {
+                    return Err(format!(
+                        "cannot create a scratch directory in {} (the temporary directory, TMPDIR): {e}",
+                        base.display()
+                    ));
+                }
+            }
+        }
+        Err(format!(
+            "cannot create a scratch directory in {}: 100 new names were all taken",
+            base.display()
+        ))
+    }
+
+    /// Removes the directory and exits (130 after Ctrl-C, 143 after SIGTERM) when one of
+    /// those arrives while the benchmark runs: a thread waits for them, left behind when the
+    /// run ends normally (the process exits soon after). The handlers are installed before
+    /// this returns, so no signal during the run meets the default action, which would leave
+    /// the directory behind.
+    #[cfg(unix)]
+    fn remove_on_signal(&self) {
+        use tokio::signal::unix::{SignalKind, signal};
+        let dir = self.0.clone();
+        let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+            .enable_io()
+            .build()
+        else {
+            return;
+        };
+        let Some((mut int, mut term)) = rt.block_on(async {
+            Some((
+                signal(SignalKind::interrupt()).ok()?,
+                signal(SignalKind::terminate()).ok()?,
+            ))
+        }) else {
+            return;
+        };
+        let _ = std::thread::Builder::new()
+            .name("bench-signals".into())
+            .spawn(move || {
+                let code = rt.block_on(async {
+                    tokio::select! {
+                        _ = int.recv() => 130,
+                        _ = term.recv() => 143,
+                    }
+                });
+                let _ = std::fs::remove_dir_all(&dir);
+                std::process::exit(code);
+            });
+    }
+
+    #[cfg(not(unix))]
+    fn remove_on_signal(&self) {}
+}
+
+impl Drop for ScratchDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
 }
 
 fn table(
@@ -93,7 +224,7 @@ fn table(
         args.sets.join(" ")
     );
     println!(
-        "{:>8} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>9} {:>10}",
+        "{:>8} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>8} {:>8} {:>10} {:>10}",
         "episodes",
         "steps",
         "wall_s",
@@ -106,11 +237,10 @@ fn table(
         "ms/episode",
         "bound_raw"
     );
-    for &episodes in &args.episodes {
+    for &episodes in args.episodes.as_deref().unwrap_or(&super::DEFAULT_EPISODES) {
         let file: PathBuf = dir.join(format!("validation-{episodes}.jsonl.gz"));
         repeat_into(path, episodes, &file)?;
-        let mut sets = vec!["loss.clip=500000".to_string()];
-        sets.extend(args.sets.iter().cloned());
+        let sets = settings(args);
         let certify_args = CertifyArgs {
             validation: file.clone(),
             test: test.map(Path::to_path_buf),
@@ -126,15 +256,20 @@ fn table(
         reset_peak_rss();
         let cpu0 = cpu_seconds();
         let t = Instant::now();
-        let cert = run_certify(&certify_args)
-            .map_err(|e| format!("{episodes} episodes: {}", e.message))?;
+        let cert = run_certify(&certify_args).map_err(|e| {
+            format!(
+                "{episodes} episodes ({} repeated): {}",
+                path.display(),
+                e.message
+            )
+        })?;
         let wall = t.elapsed().as_secs_f64();
         let cpu = cpu_seconds().zip(cpu0).map(|(b, a)| b - a);
         let rss = peak_rss_mib().unwrap_or(f64::NAN);
         let estimate = estimated_mib(&certify_args, threads)?;
         let _ = std::fs::remove_file(&file);
         println!(
-            "{:>8} {:>8} {:>8.2} {:>7} {:>7.2} {:>7.2} {:>7.2} {:>8.0} {:>8.0} {:>9.1} {:>10.0}",
+            "{:>8} {:>8} {:>8.2} {:>7} {:>7.2} {:>7.2} {:>7.2} {:>8.0} {:>8.0} {:>10.1} {:>10.0}",
             episodes,
             cert.input.steps,
             wall,
