@@ -16,9 +16,9 @@ use crate::rollout::RolloutSet;
 #[derive(Debug, clap::Args)]
 pub struct CertifyArgs {
     /// Validation rollouts (JSON or JSONL, plain or gzip, or MCAP; see docs/formats.md): the
-    /// bounds are computed on these.
+    /// bounds are computed on these. `-` reads them from standard input (`./-` is a file).
     pub validation: PathBuf,
-    /// Held-out test rollouts: only used to report test risks.
+    /// Held-out test rollouts: only used to report test risks (`-`: standard input).
     #[arg(long)]
     pub test: Option<PathBuf>,
     /// JSON file with settings (the certificate's `config` keys, nested).
@@ -58,8 +58,57 @@ pub struct CertifyArgs {
     pub threads: Option<u16>,
 }
 
-fn read_rollouts(path: &Path, what: &str) -> Result<crate::rollout::RolloutSet, CliError> {
-    ingest::read_path(path).map_err(|e| CliError::input(format!("{what} {}: {e}", path.display())))
+/// The rollouts at `path`, or on standard input for `-` (streamed, as a file is: gzip and
+/// MCAP are told by their first bytes).
+fn read_input(path: &Path) -> Result<RolloutSet, ingest::IngestError> {
+    if is_stdin(path) {
+        ingest::read_reader(std::io::stdin())
+    } else {
+        ingest::read_path(path)
+    }
+}
+
+fn is_stdin(path: &Path) -> bool {
+    path.as_os_str() == "-"
+}
+
+/// `path` as messages name it.
+pub(super) fn shown(path: &Path) -> String {
+    if is_stdin(path) {
+        "(standard input)".into()
+    } else {
+        path.display().to_string()
+    }
+}
+
+fn read_rollouts(path: &Path, what: &str) -> Result<RolloutSet, CliError> {
+    read_input(path).map_err(|e| CliError::input(format!("{what} {}: {e}", shown(path))))
+}
+
+/// At most one input may be standard input: two readers of one stream would each get part
+/// of it.
+fn check_one_stdin(args: &CertifyArgs) -> Result<(), CliError> {
+    let named: Vec<&str> = [
+        ("the validation rollouts", Some(&args.validation)),
+        ("--test", args.test.as_ref()),
+        ("--incumbent", args.incumbent.as_ref()),
+    ]
+    .into_iter()
+    .filter(|(_, p)| p.is_some_and(|p| is_stdin(p)))
+    .map(|(what, _)| what)
+    .collect();
+    if named.len() > 1 {
+        return Err(CliError::input(format!(
+            "{} are all `-`: only one input can be read from standard input (give the others as files)",
+            named.join(" and ")
+        )));
+    }
+    if args.config.as_deref().is_some_and(is_stdin) {
+        return Err(CliError::input(
+            "--config -: the config is read from a file (give its path, or `--set` pairs)",
+        ));
+    }
+    Ok(())
 }
 
 /// Run `riskcert certify`: returns the certificate, having written `--out` if given.
@@ -75,6 +124,7 @@ pub fn run_certify(args: &CertifyArgs) -> Result<Certificate, CliError> {
 /// (so that a run failing after this, on stdout say, leaves nothing).
 fn certify_prepared(args: &CertifyArgs) -> Result<(Certificate, Option<Prepared>), CliError> {
     let started = Instant::now();
+    check_one_stdin(args)?;
     let mut sources = ConfigSources::default();
     if let Some(p) = &args.config {
         let bytes = std::fs::read(p)
@@ -151,8 +201,8 @@ fn certify_owning(
         Some(test) => {
             // The message `read_rollouts` gives; `as_cli` makes it an input error, as it was.
             let read_test = || {
-                ingest::read_path(test).map_err(|e| {
-                    certify::CertifyError::Data(format!("test rollouts {}: {e}", test.display()))
+                read_input(test).map_err(|e| {
+                    certify::CertifyError::Data(format!("test rollouts {}: {e}", shown(test)))
                 })
             };
             certify::certify_reading_test(validation, parse_seconds, read_test, sources, go)

@@ -114,7 +114,7 @@ fn input_lines(s: &mut String, cert: &Certificate, args: &CertifyArgs) {
     let _ = writeln!(
         s,
         "input    {}: {:?}/{:?}, {} episodes, {} steps, obs_dim {}, act_dim {}, sha256 {}…",
-        args.validation.display(),
+        super::certify::shown(&args.validation),
         i.format,
         i.compression,
         i.episodes,

@@ -11,6 +11,95 @@ fn tmp(name: &str) -> TempDir {
     TempDir::new(&format!("cli-{name}"))
 }
 
+/// `-` reads rollouts from standard input: the validation set piped in gives the same
+/// certificate (bounds, digests, config) as the file, and the summary names standard
+/// input; two inputs on one stream, or `--config -`, are refused naming them.
+#[test]
+fn certify_reads_rollouts_from_standard_input() {
+    use std::io::Write;
+    let file = example_validation();
+    let test = example_test();
+    let args = |validation: &str| {
+        vec![
+            "certify".to_string(),
+            validation.to_string(),
+            "--test".into(),
+            test.to_str().unwrap().into(),
+            "--set".into(),
+            "loss.clip=500000".into(),
+            "--set".into(),
+            "train.epochs=2".into(),
+            "--json".into(),
+        ]
+    };
+    let run = |args: &[String], stdin: Option<&[u8]>| {
+        let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(args)
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut pipe = child.stdin.take().unwrap();
+        // A refusal exits before reading: its closed pipe is not this test's failure.
+        if let Some(bytes) = stdin {
+            let _ = pipe.write_all(bytes);
+        }
+        drop(pipe);
+        child.wait_with_output().unwrap()
+    };
+    let bytes = std::fs::read(&file).unwrap();
+    let piped = run(&args("-"), Some(&bytes));
+    assert_eq!(piped.status.code(), Some(0), "{}", text(&piped));
+    let from_file = run(&args(file.to_str().unwrap()), None);
+    assert_eq!(from_file.status.code(), Some(0), "{}", text(&from_file));
+    let (a, b): (serde_json::Value, serde_json::Value) = (
+        serde_json::from_slice(&piped.stdout).unwrap(),
+        serde_json::from_slice(&from_file.stdout).unwrap(),
+    );
+    for key in ["input", "config", "value_risk", "policy", "baselines"] {
+        let (mut x, mut y) = (a[key].clone(), b[key].clone());
+        for v in [&mut x, &mut y] {
+            strip_seconds(v);
+        }
+        assert_eq!(x, y, "{key} differs between stdin and the file");
+    }
+    let mut summary = args("-");
+    summary.pop();
+    let o = run(&summary, Some(&bytes));
+    assert!(
+        text(&o).contains("input    (standard input):"),
+        "{}",
+        text(&o)
+    );
+
+    for (extra, says) in [
+        (
+            vec!["--incumbent", "-"],
+            "only one input can be read from standard input",
+        ),
+        (vec!["--config", "-"], "--config -"),
+    ] {
+        let mut a = args("-");
+        a.extend(extra.iter().map(|s| s.to_string()));
+        let o = run(&a, Some(&bytes));
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {}", text(&o));
+        assert!(text(&o).contains(says), "{extra:?}: {}", text(&o));
+    }
+}
+
+/// Removes every `seconds` field (timings differ between two runs of the same input).
+fn strip_seconds(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(m) => {
+            m.remove("seconds");
+            m.values_mut().for_each(strip_seconds);
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(strip_seconds),
+        _ => {}
+    }
+}
+
 /// The README's first command certifies the shipped example: exit 0, a summary on stdout,
 /// and a certificate file that validates against the schema.
 #[test]
