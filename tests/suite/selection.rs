@@ -200,15 +200,20 @@ fn with_lengths(set: &RolloutSet, lens: &[usize]) -> RolloutSet {
     out.episode_offsets = vec![0];
     for (e, &len) in lens.iter().enumerate() {
         let r = set.episode_range(e);
-        let r = r.start..r.start + len.min(r.len());
-        out.observations
-            .extend_from_slice(&set.observations[r.start * set.obs_dim..r.end * set.obs_dim]);
-        out.actions
-            .extend_from_slice(&set.actions[r.start * set.act_dim..r.end * set.act_dim]);
-        out.rewards.extend_from_slice(&set.rewards[r]);
-        out.episode_offsets.push(out.rewards.len());
+        push_episode(&mut out, set, r.start..r.start + len.min(r.len()));
     }
     out
+}
+
+/// Append the steps `r` of `set` to `out` as one more episode (its end flags and seed are
+/// the caller's to push).
+fn push_episode(out: &mut RolloutSet, set: &RolloutSet, r: std::ops::Range<usize>) {
+    out.observations
+        .extend_from_slice(&set.observations[r.start * set.obs_dim..r.end * set.obs_dim]);
+    out.actions
+        .extend_from_slice(&set.actions[r.start * set.act_dim..r.end * set.act_dim]);
+    out.rewards.extend_from_slice(&set.rewards[r]);
+    out.episode_offsets.push(out.rewards.len());
 }
 
 /// Validity review F1: the first statement's posterior ρ_2 (trained on S_2 with a real
@@ -345,13 +350,7 @@ fn duplicate_episodes_are_refused() {
 /// `set` with a copy of its episode `e` appended (no seed declared for the copy).
 fn with_copy_of(set: &RolloutSet, e: usize) -> RolloutSet {
     let mut out = set.clone();
-    let r = set.episode_range(e);
-    out.observations
-        .extend_from_slice(&set.observations[r.start * set.obs_dim..r.end * set.obs_dim]);
-    out.actions
-        .extend_from_slice(&set.actions[r.start * set.act_dim..r.end * set.act_dim]);
-    out.rewards.extend_from_slice(&set.rewards[r]);
-    out.episode_offsets.push(out.rewards.len());
+    push_episode(&mut out, set, set.episode_range(e));
     out.terminated.push(set.terminated[e]);
     out.truncated.push(set.truncated[e]);
     out.seeds.push(None);

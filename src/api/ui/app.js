@@ -83,11 +83,19 @@ function directed(x, base, side) {
   for (let i = 0; i < 3; i++) {
     const v = Number(s.replace(/,/g, ''));
     if (side === '+' ? v >= x : v <= x) break;
-    const next = side === '+' ? v + step : v - step;
-    if (!Number.isFinite(next)) break;
-    s = RC.fmt[base](next);
+    s = s.includes('e') ? stepMantissa(s, side) : RC.fmt[base](side === '+' ? v + step : v - step);
   }
   return /^-0(\.0*)?$/.test(s) ? s.slice(1) : s;
+}
+/**
+ * `s` in exponent form ("1.798e+308") one unit of its mantissa's last digit up ('+') or
+ * down: the value stepped by one unit of its last digit, in the text itself, so that a
+ * bound near ±1.8e308 (where "1.798e+308" is already past the doubles) is shown as
+ * "1.797e+308" instead of as the infinity its nearest rounding reads as.
+ */
+function stepMantissa(s, side) {
+  const [m, e] = s.split('e');
+  return (Number(m) + (side === '+' ? 1e-3 : -1e-3)).toFixed(3) + 'e' + e;
 }
 /**
  * The number `x` in format `kind`, or "—" when absent. A kind ending in `+` is an upper

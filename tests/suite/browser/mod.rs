@@ -88,7 +88,14 @@ fn page_format(kind: &str, x: f64) -> String {
             if (up && v >= x) || (!up && v <= x) {
                 break;
             }
-            s = page_format(base, if up { v + step } else { v - step });
+            // In exponent form the text's mantissa steps (near ±1.8e308 the value cannot).
+            s = match s.split_once('e') {
+                Some((m, e)) => {
+                    let m: f64 = m.parse().unwrap();
+                    format!("{:.3}e{e}", if up { m + 1e-3 } else { m - 1e-3 })
+                }
+                None => page_format(base, if up { v + step } else { v - step }),
+            };
         }
         // No "-0.0": a zero is shown unsigned.
         if s.starts_with('-') && shown_number(&s) == 0.0 {
@@ -328,6 +335,12 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
         ("raw-", 99.9951, "99.99"),
         ("ret+", -0.04, "0.0"),
         ("unit+", -1e-7, "0.0000"),
+        // At the largest doubles the nearest rounding ("1.798e+308") reads as infinity: a
+        // lower bound there is shown one unit down, not as that infinity.
+        ("raw-", f64::MAX, "1.797e+308"),
+        ("raw+", -f64::MAX, "-1.797e+308"),
+        ("raw+", f64::MAX, "1.798e+308"),
+        ("raw-", 6.822963075242841e24, "6.822e+24"),
     ];
     let js = b.js(
         "return arguments[0].map(([k, x]) => window.RC.num(x, k))",
