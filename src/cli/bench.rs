@@ -69,10 +69,13 @@ impl BenchArgs {
                     .iter()
                     .map(|k| format!("bench {}", k.name()))
                     .collect();
+                let (who, verb) = match names.len() {
+                    1 => (names.join(""), "does"),
+                    _ => (names.join(" and "), "do"),
+                };
                 return Err(format!(
-                    "bench {} does not read {flag}; {} does (leave {flag} out, or run that benchmark)",
+                    "bench {} does not read {flag}; {who} {verb} (leave {flag} out, or run that benchmark)",
                     self.what.name(),
-                    names.join(" and ")
                 ));
             }
         }
@@ -90,10 +93,10 @@ pub enum BenchKind {
     Certify,
     /// `riskcert certify` with its defaults (clip 5e5, `--set` settings added) on the
     /// rollouts repeated to each of `--episodes` episodes (each copy's first observation
-    /// moved by a few units in the last place of its f32 and its seed dropped, so no two
-    /// episodes are equal), written to a new private temporary directory that is removed
-    /// at the end (also on an error, Ctrl-C or SIGTERM): wall and CPU time, peak RSS and time
-    /// per episode, parsing included.
+    /// moved by a few units in the last place of its f32 and its seed dropped, so that no
+    /// copy repeats its source episode), written to a new private temporary directory that
+    /// is removed at the end (also on an error, Ctrl-C, SIGTERM, SIGHUP or SIGQUIT): wall and
+    /// CPU time, peak RSS and time per episode, parsing included.
     Scaling,
 }
 

@@ -56,6 +56,11 @@ impl OutFile {
         let cannot = |e: &dyn std::fmt::Display| {
             CliError::input(format!("--out {}: cannot write there: {e}", path.display()))
         };
+        if path.as_os_str() == "-" {
+            return Err(CliError::input(
+                "--out -: to print the certificate on standard output, use --json (a file named - is ./-)",
+            ));
+        }
         if let Some(input) = inputs.iter().find(|i| same_file(path, i)) {
             return Err(CliError::input(format!(
                 "--out {} is the run's input {}; writing the certificate there would destroy \

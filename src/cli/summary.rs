@@ -6,7 +6,7 @@ use super::CertifyArgs;
 use crate::certify::Certificate;
 use crate::certify::comparison::ComparisonCertificate;
 use crate::certify::policy::Statement;
-use crate::certify::show::{Fixed, lower, raw, shortest, upper};
+use crate::certify::show::{Fixed, Outward, Toward, lower, raw, shortest, upper};
 
 /// The serialized (lower-case) name of a config enum value.
 fn name<T: serde::Serialize>(v: &T) -> String {
@@ -16,15 +16,16 @@ fn name<T: serde::Serialize>(v: &T) -> String {
         .unwrap_or_default()
 }
 
-/// `; anderson 12.3 at δ 0.0125, betting …` for a statement that combines parts.
-fn parts(st: &Statement) -> String {
+/// `; anderson 12.3 at δ 0.0125, betting …` for a statement that combines parts, each
+/// bound rounded `toward` its safe side (the statement's).
+fn parts(st: &Statement, toward: Toward) -> String {
     st.parts
         .iter()
         .map(|p| {
             format!(
                 "; {} {} at δ {}",
                 p.method,
-                Fixed(p.value, 2),
+                Outward(p.value, 2, toward),
                 shortest(p.delta)
             )
         })
@@ -271,16 +272,17 @@ fn policy_lines(s: &mut String, cert: &Certificate) {
     );
     match (&p.return_lower_bound, &p.return_upper_bound) {
         (Some(lo), Some(hi)) => {
-            for (what, rel, r, shown) in [
-                ("≥", "lower", lo, lower(lo.value, 2)),
-                ("≤", "upper", hi, upper(hi.value, 2)),
+            for (what, rel, r, toward) in [
+                ("≥", "lower", lo, Toward::Down),
+                ("≤", "upper", hi, Toward::Up),
             ] {
                 let _ = writeln!(
                     s,
-                    "  expected return             {what} {shown}   ({rel}: {}, confidence {}{})",
+                    "  expected return             {what} {}   ({rel}: {}, confidence {}{})",
+                    Outward(r.value, 2, toward),
                     r.method,
                     lower(r.confidence, 4),
-                    parts(r)
+                    parts(r, toward)
                 );
             }
         }

@@ -11,6 +11,107 @@ fn tmp(name: &str) -> TempDir {
     TempDir::new(&format!("cli-{name}"))
 }
 
+/// The summary never states more than the certificate: every bound it prints, the parts
+/// of a combined statement and the numbers in the notes included, lies on the bound's safe
+/// side of the JSON value (an upper bound at or above it, a lower bound at or below it),
+/// and so does the confidence.
+#[test]
+fn the_summary_rounds_every_bound_toward_its_safe_side() {
+    let file = example_validation();
+    let args = |json: bool| {
+        let mut a = vec![
+            "certify",
+            file.to_str().unwrap(),
+            "--set",
+            "loss.clip=500000",
+            "--set",
+            "train.epochs=2",
+        ];
+        if json {
+            a.push("--json");
+        }
+        riskcert(&a)
+    };
+    let (o, j) = (args(false), args(true));
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let cert: serde_json::Value = serde_json::from_slice(&j.stdout).unwrap();
+    let summary = String::from_utf8_lossy(&o.stdout).to_string();
+    let number = |t: &str| -> f64 {
+        t.trim_matches(|c: char| !c.is_ascii_digit() && c != '-' && c != '.')
+            .parse()
+            .unwrap_or_else(|_| panic!("not a number: {t}"))
+    };
+    // The return bounds and their parts: `≥ V (…; anderson X at δ D; betting Y at δ D)`.
+    for (side, key) in [("≥", "return_lower_bound"), ("≤", "return_upper_bound")] {
+        let st = &cert["policy"][key];
+        let line = summary
+            .lines()
+            .find(|l| {
+                l.trim_start()
+                    .starts_with(&format!("expected return             {side}"))
+            })
+            .unwrap_or_else(|| panic!("no {key} line: {summary}"));
+        let mut shown = vec![(
+            number(line.split_whitespace().nth(3).unwrap()),
+            st["value"].as_f64().unwrap(),
+        )];
+        for p in st["parts"].as_array().unwrap() {
+            let label = p["method"].as_str().unwrap();
+            let at = line
+                .find(&format!("; {label} "))
+                .unwrap_or_else(|| panic!("{label}: {line}"));
+            let text = line[at + label.len() + 3..]
+                .split_whitespace()
+                .next()
+                .unwrap();
+            shown.push((number(text), p["value"].as_f64().unwrap()));
+        }
+        for (s, v) in shown {
+            let safe = if side == "≥" { s <= v } else { s >= v };
+            assert!(safe, "{key}: shown {s}, value {v}: {line}");
+        }
+    }
+    // The selection note: `method=select chose holdout (X) among holdout X, nr-i Y, …`.
+    let note = cert["notes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|n| n.as_str())
+        .find(|n| n.starts_with("method=select chose"))
+        .unwrap();
+    for c in cert["value_risk"]["candidates"].as_array().unwrap() {
+        let name = c["method"].as_str().unwrap();
+        let at = note.rfind(&format!("{name} ")).unwrap();
+        let shown = number(
+            note[at + name.len() + 1..]
+                .split([',', ' '])
+                .next()
+                .unwrap(),
+        );
+        assert!(shown >= c["bound"].as_f64().unwrap(), "{name}: {note}");
+    }
+    let v = summary
+        .lines()
+        .find(|l| l.starts_with("value    L(ρ) ≤"))
+        .unwrap();
+    let conf = v
+        .split("with probability ≥ ")
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap();
+    assert!(
+        number(conf) <= cert["value_risk"]["confidence"].as_f64().unwrap(),
+        "{v}"
+    );
+    let bound = number(v.split_whitespace().nth(3).unwrap());
+    assert!(
+        bound >= cert["value_risk"]["bound"].as_f64().unwrap(),
+        "{v}"
+    );
+}
+
 /// `-` reads rollouts from standard input: the validation set piped in gives the same
 /// certificate (bounds, digests, config) as the file, and the summary names standard
 /// input; two inputs on one stream, or `--config -`, are refused naming them.
@@ -79,6 +180,7 @@ fn certify_reads_rollouts_from_standard_input() {
             "only one input can be read from standard input",
         ),
         (vec!["--config", "-"], "--config -"),
+        (vec!["--out", "-"], "use --json"),
     ] {
         let mut a = args("-");
         a.extend(extra.iter().map(|s| s.to_string()));
@@ -735,6 +837,19 @@ fn bench_scaling_keeps_its_scratch_files_private_and_removes_them() {
             ],
             "`bogus`",
         ),
+        // Checked as certify checks an upload, on the source, before writing 5,000 copies.
+        (
+            vec![
+                "scaling",
+                "--file",
+                file,
+                "--episodes",
+                "5000",
+                "--set",
+                "time_limit=10",
+            ],
+            "time limit",
+        ),
         (
             vec!["ingest", "--file", file, "--episodes", "5"],
             "does not read --episodes",
@@ -755,7 +870,7 @@ fn bench_scaling_keeps_its_scratch_files_private_and_removes_them() {
         assert_eq!(leftovers(), 0, "{args:?}");
     }
 
-    for (signal, code) in [("-TERM", 143), ("-INT", 130)] {
+    for (signal, code) in [("-TERM", 143), ("-INT", 130), ("-HUP", 129), ("-QUIT", 131)] {
         let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
             .args(["bench", "scaling", "--file", file, "--episodes", "10000"])
             .env("TMPDIR", &tmp)

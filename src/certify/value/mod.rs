@@ -689,13 +689,13 @@ fn notes_for(
     let mut notes = Vec::new();
     if !candidates.is_empty() {
         notes.push(format!(
-            "method={} chose {} ({:.4}) among {}",
+            "method={} chose {} ({}) among {}",
             method_label(config.method),
             head.method,
-            head.bound,
+            super::show::upper(head.bound, 4),
             candidates
                 .iter()
-                .map(|c| format!("{} {:.4}", c.method, c.bound))
+                .map(|c| format!("{} {}", c.method, super::show::upper(c.bound, 4)))
                 .collect::<Vec<_>>()
                 .join(", ")
         ));
@@ -712,9 +712,9 @@ fn notes_for(
     let constant = &baselines.constant;
     if head.method != CONSTANT_METHOD && head.bound >= constant.bound {
         notes.push(format!(
-            "the value-risk bound {:.4} is no better than the constant-predictor baseline {:.4}{}",
-            head.bound,
-            constant.bound,
+            "the value-risk bound {} is no better than the constant-predictor baseline {}{}",
+            super::show::upper(head.bound, 4),
+            super::show::upper(constant.bound, 4),
             match planning.advice.first() {
                 Some(a) => format!("; what would move it: {a}"),
                 None => String::new(),

@@ -185,7 +185,8 @@ fn lever_options(
 /// those that would lower it at all, the best one, every one that gains at least
 /// [`LEVER_MIN_GAIN`], and a better network whenever no number of episodes reaches the
 /// target. None when no lever lowers the bound (a chain on so few units that even its best
-/// lever leaves it at the trivial 1·C). Returns their names and their advice.
+/// lever leaves it at the trivial 1·C, and no number of episodes reaches the target).
+/// Returns their names and their advice.
 fn kept_levers(
     options: Vec<Lever>,
     now_raw: f64,
@@ -198,7 +199,10 @@ fn kept_levers(
         let named = i == 0
             || gain >= LEVER_MIN_GAIN
             || (lever == "better_network" && episodes_needed.is_none());
-        if gain > 0.0 && named {
+        // More episodes lower the bound whenever some number of them reaches the target,
+        // though twice today's may not (a chain at its trivial bound).
+        let lowers = gain > 0.0 || (lever == "more_episodes" && episodes_needed.is_some());
+        if lowers && named {
             levers.push(lever);
             advice.push(text);
         }
@@ -233,7 +237,9 @@ mod tests {
     fn only_levers_that_lower_the_bound_are_named() {
         let lever = |name, raw: f64| (name, raw, format!("{name} {raw}"));
         let stuck = vec![lever("more_episodes", 5e5), lever("better_network", 5e5)];
-        assert_eq!(kept_levers(stuck, 5e5, None), (vec![], vec![]));
+        assert_eq!(kept_levers(stuck.clone(), 5e5, None), (vec![], vec![]));
+        // … unless some number of episodes reaches the target: then more episodes are named.
+        assert_eq!(kept_levers(stuck, 5e5, Some(660)).0, ["more_episodes"]);
         let helps = vec![
             lever("more_episodes", 3e5),
             lever("smaller_clip", 4.8e5),

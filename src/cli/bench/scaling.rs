@@ -13,8 +13,10 @@ use crate::cli::{CertifyArgs, run_certify};
 /// (plain or gzip) over and over, its metadata line once at the top, copy k with its
 /// `episode` renumbered, its declared `seed` dropped (a seed repeated is refused) and its
 /// first observation's first value moved k units in the last place of its f32 (away from
-/// zero, toward it at the largest finite values), so that no two episodes are the same
-/// (certify refuses duplicates) at any magnitude. Streams one line at a time, so the
+/// zero, toward it at the largest finite values), so that no copy repeats its source
+/// episode or another copy of it (certify refuses duplicates) at any magnitude. (Two source
+/// episodes that differ only in that value, by a few units in its last place, could still
+/// meet; certify then names them.) Streams one line at a time, so the
 /// benchmark's own memory (which the table's peak RSS would show) stays small.
 fn repeat_into(source: &Path, episodes: u64, out: &Path) -> Result<(), String> {
     const JSONL_ONLY: &str =
@@ -101,13 +103,18 @@ pub const MAX_EPISODES: u64 = 10_000;
 pub fn run(path: &Path, args: &BenchArgs) -> Result<(), String> {
     let threads = threads_of(args);
     let test = test_file(args, path)?;
-    let source = crate::ingest::read_path(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    let sets = settings(args);
+    let read = |p: &Path| crate::ingest::read_path(p).map_err(|e| format!("{}: {e}", p.display()));
+    let source = read(path)?;
+    let test_set = test.as_deref().map(read).transpose()?;
     let sources = ConfigSources::default()
-        .with_sets(&sets)
+        .with_sets(settings(args))
         .map_err(|e| e.to_string())?;
-    certify::config::resolve(&sources, &source.metadata).map_err(|e| e.to_string())?;
-    drop(source);
+    // Everything certify checks before fitting (settings against the data, the test set's
+    // dimensions, time limits, duplicates), on the source: the copies have its lengths,
+    // flags and settings.
+    certify::check_submission(&source, test_set.as_ref(), &sources)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    drop((source, test_set));
     let scratch = ScratchDir::new()?;
     scratch.remove_on_signal();
     table(path, test.as_deref(), &scratch.0, threads, args)
@@ -163,11 +170,12 @@ impl ScratchDir {
         ))
     }
 
-    /// Removes the directory and exits (130 after Ctrl-C, 143 after SIGTERM) when one of
-    /// those arrives while the benchmark runs: a thread waits for them, left behind when the
-    /// run ends normally (the process exits soon after). The handlers are installed before
-    /// this returns, so no signal during the run meets the default action, which would leave
-    /// the directory behind.
+    /// Removes the directory and exits with 128 + the signal's number when one that ends a
+    /// process arrives while the benchmark runs: Ctrl-C (130), SIGTERM (143), SIGHUP (129, a
+    /// closed terminal), SIGQUIT (131). A thread waits for them, left behind when the run
+    /// ends normally (the process exits soon after). The handlers are installed before this
+    /// returns, so no such signal during the run meets the default action, which would leave
+    /// the directory behind. (SIGKILL cannot be caught.)
     #[cfg(unix)]
     fn remove_on_signal(&self) {
         use tokio::signal::unix::{SignalKind, signal};
@@ -178,11 +186,17 @@ impl ScratchDir {
         else {
             return;
         };
-        let Some((mut int, mut term)) = rt.block_on(async {
-            Some((
-                signal(SignalKind::interrupt()).ok()?,
-                signal(SignalKind::terminate()).ok()?,
-            ))
+        let kinds = [
+            (SignalKind::interrupt(), 130),
+            (SignalKind::terminate(), 143),
+            (SignalKind::hangup(), 129),
+            (SignalKind::quit(), 131),
+        ];
+        let Some(mut streams) = rt.block_on(async {
+            kinds
+                .into_iter()
+                .map(|(kind, code)| Some((signal(kind).ok()?, code)))
+                .collect::<Option<Vec<_>>>()
         }) else {
             return;
         };
@@ -190,10 +204,14 @@ impl ScratchDir {
             .name("bench-signals".into())
             .spawn(move || {
                 let code = rt.block_on(async {
-                    tokio::select! {
-                        _ = int.recv() => 130,
-                        _ = term.recv() => 143,
-                    }
+                    let waits = streams.iter_mut().map(|(s, code)| {
+                        let code = *code;
+                        Box::pin(async move {
+                            s.recv().await;
+                            code
+                        })
+                    });
+                    futures_util::future::select_all(waits).await.0
                 });
                 let _ = std::fs::remove_dir_all(&dir);
                 std::process::exit(code);
