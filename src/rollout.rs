@@ -174,6 +174,12 @@ impl RolloutSet {
     }
 }
 
+/// The largest observation magnitude riskcert takes: the value network squares its inputs
+/// (the local reparameterization's variance h²·σ², in f32), and (1.8 × 10¹⁹)² is about the
+/// largest f32 (3.4 × 10³⁸). A larger observation, though finite in f32, overflows there, and
+/// the fit diverges (or a test risk is NaN) far from the value that caused it.
+pub const LARGEST_OBSERVATION: f32 = 1.8e19;
+
 /// The content digest of one episode, fed step by step as an upload streams (observation and
 /// action rows in step order, in any interleaving of the two):
 /// SHA-256(T ‖ SHA-256(observation bits) ‖ SHA-256(action bits) ‖ reward bits ‖ flags), with

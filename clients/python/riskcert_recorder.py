@@ -287,6 +287,10 @@ def _whole(name: str, v: Any, lo: int, hi: int) -> int:
 _U64 = (0, (1 << 64) - 1)
 _I64 = (-(1 << 63), (1 << 63) - 1)
 _F32_MAX = 3.4028234663852886e38
+# riskcert refuses an observation beyond this: the value network squares its inputs in
+# float32, and a larger value's square overflows there (src/rollout.rs LARGEST_OBSERVATION,
+# the float32 nearest 1.8e19, which is this double exactly).
+_LARGEST_OBSERVATION = 1.8000000404716257e19
 
 
 def _bad_value(field: str, value: float, where: str) -> ValueError:
@@ -412,10 +416,18 @@ class RolloutWriter:
         """The message :meth:`write_step` would write, checked but not written: a
         ``ValueError`` names what riskcert would refuse (an id out of range, an empty
         observation, a value that is not finite or, in an observation or action, does not
-        fit a float32, both end flags), with the field, index, episode and t."""
+        fit a float32, an observation beyond ±1.8e19, both end flags), with the field, index,
+        episode and t."""
         episode, t = _whole("episode", episode, *_U64), _whole("t", t, *_U64)
         where = "step (episode %d, t %d)" % (episode, t)
         obs = _f32_values("observation", observation, where)
+        big = next((i for i, v in enumerate(obs) if abs(v) > _LARGEST_OBSERVATION), None)
+        if big is not None:
+            raise ValueError(
+                "%s: observation[%d] is %r, beyond ±1.8e19: riskcert's value network squares its "
+                "inputs in float32, where this overflows; rescale the observations"
+                % (where, big, obs[big])
+            )
         if not obs:
             raise ValueError(
                 "%s: the observation is empty (a Box of shape (0,)?): riskcert needs at least one "

@@ -27,7 +27,7 @@ use crate::bounds::BoundError;
 pub use crate::fit::Control;
 /// The pool a run's threads come from (see `fit::with_threads`).
 pub use crate::fit::{available_threads, with_threads};
-use crate::rollout::{Compression, Format, RolloutSet};
+use crate::rollout::{Compression, Format, LARGEST_OBSERVATION, RolloutSet};
 use arriving::TestProblem;
 use config::{Config, ConfigError, ConfigSources, RepeatedEpisodes, SampleUnit};
 use policy::PolicyCertificate;
@@ -456,7 +456,27 @@ fn check_run_guards(v: &RolloutSet, config: &Config) -> Result<(), CertifyError>
             g[last]
         )));
     }
-    Ok(())
+    check_input_range(v, "validation")
+}
+
+/// Every observation of `set` within ±[`LARGEST_OBSERVATION`], else an error naming the first
+/// one outside (episode, step, value index). Ingest refuses such values already; this holds
+/// for a set built in memory too (a library user's), which ingest never saw.
+fn check_input_range(set: &RolloutSet, what: &str) -> Result<(), CertifyError> {
+    let Some(i) = set
+        .observations
+        .iter()
+        .position(|x| x.abs() > LARGEST_OBSERVATION)
+    else {
+        return Ok(());
+    };
+    let (step, j) = (i / set.obs_dim.max(1), i % set.obs_dim.max(1));
+    let e = set.episode_offsets.partition_point(|&o| o <= step) - 1;
+    Err(CertifyError::Data(format!(
+        "{what} episode {e}, step {}: observation value {j} is {:e}, beyond ±1.8e19: the network squares its inputs in f32 (largest 3.4e38), where this overflows; rescale the observations (or check the recorder)",
+        step - set.episode_offsets[e],
+        set.observations[i]
+    )))
 }
 
 /// [`check_submission`] and the job's [`cost::estimate`] on `threads` threads, refused when
@@ -558,6 +578,7 @@ fn check_test(
         CertifyError::Data(m) => CertifyError::Data(format!("test rollouts: {m}")),
         other => other,
     })?;
+    check_input_range(test, "test")?;
     Ok(seen.repeats - before)
 }
 

@@ -253,6 +253,21 @@ pub enum IngestError {
         /// What overflowed.
         detail: String,
     },
+    /// An observation beyond ±[`LARGEST_OBSERVATION`](crate::rollout::LARGEST_OBSERVATION):
+    /// finite in f32, but the value network squares its inputs in f32, where it overflows.
+    #[error(
+        "{at}: field `{field}` value {index} is {value:e}, beyond ±1.8e19: the value network squares its inputs in f32 (largest 3.4e38), where this overflows; rescale the observations (or check the recorder)"
+    )]
+    ObservationTooLarge {
+        /// Where (step included).
+        at: Location,
+        /// `observations` (JSON) or `observation` (MCAP).
+        field: &'static str,
+        /// 0-based index of the value inside the step's row.
+        index: usize,
+        /// The value.
+        value: f32,
+    },
     /// `actions` or `rewards` has a different number of steps than `observations`.
     #[error(
         "{at}: field `{field}` has length {len} but `observations` has {expected} steps ({}); give exactly one per step",

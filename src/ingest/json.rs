@@ -14,6 +14,7 @@ use serde_json::{Map, Value};
 
 use super::columns::{Builder, Cursor};
 use super::error::{IngestError, Location};
+use crate::rollout::LARGEST_OBSERVATION;
 use crate::strict_json::UniqueKeys;
 
 impl Builder {
@@ -154,7 +155,7 @@ pub(crate) struct Episode {
 }
 
 /// Which matrix column a row goes to.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Matrix {
     Observations,
     Actions,
@@ -348,6 +349,16 @@ impl<'de> Visitor<'de> for RowSeed<'_> {
                     field,
                     index,
                     detail,
+                }));
+            }
+            if self.which == Matrix::Observations && y.abs() > LARGEST_OBSERVATION {
+                let (at, field) = (b.cur.at, self.which.field());
+                let index = out.len() - start;
+                return Err(b.fail(IngestError::ObservationTooLarge {
+                    at,
+                    field,
+                    index,
+                    value: y,
                 }));
             }
             out.push(y);

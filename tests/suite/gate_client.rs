@@ -287,8 +287,25 @@ fn a_restarting_server_is_waited_for() {
 #[test]
 fn a_closed_stdout_is_an_error_not_a_panic() {
     let url = scripted_server(vec![json_answer(200, &honest_pass())]);
-    let mut child = spawn_gate(&url, &["--json"]);
-    drop(child.stdout.take());
+    // The pipe's reading end is closed before the child starts, so its write always meets a
+    // closed pipe (closing it after the spawn raced the child's write on a loaded machine).
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "gate",
+            "--url",
+            &url,
+            "--job",
+            "j1",
+            "--metric",
+            "value_risk.bound",
+        ])
+        .args(["--max", "0.05", "--json"])
+        .stdout(writer)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
     let o = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");

@@ -347,6 +347,40 @@ fn duplicate_episodes_are_refused() {
     }
 }
 
+/// An observation beyond ±1.8e19 (finite in f32, but its square is not, and the network
+/// squares its inputs) is refused before any fit, naming the set, episode, step and value,
+/// in the validation and in the test rollouts; ±1e15 is fitted (the fit diverged with a
+/// "gradient norm NaN" that named none of them).
+#[test]
+fn observations_the_network_cannot_square_are_refused() {
+    let v = simple_set(12, 8, 31);
+    let at = |set: &RolloutSet, x: f32| {
+        let mut set = set.clone();
+        let i = set.episode_range(4).start + 2;
+        set.observations[i * set.obs_dim + 1] = x;
+        set
+    };
+    for x in [1e20_f32, -3.4e38] {
+        let e = run(&at(&v, x), None, &select(), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("validation episode 4, step 2: observation value 1 is")
+                && e.contains("1.8e19"),
+            "{x}: {e}"
+        );
+        let t = simple_set(6, 8, 77);
+        let e = run(&v, Some(&at(&t, x)), &select(), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("test episode 4, step 2: observation value 1"),
+            "{x}: {e}"
+        );
+    }
+    assert!(run(&at(&v, 1e15), None, &select(), &[]).is_ok());
+}
+
 /// `set` with a copy of its episode `e` appended (no seed declared for the copy).
 fn with_copy_of(set: &RolloutSet, e: usize) -> RolloutSet {
     let mut out = set.clone();

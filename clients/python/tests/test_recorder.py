@@ -299,6 +299,8 @@ class RecorderTest(unittest.TestCase):
                         ([0.0, 1.0], [1e39], 0.0, "action[0] is 1e+39, outside float32's finite range"),
                         ([0.0, -3.5e38], [0.0], 0.0, "observation[1] is -3.5e+38, outside float32's"),
                         ([0.0, 1.0], [float("-inf")], 0.0, "action[0] is -inf"),
+                        # finite in float32, but beyond what the value network can square
+                        ([0.0, -2e19], [0.0], 0.0, "observation[1] is -1.99999"),
                         ([0.0, 1.0], [0.0], float("inf"), "reward is inf"),
                     ]:
                         with self.assertRaises(ValueError) as e:
@@ -309,8 +311,9 @@ class RecorderTest(unittest.TestCase):
                     with self.assertRaises(ValueError) as e:
                         w.write_step(2, 5, [0.0], [0.0], 0.0, True, True)
                     self.assertIn("terminated and truncated are both true", str(e.exception))
-                    # float32's largest value is fine, and a reward is a double
-                    w.write_step(0, 0, [3.4028234663852886e38, 1.0], [0.0], 1e300, True, False)
+                    # an observation up to 1.8e19 and an action up to float32's largest are
+                    # fine, and a reward is a double
+                    w.write_step(0, 0, [1.8e19, 1.0], [3.4028234663852886e38], 1e300, True, False)
                     w.finish()
                     with open(path, "rb") as f:
                         steps = [m.data for _, c, m in make_reader(f).iter_messages() if c.topic == rr.STEP_TOPIC]

@@ -97,9 +97,9 @@ fn ulps_away(x: f32, k: u32) -> f32 {
 /// 850-step episodes, written gzipped to the temporary directory before the fit).
 pub const MAX_EPISODES: u64 = 10_000;
 
-/// Run the scaling benchmark and print its table. The source file and the settings are
-/// checked first (reading the source once, and resolving the settings against its
-/// metadata), so a typo costs a second, not the minutes of writing the repeated files.
+/// Run the scaling benchmark and print its table. The source file, the test file and the
+/// settings are checked first, as certify checks an upload (reading each file once), so a
+/// mistake costs a second, not the minutes of writing the repeated files.
 pub fn run(path: &Path, args: &BenchArgs) -> Result<(), String> {
     let threads = threads_of(args);
     let test = test_file(args, path)?;

@@ -7,6 +7,7 @@ use std::collections::HashMap;
 
 use crate::ingest::columns::Builder;
 use crate::ingest::error::{IngestError, Location, StepOrder};
+use crate::rollout::LARGEST_OBSERVATION;
 
 /// One decoded step message.
 pub(crate) struct StepIn<'a> {
@@ -213,6 +214,18 @@ impl Steps {
                     detail,
                 });
             }
+        }
+        if let Some(i) = s
+            .observation
+            .iter()
+            .position(|x| x.abs() > LARGEST_OBSERVATION)
+        {
+            return Err(IngestError::ObservationTooLarge {
+                at,
+                field: "observation",
+                index: i,
+                value: s.observation[i],
+            });
         }
         if !s.reward.is_finite() {
             return Err(IngestError::NonFinite {

@@ -191,6 +191,53 @@ fn nan_and_infinity_tokens() {
     }
 }
 
+/// An observation finite in f32 but beyond ±1.8e19, whose square the value network's f32
+/// arithmetic cannot hold, is `ObservationTooLarge` naming episode, line, step and index, in
+/// a JSONL line and in a JSON document, in the check-only mode too (the service's check
+/// before `202`); 1.8e19 itself and actions of any finite size are taken.
+#[test]
+fn observations_too_large_for_the_network() {
+    let good = episode_line("[[1, 2]]", "[[0]]", "[0]");
+    let dir = crate::support::tmp::TempDir::new("obs-too-large");
+    let file = dir.join("rollouts.jsonl");
+    for x in ["1e20", "-3.4e38", "1.9e19"] {
+        let bad = episode_line(&format!("[[1, 2], [3, {x}]]"), "[[0], [0]]", "[0, 0]");
+        std::fs::write(&file, lines(&[&good, &bad])).unwrap();
+        for e in [
+            err(&lines(&[&good, &bad])),
+            riskcert::ingest::check_path(&file, &Default::default()).unwrap_err(),
+        ] {
+            match &e {
+                IngestError::ObservationTooLarge {
+                    at, field, index, ..
+                } => {
+                    assert_eq!(at.episode, Some(1), "{x}");
+                    assert_eq!(at.step, Some(1), "{x}");
+                    assert_eq!((*field, *index), ("observations", 1), "{x}");
+                }
+                other => panic!("{x}: {other:?}"),
+            }
+            assert_mentions(
+                &e,
+                &["episode 1 (line 3), step 1", "1.8e19", "squares its inputs"],
+            );
+        }
+        let doc = format!(
+            r#"{{"episodes": [{{"observations": [[{x}]], "actions": [[0]], "rewards": [0], "terminated": true, "truncated": false}}]}}"#
+        );
+        assert!(
+            matches!(err(doc.as_bytes()), IngestError::ObservationTooLarge { .. }),
+            "{x}"
+        );
+    }
+    for fine in [
+        episode_line("[[1.8e19, -1.8e19]]", "[[0]]", "[0]"),
+        episode_line("[[1, 2]]", "[[3e38]]", "[0]"),
+    ] {
+        riskcert::ingest::read_bytes(&lines(&[&good, &fine])).unwrap();
+    }
+}
+
 /// Numbers that overflow (1e999 in f64; 1e39 in the f32 observation/action columns) are
 /// `NonFinite` naming episode, line, step, field and the value's index in the row.
 #[test]

@@ -607,6 +607,20 @@ fn dimension_changes_and_bad_values_are_located() {
         (op::MESSAGE, message_body(1, json)),
     ]));
     assert_mentions(&e, &["`observation` value 0 is 1e39, which overflows f32"]);
+    // Finite in f32, but beyond what the value network can square.
+    let e = err(&raw_steps(&[step(0, 0, &[1.0]), step(0, 1, &[2e19])]));
+    assert!(
+        matches!(
+            e,
+            IngestError::ObservationTooLarge {
+                field: "observation",
+                index: 0,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    assert_mentions(&e, &["step 1", "1.8e19"]);
 }
 
 #[test]
