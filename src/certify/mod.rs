@@ -354,7 +354,8 @@ impl Run {
             assumes.push(repeats);
         }
         let portions = cut_used_portions(self.problem.episodes(), &config)?;
-        let outcome = value::value_risk(&config, &self.problem, test, &portions, progress)?;
+        let outcome = value::value_risk(&config, &self.problem, test, &portions, progress)
+            .map_err(|e| with_input_diagnosis(e, &self.problem))?;
         let mut notes = outcome.notes;
         match config.sample_unit {
             SampleUnit::Transition => notes.push(
@@ -457,6 +458,31 @@ fn check_run_guards(v: &RolloutSet, config: &Config) -> Result<(), CertifyError>
         )));
     }
     check_input_range(v, "validation")
+}
+
+/// Inputs at least this large in magnitude are named when a fit diverges: far below
+/// [`LARGEST_OBSERVATION`], yet where the f32 sums of squares (over a step's values, and of
+/// the hidden activations without standardization) can overflow.
+const SUSPECT_INPUT: f32 = 1e6;
+
+/// A fit that diverged, with its likely cause named when the inputs are large: the
+/// largest one, its episode and its value index. Ingest refuses an observation whose square
+/// overflows f32 on its own, but several large values in one step, or one under
+/// `model.standardize=none`, can still overflow the network's sums; the divergence message
+/// alone ("gradient norm NaN at epoch 1") names none of them.
+fn with_input_diagnosis(e: CertifyError, problem: &Problem) -> CertifyError {
+    let CertifyError::Data(message) = &e else {
+        return e;
+    };
+    let Some((x, episode, j)) = problem.largest_input() else {
+        return e;
+    };
+    if !message.starts_with("fit: training diverged") || x.abs() < SUSPECT_INPUT {
+        return e;
+    }
+    CertifyError::Data(format!(
+        "{message}; the largest input is {x:e} (validation episode {episode}, observation value {j}): the network computes in f32 (at most 3.4e38), where sums of squares of inputs this large overflow, the more so without standardization (model.standardize=none) or with several such values in a step; rescale the observations"
+    ))
 }
 
 /// Every observation of `set` within ±[`LARGEST_OBSERVATION`], else an error naming the first

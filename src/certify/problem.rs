@@ -107,6 +107,19 @@ impl Problem {
         self.y_of(eps).iter().map(|&v| v as f32).collect()
     }
 
+    /// The input of largest magnitude, with its episode and its index in the row (the
+    /// observation's value index; `obs_dim` is the time feature); `None` without inputs.
+    pub fn largest_input(&self) -> Option<(f32, usize, usize)> {
+        let (i, &x) = self
+            .x
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))?;
+        let row = i / self.input_dim.max(1);
+        let episode = self.pair_offsets.partition_point(|&o| o <= row) - 1;
+        Some((x, episode, i % self.input_dim.max(1)))
+    }
+
     /// Per-feature mean and standard deviation of the inputs of episodes `eps` (scale 1 for
     /// constant features), and the mean and standard deviation of their targets.
     pub fn standardization(&self, eps: Range<usize>) -> (Vec<f32>, Vec<f32>, f32, f32) {

@@ -26,6 +26,21 @@ impl fmt::Display for Fixed {
     }
 }
 
+/// `x` with four significant digits, but no decimals from 1,000 on (`53708`, `9.474`,
+/// `0.5358`), in scientific notation from 10⁹ in magnitude on and below 10⁻⁴: an estimate in
+/// advice (what a lever would give), where fixed decimals would print a clip of 1's losses
+/// as `1` and `0`.
+pub fn significant(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() {
+        return format!("{x}");
+    }
+    if x.abs() >= 1e9 || x.abs() < 1e-4 {
+        return format!("{x:.3e}");
+    }
+    let decimals = (3 - x.abs().log10().floor() as i32).max(0) as usize;
+    format!("{x:.decimals$}")
+}
+
 /// `x` in its shortest form, in scientific notation from 10⁹ in magnitude on and below
 /// 10⁻⁴ (`5e300`, `1e-300`, not hundreds of digits).
 pub fn shortest(x: f64) -> String {
@@ -126,6 +141,19 @@ impl fmt::Display for Outward {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Advice numbers keep four significant digits at any scale.
+    #[test]
+    fn significant_keeps_four_digits() {
+        assert_eq!(significant(53_707.94), "53708");
+        assert_eq!(significant(9.474_166), "9.474");
+        assert_eq!(significant(0.535_812), "0.5358");
+        assert_eq!(significant(0.267_9), "0.2679");
+        assert_eq!(significant(-12.345_6), "-12.35");
+        assert_eq!(significant(2.5e12), "2.500e12");
+        assert_eq!(significant(3e-7), "3.000e-7");
+        assert_eq!(significant(0.0), "0");
+    }
 
     /// A bound shown rounded never lies on the unsafe side of the stated one: upper bounds
     /// round up, lower bounds and confidences down, at any magnitude (fixed decimals or

@@ -379,6 +379,25 @@ fn observations_the_network_cannot_square_are_refused() {
         );
     }
     assert!(run(&at(&v, 1e15), None, &select(), &[]).is_ok());
+    // Values ingest takes one by one but whose sums overflow: every value of one step near
+    // the limit, or one value without standardization. The fit diverges; the error names
+    // the largest input and its episode (it named neither).
+    let example = riskcert::ingest::read_path(&crate::support::example_validation()).unwrap();
+    let mut wide = example.clone();
+    let i = wide.episode_range(4).start + 5; // a kept step (stride 5)
+    wide.observations[i * wide.obs_dim..(i + 1) * wide.obs_dim].fill(1.7e19);
+    let mut one = example.clone();
+    one.observations[i * one.obs_dim + 3] = 1.7e19;
+    let quick = ["loss.clip=500000", "train.epochs=1", "train.prior_epochs=1"];
+    for (set, extra) in [(&wide, None), (&one, Some("model.standardize=none"))] {
+        let extra: Vec<&str> = extra.into_iter().collect();
+        let e = run(set, None, &quick, &extra).unwrap_err().to_string();
+        assert!(
+            e.contains("training diverged")
+                && e.contains("the largest input is 1.7e19 (validation episode 4"),
+            "{extra:?}: {e}"
+        );
+    }
 }
 
 /// `set` with a copy of its episode `e` appended (no seed declared for the copy).

@@ -6,7 +6,7 @@ use serde::Serialize;
 
 use super::super::CertifyError;
 use super::select::Recipe;
-use crate::certify::show::Fixed;
+use crate::certify::show::significant;
 
 /// The certificate's `value_risk.planning` block (raw = \[0,1\] scale × C).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -89,10 +89,10 @@ pub(super) fn plan(p: PlanInputs<'_>) -> Result<Planning, CertifyError> {
     if levers.is_empty() {
         advice.push(format!(
             "no lever moves the bound: twice the episodes, half the measured loss or a smaller clip each leave it at ≈ {} raw or more, against today's {} raw; even a perfect predictor's bound at n = {} is {} raw, so each statement has too few units: make fewer statements (fewer stages, or method=select) or collect many more episodes",
-            Fixed(best_raw, 0),
-            Fixed(now_raw, 0),
+            significant(best_raw),
+            significant(now_raw),
             p.n,
-            Fixed(floor * p.clip, 0)
+            significant(floor * p.clip)
         ));
     }
     Ok(Planning {
@@ -137,11 +137,11 @@ fn lever_options(
             "more episodes: {} instead of {} would give ≈ {} raw (the floor of a perfect predictor at n = {} is {} raw){}",
             2 * p.episodes,
             p.episodes,
-            Fixed(more, 0),
+            significant(more),
             p.n,
-            Fixed(goal.floor * p.clip, 0),
+            significant(goal.floor * p.clip),
             match episodes_needed {
-                Some(e) => format!("; ≈ {e} episodes would reach {} raw", Fixed(target_raw, 0)),
+                Some(e) => format!("; ≈ {e} episodes would reach {} raw", significant(target_raw)),
                 None => String::new(),
             }
         ),
@@ -152,13 +152,13 @@ fn lever_options(
         better,
         format!(
             "a better network: half the measured loss ({} instead of {} raw) would give ≈ {} raw{}",
-            Fixed(0.5 * p.empirical * p.clip, 0),
-            Fixed(p.empirical * p.clip, 0),
-            Fixed(better, 0),
+            significant(0.5 * p.empirical * p.clip),
+            significant(p.empirical * p.clip),
+            significant(better),
             if episodes_needed.is_none() {
                 format!(
                     "; the measured loss is above the target {} raw, which no number of episodes can fix",
-                    Fixed(target_raw, 0)
+                    significant(target_raw)
                 )
             } else {
                 String::new()
@@ -173,7 +173,7 @@ fn lever_options(
             format!(
                 "a smaller declared clip: 99 % of the predictor's squared errors on its training episodes are below {c:.2e} (C = {:.2e}); declared before collecting new rollouts, loss.clip = {c:.2e} would give ≈ {} raw at the same raw loss",
                 p.clip,
-                Fixed(at, 0)
+                significant(at)
             ),
         ));
     }
