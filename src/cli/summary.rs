@@ -212,6 +212,7 @@ fn value_lines(s: &mut String, cert: &Certificate) {
         pl.n,
         raw(pl.target_raw),
         match pl.episodes_needed {
+            _ if pl.target_raw >= v.bound_raw => "is met already".into(),
             Some(e) => format!("needs ≈ {e} episodes at the measured loss"),
             None => "is below the measured loss: more episodes cannot reach it".into(),
         }

@@ -141,6 +141,10 @@ fn lever_options(
             p.n,
             significant(goal.floor * p.clip),
             match episodes_needed {
+                _ if target_raw >= p.bound * p.clip => format!(
+                    "; the target {} raw is met already",
+                    significant(target_raw)
+                ),
                 Some(e) => format!("; ≈ {e} episodes would reach {} raw", significant(target_raw)),
                 None => String::new(),
             }

@@ -114,6 +114,27 @@ fn the_summary_rounds_every_bound_toward_its_safe_side() {
     );
 }
 
+/// A planning target the headline already meets (1e9 raw at a clip of 5e5) is said to be
+/// met, on the planning line and in the "more episodes" advice, instead of "≈ 56 episodes
+/// would reach 1.000e9 raw" (today's count, as if work were needed).
+#[test]
+fn a_planning_target_already_met_is_said_to_be() {
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "loss.clip=500000",
+        "--set",
+        "planning.target=1e9",
+        "--set",
+        "train.epochs=1",
+    ]);
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(out.contains("target 1.000e9 raw is met already"), "{out}");
+    assert!(!out.contains("would reach"), "{out}");
+}
+
 /// `-` reads rollouts from standard input: the validation set piped in gives the same
 /// certificate (bounds, digests, config) as the file, and the summary names standard
 /// input; two inputs on one stream, or `--config -`, are refused naming them.
