@@ -55,6 +55,11 @@ pub enum CertifyError {
     /// The data cannot be certified as given (e.g. test and validation dimensions differ).
     #[error("{0}")]
     Data(String),
+    /// A fit produced a non-finite objective, loss or gradient (`fit::FitError::NonFinite`),
+    /// with what it saw, and the likely cause when the inputs are large
+    /// (`with_input_diagnosis`).
+    #[error("fit: training diverged: {0}")]
+    Diverged(String),
     /// A bound's arguments were out of range (an internal inconsistency or degenerate data).
     #[error("bound arithmetic: {0}")]
     Bound(#[from] BoundError),
@@ -471,17 +476,17 @@ const SUSPECT_INPUT: f32 = 1e6;
 /// `model.standardize=none`, can still overflow the network's sums; the divergence message
 /// alone ("gradient norm NaN at epoch 1") names none of them.
 fn with_input_diagnosis(e: CertifyError, problem: &Problem) -> CertifyError {
-    let CertifyError::Data(message) = &e else {
+    let CertifyError::Diverged(what) = &e else {
         return e;
     };
     let Some((x, episode, j)) = problem.largest_input() else {
         return e;
     };
-    if !message.starts_with("fit: training diverged") || x.abs() < SUSPECT_INPUT {
+    if x.abs() < SUSPECT_INPUT {
         return e;
     }
-    CertifyError::Data(format!(
-        "{message}; the largest input is {x:e} (validation episode {episode}, observation value {j}): the network computes in f32 (at most 3.4e38), where sums of squares of inputs this large overflow, the more so without standardization (model.standardize=none) or with several such values in a step; rescale the observations"
+    CertifyError::Diverged(format!(
+        "{what}; the largest input is {x:e} (validation episode {episode}, observation value {j}): the network computes in f32 (at most 3.4e38), where sums of squares of inputs this large overflow, the more so without standardization (model.standardize=none) or with several such values in a step; rescale the observations"
     ))
 }
 

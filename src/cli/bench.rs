@@ -101,13 +101,11 @@ pub enum BenchKind {
 }
 
 impl BenchKind {
-    /// The name on the command line.
-    fn name(self) -> &'static str {
-        match self {
-            BenchKind::Ingest => "ingest",
-            BenchKind::Certify => "certify",
-            BenchKind::Scaling => "scaling",
-        }
+    /// The name on the command line (clap's, derived from the variant).
+    fn name(self) -> String {
+        clap::ValueEnum::to_possible_value(&self)
+            .map(|v| v.get_name().to_string())
+            .unwrap_or_default()
     }
 }
 

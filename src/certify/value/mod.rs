@@ -127,6 +127,7 @@ pub(crate) fn loss_clip(config: &Config) -> Result<f64, CertifyError> {
 fn fit_err(e: fit::FitError) -> CertifyError {
     match e {
         fit::FitError::Cancelled => CertifyError::Cancelled,
+        fit::FitError::NonFinite(what) => CertifyError::Diverged(what),
         other => CertifyError::Data(format!("fit: {other}")),
     }
 }

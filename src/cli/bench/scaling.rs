@@ -103,9 +103,8 @@ pub const MAX_EPISODES: u64 = 10_000;
 pub fn run(path: &Path, args: &BenchArgs) -> Result<(), String> {
     let threads = threads_of(args);
     let test = test_file(args, path)?;
-    let read = |p: &Path| crate::ingest::read_path(p).map_err(|e| format!("{}: {e}", p.display()));
-    let source = read(path)?;
-    let test_set = test.as_deref().map(read).transpose()?;
+    let source = checked(path)?;
+    let test_set = test.as_deref().map(checked).transpose()?;
     let sources = ConfigSources::default()
         .with_sets(settings(args))
         .map_err(|e| e.to_string())?;
@@ -118,6 +117,14 @@ pub fn run(path: &Path, args: &BenchArgs) -> Result<(), String> {
     let scratch = ScratchDir::new()?;
     scratch.remove_on_signal();
     table(path, test.as_deref(), &scratch.0, threads, args)
+}
+
+/// The rollouts at `path`, checked as a full read checks them but without their step
+/// columns (`ingest::check_path`, what the service checks an upload with): the checks
+/// before the run and the memory estimate need the counts, lengths and digests only.
+fn checked(path: &Path) -> Result<crate::rollout::RolloutSet, String> {
+    crate::ingest::check_path(path, &crate::ingest::IngestLimits::default())
+        .map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// `loss.clip=500000` and the `--set`s, in that order (later ones win).
@@ -311,9 +318,8 @@ fn table(
 /// The estimated peak memory of the run `args` on `threads` threads, in MiB, read after the
 /// run so that reading the rollouts again does not count in its peak.
 fn estimated_mib(args: &CertifyArgs, threads: usize) -> Result<f64, String> {
-    let read = |p: &Path| crate::ingest::read_path(p).map_err(|e| format!("{}: {e}", p.display()));
-    let validation = read(&args.validation)?;
-    let test = args.test.as_deref().map(read).transpose()?;
+    let validation = checked(&args.validation)?;
+    let test = args.test.as_deref().map(checked).transpose()?;
     let sources = ConfigSources::default()
         .with_sets(&args.sets)
         .map_err(|e| e.to_string())?;
