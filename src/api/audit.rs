@@ -1,7 +1,9 @@
 //! The audit log: one `info` line for every refused upload (408/413/415/422/503 and 400),
-//! every cancel, and every request refused by auth or the Host/Origin checks, with the
-//! client's address, the token's id (never its secret), the job id where known and the
-//! reason (the problem's `detail`). Every other request gets a `debug` access line.
+//! every cancel, retry and upload deletion (done or refused), and every request refused by
+//! auth or the Host/Origin checks, with the client's address, the token's id (never its
+//! secret), the job id where known and the reason (the problem's `detail`). Every other
+//! request gets a `debug` access line. What the client sent (a path, a job id, a reason that
+//! quotes a setting) is clipped, so a line stays short however long the request.
 
 use std::net::SocketAddr;
 
@@ -32,8 +34,13 @@ pub async fn log(req: Request, next: Next) -> Response {
         .get::<Caller>()
         .and_then(|c| c.0.clone())
         .unwrap_or_else(|| "-".into());
-    let reason = resp.extensions().get::<Problem>().map(|p| p.0.as_str());
-    let job = job_id(&route, &path);
+    let reason = resp
+        .extensions()
+        .get::<Problem>()
+        .map(|p| printable(&p.0, MAX_REASON));
+    let reason = reason.as_deref();
+    let job = job_id(&route, &path).map(|j| printable(j, MAX_JOB_ID));
+    let job = job.as_deref();
     let ms = started.elapsed().as_millis() as u64;
     match (method.as_str(), route.as_str(), status) {
         ("POST", "/jobs", 400..) => {
@@ -49,8 +56,20 @@ pub async fn log(req: Request, next: Next) -> Response {
         ("POST", "/jobs/{id}/cancel", _) => {
             tracing::info!(%client, %token, job, status, reason, "cancel refused");
         }
+        ("POST", "/jobs/{id}/retry", 202) => {
+            tracing::info!(%client, %token, job, location = resp.headers().get("location").and_then(|v| v.to_str().ok()), "retry accepted");
+        }
+        ("POST", "/jobs/{id}/retry", _) => {
+            tracing::info!(%client, %token, job, status, reason, "retry refused");
+        }
+        ("DELETE", "/jobs/{id}", 200) => {
+            tracing::info!(%client, %token, job, "upload deletion requested");
+        }
+        ("DELETE", "/jobs/{id}", _) => {
+            tracing::info!(%client, %token, job, status, reason, "upload deletion refused");
+        }
         (_, _, 401 | 403 | 421) => {
-            tracing::info!(%client, %token, %method, path = %printable(&path), status, reason, "request refused");
+            tracing::info!(%client, %token, %method, path = %printable(&path, MAX_PATH), status, reason, "request refused");
         }
         (_, _, 408 | 413) => {
             tracing::info!(%client, %token, %method, %route, status, reason, "request body refused");
@@ -70,7 +89,20 @@ fn job_id<'a>(route: &str, path: &'a str) -> Option<&'a str> {
     path.strip_prefix("/jobs/")?.split('/').next()
 }
 
-/// At most 200 characters of a path, without control characters.
-fn printable(s: &str) -> String {
-    s.chars().filter(|c| !c.is_control()).take(200).collect()
+/// The most characters of a path, a job id and a reason an audit line copies: a job id is
+/// 36, the longest reason riskcert writes (a setting's refusal listing its choices) under
+/// 1,000; a request that is longer (a 64 KiB path, an unknown setting's 60 kB name) would
+/// otherwise put its own size into the log, once per request.
+const MAX_PATH: usize = 200;
+const MAX_JOB_ID: usize = 64;
+const MAX_REASON: usize = 1_000;
+
+/// At most `max` characters of `s`, without control characters, with `…` where it was cut.
+fn printable(s: &str, max: usize) -> String {
+    let mut kept = s.chars().filter(|c| !c.is_control());
+    let mut out: String = kept.by_ref().take(max).collect();
+    if kept.next().is_some() {
+        out.push('…');
+    }
+    out
 }

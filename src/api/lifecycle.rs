@@ -126,14 +126,7 @@ pub(super) async fn retry_job(
             retry_after: super::error::RETRY_AFTER_DRAINING,
         });
     }
-    let retried = st
-        .inner
-        .store
-        .retry_job(&id, key.as_deref())
-        .await
-        .inspect_err(|e| {
-            tracing::info!(job = %id, reason = %e, "retry refused");
-        })?;
+    let retried = st.inner.store.retry_job(&id, key.as_deref()).await?;
     // A retry sent again with its Idempotency-Key (a double click, a client's retry) gets
     // the job the first one queued.
     let (job, replayed) = match retried {
@@ -154,14 +147,7 @@ pub(super) async fn delete_job(
     State(st): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
-    let (job, newly) = st
-        .inner
-        .store
-        .delete_job_upload(&id)
-        .await
-        .inspect_err(|e| {
-            tracing::info!(job = %id, reason = %e, "upload deletion refused");
-        })?;
+    let (job, newly) = st.inner.store.delete_job_upload(&id).await?;
     // A repeated DELETE deleted nothing: it is not counted again.
     if newly {
         st.inner.metrics.lifecycle.add(Event::UploadDeleted, 1);

@@ -427,9 +427,9 @@ fn random_methods_do_not_grow_the_metrics() {
     );
 }
 
-/// O5: refused uploads, auth failures and cancels are logged at info with the client's
-/// address, the token's id (never its secret; also for a read token refused a write), the
-/// job id and the reason.
+/// O5: refused uploads, auth failures, cancels, retries and deletions are logged at info with
+/// the client's address, the token's id (never its secret; also for a read token refused a
+/// write), the job id and the reason, on lines of bounded length whatever the request's.
 #[test]
 fn refusals_and_cancels_are_logged_with_client_and_token_id() {
     let dir = temp_dir("audit");
@@ -491,12 +491,47 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
         b"",
     );
     assert!(c.status == 202 || c.status == 409, "{}", c.status);
+    let r = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs/{id}/retry"),
+        &auth[..1],
+        b"",
+    );
+    assert!(r.status == 202 || r.status == 409, "{}", r.status);
+    let d = http(&srv.url, "DELETE", &format!("/jobs/{id}"), &auth[..1], b"");
+    assert!(d.status == 200 || d.status == 409, "{}", d.status);
+    // Requests that carry their own bulk: a 30,000-character job id on every write route,
+    // and a setting with a 30,000-character name. Each used to be copied whole into its
+    // audit line (twice for DELETE and retry: 130 kB of log per request at 65,000).
+    let long = "a".repeat(30_000);
+    for (method, path) in [
+        ("DELETE", format!("/jobs/{long}")),
+        ("POST", format!("/jobs/{long}/retry")),
+        ("POST", format!("/jobs/{long}/cancel")),
+        // A newline in the id forged whole log lines through the old handler's line.
+        (
+            "DELETE",
+            "/jobs/x%0A2026-12-24T00:00:00Z%20INFO%20FORGED".to_string(),
+        ),
+    ] {
+        assert_eq!(http(&srv.url, method, &path, &auth[..1], b"").status, 404);
+    }
+    let bulky = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{QUICK}&{long}=1"),
+        &auth,
+        &tiny_rollouts(5),
+    );
+    assert_eq!(bulky.status, 422);
     let token_id = riskcert::api::token_id(secret);
     let until = Instant::now() + Duration::from_secs(10);
     let text = loop {
         let text = std::fs::read_to_string(&log).unwrap();
-        if text.contains("cancel requested client=")
-            || text.contains("cancel refused client=")
+        let cancelled =
+            text.contains("cancel requested client=") || text.contains("cancel refused client=");
+        if (cancelled && text.matches("upload deletion refused client=").count() >= 1)
             || Instant::now() > until
         {
             break text;
@@ -541,6 +576,46 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
         cancel.contains(&id) && cancel.contains(&token_id),
         "{cancel}"
     );
+    // Retries and deletions, done or refused, are audit lines too.
+    for what in ["retry", "upload deletion"] {
+        let line = lines
+            .iter()
+            .find(|l| {
+                l.contains(&id)
+                    && (l.contains(&format!("{what} accepted"))
+                        || l.contains(&format!("{what} requested"))
+                        || l.contains(&format!("{what} refused")))
+            })
+            .unwrap_or_else(|| panic!("no `{what}` audit line for {id}:\n{text}"));
+        assert!(
+            line.contains("client=127.0.0.1:") && line.contains(&format!("token={token_id}")),
+            "{line}"
+        );
+    }
+    // The bulky requests were logged, each on a short line.
+    assert_eq!(
+        lines
+            .iter()
+            .filter(|l| l.contains("refused client=") && l.contains("status=404"))
+            .count(),
+        4,
+        "{text}"
+    );
+    assert!(
+        lines
+            .iter()
+            .any(|l| l.contains("upload refused") && l.contains("aaaa…")),
+        "{text}"
+    );
+    assert!(
+        lines
+            .iter()
+            .filter(|l| l.contains("FORGED"))
+            .all(|l| l.contains("upload deletion refused client=")),
+        "{text}"
+    );
+    let longest = lines.iter().map(|l| l.len()).max().unwrap();
+    assert!(longest < 3_000, "a log line of {longest} bytes");
     assert!(!text.contains(secret), "the log contains the secret");
     assert!(!text.contains(read), "the log contains the read token");
 }
