@@ -628,6 +628,7 @@ paths:
             type: "string"
             minLength: 1
             maxLength: 255
+            pattern: "^[!-~]+$"
       responses:
         "202":
           description: "The new job, queued (or, on an idempotent replay, the one queued before)"
@@ -1604,8 +1605,8 @@ components:
             Exactly one of `certificate_id` and `job_id`; then either `policy` (a named gate
             policy, nothing else) or `metric` with exactly one of `max` and `min` and optional
             `min_confidence`, `allow` (comma-separated) and `require` (comma-separated
-            `KEY:VALUE`), as the query parameters of the gate routes. A bad gate is a 400 whose
-            detail starts with `metadata: `.
+            `KEY:VALUE`), as the query parameters of the gate routes. A bad gate, or a key
+            that is none of these, is a 400 whose detail starts with `metadata: `.
           properties:
             policy:
               type: "string"
@@ -1634,8 +1635,7 @@ components:
             min:
               type: "string"
               description: "A number, as a string"
-          additionalProperties:
-            type: "string"
+          additionalProperties: false
           allOf:
             - oneOf:
                 - required: ["certificate_id"]

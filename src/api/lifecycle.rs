@@ -42,11 +42,28 @@ fn page(p: &mut Params) -> Result<Page, ApiError> {
     })
 }
 
-/// A page of `items` with the cursor of its last row (`None` on a short, final page).
-fn listing(items: Vec<Value>, last: Option<Cursor>, page: &Page) -> Value {
-    let full = items.len() as i64 == page.limit;
-    let next_cursor = last.filter(|_| full).map(|c| c.to_string());
-    let next_offset = (full && page.cursor.is_none()).then_some(page.offset + page.limit);
+/// `page` with one row more: a listing asks the store for `limit + 1` rows, so it knows
+/// whether a next page exists. Without that row a full last page (5 rows, `limit=5`) gave a
+/// `next_cursor` that led to an empty page, where the spec promises null.
+fn one_more(page: &Page) -> Page {
+    Page {
+        limit: page.limit + 1,
+        ..page.clone()
+    }
+}
+
+/// Keeps the first `page.limit` of `rows` (read with [`one_more`]); whether there were more.
+fn trim<T>(rows: &mut Vec<T>, page: &Page) -> bool {
+    let more = rows.len() as i64 > page.limit;
+    rows.truncate(page.limit as usize);
+    more
+}
+
+/// A page of `items` with the cursor of its last row when `more` rows follow it (`None` on
+/// the final page).
+fn listing(items: Vec<Value>, last: Option<Cursor>, page: &Page, more: bool) -> Value {
+    let next_cursor = last.filter(|_| more).map(|c| c.to_string());
+    let next_offset = (more && page.cursor.is_none()).then_some(page.offset + page.limit);
     json!({
         "items": items,
         "limit": page.limit,
@@ -66,7 +83,8 @@ pub(super) async fn list_jobs(
         .transpose()?;
     let page = page(&mut p)?;
     p.finish()?;
-    let jobs = st.inner.store.jobs(status, page.clone()).await?;
+    let mut jobs = st.inner.store.jobs(status, one_more(&page)).await?;
+    let more = trim(&mut jobs, &page);
     let last = jobs.last().map(|j| Cursor {
         created_at: j.created_at,
         id: j.id.clone(),
@@ -75,6 +93,7 @@ pub(super) async fn list_jobs(
         jobs.iter().map(job_json).collect(),
         last,
         &page,
+        more,
     )))
 }
 
@@ -86,17 +105,18 @@ pub(super) async fn list_certificates(
     let env = p.take("env_id")?;
     let page = page(&mut p)?;
     p.finish()?;
-    let items = st
+    let mut items = st
         .inner
         .store
-        .certificates(policy.as_deref(), env.as_deref(), page.clone())
+        .certificates(policy.as_deref(), env.as_deref(), one_more(&page))
         .await?;
+    let more = trim(&mut items, &page);
     let last = items.last().and_then(certificate_cursor);
     let items = items
         .into_iter()
         .map(|c| serde_json::to_value(c).unwrap_or(Value::Null))
         .collect();
-    Ok(Json(listing(items, last, &page)))
+    Ok(Json(listing(items, last, &page, more)))
 }
 
 /// The cursor that continues a certificate listing after `c`.

@@ -118,7 +118,7 @@ fn check_token(st: &AppState, req: &Request) -> Result<Caller, (ApiError, Caller
     if writes && token.scope != Scope::Write {
         return Err((
             ApiError::Forbidden(
-                "this token is read-only; submitting and cancelling jobs needs a write token"
+                "this token is read-only; submitting, cancelling, retrying and deleting jobs need a write token"
                     .into(),
             ),
             Caller(Some(token.id())),

@@ -27,7 +27,7 @@ pub enum StoreError {
     },
     /// An `Idempotency-Key` was reused for a different request.
     #[error(
-        "Idempotency-Key `{key}` was already used for a different request (job {job_id}); use a new key for new bytes or settings"
+        "Idempotency-Key `{key}` was already used for a different request (job {job_id}); use a new key for each new submission or retry"
     )]
     IdempotencyConflict {
         /// The key.

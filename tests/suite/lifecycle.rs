@@ -78,6 +78,21 @@ fn retry_and_delete_over_http() {
     assert_eq!(second["request"], done["request"]);
     let again = wait_terminal(&srv.url, &second_id, Duration::from_secs(180));
     assert_eq!(again["status"], "succeeded", "{again}");
+    // The key on a retry of another job is a conflict, said in a retry's terms.
+    let reused = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs/{second_id}/retry"),
+        &key,
+        b"",
+    );
+    assert_eq!(reused.status, 422);
+    check("POST", "/jobs/{id}/retry", &reused);
+    let said = reused.json()["detail"].as_str().unwrap().to_string();
+    assert!(
+        said.contains("`retry-1` was already used") && said.contains("new submission or retry"),
+        "{said}"
+    );
 
     // A running job's upload cannot be deleted.
     let slow = id_of(&submit_example(&srv.url, SLOW, &[]));
@@ -122,7 +137,8 @@ fn retry_and_delete_over_http() {
     assert!(m.contains("riskcert_uploads_deleted_total 1"), "{m}");
 }
 
-/// `GET /jobs` and `GET /certificates` pages follow `next_cursor` through every row once;
+/// `GET /jobs` and `GET /certificates` pages follow `next_cursor` through every row once,
+/// and the last page, even a full one, has neither `next_cursor` nor `next_offset`;
 /// `cursor` with `offset` is 400; a bad cursor is 400.
 #[test]
 fn listings_page_by_cursor() {
@@ -174,6 +190,25 @@ fn listings_page_by_cursor() {
         5
     );
     assert!(rest["next_cursor"].is_null());
+    // A full last page (5 of 5) says it is the last: no cursor, no offset to an empty page.
+    let all = get_json(&srv.url, "/certificates?limit=5", 200);
+    assert_eq!(all["items"].as_array().unwrap().len(), 5);
+    assert!(
+        all["next_cursor"].is_null() && all["next_offset"].is_null(),
+        "{all}"
+    );
+    let jobs = get_json(&srv.url, "/jobs?limit=5", 200);
+    assert_eq!(jobs["items"].as_array().unwrap().len(), 5);
+    assert!(
+        jobs["next_cursor"].is_null() && jobs["next_offset"].is_null(),
+        "{jobs}"
+    );
+    let four = get_json(&srv.url, "/jobs?limit=4", 200);
+    let c4 = four["next_cursor"].as_str().unwrap();
+    assert_eq!(four["next_offset"], 4);
+    let tail = get_json(&srv.url, &format!("/jobs?limit=1&cursor={c4}"), 200);
+    assert_eq!(tail["items"].as_array().unwrap().len(), 1);
+    assert!(tail["next_cursor"].is_null(), "{tail}");
     // A filter's typo is refused naming the filters this listing has.
     let typo = http(&srv.url, "GET", "/certificates?policy=redq", &[], b"");
     assert_eq!(typo.status, 400);

@@ -13,7 +13,7 @@ use crate::support::example_validation;
 use crate::support::server::{QUICK, Server, check, http, temp_dir};
 
 /// With tokens configured: 401 without or with an unknown token (with WWW-Authenticate),
-/// 403 for a read-only token on a write route, probes stay open.
+/// 403 for a read-only token on a write route (naming the kind of write), probes stay open.
 #[test]
 fn bearer_tokens_401_403() {
     let dir = temp_dir("auth");
@@ -62,6 +62,20 @@ fn bearer_tokens_401_403() {
         &body,
     );
     assert_eq!(ok.status, 202, "{}", String::from_utf8_lossy(&ok.body));
+    // The read token's refusal of a deletion or a retry names what it refused.
+    let id = ok.json()["id"].as_str().unwrap().to_string();
+    for (method, path) in [
+        ("DELETE", format!("/jobs/{id}")),
+        ("POST", format!("/jobs/{id}/retry")),
+    ] {
+        let a = http(&srv.url, method, &path, &[("Authorization", &r)], b"");
+        assert_eq!(a.status, 403);
+        let said = a.json()["detail"].as_str().unwrap().to_string();
+        assert!(
+            said.contains("retrying and deleting jobs need a write token"),
+            "{said}"
+        );
+    }
     for p in ["/livez", "/readyz", "/metrics"] {
         assert_eq!(http(&srv.url, "GET", p, &[], b"").status, 200, "{p}");
     }
