@@ -7,6 +7,7 @@
 //! reviewer who stops at the first and as 0.2 to the program.
 
 use std::fmt;
+use std::rc::Rc;
 
 use serde::Deserializer;
 use serde::de::{self, DeserializeSeed, MapAccess, SeqAccess, Visitor};
@@ -45,27 +46,84 @@ pub fn from_str(text: &str) -> serde_json::Result<Value> {
     from_slice(text.as_bytes())
 }
 
-/// The seed that reads a value at `path` (the dot path of its object keys and `[i]` of its
-/// array indices, empty at the top).
+/// The seed that reads a value at a path (the dot path of its object keys and `[i]` of its
+/// array indices, empty at the top). The path is a chain of steps shared with the parent,
+/// spelled out only for an error: formatting it for every value cost O(depth · key length)
+/// per value, so one 1 MB key over an array of a million elements took 15 s to read 3 MB
+/// (fuzzing probe).
 #[derive(Debug, Clone, Default)]
 pub struct UniqueKeys {
-    path: String,
+    at: Option<Rc<Step>>,
 }
+
+/// One step of a path, with the steps before it.
+#[derive(Debug)]
+struct Step {
+    parent: Option<Rc<Step>>,
+    name: Name,
+}
+
+/// What a step names.
+#[derive(Debug)]
+enum Name {
+    /// An object key (or the dot path a caller starts at).
+    Key(String),
+    /// An array index.
+    Index(usize),
+}
+
+/// The most characters of a path an error spells out: a key is the client's, and may be a
+/// megabyte long.
+const MAX_PATH_SHOWN: usize = 300;
 
 impl UniqueKeys {
     /// The seed of a value at dot path `path` of a larger document (`metadata`).
     pub fn at(path: &str) -> UniqueKeys {
         UniqueKeys {
-            path: path.to_string(),
+            at: (!path.is_empty()).then(|| {
+                Rc::new(Step {
+                    parent: None,
+                    name: Name::Key(path.to_string()),
+                })
+            }),
         }
     }
 
-    fn child(&self, step: &str) -> UniqueKeys {
-        let path = match (self.path.is_empty(), step.starts_with('[')) {
-            (true, _) | (false, true) => format!("{}{step}", self.path),
-            (false, false) => format!("{}.{step}", self.path),
-        };
-        UniqueKeys { path }
+    fn child(&self, name: Name) -> UniqueKeys {
+        UniqueKeys {
+            at: Some(Rc::new(Step {
+                parent: self.at.clone(),
+                name,
+            })),
+        }
+    }
+
+    /// The dot path (`policies.prod`, `a[2].b`), at most [`MAX_PATH_SHOWN`] characters
+    /// (then `…`).
+    fn path(&self) -> String {
+        let mut steps = Vec::new();
+        let mut at = self.at.as_deref();
+        while let Some(step) = at {
+            steps.push(&step.name);
+            at = step.parent.as_deref();
+        }
+        let mut out = String::new();
+        for name in steps.into_iter().rev() {
+            match name {
+                Name::Index(i) => out.push_str(&format!("[{i}]")),
+                Name::Key(k) if out.is_empty() => out.push_str(k),
+                Name::Key(k) => {
+                    out.push('.');
+                    out.push_str(k);
+                }
+            }
+            if out.chars().count() > MAX_PATH_SHOWN {
+                let mut clipped: String = out.chars().take(MAX_PATH_SHOWN).collect();
+                clipped.push('…');
+                return clipped;
+            }
+        }
+        out
     }
 }
 
@@ -124,7 +182,7 @@ impl<'de> Visitor<'de> for UniqueKeys {
 
     fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<UniqueValue, A::Error> {
         let mut out = Vec::new();
-        while let Some(v) = seq.next_element_seed(self.child(&format!("[{}]", out.len())))? {
+        while let Some(v) = seq.next_element_seed(self.child(Name::Index(out.len())))? {
             out.push(v.0);
         }
         Ok(UniqueValue(Value::Array(out)))
@@ -133,13 +191,13 @@ impl<'de> Visitor<'de> for UniqueKeys {
     fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<UniqueValue, A::Error> {
         let mut out = Map::new();
         while let Some(key) = map.next_key::<String>()? {
-            let seed = self.child(&key);
             if out.contains_key(&key) {
                 return Err(de::Error::custom(format!(
                     "the key `{}` {REPEATED}",
-                    seed.path
+                    self.child(Name::Key(key)).path()
                 )));
             }
+            let seed = self.child(Name::Key(key.clone()));
             let v = map.next_value_seed(seed)?;
             out.insert(key, v.0);
         }
@@ -182,5 +240,33 @@ mod tests {
         }
         // The same key in sibling objects is not a repeat.
         assert!(from_str(r#"{"a": {"x": 1}, "b": {"x": 2}}"#).is_ok());
+        // Under a starting path, as ingest reads `metadata`.
+        let mut d = serde_json::Deserializer::from_str(r#"{"k": [0, {"y": 1, "y": 2}]}"#);
+        let e = UniqueKeys::at("metadata")
+            .deserialize(&mut d)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`metadata.k[1].y`"), "{e}");
+    }
+
+    /// A document whose keys are the client's bulk: one 1 MB key over an array of a million
+    /// elements (3 MB) reads in one pass (the path was formatted for every element, 10¹² bytes
+    /// in all: 15 s on the release build), and a repeated 1 MB key is named in at most
+    /// [`MAX_PATH_SHOWN`] characters.
+    #[test]
+    fn long_keys_cost_their_length_once() {
+        let key = "k".repeat(1 << 20);
+        let zeros = vec!["0"; 1 << 20].join(",");
+        let text = format!(r#"{{"metadata": {{"{key}": [{zeros}]}}}}"#);
+        let v = from_str(&text).unwrap();
+        assert_eq!(v["metadata"][&key].as_array().unwrap().len(), 1 << 20);
+        let twice = format!(r#"{{"a": [{{"{key}": 1, "{key}": 2}}]}}"#);
+        let e = repeated_key(&from_str(&twice).unwrap_err()).unwrap();
+        assert!(
+            e.starts_with("the key `a[0].kkk") && e.contains("…`"),
+            "{}",
+            &e[..80]
+        );
+        assert!(e.len() < 2 * MAX_PATH_SHOWN, "{} bytes", e.len());
     }
 }
