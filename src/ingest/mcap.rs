@@ -180,7 +180,7 @@ fn read_some<R: Read>(r: &mut R, buf: &mut [u8]) -> Result<usize, IngestError> {
 }
 
 /// Which rollout role a channel plays.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 enum Role {
     Step,
     Episode,
@@ -238,8 +238,11 @@ const SUMMARY_FIELDS: [&str; 5] = ["episode", "steps", "terminated", "truncated"
 /// What was left out of the `/rollout/episode` cross-check, reported in the notes.
 #[derive(Debug, Default)]
 struct SummaryNotes {
-    /// Episode channels whose schema is not `riskcert.rollout.v1.Episode`.
+    /// Episode channels whose schema is not `riskcert.rollout.v1.Episode`, the first
+    /// [`IGNORED_CHANNELS_NAMED`] by name.
     ignored_channels: Vec<String>,
+    /// Further such channels, counted.
+    more_ignored_channels: u64,
     /// Field names outside [`SUMMARY_FIELDS`].
     unrecognised: std::collections::BTreeSet<String>,
     /// Recognised fields absent (or of another type) in some summaries, with counts.
@@ -248,9 +251,27 @@ struct SummaryNotes {
     unusable: u64,
 }
 
+/// How many ignored summary channels the notes name; a file may hold 65,536 channels, and a
+/// note for each would make the certificate megabytes long.
+const IGNORED_CHANNELS_NAMED: usize = 8;
+
 impl SummaryNotes {
+    fn ignore_channel(&mut self, note: String) {
+        if self.ignored_channels.len() < IGNORED_CHANNELS_NAMED {
+            self.ignored_channels.push(note);
+        } else {
+            self.more_ignored_channels += 1;
+        }
+    }
+
     fn notes(&self) -> Vec<String> {
         let mut out: Vec<String> = self.ignored_channels.clone();
+        if self.more_ignored_channels > 0 {
+            out.push(format!(
+                "MCAP `{EPISODE_TOPIC}`: {} more channels were ignored likewise",
+                self.more_ignored_channels
+            ));
+        }
         if self.unusable > 0 {
             out.push(format!(
                 "MCAP `{EPISODE_TOPIC}`: {} summaries have no unsigned-integer `episode` field and were ignored",
@@ -336,6 +357,10 @@ struct Decoder {
     act: Vec<f32>,
     /// What the `/rollout/episode` cross-check left out.
     summary_notes: SummaryNotes,
+    /// [`resolve`]'s answer for each (schema id, message encoding, role) met so far: a
+    /// schema is checked once, not once per channel that names it (a 4 MB file of one large
+    /// schema and thousands of channels parsed the schema for each, over a minute).
+    resolved: HashMap<(u16, String, Role), Result<Codec, SchemaProblem>>,
 }
 
 impl Decoder {
@@ -354,6 +379,7 @@ impl Decoder {
             obs: Vec::new(),
             act: Vec::new(),
             summary_notes: SummaryNotes::default(),
+            resolved: HashMap::new(),
         }
     }
 
@@ -539,11 +565,23 @@ impl Decoder {
                 } else {
                     (proto::EPISODE_NAME, proto::EPISODE_FIELDS)
                 };
-                let codec = match resolve(channel, &self.schemas, expected) {
+                let key = (channel.schema_id, channel.message_encoding.clone(), role);
+                let resolved = match self.resolved.get(&key) {
+                    Some(r) => r.clone(),
+                    None => {
+                        let r = resolve(channel, &self.schemas, expected);
+                        // A schema not read yet may still come: only a known one is final.
+                        if key.0 == 0 || self.schemas.contains_key(&key.0) {
+                            self.resolved.insert(key, r.clone());
+                        }
+                        r
+                    }
+                };
+                let codec = match resolved {
                     Ok(codec) => codec,
                     Err(problem) if role == Role::Episode => {
                         // Summaries are optional: one in another shape is not an error.
-                        self.summary_notes.ignored_channels.push(format!(
+                        self.summary_notes.ignore_channel(format!(
                             "MCAP channel {channel_id} on `{EPISODE_TOPIC}`: {problem}; its summaries were ignored"
                         ));
                         channel.role = Role::Other;

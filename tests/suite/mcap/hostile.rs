@@ -704,3 +704,59 @@ fn files_without_steps_are_rejected() {
         &["gzip-compressed MCAP", "upload the .mcap file itself"],
     );
 }
+
+/// A schema is checked once however many channels name it: one 2 MB jsonschema schema named
+/// by 2,000 `/rollout/episode` channels (each with a summary) reads in one pass, where each
+/// channel's first message parsed the whole schema again (4 GB of JSON for a 2 MB file;
+/// over a minute at 4 MB, fuzzing probe). And summary channels of another shape are named in
+/// the notes eight at a time, the rest counted: 65,536 channels made as many notes.
+#[test]
+fn schemas_are_checked_once_and_ignored_channels_are_counted() {
+    let big = format!(r#"{{"a": [{}]}}"#, vec!["0"; 1 << 20].join(","));
+    let mut records = vec![
+        (
+            op::SCHEMA,
+            schema_body(1, proto::EPISODE_NAME, "jsonschema", big.as_bytes()),
+        ),
+        // A schema a JSON channel cannot use: its summaries are ignored, with a note.
+        (
+            op::SCHEMA,
+            schema_body(2, proto::EPISODE_NAME, "protobuf", b""),
+        ),
+        (op::CHANNEL, channel_body(1, 0, rmcap::STEP_TOPIC, "json")),
+        (
+            op::MESSAGE,
+            message_body(1, &json_step(&step(0, 0, &[1.0]))),
+        ),
+    ];
+    for c in 2..2_002u16 {
+        records.push((
+            op::CHANNEL,
+            channel_body(c, 1, rmcap::EPISODE_TOPIC, "json"),
+        ));
+        // Not a usable summary (no `episode`): counted in a note, never matched twice.
+        records.push((op::MESSAGE, message_body(c, br#"{"note": 1}"#)));
+    }
+    for c in 3_000..3_020u16 {
+        records.push((
+            op::CHANNEL,
+            channel_body(c, 2, rmcap::EPISODE_TOPIC, "json"),
+        ));
+        records.push((op::MESSAGE, message_body(c, br#"{"episode": 0}"#)));
+    }
+    let set = ok(&raw_file(&records));
+    assert_eq!(set.episodes(), 1);
+    let named = set
+        .notes
+        .iter()
+        .filter(|n| n.contains("its summaries were ignored"))
+        .count();
+    assert_eq!(named, 8, "{:#?}", set.notes);
+    assert!(
+        set.notes
+            .iter()
+            .any(|n| n.contains("12 more channels were ignored likewise")),
+        "{:#?}",
+        set.notes
+    );
+}
