@@ -23,6 +23,9 @@ impl<S: Send + Sync> FromRequestParts<S> for Params {
         let RawQuery(raw) = RawQuery::from_request_parts(parts, state)
             .await
             .map_err(|e| ApiError::BadRequest(e.to_string()))?;
+        if let Some(q) = &raw {
+            check_utf8(q)?;
+        }
         let pairs: Vec<(String, String)> = match raw {
             Some(q) => serde_urlencoded::from_str(&q)
                 .map_err(|e| ApiError::BadRequest(format!("malformed query string: {e}")))?,
@@ -33,6 +36,60 @@ impl<S: Send + Sync> FromRequestParts<S> for Params {
             asked: Vec::new(),
         })
     }
+}
+
+/// Every key and value of the query `q` is UTF-8 once percent-decoded; else a 400 naming
+/// the parameter. The decoder replaces such bytes with U+FFFD, so `status=%ff` was answered
+/// as if the client had sent `status=�`.
+fn check_utf8(q: &str) -> Result<(), ApiError> {
+    for pair in q.split('&') {
+        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+        let utf8 = |part: &str| std::str::from_utf8(&percent_decoded(part)).is_ok();
+        if !utf8(key) {
+            return Err(ApiError::BadRequest(format!(
+                "a query parameter's name (`{}`) is not UTF-8 once percent-decoded",
+                key.chars().take(64).collect::<String>()
+            )));
+        }
+        if !utf8(value) {
+            let key = String::from_utf8_lossy(&percent_decoded(key)).into_owned();
+            return Err(ApiError::BadRequest(format!(
+                "query parameter `{}`: its value is not UTF-8 once percent-decoded",
+                key.chars().take(64).collect::<String>()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The bytes `%XX` escapes stand for, with `+` as a space (application/x-www-form-urlencoded);
+/// a `%` not followed by two hex digits stays as it is.
+fn percent_decoded(part: &str) -> Vec<u8> {
+    let b = part.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        let hex = |c: u8| (c as char).to_digit(16);
+        match (
+            b[i],
+            b.get(i + 1).copied().and_then(hex),
+            b.get(i + 2).copied().and_then(hex),
+        ) {
+            (b'%', Some(h), Some(l)) => {
+                out.push((h * 16 + l) as u8);
+                i += 3;
+            }
+            (b'+', ..) => {
+                out.push(b' ');
+                i += 1;
+            }
+            (c, ..) => {
+                out.push(c);
+                i += 1;
+            }
+        }
+    }
+    out
 }
 
 /// A route that takes no query parameters: any parameter is a 400 naming it, as on the

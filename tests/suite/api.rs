@@ -156,6 +156,26 @@ fn unknown_routes_and_parameters() {
                 "{uri}: {detail}"
             );
         }
+        // A value or name that is not UTF-8 once decoded is said to be so, not read as U+FFFD;
+        // valid escapes (an encoded `é`, `+` for a space) still read as themselves.
+        for (uri, said) in [
+            (
+                "/jobs?status=%ff",
+                "query parameter `status`: its value is not UTF-8",
+            ),
+            ("/jobs?st%C3atus=1", "name (`st%C3atus`) is not UTF-8"),
+            (
+                "/certificates?env_id=caf%C3%A9+%ff",
+                "`env_id`: its value is not UTF-8",
+            ),
+        ] {
+            let (status, _, _, body) = call(&app, uri).await;
+            assert_eq!(status, StatusCode::BAD_REQUEST, "{uri}: {body}");
+            let detail = body["detail"].as_str().unwrap();
+            assert!(detail.contains(said), "{uri}: {detail}");
+        }
+        let (status, _, _, body) = call(&app, "/certificates?env_id=caf%C3%A9+x%25ff").await;
+        assert_eq!(status, StatusCode::OK, "{body}");
         let (status, _, _, _) = call(&app, "/certificates/01a2-none").await;
         assert_eq!(status, StatusCode::NOT_FOUND);
         let (status, _, _, body) = call(
