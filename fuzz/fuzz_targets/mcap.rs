@@ -9,10 +9,18 @@ const MAGIC: &[u8] = b"\x89MCAP0\r\n";
 
 fuzz_target!(|data: &[u8]| {
     if data.starts_with(MAGIC) {
-        let _ = riskcert::ingest::read_bytes(data);
+        read(data);
     } else {
         let mut v = MAGIC.to_vec();
         v.extend_from_slice(data);
-        let _ = riskcert::ingest::read_bytes(&v);
+        read(&v);
     }
 });
+
+/// Reads `data`, and formats the error as a user would see it: its `Display` must not
+/// panic either.
+fn read(data: &[u8]) {
+    if let Err(e) = riskcert::ingest::read_bytes(data) {
+        std::hint::black_box(e.to_string());
+    }
+}
