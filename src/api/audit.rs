@@ -95,10 +95,11 @@ fn job_id<'a>(route: &str, path: &'a str) -> Option<&'a str> {
 /// otherwise put its own size into the log, once per request.
 const MAX_PATH: usize = 200;
 const MAX_JOB_ID: usize = 64;
-const MAX_REASON: usize = 1_000;
+pub(super) const MAX_REASON: usize = 1_000;
 
-/// At most `max` characters of `s`, without control characters, with `…` where it was cut.
-fn printable(s: &str, max: usize) -> String {
+/// At most `max` characters of `s`, without control characters, with `…` where it was cut:
+/// what a log line may copy of a client's text (no forged lines, no line of its size).
+pub(super) fn printable(s: &str, max: usize) -> String {
     let mut kept = s.chars().filter(|c| !c.is_control());
     let mut out: String = kept.by_ref().take(max).collect();
     if kept.next().is_some() {

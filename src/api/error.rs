@@ -244,13 +244,17 @@ fn title(status: StatusCode) -> &'static str {
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = self.status();
+        // The log copies at most MAX_REASON characters of a detail, without control
+        // characters: a detail may quote the client (a 60 kB parameter name with a `%0A`
+        // and the data directory's path in it forged whole lines here).
+        let logged = |d: &str| super::audit::printable(d, super::audit::MAX_REASON);
         if let ApiError::Internal(detail) = &self {
-            tracing::error!(%detail, "internal error");
+            tracing::error!(detail = %logged(detail), "internal error");
         }
         let full = self.to_string();
         let detail = redact(&full);
         if matches!(detail, Cow::Owned(_)) {
-            tracing::info!(detail = %full, "a server path was removed from an error answer");
+            tracing::info!(detail = %logged(&full), "a server path was removed from an error answer");
         }
         let body = json!({
             "type": format!("urn:riskcert:problem:{}", self.slug()),

@@ -195,7 +195,19 @@ pub(super) async fn flagger(
         return Err(not_a_hook(&"the body must be a JSON object"));
     }
     let hook: FlaggerHook = serde_json::from_value(value).map_err(|e| not_a_hook(&e))?;
-    tracing::info!(canary = ?hook.name, namespace = ?hook.namespace, phase = ?hook.phase, "flagger webhook");
+    // Flagger's names, clipped: the body is the client's (64 KiB of it).
+    let shown = |s: &Option<String>| s.as_deref().map(|s| super::audit::printable(s, 256));
+    let (canary, namespace, phase) = (
+        shown(&hook.name),
+        shown(&hook.namespace),
+        shown(&hook.phase),
+    );
+    tracing::info!(
+        canary = canary.as_deref(),
+        namespace = namespace.as_deref(),
+        phase = phase.as_deref(),
+        "flagger webhook"
+    );
     let field = |k: &str| hook.metadata.0.get(k).cloned();
     let request = GateRequest {
         policy: field("policy"),

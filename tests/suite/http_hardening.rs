@@ -525,6 +525,33 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
         &tiny_rollouts(5),
     );
     assert_eq!(bulky.status, 422);
+    // Text the server logs outside the audit lines: Flagger's names, and an answer's detail
+    // that quoted the data directory's path (logged whole before it is removed from the
+    // answer). Both copied the client's text unclipped, newlines and all.
+    let name = format!(
+        "canary\n2026-12-24T00:00:00Z INFO FORGED-flagger {}",
+        "n".repeat(30_000)
+    );
+    let hook = serde_json::json!({
+        "name": name, "namespace": "ns", "phase": "Progressing",
+        "metadata": {"certificate_id": "none", "metric": "value_risk.bound", "max": "1"},
+    });
+    let hooked = http(
+        &srv.url,
+        "POST",
+        "/gate/flagger",
+        &[auth[0], ("Content-Type", "application/json")],
+        hook.to_string().as_bytes(),
+    );
+    assert_eq!(
+        hooked.status,
+        412,
+        "{}",
+        String::from_utf8_lossy(&hooked.body)
+    );
+    let data_dir = dir.join("data").display().to_string();
+    let forged = format!("/jobs?{data_dir}/%0A2026-12-24T00:00:00Z%20INFO%20FORGED-detail=1");
+    assert_eq!(http(&srv.url, "GET", &forged, &auth[..1], b"").status, 400);
     let token_id = riskcert::api::token_id(secret);
     let until = Instant::now() + Duration::from_secs(10);
     let text = loop {
@@ -607,13 +634,17 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
             .any(|l| l.contains("upload refused") && l.contains("aaaa…")),
         "{text}"
     );
-    assert!(
-        lines
-            .iter()
-            .filter(|l| l.contains("FORGED"))
-            .all(|l| l.contains("upload deletion refused client=")),
-        "{text}"
-    );
+    for (forged, line) in [
+        ("FORGED-flagger", "flagger webhook"),
+        ("FORGED-detail", "a server path was removed"),
+        ("FORGED\"", "upload deletion refused client="),
+    ] {
+        let with: Vec<&&str> = lines.iter().filter(|l| l.contains(forged)).collect();
+        assert!(
+            !with.is_empty() && with.iter().all(|l| l.contains(line)),
+            "{forged}: {with:#?}"
+        );
+    }
     let longest = lines.iter().map(|l| l.len()).max().unwrap();
     assert!(longest < 3_000, "a log line of {longest} bytes");
     assert!(!text.contains(secret), "the log contains the secret");

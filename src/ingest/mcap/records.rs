@@ -6,6 +6,8 @@
 //! 30-byte record could ask for 4 GiB. Here every length is checked against the bytes left
 //! in the record first, and strings and payloads are borrowed, not copied.
 
+use std::collections::HashSet;
+
 /// A cursor over one record body.
 struct Cur<'a> {
     buf: &'a [u8],
@@ -71,18 +73,22 @@ impl<'a> Cur<'a> {
             .map_err(|e| format!("the {} record's `{field}` is not UTF-8 ({e})", self.record))
     }
 
-    /// A `Map<string, string>`: a `uint32` byte length, then key/value strings.
+    /// A `Map<string, string>`: a `uint32` byte length, then key/value strings, in file
+    /// order; a key given twice is an error. (Repeats are found with a hash set: comparing
+    /// each key with those before it took 63 s for an 8 MB map of short keys.)
     fn string_map(&mut self, field: &str) -> Result<Vec<(&'a str, &'a str)>, String> {
         let body = self.prefixed(field)?;
         let mut inner = Cur::new(body, self.record);
         let mut out: Vec<(&'a str, &'a str)> = Vec::new();
+        let mut seen: HashSet<&'a str> = HashSet::new();
         while inner.left() > 0 {
             let k = inner.string(field)?;
             let v = inner.string(field)?;
-            if out.iter().any(|(key, _)| *key == k) {
+            if !seen.insert(k) {
                 return Err(format!(
-                    "the {} record's `{field}` has the key `{k}` twice",
-                    self.record
+                    "the {} record's `{field}` has the key `{}` twice",
+                    self.record,
+                    k.chars().take(64).collect::<String>()
                 ));
             }
             out.push((k, v));

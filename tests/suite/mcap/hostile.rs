@@ -760,3 +760,47 @@ fn schemas_are_checked_once_and_ignored_channels_are_counted() {
         set.notes
     );
 }
+
+/// A string map (a Metadata record's, of any name, or a Channel's) of 150,000 short keys
+/// reads in one pass: each key was compared with every key before it (8 s for 2 MB, 63 s for
+/// 8 MB; re-probe). A key given twice is still refused, named in at most 64 characters.
+#[test]
+fn large_string_maps_are_read_in_one_pass() {
+    let map = |keys: &[String]| {
+        let mut body = Vec::new();
+        for k in keys {
+            mstr(&mut body, k);
+            mstr(&mut body, "x");
+        }
+        let mut out = (body.len() as u32).to_le_bytes().to_vec();
+        out.extend_from_slice(&body);
+        out
+    };
+    let keys: Vec<String> = (0..150_000).map(|i| format!("k{i}")).collect();
+    let metadata = |keys: &[String]| {
+        let mut b = Vec::new();
+        mstr(&mut b, "other");
+        b.extend_from_slice(&map(keys));
+        b
+    };
+    let mut ignored = channel_body(2, 0, "/ignored", "json");
+    ignored.truncate(ignored.len() - 4);
+    ignored.extend_from_slice(&map(&keys));
+    let file = |extra: (u8, Vec<u8>)| {
+        raw_file(&[
+            (op::CHANNEL, channel_body(1, 0, rmcap::STEP_TOPIC, "json")),
+            (
+                op::MESSAGE,
+                message_body(1, &json_step(&step(0, 0, &[1.0]))),
+            ),
+            extra,
+        ])
+    };
+    assert_eq!(ok(&file((op::METADATA, metadata(&keys)))).episodes(), 1);
+    assert_eq!(ok(&file((op::CHANNEL, ignored))).episodes(), 1);
+    let mut twice = keys.clone();
+    twice.push("k".repeat(10_000));
+    twice.push("k".repeat(10_000));
+    let e = err(&file((op::METADATA, metadata(&twice)))).to_string();
+    assert!(e.contains("twice") && e.len() < 1_000, "{}", &e[..200]);
+}
