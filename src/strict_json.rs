@@ -6,6 +6,7 @@
 //! For settings that is a trap: `{"delta": 0.001, …, "delta": 0.2}` reads as 0.001 to a
 //! reviewer who stops at the first and as 0.2 to the program.
 
+use std::cell::Cell;
 use std::fmt;
 use std::rc::Rc;
 
@@ -16,12 +17,25 @@ use serde_json::{Map, Number, Value};
 /// The end of the error that names a repeated key (after the key).
 const REPEATED: &str = "appears twice; give each key once";
 
+/// The end of the error that refuses a document over its budget of values.
+const TOO_MANY: &str = "this document is kept small";
+
 /// The message of `e` when it is a repeated key's (`the key \`a.b\` appears twice; …`),
 /// without serde_json's position, for a reader that reports positions its own way.
 pub fn repeated_key(e: &impl fmt::Display) -> Option<String> {
     let text = e.to_string();
     let end = text.find(REPEATED)? + REPEATED.len();
     Some(text[..end].to_string())
+}
+
+/// The message of `e` when it is one of this reader's own refusals (a repeated key, or more
+/// values than [`UniqueKeys::within`] allows), without serde_json's position.
+pub fn refusal(e: &impl fmt::Display) -> Option<String> {
+    repeated_key(e).or_else(|| {
+        let text = e.to_string();
+        let end = text.find(TOO_MANY)? + TOO_MANY.len();
+        Some(text[..end].to_string())
+    })
 }
 
 /// A JSON value read by [`UniqueKeys`]: every object in it names each key once.
@@ -41,6 +55,17 @@ pub fn from_slice(text: &[u8]) -> serde_json::Result<Value> {
     serde_json::from_slice::<UniqueValue>(text).map(|v| v.0)
 }
 
+/// [`from_slice`], refusing a document of more than `max_values` values while it parses
+/// (see [`UniqueKeys::within`]).
+pub fn from_slice_within(text: &[u8], max_values: usize) -> serde_json::Result<Value> {
+    let mut d = serde_json::Deserializer::from_slice(text);
+    let v = UniqueKeys::default()
+        .within(max_values)
+        .deserialize(&mut d)?;
+    d.end()?;
+    Ok(v.0)
+}
+
 /// [`from_slice`] of a string.
 pub fn from_str(text: &str) -> serde_json::Result<Value> {
     from_slice(text.as_bytes())
@@ -54,6 +79,18 @@ pub fn from_str(text: &str) -> serde_json::Result<Value> {
 #[derive(Debug, Clone, Default)]
 pub struct UniqueKeys {
     at: Option<Rc<Step>>,
+    /// The values left to read, shared by the whole document ([`UniqueKeys::within`]).
+    budget: Option<Rc<Budget>>,
+}
+
+/// How many more values a document may hold: every value, an object or array included,
+/// costs one. A parsed value costs far more memory than its text (an object nested in an
+/// object is a map of its own: 1 MiB of `{"a":{"a":…}}` took 550 MB), so a reader of a
+/// client's document that only keeps a small one bounds it by count while it parses.
+#[derive(Debug)]
+struct Budget {
+    left: Cell<usize>,
+    max: usize,
 }
 
 /// One step of a path, with the steps before it.
@@ -80,6 +117,7 @@ impl UniqueKeys {
     /// The seed of a value at dot path `path` of a larger document (`metadata`).
     pub fn at(path: &str) -> UniqueKeys {
         UniqueKeys {
+            budget: None,
             at: (!path.is_empty()).then(|| {
                 Rc::new(Step {
                     parent: None,
@@ -89,8 +127,21 @@ impl UniqueKeys {
         }
     }
 
+    /// The same seed, refusing a document of more than `max_values` values (objects,
+    /// arrays and scalars, at any depth) as soon as it meets one more.
+    pub fn within(self, max_values: usize) -> UniqueKeys {
+        UniqueKeys {
+            budget: Some(Rc::new(Budget {
+                left: Cell::new(max_values),
+                max: max_values,
+            })),
+            ..self
+        }
+    }
+
     fn child(&self, name: Name) -> UniqueKeys {
         UniqueKeys {
+            budget: self.budget.clone(),
             at: Some(Rc::new(Step {
                 parent: self.at.clone(),
                 name,
@@ -131,6 +182,16 @@ impl<'de> DeserializeSeed<'de> for UniqueKeys {
     type Value = UniqueValue;
 
     fn deserialize<D: Deserializer<'de>>(self, d: D) -> Result<UniqueValue, D::Error> {
+        if let Some(b) = &self.budget {
+            let Some(left) = b.left.get().checked_sub(1) else {
+                return Err(de::Error::custom(format!(
+                    "more than {} JSON values (objects, arrays and scalars) at `{}`; {TOO_MANY}",
+                    b.max,
+                    self.path()
+                )));
+            };
+            b.left.set(left);
+        }
         d.deserialize_any(self)
     }
 }
@@ -247,6 +308,30 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("`metadata.k[1].y`"), "{e}");
+    }
+
+    /// A budget of values counts every value, containers included, and refuses the first one
+    /// over it, naming where; the document inside the budget reads as without one.
+    #[test]
+    fn a_budget_of_values_refuses_the_first_one_over_it() {
+        // 1 object + 1 array + 3 numbers + 1 object + 1 string = 7 values.
+        let text = br#"{"a": [1, 2, 3], "b": {"c": "x"}}"#;
+        assert_eq!(
+            from_slice_within(text, 7).unwrap(),
+            from_slice(text).unwrap()
+        );
+        let e = from_slice_within(text, 6).unwrap_err().to_string();
+        assert!(
+            e.contains("more than 6 JSON values") && e.contains("at `b.c`"),
+            "{e}"
+        );
+        assert!(refusal(&e).unwrap().ends_with(TOO_MANY), "{e}");
+        let e = from_slice_within(text, 3).unwrap_err().to_string();
+        assert!(e.contains("at `a[1]`"), "{e}");
+        assert!(
+            from_slice_within(b"{} x", 9).is_err(),
+            "trailing characters"
+        );
     }
 
     /// A document whose keys are the client's bulk: one 1 MB key over an array of a million

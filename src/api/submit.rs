@@ -44,8 +44,14 @@ const RAW_TYPES: &[&str] = &[
     "application/x-ndjson",
 ];
 
-/// Largest `config` part of a multipart upload.
-const MAX_CONFIG_PART: usize = 1 << 20;
+/// Largest `config` part of a multipart upload: a job's settings are stored in at most
+/// 64 KiB (`store::limits::MAX_SETTINGS_BYTES`).
+const MAX_CONFIG_PART: usize = 64 << 10;
+
+/// The most JSON values a `config` part may hold, counted as it parses (every setting of a
+/// certificate's `config` block is under 200): 1 MiB of nested objects took 550 MB to parse
+/// before any check, outside the validation slots.
+const MAX_CONFIG_VALUES: usize = 4_096;
 
 /// How long a request waits for a validation slot before 503.
 pub const VALIDATION_WAIT: Duration = Duration::from_secs(30);
@@ -625,9 +631,11 @@ async fn multipart_parts(
                         )));
                     }
                 }
-                let v: Value = crate::strict_json::from_slice(&buf).map_err(|e| {
-                    ApiError::Unprocessable(format!("config part: invalid JSON: {e}"))
-                })?;
+                let v: Value = crate::strict_json::from_slice_within(&buf, MAX_CONFIG_VALUES)
+                    .map_err(|e| match crate::strict_json::refusal(&e) {
+                        Some(why) => ApiError::Unprocessable(format!("config part: {why}")),
+                        None => ApiError::Unprocessable(format!("config part: invalid JSON: {e}")),
+                    })?;
                 if !v.is_object() {
                     return Err(ApiError::Unprocessable(
                         "config part: expected a JSON object with the certificate's config keys"

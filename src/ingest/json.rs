@@ -17,6 +17,12 @@ use super::error::{IngestError, Location};
 use crate::rollout::LARGEST_OBSERVATION;
 use crate::strict_json::UniqueKeys;
 
+/// The most values (objects, arrays and scalars) the run metadata may hold, counted as it is
+/// read: its compact JSON may take at most 64 KiB where it is stored, and each value takes at
+/// least two bytes of it (`0,`). A value in memory costs far more than its text (a nested
+/// object is a map of its own: 8 MB of `{"a":{"a":…}}` took 2 GB before the size check).
+pub const MAX_METADATA_VALUES: usize = 32 << 10;
+
 impl Builder {
     /// Parks `err` and returns the placeholder serde error that aborts the parse.
     fn fail<E: de::Error>(&mut self, err: IngestError) -> E {
@@ -572,11 +578,13 @@ impl<'de> Visitor<'de> for FirstSeed<'_> {
                     }
                     saw_metadata = true;
                     b.cur.field = Some("metadata");
-                    let v = match map.next_value_seed(UniqueKeys::at("metadata")) {
+                    let seed = UniqueKeys::at("metadata").within(MAX_METADATA_VALUES);
+                    let v = match map.next_value_seed(seed) {
                         Ok(v) => v.0,
                         Err(e) => {
-                            // Not a wrong type: a key given twice, named by its path.
-                            let Some(message) = crate::strict_json::repeated_key(&e) else {
+                            // Not a wrong type: a key given twice, named by its path, or
+                            // more values than metadata may hold.
+                            let Some(message) = crate::strict_json::refusal(&e) else {
                                 return Err(e);
                             };
                             return Err(b.fail(IngestError::Structure {

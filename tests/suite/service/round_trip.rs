@@ -7,6 +7,8 @@ use std::time::Duration;
 use serde_json::Value;
 
 use crate::support::ant_fixture;
+use crate::support::bin::riskcert;
+use crate::support::paths::example_validation;
 use crate::support::server::{
     Answer, QUICK, SLOW, Server, TINY, assert_nothing_stored, check, detail, gate_cli, get_json,
     http, submit_example, submit_multipart, temp_dir, tiny_rollouts, wait_job, wait_terminal,
@@ -359,6 +361,71 @@ fn repeated_keys_in_config_or_metadata_are_refused_before_202() {
     assert_refused(&b, "the key `metadata.env_id` appears twice");
     assert!(!detail(&b).contains("wrong type"), "{}", detail(&b));
     assert_nothing_stored(&srv.url, &dir);
+}
+
+/// The `config` part and the run metadata are bounded while they parse, by bytes and by
+/// the number of JSON values: a parsed value costs far more memory than its text (1 MiB of
+/// nested objects in a `config` part took 550 MB, outside the validation slots; 8 MB of
+/// metadata 2 GB before its 64 KiB check). Each is a `422` before anything is stored; a
+/// realistic config (a certificate's own `config` block) still passes the count.
+#[test]
+fn config_and_metadata_are_bounded_while_they_parse() {
+    let dir = temp_dir("bounded-json");
+    let srv = Server::start(&dir, &[]);
+    let rollouts = tiny_rollouts(7);
+    let nested = format!(
+        r#"{{"notes": [{}]}}"#,
+        vec![r#"{"a":{"a":1}}"#; 2_000].join(",")
+    );
+    assert!(nested.len() < 64 << 10);
+    let a = submit_validation_and(
+        &srv.url,
+        &rollouts,
+        ("config", None, "application/json", nested.as_bytes()),
+    );
+    assert_refused(&a, "config part: more than 4096 JSON values");
+    let big = format!(r#"{{"notes": "{}"}}"#, "n".repeat(70 << 10));
+    let b = submit_validation_and(
+        &srv.url,
+        &rollouts,
+        ("config", None, "application/json", big.as_bytes()),
+    );
+    assert_refused(&b, "the config part is over 65536 bytes");
+    let zeros = vec!["0"; 40_000].join(",");
+    let with_metadata = [
+        format!(r#"{{"metadata": {{"env_id": "Ant-v4", "x": [{zeros}]}}}}"#).as_bytes(),
+        b"\n",
+        &rollouts,
+    ]
+    .concat();
+    let c = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}"),
+        &[("Content-Type", "application/x-ndjson")],
+        &with_metadata,
+    );
+    assert_refused(
+        &c,
+        "more than 32768 JSON values (objects, arrays and scalars) at `metadata.x[",
+    );
+    assert_nothing_stored(&srv.url, &dir);
+    // A certificate's whole `config` block is far inside the count.
+    let cert = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "loss.clip=500000",
+        "--set",
+        "preset=paper",
+        "--set",
+        "stages=2",
+        "--set",
+        "train.epochs=1",
+        "--json",
+    ]);
+    let config = serde_json::from_slice::<Value>(&cert.stdout).unwrap()["config"].to_string();
+    assert!(riskcert::strict_json::from_slice_within(config.as_bytes(), 4_096).is_ok());
 }
 
 /// An MCAP upload (protobuf messages, zstd chunks) is certified like JSON: the job
