@@ -75,6 +75,7 @@ pub use super::error::{RecordAt, SchemaProblem, StepOrder};
 use super::IngestError;
 use super::columns::Builder;
 use super::digest::HashingReader;
+use super::json::MAX_METADATA_VALUES;
 use crate::rollout::{Format, RolloutSet, Source};
 use steps::{StepIn, Steps, SummaryIn};
 
@@ -503,7 +504,9 @@ impl Decoder {
                 });
             }
             self.metadata_at = Some(here);
-            self.steps.b.metadata = Some(metadata_values(&m.entries));
+            let values = metadata_values(&m.entries)
+                .map_err(|detail| IngestError::McapMetadata { at: here, detail })?;
+            self.steps.b.metadata = Some(values);
         }
         Ok(())
     }
@@ -763,14 +766,35 @@ fn resolve(
 }
 
 /// The `rollout` Metadata record as JSON: each value parsed as JSON where it parses, else
-/// kept as a string.
-fn metadata_values(entries: &[(&str, &str)]) -> Map<String, Value> {
-    entries
-        .iter()
-        .map(|&(k, v)| {
-            let value =
-                serde_json::from_str::<Value>(v).unwrap_or_else(|_| Value::String(v.to_string()));
-            (k.to_string(), value)
-        })
-        .collect()
+/// kept as a string; at most [`MAX_METADATA_VALUES`] JSON values in all, as in a JSON
+/// upload's metadata (a value of nested objects costs far more memory than its text).
+fn metadata_values(entries: &[(&str, &str)]) -> Result<Map<String, Value>, String> {
+    let mut left = MAX_METADATA_VALUES;
+    let mut out = Map::new();
+    for &(k, v) in entries {
+        let value = match crate::strict_json::from_slice_within(v.as_bytes(), left) {
+            Ok(value) => value,
+            // JSON, but refused: a key given twice, or too many values.
+            Err(e) if serde_json::from_str::<serde::de::IgnoredAny>(v).is_ok() => {
+                let why = crate::strict_json::refusal(&e).unwrap_or_else(|| e.to_string());
+                return Err(format!(
+                    "the value of `{}`: {why}",
+                    k.chars().take(64).collect::<String>()
+                ));
+            }
+            Err(_) => Value::String(v.to_string()),
+        };
+        left = left.saturating_sub(count_values(&value));
+        out.insert(k.to_string(), value);
+    }
+    Ok(out)
+}
+
+/// How many JSON values `v` is (itself and everything in it).
+fn count_values(v: &Value) -> usize {
+    1 + match v {
+        Value::Array(a) => a.iter().map(count_values).sum(),
+        Value::Object(m) => m.values().map(count_values).sum(),
+        _ => 0,
+    }
 }

@@ -804,3 +804,46 @@ fn large_string_maps_are_read_in_one_pass() {
     let e = err(&file((op::METADATA, metadata(&twice)))).to_string();
     assert!(e.contains("twice") && e.len() < 1_000, "{}", &e[..200]);
 }
+
+/// The `rollout` Metadata record's values are bounded as a JSON upload's metadata is: at
+/// most 32,768 JSON values in all (a value of nested objects cost ~110× its size in memory
+/// before the 64 KiB check), and a JSON value with a key given twice is refused, naming it;
+/// a value that is not JSON stays a string.
+#[test]
+fn run_metadata_values_are_bounded_while_they_parse() {
+    let file = |entries: &[(&str, String)]| {
+        let mut map = Vec::new();
+        for (k, v) in entries {
+            mstr(&mut map, k);
+            mstr(&mut map, v);
+        }
+        let mut body = Vec::new();
+        mstr(&mut body, rmcap::METADATA_NAME);
+        body.extend_from_slice(&(map.len() as u32).to_le_bytes());
+        body.extend_from_slice(&map);
+        raw_file(&[
+            (op::METADATA, body),
+            (op::CHANNEL, channel_body(1, 0, rmcap::STEP_TOPIC, "json")),
+            (
+                op::MESSAGE,
+                message_body(1, &json_step(&step(0, 0, &[1.0]))),
+            ),
+        ])
+    };
+    let zeros = |n: usize| format!("[{}]", vec!["0"; n].join(","));
+    let set = ok(&file(&[
+        ("env_id", "Ant-v4".into()),
+        ("x", zeros(30_000)),
+        ("note", "{not json".into()),
+    ]));
+    let m = &set.metadata;
+    assert_eq!(m["x"].as_array().unwrap().len(), 30_000);
+    assert_eq!(m["note"], "{not json");
+    let e = err(&file(&[("x", zeros(30_000)), ("y", zeros(3_000))])).to_string();
+    assert!(e.contains("the value of `y`: more than"), "{e}");
+    let e = err(&file(&[("w", r#"{"a": 1, "a": 2}"#.into())])).to_string();
+    assert!(
+        e.contains("the value of `w`: the key `a` appears twice"),
+        "{e}"
+    );
+}
