@@ -585,6 +585,26 @@ fn example_policy_file_loads_with_env_overrides() {
     assert_eq!(n.evaluate(&gamed()).verdict, Verdict::Inconclusive);
 }
 
+/// A `require` of one long unknown key over many leaves is refused at its first leaf, in a
+/// short message: every leaf's full path was formatted before any was checked (1.8 GB of
+/// memory for a 302 kB file, re-probe), and the message quoted the whole key.
+#[test]
+fn a_long_unknown_required_key_is_refused_at_once() {
+    let leaves: serde_json::Map<String, serde_json::Value> =
+        (0..20_000).map(|i| (format!("a{i}"), 1.into())).collect();
+    let doc = serde_json::json!({"policies": {"p": {
+        "metric": "value_risk.bound", "max": 0.1,
+        "require": {"k".repeat(150_000): leaves},
+    }}});
+    let e = GatePolicies::parse(&doc.to_string()).unwrap_err();
+    assert!(
+        e.contains("unknown config key `kkkk") && e.contains("…`"),
+        "{}",
+        &e[..200]
+    );
+    assert!(e.len() < 4_000, "a message of {} bytes", e.len());
+}
+
 /// Malformed policy files are refused with the policy and the problem named.
 #[test]
 fn bad_policy_files_name_the_problem() {

@@ -185,11 +185,7 @@ impl Resolver {
 
     fn set_raw(&mut self, key: &str, value: Value) -> Result<()> {
         let value = whole_numbers(value);
-        let unknown = || ConfigError::UnknownKey {
-            key: key.to_string(),
-            suggestion: closest_key(key, &self.known),
-            known: self.known.join(", "),
-        };
+        let unknown = || unknown_key(key, &self.known);
         if !self.known.iter().any(|k| k == key) {
             return Err(unknown());
         }
@@ -234,11 +230,25 @@ pub fn check_setting(key: &str) -> Result<()> {
     if known.iter().any(|k| k == key) {
         return Ok(());
     }
-    Err(ConfigError::UnknownKey {
-        key: key.to_string(),
-        suggestion: closest_key(key, known),
+    Err(unknown_key(key, known))
+}
+
+/// The error for `key`, which is none of `known`: the key in at most 64 characters (it is
+/// the client's, and may be 60 kB long), and the closest known key unless `key` is far
+/// longer than any (no suggestion could be close, and the edit distance costs its length).
+fn unknown_key(key: &str, known: &[String]) -> ConfigError {
+    const SHOWN: usize = 64;
+    let mut shown: String = key.chars().take(SHOWN).collect();
+    if key.chars().nth(SHOWN).is_some() {
+        shown.push('…');
+    }
+    ConfigError::UnknownKey {
+        key: shown,
+        suggestion: (key.len() <= 2 * SHOWN)
+            .then(|| closest_key(key, known))
+            .flatten(),
         known: known.join(", "),
-    })
+    }
 }
 
 /// The config file's own mistakes, found without the other sources so that the caller can

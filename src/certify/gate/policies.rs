@@ -109,12 +109,8 @@ impl PolicyDoc {
         for a in self.allow.iter().flatten() {
             requirements.allow_one(a)?;
         }
-        let mut settings = Vec::new();
         for (key, value) in self.require.iter().flatten() {
-            setting_leaves(key, value, &mut settings)?;
-        }
-        for (key, value) in settings {
-            requirements.require_one(&key, value)?;
+            require_leaves(key, value, &mut requirements)?;
         }
         Gate::new(metric, target, requirements)
     }
@@ -123,19 +119,18 @@ impl PolicyDoc {
 /// A `require` entry as dot paths to values, the way the certificate's `config` is read:
 /// `{"loss": {"clip": 500000}}` is `loss.clip = 500000`, so it and `{"loss.clip": …}` are
 /// one setting (required twice, which `require_one` refuses), not an object to compare
-/// whole. An empty object requires nothing and is an error.
-fn setting_leaves(key: &str, value: &Value, out: &mut Vec<(String, Value)>) -> Result<(), String> {
+/// whole. An empty object requires nothing and is an error. Each leaf is required as it is
+/// found, so the first unknown setting ends the walk (collecting every leaf's path first cost
+/// memory quadratic in a long key over many leaves: 1.8 GB for a 302 kB file).
+fn require_leaves(key: &str, value: &Value, requirements: &mut Requirements) -> Result<(), String> {
     match value {
         Value::Object(m) if m.is_empty() => Err(format!(
             "`require`: `{key}` is an empty object; require its settings by name (e.g. {key}.clip)"
         )),
         Value::Object(m) => m
             .iter()
-            .try_for_each(|(k, v)| setting_leaves(&format!("{key}.{k}"), v, out)),
-        leaf => {
-            out.push((key.to_string(), leaf.clone()));
-            Ok(())
-        }
+            .try_for_each(|(k, v)| require_leaves(&format!("{key}.{k}"), v, requirements)),
+        leaf => requirements.require_one(key, leaf.clone()),
     }
 }
 
