@@ -244,6 +244,9 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
         None => None,
     };
     let sets = params.settings()?;
+    // A typo'd setting is refused before the body is read, not after it streamed.
+    certify::config::check_set_keys(&sets)
+        .map_err(|e| ApiError::Unprocessable(CertifyError::from(e).to_string()))?;
     let max = st.inner.config.max_upload_bytes;
     check_body_headers(&headers, max)?;
     let mut budget = Budget { used: 0, max };

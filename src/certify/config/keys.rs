@@ -233,6 +233,15 @@ pub fn check_setting(key: &str) -> Result<()> {
     Err(unknown_key(key, known))
 }
 
+/// Every key of `sets` names a setting (`preset` too); else the first unknown one's error.
+/// What the service checks of a job's query settings before it reads the upload: a typo
+/// (`loss.clpi=…`) must not wait for a gigabyte to stream and be validated.
+pub fn check_set_keys(sets: &[(String, String)]) -> Result<()> {
+    sets.iter()
+        .filter(|(k, _)| k != "preset")
+        .try_for_each(|(k, _)| check_setting(k))
+}
+
 /// The error for `key`, which is none of `known`: the key in at most 64 characters (it is
 /// the client's, and may be 60 kB long), and the closest known key unless `key` is far
 /// longer than any (no suggestion could be close, and the edit distance costs its length).

@@ -19,7 +19,9 @@ pub use choices::{
     Backend, FailureEvent, LossKind, MeanInit, Method, Preset, RepeatedEpisodes, SampleUnit,
     Schedule, Standardize,
 };
-pub use keys::{ConfigSources, check_file, check_setting, resolve, sets_explicitly};
+pub use keys::{
+    ConfigSources, check_file, check_set_keys, check_setting, resolve, sets_explicitly,
+};
 pub use schedule::schedule_fractions;
 pub(super) use validate::bad;
 

@@ -428,6 +428,27 @@ fn config_and_metadata_are_bounded_while_they_parse() {
     assert!(riskcert::strict_json::from_slice_within(config.as_bytes(), 4_096).is_ok());
 }
 
+/// A typo in a query setting is a `422` naming it before the body is read: the refusal came
+/// after the whole upload had streamed and been validated (here a body that is no upload at
+/// all was refused for itself first).
+#[test]
+fn a_typo_in_a_setting_is_refused_before_the_body() {
+    let dir = temp_dir("typo-first");
+    let srv = Server::start(&dir, &[]);
+    let a = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{TINY}&loss.clpi=5"),
+        &[("Content-Type", "application/x-ndjson")],
+        b"this is no upload",
+    );
+    assert_refused(
+        &a,
+        "unknown config key `loss.clpi`; did you mean `loss.clip`?",
+    );
+    assert_nothing_stored(&srv.url, &dir);
+}
+
 /// An MCAP upload (protobuf messages, zstd chunks) is certified like JSON: the job
 /// succeeds and the certificate says `format: mcap` with the metadata record's env_id.
 #[test]
