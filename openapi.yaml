@@ -831,7 +831,7 @@ paths:
       operationId: "listPolicies"
       tags: ["certificates"]
       summary: "Every policy_id of the stored certificates, with its certificate count, environments and latest certificate; the policy with the newest certificate first"
-      description: "Built from the certificate listing: reads at most 100000 certificate summaries (newest first) and says `truncated` when there were more. Certificates without a policy_id are not listed."
+      description: "The certificates grouped by policy_id (exact counts, however many certificates); lists at most 10000 policies, those with the newest certificates, and says `truncated` when there were more. Certificates without a policy_id are not listed."
       responses:
         "200":
           description: "The policies"
@@ -1393,7 +1393,7 @@ components:
             $ref: "#/components/schemas/PolicySummary"
         truncated:
           type: "boolean"
-          description: "true when more certificates exist than one answer reads (100000): counts are then lower bounds"
+          description: "true when more policies exist than one answer lists (10000): the policies whose newest certificates are oldest are left out"
     PolicySummary:
       type: "object"
       required: ["policy_id", "certificates", "env_ids", "latest"]

@@ -3,8 +3,11 @@
 
 use super::engine::{Cols, Engine, on_pool};
 
+use std::collections::{BTreeSet, HashMap};
+
 use super::{
-    CertificateRecord, CertificateSummary, Page, PortionRow, Result, Store, StoreError, rfc3339,
+    CertificateRecord, CertificateSummary, Page, PolicySummary, PortionRow, Result, Store,
+    StoreError, rfc3339,
 };
 
 impl CertificateRecord {
@@ -197,6 +200,76 @@ impl Store {
                 .fetch_all(p)
                 .await?;
             rows.iter().map(summary).collect()
+        })
+    }
+
+    /// Every `policy_id` of the stored certificates with its certificate count, its `env_id`s
+    /// and its newest certificate, the policy with the newest certificate first. Three
+    /// grouped queries over the `(policy_id, …)` indexes, so the cost does not grow with the
+    /// certificates read into this process (walking the listing read every certificate's
+    /// summary: 0.4–0.5 s at 100,000, which was also where it stopped counting).
+    pub async fn policies(&self) -> Result<Vec<PolicySummary>> {
+        on_pool!(&self.pool, |p| {
+            let counts = sqlx::query(
+                "SELECT policy_id, COUNT(*) AS n FROM certificates \
+                 WHERE policy_id IS NOT NULL GROUP BY policy_id",
+            )
+            .fetch_all(p)
+            .await?;
+            // The newest certificate of each policy: those at its latest created_at (ties
+            // within a millisecond are settled by id below).
+            let newest = sqlx::query(cert_select!(
+                "c JOIN (SELECT policy_id AS latest_of, MAX(created_at) AS latest_at FROM certificates \
+                 WHERE policy_id IS NOT NULL GROUP BY policy_id) m \
+                 ON c.policy_id = m.latest_of AND c.created_at = m.latest_at"
+            ))
+            .fetch_all(p)
+            .await?;
+            let envs = sqlx::query(
+                "SELECT DISTINCT policy_id, env_id FROM certificates \
+                 WHERE policy_id IS NOT NULL AND env_id IS NOT NULL",
+            )
+            .fetch_all(p)
+            .await?;
+            let mut by: HashMap<String, (i64, BTreeSet<String>)> = HashMap::new();
+            for r in &counts {
+                by.insert(r.col("policy_id")?, (r.col("n")?, BTreeSet::new()));
+            }
+            for r in &envs {
+                if let Some(e) = by.get_mut(&r.col::<String>("policy_id")?) {
+                    e.1.insert(r.col("env_id")?);
+                }
+            }
+            let mut latest: HashMap<String, (i64, CertificateSummary)> = HashMap::new();
+            for r in &newest {
+                let (at, c): (i64, CertificateSummary) = (r.col("created_at")?, summary(r)?);
+                let Some(policy) = c.policy_id.clone() else {
+                    continue;
+                };
+                match latest.get(&policy) {
+                    Some((t, kept)) if (*t, kept.id.as_str()) >= (at, c.id.as_str()) => {}
+                    _ => {
+                        latest.insert(policy, (at, c));
+                    }
+                }
+            }
+            let mut out: Vec<(i64, PolicySummary)> = latest
+                .into_iter()
+                .filter_map(|(policy_id, (at, latest))| {
+                    let (certificates, envs) = by.remove(&policy_id)?;
+                    Some((
+                        at,
+                        PolicySummary {
+                            policy_id,
+                            certificates,
+                            env_ids: envs.into_iter().collect(),
+                            latest,
+                        },
+                    ))
+                })
+                .collect();
+            out.sort_by(|a, b| (b.0, &b.1.latest.id).cmp(&(a.0, &a.1.latest.id)));
+            Ok(out.into_iter().map(|(_, p)| p).collect())
         })
     }
 

@@ -31,14 +31,26 @@ pub(super) fn sqlite() -> Migrator {
             "lifecycle retention",
             include_str!("../../migrations/sqlite/0002_lifecycle_retention.sql"),
         ),
+        migration(
+            3,
+            "policy env index",
+            include_str!("../../migrations/sqlite/0003_policy_env_index.sql"),
+        ),
     ])
 }
 
 /// Every PostgreSQL migration, in order.
 pub(super) fn postgres() -> Migrator {
-    Migrator::with_migrations(vec![migration(
-        1,
-        "service",
-        include_str!("../../migrations/postgres/0001_service.sql"),
-    )])
+    Migrator::with_migrations(vec![
+        migration(
+            1,
+            "service",
+            include_str!("../../migrations/postgres/0001_service.sql"),
+        ),
+        migration(
+            2,
+            "policy env index",
+            include_str!("../../migrations/postgres/0002_policy_env_index.sql"),
+        ),
+    ])
 }

@@ -56,7 +56,7 @@ pub use limits::{
 };
 pub use records::{
     CertificateRecord, CertificateSummary, Cursor, Job, JobRequest, JobStatus, NewJob, Page,
-    PortionRow, Submitted, UploadInfo, metadata_label, new_id, now_ms, rfc3339,
+    PolicySummary, PortionRow, Submitted, UploadInfo, metadata_label, new_id, now_ms, rfc3339,
 };
 pub use upload::{PendingUpload, UploadSink};
 pub use uploads::{Retention, STALE_PARTIAL, UNNEEDED_UPLOAD_GRACE};

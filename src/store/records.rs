@@ -276,6 +276,19 @@ pub struct CertificateSummary {
     pub bound_raw: f64,
 }
 
+/// One `policy_id` of the stored certificates, for `GET /policies`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PolicySummary {
+    /// The policy.
+    pub policy_id: String,
+    /// How many certificates name it.
+    pub certificates: i64,
+    /// The `env_id`s of those certificates, sorted.
+    pub env_ids: Vec<String>,
+    /// Its newest certificate (the largest `(created_at, id)`).
+    pub latest: CertificateSummary,
+}
+
 /// A page request: at most `limit` rows, newest first, starting after `cursor` (keyset,
 /// uses the `(…, created_at, id)` indexes) or, without one, after skipping `offset`
 /// (deprecated: costs O(offset)).

@@ -337,6 +337,81 @@ fn delete_failed_uploads_flag() {
 }
 
 /// O2 benchmark (`--ignored`): 10⁶ jobs (bulk-loaded into the SQLite file), then
+/// `GET /policies` counts every certificate: 100,001 certificates of three policies are
+/// counted exactly, and `truncated` is false. It walked the listing and stopped at 100,000
+/// summaries (0.4–0.5 s a request there), answering lower bounds with `truncated`.
+#[test]
+fn policies_count_every_certificate() {
+    let dir = temp_dir("policies-100k");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let n: i64 = 100_001;
+    rt.block_on(async {
+        let store = riskcert::store::Store::open(&dir, None).await.unwrap();
+        let raw = crate::support::store::raw_pool(&store).await;
+        sqlx::query(
+            "INSERT INTO uploads (sha256, bytes, format, episodes, steps, created_at) \
+             VALUES ('00000000000000000000000000000000000000000000000000000000000000aa', 1, 'jsonl', 1, 1, 0)",
+        )
+        .execute(&raw)
+        .await
+        .unwrap();
+        sqlx::query(
+            "WITH RECURSIVE k(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM k WHERE i < ?1) \
+             INSERT INTO jobs (id, status, created_at, updated_at, validation_sha256, request, request_sha256, policy_id, env_id) \
+             SELECT printf('%08x-0000-7000-8000-%012x', i, i), 'succeeded', 1700000000000 + i, 1700000000000 + i, \
+                    '00000000000000000000000000000000000000000000000000000000000000aa', \
+                    '{\"config\":null,\"sets\":[]}', 'r', 'policy-' || (i % 3), 'Env-' || (i % 2) FROM k",
+        )
+        .bind(n)
+        .execute(&raw)
+        .await
+        .unwrap();
+        sqlx::query(
+            "INSERT INTO certificates (id, job_id, created_at, policy_id, env_id, method, bound, bound_raw, body) \
+             SELECT replace(id, '-8000-', '-9000-'), id, created_at, policy_id, env_id, 'holdout', 0.1, 50000.0, '{}' FROM jobs",
+        )
+        .execute(&raw)
+        .await
+        .unwrap();
+        raw.close().await;
+        store.checkpoint().await.unwrap();
+        store.close().await;
+    });
+    let srv = Server::start(&dir, &["--workers", "0"]);
+    let a = http(&srv.url, "GET", "/policies", &[], b"");
+    check("GET", "/policies", &a);
+    let p = a.json();
+    assert_eq!(p["truncated"], false, "{p}");
+    let items = p["items"].as_array().unwrap();
+    let count = |id: &str| {
+        items
+            .iter()
+            .find(|i| i["policy_id"] == id)
+            .map(|i| (i["certificates"].as_i64().unwrap(), i["env_ids"].clone()))
+    };
+    assert_eq!(
+        count("policy-0"),
+        Some((33_333, serde_json::json!(["Env-0", "Env-1"])))
+    );
+    assert_eq!(
+        count("policy-1"),
+        Some((33_334, serde_json::json!(["Env-0", "Env-1"])))
+    );
+    assert_eq!(
+        count("policy-2"),
+        Some((33_334, serde_json::json!(["Env-0", "Env-1"])))
+    );
+    // The newest certificate (i = 100,001, policy-2) puts its policy first.
+    assert_eq!(items[0]["policy_id"], "policy-2");
+    assert_eq!(
+        items[0]["latest"]["id"],
+        format!("{:08x}-0000-7000-9000-{:012x}", n, n)
+    );
+}
+
 /// `GET /jobs?limit=50` through the binary: p50/p99 of the first page, of a page deep in
 /// the listing by cursor, and of a status-filtered page. Prints the numbers.
 #[test]

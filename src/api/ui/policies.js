@@ -22,7 +22,7 @@
           h('td', {}, RC.certLink(p.latest.id), h('div', { class: 'muted small' }, RC.time(p.latest.created_at))),
           h('td', {}, field('latest.bound', p.latest.bound, 'unit+')),
           h('td', {}, field('latest.bound_raw', p.latest.bound_raw, 'raw+')))), { id: 'policies', class: 'wide' }),
-      page.truncated ? h('p', { class: 'muted' }, 'Only the newest certificates were scanned; counts are lower bounds.') : null));
+      page.truncated ? h('p', { class: 'muted' }, 'Only the 10,000 policies with the newest certificates are listed.') : null));
   });
 
   /** The numbers of a certificate the history shows (null where it has none). */

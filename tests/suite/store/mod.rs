@@ -728,6 +728,60 @@ on_both_engines! {
     }
 }
 
+on_both_engines! {
+    /// `policies` groups the certificates by `policy_id`: exact counts, the sorted env_ids,
+    /// the newest certificate (a tie in `created_at` goes to the larger id), the policy with
+    /// the newest certificate first; certificates without a policy are left out.
+    fn policies_group_the_certificates_by_policy() {
+        rt().block_on(async {
+            let (store, up) = store_with_upload("policies", b"p").await;
+            let made = [
+                ("c-1", Some("p-a"), Some("E1"), 1_000),
+                ("c-2", Some("p-a"), Some("E2"), 3_000),
+                ("c-3", Some("p-a"), Some("E1"), 3_000),
+                ("c-4", Some("p-b"), Some("E1"), 2_000),
+                ("c-5", None, Some("E1"), 5_000),
+                ("c-6", Some("p-c"), None, 4_000),
+                ("c-7", Some("p-a"), None, 500),
+            ];
+            for (i, (id, policy, env, at)) in made.into_iter().enumerate() {
+                let job = created(
+                    store
+                        .insert_job(new_job(&up, None, &format!("r{i}")))
+                        .await
+                        .unwrap(),
+                );
+                assert_eq!(claimed(&store, "A").await.id, job.id);
+                let mut cert = certificate(&job.id);
+                cert.id = id.into();
+                cert.policy_id = policy.map(String::from);
+                cert.env_id = env.map(String::from);
+                cert.created_at = at;
+                cert.bound = at as f64;
+                assert_eq!(store.succeed("A", &cert).await.unwrap(), Outcome::Succeeded);
+            }
+            let got: Vec<(String, i64, Vec<String>, String, f64)> = store
+                .policies()
+                .await
+                .unwrap()
+                .into_iter()
+                .map(|p| {
+                    (p.policy_id, p.certificates, p.env_ids, p.latest.id, p.latest.bound)
+                })
+                .collect();
+            let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+            assert_eq!(
+                got,
+                vec![
+                    ("p-c".into(), 1, s(&[]), "c-6".into(), 4_000.0),
+                    ("p-a".into(), 4, s(&["E1", "E2"]), "c-3".into(), 3_000.0),
+                    ("p-b".into(), 1, s(&["E1"]), "c-4".into(), 2_000.0),
+                ]
+            );
+        });
+    }
+}
+
 // Declared after `on_both_engines!` and the helpers, which it uses.
 mod migrate;
 mod uploads;
