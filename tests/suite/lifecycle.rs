@@ -337,49 +337,67 @@ fn delete_failed_uploads_flag() {
 }
 
 /// O2 benchmark (`--ignored`): 10⁶ jobs (bulk-loaded into the SQLite file), then
+/// Writes `n` jobs i = 1..=n into a new SQLite store in `dir` by SQL, with the given SQL
+/// expressions of `i` for the status, policy_id and env_id (ids and times increase with i;
+/// one shared upload row): a store of a million rows in seconds, where submitting them would
+/// take hours.
+fn load_jobs(dir: &std::path::Path, n: i64, status: &str, policy: &str, env: &str) {
+    load_sql(
+        dir,
+        "INSERT INTO uploads (sha256, bytes, format, episodes, steps, created_at) \
+         VALUES ('00000000000000000000000000000000000000000000000000000000000000aa', 1, 'jsonl', 1, 1, 0)",
+    );
+    load_sql(
+        dir,
+        &format!(
+            "WITH RECURSIVE k(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM k WHERE i < {n}) \
+             INSERT INTO jobs (id, status, created_at, updated_at, validation_sha256, request, request_sha256, policy_id, env_id) \
+             SELECT printf('%08x-0000-7000-8000-%012x', i, i), {status}, 1700000000000 + i, 1700000000000 + i, \
+                    '00000000000000000000000000000000000000000000000000000000000000aa', \
+                    '{{\"config\":null,\"sets\":[[\"seed\",\"1\"]]}}', 'r', {policy}, {env} FROM k"
+        ),
+    );
+}
+
+/// Runs one SQL statement on the SQLite store in `dir` (created if need be), then
+/// checkpoints and closes it.
+fn load_sql(dir: &std::path::Path, sql: &str) {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let store = riskcert::store::Store::open(dir, None).await.unwrap();
+        let raw = crate::support::store::raw_pool(&store).await;
+        sqlx::query(sqlx::AssertSqlSafe(sql.to_string()))
+            .execute(&raw)
+            .await
+            .unwrap();
+        raw.close().await;
+        store.checkpoint().await.unwrap();
+        store.close().await;
+    });
+}
+
 /// `GET /policies` counts every certificate: 100,001 certificates of three policies are
 /// counted exactly, and `truncated` is false. It walked the listing and stopped at 100,000
 /// summaries (0.4–0.5 s a request there), answering lower bounds with `truncated`.
 #[test]
 fn policies_count_every_certificate() {
     let dir = temp_dir("policies-100k");
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
     let n: i64 = 100_001;
-    rt.block_on(async {
-        let store = riskcert::store::Store::open(&dir, None).await.unwrap();
-        let raw = crate::support::store::raw_pool(&store).await;
-        sqlx::query(
-            "INSERT INTO uploads (sha256, bytes, format, episodes, steps, created_at) \
-             VALUES ('00000000000000000000000000000000000000000000000000000000000000aa', 1, 'jsonl', 1, 1, 0)",
-        )
-        .execute(&raw)
-        .await
-        .unwrap();
-        sqlx::query(
-            "WITH RECURSIVE k(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM k WHERE i < ?1) \
-             INSERT INTO jobs (id, status, created_at, updated_at, validation_sha256, request, request_sha256, policy_id, env_id) \
-             SELECT printf('%08x-0000-7000-8000-%012x', i, i), 'succeeded', 1700000000000 + i, 1700000000000 + i, \
-                    '00000000000000000000000000000000000000000000000000000000000000aa', \
-                    '{\"config\":null,\"sets\":[]}', 'r', 'policy-' || (i % 3), 'Env-' || (i % 2) FROM k",
-        )
-        .bind(n)
-        .execute(&raw)
-        .await
-        .unwrap();
-        sqlx::query(
-            "INSERT INTO certificates (id, job_id, created_at, policy_id, env_id, method, bound, bound_raw, body) \
-             SELECT replace(id, '-8000-', '-9000-'), id, created_at, policy_id, env_id, 'holdout', 0.1, 50000.0, '{}' FROM jobs",
-        )
-        .execute(&raw)
-        .await
-        .unwrap();
-        raw.close().await;
-        store.checkpoint().await.unwrap();
-        store.close().await;
-    });
+    load_jobs(
+        &dir,
+        n,
+        "'succeeded'",
+        "'policy-' || (i % 3)",
+        "'Env-' || (i % 2)",
+    );
+    load_sql(
+        &dir,
+        "INSERT INTO certificates (id, job_id, created_at, policy_id, env_id, method, bound, bound_raw, body) \
+         SELECT replace(id, '-8000-', '-9000-'), id, created_at, policy_id, env_id, 'holdout', 0.1, 50000.0, '{}' FROM jobs",
+    );
     let srv = Server::start(&dir, &["--workers", "0"]);
     let a = http(&srv.url, "GET", "/policies", &[], b"");
     check("GET", "/policies", &a);
@@ -418,39 +436,15 @@ fn policies_count_every_certificate() {
 #[ignore]
 fn listing_a_million_jobs() {
     let dir = temp_dir("million");
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
     let n: i64 = 1_000_000;
     let loaded = Instant::now();
-    rt.block_on(async {
-        let store = riskcert::store::Store::open(&dir, None).await.unwrap();
-        let raw = crate::support::store::raw_pool(&store).await;
-        sqlx::query(
-            "INSERT INTO uploads (sha256, bytes, format, episodes, steps, created_at) \
-             VALUES ('00000000000000000000000000000000000000000000000000000000000000aa', 1, 'jsonl', 1, 1, 0)",
-        )
-        .execute(&raw)
-        .await
-        .unwrap();
-        sqlx::query(
-            "WITH RECURSIVE k(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM k WHERE i < ?1) \
-             INSERT INTO jobs (id, status, created_at, updated_at, validation_sha256, request, request_sha256, policy_id, env_id) \
-             SELECT printf('%08x-0000-7000-8000-%012x', i, i), \
-                    CASE i % 10 WHEN 0 THEN 'failed' WHEN 1 THEN 'cancelled' ELSE 'succeeded' END, \
-                    1700000000000 + i, 1700000000000 + i, \
-                    '00000000000000000000000000000000000000000000000000000000000000aa', \
-                    '{\"config\":null,\"sets\":[[\"seed\",\"1\"]]}', 'r', 'policy-' || (i % 100), 'Ant-v4' FROM k",
-        )
-        .bind(n)
-        .execute(&raw)
-        .await
-        .unwrap();
-        raw.close().await;
-        store.checkpoint().await.unwrap();
-        store.close().await;
-    });
+    load_jobs(
+        &dir,
+        n,
+        "CASE i % 10 WHEN 0 THEN 'failed' WHEN 1 THEN 'cancelled' ELSE 'succeeded' END",
+        "'policy-' || (i % 100)",
+        "'Ant-v4'",
+    );
     eprintln!("loaded {n} jobs in {:.1} s", loaded.elapsed().as_secs_f64());
     let srv = Server::start(&dir, &["--workers", "1", "--concurrent-fits", "1"]);
     let deep = {
