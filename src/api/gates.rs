@@ -161,6 +161,9 @@ impl<'de> serde::Deserialize<'de> for Metadata {
     }
 }
 
+/// The most JSON values a Flagger webhook body may hold (a hook holds a dozen).
+const MAX_HOOK_VALUES: usize = 1_024;
+
 /// Flagger's webhook: `{"name", "namespace", "phase", "metadata": {"certificate_id" |
 /// "job_id", and "policy" or "metric", "max" | "min", "min_confidence"?, "allow"?,
 /// "require"?}}`; 200 lets the rollout proceed, 412 halts it.
@@ -190,7 +193,10 @@ pub(super) async fn flagger(
     };
     // An object with each key once (a repeated key would let a reader and this server see
     // different gates); serde alone would also read a JSON array as the struct's fields.
-    let value = crate::strict_json::from_slice(&body).map_err(|e| not_a_hook(&e))?;
+    // Counted while it parses (a hook holds a dozen values; 64 KiB of nested objects cost
+    // 7 MB as a tree).
+    let value = crate::strict_json::from_slice_within(&body, MAX_HOOK_VALUES)
+        .map_err(|e| not_a_hook(&e))?;
     if !value.is_object() {
         return Err(not_a_hook(&"the body must be a JSON object"));
     }

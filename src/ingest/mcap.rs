@@ -236,6 +236,9 @@ struct JsonStep {
 /// The fields of a `/rollout/episode` summary that are cross-checked.
 const SUMMARY_FIELDS: [&str; 5] = ["episode", "steps", "terminated", "truncated", "seed"];
 
+/// The most JSON values a JSON `/rollout/episode` summary may hold (ours hold five).
+const MAX_SUMMARY_VALUES: usize = 4_096;
+
 /// What was left out of the `/rollout/episode` cross-check, reported in the notes.
 #[derive(Debug, Default)]
 struct SummaryNotes {
@@ -275,7 +278,7 @@ impl SummaryNotes {
         }
         if self.unusable > 0 {
             out.push(format!(
-                "MCAP `{EPISODE_TOPIC}`: {} summaries have no unsigned-integer `episode` field and were ignored",
+                "MCAP `{EPISODE_TOPIC}`: {} summaries have no unsigned-integer `episode` field (or are no JSON object of at most {MAX_SUMMARY_VALUES} values) and were ignored",
                 self.unusable
             ));
         }
@@ -298,7 +301,10 @@ impl SummaryNotes {
     /// A JSON summary: the recognised fields of the right type; `None` (and a count) when
     /// it has no usable `episode`.
     fn json(&mut self, data: &[u8]) -> Option<SummaryIn> {
-        let Ok(m) = serde_json::from_slice::<Map<String, Value>>(data) else {
+        // Counted while it parses: a summary of nested objects costs far more memory than its
+        // text (16 MB of them took 1.8 GB), and one of more values is no summary of ours.
+        let Ok(Value::Object(m)) = crate::strict_json::from_slice_within(data, MAX_SUMMARY_VALUES)
+        else {
             self.unusable += 1;
             return None;
         };
@@ -751,11 +757,21 @@ fn resolve(
                         schema_id: channel.schema_id,
                     });
                 }
-                serde_json::from_slice::<Map<String, Value>>(&schema.data).map_err(|e| {
-                    SchemaProblem::Schema {
+                // Only its being an object is checked: skipped, not built (a schema of
+                // nested objects cost 110× its size in memory).
+                let object = schema.data.trim_ascii_start().first() == Some(&b'{');
+                serde_json::from_slice::<serde::de::IgnoredAny>(&schema.data)
+                    .map_err(|e| e.to_string())
+                    .and_then(|_| {
+                        if object {
+                            Ok(())
+                        } else {
+                            Err("another JSON value".to_string())
+                        }
+                    })
+                    .map_err(|e| SchemaProblem::Schema {
                         detail: format!("the jsonschema schema is not a JSON object ({e})"),
-                    }
-                })?;
+                    })?;
             }
             Ok(Codec::Json)
         }
@@ -772,6 +788,13 @@ fn metadata_values(entries: &[(&str, &str)]) -> Result<Map<String, Value>, Strin
     let mut left = MAX_METADATA_VALUES;
     let mut out = Map::new();
     for &(k, v) in entries {
+        // Every entry costs a value at least, JSON or not, as a key and its value do in a
+        // JSON upload's metadata.
+        if left == 0 {
+            return Err(format!(
+                "more than {MAX_METADATA_VALUES} values (entries, and the JSON values within them); the run metadata is kept small"
+            ));
+        }
         let value = match crate::strict_json::from_slice_within(v.as_bytes(), left) {
             Ok(value) => value,
             // JSON, but refused: a key given twice, or too many values.

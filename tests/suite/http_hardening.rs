@@ -549,6 +549,21 @@ fn refusals_and_cancels_are_logged_with_client_and_token_id() {
         "{}",
         String::from_utf8_lossy(&hooked.body)
     );
+    // A hook of more values than any hook holds is refused while it parses.
+    let bulky_hook = format!(
+        r#"{{"name": "c", "metadata": {{"certificate_id": "none"}}, "x": [{}]}}"#,
+        vec!["0"; 2_000].join(",")
+    );
+    let refused = http(
+        &srv.url,
+        "POST",
+        "/gate/flagger",
+        &[auth[0], ("Content-Type", "application/json")],
+        bulky_hook.as_bytes(),
+    );
+    assert_eq!(refused.status, 400);
+    let said = refused.json()["detail"].as_str().unwrap().to_string();
+    assert!(said.contains("more than 1024 JSON values"), "{said}");
     let data_dir = dir.join("data").display().to_string();
     let forged = format!("/jobs?{data_dir}/%0A2026-12-24T00:00:00Z%20INFO%20FORGED-detail=1");
     assert_eq!(http(&srv.url, "GET", &forged, &auth[..1], b"").status, 400);

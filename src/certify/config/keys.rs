@@ -84,8 +84,15 @@ fn parse_set_value(key: &str, raw: &str) -> Value {
             .collect();
         return Value::Array(parts);
     }
-    serde_json::from_str::<Value>(raw).unwrap_or_else(|_| Value::String(raw.to_string()))
+    // Counted while it parses: no setting's value holds more than a few hundred values, and
+    // a query's 60 kB of nested objects cost 11 MB as a tree.
+    crate::strict_json::from_slice_within(raw.as_bytes(), MAX_SETTING_VALUES)
+        .unwrap_or_else(|_| Value::String(raw.to_string()))
 }
+
+/// The most JSON values one `key=value` setting is read as; more is read as a string (and
+/// refused as no value of the setting).
+const MAX_SETTING_VALUES: usize = 4_096;
 
 /// `value` with every number that is a whole number written as a float (`2.0`, `1e3`,
 /// `40.0` from a writer that stores every number as a float) as that whole number, so that

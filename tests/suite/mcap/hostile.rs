@@ -846,4 +846,56 @@ fn run_metadata_values_are_bounded_while_they_parse() {
         e.contains("the value of `w`: the key `a` appears twice"),
         "{e}"
     );
+    // Entries that are not JSON count too (each was kept as a string whatever the count).
+    let keys: Vec<String> = (0..40_000).map(|i| format!("k{i}")).collect();
+    let many: Vec<(&str, String)> = keys.iter().map(|k| (k.as_str(), "x".into())).collect();
+    let e = err(&file(&many)).to_string();
+    assert!(e.contains("more than 32768 values"), "{e}");
+}
+
+/// A JSON `/rollout/episode` summary is counted while it parses: one of more than 4,096
+/// values is no summary of ours and is ignored with a note (16 MB of nested objects in
+/// summaries took 1.8 GB), and a jsonschema schema is only checked to be an object, not
+/// built (a schema of nested objects cost 110× its size).
+#[test]
+fn summaries_and_json_schemas_are_not_built_whole() {
+    let info = vec![r#"{"a":{"a":1}}"#; 2_000].join(",");
+    let schema = format!(r#"{{"x": [{info}]}}"#);
+    let summary = format!(r#"{{"episode": 0, "steps": 1, "info": [{info}]}}"#);
+    let set = ok(&raw_file(&[
+        (
+            op::SCHEMA,
+            schema_body(1, proto::EPISODE_NAME, "jsonschema", schema.as_bytes()),
+        ),
+        (op::CHANNEL, channel_body(1, 0, rmcap::STEP_TOPIC, "json")),
+        (
+            op::CHANNEL,
+            channel_body(2, 1, rmcap::EPISODE_TOPIC, "json"),
+        ),
+        (
+            op::MESSAGE,
+            message_body(1, &json_step(&step(0, 0, &[1.0]))),
+        ),
+        (op::MESSAGE, message_body(2, summary.as_bytes())),
+    ]));
+    assert_eq!(set.episodes(), 1);
+    let ignored = "1 summaries have no unsigned-integer `episode` field (or are no JSON object of at most 4096 values)";
+    assert!(
+        set.notes.iter().any(|n| n.contains(ignored)),
+        "{:#?}",
+        set.notes
+    );
+    // A schema that is JSON but no object is still refused.
+    let e = err(&raw_file(&[
+        (
+            op::SCHEMA,
+            schema_body(1, proto::STEP_NAME, "jsonschema", b"  [1, 2]"),
+        ),
+        (op::CHANNEL, channel_body(1, 1, rmcap::STEP_TOPIC, "json")),
+        (
+            op::MESSAGE,
+            message_body(1, &json_step(&step(0, 0, &[1.0]))),
+        ),
+    ]));
+    assert_mentions(&e, &["jsonschema schema is not a JSON object"]);
 }
