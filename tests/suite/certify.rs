@@ -371,11 +371,19 @@ fn contradicting_settings_of_one_source_are_refused() {
         (config::Schedule::Geometric, 4)
     );
     let both_in_file = ConfigSources {
-        file: Some(json!({"portions": [0.5, 1.0], "portion_schedule": "geometric"})),
+        file: Some(json!({"portions": [0.25, 1.0], "portion_schedule": "geometric"})),
         sets: Vec::new(),
     };
     let e = config::resolve(&both_in_file, &Map::new()).unwrap_err();
     assert!(e.to_string().contains("in the config file"), "{e}");
+    // The schedule's own fractions beside its name (as a certificate's `config` writes
+    // them) say one thing: the list, read as given.
+    let as_written = ConfigSources {
+        file: Some(json!({"portions": [0.5, 1.0], "portion_schedule": "geometric"})),
+        sets: Vec::new(),
+    };
+    let c = config::resolve(&as_written, &Map::new()).unwrap();
+    assert_eq!((c.portions.clone(), c.stages), (vec![0.5, 1.0], 2));
 }
 
 /// The upload's metadata and a config file are held to what they say: an `env_id` that is

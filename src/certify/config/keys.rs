@@ -526,11 +526,14 @@ fn contradictions(written: &[(String, usize, Value)]) -> Result<()> {
         let last = |key: &str| {
             written
                 .iter()
+                .enumerate()
                 .rev()
-                .find(|(k, l, _)| k == key && *l == layer)
-                .map(|(_, _, v)| v)
+                .find(|(_, (k, l, _))| k == key && *l == layer)
+                .map(|(i, (_, _, v))| (i, v))
         };
-        let (Some(portions), Some(schedule)) = (last("portions"), last("portion_schedule")) else {
+        let (Some((list_at, portions)), Some((schedule_at, schedule))) =
+            (last("portions"), last("portion_schedule"))
+        else {
             continue;
         };
         let named = |v: &Value| serde_json::from_value::<Schedule>(v.clone()).ok();
@@ -538,7 +541,18 @@ fn contradictions(written: &[(String, usize, Value)]) -> Result<()> {
             Value::String(_) => named(portions),
             _ => Some(Schedule::Explicit),
         };
-        if implied != named(schedule) {
+        // A list applied after the schedule it equals (its own fractions for the list's
+        // length) says the same thing twice, and the list is what counts: a certificate's
+        // `config` writes both (`portion_schedule` sorts first), and must read back. Applied
+        // before it, the schedule would cut its own T portions and drop the list.
+        let list: Option<Vec<f64>> = serde_json::from_value(portions.clone()).ok();
+        let same_list = match (named(schedule), list) {
+            (Some(s), Some(list)) if s != Schedule::Explicit && list_at > schedule_at => {
+                schedule_fractions(s, list.len()).is_ok_and(|f| f == list)
+            }
+            _ => false,
+        };
+        if implied != named(schedule) && !same_list {
             return Err(ConfigError::Contradiction {
                 key: "portions".into(),
                 other: "portion_schedule".into(),

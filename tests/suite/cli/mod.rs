@@ -427,6 +427,59 @@ fn a_huge_clip_prints_short_lines() {
     );
 }
 
+/// A certificate's own `config` block, given back as a `--config` file, certifies the same
+/// input to the same headline: it was refused, since it writes the schedule's `portions`
+/// list beside the schedule's name (`paper`), which read as a contradiction (re-probe). Its
+/// `portions` now read as the explicit list they are, with the same fractions.
+#[test]
+fn a_certificates_config_reads_back_as_a_config_file() {
+    let dir = tmp("config-back");
+    let config = dir.join("config.json");
+    let first = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--set",
+        "loss.clip=500000",
+        "--set",
+        "planning.target=30000",
+        "--json",
+    ]);
+    assert!(first.status.success(), "{}", text(&first));
+    let first: serde_json::Value = serde_json::from_slice(&first.stdout).unwrap();
+    assert_eq!(first["config"]["portion_schedule"], "paper");
+    std::fs::write(&config, first["config"].to_string()).unwrap();
+    let again = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(again.status.success(), "{}", text(&again));
+    let again: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
+    assert_eq!(again["value_risk"]["bound"], first["value_risk"]["bound"]);
+    assert_eq!(again["config"]["portions"], first["config"]["portions"]);
+    assert_eq!(again["config"]["portion_schedule"], "explicit");
+    // A list that is not the named schedule's is still a contradiction.
+    std::fs::write(
+        &config,
+        r#"{"loss": {"clip": 500000}, "portion_schedule": "paper", "portions": [0.25, 1]}"#,
+    )
+    .unwrap();
+    let o = riskcert(&[
+        "certify",
+        example_validation().to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("contradicts `portion_schedule`"),
+        "{}",
+        text(&o)
+    );
+}
+
 /// A `--config` file that gives a key twice exits 2 naming the key and writes nothing,
 /// instead of certifying with the last of the two values; its unknown keys and values of
 /// the wrong kind exit 2 naming the file.
