@@ -343,6 +343,17 @@ async fn read_parts(
 ) -> Result<Parts, ApiError> {
     let media = media_type(headers).unwrap_or_default();
     Ok(if media == "multipart/form-data" {
+        // A multipart body is read as it comes: a gzip-compressed one would not parse, and
+        // one that is not compressed was taken whatever the header said.
+        if headers
+            .get(header::CONTENT_ENCODING)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|v| v.trim().eq_ignore_ascii_case("gzip"))
+        {
+            return Err(ApiError::UnsupportedMediaType(
+                "Content-Encoding gzip is for a raw upload; in multipart/form-data, gzip each part instead (a part may be a .gz file)".into(),
+            ));
+        }
         let mp = Multipart::from_request(req, st)
             .await
             .map_err(|e| ApiError::BadRequest(e.body_text()))?;

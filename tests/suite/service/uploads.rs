@@ -139,6 +139,28 @@ fn bad_uploads_are_refused_and_store_nothing() {
     let a = declared(&crate::support::ingest::gzip(&small));
     assert_eq!(a.status, 422, "{}", String::from_utf8_lossy(&a.body));
     assert!(a.json()["detail"].as_str().unwrap().contains("loss.clip"));
+    // Multipart is read as it comes: a gzip header on it is refused, not ignored.
+    let mut form = b"--b7\r\nContent-Disposition: form-data; name=\"validation\"; filename=\"v.jsonl\"\r\nContent-Type: application/x-ndjson\r\n\r\n".to_vec();
+    form.extend_from_slice(&small);
+    form.extend_from_slice(b"\r\n--b7--\r\n");
+    let a = http(
+        &srv.url,
+        "POST",
+        "/jobs?preset=paper&loss.clip=10",
+        &[
+            ("Content-Type", "multipart/form-data; boundary=b7"),
+            ("Content-Encoding", "gzip"),
+        ],
+        &form,
+    );
+    assert_eq!(a.status, 415, "{}", String::from_utf8_lossy(&a.body));
+    check("POST", "/jobs", &a);
+    assert!(
+        a.json()["detail"]
+            .as_str()
+            .unwrap()
+            .contains("gzip each part")
+    );
     let big = std::fs::read(example_validation()).unwrap();
     assert!(big.len() > 2 << 20);
     let a = post("application/x-ndjson", "loss.clip=10", &big);
