@@ -278,7 +278,7 @@ impl SummaryNotes {
         }
         if self.unusable > 0 {
             out.push(format!(
-                "MCAP `{EPISODE_TOPIC}`: {} summaries have no unsigned-integer `episode` field (or are no JSON object of at most {MAX_SUMMARY_VALUES} values) and were ignored",
+                "MCAP `{EPISODE_TOPIC}`: {} summaries have no unsigned-integer `episode` field (or are no JSON object of at most {MAX_SUMMARY_VALUES} values, each key once) and were ignored",
                 self.unusable
             ));
         }

@@ -294,7 +294,7 @@ pub struct PolicySummary {
 /// (deprecated: costs O(offset)).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Page {
-    /// Rows to return (1..=500).
+    /// Rows to return (the API asks for 1..=500, and one more to tell whether a page follows).
     pub limit: i64,
     /// Rows to skip (ignored with a cursor).
     pub offset: i64,

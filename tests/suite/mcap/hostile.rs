@@ -879,7 +879,7 @@ fn summaries_and_json_schemas_are_not_built_whole() {
         (op::MESSAGE, message_body(2, summary.as_bytes())),
     ]));
     assert_eq!(set.episodes(), 1);
-    let ignored = "1 summaries have no unsigned-integer `episode` field (or are no JSON object of at most 4096 values)";
+    let ignored = "1 summaries have no unsigned-integer `episode` field (or are no JSON object of at most 4096 values, each key once)";
     assert!(
         set.notes.iter().any(|n| n.contains(ignored)),
         "{:#?}",
