@@ -461,11 +461,17 @@ fn a_certificates_config_reads_back_as_a_config_file() {
     assert_eq!(again["config"]["portions"], first["config"]["portions"]);
     assert_eq!(again["config"]["portion_schedule"], "explicit");
     // A list that is not the named schedule's is still a contradiction.
-    std::fs::write(
+    let said = config_refused(
         &config,
         r#"{"loss": {"clip": 500000}, "portion_schedule": "paper", "portions": [0.25, 1]}"#,
-    )
-    .unwrap();
+    );
+    assert!(said.contains("contradicts `portion_schedule`"), "{said}");
+}
+
+/// Certifies the example with `content` as its `--config` file, which must exit 2; what it
+/// said.
+fn config_refused(config: &std::path::Path, content: &str) -> String {
+    std::fs::write(config, content).unwrap();
     let o = riskcert(&[
         "certify",
         example_validation().to_str().unwrap(),
@@ -473,11 +479,7 @@ fn a_certificates_config_reads_back_as_a_config_file() {
         config.to_str().unwrap(),
     ]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(
-        text(&o).contains("contradicts `portion_schedule`"),
-        "{}",
-        text(&o)
-    );
+    text(&o)
 }
 
 /// A `--config` file that gives a key twice exits 2 naming the key and writes nothing,
@@ -508,18 +510,10 @@ fn config_file_with_a_repeated_key_exits_2() {
     );
     assert!(!out.exists());
     // The same setting as a dotted key and inside its object is given twice too.
-    std::fs::write(&config, r#"{"loss.clip": 1000, "loss": {"clip": 500000}}"#).unwrap();
-    let o = riskcert(&[
-        "certify",
-        example_validation().to_str().unwrap(),
-        "--config",
-        config.to_str().unwrap(),
-    ]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    let said = config_refused(&config, r#"{"loss.clip": 1000, "loss": {"clip": 500000}}"#);
     assert!(
-        text(&o).contains("`loss.clip`") && text(&o).contains("twice"),
-        "{}",
-        text(&o)
+        said.contains("`loss.clip`") && said.contains("twice"),
+        "{said}"
     );
     // An unknown key or a value of the wrong kind in the file names the file.
     for (content, says) in [
@@ -532,20 +526,9 @@ fn config_file_with_a_repeated_key_exits_2() {
             "`stride`: -2 is negative",
         ),
     ] {
-        std::fs::write(&config, content).unwrap();
-        let o = riskcert(&[
-            "certify",
-            example_validation().to_str().unwrap(),
-            "--config",
-            config.to_str().unwrap(),
-        ]);
-        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        let said = config_refused(&config, content);
         let named = format!("config file {}: ", config.display());
-        assert!(
-            text(&o).contains(&named) && text(&o).contains(says),
-            "{}",
-            text(&o)
-        );
+        assert!(said.contains(&named) && said.contains(says), "{said}");
     }
 }
 
