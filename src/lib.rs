@@ -18,5 +18,6 @@ pub mod ingest;
 pub mod jobs;
 pub mod metrics;
 pub mod rollout;
+pub mod shown;
 pub mod store;
 pub mod strict_json;

@@ -180,6 +180,10 @@ impl RolloutSet {
 /// the fit diverges (or a test risk is NaN) far from the value that caused it.
 pub const LARGEST_OBSERVATION: f32 = 1.8e19;
 
+/// Why an observation beyond [`LARGEST_OBSERVATION`] is refused, and what to do: the end of
+/// every such refusal (ingest's, and certify's for a set built in memory).
+pub const OBSERVATION_TOO_LARGE: &str = "beyond ±1.8e19: the value network squares its inputs in f32 (largest 3.4e38), where this overflows; rescale the observations (or check the recorder)";
+
 /// The content digest of one episode, fed step by step as an upload streams (observation and
 /// action rows in step order, in any interleaving of the two):
 /// SHA-256(T ‖ SHA-256(observation bits) ‖ SHA-256(action bits) ‖ reward bits ‖ flags), with

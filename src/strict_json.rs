@@ -169,9 +169,7 @@ impl UniqueKeys {
                 }
             }
             if out.chars().count() > MAX_PATH_SHOWN {
-                let mut clipped: String = out.chars().take(MAX_PATH_SHOWN).collect();
-                clipped.push('…');
-                return clipped;
+                return crate::shown::clipped(&out, MAX_PATH_SHOWN);
             }
         }
         out

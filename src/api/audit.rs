@@ -100,10 +100,5 @@ pub(super) const MAX_REASON: usize = 1_000;
 /// At most `max` characters of `s`, without control characters, with `…` where it was cut:
 /// what a log line may copy of a client's text (no forged lines, no line of its size).
 pub(super) fn printable(s: &str, max: usize) -> String {
-    let mut kept = s.chars().filter(|c| !c.is_control());
-    let mut out: String = kept.by_ref().take(max).collect();
-    if kept.next().is_some() {
-        out.push('…');
-    }
-    out
+    crate::shown::clipped_chars(s.chars().filter(|c| !c.is_control()), max)
 }

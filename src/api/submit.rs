@@ -315,15 +315,19 @@ fn check_body_headers(headers: &HeaderMap, max: u64) -> Result<(), ApiError> {
     Ok(())
 }
 
+/// Whether the request says `Content-Encoding: gzip`.
+fn declares_gzip(headers: &HeaderMap) -> bool {
+    headers
+        .get(header::CONTENT_ENCODING)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.trim().eq_ignore_ascii_case("gzip"))
+}
+
 /// `Content-Encoding: gzip` on a body that does not start with gzip's magic bytes
 /// (`1f 8b`) is a 400: the sender meant to compress and did not, or labelled another body;
 /// reading it as plain bytes would certify something other than what was declared.
 fn check_declared_gzip(headers: &HeaderMap, head: &[u8]) -> Result<(), ApiError> {
-    let gzip = headers
-        .get(header::CONTENT_ENCODING)
-        .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.trim().eq_ignore_ascii_case("gzip"));
-    if gzip && !crate::ingest::is_gzip(head) {
+    if declares_gzip(headers) && !crate::ingest::is_gzip(head) {
         return Err(ApiError::BadRequest(
             "Content-Encoding is gzip, but the body does not start with gzip's magic bytes 1f 8b; \
              compress the body, or leave the header out"
@@ -345,11 +349,7 @@ async fn read_parts(
     Ok(if media == "multipart/form-data" {
         // A multipart body is read as it comes: a gzip-compressed one would not parse, and
         // one that is not compressed was taken whatever the header said.
-        if headers
-            .get(header::CONTENT_ENCODING)
-            .and_then(|v| v.to_str().ok())
-            .is_some_and(|v| v.trim().eq_ignore_ascii_case("gzip"))
-        {
+        if declares_gzip(headers) {
             return Err(ApiError::UnsupportedMediaType(
                 "Content-Encoding gzip is for a raw upload; in multipart/form-data, gzip each part instead (a part may be a .gz file)".into(),
             ));

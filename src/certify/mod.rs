@@ -27,7 +27,7 @@ use crate::bounds::BoundError;
 pub use crate::fit::Control;
 /// The pool a run's threads come from (see `fit::with_threads`).
 pub use crate::fit::{available_threads, with_threads};
-use crate::rollout::{Compression, Format, LARGEST_OBSERVATION, RolloutSet};
+use crate::rollout::{Compression, Format, LARGEST_OBSERVATION, OBSERVATION_TOO_LARGE, RolloutSet};
 use arriving::TestProblem;
 use config::{Config, ConfigError, ConfigSources, RepeatedEpisodes, SampleUnit};
 use policy::PolicyCertificate;
@@ -504,7 +504,7 @@ fn check_input_range(set: &RolloutSet, what: &str) -> Result<(), CertifyError> {
     let (step, j) = (i / set.obs_dim.max(1), i % set.obs_dim.max(1));
     let e = set.episode_offsets.partition_point(|&o| o <= step) - 1;
     Err(CertifyError::Data(format!(
-        "{what} episode {e}, step {}: observation value {j} is {:e}, beyond ±1.8e19: the network squares its inputs in f32 (largest 3.4e38), where this overflows; rescale the observations (or check the recorder)",
+        "{what} episode {e}, step {}: observation value {j} is {:e}, {OBSERVATION_TOO_LARGE}",
         step - set.episode_offsets[e],
         set.observations[i]
     )))

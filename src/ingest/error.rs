@@ -256,7 +256,8 @@ pub enum IngestError {
     /// An observation beyond ±[`LARGEST_OBSERVATION`](crate::rollout::LARGEST_OBSERVATION):
     /// finite in f32, but the value network squares its inputs in f32, where it overflows.
     #[error(
-        "{at}: field `{field}` value {index} is {value:e}, beyond ±1.8e19: the value network squares its inputs in f32 (largest 3.4e38), where this overflows; rescale the observations (or check the recorder)"
+        "{at}: field `{field}` value {index} is {value:e}, {}",
+        crate::rollout::OBSERVATION_TOO_LARGE
     )]
     ObservationTooLarge {
         /// Where (step included).

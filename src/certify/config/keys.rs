@@ -254,12 +254,8 @@ pub fn check_set_keys(sets: &[(String, String)]) -> Result<()> {
 /// longer than any (no suggestion could be close, and the edit distance costs its length).
 fn unknown_key(key: &str, known: &[String]) -> ConfigError {
     const SHOWN: usize = 64;
-    let mut shown: String = key.chars().take(SHOWN).collect();
-    if key.chars().nth(SHOWN).is_some() {
-        shown.push('…');
-    }
     ConfigError::UnknownKey {
-        key: shown,
+        key: crate::shown::clipped(key, SHOWN),
         suggestion: (key.len() <= 2 * SHOWN)
             .then(|| closest_key(key, known))
             .flatten(),
