@@ -457,3 +457,62 @@ fn wrong_kinds_of_values_are_explained() {
         "{e}"
     );
 }
+
+/// A refused value is quoted in at most about a hundred characters, marked `…` where cut,
+/// whatever its kind and wherever it came from (a `--set`, the config file, the upload's
+/// metadata): the service answers a `422` with this message, and a 64 KiB setting must not
+/// come back whole, nor fill the log.
+#[test]
+fn long_refused_values_are_quoted_clipped() {
+    let long = |c: char| c.to_string().repeat(10_000);
+    let mut refusals: Vec<(String, ConfigError)> = Vec::new();
+    for (key, value) in [
+        ("method", long('y')),
+        ("preset", long('p')),
+        ("portions", long('z')),
+        ("loss.clip", long('9')),
+        ("stages", long('x')),
+        ("baselines", long('b')),
+        ("model.hidden", format!("1,{}", long('h'))),
+        ("seed", format!("{{\"a\": \"{}\"}}", long('o'))),
+    ] {
+        let e = resolve(&[&format!("{key}={value}")]).unwrap_err();
+        refusals.push((key.to_string(), e));
+    }
+    let file_values = [
+        (
+            "model.hidden",
+            json!({"model": {"hidden": [64, long('a')]}}),
+        ),
+        ("return_range", json!({"return_range": [long('r'), 1]})),
+        ("time_limit", json!({"time_limit": [long('t')]})),
+    ];
+    for (key, file) in file_values {
+        let sources = ConfigSources {
+            file: Some(file),
+            sets: vec![],
+        };
+        let e = config::resolve(&sources, &Map::new()).unwrap_err();
+        refusals.push((key.to_string(), e));
+    }
+    let metadata = [
+        ("stride", json!({"env_id": {"name": long('e')}})),
+        ("return_range", json!({"return_range": long('m')})),
+        ("time_limit", json!({"max_episode_steps": long('s')})),
+    ];
+    for (key, meta) in metadata {
+        let meta = meta.as_object().unwrap().clone();
+        let e = config::resolve(&ConfigSources::default(), &meta).unwrap_err();
+        refusals.push((key.to_string(), e));
+    }
+    for (key, e) in refusals {
+        let text = e.to_string();
+        assert!(text.contains(&format!("`{key}`")), "{key}: {text}");
+        assert!(text.contains('…'), "{key}: not marked as cut: {text}");
+        assert!(
+            text.chars().count() < 600,
+            "{key}: {} characters: {text}",
+            text.len()
+        );
+    }
+}

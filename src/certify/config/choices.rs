@@ -4,6 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::shown::clipped;
+
 pub use crate::fit::{Backend, MeanInit};
 
 /// Named hyper-parameter sets.
@@ -214,10 +216,13 @@ pub(super) fn not_one_of(value: &serde_json::Value, allowed: &[String]) -> Strin
 
 /// [`not_one_of`] with `or` (" nor …", another accepted form) after the list.
 pub(super) fn not_one_of_or(value: &serde_json::Value, allowed: &[String], or: &str) -> String {
-    let (shown, suggestion) = match value {
-        serde_json::Value::String(s) => (format!("`{s}`"), super::closest(s, allowed)),
-        other => (other.to_string(), None),
+    let suggestion = match value {
+        serde_json::Value::String(s) if s.len() <= super::keys::MAX_SUGGESTED_LEN => {
+            super::closest(s, allowed)
+        }
+        _ => None,
     };
+    let shown = shown(value);
     let list: Vec<String> = allowed.iter().map(|a| format!("`{a}`")).collect();
     format!(
         "{shown} is not one of {}{or}{}",
@@ -255,13 +260,16 @@ pub(super) fn wrong_type(value: &serde_json::Value, e: &str) -> String {
         ),
         Value::Number(n) if unsigned => format!("{n} is not a whole number"),
         Value::String(s) if float && s.trim().parse::<f64>().is_ok_and(f64::is_infinite) => {
-            format!("{s} is too large for a number (the largest is about 1.8e308)")
+            format!(
+                "{} is too large for a number (the largest is about 1.8e308)",
+                clipped(s, SHOWN_CHARS)
+            )
         }
         Value::Array(items) if unsigned || float => {
             let fits = |x: &&Value| if unsigned { x.is_u64() } else { x.is_number() };
             match items.iter().find(|x| !fits(x)) {
                 Some(item) => format!("{}: {}", shown(value), wrong_type(item, e)),
-                None => format!("{value}: {e}"),
+                None => format!("{}: {}", shown(value), serde_said(e)),
             }
         }
         _ if expected == Some("a boolean") => format!("{} is not true or false", shown(value)),
@@ -276,22 +284,38 @@ pub(super) fn wrong_type(value: &serde_json::Value, e: &str) -> String {
                 // quotes, or the message would read "`4` is not a whole number".
                 Value::String(s) if s.trim().parse::<f64>().is_ok() => format!(
                     "the string \"{}\" is not {kind}: write the number without quotes",
-                    s.chars().take(100).collect::<String>()
+                    clipped(s, SHOWN_CHARS)
                 ),
                 _ => format!("{} is not {kind}", shown(value)),
             }
         }
-        _ => format!("{value}: {e}"),
+        _ => format!("{}: {}", shown(value), serde_said(e)),
     }
 }
 
-/// A value as the user wrote it: a string without JSON quotes, at most 100 characters.
-fn shown(value: &serde_json::Value) -> String {
-    let text = match value {
-        serde_json::Value::String(s) => format!("`{s}`"),
-        other => other.to_string(),
-    };
-    text.chars().take(100).collect()
+/// serde's message `e` with what it quotes of the value clipped, and what it expected kept.
+fn serde_said(e: &str) -> String {
+    match e.rsplit_once(", expected ") {
+        Some((head, expected)) => format!(
+            "{}, expected {}",
+            clipped(head, SHOWN_CHARS),
+            clipped(expected, SHOWN_CHARS)
+        ),
+        None => clipped(e, 2 * SHOWN_CHARS),
+    }
+}
+
+/// How many characters of a refused value a message quotes: a `422` and its log line must
+/// not take the size of the setting (up to 64 KiB).
+const SHOWN_CHARS: usize = 100;
+
+/// A value as the user wrote it, in at most [`SHOWN_CHARS`] characters with `…` where cut:
+/// a string in backticks without JSON quotes, anything else as JSON.
+pub(super) fn shown(value: &serde_json::Value) -> String {
+    match value {
+        serde_json::Value::String(s) => format!("`{}`", clipped(s, SHOWN_CHARS)),
+        other => clipped(&other.to_string(), SHOWN_CHARS),
+    }
 }
 
 #[cfg(test)]

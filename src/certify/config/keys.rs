@@ -4,7 +4,7 @@
 
 use serde_json::{Map, Value};
 
-use super::choices::{allowed, not_one_of, not_one_of_or, spellings, wrong_type};
+use super::choices::{allowed, not_one_of, not_one_of_or, shown, spellings, wrong_type};
 use super::schedule::schedule_fractions;
 use super::validate::validate;
 use super::{Config, ConfigError, Preset, Result, Schedule, closest};
@@ -200,7 +200,10 @@ impl Resolver {
             // Every setting is a leaf: an object (`seed={}`) is no value of any.
             return Err(ConfigError::BadValue {
                 key: key.to_string(),
-                reason: format!("{value} is an object, not a value of this setting"),
+                reason: format!(
+                    "{} is an object, not a value of this setting",
+                    shown(&value)
+                ),
             });
         }
         let before = slot(&mut self.tree, key).ok_or_else(unknown)?;
@@ -249,14 +252,17 @@ pub fn check_set_keys(sets: &[(String, String)]) -> Result<()> {
         .try_for_each(|(k, _)| check_setting(k))
 }
 
+/// The longest word (a key, or a value of a closed set) that gets a "did you mean": no
+/// spelling is close to a longer one, and the edit distance costs its length.
+pub(super) const MAX_SUGGESTED_LEN: usize = 128;
+
 /// The error for `key`, which is none of `known`: the key in at most 64 characters (it is
 /// the client's, and may be 60 kB long), and the closest known key unless `key` is far
 /// longer than any (no suggestion could be close, and the edit distance costs its length).
 fn unknown_key(key: &str, known: &[String]) -> ConfigError {
-    const SHOWN: usize = 64;
     ConfigError::UnknownKey {
-        key: crate::shown::clipped(key, SHOWN),
-        suggestion: (key.len() <= 2 * SHOWN)
+        key: crate::shown::clipped(key, 64),
+        suggestion: (key.len() <= MAX_SUGGESTED_LEN)
             .then(|| closest_key(key, known))
             .flatten(),
         known: known.join(", "),
@@ -426,8 +432,9 @@ fn apply_metadata(r: &mut Resolver, metadata: &Map<String, Value>) -> Result<()>
         return Err(ConfigError::BadValue {
             key: "stride".into(),
             reason: format!(
-                "the upload's metadata `env_id` is {env}, not a string, and the stride is \
-                 chosen from it; fix it there, or give `stride`"
+                "the upload's metadata `env_id` is {}, not a string, and the stride is \
+                 chosen from it; fix it there, or give `stride`",
+                shown(env)
             ),
         });
     };
