@@ -56,7 +56,10 @@ info:
     * **405** for a method the route does not serve, with `Allow` listing those it does
       (every GET route also answers HEAD, without a body);
     * **413** for a body over 64 KiB on any route but `POST /jobs`, and **408** when a body
-      does not arrive within `--idle-timeout` (`--upload-timeout` for `POST /jobs`).
+      does not arrive within `--idle-timeout` (`--upload-timeout` for `POST /jobs`);
+    * **429**, with `Retry-After`, on a connection from a client address that already has
+      `--max-connections-per-client` open (no cap unless the server sets one): answered
+      before the request is read, and the connection closed.
 
     Every answer carries `X-Content-Type-Options: nosniff` and, but for the dashboard's
     assets (`no-cache`), `Cache-Control: no-store`; the HTML page also a

@@ -33,6 +33,7 @@ pub struct Metrics {
     upload_bytes: AtomicU64,
     uploads_rejected: AtomicU64,
     uploads_refused_out_of_space: AtomicU64,
+    connections_refused: AtomicU64,
     /// Job life-cycle counters (lease losses, releases, write retries, …).
     pub lifecycle: crate::jobs::LifecycleCounters,
     /// HTTP connections open now.
@@ -95,6 +96,12 @@ impl Metrics {
         OpenConnection(self.connections.clone())
     }
 
+    /// Count a connection answered `429` at once: its client had
+    /// `--max-connections-per-client` open.
+    pub fn connection_refused(&self) {
+        self.connections_refused.fetch_add(1, Ordering::Relaxed);
+    }
+
     /// Count the bytes of an accepted upload.
     pub fn upload(&self, bytes: u64) {
         self.upload_bytes.fetch_add(bytes, Ordering::Relaxed);
@@ -149,7 +156,7 @@ impl Metrics {
             let _ = writeln!(out, "riskcert_queue_depth {}", gauges.queue_depth);
         }
         self.render_job_durations(&mut out);
-        let scalars: [(&str, &str, &str, &AtomicU64); 5] = [
+        let scalars: [(&str, &str, &str, &AtomicU64); 6] = [
             (
                 "riskcert_upload_bytes_total",
                 "counter",
@@ -173,6 +180,12 @@ impl Metrics {
                 "gauge",
                 "HTTP connections open now.",
                 &self.connections,
+            ),
+            (
+                "riskcert_http_connections_refused_total",
+                "counter",
+                "Connections answered 429 at once because their client address had --max-connections-per-client open.",
+                &self.connections_refused,
             ),
             (
                 "riskcert_uploads_in_flight",

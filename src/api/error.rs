@@ -29,6 +29,10 @@ pub(crate) const RETRY_AFTER_STORAGE_FULL: u64 = 60;
 /// reaches another instance.
 pub(crate) const RETRY_AFTER_DRAINING: u64 = 10;
 
+/// `Retry-After` (seconds) of a 429 to a client at `--max-connections-per-client`: one of
+/// its own requests in progress usually ends within moments.
+pub(crate) const RETRY_AFTER_CLIENT_BUSY: u64 = 1;
+
 /// What a request can fail with; each maps to one status code.
 #[derive(Debug, Error)]
 pub enum ApiError {
@@ -52,6 +56,12 @@ pub enum ApiError {
         "no part of the upload arrived for {0:?}; the upload was abandoned and nothing was stored"
     )]
     RequestTimeout(std::time::Duration),
+    /// 429: the client's address already has this many connections open, the per-client
+    /// cap; answered before its request is read.
+    #[error(
+        "this client address already has {0} connections open, the most this server gives one client (--max-connections-per-client); send the requests over the open ones (HTTP keep-alive), or wait for one to close"
+    )]
+    TooManyConnections(usize),
     /// 409: the resource's state forbids the operation.
     #[error("{0}")]
     Conflict(String),
@@ -115,6 +125,7 @@ impl ApiError {
             ApiError::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::RequestTimeout(_) => StatusCode::REQUEST_TIMEOUT,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
+            ApiError::TooManyConnections(_) => StatusCode::TOO_MANY_REQUESTS,
             ApiError::PayloadTooLarge(_)
             | ApiError::ContentTooLarge(_)
             | ApiError::BodyTooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
@@ -136,6 +147,7 @@ impl ApiError {
             ApiError::MethodNotAllowed(_) => "method-not-allowed",
             ApiError::RequestTimeout(_) => "request-timeout",
             ApiError::Conflict(_) => "conflict",
+            ApiError::TooManyConnections(_) => "too-many-connections",
             ApiError::PayloadTooLarge(_) | ApiError::BodyTooLarge(_) => "payload-too-large",
             ApiError::ContentTooLarge(_) => "content-too-large",
             ApiError::BodyTooSlow(_) => "request-timeout",
@@ -272,6 +284,13 @@ impl IntoResponse for ApiError {
         match &self {
             ApiError::Unavailable { retry_after, .. } => {
                 h.insert(header::RETRY_AFTER, HeaderValue::from(*retry_after));
+            }
+            ApiError::TooManyConnections(_) => {
+                h.insert(
+                    header::RETRY_AFTER,
+                    HeaderValue::from(RETRY_AFTER_CLIENT_BUSY),
+                );
+                h.insert(header::CONNECTION, HeaderValue::from_static("close"));
             }
             ApiError::OutOfSpace => {
                 h.insert(

@@ -6,33 +6,38 @@
 //! * **Write stalls**: an answer the client does not read for `idle_timeout` is abandoned.
 //! * **Connection cap**: at most `max_connections` at once; beyond that new connections wait
 //!   in the kernel's accept queue until one closes (no file descriptor is spent on them).
+//! * **Per-client cap**: with `max_per_client`, a connection from an address that already
+//!   has that many open is answered `429` at once, its request unread, and closed; so one
+//!   client cannot hold every slot while the others (the probes too) wait.
 //! * **Shutdown**: when `shutdown` resolves, the listener closes, connections with no request
 //!   in progress are closed at once, the others finish their request; whatever is still open
 //!   `shutdown_grace` later is dropped. So `serve` returns at most `shutdown_grace` after
 //!   `shutdown`, whatever the clients do.
 
+use std::collections::HashMap;
 use std::convert::Infallible;
-use std::net::SocketAddr;
+use std::net::{IpAddr, SocketAddr};
 use std::pin::Pin;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
 use std::time::Duration;
 
 use axum::body::{Body, Bytes};
 use axum::extract::ConnectInfo;
-use axum::http::{Request, Response};
+use axum::http::{HeaderValue, Request, Response, header};
+use axum::response::IntoResponse;
 use http_body::{Frame, SizeHint};
 use hyper::body::Incoming;
 use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::service::TowerToHyperService;
-use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt, ReadBuf};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{Semaphore, watch};
 use tokio::task::JoinSet;
 use tower::ServiceExt;
 
-use super::{AppState, router, worker_router};
+use super::{ApiError, AppState, router, worker_router};
 use crate::metrics::Metrics;
 
 /// Timeouts and caps of the connection loop (see the module docs).
@@ -46,6 +51,9 @@ pub struct ConnLimits {
     pub max_connections: usize,
     /// After shutdown starts, how long requests in progress may take (`--shutdown-grace`).
     pub shutdown_grace: Duration,
+    /// Connections one client address may have open at once
+    /// (`--max-connections-per-client`); `None`: as many as `max_connections`.
+    pub max_per_client: Option<usize>,
 }
 
 impl Default for ConnLimits {
@@ -55,6 +63,7 @@ impl Default for ConnLimits {
             idle_timeout: Duration::from_secs(60),
             max_connections: 1000,
             shutdown_grace: Duration::from_secs(10),
+            max_per_client: None,
         }
     }
 }
@@ -91,6 +100,7 @@ async fn serve_app(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let slots = Arc::new(Semaphore::new(limits.max_connections.max(1)));
+    let clients = Arc::new(Clients::default());
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut conns = JoinSet::new();
     tokio::pin!(shutdown);
@@ -116,6 +126,20 @@ async fn serve_app(
                 continue;
             }
         };
+        let share = match limits.max_per_client {
+            Some(cap) => match clients.admit(peer.ip(), cap) {
+                Some(share) => Some(share),
+                None => {
+                    metrics.connection_refused();
+                    conns.spawn(async move {
+                        let _slot = slot;
+                        refuse_busy_client(stream, cap).await;
+                    });
+                    continue;
+                }
+            },
+            None => None,
+        };
         let conn = Conn {
             app: app.clone(),
             peer,
@@ -124,7 +148,7 @@ async fn serve_app(
         };
         let stop = stop_rx.clone();
         conns.spawn(async move {
-            let _slot = slot;
+            let _slot = (slot, share);
             conn.run(stream, stop).await;
         });
     }
@@ -145,6 +169,98 @@ async fn serve_app(
         conns.shutdown().await;
     }
     Ok(())
+}
+
+/// The connections open per client address, for the per-client cap.
+#[derive(Debug, Default)]
+struct Clients(Mutex<HashMap<IpAddr, usize>>);
+
+impl Clients {
+    /// Count one more connection from `ip`, unless it already has `cap` open; the share
+    /// returned uncounts it when dropped.
+    fn admit(self: &Arc<Self>, ip: IpAddr, cap: usize) -> Option<ClientShare> {
+        // An IPv4 client on a dual-stack socket is one client however it is written.
+        let ip = ip.to_canonical();
+        let mut open = self.0.lock().unwrap_or_else(|e| e.into_inner());
+        let n = open.entry(ip).or_default();
+        if *n >= cap {
+            return None;
+        }
+        *n += 1;
+        Some(ClientShare {
+            clients: self.clone(),
+            ip,
+        })
+    }
+}
+
+/// One connection counted against its client's share.
+#[derive(Debug)]
+struct ClientShare {
+    clients: Arc<Clients>,
+    ip: IpAddr,
+}
+
+impl Drop for ClientShare {
+    fn drop(&mut self) {
+        let mut open = self.clients.0.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(n) = open.get_mut(&self.ip) {
+            *n -= 1;
+            if *n == 0 {
+                open.remove(&self.ip);
+            }
+        }
+    }
+}
+
+/// How long a refused connection may take to be answered and closed: a client that does
+/// not read, or keeps sending, holds its slot no longer.
+const REFUSAL_TIME: Duration = Duration::from_secs(2);
+
+/// Answer `429` ([`ApiError::TooManyConnections`]) on a connection over its client's
+/// share, without reading the request, and close it within [`REFUSAL_TIME`]. What the
+/// client sends meanwhile is read and dropped, so that closing does not reset the
+/// connection before the answer is read.
+async fn refuse_busy_client(mut stream: TcpStream, cap: usize) {
+    let mut resp = ApiError::TooManyConnections(cap).into_response();
+    // What the router's layers add to every answer (this one never reaches the router).
+    let h = resp.headers_mut();
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    let answer = http1_bytes(resp).await;
+    let _ = tokio::time::timeout(REFUSAL_TIME, async {
+        stream.write_all(&answer).await?;
+        stream.shutdown().await?;
+        let mut sink = [0u8; 4096];
+        while stream.read(&mut sink).await? > 0 {}
+        Ok::<_, std::io::Error>(())
+    })
+    .await;
+}
+
+/// `resp` as HTTP/1.1 bytes, its body whole (an error answer, a few hundred bytes).
+async fn http1_bytes(resp: Response<Body>) -> Vec<u8> {
+    let (parts, body) = resp.into_parts();
+    let body = axum::body::to_bytes(body, 64 * 1024)
+        .await
+        .unwrap_or_default();
+    let mut head = format!(
+        "HTTP/1.1 {} {}\r\n",
+        parts.status.as_u16(),
+        parts.status.canonical_reason().unwrap_or("")
+    );
+    for (name, value) in &parts.headers {
+        if let Ok(value) = value.to_str() {
+            head.push_str(&format!("{name}: {value}\r\n"));
+        }
+    }
+    head.push_str(&format!("content-length: {}\r\n\r\n", body.len()));
+    let mut out = head.into_bytes();
+    out.extend_from_slice(&body);
+    out
 }
 
 /// One accepted connection.

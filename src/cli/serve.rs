@@ -134,6 +134,11 @@ pub struct ServeArgs {
     /// well below the process's open-file limit (`ulimit -n`).
     #[arg(long, env = "RISKCERT_MAX_CONNECTIONS", default_value_t = 1000)]
     pub max_connections: usize,
+    /// Connections one client address may have open at once; one more is answered 429 at
+    /// once. None (the default): as many as --max-connections. Behind a reverse proxy every
+    /// client has the proxy's address: cap there instead.
+    #[arg(long, env = "RISKCERT_MAX_CONNECTIONS_PER_CLIENT")]
+    pub max_connections_per_client: Option<usize>,
     /// After the drain, how long requests in progress may still take; connections open after
     /// it are dropped, so shutdown takes at most --drain plus this (plus stopping the fits).
     #[arg(long, env = "RISKCERT_SHUTDOWN_GRACE", default_value = "10s", value_parser = parse_duration)]
@@ -317,6 +322,11 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     if args.max_connections == 0 {
         return Err("--max-connections must be at least 1".into());
     }
+    if args.max_connections_per_client == Some(0) {
+        return Err(
+            "--max-connections-per-client must be at least 1 (leave it out for no cap)".into(),
+        );
+    }
     let tokens = tokens(args)?;
     // `riskcert gate` reads its one token from RISKCERT_TOKEN; the server's are elsewhere,
     // and an operator who set the client's variable believes the server guarded.
@@ -492,6 +502,7 @@ async fn serve(
         idle_timeout: args.idle_timeout,
         max_connections: args.max_connections,
         shutdown_grace: args.shutdown_grace,
+        max_per_client: args.max_connections_per_client,
     };
     let served = api::serve(listener, state, limits, shutdown).await;
     // The listener closed because of a signal: wait for the workers; otherwise stop them.

@@ -222,14 +222,25 @@ impl Browser<'_> {
         assert!(bad.is_empty(), "{page}: console errors: {bad:#?}");
     }
 
+    /// Click the element `css` selects. A page that refreshes (the jobs page redraws its
+    /// rows every 2 s) may replace it between the find and the click: the click then finds
+    /// it again, as a user's next click would reach the new row.
     pub(super) fn click(&self, css: &str) {
-        let el = self.cmd(
-            "POST",
-            "/element",
-            Some(json!({"using": "css selector", "value": css})),
-        );
-        let id = el[ELEMENT].as_str().unwrap().to_string();
-        self.cmd("POST", &format!("/element/{id}/click"), Some(json!({})));
+        for _ in 0..5 {
+            let el = self.cmd(
+                "POST",
+                "/element",
+                Some(json!({"using": "css selector", "value": css})),
+            );
+            let id = el[ELEMENT].as_str().unwrap().to_string();
+            let p = format!("/session/{}/element/{id}/click", self.id);
+            match self.driver.call("POST", &p, Some(json!({}))) {
+                Ok(_) => return,
+                Err(e) if e.contains("stale element reference") => continue,
+                Err(e) => panic!("{e}"),
+            }
+        }
+        panic!("{css}: the element went stale five times running");
     }
 
     pub(super) fn type_into(&self, css: &str, text: &str) {

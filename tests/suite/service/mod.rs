@@ -3,10 +3,11 @@
 //! `202`s, exactly one terminal state and one certificate per job across `kill -9`, graceful
 //! drains that release leases, nothing stored for cut-off or invalid uploads, auth.
 //!
-//! By topic: [`round_trip`], [`uploads`], [`crash`], [`disk_full`], [`shutdown`], [`config`],
+//! By topic: [`round_trip`], [`uploads`], [`crash`], [`connections`], [`disk_full`], [`shutdown`], [`config`],
 //! [`load`]; the harness they share is [`crate::support::server`].
 
 mod config;
+mod connections;
 mod crash;
 mod disk_full;
 mod load;
