@@ -41,6 +41,7 @@ use crate::certify::config::ConfigSources;
 use crate::certify::{self, Certificate, CertifyError, Control, Inputs, Progress};
 use crate::ingest;
 use crate::metrics::Metrics;
+use crate::rollout::RolloutSet;
 use crate::store::{self, Claim, Job, JobStatus, Store};
 
 /// Settings of the pool.
@@ -409,8 +410,9 @@ fn certify_job(
 ) -> Result<Box<Certificate>, CertifyError> {
     let parse_started = Instant::now();
     let read = |sha: &str, what: &str| {
-        ingest::read_path(&store.upload_path(sha))
-            .map_err(|e| CertifyError::Data(format!("stored {what} upload {sha}: {e}")))
+        let set = ingest::read_path(&store.upload_path(sha))
+            .map_err(|e| CertifyError::Data(format!("stored {what} upload {sha}: {e}")))?;
+        unchanged(set, sha, &format!("stored {what} upload"))
     };
     let validation = read(&job.validation.sha256, "validation")?;
     let sources = ConfigSources {
@@ -457,12 +459,10 @@ fn certify_job(
         .as_deref()
         .map(|sha| read(sha, "test"))
         .transpose()?;
-    let rollouts = ingest::read_path(&inc.path).map_err(|e| {
-        CertifyError::Data(format!(
-            "the incumbent certificate {}'s upload {}: {e}",
-            inc.certificate_id, inc.sha256
-        ))
-    })?;
+    let what = format!("the incumbent certificate {}'s upload", inc.certificate_id);
+    let rollouts = ingest::read_path(&inc.path)
+        .map_err(|e| CertifyError::Data(format!("{what} {}: {e}", inc.sha256)))?;
+    let rollouts = unchanged(rollouts, &inc.sha256, &what)?;
     let comparison =
         certify::comparison::compare_submission(&validation, test.as_ref(), &sources, &rollouts)?;
     let inputs = Inputs {
@@ -474,6 +474,20 @@ fn certify_job(
     cert.comparison = Some(comparison);
     cert.incumbent_id = Some(inc.certificate_id.clone());
     Ok(Box::new(cert))
+}
+
+/// `set`, read from the upload stored under the name `sha` (the SHA-256 of its bytes when
+/// it was accepted, which the job records), if its bytes still hash to that name: an upload
+/// changed on disk since (a bit flip, an edit) is refused, not certified as the job's.
+fn unchanged(set: RolloutSet, sha: &str, what: &str) -> Result<RolloutSet, CertifyError> {
+    if set.source.sha256 == sha {
+        return Ok(set);
+    }
+    Err(CertifyError::Data(format!(
+        "{what} {sha} has changed on disk since it was accepted (its bytes now hash to {}): \
+         the job's rollouts are gone; submit them again",
+        set.source.sha256
+    )))
 }
 
 /// The latest progress of each chain of a run. Chains are fitted at once, so the last report

@@ -13,7 +13,7 @@ pub enum StoreError {
     #[error("database: {0}")]
     Database(#[from] sqlx::Error),
     /// Migrations could not be applied.
-    #[error("database migration: {0}")]
+    #[error("database migration: {}", migration_advice(.0))]
     Migrate(#[from] sqlx::migrate::MigrateError),
     /// A file operation on the data directory failed.
     #[error("{action} {}: {source}", path.display())]
@@ -231,3 +231,27 @@ impl StoreError {
 
 /// Result type of the store.
 pub type Result<T, E = StoreError> = std::result::Result<T, E>;
+
+/// sqlx's migration error `e`, with what to do where the cause is the database's history
+/// rather than this process: a migration this riskcert does not have (a newer riskcert
+/// wrote the database), one changed since it was applied, one left half applied. sqlx
+/// checks the applied migrations before it applies any, so the first two change nothing.
+fn migration_advice(e: &sqlx::migrate::MigrateError) -> String {
+    use sqlx::migrate::MigrateError as M;
+    match e {
+        M::VersionMissing(v) => format!(
+            "the database has migration {v}, which this riskcert does not have: a newer \
+             riskcert wrote it. Run that version or a newer one, or restore the backup taken \
+             before the upgrade; nothing was migrated"
+        ),
+        M::VersionMismatch(v) => format!(
+            "migration {v} in the database is not this riskcert's (it was changed since it \
+             was applied, by hand or by another build): restore a backup; nothing was migrated"
+        ),
+        M::Dirty(v) => format!(
+            "migration {v} was interrupted and is half applied: restore the backup taken \
+             before the upgrade"
+        ),
+        other => other.to_string(),
+    }
+}

@@ -1,9 +1,13 @@
 //! The schema migrations of both engines, embedded in the binary from
 //! `migrations/sqlite/` and `migrations/postgres/` and applied at open. The SQLite files keep
 //! their contents (sqlx checks each applied migration's checksum), so databases created
-//! before the PostgreSQL engine existed still open.
+//! before the PostgreSQL engine existed still open. Concurrent openers take turns: sqlx
+//! locks PostgreSQL's migrations itself, and SQLite's behind a file lock of ours.
 
 use std::borrow::Cow;
+use std::path::{Path, PathBuf};
+
+use super::{Result, StoreError};
 
 use sqlx::SqlSafeStr;
 use sqlx::migrate::{Migration, MigrationType, Migrator};
@@ -16,6 +20,44 @@ fn migration(version: i64, description: &'static str, sql: &'static str) -> Migr
         sql.into_sql_str(),
         false,
     )
+}
+
+/// A turn to open and migrate the SQLite database in the file `db`: an exclusive lock on
+/// `<db>-migrate.lock`, to hold until [`sqlite`]'s migrations have run. sqlx's SQLite
+/// migrator takes no lock, and of two processes opening a new store at once, both ran
+/// migration 1 and one failed (`table uploads already exists`), or the first connections'
+/// switch to WAL found the file busy (`database is locked`). The one that waited finds
+/// everything applied. An in-memory database has no other opener and takes no turn.
+pub(super) async fn sqlite_turn(db: &Path) -> Result<Option<std::fs::File>> {
+    if db.as_os_str().is_empty() || db == Path::new(":memory:") {
+        return Ok(None);
+    }
+    lock_file(db).await.map(Some)
+}
+
+/// An exclusive lock on `<db>-migrate.lock` (created 0600 if missing, and left in place:
+/// removing a lock file races the next opener), waiting for it on a blocking thread.
+async fn lock_file(db: &Path) -> Result<std::fs::File> {
+    let mut name = db.as_os_str().to_owned();
+    name.push("-migrate.lock");
+    let path = PathBuf::from(name);
+    let at = path.clone();
+    let locked = tokio::task::spawn_blocking(move || {
+        let mut o = std::fs::OpenOptions::new();
+        o.create(true).truncate(false).write(true);
+        #[cfg(unix)]
+        std::os::unix::fs::OpenOptionsExt::mode(&mut o, 0o600);
+        let f = o.open(&at)?;
+        f.lock()?;
+        Ok(f)
+    })
+    .await
+    .unwrap_or_else(|e| Err(std::io::Error::other(e)));
+    locked.map_err(|source| StoreError::Io {
+        action: "cannot lock the store's migrations with",
+        path,
+        source,
+    })
 }
 
 /// Every SQLite migration, in order.

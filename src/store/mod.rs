@@ -350,7 +350,8 @@ async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx
         }
         None => SqliteConnectOptions::new().filename(data_dir.join("riskcert.db")),
     };
-    private_db_file(options.get_filename())?;
+    let file = options.get_filename().to_path_buf();
+    private_db_file(&file)?;
     let options = options
         .create_if_missing(true)
         .journal_mode(SqliteJournalMode::Wal)
@@ -358,6 +359,7 @@ async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx
         .foreign_keys(true)
         .pragma("journal_size_limit", WAL_SIZE_LIMIT.to_string())
         .busy_timeout(Duration::from_secs(10));
+    let _turn = migrations::sqlite_turn(&file).await?;
     let pool = SqlitePoolOptions::new()
         .max_connections(8)
         .acquire_timeout(Duration::from_secs(10))

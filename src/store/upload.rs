@@ -164,23 +164,17 @@ impl PendingUpload {
         &self.guard.path
     }
 
-    /// Rename into `target` (an existing file there has the same hash, hence the same
-    /// bytes, and is kept) and fsync the directory so the rename itself is durable. The
-    /// directory (and an existing file) is fsync'd in the de-duplicated case too: the
-    /// earlier writer of that file may not have reached its own fsync yet, or may have died
-    /// before it. `syncs` counts directory fsyncs.
+    /// Rename into `target` and fsync the directory so the rename itself is durable. An
+    /// existing file there should hold the same bytes (its name is their hash) and is
+    /// replaced all the same, atomically: if it was changed on disk since (a bit flip, an
+    /// edit), which a worker finds when the hash of what it reads is not the name, sending
+    /// the bytes again repairs it instead of keeping the damaged copy. A reader that has
+    /// the old file open keeps reading it. `syncs` counts directory fsyncs.
     pub(super) async fn commit(mut self, target: &Path, syncs: &AtomicU64) -> Result<()> {
-        let existing = tokio::fs::try_exists(target).await.unwrap_or(false);
-        if existing {
-            // The guard deletes the duplicate temp file; make the kept one durable.
-            let t = target.to_path_buf();
-            blocking(target, move || std::fs::File::open(&t)?.sync_all()).await?;
-        } else {
-            tokio::fs::rename(&self.guard.path, target)
-                .await
-                .map_err(io("cannot rename into", target))?;
-            self.guard.armed = false;
-        }
+        tokio::fs::rename(&self.guard.path, target)
+            .await
+            .map_err(io("cannot rename into", target))?;
+        self.guard.armed = false;
         if let Some(dir) = target.parent() {
             let dir = dir.to_path_buf();
             blocking(target, move || std::fs::File::open(&dir)?.sync_all()).await?;

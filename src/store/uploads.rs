@@ -85,8 +85,9 @@ impl Store {
         UploadSink::create(&self.data_dir).await
     }
 
-    /// Make a validated upload durable: rename it to `uploads/<sha256>` (keeping an existing
-    /// identical file), fsync the file and the directory (in both cases), and record its row.
+    /// Make a validated upload durable: rename it to `uploads/<sha256>` (over an existing
+    /// file of that name, which a change on disk may have damaged), fsync the directory, and
+    /// record its row.
     pub async fn commit_upload(&self, pending: PendingUpload, info: &UploadInfo) -> Result<()> {
         let now = self.now();
         on_pool!(&self.pool, |p| {

@@ -227,3 +227,82 @@ fn full_queue_is_503_with_retry_after() {
         2
     );
 }
+
+/// An upload whose bytes change on disk after its `202` (a bit flip, an operator's edit) is
+/// not certified: the worker re-reads it, finds that its bytes no longer hash to the name
+/// it was stored under (the digest the job records), and fails the job saying so, with no
+/// certificate. Before, the job succeeded with a certificate of other bytes than the job's.
+#[test]
+fn an_upload_changed_after_its_202_fails_its_job() {
+    let dir = temp_dir("changed-upload");
+    let api = Server::start(&dir, &["--workers", "0"]);
+    let a = http(
+        &api.url,
+        "POST",
+        &format!("/jobs?{}", crate::support::server::TINY),
+        &[("Content-Type", "application/x-ndjson")],
+        &crate::support::server::tiny_rollouts(3),
+    );
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let sha = get_json(&api.url, &format!("/jobs/{id}"), 200)["input"]["sha256"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    drop(api);
+
+    // One digit of one reward changed: still valid rollouts, other bytes.
+    let path = dir.join("uploads").join(&sha);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let at = bytes
+        .windows(3)
+        .position(|w| w == b"0.5")
+        .unwrap_or_else(|| bytes.iter().position(|b| b.is_ascii_digit()).unwrap());
+    let digit = bytes[at + 2];
+    bytes[at + 2] = if digit == b'9' { b'8' } else { digit + 1 };
+    std::fs::write(&path, &bytes).unwrap();
+
+    let srv = Server::start(&dir, &[]);
+    let job = wait_job(&srv.url, &id, Duration::from_secs(120), |j| {
+        j["status"] != "queued" && j["status"] != "running"
+    });
+    assert_eq!(job["status"], "failed", "{job}");
+    let error = job["error"].as_str().unwrap_or_default();
+    assert!(
+        error.contains(&sha) && error.contains("changed"),
+        "the error names neither the upload nor the change: {error}"
+    );
+    assert!(job["certificate_id"].is_null(), "{job}");
+    let listed = get_json(&srv.url, "/certificates", 200);
+    assert_eq!(
+        listed["items"].as_array().map(Vec::len),
+        Some(0),
+        "{listed}"
+    );
+
+    // Sending the same bytes again replaces the damaged copy: the new job certifies them.
+    let again = http(
+        &srv.url,
+        "POST",
+        &format!("/jobs?{}", crate::support::server::TINY),
+        &[("Content-Type", "application/x-ndjson")],
+        &crate::support::server::tiny_rollouts(3),
+    );
+    assert_eq!(
+        again.status,
+        202,
+        "{}",
+        String::from_utf8_lossy(&again.body)
+    );
+    let id = again.json()["id"].as_str().unwrap().to_string();
+    let job = wait_job(&srv.url, &id, Duration::from_secs(120), |j| {
+        j["status"] != "queued" && j["status"] != "running"
+    });
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let cert = get_json(
+        &srv.url,
+        &format!("/certificates/{}", job["certificate_id"].as_str().unwrap()),
+        200,
+    );
+    assert_eq!(cert["input"]["sha256"], sha.as_str());
+}

@@ -784,4 +784,5 @@ on_both_engines! {
 
 // Declared after `on_both_engines!` and the helpers, which it uses.
 mod migrate;
+mod schema;
 mod uploads;

@@ -1,0 +1,98 @@
+//! The store's schema across processes and versions: several processes that open one new
+//! SQLite store at once all come up (one applies the migrations, the others wait for it),
+//! and a database that a newer riskcert (or a hand) changed is refused with what to do,
+//! nothing written.
+
+use std::time::Duration;
+
+use riskcert::store::Store;
+
+use super::rt;
+use crate::support::server::temp_dir;
+use crate::support::store::raw_pool;
+
+/// Four stores opened at once on one new SQLite data directory, eight times over: every
+/// open succeeds and the schema is applied once. Before, the migrator took no lock, and one
+/// open of two usually failed (`table uploads already exists`, `database is locked`).
+#[test]
+fn stores_opened_at_once_on_a_new_sqlite_file_all_open() {
+    for round in 0..8 {
+        let dir = temp_dir(&format!("migrate-race-{round}"));
+        rt().block_on(async {
+            let opens = (0..4).map(|_| {
+                let dir = dir.clone();
+                tokio::spawn(async move { Store::open(&dir, None).await })
+            });
+            let stores: Vec<Store> = futures_join(opens).await;
+            let raw = raw_pool(&stores[0]).await;
+            let applied: Vec<(i64,)> =
+                sqlx::query_as("SELECT version FROM _sqlx_migrations ORDER BY version")
+                    .fetch_all(&raw)
+                    .await
+                    .unwrap();
+            assert_eq!(applied, [(1,), (2,), (3,)], "round {round}");
+            for s in stores {
+                s.close().await;
+            }
+        });
+    }
+}
+
+/// Await every open; each must have succeeded.
+async fn futures_join(
+    opens: impl Iterator<Item = tokio::task::JoinHandle<riskcert::store::Result<Store>>>,
+) -> Vec<Store> {
+    let mut stores = Vec::new();
+    for (i, h) in opens.collect::<Vec<_>>().into_iter().enumerate() {
+        match h.await.unwrap() {
+            Ok(s) => stores.push(s),
+            Err(e) => panic!("open {i} of 4 failed: {e}"),
+        }
+    }
+    stores
+}
+
+/// A database with a migration this binary does not know (a newer riskcert wrote it), or
+/// with one of its migrations changed, is refused naming the migration and saying what to
+/// do, and the file is not written.
+#[test]
+fn a_database_from_a_newer_riskcert_is_refused_saying_what_to_do() {
+    let cases = [
+        (
+            "INSERT INTO _sqlx_migrations (version, description, installed_on, success, checksum, execution_time) \
+             VALUES (99, 'from the future', CURRENT_TIMESTAMP, 1, x'00', 0)",
+            "newer riskcert",
+        ),
+        (
+            "UPDATE _sqlx_migrations SET checksum = x'00' WHERE version = 2",
+            "changed",
+        ),
+    ];
+    for (damage, says) in cases {
+        let dir = temp_dir("migrate-newer");
+        rt().block_on(async {
+            let store = Store::open(&dir, None).await.unwrap();
+            let raw = raw_pool(&store).await;
+            sqlx::query(sqlx::AssertSqlSafe(damage.to_string()))
+                .execute(&raw)
+                .await
+                .unwrap();
+            raw.close().await;
+            store.close().await;
+        });
+        let db = dir.join("riskcert.db");
+        let before = std::fs::read(&db).unwrap();
+        let Err(e) = rt().block_on(Store::open(&dir, None)) else {
+            panic!("the database opened");
+        };
+        let text = e.to_string();
+        assert!(text.contains(says), "{text}");
+        assert!(text.contains("backup"), "no way out in: {text}");
+        std::thread::sleep(Duration::from_millis(10));
+        assert_eq!(
+            std::fs::read(&db).unwrap(),
+            before,
+            "the refused database was written"
+        );
+    }
+}
