@@ -1245,7 +1245,7 @@ components:
             - type: "null"
         error:
           type: ["string", "null"]
-          description: "Why a failed job failed"
+          description: "Why a failed job failed; for a job whose stored row is damaged (a corrupt or hand-edited database), what of it is corrupt"
         certificate_id:
           type: ["string", "null"]
           format: "uuid"
@@ -1273,7 +1273,8 @@ components:
               type: ["string", "null"]
               pattern: "^[0-9a-f]{64}$"
         request:
-          type: "object"
+          type: ["object", "null"]
+          description: "What the submission asked for; null when the stored row's request is damaged (the job cannot run then: `error` says so)"
           required: ["config", "sets"]
           properties:
             config:

@@ -180,7 +180,9 @@ impl From<StoreError> for ApiError {
             StoreError::Active { .. } | StoreError::UploadDeleted { .. } => {
                 ApiError::Conflict(e.to_string())
             }
-            StoreError::TooLarge { .. } => ApiError::Unprocessable(e.to_string()),
+            StoreError::TooLarge { .. } | StoreError::UnaddressablePolicy(_) => {
+                ApiError::Unprocessable(e.to_string())
+            }
             StoreError::QueueFull { .. } => ApiError::Unavailable {
                 detail: e.to_string(),
                 retry_after: RETRY_AFTER_QUEUE_FULL,

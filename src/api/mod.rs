@@ -426,6 +426,20 @@ fn time_or_null(ms: Option<i64>) -> Value {
     ms.map_or(Value::Null, |t| Value::String(rfc3339(t)))
 }
 
+/// A job's `error`: why it failed, and for a damaged row what of it is corrupt.
+fn job_error(job: &Job) -> Option<String> {
+    let corrupt = job.corrupt.as_ref().map(|what| {
+        format!("the stored job row is corrupt ({what}); the job cannot be run: submit its rollouts again")
+    });
+    match (
+        job.error.as_deref().map(|e| redact(e).into_owned()),
+        corrupt,
+    ) {
+        (Some(e), Some(c)) => Some(format!("{e}; {c}")),
+        (e, c) => e.or(c),
+    }
+}
+
 /// The JSON of a job (`Job` in openapi.yaml).
 pub fn job_json(job: &Job) -> Value {
     let sets: Vec<Value> = job
@@ -448,7 +462,7 @@ pub fn job_json(job: &Job) -> Value {
         "upload_deleted_at": time_or_null(job.upload_deleted_at),
         "cancel_requested": job.cancel_requested,
         "progress": job.progress.clone().unwrap_or(Value::Null),
-        "error": job.error.as_deref().map(|e| redact(e).into_owned()),
+        "error": job_error(job),
         "certificate_id": job.certificate_id,
         "input": {
             "sha256": job.validation.sha256,
@@ -458,7 +472,10 @@ pub fn job_json(job: &Job) -> Value {
             "steps": job.validation.steps,
             "test_sha256": job.test_sha256,
         },
-        "request": {"config": job.request.config, "sets": sets, "incumbent": job.request.incumbent},
+        "request": match job.corrupt {
+            None => json!({"config": job.request.config, "sets": sets, "incumbent": job.request.incumbent}),
+            Some(_) => Value::Null,
+        },
         "policy_id": job.policy_id,
         "env_id": job.env_id,
     })

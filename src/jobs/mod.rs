@@ -374,10 +374,13 @@ async fn supervise(
                             raise(STOP_CANCEL);
                         }
                     }
+                    // Counted and logged once per run: the heartbeats go on until the fit
+                    // stops, and each finds the lease gone again.
                     Ok(None) => {
-                        tracing::warn!(job = %id, owner, "lease lost (expired and re-claimed); stopping this run");
-                        shared.metrics.lifecycle.add(Event::LeaseLost, 1);
-                        stop.store(STOP_LEASE_LOST, Ordering::SeqCst);
+                        if stop.swap(STOP_LEASE_LOST, Ordering::SeqCst) != STOP_LEASE_LOST {
+                            tracing::warn!(job = %id, owner, "lease lost (expired and re-claimed); stopping this run");
+                            shared.metrics.lifecycle.add(Event::LeaseLost, 1);
+                        }
                     }
                     Err(e) => tracing::error!(job = %id, error = %e, "heartbeat failed"),
                 }

@@ -124,6 +124,14 @@ impl Store {
             what: "certificate",
             id: id.to_string(),
         })?;
+        // Served as it is stored: a damaged body (a corrupt or hand-edited database) is an
+        // error, not a 200 of bytes that are no JSON.
+        if let Err(e) = serde_json::from_str::<serde::de::IgnoredAny>(&body) {
+            return Err(StoreError::Corrupt {
+                what: format!("certificate {id}"),
+                reason: e.to_string(),
+            });
+        }
         Ok(match deleted {
             Some(at) => with_upload_deleted(&body, &rfc3339(at)),
             None => body,

@@ -81,6 +81,23 @@ pub enum StoreError {
         /// The cap.
         limit: usize,
     },
+    /// The SQLite file could not be opened, for a reason its error code tells.
+    #[error("{}: {why} ({source})", file.display())]
+    SqliteFile {
+        /// The database file.
+        file: PathBuf,
+        /// What the code means, and what to do.
+        why: &'static str,
+        /// sqlx's error.
+        source: sqlx::Error,
+    },
+    /// A `policy_id` that names no page of its own: empty, `.` or `..`.
+    #[error(
+        "metadata.policy_id `{0}` cannot name a policy: empty, `.` and `..` are no path \
+         step of their own (`/ui/policies/..` is read as the jobs page); give another id, or \
+         leave policy_id out"
+    )]
+    UnaddressablePolicy(String),
     /// The queue already holds `--max-queued` jobs (checked in the insert's transaction).
     #[error("the queue is full ({depth} jobs waiting, --max-queued {max}); retry later")]
     QueueFull {
@@ -174,6 +191,22 @@ pub enum StoreError {
         /// The missing directory.
         dir: PathBuf,
     },
+    /// The data directory holds none of the newest uploads the database records: an
+    /// unmounted volume, or another deployment's directory.
+    #[error(
+        "{} holds none of the {looked} newest uploads the database records (the newest: \
+         {sha256}): is the data directory's volume mounted, and is it this database's? \
+         Nothing was changed; start again once it is",
+        dir.display()
+    )]
+    UploadsMissing {
+        /// `<data-dir>/uploads`.
+        dir: PathBuf,
+        /// How many uploads were looked for.
+        looked: usize,
+        /// The newest of them.
+        sha256: String,
+    },
     /// `riskcert migrate-store` from a store that processes are still using.
     #[error(
         "the source store has {count} running job(s) with live leases (first: {first}): stop \
@@ -253,5 +286,37 @@ fn migration_advice(e: &sqlx::migrate::MigrateError) -> String {
              before the upgrade"
         ),
         other => other.to_string(),
+    }
+}
+
+/// `e`, met while opening the SQLite file `file`, named with the file and what to do where
+/// its primary result code says why (sqlx's text says only "unable to open database file"
+/// or "disk I/O error", and names no file).
+pub(super) fn sqlite_open_error(file: &std::path::Path, e: sqlx::Error) -> StoreError {
+    let code = e
+        .as_database_error()
+        .and_then(|d| d.code())
+        .and_then(|c| c.parse::<i64>().ok());
+    let why = match code.map(|c| c & 0xff) {
+        Some(8) => "it is read-only to this process, and riskcert writes every job to it",
+        Some(10) => "a disk I/O error: is the disk failing, or was a file beside it removed?",
+        Some(11) => {
+            "the database is damaged: restore a backup (deploy/README.md, \"Backups and restores\")"
+        }
+        Some(13) => "the disk is full: free space and start again",
+        Some(14) => {
+            "it cannot be opened: is it a file, and are it and its directory writable by \
+                     this user (SQLite writes its -wal and -shm files beside it)?"
+        }
+        Some(26) => {
+            "it is no SQLite database (another file, or a damaged one): restore a backup \
+                     (deploy/README.md, \"Backups and restores\")"
+        }
+        _ => return StoreError::Database(e),
+    };
+    StoreError::SqliteFile {
+        file: file.to_path_buf(),
+        why,
+        source: e,
     }
 }

@@ -364,17 +364,23 @@ impl Store {
 
     /// Read a job just claimed; a row that cannot be decoded is failed at once.
     async fn claimed(&self, id: &str, owner: &str) -> Result<Option<Job>> {
-        match self.job(id).await {
-            Ok(job) => Ok(Some(job)),
-            Err(e @ StoreError::Corrupt { .. }) => {
-                tracing::error!(job = %id, error = %e, "claimed job cannot be decoded; failing it");
-                let why = format!("corrupt row: {e}; the job cannot be run (submit it again)");
-                self.finish(id, owner, JobStatus::Failed, Some(&why))
-                    .await?;
-                Ok(None)
-            }
-            Err(e) => Err(e),
-        }
+        let e = match self.job(id).await {
+            Ok(Job {
+                corrupt: Some(what),
+                ..
+            }) => StoreError::Corrupt {
+                what: format!("job {id}"),
+                reason: what,
+            },
+            Ok(job) => return Ok(Some(job)),
+            Err(e @ StoreError::Corrupt { .. }) => e,
+            Err(e) => return Err(e),
+        };
+        tracing::error!(job = %id, error = %e, "claimed job cannot be decoded; failing it");
+        let why = format!("corrupt row: {e}; the job cannot be run (submit it again)");
+        self.finish(id, owner, JobStatus::Failed, Some(&why))
+            .await?;
+        Ok(None)
     }
 
     /// Extend `owner`'s lease on a running job and record its progress. Returns whether a

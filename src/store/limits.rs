@@ -26,8 +26,13 @@ fn cap(field: &str, bytes: usize, limit: usize) -> Result<()> {
     Ok(())
 }
 
-/// Check the labels a job row stores (`policy_id`, `env_id`).
+/// Check the labels a job row stores (`policy_id`, `env_id`): their size, and that a
+/// policy id can be a path step of its own (its page is `/ui/policies/{policy_id}`, and
+/// `GET /certificates?policy_id=` filters by it).
 pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()> {
+    if let Some(id @ ("" | "." | "..")) = policy_id {
+        return Err(StoreError::UnaddressablePolicy(id.to_string()));
+    }
     cap(
         "metadata.policy_id",
         policy_id.map_or(0, str::len),

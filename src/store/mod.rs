@@ -120,6 +120,10 @@ impl Store {
             wall_offset_ms: Arc::default(),
             dir_syncs: Arc::default(),
         };
+        if let Err(e) = store.check_uploads_present().await {
+            store.close().await;
+            return Err(e);
+        }
         store.clean_partial_uploads();
         Ok(store)
     }
@@ -364,7 +368,8 @@ async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx
         .max_connections(8)
         .acquire_timeout(Duration::from_secs(10))
         .connect_with(options)
-        .await?;
+        .await
+        .map_err(|e| error::sqlite_open_error(&file, e))?;
     migrations::sqlite().run(&pool).await?;
     Ok(pool)
 }

@@ -201,6 +201,9 @@ pub struct Job {
     pub error: Option<String>,
     /// Its certificate, once succeeded.
     pub certificate_id: Option<String>,
+    /// What of the stored row could not be decoded (a damaged or hand-edited database):
+    /// the job is still listed and shown, with `request` empty, but cannot be run.
+    pub corrupt: Option<String>,
 }
 
 /// A certificate and its per-portion rows, ready to store.
@@ -357,7 +360,7 @@ pub enum Submitted {
 
 pub(super) fn job_from_row(r: &impl Cols) -> Result<Job> {
     let id: String = r.col("id")?;
-    let corrupt = |reason: String| StoreError::Corrupt {
+    let corrupt_status = |reason: String| StoreError::Corrupt {
         what: format!("job {id}"),
         reason,
     };
@@ -365,8 +368,22 @@ pub(super) fn job_from_row(r: &impl Cols) -> Result<Job> {
     let request: String = r.col("request")?;
     let progress: Option<String> = r.col("progress")?;
     let to_u64 = |v: i64| u64::try_from(v).unwrap_or(0);
+    // A damaged request keeps the job readable (one bad row must not fail every listing)
+    // and marks it corrupt, which stops any run of it; a damaged progress report (shown
+    // only while running) is dropped.
+    let (request, corrupt) = match serde_json::from_str(&request) {
+        Ok(request) => (request, None),
+        Err(e) => (JobRequest::default(), Some(format!("its request: {e}"))),
+    };
+    let progress = progress.and_then(|p| match serde_json::from_str(&p) {
+        Ok(v) => Some(v),
+        Err(e) => {
+            tracing::warn!(job = %id, error = %e, "stored progress is corrupt; not shown");
+            None
+        }
+    });
     Ok(Job {
-        status: status.parse().map_err(corrupt)?,
+        status: status.parse().map_err(corrupt_status)?,
         created_at: r.col("created_at")?,
         updated_at: r.col("updated_at")?,
         started_at: r.col("started_at")?,
@@ -384,19 +401,17 @@ pub(super) fn job_from_row(r: &impl Cols) -> Result<Job> {
             steps: to_u64(r.col("v_steps")?),
         },
         test_sha256: r.col("test_sha256")?,
-        request: serde_json::from_str(&request).map_err(|e| corrupt(e.to_string()))?,
+        request,
         request_sha256: r.col("request_sha256")?,
         policy_id: r.col("policy_id")?,
         env_id: r.col("env_id")?,
         lease_owner: r.col("lease_owner")?,
         lease_expires_at: r.col("lease_expires_at")?,
         cancel_requested: r.col::<i64>("cancel_requested")? != 0,
-        progress: progress
-            .map(|p| serde_json::from_str(&p))
-            .transpose()
-            .map_err(|e| corrupt(e.to_string()))?,
+        progress,
         error: r.col("error")?,
         certificate_id: r.col("certificate_id")?,
+        corrupt,
         id,
     })
 }

@@ -39,7 +39,37 @@ pub struct Retention {
     pub delete_failed: bool,
 }
 
+/// How many of the newest uploads [`Store::check_uploads_present`] looks for.
+const UPLOADS_LOOKED_FOR: i64 = 3;
+
 impl Store {
+    /// Refuse a data directory that holds none of the [`UPLOADS_LOOKED_FOR`] newest uploads
+    /// the database records as kept: its volume is not mounted (the empty mount point is
+    /// there), or it is another deployment's. A process on it would say it is ready and
+    /// fail every queued job for want of its upload. One missing file of several (deleted
+    /// by hand, or by a crash between a purge's delete and its row) is no such sign.
+    pub(super) async fn check_uploads_present(&self) -> Result<()> {
+        let newest: Vec<(String,)> = on_pool!(&self.pool, |p| {
+            sqlx::query_as(
+                "SELECT sha256 FROM uploads WHERE deleted_at IS NULL \
+                 ORDER BY COALESCE(committed_at, created_at) DESC LIMIT $1",
+            )
+            .bind(UPLOADS_LOOKED_FOR)
+            .fetch_all(p)
+            .await?
+        });
+        match newest.first() {
+            Some((sha,)) if !newest.iter().any(|(s,)| self.upload_path(s).exists()) => {
+                Err(StoreError::UploadsMissing {
+                    dir: self.data_dir.join("uploads"),
+                    looked: newest.len(),
+                    sha256: sha.clone(),
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+
     /// Where the upload with this hash lives.
     pub fn upload_path(&self, sha256: &str) -> std::path::PathBuf {
         self.data_dir.join("uploads").join(sha256)

@@ -235,7 +235,8 @@ fn listings_page_by_cursor() {
 }
 
 /// F7: a `policy_id` over 256 bytes or a metadata object over 64 KiB is a 422 naming the
-/// field, before anything is stored.
+/// field, before anything is stored; so is a `policy_id` that can have no page of its own
+/// (empty, `.` or `..`: a browser reads `/ui/policies/..` as the jobs page).
 #[test]
 fn oversized_metadata_is_422() {
     let dir = temp_dir("caps-http");
@@ -248,6 +249,18 @@ fn oversized_metadata_is_422() {
         (
             serde_json::json!({"notes": "n".repeat(70_000)}),
             "metadata is",
+        ),
+        (
+            serde_json::json!({"policy_id": ".."}),
+            "metadata.policy_id `..`",
+        ),
+        (
+            serde_json::json!({"policy_id": "."}),
+            "metadata.policy_id `.`",
+        ),
+        (
+            serde_json::json!({"policy_id": ""}),
+            "metadata.policy_id ``",
         ),
     ] {
         let mut body = serde_json::to_vec(&serde_json::json!({ "metadata": meta })).unwrap();
@@ -339,7 +352,7 @@ fn delete_failed_uploads_flag() {
 /// O2 benchmark (`--ignored`): 10⁶ jobs (bulk-loaded into the SQLite file), then
 /// Writes `n` jobs i = 1..=n into a new SQLite store in `dir` by SQL, with the given SQL
 /// expressions of `i` for the status, policy_id and env_id (ids and times increase with i;
-/// one shared upload row): a store of a million rows in seconds, where submitting them would
+/// one shared upload, row and file): a store of a million rows in seconds, where submitting them would
 /// take hours.
 fn load_jobs(dir: &std::path::Path, n: i64, status: &str, policy: &str, env: &str) {
     load_sql(
@@ -347,6 +360,9 @@ fn load_jobs(dir: &std::path::Path, n: i64, status: &str, policy: &str, env: &st
         "INSERT INTO uploads (sha256, bytes, format, episodes, steps, created_at) \
          VALUES ('00000000000000000000000000000000000000000000000000000000000000aa', 1, 'jsonl', 1, 1, 0)",
     );
+    // Its file too: a store whose directory holds none of its uploads is not opened.
+    let upload = "00000000000000000000000000000000000000000000000000000000000000aa";
+    std::fs::write(dir.join("uploads").join(upload), b"x").unwrap();
     load_sql(
         dir,
         &format!(
@@ -486,4 +502,58 @@ fn listing_a_million_jobs() {
             assert!(ms[ms.len() * 99 / 100] < 100.0, "{what}: p99 over 100 ms");
         }
     }
+}
+
+/// One undecodable row does not take the listing down: with one job's `request` and
+/// `progress` and another job's certificate body damaged by hand, `GET /jobs` and
+/// `GET /jobs/{id}` still answer `200`, the damaged job saying that its row is corrupt
+/// (and `request` null), and the damaged certificate is a `500` problem, not a `200` of
+/// bytes that are no JSON. Before, `GET /jobs` was a `500` for every job.
+#[test]
+fn a_corrupt_row_is_named_not_fatal_to_the_listing() {
+    let dir = temp_dir("corrupt-rows");
+    let srv = Server::start(&dir, &[]);
+    let a = crate::support::server::submit(&srv.url, TINY, 1);
+    let b = crate::support::server::submit(&srv.url, TINY, 2);
+    let cert_b = wait_terminal(&srv.url, &b, Duration::from_secs(60))["certificate_id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    wait_terminal(&srv.url, &a, Duration::from_secs(60));
+    drop(srv);
+    load_sql(
+        &dir,
+        &format!("UPDATE jobs SET request = 'not json {{', progress = '[[[' WHERE id = '{a}'"),
+    );
+    load_sql(
+        &dir,
+        &format!("UPDATE certificates SET body = 'not json {{' WHERE id = '{cert_b}'"),
+    );
+    let srv = Server::start(&dir, &[]);
+    let listed = get_json(&srv.url, "/jobs", 200);
+    let items = listed["items"].as_array().unwrap();
+    assert_eq!(items.len(), 2, "{listed}");
+    let damaged = items.iter().find(|j| j["id"] == a.as_str()).unwrap();
+    let one = get_json(&srv.url, &format!("/jobs/{a}"), 200);
+    for job in [damaged, &one] {
+        let error = job["error"].as_str().unwrap_or_default();
+        assert!(
+            error.contains("corrupt") && error.contains("request"),
+            "{job}"
+        );
+        assert!(job["request"].is_null(), "{job}");
+        assert_eq!(job["status"], "succeeded", "{job}");
+    }
+    let cert = http(
+        &srv.url,
+        "GET",
+        &format!("/certificates/{cert_b}"),
+        &[],
+        b"",
+    );
+    assert_eq!(cert.status, 500, "{}", String::from_utf8_lossy(&cert.body));
+    assert_eq!(
+        cert.header("content-type"),
+        Some("application/problem+json")
+    );
 }

@@ -96,3 +96,27 @@ fn a_database_from_a_newer_riskcert_is_refused_saying_what_to_do() {
         );
     }
 }
+
+/// A SQLite file that cannot be opened is named, with what its error code means and what
+/// to do: a directory where the file should be, and a file of other bytes. sqlx's text
+/// ("unable to open database file", "file is not a database") named no file.
+#[test]
+fn an_unopenable_sqlite_file_is_named_with_what_to_do() {
+    for (garbage, says) in [(false, "is it a file"), (true, "no SQLite database")] {
+        let dir = temp_dir("unopenable");
+        let db = dir.join("riskcert.db");
+        if garbage {
+            std::fs::write(&db, vec![b'x'; 8192]).unwrap();
+        } else {
+            std::fs::create_dir(&db).unwrap();
+        }
+        let Err(e) = rt().block_on(Store::open(&dir, None)) else {
+            panic!("the store opened");
+        };
+        let text = e.to_string();
+        assert!(
+            text.contains("riskcert.db") && text.contains(says),
+            "{text}"
+        );
+    }
+}

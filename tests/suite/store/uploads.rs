@@ -300,3 +300,31 @@ fn an_existing_sqlite_database_still_opens() {
         assert_eq!(claimed.id, job.id);
     });
 }
+
+on_both_engines! {
+    /// A store whose data directory holds none of the newest uploads its database records
+    /// (an unmounted volume, another deployment's directory) is not opened: a worker on it
+    /// said ready and failed every queued job ("cannot read … No such file"). One upload
+    /// missing of two (deleted by hand, say) is no reason to refuse.
+    fn a_data_directory_without_the_databases_uploads_is_refused() {
+        rt().block_on(async {
+            let (store, first) = store_with_upload("uploads-missing", b"first bytes").await;
+            let second = crate::support::store::commit_bytes(&store, b"second bytes").await;
+            let dir = store.data_dir().to_path_buf();
+            store.close().await;
+            std::fs::remove_file(dir.join("uploads").join(&first.sha256)).unwrap();
+            let reopened = Store::open(&dir, engine_url().as_deref()).await.unwrap();
+            reopened.close().await;
+
+            std::fs::remove_file(dir.join("uploads").join(&second.sha256)).unwrap();
+            let Err(e) = Store::open(&dir, engine_url().as_deref()).await else {
+                panic!("a data directory without any of the uploads was opened");
+            };
+            let text = e.to_string();
+            assert!(
+                text.contains("mounted") && text.contains(&second.sha256[..12]),
+                "{text}"
+            );
+        });
+    }
+}
