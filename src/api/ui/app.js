@@ -102,6 +102,8 @@ function stepMantissa(s, side) {
  * bound (shown rounded up), in `-` a lower bound or a confidence (shown rounded down).
  */
 RC.num = function num(x, kind) {
+  // An integer past 2^53 (a seed), kept exact by RC.parse: its own digits, grouped.
+  if (typeof x === 'bigint') return kind === 'int' ? group(x.toString()) : RC.num(Number(x), kind);
   if (!(typeof x === 'number' && Number.isFinite(x))) return '—';
   const side = kind.slice(-1);
   return side === '+' || side === '-' ? directed(x, kind.slice(0, -1), side) : RC.fmt[kind](x);
@@ -111,7 +113,7 @@ RC.num = function num(x, kind) {
  * path it was read from, data-value the JSON number itself, data-format the format.
  */
 RC.field = function field(path, x, kind, suffix) {
-  const known = typeof x === 'number' && Number.isFinite(x);
+  const known = (typeof x === 'number' && Number.isFinite(x)) || typeof x === 'bigint';
   return RC.h('span', {
     class: 'num',
     data: known ? { field: path, value: String(x), format: kind } : { field: path, format: 'none' },
@@ -131,6 +133,25 @@ RC.time = t => (t ? String(t).replace('T', ' ').replace(/\.\d+Z$/, ' UTC').repla
 // ---------------------------------------------------------------- API
 
 RC.token = () => sessionStorage.getItem(TOKEN_KEY);
+/** Whether `t` can be a bearer token: visible ASCII only (RFC 6750's b64token is narrower
+ * still). Anything else cannot go into an `Authorization` header at all (fetch refuses a
+ * header outside ISO-8859-1), and a pasted smart quote or non-breaking space is a typo. */
+RC.tokenOk = t => /^[\x21-\x7e]+$/.test(t);
+const BAD_TOKEN = 'this token contains characters a bearer token cannot have (a bearer token is visible ASCII: letters, digits and punctuation, no spaces)';
+
+/**
+ * `text` parsed as JSON, with every integer that is not a safe one (a seed past 2^53) kept
+ * exact as a BigInt from its source text: a double would change its last digits. Where the
+ * browser gives the reviver no source text, the double stands.
+ */
+RC.parse = text => JSON.parse(text, (k, v, ctx) => (
+  typeof v === 'number' && !Number.isSafeInteger(v) && ctx && /^-?\d+$/.test(ctx.source) ? BigInt(ctx.source) : v));
+/** `v` as JSON text; a BigInt from RC.parse as its digits. */
+RC.json = v => JSON.stringify(v, (k, x) => (typeof x === 'bigint' ? JSON.rawJSON(x.toString()) : x));
+// (JSON.rawJSON came with the reviver's source text: where one is missing, no BigInt arises.)
+/** The API's answer text each parsed body was read from (the JSON download is those bytes). */
+const sources = new WeakMap();
+RC.source = body => sources.get(body);
 
 /** An answer other than 2xx: `status` and the problem's `detail`. */
 class ApiFail extends Error {
@@ -150,6 +171,13 @@ RC.ApiFail = ApiFail;
 RC.api = async function api(path, { method = 'GET', accept = [] } = {}) {
   const headers = { Accept: 'application/json' };
   const t = RC.token();
+  if (t && !RC.tokenOk(t)) {
+    // Stored before the prompt checked tokens: fetch would refuse the header, which reads as
+    // an unreachable server. Forget it and ask again.
+    sessionStorage.removeItem(TOKEN_KEY);
+    RC.askToken('The stored token was forgotten: ' + BAD_TOKEN + '.');
+    throw new ApiFail(0, 'the stored token was forgotten: ' + BAD_TOKEN);
+  }
   if (t) headers.Authorization = 'Bearer ' + t;
   let r;
   try {
@@ -159,7 +187,8 @@ RC.api = async function api(path, { method = 'GET', accept = [] } = {}) {
   }
   const text = await r.text();
   let body = null;
-  try { body = text ? JSON.parse(text) : null; } catch (_) { body = null; }
+  try { body = text ? RC.parse(text) : null; } catch (_) { body = null; }
+  if (body && typeof body === 'object') sources.set(body, text);
   if (r.ok || accept.includes(r.status)) return body;
   const detail = (body && (body.detail || body.title)) || r.statusText || 'error';
   if (r.status === 401) {
@@ -202,8 +231,13 @@ function setupToken() {
   form.addEventListener('submit', ev => {
     ev.preventDefault();
     const v = document.getElementById('token-input').value.trim();
-    if (v) sessionStorage.setItem(TOKEN_KEY, v);
     document.getElementById('token-input').value = '';
+    if (v && !RC.tokenOk(v)) {
+      // Refused here, at once: sent, it would fail as "the server cannot be reached".
+      RC.askToken('Not used: ' + BAD_TOKEN + '. Nothing was stored; enter the token again.');
+      return;
+    }
+    if (v) sessionStorage.setItem(TOKEN_KEY, v);
     form.hidden = true;
     RC.render();
   });
@@ -221,8 +255,9 @@ function setupToken() {
 // ---------------------------------------------------------------- pages
 
 const pages = [];
-/** Register a page: `pattern` matched against the path, `render(main, match, params)`. */
-RC.page = (name, pattern, render) => pages.push({ name, pattern, render });
+/** Register a page: `pattern` matched against the path, `render(main, match, params)`;
+ * `address`, for a page whose path holds an id, says what its address looks like. */
+RC.page = (name, pattern, render, address) => pages.push({ name, pattern, render, address });
 
 let stops = [];
 /** Run `fn` now and every `ms` while the page is shown (stopped on a re-render or once `fn`
@@ -244,45 +279,76 @@ RC.render = async function render() {
   stops = [];
   // Matched still encoded, so that an id holding `/` (`team%2Fppo`) stays one segment; each
   // captured segment is then decoded whole (decodeURIComponent: `%2F`, `%40`, `%3A` too).
-  const path = location.pathname.replace(/\/+$/, '') || '/ui';
+  // Only `/ui/` keeps its slash: the server routes no other page address with a trailing
+  // one (`/ui/jobs/` is its 404), so neither does the page.
+  const path = location.pathname === '/ui/' ? '/ui' : location.pathname;
   const params = new URLSearchParams(location.search);
   const main = RC.main();
-  for (const p of pages) {
-    const raw = path.match(p.pattern);
-    if (!raw) continue;
-    document.body.dataset.page = p.name;
-    for (const a of document.querySelectorAll('#nav a')) a.classList.toggle('active', a.dataset.nav === p.name || (p.name === 'certificate' && a.dataset.nav === 'certificates') || (p.name === 'policy' && a.dataset.nav === 'policies'));
-    RC.setState(main, 'loading', 'Loading…');
-    try {
-      // A malformed escape (`%E0%A4%A`) is a URIError shown as the page's error.
-      const m = raw.map((g, i) => (i === 0 || g === undefined ? g : decodeURIComponent(g)));
-      await p.render(main, m, params);
-    } catch (e) {
-      RC.showError(main, e);
-    }
+  const p = match(path);
+  if (!p) {
+    // The address without its trailing slash, where that is a page: the likely meaning.
+    const bare = location.pathname.replace(/\/+$/, '');
+    const meant = bare !== location.pathname && match(bare) ? RC.link(bare + location.search, 'Did you mean ' + bare + '?') : null;
+    RC.setState(main, 'error', 'No dashboard page at ' + location.pathname + '. ', meant, meant ? ' ' : null, RC.link('/ui/', 'Go to the jobs.'));
     return;
   }
-  RC.setState(main, 'error', 'No dashboard page at ' + location.pathname + '. ', RC.link('/ui/', 'Go to the jobs.'));
+  document.body.dataset.page = p.name;
+  for (const a of document.querySelectorAll('#nav a')) a.classList.toggle('active', a.dataset.nav === p.name || (p.name === 'certificate' && a.dataset.nav === 'certificates') || (p.name === 'policy' && a.dataset.nav === 'policies'));
+  RC.setState(main, 'loading', 'Loading…');
+  try {
+    const m = p.raw.map((g, i) => (i === 0 || g === undefined ? g : decodeSegment(g, p.address)));
+    await p.render(main, m, params);
+  } catch (e) {
+    RC.showError(main, e);
+  }
 };
+/** The page whose pattern `path` matches, with the match (`raw`), or null. */
+function match(path) {
+  for (const p of pages) {
+    const raw = path.match(p.pattern);
+    if (raw) return Object.assign({ raw }, p);
+  }
+  return null;
+}
+/** A path segment decoded; a malformed escape (`%E0%A4%A`: a `%` without two hex digits, or
+ * bytes that are not UTF-8) named, with what the page's address looks like, rather than the
+ * bare "URI malformed" of decodeURIComponent. */
+function decodeSegment(g, address) {
+  try {
+    return decodeURIComponent(g);
+  } catch (_) {
+    throw new Error(`This address cannot be decoded: its part “${g}” is not valid percent-encoding `
+      + '(each % must start two hex digits, and together they must spell UTF-8). ' + (address ? address : ''));
+  }
+}
 
-/** A titled section: h2 + optional note + content. */
 /**
  * Links between the pages of a listing: "newest" when `params` holds a cursor, "older" when
- * the API's `page` has a next one (its `next_cursor`, kept in this page's URL).
+ * the API's `page` has a next one (its `next_cursor`, kept in this page's URL). Each link is
+ * the page's URL as it is now with the cursor changed: a page that keeps state in its URL
+ * after rendering (the listing's ticks, `ids=`) calls RC.syncPagers, and the state pages on.
  */
 RC.pager = function pager(page, params) {
-  const at = cursor => {
-    const q = new URLSearchParams(params);
-    if (cursor) q.set('cursor', cursor); else q.delete('cursor');
-    const s = q.toString();
-    return location.pathname + (s ? '?' + s : '');
-  };
-  const links = [params.get('cursor') ? RC.link(at(null), '← newest') : null, page.next_cursor ? RC.link(at(page.next_cursor), 'older →') : null].filter(Boolean);
+  const link = (cursor, text) => pagerHref(RC.link('', text), cursor);
+  const links = [params.get('cursor') ? link('', '← newest') : null, page.next_cursor ? link(page.next_cursor, 'older →') : null].filter(Boolean);
   return links.length ? RC.h('nav', { class: 'pager', 'aria-label': 'pages' }, links.map((l, i) => [i ? ' · ' : '', l])) : null;
 };
+/** `a` pointing at this page's current URL with `cursor` (none when empty); the cursor kept
+ * on the link for RC.syncPagers. */
+function pagerHref(a, cursor) {
+  const q = new URLSearchParams(location.search);
+  if (cursor) q.set('cursor', cursor); else q.delete('cursor');
+  const s = q.toString();
+  a.dataset.cursor = cursor;
+  a.setAttribute('href', location.pathname + (s ? '?' + s : ''));
+  return a;
+}
+/** Point every pager link at the page's URL as it is now (after a history.replaceState). */
+RC.syncPagers = () => { for (const a of document.querySelectorAll('nav.pager a[data-cursor]')) pagerHref(a, a.dataset.cursor); };
 /** `path` with the `cursor` of `params`, if any, for the API. */
 RC.withCursor = (path, params) => (params.get('cursor') ? path + (path.includes('?') ? '&' : '?') + 'cursor=' + encodeURIComponent(params.get('cursor')) : path);
 
+/** A titled section: h2 + optional note + content. */
 RC.section = (title, ...content) => RC.h('section', { class: 'card' }, RC.h('h2', {}, title), ...content);
 /** A table from header labels and rows of cells. */
 RC.table = (head, rows, attrs) => RC.h('table', attrs || {},

@@ -77,7 +77,7 @@
     return { sec, draw: () => RC.barChart(chart, {
       labels: rows.map(r => r.label),
       groups: [
-        { label: 'bound', values: rows.map(r => r.s.bound) },
+        { label: 'bound', kind: 'unit+', values: rows.map(r => r.s.bound) },
         { label: 'test risk', values: rows.map(r => (typeof r.test === 'number' ? r.test : null)), color: RC.colors[2] },
         { label: 'empirical', values: rows.map(r => (typeof r.s.empirical === 'number' ? r.s.empirical : null)), color: RC.colors[3] },
       ],
@@ -120,8 +120,9 @@
     [...by].forEach(([chain, ps], ci) => {
       const at = i => ps.find(p => p.index === i);
       const color = RC.colors[ci % RC.colors.length];
-      series.push({ label: `${chain} B_t`, color, values: indices.map(i => (at(i) ? at(i).b_t : null)) });
-      if (ps.some(p => typeof p.e_t === 'number')) series.push({ label: `${chain} E_t`, color, dash: [6, 4], values: indices.map(i => (at(i) && typeof at(i).e_t === 'number' ? at(i).e_t : null)) });
+      // B_t and E_t are upper bounds: their hover values round up, as in the table.
+      series.push({ label: `${chain} B_t`, kind: 'unit+', color, values: indices.map(i => (at(i) ? at(i).b_t : null)) });
+      if (ps.some(p => typeof p.e_t === 'number')) series.push({ label: `${chain} E_t`, kind: 'unit+', color, dash: [6, 4], values: indices.map(i => (at(i) && typeof at(i).e_t === 'number' ? at(i).e_t : null)) });
     });
     return { sec, draw: () => by.size && RC.lineChart(chart, {
       x: indices, series, xLabel: 'portion t', yLabel: 'bound (loss on the [0, 1] scale)',
@@ -193,7 +194,7 @@
         i.test ? ['test rollouts', [field('input.test.episodes', i.test.episodes, 'int'), ' episodes, ', RC.num(i.test.steps, 'int'), ' steps, ', h('code', { class: 'digest' }, i.test.sha256 || '')]] : ['test rollouts', 'none'],
       ]),
       h('h3', {}, 'metadata'),
-      Object.keys(meta).length ? RC.table(['key', 'value'], Object.entries(meta).map(([k, v]) => h('tr', {}, h('td', {}, k), h('td', {}, typeof v === 'string' ? v : JSON.stringify(v)))), { class: 'kv-table' })
+      Object.keys(meta).length ? RC.table(['key', 'value'], Object.entries(meta).map(([k, v]) => h('tr', {}, h('td', {}, k), h('td', {}, typeof v === 'string' ? v : RC.json(v)))), { class: 'kv-table' })
         : h('p', { class: 'empty' }, 'no metadata'));
   }
 
@@ -201,7 +202,7 @@
     for (const [k, v] of Object.entries(obj || {})) {
       const key = prefix ? prefix + '.' + k : k;
       if (v && typeof v === 'object' && !Array.isArray(v)) flatten(v, key, out);
-      else out.push([key, JSON.stringify(v)]);
+      else out.push([key, RC.json(v)]); // a seed past 2^53 as its digits (RC.parse kept it)
     }
     return out;
   }
@@ -268,9 +269,11 @@
     return RC.section('Gate tester', h('p', { class: 'muted' }, 'Asks GET /certificates/{id}/gate and shows the verdict the API gives (inconclusive never passes).'), form, out);
   }
 
+  /** The download of `text`, the API's answer itself: a re-serialization of the parsed
+   * certificate would change it (an integer past 2^53, `100.0` written `100`). */
   function download(c, text) {
-    const a = h('a', { class: 'button ghost', id: 'download', download: `certificate-${c.id}.json`, href: '#' }, 'Download JSON');
-    a.addEventListener('click', () => { a.href = URL.createObjectURL(new Blob([text], { type: 'application/json' })); });
+    const a = h('a', { class: 'button ghost', id: 'download', download: `certificate-${c.id}.json` }, 'Download JSON');
+    a.href = URL.createObjectURL(new Blob([text], { type: 'application/json' }));
     return a;
   }
 
@@ -290,7 +293,7 @@
       h('div', { class: 'page-head' },
         h('h1', {}, 'Certificate ', h('span', { class: 'mono', id: 'certificate-id', data: { certificateId: c.id } }, c.id)),
         h('span', { class: 'spacer' }),
-        RC.link('/ui/compare?ids=' + [c.incumbent_id, c.id].filter(Boolean).map(encodeURIComponent).join(','), 'compare…'), ' ', download(c, JSON.stringify(c, null, 2))),
+        RC.link('/ui/compare?ids=' + [c.incumbent_id, c.id].filter(Boolean).map(encodeURIComponent).join(','), 'compare…'), ' ', download(c, RC.source(c))),
       h('p', { class: 'muted' }, 'policy ', RC.policyLink(meta.policy_id), ' · env ', meta.env_id ? RC.user(meta.env_id) : '—', ' · job ', h('span', { class: 'mono' }, RC.shortId(c.job_id)),
         ' · created ', RC.time(c.created_at), ' · riskcert ', c.riskcert_version || '', c.timing ? ` · ${c.timing.total_seconds.toFixed(1)} s` : ''),
       job && job.upload_deleted_at ? h('p', { class: 'notice', id: 'upload-gone' }, `Its rollouts were deleted at ${RC.time(job.upload_deleted_at)}: the certificate stands, `
@@ -302,5 +305,5 @@
       gateSection(c), inputSection(c), configSection(c));
     ports.draw();
     stmts.draw();
-  });
+  }, 'A certificate’s address is /ui/certificates/{id}, the id a UUID as GET /certificates lists it (e.g. /ui/certificates/01a2aacd-93be-7105-980c-487e9bc4d771).');
 })();

@@ -25,9 +25,10 @@
 
   /**
    * A line chart in `el`: x values `x`, `series` = [{label, values, color?, dash?, scale?,
-   * fmt?}], axis labels, `y2` = {label, scale} for a second y axis on the right, `time`:
-   * x are unix seconds. Points are drawn (portions are few). Returns the uPlot, or null
-   * (with a note) when there is nothing to draw.
+   * kind?}] (`kind`: the RC.num format of its hover values, 'unit' by default; a bound's is
+   * directed, 'unit+' or 'ret-', as in the tables), axis labels, `y2` = {label, scale} for
+   * a second y axis on the right, `time`: x are unix seconds. Points are drawn (portions
+   * are few). Returns the uPlot, or null (with a note) when there is nothing to draw.
    */
   RC.lineChart = function lineChart(el, { x, series, xLabel, yLabel, y2, time = false, height = 280, xFmt, yRange }) {
     RC.clear(el);
@@ -58,7 +59,7 @@
           // `markers`: points only (gate verdicts), drawn large over the lines.
           points: s.markers ? { show: true, size: 12, width: 2, fill: s.color } : { show: true, size: 6 },
           paths: s.markers ? () => null : undefined,
-          value: (u, v) => (v === null || v === undefined ? '—' : (s.fmt || RC.fmt.unit)(v)),
+          value: (u, v) => RC.num(v, s.kind || 'unit'),
         })),
       ],
     };
@@ -72,9 +73,9 @@
 
   /**
    * A grouped bar chart in `el`: categories `labels` on x, `groups` = [{label, values,
-   * color?}] side by side in each category, y from 0.
+   * color?, kind?}] side by side in each category (`kind` as a line chart's series'), y from 0.
    */
-  RC.barChart = function barChart(el, { labels, groups, yLabel, height = 280, fmt }) {
+  RC.barChart = function barChart(el, { labels, groups, yLabel, height = 280 }) {
     RC.clear(el);
     if (!labels.length) {
       el.append(RC.h('p', { class: 'empty' }, 'Nothing to plot.'));
@@ -103,7 +104,7 @@
           // Each group's bars start at x − 0.4 + i·w (w = 0.8/n, in category units).
           paths: bars({ disp: { x0: { unit: 1, values: () => xs.map(x => x - 0.4 + (0.8 / n) * i) }, size: { unit: 1, values: () => xs.map(() => (0.8 / n) * 0.92) } } }),
           points: { show: false },
-          value: (u, v) => (v === null || v === undefined ? '—' : (fmt || RC.fmt.unit)(v)),
+          value: (u, v) => RC.num(v, g.kind || 'unit'),
         })),
       ],
     };

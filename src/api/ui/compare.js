@@ -1,6 +1,6 @@
 // The certificate listing (/ui/certificates, tick rows to compare) and the comparison
-// (/ui/compare?ids=a,b,…): statements side by side, the best of each row marked, and the
-// B_t curves of every certificate overlaid.
+// (/ui/compare?ids=a,b,…): statements side by side, the best of each statement's row marked
+// (measured numbers are not ranked), and the B_t curves of every certificate overlaid.
 'use strict';
 (() => {
   const { h, field } = RC;
@@ -17,6 +17,8 @@
       const q = new URLSearchParams(location.search);
       if (selected.size) q.set('ids', [...selected].join(',')); else q.delete('ids');
       history.replaceState(null, '', location.pathname + (q.toString() ? '?' + q : ''));
+      // The pager's links were made from the URL before this tick: page on with it.
+      RC.syncPagers();
     };
     go.addEventListener('click', () => { location.href = '/ui/compare?ids=' + [...selected].map(encodeURIComponent).join(','); });
     const rows = items.map(c => {
@@ -24,14 +26,25 @@
       box.addEventListener('change', () => { if (box.checked) selected.add(c.id); else selected.delete(c.id); update(); });
       return h('tr', { data: { certificateId: c.id } }, h('td', {}, box), h('td', {}, RC.certLink(c.id)), h('td', {}, RC.time(c.created_at)),
         h('td', {}, RC.policyLink(c.policy_id)), h('td', {}, c.env_id ? RC.user(c.env_id) : '—'), h('td', {}, c.method || '—'),
-        h('td', {}, h('strong', {}, field('bound', c.bound, 'unit'))), h('td', {}, field('bound_raw', c.bound_raw, 'raw')));
+        // Upper bounds, rounded up as on every other page (nearest could show less than holds).
+        h('td', {}, h('strong', {}, field('bound', c.bound, 'unit+'))), h('td', {}, field('bound_raw', c.bound_raw, 'raw+')));
     });
     update();
     return [h('div', { class: 'toolbar' }, go, h('small', { class: 'muted' }, ' tick two or more')),
       RC.table(['', 'certificate', 'created', 'policy', 'env', 'method', 'bound', 'bound (raw)'], rows, { id: 'certificates', class: 'wide' })];
   }
 
-  const idsOf = params => (params.get('ids') || '').split(',').map(s => s.trim()).filter(Boolean);
+  /** The ids `ids=` names, in order, as written (repeats kept: see idsOf). */
+  const named = params => (params.get('ids') || '').split(',').map(s => s.trim()).filter(Boolean);
+  /** The certificates `ids=` names, each once (a repeat would be compared with itself). */
+  const idsOf = params => [...new Set(named(params))];
+  /** A note naming the ids `ids=` repeats, or null. */
+  function repeatNote(params) {
+    const all = named(params);
+    const twice = [...new Set(all.filter((id, i) => all.indexOf(id) !== i))];
+    return twice.length ? h('p', { class: 'muted', id: 'compare-repeated' }, 'Named more than once, shown once: ',
+      twice.map((id, i) => [i ? ', ' : '', RC.certLink(id)]), '.') : null;
+  }
 
   async function listing(main, title, chosen, params, remember) {
     const page = await RC.api(RC.withCursor('/certificates?limit=200', params));
@@ -41,7 +54,7 @@
     }
     // A chosen certificate this page does not list is named, so that the count is explained.
     const hidden = chosen.filter(id => !page.items.some(c => c.id === id));
-    RC.setState(main, 'ready', h('div', { class: 'page-head' }, h('h1', {}, title)),
+    RC.setState(main, 'ready', h('div', { class: 'page-head' }, h('h1', {}, title)), remember ? null : repeatNote(params),
       RC.section(`${page.items.length} ${params.get('cursor') ? 'older' : 'newest'} certificates`,
         hidden.length ? h('p', { class: 'muted', id: 'also-selected' }, 'also selected: ', hidden.map((id, i) => [i ? ', ' : '', RC.certLink(id)])) : null,
         picker(page.items, chosen, remember), RC.pager(page, params)));
@@ -52,18 +65,20 @@
   const get = (o, path) => path.split('.').reduce((x, k) => (x === null || x === undefined ? undefined : x[k]), o);
   /**
    * Rows of the comparison: [label, JSON path, format, better: 'low' | 'high' | null, kind].
-   * A bound's format rounds away from what it states (`+` up, `-` down). `kind` says when
-   * values of a row are comparable at all: 'value' rows bound each critic's error on its own
+   * A bound's format rounds away from what it states (`+` up, `-` down). Only statements
+   * (bounds, confidences) are ranked: a measured number (test risk, empirical risk, mean
+   * return) states nothing, and a higher mean return certifies no better policy. `kind`
+   * says when values of a row are comparable at all: 'value' rows bound each critic's error on its own
    * rollouts, comparable only at one clip and one sample unit (and no sign of which policy
    * is better); 'comparison' rows only among certificates with one incumbent.
    */
   const ROWS = [
     ['headline bound', 'value_risk.bound', 'unit+', 'low', 'value'], ['headline bound (raw)', 'value_risk.bound_raw', 'raw+', 'low', 'value'],
-    ['confidence', 'value_risk.confidence', 'p-', 'high', 'value'], ['test risk', 'value_risk.test', 'unit', 'low', 'value'],
-    ['empirical (bound sample)', 'value_risk.empirical', 'unit', 'low', 'value'], ['headline method', 'value_risk.method', 'text', null],
+    ['confidence', 'value_risk.confidence', 'p-', 'high', 'value'], ['test risk', 'value_risk.test', 'unit', null, 'value'],
+    ['empirical (bound sample)', 'value_risk.empirical', 'unit', null, 'value'], ['headline method', 'value_risk.method', 'text', null],
     ['E[return] ≥', 'policy.return_lower_bound.value', 'ret-', 'high'], ['E[return] ≤', 'policy.return_upper_bound.value', 'ret+', null],
     ['P(failure) ≤', 'policy.failure_rate_upper_bound.value', 'unit+', 'low'], ['CVaR ≤', 'policy.cvar_upper_bound.value', 'unit+', 'low'],
-    ['mean return', 'policy.mean_return', 'ret', 'high'],
+    ['mean return', 'policy.mean_return', 'ret', null],
     ['incumbent', 'incumbent_id', 'text', null],
     ['E[return] − incumbent’s ≥', 'comparison.return_difference_lower_bound.value', 'ret-', 'high', 'comparison'],
     ['E[return] − incumbent’s ≤', 'comparison.return_difference_upper_bound.value', 'ret+', null, 'comparison'],
@@ -72,7 +87,7 @@
     ['clip C', 'config.loss.clip', 'raw', null], ['δ', 'config.delta', 'p', null], ['preset', 'config.preset', 'text', null],
     ['method', 'config.method', 'text', null], ['sample unit', 'config.sample_unit', 'text', null], ['seed', 'config.seed', 'int', null],
   ];
-  const same = (certs, path) => new Set(certs.map(c => JSON.stringify(get(c, path) ?? null))).size === 1;
+  const same = (certs, path) => new Set(certs.map(c => RC.json(get(c, path) ?? null))).size === 1;
   /** Why the values of a row of `kind` are not ranked among `certs`, or null when they are. */
   function unranked(certs, kind) {
     if (kind === 'value' && !same(certs, 'config.loss.clip')) return 'the clips differ';
@@ -123,7 +138,8 @@
     RC.setState(main, 'ready',
       h('div', { class: 'page-head' }, h('h1', {}, `Comparing ${certs.length} certificates`), h('span', { class: 'spacer' }), RC.link('/ui/compare?ids=' + ids.map(encodeURIComponent).join(',').replace(/,[^,]*$/, ''), 'drop the last')),
       RC.section('Statements side by side',
-        h('p', { class: 'muted' }, 'The best value of each row is marked (lower risks and upper bounds, higher confidence and lower bounds). ',
+        repeatNote(params),
+        h('p', { class: 'muted' }, 'The best value of each statement’s row is marked (lower upper bounds, higher confidence and lower bounds); measured numbers (test risk, empirical risk, mean return) are not ranked. ',
           'The value-risk rows bound each critic’s error on its own policy’s rollouts: they say how far each certificate’s value estimates can be trusted, not which policy is better. ',
           'Which policy is better is certified only by a candidate compared with its incumbent (the incumbent rows).'),
         notes.size ? h('ul', { class: 'notes', id: 'compare-notes' }, [...notes].map(n => h('li', {}, n))) : null,
@@ -133,7 +149,7 @@
     const indices = [...new Set(curves.flat().map(p => p.index))].sort((a, b) => a - b);
     RC.lineChart(chart, {
       x: indices, xLabel: 'portion t', yLabel: 'B_t (loss on the [0, 1] scale)', xFmt: v => String(v),
-      series: certs.map((c, i) => ({ label: RC.shortId(c.id) + ' ' + ((curves[i][0] || {}).chain || c.value_risk.method), values: indices.map(t => { const p = curves[i].find(q => q.index === t); return p ? p.b_t : null; }) })),
+      series: certs.map((c, i) => ({ label: RC.shortId(c.id) + ' ' + ((curves[i][0] || {}).chain || c.value_risk.method), kind: 'unit+', values: indices.map(t => { const p = curves[i].find(q => q.index === t); return p ? p.b_t : null; }) })),
     });
   });
 })();

@@ -63,11 +63,35 @@
       h('td', { class: 'actions' }, actions(job, report)));
   }
 
+  /** What has the keyboard focus in `body`: its job (row) and its action or link, or null. */
+  function focused(body) {
+    const el = document.activeElement;
+    if (!el || !body.contains(el)) return null;
+    const tr = el.closest('tr[data-job-id]');
+    return { job: tr ? tr.dataset.jobId : null, action: el.dataset.action || null, href: el.getAttribute('href') };
+  }
+  /** Put the focus back on what `was` named after a redraw of `body`: the same job's same
+   * button (or link); if that button is gone (a cancel finished), the job's other one. */
+  function refocus(body, was) {
+    if (!was) return;
+    const rows = [...body.querySelectorAll('tr[data-job-id]')];
+    const row = was.job ? rows.find(r => r.dataset.jobId === was.job) : body;
+    if (!row) return;
+    const all = [...row.querySelectorAll('button, a[href]')];
+    const same = all.find(e => (was.action ? e.dataset.action === was.action : e.getAttribute('href') === was.href));
+    const el = same || (was.action ? row.querySelector('button[data-action]') : null);
+    if (el) el.focus();
+  }
+
   RC.page('jobs', /^\/ui(\/jobs)?$/, async (main, _m, params) => {
     const status = params.get('status');
     if (status && !STATUSES.includes(status)) throw new Error(`unknown status filter “${status}” (one of ${STATUSES.join(', ')})`);
     const notice = h('p', { class: 'notice', role: 'status', hidden: true });
-    const report = (kind, text) => { notice.hidden = false; notice.className = 'notice ' + kind; notice.textContent = text; };
+    // `refresh`: the notice says a refresh failed, and the next refresh that works clears it.
+    const report = (kind, text, refresh) => {
+      notice.hidden = false; notice.className = 'notice ' + kind; notice.textContent = text;
+      notice.dataset.refresh = refresh ? 'failed' : '';
+    };
     const filters = h('div', { class: 'filters', role: 'group', 'aria-label': 'status filter' },
       [null, ...STATUSES].map(s => h('a', { href: s ? '/ui/jobs?status=' + s : '/ui/jobs', class: 'chip' + ((s || null) === status ? ' active' : ''), data: { filter: s || 'all' } }, s || 'all')));
     const body = h('div', { id: 'jobs-body' });
@@ -79,6 +103,9 @@
       try {
         const page = await RC.api(RC.withCursor('/jobs?limit=100' + (status ? '&status=' + status : ''), params));
         stamp.textContent = 'updated ' + new Date().toLocaleTimeString('en-GB') + ' · refreshes every 2 s';
+        if (notice.dataset.refresh === 'failed') { notice.hidden = true; notice.dataset.refresh = ''; }
+        // The table is rebuilt: the keyboard focus in it moves to the new row's same control.
+        const was = focused(body);
         if (!page.items.length) {
           RC.setState(body, 'empty', status ? `No ${status} jobs.` : 'No jobs yet. Submit rollouts with POST /jobs (see docs/service.md).');
         } else {
@@ -88,9 +115,10 @@
           h('p', { class: 'muted small' }, `${page.items.length} job${page.items.length === 1 ? '' : 's'}${params.get('cursor') ? ' (an older page)' : ', newest first'}`),
           RC.pager(page, params)));
         }
+        refocus(body, was);
       } catch (e) {
         if (first) throw e;
-        report('error', 'Refresh failed: ' + e.message);
+        report('error', 'Refresh failed: ' + e.message, true);
       } finally {
         first = false;
       }

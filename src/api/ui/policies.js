@@ -10,7 +10,9 @@
   RC.page('policies', /^\/ui\/policies$/, async main => {
     const page = await RC.api('/policies');
     if (!page.items.length) {
-      RC.setState(main, 'empty', 'No certificates with a policy_id yet (set input.metadata.policy_id or ?policy_id= when submitting).');
+      // policy_id comes from the upload's metadata only (POST /jobs refuses a ?policy_id=).
+      RC.setState(main, 'empty', 'No certificates with a policy_id yet: a certificate has one when the metadata of its rollouts names it '
+        + '(the "metadata" object of a JSON or JSONL upload, or the MCAP Metadata record named rollout; see docs/formats.md).');
       return;
     }
     RC.setState(main, 'ready', h('div', { class: 'page-head' }, h('h1', {}, 'Policies')),
@@ -105,17 +107,18 @@
     const draw = verdicts => RC.lineChart(chart, {
       x: rows.map(r => r.t), time: true, xLabel: 'certificate created (UTC)', yLabel: '[0, 1] scale',
       series: [
-        { label: 'headline bound', values: rows.map(r => r.bound) },
+        // `kind`: the legend's format, a bound's rounded away from what it states (as the table's).
+        { label: 'headline bound', kind: 'unit+', values: rows.map(r => r.bound) },
         { label: 'test risk', values: rows.map(r => r.test), color: RC.colors[2] },
-        { label: 'P(failure) ≤', values: rows.map(r => r.failure_ub), color: RC.colors[3] },
-        { label: 'E[return] ≥', values: rows.map(r => r.return_lb), color: RC.colors[4], scale: 'ret', dash: [6, 4], fmt: RC.fmt.ret },
+        { label: 'P(failure) ≤', kind: 'unit+', values: rows.map(r => r.failure_ub), color: RC.colors[3] },
+        { label: 'E[return] ≥', kind: 'ret-', values: rows.map(r => r.return_lb), color: RC.colors[4], scale: 'ret', dash: [6, 4] },
         ...(verdicts ? ['pass', 'fail', 'inconclusive'].map(k => ({
-          label: 'gate ' + k, color: VERDICT_COLORS[k], markers: true,
+          label: 'gate ' + k, kind: 'unit+', color: VERDICT_COLORS[k], markers: true,
           values: rows.map(r => (verdicts.get(r.id) === k ? r.bound : null)),
         })) : []),
       ],
       y2: { label: 'return', scale: 'ret' },
     });
     draw(null);
-  });
+  }, 'A policy’s address is /ui/policies/{policy_id}, the id percent-encoded (team/ppo@v2 is /ui/policies/team%2Fppo%40v2), as the policies page links it.');
 })();

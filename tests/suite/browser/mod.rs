@@ -127,9 +127,26 @@ fn at<'v>(v: &'v Value, path: &str) -> &'v Value {
     })
 }
 
+/// The side a statement at JSON `path` bounds, as its format must round: `'+'` for an upper
+/// bound (`…bound`, `…bound_raw`, `….upper_bound.value`), `'-'` for a lower bound or a
+/// confidence; `None` for a measured number (empirical, test risk, mean return, counts).
+fn bound_side(path: &str) -> Option<char> {
+    let mut segments = path.rsplit('.');
+    let last = segments.next().unwrap_or_default();
+    let parent = segments.next().unwrap_or_default();
+    match last {
+        "bound" | "bound_raw" => Some('+'),
+        "confidence" => Some('-'),
+        "value" if parent.ends_with("upper_bound") => Some('+'),
+        "value" if parent.ends_with("lower_bound") => Some('-'),
+        _ => None,
+    }
+}
+
 /// Every `[data-field]` number of the page agrees with `doc` (the JSON the page read):
-/// its `data-value` is the JSON number, its text is that number in the page's format, and
-/// a field shown as absent ("—") is absent or null in the JSON. Returns the fields checked.
+/// its `data-value` is the JSON number, its text is that number in the page's format (a
+/// bound's format rounding away from what it states: [`bound_side`]), and a field shown as
+/// absent ("—") is absent or null in the JSON. Returns the fields checked.
 fn check_fields(b: &Browser<'_>, scope: &str, doc: &Value) -> Vec<String> {
     let fields = b.js(
         "return [...document.querySelectorAll(arguments[0] + ' [data-field]')].map(e => ({ \
@@ -155,6 +172,12 @@ fn check_fields(b: &Browser<'_>, scope: &str, doc: &Value) -> Vec<String> {
                     .unwrap_or_else(|| panic!("{path}: the API gives {want}"));
                 assert_eq!(shown, api, "{path}: data-value differs from the API");
                 assert_eq!(text, page_format(kind, api), "{path}: shown as {text}");
+                if let Some(side) = bound_side(path) {
+                    assert!(
+                        kind.ends_with(side),
+                        "{path}: a bound shown in format {kind}, not rounded towards {side}"
+                    );
+                }
                 // A bound shown never states more than the certificate: an upper bound is
                 // not shown below its value, a lower bound (or confidence) not above.
                 if kind.ends_with('+') {
@@ -210,9 +233,13 @@ fn wait_certificate(url: &str, job: &str) -> String {
     j["certificate_id"].as_str().unwrap().to_string()
 }
 
+/// A seed that is not a safe integer in JavaScript (2^53 + 1).
+const BIG_SEED: &str = "9007199254740993";
+
 /// Every page, on a server without tokens, with three certificates of the example's policy
-/// (two quick fits, one with the test rollouts and the default `method=select`) and a
-/// cancelled job: no console errors anywhere; the certificate page shows the API's numbers;
+/// (two quick fits, one of them with a seed past 2^53, one with the test rollouts and the
+/// default `method=select`) and a cancelled job: no console errors anywhere; the certificate
+/// page shows the API's numbers, integers past 2^53 exactly, and downloads the API's bytes;
 /// the gate tester shows the API's verdict; the history lists the policy's certificates
 /// oldest first; the jobs page lists every job and its cancel button cancels; compare shows
 /// both certificates.
@@ -226,9 +253,10 @@ fn dashboard_pages_show_the_apis_numbers() {
     // Two threads per fit, so that the slow job's chains are fitted at once (jobs page).
     let srv = Server::start(&dir, &["--workers", "2", "--threads-per-fit", "2"]);
     let url = srv.url.clone();
+    // The second seed is past 2^53: a double would show it as …992.
     let jobs = [
         certify_example(&url, &format!("{QUICK}&seed=1"), false, &[]),
-        certify_example(&url, &format!("{QUICK}&seed=2"), false, &[]),
+        certify_example(&url, &format!("{QUICK}&seed={BIG_SEED}"), false, &[]),
         certify_example(&url, "loss.clip=500000", true, &[]),
     ];
     let certs: Vec<String> = jobs.iter().map(|j| wait_certificate(&url, j)).collect();
@@ -253,6 +281,7 @@ fn dashboard_pages_show_the_apis_numbers() {
     page_checks_and_formats(&b, &url);
     let cert = certificate_page(&b, &url, &certs[2]);
     gate_tester(&b, &url, &certs[2]);
+    exact_certificate(&b, &url, &certs[1]);
     policy_pages(&b, &url, &cert, &certs);
     empty_and_error_states(&b, &url);
     compare_and_certificates_pages(&b, &url, &certs);
@@ -437,6 +466,33 @@ fn gate_tester(b: &Browser<'_>, url: &str, cert_id: &str) {
     b.assert_clean_console("gate tester");
 }
 
+/// The certificate page keeps what a double cannot: its resolved configuration shows a seed
+/// past 2^53 as its digits, and "Download JSON" is the API's answer byte for byte (not the
+/// browser's re-serialization, which rounds such an integer and writes `100.0` as `100`).
+fn exact_certificate(b: &Browser<'_>, url: &str, id: &str) {
+    let api = http(url, "GET", &format!("/certificates/{id}"), &[], b"");
+    assert_eq!(api.status, 200);
+    let api = String::from_utf8(api.body).unwrap();
+    assert!(api.contains(BIG_SEED), "no seed {BIG_SEED}: {api}");
+    assert_eq!(b.open(&format!("{url}/ui/certificates/{id}")), "ready");
+    let seed = b.js(
+        "return [...document.querySelectorAll('#config tbody tr')] \
+           .filter(r => r.cells[0].textContent === 'seed').map(r => r.cells[1].textContent)",
+        json!([]),
+    );
+    assert_eq!(seed, json!([BIG_SEED]), "the configuration's seed");
+    b.click("#download");
+    let saved = b.downloaded(&format!("certificate-{id}.json"));
+    let saved = String::from_utf8(saved).unwrap();
+    assert!(
+        saved == api,
+        "the download ({} bytes) is not GET /certificates/{id} ({} bytes)",
+        saved.len(),
+        api.len()
+    );
+    b.assert_clean_console("certificate with a seed past 2^53");
+}
+
 /// The policy history lists every certificate of the policy, oldest first, with the API's
 /// bounds and gate verdicts; the policies page lists the policy.
 fn policy_pages(b: &Browser<'_>, url: &str, cert: &Value, certs: &[String]) {
@@ -469,6 +525,52 @@ fn policy_pages(b: &Browser<'_>, url: &str, cert: &Value, certs: &[String]) {
         first_bound.as_str().unwrap().parse::<f64>().unwrap(),
         oldest["value_risk"]["bound"].as_f64().unwrap()
     );
+    // The plot's hover values round its bounds as the table does: the cursor swept across
+    // the plot shows each series' values in the format of its kind.
+    let hovered = b.js(
+        "const over = document.querySelector('#chart-history .u-over'), r = over.getBoundingClientRect(); \
+         const seen = {}; \
+         for (let i = 0; i <= 1000; i++) { \
+           over.dispatchEvent(new MouseEvent('mousemove', { clientX: r.left + r.width * i / 1000, clientY: r.top + r.height / 2, bubbles: true })); \
+           for (const tr of document.querySelectorAll('#chart-history .u-legend .u-series')) { \
+             const v = tr.querySelector('.u-value').textContent; \
+             if (v !== '—') (seen[tr.querySelector('.u-label').textContent] ||= []).push(v); \
+           } \
+         } \
+         return seen;",
+        json!([]),
+    );
+    let history: Vec<Value> = want
+        .iter()
+        .map(|id| get_json(url, &format!("/certificates/{id}"), 200))
+        .collect();
+    for (label, path, kind) in [
+        ("headline bound", "value_risk.bound", "unit+"),
+        (
+            "P(failure) ≤",
+            "policy.failure_rate_upper_bound.value",
+            "unit+",
+        ),
+        ("E[return] ≥", "policy.return_lower_bound.value", "ret-"),
+    ] {
+        let expected: Vec<String> = history
+            .iter()
+            .filter_map(|c| at(c, path).as_f64())
+            .map(|x| page_format(kind, x))
+            .collect();
+        let shown = hovered[label].as_array();
+        assert!(
+            shown.is_some_and(|s| !s.is_empty()),
+            "{label}: no hover values in {hovered}"
+        );
+        for v in shown.unwrap() {
+            let v = v.as_str().unwrap();
+            assert!(
+                expected.iter().any(|e| e == v),
+                "{label}: hover value {v}, not one of {expected:?} ({kind})"
+            );
+        }
+    }
     b.type_into("#gate-target", "0.9");
     b.click("#gate-form button[type=submit]");
     let verdicts = b.wait_for(
@@ -497,11 +599,15 @@ fn policy_pages(b: &Browser<'_>, url: &str, cert: &Value, certs: &[String]) {
         json!([]),
     );
     assert_eq!(listed, json!([policy]));
+    let api = get_json(url, "/policies", 200);
+    let checked = check_fields(b, "#policies tbody tr", &api["items"][0]);
+    assert_eq!(checked, ["latest.bound", "latest.bound_raw"]);
     b.assert_clean_console("policies");
     b.screenshot("policies", 1280);
 }
 
-/// Empty and error states say so (and an API error is the API's message, not a crash).
+/// Empty and error states say so (and an API error is the API's message, not a crash); an
+/// address the server answers 404 is no page on the dashboard either.
 fn empty_and_error_states(b: &Browser<'_>, url: &str) {
     assert_eq!(b.open(&format!("{url}/ui/jobs?status=failed")), "ready");
     let jobs_state = b.wait_for(
@@ -522,7 +628,34 @@ fn empty_and_error_states(b: &Browser<'_>, url: &str) {
     );
     let said = b.main_text();
     assert!(said.contains("“team/ppo@v2”"), "{said}");
-    assert_eq!(b.open(&format!("{url}/ui/policies/%E0%A4%A")), "error");
+    // An address that cannot be decoded says which part, and what such an address looks like
+    // (not a bare "URI malformed").
+    for (page, shape) in [
+        ("policies", "/ui/policies/{policy_id}"),
+        ("certificates", "/ui/certificates/{id}"),
+    ] {
+        assert_eq!(b.open(&format!("{url}/ui/{page}/%E0%A4%A")), "error");
+        let said = b.main_text();
+        assert!(
+            said.contains("cannot be decoded")
+                && said.contains("“%E0%A4%A”")
+                && said.contains(shape),
+            "{said}"
+        );
+    }
+    // A page's address with a trailing slash is the server's 404, and the page agrees: no such
+    // page (with a link to the address without the slash), not the page's list.
+    for page in ["/ui/jobs/", "/ui/certificates/", "/ui/policies/"] {
+        assert_eq!(http(url, "GET", page, &[], b"").status, 404, "{page}");
+        assert_eq!(b.open(&format!("{url}{page}")), "error", "{page}");
+        let said = b.main_text();
+        let bare = page.trim_end_matches('/');
+        assert!(
+            said.contains(&format!("No dashboard page at {page}."))
+                && said.contains(&format!("Did you mean {bare}?")),
+            "{said}"
+        );
+    }
     assert_eq!(
         b.open(&format!("{url}/ui/certificates/no-such-id")),
         "error"
@@ -544,8 +677,21 @@ fn empty_and_error_states(b: &Browser<'_>, url: &str) {
     b.screenshot("certificate-not-found", 1280);
 }
 
-/// Compare shows both certificates side by side with their B_t curves overlaid; the
-/// certificates page loads clean.
+/// `s` percent-encoded for a query value (everything but RFC 3986's unreserved characters).
+fn query_value(s: &str) -> String {
+    s.bytes()
+        .map(|c| match c {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'-' | b'_' | b'.' | b'~' => {
+                char::from(c).to_string()
+            }
+            _ => format!("%{c:02X}"),
+        })
+        .collect()
+}
+
+/// Compare shows both certificates side by side with their B_t curves overlaid, a certificate
+/// named twice once (saying so), and a seed past 2^53 exactly; the certificates page shows
+/// each bound as the API gives it, rounded up, and its ticks survive paging.
 fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) {
     let pair = format!("{},{}", certs[0], certs[2]);
     assert_eq!(b.open(&format!("{url}/ui/compare?ids={pair}")), "ready");
@@ -586,9 +732,81 @@ fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) 
     b.assert_clean_console("compare");
     b.screenshot("compare", 1280);
 
+    // A repeated id is compared once (not with itself), and the page says so.
+    let (big, other) = (&certs[1], &certs[0]);
+    assert_eq!(
+        b.open(&format!("{url}/ui/compare?ids={big},{big},{other}")),
+        "ready"
+    );
+    let shown = b.js(
+        "const e = document.getElementById('compare-repeated'); \
+         return [document.querySelector('h1').textContent, \
+           [...document.querySelectorAll('#compare thead a')].map(a => a.getAttribute('href')), \
+           e && [...e.querySelectorAll('a')].map(a => a.getAttribute('href')), \
+           [...document.querySelectorAll('#compare tr[data-row=\"config.seed\"] td')].map(td => td.textContent)]",
+        json!([]),
+    );
+    assert_eq!(
+        shown,
+        json!([
+            "Comparing 2 certificates",
+            [
+                format!("/ui/certificates/{big}"),
+                format!("/ui/certificates/{other}")
+            ],
+            [format!("/ui/certificates/{big}")],
+            // The seed past 2^53 as its digits, grouped as the page groups integers.
+            ["9,007,199,254,740,993", "1"]
+        ]),
+        "{shown}"
+    );
+    b.assert_clean_console("compare with a repeated id");
+
+    let listing = get_json(url, "/certificates?limit=200", 200);
+    let items = listing["items"].as_array().unwrap();
     assert_eq!(b.open(&format!("{url}/ui/certificates")), "ready");
+    for c in items {
+        let row = format!(
+            "#certificates tr[data-certificate-id=\"{}\"]",
+            c["id"].as_str().unwrap()
+        );
+        assert_eq!(check_fields(b, &row, c), ["bound", "bound_raw"], "{row}");
+    }
     b.assert_clean_console("certificates");
     b.screenshot("certificates", 1280);
+
+    // Ticks survive paging: ticked on an older page (a cursor past the newest two), the tick
+    // is in the "← newest" link, and the newest page shows it ticked.
+    let cursor = get_json(url, "/certificates?limit=2", 200)["next_cursor"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let oldest = items.last().unwrap()["id"].as_str().unwrap();
+    assert_eq!(
+        b.open(&format!(
+            "{url}/ui/certificates?cursor={}",
+            query_value(&cursor)
+        )),
+        "ready"
+    );
+    b.click(&format!(
+        "#certificates tr[data-certificate-id=\"{oldest}\"] input[type=checkbox]"
+    ));
+    let pager = b.js(
+        "return [...document.querySelectorAll('nav.pager a')].map(a => [a.textContent, a.getAttribute('href')])",
+        json!([]),
+    );
+    let newest = format!("/ui/certificates?ids={oldest}");
+    assert_eq!(pager, json!([["← newest", newest]]), "{pager}");
+    assert_eq!(b.open(&format!("{url}{newest}")), "ready");
+    let ticked = b.js(
+        "return [[...document.querySelectorAll('#certificates tbody tr')] \
+           .filter(r => r.querySelector('input[type=checkbox]').checked).map(r => r.dataset.certificateId), \
+           document.getElementById('compare-go').textContent]",
+        json!([]),
+    );
+    assert_eq!(ticked, json!([[oldest], "Compare 1 selected"]));
+    b.assert_clean_console("certificates, paged with a tick");
 }
 
 /// A candidate's certificate page shows its comparison statements as the API gives them
@@ -638,6 +856,24 @@ fn comparison_pages(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str
     let lower = cert["comparison"]["return_difference_lower_bound"]["value"].clone();
     // The incumbent has no comparison: nothing to rank, nothing marked.
     assert_eq!(row, json!([[null, ""], [lower, ""]]), "{row}");
+    // Measured numbers are not ranked: the two rollouts' mean returns and empirical risks
+    // differ, and none is marked best (a higher mean return certifies nothing).
+    for path in [
+        "policy.mean_return",
+        "value_risk.empirical",
+        "value_risk.test",
+    ] {
+        let cells = b.js(
+            "return [...document.querySelectorAll(`#compare tr[data-row=\"${arguments[0]}\"] td`)] \
+               .map(td => [td.querySelector('[data-value]') ? Number(td.querySelector('[data-value]').dataset.value) : null, td.className])",
+            json!([path]),
+        );
+        let cells = cells.as_array().unwrap();
+        assert!(cells.iter().all(|c| c[1] == ""), "{path}: {cells:?}");
+        if path != "value_risk.test" {
+            assert_ne!(cells[0][0], cells[1][0], "{path}: nothing to rank");
+        }
+    }
     b.assert_clean_console("compare with the incumbent");
 
     // Once the incumbent's rollouts are deleted, its page says it can be no incumbent.
@@ -671,7 +907,9 @@ fn comparison_pages(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str
 }
 
 /// The jobs page lists every job with its status, shows a running job's progress with the
-/// stage of every chain the API reports, and its cancel button cancels a running job.
+/// stage of every chain the API reports, keeps the keyboard focus on a job's button through
+/// its 2 s redraws, and its cancel button cancels a running job; a failed refresh is
+/// reported until a refresh works again.
 fn jobs_page(b: &Browser<'_>, url: &str) {
     let slow = certify_example(url, SLOW, false, &[]);
     let running = wait_job(url, &slow, Duration::from_secs(60), |j| {
@@ -717,6 +955,21 @@ fn jobs_page(b: &Browser<'_>, url: &str) {
         assert!((1..=stages).contains(&stage), "{name}: {stage}/{stages}");
     }
     b.screenshot("jobs-running", 1280);
+    // The redraw replaces the table: the focus moves to the new row's same button.
+    b.js(
+        &format!(
+            "window.oldJobs = document.getElementById('jobs'); \
+             document.querySelector('tr[data-job-id=\"{slow}\"] button[data-action=cancel]').focus()"
+        ),
+        json!([]),
+    );
+    let focus = b.wait_for(
+        "a redraw of the jobs",
+        "if (document.getElementById('jobs') === window.oldJobs) return null; \
+         const e = document.activeElement, r = e.closest('tr'); \
+         return [r ? r.dataset.jobId : e.tagName, e.dataset.action || null]",
+    );
+    assert_eq!(focus, json!([slow, "cancel"]), "the focus after a redraw");
     b.click(&format!(
         "tr[data-job-id=\"{slow}\"] button[data-action=cancel]"
     ));
@@ -743,13 +996,36 @@ fn jobs_page(b: &Browser<'_>, url: &str) {
         ),
     );
     assert_eq!(shown, json!(want));
+    // The API out of reach (fetch rejects, as when the server is down), then back.
+    b.js(
+        "window.realFetch = window.fetch; \
+         window.fetch = () => Promise.reject(new TypeError('Failed to fetch'))",
+        json!([]),
+    );
+    let said = b.wait_for(
+        "the failed refresh",
+        "const n = document.querySelector('p.notice'); \
+         return !n.hidden && n.textContent.startsWith('Refresh failed') && n.textContent",
+    );
+    assert!(
+        said.as_str()
+            .unwrap()
+            .contains("the server cannot be reached"),
+        "{said}"
+    );
+    b.js("window.fetch = window.realFetch", json!([]));
+    b.wait_for(
+        "the notice to go once a refresh works",
+        "return document.querySelector('p.notice').hidden",
+    );
     b.assert_clean_console("jobs");
     b.screenshot("jobs", 1280);
     b.screenshot("jobs-narrow", 420);
 }
 
 /// The jobs listing pages through the API's cursor: 101 jobs show as the newest 100 with an
-/// "older →" link, whose page holds the oldest job and a link back to the newest.
+/// "older →" link, whose page holds the oldest job and a link back to the newest. Without
+/// certificates, the policies page says where a policy_id comes from: the upload's metadata.
 #[test]
 fn the_jobs_listing_pages_through_the_cursor() {
     if let Some(why) = missing_browser() {
@@ -789,12 +1065,21 @@ fn the_jobs_listing_pages_through_the_cursor() {
     );
     assert_eq!(shown, json!(ids[0]), "the older page is not the oldest job");
     b.assert_clean_console("jobs, an older page");
+    // POST /jobs takes no `?policy_id=`: the empty state does not suggest one.
+    assert_eq!(b.open(&format!("{url}/ui/policies")), "empty");
+    let said = b.main_text();
+    assert!(
+        said.contains("metadata") && !said.contains("?policy_id"),
+        "{said}"
+    );
+    b.assert_clean_console("policies, none yet");
     let _ = std::fs::remove_dir_all(&profile);
 }
 
-/// With tokens, a page prompts for one (its data request got 401), loads once a token is
-/// entered, keeps it in `sessionStorage` and never in the URL, carries it to the next page,
-/// and shows the API's 403 when a read token presses a write button.
+/// With tokens, a page prompts for one (its data request got 401), refuses at once a token no
+/// `Authorization` header can carry (storing nothing), loads once a token is entered, keeps
+/// it in `sessionStorage` and never in the URL, carries it to the next page, and shows the
+/// API's 403 when a read token presses a write button.
 #[test]
 fn dashboard_token_flow() {
     if let Some(why) = missing_browser() {
@@ -841,6 +1126,27 @@ fn dashboard_token_flow() {
     for e in b.console() {
         let m = e["message"].as_str().unwrap_or("");
         assert!(m.contains("401"), "unexpected console entry: {e}");
+    }
+    // Not visible ASCII (a typo, a pasted smart quote or non-breaking space): refused at the
+    // prompt, not sent and reported as an unreachable server.
+    for bad in ["tökén✓", "read-token\u{201d}", "read\u{a0}token"] {
+        b.type_into("#token-input", bad);
+        b.click("#token-save");
+        let refused = b.js(
+            "return [document.getElementById('token-form').hidden, \
+               document.getElementById('token-reason').textContent, \
+               sessionStorage.getItem('riskcert-token')]",
+            json!([]),
+        );
+        assert_eq!(refused[0], false, "{bad}: the prompt closed");
+        assert!(
+            refused[1]
+                .as_str()
+                .unwrap()
+                .contains("this token contains characters a bearer token cannot have"),
+            "{bad}: {refused}"
+        );
+        assert!(refused[2].is_null(), "{bad} was stored: {refused}");
     }
     b.type_into("#token-input", read);
     b.click("#token-save");

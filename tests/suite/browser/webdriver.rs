@@ -102,8 +102,10 @@ impl Driver {
         }
     }
 
-    /// A fresh headless Chromium (its own temporary profile) logging the console.
+    /// A fresh headless Chromium (its own temporary profile) logging the console, saving
+    /// downloads under `<profile>/downloads` without asking.
     pub(super) fn session(&self, profile: &Path) -> Browser<'_> {
+        let downloads = profile.join("downloads");
         let caps = json!({"capabilities": {"alwaysMatch": {
             "browserName": "chrome",
             "goog:loggingPrefs": {"browser": "ALL"},
@@ -114,6 +116,10 @@ impl Driver {
                     "--disable-component-update", "--disable-sync",
                     format!("--user-data-dir={}", profile.display()),
                     "--window-size=1280,800"],
+                "prefs": {
+                    "download.default_directory": downloads.display().to_string(),
+                    "download.prompt_for_download": false,
+                },
             },
         }}});
         let v = self
@@ -122,6 +128,7 @@ impl Driver {
         Browser {
             driver: self,
             id: v["sessionId"].as_str().unwrap().to_string(),
+            downloads,
         }
     }
 }
@@ -130,6 +137,7 @@ impl Driver {
 pub(super) struct Browser<'a> {
     driver: &'a Driver,
     id: String,
+    downloads: PathBuf,
 }
 
 impl Drop for Browser<'_> {
@@ -159,7 +167,6 @@ impl Browser<'_> {
         )
     }
 
-    /// Poll `script` until it returns something truthy (not null/false/""), or panic.
     /// The text the page's `#main` shows.
     pub(super) fn main_text(&self) -> String {
         let v = self.js(
@@ -169,6 +176,7 @@ impl Browser<'_> {
         v.as_str().unwrap_or_default().to_string()
     }
 
+    /// Poll `script` until it returns something truthy (not null/false/""), or panic.
     pub(super) fn wait_for(&self, what: &str, script: &str) -> Value {
         let until = Instant::now() + Duration::from_secs(30);
         loop {
@@ -184,6 +192,21 @@ impl Browser<'_> {
             );
             std::thread::sleep(Duration::from_millis(100));
         }
+    }
+
+    /// The bytes of the download saved as `name`, once it is complete (Chromium writes it as
+    /// `name.crdownload` and renames it when done); panics after 30 s.
+    pub(super) fn downloaded(&self, name: &str) -> Vec<u8> {
+        let path = self.downloads.join(name);
+        let until = Instant::now() + Duration::from_secs(30);
+        while !path.exists() {
+            assert!(
+                Instant::now() < until,
+                "waited 30 s for the download {name}"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        std::fs::read(&path).unwrap()
     }
 
     /// Load `url` and wait until the page has rendered (main's state is not `loading`);
