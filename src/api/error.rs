@@ -191,6 +191,16 @@ impl From<StoreError> for ApiError {
                 tracing::error!(error = %e, "out of disk space");
                 ApiError::OutOfSpace
             }
+            e if e.is_unwritable() => {
+                tracing::error!(error = %e, "the data directory cannot be written");
+                ApiError::Unavailable {
+                    detail: "the data directory cannot be written (is its volume mounted \
+                             read-only, or owned by another user?); nothing was stored, \
+                             retry once it is writable"
+                        .into(),
+                    retry_after: RETRY_AFTER_STORAGE_FULL,
+                }
+            }
             e if e.is_transient() => ApiError::Unavailable {
                 detail: "the database is unavailable or busy; retry shortly".into(),
                 retry_after: RETRY_AFTER_DATABASE_BUSY,

@@ -247,6 +247,15 @@ impl StoreError {
         }
     }
 
+    /// Whether a file of the data directory could not be written for want of permission
+    /// or because its file system is read-only: an operator's to fix, not a bug.
+    pub fn is_unwritable(&self) -> bool {
+        matches!(self, StoreError::Io { source, .. } if matches!(
+            source.kind(),
+            std::io::ErrorKind::PermissionDenied | std::io::ErrorKind::ReadOnlyFilesystem
+        ))
+    }
+
     /// Whether the disk (or the database's) is full: a file write that met `ENOSPC` or
     /// `EDQUOT`, SQLite's SQLITE_FULL, PostgreSQL's `disk_full` (53100). Nothing is wrong
     /// with the request; it may succeed once space is freed.

@@ -222,3 +222,41 @@ fn a_full_database_disk_delays_a_certificate_and_fails_no_job() {
     drop(w);
     assert_eq!(done["status"], "succeeded", "{done}");
 }
+
+/// A data directory whose upload area cannot be written (its volume mounted read-only,
+/// here `tmp/` on a tmpfs remounted `ro`) refuses an upload with a `503` that says so, not
+/// a `500` "internal error" (store probe: `uploads/` not writable by the service's user);
+/// nothing is stored, and the same upload is accepted once the area is writable again.
+#[test]
+fn an_unwritable_upload_area_is_a_503_that_says_so() {
+    let Some(area) = Tmpfs::mount("16m") else {
+        return;
+    };
+    let dir = temp_dir("read-only-uploads");
+    let srv = Server::start(&dir, &[]);
+    // The server made its tmp/ at start-up; the tmpfs takes its place.
+    let tmp = dir.join("tmp");
+    let bind = |args: &[&str]| Command::new("mount").args(args).status().unwrap().success();
+    assert!(bind(&[
+        "--bind",
+        area.0.to_str().unwrap(),
+        tmp.to_str().unwrap()
+    ]));
+    assert!(bind(&["-o", "remount,ro,bind", tmp.to_str().unwrap()]));
+    let post = || {
+        http(
+            &srv.url,
+            "POST",
+            "/jobs?loss.clip=1",
+            &[("Content-Type", "application/x-ndjson")],
+            &tiny_rollouts(5),
+        )
+    };
+    let a = post();
+    let _ = Command::new("umount").arg("-l").arg(&tmp).status();
+    assert_eq!(a.status, 503, "{}", String::from_utf8_lossy(&a.body));
+    assert!(a.header("retry-after").is_some());
+    let why = detail(&a);
+    assert!(why.contains("cannot be written"), "{why}");
+    assert_eq!(post().status, 202, "the area is writable again");
+}

@@ -4,8 +4,8 @@
 use std::time::Duration;
 
 use crate::support::server::{
-    QUICK, SLOW, Server, assert_nothing_stored, check, get_json, http, partial_upload, read_answer,
-    submit_example, temp_dir, wait_job,
+    QUICK, SLOW, Server, TINY, assert_nothing_stored, check, get_json, http, partial_upload,
+    read_answer, submit, submit_example, temp_dir, wait_job, wait_terminal,
 };
 use crate::support::{example_test, example_validation};
 
@@ -236,15 +236,7 @@ fn full_queue_is_503_with_retry_after() {
 fn an_upload_changed_after_its_202_fails_its_job() {
     let dir = temp_dir("changed-upload");
     let api = Server::start(&dir, &["--workers", "0"]);
-    let a = http(
-        &api.url,
-        "POST",
-        &format!("/jobs?{}", crate::support::server::TINY),
-        &[("Content-Type", "application/x-ndjson")],
-        &crate::support::server::tiny_rollouts(3),
-    );
-    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
-    let id = a.json()["id"].as_str().unwrap().to_string();
+    let id = submit(&api.url, TINY, 3);
     let sha = get_json(&api.url, &format!("/jobs/{id}"), 200)["input"]["sha256"]
         .as_str()
         .unwrap()
@@ -263,9 +255,7 @@ fn an_upload_changed_after_its_202_fails_its_job() {
     std::fs::write(&path, &bytes).unwrap();
 
     let srv = Server::start(&dir, &[]);
-    let job = wait_job(&srv.url, &id, Duration::from_secs(120), |j| {
-        j["status"] != "queued" && j["status"] != "running"
-    });
+    let job = wait_terminal(&srv.url, &id, Duration::from_secs(120));
     assert_eq!(job["status"], "failed", "{job}");
     let error = job["error"].as_str().unwrap_or_default();
     assert!(
@@ -281,23 +271,8 @@ fn an_upload_changed_after_its_202_fails_its_job() {
     );
 
     // Sending the same bytes again replaces the damaged copy: the new job certifies them.
-    let again = http(
-        &srv.url,
-        "POST",
-        &format!("/jobs?{}", crate::support::server::TINY),
-        &[("Content-Type", "application/x-ndjson")],
-        &crate::support::server::tiny_rollouts(3),
-    );
-    assert_eq!(
-        again.status,
-        202,
-        "{}",
-        String::from_utf8_lossy(&again.body)
-    );
-    let id = again.json()["id"].as_str().unwrap().to_string();
-    let job = wait_job(&srv.url, &id, Duration::from_secs(120), |j| {
-        j["status"] != "queued" && j["status"] != "running"
-    });
+    let id = submit(&srv.url, TINY, 3);
+    let job = wait_terminal(&srv.url, &id, Duration::from_secs(120));
     assert_eq!(job["status"], "succeeded", "{job}");
     let cert = get_json(
         &srv.url,
