@@ -59,7 +59,7 @@ pub enum ApiError {
     /// 429: the client's address already has this many connections open, the per-client
     /// cap; answered before its request is read.
     #[error(
-        "this client address already has {0} connections open, the most this server gives one client (--max-connections-per-client); send the requests over the open ones (HTTP keep-alive), or wait for one to close"
+        "this client address already has as many connections open as this server gives one client ({0}, --max-connections-per-client); send the requests over the open ones (HTTP keep-alive), or wait for one to close"
     )]
     TooManyConnections(usize),
     /// 409: the resource's state forbids the operation.
@@ -176,13 +176,15 @@ impl From<StoreError> for ApiError {
                     .to_string(),
                 )
             }
-            StoreError::Finished { .. } => ApiError::Conflict(e.to_string()),
+            StoreError::Finished { .. } | StoreError::CorruptJob { .. } => {
+                ApiError::Conflict(e.to_string())
+            }
             StoreError::Active { .. } | StoreError::UploadDeleted { .. } => {
                 ApiError::Conflict(e.to_string())
             }
-            StoreError::TooLarge { .. } | StoreError::UnaddressablePolicy(_) => {
-                ApiError::Unprocessable(e.to_string())
-            }
+            StoreError::TooLarge { .. }
+            | StoreError::UnaddressablePolicy(_)
+            | StoreError::NulInLabel(_) => ApiError::Unprocessable(e.to_string()),
             StoreError::QueueFull { .. } => ApiError::Unavailable {
                 detail: e.to_string(),
                 retry_after: RETRY_AFTER_QUEUE_FULL,

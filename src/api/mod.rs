@@ -267,6 +267,7 @@ pub fn router(state: AppState) -> Router {
             state.clone(),
             count_requests,
         ))
+        .layer(middleware::from_fn(query::no_nul_in_path))
         .layer(middleware::from_fn(audit::log))
         .layer(middleware::from_fn(security::headers))
         .layer(tower_http::trace::TraceLayer::new_for_http().on_failure(
@@ -435,6 +436,8 @@ fn job_error(job: &Job) -> Option<String> {
         job.error.as_deref().map(|e| redact(e).into_owned()),
         corrupt,
     ) {
+        // Failed at its claim for that reason: said once.
+        (Some(e), Some(_)) if e.starts_with("corrupt row:") => Some(e),
         (Some(e), Some(c)) => Some(format!("{e}; {c}")),
         (e, c) => e.or(c),
     }

@@ -38,28 +38,49 @@ impl<S: Send + Sync> FromRequestParts<S> for Params {
     }
 }
 
-/// Every key and value of the query `q` is UTF-8 once percent-decoded; else a 400 naming
-/// the parameter. The decoder replaces such bytes with U+FFFD, so `status=%ff` was answered
-/// as if the client had sent `status=�`.
+/// Every key and value of the query `q` is UTF-8 without a NUL once percent-decoded; else a
+/// 400 naming the parameter. The decoder replaces such bytes with U+FFFD, so `status=%ff`
+/// was answered as if the client had sent `status=�`; no id or label holds a NUL, which
+/// PostgreSQL refuses in any text (a `policy_id=a%00b` filter was a 500 there).
 fn check_utf8(q: &str) -> Result<(), ApiError> {
     for pair in q.split('&') {
         let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
-        let utf8 = |part: &str| std::str::from_utf8(&percent_decoded(part)).is_ok();
-        if !utf8(key) {
+        let text = |part: &str| {
+            let bytes = percent_decoded(part);
+            std::str::from_utf8(&bytes).is_ok() && !bytes.contains(&0)
+        };
+        if !text(key) {
             return Err(ApiError::BadRequest(format!(
-                "a query parameter's name (`{}`) is not UTF-8 once percent-decoded",
+                "a query parameter's name (`{}`) is not UTF-8 without NUL (%00) once percent-decoded",
                 key.chars().take(64).collect::<String>()
             )));
         }
-        if !utf8(value) {
+        if !text(value) {
             let key = String::from_utf8_lossy(&percent_decoded(key)).into_owned();
             return Err(ApiError::BadRequest(format!(
-                "query parameter `{}`: its value is not UTF-8 once percent-decoded",
+                "query parameter `{}`: its value is not UTF-8 without NUL (%00) once percent-decoded",
                 key.chars().take(64).collect::<String>()
             )));
         }
     }
     Ok(())
+}
+
+/// A path with a NUL once percent-decoded (`/jobs/a%00b`) is a 400: no id holds one, and
+/// PostgreSQL refuses it in any text, so such a lookup was a 500 there (404 on SQLite).
+pub(super) async fn no_nul_in_path(
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> axum::response::Response {
+    use axum::response::IntoResponse;
+    if percent_decoded(req.uri().path()).contains(&0) {
+        return ApiError::BadRequest(
+            "the address holds a NUL character (%00) once percent-decoded; no id or name does"
+                .into(),
+        )
+        .into_response();
+    }
+    next.run(req).await
 }
 
 /// The bytes `%XX` escapes stand for, with `+` as a space (application/x-www-form-urlencoded);

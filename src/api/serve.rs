@@ -101,6 +101,7 @@ async fn serve_app(
 ) -> std::io::Result<()> {
     let slots = Arc::new(Semaphore::new(limits.max_connections.max(1)));
     let clients = Arc::new(Clients::default());
+    let refusals = Arc::new(Semaphore::new(MAX_REFUSALS));
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut conns = JoinSet::new();
     tokio::pin!(shutdown);
@@ -130,11 +131,16 @@ async fn serve_app(
             Some(cap) => match clients.admit(peer.ip(), cap) {
                 Some(share) => Some(share),
                 None => {
+                    // A refusal takes no served slot (a flood of refused connections held
+                    // them all), but one of its own few; with none free it is dropped.
+                    drop(slot);
                     metrics.connection_refused();
-                    conns.spawn(async move {
-                        let _slot = slot;
-                        refuse_busy_client(stream, cap).await;
-                    });
+                    if let Ok(turn) = refusals.clone().try_acquire_owned() {
+                        conns.spawn(async move {
+                            let _turn = turn;
+                            refuse_busy_client(stream, cap).await;
+                        });
+                    }
                     continue;
                 }
             },
@@ -214,13 +220,19 @@ impl Drop for ClientShare {
 }
 
 /// How long a refused connection may take to be answered and closed: a client that does
-/// not read, or keeps sending, holds its slot no longer.
-const REFUSAL_TIME: Duration = Duration::from_secs(2);
+/// not read, or keeps sending, is dropped then.
+const REFUSAL_TIME: Duration = Duration::from_secs(1);
+/// Refused connections answered at once; more are closed without an answer. They hold no
+/// slot of `max_connections`.
+const MAX_REFUSALS: usize = 64;
+/// What a refused connection may send before it is dropped: a request's headers, not its
+/// body (a 1 GB body was read at full speed).
+const REFUSAL_READ: u64 = 64 * 1024;
 
 /// Answer `429` ([`ApiError::TooManyConnections`]) on a connection over its client's
 /// share, without reading the request, and close it within [`REFUSAL_TIME`]. What the
-/// client sends meanwhile is read and dropped, so that closing does not reset the
-/// connection before the answer is read.
+/// client sends meanwhile (up to [`REFUSAL_READ`]) is read and dropped, so that closing
+/// does not reset the connection before the answer is read.
 async fn refuse_busy_client(mut stream: TcpStream, cap: usize) {
     let mut resp = ApiError::TooManyConnections(cap).into_response();
     // What the router's layers add to every answer (this one never reaches the router).
@@ -234,8 +246,11 @@ async fn refuse_busy_client(mut stream: TcpStream, cap: usize) {
     let _ = tokio::time::timeout(REFUSAL_TIME, async {
         stream.write_all(&answer).await?;
         stream.shutdown().await?;
-        let mut sink = [0u8; 4096];
-        while stream.read(&mut sink).await? > 0 {}
+        tokio::io::copy(
+            &mut (&mut stream).take(REFUSAL_READ),
+            &mut tokio::io::sink(),
+        )
+        .await?;
         Ok::<_, std::io::Error>(())
     })
     .await;

@@ -7,6 +7,13 @@ use sha2::{Digest, Sha256};
 
 use crate::rollout::RolloutSet;
 
+/// The SHA-256 of the file at `path` (lowercase hex): what a stored upload's name must be.
+pub fn file_sha256(path: &std::path::Path) -> io::Result<String> {
+    let mut r = HashingReader::new(std::fs::File::open(path)?);
+    io::copy(&mut r, &mut io::sink())?;
+    Ok(r.finish().0)
+}
+
 /// Reader adapter that feeds every byte read through it into a SHA-256 and counts them.
 pub(crate) struct HashingReader<R> {
     inner: R,

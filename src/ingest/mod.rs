@@ -32,7 +32,7 @@ use std::path::Path;
 use serde::de::DeserializeSeed;
 
 pub(crate) use digest::hex;
-pub use digest::{CONTENT_DIGEST_TAG, content_sha256};
+pub use digest::{CONTENT_DIGEST_TAG, content_sha256, file_sha256};
 pub use error::{IngestError, Location};
 pub use limits::{
     DEFAULT_MAX_DECODED_BYTES, DEFAULT_MAX_EPISODES, DEFAULT_MAX_LINE_BYTES, DEFAULT_MAX_STEPS,

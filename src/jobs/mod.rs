@@ -413,9 +413,11 @@ fn certify_job(
 ) -> Result<Box<Certificate>, CertifyError> {
     let parse_started = Instant::now();
     let read = |sha: &str, what: &str| {
-        let set = ingest::read_path(&store.upload_path(sha))
-            .map_err(|e| CertifyError::Data(format!("stored {what} upload {sha}: {e}")))?;
-        unchanged(set, sha, &format!("stored {what} upload"))
+        stored_upload(
+            &store.upload_path(sha),
+            sha,
+            &format!("stored {what} upload"),
+        )
     };
     let validation = read(&job.validation.sha256, "validation")?;
     let sources = ConfigSources {
@@ -463,9 +465,7 @@ fn certify_job(
         .map(|sha| read(sha, "test"))
         .transpose()?;
     let what = format!("the incumbent certificate {}'s upload", inc.certificate_id);
-    let rollouts = ingest::read_path(&inc.path)
-        .map_err(|e| CertifyError::Data(format!("{what} {}: {e}", inc.sha256)))?;
-    let rollouts = unchanged(rollouts, &inc.sha256, &what)?;
+    let rollouts = stored_upload(&inc.path, &inc.sha256, &what)?;
     let comparison =
         certify::comparison::compare_submission(&validation, test.as_ref(), &sources, &rollouts)?;
     let inputs = Inputs {
@@ -479,18 +479,30 @@ fn certify_job(
     Ok(Box::new(cert))
 }
 
-/// `set`, read from the upload stored under the name `sha` (the SHA-256 of its bytes when
-/// it was accepted, which the job records), if its bytes still hash to that name: an upload
-/// changed on disk since (a bit flip, an edit) is refused, not certified as the job's.
-fn unchanged(set: RolloutSet, sha: &str, what: &str) -> Result<RolloutSet, CertifyError> {
-    if set.source.sha256 == sha {
-        return Ok(set);
+/// The rollouts of `what`, stored at `path` under the name `sha` (the SHA-256 of its bytes
+/// when it was accepted, which the job records), if its bytes still hash to that name. An
+/// upload changed on disk since (a bit flip, an edit, a cut) is refused as such, not
+/// certified as the job's, nor blamed on its sender: where it no longer parses, its hash
+/// says whether the bytes are still those that were accepted.
+fn stored_upload(
+    path: &std::path::Path,
+    sha: &str,
+    what: &str,
+) -> Result<RolloutSet, CertifyError> {
+    let changed = |now: &str| {
+        CertifyError::Data(format!(
+            "{what} {sha} has changed on disk since it was accepted (its bytes now hash to \
+             {now}): sending the same bytes again, in any job, replaces it"
+        ))
+    };
+    match ingest::read_path(path) {
+        Ok(set) if set.source.sha256 == sha => Ok(set),
+        Ok(set) => Err(changed(&set.source.sha256)),
+        Err(e) => Err(match ingest::file_sha256(path) {
+            Ok(now) if now != sha => changed(&now),
+            _ => CertifyError::Data(format!("{what} {sha}: {e}")),
+        }),
     }
-    Err(CertifyError::Data(format!(
-        "{what} {sha} has changed on disk since it was accepted (its bytes now hash to {}): \
-         the job's rollouts are gone; submit them again",
-        set.source.sha256
-    )))
 }
 
 /// The latest progress of each chain of a run. Chains are fitted at once, so the last report

@@ -91,6 +91,21 @@ pub enum StoreError {
         /// sqlx's error.
         source: sqlx::Error,
     },
+    /// A label with a NUL character, which PostgreSQL keeps in no text.
+    #[error(
+        "{0} holds a NUL character (U+0000), which no store keeps (PostgreSQL refuses it in any text); remove it"
+    )]
+    NulInLabel(&'static str),
+    /// A job whose stored row is damaged cannot be retried.
+    #[error(
+        "job {id}'s stored row is corrupt ({what}); it cannot be retried: submit its rollouts again"
+    )]
+    CorruptJob {
+        /// The job.
+        id: String,
+        /// What of its row could not be decoded.
+        what: String,
+    },
     /// A `policy_id` that names no page of its own: empty, `.` or `..`.
     #[error(
         "metadata.policy_id `{0}` cannot name a policy: empty, `.` and `..` are no path \
@@ -196,7 +211,7 @@ pub enum StoreError {
     #[error(
         "{} holds none of the {looked} newest uploads the database records (the newest: \
          {sha256}): is the data directory's volume mounted, and is it this database's? \
-         Nothing was changed; start again once it is",
+         Nothing in the database was changed; start again once it is",
         dir.display()
     )]
     UploadsMissing {
@@ -298,17 +313,33 @@ fn migration_advice(e: &sqlx::migrate::MigrateError) -> String {
     }
 }
 
+/// Whether `e` is SQLite's SQLITE_READONLY (any of its extended codes).
+pub(super) fn is_sqlite_read_only(e: &sqlx::Error) -> bool {
+    sqlite_code(e).is_some_and(|c| c & 0xff == 8)
+}
+
+/// The SQLite result code of `e`, if it is a database error.
+fn sqlite_code(e: &sqlx::Error) -> Option<i64> {
+    e.as_database_error()
+        .and_then(|d| d.code())
+        .and_then(|c| c.parse::<i64>().ok())
+}
+
 /// `e`, met while opening the SQLite file `file`, named with the file and what to do where
 /// its primary result code says why (sqlx's text says only "unable to open database file"
 /// or "disk I/O error", and names no file).
 pub(super) fn sqlite_open_error(file: &std::path::Path, e: sqlx::Error) -> StoreError {
-    let code = e
-        .as_database_error()
-        .and_then(|d| d.code())
-        .and_then(|c| c.parse::<i64>().ok());
-    let why = match code.map(|c| c & 0xff) {
-        Some(8) => "it is read-only to this process, and riskcert writes every job to it",
-        Some(10) => "a disk I/O error: is the disk failing, or was a file beside it removed?",
+    let code = sqlite_code(&e);
+    // SQLITE_IOERR_SHMSIZE: the -shm file beside the database cannot grow, a full disk.
+    const IOERR_SHMSIZE: i64 = 4874;
+    let why = match code.map(|c| if c == IOERR_SHMSIZE { 13 } else { c & 0xff }) {
+        Some(8) => {
+            "it is read-only to this process (its mode, owner or file system), and \
+                    riskcert writes every job to it"
+        }
+        Some(10) => {
+            "a disk I/O error: is the disk full or failing, or was a file beside it removed?"
+        }
         Some(11) => {
             "the database is damaged: restore a backup (deploy/README.md, \"Backups and restores\")"
         }

@@ -579,6 +579,17 @@ impl Store {
     /// [`StoreError::UploadDeleted`] once its upload is gone, [`StoreError::QueueFull`] at
     /// the queue cap (checked in the same transaction).
     pub async fn retry_job(&self, id: &str, key: Option<&str>) -> Result<Submitted> {
+        // A damaged row's request cannot be copied into a job that could run.
+        if let Ok(Job {
+            corrupt: Some(what),
+            ..
+        }) = self.job(id).await
+        {
+            return Err(StoreError::CorruptJob {
+                id: id.to_string(),
+                what,
+            });
+        }
         let now = self.now();
         let new_id = super::new_id();
         let status = on_pool!(&self.pool, |p| {

@@ -33,6 +33,14 @@ pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()>
     if let Some(id @ ("" | "." | "..")) = policy_id {
         return Err(StoreError::UnaddressablePolicy(id.to_string()));
     }
+    for (field, label) in [
+        ("metadata.policy_id", policy_id),
+        ("metadata.env_id", env_id),
+    ] {
+        if label.is_some_and(|l| l.contains('\0')) {
+            return Err(StoreError::NulInLabel(field));
+        }
+    }
     cap(
         "metadata.policy_id",
         policy_id.map_or(0, str::len),

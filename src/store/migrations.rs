@@ -38,6 +38,8 @@ pub(super) async fn sqlite_turn(db: &Path) -> Result<Option<std::fs::File>> {
 /// An exclusive lock on `<db>-migrate.lock` (created 0600 if missing, and left in place:
 /// removing a lock file races the next opener), waiting for it on a blocking thread.
 async fn lock_file(db: &Path) -> Result<std::fs::File> {
+    // One lock per file, however it is named (a symlink, `..`): the file exists by now.
+    let db = std::fs::canonicalize(db).unwrap_or_else(|_| db.to_path_buf());
     let mut name = db.as_os_str().to_owned();
     name.push("-migrate.lock");
     let path = PathBuf::from(name);

@@ -371,5 +371,29 @@ async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx
         .await
         .map_err(|e| error::sqlite_open_error(&file, e))?;
     migrations::sqlite().run(&pool).await?;
+    match writable(&pool).await {
+        Ok(()) => {}
+        Err(e) if error::is_sqlite_read_only(&e) => return Err(error::sqlite_open_error(&file, e)),
+        // A full disk or a busy file now may pass: the store waits for them as it runs.
+        Err(e) => {
+            tracing::warn!(file = %file.display(), error = %e, "the database could not be written at start-up")
+        }
+    }
     Ok(pool)
+}
+
+/// Whether the database can be written: SQLite opens a file it may not write (its mode,
+/// its owner, an immutable flag) read-only without a word, and a migrated one needs no
+/// write to open, so a read-only store started "ready" and answered `500` to every upload.
+/// Setting `user_version` to the value it has writes the header and nothing else.
+async fn writable(pool: &sqlx::SqlitePool) -> std::result::Result<(), sqlx::Error> {
+    let version: i64 = sqlx::query_scalar("PRAGMA user_version")
+        .fetch_one(pool)
+        .await?;
+    sqlx::query(sqlx::AssertSqlSafe(format!(
+        "PRAGMA user_version = {version}"
+    )))
+    .execute(pool)
+    .await?;
+    Ok(())
 }

@@ -358,7 +358,59 @@ pub enum Submitted {
     Replayed(Job),
 }
 
+/// The job of row `r`. A row that cannot be decoded whole (an unknown status, a column of
+/// the wrong type: a damaged or hand-edited database) is still a job, from what of it can
+/// be read, marked [`Job::corrupt`]: one such row must not fail every listing, and a claim
+/// of it fails the job instead of running it. Only a row without a readable id is an error.
 pub(super) fn job_from_row(r: &impl Cols) -> Result<Job> {
+    decode_job(r).or_else(|e| damaged_job(r, &e))
+}
+
+/// What of a damaged row `r` can be read, with `e`, the first thing that could not.
+fn damaged_job(r: &impl Cols, e: &StoreError) -> Result<Job> {
+    fn or_default<T: super::engine::Column + Default>(r: &impl Cols, name: &str) -> T {
+        r.col(name).unwrap_or_default()
+    }
+    let id: String = r.col("id")?;
+    tracing::error!(job = %id, error = %e, "a stored job row cannot be decoded");
+    let status = or_default::<String>(r, "status")
+        .parse()
+        .unwrap_or(JobStatus::Failed);
+    Ok(Job {
+        status,
+        created_at: or_default(r, "created_at"),
+        updated_at: or_default(r, "updated_at"),
+        started_at: or_default(r, "started_at"),
+        finished_at: or_default(r, "finished_at"),
+        attempts: or_default(r, "attempts"),
+        lease_losses: or_default(r, "lease_losses"),
+        releases: or_default(r, "releases"),
+        retry_of: or_default(r, "retry_of"),
+        upload_deleted_at: or_default(r, "upload_deleted_at"),
+        validation: UploadInfo {
+            sha256: or_default(r, "validation_sha256"),
+            bytes: 0,
+            format: or_default(r, "v_format"),
+            episodes: 0,
+            steps: 0,
+        },
+        test_sha256: or_default(r, "test_sha256"),
+        request: JobRequest::default(),
+        request_sha256: or_default(r, "request_sha256"),
+        policy_id: or_default(r, "policy_id"),
+        env_id: or_default(r, "env_id"),
+        lease_owner: or_default(r, "lease_owner"),
+        lease_expires_at: or_default(r, "lease_expires_at"),
+        cancel_requested: or_default::<i64>(r, "cancel_requested") != 0,
+        progress: None,
+        error: or_default(r, "error"),
+        certificate_id: or_default(r, "certificate_id"),
+        corrupt: Some(e.to_string()),
+        id,
+    })
+}
+
+fn decode_job(r: &impl Cols) -> Result<Job> {
     let id: String = r.col("id")?;
     let corrupt_status = |reason: String| StoreError::Corrupt {
         what: format!("job {id}"),

@@ -168,6 +168,16 @@ fn unknown_routes_and_parameters() {
                 "/certificates?env_id=caf%C3%A9+%ff",
                 "`env_id`: its value is not UTF-8",
             ),
+            // A NUL, which PostgreSQL keeps in no text (a 500 there), in a filter or a path.
+            (
+                "/certificates?policy_id=a%00b",
+                "`policy_id`: its value is not UTF-8 without NUL",
+            ),
+            ("/jobs/a%00b", "NUL character (%00)"),
+            (
+                "/certificates/x%00/gate?metric=value_risk.bound&max=1",
+                "NUL character",
+            ),
         ] {
             let (status, _, _, body) = call(&app, uri).await;
             assert_eq!(status, StatusCode::BAD_REQUEST, "{uri}: {body}");

@@ -262,6 +262,15 @@ fn oversized_metadata_is_422() {
             serde_json::json!({"policy_id": ""}),
             "metadata.policy_id ``",
         ),
+        // PostgreSQL keeps a NUL in no text: it was a 500 there.
+        (
+            serde_json::json!({"policy_id": ".\u{0}."}),
+            "metadata.policy_id holds a NUL",
+        ),
+        (
+            serde_json::json!({"env_id": "Ant\u{0}"}),
+            "metadata.env_id holds a NUL",
+        ),
     ] {
         let mut body = serde_json::to_vec(&serde_json::json!({ "metadata": meta })).unwrap();
         body.push(b'\n');
@@ -515,6 +524,10 @@ fn a_corrupt_row_is_named_not_fatal_to_the_listing() {
     let srv = Server::start(&dir, &[]);
     let a = crate::support::server::submit(&srv.url, TINY, 1);
     let b = crate::support::server::submit(&srv.url, TINY, 2);
+    let c = crate::support::server::submit(&srv.url, TINY, 3);
+    let d = crate::support::server::submit(&srv.url, TINY, 4);
+    wait_terminal(&srv.url, &c, Duration::from_secs(60));
+    wait_terminal(&srv.url, &d, Duration::from_secs(60));
     let cert_b = wait_terminal(&srv.url, &b, Duration::from_secs(60))["certificate_id"]
         .as_str()
         .unwrap()
@@ -529,10 +542,21 @@ fn a_corrupt_row_is_named_not_fatal_to_the_listing() {
         &dir,
         &format!("UPDATE certificates SET body = 'not json {{' WHERE id = '{cert_b}'"),
     );
+    // A status no state has (past the CHECK constraint), a time that is no number.
+    load_sql(
+        &dir,
+        &format!(
+            "PRAGMA ignore_check_constraints = ON; UPDATE jobs SET status = 'bogus' WHERE id = '{c}'"
+        ),
+    );
+    load_sql(
+        &dir,
+        &format!("UPDATE jobs SET created_at = 'yesterday' WHERE id = '{d}'"),
+    );
     let srv = Server::start(&dir, &[]);
     let listed = get_json(&srv.url, "/jobs", 200);
     let items = listed["items"].as_array().unwrap();
-    assert_eq!(items.len(), 2, "{listed}");
+    assert_eq!(items.len(), 4, "{listed}");
     let damaged = items.iter().find(|j| j["id"] == a.as_str()).unwrap();
     let one = get_json(&srv.url, &format!("/jobs/{a}"), 200);
     for job in [damaged, &one] {
@@ -544,6 +568,23 @@ fn a_corrupt_row_is_named_not_fatal_to_the_listing() {
         assert!(job["request"].is_null(), "{job}");
         assert_eq!(job["status"], "succeeded", "{job}");
     }
+    for (id, what) in [(&c, "status"), (&d, "created_at")] {
+        let job = get_json(&srv.url, &format!("/jobs/{id}"), 200);
+        let error = job["error"].as_str().unwrap_or_default();
+        assert!(error.contains("corrupt") && error.contains(what), "{job}");
+        assert!(
+            items.iter().any(|j| j["id"] == id.as_str()),
+            "{id} not listed"
+        );
+    }
+    // A damaged job's request cannot be retried.
+    let retry = http(&srv.url, "POST", &format!("/jobs/{a}/retry"), &[], b"");
+    assert_eq!(
+        retry.status,
+        409,
+        "{}",
+        String::from_utf8_lossy(&retry.body)
+    );
     let cert = http(
         &srv.url,
         "GET",

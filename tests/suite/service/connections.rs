@@ -139,3 +139,44 @@ fn a_client_holding_its_share_is_refused_and_others_are_served() {
         "a held connection was answered or closed"
     );
 }
+
+/// Refusals hold no served slot: with `--max-connections 4` and two slots held by one
+/// client's stalled connections, twenty more connections from that client, refused and
+/// never read nor closed, leave another client served at once. Each refusal used to keep a
+/// slot for two seconds, so the other client waited behind all twenty (about 20 s).
+#[test]
+fn refused_connections_take_no_served_slot() {
+    let dir = temp_dir("per-client-flood");
+    let srv = Server::start(
+        &dir,
+        &[
+            "--max-connections",
+            "4",
+            "--max-connections-per-client",
+            "2",
+            "--header-timeout",
+            "60s",
+        ],
+    );
+    let _held: Vec<TcpStream> = (0..2)
+        .map(|_| stalled_from("127.0.0.1", &srv.url))
+        .collect();
+    let until = Instant::now() + Duration::from_secs(20);
+    while metric(&srv.url, "riskcert_http_connections") < 3 {
+        assert!(
+            Instant::now() < until,
+            "the two connections were never counted"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _flood: Vec<TcpStream> = (0..20)
+        .map(|_| stalled_from("127.0.0.1", &srv.url))
+        .collect();
+    let t = Instant::now();
+    assert_eq!(get_from("127.0.0.2", &srv.url, "/livez").status, 200);
+    assert!(
+        t.elapsed() < Duration::from_secs(5),
+        "another client waited {:?} behind refused connections",
+        t.elapsed()
+    );
+}

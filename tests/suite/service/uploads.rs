@@ -237,6 +237,11 @@ fn an_upload_changed_after_its_202_fails_its_job() {
     let dir = temp_dir("changed-upload");
     let api = Server::start(&dir, &["--workers", "0"]);
     let id = submit(&api.url, TINY, 3);
+    let cut = submit(&api.url, TINY, 4);
+    let cut_sha = get_json(&api.url, &format!("/jobs/{cut}"), 200)["input"]["sha256"]
+        .as_str()
+        .unwrap()
+        .to_string();
     let sha = get_json(&api.url, &format!("/jobs/{id}"), 200)["input"]["sha256"]
         .as_str()
         .unwrap()
@@ -253,6 +258,10 @@ fn an_upload_changed_after_its_202_fails_its_job() {
     let digit = bytes[at + 2];
     bytes[at + 2] = if digit == b'9' { b'8' } else { digit + 1 };
     std::fs::write(&path, &bytes).unwrap();
+    // Another cut in half: no longer parses, and its error must not blame the sender.
+    let cut_path = dir.join("uploads").join(&cut_sha);
+    let whole = std::fs::read(&cut_path).unwrap();
+    std::fs::write(&cut_path, &whole[..whole.len() / 2]).unwrap();
 
     let srv = Server::start(&dir, &[]);
     let job = wait_terminal(&srv.url, &id, Duration::from_secs(120));
@@ -263,6 +272,13 @@ fn an_upload_changed_after_its_202_fails_its_job() {
         "the error names neither the upload nor the change: {error}"
     );
     assert!(job["certificate_id"].is_null(), "{job}");
+    let job = wait_terminal(&srv.url, &cut, Duration::from_secs(120));
+    let error = job["error"].as_str().unwrap_or_default();
+    assert_eq!(job["status"], "failed", "{job}");
+    assert!(
+        error.contains(&cut_sha) && error.contains("changed on disk"),
+        "{error}"
+    );
     let listed = get_json(&srv.url, "/certificates", 200);
     assert_eq!(
         listed["items"].as_array().map(Vec::len),

@@ -120,3 +120,35 @@ fn an_unopenable_sqlite_file_is_named_with_what_to_do() {
         );
     }
 }
+
+/// A migrated SQLite file this process may not write (here made immutable) is refused at
+/// open, named as read-only: SQLite opened it read-only without a word, and the store
+/// started, said it was ready and answered `500` to every upload. Skips, saying why,
+/// where `chattr` cannot set the flag (not root, or a file system without it).
+#[test]
+fn a_read_only_sqlite_file_is_refused_at_open() {
+    let dir = temp_dir("read-only-db");
+    rt().block_on(async { Store::open(&dir, None).await.unwrap().close().await });
+    let db = dir.join("riskcert.db");
+    let chattr = |flag: &str| {
+        std::process::Command::new("chattr")
+            .arg(flag)
+            .arg(&db)
+            .output()
+            .is_ok_and(|o| o.status.success())
+    };
+    if !chattr("+i") {
+        eprintln!("SKIP: chattr +i failed (needs root and a file system with the flag)");
+        return;
+    }
+    let opened = rt().block_on(Store::open(&dir, None));
+    chattr("-i");
+    let Err(e) = opened else {
+        panic!("a read-only database was opened");
+    };
+    let text = e.to_string();
+    assert!(
+        text.contains("riskcert.db") && text.contains("read-only"),
+        "{text}"
+    );
+}
