@@ -372,7 +372,16 @@ fn damaged_job(r: &impl Cols, e: &StoreError) -> Result<Job> {
         r.col(name).unwrap_or_default()
     }
     let id: String = r.col("id")?;
-    tracing::error!(job = %id, error = %e, "a stored job row cannot be decoded");
+    // Once per row and process: a listing shows it every time it is read (the dashboard
+    // reads every 2 s).
+    static LOGGED: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+    if let Ok(mut logged) = LOGGED.lock()
+        && !logged.contains(&id)
+        && logged.len() < 1_000
+    {
+        logged.push(id.clone());
+        tracing::error!(job = %id, error = %e, "a stored job row cannot be decoded");
+    }
     let status = or_default::<String>(r, "status")
         .parse()
         .unwrap_or(JobStatus::Failed);
