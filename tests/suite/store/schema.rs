@@ -38,6 +38,31 @@ fn stores_opened_at_once_on_a_new_sqlite_file_all_open() {
     }
 }
 
+/// Openers that name one new database by two paths (the file and a symlink to it) take
+/// turns too: the lock is the file's, not the name's. With the lock on the name as given,
+/// the re-probe saw 11 failed starts in 10 rounds of four.
+#[test]
+fn openers_naming_one_database_through_a_symlink_take_turns() {
+    for round in 0..6 {
+        let dir = temp_dir(&format!("migrate-link-{round}"));
+        let real = dir.join("real.db");
+        let link = dir.join("link.db");
+        std::fs::File::create(&real).unwrap();
+        std::os::unix::fs::symlink(&real, &link).unwrap();
+        rt().block_on(async {
+            let opens = (0..4).map(|i| {
+                let data = dir.join(format!("data-{i}"));
+                std::fs::create_dir_all(&data).unwrap();
+                let url = format!("sqlite://{}", [&real, &link][i % 2].display());
+                tokio::spawn(async move { Store::open(&data, Some(&url)).await })
+            });
+            for s in futures_join(opens).await {
+                s.close().await;
+            }
+        });
+    }
+}
+
 /// Await every open; each must have succeeded.
 async fn futures_join(
     opens: impl Iterator<Item = tokio::task::JoinHandle<riskcert::store::Result<Store>>>,
