@@ -437,7 +437,7 @@ fn job_error(job: &Job) -> Option<String> {
         corrupt,
     ) {
         // Failed at its claim for that reason: said once.
-        (Some(e), Some(_)) if e.starts_with("corrupt row:") => Some(e),
+        (Some(e), Some(_)) if e.starts_with(crate::store::CORRUPT_ROW) => Some(e),
         (Some(e), Some(c)) => Some(format!("{e}; {c}")),
         (e, c) => e.or(c),
     }

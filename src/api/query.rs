@@ -73,7 +73,8 @@ pub(super) async fn no_nul_in_path(
     next: axum::middleware::Next,
 ) -> axum::response::Response {
     use axum::response::IntoResponse;
-    if percent_decoded(req.uri().path()).contains(&0) {
+    // `%00` is the only way a NUL reaches a path (a URI holds no raw one), in any case.
+    if req.uri().path().contains("%00") {
         return ApiError::BadRequest(
             "the address holds a NUL character (%00) once percent-decoded; no id or name does"
                 .into(),

@@ -18,6 +18,9 @@ use super::{
     CertificateRecord, Job, JobStatus, NewJob, Page, Result, Store, StoreError, Submitted, rfc3339,
 };
 
+/// How the error of a job failed at its claim for a row that cannot be decoded begins.
+pub const CORRUPT_ROW: &str = "corrupt row:";
+
 macro_rules! job_select {
     ($tail:literal) => {
         concat!(
@@ -362,7 +365,8 @@ impl Store {
         Ok(None)
     }
 
-    /// Read a job just claimed; a row that cannot be decoded is failed at once.
+    /// Read a job just claimed; a row that cannot be decoded is failed at once, its error
+    /// beginning with [`CORRUPT_ROW`].
     async fn claimed(&self, id: &str, owner: &str) -> Result<Option<Job>> {
         let e = match self.job(id).await {
             Ok(Job {
@@ -377,7 +381,7 @@ impl Store {
             Err(e) => return Err(e),
         };
         tracing::error!(job = %id, error = %e, "claimed job cannot be decoded; failing it");
-        let why = format!("corrupt row: {e}; the job cannot be run (submit it again)");
+        let why = format!("{CORRUPT_ROW} {e}; the job cannot be run (submit it again)");
         self.finish(id, owner, JobStatus::Failed, Some(&why))
             .await?;
         Ok(None)

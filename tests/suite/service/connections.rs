@@ -44,6 +44,21 @@ fn stalled_from(source: &str, url: &str) -> TcpStream {
     s
 }
 
+/// `n` connections from 127.0.0.1 stalled in their headers, returned once the server counts
+/// them (and the scrape that asks), so that the next connection meets them.
+fn held_from_127_0_0_1(url: &str, n: u64) -> Vec<TcpStream> {
+    let held: Vec<TcpStream> = (0..n).map(|_| stalled_from("127.0.0.1", url)).collect();
+    let until = Instant::now() + Duration::from_secs(20);
+    while metric(url, "riskcert_http_connections") < n + 1 {
+        assert!(
+            Instant::now() < until,
+            "the {n} connections were never counted"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    held
+}
+
 /// The value of the metric line `name` (no labels) in a scrape from 127.0.0.2.
 fn metric(url: &str, name: &str) -> u64 {
     let a = get_from("127.0.0.2", url, "/metrics");
@@ -73,18 +88,7 @@ fn a_client_holding_its_share_is_refused_and_others_are_served() {
             "60s",
         ],
     );
-    let mut held: Vec<TcpStream> = (0..3)
-        .map(|_| stalled_from("127.0.0.1", &srv.url))
-        .collect();
-    // The server counts the three (and the scrape) before the fourth comes.
-    let until = Instant::now() + Duration::from_secs(20);
-    while metric(&srv.url, "riskcert_http_connections") < 4 {
-        assert!(
-            Instant::now() < until,
-            "the three connections were never counted"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut held = held_from_127_0_0_1(&srv.url, 3);
 
     let t = Instant::now();
     let refused = get_from("127.0.0.1", &srv.url, "/livez");
@@ -158,17 +162,7 @@ fn refused_connections_take_no_served_slot() {
             "60s",
         ],
     );
-    let _held: Vec<TcpStream> = (0..2)
-        .map(|_| stalled_from("127.0.0.1", &srv.url))
-        .collect();
-    let until = Instant::now() + Duration::from_secs(20);
-    while metric(&srv.url, "riskcert_http_connections") < 3 {
-        assert!(
-            Instant::now() < until,
-            "the two connections were never counted"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let _held = held_from_127_0_0_1(&srv.url, 2);
     let _flood: Vec<TcpStream> = (0..20)
         .map(|_| stalled_from("127.0.0.1", &srv.url))
         .collect();
