@@ -86,6 +86,20 @@ pub const MAX_WORKERS: usize = 1024;
 /// Create the private data directory (and the SQLite file when it is the store) and open
 /// the store at `database_url` (default: SQLite in `data_dir`).
 pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<Store, String> {
+    open_store_as(data_dir, database_url, false).await
+}
+
+/// [`open_store`] for `riskcert migrate-store`'s target, a new database beside the source's
+/// uploads ([`Store::open_copy_target`]).
+pub async fn open_copy_target(data_dir: &Path, database_url: &str) -> Result<Store, String> {
+    open_store_as(data_dir, Some(database_url), true).await
+}
+
+async fn open_store_as(
+    data_dir: &Path,
+    database_url: Option<&str>,
+    copy_target: bool,
+) -> Result<Store, String> {
     private_dirs(data_dir)?;
     // Name what failed to open: the database the URL names (its password redacted), or the
     // data directory's own SQLite file.
@@ -93,9 +107,11 @@ pub async fn open_store(data_dir: &Path, database_url: Option<&str>) -> Result<S
         Some(url) => format!("the database {}", without_password(url)),
         None => format!("the store in {}", data_dir.display()),
     };
-    Store::open(data_dir, database_url)
-        .await
-        .map_err(|e| format!("cannot open {place}: {e}"))
+    let opened = match (copy_target, database_url) {
+        (true, Some(url)) => Store::open_copy_target(data_dir, url).await,
+        _ => Store::open(data_dir, database_url).await,
+    };
+    opened.map_err(|e| format!("cannot open {place}: {e}"))
 }
 
 /// `url` with its passwords replaced by `***`, in the user info and in the value of every

@@ -51,7 +51,7 @@ pub fn run(args: &MigrateArgs) -> Result<(), CliError> {
         let from = app::open_store(&args.data_dir, Some(&args.from))
             .await
             .map_err(|e| CliError::input(format!("--from: {e}")))?;
-        let to = match app::open_store(&args.data_dir, Some(&args.to)).await {
+        let to = match app::open_copy_target(&args.data_dir, &args.to).await {
             Ok(to) => to,
             Err(e) => {
                 from.close().await;

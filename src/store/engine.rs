@@ -264,7 +264,11 @@ fn check_postgres_parameters(url: &str) -> Result<()> {
 
 /// Connect to PostgreSQL at `url` and apply its migrations (sqlx serializes concurrent
 /// migrators with an advisory lock, so several processes may start at once).
-pub(super) async fn connect_postgres(url: &str) -> Result<PgPool> {
+pub(super) async fn connect_postgres(
+    url: &str,
+    data_dir: &std::path::Path,
+    beside: super::Beside,
+) -> Result<PgPool> {
     check_postgres_parameters(url)?;
     let pool = match PgPoolOptions::new()
         .max_connections(8)
@@ -289,6 +293,11 @@ pub(super) async fn connect_postgres(url: &str) -> Result<PgPool> {
         }
         Err(e) => return Err(e.into()),
     };
+    let has_schema = super::migrations::postgres_has_schema(&pool).await?;
+    if let Err(e) = beside.check(has_schema, data_dir) {
+        pool.close().await;
+        return Err(e);
+    }
     super::migrations::postgres().run(&pool).await?;
     Ok(pool)
 }

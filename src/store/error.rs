@@ -222,6 +222,24 @@ pub enum StoreError {
         /// The newest of them.
         sha256: String,
     },
+    /// A database without riskcert's schema beside a data directory holding an earlier
+    /// store's uploads: the database was lost or replaced.
+    #[error(
+        "the database holds no riskcert store (it is new, empty or replaced), but {} holds \
+         {}{files} stored upload(s) of an earlier store: starting would begin a new, empty \
+         store and forget their jobs and certificates. Restore the database from its backup \
+         (deploy/README.md, \"Backups and restores\"), or give this database a data \
+         directory of its own; to start over on purpose, move that directory's uploads/ away \
+         first. Nothing was migrated",
+        dir.display(),
+        if *files >= super::migrations::REPLACED_COUNTED { "at least " } else { "" }
+    )]
+    ReplacedDatabase {
+        /// `<data-dir>/uploads`.
+        dir: PathBuf,
+        /// How many stored uploads it holds (counted up to a limit).
+        files: usize,
+    },
     /// `riskcert migrate-store` from a store that processes are still using.
     #[error(
         "the source store has {count} running job(s) with live leases (first: {first}): stop \

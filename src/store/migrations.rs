@@ -98,3 +98,55 @@ pub(super) fn postgres() -> Migrator {
         ),
     ])
 }
+
+/// Whether riskcert's schema is in the SQLite database (any migration applied), asked before
+/// migrating: a new, emptied (0-byte) or replaced file has none.
+pub(super) async fn sqlite_has_schema(pool: &sqlx::SqlitePool) -> Result<bool> {
+    let tables: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM sqlite_master WHERE type = 'table' AND name = '_sqlx_migrations'",
+    )
+    .fetch_one(pool)
+    .await?;
+    Ok(tables > 0)
+}
+
+/// Whether riskcert's schema is in the PostgreSQL database (in the schema the connection
+/// uses), asked before migrating.
+pub(super) async fn postgres_has_schema(pool: &sqlx::PgPool) -> Result<bool> {
+    let present: bool = sqlx::query_scalar("SELECT to_regclass('_sqlx_migrations') IS NOT NULL")
+        .fetch_one(pool)
+        .await?;
+    Ok(present)
+}
+
+/// Refuse a database without riskcert's schema beside a data directory that holds stored
+/// uploads: an earlier store's uploads with no database to name their jobs and certificates
+/// mean the database was lost or replaced (a 0-byte `riskcert.db`, a deleted file, a new
+/// PostgreSQL database), and migrating it would start a new, empty store over them. Nothing
+/// is migrated, so the refusal stands until the database is restored or the directory
+/// changed. A crash between an upload's rename and its row leaves a file beside a migrated
+/// database, which this does not refuse.
+pub(super) fn refuse_replaced_database(data_dir: &Path) -> Result<()> {
+    let dir = data_dir.join("uploads");
+    let stored = std::fs::read_dir(&dir)
+        .map(|entries| {
+            entries
+                .flatten()
+                .filter(|e| is_upload_name(&e.file_name().to_string_lossy()))
+                .take(REPLACED_COUNTED)
+                .count()
+        })
+        .unwrap_or(0);
+    match stored {
+        0 => Ok(()),
+        files => Err(StoreError::ReplacedDatabase { dir, files }),
+    }
+}
+
+/// How many stored uploads [`refuse_replaced_database`] counts at most (for its message).
+pub(super) const REPLACED_COUNTED: usize = 10_000;
+
+/// Whether a file name is a stored upload's: its SHA-256 in lowercase hex.
+fn is_upload_name(name: &str) -> bool {
+    name.len() == 64 && name.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f'))
+}

@@ -87,8 +87,19 @@ impl Store {
     /// Open (creating if needed) the database at `database_url` (`sqlite://…` or
     /// `postgres://…`; default `sqlite://<data_dir>/riskcert.db`) and the upload directories
     /// under `data_dir`, and apply the migrations. On PostgreSQL, a task on the current tokio
-    /// runtime listens for new jobs (see [`Store::job_queued`]).
+    /// runtime listens for new jobs (see [`Store::job_queued`]). A database without
+    /// riskcert's schema beside stored uploads is refused ([`StoreError::ReplacedDatabase`]).
     pub async fn open(data_dir: &Path, database_url: Option<&str>) -> Result<Store> {
+        Store::open_as(data_dir, database_url, Beside::Deployment).await
+    }
+
+    /// Open the database `riskcert migrate-store` copies into: like [`Store::open`], but a
+    /// new database beside the source's uploads is what it expects.
+    pub async fn open_copy_target(data_dir: &Path, database_url: &str) -> Result<Store> {
+        Store::open_as(data_dir, Some(database_url), Beside::CopySource).await
+    }
+
+    async fn open_as(data_dir: &Path, database_url: Option<&str>, beside: Beside) -> Result<Store> {
         for sub in ["uploads", "tmp"] {
             let p = data_dir.join(sub);
             std::fs::create_dir_all(&p).map_err(|source| StoreError::Io {
@@ -100,13 +111,13 @@ impl Store {
         let job_queued = Arc::new(Notify::new());
         let (pool, listener) = match (EngineKind::of_url(database_url)?, database_url) {
             (EngineKind::Postgres, Some(url)) => {
-                let pool = engine::connect_postgres(url).await?;
+                let pool = engine::connect_postgres(url, data_dir, beside).await?;
                 let task =
                     tokio::spawn(engine::listen_for_jobs(url.to_string(), job_queued.clone()));
                 (DbPool::Postgres(pool), Some(task))
             }
             _ => (
-                DbPool::Sqlite(open_sqlite(data_dir, database_url).await?),
+                DbPool::Sqlite(open_sqlite(data_dir, database_url, beside).await?),
                 None,
             ),
         };
@@ -341,9 +352,33 @@ pub fn sqlite_file(url: &str) -> Option<PathBuf> {
     }
 }
 
+/// What a store is opened beside: what a database without riskcert's schema may mean.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Beside {
+    /// A deployment's data directory: stored uploads there mean a lost database.
+    Deployment,
+    /// `riskcert migrate-store`'s source: the uploads are the source's.
+    CopySource,
+}
+
+impl Beside {
+    /// Refuse to migrate a database without the schema (`has_schema` false) beside stored
+    /// uploads, unless they are a copy source's.
+    fn check(self, has_schema: bool, data_dir: &Path) -> Result<()> {
+        match (self, has_schema) {
+            (Beside::Deployment, false) => migrations::refuse_replaced_database(data_dir),
+            _ => Ok(()),
+        }
+    }
+}
+
 /// Open the SQLite database (WAL, `synchronous=FULL`, foreign keys, a bounded WAL) and
 /// apply its migrations.
-async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx::SqlitePool> {
+async fn open_sqlite(
+    data_dir: &Path,
+    database_url: Option<&str>,
+    beside: Beside,
+) -> Result<sqlx::SqlitePool> {
     let options = match database_url {
         Some(url) => {
             let url = lower_sqlite_scheme(url);
@@ -370,6 +405,10 @@ async fn open_sqlite(data_dir: &Path, database_url: Option<&str>) -> Result<sqlx
         .connect_with(options)
         .await
         .map_err(|e| error::sqlite_open_error(&file, e))?;
+    if let Err(e) = beside.check(migrations::sqlite_has_schema(&pool).await?, data_dir) {
+        pool.close().await;
+        return Err(e);
+    }
     migrations::sqlite().run(&pool).await?;
     match writable(&pool).await {
         Ok(()) => {}

@@ -328,3 +328,61 @@ on_both_engines! {
         });
     }
 }
+
+/// A database in place of the store's own: for SQLite the file emptied to 0 bytes (or
+/// deleted), for PostgreSQL a new database.
+fn replaced_database(dir: &std::path::Path, emptied: bool) -> Option<String> {
+    match engine_url() {
+        Some(_) => crate::support::pg::database(),
+        None => {
+            for suffix in ["-wal", "-shm"] {
+                let _ = std::fs::remove_file(dir.join(format!("riskcert.db{suffix}")));
+            }
+            let db = dir.join("riskcert.db");
+            match emptied {
+                true => std::fs::File::create(&db).map(drop).unwrap(),
+                false => std::fs::remove_file(&db).unwrap(),
+            }
+            None
+        }
+    }
+}
+
+on_both_engines! {
+    /// A database without riskcert's schema beside stored uploads (a 0-byte or deleted
+    /// `riskcert.db`, a new PostgreSQL database) is refused, saying what to do, and stays
+    /// refused (nothing is migrated); `migrate-store`'s target, which is such a database by
+    /// design, opens; so does the new database once the uploads are moved away.
+    fn a_new_database_beside_stored_uploads_is_refused() {
+        rt().block_on(async {
+            let (store, _) = store_with_upload("replaced-db", b"first bytes").await;
+            let dir = store.data_dir().to_path_buf();
+            store.close().await;
+            for emptied in [true, false] {
+                let url = replaced_database(&dir, emptied);
+                for attempt in 0..2 {
+                    let Err(e) = Store::open(&dir, url.as_deref()).await else {
+                        panic!("a new database beside stored uploads was opened ({attempt})");
+                    };
+                    let text = e.to_string();
+                    assert!(
+                        matches!(e, StoreError::ReplacedDatabase { files: 1, .. })
+                            && text.contains("1 stored upload")
+                            && text.contains("Restore the database"),
+                        "{text}"
+                    );
+                }
+                if emptied {
+                    let sqlite = format!("sqlite://{}", dir.join("riskcert.db").display());
+                    let target = url.clone().unwrap_or(sqlite);
+                    let target = Store::open_copy_target(&dir, &target).await.unwrap();
+                    target.close().await;
+                }
+            }
+            let url = replaced_database(&dir, true);
+            std::fs::rename(dir.join("uploads"), dir.join("uploads.moved")).unwrap();
+            let fresh = Store::open(&dir, url.as_deref()).await.unwrap();
+            fresh.close().await;
+        });
+    }
+}
