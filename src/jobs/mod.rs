@@ -16,10 +16,12 @@
 //! 5. a run longer than `job_timeout` is stopped and failed.
 //!
 //! A job is given up after `max_attempts` runs that ended without an outcome (lease
-//! expiries: the process died, e.g. killed for memory), never because of graceful releases.
+//! expiries: the process died, e.g. killed for memory), never because of graceful releases,
+//! nor for a lease that expired while the store failed (`outage`).
 
 mod counters;
 pub mod incumbent;
+mod outage;
 mod outcome;
 mod retry;
 
@@ -112,6 +114,8 @@ struct Shared {
     wake: Notify,
     /// Stop flags of the fits running in this process, by job id.
     running: Mutex<HashMap<String, Arc<AtomicU8>>>,
+    /// The last store outage this process saw.
+    outages: outage::Outages,
 }
 
 /// A cheap handle for the API: wake workers, cancel a local fit at once.
@@ -154,6 +158,7 @@ impl Pool {
             metrics,
             wake: Notify::new(),
             running: Mutex::new(HashMap::new()),
+            outages: outage::Outages::default(),
         });
         let workers = (0..shared.config.workers)
             .map(|n| {
@@ -209,9 +214,16 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
             p = shared.fits.clone().acquire_owned() => match p { Ok(p) => p, Err(_) => return },
             _ = shutdown.changed() => return,
         };
-        let claim = shared.store.claim_job(&owner, shared.config.lease).await;
-        if claim.is_ok() {
-            failed_claims = 0;
+        // A lease that expired while this process saw the store fail is not held against
+        // its job: the run it took over may have ended for want of the store.
+        let window = outage::window(shared.config.lease, MAX_CLAIM_BACKOFF);
+        let after_outage = shared.outages.seen_within(window);
+        let claim = (shared.store)
+            .claim_job(&owner, shared.config.lease, after_outage)
+            .await;
+        match &claim {
+            Ok(_) => failed_claims = 0,
+            Err(e) => shared.outages.note(e),
         }
         match claim {
             Ok(Some(Claim { job, taken_over })) => {
@@ -260,7 +272,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
     };
     if job.lease_losses >= shared.config.max_attempts {
         let why = format!(
-            "gave up after {} runs that ended without an outcome: each time its lease expired (the server process running it died, e.g. killed for memory, or lost the database); {} graceful release(s) at shutdown were not counted; see the server log",
+            "gave up after {} runs that ended without an outcome: each time its lease expired (the server process running it died, e.g. killed for memory, or stalled); {} graceful release(s) at shutdown and the runs cut short by a store outage were not counted; see the server log",
             job.lease_losses, job.releases
         );
         let held_until = started + shared.config.lease;
@@ -290,6 +302,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
         Ok(true) => {}
         Ok(false) => tracing::warn!(job = %id, owner, "outcome not written: lease no longer held"),
         Err(e) => {
+            shared.outages.note(&e);
             shared.metrics.lifecycle.add(Event::WriteFailed, 1);
             tracing::error!(job = %id, error = %e, "cannot write the job's outcome; its lease will expire and another worker will run it")
         }
@@ -382,7 +395,10 @@ async fn supervise(
                             shared.metrics.lifecycle.add(Event::LeaseLost, 1);
                         }
                     }
-                    Err(e) => tracing::error!(job = %id, error = %e, "heartbeat failed"),
+                    Err(e) => {
+                        shared.outages.note(&e);
+                        tracing::error!(job = %id, error = %e, "heartbeat failed");
+                    }
                 }
             }
             _ = sleep_until(deadline), if stop.load(Ordering::SeqCst) == GO => raise(STOP_TIMEOUT),

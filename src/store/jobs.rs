@@ -4,7 +4,8 @@
 //!
 //! Attempts: `attempts` counts every claim; `lease_losses` counts the runs that ended
 //! without an outcome (another worker found the lease expired), `releases` the runs handed
-//! back at a graceful shutdown. Only lease losses count towards giving up on a job.
+//! back at a graceful shutdown. Only lease losses count towards giving up on a job, and a
+//! take-over by a claimer that saw the store fail meanwhile adds none (`claim_job`).
 
 use std::time::{Duration, Instant};
 
@@ -287,17 +288,28 @@ impl Store {
     /// fails (a full disk) is only reported to a reader that steps it to the end; a reader
     /// that stops at the row would hold a claim or lease the database never recorded.
     pub async fn claim(&self, owner: &str, lease: Duration) -> Result<Option<Job>> {
-        Ok(self.claim_job(owner, lease).await?.map(|c| c.job))
+        Ok(self.claim_job(owner, lease, false).await?.map(|c| c.job))
     }
 
     /// [`Store::claim`], saying whether the job was taken over from a run whose lease had
-    /// expired without an outcome (its `lease_losses` grew by one in the claim).
-    pub async fn claim_job(&self, owner: &str, lease: Duration) -> Result<Option<Claim>> {
+    /// expired without an outcome. That run counts as a lease loss (its `lease_losses` grows
+    /// by one in the claim) unless `after_outage`: the claimer saw the store fail while the
+    /// lease ran out, so the run may have ended for want of the store, not by the job's doing.
+    pub async fn claim_job(
+        &self,
+        owner: &str,
+        lease: Duration,
+        after_outage: bool,
+    ) -> Result<Option<Claim>> {
         let now = self.now();
         let lease_ms = millis(lease);
+        let loss = Loss(i64::from(!after_outage));
         let claimed = match &self.pool {
-            DbPool::Postgres(p) => claim_postgres(p, owner, lease_ms, now).await?,
-            DbPool::Sqlite(p) => match self.take_over_expired(p, owner, lease_ms, now).await? {
+            DbPool::Postgres(p) => claim_postgres(p, owner, lease_ms, now, loss).await?,
+            DbPool::Sqlite(p) => match self
+                .take_over_expired(p, owner, lease_ms, now, loss)
+                .await?
+            {
                 Some(id) => Some((id, true)),
                 None => claim_queued_sqlite(p, owner, lease_ms, now)
                     .await?
@@ -322,6 +334,7 @@ impl Store {
         owner: &str,
         lease_ms: i64,
         now: i64,
+        loss: Loss,
     ) -> Result<Option<String>> {
         let running: Vec<Sighting> = sqlx::query(
             "SELECT id, lease_seq, COALESCE(lease_ms, 30000) AS lease_ms FROM jobs WHERE status = 'running' \
@@ -346,7 +359,7 @@ impl Store {
         for s in expired {
             let taken = sqlx::query(
                 "UPDATE jobs SET lease_owner = $1, lease_expires_at = $2, lease_ms = $3, lease_seq = lease_seq + 1, \
-                 attempts = attempts + 1, lease_losses = lease_losses + 1, updated_at = $4, progress = NULL \
+                 attempts = attempts + 1, lease_losses = lease_losses + $7, updated_at = $4, progress = NULL \
                  WHERE id = $5 AND status = 'running' AND lease_seq = $6 RETURNING id",
             )
             .bind(owner)
@@ -355,10 +368,11 @@ impl Store {
             .bind(now)
             .bind(&s.id)
             .bind(s.seq)
+            .bind(loss.0)
             .fetch_all(pool)
             .await?;
             if !taken.is_empty() {
-                tracing::warn!(job = %s.id, owner, "lease expired without an outcome; job taken over");
+                loss.log(&s.id, owner);
                 return Ok(Some(s.id));
             }
         }
@@ -667,6 +681,23 @@ impl Store {
     }
 }
 
+/// What a take-over adds to the job's `lease_losses`: 1, or 0 after a store outage.
+#[derive(Debug, Clone, Copy)]
+struct Loss(i64);
+
+impl Loss {
+    fn log(self, id: &str, owner: &str) {
+        match self.0 {
+            0 => {
+                tracing::warn!(job = %id, owner, "lease expired without an outcome during a store outage; job taken over (not counted towards giving up)")
+            }
+            _ => {
+                tracing::warn!(job = %id, owner, "lease expired without an outcome; job taken over")
+            }
+        }
+    }
+}
+
 /// A job claimed by [`Store::claim_job`].
 #[derive(Debug, Clone)]
 pub struct Claim {
@@ -684,6 +715,7 @@ async fn claim_postgres(
     owner: &str,
     lease_ms: i64,
     now: i64,
+    loss: Loss,
 ) -> Result<Option<(String, bool)>> {
     let row = sqlx::query(concat!(
         "WITH c AS (SELECT id, status AS was FROM jobs WHERE status = 'queued' ",
@@ -694,13 +726,14 @@ async fn claim_postgres(
         "lease_expires_at = ",
         pg_now!(),
         " + $2, lease_seq = j.lease_seq + 1, attempts = j.attempts + 1, ",
-        "lease_losses = j.lease_losses + CASE WHEN c.was = 'running' THEN 1 ELSE 0 END, ",
+        "lease_losses = j.lease_losses + CASE WHEN c.was = 'running' THEN $4 ELSE 0 END, ",
         "started_at = COALESCE(j.started_at, $3), updated_at = $3, progress = NULL ",
         "FROM c WHERE j.id = c.id RETURNING j.id, c.was"
     ))
     .bind(owner)
     .bind(lease_ms)
     .bind(now)
+    .bind(loss.0)
     .fetch_all(p)
     .await?;
     let Some(r) = row.first() else {
@@ -709,7 +742,7 @@ async fn claim_postgres(
     let (id, was): (String, String) = (r.try_get("id")?, r.try_get("was")?);
     let taken_over = was == "running";
     if taken_over {
-        tracing::warn!(job = %id, owner, "lease expired without an outcome; job taken over");
+        loss.log(&id, owner);
     }
     Ok(Some((id, taken_over)))
 }

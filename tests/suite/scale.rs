@@ -104,8 +104,10 @@ fn running(url: &str) -> usize {
 }
 
 /// Every job of `ids` ended `succeeded`, each with exactly one certificate, and its
-/// attempts add up: one successful run, plus one per lease loss, plus one per release.
-fn assert_exactly_once(url: &str, ids: &[String], timeout: Duration) -> Vec<Value> {
+/// attempts add up: one successful run, plus one per lease loss, plus one per release
+/// (with `outage`, the runs cut short by a database outage count as attempts only, and
+/// none as a lease loss).
+fn assert_exactly_once(url: &str, ids: &[String], timeout: Duration, outage: bool) -> Vec<Value> {
     let jobs: Vec<Value> = ids
         .iter()
         .map(|id| wait_terminal(url, id, timeout))
@@ -117,7 +119,10 @@ fn assert_exactly_once(url: &str, ids: &[String], timeout: Duration) -> Vec<Valu
             j["lease_losses"].as_i64().unwrap(),
             j["releases"].as_i64().unwrap(),
         );
-        assert_eq!(a, 1 + l + r, "attempts recorded: {j}");
+        match outage {
+            false => assert_eq!(a, 1 + l + r, "attempts recorded: {j}"),
+            true => assert!(a > r && l == 0, "attempts recorded: {j}"),
+        }
     }
     let certs = get_json(url, "/certificates?limit=500", 200);
     let mut of: Vec<&str> = certs["items"]
@@ -170,7 +175,7 @@ fn workers_killed_mid_fit_lose_no_job_on_postgres() {
         kills += 1;
     }
     assert!(kills > 0, "no worker was killed while a job ran");
-    let jobs = assert_exactly_once(&srv.url, &ids, Duration::from_secs(300));
+    let jobs = assert_exactly_once(&srv.url, &ids, Duration::from_secs(300), false);
     let lost: i64 = jobs
         .iter()
         .map(|j| j["lease_losses"].as_i64().unwrap())
@@ -203,7 +208,7 @@ fn probe(url: &str, path: &str, patience: Duration) -> Option<(u16, String)> {
 
 /// A worker whose database goes away for 10 s (the PostgreSQL server stopped at once, as
 /// in a crash, then started again) recovers: every job submitted before the outage
-/// succeeds exactly once. Meanwhile the API's and the worker's `/readyz` answer 503 and
+/// succeeds exactly once, and no run the outage cut short counts as a lease loss. Meanwhile the API's and the worker's `/readyz` answer 503 and
 /// their `/metrics` answer with their own counters and `riskcert_store_up 0`, each before
 /// a client with a 5 s timeout gives up (the store's own timeout is 10 s).
 #[test]
@@ -246,7 +251,7 @@ fn a_worker_survives_a_database_outage() {
     }
     std::thread::sleep(Duration::from_secs(10).saturating_sub(down.elapsed()));
     cluster.resume();
-    assert_exactly_once(&srv.url, &ids, Duration::from_secs(180));
+    assert_exactly_once(&srv.url, &ids, Duration::from_secs(180), true);
 }
 
 /// An API replica `kill -9`ed in the middle of an upload leaves no job and no file: nothing

@@ -2,7 +2,8 @@
 //! certificate the database has no room for fails no job, and a
 //! job whose outcome cannot be written is not fitted again and again while the disk stays
 //! full (each takeover the database did not record used to start another fit); once space
-//! is freed, the job finishes, its counters recorded. The data directory lives on a small
+//! is freed, the job finishes, its counters recorded, and a run cut short by the full disk
+//! counts as no lease loss. The data directory lives on a small
 //! tmpfs: the test needs root and `mount`, and skips saying why without them.
 
 use std::io::Write;
@@ -259,4 +260,49 @@ fn an_unwritable_upload_area_is_a_503_that_says_so() {
     let why = detail(&a);
     assert!(why.contains("cannot be written"), "{why}");
     assert_eq!(post().status, 202, "the area is writable again");
+}
+
+/// The disk fills while a job is being fitted, so neither its heartbeats nor its outcome
+/// can be written and its lease runs out: once space is freed the job is run again and
+/// succeeds, and that run cut short by the full disk is no lease loss (the worker saw the
+/// store fail). Counting it moved sound jobs towards the give-up limit: 4 attempts and 3
+/// losses in the store probe, five would have failed the job.
+#[test]
+fn a_run_cut_short_by_a_full_disk_is_no_lease_loss() {
+    let Some(fs) = Tmpfs::mount("24m") else {
+        return;
+    };
+    let data = fs.0.join("data");
+    let srv = Server::start(&data, &["--workers", "0"]);
+    let settings = "loss.clip=500000&preset=paper&train.epochs=8&train.early_stopping=false";
+    let a = submit_example(&srv.url, settings, &[]);
+    assert_eq!(a.status, 202, "{}", detail(&a));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    let log = temp_dir("disk-full-cut-log").join("worker.log");
+    let w = worker(&data, &log);
+    let logged = |what: &str, within: Duration| {
+        let until = std::time::Instant::now() + within;
+        while !std::fs::read_to_string(&log)
+            .unwrap_or_default()
+            .contains(what)
+        {
+            assert!(
+                std::time::Instant::now() < until,
+                "the worker never logged {what:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    logged("job started", Duration::from_secs(60));
+    let filler = fs.0.join("filler");
+    fill(&filler);
+    logged("cannot write the job's outcome", Duration::from_secs(180));
+    std::fs::remove_file(&filler).unwrap();
+    let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
+    drop(w);
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert!(done["attempts"].as_u64().unwrap() >= 2, "{done}");
+    assert_eq!(done["lease_losses"], 0, "{done}");
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(text.contains("not counted towards giving up"), "{text}");
 }
