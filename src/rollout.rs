@@ -159,6 +159,19 @@ impl RolloutSet {
             .collect()
     }
 
+    /// How far each episode's computed return may lie from the exact sum of its rewards as
+    /// written: T·ε·Σ|r_t| (ε = 2⁻⁵², T its steps) bounds the rounding of T − 1 additions and
+    /// of the rewards' own decimal-to-binary conversion, so 0.1 + 0.2, summed to
+    /// 0.30000000000000004, is within it of 0.3.
+    pub fn return_rounding(&self) -> Vec<f64> {
+        (0..self.episodes())
+            .map(|e| {
+                let r = &self.rewards[self.episode_range(e)];
+                r.len() as f64 * f64::EPSILON * r.iter().map(|x| x.abs()).sum::<f64>()
+            })
+            .collect()
+    }
+
     /// Discounted return-to-go G_t = Σ_{k≥t} γ^{k−t} r_k of every step, computed backwards
     /// inside each episode in f64 (no bootstrap at truncation).
     pub fn returns_to_go(&self, discount: f64) -> Vec<f64> {

@@ -72,16 +72,36 @@ impl LastIncumbent {
             return Ok(set);
         }
         // Read as the job will read it (under no limit of today's settings: it was accepted
-        // under its own).
-        let set = ingest::check_path(&inc.path, &IngestLimits::default()).map_err(|e| {
+        // under its own), and refused as the job would refuse it when its bytes changed.
+        let gone = |reason: String| {
             ApiError::Conflict(
                 IncumbentError::UploadGone {
                     certificate_id: inc.certificate_id.clone(),
-                    reason: format!("its validation upload {} cannot be read: {e}", inc.sha256),
+                    reason,
                 }
                 .to_string(),
             )
-        })?;
+        };
+        let changed = |now: &str| {
+            gone(format!(
+                "its validation upload {} has changed on disk since it was certified (its bytes \
+                 now hash to {now}); sending the same bytes again, in any job, replaces it",
+                inc.sha256
+            ))
+        };
+        let set = match ingest::check_path(&inc.path, &IngestLimits::default()) {
+            Ok(set) if set.source.sha256 == inc.sha256 => set,
+            Ok(set) => return Err(changed(&set.source.sha256)),
+            Err(e) => {
+                return Err(match ingest::file_sha256(&inc.path) {
+                    Ok(now) if now != inc.sha256 => changed(&now),
+                    _ => gone(format!(
+                        "its validation upload {} cannot be read: {e}",
+                        inc.sha256
+                    )),
+                });
+            }
+        };
         let set = Arc::new(set);
         if set.steps() <= MAX_KEPT_STEPS
             && let Ok(mut kept) = self.0.lock()
@@ -150,7 +170,7 @@ mod tests {
             IncumbentUpload {
                 certificate_id: format!("cert-{name}"),
                 job_id: "job".into(),
-                sha256: name.into(),
+                sha256: ingest::file_sha256(&path).unwrap(),
                 path,
                 dims: Some((1, 1)),
                 metadata: Default::default(),
@@ -168,10 +188,16 @@ mod tests {
             assert_eq!(last.rollouts(&a).unwrap().episodes(), 2);
             assert_eq!(last.rollouts(&b).unwrap().episodes(), 1);
         }
-        // One never read and missing is a 409.
+        // One never read and missing is a 409; so is one whose bytes no longer hash to its
+        // name.
         let c = upload("c", episode(4.0));
         std::fs::remove_file(&c.path).unwrap();
         assert!(matches!(last.rollouts(&c), Err(ApiError::Conflict(_))));
+        let d = upload("d", episode(5.0));
+        std::fs::write(&d.path, episode(6.0)).unwrap();
+        assert!(
+            matches!(last.rollouts(&d), Err(ApiError::Conflict(e)) if e.contains("changed on disk"))
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -275,8 +275,8 @@ fn comparison_with(
             (None, None)
         }
         Some(range) => {
-            let uc = policy::normalized_returns(&rc, range, "candidate")?;
-            let ui = policy::normalized_returns(&ri, range, "incumbent")?;
+            let uc = policy::normalized_returns(candidate, range, "candidate")?;
+            let ui = policy::normalized_returns(incumbent, range, "incumbent")?;
             (
                 Some(return_difference(
                     &uc,

@@ -108,19 +108,23 @@ pub fn failures(set: &RolloutSet, config: &Config) -> usize {
         .count()
 }
 
-/// Returns u_e = (R_e − R_min)/(R_max − R_min) ∈ \[0,1\] of `returns` under the declared range;
-/// a return outside it is an error naming `which` rollouts and the episode.
+/// Returns u_e = (R_e − R_min)/(R_max − R_min) ∈ \[0,1\] of `set`'s episodes under the declared
+/// range; a return outside it by more than its rounding ([`RolloutSet::return_rounding`]:
+/// the exact sum may lie inside) is an error naming `which` rollouts and the episode, and one
+/// within it is clamped to the range.
 pub fn normalized_returns(
-    returns: &[f64],
+    set: &RolloutSet,
     [lo, hi]: [f64; 2],
     which: &str,
 ) -> Result<Vec<f64>, CertifyError> {
     let width = hi - lo;
-    returns
+    let rounding = set.return_rounding();
+    set.episode_returns()
         .iter()
+        .zip(rounding)
         .enumerate()
-        .map(|(e, &r)| {
-            if (lo..=hi).contains(&r) {
+        .map(|(e, (&r, slack))| {
+            if (lo - slack..=hi + slack).contains(&r) {
                 Ok(((r - lo) / width).clamp(0.0, 1.0))
             } else {
                 Err(CertifyError::Setting {
@@ -296,7 +300,7 @@ pub fn certify_policy(
             (None, None, None)
         }
         Some(range) => {
-            let u = normalized_returns(&returns, range, "validation")?;
+            let u = normalized_returns(set, range, "validation")?;
             let lower = return_statement(&u, range, Side::Lower, mean_return, delta)?;
             let upper = return_statement(&u, range, Side::Upper, mean_return, delta)?;
             let width = range[1] - range[0];

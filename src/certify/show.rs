@@ -86,9 +86,10 @@ impl Toward {
     }
 }
 
-/// A bound or a confidence shown with `.1` decimals rounded [`Toward`] its safe side, in
-/// scientific notation (three decimals of the mantissa, rounded the same way) where [`Fixed`]
-/// would use it. For decimals d, the shown value is ⌈x·10^d⌉/10^d (up) or ⌊x·10^d⌋/10^d
+/// A bound or a confidence shown with `.1` decimals rounded [`Toward`] its safe side, or more
+/// where that keeps fewer than three significant digits (0.00522, not 0.01, for 0.005213 at
+/// two decimals), in scientific notation (three decimals of the mantissa, rounded the same
+/// way) where [`Fixed`] would use it. For decimals d, the shown value is ⌈x·10^d⌉/10^d (up) or ⌊x·10^d⌋/10^d
 /// (down): less than 10^−d from x, and never on the unsafe side of it (checked on the shown
 /// number itself, since the product x·10^d is rounded).
 pub struct Outward(pub f64, pub usize, pub Toward);
@@ -129,6 +130,9 @@ impl fmt::Display for Outward {
             };
             return f.pad(&text);
         }
+        // At least three significant digits: 0.005213 at two decimals is 0.00522, not a
+        // 0.01 that may be the top of its range and say nothing.
+        let decimals = decimals.max((2 - x.abs().log10().floor() as i32).clamp(0, 17) as usize);
         let scale = 10f64.powi(decimals as i32);
         let mut k = toward.round(x * scale);
         while !toward.holds(k / scale, x) {
@@ -172,8 +176,14 @@ mod tests {
         assert_eq!(upper(9.999_6e-5, 3).to_string(), "1.000e-4");
         assert_eq!(upper(2.500_01e12, 1).to_string(), "2.501e12");
         assert_eq!(lower(-2.500_01e12, 1).to_string(), "-2.501e12");
-        assert_eq!(format!("{:>8}", upper(3.21, 1)), "     3.3");
+        assert_eq!(format!("{:>8}", upper(32.11, 1)), "    32.2");
         assert_eq!(upper(0.0, 3).to_string(), "0.000");
+        // Three significant digits at least: a small bound is not rounded to its range's top.
+        assert_eq!(upper(0.005_213, 2).to_string(), "0.00522");
+        assert_eq!(upper(0.014_9, 2).to_string(), "0.0149");
+        assert_eq!(lower(0.038_06, 2).to_string(), "0.0380");
+        assert_eq!(upper(5.371, 1).to_string(), "5.38");
+        assert_eq!(upper(1919.046, 2).to_string(), "1919.05");
         // Against the value itself, over many magnitudes and both signs.
         let mut x = 1.234_567_891e-7_f64;
         while x < 1e12 {

@@ -227,8 +227,16 @@ pub(crate) fn episode_entry<'de, A: MapAccess<'de>>(
         Key::Terminated => ep.terminated = Some(map.next_value::<bool>()?),
         Key::Truncated => ep.truncated = Some(map.next_value::<bool>()?),
         Key::Seed => ep.seed = Some(map.next_value::<Option<i64>>()?),
+        // An index a writer may add, not read: a whole number ≥ 0, also written as a float
+        // (`3.0`, from a writer that writes every number so), as counts are elsewhere.
         _ => {
-            map.next_value::<Option<u64>>()?;
+            if let Some(i) = map.next_value::<Option<f64>>()?
+                && (i < 0.0 || i.fract() != 0.0)
+            {
+                return Err(de::Error::custom(format!(
+                    "invalid value: {i}, expected a whole number ≥ 0"
+                )));
+            }
             ep.index = true;
         }
     }

@@ -249,9 +249,24 @@ fn typed_settings_keep_their_json_spellings() {
 }
 
 /// Declared metadata fills unset settings (time limit → time feature in `tight`, the
-/// paper's stride for Ant), and explicit settings win over metadata.
+/// paper's stride for Ant, the discount the recorder writes: it was ignored, probe), and
+/// explicit settings win over metadata.
 #[test]
 fn metadata_fills_declared_settings() {
+    let meta = json!({"discount": 0.5}).as_object().unwrap().clone();
+    assert_eq!(
+        config::resolve(&ConfigSources::default(), &meta)
+            .unwrap()
+            .discount,
+        0.5
+    );
+    let s = ConfigSources::default()
+        .with_sets(["discount=0.9"])
+        .unwrap();
+    assert_eq!(config::resolve(&s, &meta).unwrap().discount, 0.9);
+    let meta = json!({"discount": 1.5}).as_object().unwrap().clone();
+    let e = config::resolve(&ConfigSources::default(), &meta).unwrap_err();
+    assert!(e.to_string().contains("metadata `discount`"), "{e}");
     let meta: Map<String, Value> =
         json!({"env_id": "Ant-v4", "max_episode_steps": 1000, "return_range": [0, 6000]})
             .as_object()
@@ -377,13 +392,34 @@ fn contradicting_settings_of_one_source_are_refused() {
     let e = config::resolve(&both_in_file, &Map::new()).unwrap_err();
     assert!(e.to_string().contains("in the config file"), "{e}");
     // The schedule's own fractions beside its name (as a certificate's `config` writes
-    // them) say one thing: the list, read as given.
+    // them) say one thing: the list, read as given, under the schedule's name (it was read
+    // back as `explicit`, so a reproduced certificate's `config` differed, probe).
     let as_written = ConfigSources {
         file: Some(json!({"portions": [0.5, 1.0], "portion_schedule": "geometric"})),
         sets: Vec::new(),
     };
     let c = config::resolve(&as_written, &Map::new()).unwrap();
     assert_eq!((c.portions.clone(), c.stages), (vec![0.5, 1.0], 2));
+    assert_eq!(c.portion_schedule, config::Schedule::Geometric);
+    // Every schedule's own config, given back whole, resolves to itself.
+    for sets in [
+        &["preset=paper"][..],
+        &["portions=geometric", "stages=4"],
+        &["portions=uniform", "stages=3"],
+        &["portions=0.3,1"],
+    ] {
+        let c = resolve(sets).unwrap();
+        let back = ConfigSources {
+            file: Some(serde_json::to_value(&c).unwrap()),
+            sets: Vec::new(),
+        };
+        let again = config::resolve(&back, &Map::new()).unwrap();
+        assert_eq!(
+            serde_json::to_value(&again).unwrap(),
+            serde_json::to_value(&c).unwrap(),
+            "{sets:?}"
+        );
+    }
 }
 
 /// The upload's metadata and a config file are held to what they say: an `env_id` that is

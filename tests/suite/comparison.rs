@@ -218,6 +218,31 @@ fn incumbent_outside_range_names_the_episode() {
     assert!(e.to_string().contains("incumbent episode 2"), "{e}");
 }
 
+/// A return at the range's edge up to the rounding of its sum is in the range: rewards 0.1
+/// and 0.2 sum to 0.30000000000000004 in f64, which was refused against `return_range=0,0.3`
+/// (probe); it is clamped to 0.3. One step of 0.3 + 1e-12, beyond any rounding, is still
+/// refused, for the candidate and the incumbent alike.
+#[test]
+fn returns_within_their_rounding_of_the_range_are_in_it() {
+    let cfg = resolve(&["return_range=0,0.3"]).unwrap();
+    let mut edge = episodes(&[0.1, 0.2, 0.1, 0.2], &[false; 4]);
+    edge.episode_offsets = vec![0, 2, 4];
+    edge.terminated = vec![false; 2];
+    edge.truncated = vec![true; 2];
+    edge.seeds = vec![None; 2];
+    edge.observations = vec![0.0, 1.0, 2.0, 3.0];
+    assert_eq!(edge.episode_returns()[0], 0.30000000000000004);
+    let u = policy::normalized_returns(&edge, [0.0, 0.3], "validation").unwrap();
+    assert_eq!(u, vec![1.0, 1.0]);
+    let over = episodes(&[0.1, 0.3 + 1e-12], &[false; 2]);
+    let e = policy::normalized_returns(&over, [0.0, 0.3], "validation").unwrap_err();
+    assert!(e.to_string().contains("validation episode 1"), "{e}");
+    let other = episodes(&[0.05, 0.25], &[false; 2]);
+    assert!(comparison::certify_comparison(&other, &edge, &cfg).is_ok());
+    let e = comparison::certify_comparison(&other, &over, &cfg).unwrap_err();
+    assert!(e.to_string().contains("incumbent episode 1"), "{e}");
+}
+
 /// An incumbent that repeats a candidate episode step for step (the candidate's own file
 /// given as `--incumbent`, or one episode copied) is refused naming both episodes; equal
 /// returns alone, in episodes that differ, are no repeat; declared chance repeats are not

@@ -447,3 +447,59 @@ fn promotion_through_the_service() {
         "{error}"
     );
 }
+
+/// An incumbent whose stored upload changed on disk after it was certified (a digit
+/// changed, the file cut) is refused before the `202` with a `409` that says so, naming
+/// the upload: it was accepted, and only the job failed later. Nothing is stored.
+#[test]
+fn an_incumbent_changed_on_disk_is_refused_before_the_202() {
+    let dir = temp_dir("promotion-changed");
+    let srv = Server::start(&dir, &[]);
+    let quick = format!("{QUICK}&baselines=false&{RANGE}");
+    // Plain JSONL, so that a changed digit still parses.
+    let mut incumbent = Vec::new();
+    std::io::Read::read_to_end(
+        &mut flate2::read::GzDecoder::new(std::fs::File::open(example_validation()).unwrap()),
+        &mut incumbent,
+    )
+    .unwrap();
+    let (_, inc_cert) = certified(&srv.url, &incumbent, &quick);
+    let inc_id = inc_cert["id"].as_str().unwrap().to_string();
+    let sha = inc_cert["input"]["sha256"].as_str().unwrap().to_string();
+    drop(srv);
+    let path = dir.join("uploads").join(&sha);
+    let at = incumbent.iter().rposition(|b| b.is_ascii_digit()).unwrap();
+    incumbent[at] = if incumbent[at] == b'9' {
+        b'8'
+    } else {
+        incumbent[at] + 1
+    };
+    std::fs::write(&path, &incumbent).unwrap();
+    let candidate = std::fs::read(example_test()).unwrap();
+    for damage in ["a digit changed", "cut in half"] {
+        let srv = Server::start(&dir, &[]);
+        let before = jobs_count(&srv.url);
+        let a = post_rollouts(
+            &srv.url,
+            &candidate,
+            &format!("{quick}&incumbent={inc_id}"),
+            &[],
+        );
+        assert_eq!(
+            a.status,
+            409,
+            "{damage}: {}",
+            String::from_utf8_lossy(&a.body)
+        );
+        check("POST", "/jobs", &a);
+        let detail = a.json()["detail"].as_str().unwrap().to_string();
+        assert!(
+            detail.contains(&sha) && detail.contains("changed on disk"),
+            "{damage}: {detail}"
+        );
+        assert_eq!(jobs_count(&srv.url), before);
+        drop(srv);
+        let whole = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &whole[..whole.len() / 2]).unwrap();
+    }
+}

@@ -180,7 +180,11 @@ impl Resolver {
                     });
             }
             ("portions", Value::Array(_)) => {
-                self.set_raw("portion_schedule", Value::String("explicit".into()))?;
+                match self.schedule_listed(&value) {
+                    // The schedule keeps its name (and cuts as many portions as the list).
+                    Some(len) => self.set_raw("stages", Value::from(len))?,
+                    None => self.set_raw("portion_schedule", Value::String("explicit".into()))?,
+                }
                 ("portions", value)
             }
             _ => (key, value),
@@ -188,6 +192,22 @@ impl Resolver {
         self.set_raw(key, value)?;
         self.explicit.push(key.to_string());
         Ok(())
+    }
+
+    /// The length of `list` when it is the fractions of the named schedule this source set
+    /// before it: a certificate's `config` given back (`portion_schedule` sorts before
+    /// `portions`) then records the schedule it recorded, not `explicit`.
+    fn schedule_listed(&self, list: &Value) -> Option<usize> {
+        let (_, _, schedule) = self
+            .written
+            .iter()
+            .rev()
+            .find(|(k, l, _)| k == "portion_schedule" && *l == self.layer)?;
+        let schedule: Schedule = serde_json::from_value(schedule.clone()).ok()?;
+        let list: Vec<f64> = serde_json::from_value(list.clone()).ok()?;
+        (schedule != Schedule::Explicit
+            && schedule_fractions(schedule, list.len()).is_ok_and(|f| f == list))
+        .then_some(list.len())
     }
 
     fn set_raw(&mut self, key: &str, value: Value) -> Result<()> {
@@ -402,11 +422,13 @@ fn metadata_hint(reason: &str, meta: &str, key: &str) -> String {
 }
 
 /// Declared facts from the upload's metadata fill what the user left unset: `return_range`,
-/// `time_limit` (from `max_episode_steps`) and the stride (from `env_id`).
+/// `time_limit` (from `max_episode_steps`), `discount` (the γ the critic was trained with,
+/// as the recorder writes it) and the stride (from `env_id`).
 fn apply_metadata(r: &mut Resolver, metadata: &Map<String, Value>) -> Result<()> {
     let meta_keys = [
         ("return_range", "return_range"),
         ("time_limit", "max_episode_steps"),
+        ("discount", "discount"),
     ];
     for (key, meta) in meta_keys {
         if !r.is_explicit(key)
@@ -515,6 +537,7 @@ fn from_metadata(key: &str, metadata: &Map<String, Value>) -> Option<&'static st
     let meta = match key {
         "return_range" => "return_range",
         "time_limit" => "max_episode_steps",
+        "discount" => "discount",
         _ => return None,
     };
     metadata.get(meta).filter(|v| !v.is_null()).map(|_| meta)

@@ -429,8 +429,9 @@ fn a_huge_clip_prints_short_lines() {
 
 /// A certificate's own `config` block, given back as a `--config` file, certifies the same
 /// input to the same headline: it was refused, since it writes the schedule's `portions`
-/// list beside the schedule's name (`paper`), which read as a contradiction (re-probe). Its
-/// `portions` now read as the explicit list they are, with the same fractions.
+/// list beside the schedule's name (`paper`), which read as a contradiction (re-probe). The
+/// list is read under the schedule's name, so the whole `config` comes back the same (it
+/// came back `explicit`, reproducibility probe).
 #[test]
 fn a_certificates_config_reads_back_as_a_config_file() {
     let dir = tmp("config-back");
@@ -458,8 +459,7 @@ fn a_certificates_config_reads_back_as_a_config_file() {
     assert!(again.status.success(), "{}", text(&again));
     let again: serde_json::Value = serde_json::from_slice(&again.stdout).unwrap();
     assert_eq!(again["value_risk"]["bound"], first["value_risk"]["bound"]);
-    assert_eq!(again["config"]["portions"], first["config"]["portions"]);
-    assert_eq!(again["config"]["portion_schedule"], "explicit");
+    assert_eq!(again["config"], first["config"]);
     // A list that is not the named schedule's is still a contradiction.
     let said = config_refused(
         &config,

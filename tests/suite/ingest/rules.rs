@@ -452,7 +452,25 @@ fn wrong_types() {
             ),
             "seed",
         ),
+        (
+            format!("{}, \"episode\": 1.5}}", base.trim_end_matches('}')),
+            "episode",
+        ),
+        (
+            format!("{}, \"episode\": -1}}", base.trim_end_matches('}')),
+            "episode",
+        ),
+        (
+            format!("{}, \"episode\": \"0\"}}", base.trim_end_matches('}')),
+            "episode",
+        ),
     ];
+    // The writer's own index, not read, may be a whole number written as a float (it was
+    // refused, probe), as counts may elsewhere.
+    for index in ["0", "0.0", "3e0", "null"] {
+        let line = format!("{}, \"episode\": {index}}}", base.trim_end_matches('}'));
+        riskcert::ingest::read_bytes(&lines(&[&line])).unwrap_or_else(|e| panic!("{index}: {e}"));
+    }
     for (line, field) in cases {
         let e = err(&lines(&[&line]));
         assert!(
