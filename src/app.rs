@@ -25,9 +25,16 @@ pub enum LogFormat {
 /// every new job (the poll only catches expired leases and lost notifications).
 pub const PG_POLL: Duration = Duration::from_secs(5);
 
-/// Install the log subscriber (stderr) with `filter` (tracing env-filter syntax).
+/// Install the log subscriber (stderr) with `filter` (tracing env-filter syntax). PostgreSQL's
+/// notices below a warning (`relation "_sqlx_migrations" already exists, skipping` at every
+/// start, which sqlx logs at INFO) are left out unless the filter names `sqlx`.
 pub fn init_logs(filter: &str, format: LogFormat) -> Result<(), String> {
-    let env = tracing_subscriber::EnvFilter::try_new(filter)
+    let quiet = match (filter.contains("sqlx"), filter.trim().is_empty()) {
+        (true, _) => filter.to_string(),
+        (false, true) => "sqlx::postgres::notice=warn".to_string(),
+        (false, false) => format!("{filter},sqlx::postgres::notice=warn"),
+    };
+    let env = tracing_subscriber::EnvFilter::try_new(&quiet)
         .map_err(|e| format!("--log `{filter}`: {e}"))?;
     let logs = tracing_subscriber::fmt()
         .with_env_filter(env)

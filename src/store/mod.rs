@@ -100,14 +100,7 @@ impl Store {
     }
 
     async fn open_as(data_dir: &Path, database_url: Option<&str>, beside: Beside) -> Result<Store> {
-        for sub in ["uploads", "tmp"] {
-            let p = data_dir.join(sub);
-            std::fs::create_dir_all(&p).map_err(|source| StoreError::Io {
-                action: "cannot create directory",
-                path: p.clone(),
-                source,
-            })?;
-        }
+        create_dir(data_dir)?;
         let job_queued = Arc::new(Notify::new());
         let (pool, listener) = match (EngineKind::of_url(database_url)?, database_url) {
             (EngineKind::Postgres, Some(url)) => {
@@ -131,7 +124,16 @@ impl Store {
             wall_offset_ms: Arc::default(),
             dir_syncs: Arc::default(),
         };
-        if let Err(e) = store.check_uploads_present().await {
+        // The upload directories are made only once the store is known to be this
+        // directory's: a refused start leaves nothing behind (on an unmounted volume's empty
+        // mount point, say).
+        let checked = match store.check_uploads_present().await {
+            Ok(()) => ["uploads", "tmp"]
+                .iter()
+                .try_for_each(|sub| create_dir(&data_dir.join(sub))),
+            Err(e) => Err(e),
+        };
+        if let Err(e) = checked {
             store.close().await;
             return Err(e);
         }
@@ -350,6 +352,15 @@ pub fn sqlite_file(url: &str) -> Option<PathBuf> {
         }
         _ => None,
     }
+}
+
+/// Create the directory `p` (and its parents) if missing.
+fn create_dir(p: &Path) -> Result<()> {
+    std::fs::create_dir_all(p).map_err(|source| StoreError::Io {
+        action: "cannot create directory",
+        path: p.to_path_buf(),
+        source,
+    })
 }
 
 /// What a store is opened beside: what a database without riskcert's schema may mean.

@@ -176,7 +176,8 @@ fn a_full_disk_refuses_uploads_and_refits_nothing_until_space_returns() {
 /// row, its claim and heartbeats still fit in the table's pages; the certificate does not):
 /// the job is not failed for it (it was, for good, with PostgreSQL's "could not extend file
 /// … at line N" as its error); its lease expires, and once space is freed it is run again
-/// and succeeds. Needs root (tmpfs) and PostgreSQL; skips saying why without them.
+/// and succeeds, and that run counts as no lease loss. Needs root (tmpfs) and PostgreSQL;
+/// skips saying why without them.
 #[test]
 fn a_full_database_disk_delays_a_certificate_and_fails_no_job() {
     let Some(fs) = Tmpfs::mount_with("96m", "0755") else {
@@ -222,6 +223,15 @@ fn a_full_database_disk_delays_a_certificate_and_fails_no_job() {
     let done = wait_terminal(&srv.url, &id, Duration::from_secs(180));
     drop(w);
     assert_eq!(done["status"], "succeeded", "{done}");
+    // The run the full disk cut short is no lease loss.
+    assert_eq!(done["lease_losses"], 0, "{done}");
+    // The worker opened a migrated database: PostgreSQL's INFO notice that the migrations
+    // table exists is not in an `info` log.
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        text.contains("job started") && !text.contains("already exists, skipping"),
+        "{text}"
+    );
 }
 
 /// A data directory whose upload area cannot be written (its volume mounted read-only,

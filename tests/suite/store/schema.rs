@@ -107,12 +107,17 @@ fn a_database_from_a_newer_riskcert_is_refused_saying_what_to_do() {
         });
         let db = dir.join("riskcert.db");
         let before = std::fs::read(&db).unwrap();
+        // A refused start makes no directory (it made uploads/ and tmp/ first).
+        for sub in ["uploads", "tmp"] {
+            std::fs::remove_dir(dir.join(sub)).unwrap();
+        }
         let Err(e) = rt().block_on(Store::open(&dir, None)) else {
             panic!("the database opened");
         };
         let text = e.to_string();
         assert!(text.contains(says), "{text}");
         assert!(text.contains("backup"), "no way out in: {text}");
+        assert!(!dir.join("uploads").exists() && !dir.join("tmp").exists());
         std::thread::sleep(Duration::from_millis(10));
         assert_eq!(
             std::fs::read(&db).unwrap(),
