@@ -161,7 +161,7 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
             ],
         ),
         ("p", vec![0.965, 0.97875, 0.99375, 1.0, 0.123456789]),
-        ("ret", vec![2003.1941532440128, -1000.0, 0.04]),
+        ("ret", vec![2003.1941532440128, -1000.0, 0.04, 0.0, 9.87654, -0.0052, 10.0]),
         ("int", vec![0.0, 24.0, 20601.0, 1234567.0, -1234.0]),
     ]
     .into_iter()
@@ -195,7 +195,13 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
         ("raw-", 0.99995, "0.9999"),
         ("raw+", -99.9951, "-99.99"),
         ("raw-", 99.9951, "99.99"),
-        ("ret+", -0.04, "0.0"),
+        ("ret+", -0.04, "-0.0400"),
+        // A small return keeps three significant digits (0.005213 was shown as 0.1, above
+        // its range's top of 0.01), also across a decade.
+        ("ret+", 0.005213, "0.00522"),
+        ("ret-", 0.0380612, "0.0380"),
+        ("ret-", 9.9996, "9.99"),
+        ("ret+", 9.9996, "10.0"),
         ("unit+", -1e-7, "0.0000"),
         // At the largest doubles the nearest rounding ("1.798e+308") reads as infinity: a
         // lower bound there is shown one unit down, not as that infinity.

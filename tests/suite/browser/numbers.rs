@@ -21,14 +21,19 @@ pub(super) fn group(n: i64) -> String {
 
 /// JavaScript's `x.toPrecision(4)` for 1e-6 ≤ |x| < 1e4 (the range the pages use it in).
 pub(super) fn to_precision4(x: f64) -> String {
-    let e: i32 = format!("{x:.3e}")
+    to_precision(x, 4)
+}
+
+/// JavaScript's `x.toPrecision(digits)` for 1e-6 ≤ |x| < 10^digits (fixed notation).
+pub(super) fn to_precision(x: f64, digits: i32) -> String {
+    let e: i32 = format!("{x:.*e}", (digits - 1) as usize)
         .split('e')
         .nth(1)
         .unwrap()
         .parse()
         .unwrap();
-    assert!((-6..4).contains(&e), "{x} is outside to_precision4's range");
-    format!("{x:.*}", (3 - e) as usize)
+    assert!((-6..digits).contains(&e), "{x} is outside to_precision's range");
+    format!("{x:.*}", (digits - 1 - e) as usize)
 }
 
 /// JavaScript's `x.toPrecision(4)` for |x| ≥ 1e15 ("6.823e+24").
@@ -59,6 +64,7 @@ pub(super) fn page_format(kind: &str, x: f64) -> String {
         let step = match base {
             "unit" => 1e-4,
             "p" => 1e-5,
+            "ret" if x != 0.0 && x.abs() < 10.0 => 10f64.powi(x.abs().log10().floor() as i32 - 2),
             "ret" => 0.1,
             "raw" if (100.0..1e15).contains(&x.abs()) => 1.0,
             "raw" => 10f64.powi(x.abs().log10().floor() as i32 - 3),
@@ -94,6 +100,7 @@ pub(super) fn page_format(kind: &str, x: f64) -> String {
             let s = format!("{x:.5}");
             s.trim_end_matches('0').trim_end_matches('.').to_string()
         }
+        "ret" if x != 0.0 && x.abs() < 10.0 => to_precision(x, 3),
         "ret" => format!("{x:.1}"),
         "int" => group(js_round(x)),
         other => panic!("unknown format {other}"),
