@@ -185,8 +185,7 @@ impl Clients {
     /// Count one more connection from `ip`, unless it already has `cap` open; the share
     /// returned uncounts it when dropped.
     fn admit(self: &Arc<Self>, ip: IpAddr, cap: usize) -> Option<ClientShare> {
-        // An IPv4 client on a dual-stack socket is one client however it is written.
-        let ip = ip.to_canonical();
+        let ip = client_of(ip);
         let mut open = self.0.lock().unwrap_or_else(|e| e.into_inner());
         let n = open.entry(ip).or_default();
         if *n >= cap {
@@ -197,6 +196,16 @@ impl Clients {
             clients: self.clone(),
             ip,
         })
+    }
+}
+
+/// The client an address belongs to: an IPv4 address (also written IPv4-mapped, as on a
+/// dual-stack socket), or an IPv6 address's /64, the block one host or site is given: a
+/// client with a /64 could open a connection from each of its 2⁶⁴ addresses.
+fn client_of(ip: IpAddr) -> IpAddr {
+    match ip.to_canonical() {
+        IpAddr::V6(v6) => IpAddr::V6((u128::from(v6) & !u128::from(u64::MAX)).into()),
+        v4 => v4,
     }
 }
 
@@ -460,5 +469,29 @@ impl AsyncWrite for WriteStall {
     fn poll_shutdown(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<std::io::Result<()>> {
         let p = Pin::new(&mut self.inner).poll_shutdown(cx);
         self.watch(cx, p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::client_of;
+
+    /// One client per IPv4 address, however written, and per IPv6 /64: addresses of one
+    /// /64 share a cap (a client could rotate through them), other /64s do not.
+    #[test]
+    fn clients_are_ipv4_addresses_and_ipv6_slash_64s() {
+        let ip = |s: &str| s.parse::<std::net::IpAddr>().unwrap();
+        assert_eq!(client_of(ip("::ffff:192.0.2.7")), ip("192.0.2.7"));
+        assert_ne!(client_of(ip("192.0.2.7")), client_of(ip("192.0.2.8")));
+        assert_eq!(client_of(ip("2001:db8:1:2::1")), ip("2001:db8:1:2::"));
+        assert_eq!(
+            client_of(ip("2001:db8:1:2:ffff:ffff:ffff:ffff")),
+            client_of(ip("2001:db8:1:2::1"))
+        );
+        assert_ne!(
+            client_of(ip("2001:db8:1:3::1")),
+            client_of(ip("2001:db8:1:2::1"))
+        );
+        assert_eq!(client_of(ip("::1")), ip("::"));
     }
 }

@@ -134,9 +134,10 @@ pub struct ServeArgs {
     /// well below the process's open-file limit (`ulimit -n`).
     #[arg(long, env = "RISKCERT_MAX_CONNECTIONS", default_value_t = 1000)]
     pub max_connections: usize,
-    /// Connections one client address may have open at once; one more is answered 429 at
-    /// once. None (the default): as many as --max-connections. Behind a reverse proxy every
-    /// client has the proxy's address: cap there instead.
+    /// Connections one client may have open at once (a client: an IPv4 address, or an IPv6
+    /// /64); one more is answered 429 at once. None (the default): as many as
+    /// --max-connections. Behind a reverse proxy every client has the proxy's address: cap
+    /// there instead.
     #[arg(long, env = "RISKCERT_MAX_CONNECTIONS_PER_CLIENT")]
     pub max_connections_per_client: Option<usize>,
     /// After the drain, how long requests in progress may still take; connections open after

@@ -32,7 +32,10 @@ pub(super) fn to_precision(x: f64, digits: i32) -> String {
         .unwrap()
         .parse()
         .unwrap();
-    assert!((-6..digits).contains(&e), "{x} is outside to_precision's range");
+    assert!(
+        (-6..digits).contains(&e),
+        "{x} is outside to_precision's range"
+    );
     format!("{x:.*}", (digits - 1 - e) as usize)
 }
 
