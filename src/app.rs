@@ -31,8 +31,8 @@ pub const PG_POLL: Duration = Duration::from_secs(5);
 pub fn init_logs(filter: &str, format: LogFormat) -> Result<(), String> {
     let quiet = match (filter.contains("sqlx"), filter.trim().is_empty()) {
         (true, _) => filter.to_string(),
-        (false, true) => "sqlx::postgres::notice=warn".to_string(),
-        (false, false) => format!("{filter},sqlx::postgres::notice=warn"),
+        (false, true) => crate::store::QUIET_NOTICES.to_string(),
+        (false, false) => format!("{filter},{}", crate::store::QUIET_NOTICES),
     };
     let env = tracing_subscriber::EnvFilter::try_new(&quiet)
         .map_err(|e| format!("--log `{filter}`: {e}"))?;

@@ -155,20 +155,7 @@ impl RolloutSet {
     /// Undiscounted return Σ_t r_t of every episode.
     pub fn episode_returns(&self) -> Vec<f64> {
         (0..self.episodes())
-            .map(|e| self.rewards[self.episode_range(e)].iter().sum())
-            .collect()
-    }
-
-    /// How far each episode's computed return may lie from the exact sum of its rewards as
-    /// written: T·ε·Σ|r_t| (ε = 2⁻⁵², T its steps) bounds the rounding of T − 1 additions and
-    /// of the rewards' own decimal-to-binary conversion, so 0.1 + 0.2, summed to
-    /// 0.30000000000000004, is within it of 0.3.
-    pub fn return_rounding(&self) -> Vec<f64> {
-        (0..self.episodes())
-            .map(|e| {
-                let r = &self.rewards[self.episode_range(e)];
-                r.len() as f64 * f64::EPSILON * r.iter().map(|x| x.abs()).sum::<f64>()
-            })
+            .map(|e| compensated_sum(&self.rewards[self.episode_range(e)]))
             .collect()
     }
 
@@ -185,6 +172,22 @@ impl RolloutSet {
         }
         out
     }
+}
+
+/// Σ x by Neumaier's compensated summation: within about 2ε|Σ x| of the exact sum of the
+/// doubles, where a plain sum can lose a term entirely (1e20 + 1e4 − 1e20 sums to 0).
+pub fn compensated_sum(xs: &[f64]) -> f64 {
+    let (mut sum, mut c) = (0.0f64, 0.0f64);
+    for &x in xs {
+        let t = sum + x;
+        c += if sum.abs() >= x.abs() {
+            (sum - t) + x
+        } else {
+            (x - t) + sum
+        };
+        sum = t;
+    }
+    sum + c
 }
 
 /// The largest observation magnitude riskcert takes: the value network squares its inputs

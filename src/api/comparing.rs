@@ -57,19 +57,33 @@ const MAX_KEPT_STEPS: usize = 4 << 20;
 #[derive(Debug, Clone, Default)]
 pub(crate) struct LastIncumbent(Arc<Mutex<Vec<Kept>>>);
 
-/// An incumbent upload's SHA-256 and its rollouts.
-type Kept = (String, Arc<RolloutSet>);
+/// An incumbent upload's SHA-256, the size and modification time its file had when read,
+/// and its rollouts.
+type Kept = (String, Stamp, Arc<RolloutSet>);
+
+/// A file's size and modification time: a kept read is used only while both are unchanged.
+type Stamp = Option<(u64, Option<std::time::SystemTime>)>;
+
+fn stamp(path: &std::path::Path) -> Stamp {
+    std::fs::metadata(path)
+        .ok()
+        .map(|m| (m.len(), m.modified().ok()))
+}
 
 impl LastIncumbent {
-    /// The rollouts of `inc`, kept from an earlier read of this upload or read now.
+    /// The rollouts of `inc`, kept from an earlier read of this upload while its file's size
+    /// and time are unchanged, or read now (and refused if its bytes changed).
     fn rollouts(&self, inc: &IncumbentUpload) -> Result<Arc<RolloutSet>, ApiError> {
+        let now = stamp(&inc.path);
         if let Ok(mut kept) = self.0.lock()
-            && let Some(at) = kept.iter().position(|(sha, _)| *sha == inc.sha256)
+            && let Some(at) = kept.iter().position(|(sha, _, _)| *sha == inc.sha256)
         {
             let hit = kept.remove(at);
-            let set = hit.1.clone();
-            kept.insert(0, hit);
-            return Ok(set);
+            if now.is_some() && hit.1 == now {
+                let set = hit.2.clone();
+                kept.insert(0, hit);
+                return Ok(set);
+            }
         }
         // Read as the job will read it (under no limit of today's settings: it was accepted
         // under its own), and refused as the job would refuse it when its bytes changed.
@@ -106,9 +120,9 @@ impl LastIncumbent {
         if set.steps() <= MAX_KEPT_STEPS
             && let Ok(mut kept) = self.0.lock()
         {
-            kept.insert(0, (inc.sha256.clone(), set.clone()));
+            kept.insert(0, (inc.sha256.clone(), now, set.clone()));
             // The least recently used go first, until the rest fit.
-            while kept.iter().map(|(_, s)| s.steps()).sum::<usize>() > MAX_KEPT_STEPS {
+            while kept.iter().map(|(_, _, s)| s.steps()).sum::<usize>() > MAX_KEPT_STEPS {
                 kept.pop();
             }
         }
@@ -152,8 +166,10 @@ mod tests {
     use super::*;
 
     /// An incumbent's rollouts are read once for any number of comparison checks, also
-    /// when two incumbents take turns: a later check finds them kept even once their files
-    /// are gone.
+    /// when two incumbents take turns: a later check finds them kept while the file's size
+    /// and time are unchanged (here its bytes are swapped under them, to show that it is
+    /// not read again); a file changed since (another size, or gone) is read again, and its
+    /// changed bytes refused (it was served from the kept read, re-probe).
     #[test]
     fn the_last_incumbents_are_read_once() {
         let dir =
@@ -176,18 +192,34 @@ mod tests {
                 metadata: Default::default(),
             }
         };
+        // Other bytes of the same length under the same time: a read would see them.
+        let swap = |inc: &IncumbentUpload, text: String| {
+            let time = std::fs::metadata(&inc.path).unwrap().modified().unwrap();
+            std::fs::write(&inc.path, text).unwrap();
+            let f = std::fs::File::options()
+                .write(true)
+                .open(&inc.path)
+                .unwrap();
+            f.set_modified(time).unwrap();
+        };
         let a = upload("a", episode(1.0) + &episode(2.0));
         let last = LastIncumbent::default();
         assert_eq!(last.rollouts(&a).unwrap().episodes(), 2);
-        std::fs::remove_file(&a.path).unwrap();
+        swap(&a, episode(7.0) + &episode(8.0));
         assert_eq!(last.rollouts(&a).unwrap().episodes(), 2, "read again");
         let b = upload("b", episode(3.0));
         assert_eq!(last.rollouts(&b).unwrap().episodes(), 1);
-        std::fs::remove_file(&b.path).unwrap();
+        swap(&b, episode(9.0));
         for _ in 0..3 {
             assert_eq!(last.rollouts(&a).unwrap().episodes(), 2);
             assert_eq!(last.rollouts(&b).unwrap().episodes(), 1);
         }
+        std::fs::write(&a.path, episode(1.0) + &episode(2.0) + &episode(3.0)).unwrap();
+        assert!(
+            matches!(last.rollouts(&a), Err(ApiError::Conflict(e)) if e.contains("changed on disk"))
+        );
+        std::fs::remove_file(&b.path).unwrap();
+        assert!(matches!(last.rollouts(&b), Err(ApiError::Conflict(_))));
         // One never read and missing is a 409; so is one whose bytes no longer hash to its
         // name.
         let c = upload("c", episode(4.0));

@@ -108,22 +108,26 @@ pub fn failures(set: &RolloutSet, config: &Config) -> usize {
         .count()
 }
 
+/// How many units of the range's last place a return may lie outside it (rounding).
+pub const EDGE_ULPS: f64 = 8.0;
+
 /// Returns u_e = (R_e − R_min)/(R_max − R_min) ∈ \[0,1\] of `set`'s episodes under the declared
-/// range; a return outside it by more than its rounding ([`RolloutSet::return_rounding`]:
-/// the exact sum may lie inside) is an error naming `which` rollouts and the episode, and one
-/// within it is clamped to the range.
+/// range. A return (a compensated sum, within about 2ε|R| of the exact sum of its rewards)
+/// outside the range by more than [`EDGE_ULPS`] units of the range's own last place,
+/// 8·ε·max(|R_min|, |R_max|), is an error naming `which` rollouts and the episode; one within
+/// it is clamped: rewards 0.1 and 0.2 sum to 0.30000000000000004, above a declared 0.3 by
+/// rounding alone, and the clamp moves a bound by less than that.
 pub fn normalized_returns(
     set: &RolloutSet,
     [lo, hi]: [f64; 2],
     which: &str,
 ) -> Result<Vec<f64>, CertifyError> {
     let width = hi - lo;
-    let rounding = set.return_rounding();
+    let slack = EDGE_ULPS * f64::EPSILON * lo.abs().max(hi.abs());
     set.episode_returns()
         .iter()
-        .zip(rounding)
         .enumerate()
-        .map(|(e, (&r, slack))| {
+        .map(|(e, &r)| {
             if (lo - slack..=hi + slack).contains(&r) {
                 Ok(((r - lo) / width).clamp(0.0, 1.0))
             } else {

@@ -116,7 +116,12 @@ impl fmt::Display for Outward {
         // the wrong side of x (the shown text parses back to exactly the number compared).
         if x.abs() >= 1e9 || x.abs() < smallest {
             let e = x.abs().log10().floor() as i32;
-            let mut m = toward.round(x / 10f64.powi(e) * 1e3);
+            // 10^e is 0 below 1e-323 (a subnormal x): scale in two steps there.
+            let mantissa = match e {
+                ..-300 => x * 1e300 / 10f64.powi(e + 300),
+                _ => x / 10f64.powi(e),
+            };
+            let mut m = toward.round(mantissa * 1e3);
             let text = loop {
                 let (mut mm, mut ee) = (m / 1e3, e);
                 if mm.abs() >= 10.0 {
@@ -184,6 +189,9 @@ mod tests {
         assert_eq!(lower(0.038_06, 2).to_string(), "0.0380");
         assert_eq!(upper(5.371, 1).to_string(), "5.38");
         assert_eq!(upper(1919.046, 2).to_string(), "1919.05");
+        // A subnormal bound is a number, not "infe-324" (re-probe).
+        assert_eq!(upper(5e-324, 2).to_string(), "4.941e-324");
+        assert_eq!(lower(1.5e-310, 2).to_string(), "1.500e-310");
         // Against the value itself, over many magnitudes and both signs.
         let mut x = 1.234_567_891e-7_f64;
         while x < 1e12 {

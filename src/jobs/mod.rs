@@ -217,9 +217,14 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
         // A lease that expired while this process saw the store fail is not held against
         // its job: the run it took over may have ended for want of the store.
         let window = outage::window(shared.config.lease, MAX_CLAIM_BACKOFF);
-        let after_outage = shared.outages.seen_within(window);
+        // At most `max_attempts` such runs per job go uncounted: a job that kills its worker
+        // is still given up on while outages come and go.
+        let forgive = match shared.outages.seen_within(window) {
+            true => shared.config.max_attempts,
+            false => 0,
+        };
         let claim = (shared.store)
-            .claim_job(&owner, shared.config.lease, after_outage)
+            .claim_job(&owner, shared.config.lease, forgive)
             .await;
         match &claim {
             Ok(_) => failed_claims = 0,

@@ -288,22 +288,25 @@ impl Store {
     /// fails (a full disk) is only reported to a reader that steps it to the end; a reader
     /// that stops at the row would hold a claim or lease the database never recorded.
     pub async fn claim(&self, owner: &str, lease: Duration) -> Result<Option<Job>> {
-        Ok(self.claim_job(owner, lease, false).await?.map(|c| c.job))
+        Ok(self.claim_job(owner, lease, 0).await?.map(|c| c.job))
     }
 
     /// [`Store::claim`], saying whether the job was taken over from a run whose lease had
     /// expired without an outcome. That run counts as a lease loss (its `lease_losses` grows
-    /// by one in the claim) unless `after_outage`: the claimer saw the store fail while the
-    /// lease ran out, so the run may have ended for want of the store, not by the job's doing.
+    /// by one in the claim) unless the claimer saw the store fail while the lease ran out
+    /// (the run may have ended for want of the store, not by the job's doing) and the job
+    /// has had fewer than `forgive` runs cut short so (`attempts − 1 − lease_losses −
+    /// releases`; 0: none is forgiven). The cap keeps a job that kills its worker from
+    /// running for ever while outages come and go.
     pub async fn claim_job(
         &self,
         owner: &str,
         lease: Duration,
-        after_outage: bool,
+        forgive: i64,
     ) -> Result<Option<Claim>> {
         let now = self.now();
         let lease_ms = millis(lease);
-        let loss = Loss(i64::from(!after_outage));
+        let loss = Loss(forgive);
         let claimed = match &self.pool {
             DbPool::Postgres(p) => claim_postgres(p, owner, lease_ms, now, loss).await?,
             DbPool::Sqlite(p) => match self
@@ -357,6 +360,15 @@ impl Store {
             .map(|mut w| w.expired(&running, Instant::now()))
             .unwrap_or_default();
         for s in expired {
+            // The runs this job has had cut short by outages (its counts change only with a
+            // claim or a release, which the compare-and-set below would see).
+            let cut: Option<i64> = sqlx::query_scalar(
+                "SELECT attempts - 1 - lease_losses - releases FROM jobs WHERE id = $1",
+            )
+            .bind(&s.id)
+            .fetch_optional(pool)
+            .await?;
+            let counted = loss.counts(cut.unwrap_or(0));
             let taken = sqlx::query(
                 "UPDATE jobs SET lease_owner = $1, lease_expires_at = $2, lease_ms = $3, lease_seq = lease_seq + 1, \
                  attempts = attempts + 1, lease_losses = lease_losses + $7, updated_at = $4, progress = NULL \
@@ -368,11 +380,11 @@ impl Store {
             .bind(now)
             .bind(&s.id)
             .bind(s.seq)
-            .bind(loss.0)
+            .bind(i64::from(counted))
             .fetch_all(pool)
             .await?;
             if !taken.is_empty() {
-                loss.log(&s.id, owner);
+                loss.log(&s.id, owner, counted);
                 return Ok(Some(s.id));
             }
         }
@@ -681,17 +693,24 @@ impl Store {
     }
 }
 
-/// What a take-over adds to the job's `lease_losses`: 1, or 0 after a store outage.
+/// How many runs cut short by a store outage a take-over may leave uncounted (see
+/// [`Store::claim_job`]).
 #[derive(Debug, Clone, Copy)]
 struct Loss(i64);
 
 impl Loss {
-    fn log(self, id: &str, owner: &str) {
-        match self.0 {
-            0 => {
+    /// Whether taking over a job that has had `cut` runs cut short by outages counts as a
+    /// lease loss.
+    fn counts(self, cut: i64) -> bool {
+        cut >= self.0
+    }
+
+    fn log(self, id: &str, owner: &str, counted: bool) {
+        match counted {
+            false => {
                 tracing::warn!(job = %id, owner, "lease expired without an outcome during a store outage; job taken over (not counted towards giving up)")
             }
-            _ => {
+            true => {
                 tracing::warn!(job = %id, owner, "lease expired without an outcome; job taken over")
             }
         }
@@ -718,7 +737,8 @@ async fn claim_postgres(
     loss: Loss,
 ) -> Result<Option<(String, bool)>> {
     let row = sqlx::query(concat!(
-        "WITH c AS (SELECT id, status AS was FROM jobs WHERE status = 'queued' ",
+        "WITH c AS (SELECT id, status AS was, attempts - 1 - lease_losses - releases AS cut ",
+        "FROM jobs WHERE status = 'queued' ",
         "OR (status = 'running' AND lease_expires_at < ",
         pg_now!(),
         ") ORDER BY status = 'queued', created_at, id LIMIT 1 FOR UPDATE SKIP LOCKED) ",
@@ -726,9 +746,9 @@ async fn claim_postgres(
         "lease_expires_at = ",
         pg_now!(),
         " + $2, lease_seq = j.lease_seq + 1, attempts = j.attempts + 1, ",
-        "lease_losses = j.lease_losses + CASE WHEN c.was = 'running' THEN $4 ELSE 0 END, ",
+        "lease_losses = j.lease_losses + CASE WHEN c.was = 'running' AND c.cut >= $4 THEN 1 ELSE 0 END, ",
         "started_at = COALESCE(j.started_at, $3), updated_at = $3, progress = NULL ",
-        "FROM c WHERE j.id = c.id RETURNING j.id, c.was"
+        "FROM c WHERE j.id = c.id RETURNING j.id, c.was, c.cut"
     ))
     .bind(owner)
     .bind(lease_ms)
@@ -742,7 +762,7 @@ async fn claim_postgres(
     let (id, was): (String, String) = (r.try_get("id")?, r.try_get("was")?);
     let taken_over = was == "running";
     if taken_over {
-        loss.log(&id, owner);
+        loss.log(&id, owner, loss.counts(r.try_get("cut")?));
     }
     Ok(Some((id, taken_over)))
 }

@@ -132,6 +132,7 @@ pub(super) fn refuse_replaced_database(data_dir: &Path) -> Result<()> {
         .map(|entries| {
             entries
                 .flatten()
+                .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
                 .filter(|e| is_upload_name(&e.file_name().to_string_lossy()))
                 .take(REPLACED_COUNTED)
                 .count()

@@ -61,6 +61,10 @@ pub use records::{
 pub use upload::{PendingUpload, UploadSink};
 pub use uploads::{Retention, STALE_PARTIAL, UNNEEDED_UPLOAD_GRACE};
 
+/// A log directive that leaves out PostgreSQL's notices below a warning (sqlx logs each at
+/// INFO, e.g. `relation "_sqlx_migrations" already exists, skipping` at every start).
+pub const QUIET_NOTICES: &str = "sqlx::postgres::notice=warn";
+
 /// Largest WAL file kept on disk after a checkpoint (SQLite's `journal_size_limit`).
 pub const WAL_SIZE_LIMIT: u64 = 64 << 20;
 

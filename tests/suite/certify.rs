@@ -401,6 +401,32 @@ fn contradicting_settings_of_one_source_are_refused() {
     let c = config::resolve(&as_written, &Map::new()).unwrap();
     assert_eq!((c.portions.clone(), c.stages), (vec![0.5, 1.0], 2));
     assert_eq!(c.portion_schedule, config::Schedule::Geometric);
+    // Beside its schedule's name, the list still sets the stages: another count, in its
+    // source or a later one, is refused as with an explicit list (it was dropped, re-probe).
+    for (file, sets) in [
+        (
+            json!({"portion_schedule": "paper", "portions": [0.5, 1.0], "stages": 6}),
+            &[][..],
+        ),
+        (
+            json!({"portion_schedule": "uniform", "portions": [0.5, 1.0]}),
+            &["stages=4"][..],
+        ),
+    ] {
+        let s = ConfigSources {
+            file: Some(file.clone()),
+            sets: Vec::new(),
+        }
+        .with_sets(sets.iter().copied())
+        .unwrap();
+        let e = config::resolve(&s, &Map::new()).unwrap_err().to_string();
+        assert!(
+            e.contains("`portions` lists 2 cumulative fractions"),
+            "{file}: {e}"
+        );
+    }
+    let e = resolve(&["portion_schedule=uniform", "portions=0.5,1", "stages=3"]).unwrap_err();
+    assert!(e.to_string().contains("3 stages, but"), "{e}");
     // Every schedule's own config, given back whole, resolves to itself.
     for sets in [
         &["preset=paper"][..],

@@ -218,10 +218,12 @@ fn incumbent_outside_range_names_the_episode() {
     assert!(e.to_string().contains("incumbent episode 2"), "{e}");
 }
 
-/// A return at the range's edge up to the rounding of its sum is in the range: rewards 0.1
-/// and 0.2 sum to 0.30000000000000004 in f64, which was refused against `return_range=0,0.3`
-/// (probe); it is clamped to 0.3. One step of 0.3 + 1e-12, beyond any rounding, is still
-/// refused, for the candidate and the incumbent alike.
+/// A return at the range's edge up to a few units of the range's last place is in the range:
+/// rewards 0.1 and 0.2 sum to 0.30000000000000004 in f64, which was refused against
+/// `return_range=0,0.3` (probe); it is clamped to 0.3. One step of 0.3 + 1e-12, beyond any
+/// rounding, is still refused, for the candidate and the incumbent alike; so is a return of
+/// 1e4 summed from rewards of ±1e20 that cancel (the first tolerance grew with Σ|r| and let
+/// it through against [0, 1], re-probe), and one a plain sum would lose (1e20 + 1e4 − 1e20).
 #[test]
 fn returns_within_their_rounding_of_the_range_are_in_it() {
     let cfg = resolve(&["return_range=0,0.3"]).unwrap();
@@ -237,6 +239,16 @@ fn returns_within_their_rounding_of_the_range_are_in_it() {
     let over = episodes(&[0.1, 0.3 + 1e-12], &[false; 2]);
     let e = policy::normalized_returns(&over, [0.0, 0.3], "validation").unwrap_err();
     assert!(e.to_string().contains("validation episode 1"), "{e}");
+    for rewards in [[1e20, -1e20, 1e4], [1e20, 1e4, -1e20]] {
+        let mut huge = episodes(&rewards, &[false; 3]);
+        huge.episode_offsets = vec![0, 3];
+        huge.terminated = vec![false];
+        huge.truncated = vec![true];
+        huge.seeds = vec![None];
+        assert_eq!(huge.episode_returns(), vec![1e4]);
+        let e = policy::normalized_returns(&huge, [0.0, 1.0], "validation").unwrap_err();
+        assert!(e.to_string().contains("return 10000"), "{e}");
+    }
     let other = episodes(&[0.05, 0.25], &[false; 2]);
     assert!(comparison::certify_comparison(&other, &edge, &cfg).is_ok());
     let e = comparison::certify_comparison(&other, &over, &cfg).unwrap_err();

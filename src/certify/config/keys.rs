@@ -506,26 +506,31 @@ fn derive(r: &Resolver, c: &mut Config) -> Result<()> {
 
 /// `stages` given with a list of `portions`, or in a later source than the list, must be
 /// the list's length; a list given in a later source than `stages` sets the stages, as any
-/// later source wins.
+/// later source wins. The list is in force under the `explicit` schedule, and beside its
+/// own schedule's name when no schedule is named after it (see `schedule_listed`).
 fn stages_against_list(written: &[(String, usize, Value)], c: &Config) -> Result<()> {
-    let list_layer = written
-        .iter()
-        .rev()
-        .find(|(k, _, v)| k == "portions" && v.is_array())
-        .map(|(_, l, _)| *l);
+    let last = |key: &str| written.iter().rposition(|(k, _, _)| k == key);
+    let Some(at) = last("portions") else {
+        return Ok(());
+    };
+    let (_, list_layer, list) = &written[at];
+    let Some(listed) = list.as_array().map(Vec::len) else {
+        return Ok(());
+    };
+    let in_force = c.portion_schedule == Schedule::Explicit
+        || last("portion_schedule").is_none_or(|named| named < at);
     let stages_written = written.iter().rev().find(|(k, _, _)| k == "stages");
-    if c.portion_schedule == Schedule::Explicit
-        && let (Some(list_layer), Some((_, stages_layer, stages))) = (list_layer, stages_written)
-        && *stages_layer >= list_layer
+    if in_force
+        && let Some((_, stages_layer, stages)) = stages_written
+        && stages_layer >= list_layer
         && let Some(stages) = stages.as_u64()
-        && stages != c.portions.len() as u64
+        && stages != listed as u64
     {
         return Err(ConfigError::BadValue {
             key: "stages".into(),
             reason: format!(
-                "{stages} stages, but `portions` lists {} cumulative fractions (with a list, \
-                 the stages are its length); give one of them",
-                c.portions.len()
+                "{stages} stages, but `portions` lists {listed} cumulative fractions (with a \
+                 list, the stages are its length); give one of them"
             ),
         });
     }

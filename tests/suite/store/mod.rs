@@ -327,20 +327,20 @@ on_both_engines! {
 /// Claim with `owner` once some running job's lease has expired (polls for 10 s at most):
 /// the first sightings start the store's observation of the leases.
 async fn claim_after_expiry(store: &Store, owner: &str, lease: Duration) -> riskcert::store::Job {
-    claim_expired(store, owner, lease, false).await
+    claim_expired(store, owner, lease, 0).await
 }
 
-/// [`claim_after_expiry`] by a claimer that did (`after_outage`) or did not see the store
-/// fail meanwhile.
+/// [`claim_after_expiry`] by a claimer that forgives up to `forgive` runs cut short by a
+/// store outage (0: it saw none).
 async fn claim_expired(
     store: &Store,
     owner: &str,
     lease: Duration,
-    after_outage: bool,
+    forgive: i64,
 ) -> riskcert::store::Job {
     let until = std::time::Instant::now() + Duration::from_secs(10);
     loop {
-        if let Some(c) = store.claim_job(owner, lease, after_outage).await.unwrap() {
+        if let Some(c) = store.claim_job(owner, lease, forgive).await.unwrap() {
             return c.job;
         }
         assert!(std::time::Instant::now() < until, "no lease expired");
@@ -351,18 +351,24 @@ async fn claim_expired(
 on_both_engines! {
     /// A take-over by a claimer that saw the store fail while the lease ran out (a full disk,
     /// the database down) adds no lease loss: the run may have ended for want of the store,
-    /// and counting it failed sound jobs after an outage. Any other take-over adds one.
+    /// and counting it failed sound jobs after an outage. Any other take-over adds one, and
+    /// so does one past the cap of runs forgiven so (a job that kills its worker while
+    /// outages come and go is still given up on, re-probe).
     fn a_takeover_after_a_store_outage_is_no_lease_loss() {
         rt().block_on(async {
             let (store, up) = store_with_upload("outage-takeover", b"o").await;
             let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
             let short = Duration::from_millis(100);
             store.claim("cut-off", short).await.unwrap().unwrap();
-            let back = claim_expired(&store, "B", short, true).await;
+            let back = claim_expired(&store, "B", short, 2).await;
             assert_eq!(back.id, job.id);
             assert_eq!((back.attempts, back.lease_losses), (2, 0));
-            let again = claim_expired(&store, "C", short, false).await;
+            let again = claim_expired(&store, "C", short, 0).await;
             assert_eq!((again.attempts, again.lease_losses), (3, 1));
+            let forgiven = claim_expired(&store, "D", short, 2).await;
+            assert_eq!((forgiven.attempts, forgiven.lease_losses), (4, 1));
+            let capped = claim_expired(&store, "E", short, 2).await;
+            assert_eq!((capped.attempts, capped.lease_losses), (5, 2));
         });
     }
 }
