@@ -131,12 +131,11 @@ impl Store {
         // The upload directories are made only once the store is known to be this
         // directory's: a refused start leaves nothing behind (on an unmounted volume's empty
         // mount point, say).
-        let checked = match store.check_uploads_present().await {
-            Ok(()) => ["uploads", "tmp"]
+        let checked = store.check_uploads_present().await.and_then(|()| {
+            ["uploads", "tmp"]
                 .iter()
-                .try_for_each(|sub| create_dir(&data_dir.join(sub))),
-            Err(e) => Err(e),
-        };
+                .try_for_each(|sub| create_dir(&data_dir.join(sub)))
+        });
         if let Err(e) = checked {
             store.close().await;
             return Err(e);
