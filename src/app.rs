@@ -198,16 +198,15 @@ fn private_dirs(dir: &Path) -> Result<(), String> {
             tracing::warn!(data_dir = %dir.display(), mode = format!("{mode:o}"), "the data directory is open to other local users (uploads, certificates, the database); chmod 700 it");
         }
     }
-    for d in [dir.to_path_buf(), dir.join("uploads"), dir.join("tmp")] {
-        if d.exists() {
-            continue;
-        }
+    // Its uploads/ and tmp/ are the store's to make, once it has opened (a refused start
+    // leaves none behind).
+    if !dir.exists() {
         let mut b = std::fs::DirBuilder::new();
         b.recursive(true);
         #[cfg(unix)]
         std::os::unix::fs::DirBuilderExt::mode(&mut b, 0o700);
-        b.create(&d)
-            .map_err(|e| format!("cannot create the data directory {}: {e}", d.display()))?;
+        b.create(dir)
+            .map_err(|e| format!("cannot create the data directory {}: {e}", dir.display()))?;
     }
     Ok(())
 }

@@ -155,7 +155,7 @@ impl RolloutSet {
     /// Undiscounted return Σ_t r_t of every episode.
     pub fn episode_returns(&self) -> Vec<f64> {
         (0..self.episodes())
-            .map(|e| compensated_sum(&self.rewards[self.episode_range(e)]))
+            .map(|e| exact_sum(&self.rewards[self.episode_range(e)]))
             .collect()
     }
 
@@ -174,20 +174,62 @@ impl RolloutSet {
     }
 }
 
-/// Σ x by Neumaier's compensated summation: within about 2ε|Σ x| of the exact sum of the
-/// doubles, where a plain sum can lose a term entirely (1e20 + 1e4 − 1e20 sums to 0).
-pub fn compensated_sum(xs: &[f64]) -> f64 {
-    let (mut sum, mut c) = (0.0f64, 0.0f64);
-    for &x in xs {
-        let t = sum + x;
-        c += if sum.abs() >= x.abs() {
-            (sum - t) + x
-        } else {
-            (x - t) + sum
-        };
-        sum = t;
+/// Σ x of doubles, correctly rounded: Shewchuk's exact partial sums (as Python's
+/// `math.fsum`), where a plain sum can lose a term entirely (1e20 + 1e4 − 1e20 sums to 0)
+/// and even a compensated one can under heavy cancellation (2¹²⁰ + 2⁶⁰ − 2¹²⁰ + 0.5 + …,
+/// re-probe). The partials x₁, …, x_k never overlap and sum exactly to the terms so far;
+/// they are few (at most about 40 for doubles, typically one or two).
+pub fn exact_sum(xs: &[f64]) -> f64 {
+    let mut partials: Vec<f64> = Vec::new();
+    for &term in xs {
+        let mut x = term;
+        let mut kept = 0;
+        for j in 0..partials.len() {
+            let mut y = partials[j];
+            if x.abs() < y.abs() {
+                std::mem::swap(&mut x, &mut y);
+            }
+            let hi = x + y;
+            let lo = y - (hi - x);
+            if lo != 0.0 {
+                partials[kept] = lo;
+                kept += 1;
+            }
+            x = hi;
+        }
+        partials.truncate(kept);
+        partials.push(x);
     }
-    sum + c
+    round_partials(&partials)
+}
+
+/// The sum of non-overlapping `partials` (increasing in magnitude), rounded once to nearest
+/// (ties to even), as `math.fsum` ends.
+fn round_partials(partials: &[f64]) -> f64 {
+    let Some((&top, rest)) = partials.split_last() else {
+        return 0.0;
+    };
+    let (mut hi, mut lo) = (top, 0.0);
+    let mut n = rest.len();
+    while n > 0 {
+        let x = hi;
+        n -= 1;
+        let y = rest[n];
+        hi = x + y;
+        lo = y - (hi - x);
+        if lo != 0.0 {
+            break;
+        }
+    }
+    // Half-way between two doubles: the partials below decide which way.
+    if n > 0 && ((lo < 0.0 && rest[n - 1] < 0.0) || (lo > 0.0 && rest[n - 1] > 0.0)) {
+        let y = lo * 2.0;
+        let x = hi + y;
+        if y == x - hi {
+            hi = x;
+        }
+    }
+    hi
 }
 
 /// The largest observation magnitude riskcert takes: the value network squares its inputs

@@ -112,18 +112,18 @@ pub fn failures(set: &RolloutSet, config: &Config) -> usize {
 pub const EDGE_ULPS: f64 = 8.0;
 
 /// Returns u_e = (R_e − R_min)/(R_max − R_min) ∈ \[0,1\] of `set`'s episodes under the declared
-/// range. A return (a compensated sum, within about 2ε|R| of the exact sum of its rewards)
-/// outside the range by more than [`EDGE_ULPS`] units of the range's own last place,
-/// 8·ε·max(|R_min|, |R_max|), is an error naming `which` rollouts and the episode; one within
-/// it is clamped: rewards 0.1 and 0.2 sum to 0.30000000000000004, above a declared 0.3 by
-/// rounding alone, and the clamp moves a bound by less than that.
+/// range. A return (the sum of its rewards, rounded once: [`crate::rollout::exact_sum`]) outside the range
+/// by more than [`EDGE_ULPS`] units of the range's own last place, 8·ε·max(|R_min|, |R_max|),
+/// and at most 10⁻⁹ of its width, is an error naming `which` rollouts and the episode; one
+/// within that is clamped: rewards 0.1 and 0.2 sum to 0.30000000000000004, above a declared
+/// 0.3 by rounding alone, and the clamp moves a bound by less than 10⁻⁹ of the width.
 pub fn normalized_returns(
     set: &RolloutSet,
     [lo, hi]: [f64; 2],
     which: &str,
 ) -> Result<Vec<f64>, CertifyError> {
     let width = hi - lo;
-    let slack = EDGE_ULPS * f64::EPSILON * lo.abs().max(hi.abs());
+    let slack = (EDGE_ULPS * f64::EPSILON * lo.abs().max(hi.abs())).min(1e-9 * width);
     set.episode_returns()
         .iter()
         .enumerate()
@@ -154,8 +154,26 @@ pub fn return_bound(
         Side::Lower => bounds::mean_lower_bound(u, delta)?,
         Side::Upper => bounds::mean_upper_bound(u, delta)?,
     };
-    let scale = |x: f64| lo + (hi - lo) * x;
+    let scale = |x: f64| scaled(lo, hi - lo, x, side);
     Ok((b, [scale(b.value), scale(b.anderson), scale(b.betting)]))
+}
+
+/// R_min + (R_max − R_min)·x rounded towards `side`'s safe side (down for a lower bound, up
+/// for an upper one) instead of to nearest, which lay up to half a unit of R_min's last
+/// place on the wrong side: where the width is far below |R_min| (a range [10¹⁶, 10¹⁶ + 4])
+/// that is a sizeable share of the width (re-probe). The error of the rounded v is
+/// width·x + (R_min − v), computed with one rounding (`mul_add`) where R_min − v is exact;
+/// where it is not, v is moved outward regardless.
+fn scaled(lo: f64, width: f64, x: f64, side: Side) -> f64 {
+    let v = lo + width * x;
+    let s = lo - v;
+    let err = width.mul_add(x, s);
+    let exact = lo - s == v;
+    match side {
+        Side::Lower if err < 0.0 || !exact => v.next_down(),
+        Side::Upper if err > 0.0 || !exact => v.next_up(),
+        _ => v,
+    }
 }
 
 /// The parts of an Anderson-or-betting statement.

@@ -357,9 +357,16 @@ pub fn sqlite_file(url: &str) -> Option<PathBuf> {
     }
 }
 
-/// Create the directory `p` (and its parents) if missing.
+/// Create the directory `p` (and its parents) if missing, readable by its owner alone.
 fn create_dir(p: &Path) -> Result<()> {
-    std::fs::create_dir_all(p).map_err(|source| StoreError::Io {
+    if p.is_dir() {
+        return Ok(());
+    }
+    let mut b = std::fs::DirBuilder::new();
+    b.recursive(true);
+    #[cfg(unix)]
+    std::os::unix::fs::DirBuilderExt::mode(&mut b, 0o700);
+    b.create(p).map_err(|source| StoreError::Io {
         action: "cannot create directory",
         path: p.to_path_buf(),
         source,

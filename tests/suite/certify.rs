@@ -425,6 +425,18 @@ fn contradicting_settings_of_one_source_are_refused() {
             "{file}: {e}"
         );
     }
+    // A single number is the one-portion list, under its schedule's name too (it was
+    // refused as a contradiction while `[1]` was not, second re-probe).
+    let c = resolve(&[
+        "portion_schedule=geometric",
+        "portions=1",
+        "model.standardize=none",
+    ])
+    .unwrap();
+    assert_eq!(
+        (c.portion_schedule, c.stages),
+        (config::Schedule::Geometric, 1)
+    );
     let e = resolve(&["portion_schedule=uniform", "portions=0.5,1", "stages=3"]).unwrap_err();
     assert!(e.to_string().contains("3 stages, but"), "{e}");
     // Every schedule's own config, given back whole, resolves to itself.

@@ -239,16 +239,41 @@ fn returns_within_their_rounding_of_the_range_are_in_it() {
     let over = episodes(&[0.1, 0.3 + 1e-12], &[false; 2]);
     let e = policy::normalized_returns(&over, [0.0, 0.3], "validation").unwrap_err();
     assert!(e.to_string().contains("validation episode 1"), "{e}");
+    let one_episode = |rewards: &[f64]| {
+        let mut set = episodes(rewards, &vec![false; rewards.len()]);
+        set.episode_offsets = vec![0, rewards.len()];
+        set.terminated = vec![false];
+        set.truncated = vec![true];
+        set.seeds = vec![None];
+        set
+    };
     for rewards in [[1e20, -1e20, 1e4], [1e20, 1e4, -1e20]] {
-        let mut huge = episodes(&rewards, &[false; 3]);
-        huge.episode_offsets = vec![0, 3];
-        huge.terminated = vec![false];
-        huge.truncated = vec![true];
-        huge.seeds = vec![None];
+        let huge = one_episode(&rewards);
         assert_eq!(huge.episode_returns(), vec![1e4]);
         let e = policy::normalized_returns(&huge, [0.0, 1.0], "validation").unwrap_err();
         assert!(e.to_string().contains("return 10000"), "{e}");
     }
+    // Exactly summed even where a compensated sum loses the 0.5 (second re-probe), and ten
+    // tenths make one.
+    let p = |k: i32| 2f64.powi(k);
+    let cancelling = [
+        p(120),
+        p(60),
+        -p(120),
+        0.5,
+        p(120),
+        -p(120),
+        p(120),
+        -p(60),
+        -p(120),
+    ];
+    assert_eq!(one_episode(&cancelling).episode_returns(), vec![0.5]);
+    assert_eq!(one_episode(&[0.1; 10]).episode_returns(), vec![1.0]);
+    // The tolerance is at most 1e-9 of the width: a range far narrower than its bounds'
+    // magnitude gives a return 1.5 widths out no room (it was 1.78 widths, re-probe).
+    let narrow = one_episode(&[1e15, 2.5]);
+    let e = policy::normalized_returns(&narrow, [1e15, 1e15 + 1.0], "validation").unwrap_err();
+    assert!(e.to_string().contains("outside the declared range"), "{e}");
     let other = episodes(&[0.05, 0.25], &[false; 2]);
     assert!(comparison::certify_comparison(&other, &edge, &cfg).is_ok());
     let e = comparison::certify_comparison(&other, &over, &cfg).unwrap_err();
@@ -614,4 +639,25 @@ fn comparison_without_range_keeps_failure_difference() {
     let f = &c.failure_rate_difference_upper_bound;
     assert!(f.value > f.empirical && f.value <= 1.0, "{f:?}");
     assert_eq!(f.parts.len(), 2);
+}
+
+/// A return bound on the raw scale, R_min + width·b, is rounded to its safe side: down for
+/// a lower bound, up for an upper one. Rounded to nearest, on [10¹⁶, 10¹⁶ + 4] (where the
+/// doubles are 2 apart) both bounds of a sample read 10¹⁶ + 2, on the wrong side of each
+/// (second re-probe).
+#[test]
+fn raw_return_bounds_are_rounded_to_their_safe_side() {
+    let (lo, width) = (1e16, 4.0);
+    let u: Vec<f64> = (0..40).map(|i| f64::from(i % 5) / 4.0).collect();
+    for side in [policy::Side::Lower, policy::Side::Upper] {
+        let (b, raw) = policy::return_bound(&u, [lo, lo + width], side, 0.1).unwrap();
+        for (r, x) in raw.iter().zip([b.value, b.anderson, b.betting]) {
+            // Exact: r is within a factor 2 of lo, and the width a power of two.
+            let stated = (r - lo) / width;
+            match side {
+                policy::Side::Lower => assert!(stated <= x, "{r} for {x}"),
+                policy::Side::Upper => assert!(stated >= x, "{r} for {x}"),
+            }
+        }
+    }
 }

@@ -576,7 +576,12 @@ fn contradictions(written: &[(String, usize, Value)]) -> Result<()> {
         // length) says the same thing twice, and the list is what counts: a certificate's
         // `config` writes both (`portion_schedule` sorts first), and must read back. Applied
         // before it, the schedule would cut its own T portions and drop the list.
-        let list: Option<Vec<f64>> = serde_json::from_value(portions.clone()).ok();
+        // A single number is the list of that number, as `apply` reads it.
+        let list: Option<Vec<f64>> = match portions {
+            Value::Number(_) => serde_json::from_value(Value::Array(vec![portions.clone()])),
+            other => serde_json::from_value(other.clone()),
+        }
+        .ok();
         let same_list = match (named(schedule), list) {
             (Some(s), Some(list)) if s != Schedule::Explicit && list_at > schedule_at => {
                 schedule_fractions(s, list.len()).is_ok_and(|f| f == list)

@@ -358,6 +358,10 @@ on_both_engines! {
             let (store, _) = store_with_upload("replaced-db", b"first bytes").await;
             let dir = store.data_dir().to_path_buf();
             store.close().await;
+            // A directory named like an upload is none (re-probe), and a refused start makes
+            // no tmp/ (it was made by the start-up code before the store opened).
+            std::fs::create_dir(dir.join("uploads").join("b".repeat(64))).unwrap();
+            std::fs::remove_dir(dir.join("tmp")).unwrap();
             for emptied in [true, false] {
                 let url = replaced_database(&dir, emptied);
                 for attempt in 0..2 {
@@ -365,6 +369,7 @@ on_both_engines! {
                         panic!("a new database beside stored uploads was opened ({attempt})");
                     };
                     let text = e.to_string();
+                    assert!(!dir.join("tmp").exists());
                     assert!(
                         matches!(e, StoreError::ReplacedDatabase { files: 1, .. })
                             && text.contains("1 stored upload")
@@ -377,9 +382,20 @@ on_both_engines! {
                     let target = url.clone().unwrap_or(sqlite);
                     let target = Store::open_copy_target(&dir, &target).await.unwrap();
                     target.close().await;
+                    std::fs::remove_dir(dir.join("tmp")).unwrap();
                 }
             }
             let url = replaced_database(&dir, true);
+            // The whole start-up too (its own directory setup ran before the store's).
+            if url.is_none() {
+                let data = dir.to_str().unwrap();
+                let out = crate::support::bin::riskcert(&[
+                    "serve", "--bind", "127.0.0.1:0", "--data-dir", data, "--workers", "0",
+                ]);
+                let said = crate::support::bin::text(&out);
+                assert!(!out.status.success() && said.contains("Restore the database"), "{said}");
+                assert!(!dir.join("tmp").exists(), "{said}");
+            }
             std::fs::rename(dir.join("uploads"), dir.join("uploads.moved")).unwrap();
             let fresh = Store::open(&dir, url.as_deref()).await.unwrap();
             fresh.close().await;
