@@ -96,26 +96,18 @@ impl LastIncumbent {
                 .to_string(),
             )
         };
-        let changed = |now: &str| {
-            gone(format!(
+        let read = |p: &std::path::Path| ingest::check_path(p, &IngestLimits::default());
+        let set = ingest::stored(&inc.path, &inc.sha256, read).map_err(|e| match e {
+            ingest::IngestError::Changed { now } => gone(format!(
                 "its validation upload {} has changed on disk since it was certified (its bytes \
                  now hash to {now}); sending the same bytes again, in any job, replaces it",
                 inc.sha256
-            ))
-        };
-        let set = match ingest::check_path(&inc.path, &IngestLimits::default()) {
-            Ok(set) if set.source.sha256 == inc.sha256 => set,
-            Ok(set) => return Err(changed(&set.source.sha256)),
-            Err(e) => {
-                return Err(match ingest::file_sha256(&inc.path) {
-                    Ok(now) if now != inc.sha256 => changed(&now),
-                    _ => gone(format!(
-                        "its validation upload {} cannot be read: {e}",
-                        inc.sha256
-                    )),
-                });
-            }
-        };
+            )),
+            e => gone(format!(
+                "its validation upload {} cannot be read: {e}",
+                inc.sha256
+            )),
+        })?;
         let set = Arc::new(set);
         if set.steps() <= MAX_KEPT_STEPS
             && let Ok(mut kept) = self.0.lock()

@@ -96,6 +96,13 @@ fn fewer_or_more(field: &str, len: usize, expected: usize) -> String {
 #[derive(Debug, Error)]
 #[non_exhaustive]
 pub enum IngestError {
+    /// A stored upload whose bytes no longer hash to the SHA-256 it is stored under
+    /// ([`stored`](super::stored)): it changed on disk, and its sender is not to blame.
+    #[error("its bytes now hash to {now}")]
+    Changed {
+        /// What the file's bytes hash to now.
+        now: String,
+    },
     /// The file given to [`read_path`](super::read_path) could not be opened or read.
     #[error("cannot read `{}`: {source}", path.display())]
     Io {

@@ -165,6 +165,27 @@ pub fn check_path(path: &Path, limits: &IngestLimits) -> Result<RolloutSet, Inge
     path_into(path, Builder::with(*limits, false))
 }
 
+/// A stored upload at `path`, read by `read` ([`read_path`] or [`check_path`]) and held to
+/// the SHA-256 `sha256` it is stored under: [`IngestError::Changed`] when its bytes hash to
+/// anything else, also when they no longer parse (the file is hashed then, so that a cut or
+/// a damaged gzip reads as a change, not as the sender's error); else `read`'s own result.
+pub fn stored(
+    path: &Path,
+    sha256: &str,
+    read: impl FnOnce(&Path) -> Result<RolloutSet, IngestError>,
+) -> Result<RolloutSet, IngestError> {
+    match read(path) {
+        Ok(set) if set.source.sha256 == sha256 => Ok(set),
+        Ok(set) => Err(IngestError::Changed {
+            now: set.source.sha256,
+        }),
+        Err(e) => Err(match file_sha256(path) {
+            Ok(now) if now != sha256 => IngestError::Changed { now },
+            _ => e,
+        }),
+    }
+}
+
 fn path_into(path: &Path, b: Builder) -> Result<RolloutSet, IngestError> {
     let io_err = |source| IngestError::Io {
         path: path.to_path_buf(),

@@ -510,20 +510,13 @@ fn stored_upload(
     sha: &str,
     what: &str,
 ) -> Result<RolloutSet, CertifyError> {
-    let changed = |now: &str| {
-        CertifyError::Data(format!(
+    ingest::stored(path, sha, ingest::read_path).map_err(|e| match e {
+        ingest::IngestError::Changed { now } => CertifyError::Data(format!(
             "{what} {sha} has changed on disk since it was accepted (its bytes now hash to \
              {now}): sending the same bytes again, in any job, replaces it"
-        ))
-    };
-    match ingest::read_path(path) {
-        Ok(set) if set.source.sha256 == sha => Ok(set),
-        Ok(set) => Err(changed(&set.source.sha256)),
-        Err(e) => Err(match ingest::file_sha256(path) {
-            Ok(now) if now != sha => changed(&now),
-            _ => CertifyError::Data(format!("{what} {sha}: {e}")),
-        }),
-    }
+        )),
+        e => CertifyError::Data(format!("{what} {sha}: {e}")),
+    })
 }
 
 /// The latest progress of each chain of a run. Chains are fitted at once, so the last report
