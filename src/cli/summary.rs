@@ -135,14 +135,16 @@ fn input_lines(s: &mut String, cert: &Certificate, args: &CertifyArgs) {
     }
     let _ = writeln!(
         s,
-        "config   preset {}, method {}, unit {}, stride {}, δ {}, δ_mc {}, seed {}",
+        "config   preset {}, method {}, unit {}, stride {}, δ {}, δ_mc {}, seed {}, discount {}, time_limit {}",
         name(&c.preset),
         name(&c.method),
         name(&c.sample_unit),
         c.stride,
         shortest(c.delta),
         shortest(c.delta_mc),
-        c.seed
+        c.seed,
+        shortest(c.discount),
+        c.time_limit.map_or("none".to_string(), |t| t.to_string())
     );
 }
 

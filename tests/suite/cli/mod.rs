@@ -225,32 +225,74 @@ fn strip_seconds(v: &mut serde_json::Value) {
     }
 }
 
-/// The README's first command certifies the shipped example: exit 0, a summary on stdout,
-/// and a certificate file that validates against the schema.
+/// The README's first command, run as the README writes it (from the crate root, its own
+/// arguments, only `--out` moved into a scratch folder), exits 0, writes a certificate that
+/// validates against the schema, and prints the summary the README shows, line for line,
+/// apart from the `timing` line (wall-clock times) and the `written` line (the path). Its
+/// numbers may differ by 0.5 % (another CPU's SIMD kernels may sum in another order); every
+/// other word is as printed.
 #[test]
 fn certify_example_writes_valid_certificate() {
     let dir = tmp("example");
     let out = dir.join("cert.json");
-    let o = riskcert(&[
-        "certify",
-        example_validation().to_str().unwrap(),
-        "--test",
-        example_test().to_str().unwrap(),
-        "--set",
-        "loss.clip=500000",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let command = readme
+        .lines()
+        .find_map(|l| l.strip_prefix("cargo run -- "))
+        .expect("README command 1");
+    let mut args: Vec<&str> = command.split_whitespace().collect();
+    let at = args.iter().position(|a| *a == "--out").expect("--out") + 1;
+    args[at] = out.to_str().unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args(&args)
+        .current_dir(root)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(stdout.contains("failure rate"), "{stdout}");
-    assert!(stdout.contains("56 episodes"), "{stdout}");
-    assert!(stdout.contains("value    L(ρ) ≤"), "{stdout}");
+    let sample = readme
+        .split("Command 1 writes the certificate")
+        .nth(1)
+        .and_then(|r| r.split("```\n").nth(1))
+        .expect("the README's sample summary");
+    let varying = |l: &&str| !l.starts_with("timing ") && !l.starts_with("written ");
+    let shown: Vec<&str> = sample.lines().filter(varying).collect();
+    let printed: Vec<&str> = stdout.lines().filter(varying).collect();
+    assert_eq!(
+        shown.len(),
+        printed.len(),
+        "README sample against:\n{stdout}"
+    );
+    for (s, p) in shown.iter().zip(&printed) {
+        assert!(
+            same_summary_line(s, p),
+            "README shows\n{s}\nthe binary prints\n{p}"
+        );
+    }
     let cert: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     assert_eq!(cert["input"]["episodes"], 56);
     assert!(cert["value_risk"]["bound"].as_f64().unwrap() <= 1.0);
     assert_eq!(cert["input"]["test"]["episodes"], 10);
     assert_valid_certificate(&cert);
+}
+
+/// Two summary lines say the same: the same words in the same places, and numbers within
+/// 0.5 % of each other.
+fn same_summary_line(shown: &str, printed: &str) -> bool {
+    let words = |l: &str| {
+        l.split_whitespace()
+            .map(|w| w.trim_matches(|c: char| "()[],;:≈".contains(c)).to_string())
+            .collect::<Vec<_>>()
+    };
+    let (a, b) = (words(shown), words(printed));
+    a.len() == b.len()
+        && a.iter()
+            .zip(&b)
+            .all(|(x, y)| match (x.parse::<f64>(), y.parse::<f64>()) {
+                (Ok(x), Ok(y)) => (x - y).abs() <= 5e-3 * x.abs().max(y.abs()),
+                _ => x == y,
+            })
 }
 
 /// An unknown config key exits 2, names the key, and writes no certificate.
