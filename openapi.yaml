@@ -687,6 +687,7 @@ paths:
         - $ref: "#/components/parameters/GateMinConfidence"
         - $ref: "#/components/parameters/GateAllow"
         - $ref: "#/components/parameters/GateRequire"
+        - $ref: "#/components/parameters/GateIncumbent"
         - $ref: "#/components/parameters/GateStrict"
       responses:
         "200":
@@ -809,6 +810,7 @@ paths:
         - $ref: "#/components/parameters/GateMinConfidence"
         - $ref: "#/components/parameters/GateAllow"
         - $ref: "#/components/parameters/GateRequire"
+        - $ref: "#/components/parameters/GateIncumbent"
         - $ref: "#/components/parameters/GateStrict"
       responses:
         "200":
@@ -1042,6 +1044,25 @@ components:
         items:
           type: "string"
           minLength: 3
+    GateIncumbent:
+      name: "incumbent"
+      in: "query"
+      required: false
+      description: |
+        For a comparison statement, and required for one: the certificate ids of the
+        incumbents the gate trusts (repeatable, or comma-separated), e.g. the certificate of
+        the policy deployed now. The submitter names a job's incumbent, so a comparison with
+        any other incumbent is `inconclusive`. A gate on a comparison statement without
+        `incumbent` (from the query or its policy), `incumbent` on any other statement, and
+        `incumbent` with a `policy` that fixes its own are 400s. Allowed beside `policy`.
+      style: "form"
+      explode: true
+      schema:
+        type: "array"
+        items:
+          type: "string"
+          minLength: 1
+          maxLength: 200
     GateStrict:
       name: "strict"
       in: "query"
@@ -1607,9 +1628,11 @@ components:
           type: "object"
           description: |
             Exactly one of `certificate_id` and `job_id`; then either `policy` (a named gate
-            policy, nothing else) or `metric` with exactly one of `max` and `min` and optional
-            `min_confidence`, `allow` (comma-separated) and `require` (comma-separated
-            `KEY:VALUE`), as the query parameters of the gate routes. A bad gate, or a key
+            policy, nothing else but `incumbent` where the policy names none) or `metric` with
+            exactly one of `max` and `min` and optional `min_confidence`, `allow`
+            (comma-separated) and `require` (comma-separated `KEY:VALUE`), and `incumbent`
+            (comma-separated certificate ids; required for a comparison statement), as the
+            query parameters of the gate routes. A bad gate, or a key
             that is none of these, is a 400 whose detail starts with `metadata: `.
           properties:
             policy:
@@ -1624,6 +1647,9 @@ components:
             require:
               type: "string"
               description: "Required settings, comma-separated KEY:VALUE (e.g. \"loss.clip:500000\")"
+            incumbent:
+              type: "string"
+              description: "The incumbents a comparison gate trusts: certificate ids, comma-separated"
             certificate_id:
               type: "string"
               minLength: 1

@@ -17,8 +17,8 @@ use crate::certify::gate::{GateRequest, GateSpec, GateVerdict, Verdict};
 use crate::store::JobStatus;
 
 /// The gate of a `/gate` route's query (`policy`, or `metric`, `max` | `min`,
-/// `min_confidence`, `allow`…, `require`…) and `strict`.
-/// Every parameter but the repeatable `allow` and `require` is given at most once.
+/// `min_confidence`, `allow`…, `require`…, `incumbent`…) and `strict`.
+/// Every parameter but the repeatable `allow`, `require` and `incumbent` is given at most once.
 fn gate_query(st: &AppState, mut p: Params) -> Result<(GateSpec, bool), ApiError> {
     let request = GateRequest {
         policy: p.take("policy")?,
@@ -28,6 +28,7 @@ fn gate_query(st: &AppState, mut p: Params) -> Result<(GateSpec, bool), ApiError
         min_confidence: p.take("min_confidence")?,
         allow: p.take_all("allow"),
         require: p.take_all("require"),
+        incumbent: p.take_all("incumbent"),
     };
     let strict = p.bool("strict")?.unwrap_or(false);
     p.finish()?;
@@ -110,7 +111,7 @@ struct FlaggerHook {
 }
 
 /// The keys a webhook's metadata may hold.
-const METADATA_KEYS: [&str; 9] = [
+const METADATA_KEYS: [&str; 10] = [
     "certificate_id",
     "job_id",
     "policy",
@@ -120,6 +121,7 @@ const METADATA_KEYS: [&str; 9] = [
     "min_confidence",
     "allow",
     "require",
+    "incumbent",
 ];
 
 /// A webhook's metadata: string values under [`METADATA_KEYS`], each key once (an unknown
@@ -166,7 +168,7 @@ const MAX_HOOK_VALUES: usize = 1_024;
 
 /// Flagger's webhook: `{"name", "namespace", "phase", "metadata": {"certificate_id" |
 /// "job_id", and "policy" or "metric", "max" | "min", "min_confidence"?, "allow"?,
-/// "require"?}}`; 200 lets the rollout proceed, 412 halts it.
+/// "require"?, "incumbent"?}}`; 200 lets the rollout proceed, 412 halts it.
 pub(super) async fn flagger(
     _: super::query::NoQuery,
     State(st): State<AppState>,
@@ -223,6 +225,7 @@ pub(super) async fn flagger(
         min_confidence: field("min_confidence"),
         allow: field("allow").into_iter().collect(),
         require: field("require").into_iter().collect(),
+        incumbent: field("incumbent").into_iter().collect(),
     };
     let spec = request
         .resolve(st.gate_policies())

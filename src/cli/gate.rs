@@ -5,7 +5,7 @@
 
 use std::time::{Duration, Instant};
 
-use crate::certify::gate::trust::{self, Asked};
+use crate::certify::gate::trust::{self, About, Asked};
 use crate::certify::gate::{GatePolicies, GateRequest, GateSpec, GateVerdict, Verdict, printable};
 
 use super::CliError;
@@ -65,6 +65,11 @@ pub struct GateArgs {
     /// (repeatable, or comma-separated; numbers compared as numbers).
     #[arg(long, value_name = "KEY:VALUE")]
     pub require: Vec<String>,
+    /// For a comparison statement: the certificate id of an incumbent the gate trusts (the
+    /// policy deployed now; repeatable, or comma-separated). Required for one, since a job's
+    /// incumbent is the submitter's choice; with --policy, only when the policy names none.
+    #[arg(long, value_name = "CERTIFICATE_ID")]
+    pub incumbent: Vec<String>,
     /// With --job: poll every 2 s while the job is queued or running, up to this long
     /// (e.g. 90s, 10m), also through 503s and refused connections (a server restarting);
     /// when it runs out the verdict is inconclusive.
@@ -120,6 +125,7 @@ impl GateQuery {
             min_confidence: args.min_confidence.clone(),
             allow: args.allow.clone(),
             require: args.require.clone(),
+            incumbent: args.incumbent.clone(),
         };
         match &gate.policy {
             Some(p) if p.trim().is_empty() => {
@@ -176,6 +182,7 @@ fn cli_words(message: &str) -> String {
         ("`allow`", "--allow"),
         ("`require`", "--require"),
         ("`policy`", "--policy"),
+        ("`incumbent`", "--incumbent"),
     ] {
         out = out.replace(param, flag);
     }
@@ -231,7 +238,10 @@ pub fn ask(
         (Some(gate), _) => Asked::Gate(gate),
         (None, name) => Asked::Policy(name.as_deref().unwrap_or_default()),
     };
-    let about_a_job = matches!(query.subject, Subject::Job(_));
+    let about = match &query.subject {
+        Subject::Certificate(id) => About::Certificate(id),
+        Subject::Job(id) => About::Job(id),
+    };
     let agent = agent();
     let url = query.url(base_url);
     let deadline = match (&query.subject, wait) {
@@ -246,7 +256,7 @@ pub fn ask(
             Duration::from_secs(r.as_secs_f64().ceil() as u64 + 1).min(REQUEST_TIMEOUT)
         });
         let verdict = match fetch(&agent, &url, query.token.as_deref(), timeout) {
-            Ok(v) => trusted(v, asked, about_a_job, &url)?,
+            Ok(v) => trusted(v, asked, about, &url)?,
             Err(Fetch::Unavailable(e)) => match remaining {
                 Some(left) if !left.is_zero() => {
                     std::thread::sleep(left.min(POLL_EVERY));
@@ -281,10 +291,10 @@ pub fn ask(
 fn trusted(
     verdict: GateVerdict,
     asked: Asked,
-    about_a_job: bool,
+    about: About,
     url: &str,
 ) -> Result<GateVerdict, CliError> {
-    let doubts = trust::pass_doubts(&verdict, asked, about_a_job);
+    let doubts = trust::pass_doubts(&verdict, asked, about);
     if doubts.is_empty() {
         return Ok(verdict);
     }
@@ -386,12 +396,36 @@ fn fetch(
             printable(to)
         )));
     }
+    let media = response
+        .headers()
+        .get("content-type")
+        .and_then(|c| c.to_str().ok())
+        .and_then(|c| c.split(';').next())
+        .map(|c| c.trim().to_ascii_lowercase());
     let body = response
         .into_body()
         .read_to_string()
         .map_err(|e| fail(format!("GET {url}: {status}: cannot read the body: {e}")))?;
-    // 412 carries a Verdict too (strict mode); every other non-2xx a problem+json.
-    if status.is_success() || status.as_u16() == 412 {
+    // A gate route answers a Verdict with 200 (or 412, strict mode); every other answer a
+    // problem+json. Another 2xx (203 from a rewriting proxy, 206) is no gate's answer.
+    if status.is_success() && status.as_u16() != 200 {
+        return Err(fail(format!(
+            "GET {url}: {status}: a gate route answers 200 or 412, so this is no gate's \
+             answer: {}",
+            excerpt(&body)
+        )));
+    }
+    if status.as_u16() == 200 || status.as_u16() == 412 {
+        if media.as_deref() != Some("application/json") {
+            return Err(fail(format!(
+                "GET {url}: {status}: the answer's Content-Type is {}, not the \
+                 application/json of a Verdict: {}",
+                media
+                    .as_deref()
+                    .map_or("missing".into(), |m| format!("`{}`", printable(m))),
+                excerpt(&body)
+            )));
+        }
         let verdict = serde_json::from_str::<GateVerdict>(&body).map_err(|e| {
             fail(format!(
                 "GET {url}: {status}: the answer is not a Verdict ({e}): {}",

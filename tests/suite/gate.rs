@@ -504,6 +504,112 @@ fn gate_requests_resolve_or_name_the_problem() {
     );
 }
 
+/// A comparison gate names the incumbents it trusts (the submitter names a job's incumbent,
+/// and a made-up one passed `no-regression`, gate probe): without one it is refused when
+/// it is made, `incumbent` on another statement is refused, a policy that fixes its
+/// incumbents refuses the request's, and one that does not takes them. A comparison against
+/// an incumbent the gate does not trust is inconclusive, naming both; against a trusted one
+/// it is judged on its number.
+#[test]
+fn a_comparison_gate_names_the_incumbents_it_trusts() {
+    let file = r#"{"policies": {
+        "open": {"metric": "comparison.return_difference_lower_bound", "min": -25},
+        "pinned": {"metric": "comparison.return_difference_lower_bound", "min": -25,
+                   "incumbent": ["inc-1"]},
+        "value": {"metric": "value_risk.bound", "max": 0.05}}}"#;
+    let policies = GatePolicies::parse(file).unwrap();
+    let req = |f: &dyn Fn(&mut GateRequest)| {
+        let mut r = GateRequest::default();
+        f(&mut r);
+        r.resolve(&policies)
+    };
+    let explicit = |r: &mut GateRequest| {
+        r.metric = Some("comparison.return_difference_lower_bound".into());
+        r.min = Some("-25".into());
+    };
+    let e = req(&|r| explicit(r)).unwrap_err();
+    assert!(e.contains("names the incumbent it trusts"), "{e}");
+    let e = req(&|r| r.policy = Some("open".into())).unwrap_err();
+    assert!(e.contains("`open`") && e.contains("incumbent"), "{e}");
+    let e = req(&|r| {
+        r.policy = Some("pinned".into());
+        r.incumbent = vec!["inc-2".into()];
+    })
+    .unwrap_err();
+    assert!(e.contains("drop `incumbent`"), "{e}");
+    let e = req(&|r| {
+        r.policy = Some("value".into());
+        r.incumbent = vec!["inc-1".into()];
+    })
+    .unwrap_err();
+    assert!(e.contains("comparison statements only"), "{e}");
+    let e = req(&|r| {
+        explicit(r);
+        r.incumbent = vec!["a b".into()];
+    })
+    .unwrap_err();
+    assert!(e.contains("not a certificate id"), "{e}");
+
+    let mut c = cert();
+    c["incumbent_id"] = json!("inc-1");
+    c["comparison"] = json!({"return_difference_lower_bound":
+        {"value": -10.0, "delta": 0.025, "confidence": 0.975}});
+    let verdict_of = |spec: GateSpec, c: &Value| spec.for_certificate(c).evaluate(c);
+    let trusted = [
+        req(&|r| r.policy = Some("pinned".into())).unwrap(),
+        req(&|r| {
+            r.policy = Some("open".into());
+            r.incumbent = vec!["inc-9,inc-1".into()];
+        })
+        .unwrap(),
+        req(&|r| {
+            explicit(r);
+            r.incumbent = vec!["inc-1".into()];
+        })
+        .unwrap(),
+    ];
+    for spec in trusted {
+        let v = verdict_of(spec, &c);
+        assert_eq!(v.verdict, Verdict::Pass, "{v:?}");
+        let r = v.requirements.iter().find(|r| r.requirement == "incumbent");
+        assert!(
+            r.is_some_and(|r| r.met && r.actual == json!("inc-1")),
+            "{v:?}"
+        );
+    }
+    let v = verdict_of(
+        req(&|r| {
+            explicit(r);
+            r.incumbent = vec!["inc-2".into()];
+        })
+        .unwrap(),
+        &c,
+    );
+    assert_eq!(v.verdict, Verdict::Inconclusive, "{v:?}");
+    assert!(
+        v.reason.contains("inc-1") && v.reason.contains("inc-2"),
+        "{}",
+        v.reason
+    );
+    c["incumbent_id"] = Value::Null;
+    let v = verdict_of(req(&|r| r.policy = Some("pinned".into())).unwrap(), &c);
+    assert_eq!(v.verdict, Verdict::Inconclusive, "{v:?}");
+    assert!(v.reason.contains("names no incumbent"), "{}", v.reason);
+    for (bad, says) in [
+        (
+            r#"{"policies": {"p": {"metric": "comparison.return_difference_lower_bound", "min": 0, "incumbent": []}}}"#,
+            "empty list",
+        ),
+        (
+            r#"{"policies": {"p": {"metric": "value_risk.bound", "max": 1, "incumbent": ["x"]}}}"#,
+            "comparison statements only",
+        ),
+    ] {
+        let e = GatePolicies::parse(bad).unwrap_err();
+        assert!(e.contains(says), "{e}");
+    }
+}
+
 fn spec_of(policies: &GatePolicies, name: &str) -> GateSpec {
     GateSpec::Named(policies.get(name).unwrap().clone())
 }

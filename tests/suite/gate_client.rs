@@ -193,6 +193,20 @@ fn a_pass_is_trusted_only_when_it_is_consistent() {
             "loss.clip",
         ),
         ("a pass carried by 412", 412, honest_pass(), &[], "412"),
+        (
+            "another job's pass (a cache mixing answers up)",
+            200,
+            edit(&|v| v["job_id"] = json!("j2")),
+            &[],
+            "`j2`",
+        ),
+        (
+            "a job's pass naming no certificate",
+            200,
+            edit(&|v| v["certificate_id"] = Value::Null),
+            &[],
+            "no certificate",
+        ),
     ];
     for (what, status, body, extra, says) in cases {
         let url = scripted_server(vec![json_answer(status, &body)]);
@@ -200,6 +214,164 @@ fn a_pass_is_trusted_only_when_it_is_consistent() {
         assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));
         let t = text(&o);
         assert!(!t.contains("PASS"), "{what}: {t}");
+        assert!(t.contains("not trusted") && t.contains(says), "{what}: {t}");
+    }
+    // A comparison gate names its trusted incumbent; a pass that reports it unmet, or not
+    // at all, is not believed.
+    for reported in [None, Some(("c9", false)), Some(("c9", true))] {
+        let mut comparison = edit(&|v| {
+            v["metric"] = json!("comparison.failure_rate_difference_upper_bound");
+        });
+        if let Some((id, met)) = reported {
+            let list = comparison["requirements"].as_array_mut().unwrap();
+            list.push(json!({"requirement": "incumbent",
+                "required": ["c0"], "actual": id, "met": met, "detail": "…"}));
+        }
+        let url = scripted_server(vec![json_answer(200, &comparison)]);
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args([
+                "gate",
+                "--url",
+                &url,
+                "--job",
+                "j1",
+                "--incumbent",
+                "c0",
+                "--metric",
+            ])
+            .args([
+                "comparison.failure_rate_difference_upper_bound",
+                "--max",
+                "0.05",
+            ])
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{reported:?}: {}", text(&o));
+        assert!(
+            text(&o).contains("trusted incumbent"),
+            "{reported:?}: {}",
+            text(&o)
+        );
+    }
+}
+
+/// Only a `200` (or `412`) carrying `application/json` is a gate's answer: a pass under 203
+/// (a rewriting proxy), 299 or an HTML page is an error, never exit 0.
+#[test]
+fn only_a_gate_routes_answer_is_read() {
+    let html = vec![("Content-Type".into(), "text/html".into())];
+    for (what, answer, says) in [
+        ("203", json_answer(203, &honest_pass()), "203"),
+        ("299", json_answer(299, &honest_pass()), "299"),
+        (
+            "text/html",
+            (200, html, honest_pass().to_string()),
+            "text/html",
+        ),
+        (
+            "no Content-Type",
+            (200, vec![], honest_pass().to_string()),
+            "missing",
+        ),
+    ] {
+        let o = gate(&scripted_server(vec![answer]), &[]);
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));
+        assert!(
+            !text(&o).contains("PASS") && text(&o).contains(says),
+            "{what}: {}",
+            text(&o)
+        );
+    }
+}
+
+/// `riskcert gate --certificate c1 --policy prod` against `url`.
+fn gate_policy(url: &str) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "gate",
+            "--url",
+            url,
+            "--certificate",
+            "c1",
+            "--policy",
+            "prod",
+        ])
+        .output()
+        .expect("runs the binary")
+}
+
+/// Under `--policy` the server resolves the gate, and the client still believes only a pass
+/// about the certificate asked, of the policy asked, on a gateable statement compared on its
+/// side, that reports its confidence and assumption requirements met and within them (and,
+/// for a comparison, a met incumbent requirement): a fake server's pass of "whatever" at
+/// confidence 0.01 with no requirements exited 0 (gate probe).
+#[test]
+fn a_policy_pass_is_trusted_only_when_it_is_consistent() {
+    let policy_pass = || {
+        let mut v = honest_pass();
+        v["policy"] = json!("prod");
+        v["job_id"] = Value::Null;
+        v["job_status"] = Value::Null;
+        v
+    };
+    let o = gate_policy(&scripted_server(vec![json_answer(200, &policy_pass())]));
+    assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+    let edit = |f: &dyn Fn(&mut Value)| {
+        let mut v = policy_pass();
+        f(&mut v);
+        v
+    };
+    let cases: Vec<(&str, Value, &str)> = vec![
+        (
+            "another certificate",
+            edit(&|v| v["certificate_id"] = json!("OTHER")),
+            "`OTHER`",
+        ),
+        (
+            "no certificate",
+            edit(&|v| v["certificate_id"] = Value::Null),
+            "none",
+        ),
+        (
+            "another policy",
+            edit(&|v| v["policy"] = json!("staging")),
+            "staging",
+        ),
+        (
+            "not a statement",
+            edit(&|v| v["metric"] = json!("whatever")),
+            "gateable",
+        ),
+        (
+            "a lower bound under a max",
+            edit(&|v| v["metric"] = json!("policy.return_lower_bound")),
+            "lower bound",
+        ),
+        (
+            "no requirements",
+            edit(&|v| v["requirements"] = json!([])),
+            "min_confidence",
+        ),
+        (
+            "a confidence under its own minimum",
+            edit(&|v| v["confidence"] = json!(0.5)),
+            "0.5",
+        ),
+        (
+            "an assumption its requirement does not allow",
+            edit(&|v| v["assumptions"] = json!(["iid_episodes", "independent_repeats"])),
+            "independent_repeats",
+        ),
+        (
+            "a comparison without an incumbent requirement",
+            edit(&|v| v["metric"] = json!("comparison.failure_rate_difference_upper_bound")),
+            "incumbent",
+        ),
+    ];
+    for (what, body, says) in cases {
+        let o = gate_policy(&scripted_server(vec![json_answer(200, &body)]));
+        assert_eq!(o.status.code(), Some(2), "{what}: {}", text(&o));
+        let t = text(&o);
         assert!(t.contains("not trusted") && t.contains(says), "{what}: {t}");
     }
 }

@@ -284,7 +284,7 @@ fn gates_check_statements_and_requirements() {
     assert!(unmet(&v).is_empty(), "{v}");
     assert_ne!(v["verdict"], "inconclusive", "{v}");
     // A statement this certificate does not make (no incumbent): inconclusive.
-    let v = verdict(&hid, "policy=no-regression");
+    let v = verdict(&hid, "policy=no-regression&incumbent=some-certificate");
     assert_eq!(v["verdict"], "inconclusive");
     assert!(v["reason"].as_str().unwrap().contains("comparison"), "{v}");
 

@@ -338,14 +338,14 @@ fn promotion_through_the_service() {
         &cand,
     );
 
-    // 3. The gate over HTTP and from the CLI: the verdict follows the comparison's bound.
+    // 3. The gate over HTTP and from the CLI, naming the incumbent it trusts: the verdict
+    // follows the comparison's bound.
     let expected = if lower >= -25.0 { "pass" } else { "fail" };
+    let gate = "metric=comparison.return_difference_lower_bound&min=-25";
     let a = http(
         url,
         "GET",
-        &format!(
-            "/certificates/{cand_id}/gate?metric=comparison.return_difference_lower_bound&min=-25"
-        ),
+        &format!("/certificates/{cand_id}/gate?{gate}&incumbent={inc_id}"),
         &[],
         b"",
     );
@@ -354,21 +354,80 @@ fn promotion_through_the_service() {
     let v = a.json();
     assert_eq!(v["value"], json!(lower));
     assert_eq!(v["verdict"], expected, "{v}");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
-        .args(["gate", "--url", url, "--job", &cand_job, "--metric"])
-        .args(["comparison.return_difference_lower_bound", "--min", "-25"])
-        .output()
-        .unwrap();
+    let gate_cli = |extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["gate", "--url", url, "--job", &cand_job, "--metric"])
+            .args(["comparison.return_difference_lower_bound", "--min", "-25"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let out = gate_cli(&["--incumbent", &inc_id]);
     assert_eq!(
         out.status.code(),
         Some(if expected == "pass" { 0 } else { 1 }),
         "{}",
         String::from_utf8_lossy(&out.stdout)
     );
+    // The submitter names a job's incumbent (a made-up one, its rewards lowered, would pass
+    // any no-regression gate): a comparison gate that names none is refused before any
+    // certificate is read (400, exit 2), and one compared with an incumbent the gate does
+    // not trust is inconclusive, never a pass.
+    let refused = http(
+        url,
+        "GET",
+        &format!("/certificates/{cand_id}/gate?{gate}"),
+        &[],
+        b"",
+    );
+    assert_eq!(
+        refused.status,
+        400,
+        "{}",
+        String::from_utf8_lossy(&refused.body)
+    );
+    check("GET", "/certificates/{id}/gate", &refused);
+    assert!(
+        refused.json()["detail"]
+            .as_str()
+            .unwrap()
+            .contains("names the incumbent it trusts")
+    );
+    let out = gate_cli(&[]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--incumbent"));
+    for query in [
+        format!("{gate}&incumbent={cand_id}"),
+        format!("policy=no-regression&incumbent={cand_id},not-{inc_id}"),
+    ] {
+        let v = get_json(url, &format!("/certificates/{cand_id}/gate?{query}"), 200);
+        assert_eq!(v["verdict"], "inconclusive", "{v}");
+        let unmet: Vec<&Value> = v["requirements"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["met"] == false)
+            .collect();
+        assert_eq!(unmet.len(), 1, "{v}");
+        assert_eq!(unmet[0]["requirement"], "incumbent");
+        assert_eq!(unmet[0]["actual"], json!(inc_id));
+    }
+    let out = gate_cli(&["--incumbent", &cand_id]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     // The incumbent has no comparison: inconclusive, never a pass.
     let v = get_json(
         url,
-        &format!("/certificates/{inc_id}/gate?policy=no-regression"),
+        &format!("/certificates/{inc_id}/gate?policy=no-regression&incumbent={inc_id}"),
         200,
     );
     assert_eq!(v["verdict"], "inconclusive", "{v}");
@@ -377,7 +436,9 @@ fn promotion_through_the_service() {
     let (path, kind, mut meta) = flagger_snippet();
     assert_eq!(kind, "pre-rollout");
     assert_eq!(meta["policy"], "no-regression");
+    assert_eq!(meta["incumbent"], "INCUMBENT_CERTIFICATE_ID");
     meta.insert("certificate_id".into(), json!(cand_id));
+    meta.insert("incumbent".into(), json!(inc_id));
     let body = json!({"name": "policy-server", "namespace": "rl", "phase": "Progressing", "metadata": meta});
     let a = http(
         url,

@@ -13,12 +13,17 @@
 //!     "allow": [],
 //!     "require": {"loss.clip": 500000, "sample_unit": "episode"},
 //!     "env_id": {"Ant-v4": {"max": 0.9}}
+//!   },
+//!   "no-regression": {
+//!     "metric": "comparison.return_difference_lower_bound", "min": -25,
+//!     "incumbent": ["CERTIFICATE_ID"]
 //!   }
 //! }}
 //! ```
 //!
 //! `metric` and exactly one of `max`/`min` are required; `min_confidence` defaults to 0.95,
-//! `allow` to none (only `iid_episodes`), `require` to none. An `env_id` entry overrides the
+//! `allow` to none (only `iid_episodes`), `require` to none, `incumbent` (comparison statements only) to the incumbents the request
+//! names. An `env_id` entry overrides the
 //! fields it gives for certificates of that environment (a field it gives replaces the
 //! policy's; `max` or `min` replaces the target). Unknown fields are errors, so a typo cannot
 //! silently loosen a gate.
@@ -66,6 +71,7 @@ struct PolicyDoc {
     min_confidence: Option<f64>,
     allow: Option<Vec<String>>,
     require: Option<BTreeMap<String, Value>>,
+    incumbent: Option<Vec<String>>,
     #[serde(default)]
     env_id: BTreeMap<String, PolicyDoc>,
 }
@@ -85,6 +91,7 @@ impl PolicyDoc {
             min_confidence: over.min_confidence.or(self.min_confidence),
             allow: over.allow.clone().or_else(|| self.allow.clone()),
             require: over.require.clone().or_else(|| self.require.clone()),
+            incumbent: over.incumbent.clone().or_else(|| self.incumbent.clone()),
             env_id: BTreeMap::new(),
         }
     }
@@ -111,6 +118,15 @@ impl PolicyDoc {
         }
         for (key, value) in self.require.iter().flatten() {
             require_leaves(key, value, &mut requirements)?;
+        }
+        if let Some(ids) = &self.incumbent {
+            if ids.is_empty() {
+                return Err("`incumbent` is an empty list; name the certificate ids it trusts, or leave it out for the request to name them".into());
+            }
+            for id in ids {
+                requirements.trust_incumbent(id)?;
+            }
+            requirements.incumbent_rule(metric)?;
         }
         Gate::new(metric, target, requirements)
     }
@@ -224,6 +240,32 @@ impl GatePolicies {
 }
 
 impl GatePolicy {
+    /// Every gate of the policy: its own and its overrides'.
+    fn gates_mut(&mut self) -> impl Iterator<Item = &mut Gate> {
+        std::iter::once(&mut self.gate).chain(self.by_env.values_mut())
+    }
+
+    /// Whether the policy (or one of its overrides) names the incumbents it trusts.
+    pub fn names_incumbents(&self) -> bool {
+        std::iter::once(&self.gate)
+            .chain(self.by_env.values())
+            .any(|g| !g.requirements.incumbents.is_empty())
+    }
+
+    /// Trust the incumbents of a comma-separated list of certificate ids, as a request
+    /// names them for a policy that names none.
+    pub fn trust_incumbents(&mut self, list: &str) -> Result<(), String> {
+        self.gates_mut()
+            .try_for_each(|g| g.requirements.add_incumbents(list))
+    }
+
+    /// [`Requirements::incumbent_rule`] for each of the policy's gates.
+    pub fn incumbent_rule(&self) -> Result<(), String> {
+        std::iter::once(&self.gate)
+            .chain(self.by_env.values())
+            .try_for_each(|g| g.requirements.incumbent_rule(&g.metric))
+    }
+
     /// The gate for a certificate of `env_id`: its override if the policy has one.
     pub fn gate_for(&self, env_id: Option<&str>) -> Gate {
         env_id

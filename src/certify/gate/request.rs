@@ -26,6 +26,9 @@ pub struct GateRequest {
     pub allow: Vec<String>,
     /// Required settings, each a comma-separated list of `KEY:VALUE`.
     pub require: Vec<String>,
+    /// The incumbents a comparison gate trusts, each a comma-separated list of certificate
+    /// ids; also with `policy`, when the policy names none.
+    pub incumbent: Vec<String>,
 }
 
 /// What a gate request resolves to: a gate, or a named policy whose gate depends on the
@@ -70,7 +73,21 @@ impl GateRequest {
                     given.join("`, `")
                 ));
             }
-            return policies.get(name).map(|p| GateSpec::Named(p.clone()));
+            let mut policy = policies.get(name)?.clone();
+            if !self.incumbent.is_empty() {
+                if policy.names_incumbents() {
+                    return Err(format!(
+                        "gate policy `{name}` names the incumbents it trusts; drop `incumbent`"
+                    ));
+                }
+                for list in &self.incumbent {
+                    policy.trust_incumbents(list)?;
+                }
+            }
+            policy
+                .incumbent_rule()
+                .map_err(|e| format!("gate policy `{name}`: {e}"))?;
+            return Ok(GateSpec::Named(policy));
         }
         let metric = self
             .metric
@@ -92,6 +109,10 @@ impl GateRequest {
         for list in &self.require {
             requirements.add_required(list)?;
         }
+        for list in &self.incumbent {
+            requirements.add_incumbents(list)?;
+        }
+        requirements.incumbent_rule(metric)?;
         Gate::new(metric, target, requirements).map(GateSpec::Explicit)
     }
 
@@ -112,6 +133,7 @@ impl GateRequest {
         }
         pairs.extend(self.allow.iter().map(|a| ("allow", a.clone())));
         pairs.extend(self.require.iter().map(|r| ("require", r.clone())));
+        pairs.extend(self.incumbent.iter().map(|r| ("incumbent", r.clone())));
         pairs
     }
 }
@@ -158,6 +180,8 @@ fn split_condition(s: &str) -> (&str, &str) {
 /// Parse `riskcert certify --gate`: a condition (`METRIC<=X` or `METRIC>=X`, see
 /// [`parse_condition`]) followed by requirements, separated by spaces:
 /// `value_risk.bound<=0.05 min_confidence=0.99 allow=iid_transitions require=loss.clip:500000`.
+/// A comparison gate may name `incumbent=ID` (checked against `--incumbent-id`), and need
+/// not: here the caller gave the incumbent's rollouts itself.
 pub fn parse_gate(s: &str) -> Result<Gate, String> {
     let (condition, rest) = split_condition(s);
     let (metric, target) = parse_condition(condition.trim())?;
@@ -167,7 +191,9 @@ pub fn parse_gate(s: &str) -> Result<Gate, String> {
     // (`require=model.hidden:[256, 256]`).
     for t in super::requirements::split_outside_brackets(rest, char::is_whitespace) {
         let done = match t.split_once('=') {
-            Some((word @ ("min_confidence" | "allow" | "require"), _)) if !given.insert(word) => {
+            Some((word @ ("min_confidence" | "allow" | "require" | "incumbent"), _))
+                if !given.insert(word) =>
+            {
                 Err(format!(
                     "`{word}` is given twice; give it once (a list separated by commas)"
                 ))
@@ -183,9 +209,11 @@ pub fn parse_gate(s: &str) -> Result<Gate, String> {
             Some(("min_confidence", v)) => requirements.set_min_confidence(v),
             Some(("allow", v)) => requirements.add_allowed(v),
             Some(("require", v)) => requirements.add_required(v),
+            Some(("incumbent", v)) => requirements.add_incumbents(v),
             _ => Err(format!(
-                "after the condition come only min_confidence=C, allow=ASSUMPTION,… and \
-                 require=KEY:VALUE,… (no spaces around `=`); got {t:?}"
+                "after the condition come only min_confidence=C, allow=ASSUMPTION,…, \
+                 require=KEY:VALUE,… and incumbent=CERTIFICATE_ID,… (no spaces around `=`); \
+                 got {t:?}"
             )),
         };
         done.map_err(|e| format!("gate {s:?}: {e}"))?;

@@ -24,6 +24,9 @@ pub const BASE_ASSUMPTION: &str = "iid_episodes";
 /// (`repeated_episodes=independent`).
 pub const ASSUMPTIONS: [&str; 3] = [BASE_ASSUMPTION, "iid_transitions", "independent_repeats"];
 
+/// The most characters of a trusted incumbent's certificate id (a service id has 36).
+const MAX_INCUMBENT_CHARS: usize = 200;
+
 /// Slack for rounding when a confidence is compared with `min_confidence`: 1 − 0.025 − 0.01
 /// is 0.965 up to one unit in the last place, and a gate asking for 0.965 means it.
 pub(super) const CONFIDENCE_SLACK: f64 = 1e-12;
@@ -38,6 +41,10 @@ pub struct Requirements {
     pub allow: BTreeSet<String>,
     /// Settings of the certificate's resolved `config` that must have these values.
     pub settings: Vec<RequiredSetting>,
+    /// Certificate ids one of which a comparison's incumbent (`incumbent_id`) must be: the
+    /// submitter names the incumbent of a job, so a gate on a comparison says which
+    /// incumbents it trusts (empty: the gate names none; see [`Requirements::incumbent_rule`]).
+    pub incumbents: BTreeSet<String>,
 }
 
 impl Default for Requirements {
@@ -46,6 +53,7 @@ impl Default for Requirements {
             min_confidence: DEFAULT_MIN_CONFIDENCE,
             allow: BTreeSet::new(),
             settings: Vec::new(),
+            incumbents: BTreeSet::new(),
         }
     }
 }
@@ -62,7 +70,8 @@ pub struct RequiredSetting {
 /// One requirement checked against one certificate, as the Verdict JSON reports it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RequirementResult {
-    /// `min_confidence`, `assumptions`, or `config.<key>` for a required setting.
+    /// `min_confidence`, `assumptions`, `config.<key>` for a required setting, or
+    /// `incumbent`.
     pub requirement: String,
     /// What the gate asks for: the minimum confidence, the allowed assumptions, the value.
     pub required: Value,
@@ -125,6 +134,61 @@ impl Requirements {
             ));
         }
         self.allow.insert(name.to_string());
+        Ok(())
+    }
+
+    /// Trust the incumbents of a comma-separated list of certificate ids: a comparison passes
+    /// only against one of them.
+    pub fn add_incumbents(&mut self, list: &str) -> Result<(), String> {
+        let ids = split_list(list);
+        if ids.is_empty() {
+            return Err("`incumbent` names no certificate id".into());
+        }
+        for id in ids {
+            self.trust_incumbent(id)?;
+        }
+        Ok(())
+    }
+
+    /// Trust one incumbent, by its certificate id: 1 to 200 characters, none of them a
+    /// space, a comma or a control character.
+    pub fn trust_incumbent(&mut self, id: &str) -> Result<(), String> {
+        let id = id.trim();
+        if id.is_empty()
+            || id.chars().count() > MAX_INCUMBENT_CHARS
+            || id
+                .chars()
+                .any(|c| c.is_whitespace() || c.is_control() || c == ',')
+        {
+            return Err(format!(
+                "`incumbent`: {:?} is not a certificate id (1 to {MAX_INCUMBENT_CHARS} characters, \
+                 no spaces, commas or control characters)",
+                id.chars().take(MAX_INCUMBENT_CHARS).collect::<String>()
+            ));
+        }
+        self.incumbents.insert(id.to_string());
+        Ok(())
+    }
+
+    /// Whether these requirements suit a gate on `metric` as a server's gate: a comparison
+    /// statement needs the incumbents it trusts (the submitter chooses a job's incumbent, and
+    /// one made up to look worse, a copy with its rewards lowered, would pass any
+    /// `no-regression` gate), and `incumbent` means nothing for any other statement.
+    pub fn incumbent_rule(&self, metric: &str) -> Result<(), String> {
+        let comparison = metric.starts_with("comparison.");
+        if comparison && self.incumbents.is_empty() {
+            return Err(format!(
+                "a gate on `{metric}` names the incumbent it trusts: `incumbent` = the \
+                 certificate id of the policy deployed now (a job's incumbent is the \
+                 submitter's choice, so without it the candidate would be compared with \
+                 whatever the submitter picked)"
+            ));
+        }
+        if !comparison && !self.incumbents.is_empty() {
+            return Err(format!(
+                "`incumbent` applies to comparison statements only, not to `{metric}`"
+            ));
+        }
         Ok(())
     }
 
@@ -198,7 +262,46 @@ impl Requirements {
         for s in &self.settings {
             out.push(check_setting(certificate, s));
         }
+        if !self.incumbents.is_empty() {
+            out.push(self.check_incumbent(certificate));
+        }
         out
+    }
+
+    fn check_incumbent(&self, certificate: &Value) -> RequirementResult {
+        let actual = certificate
+            .get("incumbent_id")
+            .cloned()
+            .unwrap_or(Value::Null);
+        let trusted: Vec<&str> = self.incumbents.iter().map(String::as_str).collect();
+        let (met, detail) = match actual.as_str() {
+            Some(id) if self.incumbents.contains(id) => {
+                (true, format!("incumbent {id}: one the gate trusts"))
+            }
+            Some(id) => (
+                false,
+                format!(
+                    "the certificate's incumbent is {}, not one the gate trusts ({})",
+                    super::printable(&id.chars().take(MAX_INCUMBENT_CHARS).collect::<String>()),
+                    trusted.join(", ")
+                ),
+            ),
+            None => (
+                false,
+                format!(
+                    "the certificate names no incumbent certificate (`incumbent_id`); the gate \
+                     trusts {}",
+                    trusted.join(", ")
+                ),
+            ),
+        };
+        RequirementResult {
+            requirement: "incumbent".into(),
+            required: Value::from(trusted),
+            actual,
+            met,
+            detail,
+        }
     }
 
     fn check_confidence(&self, metric: &str, confidence: Option<f64>) -> RequirementResult {
