@@ -58,7 +58,7 @@ data:
           "min_confidence": 0.975
         },
         "no-regression": {
-          "description": "The candidate's expected return is not worse than the incumbent's by more than 25, with at least 95 % confidence.",
+          "description": "The candidate's expected return is not worse than the incumbent's by more than 25, with at least 95 % confidence. The incumbent is the one the gate names (?policy=no-regression&incumbent=CERTIFICATE_ID, the certificate of the policy deployed now), never the submitter's choice; \"incumbent\": [\"…\"] here would fix it.",
           "metric": "comparison.return_difference_lower_bound",
           "min": -25
         }

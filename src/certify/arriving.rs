@@ -40,11 +40,13 @@ impl Arrived {
                 episodes: test.episodes(),
                 steps: test.steps(),
             },
+            // A test risk is a mean over all test episodes: the file's order will do.
             problem: Problem::build(
                 test,
                 config.discount,
                 config.stride,
                 super::time_limit(config),
+                &(0..test.episodes()).collect::<Vec<_>>(),
             )?,
         })
     }

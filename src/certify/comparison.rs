@@ -3,10 +3,10 @@
 
 use serde::Serialize;
 
-use super::CertifyError;
 use super::config::{Config, RepeatedEpisodes};
 use super::policy::{self, PartBound, Side, Statement};
 use super::show::{self, Outward, Toward, lower};
+use super::{CertifyError, order};
 use crate::bounds;
 use crate::rollout::RolloutSet;
 
@@ -48,8 +48,8 @@ pub const DIFFERENCE_METHOD: &str = "split_or_index_paired";
 /// Bound on `side` of E\[u_c\] − E\[u_i\] (normalized scale, in \[−1, 1\]) by the
 /// index-paired betting bound: z_j = (u_c,j − u_i,j + 1)/2 for j < k = min(n_c, n_i) are i.i.d.
 /// in \[0,1\] with mean (E u_c − E u_i + 1)/2, because the two samples are independent i.i.d.
-/// samples and the pairing (first with first, in the order given) does not look at the
-/// values; the difference is then 2·W(z, δ) − 1 with W the one-sided betting bound.
+/// samples and the pairing (first with first, each sample in its `episode_order`) does not
+/// look at the values; the difference is then 2·W(z, δ) − 1 with W the one-sided betting bound.
 fn index_paired(uc: &[f64], ui: &[f64], side: Side, delta: f64) -> Result<f64, CertifyError> {
     let z: Vec<f64> = uc
         .iter()
@@ -243,7 +243,7 @@ fn comparison_with(
     let delta = config.policy.delta;
     let (nc, ni) = (candidate.episodes(), incumbent.episodes());
     let (rc, ri) = (candidate.episode_returns(), incumbent.episode_returns());
-    let mean = |r: &[f64]| r.iter().sum::<f64>() / r.len() as f64;
+    let mean = |r: &[f64]| crate::rollout::exact_sum(r) / r.len() as f64;
     let (mc, mi) = (mean(&rc), mean(&ri));
     let (kc, ki) = (
         policy::failures(candidate, config),
@@ -251,8 +251,9 @@ fn comparison_with(
     );
     let mut notes = vec![format!(
         "comparison statements treat the candidate's and the incumbent's episodes as two independent i.i.d. samples \
-         (no pairing by seed is used; the index-paired part matches episodes by position, which is valid for independent samples \
-         and drops the larger sample's extra episodes); each statement holds at its own δ = {delta}"
+         (no pairing by seed is used; the index-paired part matches episodes by position, each sample read {}, which is valid for independent samples \
+         and drops the larger sample's extra episodes); each statement holds at its own δ = {delta}",
+        order::described(config.episode_order)
     )];
     check_same_dimensions(
         (candidate.obs_dim, candidate.act_dim),
@@ -275,8 +276,19 @@ fn comparison_with(
             (None, None)
         }
         Some(range) => {
-            let uc = policy::normalized_returns(candidate, range, "candidate")?;
-            let ui = policy::normalized_returns(incumbent, range, "incumbent")?;
+            // Each sample in its own order ([`order::episode_order`]): the pairing looks at
+            // no value, and no order of either file moves it.
+            let in_order = |set: &RolloutSet, which: &str| {
+                let u = policy::normalized_returns(set, range, which)?;
+                Ok::<_, CertifyError>(order::in_order(
+                    &u,
+                    &order::episode_order(set, config.episode_order),
+                ))
+            };
+            let (uc, ui) = (
+                in_order(candidate, "candidate")?,
+                in_order(incumbent, "incumbent")?,
+            );
             (
                 Some(return_difference(
                     &uc,

@@ -10,6 +10,7 @@ pub mod config;
 pub mod cost;
 mod distinct;
 pub mod gate;
+pub mod order;
 pub mod policy;
 pub mod problem;
 pub mod show;
@@ -29,7 +30,7 @@ pub use crate::fit::Control;
 pub use crate::fit::{available_threads, with_threads};
 use crate::rollout::{Compression, Format, LARGEST_OBSERVATION, OBSERVATION_TOO_LARGE, RolloutSet};
 use arriving::TestProblem;
-use config::{Config, ConfigError, ConfigSources, RepeatedEpisodes, SampleUnit};
+use config::{Config, ConfigError, ConfigSources, EpisodeOrder, RepeatedEpisodes, SampleUnit};
 use policy::PolicyCertificate;
 use problem::Problem;
 pub use value::Progress;
@@ -298,6 +299,8 @@ struct Run {
     input: InputInfo,
     /// Validation episodes kept that repeat an earlier one (`repeated_episodes=independent`).
     repeats: usize,
+    /// The file's index of each of the problem's episodes ([`order::episode_order`]).
+    order: Vec<usize>,
     parse_seconds: f64,
     started: Instant,
 }
@@ -312,8 +315,17 @@ impl Run {
         parse_seconds: f64,
         started: Instant,
     ) -> Result<Run, CertifyError> {
+        let order = order::episode_order(v, config.episode_order);
         let (problem, content_sha256) = rayon::join(
-            || Problem::build(v, config.discount, config.stride, time_limit(config)),
+            || {
+                Problem::build(
+                    v,
+                    config.discount,
+                    config.stride,
+                    time_limit(config),
+                    &order,
+                )
+            },
             || crate::ingest::content_sha256(v),
         );
         let input = InputInfo {
@@ -334,6 +346,7 @@ impl Run {
             problem: problem?,
             input,
             repeats,
+            order,
             parse_seconds,
             started,
         })
@@ -350,7 +363,7 @@ impl Run {
     ) -> Result<Certificate, CertifyError> {
         // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at
         // the transition unit (a stronger premise that replaces it).
-        let [episodes, transitions, repeats] = gate::requirements::ASSUMPTIONS;
+        let [episodes, transitions, repeats, given_order] = gate::requirements::ASSUMPTIONS;
         let mut assumes = match config.sample_unit {
             SampleUnit::Episode => vec![episodes],
             SampleUnit::Transition => vec![transitions],
@@ -358,9 +371,12 @@ impl Run {
         if config.repeated_episodes == RepeatedEpisodes::Independent {
             assumes.push(repeats);
         }
+        if config.episode_order == EpisodeOrder::Given {
+            assumes.push(given_order);
+        }
         let portions = cut_used_portions(self.problem.episodes(), &config)?;
         let outcome = value::value_risk(&config, &self.problem, test, &portions, progress)
-            .map_err(|e| with_input_diagnosis(e, &self.problem))?;
+            .map_err(|e| with_input_diagnosis(e, &self.problem, &self.order))?;
         let mut notes = outcome.notes;
         match config.sample_unit {
             SampleUnit::Transition => notes.push(
@@ -475,7 +491,7 @@ const SUSPECT_INPUT: f32 = 1e6;
 /// overflows f32 on its own, but several large values in one step, or one under
 /// `model.standardize=none`, can still overflow the network's sums; the divergence message
 /// alone ("gradient norm NaN at epoch 1") names none of them.
-fn with_input_diagnosis(e: CertifyError, problem: &Problem) -> CertifyError {
+fn with_input_diagnosis(e: CertifyError, problem: &Problem, order: &[usize]) -> CertifyError {
     let CertifyError::Diverged(what) = &e else {
         return e;
     };
@@ -485,6 +501,7 @@ fn with_input_diagnosis(e: CertifyError, problem: &Problem) -> CertifyError {
     if x.abs() < SUSPECT_INPUT {
         return e;
     }
+    let episode = order[episode];
     CertifyError::Diverged(format!(
         "{what}; the largest input is {x:e} (validation episode {episode}, observation value {j}): the network computes in f32 (at most 3.4e38), where sums of squares of inputs this large overflow, the more so without standardization (model.standardize=none) or with several such values in a step; rescale the observations"
     ))

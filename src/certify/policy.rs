@@ -3,9 +3,9 @@
 
 use serde::Serialize;
 
-use super::CertifyError;
 use super::config::Config;
 use super::show::{Outward, Toward, lower, upper};
+use super::{CertifyError, order};
 use crate::bounds::{self, MeanBound};
 use crate::rollout::RolloutSet;
 
@@ -300,18 +300,25 @@ fn cvar_statement(
 /// - the failure rate is bounded by the exact Clopper–Pearson bound;
 /// - CVaR_α(1 − u) by Thomas & Learned-Miller's DKW construction (needs δ ≤ 1/2, which the
 ///   configuration enforces).
+///
+/// The betting parts read the episodes in `config.episode_order` ([`order::episode_order`]);
+/// the mean is an exact sum, so no order of the file moves a digit of any statement.
 pub fn certify_policy(
     set: &RolloutSet,
     config: &Config,
 ) -> Result<PolicyCertificate, CertifyError> {
     let n = set.episodes();
     let delta = config.policy.delta;
+    let order = order::episode_order(set, config.episode_order);
     let returns = set.episode_returns();
-    let mean_return = returns.iter().sum::<f64>() / n as f64;
+    let mean_return = crate::rollout::exact_sum(&returns) / n as f64;
     let failures = failures(set, config);
     let failure_definition = config.policy.failure.definition().to_string();
     let failure_rate_upper_bound = failure_statement(failures, n, delta)?;
-    let mut notes = vec!["policy statements assume the episodes are i.i.d. draws (independent seeds) of the policy in its environment; each holds at its own δ. The betting part of the return bounds uses the episodes in the order given".to_string()];
+    let mut notes = vec![format!(
+        "policy statements assume the episodes are i.i.d. draws (independent seeds) of the policy in its environment; each holds at its own δ. The betting part of the return bounds reads the episodes {}",
+        order::described(config.episode_order)
+    )];
     let (return_lower_bound, return_upper_bound, cvar_upper_bound) = match config.return_range {
         None => {
             notes.push(
@@ -322,7 +329,7 @@ pub fn certify_policy(
             (None, None, None)
         }
         Some(range) => {
-            let u = normalized_returns(set, range, "validation")?;
+            let u = order::in_order(&normalized_returns(set, range, "validation")?, &order);
             let lower = return_statement(&u, range, Side::Lower, mean_return, delta)?;
             let upper = return_statement(&u, range, Side::Upper, mean_return, delta)?;
             let width = range[1] - range[0];

@@ -24,13 +24,17 @@ pub struct Problem {
 
 impl Problem {
     /// Keep steps t = 0, stride, 2·stride, … of every episode, with targets G_t at `discount`
-    /// and, when `time_limit` is `Some(L)`, the extra input (L − t)/L.
+    /// and, when `time_limit` is `Some(L)`, the extra input (L − t)/L; the problem's episode
+    /// k is the set's episode `order[k]` (a permutation of the set's episodes: see
+    /// `certify::order`).
     pub fn build(
         set: &RolloutSet,
         discount: f64,
         stride: usize,
         time_limit: Option<usize>,
+        order: &[usize],
     ) -> Result<Problem, CertifyError> {
+        debug_assert_eq!(order.len(), set.episodes());
         let g = set.returns_to_go(discount);
         let d = set.obs_dim + usize::from(time_limit.is_some());
         let approx = set.steps() / stride.max(1) + set.episodes();
@@ -38,7 +42,7 @@ impl Problem {
         let mut y = Vec::with_capacity(approx);
         let mut pair_offsets = Vec::with_capacity(set.episodes() + 1);
         pair_offsets.push(0);
-        for e in 0..set.episodes() {
+        for &e in order {
             let range = set.episode_range(e);
             if let Some(limit) = time_limit {
                 check_episode_length(set, e, limit)?;

@@ -543,6 +543,7 @@ fn malformed_policy_file_stops_start_up() {
 const QUICK_SETS: &[&str] = &[
     "loss.clip=500000",
     "preset=paper",
+    "episode_order=shuffled",
     "stages=2",
     "train.epochs=2",
     "baselines=false",

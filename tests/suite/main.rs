@@ -23,6 +23,7 @@ mod lifecycle;
 mod limits;
 mod mcap;
 mod openapi;
+mod order;
 mod promotion;
 mod scale;
 mod schema;

@@ -234,7 +234,10 @@ fn stage_objective_n_reads_no_later_episode() {
     let mut in_s2 = vec![20; 30];
     in_s2[15] = 6;
     let c = with_lengths(&base, &in_s2);
+    // The chain's own reads, in the file's order (`certify::order` reads a shuffled order,
+    // which depends on every episode; its test is `order::`).
     let sets = [
+        "episode_order=given",
         "method=recursive",
         "portions=uniform",
         "stages=3",
@@ -388,7 +391,13 @@ fn observations_the_network_cannot_square_are_refused() {
     wide.observations[i * wide.obs_dim..(i + 1) * wide.obs_dim].fill(1.7e19);
     let mut one = example.clone();
     one.observations[i * one.obs_dim + 3] = 1.7e19;
-    let quick = ["loss.clip=500000", "train.epochs=1", "train.prior_epochs=1"];
+    // Episode 4 in the file's order, so that it is in the prior block.
+    let quick = [
+        "loss.clip=500000",
+        "train.epochs=1",
+        "train.prior_epochs=1",
+        "episode_order=given",
+    ];
     for (set, extra) in [(&wide, None), (&one, Some("model.standardize=none"))] {
         let extra: Vec<&str> = extra.into_iter().collect();
         let e = run(set, None, &quick, &extra).unwrap_err().to_string();

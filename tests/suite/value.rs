@@ -364,7 +364,9 @@ fn prior_does_not_read_bound_data() {
     assert_eq!(a.rewards[..ab_prefix], b.rewards[..ab_prefix]);
     assert_ne!(a.rewards[ab_prefix..], b.rewards[ab_prefix..]);
     let test = simple_set(30, 10, 77);
+    // In the file's order, where episodes 0..20 are the prior's (`order::` tests the order).
     let extra = [
+        "episode_order=given",
         "bound_start=3",
         "seed=7",
         "train.epochs=1",

@@ -68,6 +68,19 @@ pub enum RepeatedEpisodes {
     Independent,
 }
 
+/// The order in which the bounds read the episodes (`episode_order`; see `certify::order`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EpisodeOrder {
+    /// An order fixed by the episodes' contents alone (the default): no order of the file
+    /// changes a bound.
+    #[default]
+    Shuffled,
+    /// The file's order, taken for the collection order: the certificate assumes it
+    /// (`given_order`, which a gate must allow). The paper's recipe.
+    Given,
+}
+
 /// How the validation episodes are cut into portions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -153,6 +166,9 @@ impl Choice for SampleUnit {
 impl Choice for RepeatedEpisodes {
     const ALL: &'static [Self] = &[RepeatedEpisodes::Refuse, RepeatedEpisodes::Independent];
 }
+impl Choice for EpisodeOrder {
+    const ALL: &'static [Self] = &[EpisodeOrder::Shuffled, EpisodeOrder::Given];
+}
 impl Choice for Schedule {
     const ALL: &'static [Self] = &[
         Schedule::Paper,
@@ -198,6 +214,7 @@ pub fn allowed(key: &str) -> Option<Vec<String>> {
         "method" => spellings::<Method>(),
         "sample_unit" => spellings::<SampleUnit>(),
         "repeated_episodes" => spellings::<RepeatedEpisodes>(),
+        "episode_order" => spellings::<EpisodeOrder>(),
         "portion_schedule" => spellings::<Schedule>(),
         "loss.kind" => spellings::<LossKind>(),
         "backend" => spellings::<Backend>(),
@@ -353,6 +370,10 @@ mod tests {
             serde_spellings::<RepeatedEpisodes>()
         );
         assert_eq!(spellings::<Schedule>(), serde_spellings::<Schedule>());
+        assert_eq!(
+            spellings::<EpisodeOrder>(),
+            serde_spellings::<EpisodeOrder>()
+        );
         assert_eq!(spellings::<LossKind>(), serde_spellings::<LossKind>());
         assert_eq!(spellings::<Standardize>(), serde_spellings::<Standardize>());
         assert_eq!(

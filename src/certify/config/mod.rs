@@ -16,8 +16,8 @@ mod schedule;
 mod validate;
 
 pub use choices::{
-    Backend, FailureEvent, LossKind, MeanInit, Method, Preset, RepeatedEpisodes, SampleUnit,
-    Schedule, Standardize,
+    Backend, EpisodeOrder, FailureEvent, LossKind, MeanInit, Method, Preset, RepeatedEpisodes,
+    SampleUnit, Schedule, Standardize,
 };
 pub use keys::{
     ConfigSources, check_file, check_set_keys, check_setting, resolve, sets_explicitly,
@@ -259,6 +259,11 @@ pub struct Config {
     /// (`independent`, which the certificate then assumes).
     #[serde(default)]
     pub repeated_episodes: RepeatedEpisodes,
+    /// The order in which the bounds read the episodes: one fixed by their contents
+    /// (`shuffled`, the default: no order of the file changes a bound), or the file's
+    /// (`given`, the paper's, which the certificate then assumes). See `certify::order`.
+    #[serde(default)]
+    pub episode_order: EpisodeOrder,
     /// Fraction of the validation episodes, from the start, that build the prior of NR-I,
     /// the fixed (holdout) network and the constant; the rest is their bound sample. null
     /// resolves from the episode count and the unit (see `value_risk::auto_split`); the
@@ -310,6 +315,11 @@ impl Config {
             seed: 0,
             baselines: true,
             repeated_episodes: RepeatedEpisodes::Refuse,
+            episode_order: if paper {
+                EpisodeOrder::Given
+            } else {
+                EpisodeOrder::Shuffled
+            },
             split: None,
             // The holdout network is the expected winner wherever the floor ln(1/δ)/n matters
             // (episode units, few episodes); the others insure against it failing to learn.

@@ -21,8 +21,14 @@ pub const BASE_ASSUMPTION: &str = "iid_episodes";
 /// Every assumption a certificate can rest on (its schema's `assumes` values): i.i.d.
 /// episodes; i.i.d. transitions (`sample_unit=transition`); episodes that repeat another
 /// step for step being independent draws that coincided, not copies
-/// (`repeated_episodes=independent`).
-pub const ASSUMPTIONS: [&str; 3] = [BASE_ASSUMPTION, "iid_transitions", "independent_repeats"];
+/// (`repeated_episodes=independent`); the file's episode order being the collection order,
+/// chosen without looking at outcomes (`episode_order=given`).
+pub const ASSUMPTIONS: [&str; 4] = [
+    BASE_ASSUMPTION,
+    "iid_transitions",
+    "independent_repeats",
+    "given_order",
+];
 
 /// The most characters of a trusted incumbent's certificate id (a service id has 36).
 const MAX_INCUMBENT_CHARS: usize = 200;

@@ -13,7 +13,8 @@ use serde_json::Value;
 use crate::support::example_validation;
 
 /// Settings that make a job on the example rollouts take about a second.
-pub const QUICK: &str = "loss.clip=500000&preset=paper&stages=2&train.epochs=2";
+pub const QUICK: &str =
+    "loss.clip=500000&preset=paper&stages=2&train.epochs=2&episode_order=shuffled";
 /// Settings that make a job on the example rollouts run for tens of seconds, with progress.
 pub const SLOW: &str = "loss.clip=500000&preset=paper&train.epochs=400&train.early_stopping=false";
 
