@@ -25,6 +25,23 @@ pub enum LogFormat {
 /// every new job (the poll only catches expired leases and lost notifications).
 pub const PG_POLL: Duration = Duration::from_secs(5);
 
+/// The log's stderr, whose write errors are dropped: on a stderr that cannot be written
+/// (`2> /dev/full`, a closed pipe) tracing-subscriber reported the failure with `eprintln!`,
+/// which panicked, and a server died of its own log line. A lost log line is lost either way.
+struct LogSink(std::io::Stderr);
+
+impl std::io::Write for LogSink {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let _ = self.0.write_all(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        let _ = self.0.flush();
+        Ok(())
+    }
+}
+
 /// Install the log subscriber (stderr) with `filter` (tracing env-filter syntax). PostgreSQL's
 /// notices below a warning (`relation "_sqlx_migrations" already exists, skipping` at every
 /// start, which sqlx logs at INFO) are left out unless the filter names `sqlx`.
@@ -38,7 +55,7 @@ pub fn init_logs(filter: &str, format: LogFormat) -> Result<(), String> {
         .map_err(|e| format!("--log `{filter}`: {e}"))?;
     let logs = tracing_subscriber::fmt()
         .with_env_filter(env)
-        .with_writer(std::io::stderr);
+        .with_writer(|| LogSink(std::io::stderr()));
     let _ = match format {
         LogFormat::Text => logs
             .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
@@ -339,28 +356,50 @@ pub async fn sweep(
     }
 }
 
-/// Resolves at SIGTERM or Ctrl-C.
+/// Resolves at SIGTERM, SIGHUP (the terminal that started the process closed: its default
+/// action killed the process at once, leases held and unlogged) or Ctrl-C.
 pub async fn shutdown_signal() {
     let ctrl_c = async {
         let _ = tokio::signal::ctrl_c().await;
     };
     #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+    let on = |kind: tokio::signal::unix::SignalKind, name: &'static str| async move {
+        match tokio::signal::unix::signal(kind) {
             Ok(mut s) => {
                 s.recv().await;
+                tracing::info!(signal = name, "shutting down");
             }
             Err(e) => {
-                tracing::error!(error = %e, "cannot listen for SIGTERM");
+                tracing::error!(error = %e, signal = name, "cannot listen for the signal");
                 std::future::pending::<()>().await;
             }
         }
     };
+    #[cfg(unix)]
+    let (term, hup) = (
+        on(tokio::signal::unix::SignalKind::terminate(), "SIGTERM"),
+        on(tokio::signal::unix::SignalKind::hangup(), "SIGHUP"),
+    );
     #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
+    let (term, hup) = (std::future::pending::<()>(), std::future::pending::<()>());
     tokio::select! {
         _ = ctrl_c => {}
         _ = term => {}
+        _ = hup => {}
+    }
+}
+
+/// Files and directories this process creates are private to its user whatever umask it
+/// was started under: under 0777 they were created mode 0000 (unreadable to riskcert itself
+/// when not root), under 0022 the database 0644. Called by `serve` and `worker` before they
+/// create anything.
+#[allow(unsafe_code)]
+pub fn private_umask() {
+    // SAFETY: umask(2) only sets the process's file mode creation mask; it takes a plain
+    // integer, touches no memory of ours and cannot fail.
+    #[cfg(unix)]
+    unsafe {
+        libc::umask(0o077);
     }
 }
 

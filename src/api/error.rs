@@ -193,6 +193,15 @@ impl From<StoreError> for ApiError {
                 tracing::error!(error = %e, "out of disk space");
                 ApiError::OutOfSpace
             }
+            e if e.is_out_of_descriptors() => {
+                tracing::error!(error = %e, "out of file descriptors");
+                ApiError::Unavailable {
+                    detail: "the server has no file descriptor left (too many open \
+                             connections or files); nothing was stored, retry shortly"
+                        .into(),
+                    retry_after: RETRY_AFTER_DATABASE_BUSY,
+                }
+            }
             e if e.is_unwritable() => {
                 tracing::error!(error = %e, "the data directory cannot be written");
                 ApiError::Unavailable {

@@ -78,9 +78,11 @@ pub mod caps {
     pub const MAX_EXCESS_SEGMENTS: usize = 64;
     /// Largest minibatch.
     pub const MAX_BATCH_SIZE: usize = 1 << 20;
-    /// Largest |log σ²| of `init_log_var` and `prior_log_var` (σ² and 1/σ² stay finite
-    /// and positive in f32: e^±80 ≈ 10^±35).
-    pub const MAX_ABS_LOG_VAR: f64 = 80.0;
+    /// The range of `init_log_var` and `prior_log_var`: σ² from e^−40 ≈ 4·10^−18 to
+    /// e^20 ≈ 5·10^8. Within ±80, where σ² and 1/σ² are finite in f32, the fit still
+    /// diverged on the example at 40 (draws that large overflow the network's f32 sums) and
+    /// at −60 to −80 (1/σ² overflows the KL's gradient); −40 to 20 fitted under every method.
+    pub const LOG_VAR_RANGE: (f64, f64) = (-40.0, 20.0);
 }
 
 fn at_most(key: &str, v: usize, max: usize) -> Result<(), ConfigError> {
@@ -129,13 +131,14 @@ pub(super) fn check_caps(c: &Config) -> Result<(), ConfigError> {
         ("model.init_log_var", c.model.init_log_var),
         ("train.prior_log_var", c.train.prior_log_var),
     ] {
-        if !(lv.is_finite() && lv.abs() <= caps::MAX_ABS_LOG_VAR) {
+        let (lo, hi) = caps::LOG_VAR_RANGE;
+        if !(lv.is_finite() && (lo..=hi).contains(&lv)) {
             return Err(bad(
                 key,
                 format!(
-                    "{}: a log-variance must be finite and within ±{}",
-                    super::show::shortest(lv),
-                    caps::MAX_ABS_LOG_VAR
+                    "{}: a log-variance must be from {lo} to {hi} (σ² from e^{lo} to e^{hi}; \
+                     beyond, the network's f32 sums or the KL's gradient overflow)",
+                    super::show::shortest(lv)
                 ),
             ));
         }

@@ -70,6 +70,10 @@ pub enum CertifyError {
     /// The run was cancelled through the progress callback.
     #[error("cancelled")]
     Cancelled,
+    /// The machine lacks a resource the run needs for now (the process is out of file
+    /// descriptors): nothing to do with the job, which can run once the resource is back.
+    #[error("{0}")]
+    Unavailable(String),
 }
 
 /// The test rollouts' identity in `input.test`.

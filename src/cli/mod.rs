@@ -152,14 +152,30 @@ impl CliError {
     }
 }
 
-/// Writes `text` to stdout; a closed pipe (`riskcert gate --json | head -c 100`) is an
-/// error (exit 2: never a pass whose answer was not read in full) instead of a panic.
+/// Writes `text` to stdout; a closed pipe or a full disk is an error (exit 1, nothing wrong
+/// with the input; under a gate 2, never a pass whose answer was not read in full) instead
+/// of a panic.
 fn print_out(text: &str) -> Result<(), CliError> {
     use std::io::Write;
     let mut out = std::io::stdout().lock();
     out.write_all(text.as_bytes())
         .and_then(|()| out.flush())
-        .map_err(|e| CliError::input(format!("writing to stdout: {e}")))
+        .map_err(|e| CliError::other(format!("writing to stdout: {e}")))
+}
+
+/// A line for the operator on stdout (`riskcert listening on …`), where a long-running
+/// process must not die of a stdout it cannot write (`> /dev/full`, a closed pipe): the
+/// error is ignored, as the log's are.
+pub(crate) fn say(line: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}").and_then(|()| out.flush());
+}
+
+/// A warning on stderr before the log starts, ignored where stderr cannot be written.
+pub(crate) fn warn(line: &str) {
+    use std::io::Write;
+    let _ = writeln!(std::io::stderr().lock(), "{line}");
 }
 
 /// `riskcert gate`: print the verdict and return its exit code; every error exits 2.
@@ -169,7 +185,7 @@ fn gate_command(args: &gate::GateArgs) -> Result<u8, CliError> {
         true => serde_json::to_string_pretty(&verdict).unwrap_or_default(),
         false => verdict.line(),
     };
-    print_out(&format!("{text}\n"))?;
+    print_out(&format!("{text}\n")).map_err(|e| CliError { code: 2, ..e })?;
     Ok(verdict.verdict.exit_code())
 }
 
@@ -187,7 +203,7 @@ pub fn main() -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            eprintln!("error: {}", e.message);
+            warn(&format!("error: {}", e.message));
             ExitCode::from(e.code)
         }
     }

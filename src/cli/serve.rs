@@ -292,6 +292,7 @@ pub fn parse_size(s: &str) -> Result<u64, String> {
 
 /// Run the service until SIGTERM or Ctrl-C.
 pub fn run(args: &ServeArgs) -> Result<(), String> {
+    app::private_umask();
     let workers = args.workers.unwrap_or_else(cores);
     let fits = args.concurrent_fits.unwrap_or_else(cores);
     if fits == 0 {
@@ -332,10 +333,10 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     // `riskcert gate` reads its one token from RISKCERT_TOKEN; the server's are elsewhere,
     // and an operator who set the client's variable believes the server guarded.
     if tokens.is_empty() && std::env::var_os("RISKCERT_TOKEN").is_some() {
-        eprintln!(
+        super::warn(
             "warning: riskcert serve does not read RISKCERT_TOKEN (riskcert gate's token); it \
              reads RISKCERT_TOKENS (--token) and RISKCERT_TOKEN_FILE (--token-file): this \
-             server runs without tokens"
+             server runs without tokens",
         );
     }
     let authenticated = tokens.iter().any(|t| t.scope != Scope::Metrics);
@@ -380,11 +381,11 @@ fn warn_if_readable_by_others(path: &std::path::Path) {
         if let Ok(m) = std::fs::metadata(path)
             && m.permissions().mode() & 0o007 != 0
         {
-            eprintln!(
+            super::warn(&format!(
                 "warning: --token-file {}: mode {:o} lets every user read the secrets; chmod 600 it",
                 path.display(),
                 m.permissions().mode() & 0o777
-            );
+            ));
         }
     }
 }
@@ -495,7 +496,7 @@ async fn serve(
     if !auth && !addr.ip().is_loopback() {
         tracing::warn!(%addr, "--allow-anonymous: listening on a non-loopback address without tokens; anyone who can reach it may submit and cancel jobs");
     }
-    println!("riskcert listening on http://{addr}");
+    super::say(&format!("riskcert listening on http://{addr}"));
 
     let (shutdown, stopper) = app::shutdown_on_signal(state.clone(), pool, args.drain);
     let limits = ConnLimits {

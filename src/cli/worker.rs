@@ -65,10 +65,11 @@ fn parse_duration(s: &str) -> Result<Duration, String> {
 /// Run a worker until SIGTERM or Ctrl-C: claim, fit, write outcomes; at shutdown, stop the
 /// fits and release their leases.
 pub fn run(args: &WorkerArgs) -> Result<(), String> {
+    crate::app::private_umask();
     if args.token_file.is_none() && std::env::var_os("RISKCERT_TOKENS").is_some() {
-        eprintln!(
+        super::warn(
             "warning: riskcert worker does not read RISKCERT_TOKENS (the API's --token); its \
-             /metrics stays open: give the tokens in a file, --token-file (RISKCERT_TOKEN_FILE)"
+             /metrics stays open: give the tokens in a file, --token-file (RISKCERT_TOKEN_FILE)",
         );
     }
     let fits = args.concurrent_fits.unwrap_or_else(cores);
@@ -104,7 +105,7 @@ async fn work(args: &WorkerArgs, fits: usize, tokens: Vec<api::Token>) -> Result
     };
     let (pool, state) = app::wire(&store, config, api_config);
     tracing::info!(%addr, fits, engine = store.engine().as_str(), data_dir = %args.data_dir.display(), "riskcert worker running");
-    println!("riskcert worker listening on http://{addr}");
+    super::say(&format!("riskcert worker listening on http://{addr}"));
     let (shutdown, stopper) = app::shutdown_on_signal(state.clone(), pool, args.drain);
     let served = api::serve_worker(listener, state, ConnLimits::default(), shutdown).await;
     stopper.finish().await;

@@ -206,6 +206,9 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
     // Consecutive failed claims: the wait after each doubles from `poll` to at most
     // `MAX_CLAIM_BACKOFF`, so an outage costs a log line every half minute, not every poll.
     let mut failed_claims: u32 = 0;
+    // Consecutive runs handed back because the machine lacked a resource (no file
+    // descriptor left): the wait before the next claim doubles likewise.
+    let mut short_runs: u32 = 0;
     loop {
         if *shutdown.borrow() {
             return;
@@ -235,8 +238,24 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
                 if taken_over {
                     shared.metrics.lifecycle.add(Event::TakenOver, 1);
                 }
-                run(&shared, &owner, job, &shutdown).await;
+                let short = run(&shared, &owner, job, &shutdown).await;
                 drop(permit);
+                short_runs = if short {
+                    short_runs.saturating_add(1)
+                } else {
+                    0
+                };
+                if short {
+                    let wait = shared
+                        .config
+                        .poll
+                        .saturating_mul(1 << short_runs.min(16))
+                        .min(MAX_CLAIM_BACKOFF);
+                    tokio::select! {
+                        _ = tokio::time::sleep(wait) => {}
+                        _ = shutdown.changed() => return,
+                    }
+                }
             }
             Ok(None) => {
                 drop(permit);
@@ -267,7 +286,14 @@ async fn worker(shared: Arc<Shared>, owner: String, mut shutdown: watch::Receive
 
 /// Run one claimed job to its outcome: give up on a job past its attempts, else fit it
 /// while [`supervise`] keeps its lease, then write what came of it ([`Finisher::outcome`]).
-async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Receiver<bool>) {
+/// True when the run was handed back because the machine lacked a resource
+/// ([`CertifyError::Unavailable`]), so that the worker waits before its next claim.
+async fn run(
+    shared: &Arc<Shared>,
+    owner: &str,
+    job: Job,
+    shutdown: &watch::Receiver<bool>,
+) -> bool {
     let started = Instant::now();
     let id = job.id.clone();
     let to = Finisher {
@@ -284,7 +310,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
         if let Err(e) = to.finish(JobStatus::Failed, &why, 0.0, held_until).await {
             tracing::error!(job = %id, error = %e, "cannot fail a job past its attempts");
         }
-        return;
+        return false;
     }
     tracing::info!(job = %id, attempt = job.attempts, lease_losses = job.lease_losses, releases = job.releases, owner, "job started");
     let stop = Arc::new(AtomicU8::new(if *shutdown.borrow() {
@@ -303,6 +329,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
     }
     let seconds = started.elapsed().as_secs_f64();
     let reason = stop.load(Ordering::SeqCst);
+    let short = matches!(outcome, Ok(Err(CertifyError::Unavailable(_))));
     match to.outcome(outcome, reason, seconds, held_until).await {
         Ok(true) => {}
         Ok(false) => tracing::warn!(job = %id, owner, "outcome not written: lease no longer held"),
@@ -312,6 +339,7 @@ async fn run(shared: &Arc<Shared>, owner: &str, job: Job, shutdown: &watch::Rece
             tracing::error!(job = %id, error = %e, "cannot write the job's outcome; its lease will expire and another worker will run it")
         }
     }
+    short
 }
 
 /// A fit on the blocking pool: its certificate or the reason it has none.
@@ -515,8 +543,17 @@ fn stored_upload(
             "{what} {sha} has changed on disk since it was accepted (its bytes now hash to \
              {now}): sending the same bytes again, in any job, replaces it"
         )),
+        ingest::IngestError::Io { source, .. } if out_of_descriptors(&source) => {
+            CertifyError::Unavailable(format!("{what} {sha} cannot be opened for now: {source}"))
+        }
         e => CertifyError::Data(format!("{what} {sha}: {e}")),
     })
+}
+
+/// Whether `e` says the process (EMFILE) or the system (ENFILE) has no file descriptor left:
+/// the machine's state, not the job's.
+pub(crate) fn out_of_descriptors(e: &std::io::Error) -> bool {
+    matches!(e.raw_os_error(), Some(23 | 24))
 }
 
 /// The latest progress of each chain of a run. Chains are fitted at once, so the last report

@@ -39,6 +39,20 @@ impl Finisher<'_> {
                 tracing::warn!(job = %id, "result discarded: the lease belongs to another worker");
                 Ok(false)
             }
+            // The machine, not the job: handed back to the queue like a graceful release
+            // (a release counts towards no give-up), and the worker waits before its next
+            // claim.
+            Ok(Err(CertifyError::Unavailable(why))) => {
+                tracing::warn!(job = %id, error = %why, "the machine lacks a resource for this run; the job is queued again (not counted as a failure)");
+                let r = with_retry(shared, id, held_until, || {
+                    shared.store.release(id, self.owner)
+                })
+                .await;
+                if matches!(r, Ok(true)) {
+                    shared.metrics.lifecycle.add(Event::Released, 1);
+                }
+                r
+            }
             Ok(Err(CertifyError::Cancelled)) if reason == STOP_SHUTDOWN => {
                 let r = with_retry(shared, id, held_until, || {
                     shared.store.release(id, self.owner)

@@ -289,6 +289,13 @@ impl StoreError {
         ))
     }
 
+    /// Whether a file could not be opened for want of a file descriptor: the process's
+    /// (EMFILE) or the system's (ENFILE) are all open. Nothing is wrong with the request; it
+    /// may succeed once connections or files close.
+    pub fn is_out_of_descriptors(&self) -> bool {
+        matches!(self, StoreError::Io { source, .. } if matches!(source.raw_os_error(), Some(23 | 24)))
+    }
+
     /// Whether the disk (or the database's) is full: a file write that met `ENOSPC` or
     /// `EDQUOT`, SQLite's SQLITE_FULL, PostgreSQL's `disk_full` (53100). Nothing is wrong
     /// with the request; it may succeed once space is freed.

@@ -94,10 +94,11 @@ fn each_framework_is_named_by_one_layer() {
     assert!(bad.is_empty(), "layering violations:\n{}", bad.join("\n"));
 }
 
-/// `unsafe` (denied crate-wide) is allowed in one place: `fit::lrt::matmul`, the call of
-/// `gemm::gemm`, behind its bounds checks.
+/// `unsafe` (denied crate-wide) is allowed in two places: `fit::lrt::matmul`, the call of
+/// `gemm::gemm`, behind its bounds checks, and `app::private_umask`'s `umask(077)`, which
+/// takes an integer and touches no memory.
 #[test]
-fn unsafe_code_is_only_the_matrix_product_call() {
+fn unsafe_code_is_only_the_matrix_product_and_umask_calls() {
     let mut places = Vec::new();
     for (file, lines) in sources() {
         for (i, l) in lines.iter().enumerate() {
@@ -110,6 +111,16 @@ fn unsafe_code_is_only_the_matrix_product_call() {
             }
         }
     }
-    assert_eq!(places.len(), 1, "unsafe code at: {places:?}");
-    assert!(places[0].starts_with("src/fit/lrt.rs:"), "{places:?}");
+    assert_eq!(places.len(), 2, "unsafe code at: {places:?}");
+    assert!(places[0].starts_with("src/app.rs:"), "{places:?}");
+    assert!(places[1].starts_with("src/fit/lrt.rs:"), "{places:?}");
+    let app =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("src/app.rs")).unwrap();
+    let at: usize = places[0]["src/app.rs:".len()..].parse().unwrap();
+    assert!(
+        app.lines()
+            .nth(at)
+            .is_some_and(|l| l.trim() == "libc::umask(0o077);"),
+        "the unsafe block of src/app.rs holds only umask(077)"
+    );
 }

@@ -398,6 +398,64 @@ fn settings_have_absolute_maxima() {
     ));
 }
 
+/// Settings inside their old ranges that made the fit fail after the service's `202`
+/// (settings probe) are refused when they resolve, naming the key: a candidate's share of
+/// δ that underflows (it made ε infinite), log-variances that overflow the network (40, −80
+/// within the old ±80) and learning rates that diverge (1000, 1e308). The edges of the new
+/// ranges resolve; a `split` that leaves the prior block empty is refused before any fit
+/// (it was clamped, and the certificate recorded the split it did not use).
+#[test]
+fn settings_that_failed_after_the_202_are_refused() {
+    let meta = serde_json::Map::new();
+    for (sets, key) in [
+        (&["selection.holdout=1e-320"][..], "selection.holdout"),
+        (&["selection.nr_i=5e-324"], "selection.nr_i"),
+        (
+            &["delta=1e-300", "selection.constant=1e-24"],
+            "selection.constant",
+        ),
+        (&["model.init_log_var=40"], "model.init_log_var"),
+        (&["model.init_log_var=-80"], "model.init_log_var"),
+        (&["train.prior_log_var=20.5"], "train.prior_log_var"),
+        (&["train.prior_log_var=-40.5"], "train.prior_log_var"),
+        (&["train.lr=1000"], "train.lr"),
+        (&["train.lr=10.5"], "train.lr"),
+        (&["train.prior_lr=1e308"], "train.prior_lr"),
+    ] {
+        let mut all = vec!["loss.clip=1"];
+        all.extend_from_slice(sets);
+        let src = ConfigSources::default().with_sets(&all).unwrap();
+        let e = config::resolve(&src, &meta).unwrap_err().to_string();
+        assert!(e.contains(key), "{sets:?}: {e}");
+    }
+    for edge in [
+        "model.init_log_var=20",
+        "model.init_log_var=-40",
+        "train.prior_log_var=-40",
+        "train.lr=10",
+        "train.prior_lr=10",
+        "selection.holdout=1e-302",
+    ] {
+        let src = ConfigSources::default()
+            .with_sets(["loss.clip=1", edge])
+            .unwrap();
+        assert!(config::resolve(&src, &meta).is_ok(), "{edge}");
+    }
+    let v = riskcert::ingest::read_path(&crate::support::example_validation()).unwrap();
+    for split in ["split=0.001", "split=0.017"] {
+        let src = ConfigSources::default()
+            .with_sets(["loss.clip=500000", split, "train.early_stopping=false"])
+            .unwrap();
+        let e = riskcert::certify::check_submission(&v, None, &src)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("setting `split`") && e.contains("1/56"),
+            "{split}: {e}"
+        );
+    }
+}
+
 /// F2: `model.hidden=20000,20000` on a 40 KB upload (202 and a crashed server before) is a
 /// 422 that says what the job would cost and the limit; `mc_draws=40000` on the example
 /// is too; nothing is stored. The same upload with sane settings is accepted.

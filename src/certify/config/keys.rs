@@ -10,9 +10,8 @@ use super::validate::validate;
 use super::{Config, ConfigError, Preset, Result, Schedule, closest};
 
 /// Where settings come from, lowest precedence first: preset defaults, upload metadata
-/// (`return_range`, `max_episode_steps` → `time_limit`, `env_id` → `stride`; a `discount` in
-/// the metadata is recorded with it but not applied: set it explicitly), a JSON config file,
-/// `--set` pairs.
+/// (`return_range`, `max_episode_steps` → `time_limit`, `env_id` → `stride`, `discount` →
+/// `discount`), a JSON config file, `--set` pairs.
 #[derive(Debug, Clone, Default)]
 pub struct ConfigSources {
     /// Contents of a JSON config file (an object with the keys of [`Config`], nested).

@@ -24,6 +24,7 @@ fn in_open_unit(key: &str, v: f64) -> Result<()> {
 pub(super) fn validate(c: &Config) -> Result<()> {
     validate_selection(c)?;
     validate_confidence(c)?;
+    validate_shares(c)?;
     validate_schedule(c)?;
     validate_declared(c)?;
     validate_model(c)
@@ -34,6 +35,15 @@ pub(super) fn validate(c: &Config) -> Result<()> {
 /// where a share underflows (δ ≈ 5e-324), and far below any confidence that says more than
 /// the trivial bound.
 const MIN_DELTA: f64 = 1e-300;
+
+/// The smallest share of δ or δ_mc a candidate may get (`selection.*` × δ): its own splits
+/// (over stages and halves, a factor of a few hundred at most) stay normal floats, above
+/// f64's 2.2e-308.
+const MIN_SHARE: f64 = 1e-304;
+
+/// The largest learning rate (`train.lr`, `train.prior_lr`): 10 fitted the example, 1000
+/// diverged after the service's `202`.
+const MAX_LR: f64 = 10.0;
 
 fn a_delta(key: &str, v: f64) -> Result<()> {
     in_open_unit(key, v)?;
@@ -47,6 +57,38 @@ fn a_delta(key: &str, v: f64) -> Result<()> {
                 shortest(MIN_DELTA)
             ),
         ));
+    }
+    Ok(())
+}
+
+/// Each candidate's part of δ and δ_mc (its `selection.*` share times them) stays above
+/// [`MIN_SHARE`]; checked once δ and δ_mc are known to be valid.
+fn validate_shares(c: &Config) -> Result<()> {
+    let w = &c.selection;
+    let weights = [
+        ("selection.holdout", w.holdout),
+        ("selection.nr_i", w.nr_i),
+        ("selection.constant", w.constant),
+        ("selection.recursive", w.recursive),
+    ];
+    // A share is a candidate's part of δ (and, for a network, of δ_mc): one so small that
+    // it underflows made the bound's ε infinite after the fits (probe: 1e-320).
+    for (key, v) in weights.iter().filter(|(_, v)| *v > 0.0) {
+        let smallest = c.delta.min(c.delta_mc);
+        if v * smallest < MIN_SHARE {
+            return Err(bad(
+                key,
+                format!(
+                    "{} of δ = {} and δ_mc = {} is below {}, where shares underflow: give 0 \
+                     (no such candidate) or at least {}",
+                    shortest(*v),
+                    shortest(c.delta),
+                    shortest(c.delta_mc),
+                    shortest(MIN_SHARE),
+                    shortest(MIN_SHARE / smallest)
+                ),
+            ));
+        }
     }
     Ok(())
 }
@@ -174,17 +216,20 @@ fn validate_model(c: &Config) -> Result<()> {
             format!("{:?}: need ≥ 1 layer, each width ≥ 1", c.model.hidden),
         ));
     }
-    if !(c.train.lr.is_finite() && c.train.lr > 0.0) {
-        return Err(bad(
-            "train.lr",
-            format!("{} must be > 0", shortest(c.train.lr)),
-        ));
-    }
-    if !(c.train.prior_lr.is_finite() && c.train.prior_lr > 0.0) {
-        return Err(bad(
-            "train.prior_lr",
-            format!("{} must be > 0", shortest(c.train.prior_lr)),
-        ));
+    for (key, lr) in [
+        ("train.lr", c.train.lr),
+        ("train.prior_lr", c.train.prior_lr),
+    ] {
+        if !(lr.is_finite() && lr > 0.0 && lr <= MAX_LR) {
+            return Err(bad(
+                key,
+                format!(
+                    "{} is not in (0, {MAX_LR}]: Adam moves each parameter by about lr per \
+                     step, and beyond {MAX_LR} the fit diverges (1000 did on the example)",
+                    shortest(lr)
+                ),
+            ));
+        }
     }
     if c.train.batch_size == 0 {
         return Err(bad("train.batch_size", "must be ≥ 1"));

@@ -235,6 +235,24 @@ fn check_settings(config: &Config, budget: &Budget, episodes: usize) -> Result<(
     if config.train.early_stopping && chains_to_fit(config, budget).contains(&Method::NrI) {
         check_early_stopping_blocks(h, episodes)?;
     }
+    let f = config
+        .split
+        .unwrap_or_else(|| auto_split(episodes, config.sample_unit, config.method));
+    let prior = (f * episodes as f64).floor();
+    if prior < 1.0 || prior > (episodes - 1) as f64 {
+        // `split_end` would clamp it, and the certificate record a split it did not use.
+        return Err(CertifyError::Setting {
+            key: "split".into(),
+            reason: format!(
+                "{} of {episodes} validation episodes puts {prior} in the prior block, which \
+                 needs from 1 to {} of them (the rest is the bound sample): give a split from \
+                 1/{episodes} to {}/{episodes}",
+                super::show::shortest(f),
+                episodes - 1,
+                episodes - 1
+            ),
+        });
+    }
     Ok(())
 }
 

@@ -841,7 +841,8 @@ fn a_killed_or_failed_run_leaves_no_file() {
         )
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    // 1: nothing is wrong with the input (2 is for bad input; under a gate, 2 as well).
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
     let left: Vec<_> = std::fs::read_dir(&dir).unwrap().collect();
     assert!(left.is_empty(), "a run whose stdout failed left {left:?}");
 }

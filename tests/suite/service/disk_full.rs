@@ -79,7 +79,7 @@ fn starts(log: &Path) -> usize {
 
 /// A child process killed (and reaped) when dropped, so that a failing assertion leaves no
 /// worker running.
-struct KillOnDrop(std::process::Child);
+pub(super) struct KillOnDrop(pub(super) std::process::Child);
 
 impl Drop for KillOnDrop {
     fn drop(&mut self) {
@@ -89,13 +89,13 @@ impl Drop for KillOnDrop {
 }
 
 /// A `riskcert worker` on the SQLite store of `data`, logging to `log`.
-fn worker(data: &Path, log: &Path) -> KillOnDrop {
+pub(super) fn worker(data: &Path, log: &Path) -> KillOnDrop {
     let url = format!("sqlite://{}", data.join("riskcert.db").display());
     worker_on(&url, data, log)
 }
 
 /// A `riskcert worker` on the store at `url` with the data directory `data`.
-fn worker_on(url: &str, data: &Path, log: &Path) -> KillOnDrop {
+pub(super) fn worker_on(url: &str, data: &Path, log: &Path) -> KillOnDrop {
     let child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
         .args([
             "worker",

@@ -3,13 +3,15 @@
 //! `202`s, exactly one terminal state and one certificate per job across `kill -9`, graceful
 //! drains that release leases, nothing stored for cut-off or invalid uploads, auth.
 //!
-//! By topic: [`round_trip`], [`uploads`], [`crash`], [`connections`], [`disk_full`], [`shutdown`], [`config`],
+//! By topic: [`round_trip`], [`uploads`], [`crash`], [`descriptors`], [`environment`], [`connections`], [`disk_full`], [`shutdown`], [`config`],
 //! [`load`]; the harness they share is [`crate::support::server`].
 
 mod config;
 mod connections;
 mod crash;
+mod descriptors;
 mod disk_full;
+mod environment;
 mod load;
 mod round_trip;
 mod shutdown;

@@ -1,4 +1,5 @@
-//! Shutdown: SIGTERM drains running work and releases its lease; a second SIGTERM exits at once.
+//! Shutdown: SIGTERM (or SIGHUP) drains running work and releases its lease; a second
+//! SIGTERM exits at once.
 
 use std::io::Write;
 use std::time::Duration;
@@ -101,4 +102,41 @@ fn second_sigterm_exits_at_once() {
         matches!(job["status"].as_str(), Some("queued" | "running")),
         "{job}"
     );
+}
+
+/// SIGHUP (the terminal that started the server closed) is a graceful stop like SIGTERM: the
+/// running job's lease is released and the process exits 0. Its default action killed the
+/// process at once (status 129), leaving the lease to expire and count as a lease loss
+/// (resource probe).
+#[test]
+fn sighup_drains_and_releases_the_lease() {
+    let dir = temp_dir("sighup");
+    let srv = Server::start(&dir, &["--drain", "2s"]);
+    let a = submit_example(&srv.url, SLOW, &[]);
+    assert_eq!(a.status, 202, "{}", String::from_utf8_lossy(&a.body));
+    let id = a.json()["id"].as_str().unwrap().to_string();
+    wait_job(&srv.url, &id, Duration::from_secs(60), |j| {
+        j["status"] == "running"
+    });
+    let s = std::process::Command::new("kill")
+        .args(["-HUP", &srv.pid().to_string()])
+        .status()
+        .unwrap();
+    assert!(s.success());
+    let status = srv.wait_exit(Duration::from_secs(60));
+    assert!(status.success(), "exit status {status:?}");
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let store = riskcert::store::Store::open(&dir, None).await.unwrap();
+        let job = store.job(&id).await.unwrap();
+        assert_eq!(job.status, riskcert::store::JobStatus::Queued, "{job:?}");
+        assert_eq!(
+            (job.lease_owner, job.releases, job.lease_losses),
+            (None, 1, 0)
+        );
+        store.close().await;
+    });
 }
