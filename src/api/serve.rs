@@ -104,6 +104,7 @@ async fn serve_app(
     let refusals = Arc::new(Semaphore::new(MAX_REFUSALS));
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut conns = JoinSet::new();
+    let mut accept_errors = AcceptErrors::default();
     tokio::pin!(shutdown);
     loop {
         while conns.try_join_next().is_some() {}
@@ -121,8 +122,9 @@ async fn serve_app(
         let (stream, peer) = match accepted {
             Ok(a) => a,
             Err(e) => {
-                // Out of file descriptors (EMFILE) and the like: wait instead of spinning.
-                tracing::warn!(error = %e, "accept failed; retrying in 100 ms");
+                // Out of file descriptors (EMFILE) and the like: wait instead of spinning,
+                // and say so once per ten seconds (every 100 ms wrote 3.7 MB of log an hour).
+                accept_errors.note(&e);
                 tokio::time::sleep(Duration::from_millis(100)).await;
                 continue;
             }
@@ -285,6 +287,31 @@ async fn http1_bytes(resp: Response<Body>) -> Vec<u8> {
     let mut out = head.into_bytes();
     out.extend_from_slice(&body);
     out
+}
+
+/// Failed accepts (out of file descriptors, mostly), logged at most once per
+/// [`AcceptErrors::EVERY`] with the count since the last line.
+#[derive(Default)]
+struct AcceptErrors {
+    last: Option<std::time::Instant>,
+    unlogged: u64,
+}
+
+impl AcceptErrors {
+    const EVERY: Duration = Duration::from_secs(10);
+
+    /// Count a failed accept; log it (and the ones not logged since) when the last line
+    /// is older than [`AcceptErrors::EVERY`]. Whether it logged.
+    fn note(&mut self, e: &std::io::Error) -> bool {
+        self.unlogged += 1;
+        if self.last.is_some_and(|t| t.elapsed() < Self::EVERY) {
+            return false;
+        }
+        tracing::warn!(error = %e, failures = self.unlogged, "accept failed; retrying every 100 ms (logged once per 10 s)");
+        self.last = Some(std::time::Instant::now());
+        self.unlogged = 0;
+        true
+    }
 }
 
 /// One accepted connection.
@@ -474,7 +501,21 @@ impl AsyncWrite for WriteStall {
 
 #[cfg(test)]
 mod tests {
-    use super::client_of;
+    use super::{AcceptErrors, client_of};
+
+    /// A burst of failed accepts (a process out of file descriptors retries every 100 ms)
+    /// writes one log line, not one per failure; the count goes into the next line.
+    #[test]
+    fn failed_accepts_are_logged_once_per_interval() {
+        let e = std::io::Error::from_raw_os_error(24);
+        let mut errors = AcceptErrors::default();
+        let logged = (0..1000).filter(|_| errors.note(&e)).count();
+        assert_eq!(logged, 1);
+        assert_eq!(errors.unlogged, 999);
+        errors.last = Some(std::time::Instant::now() - AcceptErrors::EVERY);
+        assert!(errors.note(&e));
+        assert_eq!(errors.unlogged, 0);
+    }
 
     /// One client per IPv4 address, however written, and per IPv6 /64: addresses of one
     /// /64 share a cap (a client could rotate through them), other /64s do not.

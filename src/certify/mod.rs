@@ -402,6 +402,7 @@ impl Run {
                 "repeated_episodes=independent: {kept}; were repeats copies, every bound would be too tight, so the certificate assumes independent_repeats, which a gate must allow"
             ));
         }
+        notes.extend(discount_note(&config, &self.input.metadata));
         let input = InputInfo {
             test: test.input()?,
             ..self.input
@@ -430,6 +431,23 @@ impl Run {
             notes,
         })
     }
+}
+
+/// A note when `discount` differs from the one the upload declares (the critic's γ): the
+/// value risk is then of another return-to-go than the critic's target, and a smaller γ
+/// shrinks the targets and the bound with them (0.9 for 0.99 passed a gate at 0.12 that the
+/// critic's γ failed at 0.141, gate probe); a gate can `require=discount:…`.
+fn discount_note(
+    config: &Config,
+    metadata: &serde_json::Map<String, serde_json::Value>,
+) -> Option<String> {
+    let declared = metadata.get("discount")?.as_f64()?;
+    (declared != config.discount).then(|| {
+        format!(
+            "discount {} differs from the upload's declared discount {declared} (the critic's γ): value_risk bounds the error against the γ = {} return-to-go, not the critic's target; a gate can require=discount:{declared}",
+            config.discount, config.discount
+        )
+    })
 }
 
 /// The time limit the network's time feature reads, when it is on.

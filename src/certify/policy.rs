@@ -142,6 +142,26 @@ pub fn normalized_returns(
         .collect()
 }
 
+/// A note when episodes end `truncated` before the declared time limit: that is no time
+/// limit, so either the recorder cut them (its step budget ran out) or they ended for another
+/// reason, a failure it did not mark terminal among them, which the failure rate under
+/// `policy.failure=terminated` does not count (the gate probe relabelled the example's 17
+/// falls so, and its failure-rate bound fell from 0.441 to 0.064).
+fn early_truncations(set: &RolloutSet, config: &Config) -> Option<String> {
+    let limit = config.time_limit?;
+    let early: Vec<usize> = (0..set.episodes())
+        .filter(|&e| set.truncated[e] && set.episode_range(e).len() < limit)
+        .collect();
+    let shortest = early.iter().map(|&e| set.episode_range(e).len()).min()?;
+    Some(format!(
+        "{} of {} episodes end truncated before the declared time limit {limit} (the shortest after {shortest} steps; the first is episode {}): not a time limit, so the recorder cut them or they ended for another reason; if that is a failure the recorder did not mark terminal, the failure rate ({}) does not count it, and policy.failure=terminated_or_truncated does",
+        early.len(),
+        set.episodes(),
+        early[0],
+        config.policy.failure.definition()
+    ))
+}
+
 /// The Anderson-or-betting bound on E R at `delta` from normalized returns `u`, on the
 /// return scale R_min + (R_max − R_min)·b, with both parts.
 pub fn return_bound(
@@ -337,6 +357,7 @@ pub fn certify_policy(
             (Some(lower), Some(upper), Some(cvar))
         }
     };
+    notes.extend(early_truncations(set, config));
     Ok(PolicyCertificate {
         episodes: n,
         mean_return,

@@ -3,7 +3,9 @@
 //! same certificate, bit for bit; under `given` the file's order is read, the certificate
 //! assumes `given_order`, and a file sorted by return moves the bounds. Coverage over seeded
 //! repeats: a sample sorted by return, highest first, breaks the betting lower bound's δ
-//! under `given` and keeps it under `shuffled`.
+//! under `given` and keeps it under `shuffled`. With them, the notes that say when a
+//! statement's meaning moved with the data or a setting (early truncations, another
+//! discount than the upload's).
 
 use riskcert::certify::config::{self, ConfigSources};
 use riskcert::certify::{Certificate, comparison, policy};
@@ -183,5 +185,53 @@ fn a_sample_sorted_by_return_keeps_its_coverage() {
     assert!(
         given_misses > 2 * allowed,
         "the test must see the order: {given_misses}"
+    );
+}
+
+/// Notes that tell a reader (and a gate's operator) that a statement's meaning moved with
+/// the data or a setting (gate probe): the example's 17 falls relabelled as truncations
+/// long before the declared time limit 1000 (its failure-rate bound fell from 0.441 to
+/// 0.064) are named with their count; a `discount` other than the upload's declared one
+/// (0.9 for 0.99 passed a gate the critic's γ failed) is named with both. The example as
+/// shipped gets neither note.
+#[test]
+fn notes_name_early_truncations_and_another_discount() {
+    let v = riskcert::ingest::read_path(&example_validation()).unwrap();
+    let quick = ["loss.clip=500000", "train.epochs=2", "baselines=false"];
+    let notes = |c: &Certificate| {
+        let mut all = c.notes.clone();
+        all.extend(c.policy.notes.iter().cloned());
+        all
+    };
+    let plain = notes(&certify_sets(&v, None, &quick));
+    assert!(
+        !plain
+            .iter()
+            .any(|n| n.contains("truncated before") || n.contains("declared discount")),
+        "{plain:?}"
+    );
+    let mut relabelled = v.clone();
+    let falls: Vec<usize> = (0..v.episodes()).filter(|&e| v.terminated[e]).collect();
+    assert_eq!(falls.len(), 17);
+    for &e in &falls {
+        relabelled.terminated[e] = false;
+        relabelled.truncated[e] = true;
+    }
+    let c = certify_sets(&relabelled, None, &quick);
+    assert!(c.policy.failure_rate_upper_bound.value < 0.1);
+    let n = notes(&c);
+    assert!(
+        n.iter()
+            .any(|l| l
+                .contains("17 of 56 episodes end truncated before the declared time limit 1000")),
+        "{n:?}"
+    );
+    let mut sets = quick.to_vec();
+    sets.push("discount=0.9");
+    let n = notes(&certify_sets(&v, None, &sets));
+    assert!(
+        n.iter()
+            .any(|l| l.contains("discount 0.9 differs from the upload's declared discount 0.99")),
+        "{n:?}"
     );
 }
