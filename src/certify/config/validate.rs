@@ -64,13 +64,7 @@ fn a_delta(key: &str, v: f64) -> Result<()> {
 /// Each candidate's part of δ and δ_mc (its `selection.*` share times them) stays above
 /// [`MIN_SHARE`]; checked once δ and δ_mc are known to be valid.
 fn validate_shares(c: &Config) -> Result<()> {
-    let w = &c.selection;
-    let weights = [
-        ("selection.holdout", w.holdout),
-        ("selection.nr_i", w.nr_i),
-        ("selection.constant", w.constant),
-        ("selection.recursive", w.recursive),
-    ];
+    let weights = selection_shares(c);
     // A share is a candidate's part of δ (and, for a network, of δ_mc): one so small that
     // it underflows made the bound's ε infinite after the fits (probe: 1e-320).
     for (key, v) in weights.iter().filter(|(_, v)| *v > 0.0) {
@@ -263,19 +257,24 @@ fn validate_model(c: &Config) -> Result<()> {
     Ok(())
 }
 
+/// The `selection.*` shares of δ, by key.
+fn selection_shares(c: &Config) -> [(&'static str, f64); 4] {
+    let w = &c.selection;
+    [
+        ("selection.holdout", w.holdout),
+        ("selection.nr_i", w.nr_i),
+        ("selection.constant", w.constant),
+        ("selection.recursive", w.recursive),
+    ]
+}
+
 /// `split` in (0, 1), selection weights in [0, 1] summing to at most 1 with at least one
 /// positive, a positive finite planning target.
 fn validate_selection(c: &Config) -> Result<()> {
     if let Some(f) = c.split {
         in_open_unit("split", f)?;
     }
-    let w = &c.selection;
-    let weights = [
-        ("selection.holdout", w.holdout),
-        ("selection.nr_i", w.nr_i),
-        ("selection.constant", w.constant),
-        ("selection.recursive", w.recursive),
-    ];
+    let weights = selection_shares(c);
     for (key, v) in weights {
         if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
             return Err(bad(key, format!("{} is not in [0, 1]", shortest(v))));

@@ -7,16 +7,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use super::disk_full::KillOnDrop;
-use crate::support::server::{QUICK, get_json, http, submit_example, temp_dir};
-
-/// A free local port (bound, then released).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use crate::support::server::{QUICK, free_port, get_json, http, submit_example, temp_dir};
 
 /// Wait until `url`'s `/livez` answers 200, or panic if `child` exits first.
 fn wait_live(url: &str, child: &mut std::process::Child) {

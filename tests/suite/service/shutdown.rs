@@ -59,20 +59,28 @@ fn sigterm_drains_and_releases_the_lease() {
     let status = srv.wait_exit(Duration::from_secs(60));
     assert!(status.success(), "exit status {status:?}");
 
+    let [job, late] = stored_jobs(&dir, [&running, &late]);
+    assert_eq!(job.status, riskcert::store::JobStatus::Queued, "{job:?}");
+    assert_eq!(job.lease_owner, None);
+    assert_eq!(job.attempts, 1);
+    assert_eq!(late.status, riskcert::store::JobStatus::Queued);
+}
+
+/// The jobs `ids` as the store of `dir` holds them, read after the server exited.
+fn stored_jobs<const N: usize>(dir: &std::path::Path, ids: [&str; N]) -> [riskcert::store::Job; N] {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .unwrap();
     rt.block_on(async {
-        let store = riskcert::store::Store::open(&dir, None).await.unwrap();
-        let job = store.job(&running).await.unwrap();
-        assert_eq!(job.status, riskcert::store::JobStatus::Queued, "{job:?}");
-        assert_eq!(job.lease_owner, None);
-        assert_eq!(job.attempts, 1);
-        let late = store.job(&late).await.unwrap();
-        assert_eq!(late.status, riskcert::store::JobStatus::Queued);
+        let store = riskcert::store::Store::open(dir, None).await.unwrap();
+        let mut jobs = Vec::new();
+        for id in ids {
+            jobs.push(store.job(id).await.unwrap());
+        }
         store.close().await;
-    });
+        jobs.try_into().unwrap()
+    })
 }
 
 /// A second SIGTERM during the drain (a second or more after the first) exits at once
@@ -125,18 +133,10 @@ fn sighup_drains_and_releases_the_lease() {
     assert!(s.success());
     let status = srv.wait_exit(Duration::from_secs(60));
     assert!(status.success(), "exit status {status:?}");
-    let rt = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    rt.block_on(async {
-        let store = riskcert::store::Store::open(&dir, None).await.unwrap();
-        let job = store.job(&id).await.unwrap();
-        assert_eq!(job.status, riskcert::store::JobStatus::Queued, "{job:?}");
-        assert_eq!(
-            (job.lease_owner, job.releases, job.lease_losses),
-            (None, 1, 0)
-        );
-        store.close().await;
-    });
+    let [job] = stored_jobs(&dir, [&id]);
+    assert_eq!(job.status, riskcert::store::JobStatus::Queued, "{job:?}");
+    assert_eq!(
+        (job.lease_owner, job.releases, job.lease_losses),
+        (None, 1, 0)
+    );
 }
