@@ -543,17 +543,11 @@ fn stored_upload(
             "{what} {sha} has changed on disk since it was accepted (its bytes now hash to \
              {now}): sending the same bytes again, in any job, replaces it"
         )),
-        ingest::IngestError::Io { source, .. } if out_of_descriptors(&source) => {
+        ingest::IngestError::Io { source, .. } if store::out_of_descriptors(&source) => {
             CertifyError::Unavailable(format!("{what} {sha} cannot be opened for now: {source}"))
         }
         e => CertifyError::Data(format!("{what} {sha}: {e}")),
     })
-}
-
-/// Whether `e` says the process (EMFILE) or the system (ENFILE) has no file descriptor left:
-/// the machine's state, not the job's.
-pub(crate) fn out_of_descriptors(e: &std::io::Error) -> bool {
-    matches!(e.raw_os_error(), Some(23 | 24))
 }
 
 /// The latest progress of each chain of a run. Chains are fitted at once, so the last report

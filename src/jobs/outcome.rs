@@ -44,22 +44,11 @@ impl Finisher<'_> {
             // claim.
             Ok(Err(CertifyError::Unavailable(why))) => {
                 tracing::warn!(job = %id, error = %why, "the machine lacks a resource for this run; the job is queued again (not counted as a failure)");
-                let r = with_retry(shared, id, held_until, || {
-                    shared.store.release(id, self.owner)
-                })
-                .await;
-                if matches!(r, Ok(true)) {
-                    shared.metrics.lifecycle.add(Event::Released, 1);
-                }
-                r
+                self.release(held_until).await
             }
             Ok(Err(CertifyError::Cancelled)) if reason == STOP_SHUTDOWN => {
-                let r = with_retry(shared, id, held_until, || {
-                    shared.store.release(id, self.owner)
-                })
-                .await;
+                let r = self.release(held_until).await;
                 if matches!(r, Ok(true)) {
-                    shared.metrics.lifecycle.add(Event::Released, 1);
                     tracing::info!(job = %id, "lease released at shutdown; the job is queued again (not counted as a crash)");
                 }
                 r
@@ -84,6 +73,20 @@ impl Finisher<'_> {
             }
             Ok(Ok(cert)) => self.succeed(*cert, seconds, held_until).await,
         }
+    }
+
+    /// Hands the job back to the queue (a release, which counts towards no give-up),
+    /// counted in the metrics when this worker still held it.
+    async fn release(&self, held_until: Instant) -> store::Result<bool> {
+        let (shared, id) = (self.shared, self.id);
+        let r = with_retry(shared, id, held_until, || {
+            shared.store.release(id, self.owner)
+        })
+        .await;
+        if matches!(r, Ok(true)) {
+            shared.metrics.lifecycle.add(Event::Released, 1);
+        }
+        r
     }
 
     /// Ends the job as cancelled by request.

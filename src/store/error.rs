@@ -293,7 +293,7 @@ impl StoreError {
     /// (EMFILE) or the system's (ENFILE) are all open. Nothing is wrong with the request; it
     /// may succeed once connections or files close.
     pub fn is_out_of_descriptors(&self) -> bool {
-        matches!(self, StoreError::Io { source, .. } if matches!(source.raw_os_error(), Some(23 | 24)))
+        matches!(self, StoreError::Io { source, .. } if out_of_descriptors(source))
     }
 
     /// Whether the disk (or the database's) is full: a file write that met `ENOSPC` or
@@ -309,6 +309,12 @@ impl StoreError {
             _ => false,
         }
     }
+}
+
+/// Whether `e` says the process (EMFILE) or the system (ENFILE) has no file descriptor left:
+/// the machine's state, not a request's or a job's.
+pub fn out_of_descriptors(e: &std::io::Error) -> bool {
+    matches!(e.raw_os_error(), Some(23 | 24))
 }
 
 /// Result type of the store.

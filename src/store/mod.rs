@@ -48,7 +48,7 @@ pub use engine::{
 };
 
 pub use copy::Copied;
-pub use error::{Result, StoreError};
+pub use error::{Result, StoreError, out_of_descriptors};
 pub use jobs::{CORRUPT_ROW, Claim, Outcome};
 pub use limits::{
     MAX_LABEL_BYTES, MAX_METADATA_BYTES, MAX_SETTINGS_BYTES, check_labels, check_settings,
