@@ -331,6 +331,13 @@ def _f32_values(name: str, x: Any, where: str) -> List[float]:
 _COMPRESSIONS = ("zstd", "lz4", "none")
 
 
+def _parameters(cls: Any) -> Any:
+    """The names of ``cls``'s constructor parameters (older mcap writers lack some)."""
+    import inspect
+
+    return inspect.signature(cls.__init__).parameters
+
+
 class RolloutWriter:
     """Writes rollout steps to an MCAP file following riskcert's convention.
 
@@ -369,7 +376,10 @@ class RolloutWriter:
         }[compression]
         self._own = isinstance(output, str)
         self._stream = open(output, "wb") if self._own else output
-        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=comp)
+        # The data-section CRC too (optional in MCAP, off by the writer's default): with it
+        # a damaged record between the chunks is refused, not skipped with its steps.
+        crc = {"enable_data_crcs": True} if "enable_data_crcs" in _parameters(Writer) else {}
+        self._writer = Writer(self._stream, chunk_size=chunk_size, compression=comp, **crc)
         self._writer.start(profile="", library="riskcert-recorder")
         self.encoding = encoding
         self._metadata: Dict[Any, Any] = dict(metadata or {})

@@ -226,7 +226,7 @@ pub(crate) fn episode_entry<'de, A: MapAccess<'de>>(
         Key::Rewards => ep.rewards = Some(map.next_value_seed(RewardsSeed { b })?),
         Key::Terminated => ep.terminated = Some(map.next_value::<bool>()?),
         Key::Truncated => ep.truncated = Some(map.next_value::<bool>()?),
-        Key::Seed => ep.seed = Some(map.next_value::<Option<i64>>()?),
+        Key::Seed => ep.seed = Some(map.next_value::<super::whole::Seed>()?.0),
         // An index a writer may add, not read: a whole number ≥ 0, also written as a float
         // (`3.0`, from a writer that writes every number so), as counts are elsewhere.
         _ => {

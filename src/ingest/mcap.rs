@@ -11,7 +11,10 @@
 //!   [`proto::file_descriptor_set_bytes`]). A protobuf schema for any other message, or one
 //!   whose `Step` has other field numbers or types, is an error: the reader does not guess.
 //! - Chunks uncompressed, `zstd` or `lz4`; with or without summary section and indexes (the
-//!   file is read front to back, in file order; log times are not used).
+//!   file is read front to back, in file order; log times are not used). Where there is a
+//!   summary, its Chunk Indexes and Statistics must agree with the data section read
+//!   (`ledger`): a chunk skipped for a damaged opcode would otherwise drop its steps.
+//! - JSON step messages are objects read by name; `episode` and `t` may be whole floats.
 //! - Run metadata in a **Metadata record named `rollout`**. MCAP metadata values are
 //!   strings; each one that parses as JSON becomes that JSON value (`"[0, 3000]"` → array,
 //!   `"1000"` → number, `"true"` → bool), anything else stays a string (`"Ant-v4"`). To keep
@@ -56,6 +59,7 @@
 //! [`McapLimits::max_record_bytes`] (64 MiB by default) once.
 
 mod frame;
+mod ledger;
 pub mod proto;
 mod records;
 mod stages;
@@ -221,10 +225,13 @@ struct ChannelInfo {
     codec: Option<Codec>,
 }
 
-/// A JSON step message.
+/// A JSON step message: an object (see [`json_object`]); `episode` and `t` whole numbers,
+/// also written as floats ([`super::whole`]).
 #[derive(Deserialize)]
 struct JsonStep {
+    #[serde(deserialize_with = "super::whole::unsigned")]
     episode: u64,
+    #[serde(deserialize_with = "super::whole::unsigned")]
     t: u64,
     observation: Vec<f64>,
     action: Vec<f64>,
@@ -678,6 +685,7 @@ impl Decoder {
                 })
             }
             Codec::Json => {
+                json_object(data).map_err(&bad)?;
                 let s: JsonStep = serde_json::from_slice(data).map_err(|e| bad(e.to_string()))?;
                 self.obs.clear();
                 self.obs.extend(s.observation.iter().map(|&x| x as f32));
@@ -781,6 +789,20 @@ fn resolve(
     }
 }
 
+/// A JSON message is an object, its fields read by name: serde's derive also takes a
+/// positional array (`[episode, t, observation, action, reward, terminated, truncated]`),
+/// and a writer with another order had its end flags swapped without a word (ingest probe).
+fn json_object(data: &[u8]) -> Result<(), String> {
+    match data.iter().find(|b| !b.is_ascii_whitespace()) {
+        Some(b'{') => Ok(()),
+        _ => Err(
+            "a JSON step message must be an object with the fields episode, t, observation, \
+             action, reward, terminated and truncated, read by name (this one is not an object)"
+                .into(),
+        ),
+    }
+}
+
 /// The `rollout` Metadata record as JSON: each value parsed as JSON where it parses, else
 /// kept as a string; at most [`MAX_METADATA_VALUES`] JSON values in all, as in a JSON
 /// upload's metadata (a value of nested objects costs far more memory than its text).
@@ -796,15 +818,20 @@ fn metadata_values(entries: &[(&str, &str)]) -> Result<Map<String, Value>, Strin
             ));
         }
         let value = match crate::strict_json::from_slice_within(v.as_bytes(), left) {
+            // An integer beyond 64 bits would be kept as a rounded float (a git hash of
+            // digits, `12345678901234567890123`): kept as the string it is.
+            Ok(Value::Number(n)) if n.is_f64() && !v.contains(['.', 'e', 'E']) => {
+                Value::String(v.to_string())
+            }
             Ok(value) => value,
             // JSON, but refused: a key given twice, or too many values.
-            Err(e) if serde_json::from_str::<serde::de::IgnoredAny>(v).is_ok() => {
-                let why = crate::strict_json::refusal(&e).unwrap_or_else(|| e.to_string());
+            Err(e) if let Some(why) = crate::strict_json::refusal(&e) => {
                 return Err(format!(
                     "the value of `{}`: {why}",
                     k.chars().take(64).collect::<String>()
                 ));
             }
+            // Not JSON, or a number out of range (`12e3456`, a short hash): a string.
             Err(_) => Value::String(v.to_string()),
         };
         left = left.saturating_sub(count_values(&value));

@@ -24,6 +24,7 @@ mod error;
 mod json;
 mod limits;
 pub mod mcap;
+mod whole;
 
 use std::fs::File;
 use std::io::{self, BufRead, BufReader, Read};

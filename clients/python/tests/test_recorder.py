@@ -288,6 +288,25 @@ class RecorderTest(unittest.TestCase):
         check(path, episodes=(0, 2))
 
     @needs_mcap
+    def test_the_data_section_crc_is_written(self):
+        """The Data End record's CRC is set (the mcap writer leaves it 0 by default), so a
+        damaged record between the chunks is refused instead of skipped with its steps."""
+        path = scratch("crc.mcap")
+        w = rr.RolloutWriter(path, encoding="json")
+        w.write_step(0, 0, [0.0], [0.0], 1.0, True, False)
+        w.finish()
+        with open(path, "rb") as f:
+            data = f.read()
+        # Footer: opcode, length, summary_start, summary_offset_start, summary_crc; magic.
+        footer = data[-8 - 29 :]
+        self.assertEqual(footer[0], 0x02)
+        summary_start = int.from_bytes(footer[9:17], "little")
+        # Data End (opcode 0x0F, length 4, data_section_crc) ends where the summary starts.
+        data_end = data[summary_start - 13 : summary_start]
+        self.assertEqual(data_end[0], 0x0F)
+        self.assertNotEqual(int.from_bytes(data_end[9:13], "little"), 0)
+
+    @needs_mcap
     def test_non_finite_values_are_refused_naming_the_step(self):
         for encoding in ["json", "protobuf"]:
             for numpy in ([True, False] if np is not None else [False]):

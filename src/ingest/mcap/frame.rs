@@ -10,6 +10,8 @@
 use mcap::McapError;
 use mcap::records::op;
 
+use super::ledger::Ledger;
+
 use super::McapLimits;
 use crate::ingest::error::{IngestError, RecordAt};
 use crate::rollout::Compression;
@@ -112,6 +114,8 @@ pub(crate) struct Framer {
     chunks: [u64; 3],
     /// Whether the reader has handed over the Header record.
     header_seen: bool,
+    /// What the data section held, for the summary to be checked against.
+    ledger: Ledger,
 }
 
 impl Framer {
@@ -125,6 +129,7 @@ impl Framer {
             decoded: 0,
             chunks: [0; 3],
             header_seen: false,
+            ledger: Ledger::default(),
         }
     }
 
@@ -164,6 +169,13 @@ impl Framer {
         }
         self.header_seen = true;
         Ok(())
+    }
+
+    /// Counts a record the reader hands over, and checks a summary record against what the
+    /// data section held ([`Ledger`]).
+    pub fn account(&mut self, opcode: u8, data: &[u8]) -> Result<(), IngestError> {
+        let at = self.record();
+        self.ledger.record(opcode, data, at)
     }
 
     /// The top-level record the reader is in (or has just finished).
@@ -319,6 +331,7 @@ impl Framer {
         };
         self.current = Some(Current { at, opcode, len });
         if opcode == op::CHUNK {
+            self.ledger.chunk(start);
             if len < CHUNK_FIXED_LEN as u64 {
                 return Err(IngestError::McapInvalid {
                     at: Some(at),

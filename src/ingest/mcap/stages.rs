@@ -101,6 +101,7 @@ fn read_records<R: Read>(
             }
             Ok(LinearReadEvent::Record { opcode, data }) => {
                 framer.check_placement(opcode)?;
+                framer.account(opcode, data)?;
                 batch.push(opcode, data, framer.record());
                 if batch.bytes.len() >= BATCH_BYTES {
                     let mut next = used.try_recv().unwrap_or_default();

@@ -471,6 +471,11 @@ fn wrong_types() {
         let line = format!("{}, \"episode\": {index}}}", base.trim_end_matches('}'));
         riskcert::ingest::read_bytes(&lines(&[&line])).unwrap_or_else(|e| panic!("{index}: {e}"));
     }
+    // So may a seed (pandas writes an integer column with a null as floats): it was refused
+    // as "not a whole number" (ingest probe).
+    let line = format!("{}, \"seed\": 5.0}}", base.trim_end_matches('}'));
+    let set = riskcert::ingest::read_bytes(&lines(&[&line])).unwrap();
+    assert_eq!(set.seeds, [Some(5)]);
     for (line, field) in cases {
         let e = err(&lines(&[&line]));
         assert!(

@@ -679,6 +679,37 @@ fn messages_that_do_not_decode_are_located() {
     );
 }
 
+/// JSON step messages are objects read by name: a positional array (which serde's derive
+/// also reads) is refused naming the message, where a writer's other field order had its
+/// end flags swapped without a word (ingest probe); `episode` and `t` written as whole
+/// floats read as the integers they are, as counts do in JSONL, and a fraction is refused.
+#[test]
+fn json_steps_are_objects_with_whole_ids() {
+    let json = |msgs: &[&[u8]]| {
+        let mut recs = vec![(op::CHANNEL, channel_body(1, 0, rmcap::STEP_TOPIC, "json"))];
+        recs.extend(msgs.iter().map(|m| (op::MESSAGE, message_body(1, m))));
+        raw_file(&recs)
+    };
+    let array: &[u8] = br#" [0, 0, [1.0], [0.5], 1.0, true, false]"#;
+    assert_mentions(
+        &err(&json(&[array])),
+        &[
+            "message 0 on `/rollout/step` (json)",
+            "must be an object",
+            "read by name",
+        ],
+    );
+    let first: &[u8] = br#"{"episode": 0.0, "t": 0.0, "observation": [1], "action": [0.5], "reward": 1, "terminated": false, "truncated": false}"#;
+    let last: &[u8] = br#"{"episode": 0.0, "t": 1.0, "observation": [2], "action": [0.5], "reward": 1, "terminated": true, "truncated": false}"#;
+    let set = ok(&json(&[first, last]));
+    assert_eq!(
+        (set.episodes(), set.steps(), set.terminated[0]),
+        (1, 2, true)
+    );
+    let half: &[u8] = br#"{"episode": 0, "t": 0.5, "observation": [1], "action": [0.5], "reward": 1, "terminated": false, "truncated": false}"#;
+    assert_mentions(&err(&json(&[half])), &["expected a whole number ≥ 0"]);
+}
+
 #[test]
 fn files_without_steps_are_rejected() {
     let e = err(&raw_file(&[(
@@ -835,10 +866,18 @@ fn run_metadata_values_are_bounded_while_they_parse() {
         ("env_id", "Ant-v4".into()),
         ("x", zeros(30_000)),
         ("note", "{not json".into()),
+        // A short git hash of digits and one `e`, and one of digits only: strings, not a
+        // refused upload ("number out of range") or a rounded float (ingest probe).
+        ("commit", "12e3456".into()),
+        ("build", "12345678901234567890123".into()),
+        ("max_episode_steps", "1000".into()),
     ]));
     let m = &set.metadata;
     assert_eq!(m["x"].as_array().unwrap().len(), 30_000);
     assert_eq!(m["note"], "{not json");
+    assert_eq!(m["commit"], "12e3456");
+    assert_eq!(m["build"], "12345678901234567890123");
+    assert_eq!(m["max_episode_steps"], 1000);
     let e = err(&file(&[("x", zeros(30_000)), ("y", zeros(3_000))])).to_string();
     assert!(e.contains("the value of `y`: more than"), "{e}");
     let e = err(&file(&[("w", r#"{"a": 1, "a": 2}"#.into())])).to_string();

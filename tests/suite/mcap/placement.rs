@@ -162,3 +162,84 @@ fn corrupt_lz4_data_is_named() {
         &["the lz4 data does not decompress", "Chunk record at byte"],
     );
 }
+
+/// `bytes` with the data-section and summary CRCs set to 0 ("not computed", as the recorder
+/// and the `mcap` Python writer leave the first by default), so that edits reach the reader.
+fn without_section_crcs(mut bytes: Vec<u8>) -> Vec<u8> {
+    let (data_end, _) = first(&bytes, op::DATA_END);
+    bytes[data_end + 9..data_end + 13].fill(0);
+    let (footer, _) = first(&bytes, op::FOOTER);
+    bytes[footer + 9 + 16..footer + 9 + 20].fill(0);
+    bytes
+}
+
+/// A file whose summary says what its data section holds is refused where what was read
+/// disagrees, naming the offset or the counts (ingest probe: one flipped bit turned a
+/// Chunk's opcode into a Message Index's, the reader skipped the chunk with its steps, and a
+/// certificate was issued on 144 of 160 episodes). Without the section CRCs the summary is
+/// the only guard: a Chunk Index naming an offset where no chunk was read, a Statistics
+/// record counting other messages or chunks.
+#[test]
+fn a_summary_that_disagrees_with_the_data_section_is_refused() {
+    let mut cfg = Cfg::new(Enc::Protobuf, None);
+    cfg.chunk_size = Some(256);
+    let eps = small();
+    let good = without_section_crcs(write(&cfg, &eps));
+    assert_eq!(ok(&good).steps(), steps_of(&eps).len());
+    let chunks: Vec<usize> = top_records(&good)
+        .into_iter()
+        .filter(|r| r.0 == op::CHUNK)
+        .map(|r| r.1)
+        .collect();
+    assert!(chunks.len() >= 2, "{} chunks", chunks.len());
+    let last = *chunks.last().unwrap();
+    let (stats, _) = first(&good, op::STATISTICS);
+    // The Statistics record comes first in the summary: made a private record (which
+    // readers skip), it leaves the Chunk Indexes to catch the lost chunk.
+    let mut indexes_only = good.clone();
+    indexes_only[stats] = 0x80;
+    assert_eq!(ok(&indexes_only).steps(), steps_of(&eps).len());
+    // A Message Index (0x06 → 0x07: one bit), or an opcode no reader knows.
+    for opcode in [op::MESSAGE_INDEX, 0x86, 0x16] {
+        let mut bad = indexes_only.clone();
+        bad[last] = opcode;
+        assert_mentions(
+            &err(&bad),
+            &[
+                &format!("Chunk Index names a chunk at byte {last}"),
+                "no Chunk record starts there",
+            ],
+        );
+        let mut bad = good.clone();
+        bad[last] = opcode;
+        assert_mentions(
+            &err(&bad),
+            &[
+                &format!("messages in {} chunks: records were lost", chunks.len() - 1),
+                "the file is corrupt",
+            ],
+        );
+    }
+    let count = stats + 9;
+    let messages = u64::from_le_bytes(good[count..count + 8].try_into().unwrap());
+    let mut bad = good.clone();
+    bad[count..count + 8].copy_from_slice(&(messages + 1).to_le_bytes());
+    assert_mentions(
+        &err(&bad),
+        &[
+            &format!(
+                "counts {} messages in {} chunks",
+                messages + 1,
+                chunks.len()
+            ),
+            &format!("holds {messages} messages in {} chunks", chunks.len()),
+        ],
+    );
+    let mut bad = good.clone();
+    let chunk_count = stats + 9 + 22;
+    bad[chunk_count..chunk_count + 4].copy_from_slice(&(chunks.len() as u32 - 1).to_le_bytes());
+    assert_mentions(
+        &err(&bad),
+        &["Statistics record counts", "records were lost or damaged"],
+    );
+}
