@@ -52,6 +52,8 @@ services:
       RISKCERT_TOKEN_FILE: /run/secrets/riskcert_tokens
       RISKCERT_DRAIN: 5s
       RISKCERT_SHUTDOWN_GRACE: 10s
+      # As the workers' (the API sizes each job's memory for it before the 202).
+      RISKCERT_THREADS_PER_FIT: "1"
     secrets:
       # Written into the container for the image's user (10001), readable by it alone. A
       # `file:` secret would be bind-mounted with its owner and mode on the host, which that
@@ -79,6 +81,7 @@ services:
       RISKCERT_DATABASE_URL: postgres://riskcert:${POSTGRES_PASSWORD}@postgres:5432/riskcert
       RISKCERT_WORKER_LISTEN: 0.0.0.0:9091
       RISKCERT_CONCURRENT_FITS: "1"
+      RISKCERT_THREADS_PER_FIT: "1"
       RISKCERT_LEASE: 30s
       RISKCERT_DRAIN: 5s
     deploy:

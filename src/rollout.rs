@@ -111,6 +111,15 @@ impl RolloutSet {
     /// validated. It is what a run still needs of its validation set once the network's
     /// inputs are built, at 8 bytes per step (the rewards) instead of 4·(obs_dim + act_dim) + 8.
     pub fn without_step_columns(&self) -> RolloutSet {
+        let digests: Vec<_> = (0..self.episodes())
+            .map(|e| self.episode_digest(e))
+            .collect();
+        self.without_step_columns_digested(&digests)
+    }
+
+    /// [`RolloutSet::without_step_columns`] with the episodes' digests already taken
+    /// (`digests[e]` = [`RolloutSet::episode_digest`]`(e)`), so the columns are not read again.
+    pub fn without_step_columns_digested(&self, digests: &[Option<[u8; 32]>]) -> RolloutSet {
         RolloutSet {
             obs_dim: self.obs_dim,
             act_dim: self.act_dim,
@@ -124,9 +133,7 @@ impl RolloutSet {
             metadata: self.metadata.clone(),
             notes: self.notes.clone(),
             source: self.source.clone(),
-            episode_digests: (0..self.episodes())
-                .filter_map(|e| self.episode_digest(e))
-                .collect(),
+            episode_digests: digests.iter().flatten().copied().collect(),
         }
     }
 

@@ -14,6 +14,9 @@ data:
   RISKCERT_MAX_JOB_COST: "1e15"
   RISKCERT_MAX_JOB_MEMORY: 4GiB
   RISKCERT_LEASE: 30s
+  # One thread per fit, in the workers (which run it) and the API (which sizes each job's
+  # memory for it before the 202): without it a worker's lone fit takes every core of its node.
+  RISKCERT_THREADS_PER_FIT: "1"
   RISKCERT_LOG: info
   RISKCERT_LOG_FORMAT: json
   RAYON_NUM_THREADS: "1"

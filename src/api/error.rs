@@ -110,6 +110,16 @@ pub enum ApiError {
 }
 
 impl ApiError {
+    /// 503: the process has no file descriptor left; nothing was stored.
+    pub fn out_of_descriptors() -> ApiError {
+        ApiError::Unavailable {
+            detail: "the server has no file descriptor left (too many open connections or \
+                     files); nothing was stored, retry shortly"
+                .into(),
+            retry_after: RETRY_AFTER_DATABASE_BUSY,
+        }
+    }
+
     /// Whether this is the `503` of a full disk (the data directory's or the database's).
     pub fn is_out_of_space(&self) -> bool {
         matches!(self, ApiError::OutOfSpace)
@@ -195,12 +205,7 @@ impl From<StoreError> for ApiError {
             }
             e if e.is_out_of_descriptors() => {
                 tracing::error!(error = %e, "out of file descriptors");
-                ApiError::Unavailable {
-                    detail: "the server has no file descriptor left (too many open \
-                             connections or files); nothing was stored, retry shortly"
-                        .into(),
-                    retry_after: RETRY_AFTER_DATABASE_BUSY,
-                }
+                ApiError::out_of_descriptors()
             }
             e if e.is_unwritable() => {
                 tracing::error!(error = %e, "the data directory cannot be written");

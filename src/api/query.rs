@@ -161,15 +161,21 @@ impl Params {
         values
     }
 
-    /// Every parameter not taken, as settings (`loss.clip=500000`), each given once.
+    /// Every parameter not taken, as settings (`loss.clip=500000`), each given once, key and
+    /// value trimmed as the CLI trims them ([`crate::certify::config::setting_pair`]).
     pub fn settings(self) -> Result<Vec<(String, String)>, ApiError> {
+        let pairs: Vec<(String, String)> = self
+            .pairs
+            .iter()
+            .map(|(k, v)| crate::certify::config::setting_pair(k, v))
+            .collect();
         let mut seen = std::collections::HashSet::new();
-        if let Some((k, _)) = self.pairs.iter().find(|(k, _)| !seen.insert(k.as_str())) {
+        if let Some((k, _)) = pairs.iter().find(|(k, _)| !seen.insert(k.as_str())) {
             return Err(ApiError::BadRequest(format!(
                 "setting `{k}` is given more than once in the query; give it once"
             )));
         }
-        Ok(self.pairs)
+        Ok(pairs)
     }
 
     /// An integer in `[lo, hi]`.
@@ -220,5 +226,39 @@ impl Params {
                 )))
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params(pairs: &[(&str, &str)]) -> Params {
+        Params {
+            pairs: pairs
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.to_string()))
+                .collect(),
+            asked: Vec::new(),
+        }
+    }
+
+    /// The service reads `method=%20nr-i` as the CLI reads `--set "method= nr-i"` (probe: the
+    /// CLI trimmed, the service answered 422), and a key repeated with a space is still a key
+    /// given twice.
+    #[test]
+    fn settings_are_trimmed_as_the_cli_trims_them() {
+        let cli = crate::certify::config::ConfigSources::default()
+            .with_sets([" method = nr-i ", "loss.clip=\t5"])
+            .unwrap()
+            .sets;
+        let query = params(&[(" method ", " nr-i"), ("loss.clip", "\t5")]).settings();
+        assert_eq!(query.unwrap(), cli);
+        assert_eq!(cli[0], ("method".to_string(), "nr-i".to_string()));
+        let twice = params(&[("delta", "0.05"), (" delta", "0.5")]).settings();
+        assert!(
+            matches!(&twice, Err(ApiError::BadRequest(m)) if m.contains("`delta` is given more than once")),
+            "{twice:?}"
+        );
     }
 }

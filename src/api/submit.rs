@@ -399,6 +399,7 @@ async fn check_parts(
     let sources = ConfigSources {
         file: request.config.clone(),
         sets: request.sets.clone(),
+        order_secret: Some(st.inner.store.order_secret()),
     };
     let admission = st.inner.config.admission.clone();
     let permit = admission.slot().await?;
@@ -495,9 +496,15 @@ fn limit_flag(limit: Limit) -> &'static str {
     }
 }
 
-/// 413 for an upload over a size limit (naming the flag), 422 for bad content.
+/// 413 for an upload over a size limit (naming the flag), 422 for bad content, 503 for an
+/// upload that could not be opened for want of a file descriptor (the machine's state: a
+/// `422` would tell the client not to retry).
 fn ingest_error(which: &str, e: IngestError) -> ApiError {
     match &e {
+        IngestError::Io { source, .. } if crate::store::out_of_descriptors(source) => {
+            tracing::error!(error = %e, "out of file descriptors reading {which}");
+            ApiError::out_of_descriptors()
+        }
         IngestError::LimitExceeded { limit, .. } => ApiError::ContentTooLarge(format!(
             "{which}: {e} (server setting {})",
             limit_flag(*limit)
@@ -678,6 +685,40 @@ async fn multipart_parts(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An upload that cannot be opened for want of a file descriptor (EMFILE, ENFILE) is a
+    /// `503` with Retry-After, not a `422` that tells the client its input is bad (re-probe:
+    /// under `--nofile=32` one upload got "cannot read …partial: Too many open files" as a
+    /// 422); any other I/O error stays a 422.
+    #[test]
+    fn an_upload_without_a_descriptor_is_a_503() {
+        for errno in [24, 23] {
+            let e = IngestError::Io {
+                path: "/data/tmp/x.partial".into(),
+                source: std::io::Error::from_raw_os_error(errno),
+            };
+            match ingest_error("validation rollouts", e) {
+                ApiError::Unavailable {
+                    retry_after,
+                    detail,
+                } => {
+                    assert!(
+                        retry_after > 0 && detail.contains("file descriptor"),
+                        "{detail}"
+                    );
+                }
+                other => panic!("errno {errno}: {other:?}"),
+            }
+        }
+        let e = IngestError::Io {
+            path: "/data/tmp/x.partial".into(),
+            source: std::io::Error::from_raw_os_error(5),
+        };
+        assert!(matches!(
+            ingest_error("validation rollouts", e),
+            ApiError::Unprocessable(_)
+        ));
+    }
 
     /// With every slot taken, a request waits `validation_wait` and gets 503 with
     /// Retry-After; once a slot frees, the next one gets it (requests queue, bounded).

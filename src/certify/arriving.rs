@@ -106,12 +106,12 @@ fn refused() -> CertifyError {
 pub(super) fn read_beside(
     cell: &OnceLock<Result<Arrived, CertifyError>>,
     read: impl FnOnce() -> Result<RolloutSet, CertifyError>,
-    (validation, seen): (&RolloutSet, Seen),
+    (validation, mut seen): (&RolloutSet, Seen),
     config: &Config,
 ) {
     let arrived = catch_unwind(AssertUnwindSafe(|| {
         let test = read()?;
-        let repeats = check_test(validation, &test, config, seen)?;
+        let repeats = check_test(validation, &test, config, &mut seen)?;
         Arrived::of(&test, config, repeats)
     }))
     .unwrap_or_else(|_| {

@@ -276,18 +276,16 @@ fn comparison_with(
             (None, None)
         }
         Some(range) => {
-            // Each sample in its own order ([`order::episode_order`]): the pairing looks at
-            // no value, and no order of either file moves it.
-            let in_order = |set: &RolloutSet, which: &str| {
+            // Each sample in its own order ([`paired_orders`]): the pairing looks at no
+            // value, and no order of either file moves it.
+            let (oc, oi) = paired_orders(candidate, incumbent, config);
+            let in_order = |set: &RolloutSet, which: &str, o: &[usize]| {
                 let u = policy::normalized_returns(set, range, which)?;
-                Ok::<_, CertifyError>(order::in_order(
-                    &u,
-                    &order::episode_order(set, config.episode_order),
-                ))
+                Ok::<_, CertifyError>(order::in_order(&u, o))
             };
             let (uc, ui) = (
-                in_order(candidate, "candidate")?,
-                in_order(incumbent, "incumbent")?,
+                in_order(candidate, "candidate", &oc)?,
+                in_order(incumbent, "incumbent", &oi)?,
             );
             (
                 Some(return_difference(
@@ -333,6 +331,33 @@ fn comparison_with(
 /// be justified; a `return_range` given in the settings declares the range of both). A
 /// fact only one side declares is not checked: the data are (episode lengths and returns,
 /// against the settings).
+/// The orders the index pairing reads the candidate's and the incumbent's episodes in: the
+/// file's under `given`; under `shuffled`, the candidate's under its key K_c (the
+/// certificate's `config.order_key`, drawn by the service; the key of its contents where the
+/// settings were not checked), the incumbent's under HMAC(K_c, its sorted digests)
+/// ([`order::incumbent_key`]), so one recorded key fixes both.
+fn paired_orders(
+    candidate: &RolloutSet,
+    incumbent: &RolloutSet,
+    config: &Config,
+) -> (Vec<usize>, Vec<usize>) {
+    if config.episode_order == super::config::EpisodeOrder::Given {
+        return (
+            (0..candidate.episodes()).collect(),
+            (0..incumbent.episodes()).collect(),
+        );
+    }
+    let contents = |set: &RolloutSet| order::contents(set, &order::episode_digests(set));
+    let (cc, ci) = (contents(candidate), contents(incumbent));
+    let kc = config
+        .order_key
+        .as_deref()
+        .and_then(order::parse_key)
+        .unwrap_or_else(|| order::validation_key(&cc, None));
+    let ki = order::incumbent_key(&kc, &ci);
+    (order::ranked(&cc, &kc), order::ranked(&ci, &ki))
+}
+
 fn check_declared_facts(
     candidate: &RolloutSet,
     incumbent: &RolloutSet,

@@ -83,6 +83,29 @@ pub mod caps {
     /// diverged on the example at 40 (draws that large overflow the network's f32 sums) and
     /// at −60 to −80 (1/σ² overflows the KL's gradient); −40 to 20 fitted under every method.
     pub const LOG_VAR_RANGE: (f64, f64) = (-40.0, 20.0);
+
+    /// The whole numbers a count setting takes, `(least, most)`: where it refuses 0, and its
+    /// cap above, so that a value beyond 64 bits is answered with the setting's own range
+    /// rather than its type's (`stages=1e20` said "from 0 to 18446744073709551615").
+    /// `bound_start` is also at most `stages`, `model.hidden` is per layer.
+    pub fn count_range(key: &str) -> Option<(u64, u64)> {
+        let most = |x: usize| x as u64;
+        Some(match key {
+            "stages" | "bound_start" => (1, most(MAX_STAGES)),
+            "mc_draws" => (1, most(MAX_MC_DRAWS)),
+            "excess_segments" => (1, most(MAX_EXCESS_SEGMENTS)),
+            "train.epochs" => (1, most(MAX_EPOCHS)),
+            "train.prior_epochs" => (0, most(MAX_EPOCHS)),
+            "train.batch_size" => (1, most(MAX_BATCH_SIZE)),
+            "model.hidden" => (1, most(MAX_WIDTH)),
+            "stride"
+            | "time_limit"
+            | "train.patience"
+            | "train.statement_patience"
+            | "train.max_steps" => (1, u64::MAX),
+            _ => return None,
+        })
+    }
 }
 
 fn at_most(key: &str, v: usize, max: usize) -> Result<(), ConfigError> {

@@ -44,8 +44,10 @@ pub(super) struct Seen {
 impl Seen {
     /// The validation set's episodes, refused if two of them are the same (unless `policy`
     /// declares chance repeats) or declare the same seed.
+    /// `digests` are the set's [`super::order::episode_digests`].
     pub(super) fn of_validation(
         validation: &RolloutSet,
+        digests: &[Option<[u8; 32]>],
         policy: RepeatedEpisodes,
     ) -> Result<Seen, CertifyError> {
         let mut seen = Seen {
@@ -54,19 +56,30 @@ impl Seen {
             policy,
             repeats: 0,
         };
-        seen.add(validation, Place::Validation)?;
+        seen.add(validation, digests, Place::Validation)?;
         Ok(seen)
     }
 
-    /// Adds the test set's episodes, refused if one repeats any episode seen so far.
+    /// Adds the test set's episodes, refused if one repeats any episode seen so far. Digested
+    /// on the calling thread: a test set read beside the fits is checked on a thread of its
+    /// own, and handing its digests to the rayon pool would queue them behind the fits'
+    /// work (a refused test set then stopped the fits only after most of them).
     pub(super) fn add_test(&mut self, test: &RolloutSet) -> Result<(), CertifyError> {
-        self.add(test, Place::Test)
+        let digests: Vec<_> = (0..test.episodes())
+            .map(|e| test.episode_digest(e))
+            .collect();
+        self.add(test, &digests, Place::Test)
     }
 
-    fn add(&mut self, set: &RolloutSet, place: fn(usize) -> Place) -> Result<(), CertifyError> {
-        for e in 0..set.episodes() {
+    fn add(
+        &mut self,
+        set: &RolloutSet,
+        digests: &[Option<[u8; 32]>],
+        place: fn(usize) -> Place,
+    ) -> Result<(), CertifyError> {
+        for (e, digest) in digests.iter().enumerate() {
             let here = place(e);
-            if let Some(digest) = set.episode_digest(e) {
+            if let Some(digest) = *digest {
                 match self.by_digest.get(&digest) {
                     Some(&first) if self.policy == RepeatedEpisodes::Refuse => {
                         return Err(CertifyError::Data(format!(

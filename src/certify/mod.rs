@@ -200,15 +200,22 @@ pub fn certify_with_progress(
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
     let v = inputs.validation;
-    let (config, policy, [repeats, test_repeats]) = checked_submission(v, inputs.test, sources)?;
+    let (checked, test_repeats) = checked_submission(v, inputs.test, sources)?;
     let arrived = inputs
         .test
-        .map(|t| arriving::Arrived::of(t, &config, test_repeats))
+        .map(|t| arriving::Arrived::of(t, &checked.config, test_repeats))
         .transpose()?;
     let test = arrived
         .as_ref()
         .map_or(TestProblem::Absent, TestProblem::Ready);
-    let run = Run::prepare(v, &config, repeats, inputs.parse_seconds, started)?;
+    let Checked {
+        config,
+        policy,
+        repeats,
+        order,
+        ..
+    } = checked;
+    let run = Run::prepare(v, &config, repeats, order, inputs.parse_seconds, started)?;
     run.certify(config, policy, test, progress)
 }
 
@@ -265,10 +272,17 @@ fn certify_owned(
     progress: &mut (dyn FnMut(&Progress) -> Control + Send),
 ) -> Result<Certificate, CertifyError> {
     let started = Instant::now();
-    let (config, policy, seen) = checked_validation(&validation, sources)?;
-    let repeats = seen.repeats;
+    let Checked {
+        config,
+        policy,
+        seen,
+        repeats,
+        digests,
+        order,
+    } = checked_validation(&validation, sources)?;
     // The test set's checks need the validation set's episodes, not its step columns.
-    let reader = read_test.map(|read| (read, validation.without_step_columns()));
+    let reader = read_test.map(|read| (read, validation.without_step_columns_digested(&digests)));
+    drop(digests);
     let cell = OnceLock::new();
     let stopped_by_test = AtomicBool::new(false);
     // A refused test set stops the fits at their next report instead of after them.
@@ -288,7 +302,7 @@ fn certify_owned(
             }
             None => TestProblem::Absent,
         };
-        let run = Run::prepare(&validation, &config, repeats, parse_seconds, started)?;
+        let run = Run::prepare(&validation, &config, repeats, order, parse_seconds, started)?;
         drop(validation);
         run.certify(config.clone(), policy, test, progress)
     });
@@ -310,16 +324,17 @@ struct Run {
 }
 
 impl Run {
-    /// The problem of the checked validation set `v` under `config`, and its identity (the
-    /// content digest is taken beside the problem's build, on the current rayon pool).
+    /// The problem of the checked validation set `v` under `config`, its episodes read in
+    /// `order` ([`Checked::order`]), and its identity (the content digest is taken beside
+    /// the problem's build, on the current rayon pool).
     fn prepare(
         v: &RolloutSet,
         config: &Config,
         repeats: usize,
+        order: Vec<usize>,
         parse_seconds: f64,
         started: Instant,
     ) -> Result<Run, CertifyError> {
-        let order = order::episode_order(v, config.episode_order);
         let (problem, content_sha256) = rayon::join(
             || {
                 Problem::build(
@@ -468,7 +483,7 @@ fn cut_used_portions(
     config: &Config,
 ) -> Result<Vec<std::ops::Range<usize>>, CertifyError> {
     if value::uses_portions(config) {
-        problem::cut_portions(episodes, &config.portions)
+        value::chain_portions(episodes, config)
     } else {
         Ok(Vec::new())
     }
@@ -559,7 +574,7 @@ pub fn check_submission_within(
     budget: &cost::Budget,
     threads: usize,
 ) -> Result<(Config, cost::Cost), CertifyError> {
-    let (config, ..) = checked_submission(validation, test, sources)?;
+    let config = checked_submission(validation, test, sources)?.0.config;
     let counts = cost::Counts::of(validation, test, config.stride);
     let estimate = cost::estimate(&config, &counts, threads);
     cost::check(&config, &counts, estimate, budget)?;
@@ -579,7 +594,7 @@ pub fn check_submission(
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
 ) -> Result<Config, CertifyError> {
-    checked_submission(validation, test, sources).map(|(config, ..)| config)
+    checked_submission(validation, test, sources).map(|(checked, _)| checked.config)
 }
 
 /// [`check_submission`], keeping the policy statements it computes on the way and the
@@ -588,14 +603,13 @@ fn checked_submission(
     validation: &RolloutSet,
     test: Option<&RolloutSet>,
     sources: &ConfigSources,
-) -> Result<(Config, PolicyCertificate, [usize; 2]), CertifyError> {
-    let (config, policy, seen) = checked_validation(validation, sources)?;
-    let repeats = seen.repeats;
+) -> Result<(Checked, usize), CertifyError> {
+    let mut checked = checked_validation(validation, sources)?;
     let test_repeats = match test {
-        Some(t) => check_test(validation, t, &config, seen)?,
+        Some(t) => check_test(validation, t, &checked.config, &mut checked.seen)?,
         None => 0,
     };
-    Ok((config, policy, [repeats, test_repeats]))
+    Ok((checked, test_repeats))
 }
 
 /// The [`cost::estimate`] of certifying `validation` (and `test`) under `sources` on
@@ -614,21 +628,53 @@ pub fn estimate_run(
     Some((config, counts, estimate))
 }
 
-/// Everything [`checked_submission`] checks that needs the validation set only; returns the
-/// validation episodes' index for the duplicate check of a test set ([`check_test`]).
+/// What [`checked_validation`] found of a validation set: the resolved settings, the policy
+/// statements, and what the rest of the run reads of the episodes' contents, taken once.
+struct Checked {
+    config: Config,
+    policy: PolicyCertificate,
+    /// The validation episodes' index, for the duplicate check of a test set ([`check_test`]).
+    seen: distinct::Seen,
+    /// Validation episodes kept that repeat an earlier one (`seen.repeats` before a test set
+    /// is added to it).
+    repeats: usize,
+    /// Each validation episode's content digest ([`order::episode_digests`]).
+    digests: Vec<Option<[u8; 32]>>,
+    /// The file's index of each episode in the order the bounds read them
+    /// ([`order::drawn_order`]; its key is in `config.order_key`).
+    order: Vec<usize>,
+}
+
+/// Everything [`checked_submission`] checks that needs the validation set only. Each
+/// episode's contents are digested once, here, for the duplicate check, the order and the
+/// test set's checks.
 fn checked_validation(
     validation: &RolloutSet,
     sources: &ConfigSources,
-) -> Result<(Config, PolicyCertificate, distinct::Seen), CertifyError> {
+) -> Result<Checked, CertifyError> {
     let mut config = config::resolve(sources, &validation.metadata)?;
     value::resolve_for_episodes(&mut config, validation.episodes());
-    let seen = distinct::Seen::of_validation(validation, config.repeated_episodes)?;
+    let digests = order::episode_digests(validation);
+    let seen = distinct::Seen::of_validation(validation, &digests, config.repeated_episodes)?;
     cut_used_portions(validation.episodes(), &config)?;
     value::loss_clip(&config)?;
     check_run_guards(validation, &config)?;
-    let policy = policy::certify_policy(validation, &config)?;
+    let order = order::drawn_order(
+        validation,
+        &digests,
+        &mut config,
+        sources.order_secret.as_ref(),
+    )?;
+    let policy = policy::certify_policy_in_order(validation, &config, &order)?;
     check_episode_lengths(validation, &config)?;
-    Ok((config, policy, seen))
+    Ok(Checked {
+        config,
+        policy,
+        repeats: seen.repeats,
+        seen,
+        digests,
+        order,
+    })
 }
 
 /// What [`checked_submission`] checks of a test set against its validation set under the
@@ -639,7 +685,7 @@ fn check_test(
     validation: &RolloutSet,
     test: &RolloutSet,
     config: &Config,
-    mut seen: distinct::Seen,
+    seen: &mut distinct::Seen,
 ) -> Result<usize, CertifyError> {
     let before = seen.repeats;
     seen.add_test(test)?;

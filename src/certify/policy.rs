@@ -327,9 +327,22 @@ pub fn certify_policy(
     set: &RolloutSet,
     config: &Config,
 ) -> Result<PolicyCertificate, CertifyError> {
+    certify_policy_in_order(
+        set,
+        config,
+        &order::episode_order(set, config.episode_order),
+    )
+}
+
+/// [`certify_policy`] with the episodes' order already taken (`order`: the file's index of
+/// each episode in the order the bounds read them, [`order::episode_order`]).
+pub fn certify_policy_in_order(
+    set: &RolloutSet,
+    config: &Config,
+    order: &[usize],
+) -> Result<PolicyCertificate, CertifyError> {
     let n = set.episodes();
     let delta = config.policy.delta;
-    let order = order::episode_order(set, config.episode_order);
     let returns = set.episode_returns();
     let mean_return = crate::rollout::exact_sum(&returns) / n as f64;
     let failures = failures(set, config);
@@ -349,7 +362,7 @@ pub fn certify_policy(
             (None, None, None)
         }
         Some(range) => {
-            let u = order::in_order(&normalized_returns(set, range, "validation")?, &order);
+            let u = order::in_order(&normalized_returns(set, range, "validation")?, order);
             let lower = return_statement(&u, range, Side::Lower, mean_return, delta)?;
             let upper = return_statement(&u, range, Side::Upper, mean_return, delta)?;
             let width = range[1] - range[0];

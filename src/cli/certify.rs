@@ -263,8 +263,9 @@ const FLOPS_PER_THREAD: f64 = 8e9;
 const LONG_RUN_SECONDS: f64 = 600.0;
 
 /// Before the fit, from one [`certify::estimate_run`] of the run on `threads` threads:
-/// refuses (exit 2) a run whose estimated peak memory is over the memory this machine has
-/// available (`MemAvailable` of /proc/meminfo; no check where it cannot be read), so a huge
+/// refuses (exit 2) a run whose estimated peak memory is over the memory this process may
+/// still take ([`super::memory::headroom`]: the machine's available memory, the process's
+/// address-space limit, its memory cgroup's; no check where none can be read), so a huge
 /// `model.hidden` is an error naming it instead of an abort, and says on stderr when it is
 /// estimated to take more than [`LONG_RUN_SECONDS`] (`train.epochs=1000000`,
 /// `mc_draws=100000`): the CLI has no cost cap (the service's is `--max-job-cost`), so a
@@ -280,13 +281,13 @@ fn check_estimate(
     else {
         return Ok(());
     };
-    if let Some(available) = available_memory_bytes() {
+    if let Some((headroom, what)) = super::memory::headroom() {
         let budget = certify::cost::Budget {
             max_flops: f64::INFINITY,
-            max_bytes: available,
+            max_bytes: headroom,
         };
         certify::cost::check(&config, &counts, cost, &budget)
-            .map_err(|e| CliError::input(format!("{e} (the memory this machine has available)")))?;
+            .map_err(|e| CliError::input(format!("{e} ({what})")))?;
     }
     note_long_run(&config, cost.flops, threads);
     Ok(())
@@ -312,14 +313,6 @@ fn note_long_run(config: &certify::config::Config, flops: f64, threads: usize) {
         "note: these settings are estimated at up to {flops:.2e} FLOPs, about {took} on {threads} \
          thread(s) at 8 GFLOP/s each{sooner}; Ctrl-C stops it"
     );
-}
-
-/// `MemAvailable` of /proc/meminfo, in bytes.
-fn available_memory_bytes() -> Option<f64> {
-    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024.0)
 }
 
 /// `riskcert certify`: certify, print, then apply `--gate` if given. Returns the exit code:

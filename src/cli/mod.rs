@@ -7,6 +7,7 @@
 mod bench;
 mod certify;
 pub mod gate;
+mod memory;
 pub mod migrate;
 mod out_file;
 pub mod serve;

@@ -538,7 +538,15 @@ fn http_policy(args: &ServeArgs, addr: SocketAddr) -> Result<HttpPolicy, String>
     } else {
         Vec::new()
     };
-    hosts.extend(allowed_hosts(args)?);
+    let allowed = allowed_hosts(args)?;
+    // A checked list names the loopback names too, wherever the server listens: a container's
+    // health check (`curl http://127.0.0.1:8080/livez`) was a 421 under RISKCERT_ALLOWED_HOSTS,
+    // and compose's workers waited for it forever. A rebinding page sends its own name, never
+    // a loopback one, so these let no attack in.
+    if !allowed.is_empty() && !addr.ip().is_loopback() {
+        hosts.extend(HostPolicy::loopback(addr.port()));
+    }
+    hosts.extend(allowed);
     // Each name once (the bound address is often 127.0.0.1:PORT already), in order.
     let mut seen = std::collections::HashSet::new();
     hosts.retain(|h| seen.insert(h.clone()));

@@ -30,9 +30,14 @@ pub struct WorkerArgs {
     #[arg(long, env = "RISKCERT_WORKER_LISTEN", default_value = "127.0.0.1:9091",
           value_parser = super::parse_listen_addr)]
     pub listen: SocketAddr,
-    /// Fits running at once, one core each (default: the number of cores).
+    /// Fits running at once (default: the number of cores).
     #[arg(long, env = "RISKCERT_CONCURRENT_FITS")]
     pub concurrent_fits: Option<usize>,
+    /// Threads of each fit (default: cores / concurrent fits, at least 1); certificates are
+    /// the same at any value. Give the API processes the same value (the same variable): they
+    /// size each job's memory for it before the `202`.
+    #[arg(long, env = "RISKCERT_THREADS_PER_FIT", value_parser = super::parse_threads)]
+    pub threads_per_fit: Option<u16>,
     /// How long a claim on a job lasts without a heartbeat (e.g. 30s); a job whose worker
     /// died is taken over by another after it.
     #[arg(long, env = "RISKCERT_LEASE", default_value = "30s", value_parser = parse_duration)]
@@ -99,12 +104,16 @@ async fn work(args: &WorkerArgs, fits: usize, tokens: Vec<api::Token>) -> Result
         .map_err(|e| format!("cannot read the bound address: {e}"))?;
     let mut config = app::pool_config(&store, fits, fits, args.lease);
     config.job_timeout = args.job_timeout;
+    if let Some(t) = args.threads_per_fit {
+        config.threads_per_fit = usize::from(t);
+    }
     let api_config = ApiConfig {
         tokens,
         ..ApiConfig::default()
     };
+    let threads_per_fit = config.threads_per_fit;
     let (pool, state) = app::wire(&store, config, api_config);
-    tracing::info!(%addr, fits, engine = store.engine().as_str(), data_dir = %args.data_dir.display(), "riskcert worker running");
+    tracing::info!(%addr, fits, threads_per_fit, engine = store.engine().as_str(), data_dir = %args.data_dir.display(), "riskcert worker running");
     super::say(&format!("riskcert worker listening on http://{addr}"));
     let (shutdown, stopper) = app::shutdown_on_signal(state.clone(), pool, args.drain);
     let served = api::serve_worker(listener, state, ConnLimits::default(), shutdown).await;

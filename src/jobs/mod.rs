@@ -472,6 +472,7 @@ fn certify_job(
     let sources = ConfigSources {
         file: job.request.config.clone(),
         sets: job.request.sets.clone(),
+        order_secret: Some(store.order_secret()),
     };
     let mut last_report = Instant::now() - Duration::from_secs(1);
     let mut board = ProgressBoard::default();

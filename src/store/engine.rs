@@ -351,7 +351,11 @@ pub(super) fn is_transient(e: &sqlx::Error) -> bool {
             || code.starts_with("57P")
             || matches!(code.as_ref(), "40001" | "40P01" | "55P03" | "53300");
     }
-    code.parse::<i64>().is_ok_and(|c| matches!(c & 0xff, 5 | 6))
+    // SQLite: BUSY, LOCKED, and CANTOPEN, which a pool that cannot open a connection for want
+    // of a file descriptor meets (re-probe: under `--nofile=24` an accepted job failed for good
+    // storing its certificate, and uploads were 500s).
+    code.parse::<i64>()
+        .is_ok_and(|c| matches!(c & 0xff, 5 | 6 | 14))
 }
 
 /// SQLite's SQLITE_FULL (13, "database or disk is full") or PostgreSQL's `disk_full`
@@ -369,5 +373,25 @@ impl From<&DbPool> for EngineKind {
             DbPool::Sqlite(_) => EngineKind::Sqlite,
             DbPool::Postgres(_) => EngineKind::Postgres,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// SQLite's CANTOPEN (14: what a pool meets opening a connection without a file
+    /// descriptor left) is transient: the worker hands the job back and the API answers
+    /// 503, instead of failing an accepted job for good (re-probe, `--nofile=24`).
+    #[tokio::test]
+    async fn a_database_that_cannot_be_opened_is_transient() {
+        let options = sqlx::sqlite::SqliteConnectOptions::new()
+            .filename("/nonexistent-riskcert-directory/riskcert.db")
+            .create_if_missing(true);
+        let e = sqlx::SqlitePool::connect_with(options).await.unwrap_err();
+        let code = e
+            .as_database_error()
+            .and_then(|d| d.code())
+            .map(|c| c.into_owned());
+        assert_eq!(code.as_deref(), Some("14"), "{e}");
+        assert!(super::is_transient(&e), "{e}");
     }
 }

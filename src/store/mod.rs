@@ -28,6 +28,7 @@ mod lease;
 mod limits;
 mod migrations;
 mod records;
+mod secret;
 mod upload;
 mod uploads;
 
@@ -85,6 +86,8 @@ pub struct Store {
     wall_offset_ms: Arc<AtomicI64>,
     /// Directory fsyncs of committed uploads.
     dir_syncs: Arc<std::sync::atomic::AtomicU64>,
+    /// The data directory's order secret ([`secret`]), read at open.
+    order_secret: crate::certify::order::OrderSecret,
 }
 
 impl Store {
@@ -118,7 +121,7 @@ impl Store {
                 None,
             ),
         };
-        let store = Store {
+        let mut store = Store {
             pool,
             job_queued,
             listener: Arc::new(Mutex::new(listener)),
@@ -127,18 +130,25 @@ impl Store {
             max_queued: Arc::new(AtomicI64::new(i64::MAX)),
             wall_offset_ms: Arc::default(),
             dir_syncs: Arc::default(),
+            // Read (or made) below, with the upload directories.
+            order_secret: crate::certify::order::OrderSecret([0; 32]),
         };
         // The upload directories are made only once the store is known to be this
         // directory's: a refused start leaves nothing behind (on an unmounted volume's empty
         // mount point, say).
+        // So is the order secret; a damaged one stops the start.
         let checked = store.check_uploads_present().await.and_then(|()| {
             ["uploads", "tmp"]
                 .iter()
-                .try_for_each(|sub| create_dir(&data_dir.join(sub)))
+                .try_for_each(|sub| create_dir(&data_dir.join(sub)))?;
+            secret::load_or_create(data_dir)
         });
-        if let Err(e) = checked {
-            store.close().await;
-            return Err(e);
+        match checked {
+            Ok(secret) => store.order_secret = secret,
+            Err(e) => {
+                store.close().await;
+                return Err(e);
+            }
         }
         store.clean_partial_uploads();
         Ok(store)
@@ -159,6 +169,12 @@ impl Store {
     /// The data directory.
     pub fn data_dir(&self) -> &Path {
         &self.data_dir
+    }
+
+    /// The secret that keys every upload's episode order under this data directory
+    /// (`DATA_DIR/order.key`, read or made at open).
+    pub fn order_secret(&self) -> crate::certify::order::OrderSecret {
+        self.order_secret
     }
 
     /// Cap the queue: [`Store::insert_job`] and [`Store::retry_job`] refuse with

@@ -194,6 +194,7 @@ fn closed_settings_name_the_key_and_the_allowed_values() {
         let sources = ConfigSources {
             file: Some(file),
             sets: Vec::new(),
+            ..Default::default()
         };
         let e = config::resolve(&sources, &Map::new())
             .expect_err(key)
@@ -369,6 +370,7 @@ fn contradicting_settings_of_one_source_are_refused() {
     let file = ConfigSources {
         file: Some(json!({"portions": [0.5, 1.0]})),
         sets: Vec::new(),
+        ..Default::default()
     }
     .with_sets(["portion_schedule=geometric", "stages=4"])
     .unwrap();
@@ -377,6 +379,7 @@ fn contradicting_settings_of_one_source_are_refused() {
     let later_list = ConfigSources {
         file: Some(json!({"stages": 2, "portion_schedule": "geometric"})),
         sets: Vec::new(),
+        ..Default::default()
     }
     .with_sets(["portions=0.25,0.5,1"])
     .unwrap();
@@ -388,6 +391,7 @@ fn contradicting_settings_of_one_source_are_refused() {
     let both_in_file = ConfigSources {
         file: Some(json!({"portions": [0.25, 1.0], "portion_schedule": "geometric"})),
         sets: Vec::new(),
+        ..Default::default()
     };
     let e = config::resolve(&both_in_file, &Map::new()).unwrap_err();
     assert!(e.to_string().contains("in the config file"), "{e}");
@@ -397,6 +401,7 @@ fn contradicting_settings_of_one_source_are_refused() {
     let as_written = ConfigSources {
         file: Some(json!({"portions": [0.5, 1.0], "portion_schedule": "geometric"})),
         sets: Vec::new(),
+        ..Default::default()
     };
     let c = config::resolve(&as_written, &Map::new()).unwrap();
     assert_eq!((c.portions.clone(), c.stages), (vec![0.5, 1.0], 2));
@@ -416,6 +421,7 @@ fn contradicting_settings_of_one_source_are_refused() {
         let s = ConfigSources {
             file: Some(file.clone()),
             sets: Vec::new(),
+            ..Default::default()
         }
         .with_sets(sets.iter().copied())
         .unwrap();
@@ -450,6 +456,7 @@ fn contradicting_settings_of_one_source_are_refused() {
         let back = ConfigSources {
             file: Some(serde_json::to_value(&c).unwrap()),
             sets: Vec::new(),
+            ..Default::default()
         };
         let again = config::resolve(&back, &Map::new()).unwrap();
         assert_eq!(
@@ -497,13 +504,36 @@ fn metadata_and_config_files_are_held_to_their_words() {
 }
 
 /// A value of the wrong kind is explained in the setting's words, not serde's ("expected
-/// usize"), naming the offending item of a list; numbers print in their short form.
+/// usize"), naming the offending item of a list; numbers print in their short form. A count
+/// out of range is given the setting's own range (settings probe: `stages=1e20` was told
+/// "from 0 to 18446744073709551615", `stride=-1` "≥ 0" where 0 is refused too), and a list
+/// of portions over the stages cap names `portions`, not `stages`.
 #[test]
 fn wrong_kinds_of_values_are_explained() {
     for (set, says) in [
-        ("stride=-1", "-1 is negative: give a whole number ≥ 0"),
+        ("stride=-1", "-1 is negative: give a whole number ≥ 1"),
         ("train.epochs=2.5", "2.5 is not a whole number"),
-        ("stride=abc", "`abc` is not a whole number ≥ 0"),
+        ("stride=abc", "`abc` is not a whole number ≥ 1"),
+        (
+            "stages=99999999999999999999",
+            "1e20 is too large: give a whole number from 1 to 64",
+        ),
+        (
+            "mc_draws=99999999999999999999",
+            "too large: give a whole number from 1 to 100000",
+        ),
+        (
+            "bound_start=-2",
+            "-2 is negative: give a whole number from 1 to 64",
+        ),
+        (
+            "train.prior_epochs=-1",
+            "-1 is negative: give a whole number from 0 to 1000000",
+        ),
+        (
+            "model.hidden=64,-3",
+            "-3 is negative: give a whole number from 1 to 65536",
+        ),
         (
             "seed=18446744073709551616",
             "is too large: give a whole number from 0 to 18446744073709551615",
@@ -527,9 +557,22 @@ fn wrong_kinds_of_values_are_explained() {
         .expect_err("a quoted number")
         .to_string();
     assert!(
-        e.contains("the string \"4\" is not a whole number ≥ 0: write the number without quotes"),
+        e.contains("the string \"4\" is not a whole number ≥ 1: write the number without quotes"),
         "{e}"
     );
+    for (len, key) in [(65, "`portions`"), (5_000, "`portions`")] {
+        let list = vec!["0.5"; len].join(",");
+        let e = resolve(&["loss.clip=10", &format!("portions={list}")])
+            .expect_err("a long list")
+            .to_string();
+        assert!(
+            e.contains(key)
+                && e.contains(&format!(
+                    "the list has {len} cumulative fractions: at most 64"
+                )),
+            "{len}: {e}"
+        );
+    }
 }
 
 /// A refused value is quoted in at most about a hundred characters, marked `…` where cut,
@@ -565,6 +608,7 @@ fn long_refused_values_are_quoted_clipped() {
         let sources = ConfigSources {
             file: Some(file),
             sets: vec![],
+            ..Default::default()
         };
         let e = config::resolve(&sources, &Map::new()).unwrap_err();
         refusals.push((key.to_string(), e));

@@ -572,3 +572,61 @@ fn job_errors_do_not_name_server_paths() {
     let listing = get_json(&srv.url, "/jobs", 200).to_string();
     assert!(!listing.contains(&abs.display().to_string()));
 }
+
+/// Listening on every address with an `--allowed-hosts` list, the loopback names with the
+/// port are allowed too: a container's health check (`curl http://127.0.0.1:8080/livez`)
+/// was a 421 under `RISKCERT_ALLOWED_HOSTS`, so compose marked the API unhealthy and its
+/// workers never started (deploy probe). A name on neither list is still a 421.
+#[test]
+fn a_loopback_health_check_passes_an_allowed_hosts_list() {
+    let dir = temp_dir("allowed-hosts-loopback");
+    let port = crate::support::server::free_port();
+    /// Stops the server however the test ends.
+    struct Stopped(std::process::Child);
+    impl Drop for Stopped {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut child = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+        .args([
+            "serve",
+            "--bind",
+            &format!("0.0.0.0:{port}"),
+            "--allow-anonymous",
+        ])
+        .args([
+            "--allowed-hosts",
+            &format!("certs.example:{port}"),
+            "--data-dir",
+        ])
+        .arg(&dir)
+        .env_remove("RISKCERT_TOKENS")
+        .env_remove("RISKCERT_TOKEN_FILE")
+        .env_remove("RISKCERT_ALLOWED_HOSTS")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .map(Stopped)
+        .unwrap();
+    let mut out = std::io::BufReader::new(child.0.stdout.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    let url = format!("http://127.0.0.1:{port}");
+    let get = |host: &str| {
+        raw(
+            &url,
+            &format!("GET /livez HTTP/1.1\r\nHost: {host}\r\nConnection: close\r\n\r\n"),
+        )
+        .status
+    };
+    let answers = [
+        get(&format!("127.0.0.1:{port}")),
+        get(&format!("localhost:{port}")),
+        get(&format!("certs.example:{port}")),
+        get(&format!("evil.example:{port}")),
+    ];
+    drop(child);
+    assert_eq!(answers, [200, 200, 200, 421], "{line}");
+}

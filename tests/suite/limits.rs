@@ -454,6 +454,23 @@ fn settings_that_failed_after_the_202_are_refused() {
             "{split}: {e}"
         );
     }
+    // A 1-episode portion (0.01 of 56 rounds to 1) under early stopping: refused under
+    // `recursive` naming `portions` (it failed its fit after the 202: re-probe), dropped from
+    // `select` as a portion with no episode is; without early stopping it is fitted.
+    let check = |sets: &[&str]| {
+        let mut all = vec!["loss.clip=500000", "portions=0.01,1"];
+        all.extend_from_slice(sets);
+        let src = ConfigSources::default().with_sets(&all).unwrap();
+        riskcert::certify::check_submission(&v, None, &src)
+    };
+    let e = check(&["method=recursive"]).unwrap_err().to_string();
+    assert!(
+        e.contains("setting `portions`") && e.contains("portion 1 of 2 holds 1 of the 56"),
+        "{e}"
+    );
+    assert_eq!(check(&[]).unwrap().selection.recursive, 0.0);
+    let kept = check(&["method=recursive", "train.early_stopping=false"]).unwrap();
+    assert_eq!(kept.method, config::Method::Recursive);
 }
 
 /// F2: `model.hidden=20000,20000` on a 40 KB upload (202 and a crashed server before) is a

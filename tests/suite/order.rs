@@ -113,6 +113,60 @@ fn a_reordered_file_gives_the_same_certificate() {
     );
 }
 
+/// The digests a run takes once (`order::episode_digests`, in parallel) order the episodes
+/// as each step used to alone, on 1 and 2 threads alike, and the set without its step columns
+/// (what the service checks before its `202`, from digests kept while reading) is ordered as
+/// the full set the worker reads: the order the duplicate check, the policy statements and
+/// the fit see is one order.
+#[test]
+fn the_digests_taken_once_give_one_order_everywhere() {
+    use riskcert::certify::{order, with_threads};
+    let v = riskcert::ingest::read_path(&example_validation()).unwrap();
+    let shuffled = config::EpisodeOrder::Shuffled;
+    let on = |threads| with_threads(threads, || order::episode_digests(&v)).unwrap();
+    let digests = on(1);
+    assert_eq!(digests, on(2));
+    assert!(digests.iter().all(Option::is_some));
+    let contents = order::contents(&v, &digests);
+    let ordered = order::ranked(&contents, &order::validation_key(&contents, None));
+    assert_ne!(ordered, (0..v.episodes()).collect::<Vec<_>>());
+    assert_eq!(ordered, order::episode_order(&v, shuffled));
+    let lean = v.without_step_columns_digested(&digests);
+    assert_eq!(lean, v.without_step_columns());
+    assert_eq!(order::episode_digests(&lean), digests);
+    assert_eq!(order::episode_order(&lean, shuffled), ordered);
+}
+
+/// The order's keys and ranks against values computed independently (Python's `hmac` and
+/// `hashlib`): K = SHA-256(sorted digests) without a secret, HMAC-SHA256(secret, sorted
+/// digests) with one, the incumbent's HMAC-SHA256(K_c, its sorted digests), and the file
+/// indices sorted by SHA-256(K ‖ d_e); a recorded key reads back as itself.
+#[test]
+fn order_keys_match_independent_values() {
+    use riskcert::certify::order::{self, OrderSecret};
+    let contents = [[2u8; 32], [1u8; 32]];
+    let secret = OrderSecret([7u8; 32]);
+    let plain = order::validation_key(&contents, None);
+    assert_eq!(
+        order::key_hex(&plain),
+        "f818afd37a6dc3bc92fb44731011277006db4efa6e9023cd7468c02335d22a4d"
+    );
+    let keyed = order::validation_key(&contents, Some(&secret));
+    assert_eq!(
+        order::key_hex(&keyed),
+        "34a5f5b64b22514a4f2252ab47c6fbf2cfbac249ce93bd4bc0ca87a93818ccb9"
+    );
+    assert_eq!(order::ranked(&contents, &keyed), [1, 0]);
+    assert_eq!(
+        order::key_hex(&order::incumbent_key(&keyed, &[[3u8; 32]])),
+        "a79600c2618db38893c33158870470e2a1d01eab84ed5bbc20970d35d97f9d58"
+    );
+    assert_eq!(order::parse_key(&order::key_hex(&keyed)), Some(keyed));
+    assert_eq!(order::parse_key(&"g".repeat(64)), None);
+    assert_eq!(order::parse_key(&"a".repeat(63)), None);
+    assert_eq!(format!("{secret:?}"), "OrderSecret(…)");
+}
+
 /// One-step episodes with the given returns and no failures.
 fn returns_set(returns: &[f64]) -> RolloutSet {
     let n = returns.len();

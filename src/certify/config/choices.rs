@@ -72,8 +72,8 @@ pub enum RepeatedEpisodes {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum EpisodeOrder {
-    /// An order fixed by the episodes' contents alone (the default): no order of the file
-    /// changes a bound.
+    /// An order drawn from the episodes' contents under a key (`order_key`; the default): no
+    /// order of the file changes a bound.
     #[default]
     Shuffled,
     /// The file's order, taken for the collection order: the certificate assumes it
@@ -252,8 +252,10 @@ pub(super) fn not_one_of_or(value: &serde_json::Value, allowed: &[String], or: &
 /// serde's (`e`, "invalid type: string \"abc\", expected usize"): a negative count, a
 /// fraction where a count goes, a count too large for 64 bits, a number too large for a
 /// float (`1e999`, which reaches here as the string the user typed), text where a number
-/// goes. Anything else keeps serde's message after the value.
-pub(super) fn wrong_type(value: &serde_json::Value, e: &str) -> String {
+/// goes. A count out of range is given `key`'s own range
+/// ([`crate::certify::cost::caps::count_range`]). Anything else keeps serde's message after
+/// the value.
+pub(super) fn wrong_type(key: &str, value: &serde_json::Value, e: &str) -> String {
     use serde_json::Value;
     let expected = e.rsplit_once("expected ").map(|(_, t)| t.trim());
     let max = match expected {
@@ -266,14 +268,22 @@ pub(super) fn wrong_type(value: &serde_json::Value, e: &str) -> String {
     let unsigned = max.is_some();
     let float = matches!(expected, Some("f64" | "f32"));
     let whole = |n: &serde_json::Number| n.as_f64().is_some_and(|x| x.fract() == 0.0);
+    let (least, most) = crate::certify::cost::caps::count_range(key)
+        .map_or((0, max.unwrap_or(u64::MAX)), |(l, m)| {
+            (l, m.min(max.unwrap_or(u64::MAX)))
+        });
+    let range = if max.is_some_and(|m| most < m) {
+        format!("from {least} to {most}")
+    } else {
+        format!("≥ {least}")
+    };
     match value {
         Value::Number(n) if unsigned && n.as_i64().is_some_and(|x| x < 0) => {
-            format!("{n} is negative: give a whole number ≥ 0")
+            format!("{n} is negative: give a whole number {range}")
         }
         Value::Number(n) if unsigned && whole(n) => format!(
-            "{} is too large: give a whole number from 0 to {}",
+            "{} is too large: give a whole number from {least} to {most}",
             super::super::show::shortest(n.as_f64().unwrap_or(f64::INFINITY)),
-            max.unwrap_or(u64::MAX)
         ),
         Value::Number(n) if unsigned => format!("{n} is not a whole number"),
         Value::String(s) if float && s.trim().parse::<f64>().is_ok_and(f64::is_infinite) => {
@@ -285,16 +295,16 @@ pub(super) fn wrong_type(value: &serde_json::Value, e: &str) -> String {
         Value::Array(items) if unsigned || float => {
             let fits = |x: &&Value| if unsigned { x.is_u64() } else { x.is_number() };
             match items.iter().find(|x| !fits(x)) {
-                Some(item) => format!("{}: {}", shown(value), wrong_type(item, e)),
+                Some(item) => format!("{}: {}", shown(value), wrong_type(key, item, e)),
                 None => format!("{}: {}", shown(value), serde_said(e)),
             }
         }
         _ if expected == Some("a boolean") => format!("{} is not true or false", shown(value)),
         Value::String(_) | Value::Bool(_) | Value::Object(_) if unsigned || float => {
             let kind = if unsigned {
-                "a whole number ≥ 0"
+                format!("a whole number {range}")
             } else {
-                "a number"
+                "a number".to_string()
             };
             match value {
                 // A number in quotes (a metadata value written as a string): shown with its

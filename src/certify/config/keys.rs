@@ -18,6 +18,10 @@ pub struct ConfigSources {
     pub file: Option<Value>,
     /// `key=value` pairs in order; later ones win.
     pub sets: Vec<(String, String)>,
+    /// The service's secret for the episodes' order (`certify::order`): where present, the
+    /// `shuffled` order's key is HMAC-SHA256(secret, …) and an `order_key` setting is
+    /// refused. No setting: it comes from the store, never from a submitter.
+    pub order_secret: Option<crate::certify::order::OrderSecret>,
 }
 
 impl ConfigSources {
@@ -28,10 +32,16 @@ impl ConfigSources {
             let (k, v) = s
                 .split_once('=')
                 .ok_or_else(|| ConfigError::Syntax(s.to_string()))?;
-            self.sets.push((k.trim().to_string(), v.trim().to_string()));
+            self.sets.push(setting_pair(k, v));
         }
         Ok(self)
     }
+}
+
+/// A `key=value` setting as every front end stores it: key and value without surrounding
+/// whitespace, so `method= nr-i` from a shell and `method=%20nr-i` in a query are one setting.
+pub fn setting_pair(key: &str, value: &str) -> (String, String) {
+    (key.trim().to_string(), value.trim().to_string())
 }
 
 /// Keys whose `--set` value is a comma-separated list of numbers.
@@ -231,7 +241,7 @@ impl Resolver {
             *slot(&mut self.tree, key).expect("slot exists") = old;
             let reason = match allowed(key) {
                 Some(values) => not_one_of(&value, &values),
-                None => wrong_type(&value, &e.to_string()),
+                None => wrong_type(key, &value, &e.to_string()),
             };
             return Err(ConfigError::BadValue {
                 key: key.to_string(),
@@ -296,6 +306,7 @@ pub fn check_file(file: &Value) -> Result<()> {
     let sources = ConfigSources {
         file: Some(file.clone()),
         sets: Vec::new(),
+        ..Default::default()
     };
     let mut r = Resolver::new(find_preset(&sources)?);
     apply_file(&mut r, file)
@@ -477,6 +488,17 @@ fn derive(r: &Resolver, c: &mut Config) -> Result<()> {
         c.time_feature = c.time_limit.is_some();
     }
     if c.portion_schedule == Schedule::Explicit {
+        // Named for what the user wrote: a list too long for the stages cap.
+        let max = crate::certify::cost::caps::MAX_STAGES;
+        if c.portions.len() > max {
+            return Err(ConfigError::BadValue {
+                key: "portions".into(),
+                reason: format!(
+                    "the list has {} cumulative fractions: at most {max} portions (stages)",
+                    c.portions.len()
+                ),
+            });
+        }
         c.stages = c.portions.len();
     } else {
         // A schedule that cannot cut T portions names `stages` when T was set (its value is

@@ -21,6 +21,7 @@ pub use choices::{
 };
 pub use keys::{
     ConfigSources, check_file, check_set_keys, check_setting, resolve, sets_explicitly,
+    setting_pair,
 };
 pub use schedule::schedule_fractions;
 pub(super) use validate::bad;
@@ -259,11 +260,17 @@ pub struct Config {
     /// (`independent`, which the certificate then assumes).
     #[serde(default)]
     pub repeated_episodes: RepeatedEpisodes,
-    /// The order in which the bounds read the episodes: one fixed by their contents
-    /// (`shuffled`, the default: no order of the file changes a bound), or the file's
+    /// The order in which the bounds read the episodes: one drawn from their contents under
+    /// `order_key` (`shuffled`, the default: no order of the file changes a bound), or the file's
     /// (`given`, the paper's, which the certificate then assumes). See `certify::order`.
     #[serde(default)]
     pub episode_order: EpisodeOrder,
+    /// The key K the `shuffled` order is drawn under, 64 hex digits (see `certify::order`).
+    /// null: K is derived from the episodes (under the service, with a secret of its own);
+    /// the certificate records the K used. Given, it reproduces a recorded certificate's
+    /// order; the service refuses it (a submitter's key would choose the order).
+    #[serde(default)]
+    pub order_key: Option<String>,
     /// Fraction of the validation episodes, from the start, that build the prior of NR-I,
     /// the fixed (holdout) network and the constant; the rest is their bound sample. null
     /// resolves from the episode count and the unit (see `value_risk::auto_split`); the
@@ -320,6 +327,7 @@ impl Config {
             } else {
                 EpisodeOrder::Shuffled
             },
+            order_key: None,
             split: None,
             // The holdout network is the expected winner wherever the floor ln(1/δ)/n matters
             // (episode units, few episodes); the others insure against it failing to learn.

@@ -27,6 +27,7 @@ pub(super) fn validate(c: &Config) -> Result<()> {
     validate_shares(c)?;
     validate_schedule(c)?;
     validate_declared(c)?;
+    validate_order_key(c)?;
     validate_model(c)
 }
 
@@ -120,6 +121,29 @@ fn validate_confidence(c: &Config) -> Result<()> {
         return Err(bad(
             "discount",
             format!("{} is not in (0, 1]", shortest(c.discount)),
+        ));
+    }
+    Ok(())
+}
+
+/// `order_key`: 64 hex digits, and only where the order is drawn (`shuffled`).
+fn validate_order_key(c: &Config) -> Result<()> {
+    let Some(key) = &c.order_key else {
+        return Ok(());
+    };
+    if crate::certify::order::parse_key(key).is_none() {
+        return Err(bad(
+            "order_key",
+            format!(
+                "`{}` is not 64 hexadecimal digits (a certificate's config.order_key)",
+                key.chars().take(80).collect::<String>()
+            ),
+        ));
+    }
+    if c.episode_order == super::EpisodeOrder::Given {
+        return Err(bad(
+            "order_key",
+            "a key draws the shuffled order; with episode_order=given the file's order is read",
         ));
     }
     Ok(())

@@ -159,9 +159,39 @@ pub fn resolve_for_episodes(config: &mut Config, episodes: usize) {
     if config.method == Method::Select
         && config.selection.recursive > 0.0
         && config.selection.holdout + config.selection.nr_i + config.selection.constant > 0.0
-        && super::problem::cut_portions(episodes, &config.portions).is_err()
+        && chain_portions(episodes, config).is_err()
     {
         config.selection.recursive = 0.0;
+    }
+}
+
+/// The recursive chain's portions of `episodes` under `config`
+/// ([`super::problem::cut_portions`]), each of at least 2 episodes under early stopping:
+/// every portion is trained on, and early stopping holds out part of it (one episode to fit
+/// on, one held out). A 1-episode first portion failed its fit after the service's `202`
+/// (re-probe: `portions=0.04,1` on 20 episodes).
+pub(crate) fn chain_portions(
+    episodes: usize,
+    config: &Config,
+) -> Result<Vec<Range<usize>>, CertifyError> {
+    let portions = super::problem::cut_portions(episodes, &config.portions)?;
+    if !config.train.early_stopping {
+        return Ok(portions);
+    }
+    match portions.iter().position(|p| p.len() < 2) {
+        None => Ok(portions),
+        Some(i) => Err(CertifyError::Setting {
+            key: "portions".into(),
+            reason: format!(
+                "portion {} of {} holds {} of the {episodes} validation episodes, and early \
+                 stopping holds out part of every portion it trains on, so each needs at least \
+                 2 (one to fit on, one held out): give larger portions, more episodes, or \
+                 train.early_stopping=false",
+                i + 1,
+                portions.len(),
+                portions[i].len()
+            ),
+        }),
     }
 }
 
@@ -721,7 +751,7 @@ fn notes_for(
     }
     if config.method == Method::Select
         && config.selection.recursive == 0.0
-        && let Err(e) = super::problem::cut_portions(problem.episodes(), &config.portions)
+        && let Err(e) = chain_portions(problem.episodes(), config)
     {
         // resolve_for_episodes dropped it (or the config gave it no share).
         notes.push(format!(

@@ -706,6 +706,39 @@ fn a_network_larger_than_the_memory_is_refused() {
     );
 }
 
+/// Under an address-space limit (`prlimit --as`, `ulimit -v`) a network the machine has the
+/// memory for but the process may not map (`model.hidden=4096,4096`, about 1.6 GB by the
+/// estimate, under 1 GiB) is refused before the fit, naming the limit (settings probe: the
+/// check read only the machine's available memory, and the run was an allocation abort with
+/// a backtrace). Skipped where `prlimit` is missing.
+#[test]
+fn a_network_larger_than_the_address_space_is_refused() {
+    let limit = 1u64 << 30;
+    let v = example_validation();
+    let run = std::process::Command::new("prlimit")
+        .arg(format!("--as={limit}:{limit}"))
+        .arg("--")
+        .arg(env!("CARGO_BIN_EXE_riskcert"))
+        .args(["certify", v.to_str().unwrap()])
+        .args([
+            "--set",
+            "loss.clip=500000",
+            "--set",
+            "model.hidden=4096,4096",
+        ])
+        .output();
+    let Ok(o) = run else {
+        return eprintln!("SKIP a_network_larger_than_the_address_space_is_refused: no prlimit");
+    };
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    assert!(
+        t.contains("model.hidden") && t.contains("address-space limit"),
+        "{t}"
+    );
+    assert!(!t.contains("memory allocation"), "{t}");
+}
+
 /// Settings that make a fit of the example quick.
 const QUICK_FIT: [&str; 8] = [
     "--set",

@@ -13,6 +13,7 @@ mod descriptors;
 mod disk_full;
 mod environment;
 mod load;
+mod order_key;
 mod round_trip;
 mod shutdown;
 mod uploads;

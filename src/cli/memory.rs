@@ -1,0 +1,102 @@
+//! How much memory this process may still take: what `riskcert certify` checks its run's
+//! estimated peak against before the fit.
+//!
+//! Three things bound it, and the least one is the headroom:
+//! - the machine's available memory (`MemAvailable` of /proc/meminfo);
+//! - the process's address-space limit (`RLIMIT_AS`: `ulimit -v`, `prlimit --as`), less the
+//!   address space it maps already (`VmSize` of /proc/self/status): under it an allocation
+//!   fails where the machine has plenty (settings probe: an abort with a backtrace);
+//! - its memory cgroup's limit less its usage (a container's `--memory`, a systemd unit's
+//!   `MemoryMax`; cgroup v2 `memory.max` − `memory.current`, or v1 `memory.limit_in_bytes` −
+//!   `memory.usage_in_bytes`): over it the kernel kills the process.
+//!
+//! Each is read from /proc and /sys; one that cannot be read, or says "unlimited", bounds
+//! nothing.
+
+use std::path::{Path, PathBuf};
+
+/// The least of the bounds above, in bytes, with what it is in words for a message; `None`
+/// when none can be read.
+pub(super) fn headroom() -> Option<(f64, &'static str)> {
+    [
+        available().map(|b| (b, "the memory this machine has available")),
+        address_space().map(|b| (b, "this process's address-space limit (ulimit -v)")),
+        cgroup().map(|b| (b, "this process's memory cgroup limit")),
+    ]
+    .into_iter()
+    .flatten()
+    .min_by(|a, b| a.0.total_cmp(&b.0))
+}
+
+/// `MemAvailable` of /proc/meminfo, in bytes.
+fn available() -> Option<f64> {
+    kib_field(
+        &std::fs::read_to_string("/proc/meminfo").ok()?,
+        "MemAvailable:",
+    )
+}
+
+/// The soft `RLIMIT_AS` less `VmSize`, in bytes; `None` when unlimited.
+fn address_space() -> Option<f64> {
+    let limits = std::fs::read_to_string("/proc/self/limits").ok()?;
+    let line = limits
+        .lines()
+        .find(|l| l.starts_with("Max address space"))?;
+    let soft: f64 = line.split_whitespace().nth(3)?.parse().ok()?;
+    let mapped = kib_field(
+        &std::fs::read_to_string("/proc/self/status").ok()?,
+        "VmSize:",
+    )?;
+    Some((soft - mapped).max(0.0))
+}
+
+/// The memory cgroup's limit less its usage, in bytes; `None` when unlimited.
+fn cgroup() -> Option<f64> {
+    let membership = std::fs::read_to_string("/proc/self/cgroup").ok()?;
+    for line in membership.lines() {
+        let mut parts = line.splitn(3, ':');
+        let (id, controllers, path) = (parts.next()?, parts.next()?, parts.next()?);
+        let (root, limit, usage) = if id == "0" && controllers.is_empty() {
+            ("/sys/fs/cgroup", "memory.max", "memory.current")
+        } else if controllers.split(',').any(|c| c == "memory") {
+            (
+                "/sys/fs/cgroup/memory",
+                "memory.limit_in_bytes",
+                "memory.usage_in_bytes",
+            )
+        } else {
+            continue;
+        };
+        // Inside a container the cgroup is often mounted at the root rather than its path.
+        for dir in [
+            Path::new(root).join(path.trim_start_matches('/')),
+            PathBuf::from(root),
+        ] {
+            if let Some(left) = limit_less_usage(&dir, limit, usage) {
+                return Some(left);
+            }
+        }
+    }
+    None
+}
+
+/// `dir/limit` − `dir/usage`, where `limit` is a number below 2⁶² (larger, or `max`, is
+/// no limit).
+fn limit_less_usage(dir: &Path, limit: &str, usage: &str) -> Option<f64> {
+    let read = |name: &str| -> Option<f64> {
+        std::fs::read_to_string(dir.join(name))
+            .ok()?
+            .trim()
+            .parse()
+            .ok()
+    };
+    let limit = read(limit).filter(|&l| l < 2f64.powi(62))?;
+    Some((limit - read(usage).unwrap_or(0.0)).max(0.0))
+}
+
+/// The `name` field of a /proc file in kB (`MemAvailable:   123 kB`), in bytes.
+fn kib_field(text: &str, name: &str) -> Option<f64> {
+    let line = text.lines().find(|l| l.starts_with(name))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024.0)
+}

@@ -1,0 +1,137 @@
+//! The service's order key (`certify::order`, `store::secret`): the episodes' `shuffled`
+//! order is drawn under HMAC-SHA256(secret, sorted digests) with a secret in the data
+//! directory, so a submitter cannot compute offline which order an edited upload gets
+//! (re-probe: 40 one-ulp variants of the example, tried with the CLI, moved the return lower
+//! bound from 2,300 to 2,524 and passed a gate the file failed).
+
+use std::time::Duration;
+
+use serde_json::Value;
+
+use crate::support::bin::{riskcert, text};
+use crate::support::server::{
+    Server, TINY, detail, get_json, http, temp_dir, tiny_rollouts, wait_terminal,
+};
+
+/// The certificate of job `id`, once it succeeded.
+fn certificate(url: &str, id: &str) -> Value {
+    let job = wait_terminal(url, id, Duration::from_secs(120));
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let cert = job["certificate_id"].as_str().unwrap();
+    get_json(url, &format!("/certificates/{cert}"), 200)
+}
+
+/// POSTs `body` under `settings`; the answer's status and JSON.
+fn post(url: &str, settings: &str, body: &[u8]) -> (u16, Value) {
+    let a = http(
+        url,
+        "POST",
+        &format!("/jobs?{settings}"),
+        &[("Content-Type", "application/x-ndjson")],
+        body,
+    );
+    let d = if a.status == 202 {
+        a.json()
+    } else {
+        Value::String(detail(&a))
+    };
+    (a.status, d)
+}
+
+/// What a certificate states: the value-risk block and the policy statements, without the
+/// time each part took.
+fn statements(c: &Value) -> (Value, Value) {
+    fn untimed(v: &mut Value) {
+        match v {
+            Value::Object(m) => {
+                m.remove("seconds");
+                m.values_mut().for_each(untimed);
+            }
+            Value::Array(a) => a.iter_mut().for_each(untimed),
+            _ => {}
+        }
+    }
+    let (mut value, mut policy) = (c["value_risk"].clone(), c["policy"].clone());
+    untimed(&mut value);
+    untimed(&mut policy);
+    (value, policy)
+}
+
+/// The same upload gets the same key (also after a restart), the key is not the content
+/// key `riskcert certify` derives, `riskcert certify` given the recorded key reproduces the
+/// service's statements bit for bit, a submitter's `order_key` is a `422` naming it, and the
+/// secret is a 0600 file of 32 bytes.
+#[test]
+fn the_service_draws_the_order_under_a_key_of_its_own() {
+    let dir = temp_dir("order-key");
+    let body = tiny_rollouts(3);
+    // A return range, so that the betting part of the return bounds (which reads the
+    // episodes in order) is stated.
+    let settings = format!("{TINY}&episode_order=shuffled&return_range=0,30");
+    let srv = Server::start(&dir, &[]);
+    let (status, first) = post(&srv.url, &format!("{settings}&seed=1"), &body);
+    assert_eq!(status, 202, "{first}");
+    let service = certificate(&srv.url, first["id"].as_str().unwrap());
+    let key = service["config"]["order_key"].as_str().unwrap().to_string();
+    assert_eq!(key.len(), 64, "{key}");
+
+    let chosen = "ab".repeat(32);
+    let (status, refused) = post(&srv.url, &format!("{settings}&order_key={chosen}"), &body);
+    assert_eq!(status, 422, "{refused}");
+    let said = refused.as_str().unwrap();
+    assert!(
+        said.contains("order_key") && said.contains("secret of its own"),
+        "{said}"
+    );
+
+    let secret = dir.join("order.key");
+    let meta = std::fs::metadata(&secret).unwrap();
+    assert_eq!(meta.len(), 32);
+    assert_eq!(
+        std::os::unix::fs::PermissionsExt::mode(&meta.permissions()) & 0o777,
+        0o600
+    );
+    drop(srv);
+    let srv = Server::start(&dir, &[]);
+    let (status, again) = post(&srv.url, &format!("{settings}&seed=2"), &body);
+    assert_eq!(status, 202, "{again}");
+    let again = certificate(&srv.url, again["id"].as_str().unwrap());
+    assert_eq!(
+        again["config"]["order_key"],
+        key.as_str(),
+        "after a restart"
+    );
+    drop(srv);
+
+    let file = dir.join("upload.jsonl");
+    std::fs::write(&file, &body).unwrap();
+    let cli = |extra: &[String]| {
+        let mut args = vec![
+            "certify".to_string(),
+            file.display().to_string(),
+            "--json".into(),
+        ];
+        for s in settings.split('&').chain(["seed=1"]) {
+            args.extend(["--set".into(), s.to_string()]);
+        }
+        for s in extra {
+            args.extend(["--set".into(), s.clone()]);
+        }
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = riskcert(&args);
+        assert_eq!(o.status.code(), Some(0), "{}", text(&o));
+        serde_json::from_slice::<Value>(&o.stdout).unwrap()
+    };
+    let own = cli(&[]);
+    assert_ne!(
+        own["config"]["order_key"],
+        key.as_str(),
+        "the service used no secret"
+    );
+    // The order moves the statements here, so their equality below says the order was the
+    // service's.
+    assert_ne!(statements(&own), statements(&service));
+    let reproduced = cli(&[format!("order_key={key}")]);
+    assert_eq!(reproduced["config"]["order_key"], key.as_str());
+    assert_eq!(statements(&reproduced), statements(&service));
+}
