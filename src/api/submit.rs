@@ -240,7 +240,10 @@ async fn accept(st: &AppState, mut params: Params, req: Request) -> Result<Respo
                 "query parameter `incumbent` is empty; give the incumbent's certificate id, or leave it out".into(),
             ));
         }
-        Some(id) => Some(comparing::incumbent_of(st, &id).await?),
+        Some(id) => Some(
+            comparing::incumbent_of(st, &crate::certify::gate::requirements::certificate_id(&id))
+                .await?,
+        ),
         None => None,
     };
     let sets = params.settings()?;

@@ -350,6 +350,7 @@ pub fn run(args: &ServeArgs) -> Result<(), String> {
     let gate_policies = load_gate_policies(args.gate_policies.as_deref())?;
     admission(args)?;
     allowed_hosts(args)?;
+    allowed_origins(args)?;
     if args.job_timeout.is_some_and(|t| t < Duration::from_secs(1)) {
         return Err("--job-timeout must be at least 1s".into());
     }
@@ -528,6 +529,32 @@ fn allowed_hosts(args: &ServeArgs) -> Result<Vec<String>, String> {
         .collect()
 }
 
+/// `--allowed-origins` in the spelling a browser's `Origin` is compared in (lowercase, no
+/// trailing `/`); a value that is not `http(s)://host[:port]` is an error naming it (deploy
+/// probe: `ci.example` without a scheme was taken, and matched no request ever).
+fn allowed_origins(args: &ServeArgs) -> Result<Vec<String>, String> {
+    let given = args
+        .allowed_origins
+        .iter()
+        .map(|o| o.trim())
+        .filter(|o| !o.is_empty());
+    given
+        .map(|o| {
+            let origin = o.trim_end_matches('/').to_ascii_lowercase();
+            let host = origin
+                .strip_prefix("https://")
+                .or_else(|| origin.strip_prefix("http://"));
+            match host.and_then(crate::api::normal_host) {
+                Some(_) => Ok(origin),
+                None => Err(format!(
+                    "--allowed-origins: `{o}` is not an origin (http:// or https:// and a \
+                     host[:port], e.g. https://ci.example)"
+                )),
+            }
+        })
+        .collect()
+}
+
 /// The Host/Origin policy and body deadlines for a server listening on `addr`.
 fn http_policy(args: &ServeArgs, addr: SocketAddr) -> Result<HttpPolicy, String> {
     let mut hosts = if addr.ip().is_loopback() {
@@ -553,12 +580,7 @@ fn http_policy(args: &ServeArgs, addr: SocketAddr) -> Result<HttpPolicy, String>
     Ok(HttpPolicy {
         hosts: HostPolicy {
             hosts,
-            origins: args
-                .allowed_origins
-                .iter()
-                .map(|o| o.trim().trim_end_matches('/').to_ascii_lowercase())
-                .filter(|o| !o.is_empty())
-                .collect(),
+            origins: allowed_origins(args)?,
         },
         upload_timeout: args.upload_timeout,
         body_timeout: args.idle_timeout,

@@ -686,7 +686,13 @@ impl Decoder {
             }
             Codec::Json => {
                 json_object(data).map_err(&bad)?;
-                let s: JsonStep = serde_json::from_slice(data).map_err(|e| bad(e.to_string()))?;
+                // In the file's words: serde names the Rust type and its types.
+                let s: JsonStep = serde_json::from_slice(data).map_err(|e| {
+                    bad(e
+                        .to_string()
+                        .replace("struct JsonStep", "a step object")
+                        .replace("expected f64", "expected a number"))
+                })?;
                 self.obs.clear();
                 self.obs.extend(s.observation.iter().map(|&x| x as f32));
                 self.act.clear();

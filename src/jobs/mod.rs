@@ -547,6 +547,18 @@ fn stored_upload(
         ingest::IngestError::Io { source, .. } if store::out_of_descriptors(&source) => {
             CertifyError::Unavailable(format!("{what} {sha} cannot be opened for now: {source}"))
         }
+        // Said without the file's path (the job's error reaches clients, and a worker's data
+        // directory is not the API's to redact: deploy probe); the log has it.
+        ingest::IngestError::Io { path, source } => {
+            tracing::error!(path = %path.display(), error = %source, "cannot read a stored upload");
+            let hint = match source.kind() {
+                std::io::ErrorKind::NotFound => {
+                    " (is this worker's --data-dir the API processes' one, on a shared volume?)"
+                }
+                _ => "",
+            };
+            CertifyError::Data(format!("{what} {sha} cannot be read: {source}{hint}"))
+        }
         e => CertifyError::Data(format!("{what} {sha}: {e}")),
     })
 }

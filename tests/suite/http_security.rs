@@ -183,6 +183,29 @@ fn non_loopback_without_tokens_needs_allow_anonymous() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("for localhost give 127.0.0.1"), "{err}");
+    // So is an --allowed-origins value that no browser's Origin could match (deploy probe:
+    // one without a scheme was taken, and every POST from that site was a 403).
+    for origin in ["ci.example", "bogus!!", "ftp://ci.example"] {
+        let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args([
+                "serve",
+                "--bind",
+                "127.0.0.1:0",
+                "--allowed-origins",
+                origin,
+            ])
+            .arg("--data-dir")
+            .arg(&dir)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{origin}: {err}");
+        assert!(
+            err.contains(&format!("--allowed-origins: `{origin}` is not an origin")),
+            "{err}"
+        );
+        assert!(!dir.exists(), "the refused start created {}", dir.display());
+    }
     // So is an --allowed-hosts value that no Host could match.
     let o = Command::new(env!("CARGO_BIN_EXE_riskcert"))
         .args(["serve", "--bind", "127.0.0.1:0", "--allowed-hosts"])

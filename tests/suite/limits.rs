@@ -421,6 +421,8 @@ fn settings_that_failed_after_the_202_are_refused() {
         (&["train.lr=1000"], "train.lr"),
         (&["train.lr=10.5"], "train.lr"),
         (&["train.prior_lr=1e308"], "train.prior_lr"),
+        (&["train.lr=5e-324"], "train.lr"),
+        (&["train.prior_lr=1e-31"], "train.prior_lr"),
     ] {
         let mut all = vec!["loss.clip=1"];
         all.extend_from_slice(sets);
@@ -434,12 +436,30 @@ fn settings_that_failed_after_the_202_are_refused() {
         "train.prior_log_var=-40",
         "train.lr=10",
         "train.prior_lr=10",
+        "train.lr=1e-30",
         "selection.holdout=1e-302",
     ] {
         let src = ConfigSources::default()
             .with_sets(["loss.clip=1", edge])
             .unwrap();
         assert!(config::resolve(&src, &meta).is_ok(), "{edge}");
+    }
+    // The least share a refusal suggests is accepted (re-probe: `1e-304/δ`, rounded, was
+    // itself below the limit for about 0.1 % of δ, e.g. 0.0677).
+    for delta in ["0.0677", "0.00211", "0.539", "0.05"] {
+        let with = |share: &str| {
+            let sets = [
+                "loss.clip=1".to_string(),
+                format!("delta={delta}"),
+                format!("delta_mc={}", if delta == "0.539" { "0.3" } else { delta }),
+                format!("selection.recursive={share}"),
+            ];
+            let src = ConfigSources::default().with_sets(&sets).unwrap();
+            config::resolve(&src, &meta)
+        };
+        let e = with("1e-310").unwrap_err().to_string();
+        let least = e.rsplit("at least ").next().unwrap().trim();
+        assert!(with(least).is_ok(), "δ = {delta}: suggested {least}: {e}");
     }
     let v = riskcert::ingest::read_path(&crate::support::example_validation()).unwrap();
     for split in ["split=0.001", "split=0.017"] {

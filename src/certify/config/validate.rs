@@ -46,6 +46,11 @@ const MIN_SHARE: f64 = 1e-304;
 /// diverged after the service's `202`.
 const MAX_LR: f64 = 10.0;
 
+/// The smallest learning rate: the network trains in f32, where 5e-324 is 0 and anything
+/// below ≈ 1.2e-38 is subnormal, so a certificate recorded a positive rate that moved
+/// nothing (re-probe). 1e-30 is far below any rate that trains and far above f32's floor.
+const MIN_LR: f64 = 1e-30;
+
 fn a_delta(key: &str, v: f64) -> Result<()> {
     in_open_unit(key, v)?;
     if v < MIN_DELTA {
@@ -74,18 +79,29 @@ fn validate_shares(c: &Config) -> Result<()> {
             return Err(bad(
                 key,
                 format!(
-                    "{} of δ = {} and δ_mc = {} is below {}, where shares underflow: give 0 \
-                     (no such candidate) or at least {}",
+                    "a share of {} times min(δ, δ_mc) = {} is {}, below {}, where shares \
+                     underflow: give 0 (no such candidate) or at least {}",
                     shortest(*v),
-                    shortest(c.delta),
-                    shortest(c.delta_mc),
+                    shortest(smallest),
+                    shortest(v * smallest),
                     shortest(MIN_SHARE),
-                    shortest(MIN_SHARE / smallest)
+                    shortest(least_share(smallest))
                 ),
             ));
         }
     }
     Ok(())
+}
+
+/// The least share s with s·`smallest` ≥ [`MIN_SHARE`] in floating point: MIN_SHARE/smallest
+/// rounded, stepped up while the product rounds below (re-probe: for about 0.1 % of δ the
+/// suggested `1e-304/δ` was itself refused).
+fn least_share(smallest: f64) -> f64 {
+    let mut s = MIN_SHARE / smallest;
+    while s * smallest < MIN_SHARE {
+        s = s.next_up();
+    }
+    s
 }
 
 /// δ, δ_mc, γ, the policy statements' δ and α, the discount.
@@ -238,12 +254,13 @@ fn validate_model(c: &Config) -> Result<()> {
         ("train.lr", c.train.lr),
         ("train.prior_lr", c.train.prior_lr),
     ] {
-        if !(lr.is_finite() && lr > 0.0 && lr <= MAX_LR) {
+        if !(lr.is_finite() && (MIN_LR..=MAX_LR).contains(&lr)) {
             return Err(bad(
                 key,
                 format!(
-                    "{} is not in (0, {MAX_LR}]: Adam moves each parameter by about lr per \
-                     step, and beyond {MAX_LR} the fit diverges (1000 did on the example)",
+                    "{} is not from {MIN_LR:e} to {MAX_LR}: Adam moves each parameter by about \
+                     lr per step, beyond {MAX_LR} the fit diverges (1000 did on the example), and \
+                     below {MIN_LR:e} the network's f32 arithmetic moves nothing",
                     shortest(lr)
                 ),
             ));

@@ -30,6 +30,19 @@ pub const ASSUMPTIONS: [&str; 4] = [
     "given_order",
 ];
 
+/// A certificate id as the service stores it: a UUID in any spelling RFC 9562 allows (upper
+/// case, without hyphens, braced, `urn:uuid:`) as its lowercase hyphenated form, anything
+/// else trimmed. `POST /jobs?incumbent=`, the gate routes and `riskcert gate --incumbent`
+/// read ids through it, so one id is one id everywhere (re-probe: an upper-case id was a 404
+/// on one route and inconclusive on another).
+pub fn certificate_id(raw: &str) -> String {
+    let raw = raw.trim();
+    match uuid::Uuid::try_parse(raw) {
+        Ok(u) => u.hyphenated().to_string(),
+        Err(_) => raw.to_string(),
+    }
+}
+
 /// The most characters of a trusted incumbent's certificate id (a service id has 36).
 const MAX_INCUMBENT_CHARS: usize = 200;
 
@@ -172,7 +185,7 @@ impl Requirements {
                 id.chars().take(MAX_INCUMBENT_CHARS).collect::<String>()
             ));
         }
-        self.incumbents.insert(id.to_string());
+        self.incumbents.insert(certificate_id(id));
         Ok(())
     }
 
@@ -503,6 +516,27 @@ fn words(list: &[String]) -> String {
 mod tests {
     use super::*;
     use serde_json::json;
+
+    /// One UUID is one certificate id in every spelling (upper case, without hyphens, braced,
+    /// `urn:uuid:`, padded); anything else is kept as given, trimmed.
+    #[test]
+    fn certificate_ids_in_any_spelling_are_one_id() {
+        let id = "01a2acf0-b3b3-72e9-8ef2-57701841ee6b";
+        for spelling in [
+            id.to_string(),
+            id.to_uppercase(),
+            id.replace('-', ""),
+            format!("{{{id}}}"),
+            format!("urn:uuid:{id}"),
+            format!("  {id} "),
+        ] {
+            assert_eq!(certificate_id(&spelling), id, "{spelling}");
+        }
+        assert_eq!(certificate_id(" cli-cert-1 "), "cli-cert-1");
+        let mut r = Requirements::default();
+        r.add_incumbents(&id.to_uppercase()).unwrap();
+        assert!(r.incumbents.contains(id));
+    }
 
     #[test]
     fn lists_keep_bracketed_commas() {

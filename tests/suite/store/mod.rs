@@ -429,6 +429,32 @@ on_both_engines! {
 }
 
 on_both_engines! {
+    /// A job whose upload is not in this process's data directory (a worker on a volume the
+    /// API does not share) fails saying so, without the server path (the job's error reaches
+    /// clients; a worker's data directory is not the API's to redact: deploy probe).
+    fn a_missing_upload_fails_naming_the_data_dir_not_its_path() {
+        rt().block_on(async {
+            let (store, up) = store_with_upload("missing-upload", b"gone before the run").await;
+            std::fs::remove_file(store.upload_path(&up.sha256)).unwrap();
+            let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
+            let config = riskcert::jobs::PoolConfig::new(1, 1, Duration::from_secs(30));
+            let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
+            let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
+            let done = until_terminal(&store, &job.id).await;
+            pool.shutdown().await;
+            assert_eq!(done.status, JobStatus::Failed);
+            let error = done.error.unwrap();
+            let dir = store.data_dir().display().to_string();
+            assert!(
+                error.contains("cannot be read") && error.contains("--data-dir"),
+                "{error}"
+            );
+            assert!(!error.contains(&dir), "{error}");
+        });
+    }
+}
+
+on_both_engines! {
     /// F8: graceful releases (a shutdown handing the job back) never count as crashes. After
     /// more releases than `max_attempts`, the next run is a real run (here it fails on the
     /// upload's bytes, with that reason), not "gave up".
