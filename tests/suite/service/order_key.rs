@@ -9,6 +9,7 @@ use std::time::Duration;
 use serde_json::Value;
 
 use crate::support::bin::{riskcert, text};
+use crate::support::certificate::strip_seconds;
 use crate::support::server::{
     Server, TINY, detail, get_json, http, temp_dir, tiny_rollouts, wait_terminal,
 };
@@ -41,19 +42,9 @@ fn post(url: &str, settings: &str, body: &[u8]) -> (u16, Value) {
 /// What a certificate states: the value-risk block and the policy statements, without the
 /// time each part took.
 fn statements(c: &Value) -> (Value, Value) {
-    fn untimed(v: &mut Value) {
-        match v {
-            Value::Object(m) => {
-                m.remove("seconds");
-                m.values_mut().for_each(untimed);
-            }
-            Value::Array(a) => a.iter_mut().for_each(untimed),
-            _ => {}
-        }
-    }
     let (mut value, mut policy) = (c["value_risk"].clone(), c["policy"].clone());
-    untimed(&mut value);
-    untimed(&mut policy);
+    strip_seconds(&mut value);
+    strip_seconds(&mut policy);
     (value, policy)
 }
 

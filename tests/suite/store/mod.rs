@@ -91,6 +91,19 @@ fn created(s: Submitted) -> riskcert::store::Job {
 }
 
 /// Poll the store until the job is terminal (20 s at most).
+/// Runs a pool under `config` until job `id` is terminal, and stops it; the job then.
+async fn run_until_terminal(
+    store: &Store,
+    id: &str,
+    config: riskcert::jobs::PoolConfig,
+) -> riskcert::store::Job {
+    let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
+    let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
+    let done = until_terminal(store, id).await;
+    pool.shutdown().await;
+    done
+}
+
 async fn until_terminal(store: &Store, id: &str) -> riskcert::store::Job {
     let until = std::time::Instant::now() + Duration::from_secs(20);
     loop {
@@ -387,10 +400,7 @@ on_both_engines! {
             let short = Duration::from_millis(100);
             store.claim("dying", short).await.unwrap().unwrap();
             claim_after_expiry(&store, "dying", short).await;
-            let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
-            let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
-            let done = until_terminal(&store, &job.id).await;
-            pool.shutdown().await;
+            let done = run_until_terminal(&store, &job.id, config).await;
             assert_eq!(done.status, JobStatus::Failed);
             let error = done.error.unwrap();
             assert!(
@@ -438,10 +448,7 @@ on_both_engines! {
             std::fs::remove_file(store.upload_path(&up.sha256)).unwrap();
             let job = created(store.insert_job(new_job(&up, None, "r1")).await.unwrap());
             let config = riskcert::jobs::PoolConfig::new(1, 1, Duration::from_secs(30));
-            let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
-            let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
-            let done = until_terminal(&store, &job.id).await;
-            pool.shutdown().await;
+            let done = run_until_terminal(&store, &job.id, config).await;
             assert_eq!(done.status, JobStatus::Failed);
             let error = done.error.unwrap();
             let dir = store.data_dir().display().to_string();
@@ -476,10 +483,7 @@ on_both_engines! {
             assert_eq!((j.attempts, j.releases, j.lease_losses), (6, 6, 0));
             let mut config = riskcert::jobs::PoolConfig::new(1, 1, Duration::from_secs(30));
             config.max_attempts = 2;
-            let metrics = std::sync::Arc::new(riskcert::metrics::Metrics::default());
-            let pool = riskcert::jobs::Pool::start(store.clone(), config, metrics);
-            let done = until_terminal(&store, &job.id).await;
-            pool.shutdown().await;
+            let done = run_until_terminal(&store, &job.id, config).await;
             let error = done.error.unwrap();
             assert!(error.contains("stored validation upload"), "{error}");
             assert!(!error.contains("gave up"), "{error}");
