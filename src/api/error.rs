@@ -259,16 +259,53 @@ pub fn register_private_path(dir: &Path) {
 /// lower layers name files (`cannot read /var/lib/riskcert/tmp/….partial`), which a client
 /// must not learn. The full message is logged where it is redacted.
 pub fn redact(text: &str) -> Cow<'_, str> {
-    let Ok(list) = PRIVATE_PATHS.read() else {
-        return Cow::Borrowed(text);
-    };
     let mut out = Cow::Borrowed(text);
-    for p in list.iter() {
-        if out.contains(p.as_str()) {
-            out = Cow::Owned(out.replace(p.as_str(), "<data-dir>/"));
+    if let Ok(list) = PRIVATE_PATHS.read() {
+        for p in list.iter() {
+            if out.contains(p.as_str()) {
+                out = Cow::Owned(out.replace(p.as_str(), "<data-dir>/"));
+            }
         }
     }
-    out
+    match data_dir_paths(&out) {
+        Some(masked) => Cow::Owned(masked),
+        None => out,
+    }
+}
+
+/// `text` with every absolute path into a data directory's `uploads/` or `tmp/` cut to
+/// `<data-dir>/uploads/…`; `None` when there is none. The registered spelling of this
+/// process's data directory is not the only one a stored error can hold: a worker reaching
+/// the shared volume by another mount point or symlink, or a row written before the data
+/// directory moved (`migrate-store`), named it otherwise (secrets probe).
+fn data_dir_paths(text: &str) -> Option<String> {
+    const MARKS: [&str; 2] = ["/uploads/", "/tmp/"];
+    if !MARKS.iter().any(|m| text.contains(m)) {
+        return None;
+    }
+    let mut out = String::with_capacity(text.len());
+    let mut changed = false;
+    for (i, word) in text.split(' ').enumerate() {
+        if i > 0 {
+            out.push(' ');
+        }
+        // A path starts at the word's first `/`, after nothing but quotes or brackets, and
+        // the data directory ends where its last `uploads/` or `tmp/` starts.
+        let start = word
+            .find('/')
+            .filter(|&s| word[..s].chars().all(|c| "`'\"([<".contains(c)));
+        let mark = MARKS.iter().filter_map(|m| word.rfind(m)).max();
+        match (start, mark) {
+            (Some(s), Some(at)) if s <= at => {
+                out.push_str(&word[..s]);
+                out.push_str("<data-dir>");
+                out.push_str(&word[at..]);
+                changed = true;
+            }
+            _ => out.push_str(word),
+        }
+    }
+    changed.then_some(out)
 }
 
 /// The problem's `title`: the status's reason phrase as RFC 9110 names it (§15.5.14 and
@@ -335,5 +372,43 @@ impl IntoResponse for ApiError {
             _ => {}
         }
         resp
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::redact;
+
+    /// A data directory's upload and partial paths are cut to `<data-dir>/…` in any
+    /// spelling (another mount point, a moved directory), with what quotes them kept; other
+    /// text, URLs and already redacted paths are left as they are.
+    #[test]
+    fn upload_paths_are_redacted_in_any_spelling() {
+        let sha = "9e10cebe981c";
+        for (text, shown) in [
+            (
+                format!(
+                    "stored validation upload: cannot read `/mnt/other/riskcert/uploads/{sha}`: gone"
+                ),
+                format!("stored validation upload: cannot read `<data-dir>/uploads/{sha}`: gone"),
+            ),
+            (
+                "cannot read /tmp/probe/data/tmp/01a2.partial: Too many open files".to_string(),
+                "cannot read <data-dir>/tmp/01a2.partial: Too many open files".to_string(),
+            ),
+            (
+                format!("(\"/srv/x/uploads/{sha}\")"),
+                format!("(\"<data-dir>/uploads/{sha}\")"),
+            ),
+        ] {
+            assert_eq!(redact(&text), shown);
+        }
+        for kept in [
+            "see https://example.org/tmp/notes",
+            "<data-dir>/uploads/abc cannot be read",
+            "episode 3, step 2: reward is NaN",
+        ] {
+            assert_eq!(redact(kept), kept);
+        }
     }
 }

@@ -69,10 +69,12 @@ async fn job_verdict(
     let job = st.inner.store.job(job_id).await?;
     let mut v = match (&job.status, &job.certificate_id) {
         (JobStatus::Succeeded, Some(cid)) => certificate_verdict(st, cid, spec).await?,
+        // The error as `GET /jobs/{id}` shows it: redacted (the raw one named the server's
+        // data directory in gate answers and so in CI logs: secrets probe).
         _ => spec.for_env(job.env_id.as_deref()).not_finished(
             &job.id,
             job.status.as_str(),
-            job.error.as_deref(),
+            super::job_error(&job).as_deref(),
         ),
     };
     v.job_id = Some(job.id.clone());

@@ -428,7 +428,7 @@ fn time_or_null(ms: Option<i64>) -> Value {
 }
 
 /// A job's `error`: why it failed, and for a damaged row what of it is corrupt.
-fn job_error(job: &Job) -> Option<String> {
+pub(super) fn job_error(job: &Job) -> Option<String> {
     let corrupt = job.corrupt.as_ref().map(|what| {
         format!("the stored job row is corrupt ({what}); the job cannot be run: submit its rollouts again")
     });

@@ -270,10 +270,13 @@ fn check_origin(
         && let Some(h) = &host
         && !policy.hosts.iter().any(|a| a.eq_ignore_ascii_case(h))
     {
+        // The accepted names go to the log, not to the client: a rebinding page can read
+        // the answer, and the list may hold internal names and addresses (secrets probe).
+        tracing::info!(host = %printable(h), accepted = %policy.hosts.join(", "), "request for another Host refused");
         return Err(ApiError::Misdirected(format!(
-            "Host `{}` is not a name of this server (accepted: {}; add others with --allowed-hosts)",
+            "Host `{}` is not a name of this server (the operator adds names with \
+             --allowed-hosts; the server's log lists those it accepts)",
             printable(h),
-            policy.hosts.join(", ")
         )));
     }
     let safe = matches!(*method, Method::GET | Method::HEAD | Method::OPTIONS);

@@ -402,7 +402,7 @@ async fn check_parts(
     let sources = ConfigSources {
         file: request.config.clone(),
         sets: request.sets.clone(),
-        order_secret: Some(st.inner.store.order_secret()),
+        order_secret: Some(st.inner.store.order_secret()?),
     };
     let admission = st.inner.config.admission.clone();
     let permit = admission.slot().await?;

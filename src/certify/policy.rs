@@ -162,6 +162,34 @@ fn early_truncations(set: &RolloutSet, config: &Config) -> Option<String> {
     ))
 }
 
+/// The note on episodes that end with neither `terminated` nor `truncated` (before the
+/// declared time limit, where there is one): an episode cut off before it ended, whose fall,
+/// if it came, no statement counts (re-probe: a damaged MCAP chunk left a failed episode
+/// without its terminal step, and the failure rate counted no failure); `None` when every
+/// episode ended.
+fn unfinished(set: &RolloutSet, config: &Config) -> Option<String> {
+    let open: Vec<usize> = (0..set.episodes())
+        .filter(|&e| {
+            !set.terminated[e]
+                && !set.truncated[e]
+                && config
+                    .time_limit
+                    .is_none_or(|limit| set.episode_range(e).len() < limit)
+        })
+        .collect();
+    let first = *open.first()?;
+    let before = match config.time_limit {
+        Some(limit) => format!(" before the declared time limit {limit}"),
+        None => String::new(),
+    };
+    Some(format!(
+        "{} of {} episodes end neither terminated nor truncated{before} (the first is episode {first}, after {} steps): unfinished episodes, cut off by the recorder or lost at the file's end; a failure after the cut is counted by no statement",
+        open.len(),
+        set.episodes(),
+        set.episode_range(first).len()
+    ))
+}
+
 /// The Anderson-or-betting bound on E R at `delta` from normalized returns `u`, on the
 /// return scale R_min + (R_max − R_min)·b, with both parts.
 pub fn return_bound(
@@ -371,6 +399,7 @@ pub fn certify_policy_in_order(
         }
     };
     notes.extend(early_truncations(set, config));
+    notes.extend(unfinished(set, config));
     Ok(PolicyCertificate {
         episodes: n,
         mean_return,

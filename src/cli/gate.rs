@@ -204,6 +204,7 @@ pub fn percent_encode(s: &str) -> String {
 
 /// Run `riskcert gate`: the verdict (printed by the caller) or an error (exit 2).
 pub fn run(args: &GateArgs) -> Result<GateVerdict, CliError> {
+    super::warn_secrets_in_args(&["--token"], &[]);
     let query = GateQuery::from_args(args)?;
     ask(&args.url, &query, args.wait)
 }

@@ -8,7 +8,10 @@
 //!   fails where the machine has plenty (settings probe: an abort with a backtrace);
 //! - its memory cgroup's limit less its usage (a container's `--memory`, a systemd unit's
 //!   `MemoryMax`; cgroup v2 `memory.max` − `memory.current`, or v1 `memory.limit_in_bytes` −
-//!   `memory.usage_in_bytes`): over it the kernel kills the process.
+//!   `memory.usage_in_bytes`): over it the kernel kills the process. The usage counts the
+//!   page cache, which the kernel reclaims before it kills, so its inactive file pages
+//!   (`inactive_file` of `memory.stat`, v1 `total_inactive_file`) are not counted: a
+//!   container that had read large files would otherwise be refused runs it can hold.
 //!
 //! Each is read from /proc and /sys; one that cannot be read, or says "unlimited", bounds
 //! nothing.
@@ -56,23 +59,27 @@ fn cgroup() -> Option<f64> {
     for line in membership.lines() {
         let mut parts = line.splitn(3, ':');
         let (id, controllers, path) = (parts.next()?, parts.next()?, parts.next()?);
-        let (root, limit, usage) = if id == "0" && controllers.is_empty() {
-            ("/sys/fs/cgroup", "memory.max", "memory.current")
+        let files = if id == "0" && controllers.is_empty() {
+            CgroupFiles {
+                root: "/sys/fs/cgroup",
+                limit: "memory.max",
+                usage: "memory.current",
+                inactive_file: "inactive_file",
+            }
         } else if controllers.split(',').any(|c| c == "memory") {
-            (
-                "/sys/fs/cgroup/memory",
-                "memory.limit_in_bytes",
-                "memory.usage_in_bytes",
-            )
+            CgroupFiles {
+                root: "/sys/fs/cgroup/memory",
+                limit: "memory.limit_in_bytes",
+                usage: "memory.usage_in_bytes",
+                inactive_file: "total_inactive_file",
+            }
         } else {
             continue;
         };
         // Inside a container the cgroup is often mounted at the root rather than its path.
-        for dir in [
-            Path::new(root).join(path.trim_start_matches('/')),
-            PathBuf::from(root),
-        ] {
-            if let Some(left) = limit_less_usage(&dir, limit, usage) {
+        let root = Path::new(files.root);
+        for dir in [root.join(path.trim_start_matches('/')), PathBuf::from(root)] {
+            if let Some(left) = limit_less_usage(&dir, &files) {
                 return Some(left);
             }
         }
@@ -80,9 +87,18 @@ fn cgroup() -> Option<f64> {
     None
 }
 
-/// `dir/limit` − `dir/usage`, where `limit` is a number below 2⁶² (larger, or `max`, is
-/// no limit).
-fn limit_less_usage(dir: &Path, limit: &str, usage: &str) -> Option<f64> {
+/// The files of one cgroup version's memory controller.
+struct CgroupFiles {
+    root: &'static str,
+    limit: &'static str,
+    usage: &'static str,
+    /// The field of `memory.stat` with the reclaimable file pages.
+    inactive_file: &'static str,
+}
+
+/// The limit less the usage less the inactive file pages, in `dir`; `None` where the limit
+/// is not a number below 2⁶² (larger, or `max`, is no limit).
+fn limit_less_usage(dir: &Path, files: &CgroupFiles) -> Option<f64> {
     let read = |name: &str| -> Option<f64> {
         std::fs::read_to_string(dir.join(name))
             .ok()?
@@ -90,8 +106,17 @@ fn limit_less_usage(dir: &Path, limit: &str, usage: &str) -> Option<f64> {
             .parse()
             .ok()
     };
-    let limit = read(limit).filter(|&l| l < 2f64.powi(62))?;
-    Some((limit - read(usage).unwrap_or(0.0)).max(0.0))
+    let limit = read(files.limit).filter(|&l| l < 2f64.powi(62))?;
+    let usage = read(files.usage).unwrap_or(0.0);
+    let reclaimable = std::fs::read_to_string(dir.join("memory.stat"))
+        .ok()
+        .and_then(|stat| {
+            stat.lines()
+                .find_map(|l| l.strip_prefix(files.inactive_file)?.strip_prefix(' '))
+                .and_then(|v| v.trim().parse::<f64>().ok())
+        })
+        .unwrap_or(0.0);
+    Some((limit - (usage - reclaimable).max(0.0)).max(0.0))
 }
 
 /// The `name` field of a /proc file in kB (`MemAvailable:   123 kB`), in bytes.

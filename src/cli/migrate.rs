@@ -27,6 +27,7 @@ pub struct MigrateArgs {
 /// opened or the copy was refused (a target with rows, a source in use); 1 when the copy
 /// itself failed (its transaction rolled back).
 pub fn run(args: &MigrateArgs) -> Result<(), CliError> {
+    super::warn_secrets_in_args(&[], &["--from", "--to"]);
     // The data directory is the deployment's, not one to create: a mistyped one would
     // leave an empty `riskcert-data/` behind.
     if !args.data_dir.is_dir() {

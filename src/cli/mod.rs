@@ -179,6 +179,42 @@ pub(crate) fn warn(line: &str) {
     let _ = writeln!(std::io::stderr().lock(), "{line}");
 }
 
+/// Warns for each secret given on the command line, which every local user can read in
+/// `/proc/<pid>/cmdline` (secrets probe): a flag of `token_flags`, or a database URL flag of
+/// `url_flags` with a password in it; each warning says what to use instead. Only the flag's
+/// name is shown, never its value.
+pub(crate) fn warn_secrets_in_args(token_flags: &[&str], url_flags: &[&str]) {
+    let args: Vec<String> = std::env::args().collect();
+    for (i, arg) in args.iter().enumerate() {
+        let (flag, inline) = match arg.split_once('=') {
+            Some((f, v)) => (f, Some(v)),
+            None => (arg.as_str(), None),
+        };
+        let value = inline.or_else(|| args.get(i + 1).map(String::as_str));
+        if token_flags.contains(&flag) {
+            warn(&format!(
+                "warning: {flag} on the command line can be read by every local user \
+                 (/proc/<pid>/cmdline): give it in its variable or a token file \
+                 instead"
+            ));
+        }
+        if url_flags.contains(&flag) && value.is_some_and(has_password) {
+            warn(&format!(
+                "warning: {flag} on the command line holds a password every local user can read \
+                 (/proc/<pid>/cmdline): leave it out of the URL and set PGPASSWORD (or a \
+                 ~/.pgpass file), or give the URL in the flag's variable"
+            ));
+        }
+    }
+}
+
+/// Whether a database URL carries a password (`scheme://user:password@host`).
+fn has_password(url: &str) -> bool {
+    url.split_once("://")
+        .and_then(|(_, rest)| rest.split_once('@'))
+        .is_some_and(|(userinfo, _)| userinfo.contains(':'))
+}
+
 /// `riskcert gate`: print the verdict and return its exit code; every error exits 2.
 fn gate_command(args: &gate::GateArgs) -> Result<u8, CliError> {
     let verdict = gate::run(args).map_err(|e| CliError { code: 2, ..e })?;

@@ -293,6 +293,7 @@ pub fn parse_size(s: &str) -> Result<u64, String> {
 /// Run the service until SIGTERM or Ctrl-C.
 pub fn run(args: &ServeArgs) -> Result<(), String> {
     app::private_umask();
+    super::warn_secrets_in_args(&["--token"], &["--database-url"]);
     let workers = args.workers.unwrap_or_else(cores);
     let fits = args.concurrent_fits.unwrap_or_else(cores);
     if fits == 0 {

@@ -71,6 +71,7 @@ fn parse_duration(s: &str) -> Result<Duration, String> {
 /// fits and release their leases.
 pub fn run(args: &WorkerArgs) -> Result<(), String> {
     crate::app::private_umask();
+    super::warn_secrets_in_args(&[], &["--database-url"]);
     if args.token_file.is_none() && std::env::var_os("RISKCERT_TOKENS").is_some() {
         super::warn(
             "warning: riskcert worker does not read RISKCERT_TOKENS (the API's --token); its \

@@ -472,7 +472,12 @@ fn certify_job(
     let sources = ConfigSources {
         file: job.request.config.clone(),
         sets: job.request.sets.clone(),
-        order_secret: Some(store.order_secret()),
+        order_secret: Some(store.order_secret().map_err(|e| {
+            tracing::error!(error = %e, "cannot read the order key");
+            CertifyError::Unavailable(
+                "the order key cannot be read for now (see the server log)".into(),
+            )
+        })?),
     };
     let mut last_report = Instant::now() - Duration::from_secs(1);
     let mut board = ProgressBoard::default();

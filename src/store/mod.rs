@@ -86,8 +86,6 @@ pub struct Store {
     wall_offset_ms: Arc<AtomicI64>,
     /// Directory fsyncs of committed uploads.
     dir_syncs: Arc<std::sync::atomic::AtomicU64>,
-    /// The data directory's order secret ([`secret`]), read at open.
-    order_secret: crate::certify::order::OrderSecret,
 }
 
 impl Store {
@@ -121,7 +119,7 @@ impl Store {
                 None,
             ),
         };
-        let mut store = Store {
+        let store = Store {
             pool,
             job_queued,
             listener: Arc::new(Mutex::new(listener)),
@@ -130,8 +128,6 @@ impl Store {
             max_queued: Arc::new(AtomicI64::new(i64::MAX)),
             wall_offset_ms: Arc::default(),
             dir_syncs: Arc::default(),
-            // Read (or made) below, with the upload directories.
-            order_secret: crate::certify::order::OrderSecret([0; 32]),
         };
         // The upload directories are made only once the store is known to be this
         // directory's: a refused start leaves nothing behind (on an unmounted volume's empty
@@ -141,14 +137,11 @@ impl Store {
             ["uploads", "tmp"]
                 .iter()
                 .try_for_each(|sub| create_dir(&data_dir.join(sub)))?;
-            secret::load_or_create(data_dir)
+            secret::load_or_create(data_dir, true).map(drop)
         });
-        match checked {
-            Ok(secret) => store.order_secret = secret,
-            Err(e) => {
-                store.close().await;
-                return Err(e);
-            }
+        if let Err(e) = checked {
+            store.close().await;
+            return Err(e);
         }
         store.clean_partial_uploads();
         Ok(store)
@@ -172,9 +165,10 @@ impl Store {
     }
 
     /// The secret that keys every upload's episode order under this data directory
-    /// (`DATA_DIR/order.key`, read or made at open).
-    pub fn order_secret(&self) -> crate::certify::order::OrderSecret {
-        self.order_secret
+    /// (`DATA_DIR/order.key`, checked at open and read again at each use, so that every
+    /// process of a deployment uses the file's key).
+    pub fn order_secret(&self) -> Result<crate::certify::order::OrderSecret> {
+        secret::load_or_create(&self.data_dir, false)
     }
 
     /// Cap the queue: [`Store::insert_job`] and [`Store::retry_job`] refuse with

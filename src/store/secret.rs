@@ -6,9 +6,13 @@
 //! own, synced, then linked into place, which fails if another process linked one first
 //! (the key read back is then that one). Every process of a deployment shares the data
 //! directory, so the API's check before its `202` and the worker's run draw the same order.
-//! A lost key costs nothing stored (each certificate records the key its order was drawn
-//! under); a new one only gives new uploads other orders. A damaged one (not 32 bytes) stops
-//! the start, naming the file.
+//! Every use reads the file again (32 bytes, beside a job's fit or an upload's checks), so
+//! the processes of a deployment never hold different keys: a key deleted while they run was
+//! kept by those that had read it and replaced by the next to start, and one upload got two
+//! orders, a free second try (re-probe). A lost key costs nothing stored (each certificate
+//! records the key its order was drawn under); a new one only gives new uploads other
+//! orders. A damaged one (not 32 bytes, or all zeros as a `truncate -s 32` leaves it) stops
+//! the start, and fails the checks that need it, naming the file.
 
 use std::io::{Read, Write};
 use std::path::Path;
@@ -20,8 +24,9 @@ use crate::certify::order::OrderSecret;
 /// The file's name in the data directory.
 pub const ORDER_KEY_FILE: &str = "order.key";
 
-/// The data directory's order secret, made if there is none.
-pub(super) fn load_or_create(data_dir: &Path) -> Result<OrderSecret> {
+/// The data directory's order secret, made if there is none; at a process's start
+/// (`at_open`) a key others may read is warned about.
+pub(super) fn load_or_create(data_dir: &Path, at_open: bool) -> Result<OrderSecret> {
     let path = data_dir.join(ORDER_KEY_FILE);
     let io = |action: &'static str, source: std::io::Error| StoreError::Io {
         action,
@@ -52,6 +57,9 @@ pub(super) fn load_or_create(data_dir: &Path) -> Result<OrderSecret> {
     std::fs::File::open(&path)
         .and_then(|f| f.take(64).read_to_end(&mut bytes))
         .map_err(|e| io("cannot read the order key", e))?;
+    if at_open {
+        warn_if_readable(&path);
+    }
     let key: [u8; 32] = bytes.as_slice().try_into().map_err(|_| {
         io(
             "the order key is damaged:",
@@ -66,7 +74,34 @@ pub(super) fn load_or_create(data_dir: &Path) -> Result<OrderSecret> {
             ),
         )
     })?;
+    if key == [0; 32] {
+        return Err(io(
+            "the order key is damaged:",
+            std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                "it is 32 zero bytes, a key anyone can compute orders with; delete it to have \
+                 a new one made",
+            ),
+        ));
+    }
     Ok(OrderSecret(key))
+}
+
+/// A key others may read (restored with `cp` without `-p`, say) lets them compute orders:
+/// said in the log, as for a token file (secrets probe: it was used without a word).
+fn warn_if_readable(path: &Path) {
+    #[cfg(unix)]
+    if let Ok(meta) = std::fs::metadata(path) {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = meta.permissions().mode() & 0o777;
+        if mode & 0o077 != 0 {
+            tracing::warn!(
+                path = %path.display(),
+                mode = format!("{mode:o}"),
+                "the order key is readable by other users, who could compute uploads' orders before submitting them: chmod 600 it"
+            );
+        }
+    }
 }
 
 /// 32 bytes of the kernel's randomness into the new file `path` (0600), synced.
@@ -108,12 +143,12 @@ mod tests {
         let dir = fresh_dir("race");
         let keys: Vec<OrderSecret> = std::thread::scope(|s| {
             let openers: Vec<_> = (0..8)
-                .map(|_| s.spawn(|| load_or_create(&dir).unwrap()))
+                .map(|_| s.spawn(|| load_or_create(&dir, true).unwrap()))
                 .collect();
             openers.into_iter().map(|h| h.join().unwrap()).collect()
         });
         assert!(keys.windows(2).all(|w| w[0] == w[1]));
-        assert_eq!(load_or_create(&dir).unwrap(), keys[0]);
+        assert_eq!(load_or_create(&dir, true).unwrap(), keys[0]);
         assert_ne!(keys[0].0, [0u8; 32]);
         let left: Vec<_> = std::fs::read_dir(&dir)
             .unwrap()
@@ -128,14 +163,17 @@ mod tests {
     fn a_damaged_key_is_refused_naming_it() {
         let dir = fresh_dir("damaged");
         std::fs::write(dir.join(ORDER_KEY_FILE), b"short").unwrap();
-        let e = load_or_create(&dir).unwrap_err().to_string();
+        let e = load_or_create(&dir, true).unwrap_err().to_string();
         assert!(
             e.contains("order.key")
                 && e.contains("holds 5 bytes, not 32")
                 && e.contains("delete it"),
             "{e}"
         );
+        std::fs::write(dir.join(ORDER_KEY_FILE), [0u8; 32]).unwrap();
+        let e = load_or_create(&dir, true).unwrap_err().to_string();
+        assert!(e.contains("32 zero bytes"), "{e}");
         std::fs::remove_file(dir.join(ORDER_KEY_FILE)).unwrap();
-        assert!(load_or_create(&dir).is_ok());
+        assert!(load_or_create(&dir, true).is_ok());
     }
 }

@@ -36,11 +36,11 @@ fn host_and_origin_checks() {
         String::from_utf8_lossy(&rebound.body)
     );
     assert!(detail(&rebound).contains("rebind.evil.example"));
-    // The accepted names are listed once each (the bound address is also a loopback name).
+    // The accepted names are not listed (a rebinding page can read the answer; they may be
+    // internal names): the server's log has them.
     let own = format!("127.0.0.1:{port}");
-    assert_eq!(
-        detail(&rebound).matches(&own).count(),
-        1,
+    assert!(
+        !detail(&rebound).contains(&own) && detail(&rebound).contains("log"),
         "{}",
         detail(&rebound)
     );
@@ -650,6 +650,16 @@ fn a_loopback_health_check_passes_an_allowed_hosts_list() {
         get(&format!("certs.example:{port}")),
         get(&format!("evil.example:{port}")),
     ];
+    // The 421 names none of the accepted names: a rebinding page can read it (secrets probe).
+    let refused = raw(
+        &url,
+        &format!("GET /livez HTTP/1.1\r\nHost: evil.example:{port}\r\nConnection: close\r\n\r\n"),
+    );
     drop(child);
     assert_eq!(answers, [200, 200, 200, 421], "{line}");
+    let said = detail(&refused);
+    assert!(
+        said.contains("evil.example") && !said.contains("certs.example"),
+        "{said}"
+    );
 }

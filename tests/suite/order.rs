@@ -280,6 +280,21 @@ fn notes_name_early_truncations_and_another_discount() {
                 .contains("17 of 56 episodes end truncated before the declared time limit 1000")),
         "{n:?}"
     );
+    // Falls with their end flags lost (a damaged chunk cut the terminal step off): no
+    // statement counts them, so the note says how many episodes were left unfinished.
+    let mut cut = v.clone();
+    for &e in &falls {
+        cut.terminated[e] = false;
+    }
+    let n = notes(&certify_sets(&cut, None, &quick));
+    assert!(
+        n.iter().any(|l| l.contains(&format!(
+            "17 of 56 episodes end neither terminated nor truncated before the declared time limit 1000 (the first is episode {}",
+            falls[0]
+        ))),
+        "{n:?}"
+    );
+    assert!(!plain.iter().any(|l| l.contains("neither terminated")));
     let mut sets = quick.to_vec();
     sets.push("discount=0.9");
     let n = notes(&certify_sets(&v, None, &sets));

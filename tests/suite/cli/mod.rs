@@ -902,3 +902,53 @@ fn thread_counts_far_over_the_cores_are_refused() {
         );
     }
 }
+
+/// A token or a database password given as a flag is readable by every local user in
+/// `/proc/<pid>/cmdline`: `riskcert gate --token` and `riskcert worker --database-url` with a
+/// password warn so, naming the flag and never the secret (secrets probe); a URL without a
+/// password does not.
+#[test]
+fn secrets_on_the_command_line_are_warned_about() {
+    let token = "cmdline-token-0123456789";
+    let o = riskcert(&[
+        "gate",
+        "--url",
+        "http://127.0.0.1:9",
+        "--job",
+        "j",
+        "--metric",
+        "value_risk.bound",
+        "--max",
+        "1",
+        "--token",
+        token,
+    ]);
+    let t = text(&o);
+    assert!(t.contains("warning: --token on the command line"), "{t}");
+    assert!(!t.contains(token), "{t}");
+    let worker = |url: &str| {
+        let dir = TempDir::new("cmdline-secrets");
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_riskcert"))
+            .args([
+                "worker",
+                "--listen",
+                "127.0.0.1:0",
+                "--database-url",
+                url,
+                "--data-dir",
+            ])
+            .arg(&*dir)
+            .env("PGCONNECT_TIMEOUT", "2")
+            .output()
+            .unwrap();
+        text(&o)
+    };
+    let t = worker("postgres://riskcert:hunter2-password@127.0.0.1:9/riskcert");
+    assert!(
+        t.contains("warning: --database-url on the command line holds a password"),
+        "{t}"
+    );
+    assert!(!t.contains("hunter2-password"), "{t}");
+    let t = worker("postgres://riskcert@127.0.0.1:9/riskcert");
+    assert!(!t.contains("holds a password"), "{t}");
+}

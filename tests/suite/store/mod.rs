@@ -852,3 +852,24 @@ on_both_engines! {
 mod migrate;
 mod schema;
 mod uploads;
+
+/// Two processes on one data directory never hold different order keys: a key deleted
+/// while both run is replaced once, by whichever needs it first, and both then use the new
+/// one (re-probe: the running processes kept the old key and a restarted one made a new,
+/// so one upload got two orders, a free second try).
+#[test]
+fn processes_on_one_data_dir_share_the_order_key_after_it_is_deleted() {
+    rt().block_on(async {
+        let dir = crate::support::server::temp_dir("order-key-shared");
+        let a = Store::open(&dir, None).await.unwrap();
+        let b = Store::open(&dir, None).await.unwrap();
+        let before = a.order_secret().unwrap();
+        assert_eq!(b.order_secret().unwrap(), before);
+        std::fs::remove_file(dir.join("order.key")).unwrap();
+        let after = b.order_secret().unwrap();
+        assert_ne!(after, before);
+        assert_eq!(a.order_secret().unwrap(), after);
+        a.close().await;
+        b.close().await;
+    });
+}
