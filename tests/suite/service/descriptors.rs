@@ -10,12 +10,17 @@ use std::time::{Duration, Instant};
 use super::disk_full::worker;
 use crate::support::server::{QUICK, Server, get_json, submit_example, temp_dir, wait_terminal};
 
-/// Whether `prlimit` (util-linux) can change another process's limits here.
-fn prlimit_works() -> bool {
-    Command::new("prlimit")
+/// Whether `prlimit` (util-linux) can change another process's limits here; where it
+/// cannot, test `test` says it is skipped and why.
+fn prlimit_works(test: &str) -> bool {
+    let works = Command::new("prlimit")
         .args(["--pid", &std::process::id().to_string(), "--nofile"])
         .output()
-        .is_ok_and(|o| o.status.success())
+        .is_ok_and(|o| o.status.success());
+    if !works {
+        eprintln!("SKIP {test}: prlimit cannot set another process's limits here");
+    }
+    works
 }
 
 /// Set the soft limit on open files of process `pid` (its hard limit kept).
@@ -55,10 +60,7 @@ fn wait_log(path: &Path, text: &str, timeout: Duration) {
 /// the job failed for good with "Too many open files" (resource probe).
 #[test]
 fn a_worker_out_of_file_descriptors_hands_the_job_back() {
-    if !prlimit_works() {
-        eprintln!(
-            "SKIP a_worker_out_of_file_descriptors_hands_the_job_back: prlimit cannot set another process's limits here"
-        );
+    if !prlimit_works("a_worker_out_of_file_descriptors_hands_the_job_back") {
         return;
     }
     let data = temp_dir("descriptors-worker");
@@ -94,10 +96,7 @@ fn a_worker_out_of_file_descriptors_hands_the_job_back() {
 #[test]
 fn an_upload_without_a_file_descriptor_is_a_503() {
     use std::io::Write;
-    if !prlimit_works() {
-        eprintln!(
-            "SKIP an_upload_without_a_file_descriptor_is_a_503: prlimit cannot set another process's limits here"
-        );
+    if !prlimit_works("an_upload_without_a_file_descriptor_is_a_503") {
         return;
     }
     let data = temp_dir("descriptors-api");
