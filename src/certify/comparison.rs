@@ -139,7 +139,7 @@ fn return_difference(
             "E[return(candidate)] − E[return(incumbent)] {rel} {} with probability ≥ {}: the tighter of \
              (a) the candidate's {c_side} bound ({}) minus the incumbent's {i_side} bound ({}), each at δ/4 = {quarter} \
              (Anderson or betting), and (b) the betting bound on the differences of the first {} episodes of each, \
-             paired in the order given ({}, at δ/2 = {half}); returns normalized by [{}, {}]; \
+             paired in the order the bounds read each side's episodes (config.episode_order; {}, at δ/2 = {half}); returns normalized by [{}, {}]; \
              the two samples are independent (not paired by seed)",
             Outward(value, 2, toward),
             lower(1.0 - delta, 4),

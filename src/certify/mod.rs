@@ -213,9 +213,15 @@ pub fn certify_with_progress(
         policy,
         repeats,
         order,
+        key_chosen,
         ..
     } = checked;
-    let run = Run::prepare(v, &config, repeats, order, inputs.parse_seconds, started)?;
+    let read = Read {
+        repeats,
+        order,
+        key_chosen,
+    };
+    let run = Run::prepare(v, &config, read, inputs.parse_seconds, started)?;
     run.certify(config, policy, test, progress)
 }
 
@@ -279,6 +285,7 @@ fn certify_owned(
         repeats,
         digests,
         order,
+        key_chosen,
     } = checked_validation(&validation, sources)?;
     // The test set's checks need the validation set's episodes, not its step columns.
     let reader = read_test.map(|read| (read, validation.without_step_columns_digested(&digests)));
@@ -302,36 +309,48 @@ fn certify_owned(
             }
             None => TestProblem::Absent,
         };
-        let run = Run::prepare(&validation, &config, repeats, order, parse_seconds, started)?;
+        let read = Read {
+            repeats,
+            order,
+            key_chosen,
+        };
+        let run = Run::prepare(&validation, &config, read, parse_seconds, started)?;
         drop(validation);
         run.certify(config.clone(), policy, test, progress)
     });
     arriving::settle(outcome, cell, stopped_by_test.into_inner())
 }
 
-/// One checked run: the network's inputs and the identity of the validation set, and when
-/// the run started.
+/// How a checked run reads its validation episodes (from [`Checked`]).
+struct Read {
+    /// Validation episodes kept that repeat an earlier one (`repeated_episodes=independent`).
+    repeats: usize,
+    /// The file's index of each of the problem's episodes ([`order::drawn_order`]).
+    order: Vec<usize>,
+    /// Whether the order's key was given in the settings (the certificate then assumes
+    /// `chosen_order_key`).
+    key_chosen: bool,
+}
+
+/// One checked run: the network's inputs and the identity of the validation set, how its
+/// episodes are read, and when the run started.
 struct Run {
     problem: Problem,
     /// `input.test` is filled in when the certificate is made.
     input: InputInfo,
-    /// Validation episodes kept that repeat an earlier one (`repeated_episodes=independent`).
-    repeats: usize,
-    /// The file's index of each of the problem's episodes ([`order::episode_order`]).
-    order: Vec<usize>,
+    read: Read,
     parse_seconds: f64,
     started: Instant,
 }
 
 impl Run {
     /// The problem of the checked validation set `v` under `config`, its episodes read in
-    /// `order` ([`Checked::order`]), and its identity (the content digest is taken beside
-    /// the problem's build, on the current rayon pool).
+    /// `read.order` ([`Checked::order`]), and its identity (the content digest is taken
+    /// beside the problem's build, on the current rayon pool).
     fn prepare(
         v: &RolloutSet,
         config: &Config,
-        repeats: usize,
-        order: Vec<usize>,
+        read: Read,
         parse_seconds: f64,
         started: Instant,
     ) -> Result<Run, CertifyError> {
@@ -342,7 +361,7 @@ impl Run {
                     config.discount,
                     config.stride,
                     time_limit(config),
-                    &order,
+                    &read.order,
                 )
             },
             || crate::ingest::content_sha256(v),
@@ -364,8 +383,7 @@ impl Run {
         Ok(Run {
             problem: problem?,
             input,
-            repeats,
-            order,
+            read,
             parse_seconds,
             started,
         })
@@ -382,7 +400,8 @@ impl Run {
     ) -> Result<Certificate, CertifyError> {
         // What the headline rests on (design.md): i.i.d. episodes, or i.i.d. transitions at
         // the transition unit (a stronger premise that replaces it).
-        let [episodes, transitions, repeats, given_order] = gate::requirements::ASSUMPTIONS;
+        let [episodes, transitions, repeats, given_order, chosen_key] =
+            gate::requirements::ASSUMPTIONS;
         let mut assumes = match config.sample_unit {
             SampleUnit::Episode => vec![episodes],
             SampleUnit::Transition => vec![transitions],
@@ -393,9 +412,12 @@ impl Run {
         if config.episode_order == EpisodeOrder::Given {
             assumes.push(given_order);
         }
+        if self.read.key_chosen {
+            assumes.push(chosen_key);
+        }
         let portions = cut_used_portions(self.problem.episodes(), &config)?;
         let outcome = value::value_risk(&config, &self.problem, test, &portions, progress)
-            .map_err(|e| with_input_diagnosis(e, &self.problem, &self.order))?;
+            .map_err(|e| with_input_diagnosis(e, &self.problem, &self.read.order))?;
         let mut notes = outcome.notes;
         match config.sample_unit {
             SampleUnit::Transition => notes.push(
@@ -407,7 +429,7 @@ impl Run {
             ),
         }
         if config.repeated_episodes == RepeatedEpisodes::Independent {
-            let kept = match (self.repeats, test.repeats()?) {
+            let kept = match (self.read.repeats, test.repeats()?) {
                 (0, 0) => "no episode repeats another".to_string(),
                 (v, t) => format!(
                     "{v} validation and {t} test episode(s) repeat an earlier one step for step and were kept as independent draws that coincided"
@@ -643,6 +665,8 @@ struct Checked {
     /// The file's index of each episode in the order the bounds read them
     /// ([`order::drawn_order`]; its key is in `config.order_key`).
     order: Vec<usize>,
+    /// Whether that key was given in the settings ([`order::DrawnOrder::key_chosen`]).
+    key_chosen: bool,
 }
 
 /// Everything [`checked_submission`] checks that needs the validation set only. Each
@@ -659,7 +683,10 @@ fn checked_validation(
     cut_used_portions(validation.episodes(), &config)?;
     value::loss_clip(&config)?;
     check_run_guards(validation, &config)?;
-    let order = order::drawn_order(
+    let order::DrawnOrder {
+        episodes: order,
+        key_chosen,
+    } = order::drawn_order(
         validation,
         &digests,
         &mut config,
@@ -674,6 +701,7 @@ fn checked_validation(
         seen,
         digests,
         order,
+        key_chosen,
     })
 }
 

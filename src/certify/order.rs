@@ -136,20 +136,35 @@ pub fn ranked(contents: &[[u8; 32]], key: &OrderKey) -> Vec<usize> {
     ranked.into_iter().map(|(_, e)| e).collect()
 }
 
+/// The order the bounds read a validation set's episodes in ([`drawn_order`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DrawnOrder {
+    /// The file's index of each episode, in the order read.
+    pub episodes: Vec<usize>,
+    /// Whether it was drawn under a key the settings gave (`order_key`) other than the key
+    /// of the contents: then the certificate assumes `chosen_order_key`, since whoever gave
+    /// the key could have tried keys until the bounds suited them (comparison probe: over
+    /// 40 keys one comparison's lower bound ranged −22.0 to −12.7 and a gate at −15 passed).
+    pub key_chosen: bool,
+}
+
 /// The file's indices of the validation episodes (digests `digests`, [`episode_digests`]) in
 /// the order the bounds read them under `config.episode_order`; under `shuffled` the key it
 /// is drawn under is written into `config.order_key`, which the certificate records: the
-/// one given there (`riskcert certify`, reproducing a certificate), else
-/// [`validation_key`] under the service's `secret`. The service refuses a given key: it
-/// would let a submitter choose the order.
+/// one given there (`riskcert certify`, reproducing a certificate: [`DrawnOrder::key_chosen`]
+/// unless it is the contents' key), else [`validation_key`] under the service's `secret`.
+/// The service refuses a given key: it would let a submitter choose the order.
 pub fn drawn_order(
     set: &RolloutSet,
     digests: &[Option<[u8; 32]>],
     config: &mut Config,
     secret: Option<&OrderSecret>,
-) -> Result<Vec<usize>, CertifyError> {
+) -> Result<DrawnOrder, CertifyError> {
     if config.episode_order == EpisodeOrder::Given {
-        return Ok((0..set.episodes()).collect());
+        return Ok(DrawnOrder {
+            episodes: (0..set.episodes()).collect(),
+            key_chosen: false,
+        });
     }
     let contents = contents(set, digests);
     let key = match (&config.order_key, secret) {
@@ -166,8 +181,12 @@ pub fn drawn_order(
             .ok_or_else(|| CertifyError::from(bad("order_key", "not 64 hexadecimal digits")))?,
         (None, secret) => validation_key(&contents, secret),
     };
+    let key_chosen = config.order_key.is_some() && key != validation_key(&contents, None);
     config.order_key = Some(key_hex(&key));
-    Ok(ranked(&contents, &key))
+    Ok(DrawnOrder {
+        episodes: ranked(&contents, &key),
+        key_chosen,
+    })
 }
 
 /// `key` as a certificate records it (64 lowercase hex digits).

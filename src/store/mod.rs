@@ -133,6 +133,7 @@ impl Store {
         // directory's: a refused start leaves nothing behind (on an unmounted volume's empty
         // mount point, say).
         // So is the order secret; a damaged one stops the start.
+        let key_was_missing = !data_dir.join(secret::ORDER_KEY_FILE).exists();
         let checked = store.check_uploads_present().await.and_then(|()| {
             ["uploads", "tmp"]
                 .iter()
@@ -143,8 +144,29 @@ impl Store {
             store.close().await;
             return Err(e);
         }
+        if key_was_missing {
+            store.warn_new_key_beside_jobs().await;
+        }
         store.clean_partial_uploads();
         Ok(store)
+    }
+
+    /// A new order key beside a store that already holds jobs (a migration or restore that
+    /// left `order.key` behind: PostgreSQL probe) gives every stored upload submitted again
+    /// another order, a second draw: said in the log, with what to do.
+    async fn warn_new_key_beside_jobs(&self) {
+        let jobs: std::result::Result<(i64,), sqlx::Error> = on_pool!(&self.pool, |p| {
+            sqlx::query_as("SELECT COUNT(*) FROM jobs")
+                .fetch_one(p)
+                .await
+        });
+        if let Ok((jobs @ 1..,)) = jobs {
+            tracing::warn!(
+                path = %self.data_dir.join(secret::ORDER_KEY_FILE).display(),
+                jobs,
+                "made a new order key beside a store that already holds jobs: an upload submitted again gets another episode order than its certificate records. If this store was migrated or restored, stop every process, copy order.key from the old data directory (cp -p) and start again"
+            );
+        }
     }
 
     /// Which engine this store runs on.

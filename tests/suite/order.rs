@@ -113,6 +113,44 @@ fn a_reordered_file_gives_the_same_certificate() {
     );
 }
 
+/// A key given in the settings other than the contents' own (`riskcert certify` reproducing
+/// a certificate, or a key kept among many tried: comparison probe, a gate at −15 passed on
+/// the 12th of 40 keys) makes the certificate assume `chosen_order_key`, which a gate
+/// refuses unless it allows it; the contents' own key given back assumes nothing more.
+#[test]
+fn a_chosen_order_key_is_an_assumption_a_gate_must_allow() {
+    use riskcert::certify::gate::{self, Gate, Requirements, Target, Verdict};
+    let v = riskcert::ingest::read_path(&example_validation()).unwrap();
+    let quick = ["loss.clip=500000", "train.epochs=1", "baselines=false"];
+    let certify = |extra: &[&str]| {
+        let sets: Vec<&str> = quick.iter().chain(extra).copied().collect();
+        certify_sets(&v, None, &sets)
+    };
+    let own = certify(&[]);
+    let own_key = own.config.order_key.clone().unwrap();
+    let given_back = certify(&[&format!("order_key={own_key}")]);
+    assert_eq!(given_back.assumes, ["iid_episodes"]);
+    assert_eq!(statements(&given_back), statements(&own));
+    let chosen = certify(&[&format!("order_key={}", "ab".repeat(32))]);
+    assert_eq!(chosen.assumes, ["iid_episodes", "chosen_order_key"]);
+    let json = serde_json::to_value(&chosen).unwrap();
+    let lower = chosen.policy.return_lower_bound.as_ref().unwrap().value;
+    let target = Target::Min(lower - 1.0);
+    let refused = gate::evaluate(&json, "policy.return_lower_bound", target);
+    assert_eq!(refused.verdict, Verdict::Inconclusive, "{}", refused.reason);
+    assert!(
+        refused.reason.contains("chosen_order_key"),
+        "{}",
+        refused.reason
+    );
+    let mut allowing = Requirements::default();
+    allowing.add_allowed("chosen_order_key").unwrap();
+    let allowed = Gate::new("policy.return_lower_bound", target, allowing)
+        .unwrap()
+        .evaluate(&json);
+    assert_eq!(allowed.verdict, Verdict::Pass, "{}", allowed.reason);
+}
+
 /// The digests a run takes once (`order::episode_digests`, in parallel) order the episodes
 /// as each step used to alone, on 1 and 2 threads alike, and the set without its step columns
 /// (what the service checks before its `202`, from digests kept while reading) is ordered as

@@ -22,12 +22,15 @@ pub const BASE_ASSUMPTION: &str = "iid_episodes";
 /// episodes; i.i.d. transitions (`sample_unit=transition`); episodes that repeat another
 /// step for step being independent draws that coincided, not copies
 /// (`repeated_episodes=independent`); the file's episode order being the collection order,
-/// chosen without looking at outcomes (`episode_order=given`).
-pub const ASSUMPTIONS: [&str; 4] = [
+/// chosen without looking at outcomes (`episode_order=given`); the key the order was drawn
+/// under having been chosen without looking at outcomes (`order_key` given in the settings:
+/// `riskcert certify` reproducing a certificate, or a key tried among others).
+pub const ASSUMPTIONS: [&str; 5] = [
     BASE_ASSUMPTION,
     "iid_transitions",
     "independent_repeats",
     "given_order",
+    "chosen_order_key",
 ];
 
 /// A certificate id as the service stores it: a UUID in any spelling RFC 9562 allows (upper

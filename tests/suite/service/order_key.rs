@@ -50,7 +50,7 @@ fn statements(c: &Value) -> (Value, Value) {
 
 /// The same upload gets the same key (also after a restart), the key is not the content
 /// key `riskcert certify` derives, `riskcert certify` given the recorded key reproduces the
-/// service's statements bit for bit, a submitter's `order_key` is a `422` naming it, and the
+/// service's statements bit for bit (assuming `chosen_order_key`), a submitter's `order_key` is a `422` naming it, and the
 /// secret is a 0600 file of 32 bytes.
 #[test]
 fn the_service_draws_the_order_under_a_key_of_its_own() {
@@ -125,4 +125,49 @@ fn the_service_draws_the_order_under_a_key_of_its_own() {
     let reproduced = cli(&[format!("order_key={key}")]);
     assert_eq!(reproduced["config"]["order_key"], key.as_str());
     assert_eq!(statements(&reproduced), statements(&service));
+    // The service's key is its own; the CLI, given it, cannot tell it from one tried among
+    // many, and says so.
+    assert!(
+        !service["assumes"].to_string().contains("chosen_order_key"),
+        "{}",
+        service["assumes"]
+    );
+    assert!(
+        reproduced["assumes"]
+            .to_string()
+            .contains("chosen_order_key"),
+        "{}",
+        reproduced["assumes"]
+    );
+}
+
+/// A key made beside a store that already holds jobs (a migration that left `order.key`
+/// behind: PostgreSQL probe, where an upload submitted again then got another order and
+/// another bound) is said in the log, with what to do; a first start says nothing.
+#[test]
+fn a_new_key_beside_stored_jobs_is_warned_about() {
+    let dir = temp_dir("order-key-new");
+    let log = dir.join("serve.log");
+    let start = || {
+        let out = std::fs::File::create(&log).unwrap();
+        Server::spawn(&dir, &[], "warn", std::process::Stdio::from(out))
+    };
+    let warned = || {
+        std::fs::read_to_string(&log)
+            .unwrap()
+            .contains("new order key")
+    };
+    let srv = start();
+    let (status, job) = post(&srv.url, TINY, &tiny_rollouts(4));
+    assert_eq!(status, 202, "{job}");
+    certificate(&srv.url, job["id"].as_str().unwrap());
+    drop(srv);
+    assert!(!warned(), "a first start warned");
+    std::fs::remove_file(dir.join("order.key")).unwrap();
+    drop(start());
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        warned() && said.contains("cp -p") && said.contains("jobs=1"),
+        "{said}"
+    );
 }
