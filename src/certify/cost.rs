@@ -28,7 +28,9 @@
 //! bound pass that can run at once, 96 bytes a parameter (the posterior, its gradients and
 //! Adam moments, early stopping's best, the prior and the reference, and the chain's
 //! posteriors awaiting their bound pass: [`FIT_BYTES_PER_PARAM`]), the activations of a
-//! minibatch or sampling chunk (8 f32 per unit) and the bound pass's draws, 28 bytes per
+//! minibatch (12 f32 per unit and row) and of a sampling pass (per unit and chunk row, 4
+//! f32 a chunk of noise in each of two windows of [`noise_window`](crate::fit::noise_window)
+//! chunks, and 16 for a chunk's layer buffers) and the bound pass's draws, 28 bytes per
 //! (draw, pair): the f32 outputs, the f64 losses of this stage and the previous one, and the
 //! unit values. What can run at once is the chains' trainings and, beside each chain that
 //! states more than one stage, the bound pass of its previous stage, at most one per thread:
@@ -39,12 +41,15 @@
 //! would take days or more memory than the machine has, and to say what they would cost.
 //! It counts every epoch, so with early stopping it is an upper estimate of the work; the
 //! memory is an upper estimate too, counting every task that could run at once as a whole
-//! fit. Measured with `riskcert bench scaling` (the shipped example's 56 episodes, stride
-//! 20, two epochs), the estimate over the peak RSS is 1.07–1.14 on one thread and 1.24–1.45
-//! on two for `model.hidden` 2048² and 4096² (0.45–2.4 GiB), 1.35–1.72 for a single chain
-//! (`method=recursive`, `nr-i`, `nr-ni`), 1.37 for 1,120 episodes and a 16-unit network
-//! on two threads (parsing dominates), and 1.6 for the default network on the Ant fixture
-//! repeated to 100 and 1,000 episodes. The shipped example
+//! fit. Measured (`/usr/bin/time`, one epoch, the cartpole and Ant examples, memory probe
+//! of 2026-12-25), the estimate over the peak RSS is 1.08 on one thread and 1.19 on two at
+//! `model.hidden=16384`, 1.19 at 32,768 and 1.13 at 65,536 on two, 1.30–1.44 with
+//! minibatches of 4,096, 1.6–1.8 at width 2,048, and 2.1–2.9 for the default network, where
+//! the process's own 64 MiB dominates; no run peaked above it. (Before the noise windows
+//! were capped and counted, 65,536 units on two threads peaked at 3.9 GiB against an
+//! estimate of 2.4.) Measured earlier with `riskcert bench scaling`: 1.35–1.72 for a single
+//! chain (`method=recursive`, `nr-i`, `nr-ni`), 1.37 for 1,120 episodes and a 16-unit
+//! network on two threads (parsing dominates). The shipped example
 //! as it then was (24 episodes, 20 601 steps, one core): `preset=paper` is estimated
 //! at 2.4·10¹⁰ FLOPs and took 2.9 s of fit and bounds (≈ 8 GFLOP/s); the tight defaults are
 //! estimated at 6.6·10¹¹ FLOPs and took 8 s (early stopping).
@@ -169,8 +174,22 @@ pub(super) fn check_caps(c: &Config) -> Result<(), ConfigError> {
     Ok(())
 }
 
-/// Rows per sampling chunk of the network code (`fit::net::CHUNK`).
-const SAMPLE_CHUNK: f64 = 512.0;
+/// f32 values a training step holds per unit and minibatch row: burn's autodiff graph keeps
+/// each layer's input and its square, the pre-activation's mean, variance, root and noise,
+/// the activation, and the gradients of these (measured: ≈ 10 at width 16,384 on one
+/// thread, where a step's activations dominate).
+const TRAIN_F32_PER_UNIT_ROW: f64 = 12.0;
+
+/// Bytes of the activations a fit or bound pass holds at once on a pool of `threads`, for a
+/// network of `units` = Σ fan_out and input dimension `d`: a training minibatch of `batch`
+/// rows ([`TRAIN_F32_PER_UNIT_ROW`]), and a sampling pass's chunks of `chunk` rows: two
+/// windows of noise ([`crate::fit::noise_window`] chunks each: the one evaluated and the
+/// next, drawn beside it) and the four per-thread buffers of a chunk's layers.
+fn activation_bytes(units: f64, d: f64, batch: f64, chunk: f64, threads: usize) -> f64 {
+    let window = crate::fit::noise_window(units as usize, threads) as f64;
+    let noise = 2.0 * window * chunk * units;
+    4.0 * ((units + d) * (TRAIN_F32_PER_UNIT_ROW * batch + 4.0 * chunk) + noise)
+}
 
 /// The counts of an upload that the cost depends on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -376,11 +395,10 @@ pub fn estimate(config: &Config, counts: &Counts, threads: usize) -> Cost {
         + set_bytes(counts.test_steps, counts.test_episodes);
     let problem =
         2.0 * (n + n_test) * (4.0 * d + 8.0) + 8.0 * (counts.steps + counts.test_steps) as f64;
-    // A minibatch or sampling chunk holds at most the pairs there are.
-    let rows = (config.train.batch_size as f64)
-        .max(SAMPLE_CHUNK)
-        .min(n.max(n_test).max(1.0));
-    let activations = 8.0 * 4.0 * rows * (units + d);
+    // A minibatch holds at most the pairs there are, a sampling chunk at most a pass's rows.
+    let batch = (config.train.batch_size as f64).min(n.max(1.0));
+    let chunk = (crate::fit::SAMPLE_CHUNK as f64).min((n.max(n_test) * m).max(1.0));
+    let activations = activation_bytes(units, d, batch, chunk, threads);
     let draws = 28.0 * m * n.max(n_test);
     let at_once = tasks.clamp(1, threads.max(1));
     let fits = at_once as f64 * (FIT_BYTES_PER_PARAM * p + activations + draws);
@@ -428,8 +446,22 @@ pub struct OverBudget {
 impl fmt::Display for OverBudget {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let (needed, limit) = match self.resource {
-            Resource::Compute => (show_flops(self.cost.flops), show_flops(self.limit)),
-            Resource::Memory => (show_bytes(self.cost.bytes), show_bytes(self.limit)),
+            Resource::Compute => (
+                format!(
+                    "{} ({} of memory)",
+                    show_flops(self.cost.flops),
+                    show_bytes(self.cost.bytes)
+                ),
+                show_flops(self.limit),
+            ),
+            Resource::Memory => (
+                format!(
+                    "{} of memory ({})",
+                    show_bytes(self.cost.bytes),
+                    show_flops(self.cost.flops)
+                ),
+                show_bytes(self.limit),
+            ),
         };
         // What moves this resource: epochs and stages add work, not memory.
         let levers = match self.resource {
@@ -442,9 +474,7 @@ impl fmt::Display for OverBudget {
         };
         write!(
             f,
-            "this job would cost about {needed} ({} of memory, {}), over the {} limit of {limit}; estimated from {}: {levers}",
-            show_bytes(self.cost.bytes),
-            show_flops(self.cost.flops),
+            "this job would cost about {needed}, over the {} limit of {limit}; estimated from {}: {levers}",
             self.resource.name(),
             self.drivers
         )

@@ -142,6 +142,9 @@ fn certify_prepared(args: &CertifyArgs) -> Result<(Certificate, Option<Prepared>
     let threads = args
         .threads
         .map_or_else(crate::fit::available_threads, usize::from);
+    if let Some(why) = super::memory::address_space_floor(threads) {
+        return Err(CliError::input(why));
+    }
     // Before the fit: a path that cannot be written fails now, not after hours of fitting.
     let inputs: Vec<&Path> = [
         Some(&args.validation),

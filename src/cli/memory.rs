@@ -15,20 +15,57 @@
 //!
 //! Each is read from /proc and /sys; one that cannot be read, or says "unlimited", bounds
 //! nothing.
+//!
+//! Before any of that, a run maps address space of its own: glibc's allocator reserves an
+//! arena of 64 MiB for each thread that allocates (the pool's, the readers', the main one).
+//! Under an address-space limit too tight for those, an allocation failed while the input
+//! was read, before the estimate was checked (memory probe: exit 134 under `prlimit
+//! --as=172000000` on 2 threads, a panic spawning a thread at 30 MB on one), so
+//! [`address_space_floor`] is checked first.
 
 use std::path::{Path, PathBuf};
 
 /// The least of the bounds above, in bytes, with what it is in words for a message; `None`
 /// when none can be read.
-pub(super) fn headroom() -> Option<(f64, &'static str)> {
+pub(super) fn headroom() -> Option<(f64, String)> {
+    let show = crate::certify::cost::show_bytes;
     [
-        available().map(|b| (b, "the memory this machine has available")),
-        address_space().map(|b| (b, "this process's address-space limit (ulimit -v)")),
-        cgroup().map(|b| (b, "this process's memory cgroup limit")),
+        available().map(|b| (b, "the memory this machine has available".to_string())),
+        address_space().map(|(limit, mapped)| {
+            (
+                (limit - mapped).max(0.0),
+                format!(
+                    "what this process's address-space limit leaves: ulimit -v {}, of which it maps {} already",
+                    show(limit),
+                    show(mapped)
+                ),
+            )
+        }),
+        cgroup().map(|b| (b, "what this process's memory cgroup limit leaves".to_string())),
     ]
     .into_iter()
     .flatten()
     .min_by(|a, b| a.0.total_cmp(&b.0))
+}
+
+/// Address space reserved per allocating thread by glibc's allocator (its arena).
+const ARENA_BYTES: f64 = (64u64 << 20) as f64;
+
+/// Why the address-space limit cannot hold a run on `threads` pool threads at all: less
+/// left than the arenas of those, the main thread and a reader (64 MiB each) reserve before
+/// any data is read; `None` when it can (or there is no limit).
+pub(super) fn address_space_floor(threads: usize) -> Option<String> {
+    let (limit, mapped) = address_space()?;
+    let need = ARENA_BYTES * (threads + 2) as f64;
+    let show = crate::certify::cost::show_bytes;
+    (limit - mapped < need).then(|| {
+        format!(
+            "this process's address-space limit (ulimit -v {}) leaves {} beyond what it maps at its start, under the {} that the allocator reserves before any data is read (an arena of 64 MiB for each of the {threads} fit thread(s), the main thread and a reader): raise the limit, or lower --threads",
+            show(limit),
+            show((limit - mapped).max(0.0)),
+            show(need)
+        )
+    })
 }
 
 /// `MemAvailable` of /proc/meminfo, in bytes.
@@ -39,8 +76,8 @@ fn available() -> Option<f64> {
     )
 }
 
-/// The soft `RLIMIT_AS` less `VmSize`, in bytes; `None` when unlimited.
-fn address_space() -> Option<f64> {
+/// The soft `RLIMIT_AS` and `VmSize`, in bytes; `None` when unlimited.
+fn address_space() -> Option<(f64, f64)> {
     let limits = std::fs::read_to_string("/proc/self/limits").ok()?;
     let line = limits
         .lines()
@@ -50,7 +87,7 @@ fn address_space() -> Option<f64> {
         &std::fs::read_to_string("/proc/self/status").ok()?,
         "VmSize:",
     )?;
-    Some((soft - mapped).max(0.0))
+    Some((soft, mapped))
 }
 
 /// The memory cgroup's limit less its usage, in bytes; `None` when unlimited.

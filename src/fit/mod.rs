@@ -41,6 +41,7 @@ mod rng;
 mod step;
 mod train;
 
+pub use net::{CHUNK as SAMPLE_CHUNK, noise_window};
 pub use pool::{available_threads, with_threads};
 pub use posterior::{LayerParams, Posterior, PosteriorParams};
 pub use rng::derive_seed;

@@ -14,7 +14,7 @@ use super::{Backend, FitError, NetworkSpec};
 /// Rows per forward-only chunk: 512 rows keep a layer's activations (512 × 256 f32 = 512 KiB)
 /// cache-resident; measured on the paper network (27 → 256 → 256 → 1, one core): 105k
 /// points/s at 256–512 rows vs 79k at 4096 and 73k at 8192.
-pub(crate) const CHUNK: usize = 512;
+pub const CHUNK: usize = 512;
 
 /// Per-layer `(fan_in, fan_out, offset into the flat parameter vector)`.
 #[derive(Debug, Clone)]
@@ -389,6 +389,20 @@ impl<'a> Sampler<'a> {
 /// The window only shapes memory and scheduling, never the draws.
 const WINDOW_PER_THREAD: usize = 2;
 
+/// Most bytes of noise one window holds ([`noise_window`]): a pass holds two windows (the
+/// one evaluated and the next, being drawn), so at most 128 MiB of noise whatever the
+/// thread count. Uncapped, a 65,536-unit layer on 2 threads held 4 chunks of 134 MB each
+/// per window and pass, and a pass on 16 threads would hold 64.
+const WINDOW_BYTES: usize = 64 << 20;
+
+/// Chunks per window of a sampling pass over a network with `units` = Σ fan_out on a pool
+/// of `threads`: 2 per thread, but no more than 64 MiB of noise (4·[`CHUNK`]·units bytes a
+/// chunk), and at least one chunk.
+pub fn noise_window(units: usize, threads: usize) -> usize {
+    let chunk_bytes = (4 * CHUNK).saturating_mul(units).max(1);
+    (WINDOW_PER_THREAD * threads.max(1)).min((WINDOW_BYTES / chunk_bytes).max(1))
+}
+
 /// `draws` × n local-reparameterization draws of g over the rows `xs` (standardized under
 /// `standardize` as each chunk gathers them, so no standardized copy of all n rows is
 /// kept; already standardized under `None`), processing the flat (draw, point) index space
@@ -417,7 +431,8 @@ pub(crate) fn sample_outputs(
     let sampler = Sampler::new(backend, shape, mu, var)?;
     let d = shape.input_dim;
     let starts: Vec<usize> = (0..total).step_by(CHUNK).collect();
-    let window = WINDOW_PER_THREAD * rayon::current_num_threads().max(1);
+    let units = shape.layers.iter().map(|&(_, o, _)| o).sum();
+    let window = noise_window(units, rayon::current_num_threads());
     let windows: Vec<&[usize]> = starts.chunks(window).collect();
     let rows = |start: usize| CHUNK.min(total - start);
     let draw = |window: &[usize], rng: &mut Rng| -> Vec<Vec<Vec<f32>>> {

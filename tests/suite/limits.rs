@@ -305,19 +305,19 @@ fn cost_estimate_grows_with_the_work() {
     let nb = at(&with(&["baselines=false", "method=recursive"]));
     assert!(nb.flops < 0.6 * at(&with(&["method=recursive"])).flops);
     assert!(at(&with(&["baselines=false"])).flops < at(&with(&[])).flops);
-    // Memory grows with the threads while there are fits and bound passes to run at once,
-    // and not beyond: with the baselines, R-I's training and its pipelined bound pass, NR-I
-    // and NR-NI are four; NR-NI alone is one.
+    // Memory grows with the threads while there are fits and bound passes to run at once
+    // (with the baselines, R-I's training and its pipelined bound pass, NR-I and NR-NI are
+    // four; NR-NI alone is one), and beyond that only by each pass's noise windows, which
+    // grow with the pool up to 2 × 64 MiB a pass (`fit::noise_window`).
     let on = |sets: &[&'static str], threads: usize| {
         cost::estimate(&resolve(&with(sets), &meta), &counts, threads).bytes
     };
+    let windows = 2.0 * f64::from(64u32 << 20);
     assert!(on(&[], 2) > on(&[], 1));
     assert!(on(&[], 4) > on(&[], 3));
-    assert_eq!(on(&[], 4), on(&[], 64));
-    assert_eq!(
-        on(&["method=nr-ni", "baselines=false"], 1),
-        on(&["method=nr-ni", "baselines=false"], 64)
-    );
+    assert!(on(&[], 64) >= on(&[], 4) && on(&[], 64) - on(&[], 4) <= 4.0 * windows);
+    let alone = |threads| on(&["method=nr-ni", "baselines=false"], threads);
+    assert!(alone(64) >= alone(1) && alone(64) - alone(1) <= windows);
 }
 
 /// The shipped example and the 100-episode Ant fixture fit the default budget under the

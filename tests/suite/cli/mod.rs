@@ -739,6 +739,39 @@ fn a_network_larger_than_the_address_space_is_refused() {
     assert!(!t.contains("memory allocation"), "{t}");
 }
 
+/// An address-space limit too tight for the allocator's arenas is refused before any data is
+/// read, saying so (memory probe: under `prlimit --as=172000000` on 2 threads an allocation
+/// failed while the input was read, exit 134, and at 30 MB on one thread spawning a reader
+/// panicked, exit 101, both before the estimate was checked).
+#[test]
+fn an_address_space_too_small_to_start_is_refused_first() {
+    let v = example_validation();
+    for (limit, threads) in [(172_000_000u64, "2"), (40_000_000, "1"), (30_000_000, "1")] {
+        let run = std::process::Command::new("prlimit")
+            .arg(format!("--as={limit}:{limit}"))
+            .arg("--")
+            .arg(env!("CARGO_BIN_EXE_riskcert"))
+            .args(["certify", v.to_str().unwrap(), "--threads", threads])
+            .args(["--set", "loss.clip=500000"])
+            .output();
+        let Ok(o) = run else {
+            return eprintln!(
+                "SKIP an_address_space_too_small_to_start_is_refused_first: no prlimit"
+            );
+        };
+        let t = text(&o);
+        assert_eq!(
+            o.status.code(),
+            Some(2),
+            "--as={limit}, {threads} thread(s): {t}"
+        );
+        assert!(
+            t.contains("address-space limit") && t.contains("arena") && t.contains("--threads"),
+            "{t}"
+        );
+    }
+}
+
 /// Settings that make a fit of the example quick.
 const QUICK_FIT: [&str; 8] = [
     "--set",
