@@ -182,6 +182,7 @@ pub(super) async fn submit(State(st): State<AppState>, params: Params, req: Requ
                 ApiError::PayloadTooLarge(_)
                     | ApiError::ContentTooLarge(_)
                     | ApiError::Unprocessable(_)
+                    | ApiError::UnsupportedMediaType(_)
                     | ApiError::BadRequest(_)
                     | ApiError::RequestTimeout(_)
             ) {

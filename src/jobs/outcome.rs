@@ -213,11 +213,15 @@ fn fitted_chains(
     candidates.chain(headline)
 }
 
-/// The stored form of a finished certificate: ids set, per-portion rows extracted.
+/// The stored form of a finished certificate: ids set, per-portion rows extracted, and one
+/// `created_at` for the document and its row (the time it is stored), so that the listing
+/// and the document agree (dashboard probe: they differed by 1–7 ms for half of them).
 fn record(job_id: &str, mut cert: Certificate) -> Result<CertificateRecord, serde_json::Error> {
     let id = store::new_id();
     cert.id = Some(id.clone());
     cert.job_id = Some(job_id.to_string());
+    let created_at = store::now_ms();
+    cert.created_at = store::rfc3339(created_at);
     let meta = |k: &str| store::metadata_label(&cert.input.metadata, k);
     let method = cert.value_risk.method.to_string();
     let portions = fitted_chains(&cert)
@@ -240,7 +244,7 @@ fn record(job_id: &str, mut cert: Certificate) -> Result<CertificateRecord, serd
     Ok(CertificateRecord {
         id,
         job_id: job_id.to_string(),
-        created_at: store::now_ms(),
+        created_at,
         policy_id: meta("policy_id"),
         env_id: meta("env_id"),
         method,

@@ -106,11 +106,11 @@ pub enum StoreError {
         /// What of its row could not be decoded.
         what: String,
     },
-    /// A `policy_id` that names no page of its own: empty, `.` or `..`.
+    /// A `policy_id` that names no page of its own: empty or blank, `.` or `..`.
     #[error(
-        "metadata.policy_id `{0}` cannot name a policy: empty, `.` and `..` are no path \
-         step of their own (`/ui/policies/..` is read as the jobs page); give another id, or \
-         leave policy_id out"
+        "metadata.policy_id `{0}` cannot name a policy: an empty or blank id, `.` and `..` \
+         are no path step of their own (`/ui/policies/..` is read as the jobs page); give \
+         another id, or leave policy_id out"
     )]
     UnaddressablePolicy(String),
     /// The queue already holds `--max-queued` jobs (checked in the insert's transaction).

@@ -30,7 +30,8 @@ fn cap(field: &str, bytes: usize, limit: usize) -> Result<()> {
 /// policy id can be a path step of its own (its page is `/ui/policies/{policy_id}`, and
 /// `GET /certificates?policy_id=` filters by it).
 pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()> {
-    if let Some(id @ ("" | "." | "..")) = policy_id {
+    // A blank id (spaces only) heads its page with nothing (dashboard probe).
+    if let Some(id) = policy_id.filter(|id| matches!(id.trim(), "" | "." | "..")) {
         return Err(StoreError::UnaddressablePolicy(id.to_string()));
     }
     for (field, label) in [

@@ -236,7 +236,7 @@ fn listings_page_by_cursor() {
 
 /// F7: a `policy_id` over 256 bytes or a metadata object over 64 KiB is a 422 naming the
 /// field, before anything is stored; so is a `policy_id` that can have no page of its own
-/// (empty, `.` or `..`: a browser reads `/ui/policies/..` as the jobs page).
+/// (empty, blank, `.` or `..`: a browser reads `/ui/policies/..` as the jobs page).
 #[test]
 fn oversized_metadata_is_422() {
     let dir = temp_dir("caps-http");
@@ -261,6 +261,11 @@ fn oversized_metadata_is_422() {
         (
             serde_json::json!({"policy_id": ""}),
             "metadata.policy_id ``",
+        ),
+        // Blank: its page had an empty heading (dashboard probe).
+        (
+            serde_json::json!({"policy_id": "  "}),
+            "metadata.policy_id `  `",
         ),
         // PostgreSQL keeps a NUL in no text: it was a 500 there.
         (

@@ -53,7 +53,7 @@ RC.showError = (el, e) => RC.setState(el, 'error', e && e.message ? e.message : 
 // ---------------------------------------------------------------- numbers
 // unit: a [0,1]-scale bound, 4 decimals. raw: 100 ≤ |x| < 1e15 rounded and grouped
 // ("145,959"), else 4 significant digits ("6.823e+24"). p: a probability, 5 decimals without
-// trailing zeros. ret: a return, 1 decimal from 10 in magnitude on, else 3 significant digits
+// trailing zeros, or 3 significant digits below 10⁻⁴ (a δ of 1e-10 is not shown as 0). ret: a return, 1 decimal from 10 in magnitude on, else 3 significant digits
 // (a bound of 0.005213 is not shown as the 0.1 above its range). int: grouped. pct: a share
 // as a percentage.
 const group = s => s.replace(/\B(?=(\d{3})+(?!\d))/g, ',');
@@ -62,14 +62,14 @@ const small = x => x !== 0 && Math.abs(x) < 10;
 RC.fmt = {
   unit: x => x.toFixed(4),
   raw: x => (grouped(x) ? group(String(Math.round(x))) : x.toPrecision(4)),
-  p: x => String(Number(x.toFixed(5))),
+  p: x => String(Number(x !== 0 && Math.abs(x) < 1e-4 ? x.toPrecision(3) : x.toFixed(5))),
   ret: x => (small(x) ? x.toPrecision(3) : x.toFixed(1)),
   int: x => group(String(Math.round(x))),
   pct: x => (100 * x).toFixed(1) + ' %',
 };
 /** One unit of the last digit format `kind` shows of `v`. */
 const lastDigit = {
-  unit: () => 1e-4, p: () => 1e-5,
+  unit: () => 1e-4, p: v => (v !== 0 && Math.abs(v) < 1e-4 ? 10 ** (Math.floor(Math.log10(Math.abs(v))) - 2) : 1e-5),
   ret: v => (small(v) ? 10 ** (Math.floor(Math.log10(Math.abs(v))) - 2) : 0.1),
   raw: v => (grouped(v) ? 1 : 10 ** (Math.floor(Math.log10(Math.abs(v) || 1)) - 3)),
 };
@@ -157,10 +157,10 @@ RC.json = v => JSON.stringify(v, (k, x) => (typeof x === 'bigint' ? JSON.rawJSON
 const sources = new WeakMap();
 RC.source = body => sources.get(body);
 
-/** An answer other than 2xx: `status` and the problem's `detail`. */
+/** An answer other than 2xx: `status` and the problem's `detail` (status 0: no answer). */
 class ApiFail extends Error {
   constructor(status, detail, body) {
-    super(`${status}: ${detail}`);
+    super(status ? `${status}: ${detail}` : detail);
     this.status = status;
     this.body = body;
   }

@@ -17,6 +17,9 @@
   const ASSUME_WORDS = {
     iid_episodes: 'episodes are i.i.d. draws of the policy in its environment (independent seeds)',
     iid_transitions: 'transitions are i.i.d. (sample_unit=transition: a stronger assumption than i.i.d. episodes)',
+    independent_repeats: 'episodes that repeat another step for step are independent draws that coincided, not copies (repeated_episodes=independent)',
+    given_order: 'the file’s episode order is the collection order, chosen without looking at outcomes (episode_order=given)',
+    chosen_order_key: 'the order key given in the settings was chosen without looking at outcomes (order_key)',
   };
 
   /** The headline sentence, with fields. */
@@ -215,36 +218,54 @@
         RC.table(['key', 'value'], rows.map(([k, v]) => h('tr', {}, h('td', { class: 'mono' }, k), h('td', { class: 'mono' }, v))), { id: 'config', class: 'kv-table' })));
   }
 
-  /** The gate form: a metric and target, or a named policy → the API's verdict. */
+  /**
+   * The gate form: a metric and target (with the confidence, the assumptions allowed and, for
+   * a comparison, the incumbents trusted), or a named policy → the API's verdict. A
+   * comparison gate passes only against an incumbent it names (docs/gates.md), so its field
+   * shows with the comparison metrics and is asked for before the API is.
+   */
   RC.gateForm = function gateForm(onGate) {
     const metric = h('select', { id: 'gate-metric' }, RC.GATE_METRICS.map(([m]) => h('option', { value: m }, m)));
     const cmp = h('select', { id: 'gate-cmp' }, h('option', { value: 'max' }, '≤ max'), h('option', { value: 'min' }, '≥ min'));
-    metric.addEventListener('change', () => { cmp.value = RC.GATE_METRICS.find(x => x[0] === metric.value)[1]; });
     const target = h('input', { id: 'gate-target', type: 'number', step: 'any', placeholder: 'target', required: true });
     const conf = h('input', { id: 'gate-confidence', type: 'number', step: 'any', min: 0, max: 1, placeholder: '0.95' });
+    const allow = h('input', { id: 'gate-allow', type: 'text', placeholder: 'e.g. iid_transitions' });
+    const incumbent = h('input', { id: 'gate-incumbent', type: 'text', placeholder: 'trusted incumbent certificate id' });
+    const incumbentLabel = h('label', { hidden: true }, 'incumbent ', incumbent);
+    const comparing = () => metric.value.startsWith('comparison.');
+    metric.addEventListener('change', () => {
+      cmp.value = RC.GATE_METRICS.find(x => x[0] === metric.value)[1];
+      incumbentLabel.hidden = !comparing();
+    });
     const policy = h('input', { id: 'gate-policy', type: 'text', placeholder: 'named policy (optional)' });
     const form = h('form', { class: 'gate-form', id: 'gate-form' },
       h('label', {}, 'metric ', metric), h('label', {}, cmp), h('label', {}, 'target ', target),
-      h('label', {}, 'min confidence ', conf), h('span', { class: 'or' }, 'or'), h('label', {}, 'gate policy ', policy),
+      h('label', {}, 'min confidence ', conf), h('label', {}, 'allow ', allow), incumbentLabel,
+      h('span', { class: 'or' }, 'or'), h('label', {}, 'gate policy ', policy),
       h('button', { type: 'submit' }, 'Test gate'));
+    // Nothing to ask the API: say so at the field (the request would only come back a 400).
+    const refuse = (input, why) => {
+      input.setCustomValidity(why);
+      input.reportValidity();
+    };
     form.addEventListener('submit', ev => {
       ev.preventDefault();
       const q = new URLSearchParams();
       if (policy.value.trim()) q.set('policy', policy.value.trim());
-      else if (target.value.trim() === '') {
-        // Nothing to ask the API: say so at the field (a `max=` would only come back a 400).
-        target.setCustomValidity('give a target, or a gate policy');
-        target.reportValidity();
-        return;
+      else if (target.value.trim() === '') return refuse(target, 'give a target, or a gate policy');
+      else if (comparing() && incumbent.value.trim() === '') {
+        return refuse(incumbent, 'name the incumbent certificate this gate trusts');
       } else {
         q.set('metric', metric.value);
         q.set(cmp.value, target.value);
         if (conf.value) q.set('min_confidence', conf.value);
+        if (allow.value.trim()) q.set('allow', allow.value.trim());
+        if (comparing()) q.set('incumbent', incumbent.value.trim());
       }
       onGate(q);
     });
     target.required = false;
-    target.addEventListener('input', () => target.setCustomValidity(''));
+    for (const input of [target, incumbent]) input.addEventListener('input', () => input.setCustomValidity(''));
     return form;
   };
 

@@ -74,6 +74,8 @@
   /**
    * A grouped bar chart in `el`: categories `labels` on x, `groups` = [{label, values,
    * color?, kind?}] side by side in each category (`kind` as a line chart's series'), y from 0.
+   * Where a category is narrower than its longest label (a phone's width), the labels are
+   * slanted and the axis made tall enough for them, so that they do not run into each other.
    */
   RC.barChart = function barChart(el, { labels, groups, yLabel, height = 280 }) {
     RC.clear(el);
@@ -85,13 +87,19 @@
     const n = groups.length;
     const bars = window.uPlot.paths.bars;
     const xs = labels.map((_, i) => i);
+    const longest = Math.max(...labels.map(l => String(l).length));
+    // ≈ 7 px a character of the 12 px axis font; 80 px of the width is the y axis.
+    const crowded = u => (u.width - 80) / labels.length < longest * 7 + 8;
     const opts = {
       width: width(el), height,
       scales: { x: { time: false, range: [-0.5, labels.length - 0.5] }, y: { range: (u, lo, hi) => [0, hi > 0 ? hi * 1.1 : 1] } },
       legend: { live: true },
       cursor: { points: { show: false } },
       axes: [
-        axis('', { splits: () => xs, values: (u, vals) => vals.map(v => labels[v] ?? ''), grid: { show: false } }),
+        axis('', {
+          splits: () => xs, values: (u, vals) => vals.map(v => labels[v] ?? ''), grid: { show: false },
+          rotate: u => (crowded(u) ? -40 : 0), size: u => (crowded(u) ? 24 + Math.ceil(longest * 4.6) : 50),
+        }),
         axis(yLabel, { size: 60 }),
       ],
       series: [

@@ -35,7 +35,9 @@
     const act = async (verb, label) => {
       try {
         const j = await RC.api(`/jobs/${encodeURIComponent(job.id)}/${verb}`, { method: 'POST' });
-        report('ok', `${label}: job ${RC.shortId(job.id)} → ${j.status}` + (j.id !== job.id ? ` (new job ${RC.shortId(j.id)})` : ''));
+        // A running job asked to stop is still running until its next step checks.
+        const now = j.status === 'running' && j.cancel_requested ? 'cancel requested; it stops at its next step' : j.status;
+        report('ok', `${label}: job ${RC.shortId(job.id)} → ${now}` + (j.id !== job.id ? ` (new job ${RC.shortId(j.id)})` : ''));
       } catch (e) {
         report('error', `${label} ${RC.shortId(job.id)} refused: ${e.message}`);
       }

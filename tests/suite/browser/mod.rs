@@ -160,7 +160,21 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
                 500000.0,
             ],
         ),
-        ("p", vec![0.965, 0.97875, 0.99375, 1.0, 0.123456789]),
+        // A δ below 10⁻⁴ keeps 3 significant digits (dashboard probe: 1e-10 was shown as 0).
+        (
+            "p",
+            vec![
+                0.965,
+                0.97875,
+                0.99375,
+                1.0,
+                0.123456789,
+                1e-10,
+                2.5e-7,
+                1.23456e-5,
+                0.0,
+            ],
+        ),
         (
             "ret",
             vec![
@@ -202,6 +216,9 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
         ("raw+", 6.822263075242841e24, "6.823e+24"),
         ("p-", 0.97875, "0.97875"),
         ("p-", 0.123456789, "0.12345"),
+        ("p", 1e-10, "1e-10"),
+        ("p+", 1.23456e-5, "0.0000124"),
+        ("p-", 2.5e-7, "2.5e-7"),
         // The re-probe's cases: a digit kept across a decade, no negative zero.
         ("raw-", 0.99995, "0.9999"),
         ("raw+", -99.9951, "-99.99"),
@@ -659,6 +676,59 @@ fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) 
     b.assert_clean_console("certificates, paged with a tick");
 }
 
+/// The gate tester on a comparison (dashboard probe: it never named an incumbent, so the API
+/// always answered 400): choosing a comparison metric shows the incumbent field, the form
+/// asks for it before the API is asked, and with it (and the assumption allowed) the
+/// verdict is the gate route's.
+fn comparison_gate(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str, cert: &Value) {
+    let metric = "comparison.return_difference_lower_bound";
+    let shown = b.js(
+        "const m = document.querySelector('#gate-metric'); m.value = arguments[0]; \
+         m.dispatchEvent(new Event('change')); \
+         return [document.querySelector('#gate-cmp').value, document.querySelector('#gate-incumbent').closest('label').hidden]",
+        json!([metric]),
+    );
+    assert_eq!(
+        shown,
+        json!(["min", false]),
+        "the incumbent field is not shown"
+    );
+    let lower = cert["comparison"]["return_difference_lower_bound"]["value"]
+        .as_f64()
+        .unwrap();
+    let target = format!("{}", (lower - 1.0).floor());
+    b.type_into("#gate-target", &target);
+    b.click("#gate-form button[type=submit]");
+    let asked = b.js(
+        "return [document.querySelector('#gate-incumbent').validationMessage, \
+           document.querySelector('#gate-result [data-verdict]') === null]",
+        json!([]),
+    );
+    assert_eq!(
+        asked,
+        json!(["name the incumbent certificate this gate trusts", true]),
+        "{asked}"
+    );
+    b.type_into("#gate-incumbent", incumbent);
+    // `preset=paper` states at the transition unit: the gate must allow it to pass.
+    b.type_into("#gate-allow", "iid_transitions");
+    b.click("#gate-form button[type=submit]");
+    let verdict = b.wait_for(
+        "a comparison verdict",
+        "const v = document.querySelector('#gate-result [data-verdict]'); return v && v.dataset.verdict",
+    );
+    let api = get_json(
+        url,
+        &format!(
+            "/certificates/{candidate}/gate?metric={metric}&min={target}&incumbent={incumbent}&allow=iid_transitions"
+        ),
+        200,
+    );
+    assert_eq!(verdict, api["verdict"]);
+    assert_eq!(verdict, "pass", "{api}");
+    b.assert_clean_console("comparison gate");
+}
+
 /// A candidate's certificate page shows its comparison statements as the API gives them
 /// (bounds rounded away from what they state), its incumbent as a link, and a compare link
 /// with both; compare shows the comparison rows, ranking them only among certificates of
@@ -693,6 +763,7 @@ fn comparison_pages(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str
     );
     b.assert_clean_console("comparison certificate");
     b.screenshot("certificate-comparison", 1280);
+    comparison_gate(b, url, candidate, incumbent, &cert);
 
     assert_eq!(
         b.open(&format!("{url}/ui/compare?ids={incumbent},{candidate}")),

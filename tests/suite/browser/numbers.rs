@@ -66,6 +66,7 @@ pub(super) fn page_format(kind: &str, x: f64) -> String {
         // One unit of the last digit of `x` (not of its rounded value, a decade up).
         let step = match base {
             "unit" => 1e-4,
+            "p" if x != 0.0 && x.abs() < 1e-4 => 10f64.powi(x.abs().log10().floor() as i32 - 2),
             "p" => 1e-5,
             "ret" if x != 0.0 && x.abs() < 10.0 => 10f64.powi(x.abs().log10().floor() as i32 - 2),
             "ret" => 0.1,
@@ -99,6 +100,16 @@ pub(super) fn page_format(kind: &str, x: f64) -> String {
         "raw" if x.abs() >= 1e15 => to_precision4_exp(x),
         "raw" if x.abs() >= 100.0 => group(js_round(x)),
         "raw" => to_precision4(x),
+        // `String(Number(x.toPrecision(3)))`: JavaScript writes below 10⁻⁶ in exponent form
+        // ("1e-10", "2.5e-7"), above it in decimals, both in the shortest digits.
+        "p" if x != 0.0 && x.abs() < 1e-4 => {
+            let v: f64 = format!("{x:.2e}").parse().unwrap();
+            if v.abs() < 1e-6 {
+                format!("{v:e}")
+            } else {
+                format!("{v}")
+            }
+        }
         "p" => {
             let s = format!("{x:.5}");
             s.trim_end_matches('0').trim_end_matches('.').to_string()

@@ -76,6 +76,12 @@ fn load(name: &str, jobs: usize, pollers: usize) -> LoadReport {
     job_ids.sort_unstable();
     job_ids.dedup();
     assert_eq!(job_ids.len(), jobs.min(500), "one certificate per job");
+    // The listing's time is the document's (dashboard probe: 1–7 ms apart for half of them).
+    for c in certs["items"].as_array().unwrap().iter().take(20) {
+        let id = c["id"].as_str().unwrap();
+        let doc = get_json(&srv.url, &format!("/certificates/{id}"), 200);
+        assert_eq!(c["created_at"], doc["created_at"], "{id}");
+    }
     let mut sorted = latencies.clone();
     sorted.sort_by(f64::total_cmp);
     let pct = |q: f64| {
@@ -95,7 +101,7 @@ fn load(name: &str, jobs: usize, pollers: usize) -> LoadReport {
 }
 
 /// A short load run in every test pass: 16 tiny jobs with 2 gate pollers, none lost, none
-/// run twice, none passing before it exists.
+/// run twice, none passing before it exists, each listed at its document's `created_at`.
 #[test]
 fn load_small_jobs_none_lost() {
     let r = load("load-ci", 16, 2);

@@ -111,9 +111,20 @@ fn bad_uploads_are_refused_and_store_nothing() {
         a.json()
     );
 
+    let rejected = || {
+        let m = http(&srv.url, "GET", "/metrics", &[], b"");
+        let m = String::from_utf8_lossy(&m.body).to_string();
+        m.lines()
+            .find_map(|l| l.strip_prefix("riskcert_uploads_rejected_total "))
+            .map(|n| n.trim().parse::<u64>().unwrap())
+            .unwrap()
+    };
+    let before = rejected();
     let a = post("text/plain", "loss.clip=10", &small);
     assert_eq!(a.status, 415);
     check("POST", "/jobs", &a);
+    // Counted as refused (PostgreSQL probe: the 415s were not).
+    assert_eq!(rejected(), before + 1);
     // A body declared gzip that is not: 400, not read as plain bytes; a real gzip body with
     // the same header is read (the 422 is about its missing clip, after decoding).
     let declared = |body: &[u8]| {
