@@ -75,7 +75,9 @@
    * A grouped bar chart in `el`: categories `labels` on x, `groups` = [{label, values,
    * color?, kind?}] side by side in each category (`kind` as a line chart's series'), y from 0.
    * Where a category is narrower than its longest label (a phone's width), the labels are
-   * slanted and the axis made tall enough for them, so that they do not run into each other.
+   * slanted and the axis made tall enough for them, so that they do not run into each other:
+   * each ends at its tick and runs down to the left (uPlot's positive `rotate`), so that the
+   * last one stays inside the chart and the first one runs under the y axis.
    */
   RC.barChart = function barChart(el, { labels, groups, yLabel, height = 280 }) {
     RC.clear(el);
@@ -98,7 +100,7 @@
       axes: [
         axis('', {
           splits: () => xs, values: (u, vals) => vals.map(v => labels[v] ?? ''), grid: { show: false },
-          rotate: u => (crowded(u) ? -40 : 0), size: u => (crowded(u) ? 24 + Math.ceil(longest * 4.6) : 50),
+          rotate: u => (crowded(u) ? 40 : 0), size: u => (crowded(u) ? 24 + Math.ceil(longest * 4.6) : 50),
         }),
         axis(yLabel, { size: 60 }),
       ],
