@@ -316,14 +316,19 @@ fn certificate_page(b: &Browser<'_>, url: &str, cert_id: &str) -> Value {
     cert
 }
 
+/// Submits the gate tester's form and waits for the verdict it shows.
+fn submitted_gate_verdict(b: &Browser<'_>) -> Value {
+    b.click("#gate-form button[type=submit]");
+    b.wait_for(
+        "a gate verdict",
+        "const v = document.querySelector('#gate-result [data-verdict]'); return v && v.dataset.verdict",
+    )
+}
+
 /// The gate tester shows the verdict the gate route gives for the same question.
 fn gate_tester(b: &Browser<'_>, url: &str, cert_id: &str) {
     b.type_into("#gate-target", "0.5");
-    b.click("#gate-form button[type=submit]");
-    let shown = b.wait_for(
-        "a verdict",
-        "const v = document.querySelector('#gate-result [data-verdict]'); return v && v.dataset.verdict",
-    );
+    let shown = submitted_gate_verdict(b);
     let api = get_json(
         url,
         &format!("/certificates/{cert_id}/gate?metric=value_risk.bound&max=0.5"),
@@ -712,11 +717,7 @@ fn comparison_gate(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str,
     b.type_into("#gate-incumbent", incumbent);
     // `preset=paper` states at the transition unit: the gate must allow it to pass.
     b.type_into("#gate-allow", "iid_transitions");
-    b.click("#gate-form button[type=submit]");
-    let verdict = b.wait_for(
-        "a comparison verdict",
-        "const v = document.querySelector('#gate-result [data-verdict]'); return v && v.dataset.verdict",
-    );
+    let verdict = submitted_gate_verdict(b);
     let api = get_json(
         url,
         &format!(
