@@ -191,7 +191,7 @@
       RC.dl([
         ['episodes', field('input.episodes', i.episodes, 'int')], ['steps', field('input.steps', i.steps, 'int')],
         ['observation / action dims', `${i.obs_dim ?? '—'} / ${i.act_dim ?? '—'}`],
-        ['format', `${i.format || '—'}${i.compression ? ' (' + i.compression + ')' : ''}, ${RC.num(i.bytes, 'int')} bytes`],
+        ['format', `${i.format || '—'}${i.compression === 'none' ? ', uncompressed' : i.compression ? ' (' + i.compression + ')' : ''}, ${RC.num(i.bytes, 'int')} bytes`],
         ['sha256 (upload)', h('code', { class: 'digest' }, i.sha256 || '—')],
         ['sha256 (content)', h('code', { class: 'digest' }, i.content_sha256 || '—')],
         i.test ? ['test rollouts', [field('input.test.episodes', i.test.episodes, 'int'), ' episodes, ', RC.num(i.test.steps, 'int'), ' steps, ', h('code', { class: 'digest' }, i.test.sha256 || '')]] : ['test rollouts', 'none'],
