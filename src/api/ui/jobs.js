@@ -47,6 +47,9 @@
       out.push(h('button', { type: 'button', class: 'small', data: { action: 'cancel' }, disabled: job.cancel_requested, onclick: () => act('cancel', 'Cancel') }, job.cancel_requested ? 'cancelling' : 'Cancel'));
     } else if (!job.upload_deleted_at) {
       out.push(h('button', { type: 'button', class: 'small ghost', data: { action: 'retry' }, onclick: () => act('retry', 'Retry') }, 'Retry'));
+    } else {
+      // No retry without the upload (the API's 409): say why the button is missing.
+      out.push(h('span', { class: 'muted small', title: `upload deleted ${job.upload_deleted_at}` }, 'upload deleted: no retry'));
     }
     return out;
   }

@@ -1,5 +1,5 @@
 //! The jobs page: statuses, a running job's progress per chain, the keyboard focus through
-//! its redraws, cancel, a failed refresh reported until one works, and paging by cursor.
+//! its redraws, cancel, why a finished job has no retry, a failed refresh reported until one works, and paging by cursor.
 
 use std::time::Duration;
 
@@ -7,12 +7,13 @@ use serde_json::json;
 
 use super::certify_example;
 use super::webdriver::{Browser, Driver, missing_browser};
-use crate::support::server::{SLOW, Server, get_json, temp_dir, wait_job};
+use crate::support::server::{SLOW, Server, get_json, http, temp_dir, wait_job};
 
 /// The jobs page lists every job with its status, shows a running job's progress with the
 /// stage of every chain the API reports, keeps the keyboard focus on a job's button through
-/// its 2 s redraws, and its cancel button cancels a running job; a failed refresh is
-/// reported until a refresh works again.
+/// its 2 s redraws, and its cancel button cancels a running job, which then offers a retry
+/// until its upload is deleted, and says so after; a failed refresh is reported until a
+/// refresh works again.
 pub(super) fn jobs_page(b: &Browser<'_>, url: &str) {
     let slow = certify_example(url, SLOW, false, &[]);
     let running = wait_job(url, &slow, Duration::from_secs(60), |j| {
@@ -99,6 +100,31 @@ pub(super) fn jobs_page(b: &Browser<'_>, url: &str) {
         ),
     );
     assert_eq!(shown, json!(want));
+    // A finished job offers a retry while its upload is kept, and says why not once deleted.
+    let retry = |b: &Browser<'_>| {
+        b.js(
+            &format!(
+                "const r = document.querySelector('tr[data-job-id=\"{slow}\"]'); \
+                 return [!!r.querySelector('button[data-action=retry]'), r.innerText.includes('upload deleted: no retry')]"
+            ),
+            json!([]),
+        )
+    };
+    assert_eq!(retry(b), json!([true, false]));
+    let deleted = http(url, "DELETE", &format!("/jobs/{slow}"), &[], b"");
+    assert_eq!(
+        deleted.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&deleted.body)
+    );
+    b.wait_for(
+        "the row to say its upload is deleted",
+        &format!(
+            "const r = document.querySelector('tr[data-job-id=\"{slow}\"]'); \
+             return r && !r.querySelector('button[data-action=retry]') && r.innerText.includes('upload deleted: no retry')"
+        ),
+    );
     // The API out of reach (fetch rejects, as when the server is down), then back.
     b.js(
         "window.realFetch = window.fetch; \
