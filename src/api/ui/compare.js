@@ -70,7 +70,8 @@
    * return) states nothing, and a higher mean return certifies no better policy. `kind`
    * says when values of a row are comparable at all: 'value' rows bound each critic's error on its own
    * rollouts, comparable only at one clip and one sample unit (and no sign of which policy
-   * is better); 'comparison' rows only among certificates with one incumbent.
+   * is better); 'comparison' rows only among certificates with one incumbent; a bound's
+   * row only among certificates that state it with one confidence.
    */
   const ROWS = [
     ['headline bound', 'value_risk.bound', 'unit+', 'low', 'value'], ['headline bound (raw)', 'value_risk.bound_raw', 'raw+', 'low', 'value'],
@@ -88,11 +89,22 @@
     ['method', 'config.method', 'text', null], ['sample unit', 'config.sample_unit', 'text', null], ['seed', 'config.seed', 'int', null],
   ];
   const same = (certs, path) => new Set(certs.map(c => RC.json(get(c, path) ?? null))).size === 1;
-  /** Why the values of a row of `kind` are not ranked among `certs`, or null when they are. */
-  function unranked(certs, kind) {
+  /** The path of the confidence the statement of row `path` holds with, or null. */
+  const confidenceOf = path => (path.endsWith('.value') ? path.replace(/\.value$/, '.confidence')
+    : path.startsWith('value_risk.') ? 'value_risk.confidence' : null);
+  /**
+   * Why the values of row `path` of `kind` are not ranked among `certs`, or null when they
+   * are. Bounds held with other confidences are not ranked either: at a lower confidence
+   * (a larger δ) the same data give a tighter bound, which would be marked best for it.
+   */
+  function unranked(certs, kind, path) {
     if (kind === 'value' && !same(certs, 'config.loss.clip')) return 'the clips differ';
     if (kind === 'value' && !same(certs, 'config.sample_unit')) return 'the sample units differ';
     if (kind === 'comparison' && !same(certs.filter(c => c.comparison), 'incumbent_id')) return 'the incumbents differ';
+    const conf = confidenceOf(path);
+    if (conf && conf !== path && !same(certs.filter(c => get(c, conf) !== undefined), conf)) {
+      return 'the confidences differ (at a lower one the same data give a tighter bound)';
+    }
     return null;
   }
 
@@ -128,7 +140,7 @@
       .map(([label, path, kind, better, rowKind]) => {
         const vals = certs.map(c => get(c, path));
         const nums = vals.filter(v => typeof v === 'number');
-        const why = better ? unranked(certs, rowKind) : null;
+        const why = better ? unranked(certs, rowKind, path) : null;
         if (why && new Set(nums).size > 1) notes.add(`${label}: not ranked, ${why}`);
         const best = better && !why && new Set(nums).size > 1 ? (better === 'low' ? Math.min(...nums) : Math.max(...nums)) : null;
         return h('tr', { data: { row: path } }, h('th', { scope: 'row' }, label),

@@ -325,6 +325,45 @@ fn submitted_gate_verdict(b: &Browser<'_>) -> Value {
     )
 }
 
+/// The compare page ranks no bound across certificates that state it with other
+/// confidences: the same fit as `cert` at δ = 0.2 has tighter bounds than at δ = 0.025, and
+/// would be marked best for its lower confidence alone; the confidence row is still ranked.
+fn bounds_at_other_confidences(b: &Browser<'_>, url: &str, cert: &str) {
+    let loose = wait_certificate(
+        url,
+        &certify_example(url, &format!("{QUICK}&seed=1&delta=0.2"), false, &[]),
+    );
+    assert_eq!(
+        b.open(&format!("{url}/ui/compare?ids={cert},{loose}")),
+        "ready"
+    );
+    let marked = |path: &str| {
+        b.js(
+            "return [...document.querySelectorAll(`#compare tr[data-row=\"${arguments[0]}\"] td`)].map(td => td.className === 'best')",
+            json!([path]),
+        )
+    };
+    for path in [
+        "value_risk.bound",
+        "value_risk.bound_raw",
+        "policy.return_lower_bound.value",
+    ] {
+        assert_eq!(marked(path), json!([false, false]), "{path}");
+    }
+    assert_eq!(marked("value_risk.confidence"), json!([true, false]));
+    let notes = b.js(
+        "return document.getElementById('compare-notes').innerText",
+        json!([]),
+    );
+    assert!(
+        notes
+            .as_str()
+            .is_some_and(|n| n.contains("headline bound: not ranked, the confidences differ")),
+        "{notes}"
+    );
+    b.assert_clean_console("compare across confidences");
+}
+
 /// The gate tester shows the verdict the gate route gives for the same question.
 fn gate_tester(b: &Browser<'_>, url: &str, cert_id: &str) {
     b.type_into("#gate-target", "0.5");
@@ -633,6 +672,7 @@ fn compare_and_certificates_pages(b: &Browser<'_>, url: &str, certs: &[String]) 
         "{shown}"
     );
     b.assert_clean_console("compare with a repeated id");
+    bounds_at_other_confidences(b, url, &certs[0]);
 
     let listing = get_json(url, "/certificates?limit=200", 200);
     let items = listing["items"].as_array().unwrap();
