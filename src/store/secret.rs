@@ -25,7 +25,7 @@ use crate::certify::order::OrderSecret;
 pub const ORDER_KEY_FILE: &str = "order.key";
 
 /// The data directory's order secret, made if there is none; at a process's start
-/// (`at_open`) a key others may read is warned about.
+/// (`at_open`) a key others may read is warned about, and at a use a key made is.
 pub(super) fn load_or_create(data_dir: &Path, at_open: bool) -> Result<OrderSecret> {
     let path = data_dir.join(ORDER_KEY_FILE);
     let io = |action: &'static str, source: std::io::Error| StoreError::Io {
@@ -47,7 +47,12 @@ pub(super) fn load_or_create(data_dir: &Path, at_open: bool) -> Result<OrderSecr
             .map(|()| std::fs::hard_link(&fresh, &path));
         let _ = std::fs::remove_file(&fresh);
         match linked? {
-            Ok(()) => sync_dir(data_dir),
+            Ok(()) => {
+                sync_dir(data_dir);
+                if !at_open {
+                    warn_made_while_running(&path);
+                }
+            }
             // Another opener linked its key first: that one is read below.
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
             Err(e) => return Err(io("cannot create the order key", e)),
@@ -85,6 +90,16 @@ pub(super) fn load_or_create(data_dir: &Path, at_open: bool) -> Result<OrderSecr
         ));
     }
     Ok(OrderSecret(key))
+}
+
+/// A key made at a use, not at the start: the file was deleted while the process ran (the
+/// start makes one), so an upload submitted again gets another order than its certificate
+/// records (re-probe: made without a word); said in the log, with what to do.
+fn warn_made_while_running(path: &Path) {
+    tracing::warn!(
+        path = %path.display(),
+        "made a new order key: the key was missing while this process ran (deleted?), so an upload submitted again gets another episode order than its certificate records. If it was deleted by mistake, stop every process, restore order.key from a backup (cp -p) and start again"
+    );
 }
 
 /// A key others may read (restored with `cp` without `-p`, say) lets them compute orders:

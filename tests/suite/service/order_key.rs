@@ -143,7 +143,8 @@ fn the_service_draws_the_order_under_a_key_of_its_own() {
 
 /// A key made beside a store that already holds jobs (a migration that left `order.key`
 /// behind: PostgreSQL probe, where an upload submitted again then got another order and
-/// another bound) is said in the log, with what to do; a first start says nothing.
+/// another bound) is said in the log, with what to do; a first start says nothing; a key
+/// deleted while the service runs is said when the next use makes another (re-probe).
 #[test]
 fn a_new_key_beside_stored_jobs_is_warned_about() {
     let dir = temp_dir("order-key-new");
@@ -168,6 +169,19 @@ fn a_new_key_beside_stored_jobs_is_warned_about() {
     let said = std::fs::read_to_string(&log).unwrap();
     assert!(
         warned() && said.contains("cp -p") && said.contains("jobs=1"),
+        "{said}"
+    );
+    // Deleted while the service runs: the upload that makes the next key is warned about.
+    let srv = start();
+    assert!(!warned(), "a start beside its own key warned");
+    std::fs::remove_file(dir.join("order.key")).unwrap();
+    let (status, job) = post(&srv.url, TINY, &tiny_rollouts(4));
+    assert_eq!(status, 202, "{job}");
+    certificate(&srv.url, job["id"].as_str().unwrap());
+    drop(srv);
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        warned() && said.contains("missing while this process ran") && said.contains("cp -p"),
         "{said}"
     );
 }
