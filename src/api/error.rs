@@ -194,7 +194,8 @@ impl From<StoreError> for ApiError {
             }
             StoreError::TooLarge { .. }
             | StoreError::UnaddressablePolicy(_)
-            | StoreError::NulInLabel(_) => ApiError::Unprocessable(e.to_string()),
+            | StoreError::NulInLabel(_)
+            | StoreError::UnreadableLabel { .. } => ApiError::Unprocessable(e.to_string()),
             StoreError::QueueFull { .. } => ApiError::Unavailable {
                 detail: e.to_string(),
                 retry_after: RETRY_AFTER_QUEUE_FULL,

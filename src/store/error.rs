@@ -96,6 +96,17 @@ pub enum StoreError {
         "{0} holds a NUL character (U+0000), which no store keeps (PostgreSQL refuses it in any text); remove it"
     )]
     NulInLabel(&'static str),
+    /// A label a page cannot show as itself (a control character, nothing visible, a space
+    /// at an end: `store/limits.rs`).
+    #[error("{field} \"{label}\" {why}; give an id that reads as itself, or leave {field} out")]
+    UnreadableLabel {
+        /// `metadata.policy_id` or `metadata.env_id`.
+        field: &'static str,
+        /// The label, escaped (`\u{200b}`).
+        label: String,
+        /// What a page would show.
+        why: &'static str,
+    },
     /// A job whose stored row is damaged cannot be retried.
     #[error(
         "job {id}'s stored row is corrupt ({what}); it cannot be retried: submit its rollouts again"

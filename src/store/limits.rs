@@ -30,6 +30,14 @@ fn cap(field: &str, bytes: usize, limit: usize) -> Result<()> {
 /// policy id can be a path step of its own (its page is `/ui/policies/{policy_id}`, and
 /// `GET /certificates?policy_id=` filters by it).
 pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()> {
+    for (field, label) in [
+        ("metadata.policy_id", policy_id),
+        ("metadata.env_id", env_id),
+    ] {
+        if label.is_some_and(|l| l.contains('\0')) {
+            return Err(StoreError::NulInLabel(field));
+        }
+    }
     // A blank id (spaces only) heads its page with nothing (dashboard probe).
     if let Some(id) = policy_id.filter(|id| matches!(id.trim(), "" | "." | "..")) {
         return Err(StoreError::UnaddressablePolicy(id.to_string()));
@@ -38,8 +46,12 @@ pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()>
         ("metadata.policy_id", policy_id),
         ("metadata.env_id", env_id),
     ] {
-        if label.is_some_and(|l| l.contains('\0')) {
-            return Err(StoreError::NulInLabel(field));
+        if let Some(why) = label.and_then(unreadable) {
+            return Err(StoreError::UnreadableLabel {
+                field,
+                label: label.unwrap_or_default().escape_debug().to_string(),
+                why,
+            });
         }
     }
     cap(
@@ -51,6 +63,59 @@ pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()>
         "metadata.env_id",
         env_id.map_or(0, str::len),
         MAX_LABEL_BYTES,
+    )
+}
+
+/// Why `label` cannot be told apart from another on a page, or `None`: a control character
+/// (a line break, U+0001, U+007F) shows as a box or a space; an id of spaces and
+/// characters that show as nothing (U+200B, U+FEFF, a soft hyphen: the Unicode
+/// Default_Ignorable_Code_Point set, [`shows_as_nothing`]) heads its page with nothing; a
+/// space before or after it shows as the id without it, which is another policy (re-probe:
+/// each was stored, and its rows could not be told apart).
+fn unreadable(label: &str) -> Option<&'static str> {
+    if label.chars().any(char::is_control) {
+        return Some(
+            "holds a control character (a line break, a tab, U+0001 …), which no page shows as itself",
+        );
+    }
+    if label
+        .chars()
+        .all(|c| c.is_whitespace() || shows_as_nothing(c))
+    {
+        return Some(
+            "shows as nothing: it is spaces and characters without a glyph (U+200B, U+FEFF, U+00AD …)",
+        );
+    }
+    if label.starts_with(char::is_whitespace) || label.ends_with(char::is_whitespace) {
+        return Some(
+            "begins or ends with a space, which no page shows: it would read as the id without it, another id",
+        );
+    }
+    None
+}
+
+/// Whether `c` is a Default_Ignorable_Code_Point (Unicode 15, DerivedCoreProperties.txt):
+/// drawn as nothing by a renderer that does not support it specially.
+fn shows_as_nothing(c: char) -> bool {
+    matches!(
+        c,
+        '\u{00AD}'
+            | '\u{034F}'
+            | '\u{061C}'
+            | '\u{115F}'..='\u{1160}'
+            | '\u{17B4}'..='\u{17B5}'
+            | '\u{180B}'..='\u{180F}'
+            | '\u{200B}'..='\u{200F}'
+            | '\u{202A}'..='\u{202E}'
+            | '\u{2060}'..='\u{206F}'
+            | '\u{3164}'
+            | '\u{FE00}'..='\u{FE0F}'
+            | '\u{FEFF}'
+            | '\u{FFA0}'
+            | '\u{FFF0}'..='\u{FFF8}'
+            | '\u{1BCA0}'..='\u{1BCA3}'
+            | '\u{1D173}'..='\u{1D17A}'
+            | '\u{E0000}'..='\u{E0FFF}'
     )
 }
 
@@ -85,6 +150,38 @@ pub fn check_submission(metadata: &Map<String, Value>, request: &JobRequest) -> 
 mod tests {
     use super::*;
     use serde_json::json;
+
+    /// Ids that read as themselves pass, whatever their script or bidirectional controls
+    /// inside (the page isolates them); one no page can show as itself does not.
+    #[test]
+    fn labels_must_read_as_themselves() {
+        for ok in [
+            "redq-ant-100k-seed01",
+            "SAC v2 / seed 3",
+            "政策-7",
+            "🙂",
+            "\u{202E}abc",
+            "a\u{200B}b",
+        ] {
+            assert_eq!(unreadable(ok), None, "{ok:?}");
+        }
+        for (bad, why) in [
+            ("\u{200B}", "shows as nothing"),
+            ("\u{2060}\u{180E}\u{034F}", "shows as nothing"),
+            ("\u{E0041}\u{FE0F}", "shows as nothing"),
+            ("\u{3000}\u{FEFF}", "shows as nothing"),
+            ("a\tb", "control character"),
+            ("x\u{85}", "control character"),
+            (" lead", "begins or ends"),
+            ("trail\u{A0}", "begins or ends"),
+        ] {
+            assert!(
+                unreadable(bad).is_some_and(|w| w.contains(why)),
+                "{bad:?}: {:?}",
+                unreadable(bad)
+            );
+        }
+    }
 
     /// Each cap names its field and both sizes; at the cap is allowed, one byte over is not.
     #[test]

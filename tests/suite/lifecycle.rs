@@ -236,7 +236,8 @@ fn listings_page_by_cursor() {
 
 /// F7: a `policy_id` over 256 bytes or a metadata object over 64 KiB is a 422 naming the
 /// field, before anything is stored; so is a `policy_id` that can have no page of its own
-/// (empty, blank, `.` or `..`: a browser reads `/ui/policies/..` as the jobs page).
+/// (empty, blank, `.` or `..`: a browser reads `/ui/policies/..` as the jobs page), or a
+/// label no page shows as itself (a control character, nothing visible, a space at an end).
 #[test]
 fn oversized_metadata_is_422() {
     let dir = temp_dir("caps-http");
@@ -275,6 +276,31 @@ fn oversized_metadata_is_422() {
         (
             serde_json::json!({"env_id": "Ant\u{0}"}),
             "metadata.env_id holds a NUL",
+        ),
+        // Ids no page shows as themselves (re-probe: stored, and their rows looked alike).
+        (
+            serde_json::json!({"policy_id": "\u{200B}"}),
+            "metadata.policy_id \"\\u{200b}\" shows as nothing",
+        ),
+        (
+            serde_json::json!({"policy_id": "\u{FEFF} \u{AD}\u{3164}"}),
+            "shows as nothing",
+        ),
+        (
+            serde_json::json!({"policy_id": "a\nb"}),
+            "metadata.policy_id \"a\\nb\" holds a control character",
+        ),
+        (
+            serde_json::json!({"policy_id": "sac\u{7f}"}),
+            "holds a control character",
+        ),
+        (
+            serde_json::json!({"policy_id": "  padded  "}),
+            "begins or ends with a space",
+        ),
+        (
+            serde_json::json!({"env_id": " "}),
+            "metadata.env_id \" \" shows as nothing",
         ),
     ] {
         let mut body = serde_json::to_vec(&serde_json::json!({ "metadata": meta })).unwrap();
