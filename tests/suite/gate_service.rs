@@ -217,6 +217,11 @@ fn gates_check_statements_and_requirements() {
             "metric=value_risk.bound&max=1&min_confidence=1.5",
             "min_confidence",
         ),
+        // No statement holds surely: a certificate at δ = 1e-300 states confidence 1.0.
+        (
+            "metric=value_risk.bound&max=1&min_confidence=1",
+            "no statement holds with probability 1",
+        ),
         (
             "metric=value_risk.bound&max=1&require=loss.clip",
             "KEY:VALUE",

@@ -113,21 +113,24 @@ impl Requirements {
         all.into_iter().collect()
     }
 
-    /// Set `min_confidence` from text: a number in \[0, 1\].
+    /// Set `min_confidence` from text: a number in \[0, 1).
     pub fn set_min_confidence(&mut self, text: &str) -> Result<(), String> {
         match text.trim().parse::<f64>() {
             Ok(c) => self.set_min_confidence_value(c),
             Err(_) => Err(format!(
-                "`min_confidence` must be a number in [0, 1], got {text:?}"
+                "`min_confidence` must be a number in [0, 1), got {text:?}"
             )),
         }
     }
 
-    /// Set `min_confidence`: a number in \[0, 1\].
+    /// Set `min_confidence`: a number in \[0, 1). No statement holds with probability 1:
+    /// at δ = 1e-300 a confidence 1 − δ is 1 in double precision, and a gate asking for 1
+    /// passed it (re-probe), so 1 is refused.
     pub fn set_min_confidence_value(&mut self, c: f64) -> Result<(), String> {
-        if !(0.0..=1.0).contains(&c) {
+        if !(0.0..1.0).contains(&c) {
             return Err(format!(
-                "`min_confidence` must be a number in [0, 1], got {c}"
+                "`min_confidence` must be a number in [0, 1), got {}: no statement holds with probability 1",
+                crate::certify::show::shortest(c)
             ));
         }
         self.min_confidence = c;
@@ -149,9 +152,9 @@ impl Requirements {
         if !ASSUMPTIONS.contains(&name) {
             let known: Vec<String> = ASSUMPTIONS.iter().map(|a| a.to_string()).collect();
             let hint = crate::certify::config::closest(name, &known)
-                .map_or_else(String::new, |k| format!("did you mean `{k}`? "));
+                .map_or_else(String::new, |k| format!("; did you mean `{k}`?"));
             return Err(format!(
-                "`allow`: {name:?} is not an assumption a certificate can rest on; {hint}(known: {})",
+                "`allow`: {name:?} is not an assumption a certificate can rest on{hint} (known: {})",
                 ASSUMPTIONS.join(", ")
             ));
         }
@@ -539,6 +542,36 @@ mod tests {
         let mut r = Requirements::default();
         r.add_incumbents(&id.to_uppercase()).unwrap();
         assert!(r.incumbents.contains(id));
+    }
+
+    /// A name that is no assumption is refused with the closest one where there is one, and
+    /// the message reads as a sentence without it (re-probe: "rest on; (known: …").
+    #[test]
+    fn unknown_assumptions_are_refused_with_a_hint() {
+        let mut r = Requirements::default();
+        let near = r.allow_one("iid_transition").unwrap_err();
+        assert!(
+            near.contains("rest on; did you mean `iid_transitions`? (known: iid_episodes, "),
+            "{near}"
+        );
+        let far = r.allow_one("zzzz").unwrap_err();
+        assert!(far.contains("rest on (known: iid_episodes, "), "{far}");
+        assert!(r.allow_one(" chosen_order_key ").is_ok());
+    }
+
+    /// `min_confidence` is a probability below 1: 1 would pass a certificate at δ = 1e-300,
+    /// whose confidence 1 − δ is 1 in double precision, though it does not hold surely.
+    #[test]
+    fn no_gate_asks_for_certainty() {
+        let mut r = Requirements::default();
+        for ok in ["0", "0.95", " 0.9999999999 "] {
+            assert!(r.set_min_confidence(ok).is_ok(), "{ok}");
+        }
+        for bad in ["1", "1.0", "1.5", "-0.1", "NaN", "x"] {
+            let e = r.set_min_confidence(bad).unwrap_err();
+            assert!(e.contains("[0, 1)"), "{bad}: {e}");
+        }
+        assert!(r.set_min_confidence_value(1.0).is_err());
     }
 
     #[test]
