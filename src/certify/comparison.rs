@@ -75,6 +75,7 @@ fn return_difference(
     delta: f64,
 ) -> Result<Statement, CertifyError> {
     let (half, quarter) = (delta / 2.0, delta / 4.0);
+    let (half_s, quarter_s) = (show::shortest(half), show::shortest(quarter));
     let width = range[1] - range[0];
     let other = match side {
         Side::Lower => Side::Upper,
@@ -137,9 +138,9 @@ fn return_difference(
         parts,
         meaning: format!(
             "E[return(candidate)] − E[return(incumbent)] {rel} {} with probability ≥ {}: the tighter of \
-             (a) the candidate's {c_side} bound ({}) minus the incumbent's {i_side} bound ({}), each at δ/4 = {quarter} \
+             (a) the candidate's {c_side} bound ({}) minus the incumbent's {i_side} bound ({}), each at δ/4 = {quarter_s} \
              (Anderson or betting), and (b) the betting bound on the differences of the first {} episodes of each, \
-             paired in the order the bounds read each side's episodes (config.episode_order; {}, at δ/2 = {half}); returns normalized by [{}, {}]; \
+             paired in the order the bounds read each side's episodes (config.episode_order; {}, at δ/2 = {half_s}); returns normalized by [{}, {}]; \
              the two samples are independent (not paired by seed)",
             Outward(value, 2, toward),
             lower(1.0 - delta, 4),
@@ -190,11 +191,12 @@ fn failure_difference(
         ],
         meaning: format!(
             "P(failure | candidate) − P(failure | incumbent) ≤ {} with probability ≥ {} \
-             (exact Clopper–Pearson: candidate upper {} minus incumbent lower {}, each at δ/2 = {half})",
+             (exact Clopper–Pearson: candidate upper {} minus incumbent lower {}, each at δ/2 = {})",
             show::upper(value, 4),
             show::lower(1.0 - delta, 4),
             show::upper(upper, 4),
-            show::lower(lower, 4)
+            show::lower(lower, 4),
+            show::shortest(half)
         ),
     })
 }
@@ -252,8 +254,9 @@ fn comparison_with(
     let mut notes = vec![format!(
         "comparison statements treat the candidate's and the incumbent's episodes as two independent i.i.d. samples \
          (no pairing by seed is used; the index-paired part matches episodes by position, each sample read {}, which is valid for independent samples \
-         and drops the larger sample's extra episodes); each statement holds at its own δ = {delta}",
-        order::described(config.episode_order)
+         and drops the larger sample's extra episodes); each statement holds at its own δ = {}",
+        order::described(config.episode_order),
+        show::shortest(delta)
     )];
     check_same_dimensions(
         (candidate.obs_dim, candidate.act_dim),

@@ -273,7 +273,7 @@ fn return_statement(
             lower(1.0 - delta, 4),
             shown(raw[1]),
             shown(raw[2]),
-            b.part_delta,
+            super::show::shortest(b.part_delta),
             range[0],
             range[1]
         ),

@@ -706,9 +706,10 @@ fn wall_split(wall: f64, fits: &[ChainFit]) -> (f64, f64) {
 /// Which statements share the headline's budget, in words (validity review F7/F8).
 fn union_text(config: &Config, candidates: &[Candidate], head: &Headline) -> String {
     let (d, dm) = (config.delta, config.delta_mc);
+    let (ds, dms) = (super::show::shortest(d), super::show::shortest(dm));
     if candidates.is_empty() {
         return format!(
-            "one chain ({}): its {} statement(s) share δ = {d} and δ_mc = {dm} evenly; every other number of the certificate (by_unit, last_portion, baselines, policy) is a separate statement at its own δ",
+            "one chain ({}): its {} statement(s) share δ = {ds} and δ_mc = {dms} evenly; every other number of the certificate (by_unit, last_portion, baselines, policy) is a separate statement at its own δ",
             head.method,
             head.portions.len().max(1)
         );
@@ -718,7 +719,7 @@ fn union_text(config: &Config, candidates: &[Candidate], head: &Headline) -> Str
         .map(|c| format!("{} (δ {:.3e}, δ_mc {:.3e})", c.method, c.delta, c.delta_mc))
         .collect();
     format!(
-        "the headline is the smallest of {} candidates stated at shares of the budget fixed before any bound data was seen: {}; together they use at most δ = {d} and δ_mc = {dm}, so all hold at once with probability ≥ {}. by_unit, last_portion and the baselines are separate statements at their own δ",
+        "the headline is the smallest of {} candidates stated at shares of the budget fixed before any bound data was seen: {}; together they use at most δ = {ds} and δ_mc = {dms}, so all hold at once with probability ≥ {}. by_unit, last_portion and the baselines are separate statements at their own δ",
         candidates.len(),
         parts.join(", "),
         super::show::lower(1.0 - d - dm, 4)

@@ -433,13 +433,22 @@ fn a_run_estimated_to_take_hours_says_so_before_the_fit() {
 }
 
 /// A huge clip (a reward scale of 10³⁰⁰) and tiny δs give a readable summary: raw values
-/// and δs, in the summary and in the certificate's advice, print in scientific notation
-/// instead of hundreds of digits.
+/// and δs, in the summary and in the certificate's texts (advice, meanings, the union of
+/// statements, notes, a comparison's), print in scientific notation instead of hundreds of
+/// digits (re-probe: `union` wrote δ = 1e-300 in 300 digits).
 #[test]
 fn a_huge_clip_prints_short_lines() {
+    let dir = tmp("huge-clip");
+    let out = dir.join("cert.json");
     let o = riskcert(&[
         "certify",
         example_validation().to_str().unwrap(),
+        "--incumbent",
+        example_test().to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "return_range=-1000,7000",
         "--set",
         "loss.clip=1e300",
         "--set",
@@ -467,6 +476,30 @@ fn a_huge_clip_prints_short_lines() {
         longest_digits < 20,
         "a number of {longest_digits} digits: {stdout}"
     );
+    // Every text of the certificate, wherever it is.
+    fn texts<'v>(v: &'v serde_json::Value, all: &mut Vec<&'v str>) {
+        match v {
+            serde_json::Value::String(s) => all.push(s),
+            serde_json::Value::Array(a) => a.iter().for_each(|x| texts(x, all)),
+            serde_json::Value::Object(m) => m.values().for_each(|x| texts(x, all)),
+            _ => {}
+        }
+    }
+    let cert: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let mut all = Vec::new();
+    texts(&cert, &mut all);
+    assert!(
+        all.iter().any(|t| t.contains("1e-300")),
+        "no δ in the texts"
+    );
+    for t in all {
+        let digits = t
+            .split(|c: char| !c.is_ascii_digit())
+            .map(str::len)
+            .max()
+            .unwrap_or(0);
+        assert!(digits < 20, "a number of {digits} digits: {t}");
+    }
 }
 
 /// A certificate's own `config` block, given back as a `--config` file, certifies the same
