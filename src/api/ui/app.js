@@ -53,7 +53,9 @@ RC.showError = (el, e) => RC.setState(el, 'error', e && e.message ? e.message : 
 // ---------------------------------------------------------------- numbers
 // unit: a [0,1]-scale bound, 4 decimals. raw: 100 ≤ |x| < 1e15 rounded and grouped
 // ("145,959"), else 4 significant digits ("6.823e+24"). p: a probability, 5 decimals without
-// trailing zeros, or 3 significant digits below 10⁻⁴ (a δ of 1e-10 is not shown as 0). ret: a return, 1 decimal from 10 in magnitude on, else 3 significant digits
+// trailing zeros, or below 10⁻⁴ 3 significant digits in exponent form ("1.00e-10", "9.99e-5":
+// a δ of 1e-10 is not shown as 0, nor one just below 10⁻⁴ as "0.0001"). ret: a return, 1
+// decimal from 10 in magnitude on, else 3 significant digits
 // (a bound of 0.005213 is not shown as the 0.1 above its range). int: grouped. pct: a share
 // as a percentage.
 const group = s => s.replace(/\B(?=(\d{3})+(?!\d))/g, ',');
@@ -62,7 +64,7 @@ const small = x => x !== 0 && Math.abs(x) < 10;
 RC.fmt = {
   unit: x => x.toFixed(4),
   raw: x => (grouped(x) ? group(String(Math.round(x))) : x.toPrecision(4)),
-  p: x => String(Number(x !== 0 && Math.abs(x) < 1e-4 ? x.toPrecision(3) : x.toFixed(5))),
+  p: x => (x !== 0 && Math.abs(x) < 1e-4 ? x.toExponential(2) : String(Number(x.toFixed(5)))),
   ret: x => (small(x) ? x.toPrecision(3) : x.toFixed(1)),
   int: x => group(String(Math.round(x))),
   pct: x => (100 * x).toFixed(1) + ' %',
@@ -92,14 +94,15 @@ function directed(x, base, side) {
   return /^-0(\.0*)?$/.test(s) ? s.slice(1) : s;
 }
 /**
- * `s` in exponent form ("1.798e+308") one unit of its mantissa's last digit up ('+') or
- * down: the value stepped by one unit of its last digit, in the text itself, so that a
- * bound near ±1.8e308 (where "1.798e+308" is already past the doubles) is shown as
+ * `s` in exponent form ("1.798e+308", "1.00e-10") one unit of its mantissa's last digit up
+ * ('+') or down: the value stepped by one unit of its last digit, in the text itself, so
+ * that a bound near ±1.8e308 (where "1.798e+308" is already past the doubles) is shown as
  * "1.797e+308" instead of as the infinity its nearest rounding reads as.
  */
 function stepMantissa(s, side) {
   const [m, e] = s.split('e');
-  return (Number(m) + (side === '+' ? 1e-3 : -1e-3)).toFixed(3) + 'e' + e;
+  const digits = (m.split('.')[1] || '').length;
+  return (Number(m) + (side === '+' ? 1 : -1) * 10 ** -digits).toFixed(digits) + 'e' + e;
 }
 /**
  * The number `x` in format `kind`, or "—" when absent. A kind ending in `+` is an upper

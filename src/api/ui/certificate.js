@@ -220,9 +220,10 @@
 
   /**
    * The gate form: a metric and target (with the confidence, the assumptions allowed and, for
-   * a comparison, the incumbents trusted), or a named policy → the API's verdict. A
-   * comparison gate passes only against an incumbent it names (docs/gates.md), so its field
-   * shows with the comparison metrics and is asked for before the API is.
+   * a comparison, the incumbents trusted), or a named policy (with the incumbent, for one
+   * that takes it from the request) → the API's verdict. A comparison gate passes only
+   * against an incumbent it names (docs/gates.md), so its field shows with the comparison
+   * metrics and a named policy, and a comparison metric asks for it before the API is.
    */
   RC.gateForm = function gateForm(onGate) {
     const metric = h('select', { id: 'gate-metric' }, RC.GATE_METRICS.map(([m]) => h('option', { value: m }, m)));
@@ -233,11 +234,15 @@
     const incumbent = h('input', { id: 'gate-incumbent', type: 'text', placeholder: 'trusted incumbent certificate id' });
     const incumbentLabel = h('label', { hidden: true }, 'incumbent ', incumbent);
     const comparing = () => metric.value.startsWith('comparison.');
+    const policy = h('input', { id: 'gate-policy', type: 'text', placeholder: 'named policy (optional)' });
+    // A named policy may take its incumbent from the request (docs/gates.md): the field
+    // shows for one too.
+    const showIncumbent = () => { incumbentLabel.hidden = !comparing() && policy.value.trim() === ''; };
     metric.addEventListener('change', () => {
       cmp.value = RC.GATE_METRICS.find(x => x[0] === metric.value)[1];
-      incumbentLabel.hidden = !comparing();
+      showIncumbent();
     });
-    const policy = h('input', { id: 'gate-policy', type: 'text', placeholder: 'named policy (optional)' });
+    policy.addEventListener('input', showIncumbent);
     const form = h('form', { class: 'gate-form', id: 'gate-form' },
       h('label', {}, 'metric ', metric), h('label', {}, cmp), h('label', {}, 'target ', target),
       h('label', {}, 'min confidence ', conf), h('label', {}, 'allow ', allow), incumbentLabel,
@@ -251,8 +256,10 @@
     form.addEventListener('submit', ev => {
       ev.preventDefault();
       const q = new URLSearchParams();
-      if (policy.value.trim()) q.set('policy', policy.value.trim());
-      else if (target.value.trim() === '') return refuse(target, 'give a target, or a gate policy');
+      if (policy.value.trim()) {
+        q.set('policy', policy.value.trim());
+        if (incumbent.value.trim()) q.set('incumbent', incumbent.value.trim());
+      } else if (target.value.trim() === '') return refuse(target, 'give a target, or a gate policy');
       else if (comparing() && incumbent.value.trim() === '') {
         return refuse(incumbent, 'name the incumbent certificate this gate trusts');
       } else {

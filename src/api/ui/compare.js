@@ -85,7 +85,7 @@
     ['E[return] − incumbent’s ≤', 'comparison.return_difference_upper_bound.value', 'ret+', null, 'comparison'],
     ['P(failure) − incumbent’s ≤', 'comparison.failure_rate_difference_upper_bound.value', 'unit+', 'low', 'comparison'],
     ['episodes', 'input.episodes', 'int', null], ['test episodes', 'input.test.episodes', 'int', null],
-    ['clip C', 'config.loss.clip', 'raw', null], ['δ', 'config.delta', 'p', null], ['preset', 'config.preset', 'text', null],
+    ['clip C', 'config.loss.clip', 'raw', null], ['δ', 'config.delta', 'p+', null], ['preset', 'config.preset', 'text', null],
     ['method', 'config.method', 'text', null], ['sample unit', 'config.sample_unit', 'text', null], ['seed', 'config.seed', 'int', null],
   ];
   const same = (certs, path) => new Set(certs.map(c => RC.json(get(c, path) ?? null))).size === 1;

@@ -69,6 +69,9 @@ fn wait_certificate(url: &str, job: &str) -> String {
 /// A seed that is not a safe integer in JavaScript (2^53 + 1).
 const BIG_SEED: &str = "9007199254740993";
 
+/// A named gate policy of the test server that takes its incumbent from the request.
+const TRUSTING_POLICY: &str = "trusting";
+
 /// Every page, on a server without tokens, with three certificates of the example's policy
 /// (two quick fits, one of them with a seed past 2^53, one with the test rollouts and the
 /// default `method=select`) and a cancelled job: no console errors anywhere; the certificate
@@ -83,8 +86,29 @@ fn dashboard_pages_show_the_apis_numbers() {
         return;
     }
     let dir = temp_dir("browser");
+    let policies = dir.join("gate-policies.json");
+    std::fs::write(
+        &policies,
+        json!({"policies": {TRUSTING_POLICY: {
+            "description": "a comparison with the incumbent the request names",
+            "metric": "comparison.return_difference_lower_bound", "min": -1e9,
+            "allow": ["iid_transitions"],
+        }}})
+        .to_string(),
+    )
+    .unwrap();
     // Two threads per fit, so that the slow job's chains are fitted at once (jobs page).
-    let srv = Server::start(&dir, &["--workers", "2", "--threads-per-fit", "2"]);
+    let srv = Server::start(
+        &dir,
+        &[
+            "--workers",
+            "2",
+            "--threads-per-fit",
+            "2",
+            "--gate-policies",
+            policies.to_str().unwrap(),
+        ],
+    );
     let url = srv.url.clone();
     // The second seed is past 2^53: a double would show it as …992.
     let jobs = [
@@ -160,7 +184,8 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
                 500000.0,
             ],
         ),
-        // A δ below 10⁻⁴ keeps 3 significant digits (dashboard probe: 1e-10 was shown as 0).
+        // A δ below 10⁻⁴ keeps 3 significant digits (dashboard probe: 1e-10 was shown as 0;
+        // re-probe: 9.999e-5 as "0.0001").
         (
             "p",
             vec![
@@ -172,6 +197,8 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
                 1e-10,
                 2.5e-7,
                 1.23456e-5,
+                9.999e-5,
+                1e-300,
                 0.0,
             ],
         ),
@@ -216,9 +243,13 @@ fn page_checks_and_formats(b: &Browser<'_>, url: &str) {
         ("raw+", 6.822263075242841e24, "6.823e+24"),
         ("p-", 0.97875, "0.97875"),
         ("p-", 0.123456789, "0.12345"),
-        ("p", 1e-10, "1e-10"),
-        ("p+", 1.23456e-5, "0.0000124"),
-        ("p-", 2.5e-7, "2.5e-7"),
+        ("p", 1e-10, "1.00e-10"),
+        ("p+", 1.23456e-5, "1.24e-5"),
+        ("p-", 2.5e-7, "2.50e-7"),
+        ("p+", 9.999e-5, "1.00e-4"),
+        ("p+", 9.9999e-5, "1.00e-4"),
+        ("p+", 1.23456e-7, "1.24e-7"),
+        ("p+", 1.2345e-4, "0.00013"),
         // The re-probe's cases: a digit kept across a decade, no negative zero.
         ("raw-", 0.99995, "0.9999"),
         ("raw+", -99.9951, "-99.99"),
@@ -326,12 +357,13 @@ fn submitted_gate_verdict(b: &Browser<'_>) -> Value {
 }
 
 /// The compare page ranks no bound across certificates that state it with other
-/// confidences: the same fit as `cert` at δ = 0.2 has tighter bounds than at δ = 0.025, and
-/// would be marked best for its lower confidence alone; the confidence row is still ranked.
+/// confidences: the same rollouts as `cert` at `policy.delta=0.2` have tighter policy
+/// statements than at 0.025, which would be marked best for their lower confidence alone.
+/// (Not the headline: at the quick settings it is often the trivial 1 at either δ.)
 fn bounds_at_other_confidences(b: &Browser<'_>, url: &str, cert: &str) {
     let loose = wait_certificate(
         url,
-        &certify_example(url, &format!("{QUICK}&seed=1&delta=0.2"), false, &[]),
+        &certify_example(url, &format!("{QUICK}&seed=1&policy.delta=0.2"), false, &[]),
     );
     assert_eq!(
         b.open(&format!("{url}/ui/compare?ids={cert},{loose}")),
@@ -344,13 +376,11 @@ fn bounds_at_other_confidences(b: &Browser<'_>, url: &str, cert: &str) {
         )
     };
     for path in [
-        "value_risk.bound",
-        "value_risk.bound_raw",
         "policy.return_lower_bound.value",
+        "policy.failure_rate_upper_bound.value",
     ] {
         assert_eq!(marked(path), json!([false, false]), "{path}");
     }
-    assert_eq!(marked("value_risk.confidence"), json!([true, false]));
     let notes = b.js(
         "return document.getElementById('compare-notes').innerText",
         json!([]),
@@ -358,7 +388,7 @@ fn bounds_at_other_confidences(b: &Browser<'_>, url: &str, cert: &str) {
     assert!(
         notes
             .as_str()
-            .is_some_and(|n| n.contains("headline bound: not ranked, the confidences differ")),
+            .is_some_and(|n| n.contains("E[return] ≥: not ranked, the confidences differ")),
         "{notes}"
     );
     b.assert_clean_console("compare across confidences");
@@ -763,6 +793,34 @@ fn comparison_gate(b: &Browser<'_>, url: &str, candidate: &str, incumbent: &str,
         &format!(
             "/certificates/{candidate}/gate?metric={metric}&min={target}&incumbent={incumbent}&allow=iid_transitions"
         ),
+        200,
+    );
+    assert_eq!(verdict, api["verdict"]);
+    assert_eq!(verdict, "pass", "{api}");
+    // A named policy that takes its incumbent from the request (re-probe: the page sent the
+    // policy alone, a 400, and hid the incumbent's field under a non-comparison metric).
+    let hidden = || {
+        b.js(
+            "return document.querySelector('#gate-incumbent').closest('label').hidden",
+            json!([]),
+        )
+    };
+    b.js(
+        "const m = document.querySelector('#gate-metric'); m.value = 'value_risk.bound'; \
+         m.dispatchEvent(new Event('change'))",
+        json!([]),
+    );
+    assert_eq!(hidden(), json!(true));
+    b.type_into("#gate-policy", TRUSTING_POLICY);
+    assert_eq!(
+        hidden(),
+        json!(false),
+        "the incumbent field is not shown for a policy"
+    );
+    let verdict = submitted_gate_verdict(b);
+    let api = get_json(
+        url,
+        &format!("/certificates/{candidate}/gate?policy={TRUSTING_POLICY}&incumbent={incumbent}"),
         200,
     );
     assert_eq!(verdict, api["verdict"]);

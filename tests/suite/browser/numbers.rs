@@ -82,8 +82,10 @@ pub(super) fn page_format(kind: &str, x: f64) -> String {
             // In exponent form the text's mantissa steps (near ±1.8e308 the value cannot).
             s = match s.split_once('e') {
                 Some((m, e)) => {
+                    let digits = m.split_once('.').map_or(0, |(_, f)| f.len());
+                    let unit = 10f64.powi(-(digits as i32));
                     let m: f64 = m.parse().unwrap();
-                    format!("{:.3}e{e}", if up { m + 1e-3 } else { m - 1e-3 })
+                    format!("{:.digits$}e{e}", if up { m + unit } else { m - unit })
                 }
                 None => page_format(base, if up { v + step } else { v - step }),
             };
@@ -100,16 +102,8 @@ pub(super) fn page_format(kind: &str, x: f64) -> String {
         "raw" if x.abs() >= 1e15 => to_precision4_exp(x),
         "raw" if x.abs() >= 100.0 => group(js_round(x)),
         "raw" => to_precision4(x),
-        // `String(Number(x.toPrecision(3)))`: JavaScript writes below 10⁻⁶ in exponent form
-        // ("1e-10", "2.5e-7"), above it in decimals, both in the shortest digits.
-        "p" if x != 0.0 && x.abs() < 1e-4 => {
-            let v: f64 = format!("{x:.2e}").parse().unwrap();
-            if v.abs() < 1e-6 {
-                format!("{v:e}")
-            } else {
-                format!("{v}")
-            }
-        }
+        // `x.toExponential(2)` ("1.00e-10", "9.99e-5").
+        "p" if x != 0.0 && x.abs() < 1e-4 => format!("{x:.2e}"),
         "p" => {
             let s = format!("{x:.5}");
             s.trim_end_matches('0').trim_end_matches('.').to_string()
