@@ -166,7 +166,7 @@ impl Metrics {
             (
                 "riskcert_uploads_rejected_total",
                 "counter",
-                "Uploads refused (invalid, of a media type not read, too large, cut off).",
+                "Uploads refused (invalid, of a media type not read, naming an incumbent that is not there, too large, cut off).",
                 &self.uploads_rejected,
             ),
             (

@@ -183,6 +183,8 @@ pub(super) async fn submit(State(st): State<AppState>, params: Params, req: Requ
                     | ApiError::ContentTooLarge(_)
                     | ApiError::Unprocessable(_)
                     | ApiError::UnsupportedMediaType(_)
+                    | ApiError::NotFound(_)
+                    | ApiError::Conflict(_)
                     | ApiError::BadRequest(_)
                     | ApiError::RequestTimeout(_)
             ) {

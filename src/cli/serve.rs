@@ -494,6 +494,8 @@ async fn serve(
         args.sweep_interval,
         state.clone(),
     ));
+    // Fits that can run here at once: none without workers (the start line said fits=2).
+    let fits = fits.min(workers);
     tracing::info!(%addr, workers, fits, engine = store.engine().as_str(), data_dir = %args.data_dir.display(), auth, gate_policies = %policy_names, "riskcert serving");
     if !auth && !addr.ip().is_loopback() {
         tracing::warn!(%addr, "--allow-anonymous: listening on a non-loopback address without tokens; anyone who can reach it may submit and cancel jobs");

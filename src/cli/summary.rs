@@ -103,7 +103,7 @@ pub fn render(cert: &Certificate, args: &CertifyArgs) -> String {
     s
 }
 
-/// The title and the `input`, `test` and `config` lines.
+/// The title and the `input`, `test`, `config` and `assumes` lines.
 fn input_lines(s: &mut String, cert: &Certificate, args: &CertifyArgs) {
     let i = &cert.input;
     let c = &cert.config;
@@ -146,6 +146,9 @@ fn input_lines(s: &mut String, cert: &Certificate, args: &CertifyArgs) {
         shortest(c.discount),
         c.time_limit.map_or("none".to_string(), |t| t.to_string())
     );
+    // What a gate must allow beyond i.i.d. episodes (re-probe: the summary never said, so a
+    // chosen order key or the given order showed only when a gate refused).
+    let _ = writeln!(s, "assumes  {}", cert.assumes.join(", "));
 }
 
 /// The value-risk headline, its candidates and stages, and the planning lines.

@@ -467,6 +467,13 @@ fn a_huge_clip_prints_short_lines() {
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("clip C = 1e300"), "{stdout}");
+    // What a gate must allow is in the summary (`preset=paper` reads the file's order).
+    assert!(
+        stdout
+            .lines()
+            .any(|l| l.starts_with("assumes  ") && l.contains("given_order")),
+        "{stdout}"
+    );
     let mut run = 0;
     let longest_digits = stdout.chars().fold(0, |most, c| {
         run = if c.is_ascii_digit() { run + 1 } else { 0 };

@@ -125,6 +125,14 @@ fn bad_uploads_are_refused_and_store_nothing() {
     check("POST", "/jobs", &a);
     // Counted as refused (PostgreSQL probe: the 415s were not).
     assert_eq!(rejected(), before + 1);
+    // So is one naming an incumbent there is no certificate of (re-probe: the 404s were not).
+    let a = post(
+        "application/x-ndjson",
+        "loss.clip=10&incumbent=01a2acf0-b3b3-72e9-8ef2-57701841ee6b",
+        &small,
+    );
+    assert_eq!(a.status, 404, "{}", String::from_utf8_lossy(&a.body));
+    assert_eq!(rejected(), before + 2);
     // A body declared gzip that is not: 400, not read as plain bytes; a real gzip body with
     // the same header is read (the 422 is about its missing clip, after decoding).
     let declared = |body: &[u8]| {
