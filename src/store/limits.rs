@@ -70,8 +70,9 @@ pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()>
 /// (a line break, U+0001, U+007F) shows as a box or a space; an id of spaces and
 /// characters that show as nothing (U+200B, U+FEFF, a soft hyphen: the Unicode
 /// Default_Ignorable_Code_Point set, [`shows_as_nothing`]) heads its page with nothing; a
-/// space before or after it shows as the id without it, which is another policy (re-probe:
-/// each was stored, and its rows could not be told apart).
+/// space or such a character before or after it ([`unseen_at_an_end`]) shows as the id
+/// without it, which is another policy (re-probe: each was stored, and its rows could not be
+/// told apart).
 fn unreadable(label: &str) -> Option<&'static str> {
     if label.chars().any(char::is_control) {
         return Some(
@@ -86,12 +87,21 @@ fn unreadable(label: &str) -> Option<&'static str> {
             "shows as nothing: it is spaces and characters without a glyph (U+200B, U+FEFF, U+00AD …)",
         );
     }
-    if label.starts_with(char::is_whitespace) || label.ends_with(char::is_whitespace) {
+    if label.starts_with(unseen_at_an_end) || label.ends_with(unseen_at_an_end) {
         return Some(
-            "begins or ends with a space, which no page shows: it would read as the id without it, another id",
+            "begins or ends with a space or a character without a glyph, which no page shows: it would read as the id without it, another id",
         );
     }
     None
+}
+
+/// Whether `c` at an end of a label shows as nothing there: a space, or a character without
+/// a glyph (U+200B before "policy" reads as "policy"), but not a variation selector or a tag
+/// character, which end emoji ("❤️", a subdivision flag) after a visible base.
+fn unseen_at_an_end(c: char) -> bool {
+    c.is_whitespace()
+        || (shows_as_nothing(c)
+            && !matches!(c, '\u{FE00}'..='\u{FE0F}' | '\u{E0000}'..='\u{E0FFF}'))
 }
 
 /// Whether `c` is a Default_Ignorable_Code_Point (Unicode 15, DerivedCoreProperties.txt):
@@ -160,8 +170,13 @@ mod tests {
             "SAC v2 / seed 3",
             "政策-7",
             "🙂",
-            "\u{202E}abc",
+            "team-a\u{202E}xyz",
             "a\u{200B}b",
+            "e\u{301}",
+            "policy ❤\u{FE0F}",
+            "👨\u{200D}👩\u{200D}👧",
+            "🏴\u{E0067}\u{E0062}\u{E0073}\u{E0063}\u{E0074}\u{E007F}",
+            "می\u{200C}خواهم",
         ] {
             assert_eq!(unreadable(ok), None, "{ok:?}");
         }
@@ -174,6 +189,9 @@ mod tests {
             ("x\u{85}", "control character"),
             (" lead", "begins or ends"),
             ("trail\u{A0}", "begins or ends"),
+            ("\u{200B}policy", "begins or ends"),
+            ("policy\u{FEFF}", "begins or ends"),
+            ("\u{202E}abc", "begins or ends"),
         ] {
             assert!(
                 unreadable(bad).is_some_and(|w| w.contains(why)),
