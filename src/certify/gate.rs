@@ -469,7 +469,7 @@ impl Gate {
         };
         let trust = format!(
             "with confidence {}, assuming {}",
-            verdict.confidence.map_or_else(|| "?".into(), fmt_num),
+            verdict.confidence.map_or_else(|| "?".into(), fmt_at_most),
             verdict.assumptions.join(" and ")
         );
         verdict.reason = self.with_policy(format!("{metric} = {compared}, {trust}"));
@@ -695,6 +695,31 @@ pub(crate) fn fmt_num(x: f64) -> String {
     }
 }
 
+/// A confidence for a sentence: [`fmt_num`]'s short form where it reads as `x` or less (to
+/// the gates' `CONFIDENCE_SLACK`, so that 0.05 − 2.5e-17
+/// reads 0.05), else `x`'s shortest exact digits, so that a sentence never states more
+/// confidence than the certificate (re-probe: 0.999999876544 read "with confidence 1").
+pub(crate) fn fmt_at_most(x: f64) -> String {
+    let s = fmt_num(x);
+    if s.parse::<f64>()
+        .is_ok_and(|v| v <= x + requirements::CONFIDENCE_SLACK)
+    {
+        return s;
+    }
+    crate::certify::show::shortest(x)
+}
+
+/// A setting for a sentence as given: [`fmt_num`]'s short form where it reads as `x`, else
+/// `x`'s shortest exact digits (re-probe: min_confidence 0.9999999 read "1").
+pub(crate) fn fmt_exact(x: f64) -> String {
+    let s = fmt_num(x);
+    if s.parse::<f64>().is_ok_and(|v| v == x) {
+        s
+    } else {
+        crate::certify::show::shortest(x)
+    }
+}
+
 /// Value and target for a sentence; in full when the short forms would look equal.
 pub(crate) fn fmt_pair(value: f64, target: f64) -> (String, String) {
     let (v, t) = (fmt_num(value), fmt_num(target));
@@ -719,6 +744,13 @@ mod tests {
         assert_eq!(fmt_num(0.816008292044702), "0.816008");
         assert_eq!(fmt_pair(0.05000000001, 0.05).1, "0.05");
         assert_ne!(fmt_pair(0.05000000001, 0.05).0, "0.05");
+        // A confidence never reads higher than it is; a setting reads as given.
+        assert_eq!(fmt_at_most(0.999999876544), "0.999999876544");
+        assert_eq!(fmt_at_most(0.05 - 2.5e-17), "0.05");
+        assert_eq!(fmt_at_most(0.965), "0.965");
+        assert_eq!(fmt_at_most(0.9999996), "0.9999996");
+        assert_eq!(fmt_exact(0.9999999), "0.9999999");
+        assert_eq!(fmt_exact(0.95), "0.95");
     }
 
     #[test]

@@ -51,6 +51,25 @@ pub fn shortest(x: f64) -> String {
     }
 }
 
+/// `x` ≥ 0 in scientific notation with `decimals` decimals in the mantissa, rounded up: a δ
+/// or a share of one, never shown smaller than it is (re-probe: a share of 8.49915e-5 read
+/// "8.499e-5", a smaller δ than certified).
+pub fn sci_up(x: f64, decimals: usize) -> String {
+    let s = format!("{x:.decimals$e}");
+    // Within 1e-12 of `x` is `x` (a share of 0.025 × 0.05 is 0.00125 and 2e-19).
+    if s.parse::<f64>().is_ok_and(|v| v >= x * (1.0 - 1e-12)) {
+        return s;
+    }
+    let (m, e) = s.split_once('e').unwrap_or((&s, "0"));
+    let (m, e): (f64, i32) = (m.parse().unwrap_or(0.0), e.parse().unwrap_or(0));
+    let up = m + 10f64.powi(-(decimals as i32));
+    if up >= 10.0 {
+        format!("{:.decimals$}e{}", 1.0, e + 1)
+    } else {
+        format!("{up:.decimals$}e{e}")
+    }
+}
+
 /// The direction a shown number is rounded in, so that the text never states more than the
 /// certificate: an upper bound up, a lower bound and a confidence down.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -227,5 +246,13 @@ mod tests {
         assert_eq!(Fixed(0.006, 2).to_string(), "0.01");
         assert_eq!(shortest(0.025), "0.025");
         assert_eq!(shortest(1e-300), "1e-300");
+        // A δ rounded up, never down; what nearest rounding gives where it is not below.
+        assert_eq!(sci_up(8.49915e-5, 3), "8.500e-5");
+        assert_eq!(sci_up(1.049376e-7, 3), "1.050e-7");
+        assert_eq!(sci_up(0.02125, 2), "2.13e-2");
+        assert_eq!(sci_up(0.00125, 2), "1.25e-3");
+        assert_eq!(sci_up(0.025 * 0.05, 2), "1.25e-3");
+        assert_eq!(sci_up(9.9991e-3, 2), "1.00e-2");
+        assert_eq!(sci_up(0.0, 2), "0.00e0");
     }
 }

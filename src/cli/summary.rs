@@ -6,7 +6,7 @@ use super::CertifyArgs;
 use crate::certify::Certificate;
 use crate::certify::comparison::ComparisonCertificate;
 use crate::certify::policy::Statement;
-use crate::certify::show::{Fixed, Outward, Toward, lower, raw, shortest, upper};
+use crate::certify::show::{Fixed, Outward, Toward, lower, raw, sci_up, shortest, upper};
 
 /// The serialized (lower-case) name of a config enum value.
 fn name<T: serde::Serialize>(v: &T) -> String {
@@ -186,12 +186,12 @@ fn value_lines(s: &mut String, cert: &Certificate) {
     for k in &v.candidates {
         let _ = writeln!(
             s,
-            "  {} {:<9} {:>10} raw  (δ {:.2e}, δ_mc {:.2e}, n {}, empirical {} raw)",
+            "  {} {:<9} {:>10} raw  (δ {}, δ_mc {}, n {}, empirical {} raw)",
             if k.chosen { "*" } else { " " },
             k.method,
             upper(k.bound_raw, 1),
-            k.delta,
-            k.delta_mc,
+            sci_up(k.delta, 2),
+            sci_up(k.delta_mc, 2),
             k.n,
             raw(k.empirical * clip)
         );

@@ -119,7 +119,7 @@ pub enum StoreError {
     },
     /// A `policy_id` that names no page of its own: empty or blank, `.` or `..`.
     #[error(
-        "metadata.policy_id `{0}` cannot name a policy: an empty or blank id, `.` and `..` \
+        "metadata.policy_id \"{0}\" cannot name a policy: an empty or blank id, `.` and `..` \
          are no path step of their own (`/ui/policies/..` is read as the jobs page); give \
          another id, or leave policy_id out"
     )]

@@ -40,7 +40,7 @@ pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()>
     }
     // A blank id (spaces only) heads its page with nothing (dashboard probe).
     if let Some(id) = policy_id.filter(|id| matches!(id.trim(), "" | "." | "..")) {
-        return Err(StoreError::UnaddressablePolicy(id.to_string()));
+        return Err(StoreError::UnaddressablePolicy(escaped(id)));
     }
     for (field, label) in [
         ("metadata.policy_id", policy_id),
@@ -49,7 +49,7 @@ pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()>
         if let Some(why) = label.and_then(unreadable) {
             return Err(StoreError::UnreadableLabel {
                 field,
-                label: label.unwrap_or_default().escape_debug().to_string(),
+                label: escaped(label.unwrap_or_default()),
                 why,
             });
         }
@@ -74,9 +74,12 @@ pub fn check_labels(policy_id: Option<&str>, env_id: Option<&str>) -> Result<()>
 /// without it, which is another policy (re-probe: each was stored, and its rows could not be
 /// told apart).
 fn unreadable(label: &str) -> Option<&'static str> {
-    if label.chars().any(char::is_control) {
+    if label
+        .chars()
+        .any(|c| c.is_control() || matches!(c, '\u{2028}' | '\u{2029}'))
+    {
         return Some(
-            "holds a control character (a line break, a tab, U+0001 …), which no page shows as itself",
+            "holds a control character or a line separator (a line break, a tab, U+0001, U+2028 …), which no page shows as itself",
         );
     }
     if label
@@ -87,7 +90,8 @@ fn unreadable(label: &str) -> Option<&'static str> {
             "shows as nothing: it is spaces and characters without a glyph (U+200B, U+FEFF, U+00AD …)",
         );
     }
-    if label.starts_with(unseen_at_an_end) || label.ends_with(unseen_at_an_end) {
+    let unseen_first = |c: char| c.is_whitespace() || shows_as_nothing(c);
+    if label.starts_with(unseen_first) || label.ends_with(unseen_at_an_end) {
         return Some(
             "begins or ends with a space or a character without a glyph, which no page shows: it would read as the id without it, another id",
         );
@@ -95,17 +99,36 @@ fn unreadable(label: &str) -> Option<&'static str> {
     None
 }
 
-/// Whether `c` at an end of a label shows as nothing there: a space, or a character without
-/// a glyph (U+200B before "policy" reads as "policy"), but not a variation selector or a tag
-/// character, which end emoji ("❤️", a subdivision flag) after a visible base.
+/// `label` for a message: every character a page would not show as itself (a control
+/// character, a space other than U+0020, one drawn as nothing) as `\u{…}`, a quote and a
+/// backslash escaped, the rest as it is.
+fn escaped(label: &str) -> String {
+    label
+        .chars()
+        .map(|c| match c {
+            '"' | '\\' => format!("\\{c}"),
+            ' ' => " ".to_string(),
+            c if c.is_control() || c.is_whitespace() || shows_as_nothing(c) => {
+                format!("\\u{{{:x}}}", c as u32)
+            }
+            c => c.to_string(),
+        })
+        .collect()
+}
+
+/// Whether `c` at the end of a label shows as nothing there: a space, or a character without
+/// a glyph ("policy" and U+200B read as "policy"), but not a variation selector or a tag
+/// character, which end emoji ("❤️", a subdivision flag) after a visible base. (At the start
+/// every such character shows as nothing: there is no base before it.)
 fn unseen_at_an_end(c: char) -> bool {
     c.is_whitespace()
         || (shows_as_nothing(c)
             && !matches!(c, '\u{FE00}'..='\u{FE0F}' | '\u{E0000}'..='\u{E0FFF}'))
 }
 
-/// Whether `c` is a Default_Ignorable_Code_Point (Unicode 15, DerivedCoreProperties.txt):
-/// drawn as nothing by a renderer that does not support it specially.
+/// Whether `c` is drawn as nothing: a Default_Ignorable_Code_Point (Unicode 15,
+/// DerivedCoreProperties.txt), or the blank Braille pattern U+2800, a letter whose glyph is
+/// empty (re-probe: an id of it alone drew as a blank).
 fn shows_as_nothing(c: char) -> bool {
     matches!(
         c,
@@ -118,6 +141,7 @@ fn shows_as_nothing(c: char) -> bool {
             | '\u{200B}'..='\u{200F}'
             | '\u{202A}'..='\u{202E}'
             | '\u{2060}'..='\u{206F}'
+            | '\u{2800}'
             | '\u{3164}'
             | '\u{FE00}'..='\u{FE0F}'
             | '\u{FEFF}'
@@ -192,6 +216,11 @@ mod tests {
             ("\u{200B}policy", "begins or ends"),
             ("policy\u{FEFF}", "begins or ends"),
             ("\u{202E}abc", "begins or ends"),
+            ("\u{FE0F}policy", "begins or ends"),
+            ("\u{E0001}policy", "begins or ends"),
+            ("policy\u{3164}", "begins or ends"),
+            ("\u{2800}", "shows as nothing"),
+            ("a\u{2028}b", "line separator"),
         ] {
             assert!(
                 unreadable(bad).is_some_and(|w| w.contains(why)),
@@ -199,6 +228,17 @@ mod tests {
                 unreadable(bad)
             );
         }
+    }
+
+    /// A label in a message shows what a page would hide.
+    #[test]
+    fn labels_are_escaped_in_messages() {
+        assert_eq!(escaped("a b"), "a b");
+        assert_eq!(
+            escaped("\u{3000}x\u{200B}\n\"\\"),
+            "\\u{3000}x\\u{200b}\\u{a}\\\"\\\\"
+        );
+        assert_eq!(escaped("政策 🙂"), "政策 🙂");
     }
 
     /// Each cap names its field and both sizes; at the cap is allowed, one byte over is not.

@@ -86,6 +86,8 @@ pub struct Store {
     wall_offset_ms: Arc<AtomicI64>,
     /// Directory fsyncs of committed uploads.
     dir_syncs: Arc<std::sync::atomic::AtomicU64>,
+    /// The order key this process read last ([`Store::order_secret`] says when it changes).
+    key_seen: Arc<Mutex<Option<[u8; 32]>>>,
 }
 
 impl Store {
@@ -128,6 +130,7 @@ impl Store {
             max_queued: Arc::new(AtomicI64::new(i64::MAX)),
             wall_offset_ms: Arc::default(),
             dir_syncs: Arc::default(),
+            key_seen: Arc::default(),
         };
         // The upload directories are made only once the store is known to be this
         // directory's: a refused start leaves nothing behind (on an unmounted volume's empty
@@ -138,7 +141,7 @@ impl Store {
             ["uploads", "tmp"]
                 .iter()
                 .try_for_each(|sub| create_dir(&data_dir.join(sub)))?;
-            secret::load_or_create(data_dir, true).map(drop)
+            secret::load_or_create(data_dir, true).map(|key| store.saw_key(&key, false))
         });
         if let Err(e) = checked {
             store.close().await;
@@ -190,7 +193,28 @@ impl Store {
     /// (`DATA_DIR/order.key`, checked at open and read again at each use, so that every
     /// process of a deployment uses the file's key).
     pub fn order_secret(&self) -> Result<crate::certify::order::OrderSecret> {
-        secret::load_or_create(&self.data_dir, false)
+        let existed = self.data_dir.join(secret::ORDER_KEY_FILE).exists();
+        let key = secret::load_or_create(&self.data_dir, false)?;
+        self.saw_key(&key, existed);
+        Ok(key)
+    }
+
+    /// Note the key read; one that replaced the key read before (`replaced_file`: the file
+    /// was there, not made now) is said in the log (re-probe: another valid key copied over
+    /// the file while the service ran was used without a word, and an upload submitted
+    /// again got another order). A key made because the file was missing is said where it
+    /// is made.
+    fn saw_key(&self, key: &crate::certify::order::OrderSecret, replaced_file: bool) {
+        let Ok(mut seen) = self.key_seen.lock() else {
+            return;
+        };
+        if replaced_file && seen.is_some_and(|k| k != key.0) {
+            tracing::warn!(
+                path = %self.data_dir.join(secret::ORDER_KEY_FILE).display(),
+                "the order key changed while this process ran (replaced?), so an upload submitted again gets another episode order than its certificate records. If it was replaced by mistake, stop every process, restore order.key from a backup (cp -p) and start again"
+            );
+        }
+        *seen = Some(key.0);
     }
 
     /// Cap the queue: [`Store::insert_job`] and [`Store::retry_job`] refuse with

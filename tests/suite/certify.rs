@@ -146,9 +146,17 @@ fn bad_settings_name_the_key() {
         let e = resolve(&[set]).expect_err(set);
         assert!(e.to_string().contains(&format!("`{key}`")), "{set}: {e}");
     }
-    // The smallest δ the check accepts.
-    for set in ["delta=1e-300", "delta_mc=1e-300", "policy.delta=1e-300"] {
+    // The smallest δ the check accepts; below it a confidence 1 − δ reads 1 (re-probe).
+    for set in ["delta=1e-15", "delta_mc=1e-15", "policy.delta=1e-15"] {
         resolve(&[set]).unwrap_or_else(|e| panic!("{set}: {e}"));
+    }
+    for set in ["delta=9e-16", "delta_mc=1e-300", "policy.delta=1e-300"] {
+        let key = set.split('=').next().unwrap();
+        let e = resolve(&[set]).expect_err(set).to_string();
+        assert!(
+            e.contains(&format!("`{key}`")) && e.contains("below 1e-15"),
+            "{set}: {e}"
+        );
     }
     assert!(matches!(
         resolve(&["noequals"]),

@@ -253,20 +253,25 @@ fn oversized_metadata_is_422() {
         ),
         (
             serde_json::json!({"policy_id": ".."}),
-            "metadata.policy_id `..`",
+            "metadata.policy_id \"..\"",
         ),
         (
             serde_json::json!({"policy_id": "."}),
-            "metadata.policy_id `.`",
+            "metadata.policy_id \".\"",
         ),
         (
             serde_json::json!({"policy_id": ""}),
-            "metadata.policy_id ``",
+            "metadata.policy_id \"\"",
         ),
         // Blank: its page had an empty heading (dashboard probe).
         (
             serde_json::json!({"policy_id": "  "}),
-            "metadata.policy_id `  `",
+            "metadata.policy_id \"  \"",
+        ),
+        // Escaped in the message (re-probe: U+3000 was shown raw between backticks).
+        (
+            serde_json::json!({"policy_id": "\u{3000}"}),
+            "metadata.policy_id \"\\u{3000}\"",
         ),
         // PostgreSQL keeps a NUL in no text: it was a 500 there.
         (
@@ -288,7 +293,7 @@ fn oversized_metadata_is_422() {
         ),
         (
             serde_json::json!({"policy_id": "a\nb"}),
-            "metadata.policy_id \"a\\nb\" holds a control character",
+            "metadata.policy_id \"a\\u{a}b\" holds a control character",
         ),
         (
             serde_json::json!({"policy_id": "sac\u{7f}"}),

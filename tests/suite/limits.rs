@@ -411,7 +411,7 @@ fn settings_that_failed_after_the_202_are_refused() {
         (&["selection.holdout=1e-320"][..], "selection.holdout"),
         (&["selection.nr_i=5e-324"], "selection.nr_i"),
         (
-            &["delta=1e-300", "selection.constant=1e-24"],
+            &["delta=1e-15", "selection.constant=1e-290"],
             "selection.constant",
         ),
         (&["model.init_log_var=40"], "model.init_log_var"),

@@ -31,11 +31,13 @@ pub(super) fn validate(c: &Config) -> Result<()> {
     validate_model(c)
 }
 
-/// The smallest δ, δ_mc or policy δ accepted. The budgets are split over candidates,
-/// stages and statements, and ln(1/δ) must stay finite in every share; far above the point
-/// where a share underflows (δ ≈ 5e-324), and far below any confidence that says more than
-/// the trivial bound.
-const MIN_DELTA: f64 = 1e-300;
+/// The smallest δ, δ_mc or policy δ accepted: the confidence 1 − δ (− δ_mc) a certificate
+/// states must be below 1 in double precision, where steps below 1 are 1.1e-16 (re-probe: at
+/// δ = δ_mc = 1e-300 every confidence read 1, "with probability ≥ 1", and two certificates
+/// at 1e-300 and 5e-300 stated one confidence), and far below any confidence that says more
+/// than the trivial bound. The budgets' shares over candidates, stages and statements stay
+/// far above the point where they underflow.
+const MIN_DELTA: f64 = 1e-15;
 
 /// The smallest share of δ or δ_mc a candidate may get (`selection.*` × δ): its own splits
 /// (over stages and halves, a factor of a few hundred at most) stay normal floats, above
@@ -57,8 +59,9 @@ fn a_delta(key: &str, v: f64) -> Result<()> {
         return Err(bad(
             key,
             format!(
-                "{} is below {}: shares of it underflow (and the bound at such a confidence \
-                 is the trivial one)",
+                "{} is below {}: the confidence 1 − δ would read 1 in double precision, a \
+                 certainty no bound states (and the bound at such a confidence is the trivial \
+                 one)",
                 shortest(v),
                 shortest(MIN_DELTA)
             ),

@@ -10,7 +10,7 @@ use std::collections::BTreeSet;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use super::{fmt_num, fmt_pair};
+use super::{fmt_at_most, fmt_exact, fmt_num};
 
 /// The confidence a gate asks for unless told otherwise.
 pub const DEFAULT_MIN_CONFIDENCE: f64 = 0.95;
@@ -332,19 +332,27 @@ impl Requirements {
     fn check_confidence(&self, metric: &str, confidence: Option<f64>) -> RequirementResult {
         let min = self.min_confidence;
         let (met, detail) = match confidence {
-            Some(c) if c >= min - CONFIDENCE_SLACK => {
-                let (c, min) = fmt_pair(c, min);
-                (true, format!("confidence {c} ≥ min_confidence {min}"))
-            }
-            Some(c) => {
-                let (c, min) = fmt_pair(c, min);
-                (false, format!("confidence {c} < min_confidence {min}"))
-            }
+            Some(c) if c >= min - CONFIDENCE_SLACK => (
+                true,
+                format!(
+                    "confidence {} ≥ min_confidence {}",
+                    fmt_at_most(c),
+                    fmt_exact(min)
+                ),
+            ),
+            Some(c) => (
+                false,
+                format!(
+                    "confidence {} < min_confidence {}",
+                    fmt_at_most(c),
+                    fmt_exact(min)
+                ),
+            ),
             None => (
                 false,
                 format!(
                     "the certificate states no confidence for {metric} (min_confidence {})",
-                    fmt_num(min)
+                    fmt_exact(min)
                 ),
             ),
         };

@@ -6,7 +6,7 @@
 use serde_json::Value;
 
 use super::requirements::CONFIDENCE_SLACK;
-use super::{Gate, GateVerdict, RequirementResult, Verdict, fmt_num};
+use super::{Gate, GateVerdict, RequirementResult, Verdict, fmt_at_most, fmt_exact, fmt_num};
 
 /// The gate a verdict was asked for.
 #[derive(Debug, Clone, Copy)]
@@ -121,8 +121,8 @@ fn policy_doubts(v: &GateVerdict, name: &str) -> Vec<String> {
             {
                 doubts.push(format!(
                     "its confidence {} is under its min_confidence {}",
-                    fmt_num(c),
-                    fmt_num(min)
+                    fmt_at_most(c),
+                    fmt_exact(min)
                 ));
             }
         }
@@ -208,8 +208,8 @@ fn answer_doubts(v: &GateVerdict, gate: &Gate) -> Vec<String> {
     {
         doubts.push(format!(
             "its confidence {} is under the min_confidence {} asked",
-            fmt_num(c),
-            fmt_num(min)
+            fmt_at_most(c),
+            fmt_exact(min)
         ));
     }
     let allowed = gate.requirements.allowed();

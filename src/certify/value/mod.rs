@@ -716,7 +716,10 @@ fn union_text(config: &Config, candidates: &[Candidate], head: &Headline) -> Str
     }
     let parts: Vec<String> = candidates
         .iter()
-        .map(|c| format!("{} (δ {:.3e}, δ_mc {:.3e})", c.method, c.delta, c.delta_mc))
+        .map(|c| {
+            let up = |d| super::show::sci_up(d, 3);
+            format!("{} (δ {}, δ_mc {})", c.method, up(c.delta), up(c.delta_mc))
+        })
         .collect();
     format!(
         "the headline is the smallest of {} candidates stated at shares of the budget fixed before any bound data was seen: {}; together they use at most δ = {ds} and δ_mc = {dms}, so all hold at once with probability ≥ {}. by_unit, last_portion and the baselines are separate statements at their own δ",

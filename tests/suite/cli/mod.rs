@@ -452,11 +452,11 @@ fn a_huge_clip_prints_short_lines() {
         "--set",
         "loss.clip=1e300",
         "--set",
-        "delta=1e-300",
+        "delta=1e-15",
         "--set",
-        "delta_mc=1e-300",
+        "delta_mc=1e-15",
         "--set",
-        "policy.delta=1e-300",
+        "policy.delta=1e-15",
         "--set",
         "preset=paper",
         "--set",
@@ -495,10 +495,7 @@ fn a_huge_clip_prints_short_lines() {
     let cert: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
     let mut all = Vec::new();
     texts(&cert, &mut all);
-    assert!(
-        all.iter().any(|t| t.contains("1e-300")),
-        "no δ in the texts"
-    );
+    assert!(all.iter().any(|t| t.contains("1e-15")), "no δ in the texts");
     for t in all {
         let digits = t
             .split(|c: char| !c.is_ascii_digit())
@@ -506,6 +503,8 @@ fn a_huge_clip_prints_short_lines() {
             .max()
             .unwrap_or(0);
         assert!(digits < 20, "a number of {digits} digits: {t}");
+        // δ = 1e-15 written out: "0.000000000000001".
+        assert!(!t.contains("0.0000000"), "a tiny number in decimals: {t}");
     }
 }
 

@@ -144,7 +144,8 @@ fn the_service_draws_the_order_under_a_key_of_its_own() {
 /// A key made beside a store that already holds jobs (a migration that left `order.key`
 /// behind: PostgreSQL probe, where an upload submitted again then got another order and
 /// another bound) is said in the log, with what to do; a first start says nothing; a key
-/// deleted while the service runs is said when the next use makes another (re-probe).
+/// deleted while the service runs is said when the next use makes another, and one replaced
+/// by another when the next use reads it (re-probes).
 #[test]
 fn a_new_key_beside_stored_jobs_is_warned_about() {
     let dir = temp_dir("order-key-new");
@@ -182,6 +183,19 @@ fn a_new_key_beside_stored_jobs_is_warned_about() {
     let said = std::fs::read_to_string(&log).unwrap();
     assert!(
         warned() && said.contains("missing while this process ran") && said.contains("cp -p"),
+        "{said}"
+    );
+    // Replaced by another valid key while it runs: said at the use that reads it.
+    let srv = start();
+    let key = dir.join("order.key");
+    std::fs::write(&key, [7u8; 32]).unwrap();
+    let (status, job) = post(&srv.url, TINY, &tiny_rollouts(4));
+    assert_eq!(status, 202, "{job}");
+    certificate(&srv.url, job["id"].as_str().unwrap());
+    drop(srv);
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        said.contains("the order key changed while this process ran") && !warned(),
         "{said}"
     );
 }
