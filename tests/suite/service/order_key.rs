@@ -159,11 +159,15 @@ fn a_new_key_beside_stored_jobs_is_warned_about() {
             .unwrap()
             .contains("new order key")
     };
-    let srv = start();
-    let (status, job) = post(&srv.url, TINY, &tiny_rollouts(4));
-    assert_eq!(status, 202, "{job}");
-    certificate(&srv.url, job["id"].as_str().unwrap());
-    drop(srv);
+    // One upload certified, the server stopped: its log.
+    let certify_and_stop = |srv: Server| {
+        let (status, job) = post(&srv.url, TINY, &tiny_rollouts(4));
+        assert_eq!(status, 202, "{job}");
+        certificate(&srv.url, job["id"].as_str().unwrap());
+        drop(srv);
+        std::fs::read_to_string(&log).unwrap()
+    };
+    certify_and_stop(start());
     assert!(!warned(), "a first start warned");
     std::fs::remove_file(dir.join("order.key")).unwrap();
     drop(start());
@@ -176,24 +180,15 @@ fn a_new_key_beside_stored_jobs_is_warned_about() {
     let srv = start();
     assert!(!warned(), "a start beside its own key warned");
     std::fs::remove_file(dir.join("order.key")).unwrap();
-    let (status, job) = post(&srv.url, TINY, &tiny_rollouts(4));
-    assert_eq!(status, 202, "{job}");
-    certificate(&srv.url, job["id"].as_str().unwrap());
-    drop(srv);
-    let said = std::fs::read_to_string(&log).unwrap();
+    let said = certify_and_stop(srv);
     assert!(
         warned() && said.contains("missing while this process ran") && said.contains("cp -p"),
         "{said}"
     );
     // Replaced by another valid key while it runs: said at the use that reads it.
     let srv = start();
-    let key = dir.join("order.key");
-    std::fs::write(&key, [7u8; 32]).unwrap();
-    let (status, job) = post(&srv.url, TINY, &tiny_rollouts(4));
-    assert_eq!(status, 202, "{job}");
-    certificate(&srv.url, job["id"].as_str().unwrap());
-    drop(srv);
-    let said = std::fs::read_to_string(&log).unwrap();
+    std::fs::write(dir.join("order.key"), [7u8; 32]).unwrap();
+    let said = certify_and_stop(srv);
     assert!(
         said.contains("the order key changed while this process ran") && !warned(),
         "{said}"
